@@ -1,0 +1,389 @@
+"""Typed, validated configuration from TOML (`configs/*.toml`), with presets.
+
+A file holds base tables and a `[presets.NAME]` table per preset whose tables override the base
+ones key by key. Every key is declared below with its type, unit and range: an unknown key, a
+missing key, a value of the wrong type or outside its range, inverted bounds, or a trajectory that
+leaves the bounds are rejected at load with the key's dotted path and the reason (`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
+from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.outer_loop import Method, OuterParams
+from offboard.control.position import BacksteppingParams, NominalModel, PDParams
+from offboard.control.thrust_attitude import ThrustLimits
+from offboard.control.types import RobustForm
+from offboard import trajectory as traj
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.toml"
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be flown; the message names the key and the reason."""
+
+
+# ---- key declarations ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: str  # "float", "vec3", "int", "bool", "str"
+    check: str = ""  # "", "positive", "nonnegative", "unit" (0..1]
+    choices: tuple[str, ...] = ()
+    required: bool = True
+    default: Any = None
+    doc: str = ""
+
+
+def _f(check="", doc="", required=True, default=None):
+    return Key("float", check, (), required, default, doc)
+
+
+def _v(check="", doc="", required=True, default=None):
+    return Key("vec3", check, (), required, default, doc)
+
+
+def _s(choices, doc="", required=True, default=None):
+    return Key("str", "", tuple(choices), required, default, doc)
+
+
+def _b(doc="", required=True, default=None):
+    return Key("bool", "", (), required, default, doc)
+
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scenario": {
+        "duration_s": _f("positive", "flight length, s"),
+        "trajectory": _s(["paper", "hover", "circle", "figure_eight"], "reference kind"),
+        "initial_position_m": _v("", "initial position, ENU m"),
+        "initial_yaw_deg": _f("", "initial heading, ENU deg", required=False, default=0.0),
+    },
+    "trajectory": {
+        # paper: 2 sin 0.5t, 1.5 cos 0.5t, atan 0.1t, 0.1 sin 0.1t; circle/figure-eight use
+        # center/radius/half sizes; unused keys for a kind are allowed but ignored.
+        "amplitude_x_m": _f("", required=False, default=2.0),
+        "amplitude_y_m": _f("", required=False, default=1.5),
+        "omega_rad_s": _f("", required=False, default=0.5),
+        "amplitude_z_m": _f("", required=False, default=1.0),
+        "rate_z_1_s": _f("", required=False, default=0.1),
+        "yaw_amplitude_rad": _f("", required=False, default=0.1),
+        "yaw_omega_rad_s": _f("", required=False, default=0.1),
+        "center_m": _v("", required=False, default=(0.0, 0.0, 1.0)),
+        "radius_m": _f("positive", required=False, default=1.0),
+        "half_length_m": _f("positive", required=False, default=1.5),
+        "half_width_m": _f("positive", required=False, default=1.0),
+        "yaw_deg": _f("", required=False, default=0.0),
+    },
+    "bounds": {
+        "lower_m": _v("", "lower position bounds, ENU m, relative to the take-off point"),
+        "upper_m": _v("", "upper position bounds, ENU m"),
+        "form": _s([f.value for f in BarrierForm], "barrier form (centered fixes erratum 2)"),
+    },
+    "model": {
+        "mass_kg": _f("positive", "the controller's nominal mass"),
+        "inertia_kg_m2": _v("positive", "nominal diag(J), FLU"),
+        "drag_kg_s": _v("nonnegative", "nominal diag(A), N per m/s"),
+        "gravity_m_s2": _f("positive"),
+    },
+    "plant": {
+        "mass_kg": _f("positive", "true mass"),
+        "inertia_kg_m2": _v("positive", "true diag(J), FLU"),
+        "drag_kg_s": _v("nonnegative", "true diag(A)"),
+        "force_disturbance_bias_n": _v("", "constant part of the force disturbance, ENU N"),
+        "force_disturbance_amplitude_n": _v("", "sinusoidal part, N"),
+        "force_disturbance_omega_rad_s": _f("nonnegative"),
+        "torque_disturbance_bias_n_m": _v("", "constant part of the torque disturbance, FLU N m"),
+        "torque_disturbance_amplitude_n_m": _v(""),
+        "torque_disturbance_omega_rad_s": _f("nonnegative"),
+    },
+    "limits": {
+        "max_tilt_deg": _f("positive", "largest tilt the outer loop commands, deg (< 90)"),
+        "thrust_min_n": _f("positive", "smallest collective thrust command, N"),
+        "thrust_max_n": _f("positive", "largest collective thrust command, N"),
+    },
+    "rates": {
+        "outer_hz": _f("positive", "position-law rate (the offboard setpoint rate)"),
+        "inner_hz": _f("positive", "attitude-law rate"),
+        "plant_hz": _f("positive", "plant integrator rate (RK4), multiple of inner_hz"),
+    },
+    "position": {
+        "k1": _v("positive", "1/s"),
+        "k2": _v("positive", "1/s"),
+        "adapt_lambda": _f("nonnegative", "bound-estimate rate lambda_p"),
+        "adapt_sigma": _f("positive", "robust-term smoothing sigma_p, m/s"),
+        "robust_form": _s([f.value for f in RobustForm]),
+        "disturbance_gain": _v("nonnegative", "disturbance-estimate gain, 1/s^2 (0 = off)"),
+        "disturbance_max_m_s2": _f("positive", "projection bound of the disturbance estimate"),
+    },
+    "pd": {
+        "kp": _v("positive", "1/s^2"),
+        "kd": _v("positive", "1/s"),
+    },
+    "attitude": {
+        "k3": _v("positive", "N m per unit attitude error"),
+        "k4": _v("positive", "N m s/rad"),
+        "adapt_lambda": _f("nonnegative", "lambda_a"),
+        "adapt_sigma": _f("positive", "sigma_a, rad/s"),
+        "error_form": _s([f.value for f in AttitudeErrorForm]),
+        "robust_form": _s([f.value for f in RobustForm]),
+        "disturbance_gain": _v("nonnegative", "torque-disturbance estimate gain (0 = off)"),
+        "disturbance_cross": _f("nonnegative", "weight of e_R in its update, 1/s"),
+        "disturbance_max_n_m": _f("positive"),
+    },
+    "vehicle": {
+        # the simulated vehicle's hardware, the thing a real autopilot has and the controller
+        # only models: normalized thrust 1.0 = max_thrust_n
+        "max_thrust_n": _f("positive", "thrust at normalized thrust 1.0, N (true vehicle)"),
+    },
+    "runner": {
+        "hover_thrust_norm": _f("unit", "normalized thrust the controller assumes hovers model.mass_kg"),
+    },
+}
+
+
+# ---- parsing ---------------------------------------------------------------------------------
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _coerce(path: str, key: Key, value: Any) -> Any:
+    if key.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path}: expected a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise ConfigError(f"{path}: must be finite, got {value!r}")
+        _range(path, key, (v,))
+        return v
+    if key.kind == "vec3":
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value] * 3
+        if not isinstance(value, list) or len(value) != 3 or any(
+            isinstance(x, bool) or not isinstance(x, (int, float)) for x in value
+        ):
+            raise ConfigError(f"{path}: expected a number or a list of 3 numbers, got {value!r}")
+        v3 = tuple(float(x) for x in value)
+        if not all(math.isfinite(x) for x in v3):
+            raise ConfigError(f"{path}: must be finite, got {value!r}")
+        _range(path, key, v3)
+        return v3
+    if key.kind == "str":
+        if not isinstance(value, str) or (key.choices and value not in key.choices):
+            raise ConfigError(f"{path}: expected one of {list(key.choices)}, got {value!r}")
+        return value
+    if key.kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true or false, got {value!r}")
+        return value
+    raise AssertionError(key.kind)
+
+
+def _range(path: str, key: Key, values) -> None:
+    if key.check == "positive" and not all(x > 0 for x in values):
+        raise ConfigError(f"{path}: must be > 0, got {values if len(values) > 1 else values[0]}")
+    if key.check == "nonnegative" and not all(x >= 0 for x in values):
+        raise ConfigError(f"{path}: must be >= 0, got {values if len(values) > 1 else values[0]}")
+    if key.check == "unit" and not all(0 < x <= 1 for x in values):
+        raise ConfigError(f"{path}: must be in (0, 1], got {values[0]}")
+
+
+def _validate_tables(raw: dict, where: str) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for section, value in raw.items():
+        if section not in SCHEMA:
+            raise ConfigError(f"{where}{section}: unknown section (known: {', '.join(SCHEMA)})")
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}{section}: expected a table")
+        keys = SCHEMA[section]
+        for k in value:
+            if k not in keys:
+                raise ConfigError(f"{where}{section}.{k}: unknown key (known: {', '.join(keys)})")
+    for section, keys in SCHEMA.items():
+        table = raw.get(section, {})
+        parsed = {}
+        for k, key in keys.items():
+            path = f"{where}{section}.{k}"
+            if k in table:
+                parsed[k] = _coerce(path, key, table[k])
+            elif key.required:
+                raise ConfigError(f"{path}: missing")
+            else:
+                parsed[k] = key.default
+        out[section] = parsed
+    return out
+
+
+@dataclass(frozen=True)
+class Rates:
+    outer_hz: float
+    inner_hz: float
+    plant_hz: float
+
+
+@dataclass(frozen=True)
+class Config:
+    """A loaded preset. `tables` keeps the validated raw values (for records and the runner)."""
+
+    path: str
+    preset: str
+    duration_s: float
+    reference: Any
+    initial_position_enu_m: tuple[float, float, float]
+    initial_yaw_enu_rad: float
+    bounds: PositionBounds
+    model: NominalModel
+    plant: Any  # sim.dynamics.PlantParams
+    limits: ThrustLimits
+    rates: Rates
+    backstepping: BacksteppingParams
+    pd: PDParams
+    attitude: AttitudeParams
+    tables: dict = field(repr=False, default_factory=dict)
+
+    def outer_params(self, method: Method) -> OuterParams:
+        return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
+
+    def with_plant(self, **changes) -> "Config":
+        """A copy with true-plant fields replaced (for robustness studies)."""
+        from dataclasses import replace
+
+        return replace(self, plant=replace(self.plant, **changes))
+
+
+def _reference(t: dict) -> Any:
+    kind = t["scenario"]["trajectory"]
+    tr = t["trajectory"]
+    if kind == "paper":
+        return traj.PaperTrajectory(
+            tr["amplitude_x_m"], tr["amplitude_y_m"], tr["omega_rad_s"], tr["amplitude_z_m"],
+            tr["rate_z_1_s"], tr["yaw_amplitude_rad"], tr["yaw_omega_rad_s"],
+        )
+    if kind == "hover":
+        return traj.Hover(tr["center_m"], math.radians(tr["yaw_deg"]))
+    if kind == "circle":
+        return traj.Circle(tr["center_m"], tr["radius_m"], tr["omega_rad_s"], math.radians(tr["yaw_deg"]))
+    return traj.FigureEight(tr["center_m"], tr["half_length_m"], tr["half_width_m"], tr["omega_rad_s"],
+                            math.radians(tr["yaw_deg"]))
+
+
+def preset_names(path: str | Path = DEFAULT_CONFIG) -> list[str]:
+    raw = _read(Path(path))
+    return list(raw.get("presets", {}))
+
+
+def _read(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None) -> Config:
+    """Load and validate `preset` of the file (the file's `default_preset` when None)."""
+    from sim.dynamics import PlantParams, SinusoidalDisturbance  # the truth lives with the plant
+
+    path = Path(path)
+    raw = _read(path)
+    presets = raw.pop("presets", {})
+    default = raw.pop("default_preset", None)
+    name = preset or default
+    if name is None:
+        tables = raw
+        name = "base"
+    else:
+        if name not in presets:
+            raise ConfigError(
+                f"{path}: no preset {name!r} (presets: {', '.join(presets) or 'none'})"
+            )
+        tables = _deep_merge(raw, presets[name])
+    t = _validate_tables(tables, f"{path.name}[{name}] ")
+    where = f"{path.name}[{name}] "
+
+    b = t["bounds"]
+    for i in range(3):
+        if not b["lower_m"][i] < b["upper_m"][i]:
+            raise ConfigError(
+                f"{where}bounds: lower_m[{i}] = {b['lower_m'][i]} must be below upper_m[{i}] = {b['upper_m'][i]}"
+            )
+    try:
+        bounds = PositionBounds(b["lower_m"], b["upper_m"], BarrierForm(b["form"]))
+        bounds.axes()
+    except ValueError as exc:
+        raise ConfigError(f"{where}bounds: {exc}") from None
+
+    lim = t["limits"]
+    if not lim["max_tilt_deg"] < 90.0:
+        raise ConfigError(f"{where}limits.max_tilt_deg: must be below 90, got {lim['max_tilt_deg']}")
+    if not lim["thrust_min_n"] < lim["thrust_max_n"]:
+        raise ConfigError(f"{where}limits: thrust_min_n must be below thrust_max_n")
+    r = t["rates"]
+    ratio = r["plant_hz"] / r["inner_hz"]
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(f"{where}rates.plant_hz: must be an integer multiple of inner_hz")
+    if r["inner_hz"] < r["outer_hz"]:
+        raise ConfigError(f"{where}rates.inner_hz: must be >= outer_hz")
+
+    sc = t["scenario"]
+    reference = _reference(t)
+    lo, hi = traj.extent(reference, sc["duration_s"])
+    for i in range(3):
+        if not (b["lower_m"][i] < lo[i] and hi[i] < b["upper_m"][i]):
+            raise ConfigError(
+                f"{where}bounds: the trajectory spans [{lo[i]:.3f}, {hi[i]:.3f}] m on {'xyz'[i]}, "
+                f"which is not inside ({b['lower_m'][i]}, {b['upper_m'][i]})"
+            )
+    p0 = sc["initial_position_m"]
+    if not bounds.contains(p0):
+        raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
+
+    m, pl, pos, att = t["model"], t["plant"], t["position"], t["attitude"]
+    plant = PlantParams(
+        pl["mass_kg"], pl["inertia_kg_m2"], pl["drag_kg_s"], m["gravity_m_s2"],
+        SinusoidalDisturbance(pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"],
+                              pl["force_disturbance_omega_rad_s"]),
+        SinusoidalDisturbance(pl["torque_disturbance_bias_n_m"], pl["torque_disturbance_amplitude_n_m"],
+                              pl["torque_disturbance_omega_rad_s"]),
+    )
+    return Config(
+        path=str(path),
+        preset=name,
+        duration_s=sc["duration_s"],
+        reference=reference,
+        initial_position_enu_m=p0,
+        initial_yaw_enu_rad=math.radians(sc["initial_yaw_deg"]),
+        bounds=bounds,
+        model=NominalModel(m["mass_kg"], m["drag_kg_s"], m["gravity_m_s2"]),
+        plant=plant,
+        limits=ThrustLimits(math.radians(lim["max_tilt_deg"]), lim["thrust_min_n"], lim["thrust_max_n"]),
+        rates=Rates(r["outer_hz"], r["inner_hz"], r["plant_hz"]),
+        backstepping=BacksteppingParams(
+            pos["k1"], pos["k2"], pos["adapt_lambda"], pos["adapt_sigma"], RobustForm(pos["robust_form"]),
+            pos["disturbance_gain"], pos["disturbance_max_m_s2"],
+        ),
+        pd=PDParams(t["pd"]["kp"], t["pd"]["kd"]),
+        attitude=AttitudeParams(
+            m["inertia_kg_m2"], att["k3"], att["k4"], att["adapt_lambda"], att["adapt_sigma"],
+            AttitudeErrorForm(att["error_form"]), RobustForm(att["robust_form"]),
+            att["disturbance_gain"], att["disturbance_cross"], att["disturbance_max_n_m"],
+        ),
+        tables=t,
+    )
+

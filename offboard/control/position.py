@@ -1,0 +1,198 @@
+"""Outer-loop position laws: the paper's adaptive backstepping law on the barrier-transformed
+position (Method 1), the same law with adaptation off (Method 2), and a PD baseline (Method 3).
+
+Model (the paper's position dynamics, world ENU, per unit mass):
+
+    ddot(zeta) = -(1/m) A dot(zeta) - g + (1/m) R e3 U1 + Delta_p
+
+Backstepping on the transformed coordinate xi = T(zeta) (see `barrier`), with xi_d = T(zeta_d):
+
+    eps1  = xi - xi_d
+    alpha = H^-1 (dot(xi_d) - K1 eps1)                       (virtual velocity)
+    eps2  = dot(zeta) - alpha
+    dot(eps1) = H dot(zeta) - dot(xi_d) = -K1 eps1 + H eps2
+
+so V1 = eps1'eps1/2 has the cross term eps1' H eps2, which the acceleration command cancels with
+`- H eps1` (erratum 4: the paper prints `- K1 eps1` there, and `ddot(alpha)` where the derivative
+of the virtual control `dot(alpha)` is meant). The commanded acceleration is
+
+    a_cmd = dot(alpha) + g + (1/m) A dot(zeta) - H eps1 - K2 eps2 - r(eta_hat, eps2) - d_hat
+
+with r the robust term (per axis `eta_i eps_i / (|eps_i| + sigma)`, or the paper's norm form), and
+the paper's bound-estimate adaptive law
+
+    dot(eta_hat) = lambda eps2 o eps2 / (|eps2| + sigma)     (per axis, or with ||eps2||).
+
+The thrust vector is F = m a_cmd (erratum 6: the paper's `U1 = m ||nu_p||` with a `nu_p` that
+already contains m counts the mass twice; here m enters once, in F). `dot(alpha)` is computed
+analytically from the state (no acceleration measurement):
+
+    dot(alpha) = H^-1 (ddot(xi_d) - K1 dot(eps1)) - H^-2 dH/dt (dot(xi_d) - K1 eps1),
+    ddot(xi_d) = H'(zeta_d) dot(zeta_d)^2 + H(zeta_d) ddot(zeta_d).
+
+Beyond the paper (d_hat, off unless configured): an adaptive estimate of the disturbance itself,
+acceleration units, per axis. With d_tilde = Delta_p - d_hat and Delta_p constant,
+
+    V = eps1'eps1/2 + eps2'eps2/2 + d_tilde'd_tilde/(2 gamma) + sum_i (eta_i - eta_hat_i)^2/(2 lambda)
+    dot(eps2) = -H eps1 - K2 eps2 - r + Delta_p - d_hat
+    dot(V) <= -eps1'K1 eps1 - eps2'K2 eps2 + eps2'd_tilde - d_tilde'dot(d_hat)/gamma + sigma sum eta_i
+
+and the update `dot(d_hat) = gamma eps2` removes the indefinite cross term, leaving
+dot(V) <= -eps1'K1 eps1 - eps2'K2 eps2 + sigma sum eta_i: uniform ultimate boundedness with a
+residual set that shrinks with sigma, and exact cancellation of the constant part of Delta_p in
+steady state (eps2 -> 0 requires d_hat -> Delta_p). The update is projected onto |d_hat_i| <= d_max
+(the projection only removes terms that make dot(V) more negative) and frozen while the tilt or
+thrust limit is active, because then the delivered acceleration is not a_cmd and integrating the
+difference would wind the estimate up.
+
+A thrust-effectiveness (mass) estimate and a z-disturbance estimate explain the same constant in z
+and drift against each other; this module offers only the disturbance estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from offboard.control.barrier import PositionBounds
+from offboard.control.linalg import ZERO3, Vec3
+from offboard.control.types import ReferenceSample, RobustForm, TranslationalState
+
+
+@dataclass(frozen=True, slots=True)
+class NominalModel:
+    """What the controller believes about the vehicle (not the truth)."""
+
+    mass_kg: float = 2.0
+    drag_kg_s: Vec3 = (0.0005, 0.0005, 0.0005)  # diag(A), N per m/s
+    gravity_m_s2: float = 9.8
+
+
+@dataclass(frozen=True, slots=True)
+class BacksteppingParams:
+    """Gains of the adaptive backstepping law (Methods 1 and 2).
+
+    k1 (1/s): transformed-position gain; k2 (1/s): velocity-error gain.
+    adapt_lambda (1/s per m/s): bound-estimate adaptation rate lambda_p; 0 turns adaptation off.
+    adapt_sigma (m/s): the robust term's smoothing sigma_p.
+    disturbance_gain (1/s^2): gamma of the disturbance estimate, 0 = off (the paper has none).
+    disturbance_max_m_s2: projection bound |d_hat_i| <= this.
+    """
+
+    k1: Vec3 = (5.0, 5.0, 2.0)
+    k2: Vec3 = (2.0, 2.0, 2.0)
+    adapt_lambda: float = 0.001
+    adapt_sigma: float = 0.001
+    robust_form: RobustForm = RobustForm.PER_AXIS
+    disturbance_gain: Vec3 = (0.0, 0.0, 0.0)
+    disturbance_max_m_s2: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class PDParams:
+    """PD baseline (Method 3): a_cmd = a_d + g + kp e + kd de, e = desired - actual.
+
+    kp (1/s^2), kd (1/s).
+    """
+
+    kp: Vec3 = (10.04, 10.04, 4.04)
+    kd: Vec3 = (7.0, 7.0, 4.0)
+
+
+@dataclass(frozen=True, slots=True)
+class PositionAdaptiveState:
+    """The outer loop's adaptive estimates, world ENU, m/s^2: bound estimate eta_hat (>= 0) and
+    disturbance estimate d_hat. Explicit values so they can be logged, reset and restored."""
+
+    eta_hat_m_s2: Vec3 = ZERO3
+    disturbance_hat_m_s2: Vec3 = ZERO3
+
+
+@dataclass(frozen=True, slots=True)
+class PositionLawOutput:
+    """accel_cmd_enu_m_s2: the acceleration the thrust must produce (includes +g), ENU.
+    eta_rate / disturbance_rate: time derivatives of the adaptive states (the caller integrates
+    them, so that it can freeze them while a limit is active). eps1 (1/m), eps2 (m/s): errors."""
+
+    accel_cmd_enu_m_s2: Vec3
+    eta_rate: Vec3 = ZERO3
+    disturbance_rate: Vec3 = ZERO3
+    eps1: Vec3 = ZERO3
+    eps2: Vec3 = ZERO3
+
+
+def backstepping_law(
+    state: TranslationalState,
+    ref: ReferenceSample,
+    bounds: PositionBounds,
+    model: NominalModel,
+    params: BacksteppingParams,
+    adaptive: PositionAdaptiveState,
+) -> PositionLawOutput:
+    """Method 1 (and Method 2 with adapt_lambda = 0 and eta_hat = 0). Raises OutOfBoundsError
+    when the state or the reference is at or beyond a bound."""
+    axes = bounds.axes()
+    eps1 = [0.0, 0.0, 0.0]
+    eps2 = [0.0, 0.0, 0.0]
+    base = [0.0, 0.0, 0.0]
+    for i in range(3):
+        b = axes[i]
+        x, v = state.pos_enu_m[i], state.vel_enu_m_s[i]
+        xd, vd, ad = ref.pos_enu_m[i], ref.vel_enu_m_s[i], ref.acc_enu_m_s2[i]
+        h, hd = b.h(x), b.h(xd)
+        dxi_d = hd * vd
+        ddxi_d = b.dh_dx(xd) * vd * vd + hd * ad
+        e1 = b.xi(x) - b.xi(xd)
+        k1 = params.k1[i]
+        num = dxi_d - k1 * e1
+        alpha = num / h
+        e2 = v - alpha
+        de1 = h * v - dxi_d
+        dalpha = (ddxi_d - k1 * de1) / h - b.dh_dt(x, v) * num / (h * h)
+        g = model.gravity_m_s2 if i == 2 else 0.0
+        base[i] = dalpha + g + model.drag_kg_s[i] * v / model.mass_kg - h * e1 - params.k2[i] * e2
+        eps1[i], eps2[i] = e1, e2
+
+    sigma = params.adapt_sigma
+    if params.robust_form is RobustForm.NORM:
+        denom = math.sqrt(eps2[0] ** 2 + eps2[1] ** 2 + eps2[2] ** 2) + sigma
+        denoms = (denom, denom, denom)
+    else:
+        denoms = tuple(abs(e) + sigma for e in eps2)
+    eta, dhat = adaptive.eta_hat_m_s2, adaptive.disturbance_hat_m_s2
+    accel = tuple(base[i] - eta[i] * eps2[i] / denoms[i] - dhat[i] for i in range(3))
+    eta_rate = tuple(params.adapt_lambda * eps2[i] * eps2[i] / denoms[i] for i in range(3))
+    dist_rate = tuple(params.disturbance_gain[i] * eps2[i] for i in range(3))
+    return PositionLawOutput(accel, eta_rate, dist_rate, tuple(eps1), tuple(eps2))  # type: ignore[arg-type]
+
+
+def pd_law(state: TranslationalState, ref: ReferenceSample, model: NominalModel, params: PDParams) -> PositionLawOutput:
+    """Method 3: PD on the position error with acceleration and gravity feed-forward, no barrier."""
+    accel = []
+    for i in range(3):
+        e = ref.pos_enu_m[i] - state.pos_enu_m[i]
+        de = ref.vel_enu_m_s[i] - state.vel_enu_m_s[i]
+        g = model.gravity_m_s2 if i == 2 else 0.0
+        accel.append(ref.acc_enu_m_s2[i] + g + params.kp[i] * e + params.kd[i] * de)
+    return PositionLawOutput(tuple(accel))  # type: ignore[arg-type]
+
+
+def integrate_adaptive(
+    adaptive: PositionAdaptiveState,
+    out: PositionLawOutput,
+    dt_s: float,
+    disturbance_max_m_s2: float,
+    freeze_disturbance: bool,
+) -> PositionAdaptiveState:
+    """Explicit-Euler step of the adaptive laws; the disturbance estimate is projected onto
+    |d_i| <= disturbance_max_m_s2 and held while `freeze_disturbance` (a limit is active)."""
+    eta = tuple(max(0.0, adaptive.eta_hat_m_s2[i] + dt_s * out.eta_rate[i]) for i in range(3))
+    if freeze_disturbance:
+        dist = adaptive.disturbance_hat_m_s2
+    else:
+        lim = disturbance_max_m_s2
+        dist = tuple(
+            min(lim, max(-lim, adaptive.disturbance_hat_m_s2[i] + dt_s * out.disturbance_rate[i]))
+            for i in range(3)
+        )
+    return PositionAdaptiveState(eta, dist)  # type: ignore[arg-type]

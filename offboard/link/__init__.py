@@ -1,0 +1,1 @@
+"""The MAVLink side: connection strings, mode numbers, telemetry into state, setpoint encoding."""

@@ -1,0 +1,58 @@
+"""The metrics of the paper's Table 2, computed from a flight record (e = actual - desired).
+
+- bound violation and the maximum |x|, |y|, |z|
+- steady-state error per axis: the signed value of largest magnitude over the last 10 s, and the
+  same for the wrapped yaw error
+- settling time: the first time after which ||e_pos|| stays below 0.075 m (5 % of 1.5 m)
+- RMS of ||e_pos|| over t >= 10 s
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from offboard.control.barrier import PositionBounds
+
+SETTLING_THRESHOLD_M = 0.075
+STEADY_WINDOW_S = 10.0
+RMS_FROM_S = 10.0
+
+
+def _signed_max(e: np.ndarray) -> float:
+    if e.size == 0:
+        return float("nan")
+    return float(e[np.argmax(np.abs(e))])
+
+
+def table2(record, bounds: PositionBounds, duration_s: float | None = None) -> dict:
+    """Metrics of one run as a dict with the keys of `offboard compare --json`."""
+    t = record.column("t")
+    pos = np.stack([record.column(c) for c in ("x", "y", "z")], axis=1)
+    ref = np.stack([record.column(c) for c in ("x_d", "y_d", "z_d")], axis=1)
+    e = pos - ref
+    e_yaw = (record.column("psi") - record.column("psi_d") + np.pi) % (2 * np.pi) - np.pi
+    norm = np.linalg.norm(e, axis=1)
+    lower, upper = np.array(bounds.lower_m), np.array(bounds.upper_m)
+    violation = np.maximum(pos - upper, lower - pos)
+    worst = float(violation.max()) if len(t) else 0.0
+    end = float(t[-1]) if len(t) else 0.0
+    window = t >= (end - STEADY_WINDOW_S)
+    outside = np.nonzero(norm >= SETTLING_THRESHOLD_M)[0]
+    if len(t) == 0:
+        settling = None
+    elif outside.size == 0:
+        settling = float(t[0])
+    elif outside[-1] == len(t) - 1:
+        settling = None
+    else:
+        settling = float(t[outside[-1] + 1])
+    late = t >= RMS_FROM_S
+    return {
+        "bound_violation": bool(worst > 0.0),
+        "bound_violation_m": max(0.0, worst),
+        "max_abs_position_m": [float(v) for v in np.abs(pos).max(axis=0)] if len(t) else [None] * 3,
+        "steady_state_error_m": [_signed_max(e[window, i]) for i in range(3)],
+        "steady_state_yaw_error_rad": _signed_max(e_yaw[window]),
+        "settling_time_s": settling,
+        "rms_position_error_m": float(np.sqrt(np.mean(norm[late] ** 2))) if late.any() else None,
+    }

@@ -1,0 +1,1 @@
+"""One module per `offboard` subcommand (see offboard.cli)."""

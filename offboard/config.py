@@ -296,8 +296,25 @@ def _read(path: Path) -> dict:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 
 
-def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None) -> Config:
-    """Load and validate `preset` of the file (the file's `default_preset` when None)."""
+def parse_overrides(items: list[str]) -> dict:
+    """["position.k1=[1, 2, 3]", ...] -> {"position": {"k1": [1, 2, 3]}} (values in TOML syntax)."""
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name:
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value.strip()  # a bare word: a string
+        out.setdefault(section, {})[name] = parsed
+    return out
+
+
+def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides: dict | None = None) -> Config:
+    """Load and validate `preset` of the file (the file's `default_preset` when None), then apply
+    `overrides` ({section: {key: value}}), validated like the file."""
     from sim.dynamics import PlantParams, SinusoidalDisturbance  # the truth lives with the plant
 
     path = Path(path)
@@ -314,6 +331,8 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None) -> Config
                 f"{path}: no preset {name!r} (presets: {', '.join(presets) or 'none'})"
             )
         tables = _deep_merge(raw, presets[name])
+    if overrides:
+        tables = _deep_merge(tables, overrides)
     t = _validate_tables(tables, f"{path.name}[{name}] ")
     where = f"{path.name}[{name}] "
 

@@ -18,14 +18,18 @@ STEADY_WINDOW_S = 10.0
 RMS_FROM_S = 10.0
 
 
-def _signed_max(e: np.ndarray) -> float:
+def _signed_max(e: np.ndarray) -> float | None:
+    e = e[np.isfinite(e)]
     if e.size == 0:
-        return float("nan")
+        return None
     return float(e[np.argmax(np.abs(e))])
 
 
-def table2(record, bounds: PositionBounds, duration_s: float | None = None) -> dict:
-    """Metrics of one run as a dict with the keys of `offboard compare --json`."""
+def table2(record, bounds: PositionBounds, diverged: bool = False) -> dict:
+    """Metrics of one run as a dict with the keys of `offboard compare --json`.
+
+    A diverged run has no steady state: its steady-state errors, settling time and RMS are None;
+    its maximum position and bound violation include the state that ended it."""
     t = record.column("t")
     pos = np.stack([record.column(c) for c in ("x", "y", "z")], axis=1)
     ref = np.stack([record.column(c) for c in ("x_d", "y_d", "z_d")], axis=1)
@@ -34,7 +38,7 @@ def table2(record, bounds: PositionBounds, duration_s: float | None = None) -> d
     norm = np.linalg.norm(e, axis=1)
     lower, upper = np.array(bounds.lower_m), np.array(bounds.upper_m)
     violation = np.maximum(pos - upper, lower - pos)
-    worst = float(violation.max()) if len(t) else 0.0
+    worst = float(np.nanmax(violation)) if len(t) else 0.0
     end = float(t[-1]) if len(t) else 0.0
     window = t >= (end - STEADY_WINDOW_S)
     outside = np.nonzero(norm >= SETTLING_THRESHOLD_M)[0]
@@ -47,10 +51,20 @@ def table2(record, bounds: PositionBounds, duration_s: float | None = None) -> d
     else:
         settling = float(t[outside[-1] + 1])
     late = t >= RMS_FROM_S
+    if diverged:
+        return {
+            "bound_violation": bool(worst >= 0.0),
+            "bound_violation_m": max(0.0, worst),
+            "max_abs_position_m": [float(v) for v in np.nanmax(np.abs(pos), axis=0)],
+            "steady_state_error_m": [None, None, None],
+            "steady_state_yaw_error_rad": None,
+            "settling_time_s": None,
+            "rms_position_error_m": None,
+        }
     return {
         "bound_violation": bool(worst > 0.0),
         "bound_violation_m": max(0.0, worst),
-        "max_abs_position_m": [float(v) for v in np.abs(pos).max(axis=0)] if len(t) else [None] * 3,
+        "max_abs_position_m": [float(v) for v in np.nanmax(np.abs(pos), axis=0)] if len(t) else [None] * 3,
         "steady_state_error_m": [_signed_max(e[window, i]) for i in range(3)],
         "steady_state_yaw_error_rad": _signed_max(e_yaw[window]),
         "settling_time_s": settling,

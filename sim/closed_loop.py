@@ -50,7 +50,11 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
     record = Record(COLUMNS)
     result = RunResult(method, record)
     every = max(1, n_steps // 50)
-    far = 1e3  # m: a vehicle this far away has left any bounds for good (divergence for PD)
+    # PD has no barrier, so leaving the bounds is a violation, not the end; a vehicle a whole box
+    # width beyond them is lost, and that counts as divergence for every method
+    lo, hi = cfg.bounds.lower_m, cfg.bounds.upper_m
+    far_lo = tuple(lo[i] - (hi[i] - lo[i]) for i in range(3))
+    far_hi = tuple(hi[i] + (hi[i] - lo[i]) for i in range(3))
     for k in range(n_steps + 1):
         t = k * dt
         x = airframe.x
@@ -59,8 +63,8 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
         reason = ""
         if not airframe.is_finite():
             reason = "non-finite state"
-        elif max(abs(v) for v in x[0:3]) > far:
-            reason = f"position beyond {far:.0f} m"
+        elif not all(far_lo[i] < x[i] < far_hi[i] for i in range(3)):
+            reason = "position a whole bounds width outside the bounds"
         cmd = None
         diag = None
         if not reason:
@@ -72,6 +76,11 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
                 reason = str(exc)
         if reason:
             result.diverged, result.diverged_at_s, result.divergence_reason = True, t, reason
+            # keep the state that ended the run (it shows the violation); no command was made
+            nan = math.nan
+            roll, pitch, yaw = euler_zyx_from_matrix(x[6:15]) if airframe.is_finite() else (nan,) * 3
+            record.append((t, *x[0:6], *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
+                           *([nan] * (len(COLUMNS) - 14))))
             break
         roll, pitch, yaw = euler_zyx_from_matrix(x[6:15])
         tau = airframe.last_torque_flu_n_m

@@ -35,7 +35,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from offboard.control.linalg import ZERO3, Mat3, Vec3, cross, mat_T_mul, mat_vec
+from offboard.control.linalg import ZERO3, Mat3, Vec3, mat_T_mul
 from offboard.control.types import AttitudeThrustCommand, RobustForm, RotationalState
 
 
@@ -105,36 +105,61 @@ def attitude_law(
     adaptive: AttitudeAdaptiveState,
     dt_s: float,
 ) -> AttitudeLawOutput:
-    """One step of the inner law: torque (N m, FLU) and the adaptive states advanced by dt_s."""
+    """One step of the inner law: torque (N m, FLU) and the adaptive states advanced by dt_s.
+
+    Written out per component: it runs at >= 1 kHz in the simulation (see `linalg` on speed)."""
     R, w = state.R_enu_from_flu, state.rate_flu_rad_s
-    e_R, bad = attitude_error(R, cmd.R_enu_from_flu_d, params.error_form)
-    Rt_Rd = mat_T_mul(R, cmd.R_enu_from_flu_d)
-    wd_b = mat_vec(Rt_Rd, cmd.rate_flu_rad_s_d)
-    wdd_b = mat_vec(Rt_Rd, cmd.rate_dot_flu_rad_s2_d)
-    e_w = (w[0] - wd_b[0], w[1] - wd_b[1], w[2] - wd_b[2])
-    J = params.inertia_kg_m2
-    Jw = (J[0] * w[0], J[1] * w[1], J[2] * w[2])
-    gyro = cross(w, Jw)
-    w_x_wd = cross(w, wd_b)
+    Re = mat_T_mul(cmd.R_enu_from_flu_d, R)  # R_d^T R; R^T R_d is its transpose
+    s = 1.0 + Re[0] + Re[4] + Re[8]
+    bad = not s > _TRACE_FLOOR
+    if bad:
+        s = _TRACE_FLOOR
+    c = 1.0 / (2.0 * s) if params.error_form is AttitudeErrorForm.PAPER else 0.5 / math.sqrt(s)
+    eRx, eRy, eRz = c * (Re[7] - Re[5]), c * (Re[2] - Re[6]), c * (Re[3] - Re[1])
+    wx, wy, wz = w
+    # desired rate and its derivative in the current body frame: R^T R_d w_d = Re^T w_d
+    a, b_ = cmd.rate_flu_rad_s_d, cmd.rate_dot_flu_rad_s2_d
+    if a[0] or a[1] or a[2] or b_[0] or b_[1] or b_[2]:
+        wdx = Re[0] * a[0] + Re[3] * a[1] + Re[6] * a[2]
+        wdy = Re[1] * a[0] + Re[4] * a[1] + Re[7] * a[2]
+        wdz = Re[2] * a[0] + Re[5] * a[1] + Re[8] * a[2]
+        wddx = Re[0] * b_[0] + Re[3] * b_[1] + Re[6] * b_[2]
+        wddy = Re[1] * b_[0] + Re[4] * b_[1] + Re[7] * b_[2]
+        wddz = Re[2] * b_[0] + Re[5] * b_[1] + Re[8] * b_[2]
+    else:
+        wdx = wdy = wdz = wddx = wddy = wddz = 0.0
+    ewx, ewy, ewz = wx - wdx, wy - wdy, wz - wdz
+    Jx, Jy, Jz = params.inertia_kg_m2
+    # w x Jw (gyroscopic, cancelled) and w x (R^T R_d w_d) (feed-forward, erratum 3 sign)
+    gx, gy, gz = (Jz - Jy) * wy * wz, (Jx - Jz) * wz * wx, (Jy - Jx) * wx * wy
+    cx, cy, cz = wy * wdz - wz * wdy, wz * wdx - wx * wdz, wx * wdy - wy * wdx
     sigma = params.adapt_sigma
     if params.robust_form is RobustForm.NORM:
-        d = math.sqrt(e_w[0] ** 2 + e_w[1] ** 2 + e_w[2] ** 2) + sigma
-        denoms = (d, d, d)
+        dx = dy = dz = math.sqrt(ewx * ewx + ewy * ewy + ewz * ewz) + sigma
     else:
-        denoms = (abs(e_w[0]) + sigma, abs(e_w[1]) + sigma, abs(e_w[2]) + sigma)
-    eta, dhat = adaptive.eta_hat_n_m, adaptive.torque_hat_n_m
+        dx, dy, dz = abs(ewx) + sigma, abs(ewy) + sigma, abs(ewz) + sigma
+    (etx, ety, etz), (hx, hy, hz) = adaptive.eta_hat_n_m, adaptive.torque_hat_n_m
     k3, k4 = params.k3, params.k4
-    torque = tuple(
-        -k3[i] * e_R[i] - k4[i] * e_w[i] - eta[i] * e_w[i] / denoms[i] - dhat[i]
-        + gyro[i] + J[i] * (wdd_b[i] - w_x_wd[i])
-        for i in range(3)
+    torque = (
+        -k3[0] * eRx - k4[0] * ewx - etx * ewx / dx - hx + gx + Jx * (wddx - cx),
+        -k3[1] * eRy - k4[1] * ewy - ety * ewy / dy - hy + gy + Jy * (wddy - cy),
+        -k3[2] * eRz - k4[2] * ewz - etz * ewz / dz - hz + gz + Jz * (wddz - cz),
     )
-    lam = params.adapt_lambda
-    new_eta = tuple(eta[i] + dt_s * lam * e_w[i] * e_w[i] / denoms[i] for i in range(3))
-    gam, c, lim = params.disturbance_gain, params.disturbance_cross, params.disturbance_max_n_m
-    new_dhat = tuple(
-        min(lim, max(-lim, dhat[i] + dt_s * gam[i] * (e_w[i] + c * e_R[i]))) for i in range(3)
-    )
+    lam = params.adapt_lambda * dt_s
+    if lam:
+        eta = (etx + lam * ewx * ewx / dx, ety + lam * ewy * ewy / dy, etz + lam * ewz * ewz / dz)
+    else:
+        eta = adaptive.eta_hat_n_m
+    gam = params.disturbance_gain
+    if gam[0] or gam[1] or gam[2]:
+        k, lim = params.disturbance_cross, params.disturbance_max_n_m
+        hat = (
+            min(lim, max(-lim, hx + dt_s * gam[0] * (ewx + k * eRx))),
+            min(lim, max(-lim, hy + dt_s * gam[1] * (ewy + k * eRy))),
+            min(lim, max(-lim, hz + dt_s * gam[2] * (ewz + k * eRz))),
+        )
+    else:
+        hat = adaptive.torque_hat_n_m
     return AttitudeLawOutput(
-        torque, AttitudeAdaptiveState(new_eta, new_dhat), e_R, e_w, bad  # type: ignore[arg-type]
+        torque, AttitudeAdaptiveState(eta, hat), (eRx, eRy, eRz), (ewx, ewy, ewz), bad
     )

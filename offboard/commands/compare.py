@@ -1,0 +1,147 @@
+"""`offboard compare`: the paper's simulation study in-process (Methods 1, 2, 3) and a table shaped
+like the paper's Table 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from offboard import config as config_mod
+from offboard.control.outer_loop import Method
+from offboard.metrics import table2
+from offboard.progress import Progress
+
+LABELS = {
+    Method.ADAPTIVE: "Proposed adaptive (Method 1)",
+    Method.NON_ADAPTIVE: "Non-adaptive (Method 2)",
+    Method.PD: "PD control (Method 3)",
+}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="run the paper's study in-process: Methods 1, 2, 3 and a Table 2",
+        description="Fly the config's scenario in-process with the adaptive law (Method 1), the "
+        "same law without adaptation (Method 2) and a PD controller (Method 3), at the preset's "
+        "loop rates, and print a table shaped like the paper's Table 2.",
+    )
+    p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG), help="TOML file (default: configs/paper.toml)")
+    p.add_argument("--preset", help="preset of the file (default: its default_preset)")
+    p.add_argument("--methods", default="adaptive,non_adaptive,pd",
+                   help="comma-separated subset of adaptive,non_adaptive,pd")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   help="override one config value (TOML syntax), e.g. --set position.adapt_lambda=1.0")
+    p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures")
+    p.add_argument("--record", metavar="DIR", help="write one CSV per run")
+    p.set_defaults(func=run_compare)
+
+
+def _methods(text: str) -> list[Method]:
+    from offboard.cli import UserError
+
+    out = []
+    for name in text.split(","):
+        try:
+            out.append(Method(name.strip()))
+        except ValueError:
+            raise UserError(f"--methods: unknown method {name.strip()!r} (adaptive, non_adaptive, pd)") from None
+    return out
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    from sim.closed_loop import run
+
+    cfg = config_mod.load(args.config, args.preset, overrides=config_mod.parse_overrides(args.set))
+    methods = _methods(args.methods)
+    results = {}
+    for method in methods:
+        with Progress(f"{method.value:>12} {cfg.duration_s:.0f} s simulated") as bar:
+            res = run(cfg, method, progress=bar.update)
+            bar.done(f"{res.wall_time_s:.2f} s wall" + (f", DIVERGED at {res.diverged_at_s:.2f} s" if res.diverged else ""))
+        results[method] = res
+
+    runs = {}
+    for method, res in results.items():
+        m = table2(res.record, cfg.bounds, diverged=res.diverged)
+        record_path = None
+        if args.record:
+            record_path = str(Path(args.record) / f"{cfg.preset}-{method.value}.csv")
+            res.record.write_csv(record_path)
+        runs[method.value] = {
+            "diverged": res.diverged,
+            "diverged_at_s": res.diverged_at_s,
+            "divergence_reason": res.divergence_reason or None,
+            **m,
+            "wall_time_s": res.wall_time_s,
+            "record": record_path,
+        }
+
+    print(format_table(cfg, runs))
+    if args.json:
+        doc = {"config": cfg.path, "preset": cfg.preset, "runs": runs}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(_jsonable(doc), indent=2))
+        print(f"metrics: {args.json}")
+    if args.record:
+        print(f"records: {args.record}/")
+    if args.plots:
+        from offboard.plots import write_plots
+
+        paths = write_plots({m.value: r.record for m, r in results.items()}, cfg.bounds, args.plots,
+                            title=f"[{cfg.preset}]")
+        print(f"plots:   {args.plots}/ ({len(paths)} figures)")
+    return 0
+
+
+def _jsonable(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _num(v, fmt="{:+.4f}"):
+    return "-" if v is None else fmt.format(v)
+
+
+def _len(v: float) -> str:
+    """A length in m: 3 decimals, or 3 significant digits once it is huge (a diverged run)."""
+    return f"{v:.3f}" if abs(v) < 1e3 else f"{v:.3g}"
+
+
+def format_table(cfg, runs: dict) -> str:
+    """A text table with the paper's Table 2 columns and ours (RMS, max |position|)."""
+    head = (f"Table 2 [{cfg.preset}] {Path(cfg.path).name}: outer {cfg.rates.outer_hz:g} Hz, inner "
+            f"{cfg.rates.inner_hz:g} Hz, plant {cfg.rates.plant_hz:g} Hz, {cfg.duration_s:g} s")
+    cols = ("Method", "Bound violation", "Max steady-state error (x, y, z) mm", "Yaw mrad", "Settling s",
+            "RMS mm", "max |x|,|y|,|z| m")
+    rows = []
+    for name, r in runs.items():
+        label = LABELS[Method(name)]
+        if r["bound_violation"]:
+            worst = max(range(3), key=lambda i: r["max_abs_position_m"][i] or 0)
+            viol = f"{'xyz'[worst]} up to {_len(r['max_abs_position_m'][worst])} m"
+        else:
+            viol = "None"
+        if r["diverged"]:
+            viol += f"; diverged at {r['diverged_at_s']:.2f} s"
+        sse = r["steady_state_error_m"]
+        sse_txt = "-" if sse[0] is None else "(" + ", ".join(f"{1e3 * v:+.3f}" for v in sse) + ")"
+        yaw = r["steady_state_yaw_error_rad"]
+        rms = r["rms_position_error_m"]
+        rows.append((label, viol, sse_txt, _num(None if yaw is None else 1e3 * yaw, "{:+.4f}"),
+                     _num(r["settling_time_s"], "{:.2f}"), _num(None if rms is None else 1e3 * rms, "{:.3f}"),
+                     ", ".join(_len(v) for v in r["max_abs_position_m"])))
+    widths = [max(len(c), *(len(row[i]) for row in rows)) for i, c in enumerate(cols)]
+    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    out = [head, line(cols), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
+    out += [line(row) for row in rows]
+    return "\n".join(out)

@@ -141,9 +141,55 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # the simulated vehicle's hardware, the thing a real autopilot has and the controller
         # only models: normalized thrust 1.0 = max_thrust_n
         "max_thrust_n": _f("positive", "thrust at normalized thrust 1.0, N (true vehicle)"),
+        # owned by the simulated vehicle (sim/): all optional, defaults as documented
+        "ground_below_hover_m": _f("positive", "--spawn hover: ground this far below the initial position, m",
+                                   required=False, default=5.0),
+        "home_lat_deg": _f("", "home latitude, deg (PX4 SITL's default)", required=False, default=47.397742),
+        "home_lon_deg": _f("", "home longitude, deg", required=False, default=8.545594),
+        "home_alt_m": _f("", "home altitude AMSL, m", required=False, default=488.0),
+        "hold_kp": _v("positive", "own-mode position gain, 1/s^2 (ENU axes)", required=False, default=(2.0, 2.0, 4.0)),
+        "hold_kd": _v("positive", "own-mode velocity gain, 1/s", required=False, default=(2.5, 2.5, 4.0)),
+        "hold_ki": _v("nonnegative", "own-mode integral gain, 1/s^3", required=False, default=(0.5, 0.5, 2.0)),
+        "hold_max_tilt_deg": _f("positive", "own-mode tilt limit, deg", required=False, default=35.0),
+        "battery_capacity_mah": _f("positive", "simulated battery capacity, mAh", required=False, default=5000.0),
     },
     "runner": {
+        # the offboard runner (offboard fly / offboard sim); everything but hover_thrust_norm is
+        # optional with the default shown
         "hover_thrust_norm": _f("unit", "normalized thrust the controller assumes hovers model.mass_kg"),
+        "hover_thrust_source": _s(["config", "vehicle"], "vehicle: read MPC_THR_HOVER / MOT_THST_HOVER "
+                                  "when the vehicle has it, else hover_thrust_norm", required=False,
+                                  default="vehicle"),
+        "telemetry_max_age_s": _f("positive", "failsafe when no fresh state for this long, s",
+                                  required=False, default=0.2),
+        "heartbeat_timeout_s": _f("positive", "failsafe when no vehicle HEARTBEAT for this long, s",
+                                  required=False, default=2.0),
+        "connect_timeout_s": _f("positive", "wait this long for the link and the first HEARTBEAT, s",
+                                required=False, default=10.0),
+        "position_timeout_s": _f("positive", "wait this long for a valid local position, s (ArduPilot "
+                                 "SITL needs ~40 s for its EKF origin)", required=False, default=90.0),
+        "prestream_s": _f("positive", "stream setpoints this long before arming / the mode switch, s "
+                          "(>= 1)", required=False, default=1.0),
+        "origin_altitude_m": _f("", "height of the scenario origin above the take-off point, m (a "
+                                "vehicle starting landed takes off to initial_position_m + this)",
+                                required=False, default=0.0),
+        "airborne_anchor": _s(["vehicle", "home"], "a vehicle already flying: vehicle = it is at "
+                              "initial_position_m; home = the origin is HOME_POSITION + origin_altitude_m",
+                              required=False, default="vehicle"),
+        "transfer_speed_m_s": _f("positive", "peak speed of the take-off / transfer to the initial "
+                                 "position, m/s", required=False, default=0.75),
+        "settle_tolerance_m": _f("positive", "position error at which the transfer counts as settled, m",
+                                 required=False, default=0.05),
+        "settle_timeout_s": _f("positive", "longest wait for settling after the transfer, s",
+                               required=False, default=5.0),
+        "blend_s": _f("nonnegative", "blend from the initial position into the reference over this "
+                      "time, s (0: the scenario as configured, with its initial error)", required=False,
+                      default=0.0),
+        "end_action": _s(["hold", "land"], "after the flight", required=False, default="land"),
+        "failsafe_action": _s(["hold", "land", "stop_streaming"], "on a failsafe (a lost link or a "
+                              "pilot's mode change always stops streaming)", required=False, default="hold"),
+        "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False,
+                             default=60.0),
     },
 }
 

@@ -1,0 +1,110 @@
+"""`offboard vehicle` (and `python -m sim`): serve the simulated vehicle until Ctrl-C or SIGTERM.
+
+Defaults match the real SITL so clients need no new habits: PX4 binds UDP 127.0.0.1:14580 and
+sends to 127.0.0.1:14540 (and to whoever last sent to it); ArduPilot is a TCP server on
+127.0.0.1:5760 with one client at a time. One line starting `vehicle ready:` is printed and
+flushed when the endpoint is open; then a status line every few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "vehicle", help="serve the simulated vehicle (a MAVLink autopilot) until Ctrl-C",
+        description="Serve the simulated PX4 or ArduPilot vehicle over MAVLink 2.")
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--personality", choices=["px4", "ardupilot"], required=True)
+    p.add_argument("--config", default=None, help="TOML config (default configs/paper.toml)")
+    p.add_argument("--preset", default=None, help="preset of the config (default: the file's default)")
+    p.add_argument("--spawn", choices=["ground", "hover"], default="ground",
+                   help="ground: landed, disarmed at the local origin; hover: the paper's initial state, "
+                        "armed and holding")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument("--lockstep", action="store_true",
+                        help="advance one control period per setpoint received (real time while the client is quiet)")
+    timing.add_argument("--speed-up", type=float, default=1.0, metavar="K", help="real time times K (default 1)")
+    p.add_argument("--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 32 bytes as 64 hex digits")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--udp-bind", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14580")
+    p.add_argument("--udp-target", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14540")
+    p.add_argument("--tcp", default=None, metavar="HOST:PORT", help="TCP server (ArduPilot default 127.0.0.1:5760)")
+    p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
+                   help="seconds between status lines (0: none)")
+
+
+def options_from_args(args):
+    from offboard.cli import UserError
+    from sim.endpoint import EndpointSpec, parse_hostport
+    from sim.vehicle import VehicleOptions
+
+    def hp(text, what):
+        try:
+            return parse_hostport(text)
+        except ValueError as exc:
+            raise UserError(f"{what}: {exc}") from None
+
+    if not 1 <= args.sysid <= 255:
+        raise UserError(f"--sysid must be 1..255, got {args.sysid}")
+    if not args.speed_up > 0:
+        raise UserError(f"--speed-up must be > 0, got {args.speed_up}")
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = bytes.fromhex(args.signing_key)
+        except ValueError:
+            raise UserError("--signing-key must be hexadecimal") from None
+        if len(key) != 32:
+            raise UserError(f"--signing-key must be 32 bytes (64 hex digits), got {len(key)} bytes")
+    udp = args.udp_bind is not None or args.udp_target is not None
+    if args.tcp is not None and udp:
+        raise UserError("give either --tcp or --udp-bind/--udp-target, not both")
+    if args.tcp is not None or (args.personality == "ardupilot" and not udp):
+        spec = EndpointSpec("tcp", hp(args.tcp or "127.0.0.1:5760", "--tcp"))
+    else:
+        spec = EndpointSpec("udp", hp(args.udp_bind or "127.0.0.1:14580", "--udp-bind"),
+                            hp(args.udp_target or "127.0.0.1:14540", "--udp-target"))
+    return VehicleOptions(
+        personality=args.personality, spawn=args.spawn, lockstep=bool(args.lockstep),
+        speed_up=1.0 if args.lockstep else float(args.speed_up), sysid=args.sysid, endpoint=spec,
+        signing_key=key, status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
+        status_stream=sys.stdout if args.status_interval > 0 else None,
+    )
+
+
+def run(args) -> int:
+    from offboard import config
+    from offboard.cli import UserError
+    from sim.vehicle import Vehicle
+
+    options = options_from_args(args)
+    cfg = config.load(args.config, args.preset) if args.config else config.load(preset=args.preset)
+    vehicle = Vehicle(cfg, options)
+    try:
+        vehicle.start()
+    except OSError as exc:
+        raise UserError(f"cannot open {options.endpoint.describe()}: {exc.strerror or exc}") from None
+
+    def on_signal(signum, frame):
+        vehicle.stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if vehicle.rates_note:
+            print(f"vehicle: {vehicle.rates_note}", file=sys.stderr, flush=True)
+        print(vehicle.ready_line(), flush=True)
+        vehicle.serve()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        vehicle.close()
+    print(f"vehicle: stopped at t={vehicle.sim_time_s:.2f}s", flush=True)
+    return 0

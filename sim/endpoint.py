@@ -1,0 +1,278 @@
+"""The vehicle's MAVLink endpoint: one transport (UDP like PX4 SITL's offboard link, or a TCP
+server with one client at a time like ArduPilot SITL's SERIAL0) and one MAVLink 2 codec.
+
+Receiving never raises: every frame that does not decode (bad prefix, bad CRC, unknown message id,
+wrong length, truncated at the end of a datagram, a missing / wrong / replayed signature) is
+counted in `counters` by reason and dropped. With a signing key, outgoing frames are signed and
+incoming frames must carry a valid signature with a timestamp newer than the last one seen on
+their (link, system, component) stream, as pymavlink's signing code checks; only RADIO_STATUS may
+arrive unsigned (the same exception PX4 and ArduPilot make for radios).
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+# seconds from the Unix epoch to 2015-01-01, the origin of MAVLink signing timestamps
+_SIGNING_EPOCH_S = 1420070400
+_MAX_DATAGRAM = 65535
+
+
+def parse_hostport(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+@dataclass(frozen=True)
+class EndpointSpec:
+    """kind 'udp': bind (host, port) and default target (host, port); kind 'tcp': listen (host, port)."""
+
+    kind: str
+    bind: tuple[str, int]
+    target: tuple[str, int] | None = None
+
+    def describe(self, bound: tuple[str, int] | None = None) -> str:
+        b = bound or self.bind
+        if self.kind == "udp":
+            t = self.target
+            return f"udp {b[0]}:{b[1]} -> {t[0]}:{t[1]}" if t else f"udp {b[0]}:{b[1]}"
+        return f"tcp {b[0]}:{b[1]}"
+
+
+class _Writer:
+    """pymavlink's MAVLink.send writes here; bytes go to the transport."""
+
+    def __init__(self, endpoint: "Endpoint"):
+        self._endpoint = endpoint
+
+    def write(self, data: bytes) -> None:
+        self._endpoint._send_bytes(data)
+
+
+class Endpoint:
+    """Socket + codec. `start()` opens the socket; `receive()` returns decoded messages; `send(msg)`
+    encodes (and signs) one message to the current peer."""
+
+    def __init__(self, spec: EndpointSpec, sysid: int, compid: int, signing_key: bytes | None = None):
+        self.spec = spec
+        self.sysid = sysid
+        self.compid = compid
+        self.signing_key = signing_key
+        self.counters: Counter[str] = Counter()
+        self.codec = mav.MAVLink(_Writer(self), sysid, compid)
+        self.codec.robust_parsing = True
+        self._sock: socket.socket | None = None
+        self._listen: socket.socket | None = None
+        self._peer: tuple[str, int] | None = spec.target
+        self.bound: tuple[str, int] | None = None
+        if signing_key is not None:
+            self._setup_signing(signing_key)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> None:
+        if self.spec.kind == "udp":
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            s.bind(self.spec.bind)
+            s.setblocking(False)
+            self._sock = s
+            self.bound = s.getsockname()[:2]
+        elif self.spec.kind == "tcp":
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(self.spec.bind)
+            s.listen(1)
+            s.setblocking(False)
+            self._listen = s
+            self.bound = s.getsockname()[:2]
+        else:
+            raise ValueError(f"unknown endpoint kind {self.spec.kind!r}")
+
+    def close(self) -> None:
+        for s in (self._sock, self._listen):
+            if s is not None:
+                try:
+                    s.close()
+                except OSError:
+                    pass
+        self._sock = self._listen = None
+
+    def describe(self) -> str:
+        return self.spec.describe(self.bound)
+
+    @property
+    def connected(self) -> bool:
+        """UDP: someone to send to; TCP: a client is connected."""
+        return self._peer is not None if self.spec.kind == "udp" else self._sock is not None
+
+    def fileno_list(self) -> list[socket.socket]:
+        out = []
+        if self._sock is not None:
+            out.append(self._sock)
+        if self._listen is not None and self._sock is None:
+            out.append(self._listen)  # one client at a time: accept only when free
+        return out
+
+    # -- signing --------------------------------------------------------------------------------
+    def _setup_signing(self, key: bytes) -> None:
+        if len(key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, got {len(key)}")
+        sg = self.codec.signing
+        sg.secret_key = key
+        sg.sign_outgoing = True
+        sg.link_id = 0
+        sg.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100000)
+        sg.allow_unsigned_callback = self._allow_unsigned
+        check = self.codec.check_signature
+
+        def counted_check(msgbuf, src_system, src_component, _check=check):
+            # replayed = a timestamp not newer than the last one of its stream
+            link_id = msgbuf[-13]
+            ts = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+            last = sg.stream_timestamps.get((link_id, src_system, src_component))
+            ok = _check(msgbuf, src_system, src_component)
+            if not ok:
+                self.counters["rejected_replayed" if last is not None and ts <= last else "rejected_bad_signature"] += 1
+            return ok
+
+        self.codec.check_signature = counted_check  # type: ignore[method-assign]
+
+    def _allow_unsigned(self, codec, msg_id: int) -> bool:
+        if msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS:
+            return True
+        self.counters["rejected_unsigned"] += 1
+        return False
+
+    # -- receiving ------------------------------------------------------------------------------
+    def receive(self) -> list:
+        """Every decoded message waiting now (non-blocking)."""
+        out: list = []
+        if self._listen is not None and self._sock is None:
+            self._accept()
+        if self._sock is None:
+            return out
+        if self.spec.kind == "udp":
+            for _ in range(256):
+                try:
+                    data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as exc:  # ICMP port unreachable from a previous send, etc.
+                    if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                        continue
+                    break
+                self._peer = addr[:2]
+                self._decode(data, out)
+                self._reset_partial()
+        else:
+            for _ in range(64):
+                try:
+                    data = self._sock.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    data = b""
+                if not data:
+                    self._drop_client()
+                    break
+                self._decode(data, out)
+        return out
+
+    def _decode(self, data: bytes, out: list) -> None:
+        try:
+            msgs = self.codec.parse_buffer(data)
+        except Exception as exc:  # robust_parsing should prevent this; count and go on
+            self.counters["decode_exception"] += 1
+            self.counters[f"decode_exception:{type(exc).__name__}"] += 1
+            self._reset_partial(force=True)
+            return
+        for m in msgs or ():
+            kind = m.get_type()
+            if kind.startswith("UNKNOWN"):
+                self.counters["unknown_id"] += 1
+            elif kind == "BAD_DATA":
+                self.counters["bad_data"] += 1
+                self.counters[f"bad_data:{_reason_key(getattr(m, 'reason', ''))}"] += 1
+            else:
+                self.counters["received"] += 1
+                out.append(m)
+
+    def _reset_partial(self, force: bool = False) -> None:
+        """A datagram carries whole frames: bytes left over are a truncated frame, dropped so
+        they cannot swallow the next datagram."""
+        c = self.codec
+        if force or c.buf_len() > 0:
+            if not force:
+                self.counters["bad_data"] += 1
+                self.counters["bad_data:truncated"] += 1
+            c.buf = bytearray()
+            c.buf_index = 0
+            c.expected_length = mav.HEADER_LEN_V1 + 2
+
+    def _accept(self) -> None:
+        try:
+            conn, addr = self._listen.accept()
+        except (BlockingIOError, InterruptedError, OSError):
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._sock = conn
+        self._peer = addr[:2]
+        self.counters["tcp_clients"] += 1
+        self._reset_partial(force=True)
+
+    def _drop_client(self) -> None:
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+        self._sock = None
+        self._peer = None
+        self._reset_partial(force=True)
+
+    # -- sending --------------------------------------------------------------------------------
+    def send(self, msg) -> None:
+        if not self.connected:
+            return
+        self.codec.send(msg)
+
+    def _send_bytes(self, data: bytes) -> None:
+        if self._sock is None:
+            return
+        try:
+            if self.spec.kind == "udp":
+                if self._peer is not None:
+                    self._sock.sendto(data, self._peer)
+            else:
+                self._sock.sendall(data)
+            self.counters["sent"] += 1
+        except (BlockingIOError, InterruptedError):
+            self.counters["send_dropped"] += 1
+        except OSError:
+            self.counters["send_error"] += 1
+            if self.spec.kind == "tcp":
+                self._drop_client()
+
+
+def _reason_key(reason: str) -> str:
+    r = reason.lower()
+    if "signature" in r:
+        return "signature"
+    if "crc" in r:
+        return "crc"
+    if "prefix" in r:
+        return "prefix"
+    if "unknown mavlink message id" in r or "unknown message" in r:
+        return "unknown_id"
+    if "length" in r or "needs" in r or "unpack" in r:
+        return "length"
+    return "other"

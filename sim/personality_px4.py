@@ -1,0 +1,300 @@
+"""PX4 personality (as PX4 v1.15 / v1.16 SITL behaves on its offboard link).
+
+Rules imitated (commander, mavlink_receiver.cpp, mavlink_messages):
+- HEARTBEAT: autopilot PX4, custom_mode = main << 16 | sub << 24; STANDBY disarmed, ACTIVE armed.
+- Boots disarmed in AUTO.LOITER (Hold) on the ground; `--spawn hover` starts armed in Hold in the air.
+- COMPONENT_ARM_DISARM: param2 = 21196 forces. Arming in OFFBOARD needs a live setpoint stream
+  (one within COM_OF_LOSS_T); arming in LAND is refused; disarming in the air is refused unless
+  forced. Refusals answer TEMPORARILY_REJECTED with a STATUSTEXT, as commander does.
+- DO_SET_MODE (param1 with CUSTOM_MODE_ENABLED, param2 main, param3 sub) and the SET_MODE message.
+  OFFBOARD while armed needs the stream; while disarmed it is accepted without one (the stream is
+  then required to arm). Manual modes are refused (no RC). POSITION is flown as a position hold
+  (sticks centred).
+- NAV_TAKEOFF (param7 = AMSL altitude, NaN: MIS_TAKEOFF_ALT above home) and NAV_LAND.
+- SET_ATTITUDE_TARGET, target sysid/compid ours or 0: every one keeps the offboard stream alive;
+  it is applied only in OFFBOARD. type_mask bit by bit: 1/2/4 drop that body-rate feed-forward,
+  32 THRUST_BODY_SET takes thrust from -thrust_body[2], 64 keeps the previous thrust, 128 flies
+  body rates only (all three needed). NaN fields or a non-unit quaternion: counted, ignored.
+- Failsafes: no setpoint for COM_OF_LOSS_T in OFFBOARD -> COM_OBL_RC_ACT (0 Position, 1 Altitude
+  (flown as Position), 4 Land, 5 Hold, 7 Disarm; others Hold). Auto-disarm on the ground after
+  COM_DISARM_PRFLT s without a take-off and COM_DISARM_LAND s after landing. TAKEOFF ends in Hold.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from offboard.link.modes import (
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_OFFBOARD,
+    PX4_POSCTL,
+    PX4_TAKEOFF,
+    Px4AutoSubMode,
+    Px4MainMode,
+    px4_custom_mode,
+    px4_mode_name,
+    px4_split_custom_mode,
+)
+from sim.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, IntEncoding, ParamSpec
+from sim.personality import (
+    PX4_FORCE_MAGIC,
+    TYPEMASK_ATTITUDE_IGNORE,
+    TYPEMASK_RATES_IGNORE,
+    TYPEMASK_THROTTLE_IGNORE,
+    TYPEMASK_THRUST_BODY_SET,
+    Behaviour,
+    CommandContext,
+    ExternalSetpoint,
+    is_finite,
+    quat_unit_ok,
+    thrust_body_of,
+)
+
+F, I = MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_INT32
+
+# COM_OBL_RC_ACT values
+OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
+
+
+class Px4Personality:
+    name = "px4"
+    autopilot = mav.MAV_AUTOPILOT_PX4
+    int_encoding = IntEncoding.BYTEWISE
+    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
+    capabilities = (
+        mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+        | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    )
+
+    def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]:
+        return (
+            ParamSpec("COM_OF_LOSS_T", 1.0, F, "offboard setpoint loss timeout, s"),
+            ParamSpec("COM_OBL_RC_ACT", 0, I, "action on offboard loss: 0 Position, 1 Altitude, 4 Land, 5 Hold, 7 Disarm"),
+            ParamSpec("MPC_THR_HOVER", 0.5, F, "hover thrust, normalized (initial guess; the vehicle's own modes learn the truth)"),
+            ParamSpec("MAV_FWDEXTSP", 1, I, "forward external setpoints"),
+            ParamSpec("COM_DISARM_LAND", 2.0, F, "auto-disarm after landing, s"),
+            ParamSpec("COM_DISARM_PRFLT", 10.0, F, "auto-disarm when armed and not taken off, s"),
+            ParamSpec("MIS_TAKEOFF_ALT", 2.5, F, "take-off altitude above home, m"),
+            ParamSpec("MPC_TKO_SPEED", 1.5, F, "take-off climb speed, m/s"),
+            ParamSpec("MPC_LAND_SPEED", 0.7, F, "landing descent speed, m/s"),
+            ParamSpec("COM_RC_IN_MODE", 4, I, "RC input: 4 = none (stick input disabled)"),
+            ParamSpec("NAV_DLL_ACT", 0, I, "data-link loss action (disabled)"),
+            ParamSpec("MAV_SYS_ID", sysid, I, "MAVLink system id"),
+            ParamSpec("MAV_COMP_ID", 1, I, "MAVLink component id"),
+            ParamSpec("SYS_HITL", 0, I, "hardware in the loop (off)"),
+        )
+
+    def default_streams_hz(self) -> dict[int, float]:
+        return {
+            mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            mav.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+            mav.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+            mav.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+            mav.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+            mav.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+            mav.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+            mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+            mav.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+        }
+
+    def mode_name(self, custom_mode: int) -> str:
+        return px4_mode_name(custom_mode)
+
+    def base_mode_flags(self, v) -> int:
+        return mav.MAV_MODE_FLAG_STABILIZE_ENABLED | (
+            mav.MAV_MODE_FLAG_GUIDED_ENABLED if v.custom_mode != PX4_POSCTL else mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+
+    def autopilot_version(self, v):
+        return mav.MAVLink_autopilot_version_message(
+            self.capabilities, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011,
+            0x4F464642 + v.options.sysid, [0] * 18)
+
+    # ---- lifecycle --------------------------------------------------------------------------
+    def spawn(self, v, spawn: str) -> None:
+        v.custom_mode = PX4_HOLD
+        if spawn == "hover":
+            v.set_armed(True)
+            v.enter(Behaviour.HOLD)
+        else:
+            v.enter(Behaviour.IDLE if not v.armed else Behaviour.HOLD)
+
+    def _stream_live(self, v) -> bool:
+        return v.setpoint_age_s() <= float(v.params.get("COM_OF_LOSS_T"))
+
+    def _set_mode(self, v, custom_mode: int) -> None:
+        """Enter a mode whose checks passed."""
+        v.custom_mode = custom_mode
+        if custom_mode == PX4_OFFBOARD:
+            v.enter(Behaviour.EXTERNAL)
+        elif custom_mode == PX4_LAND:
+            v.land_speed_m_s = float(v.params.get("MPC_LAND_SPEED"))
+            v.enter(Behaviour.LAND)
+        elif custom_mode == PX4_TAKEOFF:
+            self._start_takeoff(v, None)
+        else:  # HOLD, POSITION
+            v.enter(Behaviour.HOLD)
+
+    def _start_takeoff(self, v, alt_amsl_m: float | None) -> None:
+        v.custom_mode = PX4_TAKEOFF
+        home_z_enu = -v.home.pos_ned_m[2]
+        if alt_amsl_m is not None and math.isfinite(alt_amsl_m):
+            target = home_z_enu + (alt_amsl_m - v.home.alt_m)
+        else:
+            target = home_z_enu + float(v.params.get("MIS_TAKEOFF_ALT"))
+        v.enter(Behaviour.TAKEOFF)
+        v.takeoff_z_enu_m = max(target, v.airframe.x[2])
+        v.takeoff_speed_m_s = float(v.params.get("MPC_TKO_SPEED"))
+
+    def request_mode(self, v, main: int, sub: int) -> tuple[int, str]:
+        """(MAV_RESULT, refusal text) for a mode request, entering it when accepted."""
+        if main == Px4MainMode.AUTO and sub == 0:
+            sub = Px4AutoSubMode.LOITER
+        wanted = px4_custom_mode(main, sub if main == Px4MainMode.AUTO else 0)
+        if wanted in (PX4_HOLD, PX4_POSCTL, PX4_LAND, PX4_TAKEOFF):
+            if wanted != v.custom_mode or wanted == PX4_TAKEOFF:
+                self._set_mode(v, wanted)
+            return mav.MAV_RESULT_ACCEPTED, ""
+        if wanted == PX4_OFFBOARD:
+            if v.armed and not self._stream_live(v):
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED, "Switching to Offboard is currently not possible: no offboard signal"
+            self._set_mode(v, wanted)
+            return mav.MAV_RESULT_ACCEPTED, ""
+        if main in (Px4MainMode.MANUAL, Px4MainMode.ALTCTL, Px4MainMode.STABILIZED, Px4MainMode.ACRO):
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"Switching to {px4_mode_name(wanted)} is currently not possible: no manual control input"
+        return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"Switching to {px4_mode_name(wanted)} is not supported by the simulated vehicle"
+
+    # ---- messages ---------------------------------------------------------------------------
+    def on_command(self, v, c: CommandContext) -> int | None:
+        p = c.params
+        cmd = c.command
+        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm_disarm(v, p)
+        if cmd == mav.MAV_CMD_DO_SET_MODE:
+            if not (is_finite(p[0], p[1], p[2]) and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return mav.MAV_RESULT_DENIED
+            result, text = self.request_mode(v, int(p[1]), int(p[2]))
+            if text:
+                v.statustext(mav.MAV_SEVERITY_CRITICAL, text)
+            return result
+        if cmd == mav.MAV_CMD_NAV_TAKEOFF:
+            self._start_takeoff(v, p[6] if math.isfinite(p[6]) else None)
+            return mav.MAV_RESULT_ACCEPTED
+        if cmd == mav.MAV_CMD_NAV_LAND:
+            self._set_mode(v, PX4_LAND)
+            return mav.MAV_RESULT_ACCEPTED
+        if cmd == mav.MAV_CMD_DO_SET_HOME:
+            return mav.MAV_RESULT_ACCEPTED if is_finite(p[0]) else mav.MAV_RESULT_DENIED
+        return None
+
+    def _arm_disarm(self, v, p) -> int:
+        if not is_finite(p[0]) or round(p[0]) not in (0, 1):
+            v.statustext(mav.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}")
+            return mav.MAV_RESULT_DENIED
+        forced = is_finite(p[1]) and round(p[1]) == PX4_FORCE_MAGIC
+        if round(p[0]) == 1:
+            if v.armed:
+                return mav.MAV_RESULT_ACCEPTED
+            if not forced:
+                if v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
+                    v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: no offboard signal")
+                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
+                if v.custom_mode == PX4_LAND:
+                    v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: not allowed in Land mode")
+                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
+            v.set_armed(True, "Armed by external command")
+            self._set_mode(v, v.custom_mode)
+            return mav.MAV_RESULT_ACCEPTED
+        if not v.armed:
+            return mav.MAV_RESULT_ACCEPTED
+        if not v.landed and not forced:
+            v.statustext(mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED
+        v.set_armed(False, "Disarmed by external command")
+        return mav.MAV_RESULT_ACCEPTED
+
+    def on_set_mode_message(self, v, base_mode: int, custom_mode: int, src) -> None:
+        if base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            main, sub = px4_split_custom_mode(custom_mode)
+            result, text = self.request_mode(v, main, sub)
+            if text:
+                v.statustext(mav.MAV_SEVERITY_CRITICAL, text)
+        else:
+            result = mav.MAV_RESULT_DENIED
+        v.ack(mav.MAV_CMD_DO_SET_MODE, result, src)
+
+    def on_request_data_stream(self, v, stream_id: int, rate_hz: int, start: int) -> None:
+        v.counters["request_data_stream_ignored"] += 1  # PX4 does not implement it
+
+    def on_param_set(self, v, name: str) -> None:
+        pass
+
+    def on_attitude_target(self, v, m) -> bool:
+        mask = int(m.type_mask)
+        q = tuple(m.q)
+        rates_frd = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+        thrust_body = thrust_body_of(m)
+        if not is_finite(m.thrust, *rates_frd, *thrust_body) or (
+                not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(*q)):
+            v.counters["setpoint_non_finite"] += 1
+            return False
+        if not mask & TYPEMASK_ATTITUDE_IGNORE and not quat_unit_ok(q):
+            v.counters["setpoint_non_unit_quaternion"] += 1
+            return False
+        if mask & TYPEMASK_ATTITUDE_IGNORE and mask & TYPEMASK_RATES_IGNORE:
+            v.counters["setpoint_nothing_to_fly"] += 1  # PX4 publishes no setpoint for this mask
+            return True
+        from sim.vehicle import external_attitude
+
+        R_d, rate_d = external_attitude(q, rates_frd, mask)
+        if mask & TYPEMASK_THROTTLE_IGNORE:
+            thrust_norm = v.setpoint.thrust_norm if v.setpoint is not None else 0.0
+        elif mask & TYPEMASK_THRUST_BODY_SET:
+            thrust_norm = -thrust_body[2]
+        else:
+            thrust_norm = m.thrust
+        thrust_norm = min(1.0, max(0.0, thrust_norm))
+        v.last_setpoint_us = v.time_usec
+        v.counters["setpoint_accepted"] += 1
+        if v.custom_mode != PX4_OFFBOARD:
+            v.counters["setpoint_not_applied"] += 1  # keeps the stream alive; applied only in OFFBOARD
+        v.setpoint = ExternalSetpoint(R_d, rate_d, thrust_norm * v.vp.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec)
+        return True
+
+    # ---- rules in time ----------------------------------------------------------------------
+    def tick(self, v) -> None:
+        if v.armed and v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
+            action = int(v.params.get("COM_OBL_RC_ACT"))
+            v.counters["failsafe_offboard_loss"] += 1
+            v.statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe: no offboard signal, activating failover")
+            if action in (OBL_POSITION, OBL_ALTITUDE):
+                self._set_mode(v, PX4_POSCTL)
+            elif action in (OBL_LAND, OBL_RETURN):
+                self._set_mode(v, PX4_LAND)
+            elif action == OBL_DISARM:
+                v.set_armed(False, "Disarmed: offboard loss")
+            else:
+                self._set_mode(v, PX4_HOLD)
+        if v.armed and v.landed and v.landed_since_us is not None:
+            landed_s = (v.time_usec - v.landed_since_us) * 1e-6
+            limit = float(v.params.get("COM_DISARM_LAND" if v.flew_since_arming else "COM_DISARM_PRFLT"))
+            since_arm_s = (v.time_usec - v.armed_at_us) * 1e-6
+            if limit > 0 and min(landed_s, since_arm_s) >= limit and v.custom_mode != PX4_TAKEOFF:
+                v.set_armed(False, "Disarmed by landing" if v.flew_since_arming else "Disarmed: no takeoff")
+
+    def on_landed(self, v) -> None:
+        v.statustext(mav.MAV_SEVERITY_INFO, "Landing detected")
+
+    def after_step(self, v) -> None:
+        if v.custom_mode == PX4_TAKEOFF and v.armed and not v.landed:
+            if abs(v.airframe.x[2] - v.takeoff_z_enu_m) < 0.15 and abs(v.airframe.x[5]) < 0.3:
+                v.statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete")
+                self._set_mode(v, PX4_HOLD)

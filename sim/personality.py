@@ -113,11 +113,14 @@ def quat_unit_ok(q) -> bool:
 
 def thrust_body_of(msg) -> tuple[float, float, float]:
     """SET_ATTITUDE_TARGET's extension field thrust_body (float[3] after type_mask, payload bytes
-    39..51), read from the raw payload because the installed dialect predates it. MAVLink 2
+    39..51), read from the raw frame because the installed dialect predates it. MAVLink 2
     truncates trailing zero bytes, so a short payload means zeros."""
     import struct
 
-    payload = bytes(getattr(msg, "_payload", b"") or b"")
+    buf = bytes(msg.get_msgbuf() or b"")
+    if len(buf) < 10 or buf[0] != 0xFD:
+        return (0.0, 0.0, 0.0)  # MAVLink 1 has no extensions
+    payload = buf[10:10 + buf[1]]
     ext = payload[39:51]
     ext = ext + b"\x00" * (12 - len(ext))
     return struct.unpack("<fff", ext)

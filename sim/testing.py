@@ -241,3 +241,19 @@ def q_of_euler_ned(roll_rad: float, pitch_rad: float, yaw_rad: float):
 
 def finite(*values) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+def latest(conn, kind, timeout_s: float = 3.0, cond=None):
+    """The first message of `kind` sent after now (older buffered ones are dropped)."""
+    drain(conn)
+    return wait_msg(conn, kind, timeout_s, cond)
+
+
+def until(predicate, timeout_s: float = 3.0, poll_s: float = 0.01) -> bool:
+    """Wait until predicate() is true (for state the vehicle thread changes)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return bool(predicate())

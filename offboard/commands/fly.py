@@ -1,0 +1,143 @@
+"""`offboard fly`: fly a real or simulated PX4 / ArduPilot vehicle with the adaptive controller.
+
+Connects, checks, arms, takes off, flies the configured reference inside the configured bounds,
+then holds or lands (runner.end_action). Writes the flight's records to --log-dir. An unreachable
+endpoint, a refusal by the vehicle or a config that cannot be flown ends with one line on stderr
+and a non-zero exit code: 2 usage or config, 3 no connection, 4 refused by the vehicle,
+5 failsafe, 130 / 143 interrupted by SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+from offboard import config as config_mod
+
+EPILOG = """connection strings:
+  pymavlink: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:HOST:PORT,
+             tcpin:HOST:PORT, serial:/dev/ttyACM0:921600
+  MAVSDK:    udp://:14540, udpin://0.0.0.0:14540, tcp://HOST:PORT, serial:///dev/ttyACM0:57600
+
+exit codes: 0 flown, 2 usage/config, 3 no connection, 4 refused by the vehicle, 5 failsafe,
+            130/143 interrupted"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "fly",
+        help="fly a PX4 or ArduPilot vehicle (real, SITL or simulated) over MAVLink",
+        description="Connect to an autopilot, arm, take off, fly the config's reference inside its "
+        "bounds with the adaptive position-constrained controller, then hold or land.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_common(p)
+    p.add_argument("--connect", required=True, metavar="URL", help="connection string (see below)")
+    p.add_argument("--autopilot", choices=["auto", "px4", "ardupilot"], default="auto",
+                   help="which autopilot to expect (default: from its heartbeat)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="setpoint rate, 50..250 Hz (default: the config's "
+                   "rates.outer_hz, 100 Hz)")
+    p.add_argument("--duration", type=float, metavar="S", help="scenario length, s (default: the config's)")
+    p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
+    p.add_argument("--lockstep", action="store_true",
+                   help="for a simulated vehicle run with --lockstep: be driven by its telemetry")
+    p.set_defaults(func=run_fly)
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG), metavar="FILE",
+                   help="TOML file (default: configs/paper.toml)")
+    p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
+    p.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-<preset>/)")
+    p.add_argument("--json", metavar="FILE", help="also write the JSON summary here")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def positive(value, name):
+    from offboard.cli import UserError
+
+    if value is not None and not value > 0:
+        raise UserError(f"{name} must be positive, got {value:g}")
+    return value
+
+
+def run_fly(args: argparse.Namespace) -> int:
+    from offboard.cli import UserError
+    from offboard.link.endpoint import EndpointError, parse_endpoint
+    from offboard.link.mav import parse_signing_key
+    from offboard.runner import Pacing, RunnerSettings
+
+    try:
+        endpoint = parse_endpoint(args.connect)
+    except EndpointError as exc:
+        raise UserError(f"--connect: {exc}") from None
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = parse_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise UserError(f"--signing-key: {exc}") from None
+    positive(args.duration, "--duration")
+    cfg = config_mod.load(args.config, args.preset)
+    pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
+    settings = RunnerSettings.from_config(cfg, rate_hz=args.rate, duration_s=args.duration, pacing=pacing,
+                                          autopilot=args.autopilot)
+    result, summary, log_dir = fly(cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet)
+    report(result, summary, log_dir, settings)
+    if result.exit_code != 0:
+        raise UserError(result.reason, result.exit_code)
+    return 0
+
+
+def fly(cfg, settings, endpoint, key, log_dir_arg, json_path, command: str, quiet: bool = False, extra=None,
+        extra_fn=None):
+    """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
+    adds keys to the summary (offboard sim adds the in-process comparison)."""
+    from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
+    from offboard.link.connection import Link
+    from offboard.runner import Outcome, Runner
+
+    created = log_dir_arg is None
+    log_dir = Path(log_dir_arg) if log_dir_arg else default_log_dir(cfg.preset)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
+    display = FlightDisplay(quiet=quiet)
+    try:
+        result = Runner(cfg, settings, link, display=display).run()
+    finally:
+        display.close()
+        link.close()
+    if result.outcome is Outcome.NO_CONNECTION and link.counters.received == 0 and created:
+        shutil.rmtree(log_dir, ignore_errors=True)  # nothing to keep from a wrong address
+        return result, None, None
+    more = dict(extra or {})
+    if extra_fn is not None:
+        more.update(extra_fn(result))
+    summary = write_records(result, cfg, settings, log_dir, command, more)
+    if json_path:
+        write_json(summary, json_path)
+    return result, summary, log_dir
+
+
+def report(result, summary, log_dir, settings, reference=None) -> None:
+    """The flight's metrics and where its records are, on stdout."""
+    from offboard.flight_log import format_metrics, format_timing
+
+    if summary is None:
+        return
+    out = sys.stdout
+    print(f"flight: {result.outcome.value} ({result.reason}), {result.autopilot or 'no autopilot'}, "
+          f"{settings.pacing.value}, {result.wall_time_s:.1f} s wall", file=out)
+    print(format_metrics(summary["metrics"], reference), file=out)
+    print(format_timing(summary["timing"], settings.pacing.value), file=out)
+    if summary.get("failsafe"):
+        f = summary["failsafe"]
+        print(f"failsafe: {f['fault']} during {f['phase']}: {f['detail']} -> {f['action']} "
+              f"({1e3 * f['latency_s']:.1f} ms after detection)", file=out)
+    files = summary["files"]
+    print(f"logs:  {log_dir}/ (flight.tlog, flight.csv, summary.json)", file=out)
+    if files.get("plots"):
+        print(f"plots: {Path(files['plots'][0]).parent}/ ({len(files['plots'])} figures)", file=out)

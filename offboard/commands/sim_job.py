@@ -1,0 +1,100 @@
+"""`offboard sim`: the main job. Starts the simulated vehicle on 127.0.0.1 as its own process,
+flies it with the runner over real MAVLink (UDP for the PX4 personality, TCP for ArduPilot),
+stops it by its PID (always: also on an error or Ctrl-C), and prints the Table 2 metrics of the
+flight next to the in-process study of the same preset, and where the logs and plots are.
+
+With no options: configs/paper.toml, its default preset (best), PX4, lockstep. The vehicle starts
+in the paper's initial state (`--spawn hover`: at the initial position, level, at rest, armed and
+holding), so the flight is the paper's scenario and comparable to `offboard compare`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from offboard import config as config_mod
+from offboard.commands.fly import add_common, fly, report
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="the main job: fly the simulated vehicle over MAVLink and report Table 2",
+        description="Start the simulated vehicle (PX4 or ArduPilot personality) on 127.0.0.1, fly the "
+        "config's scenario with the offboard runner over MAVLink, stop the vehicle, and print the "
+        "flight's Table 2 metrics next to the in-process study's.",
+    )
+    add_common(p)
+    p.add_argument("--personality", choices=["px4", "ardupilot"], default="px4",
+                   help="autopilot the vehicle imitates (default px4)")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                        help="the vehicle advances one period per setpoint (default; a 50 s flight in seconds)")
+    timing.add_argument("--realtime", dest="lockstep", action="store_false",
+                        help="the vehicle runs on the wall clock; the runner paces itself at the rate")
+    p.set_defaults(func=run_sim)
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from offboard.cli import UserError
+    from offboard.flight_log import default_log_dir
+    from offboard.link.endpoint import parse_endpoint
+    from offboard.runner import Pacing, RunnerSettings
+    from offboard.vehicle_process import SimVehicle, VehicleStartError
+
+    cfg = config_mod.load(args.config, args.preset)
+    pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
+    settings = RunnerSettings.from_config(cfg, pacing=pacing)
+    if args.log_dir is None:
+        args.log_dir = str(default_log_dir(cfg.preset))
+    vehicle = SimVehicle(args.personality, cfg.path, cfg.preset, spawn="hover", lockstep=args.lockstep,
+                         log_path=f"{args.log_dir}/vehicle.log")
+    try:
+        try:
+            vehicle.start()
+        except VehicleStartError as exc:
+            raise UserError(str(exc), 3) from None
+        if not args.quiet:
+            print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
+        endpoint = parse_endpoint(vehicle.connect)
+        extra = {"vehicle": {"personality": args.personality, "pid": vehicle.pid, "ready": vehicle.ready_line,
+                             "connect": vehicle.connect}}
+        reference = {}
+
+        def compare(result):
+            reference.update(in_process(cfg, result))
+            return reference
+
+        result, summary, log_dir = fly(cfg, settings, endpoint, None, args.log_dir, args.json, "sim",
+                                       quiet=args.quiet, extra=extra, extra_fn=compare)
+    finally:
+        code = vehicle.stop()
+        if code not in (0, None, -15):
+            print(f"offboard sim: the vehicle exited with code {code} (see {vehicle.log_path})", file=sys.stderr)
+    report(result, summary, log_dir, settings, reference.get("in_process"))
+    if result.exit_code != 0:
+        raise UserError(result.reason, result.exit_code)
+    return 0
+
+
+def in_process(cfg, result) -> dict:
+    """The in-process study of the same preset (Method 1) and the per-axis differences."""
+    from offboard.control.outer_loop import Method
+    from offboard.flight_log import metrics_of
+    from offboard.metrics import table2
+    from sim.closed_loop import run
+
+    res = run(cfg, Method.ADAPTIVE)
+    ref = table2(res.record, cfg.bounds, diverged=res.diverged)
+    flight, _rec, _scn = metrics_of(result, cfg)
+    diff = None
+    if flight is not None:
+        diff = {}
+        for key in ("steady_state_error_m", "max_abs_position_m"):
+            a, b = flight[key], ref[key]
+            diff[key] = [None if (x is None or y is None) else x - y for x, y in zip(a, b)]
+        for key in ("rms_position_error_m", "steady_state_yaw_error_rad", "settling_time_s"):
+            a, b = flight[key], ref[key]
+            diff[key] = None if (a is None or b is None) else a - b
+    return {"in_process": ref, "difference": diff}

@@ -1,0 +1,253 @@
+"""What every flight leaves in its log directory, and the progress shown while it flies.
+
+    flight.tlog    the MAVLink traffic both ways, pymavlink's tlog format (mavlogdump.py reads it)
+    flight.csv     one row per control cycle: the in-process study's columns (offboard.record,
+                   scenario frame ENU, t = 0 at the scenario start, negative during a take-off
+                   transfer), then the phase, the clocks, the setpoint sent (q_ned_frd [w, x, y, z],
+                   normalized thrust, FRD body rates), telemetry ages and compute time
+    summary.json   outcome, Table 2 metrics of the scenario (the keys of `offboard compare --json`,
+                   as one run), loop timing, failsafe report, events
+    plots/*.png    the figures of `offboard.plots` for the scenario part
+
+U2..U4 and the inner-loop estimates (eta_a, tau_hat) are NaN: an autopilot does not report them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+from offboard.record import COLUMNS, Record
+
+EXTRA_COLUMNS = (
+    "phase", "t_flight", "t_vehicle",
+    "q_ned_frd_w", "q_ned_frd_x", "q_ned_frd_y", "q_ned_frd_z", "thrust_norm",
+    "rate_frd_x", "rate_frd_y", "rate_frd_z", "age_position_s", "age_attitude_s", "compute_s",
+)
+FLIGHT_COLUMNS = COLUMNS + EXTRA_COLUMNS
+PHASE_NAMES = {0: "transfer", 1: "settle", 2: "scenario"}
+SCENARIO_PHASE = 2.0
+
+TLOG, CSV, SUMMARY, PLOTS = "flight.tlog", "flight.csv", "summary.json", "plots"
+
+
+def default_log_dir(preset: str, root: str | Path = "runs") -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{stamp}-{preset}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = Path(f"{base}-{n}")
+    return path
+
+
+def flight_record(rows: list, scenario_t0_s: float | None) -> Record:
+    """The per-cycle rows of a FlightResult as a Record with FLIGHT_COLUMNS (t from the scenario)."""
+    rec = Record(FLIGHT_COLUMNS)
+    t0 = scenario_t0_s or 0.0
+    n_base = len(COLUMNS)  # t + 30 values in the runner's row order
+    for r in rows:
+        tf = r[0]
+        rec.append((tf - t0, *r[1:n_base], r[n_base], tf, *r[n_base + 1:]))
+    return rec
+
+
+def scenario_record(rec: Record) -> Record:
+    out = Record(rec.columns)
+    i = rec.columns.index("phase")
+    for r in rec.rows:
+        if r[i] == SCENARIO_PHASE:
+            out.append(r)
+    return out
+
+
+def _jsonable(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "value") and not isinstance(x, (int, float, str)):
+        return x.value
+    return x
+
+
+def metrics_of(result, cfg) -> tuple[dict | None, Record, Record]:
+    from offboard.metrics import table2
+
+    rec = flight_record(result.rows, result.scenario_t0_flight_s)
+    scn = scenario_record(rec)
+    if len(scn) == 0:
+        return None, rec, scn
+    completed = result.outcome.value == "completed"
+    m = table2(scn, cfg.bounds, diverged=not completed and result.fault is not None
+               and result.fault.fault.value in ("out_of_bounds", "non_finite_command"))
+    return m, rec, scn
+
+
+def write_records(result, cfg, settings, out_dir: Path, command: str, extra: dict | None = None,
+                  plots: bool = True) -> dict:
+    """Write CSV, JSON summary and plots (the tlog is written by the link); returns the summary."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    metrics, rec, scn = metrics_of(result, cfg)
+    rec.write_csv(out_dir / CSV)
+    files = {"tlog": str(out_dir / TLOG), "csv": str(out_dir / CSV), "summary": str(out_dir / SUMMARY)}
+    plot_paths: list[str] = []
+    if plots and len(scn) > 1:
+        try:
+            from offboard.plots import write_plots
+
+            title = f"[{cfg.preset}] {result.autopilot or ''} {settings.pacing.value}".strip()
+            plot_paths = [str(p) for p in write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title)]
+        except ImportError:  # plots are optional (matplotlib missing)
+            plot_paths = []
+        except Exception as exc:  # a plotting bug must not lose the flight's records
+            print(f"offboard {command}: plots not written: {type(exc).__name__}: {exc}", file=sys.stderr)
+    files["plots"] = plot_paths
+    fault = result.fault
+    diverged = fault is not None and fault.fault.value in ("out_of_bounds", "non_finite_command")
+    summary = {
+        "command": command,
+        "config": cfg.path,
+        "preset": cfg.preset,
+        "autopilot": result.autopilot,
+        "pacing": settings.pacing.value,
+        "rate_hz": settings.rate_hz,
+        "duration_s": settings.duration_s,
+        "outcome": result.outcome.value,
+        "reason": result.reason,
+        "exit_code": result.exit_code,
+        "metrics": metrics,
+        "runs": {} if metrics is None else {"flight": {
+            "diverged": diverged, "diverged_at_s": fault.detected_s if diverged else None,
+            "divergence_reason": fault.detail if diverged else None, **metrics,
+            "wall_time_s": result.wall_time_s, "record": files["csv"]}},
+        "scenario_cycles": len(scn),
+        "timing": result.timing,
+        "failsafe": None if fault is None else {
+            "fault": fault.fault.value, "detail": fault.detail, "phase": fault.phase,
+            "last_good_s": fault.last_good_s, "detected_s": fault.detected_s, "action": fault.action,
+            "action_s": fault.action_s, "latency_s": fault.latency_s, "confirmed": fault.confirmed,
+        },
+        "info": result.info,
+        "events": [{"t_s": round(e.t_s, 4), "kind": e.kind, "text": e.text} for e in result.events],
+        "wall_time_s": result.wall_time_s,
+        "files": files,
+    }
+    if extra:
+        summary.update(extra)
+    (out_dir / SUMMARY).write_text(json.dumps(_jsonable(summary), indent=2))
+    return summary
+
+
+def write_json(summary: dict, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_jsonable(summary), indent=2))
+
+
+def format_metrics(m: dict | None, reference: dict | None = None) -> str:
+    """Table 2 metrics as text; with `reference` (the in-process study) side by side."""
+    if m is None:
+        return "no scenario flown: no metrics"
+
+    def mm(v):
+        return "-" if v is None else f"{1e3 * v:+9.3f}"
+
+    def vec(key):
+        return [m[key][i] if m[key] else None for i in range(3)]
+
+    lines = []
+    head = f"{'Table 2 metric':34s} {'flight':>28s}"
+    if reference is not None:
+        head += f" {'in-process':>28s} {'difference':>28s}"
+    lines.append(head)
+
+    def row(name, a, b=None, fmt=mm):
+        text = f"{name:34s} " + " ".join(fmt(x) for x in a).rjust(28)
+        if reference is not None and b is not None:
+            text += " " + " ".join(fmt(x) for x in b).rjust(28)
+            diff = [None if (x is None or y is None) else x - y for x, y in zip(a, b)]
+            text += " " + " ".join(fmt(x) for x in diff).rjust(28)
+        return text
+
+    r = reference or {}
+    lines.append(row("max steady-state error x,y,z [mm]", vec("steady_state_error_m"),
+                     r.get("steady_state_error_m")))
+    lines.append(row("max |x|, |y|, |z| [mm]", vec("max_abs_position_m"), r.get("max_abs_position_m")))
+    lines.append(row("RMS position error t>=10 s [mm]", [m["rms_position_error_m"]],
+                     [r.get("rms_position_error_m")] if reference else None))
+    lines.append(row("steady-state yaw error [mrad]", [m["steady_state_yaw_error_rad"]],
+                     [r.get("steady_state_yaw_error_rad")] if reference else None))
+    lines.append(row("settling time [s]", [m["settling_time_s"]], [r.get("settling_time_s")] if reference else None,
+                     fmt=lambda v: "-" if v is None else f"{v:9.3f}"))
+    viol = "yes" if m["bound_violation"] else "no"
+    text = f"{'bound violation':34s} {viol:>28s}"
+    if reference is not None:
+        text += f" {('yes' if r.get('bound_violation') else 'no'):>28s}"
+    lines.append(text)
+    return "\n".join(lines)
+
+
+def format_timing(t: dict | None, pacing: str) -> str:
+    if not t or not t.get("cycles"):
+        return "loop timing: no cycles"
+    c = t["compute_s"]
+    a = t["telemetry_age_s"]
+    out = (f"loop timing ({pacing}, {t['cycles']} cycles): period mean {1e3 * (t['period_mean_s'] or 0):.3f} ms "
+           f"(nominal {1e3 * t['period_nominal_s']:.3f} ms), p99 jitter {1e3 * (t['period_jitter_p99_s'] or 0):.3f} ms, "
+           f"compute mean {1e6 * c['mean']:.0f} us / p99 {1e6 * c['p99']:.0f} us, "
+           f"telemetry age mean {1e3 * a['mean']:.2f} ms / p99 {1e3 * a['p99']:.2f} ms")
+    if pacing == "lockstep":
+        out += " (lockstep: periods are not paced to the wall clock)"
+    return out
+
+
+class FlightDisplay:
+    """Events as log lines and a live status line on stderr (a line every 5 s when not a terminal)."""
+
+    def __init__(self, stream=None, quiet: bool = False):
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.quiet = quiet
+        self._last = 0.0
+        self._status_shown = False
+
+    def event(self, ev) -> None:
+        if self.quiet:
+            return
+        if self._status_shown:
+            self.stream.write("\r" + " " * 100 + "\r")
+            self._status_shown = False
+        self.stream.write(f"[{ev.t_s:8.3f} s] {ev.kind:9s} {ev.text}\n")
+        self.stream.flush()
+
+    def status(self, st: dict) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        every = 0.2 if self.tty else 5.0
+        if now - self._last < every:
+            return
+        self._last = now
+        ts = st["scenario_s"]
+        where = f"{ts:6.2f}/{st['duration_s']:g} s" if ts is not None else f"{st['flight_s']:6.2f} s"
+        text = (f"{st['phase']:9s} {where}  |e| {1e3 * st['error_m']:8.2f} mm  thrust {st['thrust_norm']:.3f}  "
+                f"telemetry age {1e3 * st['age_s']:.1f} ms")
+        if self.tty:
+            self.stream.write("\r" + text.ljust(100))
+            self._status_shown = True
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self._status_shown:
+            self.stream.write("\n")
+            self._status_shown = False

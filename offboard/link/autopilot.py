@@ -1,0 +1,221 @@
+"""Every difference between PX4 and ArduPilot Copter that the runner has to know, in one place.
+
+                    PX4 (v1.15 SITL)                         ArduPilot Copter (SITL)
+identify            HEARTBEAT.autopilot = PX4 (12)           ARDUPILOTMEGA (3)
+offboard mode       OFFBOARD (main 6)                        GUIDED_NOGPS (20), GUID_OPTIONS bit 3
+                                                             (value 8) so thrust is thrust
+setpoints applied   only in OFFBOARD                         in GUIDED and GUIDED_NOGPS
+telemetry           ODOMETRY (one consistent message)        LOCAL_POSITION_NED + ATTITUDE_QUATERNION
+                                                             (nothing but HEARTBEAT until requested;
+                                                             LOCAL_POSITION_NED once the EKF has an
+                                                             origin, ~40 s after boot)
+hover thrust        MPC_THR_HOVER                            MOT_THST_HOVER
+engage order        arm (in its hold mode), then OFFBOARD    GUIDED_NOGPS, then arm
+                    (arming in OFFBOARD needs the stream)
+hold / land         AUTO.LOITER / AUTO.LAND                  GUIDED (needs a position) / LAND
+stream loss         COM_OF_LOSS_T then COM_OBL_RC_ACT        GUID_TIMEOUT: levels and holds altitude
+int parameters      bytewise in the float field              cast to float
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from enum import Enum
+
+from offboard.link.modes import (
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_OFFBOARD,
+    CopterMode,
+    Px4MainMode,
+    copter_mode_name,
+    px4_mode_name,
+    px4_split_custom_mode,
+)
+from offboard.link.telemetry import Source
+
+# MAVLink enum values (common.xml); tests compare them with pymavlink's.
+MAV_AUTOPILOT_GENERIC = 0
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_PX4 = 12
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MULTIROTOR_TYPES = {2, 3, 4, 13, 14, 15, 29}  # QUADROTOR, COAXIAL, HELICOPTER, HEXA, OCTO, TRI, DODECA
+MAV_TYPE_GCS = 6
+
+MSG_ID_HEARTBEAT = 0
+MSG_ID_SYS_STATUS = 1
+MSG_ID_LOCAL_POSITION_NED = 32
+MSG_ID_GLOBAL_POSITION_INT = 33
+MSG_ID_ATTITUDE_QUATERNION = 31
+MSG_ID_HOME_POSITION = 242
+MSG_ID_EXTENDED_SYS_STATE = 245
+MSG_ID_ODOMETRY = 331
+
+MAV_LANDED_STATE_UNDEFINED = 0
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+
+GUID_OPTIONS_THRUST_AS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET's thrust field is thrust
+
+# PARAM_VALUE.param_type values that are integers (MAV_PARAM_TYPE 1..8)
+INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6, 7, 8}
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+
+
+class AutopilotKind(str, Enum):
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+@dataclass(frozen=True, slots=True)
+class HeartbeatInfo:
+    sysid: int
+    compid: int
+    autopilot: int
+    mav_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    rx_s: float
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def heartbeat_info(msg, rx_s: float) -> HeartbeatInfo:
+    return HeartbeatInfo(msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot, msg.type,
+                         msg.base_mode, msg.custom_mode, msg.system_status, rx_s)
+
+
+def is_autopilot_heartbeat(hb: HeartbeatInfo) -> bool:
+    """A flight controller's heartbeat (not a GCS's, a camera's or our own)."""
+    return hb.autopilot not in (MAV_AUTOPILOT_INVALID,) and hb.mav_type != MAV_TYPE_GCS
+
+
+class IdentifyError(ValueError):
+    """The heartbeat is not from an autopilot this runner can fly."""
+
+
+def identify(hb: HeartbeatInfo, requested: str = "auto") -> "Autopilot":
+    """The profile for this heartbeat; `requested` (auto|px4|ardupilot) must agree with it."""
+    if hb.autopilot == MAV_AUTOPILOT_PX4:
+        kind = AutopilotKind.PX4
+    elif hb.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        kind = AutopilotKind.ARDUPILOT
+    else:
+        kind = None
+    if requested != "auto":
+        forced = AutopilotKind(requested)
+        if kind is not None and kind is not forced:
+            raise IdentifyError(f"--autopilot {requested} given, but the heartbeat says {kind.value}")
+        kind = forced
+    if kind is None:
+        raise IdentifyError(
+            f"heartbeat from sysid {hb.sysid} reports autopilot {hb.autopilot}, neither PX4 (12) nor "
+            "ArduPilot (3); pass --autopilot px4|ardupilot to fly it anyway"
+        )
+    if hb.mav_type not in MULTIROTOR_TYPES:
+        raise IdentifyError(f"vehicle type {hb.mav_type} is not a multicopter; this runner flies multicopters")
+    return PX4 if kind is AutopilotKind.PX4 else ARDUPILOT
+
+
+@dataclass(frozen=True)
+class Autopilot:
+    """The per-autopilot facts (see the module docstring). Mode values are custom_mode values."""
+
+    kind: AutopilotKind
+    offboard_mode: int
+    hold_mode: int
+    land_mode: int
+    telemetry_source: str
+    hover_thrust_param: str
+    engage_order: tuple[str, ...]  # "arm" and "offboard", in the order the autopilot wants them
+
+    @property
+    def name(self) -> str:
+        return "PX4" if self.kind is AutopilotKind.PX4 else "ArduPilot"
+
+    @property
+    def offboard_name(self) -> str:
+        return self.mode_name(self.offboard_mode)
+
+    def mode_name(self, custom_mode: int) -> str:
+        if self.kind is AutopilotKind.PX4:
+            return px4_mode_name(custom_mode)
+        return copter_mode_name(custom_mode)
+
+    def is_offboard(self, custom_mode: int) -> bool:
+        if self.kind is AutopilotKind.PX4:
+            return px4_split_custom_mode(custom_mode)[0] == Px4MainMode.OFFBOARD
+        return custom_mode == self.offboard_mode
+
+    def same_mode(self, custom_mode: int, wanted: int) -> bool:
+        if self.kind is AutopilotKind.PX4:
+            main, sub = px4_split_custom_mode(custom_mode)
+            wmain, wsub = px4_split_custom_mode(wanted)
+            return main == wmain and (wsub == 0 or sub == wsub)
+        return custom_mode == wanted
+
+    def applies_setpoints_in(self, custom_mode: int) -> bool:
+        """Whether SET_ATTITUDE_TARGET takes effect in this mode (so pre-streaming would fly)."""
+        if self.kind is AutopilotKind.PX4:
+            return self.is_offboard(custom_mode)
+        return custom_mode in (CopterMode.GUIDED, CopterMode.GUIDED_NOGPS)
+
+    def set_mode_params(self, custom_mode: int) -> tuple[float, ...]:
+        """MAV_CMD_DO_SET_MODE params 1..7 for this custom_mode."""
+        if self.kind is AutopilotKind.PX4:
+            main, sub = px4_split_custom_mode(custom_mode)
+            return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub), 0.0, 0.0, 0.0, 0.0)
+        return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode), 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def telemetry_messages(self) -> tuple[int, ...]:
+        if self.telemetry_source == Source.ODOMETRY:
+            return (MSG_ID_ODOMETRY,)
+        return (MSG_ID_LOCAL_POSITION_NED, MSG_ID_ATTITUDE_QUATERNION)
+
+    def fallback_hold_mode(self) -> int | None:
+        """Where to go when the hold mode is refused (ArduPilot GUIDED needs a position)."""
+        return self.land_mode if self.kind is AutopilotKind.ARDUPILOT else None
+
+    # -- parameters -------------------------------------------------------------------------
+    def decode_param(self, value: float, param_type: int) -> float:
+        """PARAM_VALUE.param_value as a number: PX4 packs integers bytewise into the float."""
+        if self.kind is AutopilotKind.PX4 and param_type in INT_PARAM_TYPES:
+            return float(struct.unpack("<i", struct.pack("<f", value))[0])
+        return float(value)
+
+    def encode_param(self, value: float, param_type: int) -> float:
+        if self.kind is AutopilotKind.PX4 and param_type in INT_PARAM_TYPES:
+            return struct.unpack("<f", struct.pack("<i", int(round(value))))[0]
+        return float(value)
+
+    def valid_hover_thrust(self, value: float | None) -> bool:
+        return value is not None and math.isfinite(value) and 0.05 <= value <= 0.95
+
+
+PX4 = Autopilot(
+    kind=AutopilotKind.PX4,
+    offboard_mode=PX4_OFFBOARD,
+    hold_mode=PX4_HOLD,
+    land_mode=PX4_LAND,
+    telemetry_source=Source.ODOMETRY,
+    hover_thrust_param="MPC_THR_HOVER",
+    engage_order=("arm", "offboard"),
+)
+
+ARDUPILOT = Autopilot(
+    kind=AutopilotKind.ARDUPILOT,
+    offboard_mode=int(CopterMode.GUIDED_NOGPS),
+    hold_mode=int(CopterMode.GUIDED),
+    land_mode=int(CopterMode.LAND),
+    telemetry_source=Source.POSITION_AND_ATTITUDE,
+    hover_thrust_param="MOT_THST_HOVER",
+    engage_order=("offboard", "arm"),
+)

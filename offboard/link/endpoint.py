@@ -1,0 +1,142 @@
+"""Connection strings as users type them, in pymavlink's and in MAVSDK's spelling.
+
+pymavlink:  udpin:HOST:PORT   udpout:HOST:PORT   udp:HOST:PORT (= udpin)   tcp:HOST:PORT
+            tcpin:HOST:PORT   serial:DEVICE:BAUD   /dev/ttyACM0[:BAUD]   COM3[:BAUD]
+MAVSDK:     udp://[HOST]:PORT (listen; empty host = all interfaces)   udpin://HOST:PORT
+            udpout://HOST:PORT   tcp://HOST:PORT (connect)   tcpout://HOST:PORT   tcpin://HOST:PORT
+            serial:///dev/ttyACM0[:BAUD]   serial://COM3[:BAUD]
+
+Everything is parsed into one `Endpoint` whose `device` is what `pymavlink.mavutil` opens. A string
+that fits none of these raises `EndpointError` naming the accepted forms.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from enum import Enum
+
+DEFAULT_SERIAL_BAUD = 57600
+
+FORMS = (
+    "udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, serial:/dev/ttyACM0:921600, "
+    "udp://:14540, udpin://0.0.0.0:14540, udpout://HOST:PORT, tcp://HOST:PORT, tcpin://HOST:PORT, "
+    "serial:///dev/ttyACM0:57600"
+)
+
+
+class EndpointError(ValueError):
+    """A connection string that cannot be understood; the message lists the accepted forms."""
+
+
+class Transport(str, Enum):
+    UDP_IN = "udpin"  # we listen, the autopilot sends to us (PX4 SITL's offboard port 14540)
+    UDP_OUT = "udpout"  # we send first to a listening autopilot
+    TCP_OUT = "tcp"  # we connect to a TCP server (ArduPilot SITL 5760)
+    TCP_IN = "tcpin"  # we are the TCP server
+    SERIAL = "serial"
+
+
+@dataclass(frozen=True, slots=True)
+class Endpoint:
+    transport: Transport
+    host: str = ""
+    port: int = 0
+    device_path: str = ""  # serial only
+    baud: int = 0  # serial only
+    text: str = ""  # as the user typed it
+
+    @property
+    def device(self) -> str:
+        """The string `pymavlink.mavutil.mavlink_connection` opens (serial: the device path; the
+        baud rate is passed separately)."""
+        if self.transport is Transport.SERIAL:
+            return self.device_path
+        return f"{self.transport.value}:{self.host}:{self.port}"
+
+    @property
+    def is_loopback(self) -> bool:
+        return self.host in ("127.0.0.1", "localhost", "::1") or self.host.startswith("127.")
+
+    def __str__(self) -> str:
+        if self.transport is Transport.SERIAL:
+            return f"serial:{self.device_path}:{self.baud}"
+        return self.device
+
+
+_HOST = r"(?P<host>[A-Za-z0-9_.\-]*|\[[0-9A-Fa-f:]+\])"
+_PORT = r"(?P<port>\d{1,5})"
+
+
+def _port(text: str, value: str) -> int:
+    port = int(value)
+    if not 0 < port < 65536:
+        raise EndpointError(f"{text!r}: port {port} is not in 1..65535")
+    return port
+
+
+def _host_port(text: str, rest: str, default_host: str | None) -> tuple[str, int]:
+    m = re.fullmatch(_HOST + ":" + _PORT, rest)
+    if not m:
+        raise EndpointError(f"{text!r}: expected HOST:PORT after the scheme (accepted: {FORMS})")
+    host = m.group("host").strip("[]")
+    if not host:
+        if default_host is None:
+            raise EndpointError(f"{text!r}: a host is needed (accepted: {FORMS})")
+        host = default_host
+    return host, _port(text, m.group("port"))
+
+
+def _serial(text: str, rest: str) -> Endpoint:
+    # DEVICE[:BAUD]; the device itself may contain no colon (POSIX paths, COMn)
+    m = re.fullmatch(r"(?P<dev>[^:]+)(?::(?P<baud>\d+))?", rest)
+    if not m or not m.group("dev"):
+        raise EndpointError(f"{text!r}: expected serial:DEVICE[:BAUD] (accepted: {FORMS})")
+    baud = int(m.group("baud")) if m.group("baud") else DEFAULT_SERIAL_BAUD
+    if baud <= 0:
+        raise EndpointError(f"{text!r}: baud rate must be positive")
+    return Endpoint(Transport.SERIAL, device_path=m.group("dev"), baud=baud, text=text)
+
+
+def parse_endpoint(text: str) -> Endpoint:
+    """Parse a pymavlink- or MAVSDK-style connection string (see the module docstring)."""
+    s = text.strip()
+    if not s:
+        raise EndpointError(f"empty connection string (accepted: {FORMS})")
+    if "://" in s:
+        scheme, rest = s.split("://", 1)
+        scheme = scheme.lower()
+        if scheme in ("udp", "udpin"):
+            host, port = _host_port(text, rest, "0.0.0.0")
+            return Endpoint(Transport.UDP_IN, host, port, text=text)
+        if scheme == "udpout":
+            host, port = _host_port(text, rest, None)
+            return Endpoint(Transport.UDP_OUT, host, port, text=text)
+        if scheme in ("tcp", "tcpout"):
+            host, port = _host_port(text, rest, None)
+            return Endpoint(Transport.TCP_OUT, host, port, text=text)
+        if scheme == "tcpin":
+            host, port = _host_port(text, rest, "0.0.0.0")
+            return Endpoint(Transport.TCP_IN, host, port, text=text)
+        if scheme == "serial":
+            return _serial(text, rest)
+        raise EndpointError(f"{text!r}: unknown scheme {scheme!r}:// (accepted: {FORMS})")
+    scheme, sep, rest = s.partition(":")
+    scheme_l = scheme.lower()
+    if sep and scheme_l in ("udpin", "udp"):
+        host, port = _host_port(text, rest, "0.0.0.0")
+        return Endpoint(Transport.UDP_IN, host, port, text=text)
+    if sep and scheme_l == "udpout":
+        host, port = _host_port(text, rest, None)
+        return Endpoint(Transport.UDP_OUT, host, port, text=text)
+    if sep and scheme_l == "tcp":
+        host, port = _host_port(text, rest, None)
+        return Endpoint(Transport.TCP_OUT, host, port, text=text)
+    if sep and scheme_l == "tcpin":
+        host, port = _host_port(text, rest, "0.0.0.0")
+        return Endpoint(Transport.TCP_IN, host, port, text=text)
+    if sep and scheme_l == "serial":
+        return _serial(text, rest)
+    if s.startswith("/dev/") or re.fullmatch(r"COM\d+(:\d+)?", s, re.IGNORECASE):
+        return _serial(text, s)
+    raise EndpointError(f"{text!r}: not a connection string (accepted: {FORMS})")

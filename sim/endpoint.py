@@ -170,9 +170,13 @@ class Endpoint:
                     if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                         continue
                     break
-                self._peer = addr[:2]
+                n_before = len(out)
                 self._decode(data, out)
                 self._reset_partial()
+                if len(out) > n_before:
+                    # answer whoever last sent a valid (and, with a key, signed) frame, as PX4's
+                    # UDP link does; garbage or rejected frames cannot redirect the telemetry
+                    self._peer = addr[:2]
         else:
             for _ in range(64):
                 try:

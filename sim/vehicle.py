@@ -66,6 +66,9 @@ from sim.personality import (
 )
 
 MIN_INNER_HZ = 1000.0
+# body-rate feed-forward is limited like PX4's MC_ROLLRATE_MAX / MC_PITCHRATE_MAX (220 deg/s) and
+# MC_YAWRATE_MAX (200 deg/s): a physical vehicle cannot be asked for more
+MAX_RATE_FRD_RAD_S = (math.radians(220.0), math.radians(220.0), math.radians(200.0))
 GROUND_CHECK_MARGIN_M = 0.5  # step the plant inner period by inner period below this height
 
 
@@ -385,19 +388,24 @@ class Vehicle:
         """Advance the airframe one control period with ground contact; True when touching."""
         af = self.airframe
         n = af.inner_steps_for(dt)
+        x_before = af.x
+        contact = False
         if not self.ground.near(af.x, GROUND_CHECK_MARGIN_M + abs(af.x[5]) * dt * 2):
             af.advance(cmd, dt)
-            return False
-        contact = False
-        for _ in range(n):
-            af.inner_step(cmd)
-            af.x, c = self.ground.constrain(af.x, cmd.thrust_n)
-            contact = contact or c
+        else:
+            for _ in range(n):
+                af.inner_step(cmd)
+                af.x, c = self.ground.constrain(af.x, cmd.thrust_n)
+                contact = contact or c
         if not af.is_finite():
-            # cannot happen with finite commands; never let NaN reach the wire
+            # not reachable with the bounded commands accepted; never let NaN reach the wire:
+            # the vehicle is put down on the ground below its last finite position, disarmed
             self.counters["non_finite_state"] += 1
-            af.x = (af.x[0] if math.isfinite(af.x[0]) else 0.0, 0.0, self.ground.z_m, 0.0, 0.0, 0.0,
-                    *matrix_from_euler_zyx(0.0, 0.0, 0.0), 0.0, 0.0, 0.0)
+            af.x = (x_before[0], x_before[1], self.ground.z_m, 0.0, 0.0, 0.0,
+                    *matrix_from_euler_zyx(0.0, 0.0, yaw_of_matrix(x_before[6:15])), 0.0, 0.0, 0.0)
+            af.attitude_adaptive = type(af.attitude_adaptive)()
+            self.armed = False
+            contact = True
         return contact
 
     def _report_target(self, cmd: AttitudeThrustCommand, thrust_norm: float) -> None:
@@ -640,9 +648,10 @@ def external_attitude(q_wxyz, rates_frd, ignore_mask: int):
     R = None
     if not ignore_mask & TYPEMASK_ATTITUDE_IGNORE:
         R = R_enu_from_flu_of(matrix_from_quat_wxyz(q_wxyz))
+    lim = MAX_RATE_FRD_RAD_S
     r = (
-        0.0 if ignore_mask & TYPEMASK_ROLL_RATE_IGNORE else rates_frd[0],
-        0.0 if ignore_mask & TYPEMASK_PITCH_RATE_IGNORE else rates_frd[1],
-        0.0 if ignore_mask & TYPEMASK_YAW_RATE_IGNORE else rates_frd[2],
+        0.0 if ignore_mask & TYPEMASK_ROLL_RATE_IGNORE else max(-lim[0], min(lim[0], rates_frd[0])),
+        0.0 if ignore_mask & TYPEMASK_PITCH_RATE_IGNORE else max(-lim[1], min(lim[1], rates_frd[1])),
+        0.0 if ignore_mask & TYPEMASK_YAW_RATE_IGNORE else max(-lim[2], min(lim[2], rates_frd[2])),
     )
     return R, flu_from_frd(r)

@@ -208,7 +208,8 @@ class FaultReport:
 @dataclass
 class Timing:
     periods_s: list = field(default_factory=list)
-    compute_s: list = field(default_factory=list)
+    compute_s: list = field(default_factory=list)  # state in -> setpoint message encoded
+    send_s: list = field(default_factory=list)  # the send itself (socket syscall, tlog write)
     telemetry_age_s: list = field(default_factory=list)
     overruns: int = 0
 
@@ -230,6 +231,7 @@ class Timing:
             "period_jitter_p99_s": stats(jitter)["p99"] if jitter else None,
             "period_jitter_max_s": stats(jitter)["max"] if jitter else None,
             "compute_s": stats(self.compute_s),
+            "send_s": stats(self.send_s),
             "telemetry_age_s": stats(self.telemetry_age_s),
             "overruns": self.overruns,
         }
@@ -318,6 +320,7 @@ class Runner:
         self._prestream_t0: float | None = None
         self._fault: FaultReport | None = None
         self._anchored_at_vehicle = False
+        self._t_encoded = 0.0
 
     # -- helpers ------------------------------------------------------------------------------
     def _rel(self, t_mono: float) -> float:
@@ -715,9 +718,10 @@ class Runner:
         if finished:
             self.rows.append(row)
             return True
-        self._send(sp, now)
-        compute = time.perf_counter() - t0
+        t_sent = self._send(sp, now)
+        compute = self._t_encoded - t0
         self.timing.compute_s.append(compute)
+        self.timing.send_s.append(t_sent - self._t_encoded)
         age = max(state.ages_s(now))
         self.timing.telemetry_age_s.append(age)
         self.rows.append(row + (compute,))
@@ -730,13 +734,18 @@ class Runner:
             return hold_setpoint(level_attitude_enu(state.yaw_enu_rad), 0.0)
         return hold_setpoint(state.R_enu_from_flu, self.thrust_model.hover_thrust_norm)
 
-    def _send(self, sp: AttitudeSetpoint, now: float) -> None:
+    def _send(self, sp: AttitudeSetpoint, now: float) -> float:
+        """Encode and send; returns perf_counter() after the send (self._t_encoded: before it)."""
         link = self.link
-        link.send(encode(link.mav, sp, link.target_system, link.target_component, link.time_boot_ms()))
+        buf = link.pack(encode(link.mav, sp, link.target_system, link.target_component, link.time_boot_ms()))
+        self._t_encoded = time.perf_counter()
+        link.write(buf)
+        t_sent = time.perf_counter()
         link.counters.setpoints_sent += 1
         if self.phase in FLYING and self._last_send_s is not None:
             self.timing.periods_s.append(now - self._last_send_s)
         self._last_send_s = now
+        return t_sent
 
     # -- engage -------------------------------------------------------------------------------
     def _submit(self, step: str) -> Command:

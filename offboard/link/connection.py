@@ -256,11 +256,24 @@ class Link:
 
     # -- sending ------------------------------------------------------------------------------
     def send(self, msg) -> None:
-        self.mav.send(msg)
+        self.write(self.pack(msg))
+
+    def pack(self, msg) -> bytes:
+        """The wire bytes of msg (sequence number, CRC, signature), as pymavlink's send does."""
+        mav = self.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf
+
+    def write(self, buf: bytes) -> None:
+        """Put packed bytes on the wire and in the tlog."""
+        self.conn.write(buf)
         self.counters.sent += 1
         if self._tlog is not None:
             usec = int(time.time() * 1.0e6) & ~3
-            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+            self._tlog.write(struct.pack(">Q", usec) + buf)
 
     def time_boot_ms(self) -> int:
         return int((self.clock() - self._t0) * 1000.0)

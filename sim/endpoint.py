@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 # seconds from the Unix epoch to 2015-01-01, the origin of MAVLink signing timestamps
 _SIGNING_EPOCH_S = 1420070400
 _MAX_DATAGRAM = 65535
+MAX_BATCH_BYTES = 1400  # below a typical MTU
 
 
 def parse_hostport(text: str) -> tuple[str, int]:
@@ -72,6 +73,7 @@ class Endpoint:
         self._sock: socket.socket | None = None
         self._listen: socket.socket | None = None
         self._peer: tuple[str, int] | None = spec.target
+        self._batch: list[bytes] | None = None
         self.bound: tuple[str, int] | None = None
         if signing_key is not None:
             self._setup_signing(signing_key)
@@ -249,7 +251,31 @@ class Endpoint:
             return
         self.codec.send(msg)
 
+    def begin_batch(self) -> None:
+        """Collect frames until flush(): the telemetry of one step goes out in as few datagrams as
+        fit in MAX_BATCH_BYTES (several MAVLink frames per UDP datagram, as PX4 packs its UDP
+        sends; every MAVLink parser reads them as a byte stream)."""
+        self._batch = []
+
+    def flush(self) -> None:
+        batch, self._batch = self._batch, None
+        if not batch:
+            return
+        chunk: list[bytes] = []
+        size = 0
+        for frame in batch:
+            if size + len(frame) > MAX_BATCH_BYTES and chunk:
+                self._send_bytes(b"".join(chunk))
+                chunk, size = [], 0
+            chunk.append(frame)
+            size += len(frame)
+        if chunk:
+            self._send_bytes(b"".join(chunk))
+
     def _send_bytes(self, data: bytes) -> None:
+        if self._batch is not None:
+            self._batch.append(bytes(data))
+            return
         if self._sock is None:
             return
         try:

@@ -421,12 +421,16 @@ class Vehicle:
         if not due:
             return
         snap = telemetry.Snapshot(self.airframe.x, self.home)
-        for mid in due:
-            msg = telemetry.build(mid, self, snap)
-            if msg is not None:
-                self.endpoint.send(msg)
-                if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
-                    self._last_heartbeat_wall = self.clock.monotonic()
+        self.endpoint.begin_batch()
+        try:
+            for mid in due:
+                msg = telemetry.build(mid, self, snap)
+                if msg is not None:
+                    self.endpoint.send(msg)
+                    if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                        self._last_heartbeat_wall = self.clock.monotonic()
+        finally:
+            self.endpoint.flush()
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now (REQUEST_MESSAGE); False when this vehicle cannot build it."""

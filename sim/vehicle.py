@@ -186,7 +186,9 @@ class Vehicle:
         self.land_speed_m_s = 0.7
         self.setpoint: ExternalSetpoint | None = None
         self.last_setpoint_us: int | None = None
-        self.attitude_target = AttitudeTargetReport()
+        self._attitude_target = AttitudeTargetReport()
+        self._last_thrust_norm = 0.0
+        self._target_stale = True
         self.reset_counter = 0
         self.armed_at_us = 0
         self.landed_since_us: int | None = 0 if options.spawn == "ground" else None
@@ -409,11 +411,22 @@ class Vehicle:
         return contact
 
     def _report_target(self, cmd: AttitudeThrustCommand, thrust_norm: float) -> None:
-        t = self.attitude_target
-        t.q_wxyz = quat_wxyz_from_matrix(R_ned_from_frd_of(cmd.R_enu_from_flu_d))
-        t.rate_frd_rad_s = frd_from_flu(cmd.rate_flu_rad_s_d)
-        t.thrust_norm = thrust_norm
-        t.type_mask = self.setpoint.type_mask if (self.behaviour is Behaviour.EXTERNAL and self.setpoint) else 0
+        self._last_cmd = cmd
+        self._last_thrust_norm = thrust_norm
+        self._target_stale = True
+
+    @property
+    def attitude_target(self) -> AttitudeTargetReport:
+        """What ATTITUDE_TARGET reports, converted only when asked (it is not sent every step)."""
+        t = self._attitude_target
+        if self._target_stale:
+            cmd = self._last_cmd
+            t.q_wxyz = quat_wxyz_from_matrix(R_ned_from_frd_of(cmd.R_enu_from_flu_d))
+            t.rate_frd_rad_s = frd_from_flu(cmd.rate_flu_rad_s_d)
+            t.thrust_norm = self._last_thrust_norm
+            t.type_mask = self.setpoint.type_mask if (self.behaviour is Behaviour.EXTERNAL and self.setpoint) else 0
+            self._target_stale = False
+        return t
 
     # ---- telemetry --------------------------------------------------------------------------
     def _send_due(self) -> None:

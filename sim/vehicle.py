@@ -638,7 +638,14 @@ class Vehicle:
         if not self._started:
             self.start()
         while not self._stop.is_set():
-            self.poll()
+            try:
+                self.poll()
+            except Exception as exc:  # a bug must not silence the vehicle: count, say it once, go on
+                self.counters["loop_error"] += 1
+                if self.counters["loop_error"] == 1:
+                    print(f"vehicle: internal error ({type(exc).__name__}: {exc}); continuing",
+                          file=sys.stderr, flush=True)
+                time.sleep(0.001)
 
     def status_line(self) -> str:
         n, e, d = self.pos_ned_m()

@@ -465,7 +465,7 @@ class Runner:
             raise _Abort(Outcome.REFUSED, f"vehicle refused the telemetry rate: {refused[0].describe()}")
         for c in cmds:
             if c.timed_out or not c.done:
-                self.log("link", f"{c.describe()} (continuing; the stream may already run)")
+                self.log("link", f"{c.describe()} (continuing; the stream may already run){link.signing_hint()}")
         self.info["telemetry_source"] = link.telemetry.source
         self.log("link", f"requested {link.telemetry.source} at {rate:g} Hz")
 
@@ -799,7 +799,8 @@ class Runner:
             self._engage_retry_at = now + cmd.retry_s
             return
         what = "arm" if step == "arm" else f"switch to {self.autopilot.offboard_name}"
-        raise _Abort(Outcome.REFUSED, f"vehicle refused to {what}: {cmd.describe()}{self._vehicle_says(cmd)}")
+        hint = self.link.signing_hint() if cmd.timed_out else ""
+        raise _Abort(Outcome.REFUSED, f"vehicle refused to {what}: {cmd.describe()}{self._vehicle_says(cmd)}{hint}")
 
     def _vehicle_says(self, cmd: Command) -> str:
         texts = self.link.telemetry.recent_text(cmd.first_sent_s - 0.05)

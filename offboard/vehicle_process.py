@@ -37,7 +37,8 @@ class SimVehicle:
     def __init__(self, personality: str = "px4", config: str | Path | None = None, preset: str | None = None,
                  spawn: str = "hover", lockstep: bool = True, speed_up: float = 1.0,
                  signing_key_hex: str | None = None, log_path: str | Path | None = None,
-                 ready_timeout_s: float = 20.0, extra_args: list[str] | None = None):
+                 ready_timeout_s: float = 20.0, extra_args: list[str] | None = None,
+                 udp_target_port: int | None = None):
         self.personality = personality
         self.config = config
         self.preset = preset
@@ -48,6 +49,7 @@ class SimVehicle:
         self.log_path = Path(log_path) if log_path else None
         self.ready_timeout_s = ready_timeout_s
         self.extra_args = list(extra_args or [])
+        self.udp_target_port = udp_target_port  # send to this port instead (a test's proxy)
         self.proc: subprocess.Popen | None = None
         self.ready_line = ""
         self.connect = ""
@@ -72,7 +74,8 @@ class SimVehicle:
         if self.signing_key_hex:
             a += ["--signing-key", self.signing_key_hex]
         if self.personality == "px4":
-            self.vehicle_port, self.runner_port = free_port(), free_port()
+            self.vehicle_port = free_port()
+            self.runner_port = self.udp_target_port or free_port()
             a += ["--udp-bind", f"{LOOPBACK}:{self.vehicle_port}", "--udp-target", f"{LOOPBACK}:{self.runner_port}"]
             self.connect = f"udpin:{LOOPBACK}:{self.runner_port}"
         else:

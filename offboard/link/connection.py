@@ -143,6 +143,7 @@ class LinkCounters:
     sent: int = 0
     bad_data: int = 0
     unsigned_rejected: int = 0
+    signed_unchecked: int = 0  # signed messages received while we have no key
     setpoints_sent: int = 0
 
 
@@ -221,8 +222,8 @@ class Link:
             self.conn.setup_signing(self.signing_key, sign_outgoing=True,
                                     allow_unsigned_callback=self._unsigned)
         if self.tlog_path is not None:
+            # written here for both directions (pymavlink's own logfile misses UDP input)
             self._tlog = open(self.tlog_path, "wb")
-            self.conn.logfile = self._tlog  # pymavlink writes received messages with timestamps
         del last_exc
 
     def _unsigned(self, _mav, msg_id) -> bool:
@@ -330,6 +331,11 @@ class Link:
         if self.first_byte_s is None:
             self.first_byte_s = rx
         self.counters.received += 1
+        buf = msg.get_msgbuf()
+        if self._tlog is not None:
+            self._tlog.write(struct.pack(">Q", int(time.time() * 1.0e6) & ~3) + bytes(buf))
+        if self.signing_key is None and len(buf) > 2 and buf[0] == 0xFD and buf[2] & 0x01:
+            self.counters.signed_unchecked += 1  # MAVLink 2 incompat flag: signed
         src = msg.get_srcSystem()
         if kind == "HEARTBEAT":
             hb = heartbeat_info(msg, rx)
@@ -352,6 +358,12 @@ class Link:
             self.telemetry.handle(msg, rx)
         for f in self.listeners:
             f(msg, rx)
+
+    def signing_hint(self) -> str:
+        """Why commands may go unanswered: the vehicle signs and we do not."""
+        if self.signing_key is None and self.counters.signed_unchecked:
+            return " (the vehicle signs its messages and refuses unsigned ones: give --signing-key)"
+        return ""
 
     # -- heartbeat ----------------------------------------------------------------------------
     def heartbeat_age_s(self, now_s: float | None = None) -> float:

@@ -1,0 +1,184 @@
+"""Support for the runner's tests: config variants written as TOML, and a fault-injecting UDP
+proxy between the runner and the simulated vehicle. Loopback only."""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import struct
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "configs" / "paper.toml"
+LOOPBACK = "127.0.0.1"
+
+MSG_HEARTBEAT, MSG_COMMAND_ACK, MSG_SET_ATTITUDE_TARGET, MSG_ODOMETRY = 0, 77, 82, 331
+
+
+# ---- configs -------------------------------------------------------------------------------------
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f'"{k}" = {_toml_value(x)}' for k, x in v.items()) + " }"
+    raise TypeError(v)
+
+
+def dump_toml(doc: dict) -> str:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict)]
+    for section, table in doc.items():
+        if not isinstance(table, dict) or section == "presets":
+            continue
+        lines.append(f"\n[{section}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    for name, preset in doc.get("presets", {}).items():
+        lines.append(f'\n[presets."{name}"]')
+        lines += [f"{k} = {_toml_value(v)}" for k, v in preset.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_config(path: Path, base: Path = PAPER, **sections) -> Path:
+    """A copy of `base` with the given tables updated key by key (e.g. runner={...})."""
+    with open(base, "rb") as fh:
+        doc = tomllib.load(fh)
+    for section, values in sections.items():
+        doc.setdefault(section, {}).update(values)
+    path.write_text(dump_toml(doc))
+    return path
+
+
+# ---- MAVLink 2 frames, parsed by hand (no pymavlink in the proxy) ------------------------------
+
+
+def frames_of(data: bytes):
+    """(msgid, payload, start, end) of each MAVLink 2 frame in a datagram."""
+    i, n = 0, len(data)
+    while i + 12 <= n:
+        if data[i] != 0xFD:
+            i += 1
+            continue
+        length, incompat = data[i + 1], data[i + 2]
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        end = i + 10 + length + 2 + (13 if incompat & 1 else 0)
+        yield msgid, data[i + 10:i + 10 + length], i, end
+        i = end
+
+
+def heartbeat_mode(payload: bytes) -> tuple[int, int]:
+    """(custom_mode, base_mode) of a HEARTBEAT payload (MAVLink 2 trims trailing zeros)."""
+    p = payload + bytes(9 - len(payload)) if len(payload) < 9 else payload
+    return struct.unpack_from("<I", p, 0)[0], p[6]
+
+
+def attitude_target_floats(payload: bytes) -> tuple[float, ...]:
+    """q[4], body rates[3], thrust of a SET_ATTITUDE_TARGET payload."""
+    p = payload + bytes(39 - len(payload)) if len(payload) < 39 else payload
+    return struct.unpack_from("<8f", p, 4)
+
+
+class FaultProxy:
+    """runner <-> proxy <-> vehicle over UDP, for the PX4 personality.
+
+    The vehicle is started with --udp-target 127.0.0.1:<vehicle_side_port>; the runner listens on
+    <runner_port> (udpin) and the proxy forwards the vehicle's datagrams there, and the runner's
+    replies back to the vehicle. `drop_from_vehicle` is a set of message ids to drop (whole
+    datagrams containing one); `drop_acks` drops that many COMMAND_ACKs. Heartbeat modes and the
+    setpoints the runner sends are recorded with monotonic timestamps."""
+
+    def __init__(self, runner_port: int):
+        self.runner_port = runner_port
+        self.to_vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_vehicle.bind((LOOPBACK, 0))
+        self.to_runner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_runner.bind((LOOPBACK, 0))
+        self.vehicle_side_port = self.to_vehicle.getsockname()[1]
+        self.vehicle_addr = None
+        self.drop_from_vehicle: set[int] = set()
+        self.drop_acks = 0
+        self.dropped = 0
+        self.modes: list[tuple[float, int, int]] = []  # (t, custom_mode, base_mode)
+        self.setpoints: list[tuple[float, tuple]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fault-proxy", daemon=True)
+        self.lock = threading.Lock()
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.to_vehicle.close()
+        self.to_runner.close()
+
+    def inject_to_vehicle(self, data: bytes) -> None:
+        if self.vehicle_addr is not None:
+            self.to_vehicle.sendto(data, self.vehicle_addr)
+
+    def setpoints_after(self, t: float) -> int:
+        with self.lock:
+            return sum(1 for ts, _ in self.setpoints if ts > t)
+
+    def modes_after(self, t: float) -> list[int]:
+        with self.lock:
+            return [m for ts, m, _ in self.modes if ts > t]
+
+    def _run(self) -> None:
+        socks = [self.to_vehicle, self.to_runner]
+        while not self._stop.is_set():
+            r, _, _ = select.select(socks, [], [], 0.05)
+            now = time.monotonic()
+            for s in r:
+                try:
+                    data, addr = s.recvfrom(65536)
+                except OSError:
+                    continue
+                if s is self.to_vehicle:  # from the vehicle
+                    self.vehicle_addr = addr
+                    drop = False
+                    for msgid, payload, _a, _b in frames_of(data):
+                        if msgid == MSG_HEARTBEAT:
+                            with self.lock:
+                                self.modes.append((now, *heartbeat_mode(payload)))
+                        if msgid in self.drop_from_vehicle:
+                            drop = True
+                        if msgid == MSG_COMMAND_ACK and self.drop_acks > 0:
+                            self.drop_acks -= 1
+                            drop = True
+                    if drop:
+                        self.dropped += 1
+                        continue
+                    self.to_runner.sendto(data, (LOOPBACK, self.runner_port))
+                else:  # from the runner
+                    for msgid, payload, _a, _b in frames_of(data):
+                        if msgid == MSG_SET_ATTITUDE_TARGET:
+                            with self.lock:
+                                self.setpoints.append((now, attitude_target_floats(payload)))
+                    if self.vehicle_addr is not None:
+                        self.to_vehicle.sendto(data, self.vehicle_addr)
+
+
+def all_finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def wait_until(predicate, timeout_s: float, step_s: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return predicate()

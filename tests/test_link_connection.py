@@ -1,0 +1,172 @@
+"""The MAVLink link against the simulated vehicle (its own process on loopback): heartbeat and
+identification, commands with ACK and retry, parameters with echo, signing, the tlog, and the
+one-line errors of an endpoint that cannot be opened."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from offboard.link.autopilot import ARDUPILOT, PX4, identify
+from offboard.link.connection import Link, LinkError
+from offboard.link.endpoint import parse_endpoint
+from offboard.link.mav import mavlink
+from offboard.vehicle_process import SimVehicle, free_port
+from runner_support import FaultProxy, wait_until
+
+pytestmark = pytest.mark.timeout(60)
+M = mavlink()
+KEY = "11" * 16 + "22" * 16
+
+
+def connected(url, **kw) -> Link:
+    link = Link(parse_endpoint(url), **kw)
+    link.open(5.0)
+    assert link.wait_heartbeat(5.0) is not None
+    link.autopilot = identify(link.vehicle)
+    return link
+
+
+@pytest.fixture(scope="module")
+def px4(tmp_path_factory):
+    with SimVehicle("px4", spawn="ground", lockstep=False) as v:
+        yield v
+
+
+def test_heartbeat_identifies_px4_and_we_send_ours(px4):
+    with connected(px4.connect) as link:
+        assert link.autopilot is PX4
+        assert (link.target_system, link.target_component) == (1, 1)
+        assert not link.vehicle.armed
+        assert link.counters.sent >= 1  # our own HEARTBEAT went out at once
+
+
+def test_commands_and_acks(px4):
+    with connected(px4.connect) as link:
+        a = link.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 100.0)
+        b = link.set_message_interval(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)
+        c = link.command(M.MAV_CMD_DO_FLIGHTTERMINATION + 1000, (), "UNKNOWN")  # not a command the vehicle knows
+        assert link.wait_for(lambda: a.done and b.done and c.done, 3.0)
+        assert a.accepted and b.accepted and a.attempts == 1 and b.attempts == 1  # same id, answered in order
+        assert c.result == M.MAV_RESULT_UNSUPPORTED and "UNSUPPORTED" in c.describe()
+        seen = []
+        link.listeners.append(lambda m, rx: seen.append(m.get_type()))
+        link.wait_for(lambda: seen.count("ODOMETRY") >= 50, 3.0)
+        assert seen.count("ODOMETRY") >= 50  # at 100 Hz now (30 Hz by default)
+
+
+def test_a_lost_ack_is_retried():
+    port = free_port()
+    with FaultProxy(port) as proxy, SimVehicle("px4", spawn="ground", lockstep=False,
+                                               udp_target_port=proxy.vehicle_side_port):
+        with connected(f"udpin:127.0.0.1:{port}") as link:
+            proxy.drop_acks = 1
+            cmd = link.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
+            assert link.wait_for(lambda: cmd.done, 3.0)
+            assert cmd.accepted and cmd.attempts == 2 and proxy.dropped == 1
+
+
+def test_an_unanswered_command_times_out_after_its_attempts():
+    # a UDP peer that is not an autopilot: nothing answers
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    link = Link(parse_endpoint(f"udpout:127.0.0.1:{sink.getsockname()[1]}"))
+    link.open(1.0)
+    link.autopilot = PX4
+    cmd = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "ARM", retry_s=0.1, max_attempts=3)
+    assert link.wait_for(lambda: cmd.done, 2.0)
+    assert cmd.timed_out and cmd.attempts == 3 and "no COMMAND_ACK after 3 attempts" in cmd.describe()
+    received = 0
+    sink.settimeout(0.2)
+    try:
+        while True:
+            sink.recv(4096)
+            received += 1
+    except socket.timeout:
+        pass
+    assert received >= 3  # heartbeat(s) and three COMMAND_LONGs
+    link.close()
+    sink.close()
+
+
+def test_parameters_read_and_set_with_echo(px4):
+    with connected(px4.connect) as link:
+        hover = link.param_blocking("MPC_THR_HOVER")
+        assert hover.ok and hover.value == pytest.approx(0.5)
+        # an int32 parameter travels bytewise on PX4
+        act = link.param_blocking("COM_OBL_RC_ACT", 5, M.MAV_PARAM_TYPE_INT32)
+        assert act.ok and act.value == 5.0
+        assert link.param_blocking("COM_OBL_RC_ACT").value == 5.0
+        link.param_blocking("COM_OBL_RC_ACT", 0, M.MAV_PARAM_TYPE_INT32)
+        missing = link.param_blocking("NO_SUCH_PARAM", timeout_s=2.0)
+        assert missing.timed_out and not missing.ok
+
+
+def test_ardupilot_over_tcp_sends_only_heartbeats_until_asked():
+    with SimVehicle("ardupilot", spawn="ground", lockstep=False) as v:
+        with connected(v.connect) as link:
+            assert link.autopilot is ARDUPILOT
+            link.poll(0.5)
+            assert link.telemetry.snapshot() is None
+            link.telemetry.set_source(ARDUPILOT.telemetry_source)
+            cmds = [link.set_message_interval(m, 50.0) for m in ARDUPILOT.telemetry_messages()]
+            assert link.wait_for(lambda: all(c.accepted for c in cmds), 3.0)
+            assert link.wait_for(lambda: link.telemetry.snapshot() is not None, 2.0)
+            opts = link.param_blocking("GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32)
+            assert opts.ok and opts.value == 8.0
+
+
+def test_signing():
+    key = bytes.fromhex(KEY)
+    with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
+        with connected(v.connect, signing_key=key) as link:  # the right key: commands answered
+            cmd = link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4))
+            assert cmd.accepted
+    with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
+        with connected(v.connect) as link:  # no key: we hear it, it ignores us, and we can say why
+            cmd = link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4),
+                                        timeout_s=2.0, retry_s=0.3)
+            assert cmd.timed_out
+            assert "--signing-key" in link.signing_hint()
+    with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
+        link = Link(parse_endpoint(v.connect), signing_key=bytes(32))  # a wrong key: nothing verifies
+        link.open(2.0)
+        assert link.wait_heartbeat(2.0) is None
+        assert link.counters.bad_data > 0
+        link.close()
+
+
+def test_tlog_has_both_directions_and_mavlogdump_reads_it(px4, tmp_path):
+    tlog = tmp_path / "t.tlog"
+    with connected(px4.connect, tlog_path=tlog) as link:
+        link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 2e4))
+        link.poll(0.3)
+    tool = Path(sys.executable).parent / "mavlogdump.py"  # installed with pymavlink
+    out = subprocess.run([sys.executable, str(tool), "--types", "HEARTBEAT,COMMAND_LONG,COMMAND_ACK", str(tlog)],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert "COMMAND_LONG" in out.stdout and "COMMAND_ACK" in out.stdout  # ours and the vehicle's
+    assert "MAV_AUTOPILOT_PX4" in out.stdout or "autopilot : 12" in out.stdout
+
+
+def test_tcp_refused_is_one_line():
+    port = free_port(socket.SOCK_STREAM)
+    link = Link(parse_endpoint(f"tcp:127.0.0.1:{port}"))
+    with pytest.raises(LinkError) as err:
+        link.open(0.5)
+    assert str(err.value) == f"cannot open tcp:127.0.0.1:{port}: connection refused"
+
+
+def test_udp_port_in_use_is_one_line():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    try:
+        with pytest.raises(LinkError, match="address already in use"):
+            Link(parse_endpoint(f"udpin:127.0.0.1:{port}")).open(0.5)
+    finally:
+        s.close()

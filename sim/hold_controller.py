@@ -11,6 +11,8 @@ without the offset an offboard controller with nominal parameters sees.
     a_cmd = a_ref + g e3 + kp (p_ref - p) + kd (v_ref - v) + i,
     di/dt = ki (p_ref - p + tau_i (v_ref - v)),   |i| <= i_max    (world ENU, m/s^2)
 
+integrated per axis only near the target (conditional anti-windup).
+
 A velocity-only axis (LAND's descent, ArduPilot's climb rate) passes p_ref = p on that axis, so the
 integral then acts on the velocity error alone. `reset()` clears the integral (mode entry).
 """
@@ -29,14 +31,17 @@ from offboard.control.types import AttitudeThrustCommand, ReferenceSample, Trans
 @dataclass(frozen=True, slots=True)
 class HoldGains:
     """kp (1/s^2), kd (1/s), ki (1/s^3 on position error), integral_tau_s: weight of the velocity
-    error in the integral, i_max_m_s2: integral clamp; max_tilt_rad: tilt limit of own modes."""
+    error in the integral, i_max_m_s2: integral clamp; max_tilt_rad: tilt limit of own modes;
+    integrate_within_m / _m_s: errors beyond which an axis's integral is held."""
 
     kp: Vec3 = (2.0, 2.0, 4.0)
     kd: Vec3 = (2.5, 2.5, 4.0)
     ki: Vec3 = (0.5, 0.5, 2.0)
     integral_tau_s: float = 0.5
-    i_max_m_s2: float = 3.0
+    i_max_m_s2: float = 2.0
     max_tilt_rad: float = math.radians(35.0)
+    integrate_within_m: float = 0.25
+    integrate_within_m_s: float = 0.5
 
 
 class HoldController:
@@ -55,11 +60,16 @@ class HoldController:
         self.integral_m_s2 = ZERO3
 
     def _integrate(self, e_p: Vec3, e_v: Vec3, dt_s: float) -> None:
+        """Conditional integration: an axis integrates only near its target (|e_p| below
+        integrate_within_m, |e_v| below integrate_within_m_s), so a large move does not wind the
+        integral up; it exists to cancel a steady bias, not to fly transients."""
         g = self.gains
         lim = g.i_max_m_s2
+        i = self.integral_m_s2
         self.integral_m_s2 = tuple(  # type: ignore[assignment]
-            min(lim, max(-lim, self.integral_m_s2[i] + dt_s * g.ki[i] * (e_p[i] + g.integral_tau_s * e_v[i])))
-            for i in range(3)
+            min(lim, max(-lim, i[k] + dt_s * g.ki[k] * (e_p[k] + g.integral_tau_s * e_v[k])))
+            if abs(e_p[k]) < g.integrate_within_m and abs(e_v[k]) < g.integrate_within_m_s else i[k]
+            for k in range(3)
         )
 
     def update(self, state: TranslationalState, ref: ReferenceSample, dt_s: float) -> AttitudeThrustCommand:
@@ -87,5 +97,6 @@ class HoldController:
         thrust_n = min(self.limits.thrust_max_n, max(self.limits.thrust_min_n, thrust_n))
         i = self.integral_m_s2
         lim = g.i_max_m_s2
-        self.integral_m_s2 = (i[0], i[1], min(lim, max(-lim, i[2] + dt_s * g.ki[2] * g.integral_tau_s * e_v)))
+        if abs(e_v) < g.integrate_within_m_s:
+            self.integral_m_s2 = (i[0], i[1], min(lim, max(-lim, i[2] + dt_s * g.ki[2] * g.integral_tau_s * e_v)))
         return thrust_n

@@ -58,7 +58,8 @@ class ExternalSetpoint:
     R_enu_from_flu_d: desired attitude, or None for rates only (attitude ignored);
     rate_flu_rad_s_d: body-rate feed-forward (zero on ignored axes);
     thrust_n: collective thrust, or None when `climb_rate_m_s` is the vertical demand (ArduPilot
-    without GUID_OPTIONS bit 3). The wire values are kept for ATTITUDE_TARGET.
+    without GUID_OPTIONS bit 3). The wire values are kept for ATTITUDE_TARGET. With `position`
+    set (a SET_POSITION_TARGET_LOCAL_NED), the other fields are unused.
     """
 
     R_enu_from_flu_d: Mat3 | None
@@ -68,6 +69,61 @@ class ExternalSetpoint:
     thrust_norm: float = 0.0
     type_mask: int = 0
     received_us: int = 0
+    position: "PositionTarget | None" = None  # SET_POSITION_TARGET_LOCAL_NED: flown by the hold controller
+
+
+@dataclass
+class PositionTarget:
+    """A decoded SET_POSITION_TARGET_LOCAL_NED in world ENU: per axis a position (m), velocity
+    (m/s) and acceleration feed-forward (m/s^2), each None when the type_mask ignores it; yaw
+    (ENU, rad) and yaw rate (rad/s, about up) likewise."""
+
+    pos_enu_m: tuple
+    vel_enu_m_s: tuple
+    acc_enu_m_s2: tuple
+    yaw_enu_rad: float | None
+    yaw_rate_rad_s: float | None
+    type_mask: int = 0
+
+    @property
+    def all_positions(self) -> bool:
+        return all(p is not None for p in self.pos_enu_m)
+
+
+def position_target_of(m) -> PositionTarget | str:
+    """The PositionTarget of a SET_POSITION_TARGET_LOCAL_NED, or the reason it cannot be flown
+    ('frame', 'force', 'non_finite', 'nothing'). Only MAV_FRAME_LOCAL_NED is flown."""
+    if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+        return "frame"
+    mask = int(m.type_mask)
+    if mask & mav.POSITION_TARGET_TYPEMASK_FORCE_SET:
+        return "force"
+
+    def pick(values_ned, first_bit):
+        out = []
+        for i in range(3):
+            out.append(None if mask & (first_bit << i) else values_ned[i])
+        used = [x for x in out if x is not None]
+        if not is_finite(*used):
+            raise ValueError
+        return (out[1], out[0], None if out[2] is None else -out[2])  # NED -> ENU, per axis
+
+    try:
+        pos = pick((m.x, m.y, m.z), mav.POSITION_TARGET_TYPEMASK_X_IGNORE)
+        vel = pick((m.vx, m.vy, m.vz), mav.POSITION_TARGET_TYPEMASK_VX_IGNORE)
+        acc = pick((m.afx, m.afy, m.afz), mav.POSITION_TARGET_TYPEMASK_AX_IGNORE)
+    except ValueError:
+        return "non_finite"
+    yaw = None if mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE else m.yaw
+    yaw_rate = None if mask & mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else m.yaw_rate
+    if not is_finite(*(x for x in (yaw, yaw_rate) if x is not None)):
+        return "non_finite"
+    if all(x is None for x in (*pos, *vel, *acc)) and yaw is None and yaw_rate is None:
+        return "nothing"
+    from offboard.frames import yaw_enu_from_ned
+
+    return PositionTarget(pos, vel, acc, None if yaw is None else yaw_enu_from_ned(yaw),
+                          None if yaw_rate is None else -yaw_rate, mask)
 
 
 @dataclass

@@ -47,6 +47,7 @@ from sim.personality import (
     CommandContext,
     ExternalSetpoint,
     is_finite,
+    position_target_of,
     quat_unit_ok,
 )
 
@@ -260,13 +261,34 @@ class ArduPilotPersonality:
             v.enter(Behaviour.EXTERNAL)
         return True
 
+    def on_position_target(self, v, m) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED in GUIDED (not GUIDED_NOGPS), LOCAL_NED only."""
+        if v.custom_mode != CopterMode.GUIDED:
+            v.counters["setpoint_not_in_guided"] += 1
+            return True
+        t = position_target_of(m)
+        if isinstance(t, str):
+            v.counters[f"position_target_{t}"] += 1
+            return t not in ("non_finite",)
+        v.setpoint = ExternalSetpoint(None, (0.0, 0.0, 0.0), None, 0.0, 0.0, 0, v.time_usec, position=t)
+        v.last_setpoint_us = v.time_usec
+        v.counters["setpoint_accepted"] += 1
+        if v.behaviour is not Behaviour.EXTERNAL:
+            v.hold.reset()
+            v.enter(Behaviour.EXTERNAL)
+        return True
+
     # ---- rules in time ------------------------------------------------------------------------
     def tick(self, v) -> None:
         if v.behaviour is Behaviour.EXTERNAL and v.custom_mode in [int(x) for x in GUIDED_MODES]:
             timeout = float(v.params.get("GUID_TIMEOUT"))
-            if v.setpoint_age_s() > timeout:
+            sp = v.setpoint
+            if sp is not None and sp.position is not None and sp.position.all_positions:
+                pass  # a position target stays in force (ArduPilot times out velocity and angle control only)
+            elif v.setpoint_age_s() > timeout:
                 v.counters["guided_timeout"] += 1
-                v.enter(Behaviour.LEVEL_ALT_HOLD)
+                # angle control levels and holds altitude; velocity control stops and holds position
+                v.enter(Behaviour.HOLD if sp is not None and sp.position is not None else Behaviour.LEVEL_ALT_HOLD)
         if v.armed and v.landed and v.landed_since_us is not None:
             landed_s = (v.time_usec - v.landed_since_us) * 1e-6
             since_arm_s = (v.time_usec - v.armed_at_us) * 1e-6

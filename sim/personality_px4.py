@@ -49,6 +49,7 @@ from sim.personality import (
     CommandContext,
     ExternalSetpoint,
     is_finite,
+    position_target_of,
     quat_unit_ok,
     thrust_body_of,
 )
@@ -267,6 +268,20 @@ class Px4Personality:
         if v.custom_mode != PX4_OFFBOARD:
             v.counters["setpoint_not_applied"] += 1  # keeps the stream alive; applied only in OFFBOARD
         v.setpoint = ExternalSetpoint(R_d, rate_d, thrust_norm * v.vp.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec)
+        return True
+
+    def on_position_target(self, v, m) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED only): keeps the offboard stream alive like an
+        attitude setpoint and, in OFFBOARD, is flown by the position controller."""
+        t = position_target_of(m)
+        if isinstance(t, str):
+            v.counters[f"position_target_{t}"] += 1
+            return t not in ("non_finite",)
+        v.last_setpoint_us = v.time_usec
+        v.counters["setpoint_accepted"] += 1
+        if v.custom_mode != PX4_OFFBOARD:
+            v.counters["setpoint_not_applied"] += 1
+        v.setpoint = ExternalSetpoint(None, (0.0, 0.0, 0.0), None, 0.0, 0.0, 0, v.time_usec, position=t)
         return True
 
     # ---- rules in time ----------------------------------------------------------------------

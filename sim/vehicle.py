@@ -351,6 +351,10 @@ class Vehicle:
             return idle, True
         b = self.behaviour
         state = self.airframe.translational()
+        if b is Behaviour.EXTERNAL and self.setpoint is not None and self.setpoint.position is not None:
+            if self.landed and not self._position_target_lifts():
+                return idle, True
+            return self.hold.update(state, self._position_reference(self.setpoint.position, dt), dt), True
         if b is Behaviour.EXTERNAL and self.setpoint is not None:
             sp = self.setpoint
             R_d = sp.R_enu_from_flu_d if sp.R_enu_from_flu_d is not None else R_now
@@ -385,6 +389,27 @@ class Vehicle:
             ref = ReferenceSample((hp[0], hp[1], x[2]), (0.0, 0.0, -self.land_speed_m_s), ZERO3, self.hold_yaw_enu_rad)
             return self.hold.update(state, ref, dt), True
         return idle, True
+
+    def _position_reference(self, t, dt: float) -> ReferenceSample:
+        """The hold controller's reference for a position target: per axis the target position,
+        or (velocity control) the current position, and velocity likewise."""
+        x = self.airframe.x
+        pos = tuple(t.pos_enu_m[i] if t.pos_enu_m[i] is not None else x[i] for i in range(3))
+        vel = tuple(
+            t.vel_enu_m_s[i] if t.vel_enu_m_s[i] is not None
+            else (0.0 if t.pos_enu_m[i] is not None else x[3 + i]) for i in range(3))
+        acc = tuple(a if a is not None else 0.0 for a in t.acc_enu_m_s2)
+        if t.yaw_enu_rad is not None:
+            self.hold_yaw_enu_rad = t.yaw_enu_rad
+        elif t.yaw_rate_rad_s is not None:
+            self.hold_yaw_enu_rad += t.yaw_rate_rad_s * dt
+        return ReferenceSample(pos, vel, acc, self.hold_yaw_enu_rad)
+
+    def _position_target_lifts(self) -> bool:
+        """On the ground, a position target flies only when it asks to go up."""
+        t = self.setpoint.position
+        z, vz = t.pos_enu_m[2], t.vel_enu_m_s[2]
+        return (z is not None and z > self.airframe.x[2] + 0.05) or (z is None and vz is not None and vz > 0.0)
 
     def _advance(self, cmd: AttitudeThrustCommand, dt: float) -> bool:
         """Advance the airframe one control period with ground contact; True when touching."""
@@ -528,7 +553,11 @@ class Vehicle:
             return False
         if kind == "HEARTBEAT":
             return False
-        if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if not self._target_ok(m.target_system, m.target_component):
+                return False
+            return self.personality.on_position_target(self, m)
+        if kind == "SET_POSITION_TARGET_GLOBAL_INT":
             self.counters["unsupported_setpoint"] += 1
             return False
         self.counters["ignored_message"] += 1

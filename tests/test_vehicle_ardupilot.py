@@ -262,3 +262,29 @@ def test_tcp_serves_one_client_at_a_time():
             assert vt.vehicle.endpoint.counters["tcp_clients"] == 2
         finally:
             second.close()
+
+
+def test_guided_position_target_holds_and_velocity_target_times_out():
+    POS_ONLY = 8 | 16 | 32 | 64 | 128 | 256 | 1024 | 2048
+    VEL_ONLY = 1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048
+    with VehicleThread("ardupilot", spawn="hover", speed_up=6.0) as vt:
+        c = vt.client
+        wait_heartbeat(c)
+        request_all_streams(c, 20)
+        set_param(c, "GUID_TIMEOUT", 1.0, mav.MAV_PARAM_TYPE_REAL32)
+        c.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, POS_ONLY, 0.8, 0.0, -0.5,
+                                                 0, 0, 0, 0, 0, 0, 0, 0)
+        assert until(lambda: vt.vehicle.counters["setpoint_accepted"] == 1)
+        time.sleep(1.0)  # 6 s simulated, past GUID_TIMEOUT: a position target stays in force
+        lp = latest(c, "LOCAL_POSITION_NED")
+        assert (lp.x, lp.y, lp.z) == pytest.approx((0.8, 0.0, -0.5), abs=0.05)
+        assert vt.vehicle.counters["guided_timeout"] == 0
+        c.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0,
+                                                 0.0, 0.6, 0.0, 0, 0, 0, 0, 0)
+        lp = wait_msg(c, "LOCAL_POSITION_NED", 2.0, lambda m: m.vy > 0.5)
+        assert lp is not None
+        assert until(lambda: vt.vehicle.counters["guided_timeout"] == 1, 2.0)
+        time.sleep(1.2)
+        lp = latest(c, "LOCAL_POSITION_NED")
+        assert math.hypot(lp.vx, lp.vy) < 0.05  # stopped and holding
+        assert wait_heartbeat(c).custom_mode == CopterMode.GUIDED

@@ -483,3 +483,45 @@ def test_ground_stops_a_fall_and_reports_touchdown():
         assert vt.vehicle.ground.touchdowns == 1
         time.sleep(0.3)
         assert vt.vehicle.airframe.x[2] == pytest.approx(vt.vehicle.ground.z_m, abs=1e-9)
+
+
+def _pos_target(c, mask, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), yaw=0.0, frame=mav.MAV_FRAME_LOCAL_NED):
+    c.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, 0.0)
+
+
+def test_set_position_target_local_ned_position_and_velocity_in_offboard():
+    POS_ONLY = 8 | 16 | 32 | 64 | 128 | 256 | 2048  # velocity, acceleration, yaw rate ignored
+    VEL_ONLY = 1 | 2 | 4 | 64 | 128 | 256 | 2048
+    with VehicleThread("px4", spawn="hover", lockstep=True) as vt:
+        c = vt.client
+        wait_heartbeat(c)
+
+        def run(n, **kw):
+            got = []
+            for _ in range(n):
+                _pos_target(c, **kw)
+                while True:
+                    m = c.recv_match(blocking=True, timeout=2.0)
+                    assert m is not None
+                    got.append(m)
+                    if m.get_type() == "ATTITUDE":
+                        break
+            return got
+
+        run(5, mask=POS_ONLY)
+        assert command_ack(c, SET_MODE, CUSTOM, Px4MainMode.OFFBOARD, 0).result == mav.MAV_RESULT_ACCEPTED
+        got = run(600, mask=POS_ONLY, pos=(1.0, -0.5, -1.0), yaw=0.3)  # 6 s: north 1, west 0.5, up 1
+        lp = [m for m in got if m.get_type() == "LOCAL_POSITION_NED"][-1]
+        att = [m for m in got if m.get_type() == "ATTITUDE"][-1]
+        assert (lp.x, lp.y, lp.z) == pytest.approx((1.0, -0.5, -1.0), abs=0.05)
+        assert att.yaw == pytest.approx(0.3, abs=0.02)
+        got = run(300, mask=VEL_ONLY, vel=(0.5, 0.0, 0.0), yaw=0.3)
+        lp = [m for m in got if m.get_type() == "LOCAL_POSITION_NED"][-1]
+        assert lp.vx == pytest.approx(0.5, abs=0.05) and abs(lp.vz) < 0.05
+        n = vt.vehicle.counters["setpoint_accepted"]
+        _pos_target(c, mask=POS_ONLY, frame=mav.MAV_FRAME_BODY_OFFSET_NED)
+        _pos_target(c, mask=POS_ONLY, pos=(math.nan, 0.0, 0.0))
+        time.sleep(0.2)
+        assert vt.vehicle.counters["position_target_frame"] == 1
+        assert vt.vehicle.counters["position_target_non_finite"] == 1
+        assert vt.vehicle.counters["setpoint_accepted"] == n

@@ -1,6 +1,7 @@
 """The simulated vehicle as its own process on 127.0.0.1 with free ports, for `offboard sim`, the
 tests and the benchmark. Started with `python -m sim`, ready when it prints `vehicle ready:`,
-stopped by its PID (SIGTERM, then SIGKILL) whatever happens to the caller.
+stopped by its PID (SIGTERM, then SIGKILL) whatever happens to the caller (short of SIGKILL). It
+runs in its own session so that a Ctrl-C meant for the runner does not kill it first.
 
 PX4 personality: the vehicle binds UDP 127.0.0.1:P1 and sends to 127.0.0.1:P2, the runner listens
 on `udpin:127.0.0.1:P2`. ArduPilot: the vehicle is a TCP server on 127.0.0.1:P, the runner connects
@@ -99,8 +100,11 @@ class SimVehicle:
         self._out_path = out_path
         self._log_fh = open(out_path, "w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # its own session: a Ctrl-C in the terminal reaches the runner only, which then commands
+        # the vehicle's hold before we stop it by PID
         self.proc = subprocess.Popen([sys.executable, "-m", "sim", *args], cwd=ROOT, stdout=self._log_fh,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                     start_new_session=True)
         deadline = time.monotonic() + self.ready_timeout_s
         while True:
             text = out_path.read_text(errors="replace")

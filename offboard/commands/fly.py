@@ -102,6 +102,7 @@ def fly(cfg, settings, endpoint, key, log_dir_arg, json_path, command: str, quie
 
     created = log_dir_arg is None
     log_dir = Path(log_dir_arg) if log_dir_arg else default_log_dir(cfg.preset)
+    root_existed = log_dir.parent.exists()
     log_dir.mkdir(parents=True, exist_ok=True)
     link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
     display = FlightDisplay(quiet=quiet)
@@ -112,6 +113,11 @@ def fly(cfg, settings, endpoint, key, log_dir_arg, json_path, command: str, quie
         link.close()
     if result.outcome is Outcome.NO_CONNECTION and link.counters.received == 0 and created:
         shutil.rmtree(log_dir, ignore_errors=True)  # nothing to keep from a wrong address
+        if not root_existed:
+            try:
+                log_dir.parent.rmdir()
+            except OSError:
+                pass
         return result, None, None
     more = dict(extra or {})
     if extra_fn is not None:

@@ -63,6 +63,8 @@ def run_sim(args: argparse.Namespace) -> int:
         reference = {}
 
         def compare(result):
+            if result.outcome.value == "interrupted":
+                return {}
             reference.update(in_process(cfg, result))
             return reference
 

@@ -11,12 +11,12 @@ personality object and calls it; nothing inherits from the plant.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.control.linalg import IDENTITY3, ZERO3, Mat3, Vec3
+from offboard.control.linalg import ZERO3, Mat3, Vec3
 
 # SET_ATTITUDE_TARGET type_mask bits (common.xml ATTITUDE_TARGET_TYPEMASK); THRUST_BODY_SET is
 # newer than the pymavlink dialect installed, so it is named here.
@@ -199,5 +199,3 @@ class ModeChange:
     result: int
     text: str = ""
 
-
-IDENTITY = IDENTITY3

@@ -24,8 +24,6 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
 
 from __future__ import annotations
 
-import math
-
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.link.modes import CopterMode, copter_mode_name

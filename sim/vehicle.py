@@ -33,17 +33,16 @@ import sys
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.config import Config
-from offboard.control.linalg import ZERO3, mat_T_vec, mat_vec
+from offboard.control.linalg import ZERO3
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.frames import (
     R_enu_from_flu_of,
     R_ned_from_frd_of,
-    enu_from_ned,
     frd_from_flu,
     matrix_from_euler_zyx,
     quat_wxyz_from_matrix,
@@ -325,7 +324,7 @@ class Vehicle:
         """One control period of simulated time: rules, command, plant, landed state, telemetry."""
         dt = self.period_s
         self.personality.tick(self)
-        cmd, pressed_down_ok = self._command(dt)
+        cmd = self._command(dt)
         in_contact = self._advance(cmd, dt)
         self.step_count += 1
         vertical_n = cmd.thrust_n * self.airframe.x[14]
@@ -343,37 +342,37 @@ class Vehicle:
         self.personality.after_step(self)
         self._send_due()
 
-    def _command(self, dt: float) -> tuple[AttitudeThrustCommand, bool]:
+    def _command(self, dt: float) -> AttitudeThrustCommand:
         x = self.airframe.x
         R_now = x[6:15]
         idle = AttitudeThrustCommand(0.0, R_now)
         if not self.armed:
-            return idle, True
+            return idle
         b = self.behaviour
         state = self.airframe.translational()
         if b is Behaviour.EXTERNAL and self.setpoint is not None and self.setpoint.position is not None:
             if self.landed and not self._position_target_lifts():
-                return idle, True
-            return self.hold.update(state, self._position_reference(self.setpoint.position, dt), dt), True
+                return idle
+            return self.hold.update(state, self._position_reference(self.setpoint.position, dt), dt)
         if b is Behaviour.EXTERNAL and self.setpoint is not None:
             sp = self.setpoint
             R_d = sp.R_enu_from_flu_d if sp.R_enu_from_flu_d is not None else R_now
             if sp.thrust_n is not None:
-                return AttitudeThrustCommand(sp.thrust_n, R_d, sp.rate_flu_rad_s_d), True
+                return AttitudeThrustCommand(sp.thrust_n, R_d, sp.rate_flu_rad_s_d)
             if self.landed and sp.climb_rate_m_s <= 0.0:
-                return AttitudeThrustCommand(0.0, R_now), True
+                return AttitudeThrustCommand(0.0, R_now)
             thrust = self.hold.vertical_thrust_n(x[5], sp.climb_rate_m_s, x[14], dt)
-            return AttitudeThrustCommand(thrust, R_d, sp.rate_flu_rad_s_d), True
+            return AttitudeThrustCommand(thrust, R_d, sp.rate_flu_rad_s_d)
         if b is Behaviour.LEVEL_ALT_HOLD:
             if self.landed:
-                return idle, True
+                return idle
             R_d = matrix_from_euler_zyx(0.0, 0.0, self.hold_yaw_enu_rad)
-            return AttitudeThrustCommand(self.hold.vertical_thrust_n(x[5], 0.0, x[14], dt), R_d), True
+            return AttitudeThrustCommand(self.hold.vertical_thrust_n(x[5], 0.0, x[14], dt), R_d)
         if b is Behaviour.HOLD:
             if self.landed:
-                return idle, True
+                return idle
             ref = ReferenceSample(self.hold_pos_enu_m, ZERO3, ZERO3, self.hold_yaw_enu_rad)
-            return self.hold.update(state, ref, dt), True
+            return self.hold.update(state, ref, dt)
         if b is Behaviour.TAKEOFF:
             zr = self.hold_pos_enu_m[2]
             z_next = min(self.takeoff_z_enu_m, max(zr, x[2] - 0.5) + self.takeoff_speed_m_s * dt)
@@ -381,14 +380,14 @@ class Vehicle:
             self.hold_pos_enu_m = (self.hold_pos_enu_m[0], self.hold_pos_enu_m[1], z_next)
             ref = ReferenceSample(self.hold_pos_enu_m, (0.0, 0.0, self.takeoff_speed_m_s if climbing else 0.0),
                                   ZERO3, self.hold_yaw_enu_rad)
-            return self.hold.update(state, ref, dt), True
+            return self.hold.update(state, ref, dt)
         if b is Behaviour.LAND:
             if self.landed:
-                return idle, True
+                return idle
             hp = self.hold_pos_enu_m
             ref = ReferenceSample((hp[0], hp[1], x[2]), (0.0, 0.0, -self.land_speed_m_s), ZERO3, self.hold_yaw_enu_rad)
-            return self.hold.update(state, ref, dt), True
-        return idle, True
+            return self.hold.update(state, ref, dt)
+        return idle
 
     def _position_reference(self, t, dt: float) -> ReferenceSample:
         """The hold controller's reference for a position target: per axis the target position,
@@ -638,9 +637,9 @@ class Vehicle:
         socks = self.endpoint.fileno_list()
         if socks:
             try:
-                readable, _, _ = select.select(socks, [], [], wait)
+                select.select(socks, [], [], wait)
             except (OSError, ValueError):
-                readable = socks
+                pass
         else:
             time.sleep(wait)
         for m in self.endpoint.receive():

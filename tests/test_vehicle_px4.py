@@ -21,7 +21,7 @@ from sim.testing import (
 )
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.link.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, PX4_TAKEOFF, Px4MainMode, Px4AutoSubMode
+from offboard.link.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, Px4MainMode, Px4AutoSubMode
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -270,7 +270,7 @@ def test_takeoff_hold_land_and_auto_disarm():
         assert command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == mav.MAV_RESULT_ACCEPTED
         ess = wait_msg(c, "EXTENDED_SYS_STATE", 3.0, lambda m: m.landed_state == mav.MAV_LANDED_STATE_TAKEOFF)
         assert ess is not None
-        hb = mode_of(c, 8.0, cond=lambda m: m.custom_mode == PX4_HOLD)
+        mode_of(c, 8.0, cond=lambda m: m.custom_mode == PX4_HOLD)
         lp = wait_msg(c, "LOCAL_POSITION_NED")
         assert abs(lp.z - (-2.5)) < 0.2  # MIS_TAKEOFF_ALT above home
         gp = wait_msg(c, "GLOBAL_POSITION_INT")
@@ -281,7 +281,7 @@ def test_takeoff_hold_land_and_auto_disarm():
         assert abs(lp.vz - 0.7) < 0.1  # MPC_LAND_SPEED
         assert wait_msg(c, "EXTENDED_SYS_STATE", 8.0, lambda m: m.landed_state == mav.MAV_LANDED_STATE_ON_GROUND)
         t_landed = vt.vehicle.sim_time_s
-        hb = mode_of(c, 8.0, cond=lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        mode_of(c, 8.0, cond=lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         assert vt.vehicle.sim_time_s - t_landed >= 1.9  # COM_DISARM_LAND = 2 s
         assert vt.vehicle.airframe.x[2] >= vt.vehicle.ground.z_m - 1e-9
 
@@ -375,7 +375,7 @@ def test_setpoints_are_applied_only_in_offboard():
     with VehicleThread("px4", spawn="hover", lockstep=True) as vt:
         c = vt.client
         wait_heartbeat(c)
-        got = steps(c, 30, thrust=0.9)  # in HOLD: keeps the stream alive, not flown
+        steps(c, 30, thrust=0.9)  # in HOLD: keeps the stream alive, not flown
         assert vt.vehicle.counters["setpoint_not_applied"] == 30
         assert abs(vt.vehicle.pos_ned_m()[2]) < 0.05
 

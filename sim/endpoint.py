@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 _SIGNING_EPOCH_S = 1420070400
 _MAX_DATAGRAM = 65535
 MAX_BATCH_BYTES = 1400  # below a typical MTU
+MAX_TCP_BACKLOG = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
 
 
 def parse_hostport(text: str) -> tuple[str, int]:
@@ -74,6 +75,7 @@ class Endpoint:
         self._listen: socket.socket | None = None
         self._peer: tuple[str, int] | None = spec.target
         self._batch: list[bytes] | None = None
+        self._out = bytearray()  # TCP: whole frames not yet taken by the socket
         self.bound: tuple[str, int] | None = None
         if signing_key is not None:
             self._setup_signing(signing_key)
@@ -243,6 +245,7 @@ class Endpoint:
             pass
         self._sock = None
         self._peer = None
+        self._out = bytearray()
         self._reset_partial(force=True)
 
     # -- sending --------------------------------------------------------------------------------
@@ -278,19 +281,41 @@ class Endpoint:
             return
         if self._sock is None:
             return
+        if self.spec.kind == "tcp":
+            # a TCP stream must never carry half a frame: whole frames queue here and go out as the
+            # client reads; a client too slow for MAX_TCP_BACKLOG loses whole frames, counted
+            if len(self._out) + len(data) > MAX_TCP_BACKLOG:
+                self.counters["send_dropped"] += 1
+                return
+            self._out += data
+            self.counters["sent"] += 1
+            self.pump()
+            return
         try:
-            if self.spec.kind == "udp":
-                if self._peer is not None:
-                    self._sock.sendto(data, self._peer)
-            else:
-                self._sock.sendall(data)
+            if self._peer is not None:
+                self._sock.sendto(data, self._peer)
             self.counters["sent"] += 1
         except (BlockingIOError, InterruptedError):
             self.counters["send_dropped"] += 1
         except OSError:
             self.counters["send_error"] += 1
-            if self.spec.kind == "tcp":
-                self._drop_client()
+
+    def pump(self) -> None:
+        """Write as much of the TCP backlog as the socket takes now."""
+        if self._sock is None or not self._out:
+            return
+        try:
+            n = self._sock.send(self._out)
+            del self._out[:n]
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError:
+            self.counters["send_error"] += 1
+            self._drop_client()
+
+    @property
+    def backlog_bytes(self) -> int:
+        return len(self._out)
 
 
 def _reason_key(reason: str) -> str:

@@ -301,4 +301,5 @@ class ArduPilotPersonality:
     def after_step(self, v) -> None:
         if v.behaviour is Behaviour.TAKEOFF and v.armed and not v.landed:
             if abs(v.airframe.x[2] - v.takeoff_z_enu_m) < 0.15 and abs(v.airframe.x[5]) < 0.3:
-                v.enter(Behaviour.HOLD)
+                hp = v.hold_pos_enu_m
+                v.enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m))

@@ -312,4 +312,6 @@ class Px4Personality:
         if v.custom_mode == PX4_TAKEOFF and v.armed and not v.landed:
             if abs(v.airframe.x[2] - v.takeoff_z_enu_m) < 0.15 and abs(v.airframe.x[5]) < 0.3:
                 v.statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete")
-                self._set_mode(v, PX4_HOLD)
+                v.custom_mode = PX4_HOLD
+                hp = v.hold_pos_enu_m
+                v.enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m))

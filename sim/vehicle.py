@@ -289,16 +289,21 @@ class Vehicle:
         return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, p.autopilot, base, self.custom_mode, status, 3)
 
     # ---- behaviours (called by personalities) ----------------------------------------------
-    def enter(self, behaviour: Behaviour) -> None:
-        """Switch what the core flies; the own-mode controller starts fresh at the current state."""
+    def enter(self, behaviour: Behaviour, hold_at_enu_m=None) -> None:
+        """Switch what the core flies. The own-mode target is `hold_at_enu_m`, or where the vehicle
+        stops (current position plus a braking distance). The position controller's integral is
+        kept between its own modes (Hold, Takeoff, Land: one controller, as PX4's) and starts
+        fresh when it takes over from the client or from idle."""
         x = self.airframe.x
-        if behaviour in (Behaviour.HOLD, Behaviour.LAND, Behaviour.TAKEOFF, Behaviour.LEVEL_ALT_HOLD):
-            if behaviour is not self.behaviour:
+        own = (Behaviour.HOLD, Behaviour.LAND, Behaviour.TAKEOFF, Behaviour.LEVEL_ALT_HOLD)
+        if behaviour in own:
+            if self.behaviour not in own:
                 self.hold.reset()
-            if behaviour is not Behaviour.TAKEOFF or self.behaviour is not Behaviour.TAKEOFF:
-                # stop where we are: the target is the current position plus the braking distance
+            if hold_at_enu_m is not None:
+                self.hold_pos_enu_m = tuple(hold_at_enu_m)
+            else:
                 self.hold_pos_enu_m = (x[0] + 0.3 * x[3], x[1] + 0.3 * x[4], x[2] + 0.3 * x[5])
-                self.hold_yaw_enu_rad = self.yaw_enu_rad()
+            self.hold_yaw_enu_rad = self.yaw_enu_rad()
         self.behaviour = behaviour
 
     def set_armed(self, armed: bool, reason: str = "") -> None:
@@ -637,11 +642,13 @@ class Vehicle:
         socks = self.endpoint.fileno_list()
         if socks:
             try:
-                select.select(socks, [], [], wait)
+                writers = socks[:1] if self.endpoint.backlog_bytes else []
+                select.select(socks, writers, [], wait)
             except (OSError, ValueError):
                 pass
         else:
             time.sleep(wait)
+        self.endpoint.pump()
         for m in self.endpoint.receive():
             if self.handle(m) and lockstep:
                 self._last_setpoint_wall = self.clock.monotonic()

@@ -244,7 +244,9 @@ def test_guided_takeoff_climbs_to_param7_then_holds():
         assert command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == mav.MAV_RESULT_FAILED  # disarmed
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
         assert command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == mav.MAV_RESULT_ACCEPTED
-        time.sleep(1.0)  # 6 s simulated
+        lp = wait_msg(c, "LOCAL_POSITION_NED", 5.0, lambda m: abs(m.z + 2.0) < 0.1 and abs(m.vz) < 0.1)
+        assert lp is not None
+        time.sleep(0.5)  # then it holds there
         lp = latest(c, "LOCAL_POSITION_NED", 1.0)
         assert lp.z == pytest.approx(-2.0, abs=0.1) and abs(lp.vz) < 0.1
 
@@ -275,9 +277,9 @@ def test_guided_position_target_holds_and_velocity_target_times_out():
         c.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, POS_ONLY, 0.8, 0.0, -0.5,
                                                  0, 0, 0, 0, 0, 0, 0, 0)
         assert until(lambda: vt.vehicle.counters["setpoint_accepted"] == 1)
-        time.sleep(1.0)  # 6 s simulated, past GUID_TIMEOUT: a position target stays in force
-        lp = latest(c, "LOCAL_POSITION_NED")
-        assert (lp.x, lp.y, lp.z) == pytest.approx((0.8, 0.0, -0.5), abs=0.05)
+        lp = wait_msg(c, "LOCAL_POSITION_NED", 5.0,
+                      lambda m: math.dist((m.x, m.y, m.z), (0.8, 0.0, -0.5)) < 0.05 and m.time_boot_ms > 2000 + vt.vehicle.last_setpoint_us / 1000)
+        assert lp is not None  # reached, and still there past GUID_TIMEOUT: a position target stays in force
         assert vt.vehicle.counters["guided_timeout"] == 0
         c.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0,
                                                  0.0, 0.6, 0.0, 0, 0, 0, 0, 0)

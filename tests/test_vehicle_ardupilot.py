@@ -290,3 +290,37 @@ def test_guided_position_target_holds_and_velocity_target_times_out():
         lp = latest(c, "LOCAL_POSITION_NED")
         assert math.hypot(lp.vx, lp.vy) < 0.05  # stopped and holding
         assert wait_heartbeat(c).custom_mode == CopterMode.GUIDED
+
+
+def test_a_slow_tcp_client_gets_whole_frames_only():
+    """The client stops reading while streams run at 200 Hz: the vehicle queues whole frames
+    (and drops whole frames past its backlog), so what the client reads later parses cleanly."""
+    import socket as socketlib
+
+    with VehicleThread("ardupilot", speed_up=4.0, connect=False) as vt:
+        s = socketlib.socket(socketlib.AF_INET, socketlib.SOCK_STREAM)
+        s.setsockopt(socketlib.SOL_SOCKET, socketlib.SO_RCVBUF, 4096)
+        s.connect(("127.0.0.1", vt.port))
+        try:
+            assert until(lambda: vt.vehicle.endpoint.connected)
+            # a small kernel send buffer on the vehicle's side, so the backlog shows within a second
+            vt.vehicle.endpoint._sock.setsockopt(socketlib.SOL_SOCKET, socketlib.SO_SNDBUF, 4096)
+            codec = mav.MAVLink(None, 255, 190)
+            s.sendall(codec.request_data_stream_encode(1, 1, mav.MAV_DATA_STREAM_ALL, 200, 1).pack(codec))
+            time.sleep(1.5)  # not reading
+            assert vt.vehicle.endpoint.backlog_bytes > 0
+            s.settimeout(0.5)
+            parser = mav.MAVLink(None, 255, 190)
+            parser.robust_parsing = True
+            kinds = Counter()
+            t_end = time.monotonic() + 2.0
+            while time.monotonic() < t_end:
+                try:
+                    data = s.recv(65536)
+                except socketlib.timeout:
+                    break
+                for m in parser.parse_buffer(data) or ():
+                    kinds[m.get_type()] += 1
+            assert kinds["BAD_DATA"] == 0 and kinds["ATTITUDE"] > 100 and kinds["HEARTBEAT"] >= 1
+        finally:
+            s.close()

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import math
 import signal
-import sys
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -55,7 +54,6 @@ from offboard.control.barrier import OutOfBoundsError, PositionBounds
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, outer_step
 from offboard.control.position import PositionAdaptiveState
-from offboard.control.types import ReferenceSample
 from offboard.link.autopilot import (
     MAV_LANDED_STATE_ON_GROUND,
     MAV_PARAM_TYPE_INT32,
@@ -76,7 +74,6 @@ from offboard.link.setpoint import (
     level_attitude_enu,
     setpoint_from_command,
     thrust_range,
-    validate,
 )
 from offboard.link.telemetry import Source, VehicleState
 from offboard.thrust_model import ThrustModel
@@ -89,6 +86,7 @@ SETTLE_HOLD_S = 0.5
 TRANSFER_MARGIN_M = 0.5
 HANDOVER_CONFIRM_S = 3.0
 ENGAGE_TEMP_REJECT_RETRIES = 3
+SPIN_S = 0.0003  # real time: sleep on the socket until this close to the deadline, then spin
 
 
 class Pacing(str, Enum):
@@ -208,7 +206,8 @@ class FaultReport:
 @dataclass
 class Timing:
     periods_s: list = field(default_factory=list)
-    compute_s: list = field(default_factory=list)  # state in -> setpoint message encoded
+    compute_s: list = field(default_factory=list)  # state in -> setpoint message encoded (wall)
+    compute_cpu_s: list = field(default_factory=list)  # the same in this thread's CPU time
     send_s: list = field(default_factory=list)  # the send itself (socket syscall, tlog write)
     telemetry_age_s: list = field(default_factory=list)
     overruns: int = 0
@@ -231,6 +230,7 @@ class Timing:
             "period_jitter_p99_s": stats(jitter)["p99"] if jitter else None,
             "period_jitter_max_s": stats(jitter)["max"] if jitter else None,
             "compute_s": stats(self.compute_s),
+            "compute_cpu_s": stats(self.compute_cpu_s),
             "send_s": stats(self.send_s),
             "telemetry_age_s": stats(self.telemetry_age_s),
             "overruns": self.overruns,
@@ -321,6 +321,7 @@ class Runner:
         self._fault: FaultReport | None = None
         self._anchored_at_vehicle = False
         self._t_encoded = 0.0
+        self._c_encoded = 0.0
 
     # -- helpers ------------------------------------------------------------------------------
     def _rel(self, t_mono: float) -> float:
@@ -529,7 +530,7 @@ class Runner:
                 break
             now = self.clock()
             if link.heartbeat_age_s(now) > max(s.heartbeat_timeout_s, 3.0):
-                raise _Abort(Outcome.NO_CONNECTION, f"vehicle heartbeat lost while waiting for its position")
+                raise _Abort(Outcome.NO_CONNECTION, "vehicle heartbeat lost while waiting for its position")
             if now - t0 > s.position_timeout_s:
                 hint = ""
                 if link.telemetry.rejected:
@@ -648,8 +649,8 @@ class Runner:
             if remaining <= 0:
                 link.poll(0.0)
                 return
-            if remaining > 0.0004:
-                link.poll(remaining - 0.0003)
+            if remaining > SPIN_S + 0.0001:
+                link.poll(remaining - SPIN_S)
             else:
                 link.poll(0.0)
                 while self.clock() < deadline:  # the last few hundred microseconds: spin
@@ -692,6 +693,7 @@ class Runner:
     def _cycle(self, state: VehicleState, now: float) -> bool:
         """One control period; True when the flight is over (hand-over next)."""
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         t = self._flight_clock(state, now)
         if self.phase is Phase.PRESTREAM:
             if self._prestream_t0 is None:
@@ -721,6 +723,7 @@ class Runner:
         t_sent = self._send(sp, now)
         compute = self._t_encoded - t0
         self.timing.compute_s.append(compute)
+        self.timing.compute_cpu_s.append(self._c_encoded - c0)
         self.timing.send_s.append(t_sent - self._t_encoded)
         age = max(state.ages_s(now))
         self.timing.telemetry_age_s.append(age)
@@ -739,6 +742,7 @@ class Runner:
         link = self.link
         buf = link.pack(encode(link.mav, sp, link.target_system, link.target_component, link.time_boot_ms()))
         self._t_encoded = time.perf_counter()
+        self._c_encoded = time.thread_time()
         link.write(buf)
         t_sent = time.perf_counter()
         link.counters.setpoints_sent += 1
@@ -886,8 +890,8 @@ class Runner:
             params = self.params_scn
         try:
             cmd, adaptive, diag = self.step_fn(st, ref, params, self.adaptive, self.dt_s)
-            sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range)
-            validate(sp, self.cfg.limits.max_tilt_rad)
+            sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range,
+                                       max_tilt_rad=self.cfg.limits.max_tilt_rad)
         except OutOfBoundsError as exc:
             raise _FaultRaised(Fault.OUT_OF_BOUNDS, f"state outside the bounds' domain: {exc}") from None
         except (NonFiniteCommandError, InvalidSetpointError, ValueError, ArithmeticError) as exc:

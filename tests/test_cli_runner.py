@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import ROOT, wait_until, write_config
+from runner_support import wait_until, write_config
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -16,7 +16,7 @@ from offboard.link.connection import Link, LinkError
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.mav import mavlink
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import FaultProxy, wait_until
+from runner_support import FaultProxy
 
 pytestmark = pytest.mark.timeout(60)
 M = mavlink()

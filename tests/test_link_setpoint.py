@@ -15,7 +15,6 @@ from offboard.link.mav import mavlink
 from offboard.link.setpoint import (
     AttitudeSetpoint,
     InvalidSetpointError,
-    ThrustRange,
     encode,
     hold_setpoint,
     q_wxyz_ned_frd_of,
@@ -186,3 +185,11 @@ def test_encoded_message_fields():
     back = M.MAVLink(None).parse_char(hold.pack(sender))
     assert back.type_mask == 7 and back.thrust == pytest.approx(0.4)
     del mu
+
+
+def test_tilt_is_checked_at_the_wire():
+    R = frames.matrix_from_euler_zyx(math.radians(35.0), 0.0, 1.0)
+    cmd = AttitudeThrustCommand(20.0, R)
+    assert setpoint_from_command(cmd, MODEL, max_tilt_rad=math.radians(45.0))
+    with pytest.raises(InvalidSetpointError, match="tilt 35.00 deg exceeds the limit 30.00 deg"):
+        setpoint_from_command(cmd, MODEL, max_tilt_rad=math.radians(30.0))

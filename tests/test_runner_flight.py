@@ -5,8 +5,6 @@ in-process study is in test_cli_runner.py (through `offboard sim`)."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -15,10 +13,10 @@ from offboard.flight_log import metrics_of
 from offboard.link.connection import Link
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.mav import mavlink
-from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, CopterMode, px4_split_custom_mode
+from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, px4_split_custom_mode
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import ROOT, FaultProxy, wait_until, write_config
+from runner_support import ROOT, FaultProxy, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 M = mavlink()

@@ -81,11 +81,18 @@ def setpoint_from_command(
     model: ThrustModel,
     limits: ThrustRange = ThrustRange(),
     with_rates: bool = True,
+    max_tilt_rad: float | None = None,
 ) -> AttitudeSetpoint:
-    """Convert the outer loop's command; raises InvalidSetpointError on anything non-finite."""
-    if not (math.isfinite(cmd.thrust_n) and all(math.isfinite(v) for v in cmd.R_enu_from_flu_d)):
+    """Convert the outer loop's command; raises InvalidSetpointError on anything non-finite, and
+    on a tilt above max_tilt_rad (the outer loop's limit; checked again here, at the wire)."""
+    R = cmd.R_enu_from_flu_d
+    if not (math.isfinite(cmd.thrust_n) and all(math.isfinite(v) for v in R)):
         raise InvalidSetpointError(f"non-finite command (thrust {cmd.thrust_n} N)")
-    q = q_wxyz_ned_frd_of(cmd.R_enu_from_flu_d)
+    if max_tilt_rad is not None and R[8] < math.cos(max_tilt_rad) - 1e-9:  # R22 = cos(tilt), ENU or NED
+        raise InvalidSetpointError(
+            f"tilt {math.degrees(math.acos(max(-1.0, min(1.0, R[8])))):.2f} deg exceeds the limit "
+            f"{math.degrees(max_tilt_rad):.2f} deg")
+    q = q_wxyz_ned_frd_of(R)
     rate = frames.frd_from_flu(cmd.rate_flu_rad_s_d) if with_rates else None
     thrust = model.norm_from_newtons(cmd.thrust_n, limits.lo, limits.hi)
     sp = AttitudeSetpoint(q, rate, thrust)

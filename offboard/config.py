@@ -152,6 +152,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "hold_ki": _v("nonnegative", "own-mode integral gain, 1/s^3", required=False, default=(0.5, 0.5, 2.0)),
         "hold_max_tilt_deg": _f("positive", "own-mode tilt limit, deg", required=False, default=35.0),
         "battery_capacity_mah": _f("positive", "simulated battery capacity, mAh", required=False, default=5000.0),
+        "gps_fix": _b("false: no GPS fix (indoors); local position still comes from an external source",
+                      required=False, default=True),
     },
     "runner": {
         # the offboard runner (offboard fly / offboard sim); everything but hover_thrust_norm is

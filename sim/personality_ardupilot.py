@@ -10,8 +10,9 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
   LAND_SPEED holding position, disarm on touchdown), LOITER and BRAKE (position hold). Others are
   refused with MAV_RESULT_FAILED. Mode requests arrive as SET_MODE (acknowledged with
   COMMAND_ACK.command = 11, the SET_MODE message id, as ArduPilot does) or MAV_CMD_DO_SET_MODE.
-- Arming: param2 = 2989 skips checks; refused (FAILED) in LAND and BRAKE. Disarming in the air
-  needs param2 = 21196.
+- Arming: param2 = 2989 skips checks; refused (FAILED) in LAND and BRAKE, and without a GPS fix
+  (`vehicle.gps_fix = false`) in GUIDED, LOITER and BRAKE, which then also refuse the mode;
+  GUIDED_NOGPS arms without a fix. Disarming in the air needs param2 = 21196.
 - SET_ATTITUDE_TARGET, only in GUIDED / GUIDED_NOGPS and only for our sysid/compid or 0:
   throttle ignored -> message dropped; body rates all or none (a partial set is dropped);
   attitude ignored -> rates only; a quaternion that is not unit length (| |q|^2 - 1 | >= 1e-3)
@@ -57,6 +58,7 @@ GUIDED_MODES = (CopterMode.GUIDED, CopterMode.GUIDED_NOGPS)
 SUPPORTED_MODES = (CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.GUIDED_NOGPS, CopterMode.LAND,
                    CopterMode.LOITER, CopterMode.BRAKE)
 NOT_ARMABLE = (CopterMode.LAND, CopterMode.BRAKE)
+NEEDS_POSITION = (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE)  # need a GPS fix here
 
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM) -> the messages of ArduPilot's stream groups that
 # this vehicle can produce
@@ -123,9 +125,9 @@ class ArduPilotPersonality:
     # ---- modes --------------------------------------------------------------------------------
     def spawn(self, v, spawn: str) -> None:
         if spawn == "hover":
-            v.custom_mode = CopterMode.GUIDED
+            v.custom_mode = CopterMode.GUIDED if v.gps_fix else CopterMode.GUIDED_NOGPS
             v.set_armed(True)
-            v.enter(Behaviour.HOLD)
+            v.enter(Behaviour.HOLD if v.gps_fix else Behaviour.LEVEL_ALT_HOLD)
         else:
             v.custom_mode = CopterMode.STABILIZE
             v.enter(Behaviour.IDLE)
@@ -146,6 +148,9 @@ class ArduPilotPersonality:
     def request_mode(self, v, mode: int) -> int:
         if mode not in [int(m) for m in SUPPORTED_MODES]:
             v.statustext(mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} not supported")
+            return mav.MAV_RESULT_FAILED
+        if mode in [int(m) for m in NEEDS_POSITION] and not v.gps_fix:
+            v.statustext(mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} requires position")
             return mav.MAV_RESULT_FAILED
         if mode != v.custom_mode:
             self._enter_mode(v, mode)
@@ -181,6 +186,9 @@ class ArduPilotPersonality:
                 return mav.MAV_RESULT_ACCEPTED
             if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in [int(m) for m in NOT_ARMABLE]:
                 v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
+                return mav.MAV_RESULT_FAILED
+            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in [int(m) for m in NEEDS_POSITION] and not v.gps_fix:
+                v.statustext(mav.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
                 return mav.MAV_RESULT_FAILED
             v.set_armed(True, "Arming motors")
             self._enter_mode(v, v.custom_mode)

@@ -15,6 +15,8 @@ Rules imitated (commander, mavlink_receiver.cpp, mavlink_messages):
   it is applied only in OFFBOARD. type_mask bit by bit: 1/2/4 drop that body-rate feed-forward,
   32 THRUST_BODY_SET takes thrust from -thrust_body[2], 64 keeps the previous thrust, 128 flies
   body rates only (all three needed). NaN fields or a non-unit quaternion: counted, ignored.
+- Without a GPS fix (`vehicle.gps_fix = false`: local position from an external source) Hold and
+  Takeoff are refused (mode and arming, TEMPORARILY_REJECTED); the vehicle boots in Position.
 - Failsafes: no setpoint for COM_OF_LOSS_T in OFFBOARD -> COM_OBL_RC_ACT (0 Position, 1 Altitude
   (flown as Position), 4 Land, 5 Hold, 7 Disarm; others Hold). Auto-disarm on the ground after
   COM_DISARM_PRFLT s without a take-off and COM_DISARM_LAND s after landing. TAKEOFF ends in Hold.
@@ -55,6 +57,9 @@ from sim.personality import (
 )
 
 F, I = MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_INT32
+
+# modes that need a global position (GPS fix); Position, Land and Offboard run on local position
+NEEDS_GLOBAL_POSITION = (PX4_HOLD, PX4_TAKEOFF)
 
 # COM_OBL_RC_ACT values
 OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
@@ -121,7 +126,7 @@ class Px4Personality:
 
     # ---- lifecycle --------------------------------------------------------------------------
     def spawn(self, v, spawn: str) -> None:
-        v.custom_mode = PX4_HOLD
+        v.custom_mode = PX4_HOLD if v.gps_fix else PX4_POSCTL
         if spawn == "hover":
             v.set_armed(True)
             v.enter(Behaviour.HOLD)
@@ -160,6 +165,8 @@ class Px4Personality:
         if main == Px4MainMode.AUTO and sub == 0:
             sub = Px4AutoSubMode.LOITER
         wanted = px4_custom_mode(main, sub if main == Px4MainMode.AUTO else 0)
+        if wanted in NEEDS_GLOBAL_POSITION and not v.gps_fix:
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"Switching to {px4_mode_name(wanted)} is currently not possible: no global position"
         if wanted in (PX4_HOLD, PX4_POSCTL, PX4_LAND, PX4_TAKEOFF):
             if wanted != v.custom_mode or wanted == PX4_TAKEOFF:
                 self._set_mode(v, wanted)
@@ -210,6 +217,9 @@ class Px4Personality:
                     return mav.MAV_RESULT_TEMPORARILY_REJECTED
                 if v.custom_mode == PX4_LAND:
                     v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: not allowed in Land mode")
+                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
+                if v.custom_mode in NEEDS_GLOBAL_POSITION and not v.gps_fix:
+                    v.statustext(mav.MAV_SEVERITY_CRITICAL, f"Arming denied: {px4_mode_name(v.custom_mode)} requires a global position")
                     return mav.MAV_RESULT_TEMPORARILY_REJECTED
             v.set_armed(True, "Armed by external command")
             self._set_mode(v, v.custom_mode)
@@ -297,7 +307,7 @@ class Px4Personality:
             elif action == OBL_DISARM:
                 v.set_armed(False, "Disarmed: offboard loss")
             else:
-                self._set_mode(v, PX4_HOLD)
+                self._set_mode(v, PX4_HOLD if v.gps_fix else PX4_LAND)
         if v.armed and v.landed and v.landed_since_us is not None:
             landed_s = (v.time_usec - v.landed_since_us) * 1e-6
             limit = float(v.params.get("COM_DISARM_LAND" if v.flew_since_arming else "COM_DISARM_PRFLT"))

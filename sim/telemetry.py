@@ -175,6 +175,8 @@ def _odometry(v, s):
 
 
 def _global_position_int(v, s):
+    if not v.gps_fix:
+        return None  # no global position without a fix (local position still streams)
     vel = s.vel_ned_m_s
     hdg = int(round(math.degrees(s.yaw_rad) * 100.0)) % 36000
     rel_alt_m = s.alt_m - v.home.alt_m
@@ -185,6 +187,9 @@ def _global_position_int(v, s):
 
 
 def _gps_raw_int(v, s):
+    if not v.gps_fix:
+        return mav.MAVLink_gps_raw_int_message(v.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0,
+                                               65535, 0, 0, 0, 0, 0, 0, 0)
     vel = s.vel_ned_m_s
     ground_speed = math.hypot(vel[0], vel[1])
     cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100.0)) % 36000 if ground_speed > 0.2 else 65535
@@ -198,7 +203,7 @@ def _gps_raw_int(v, s):
 def _sys_status(v, s):
     b = v.battery
     return mav.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, v.sensors_health(), 250, int(b.voltage_v * 1000.0),
+        v.sensors_present(), v.sensors_present(), v.sensors_health(), 250, int(b.voltage_v * 1000.0),
         int(b.current_a * 100.0), int(b.remaining_pct), 0, 0, 0, 0, 0, 0, 0, 0, 0,
     )
 

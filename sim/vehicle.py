@@ -100,6 +100,7 @@ class VehicleParams:
     home_alt_m: float
     hold: HoldGains
     battery_capacity_mah: float
+    gps_fix: bool = True
 
     @staticmethod
     def from_config(cfg: Config) -> "VehicleParams":
@@ -108,7 +109,7 @@ class VehicleParams:
             t["max_thrust_n"], t["ground_below_hover_m"], t["home_lat_deg"], t["home_lon_deg"], t["home_alt_m"],
             HoldGains(tuple(t["hold_kp"]), tuple(t["hold_kd"]), tuple(t["hold_ki"]),
                       max_tilt_rad=math.radians(t["hold_max_tilt_deg"])),
-            t["battery_capacity_mah"],
+            t["battery_capacity_mah"], t["gps_fix"],
         )
 
 
@@ -269,8 +270,22 @@ class Vehicle:
     def yaw_enu_rad(self) -> float:
         return yaw_of_matrix(self.airframe.x[6:15])
 
+    @property
+    def gps_fix(self) -> bool:
+        return self.vp.gps_fix
+
+    def sensors_present(self) -> int:
+        """SYS_STATUS sensors. Without a GPS fix the local position is taken to come from an
+        external source (motion capture, vision), reported as VISION_POSITION."""
+        if self.gps_fix:
+            return telemetry.SENSORS_PRESENT
+        return telemetry.SENSORS_PRESENT | mav.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+
     def sensors_health(self) -> int:
-        return telemetry.SENSORS_PRESENT
+        """SYS_STATUS health: every present sensor healthy, but the GPS without a fix."""
+        if self.gps_fix:
+            return telemetry.SENSORS_PRESENT
+        return self.sensors_present() & ~mav.MAV_SYS_STATUS_SENSOR_GPS
 
     def mode_name(self) -> str:
         return self.personality.mode_name(self.custom_mode)

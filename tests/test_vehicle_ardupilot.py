@@ -324,3 +324,20 @@ def test_a_slow_tcp_client_gets_whole_frames_only():
             assert kinds["BAD_DATA"] == 0 and kinds["ATTITUDE"] > 100 and kinds["HEARTBEAT"] >= 1
         finally:
             s.close()
+
+
+def test_without_gps_fix_guided_refuses_and_guided_nogps_arms():
+    with VehicleThread("ardupilot", vehicle_keys={"gps_fix": False}) as vt:
+        c = vt.client
+        wait_heartbeat(c)
+        request_all_streams(c, 10)
+        gps = wait_msg(c, "GPS_RAW_INT", 2.0)
+        assert gps.fix_type == mav.GPS_FIX_TYPE_NO_FIX and gps.satellites_visible == 0
+        ss = wait_msg(c, "SYS_STATUS", 2.0)
+        assert ss.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_GPS
+        assert not ss.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_GPS
+        assert wait_msg(c, "GLOBAL_POSITION_INT", 0.5) is None
+        assert wait_msg(c, "LOCAL_POSITION_NED", 1.0) is not None  # local position from an external source
+        assert set_mode(c, CopterMode.GUIDED).result == mav.MAV_RESULT_FAILED
+        assert set_mode(c, CopterMode.GUIDED_NOGPS).result == mav.MAV_RESULT_ACCEPTED
+        assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED

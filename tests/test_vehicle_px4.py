@@ -525,3 +525,20 @@ def test_set_position_target_local_ned_position_and_velocity_in_offboard():
         assert vt.vehicle.counters["position_target_frame"] == 1
         assert vt.vehicle.counters["position_target_non_finite"] == 1
         assert vt.vehicle.counters["setpoint_accepted"] == n
+
+
+def test_without_gps_fix_hold_is_refused_and_offboard_arms_with_a_stream():
+    with VehicleThread("px4", vehicle_keys={"gps_fix": False}) as vt:
+        c = vt.client
+        hb = wait_heartbeat(c)
+        assert hb.custom_mode == PX4_POSCTL
+        assert wait_msg(c, "GPS_RAW_INT", 2.0).fix_type == mav.GPS_FIX_TYPE_NO_FIX
+        assert command_ack(c, SET_MODE, CUSTOM, Px4MainMode.AUTO, Px4AutoSubMode.LOITER).result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        for _ in range(10):
+            set_attitude_target(c, thrust=0.1)
+            time.sleep(0.01)
+        assert command_ack(c, SET_MODE, CUSTOM, Px4MainMode.OFFBOARD, 0).result == mav.MAV_RESULT_ACCEPTED
+        for _ in range(10):
+            set_attitude_target(c, thrust=0.1)
+            time.sleep(0.01)
+        assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED

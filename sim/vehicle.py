@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.config import Config
-from offboard.control.linalg import ZERO3
+from offboard.control.linalg import ZERO3, mat_mul, orthonormalize, rodrigues
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.frames import (
     R_enu_from_flu_of,
@@ -194,6 +194,7 @@ class Vehicle:
         self.landed_since_us: int | None = 0 if options.spawn == "ground" else None
         self.flew_since_arming = False
         self._last_cmd = AttitudeThrustCommand(0.0, self.airframe.x[6:15])
+        self._rate_R_d = None  # the turning attitude reference of a rates-only setpoint
         self._stop = threading.Event()
         self._last_heartbeat_wall = -1e9
         self._last_status_wall = -1e9
@@ -376,7 +377,15 @@ class Vehicle:
             return self.hold.update(state, self._position_reference(self.setpoint.position, dt), dt)
         if b is Behaviour.EXTERNAL and self.setpoint is not None:
             sp = self.setpoint
-            R_d = sp.R_enu_from_flu_d if sp.R_enu_from_flu_d is not None else R_now
+            if sp.R_enu_from_flu_d is not None:
+                R_d = sp.R_enu_from_flu_d
+                self._rate_R_d = None
+            else:
+                # body rates only: the attitude reference turns at the commanded rate, inner step
+                # by inner step (see _advance), starting from the attitude of the moment
+                if self._rate_R_d is None or self.landed:
+                    self._rate_R_d = R_now
+                R_d = self._rate_R_d
             if sp.thrust_n is not None:
                 return AttitudeThrustCommand(sp.thrust_n, R_d, sp.rate_flu_rad_s_d)
             if self.landed and sp.climb_rate_m_s <= 0.0:
@@ -436,7 +445,19 @@ class Vehicle:
         n = af.inner_steps_for(dt)
         x_before = af.x
         contact = False
-        if not self.ground.near(af.x, GROUND_CHECK_MARGIN_M + abs(af.x[5]) * dt * 2):
+        rate_only = (self.behaviour is Behaviour.EXTERNAL and self.setpoint is not None
+                     and self.setpoint.position is None and self.setpoint.R_enu_from_flu_d is None and self.armed)
+        if rate_only:
+            R_d = cmd.R_enu_from_flu_d
+            turn = rodrigues(cmd.rate_flu_rad_s_d, 1.0 / af.rates.inner_hz)
+            for _ in range(n):
+                af.inner_step(AttitudeThrustCommand(cmd.thrust_n, R_d, cmd.rate_flu_rad_s_d))
+                R_d = orthonormalize(mat_mul(R_d, turn))
+                if self.ground.near(af.x, GROUND_CHECK_MARGIN_M):
+                    af.x, c = self.ground.constrain(af.x, cmd.thrust_n)
+                    contact = contact or c
+            self._rate_R_d = R_d
+        elif not self.ground.near(af.x, GROUND_CHECK_MARGIN_M + abs(af.x[5]) * dt * 2):
             af.advance(cmd, dt)
         else:
             for _ in range(n):

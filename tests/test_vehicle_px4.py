@@ -542,3 +542,18 @@ def test_without_gps_fix_hold_is_refused_and_offboard_arms_with_a_stream():
             set_attitude_target(c, thrust=0.1)
             time.sleep(0.01)
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
+
+
+def test_body_rates_only_setpoint_turns_at_the_commanded_rate():
+    with VehicleThread("px4", spawn="hover", lockstep=True) as vt:
+        c = vt.client
+        wait_heartbeat(c)
+        steps(c, 2, thrust=0.4)
+        assert command_ack(c, SET_MODE, CUSTOM, Px4MainMode.OFFBOARD, 0).result == mav.MAV_RESULT_ACCEPTED
+        got = steps(c, 20, q_wxyz=(0, 0, 0, 0), thrust=0.4, rates_frd=(0.0, 0.0, 0.5), type_mask=128)
+        yaw0 = [m for m in got if m.get_type() == "ATTITUDE"][-1].yaw
+        got = steps(c, 100, q_wxyz=(0, 0, 0, 0), thrust=0.4, rates_frd=(0.0, 0.0, 0.5), type_mask=128)
+        att = [m for m in got if m.get_type() == "ATTITUDE"][-1]
+        assert att.yaw - yaw0 == pytest.approx(0.5, abs=0.01)  # 1 s at 0.5 rad/s, FRD z = NED yaw
+        assert att.yawspeed == pytest.approx(0.5, abs=0.01)
+        assert abs(att.roll) < 0.01 and abs(att.pitch) < 0.01

@@ -36,7 +36,7 @@ streaming on would take the vehicle back from its hold.
 
 Pacing: real time at a fixed rate (monotonic clock deadlines), or lockstep with a simulated
 vehicle that advances one period per setpoint: then the runner is telemetry driven (wait for the
-fresh state, compute, send) and the vehicle's timestamps are the flight clock.
+fresh state, compute, send). In both the flight clock is the vehicle's timestamp of the state used.
 """
 
 from __future__ import annotations
@@ -321,6 +321,7 @@ class Runner:
         self._fault: FaultReport | None = None
         self._anchored_at_vehicle = False
         self._t_encoded = 0.0
+        self._prev_tf: float | None = None
         self._c_encoded = 0.0
 
     # -- helpers ------------------------------------------------------------------------------
@@ -337,11 +338,12 @@ class Runner:
         if self._signal is not None:
             raise _FaultRaised(Fault.INTERRUPTED, f"{signal.Signals(self._signal).name} received")
 
-    def _flight_clock(self, state: VehicleState | None, now: float) -> float:
-        """Lockstep: the vehicle's timestamp of the state; real time: the monotonic clock."""
-        if self.s.pacing is Pacing.LOCKSTEP and state is not None:
-            return state.t_vehicle_s
-        return now
+    @staticmethod
+    def _flight_clock(state: VehicleState) -> float:
+        """The flight clock is the vehicle's timestamp of the state, in both pacings: the reference
+        is sampled at the instant the state was measured (as in the in-process study), so that
+        telemetry latency and our own timing jitter do not show up as tracking error."""
+        return state.t_vehicle_s
 
     # -- public -------------------------------------------------------------------------------
     def run(self) -> FlightResult:
@@ -694,7 +696,7 @@ class Runner:
         """One control period; True when the flight is over (hand-over next)."""
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        t = self._flight_clock(state, now)
+        t = self._flight_clock(state)
         if self.phase is Phase.PRESTREAM:
             if self._prestream_t0 is None:
                 self._prestream_t0 = t
@@ -834,6 +836,7 @@ class Runner:
 
     def _start_flight(self, state: VehicleState, t: float) -> None:
         self._flight_t0 = t
+        self._prev_tf = None
         self.adaptive = PositionAdaptiveState()
         self.rows.clear()
         self._settled_since = None
@@ -889,7 +892,7 @@ class Runner:
             ref = self.scenario_ref.sample(ts)
             params = self.params_scn
         try:
-            cmd, adaptive, diag = self.step_fn(st, ref, params, self.adaptive, self.dt_s)
+            cmd, adaptive, diag = self.step_fn(st, ref, params, self.adaptive, self._control_dt(tf))
             sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range,
                                        max_tilt_rad=self.cfg.limits.max_tilt_rad)
         except OutOfBoundsError as exc:
@@ -911,6 +914,18 @@ class Runner:
         if finished:
             row = row + (0.0,)
         return sp, row, finished
+
+    def _control_dt(self, tf: float) -> float:
+        """Time since the state last used (vehicle clock): the adaptive laws integrate over what
+        really elapsed; 0 when the same sample is used twice (no new information)."""
+        prev = self._prev_tf
+        self._prev_tf = tf
+        if prev is None:
+            return self.dt_s
+        dt = tf - prev
+        if dt < -1e-9:
+            raise _FaultRaised(Fault.STALE_TELEMETRY, f"the vehicle's clock went back by {-dt:.3f} s")
+        return min(max(dt, 0.0), self.s.telemetry_max_age_s)
 
     def _status(self, state: VehicleState, t: float) -> None:
         if self.display is None:

@@ -169,24 +169,28 @@ def format_metrics(m: dict | None, reference: dict | None = None) -> str:
         head += f" {'in-process':>28s} {'difference':>28s}"
     lines.append(head)
 
-    def row(name, a, b=None, fmt=mm):
+    def row(name, a, b=None, fmt=mm, diff_fmt=mm):
         text = f"{name:34s} " + " ".join(fmt(x) for x in a).rjust(28)
         if reference is not None and b is not None:
             text += " " + " ".join(fmt(x) for x in b).rjust(28)
             diff = [None if (x is None or y is None) else x - y for x, y in zip(a, b)]
-            text += " " + " ".join(fmt(x) for x in diff).rjust(28)
+            text += " " + " ".join(diff_fmt(x) for x in diff).rjust(28)
         return text
+
+    def mm_unsigned(v):
+        return "-" if v is None else f"{1e3 * v:9.3f}"
 
     r = reference or {}
     lines.append(row("max steady-state error x,y,z [mm]", vec("steady_state_error_m"),
                      r.get("steady_state_error_m")))
-    lines.append(row("max |x|, |y|, |z| [mm]", vec("max_abs_position_m"), r.get("max_abs_position_m")))
+    lines.append(row("max |x|, |y|, |z| [mm]", vec("max_abs_position_m"), r.get("max_abs_position_m"),
+                     fmt=mm_unsigned))
     lines.append(row("RMS position error t>=10 s [mm]", [m["rms_position_error_m"]],
-                     [r.get("rms_position_error_m")] if reference else None))
+                     [r.get("rms_position_error_m")] if reference else None, fmt=mm_unsigned))
     lines.append(row("steady-state yaw error [mrad]", [m["steady_state_yaw_error_rad"]],
                      [r.get("steady_state_yaw_error_rad")] if reference else None))
     lines.append(row("settling time [s]", [m["settling_time_s"]], [r.get("settling_time_s")] if reference else None,
-                     fmt=lambda v: "-" if v is None else f"{v:9.3f}"))
+                     fmt=lambda v: "-" if v is None else f"{v:9.3f}", diff_fmt=lambda v: "-" if v is None else f"{v:+9.3f}"))
     viol = "yes" if m["bound_violation"] else "no"
     text = f"{'bound violation':34s} {viol:>28s}"
     if reference is not None:

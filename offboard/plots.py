@@ -38,6 +38,17 @@ def write_plots(records, bounds: PositionBounds, out_dir: str | Path, title: str
     return [p for p in paths if p is not None]
 
 
+def _save(fig, axs, path):
+    """Time axis label on the bottom plot, grid on all, write the PNG, free the figure."""
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    axs[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _col(rec, name):
     return rec.column(name)
 
@@ -82,14 +93,9 @@ def _axes(runs, bounds, path, title):
         ax.axhline(bounds.lower_m[i], color="r", lw=0.8, ls="--")
         ax.axhline(bounds.upper_m[i], color="r", lw=0.8, ls="--", label="bounds")
         ax.set_ylabel(f"{name} ({axis}) [m]")
-        ax.grid(alpha=0.3)
     axs[0].legend(fontsize=8, ncol=5, loc="upper right")
     axs[0].set_title(f"{title} position against reference, bounds dashed".strip())
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, axs, path)
 
 
 def _errors(runs, path, title):
@@ -102,15 +108,10 @@ def _errors(runs, path, title):
         axs[3].plot(t, e_yaw, ls, lw=1, label=label)
     for i, name in enumerate(("e_x [m]", "e_y [m]", "e_z [m]", "e_yaw [rad]")):
         axs[i].set_ylabel(name)
-        axs[i].grid(alpha=0.3)
         axs[i].set_yscale("symlog", linthresh=1e-3 if i < 3 else 1e-5)
     axs[0].legend(fontsize=8, ncol=4)
     axs[0].set_title(f"{title} tracking errors e = actual - desired (symlog)".strip())
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, axs, path)
 
 
 def _attitude(runs, path, title):
@@ -125,15 +126,9 @@ def _attitude(runs, path, title):
     axs[0].set_ylabel("roll [deg]")
     axs[1].set_ylabel("pitch [deg]")
     axs[2].set_ylabel("yaw ENU [rad]")
-    for ax in axs:
-        ax.grid(alpha=0.3)
     axs[0].legend(fontsize=8, ncol=4)
     axs[0].set_title(f"{title} attitude (ZYX, body FLU in ENU)".strip())
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, axs, path)
 
 
 def _inputs(runs, path, title):
@@ -144,14 +139,9 @@ def _inputs(runs, path, title):
             axs[i].plot(t, _col(rec, name), ls, lw=1, label=label)
     for ax, name in zip(axs, ("U1 thrust [N]", "U2 roll torque [N m]", "U3 pitch torque [N m]", "U4 yaw torque [N m]")):
         ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
     axs[0].legend(fontsize=8, ncol=4)
     axs[0].set_title(f"{title} control inputs".strip())
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, axs, path)
 
 
 def _adaptive(runs, path, title):
@@ -165,11 +155,6 @@ def _adaptive(runs, path, title):
                 ax.plot(t, _col(rec, f"{prefix}_{axis}"), ls, lw=1, label=f"{label} {axis}")
     for ax, (_, name) in zip(axs, groups):
         ax.set_ylabel(name, fontsize=8)
-        ax.grid(alpha=0.3)
     axs[0].legend(fontsize=7, ncol=3)
     axs[0].set_title(f"{title} adaptive estimates".strip())
-    axs[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, axs, path)

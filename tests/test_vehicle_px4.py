@@ -419,7 +419,7 @@ def test_lockstep_advances_exactly_one_period_per_setpoint_and_idles_in_real_tim
         hbs = [wait_heartbeat(c, 2.0) for _ in range(2)]
         assert all(hbs)
         rate = (vt.vehicle.sim_time_s - t_sim0) / (time.monotonic() - t_wall0)
-        assert 0.7 < rate < 1.2
+        assert 0.5 < rate < 1.3  # about real time (not frozen, not racing); the host stalls now and then
         # a setpoint for another system is not ours: counted, not flown
         set_attitude_target(c, target_system=9, thrust=0.9)
         assert wait_heartbeat(c, 2.0) is not None

@@ -191,6 +191,7 @@ class Vehicle:
         self._target_stale = True
         self.reset_counter = 0
         self.armed_at_us = 0
+        self.disarmed_at_us: int | None = None
         self.landed_since_us: int | None = 0 if options.spawn == "ground" else None
         self.flew_since_arming = False
         self._last_cmd = AttitudeThrustCommand(0.0, self.airframe.x[6:15])
@@ -326,6 +327,8 @@ class Vehicle:
         if armed == self.armed:
             return
         self.armed = armed
+        if not armed:
+            self.disarmed_at_us = self.time_usec
         if armed:
             self.armed_at_us = self.time_usec
             self.flew_since_arming = not self.landed

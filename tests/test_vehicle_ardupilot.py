@@ -228,9 +228,9 @@ def test_auto_disarm_after_disarm_delay_landed():
         assert pv.param_value == 2.0 and pv.param_type == mav.MAV_PARAM_TYPE_INT8
         set_mode(c, CopterMode.GUIDED_NOGPS)
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
-        t_arm = vt.vehicle.sim_time_s
-        wait_heartbeat(c, 3.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert 1.9 <= vt.vehicle.sim_time_s - t_arm <= 3.0
+        assert wait_heartbeat(c, 3.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        v = vt.vehicle
+        assert (v.disarmed_at_us - v.armed_at_us) * 1e-6 == pytest.approx(2.0, abs=0.011)  # simulated s
     with VehicleThread("ardupilot") as vt:
         assert vt.vehicle.params.get("DISARM_DELAY") == 10  # the default
 

@@ -280,9 +280,9 @@ def test_takeoff_hold_land_and_auto_disarm():
         lp = wait_msg(c, "LOCAL_POSITION_NED", 2.0, lambda m: m.z > -1.5)
         assert abs(lp.vz - 0.7) < 0.1  # MPC_LAND_SPEED
         assert wait_msg(c, "EXTENDED_SYS_STATE", 8.0, lambda m: m.landed_state == mav.MAV_LANDED_STATE_ON_GROUND)
-        t_landed = vt.vehicle.sim_time_s
         mode_of(c, 8.0, cond=lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert vt.vehicle.sim_time_s - t_landed >= 1.9  # COM_DISARM_LAND = 2 s
+        v = vt.vehicle
+        assert (v.disarmed_at_us - v.landed_since_us) * 1e-6 == pytest.approx(2.0, abs=0.011)  # COM_DISARM_LAND
         assert vt.vehicle.airframe.x[2] >= vt.vehicle.ground.z_m - 1e-9
 
 
@@ -294,9 +294,9 @@ def test_preflight_auto_disarm_after_com_disarm_prflt():
         pv = wait_msg(c, "PARAM_VALUE", 2.0)
         assert pv.param_id == "COM_DISARM_PRFLT" and pv.param_value == 1.5
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
-        t_arm = vt.vehicle.sim_time_s
         mode_of(c, 3.0, cond=lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert 1.4 <= vt.vehicle.sim_time_s - t_arm <= 2.5
+        v = vt.vehicle
+        assert (v.disarmed_at_us - v.armed_at_us) * 1e-6 == pytest.approx(1.5, abs=0.011)  # simulated s
 
 
 def test_parameter_protocol_list_read_set():

@@ -164,7 +164,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                   default="vehicle"),
         "telemetry_max_age_s": _f("positive", "failsafe when no fresh state for this long, s",
                                   required=False, default=0.2),
-        "heartbeat_timeout_s": _f("positive", "failsafe when no vehicle HEARTBEAT for this long, s",
+        "heartbeat_timeout_s": _f("positive", "failsafe when no vehicle HEARTBEAT for this long, s (at "
+                                  "most 0.5 s when the vehicle agrees to send 10 Hz heartbeats)",
                                   required=False, default=2.0),
         "connect_timeout_s": _f("positive", "wait this long for the link and the first HEARTBEAT, s",
                                 required=False, default=10.0),

@@ -26,6 +26,8 @@ in the cycle that detects the fault):
     stale telemetry (> telemetry_max_age_s) stop streaming + runner.failsafe_action
     lost heartbeat / link closed            stop streaming (the autopilot's own offboard-loss
                                             failsafe acts) + the failsafe action, best effort
+                                            (heartbeats are requested at 10 Hz; where the vehicle
+                                            agrees the timeout is at most 0.5 s)
     vehicle left OFFBOARD / disarmed        stop streaming (someone else has the vehicle)
     state outside the bounds' domain        stop streaming + failsafe action
     non-finite command / invalid setpoint   never sent; stop streaming + failsafe action
@@ -55,6 +57,7 @@ from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.link.autopilot import (
+    MSG_ID_HEARTBEAT,
     MAV_LANDED_STATE_ON_GROUND,
     MAV_PARAM_TYPE_INT32,
     MSG_ID_EXTENDED_SYS_STATE,
@@ -86,6 +89,8 @@ SETTLE_HOLD_S = 0.5
 TRANSFER_MARGIN_M = 0.5
 HANDOVER_CONFIRM_S = 3.0
 ENGAGE_TEMP_REJECT_RETRIES = 3
+HEARTBEAT_RATE_HZ = 10.0
+FAST_HEARTBEAT_TIMEOUT_S = 0.5  # the heartbeat timeout when the vehicle sends HEARTBEAT_RATE_HZ
 SPIN_S = 0.0003  # real time: sleep on the socket until this close to the deadline, then spin
 
 
@@ -289,6 +294,7 @@ class Runner:
         self.handle_signals = handle_signals
         self.params_scn = cfg.outer_params(Method.ADAPTIVE)
         self.dt_s = 1.0 / settings.rate_hz
+        self.heartbeat_timeout_s = settings.heartbeat_timeout_s  # shortened when heartbeats come fast
         self.events: list[Event] = []
         self.rows: list[tuple] = []
         self.timing = Timing()
@@ -450,7 +456,10 @@ class Runner:
         link, ap, rate = self.link, self.autopilot, self.s.rate_hz
         link.telemetry.set_source(ap.telemetry_source)
         cmds = [link.set_message_interval(m, rate) for m in ap.telemetry_messages()]
-        extra = [link.set_message_interval(MSG_ID_EXTENDED_SYS_STATE, 5.0)]
+        # heartbeats faster than 1 Hz (where the autopilot allows it) so that a mode change by
+        # someone else is seen within HEARTBEAT_RATE_HZ's period, not a second
+        hb_cmd = link.set_message_interval(MSG_ID_HEARTBEAT, HEARTBEAT_RATE_HZ)
+        extra = [hb_cmd, link.set_message_interval(MSG_ID_EXTENDED_SYS_STATE, 5.0)]
         if ap.kind is AutopilotKind.ARDUPILOT:
             extra.append(link.set_message_interval(MSG_ID_GLOBAL_POSITION_INT, 5.0))
         extra.append(link.request_message(MSG_ID_HOME_POSITION))
@@ -470,6 +479,12 @@ class Runner:
             if c.timed_out or not c.done:
                 self.log("link", f"{c.describe()} (continuing; the stream may already run){link.signing_hint()}")
         self.info["telemetry_source"] = link.telemetry.source
+        self.info["heartbeat_hz"] = HEARTBEAT_RATE_HZ if hb_cmd.accepted else 1.0
+        if hb_cmd.accepted:
+            self.heartbeat_timeout_s = min(self.s.heartbeat_timeout_s, FAST_HEARTBEAT_TIMEOUT_S)
+        else:
+            self.log("link", f"{hb_cmd.describe()}: heartbeats stay at 1 Hz, a mode change is seen within 1 s")
+        self.info["heartbeat_timeout_s"] = self.heartbeat_timeout_s
         self.log("link", f"requested {link.telemetry.source} at {rate:g} Hz")
 
     def _param(self, name: str, value=None, param_type=9):
@@ -671,8 +686,8 @@ class Runner:
             raise _FaultRaised(Fault.LOST_HEARTBEAT, "the vehicle closed the connection",
                                self._rel(link.vehicle.rx_s) if link.vehicle else None)
         hb_age = link.heartbeat_age_s(now)
-        if hb_age > s.heartbeat_timeout_s:
-            raise _FaultRaised(Fault.LOST_HEARTBEAT, f"no HEARTBEAT for {hb_age:.2f} s (limit {s.heartbeat_timeout_s:g} s)",
+        if hb_age > self.heartbeat_timeout_s:
+            raise _FaultRaised(Fault.LOST_HEARTBEAT, f"no HEARTBEAT for {hb_age:.2f} s (limit {self.heartbeat_timeout_s:g} s)",
                                self._rel(link.vehicle.rx_s))
         if state is None or not fresh:
             last = self._rel(state.position.rx_s) if state is not None else None

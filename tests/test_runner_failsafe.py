@@ -104,9 +104,12 @@ def test_lost_heartbeat_stops_streaming(tmp_path):
     f = result.fault
     assert result.outcome is Outcome.FAILSAFE
     assert f.fault is Fault.LOST_HEARTBEAT
+    # the vehicle agreed to 10 Hz heartbeats: the timeout is 0.5 s, not the configured 1.2 s
+    limit = flight.result.info["heartbeat_timeout_s"]
+    assert flight.result.info["heartbeat_hz"] == 10.0 and limit == 0.5
     # detected once the last heartbeat is older than the limit, and acted on at once
-    assert HEARTBEAT_TIMEOUT_S <= f.detected_s - f.last_good_s <= HEARTBEAT_TIMEOUT_S + 0.5
-    assert f.detected_s - flight.rel_time(flight.t_fault) <= HEARTBEAT_TIMEOUT_S + 0.5
+    assert limit <= f.detected_s - f.last_good_s <= limit + 0.3
+    assert f.detected_s - flight.rel_time(flight.t_fault) <= limit + 0.3
     assert f.latency_s < 0.05
     assert f.action.startswith("stopped streaming") and "best effort" in f.action
     assert_stopped_streaming(flight)
@@ -128,8 +131,8 @@ def test_vehicle_leaving_offboard_stops_streaming(tmp_path):
     f = result.fault
     assert result.outcome is Outcome.FAILSAFE
     assert f.fault is Fault.LEFT_OFFBOARD and "POSCTL" in f.detail
-    # visible at the next heartbeat (1 Hz), acted on at once
-    assert f.detected_s - flight.rel_time(flight.t_fault) <= 1.0 + 0.5
+    # visible at the next heartbeat (10 Hz), acted on at once
+    assert f.detected_s - flight.rel_time(flight.t_fault) <= 0.5
     assert f.detected_s - f.last_good_s < 0.05 + 0.1
     assert f.action == "stopped streaming"  # someone else has the vehicle: no command from us
     assert_stopped_streaming(flight)

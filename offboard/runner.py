@@ -367,7 +367,7 @@ class Runner:
                 outcome, reason = self._end()
             except _Abort as a:
                 outcome, reason = a.outcome, a.reason
-                self.log("abort", reason)
+                self.events.append(Event(self._rel(self.clock()), "abort", reason))  # the CLI prints it
                 self._safe_abort()
             except KeyboardInterrupt:
                 outcome, reason = Outcome.INTERRUPTED, "interrupted"
@@ -412,6 +412,7 @@ class Runner:
     def _setup(self) -> None:
         s, link = self.s, self.link
         ep = link.endpoint
+        self.log("link", f"connecting to {ep.text or ep} (up to {s.connect_timeout_s:g} s)")
         try:
             link.open(s.connect_timeout_s)
         except LinkError as exc:

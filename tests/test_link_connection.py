@@ -158,7 +158,7 @@ def test_tcp_refused_is_one_line():
     link = Link(parse_endpoint(f"tcp:127.0.0.1:{port}"))
     with pytest.raises(LinkError) as err:
         link.open(0.5)
-    assert str(err.value) == f"cannot open tcp:127.0.0.1:{port}: connection refused"
+    assert str(err.value).startswith(f"cannot open tcp:127.0.0.1:{port}: connection refused (nothing listening")
 
 
 def test_udp_port_in_use_is_one_line():

@@ -208,7 +208,10 @@ class Link:
                 retryable = ep.transport is Transport.TCP_OUT and getattr(exc, "errno", None) in (
                     errno.ECONNREFUSED, errno.ECONNRESET, errno.ETIMEDOUT, errno.EHOSTUNREACH, None)
                 if not retryable or self.clock() >= deadline:
-                    raise LinkError(f"cannot open {ep.text or ep}: {_reason(exc)}") from None
+                    hint = ""
+                    if getattr(exc, "errno", None) == errno.ECONNREFUSED:
+                        hint = " (nothing listening there: is the autopilot or its SITL running?)"
+                    raise LinkError(f"cannot open {ep.text or ep}: {_reason(exc)}{hint}") from None
                 time.sleep(min(0.25, max(0.0, deadline - self.clock())))
             except ImportError as exc:
                 raise LinkError(f"cannot open {ep.text or ep}: {exc.name or 'a module'} is not installed"

@@ -72,6 +72,7 @@ def test_odometry_world_frame_velocity():
     ((0, 0, 0), (0, 0, 0, 0), M.MAV_FRAME_LOCAL_NED),
     ((0, 0, 0), (1, 0.5, 0, 0), M.MAV_FRAME_LOCAL_NED),
     ((0, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_GLOBAL),
+    ((0, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_LOCAL_FRD),  # its heading is not north
 ])
 def test_invalid_odometry_is_dropped(pos, q, frame):
     telem = Telemetry(Source.ODOMETRY)

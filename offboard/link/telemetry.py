@@ -119,14 +119,15 @@ def position_from_ned(pos_ned_m, vel_ned_m_s) -> tuple[Vec3, Vec3]:
 def odometry_to_enu(frame_id: int, child_frame_id: int, pos_ned_m, q_wxyz, vel_child, rate_frd_rad_s):
     """(pos_enu, vel_enu, R_enu_from_flu, rate_flu) from ODOMETRY fields.
 
-    The velocity is in child_frame_id: BODY_FRD -> rotated into NED with the message's own
-    attitude; LOCAL_NED -> used as is. Other frames are rejected (ValueError)."""
-    if frame_id not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD):
+    The velocity is in child_frame_id: BODY_FRD (or BODY_NED, which MAVLink defines as BODY_FRD
+    for velocities) -> rotated into NED with the message's own attitude; LOCAL_NED -> used as is.
+    Other frames (LOCAL_FRD's heading is not north) are rejected (ValueError)."""
+    if frame_id != MAV_FRAME_LOCAL_NED:
         raise ValueError(f"ODOMETRY frame_id {frame_id} is not LOCAL_NED")
     R_enu_flu, rate_flu = attitude_from_q_ned_frd(q_wxyz, rate_frd_rad_s)
     if child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED):
         vel_ned = mat_vec(frames.matrix_from_quat_wxyz(q_wxyz), tuple(vel_child))
-    elif child_frame_id in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD):
+    elif child_frame_id == MAV_FRAME_LOCAL_NED:
         vel_ned = tuple(vel_child)
     else:
         raise ValueError(f"ODOMETRY child_frame_id {child_frame_id} not supported")

@@ -14,11 +14,14 @@ finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False, allow_infin
 
 @st.composite
 def bounds_and_point(draw, form=BarrierForm.CENTERED):
-    lo = draw(finite)
-    width = draw(st.floats(min_value=0.1, max_value=20.0))
-    hi = lo + width
-    if form is BarrierForm.PAPER:
-        assume(lo < 0.0 < hi)
+    if form is BarrierForm.PAPER:  # drawn around 0 directly: filtering would starve hypothesis
+        lo = -draw(st.floats(min_value=0.05, max_value=50.0))
+        hi = draw(st.floats(min_value=0.05, max_value=50.0))
+        width = hi - lo
+    else:
+        lo = draw(finite)
+        width = draw(st.floats(min_value=0.1, max_value=20.0))
+        hi = lo + width
     u = draw(st.floats(min_value=0.02, max_value=0.98))
     return AxisBarrier(lo, hi, form), lo + u * width
 

@@ -372,6 +372,10 @@ class Runner:
             except KeyboardInterrupt:
                 outcome, reason = Outcome.INTERRUPTED, "interrupted"
                 self._stop_streaming()
+            except LinkError as exc:  # the socket itself failed outside the flight loop
+                outcome = Outcome.FAILSAFE if self.phase in FLYING or self.phase is Phase.HANDOVER else Outcome.NO_CONNECTION
+                reason = str(exc)
+                self.events.append(Event(self._rel(self.clock()), "abort", reason))
             code = EXIT_CODES[outcome]
             if outcome is Outcome.INTERRUPTED and self._signal == signal.SIGTERM:
                 code = 143
@@ -639,19 +643,26 @@ class Runner:
         next_deadline = self.clock()
         while True:
             t_wait = self.clock()
-            if s.pacing is Pacing.LOCKSTEP:
-                fresh = self._wait_fresh_lockstep()
-            else:
-                next_deadline += period
-                now = self.clock()
-                if next_deadline < now - period:
-                    self.timing.overruns += 1
-                    next_deadline = now
-                self._sleep_until(next_deadline)
-                fresh = True
+            link_error = None
+            try:
+                if s.pacing is Pacing.LOCKSTEP:
+                    fresh = self._wait_fresh_lockstep()
+                else:
+                    next_deadline += period
+                    now = self.clock()
+                    if next_deadline < now - period:
+                        self.timing.overruns += 1
+                        next_deadline = now
+                    self._sleep_until(next_deadline)
+                    fresh = True
+            except LinkError as exc:
+                link_error, fresh = str(exc), False
             now = self.clock()
             state = link.telemetry.snapshot()
             try:
+                if link_error is not None:
+                    raise _FaultRaised(Fault.LOST_HEARTBEAT, link_error,
+                                       self._rel(link.vehicle.rx_s) if link.vehicle else None)
                 self._check_faults(state, now, fresh, t_wait)
                 done = self._cycle(state, now)
             except _FaultRaised as f:

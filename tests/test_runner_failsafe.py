@@ -175,3 +175,29 @@ def test_non_finite_command_is_never_sent(tmp_path):
     sent = flight.proxy.setpoints
     assert len(sent) > 150 and all(all_finite(v) for _, v in sent)
     assert_stopped_streaming(flight)
+
+
+def test_vehicle_closing_the_tcp_link_stops_streaming(tmp_path):
+    """ArduPilot over TCP: the vehicle process dies mid-flight; EOF is a lost link, at once."""
+    cfg_path = write_config(tmp_path / "ap.toml", runner=RUNNER)
+    cfg = config.load(cfg_path, "best")
+    with SimVehicle("ardupilot", cfg_path, "best", spawn="hover", lockstep=False) as vehicle:
+        link = Link(parse_endpoint(vehicle.connect))
+        runner = Runner(cfg, RunnerSettings.from_config(cfg, duration_s=20.0), link)
+        killed = {}
+
+        def kill():
+            if wait_until(lambda: runner.phase is Phase.SCENARIO, 30.0):
+                time.sleep(1.0)
+                killed["t"] = time.monotonic()
+                vehicle.stop()
+
+        threading.Thread(target=kill, daemon=True).start()
+        try:
+            result = runner.run()
+        finally:
+            link.close()
+    f = result.fault
+    assert result.outcome is Outcome.FAILSAFE and f.fault is Fault.LOST_HEARTBEAT
+    assert f.detected_s - (killed["t"] - runner._t_start) < 0.5 + 0.3
+    assert f.latency_s < 0.05 and f.action.startswith("stopped streaming")

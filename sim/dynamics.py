@@ -107,7 +107,7 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
 
     The same arithmetic as `rk4_reference` (RK4 over `f`) written out per state component, which
     runs about twice as fast in CPython; `tests/test_dynamics.py` checks that the two agree. Stage
-    k's variables carry the suffix _k; d* are derivatives.
+    k's variables carry the suffix _k; d* are derivatives (dp = v, so positions take no stages).
     """
     h2 = 0.5 * dt_s
     h6 = dt_s / 6.0
@@ -136,7 +136,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     b1x, b1y, b1z = (ux + tax * st1) / Jx, (uy + tay * st1) / Jy, (uz + taz * st1) / Jz
     b2x, b2y, b2z = (ux + tax * st2) / Jx, (uy + tay * st2) / Jy, (uz + taz * st2) / Jz
     px_0, py_0, pz_0, vx_0, vy_0, vz_0, r00_0, r01_0, r02_0, r10_0, r11_0, r12_0, r20_0, r21_0, r22_0, wx_0, wy_0, wz_0 = x
-    dpx_0, dpy_0, dpz_0 = vx_0, vy_0, vz_0
     dvx_0 = a0x - cAx * vx_0 + r02_0 * T_m
     dvy_0 = a0y - cAy * vy_0 + r12_0 * T_m
     dvz_0 = a0z - cAz * vz_0 + r22_0 * T_m - g
@@ -152,9 +151,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     dwx_0 = cyz * wy_0 * wz_0 + b0x
     dwy_0 = czx * wz_0 * wx_0 + b0y
     dwz_0 = cxy * wx_0 * wy_0 + b0z
-    px_1 = px_0 + h2 * dpx_0
-    py_1 = py_0 + h2 * dpy_0
-    pz_1 = pz_0 + h2 * dpz_0
     vx_1 = vx_0 + h2 * dvx_0
     vy_1 = vy_0 + h2 * dvy_0
     vz_1 = vz_0 + h2 * dvz_0
@@ -170,7 +166,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     wx_1 = wx_0 + h2 * dwx_0
     wy_1 = wy_0 + h2 * dwy_0
     wz_1 = wz_0 + h2 * dwz_0
-    dpx_1, dpy_1, dpz_1 = vx_1, vy_1, vz_1
     dvx_1 = a1x - cAx * vx_1 + r02_1 * T_m
     dvy_1 = a1y - cAy * vy_1 + r12_1 * T_m
     dvz_1 = a1z - cAz * vz_1 + r22_1 * T_m - g
@@ -186,9 +181,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     dwx_1 = cyz * wy_1 * wz_1 + b1x
     dwy_1 = czx * wz_1 * wx_1 + b1y
     dwz_1 = cxy * wx_1 * wy_1 + b1z
-    px_2 = px_0 + h2 * dpx_1
-    py_2 = py_0 + h2 * dpy_1
-    pz_2 = pz_0 + h2 * dpz_1
     vx_2 = vx_0 + h2 * dvx_1
     vy_2 = vy_0 + h2 * dvy_1
     vz_2 = vz_0 + h2 * dvz_1
@@ -204,7 +196,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     wx_2 = wx_0 + h2 * dwx_1
     wy_2 = wy_0 + h2 * dwy_1
     wz_2 = wz_0 + h2 * dwz_1
-    dpx_2, dpy_2, dpz_2 = vx_2, vy_2, vz_2
     dvx_2 = a1x - cAx * vx_2 + r02_2 * T_m
     dvy_2 = a1y - cAy * vy_2 + r12_2 * T_m
     dvz_2 = a1z - cAz * vz_2 + r22_2 * T_m - g
@@ -220,9 +211,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     dwx_2 = cyz * wy_2 * wz_2 + b1x
     dwy_2 = czx * wz_2 * wx_2 + b1y
     dwz_2 = cxy * wx_2 * wy_2 + b1z
-    px_3 = px_0 + dt_s * dpx_2
-    py_3 = py_0 + dt_s * dpy_2
-    pz_3 = pz_0 + dt_s * dpz_2
     vx_3 = vx_0 + dt_s * dvx_2
     vy_3 = vy_0 + dt_s * dvy_2
     vz_3 = vz_0 + dt_s * dvz_2
@@ -238,7 +226,6 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     wx_3 = wx_0 + dt_s * dwx_2
     wy_3 = wy_0 + dt_s * dwy_2
     wz_3 = wz_0 + dt_s * dwz_2
-    dpx_3, dpy_3, dpz_3 = vx_3, vy_3, vz_3
     dvx_3 = a2x - cAx * vx_3 + r02_3 * T_m
     dvy_3 = a2y - cAy * vy_3 + r12_3 * T_m
     dvz_3 = a2z - cAz * vz_3 + r22_3 * T_m - g
@@ -255,9 +242,9 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
     dwy_3 = czx * wz_3 * wx_3 + b2y
     dwz_3 = cxy * wx_3 * wy_3 + b2z
     y = (
-        px_0 + h6 * (dpx_0 + 2.0 * (dpx_1 + dpx_2) + dpx_3),
-        py_0 + h6 * (dpy_0 + 2.0 * (dpy_1 + dpy_2) + dpy_3),
-        pz_0 + h6 * (dpz_0 + 2.0 * (dpz_1 + dpz_2) + dpz_3),
+        px_0 + h6 * (vx_0 + 2.0 * (vx_1 + vx_2) + vx_3),
+        py_0 + h6 * (vy_0 + 2.0 * (vy_1 + vy_2) + vy_3),
+        pz_0 + h6 * (vz_0 + 2.0 * (vz_1 + vz_2) + vz_3),
         vx_0 + h6 * (dvx_0 + 2.0 * (dvx_1 + dvx_2) + dvx_3),
         vy_0 + h6 * (dvy_0 + 2.0 * (dvy_1 + dvy_2) + dvy_3),
         vz_0 + h6 * (dvz_0 + 2.0 * (dvz_1 + dvz_2) + dvz_3),

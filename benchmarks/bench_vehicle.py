@@ -43,7 +43,13 @@ def _ack(conn, command, *params, timeout_s=3.0):
     raise RuntimeError(f"no COMMAND_ACK for {command}")
 
 
-def lockstep(sim_seconds: float = 50.0) -> dict:
+# the fast PX4 streams a client that flies on ODOMETRY alone can switch off (interval -1)
+_UNNEEDED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE_TARGET")
+
+
+def lockstep(sim_seconds: float = 50.0, lean: bool = False) -> dict:
+    """lean: the client turns off the streams it does not use (as a real client should), so the
+    vehicle encodes and the client parses about one frame per step instead of five."""
     cport, vport = free_port(), free_port()
     conn = _client(cport)
     args = ["--personality", "px4", "--lockstep", "--spawn", "hover", "--udp-bind", f"127.0.0.1:{vport}",
@@ -52,6 +58,10 @@ def lockstep(sim_seconds: float = 50.0) -> dict:
         wait_heartbeat(conn, 5.0)
         for mid in (mav.MAVLINK_MSG_ID_ODOMETRY, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
             assert _ack(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 10000) == mav.MAV_RESULT_ACCEPTED
+        if lean:
+            for name in _UNNEEDED:
+                mid = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+                assert _ack(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1) == mav.MAV_RESULT_ACCEPTED
         for _ in range(20):
             conn.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.4)
             time.sleep(0.005)
@@ -143,9 +153,11 @@ def main(argv=None) -> int:
     ap.add_argument("--sim-seconds", type=float, default=50.0)
     ap.add_argument("--jitter-seconds", type=float, default=10.0)
     a = ap.parse_args(argv)
-    ls = lockstep(a.sim_seconds)
-    print(f"lockstep: {ls['sim_s']:.2f} s simulated in {ls['wall_s']:.2f} s wall = {ls['speed_x']:.1f}x real time "
-          f"(client answering every ODOMETRY at 100 Hz over UDP)")
+    for lean in (False, True):
+        ls = lockstep(a.sim_seconds, lean)
+        what = "only ODOMETRY streamed fast" if lean else "PX4's default streams plus the three at 100 Hz"
+        print(f"lockstep: {ls['sim_s']:.2f} s simulated in {ls['wall_s']:.2f} s wall = {ls['speed_x']:.1f}x real time "
+              f"(client answering every ODOMETRY at 100 Hz over UDP; {what})")
     j = jitter(a.jitter_seconds)
     print(f"real time: ATTITUDE at 100 Hz, {j['n']} periods: period p50 {j['period_p50_ms']:.3f} ms, "
           f"p99 {j['period_p99_ms']:.3f} ms, mean {j['period_mean_ms']:.3f} ms; "

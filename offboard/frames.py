@@ -141,3 +141,15 @@ def euler_zyx_from_matrix(R: Mat3) -> tuple[float, float, float]:
 def yaw_of_matrix(R: Mat3) -> float:
     """ZYX yaw of R in rad (heading of the body x axis projected on the horizontal plane)."""
     return math.atan2(R[3], R[0])
+
+
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius
+
+
+def geodetic_from_ned(pos_ned_m: Vec3, origin_lat_deg: float, origin_lon_deg: float,
+                      origin_alt_m: float) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of a local NED position, on the flat-earth tangent plane at
+    the origin: millimetre errors over the few hundred metres a local frame spans."""
+    lat = origin_lat_deg + math.degrees(pos_ned_m[0] / EARTH_RADIUS_M)
+    lon = origin_lon_deg + math.degrees(pos_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(origin_lat_deg))))
+    return lat, lon, origin_alt_m - pos_ned_m[2]

@@ -9,8 +9,7 @@ says which messages are due after a step. Intervals follow MAV_CMD_SET_MESSAGE_I
 NED-from-FRD rotation, its quaternion and Euler angles, geodetic position from the fixed home), so
 that the several messages sent after one step agree with each other and cost one conversion.
 
-Geodetic position uses a flat-earth tangent plane at the home point (errors of millimetres over
-the metres this vehicle flies).
+Geodetic position: `offboard.frames.geodetic_from_ned` (flat-earth tangent plane at the origin).
 """
 
 from __future__ import annotations
@@ -24,12 +23,12 @@ from offboard.frames import (
     R_ned_from_frd_of,
     euler_zyx_from_matrix,
     frd_from_flu,
+    geodetic_from_ned,
     ned_from_enu,
     quat_wxyz_from_matrix,
 )
 from offboard.control.linalg import mat_T_vec
 
-EARTH_RADIUS_M = 6378137.0
 NAN = float("nan")
 
 
@@ -49,9 +48,7 @@ class Home:
 
     def geodetic_of(self, pos_ned_m) -> tuple[float, float, float]:
         """(lat deg, lon deg, alt m AMSL) of a local NED position (tangent plane at the origin)."""
-        lat = self.lat_deg + math.degrees(pos_ned_m[0] / EARTH_RADIUS_M)
-        lon = self.lon_deg + math.degrees(pos_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg))))
-        return lat, lon, self.origin_alt_m - pos_ned_m[2]
+        return geodetic_from_ned(pos_ned_m, self.lat_deg, self.lon_deg, self.origin_alt_m)
 
 
 class Snapshot:

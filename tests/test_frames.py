@@ -91,3 +91,11 @@ def test_quaternion_norm_error():
     assert frames.quat_norm_error((0.9, 0.0, 0.0, 0.0)) == pytest.approx(0.1)
     with pytest.raises(ValueError):
         frames.matrix_from_quat_wxyz((0.0, 0.0, 0.0, 0.0))
+
+
+def test_geodetic_from_ned_moves_north_and_east_by_the_right_angles():
+    lat, lon, alt = frames.geodetic_from_ned((111.32, 0.0, -10.0), 47.0, 8.0, 400.0)
+    assert lat - 47.0 == pytest.approx(math.degrees(111.32 / frames.EARTH_RADIUS_M))
+    assert lon == 8.0 and alt == pytest.approx(410.0)
+    _, lon, _ = frames.geodetic_from_ned((0.0, 100.0, 0.0), 60.0, 8.0, 0.0)
+    assert (lon - 8.0) == pytest.approx(math.degrees(100.0 / (frames.EARTH_RADIUS_M * 0.5)))

@@ -67,11 +67,15 @@ class VehicleThread:
 
     def __init__(self, personality: str = "px4", spawn: str = "ground", lockstep: bool = False,
                  speed_up: float = 1.0, signing_key: bytes | None = None, client_key: bytes | None = None,
-                 vehicle_keys: dict | None = None, sysid: int = 1, connect: bool = True, preset: str | None = None):
+                 vehicle_keys: dict | None = None, sysid: int = 1, connect: bool = True, preset: str | None = None,
+                 lockstep_idle_s: float = 1.0):
+        """lockstep_idle_s: wall time without a setpoint before lockstep falls back to real time.
+        Longer than the vehicle's 75 ms default because the test client shares this process (and a
+        busy machine) with the vehicle: a slow client turn must not advance simulated time."""
         self.personality = personality
         self.cfg = config_with(vehicle_keys, preset)
         self.opts = dict(personality=personality, spawn=spawn, lockstep=lockstep, speed_up=speed_up,
-                         sysid=sysid, signing_key=signing_key)
+                         sysid=sysid, signing_key=signing_key, lockstep_idle_s=lockstep_idle_s)
         self.client_key = client_key
         self.connect = connect
         self.vehicle: Vehicle | None = None

@@ -42,7 +42,7 @@ def steps(conn, n, **sp):
             got.append(m)
             if m.get_type() == "ATTITUDE":
                 break
-    while True:  # the rest of the last step's telemetry (lockstep stays put for 75 ms)
+    while True:  # the rest of the last step's telemetry (lockstep stays put while the client is not idle)
         m = conn.recv_match(blocking=True, timeout=0.02)
         if m is None:
             return got
@@ -414,7 +414,8 @@ def test_lockstep_advances_exactly_one_period_per_setpoint_and_idles_in_real_tim
         att = [m for m in got if m.get_type() == "ATTITUDE"]
         assert att[-1].time_boot_ms - att[0].time_boot_ms == 240
         assert all(b.time_boot_ms - a.time_boot_ms == 10 for a, b in zip(att, att[1:]))
-        # the client goes quiet: real time takes over (heartbeats keep coming)
+        # the client goes quiet: after lockstep_idle_s (1 s in tests) real time takes over
+        time.sleep(1.2)
         t_sim0, t_wall0 = vt.vehicle.sim_time_s, time.monotonic()
         hbs = [wait_heartbeat(c, 2.0) for _ in range(2)]
         assert all(hbs)

@@ -25,7 +25,7 @@ A state at or beyond a bound raises `OutOfBoundsError`; the transform never retu
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 
 
@@ -53,6 +53,8 @@ class AxisBarrier:
     upper: float
     form: BarrierForm = BarrierForm.CENTERED
     axis: int = 0
+    center: float = field(init=False, repr=False, compare=False)  # of xi's numerator, m
+    half_width: float = field(init=False, repr=False, compare=False)  # m
 
     def __post_init__(self):
         if not (math.isfinite(self.lower) and math.isfinite(self.upper)):
@@ -64,10 +66,9 @@ class AxisBarrier:
                 f"the paper's barrier x/((x-L)(U-x)) is not monotonic on ({self.lower}, "
                 f"{self.upper}) because the interval does not contain 0; use the centered form"
             )
-
-    @property
-    def center(self) -> float:
-        return 0.0 if self.form is BarrierForm.PAPER else 0.5 * (self.lower + self.upper)
+        # derived once: the laws evaluate the transform several times per control cycle
+        object.__setattr__(self, "center", 0.0 if self.form is BarrierForm.PAPER else 0.5 * (self.lower + self.upper))
+        object.__setattr__(self, "half_width", 0.5 * (self.upper - self.lower))
 
     def check(self, x: float) -> None:
         if not self.lower < x < self.upper:  # also rejects NaN
@@ -85,9 +86,9 @@ class AxisBarrier:
         d = (x - lo) * (up - x)
         if self.form is BarrierForm.PAPER:
             return (x * x - lo * up) / (d * d)
-        half_width = 0.5 * (up - lo)
+        w = self.half_width
         u = x - self.center
-        return (half_width * half_width + u * u) / (d * d)
+        return (w * w + u * u) / (d * d)
 
     def dh_dx(self, x: float) -> float:
         """d H / d x (1/m^3), used for dH/dt = dh_dx(x) * dx/dt."""
@@ -98,9 +99,9 @@ class AxisBarrier:
             n = x * x - lo * up
             dd = up + lo - 2.0 * x
             return (2.0 * x * d - 2.0 * n * dd) / (d * d * d)
-        half_width = 0.5 * (up - lo)
+        w = self.half_width
         u = x - self.center
-        return 2.0 * u * (3.0 * half_width * half_width + u * u) / (d * d * d)
+        return 2.0 * u * (3.0 * w * w + u * u) / (d * d * d)
 
     def dh_dt(self, x: float, v: float) -> float:
         """d H / d t (1/(m^2 s)) for velocity v in m/s."""
@@ -112,7 +113,7 @@ class AxisBarrier:
             raise ValueError(f"xi must be finite, got {xi}")
         lo, up = self.lower, self.upper
         if self.form is BarrierForm.CENTERED:
-            w = 0.5 * (up - lo)
+            w = self.half_width
             # xi (w^2 - u^2) = u  ->  u = 2 xi w^2 / (1 + sqrt(1 + 4 xi^2 w^2)), the stable root
             u = 2.0 * xi * w * w / (1.0 + math.sqrt(1.0 + 4.0 * xi * xi * w * w))
             x = self.center + u
@@ -136,11 +137,15 @@ class PositionBounds:
     lower_m: tuple[float, float, float]
     upper_m: tuple[float, float, float]
     form: BarrierForm = BarrierForm.CENTERED
+    _axes: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "_axes", tuple(
+            AxisBarrier(self.lower_m[i], self.upper_m[i], self.form, i) for i in range(3)))
 
     def axes(self) -> tuple[AxisBarrier, AxisBarrier, AxisBarrier]:
-        return tuple(  # type: ignore[return-value]
-            AxisBarrier(self.lower_m[i], self.upper_m[i], self.form, i) for i in range(3)
-        )
+        """The three axis transforms (validated at construction)."""
+        return self._axes
 
     def contains(self, pos_m) -> bool:
         return all(self.lower_m[i] < pos_m[i] < self.upper_m[i] for i in range(3))

@@ -136,6 +136,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "disturbance_gain": _v("nonnegative", "torque-disturbance estimate gain (0 = off)"),
         "disturbance_cross": _f("nonnegative", "weight of e_R in its update, 1/s"),
         "disturbance_max_n_m": _f("positive"),
+        "disturbance_freeze_error": _f("positive", "hold the torque estimate while |e_R| exceeds this",
+                                       required=False, default=math.inf),
     },
     "vehicle": {
         # the simulated vehicle's hardware, the thing a real autopilot has and the controller
@@ -451,6 +453,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
             m["inertia_kg_m2"], att["k3"], att["k4"], att["adapt_lambda"], att["adapt_sigma"],
             AttitudeErrorForm(att["error_form"]), RobustForm(att["robust_form"]),
             att["disturbance_gain"], att["disturbance_cross"], att["disturbance_max_n_m"],
+            att["disturbance_freeze_error"],
         ),
         tables=t,
     )

@@ -120,3 +120,15 @@ def test_torque_disturbance_estimate_removes_a_constant_torque():
     assert max(abs(v) for v in e_off) > 2e-4  # bias / K3 remains without the estimate
     assert max(abs(v) for v in e_on) < 1e-6
     assert hat == pytest.approx(bias, abs=1e-6)
+
+
+def test_torque_estimate_is_held_during_a_large_attitude_error():
+    p = AttitudeParams(J, (4.0, 4.0, 4.0), (0.2, 0.3, 0.3), 0.0, 0.001, AttitudeErrorForm.SQRT,
+                       RobustForm.PER_AXIS, (2.0, 2.0, 2.0), 20.0, 0.05, disturbance_freeze_error=0.05)
+    cmd = AttitudeThrustCommand(10.0, IDENTITY3)
+    big = attitude_law(RotationalState(rodrigues((1.0, 0.0, 0.0), 0.3), (0.0, 0.0, 0.0)), cmd, p,
+                       AttitudeAdaptiveState(), 0.001)
+    assert big.adaptive.torque_hat_n_m == (0.0, 0.0, 0.0)  # |e_R| = sin(0.15) > 0.05: held
+    small = attitude_law(RotationalState(rodrigues((1.0, 0.0, 0.0), 0.05), (0.0, 0.0, 0.0)), cmd, p,
+                         AttitudeAdaptiveState(), 0.001)
+    assert small.adaptive.torque_hat_n_m[0] == pytest.approx(0.001 * 2.0 * 20.0 * math.sin(0.025))

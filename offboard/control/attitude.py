@@ -26,7 +26,7 @@ Beyond the paper (off unless configured): an estimate d_hat_a of a constant torq
 
 cancels the d_tilde cross terms, so a constant disturbance is removed exactly in steady state (the
 e_R part gives integral action on the attitude error; e_w alone would only add stiffness). The
-estimate is projected onto |d_hat_i| <= d_max.
+estimate is projected onto |d_hat_i| <= d_max and held while |e_R| exceeds a threshold.
 """
 
 from __future__ import annotations
@@ -51,7 +51,9 @@ class AttitudeParams:
     inertia_kg_m2: the controller's nominal diag(J). k3 (N m per unit e_R), k4 (N m s/rad).
     adapt_lambda, adapt_sigma (rad/s): the paper's bound-estimate law; lambda 0 turns it off.
     disturbance_gain (N m per rad s^-1 ... per second): gamma_a, 0 = off; disturbance_cross: c_a
-    (1/s); disturbance_max_n_m: projection bound.
+    (1/s); disturbance_max_n_m: projection bound; disturbance_freeze_error: |e_R| above which the
+    estimate is held (a large error is a manoeuvre the loop is still catching up with, not a
+    disturbance: integrating it winds the estimate up against the projection bound).
     """
 
     inertia_kg_m2: Vec3 = (0.006, 0.01, 0.01)
@@ -64,6 +66,7 @@ class AttitudeParams:
     disturbance_gain: Vec3 = (0.0, 0.0, 0.0)
     disturbance_cross: float = 0.0
     disturbance_max_n_m: float = 0.05
+    disturbance_freeze_error: float = math.inf
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,7 +154,7 @@ def attitude_law(
     else:
         eta = adaptive.eta_hat_n_m
     gam = params.disturbance_gain
-    if gam[0] or gam[1] or gam[2]:
+    if (gam[0] or gam[1] or gam[2]) and eRx * eRx + eRy * eRy + eRz * eRz <= params.disturbance_freeze_error ** 2:
         k, lim = params.disturbance_cross, params.disturbance_max_n_m
         hat = (
             min(lim, max(-lim, hx + dt_s * gam[0] * (ewx + k * eRx))),

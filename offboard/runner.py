@@ -923,6 +923,8 @@ class Runner:
             sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range,
                                        max_tilt_rad=self.cfg.limits.max_tilt_rad)
         except OutOfBoundsError as exc:
+            # keep the state that ended the flight in the record: it is the bound violation
+            self.rows.append(self._state_only_row(state, tf, st, ref, now))
             raise _FaultRaised(Fault.OUT_OF_BOUNDS, f"state outside the bounds' domain: {exc}") from None
         except (NonFiniteCommandError, InvalidSetpointError, ValueError, ArithmeticError) as exc:
             raise _FaultRaised(Fault.NON_FINITE, f"{type(exc).__name__}: {exc}") from None
@@ -941,6 +943,19 @@ class Runner:
         if finished:
             row = row + (0.0,)
         return sp, row, finished
+
+    def _state_only_row(self, state: VehicleState, tf: float, st, ref, now: float) -> tuple:
+        """A record row with the state and reference of this cycle and no command (NaN)."""
+        roll, pitch, yaw = frames.euler_zyx_from_matrix(state.R_enu_from_flu)
+        age_pos, age_att = state.ages_s(now)
+        nan = math.nan
+        a = self.adaptive
+        return (
+            tf, *st.pos_enu_m, *st.vel_enu_m_s, *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
+            nan, nan, nan, nan, *a.eta_hat_m_s2, *a.disturbance_hat_m_s2, nan, nan, nan, nan, nan, nan, nan,
+            PHASE_CODE[self.phase], state.t_vehicle_s, nan, nan, nan, nan, nan, nan, nan, nan,
+            age_pos, age_att, nan,
+        )
 
     def _control_dt(self, tf: float) -> float:
         """Time since the state last used (vehicle clock): the adaptive laws integrate over what

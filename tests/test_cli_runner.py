@@ -184,3 +184,17 @@ def test_offboard_sim_ardupilot(tmp_path):
     for key in ("steady_state_error_m", "max_abs_position_m"):
         for axis in range(3):
             assert abs(doc["metrics"][key][axis] - doc["in_process"][key][axis]) < 0.01
+
+
+def test_main_job_with_the_papers_gains_reports_the_bound_violation_it_stopped_on(tmp_path):
+    """paper-1khz: the slow attitude loop lets x reach its bound; the runner's failsafe stops the
+    flight, and the record keeps that state, so the summary reports the violation as the in-process
+    study does (not 'no violation' from the last commanded state)."""
+    proc = offboard("sim", "--preset", "paper-1khz", "--json", "out.json", "--quiet", cwd=tmp_path, timeout=110)
+    assert proc.returncode == 5, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    assert "out of bounds" in proc.stderr.strip().splitlines()[-1]
+    doc = json.loads((tmp_path / "out.json").read_text())
+    run = doc["runs"]["flight"]
+    assert run["diverged"] and run["bound_violation"] and doc["in_process"]["bound_violation"]
+    assert max(run["max_abs_position_m"]) >= 2.2

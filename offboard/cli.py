@@ -51,20 +51,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from offboard.config import ConfigError
-
     parser = build_parser()
     args = parser.parse_args(argv)
+    return run_guarded(f"offboard {args.command}", args.func, args)
+
+
+def run_guarded(prog: str, func, args) -> int:
+    """func(args) with expected failures turned into one line on stderr and an exit code."""
+    from offboard.config import ConfigError
+
     try:
-        return int(args.func(args) or 0)
+        return int(func(args) or 0)
     except KeyboardInterrupt:
-        print("offboard: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     except ConfigError as exc:
-        print(f"offboard {args.command}: config error: {exc}", file=sys.stderr)
+        print(f"{prog}: config error: {exc}", file=sys.stderr)
         return 2
     except UserError as exc:
-        print(f"offboard {args.command}: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return exc.code
 
 

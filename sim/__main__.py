@@ -5,21 +5,13 @@ import sys
 
 
 def main(argv=None) -> int:
-    from offboard.cli import UserError
-    from offboard.config import ConfigError
+    from offboard.cli import run_guarded
     from sim import cli
 
     parser = argparse.ArgumentParser(prog="python -m sim", description="Serve the simulated vehicle over MAVLink 2.")
     cli.add_arguments(parser)
     args = parser.parse_args(argv)
-    try:
-        return cli.run(args)
-    except ConfigError as exc:
-        print(f"python -m sim: config error: {exc}", file=sys.stderr)
-        return 2
-    except UserError as exc:
-        print(f"python -m sim: {exc}", file=sys.stderr)
-        return exc.code
+    return run_guarded("python -m sim", cli.run, args)
 
 
 if __name__ == "__main__":

@@ -722,7 +722,7 @@ class Vehicle:
                 time.sleep(0.001)
 
     def status_line(self) -> str:
-        n, e, d = self.pos_ned_m()
+        n, e, d = (round(v, 2) + 0.0 for v in self.pos_ned_m())  # + 0.0: no "-0.00"
         bad = sum(v for k, v in self.endpoint.counters.items() if k in ("bad_data", "unknown_id") or k.startswith("rejected_"))
         return (f"vehicle: t={self.sim_time_s:.1f}s mode={self.mode_name()} armed={'yes' if self.armed else 'no'} "
                 f"{'landed' if self.landed else 'in air'} pos_ned=({n:.2f}, {e:.2f}, {d:.2f}) m "

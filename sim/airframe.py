@@ -31,6 +31,10 @@ class AirframeRates:
             raise ValueError(f"plant_hz {self.plant_hz} must be an integer multiple of inner_hz {self.inner_hz}")
 
 
+# re-orthonormalise R every this many plant steps (RK4's drift off SO(3) is ~1e-13 per step)
+RENORMALIZE_EVERY = 10
+
+
 class Airframe:
     """Mutable simulation of the plant and inner loop. Time t_s is simulated time in s."""
 
@@ -55,6 +59,7 @@ class Airframe:
         self._plant_dt = 1.0 / rates.plant_hz
         self._substeps = int(round(rates.plant_hz / rates.inner_hz))
         self._inner_count = 0  # steps taken, so that time does not drift by float accumulation
+        self._plant_count = 0
         self._t0 = t0_s
 
     # -- views ------------------------------------------------------------------------------
@@ -94,7 +99,9 @@ class Airframe:
         self.last_thrust_n = cmd.thrust_n
         t = self.t_s
         for _ in range(self._substeps):
-            x = rk4_step(t, x, u, self._plant_dt, self.plant)
+            self._plant_count += 1
+            x = rk4_step(t, x, u, self._plant_dt, self.plant,
+                         renormalize=self._plant_count % RENORMALIZE_EVERY == 0)
             t += self._plant_dt
         self.x = x
         self._inner_count += 1

@@ -102,8 +102,10 @@ def _f(x, u, p: PlantParams, fd: Vec3, td: Vec3) -> list:
     ]
 
 
-def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
-    """One classical Runge-Kutta step of length dt_s with u held, R re-orthonormalised after.
+def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams, renormalize: bool = True) -> State:
+    """One classical Runge-Kutta step of length dt_s with u held, R re-orthonormalised after
+    (unless `renormalize` is False: RK4 drifts off SO(3) by ~1e-13 a step, so a caller stepping
+    at 1 kHz may renormalise every few steps and save a tenth of the cost).
 
     The same arithmetic as `rk4_reference` (RK4 over `f`) written out per state component, which
     runs about twice as fast in CPython; `tests/test_dynamics.py` checks that the two agree. Stage
@@ -261,6 +263,8 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State:
         wy_0 + h6 * (dwy_0 + 2.0 * (dwy_1 + dwy_2) + dwy_3),
         wz_0 + h6 * (dwz_0 + 2.0 * (dwz_1 + dwz_2) + dwz_3),
     )
+    if not renormalize:
+        return y
     return (*y[0:6], *orthonormalize(y[6:15]), *y[15:18])
 
 

@@ -94,3 +94,17 @@ def test_drag_opposes_velocity():
     dx = f(0.0, pack(PlantState(vel_enu_m_s=(2.0, -1.0, 0.0))), (1.6 * 9.8, 0, 0, 0), plant)
     assert dx[3] == pytest.approx(-0.5 * 2.0 / 1.6)
     assert dx[4] == pytest.approx(0.5 / 1.6)
+
+
+def test_airframe_renormalising_every_tenth_step_keeps_R_a_rotation():
+    from offboard.control.attitude import AttitudeParams
+    from offboard.control.types import AttitudeThrustCommand
+    from sim.airframe import Airframe, AirframeRates
+
+    af = Airframe(PAPER_PLANT, AttitudeParams(k3=(1.0, 1.0, 1.0), k4=(0.05, 0.05, 0.05)), AirframeRates(1000.0, 1000.0),
+                  PlantState(rate_flu_rad_s=(2.0, -1.0, 3.0)))
+    cmd = AttitudeThrustCommand(15.0, matrix_from_euler_zyx(0.3, -0.2, 1.0))
+    for _ in range(20003):  # not a multiple of ten: checked between renormalisations too
+        af.inner_step(cmd)
+    R = af.x[6:15]
+    assert mat_T_mul(R, R) == pytest.approx(IDENTITY3, abs=1e-11)

@@ -12,7 +12,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import BarrierForm, PositionBounds

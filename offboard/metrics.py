@@ -51,18 +51,9 @@ def table2(record, bounds: PositionBounds, diverged: bool = False) -> dict:
     else:
         settling = float(t[outside[-1] + 1])
     late = t >= RMS_FROM_S
-    if diverged:
-        return {
-            "bound_violation": bool(worst >= 0.0),
-            "bound_violation_m": max(0.0, worst),
-            "max_abs_position_m": [float(v) for v in np.nanmax(np.abs(pos), axis=0)],
-            "steady_state_error_m": [None, None, None],
-            "steady_state_yaw_error_rad": None,
-            "settling_time_s": None,
-            "rms_position_error_m": None,
-        }
-    return {
-        "bound_violation": bool(worst > 0.0),
+    out = {
+        # a diverged run ended at or beyond a bound (or non-finite): reaching it counts
+        "bound_violation": bool(worst >= 0.0) if diverged else bool(worst > 0.0),
         "bound_violation_m": max(0.0, worst),
         "max_abs_position_m": [float(v) for v in np.nanmax(np.abs(pos), axis=0)] if len(t) else [None] * 3,
         "steady_state_error_m": [_signed_max(e[window, i]) for i in range(3)],
@@ -70,3 +61,7 @@ def table2(record, bounds: PositionBounds, diverged: bool = False) -> dict:
         "settling_time_s": settling,
         "rms_position_error_m": float(np.sqrt(np.mean(norm[late] ** 2))) if late.any() else None,
     }
+    if diverged:  # no steady state exists
+        out.update(steady_state_error_m=[None, None, None], steady_state_yaw_error_rad=None,
+                   settling_time_s=None, rms_position_error_m=None)
+    return out

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from offboard.control.attitude import AttitudeAdaptiveState, AttitudeLawOutput, AttitudeParams, attitude_law
-from offboard.control.linalg import IDENTITY3, ZERO3
+from offboard.control.attitude import AttitudeAdaptiveState, AttitudeParams, attitude_law
+from offboard.control.linalg import ZERO3
 from offboard.control.types import AttitudeThrustCommand, RotationalState, TranslationalState
 from sim.dynamics import PlantParams, PlantState, is_finite_state, pack, rk4_step, unpack
 
@@ -54,7 +54,6 @@ class Airframe:
         self.attitude_adaptive = AttitudeAdaptiveState()
         self.last_torque_flu_n_m = ZERO3
         self.last_thrust_n = 0.0
-        self.last_inner: AttitudeLawOutput | None = None
         self._inner_dt = 1.0 / rates.inner_hz
         self._plant_dt = 1.0 / rates.plant_hz
         self._substeps = int(round(rates.plant_hz / rates.inner_hz))
@@ -92,7 +91,6 @@ class Airframe:
         rot = RotationalState(x[6:15], (x[15], x[16], x[17]))
         out = attitude_law(rot, cmd, self.attitude, self.attitude_adaptive, self._inner_dt)
         self.attitude_adaptive = out.adaptive
-        self.last_inner = out
         tau = out.torque_flu_n_m
         u = (cmd.thrust_n, tau[0], tau[1], tau[2])
         self.last_torque_flu_n_m = tau
@@ -107,7 +105,3 @@ class Airframe:
         self._inner_count += 1
         self.t_s = self._t0 + self._inner_count * self._inner_dt
 
-
-def level_hover_state(pos_enu_m=ZERO3) -> PlantState:
-    """At rest, level, at pos_enu_m: the paper's initial state."""
-    return PlantState(tuple(pos_enu_m), ZERO3, IDENTITY3, ZERO3)

@@ -11,7 +11,8 @@ import pytest
 from offboard import config
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample
 from offboard.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix, yaw_ned_from_enu
-from sim.airframe import Airframe, AirframeRates, level_hover_state
+from sim.airframe import Airframe, AirframeRates
+from sim.dynamics import PlantState
 from sim.clock import RealTimePacer
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
@@ -60,7 +61,7 @@ def test_land_detector_needs_contact_for_landed_after_s():
 
 
 def test_airframe_with_ground_cannot_go_below_it(cfg):
-    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), level_hover_state((0, 0, 0.2)))
+    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), PlantState(pos_enu_m=(0.0, 0.0, 0.2)))
     g = Ground(GroundParams(0.0), cfg.plant.mass_kg, cfg.plant.gravity_m_s2)
     cmd = AttitudeThrustCommand(0.0, af.x[6:15])
     zmin = 1.0
@@ -75,7 +76,7 @@ def test_hold_controller_removes_the_bias_with_integral_action(cfg):
     """True mass, the paper's disturbance (0.16 N bias per axis + 0.08 sin t N): the integral
     cancels the bias, so the mean position over a period of the sinusoid is on target; what is
     left is the sinusoid through the loop, about 0.05 m/s^2 / |kp - w^2 + j w kd| ~ 2 cm."""
-    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), level_hover_state((0.0, 0.0, 0.0)))
+    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), PlantState())
     hold = HoldController(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, HoldGains(), 39.2)
     ref = ReferenceSample((0.5, -0.3, 1.0), yaw_enu_rad=0.3)
     tail = []
@@ -92,7 +93,7 @@ def test_hold_controller_removes_the_bias_with_integral_action(cfg):
 
 def test_vertical_thrust_holds_a_climb_rate_whatever_the_tilt(cfg):
     R = matrix_from_euler_zyx(0.3, 0.0, 0.0)
-    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), level_hover_state((0, 0, 5)))
+    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), PlantState(pos_enu_m=(0.0, 0.0, 5.0)))
     hold = HoldController(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, HoldGains(), 39.2)
     for _ in range(500):
         x = af.x

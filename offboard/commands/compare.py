@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 from offboard import config as config_mod
@@ -29,8 +28,8 @@ def register(sub) -> None:
         "same law without adaptation (Method 2) and a PD controller (Method 3), at the preset's "
         "loop rates, and print a table shaped like the paper's Table 2.",
     )
-    p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG), help="TOML file (default: configs/paper.toml)")
-    p.add_argument("--preset", help="preset of the file (default: its default_preset)")
+    p.add_argument("--config", metavar="FILE", default=str(config_mod.DEFAULT_CONFIG), help="TOML file (default: configs/paper.toml)")
+    p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
     p.add_argument("--methods", default="adaptive,non_adaptive,pd",
                    help="comma-separated subset of adaptive,non_adaptive,pd")
     p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],

@@ -50,8 +50,8 @@ class AttitudeParams:
 
     inertia_kg_m2: the controller's nominal diag(J). k3 (N m per unit e_R), k4 (N m s/rad).
     adapt_lambda, adapt_sigma (rad/s): the paper's bound-estimate law; lambda 0 turns it off.
-    disturbance_gain (N m per rad s^-1 ... per second): gamma_a, 0 = off; disturbance_cross: c_a
-    (1/s); disturbance_max_n_m: projection bound; disturbance_freeze_error: |e_R| above which the
+    disturbance_gain: gamma_a (N m per rad of accumulated rate error), 0 = off; disturbance_cross:
+    c_a (1/s), the weight of e_R in the update; disturbance_max_n_m: projection bound; disturbance_freeze_error: |e_R| above which the
     estimate is held (a large error is a manoeuvre the loop is still catching up with, not a
     disturbance: integrating it winds the estimate up against the projection bound).
     """

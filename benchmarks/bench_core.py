@@ -18,15 +18,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from offboard import config  # noqa: E402
-from offboard.control.attitude import AttitudeAdaptiveState, attitude_law  # noqa: E402
-from offboard.control.outer_loop import Method, outer_step  # noqa: E402
-from offboard.control.position import PositionAdaptiveState  # noqa: E402
-from offboard.control.types import AttitudeThrustCommand, RotationalState, TranslationalState  # noqa: E402
-from offboard.frames import matrix_from_euler_zyx  # noqa: E402
-from sim.airframe import Airframe, AirframeRates  # noqa: E402
-from sim.closed_loop import initial_plant_state, run  # noqa: E402
-from sim.dynamics import pack, rk4_step  # noqa: E402
+from offboard import config
+from offboard.control.attitude import AttitudeAdaptiveState, attitude_law
+from offboard.control.outer_loop import Method, outer_step
+from offboard.control.position import PositionAdaptiveState
+from offboard.control.types import AttitudeThrustCommand, RotationalState, TranslationalState
+from offboard.frames import matrix_from_euler_zyx
+from sim.airframe import Airframe, AirframeRates
+from sim.closed_loop import initial_plant_state, run
+from sim.dynamics import pack, rk4_step
 
 
 def best_us(fn, n: int, repeat: int) -> float:
@@ -45,8 +45,10 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     cfg = config.load(preset=args.preset)
-    print(f"python {platform.python_version()} on {platform.machine()}, preset {cfg.preset}: "
-          f"outer {cfg.rates.outer_hz:g} Hz, inner {cfg.rates.inner_hz:g} Hz, plant {cfg.rates.plant_hz:g} Hz")
+    print(
+        f"python {platform.python_version()} on {platform.machine()}, preset {cfg.preset}: "
+        f"outer {cfg.rates.outer_hz:g} Hz, inner {cfg.rates.inner_hz:g} Hz, plant {cfg.rates.plant_hz:g} Hz"
+    )
 
     params = cfg.outer_params(Method.ADAPTIVE)
     state = TranslationalState((0.3, 1.2, 0.1), (0.5, -0.2, 0.05))
@@ -63,7 +65,9 @@ def main() -> int:
     u = (16.0, 0.001, -0.002, 0.0005)
     us_plant = best_us(lambda: rk4_step(0.5, x, u, 1.0 / cfg.rates.plant_hz, cfg.plant), 20000, args.repeat)
 
-    af = Airframe(cfg.plant, cfg.attitude, AirframeRates(cfg.rates.inner_hz, cfg.rates.plant_hz), initial_plant_state(cfg))
+    af = Airframe(
+        cfg.plant, cfg.attitude, AirframeRates(cfg.rates.inner_hz, cfg.rates.plant_hz), initial_plant_state(cfg)
+    )
     hover = AttitudeThrustCommand(cfg.plant.mass_kg * cfg.plant.gravity_m_s2)
     us_airframe = best_us(lambda: af.inner_step(hover), 20000, args.repeat)
 
@@ -77,8 +81,10 @@ def main() -> int:
         res = run(cfg, Method.ADAPTIVE)
         walls.append(res.wall_time_s)
     w = min(walls)
-    print(f"one {cfg.duration_s:g} s run, Method 1: best {w:.3f} s, median {sorted(walls)[len(walls) // 2]:.3f} s "
-          f"wall ({cfg.duration_s / w:.0f}x real time; target <= 1 s)")
+    print(
+        f"one {cfg.duration_s:g} s run, Method 1: best {w:.3f} s, median {sorted(walls)[len(walls) // 2]:.3f} s "
+        f"wall ({cfg.duration_s / w:.0f}x real time; target <= 1 s)"
+    )
     return 0
 
 

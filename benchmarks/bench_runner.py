@@ -62,8 +62,12 @@ def bare_timer(rate_hz: float, duration_s: float) -> dict:
         last = now
     s.close()
     jitter = np.abs(np.asarray(periods) - period)
-    return {"period_mean_s": float(np.mean(periods)), "period_jitter_p99_s": float(np.percentile(jitter, 99)),
-            "period_jitter_max_s": float(jitter.max()), "cycles": len(periods)}
+    return {
+        "period_mean_s": float(np.mean(periods)),
+        "period_jitter_p99_s": float(np.percentile(jitter, 99)),
+        "period_jitter_max_s": float(jitter.max()),
+        "cycles": len(periods),
+    }
 
 
 def hot_compute(n: int = 5000) -> float:
@@ -86,7 +90,9 @@ def hot_compute(n: int = 5000) -> float:
     adaptive = PositionAdaptiveState()
     t0 = time.perf_counter()
     for k in range(n):
-        pos, vel, _R, _w = odometry_to_enu(1, 12, (0.1, 0.2, -0.3), (1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.0, 0.0, 0.0))
+        pos, vel, _R, _w = odometry_to_enu(
+            1, 12, (0.1, 0.2, -0.3), (1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.0, 0.0, 0.0)
+        )
         ref = cfg.reference.sample(0.01 * k)
         cmd, adaptive, _d = outer_step(TranslationalState(pos, vel), ref, params, adaptive, 0.01)
         sp = setpoint_from_command(cmd, model, rng, max_tilt_rad=cfg.limits.max_tilt_rad)
@@ -149,13 +155,17 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",")]
     out = {"machine": {}, "runner": []}
-    print(f"{'loop':24s} {'cycles':>7s} {'period mean':>12s} {'p99 jitter':>11s} {'max jitter':>11s} "
-          f"{'compute mean':>13s} {'compute p99':>12s} {'cpu p50':>9s} {'send':>8s} {'telem age p99':>14s}")
+    print(
+        f"{'loop':24s} {'cycles':>7s} {'period mean':>12s} {'p99 jitter':>11s} {'max jitter':>11s} "
+        f"{'compute mean':>13s} {'compute p99':>12s} {'cpu p50':>9s} {'send':>8s} {'telem age p99':>14s}"
+    )
     for rate in rates:
         b = bare_timer(rate, min(args.duration, 10.0))
         out["machine"][f"{rate:g}"] = b
-        print(f"{'bare timer ' + f'{rate:g} Hz':24s} {b['cycles']:7d} {1e3 * b['period_mean_s']:9.3f} ms "
-              f"{1e3 * b['period_jitter_p99_s']:8.3f} ms {1e3 * b['period_jitter_max_s']:8.3f} ms")
+        print(
+            f"{'bare timer ' + f'{rate:g} Hz':24s} {b['cycles']:7d} {1e3 * b['period_mean_s']:9.3f} ms "
+            f"{1e3 * b['period_jitter_p99_s']:8.3f} ms {1e3 * b['period_jitter_max_s']:8.3f} ms"
+        )
     hot = hot_compute()
     out["hot_compute_s"] = hot
     print(f"cycle work back to back (warm caches, no I/O): {1e6 * hot:.0f} us per cycle")
@@ -163,11 +173,13 @@ def main(argv=None) -> int:
         for rate in rates:
             r = fly_rate(rate, args.duration, Path(tmp))
             out["runner"].append(r)
-            print(f"{'runner ' + f'{rate:g} Hz':24s} {r['cycles']:7d} {1e3 * r['period_mean_s']:9.3f} ms "
-                  f"{1e3 * r['period_jitter_p99_s']:8.3f} ms {1e3 * r['period_jitter_max_s']:8.3f} ms "
-                  f"{1e6 * r['compute_mean_s']:10.0f} us {1e6 * r['compute_p99_s']:9.0f} us "
-                  f"{1e6 * r['compute_cpu_p50_s']:6.0f} us "
-                  f"{1e6 * r['send_mean_s']:5.0f} us {1e3 * r['telemetry_age_p99_s']:11.2f} ms")
+            print(
+                f"{'runner ' + f'{rate:g} Hz':24s} {r['cycles']:7d} {1e3 * r['period_mean_s']:9.3f} ms "
+                f"{1e3 * r['period_jitter_p99_s']:8.3f} ms {1e3 * r['period_jitter_max_s']:8.3f} ms "
+                f"{1e6 * r['compute_mean_s']:10.0f} us {1e6 * r['compute_p99_s']:9.0f} us "
+                f"{1e6 * r['compute_cpu_p50_s']:6.0f} us "
+                f"{1e6 * r['send_mean_s']:5.0f} us {1e3 * r['telemetry_age_p99_s']:11.2f} ms"
+            )
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0

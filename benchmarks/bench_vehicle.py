@@ -21,15 +21,16 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim.testing import VehicleProcess, free_port, wait_heartbeat  # noqa: E402
+from sim.testing import VehicleProcess, free_port, wait_heartbeat
 
 
 def _client(port: int):
-    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
-                                      dialect="ardupilotmega")
+    return mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
+    )
 
 
 def _ack(conn, command, *params, timeout_s=3.0):
@@ -52,11 +53,26 @@ def lockstep(sim_seconds: float = 50.0, lean: bool = False) -> dict:
     vehicle encodes and the client parses about one frame per step instead of five."""
     cport, vport = free_port(), free_port()
     conn = _client(cport)
-    args = ["--personality", "px4", "--lockstep", "--spawn", "hover", "--udp-bind", f"127.0.0.1:{vport}",
-            "--udp-target", f"127.0.0.1:{cport}", "--status-interval", "0"]
+    args = [
+        "--personality",
+        "px4",
+        "--lockstep",
+        "--spawn",
+        "hover",
+        "--udp-bind",
+        f"127.0.0.1:{vport}",
+        "--udp-target",
+        f"127.0.0.1:{cport}",
+        "--status-interval",
+        "0",
+    ]
     with VehicleProcess(args):
         wait_heartbeat(conn, 5.0)
-        for mid in (mav.MAVLINK_MSG_ID_ODOMETRY, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        for mid in (
+            mav.MAVLINK_MSG_ID_ODOMETRY,
+            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        ):
             assert _ack(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 10000) == mav.MAV_RESULT_ACCEPTED
         if lean:
             for name in _UNNEEDED:
@@ -75,8 +91,9 @@ def lockstep(sim_seconds: float = 50.0, lean: bool = False) -> dict:
         vehicle_addr = ("127.0.0.1", vport)
 
         def answer(t_ms: int) -> None:
-            sock.sendto(codec.set_attitude_target_encode(t_ms, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.4).pack(codec),
-                        vehicle_addr)
+            sock.sendto(
+                codec.set_attitude_target_encode(t_ms, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.4).pack(codec), vehicle_addr
+            )
 
         first = last = None
         received = 0
@@ -103,8 +120,18 @@ def lockstep(sim_seconds: float = 50.0, lean: bool = False) -> dict:
 def jitter(seconds: float = 10.0) -> dict:
     cport, vport = free_port(), free_port()
     conn = _client(cport)
-    args = ["--personality", "px4", "--spawn", "hover", "--udp-bind", f"127.0.0.1:{vport}",
-            "--udp-target", f"127.0.0.1:{cport}", "--status-interval", "0"]
+    args = [
+        "--personality",
+        "px4",
+        "--spawn",
+        "hover",
+        "--udp-bind",
+        f"127.0.0.1:{vport}",
+        "--udp-target",
+        f"127.0.0.1:{cport}",
+        "--status-interval",
+        "0",
+    ]
     stamps = []
     with VehicleProcess(args):
         wait_heartbeat(conn, 5.0)
@@ -122,9 +149,13 @@ def jitter(seconds: float = 10.0) -> dict:
         return xs[min(len(xs) - 1, int(q * len(xs)))]
 
     return {
-        "n": len(periods_ms), "period_p50_ms": pct(periods_ms, 0.5), "period_p99_ms": pct(periods_ms, 0.99),
+        "n": len(periods_ms),
+        "period_p50_ms": pct(periods_ms, 0.5),
+        "period_p99_ms": pct(periods_ms, 0.99),
         "period_mean_ms": statistics.fmean(periods_ms),
-        "jitter_p50_ms": pct(dev, 0.5), "jitter_p99_ms": pct(dev, 0.99), "jitter_max_ms": dev[-1],
+        "jitter_p50_ms": pct(dev, 0.5),
+        "jitter_p99_ms": pct(dev, 0.99),
+        "jitter_max_ms": dev[-1],
     }
 
 
@@ -156,16 +187,22 @@ def main(argv=None) -> int:
     for lean in (False, True):
         ls = lockstep(a.sim_seconds, lean)
         what = "only ODOMETRY streamed fast" if lean else "PX4's default streams plus the three at 100 Hz"
-        print(f"lockstep: {ls['sim_s']:.2f} s simulated in {ls['wall_s']:.2f} s wall = {ls['speed_x']:.1f}x real time "
-              f"(client answering every ODOMETRY at 100 Hz over UDP; {what})")
+        print(
+            f"lockstep: {ls['sim_s']:.2f} s simulated in {ls['wall_s']:.2f} s wall = {ls['speed_x']:.1f}x real time "
+            f"(client answering every ODOMETRY at 100 Hz over UDP; {what})"
+        )
     j = jitter(a.jitter_seconds)
-    print(f"real time: ATTITUDE at 100 Hz, {j['n']} periods: period p50 {j['period_p50_ms']:.3f} ms, "
-          f"p99 {j['period_p99_ms']:.3f} ms, mean {j['period_mean_ms']:.3f} ms; "
-          f"jitter |period - 10 ms| p50 {j['jitter_p50_ms']:.3f} ms, p99 {j['jitter_p99_ms']:.3f} ms, "
-          f"max {j['jitter_max_ms']:.3f} ms")
+    print(
+        f"real time: ATTITUDE at 100 Hz, {j['n']} periods: period p50 {j['period_p50_ms']:.3f} ms, "
+        f"p99 {j['period_p99_ms']:.3f} ms, mean {j['period_mean_ms']:.3f} ms; "
+        f"jitter |period - 10 ms| p50 {j['jitter_p50_ms']:.3f} ms, p99 {j['jitter_p99_ms']:.3f} ms, "
+        f"max {j['jitter_max_ms']:.3f} ms"
+    )
     h = host_baseline(min(5.0, a.jitter_seconds))
-    print(f"host baseline: a bare select() loop at 100 Hz wakes late by p50 {h['late_p50_ms']:.3f} ms, "
-          f"p99 {h['late_p99_ms']:.3f} ms, max {h['late_max_ms']:.3f} ms")
+    print(
+        f"host baseline: a bare select() loop at 100 Hz wakes late by p50 {h['late_p50_ms']:.3f} ms, "
+        f"p99 {h['late_p99_ms']:.3f} ms, max {h['late_max_ms']:.3f} ms"
+    )
     return 0
 
 

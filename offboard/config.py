@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import BarrierForm, PositionBounds
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
-from offboard import trajectory as traj
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.toml"
 
@@ -136,16 +136,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "disturbance_gain": _v("nonnegative", "torque-disturbance estimate gain (0 = off)"),
         "disturbance_cross": _f("nonnegative", "weight of e_R in its update, 1/s"),
         "disturbance_max_n_m": _f("positive"),
-        "disturbance_freeze_error": _f("positive", "hold the torque estimate while |e_R| exceeds this",
-                                       required=False, default=math.inf),
+        "disturbance_freeze_error": _f(
+            "positive", "hold the torque estimate while |e_R| exceeds this", required=False, default=math.inf
+        ),
     },
     "vehicle": {
         # the simulated vehicle's hardware, the thing a real autopilot has and the controller
         # only models: normalized thrust 1.0 = max_thrust_n
         "max_thrust_n": _f("positive", "thrust at normalized thrust 1.0, N (true vehicle)"),
         # owned by the simulated vehicle (sim/): all optional, defaults as documented
-        "ground_below_hover_m": _f("positive", "--spawn hover: ground this far below the initial position, m",
-                                   required=False, default=5.0),
+        "ground_below_hover_m": _f(
+            "positive", "--spawn hover: ground this far below the initial position, m", required=False, default=5.0
+        ),
         "home_lat_deg": _f("", "home latitude, deg (PX4 SITL's default)", required=False, default=47.397742),
         "home_lon_deg": _f("", "home longitude, deg", required=False, default=8.545594),
         "home_alt_m": _f("", "home altitude AMSL, m", required=False, default=488.0),
@@ -154,47 +156,88 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "hold_ki": _v("nonnegative", "own-mode integral gain, 1/s^3", required=False, default=(0.5, 0.5, 2.0)),
         "hold_max_tilt_deg": _f("positive", "own-mode tilt limit, deg", required=False, default=35.0),
         "battery_capacity_mah": _f("positive", "simulated battery capacity, mAh", required=False, default=5000.0),
-        "gps_fix": _b("false: no GPS fix (indoors); local position still comes from an external source",
-                      required=False, default=True),
+        "gps_fix": _b(
+            "false: no GPS fix (indoors); local position still comes from an external source",
+            required=False,
+            default=True,
+        ),
     },
     "runner": {
         # the offboard runner (offboard fly / offboard sim); everything but hover_thrust_norm is
         # optional with the default shown
         "hover_thrust_norm": _f("unit", "normalized thrust the controller assumes hovers model.mass_kg"),
-        "hover_thrust_source": _s(["config", "vehicle"], "vehicle: read MPC_THR_HOVER / MOT_THST_HOVER "
-                                  "when the vehicle has it, else hover_thrust_norm", required=False,
-                                  default="vehicle"),
-        "telemetry_max_age_s": _f("positive", "failsafe when no fresh state for this long, s",
-                                  required=False, default=0.2),
-        "heartbeat_timeout_s": _f("positive", "failsafe when no vehicle HEARTBEAT for this long, s (at "
-                                  "most 0.5 s when the vehicle agrees to send 10 Hz heartbeats)",
-                                  required=False, default=2.0),
-        "connect_timeout_s": _f("positive", "wait this long for the link and the first HEARTBEAT, s",
-                                required=False, default=10.0),
-        "position_timeout_s": _f("positive", "wait this long for a valid local position, s (ArduPilot "
-                                 "SITL needs ~40 s for its EKF origin)", required=False, default=90.0),
-        "prestream_s": _f("positive", "stream setpoints this long before arming / the mode switch, s "
-                          "(>= 1)", required=False, default=1.0),
-        "origin_altitude_m": _f("", "height of the scenario origin above the take-off point, m (a "
-                                "vehicle starting landed takes off to initial_position_m + this)",
-                                required=False, default=0.0),
-        "airborne_anchor": _s(["vehicle", "home"], "a vehicle already flying: vehicle = it is at "
-                              "initial_position_m; home = the origin is HOME_POSITION + origin_altitude_m",
-                              required=False, default="vehicle"),
-        "transfer_speed_m_s": _f("positive", "peak speed of the take-off / transfer to the initial "
-                                 "position, m/s", required=False, default=0.75),
-        "settle_tolerance_m": _f("positive", "position error at which the transfer counts as settled, m",
-                                 required=False, default=0.05),
-        "settle_timeout_s": _f("positive", "longest wait for settling after the transfer, s",
-                               required=False, default=5.0),
-        "blend_s": _f("nonnegative", "blend from the initial position into the reference over this "
-                      "time, s (0: the scenario as configured, with its initial error)", required=False,
-                      default=0.0),
+        "hover_thrust_source": _s(
+            ["config", "vehicle"],
+            "vehicle: read MPC_THR_HOVER / MOT_THST_HOVER when the vehicle has it, else hover_thrust_norm",
+            required=False,
+            default="vehicle",
+        ),
+        "telemetry_max_age_s": _f(
+            "positive", "failsafe when no fresh state for this long, s", required=False, default=0.2
+        ),
+        "heartbeat_timeout_s": _f(
+            "positive",
+            "failsafe when no vehicle HEARTBEAT for this long, s (at "
+            "most 0.5 s when the vehicle agrees to send 10 Hz heartbeats)",
+            required=False,
+            default=2.0,
+        ),
+        "connect_timeout_s": _f(
+            "positive", "wait this long for the link and the first HEARTBEAT, s", required=False, default=10.0
+        ),
+        "position_timeout_s": _f(
+            "positive",
+            "wait this long for a valid local position, s (ArduPilot SITL needs ~40 s for its EKF origin)",
+            required=False,
+            default=90.0,
+        ),
+        "prestream_s": _f(
+            "positive",
+            "stream setpoints this long before arming / the mode switch, s (>= 1)",
+            required=False,
+            default=1.0,
+        ),
+        "origin_altitude_m": _f(
+            "",
+            "height of the scenario origin above the take-off point, m (a "
+            "vehicle starting landed takes off to initial_position_m + this)",
+            required=False,
+            default=0.0,
+        ),
+        "airborne_anchor": _s(
+            ["vehicle", "home"],
+            "a vehicle already flying: vehicle = it is at "
+            "initial_position_m; home = the origin is HOME_POSITION + origin_altitude_m",
+            required=False,
+            default="vehicle",
+        ),
+        "transfer_speed_m_s": _f(
+            "positive",
+            "peak speed of the take-off / transfer to the initial position, m/s",
+            required=False,
+            default=0.75,
+        ),
+        "settle_tolerance_m": _f(
+            "positive", "position error at which the transfer counts as settled, m", required=False, default=0.05
+        ),
+        "settle_timeout_s": _f(
+            "positive", "longest wait for settling after the transfer, s", required=False, default=5.0
+        ),
+        "blend_s": _f(
+            "nonnegative",
+            "blend from the initial position into the reference over this "
+            "time, s (0: the scenario as configured, with its initial error)",
+            required=False,
+            default=0.0,
+        ),
         "end_action": _s(["hold", "land"], "after the flight", required=False, default="land"),
-        "failsafe_action": _s(["hold", "land", "stop_streaming"], "on a failsafe (a lost link or a "
-                              "pilot's mode change always stops streaming)", required=False, default="hold"),
-        "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False,
-                             default=60.0),
+        "failsafe_action": _s(
+            ["hold", "land", "stop_streaming"],
+            "on a failsafe (a lost link or a pilot's mode change always stops streaming)",
+            required=False,
+            default="hold",
+        ),
+        "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False, default=60.0),
     },
 }
 
@@ -224,8 +267,10 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
     if key.kind == "vec3":
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             value = [value] * 3
-        if not isinstance(value, list) or len(value) != 3 or any(
-            isinstance(x, bool) or not isinstance(x, (int, float)) for x in value
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in value)
         ):
             raise ConfigError(f"{path}: expected a number or a list of 3 numbers, got {value!r}")
         v3 = tuple(float(x) for x in value)
@@ -309,7 +354,7 @@ class Config:
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
 
-    def with_plant(self, **changes) -> "Config":
+    def with_plant(self, **changes) -> Config:
         """A copy with true-plant fields replaced (for robustness studies)."""
         from dataclasses import replace
 
@@ -321,15 +366,21 @@ def _reference(t: dict) -> Any:
     tr = t["trajectory"]
     if kind == "paper":
         return traj.PaperTrajectory(
-            tr["amplitude_x_m"], tr["amplitude_y_m"], tr["omega_rad_s"], tr["amplitude_z_m"],
-            tr["rate_z_1_s"], tr["yaw_amplitude_rad"], tr["yaw_omega_rad_s"],
+            tr["amplitude_x_m"],
+            tr["amplitude_y_m"],
+            tr["omega_rad_s"],
+            tr["amplitude_z_m"],
+            tr["rate_z_1_s"],
+            tr["yaw_amplitude_rad"],
+            tr["yaw_omega_rad_s"],
         )
     if kind == "hover":
         return traj.Hover(tr["center_m"], math.radians(tr["yaw_deg"]))
     if kind == "circle":
         return traj.Circle(tr["center_m"], tr["radius_m"], tr["omega_rad_s"], math.radians(tr["yaw_deg"]))
-    return traj.FigureEight(tr["center_m"], tr["half_length_m"], tr["half_width_m"], tr["omega_rad_s"],
-                            math.radians(tr["yaw_deg"]))
+    return traj.FigureEight(
+        tr["center_m"], tr["half_length_m"], tr["half_width_m"], tr["omega_rad_s"], math.radians(tr["yaw_deg"])
+    )
 
 
 def preset_names(path: str | Path = DEFAULT_CONFIG) -> list[str]:
@@ -378,9 +429,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
         name = "base"
     else:
         if name not in presets:
-            raise ConfigError(
-                f"{path}: no preset {name!r} (presets: {', '.join(presets) or 'none'})"
-            )
+            raise ConfigError(f"{path}: no preset {name!r} (presets: {', '.join(presets) or 'none'})")
         tables = _deep_merge(raw, presets[name])
     if overrides:
         tables = _deep_merge(tables, overrides)
@@ -426,11 +475,18 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
 
     m, pl, pos, att = t["model"], t["plant"], t["position"], t["attitude"]
     plant = PlantParams(
-        pl["mass_kg"], pl["inertia_kg_m2"], pl["drag_kg_s"], m["gravity_m_s2"],
-        SinusoidalDisturbance(pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"],
-                              pl["force_disturbance_omega_rad_s"]),
-        SinusoidalDisturbance(pl["torque_disturbance_bias_n_m"], pl["torque_disturbance_amplitude_n_m"],
-                              pl["torque_disturbance_omega_rad_s"]),
+        pl["mass_kg"],
+        pl["inertia_kg_m2"],
+        pl["drag_kg_s"],
+        m["gravity_m_s2"],
+        SinusoidalDisturbance(
+            pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"], pl["force_disturbance_omega_rad_s"]
+        ),
+        SinusoidalDisturbance(
+            pl["torque_disturbance_bias_n_m"],
+            pl["torque_disturbance_amplitude_n_m"],
+            pl["torque_disturbance_omega_rad_s"],
+        ),
     )
     return Config(
         path=str(path),
@@ -445,16 +501,27 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
         limits=ThrustLimits(math.radians(lim["max_tilt_deg"]), lim["thrust_min_n"], lim["thrust_max_n"]),
         rates=Rates(r["outer_hz"], r["inner_hz"], r["plant_hz"]),
         backstepping=BacksteppingParams(
-            pos["k1"], pos["k2"], pos["adapt_lambda"], pos["adapt_sigma"], RobustForm(pos["robust_form"]),
-            pos["disturbance_gain"], pos["disturbance_max_m_s2"],
+            pos["k1"],
+            pos["k2"],
+            pos["adapt_lambda"],
+            pos["adapt_sigma"],
+            RobustForm(pos["robust_form"]),
+            pos["disturbance_gain"],
+            pos["disturbance_max_m_s2"],
         ),
         pd=PDParams(t["pd"]["kp"], t["pd"]["kd"]),
         attitude=AttitudeParams(
-            m["inertia_kg_m2"], att["k3"], att["k4"], att["adapt_lambda"], att["adapt_sigma"],
-            AttitudeErrorForm(att["error_form"]), RobustForm(att["robust_form"]),
-            att["disturbance_gain"], att["disturbance_cross"], att["disturbance_max_n_m"],
+            m["inertia_kg_m2"],
+            att["k3"],
+            att["k4"],
+            att["adapt_lambda"],
+            att["adapt_sigma"],
+            AttitudeErrorForm(att["error_form"]),
+            RobustForm(att["robust_form"]),
+            att["disturbance_gain"],
+            att["disturbance_cross"],
+            att["disturbance_max_n_m"],
             att["disturbance_freeze_error"],
         ),
         tables=t,
     )
-

@@ -24,9 +24,20 @@ from pathlib import Path
 from offboard.record import COLUMNS, Record
 
 EXTRA_COLUMNS = (
-    "phase", "t_flight", "t_vehicle",
-    "q_ned_frd_w", "q_ned_frd_x", "q_ned_frd_y", "q_ned_frd_z", "thrust_norm",
-    "rate_frd_x", "rate_frd_y", "rate_frd_z", "age_position_s", "age_attitude_s", "compute_s",
+    "phase",
+    "t_flight",
+    "t_vehicle",
+    "q_ned_frd_w",
+    "q_ned_frd_x",
+    "q_ned_frd_y",
+    "q_ned_frd_z",
+    "thrust_norm",
+    "rate_frd_x",
+    "rate_frd_y",
+    "rate_frd_z",
+    "age_position_s",
+    "age_attitude_s",
+    "compute_s",
 )
 FLIGHT_COLUMNS = COLUMNS + EXTRA_COLUMNS
 PHASE_NAMES = {0: "transfer", 1: "settle", 2: "scenario"}
@@ -52,7 +63,7 @@ def flight_record(rows: list, scenario_t0_s: float | None) -> Record:
     n_base = len(COLUMNS)  # t + 30 values in the runner's row order
     for r in rows:
         tf = r[0]
-        rec.append((tf - t0, *r[1:n_base], r[n_base], tf, *r[n_base + 1:]))
+        rec.append((tf - t0, *r[1:n_base], r[n_base], tf, *r[n_base + 1 :]))
     return rec
 
 
@@ -85,13 +96,19 @@ def metrics_of(result, cfg) -> tuple[dict | None, Record, Record]:
     if len(scn) == 0:
         return None, rec, scn
     completed = result.outcome.value == "completed"
-    m = table2(scn, cfg.bounds, diverged=not completed and result.fault is not None
-               and result.fault.fault.value in ("out_of_bounds", "non_finite_command"))
+    m = table2(
+        scn,
+        cfg.bounds,
+        diverged=not completed
+        and result.fault is not None
+        and result.fault.fault.value in ("out_of_bounds", "non_finite_command"),
+    )
     return m, rec, scn
 
 
-def write_records(result, cfg, settings, out_dir: Path, command: str, extra: dict | None = None,
-                  plots: bool = True) -> dict:
+def write_records(
+    result, cfg, settings, out_dir: Path, command: str, extra: dict | None = None, plots: bool = True
+) -> dict:
     """Write CSV, JSON summary and plots (the tlog is written by the link); returns the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -124,16 +141,32 @@ def write_records(result, cfg, settings, out_dir: Path, command: str, extra: dic
         "reason": result.reason,
         "exit_code": result.exit_code,
         "metrics": metrics,
-        "runs": {} if metrics is None else {"flight": {
-            "diverged": diverged, "diverged_at_s": fault.detected_s if diverged else None,
-            "divergence_reason": fault.detail if diverged else None, **metrics,
-            "wall_time_s": result.wall_time_s, "record": files["csv"]}},
+        "runs": {}
+        if metrics is None
+        else {
+            "flight": {
+                "diverged": diverged,
+                "diverged_at_s": fault.detected_s if diverged else None,
+                "divergence_reason": fault.detail if diverged else None,
+                **metrics,
+                "wall_time_s": result.wall_time_s,
+                "record": files["csv"],
+            }
+        },
         "scenario_cycles": len(scn),
         "timing": result.timing,
-        "failsafe": None if fault is None else {
-            "fault": fault.fault.value, "detail": fault.detail, "phase": fault.phase,
-            "last_good_s": fault.last_good_s, "detected_s": fault.detected_s, "action": fault.action,
-            "action_s": fault.action_s, "latency_s": fault.latency_s, "confirmed": fault.confirmed,
+        "failsafe": None
+        if fault is None
+        else {
+            "fault": fault.fault.value,
+            "detail": fault.detail,
+            "phase": fault.phase,
+            "last_good_s": fault.last_good_s,
+            "detected_s": fault.detected_s,
+            "action": fault.action,
+            "action_s": fault.action_s,
+            "latency_s": fault.latency_s,
+            "confirmed": fault.confirmed,
         },
         "info": result.info,
         "events": [{"t_s": round(e.t_s, 4), "kind": e.kind, "text": e.text} for e in result.events],
@@ -181,16 +214,32 @@ def format_metrics(m: dict | None, reference: dict | None = None) -> str:
         return "-" if v is None else f"{1e3 * v:9.3f}"
 
     r = reference or {}
-    lines.append(row("max steady-state error x,y,z [mm]", vec("steady_state_error_m"),
-                     r.get("steady_state_error_m")))
-    lines.append(row("max |x|, |y|, |z| [mm]", vec("max_abs_position_m"), r.get("max_abs_position_m"),
-                     fmt=mm_unsigned))
-    lines.append(row("RMS position error t>=10 s [mm]", [m["rms_position_error_m"]],
-                     [r.get("rms_position_error_m")] if reference else None, fmt=mm_unsigned))
-    lines.append(row("steady-state yaw error [mrad]", [m["steady_state_yaw_error_rad"]],
-                     [r.get("steady_state_yaw_error_rad")] if reference else None))
-    lines.append(row("settling time [s]", [m["settling_time_s"]], [r.get("settling_time_s")] if reference else None,
-                     fmt=lambda v: "-" if v is None else f"{v:9.3f}", diff_fmt=lambda v: "-" if v is None else f"{v:+9.3f}"))
+    lines.append(row("max steady-state error x,y,z [mm]", vec("steady_state_error_m"), r.get("steady_state_error_m")))
+    lines.append(row("max |x|, |y|, |z| [mm]", vec("max_abs_position_m"), r.get("max_abs_position_m"), fmt=mm_unsigned))
+    lines.append(
+        row(
+            "RMS position error t>=10 s [mm]",
+            [m["rms_position_error_m"]],
+            [r.get("rms_position_error_m")] if reference else None,
+            fmt=mm_unsigned,
+        )
+    )
+    lines.append(
+        row(
+            "steady-state yaw error [mrad]",
+            [m["steady_state_yaw_error_rad"]],
+            [r.get("steady_state_yaw_error_rad")] if reference else None,
+        )
+    )
+    lines.append(
+        row(
+            "settling time [s]",
+            [m["settling_time_s"]],
+            [r.get("settling_time_s")] if reference else None,
+            fmt=lambda v: "-" if v is None else f"{v:9.3f}",
+            diff_fmt=lambda v: "-" if v is None else f"{v:+9.3f}",
+        )
+    )
     viol = "yes" if m["bound_violation"] else "no"
     text = f"{'bound violation':34s} {viol:>28s}"
     if reference is not None:
@@ -204,10 +253,12 @@ def format_timing(t: dict | None, pacing: str) -> str:
         return "loop timing: no cycles"
     c = t["compute_s"]
     a = t["telemetry_age_s"]
-    out = (f"loop timing ({pacing}, {t['cycles']} cycles): period mean {1e3 * (t['period_mean_s'] or 0):.3f} ms "
-           f"(nominal {1e3 * t['period_nominal_s']:.3f} ms), p99 jitter {1e3 * (t['period_jitter_p99_s'] or 0):.3f} ms, "
-           f"compute mean {1e6 * c['mean']:.0f} us / p99 {1e6 * c['p99']:.0f} us, "
-           f"telemetry age mean {1e3 * a['mean']:.2f} ms / p99 {1e3 * a['p99']:.2f} ms")
+    out = (
+        f"loop timing ({pacing}, {t['cycles']} cycles): period mean {1e3 * (t['period_mean_s'] or 0):.3f} ms "
+        f"(nominal {1e3 * t['period_nominal_s']:.3f} ms), p99 jitter {1e3 * (t['period_jitter_p99_s'] or 0):.3f} ms, "
+        f"compute mean {1e6 * c['mean']:.0f} us / p99 {1e6 * c['p99']:.0f} us, "
+        f"telemetry age mean {1e3 * a['mean']:.2f} ms / p99 {1e3 * a['p99']:.2f} ms"
+    )
     if pacing == "lockstep":
         out += " (lockstep: periods are not paced to the wall clock)"
     return out
@@ -242,8 +293,10 @@ class FlightDisplay:
         self._last = now
         ts = st["scenario_s"]
         where = f"{ts:6.2f}/{st['duration_s']:g} s" if ts is not None else f"{st['flight_s']:6.2f} s"
-        text = (f"{st['phase']:9s} {where}  |e| {1e3 * st['error_m']:8.2f} mm  thrust {st['thrust_norm']:.3f}  "
-                f"telemetry age {1e3 * st['age_s']:.1f} ms")
+        text = (
+            f"{st['phase']:9s} {where}  |e| {1e3 * st['error_m']:8.2f} mm  thrust {st['thrust_norm']:.3f}  "
+            f"telemetry age {1e3 * st['age_s']:.1f} ms"
+        )
         if self.tty:
             self.stream.write("\r" + text.ljust(100))
             self._status_shown = True

@@ -110,11 +110,13 @@ def matrix_from_quat_wxyz(q_wxyz) -> Mat3:
     if not n > 0.0 or not math.isfinite(n):
         raise ValueError(f"quaternion {tuple(q_wxyz)} has no direction")
     w, x, y, z = w / n, x / n, y / n, z / n
+    # fmt: off
     return (
         1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
         2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
         2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
     )
+    # fmt: on
 
 
 def matrix_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
@@ -123,11 +125,13 @@ def matrix_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> 
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    # fmt: off
     return (
         cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
         sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
         -sp, cp * sr, cp * cr,
     )
+    # fmt: on
 
 
 def euler_zyx_from_matrix(R: Mat3) -> tuple[float, float, float]:
@@ -146,8 +150,9 @@ def yaw_of_matrix(R: Mat3) -> float:
 EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius
 
 
-def geodetic_from_ned(pos_ned_m: Vec3, origin_lat_deg: float, origin_lon_deg: float,
-                      origin_alt_m: float) -> tuple[float, float, float]:
+def geodetic_from_ned(
+    pos_ned_m: Vec3, origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float
+) -> tuple[float, float, float]:
     """(lat deg, lon deg, alt m AMSL) of a local NED position, on the flat-earth tangent plane at
     the origin: millimetre errors over the few hundred metres a local frame spans."""
     lat = origin_lat_deg + math.degrees(pos_ned_m[0] / EARTH_RADIUS_M)

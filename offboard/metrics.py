@@ -62,6 +62,10 @@ def table2(record, bounds: PositionBounds, diverged: bool = False) -> dict:
         "rms_position_error_m": float(np.sqrt(np.mean(norm[late] ** 2))) if late.any() else None,
     }
     if diverged:  # no steady state exists
-        out.update(steady_state_error_m=[None, None, None], steady_state_yaw_error_rad=None,
-                   settling_time_s=None, rms_position_error_m=None)
+        out.update(
+            steady_state_error_m=[None, None, None],
+            steady_state_yaw_error_rad=None,
+            settling_time_s=None,
+            rms_position_error_m=None,
+        )
     return out

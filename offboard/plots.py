@@ -10,10 +10,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from offboard.control.barrier import PositionBounds  # noqa: E402
+from offboard.control.barrier import PositionBounds
 
 _STYLES = ("-", "--", ":", "-.")
 
@@ -145,8 +145,12 @@ def _inputs(runs, path, title):
 
 
 def _adaptive(runs, path, title):
-    groups = (("eta_p", "bound estimate eta_p [m/s^2]"), ("d_hat_p", "disturbance estimate d_p [m/s^2]"),
-              ("eta_a", "bound estimate eta_a [N m]"), ("tau_hat", "torque-disturbance estimate [N m]"))
+    groups = (
+        ("eta_p", "bound estimate eta_p [m/s^2]"),
+        ("d_hat_p", "disturbance estimate d_p [m/s^2]"),
+        ("eta_a", "bound estimate eta_a [N m]"),
+        ("tau_hat", "torque-disturbance estimate [N m]"),
+    )
     fig, axs = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
     for (label, rec), ls in zip(runs.items(), _STYLES):
         t = _col(rec, "t")

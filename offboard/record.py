@@ -14,10 +14,37 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = (
-    "t", "x", "y", "z", "vx", "vy", "vz", "x_d", "y_d", "z_d", "roll", "pitch", "psi", "psi_d",
-    "U1", "U2", "U3", "U4",
-    "eta_p_x", "eta_p_y", "eta_p_z", "d_hat_p_x", "d_hat_p_y", "d_hat_p_z",
-    "eta_a_x", "eta_a_y", "eta_a_z", "tau_hat_x", "tau_hat_y", "tau_hat_z", "tilt_limited",
+    "t",
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "vz",
+    "x_d",
+    "y_d",
+    "z_d",
+    "roll",
+    "pitch",
+    "psi",
+    "psi_d",
+    "U1",
+    "U2",
+    "U3",
+    "U4",
+    "eta_p_x",
+    "eta_p_y",
+    "eta_p_z",
+    "d_hat_p_x",
+    "d_hat_p_y",
+    "d_hat_p_z",
+    "eta_a_x",
+    "eta_a_y",
+    "eta_a_z",
+    "tau_hat_x",
+    "tau_hat_y",
+    "tau_hat_z",
+    "tilt_limited",
 )
 
 
@@ -58,7 +85,7 @@ class Record:
                 w.writerow([f"{v:.9g}" for v in row])
 
     @classmethod
-    def read_csv(cls, path: str | Path) -> "Record":
+    def read_csv(cls, path: str | Path) -> Record:
         with open(path, newline="") as fh:
             r = csv.reader(fh)
             header = next(r)

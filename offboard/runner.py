@@ -46,9 +46,9 @@ from __future__ import annotations
 import math
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Callable
 
 from offboard import frames
 from offboard.config import Config, ConfigError
@@ -57,13 +57,13 @@ from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.link.autopilot import (
-    MSG_ID_HEARTBEAT,
+    GUID_OPTIONS_THRUST_AS_THRUST,
     MAV_LANDED_STATE_ON_GROUND,
     MAV_PARAM_TYPE_INT32,
     MSG_ID_EXTENDED_SYS_STATE,
     MSG_ID_GLOBAL_POSITION_INT,
+    MSG_ID_HEARTBEAT,
     MSG_ID_HOME_POSITION,
-    GUID_OPTIONS_THRUST_AS_THRUST,
     AutopilotKind,
     IdentifyError,
     identify,
@@ -131,8 +131,13 @@ class Outcome(str, Enum):
     INTERRUPTED = "interrupted"
 
 
-EXIT_CODES = {Outcome.COMPLETED: 0, Outcome.NO_CONNECTION: 3, Outcome.REFUSED: 4, Outcome.FAILSAFE: 5,
-              Outcome.INTERRUPTED: 130}
+EXIT_CODES = {
+    Outcome.COMPLETED: 0,
+    Outcome.NO_CONNECTION: 3,
+    Outcome.REFUSED: 4,
+    Outcome.FAILSAFE: 5,
+    Outcome.INTERRUPTED: 130,
+}
 
 
 # ---- settings ---------------------------------------------------------------------------------
@@ -164,8 +169,13 @@ class RunnerSettings:
     land_timeout_s: float = 60.0
 
     @staticmethod
-    def from_config(cfg: Config, rate_hz: float | None = None, duration_s: float | None = None,
-                    pacing: Pacing = Pacing.REALTIME, autopilot: str = "auto") -> "RunnerSettings":
+    def from_config(
+        cfg: Config,
+        rate_hz: float | None = None,
+        duration_s: float | None = None,
+        pacing: Pacing = Pacing.REALTIME,
+        autopilot: str = "auto",
+    ) -> RunnerSettings:
         r = dict(cfg.tables.get("runner", {}))
         rate = float(rate_hz) if rate_hz is not None else cfg.rates.outer_hz
         if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
@@ -174,8 +184,9 @@ class RunnerSettings:
         if not (math.isfinite(duration) and duration > 0):
             raise ConfigError(f"duration {duration} s must be positive")
         if r.get("prestream_s", 1.0) < 1.0:
-            raise ConfigError(f"runner.prestream_s: must be >= 1 s (autopilots want a live stream first), "
-                              f"got {r['prestream_s']}")
+            raise ConfigError(
+                f"runner.prestream_s: must be >= 1 s (autopilots want a live stream first), got {r['prestream_s']}"
+            )
         if not 0.0 < r.get("hover_thrust_norm", 0.5) < 1.0:
             raise ConfigError("runner.hover_thrust_norm: must be below 1")
         known = {k: r[k] for k in r if k in RunnerSettings.__dataclass_fields__}
@@ -282,9 +293,17 @@ class Runner:
     display: optional object with `event(Event)` and `status(dict)` for progress.
     """
 
-    def __init__(self, cfg: Config, settings: RunnerSettings, link: Link, *,
-                 step_fn: Callable = outer_step, display=None, clock: Callable[[], float] = time.monotonic,
-                 handle_signals: bool = True):
+    def __init__(
+        self,
+        cfg: Config,
+        settings: RunnerSettings,
+        link: Link,
+        *,
+        step_fn: Callable = outer_step,
+        display=None,
+        clock: Callable[[], float] = time.monotonic,
+        handle_signals: bool = True,
+    ):
         self.cfg = cfg
         self.s = settings
         self.link = link
@@ -373,7 +392,9 @@ class Runner:
                 outcome, reason = Outcome.INTERRUPTED, "interrupted"
                 self._stop_streaming()
             except LinkError as exc:  # the socket itself failed outside the flight loop
-                outcome = Outcome.FAILSAFE if self.phase in FLYING or self.phase is Phase.HANDOVER else Outcome.NO_CONNECTION
+                outcome = (
+                    Outcome.FAILSAFE if self.phase in FLYING or self.phase is Phase.HANDOVER else Outcome.NO_CONNECTION
+                )
                 reason = str(exc)
                 self.events.append(Event(self._rel(self.clock()), "abort", reason))
             code = EXIT_CODES[outcome]
@@ -382,8 +403,16 @@ class Runner:
             self.phase = Phase.DONE
             self.info["phase_at_end"] = self.phase.value
             return FlightResult(
-                outcome, reason, code, self.autopilot.name if self.autopilot else None, self.events, self._fault,
-                self.rows, self._scenario_t0, self.timing.summary(self.dt_s), self.info,
+                outcome,
+                reason,
+                code,
+                self.autopilot.name if self.autopilot else None,
+                self.events,
+                self._fault,
+                self.rows,
+                self._scenario_t0,
+                self.timing.summary(self.dt_s),
+                self.info,
                 self.clock() - self._t_start,
             )
         finally:
@@ -393,8 +422,15 @@ class Runner:
     def _safe_abort(self) -> None:
         """After an abort outside a failsafe: a vehicle we armed on the ground is disarmed."""
         hb = self.link.vehicle
-        if (self._fault is None and self._armed_by_us and self.landed_start and hb is not None and hb.armed
-                and self.link.conn is not None and not self.link.dead):
+        if (
+            self._fault is None
+            and self._armed_by_us
+            and self.landed_start
+            and hb is not None
+            and hb.armed
+            and self.link.conn is not None
+            and not self.link.dead
+        ):
             self.link.arm(False)
             self.link.poll(0.2)
             self.log("abort", "disarm sent (the vehicle was armed for this flight and never took off)")
@@ -411,6 +447,7 @@ class Runner:
             if self._signal is not None:
                 raise _Abort(Outcome.INTERRUPTED, f"{signal.Signals(self._signal).name} received before take-off")
             return predicate()
+
         return self.link.wait_for(pred, timeout_s)
 
     def _setup(self) -> None:
@@ -436,8 +473,11 @@ class Runner:
             raise _Abort(Outcome.REFUSED, str(exc)) from None
         self.autopilot = link.autopilot = ap
         self.info["autopilot"] = ap.name
-        self.log("link", f"heartbeat: {ap.name} sysid {hb.sysid} compid {hb.compid}, mode "
-                 f"{ap.mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}")
+        self.log(
+            "link",
+            f"heartbeat: {ap.name} sysid {hb.sysid} compid {hb.compid}, mode "
+            f"{ap.mode_name(hb.custom_mode)}, {'armed' if hb.armed else 'disarmed'}",
+        )
         self._request_streams()
         self._read_params()
         self._wait_position()
@@ -514,8 +554,11 @@ class Runner:
         self.thrust_range = thrust_range(self.thrust_model, lim.thrust_min_n, lim.thrust_max_n)
         self.info["hover_thrust_norm"] = hover
         self.info["hover_thrust_source"] = source
-        self.log("param", f"hover thrust {hover:.3f} ({source}): {self.thrust_model.newtons_per_unit:.2f} N per "
-                 f"unit thrust for the nominal {self.cfg.model.mass_kg:g} kg")
+        self.log(
+            "param",
+            f"hover thrust {hover:.3f} ({source}): {self.thrust_model.newtons_per_unit:.2f} N per "
+            f"unit thrust for the nominal {self.cfg.model.mass_kg:g} kg",
+        )
         if ap.kind is AutopilotKind.PX4:
             fwd = self._param("MAV_FWDEXTSP")
             if fwd.ok and int(fwd.value) == 0:
@@ -562,11 +605,19 @@ class Runner:
                 raise _Abort(Outcome.NO_CONNECTION, f"no valid local position within {s.position_timeout_s:g} s{hint}")
             if now >= next_note:
                 next_note = now + 5.0
-                gp = " (GLOBAL_POSITION_INT seen, EKF origin pending)" if link.telemetry.status.global_position_rx_s else ""
+                gp = (
+                    " (GLOBAL_POSITION_INT seen, EKF origin pending)"
+                    if link.telemetry.status.global_position_rx_s
+                    else ""
+                )
                 self.log("wait", f"waiting for the vehicle's local position, {now - t0:.0f} s{gp}")
         st = link.telemetry.snapshot()
-        self.log("link", "position valid: ENU ({:.2f}, {:.2f}, {:.2f}) m, yaw {:.1f} deg".format(
-            *st.pos_enu_m, math.degrees(st.yaw_enu_rad)))
+        self.log(
+            "link",
+            "position valid: ENU ({:.2f}, {:.2f}, {:.2f}) m, yaw {:.1f} deg".format(
+                *st.pos_enu_m, math.degrees(st.yaw_enu_rad)
+            ),
+        )
 
     # -- 4: anchoring ---------------------------------------------------------------------------
     def _anchor(self) -> None:
@@ -593,10 +644,17 @@ class Runner:
         dist = math.dist(start, init)
         self.needs_transfer = dist > s.settle_tolerance_m
         self.start_scn = start
-        self.info.update(origin_local_enu_m=list(self.origin_enu_m), landed_start=self.landed_start,
-                         transfer=self.needs_transfer, start_scenario_enu_m=list(start))
-        self.log("plan", f"scenario origin {how}; start {dist:.2f} m from the initial position"
-                 + (", taking off / transferring first" if self.needs_transfer else ""))
+        self.info.update(
+            origin_local_enu_m=list(self.origin_enu_m),
+            landed_start=self.landed_start,
+            transfer=self.needs_transfer,
+            start_scenario_enu_m=list(start),
+        )
+        self.log(
+            "plan",
+            f"scenario origin {how}; start {dist:.2f} m from the initial position"
+            + (", taking off / transferring first" if self.needs_transfer else ""),
+        )
         if self.needs_transfer:
             lo = [min(cfg.bounds.lower_m[i], start[i] - TRANSFER_MARGIN_M) for i in range(3)]
             hi = [max(cfg.bounds.upper_m[i], start[i] + TRANSFER_MARGIN_M) for i in range(3)]
@@ -617,9 +675,14 @@ class Runner:
             self.scenario_ref = cfg.reference
         ap = self.autopilot
         if hb.armed and ap.is_offboard(hb.custom_mode):
-            raise _Abort(Outcome.REFUSED, f"vehicle is already armed in {ap.offboard_name}: switch it to a hold mode first")
-        steps = [st_ for st_ in ap.engage_order if not (st_ == "arm" and hb.armed)
-                 and not (st_ == "offboard" and ap.is_offboard(hb.custom_mode))]
+            raise _Abort(
+                Outcome.REFUSED, f"vehicle is already armed in {ap.offboard_name}: switch it to a hold mode first"
+            )
+        steps = [
+            st_
+            for st_ in ap.engage_order
+            if not (st_ == "arm" and hb.armed) and not (st_ == "offboard" and ap.is_offboard(hb.custom_mode))
+        ]
         if not steps:
             steps = ["offboard"]
         self._engage_steps = steps
@@ -631,13 +694,19 @@ class Runner:
         hb = link.vehicle
         skip_prestream = hb.armed and ap.applies_setpoints_in(hb.custom_mode)
         if skip_prestream:
-            self.log("prestream", f"{ap.name} applies setpoints in {ap.mode_name(hb.custom_mode)}: no pre-stream, "
-                     "engaging with the controller's first setpoint")
+            self.log(
+                "prestream",
+                f"{ap.name} applies setpoints in {ap.mode_name(hb.custom_mode)}: no pre-stream, "
+                "engaging with the controller's first setpoint",
+            )
             self.phase = Phase.ENGAGE
         else:
             self.phase = Phase.PRESTREAM
-            self.log("prestream", f"streaming hold setpoints for {s.prestream_s:g} s before "
-                     + " and ".join("arming" if x == "arm" else f"{ap.offboard_name}" for x in self._engage_steps))
+            self.log(
+                "prestream",
+                f"streaming hold setpoints for {s.prestream_s:g} s before "
+                + " and ".join("arming" if x == "arm" else f"{ap.offboard_name}" for x in self._engage_steps),
+            )
         self._streaming = True
         period = self.dt_s
         next_deadline = self.clock()
@@ -661,8 +730,9 @@ class Runner:
             state = link.telemetry.snapshot()
             try:
                 if link_error is not None:
-                    raise _FaultRaised(Fault.LOST_HEARTBEAT, link_error,
-                                       self._rel(link.vehicle.rx_s) if link.vehicle else None)
+                    raise _FaultRaised(
+                        Fault.LOST_HEARTBEAT, link_error, self._rel(link.vehicle.rx_s) if link.vehicle else None
+                    )
                 self._check_faults(state, now, fresh, t_wait)
                 done = self._cycle(state, now)
             except _FaultRaised as f:
@@ -688,19 +758,26 @@ class Runner:
     def _wait_fresh_lockstep(self) -> bool:
         telem = self.link.telemetry
         last = self._last_state
-        return self.link.wait_for(lambda: telem.is_newer_than(last) or self._signal is not None,
-                                  self.s.telemetry_max_age_s, step_s=0.005)
+        return self.link.wait_for(
+            lambda: telem.is_newer_than(last) or self._signal is not None, self.s.telemetry_max_age_s, step_s=0.005
+        )
 
     def _check_faults(self, state: VehicleState | None, now: float, fresh: bool, t_wait: float) -> None:
         self._check_signal()
         link, s, ap = self.link, self.s, self.autopilot
         if link.dead:
-            raise _FaultRaised(Fault.LOST_HEARTBEAT, "the vehicle closed the connection",
-                               self._rel(link.vehicle.rx_s) if link.vehicle else None)
+            raise _FaultRaised(
+                Fault.LOST_HEARTBEAT,
+                "the vehicle closed the connection",
+                self._rel(link.vehicle.rx_s) if link.vehicle else None,
+            )
         hb_age = link.heartbeat_age_s(now)
         if hb_age > self.heartbeat_timeout_s:
-            raise _FaultRaised(Fault.LOST_HEARTBEAT, f"no HEARTBEAT for {hb_age:.2f} s (limit {self.heartbeat_timeout_s:g} s)",
-                               self._rel(link.vehicle.rx_s))
+            raise _FaultRaised(
+                Fault.LOST_HEARTBEAT,
+                f"no HEARTBEAT for {hb_age:.2f} s (limit {self.heartbeat_timeout_s:g} s)",
+                self._rel(link.vehicle.rx_s),
+            )
         if state is None or not fresh:
             last = self._rel(state.position.rx_s) if state is not None else None
             raise _FaultRaised(Fault.STALE_TELEMETRY, f"no fresh state for {s.telemetry_max_age_s:g} s", last)
@@ -708,14 +785,18 @@ class Runner:
         age = max(age_pos, age_att)
         if age > s.telemetry_max_age_s:
             rx = min(state.position.rx_s, state.attitude.rx_s)
-            raise _FaultRaised(Fault.STALE_TELEMETRY, f"newest state is {age:.3f} s old (limit {s.telemetry_max_age_s:g} s)",
-                               self._rel(rx))
+            raise _FaultRaised(
+                Fault.STALE_TELEMETRY,
+                f"newest state is {age:.3f} s old (limit {s.telemetry_max_age_s:g} s)",
+                self._rel(rx),
+            )
         if self._confirmed_s is not None:
             hb = link.vehicle
             if hb.rx_s > self._confirmed_s + MODE_GRACE_S:
                 if not ap.is_offboard(hb.custom_mode):
-                    raise _FaultRaised(Fault.LEFT_OFFBOARD, f"vehicle switched to {ap.mode_name(hb.custom_mode)}",
-                                       self._rel(hb.rx_s))
+                    raise _FaultRaised(
+                        Fault.LEFT_OFFBOARD, f"vehicle switched to {ap.mode_name(hb.custom_mode)}", self._rel(hb.rx_s)
+                    )
                 if not hb.armed:
                     raise _FaultRaised(Fault.LEFT_OFFBOARD, "vehicle disarmed", self._rel(hb.rx_s))
 
@@ -816,8 +897,9 @@ class Runner:
         """A finished engage command: confirmed, retried, or the flight is refused."""
         step = self._engage_step
         if cmd.accepted:
-            self.log("engage", f"{cmd.name} accepted ({1e3 * (cmd.ack_s - cmd.first_sent_s):.0f} ms, "
-                     f"attempt {cmd.attempts})")
+            self.log(
+                "engage", f"{cmd.name} accepted ({1e3 * (cmd.ack_s - cmd.first_sent_s):.0f} ms, attempt {cmd.attempts})"
+            )
             self._engage_cmd = None
             return
         if cmd.timed_out and self._step_state_ok(step):
@@ -881,8 +963,11 @@ class Runner:
                 self.info["origin_local_enu_m"] = list(self.origin_enu_m)
             st = state.translational(self.origin_enu_m)
             off = math.dist(st.pos_enu_m, self.cfg.initial_position_enu_m)
-            self.log("fly", f"flight started: scenario for {self.s.duration_s:g} s, from {1e3 * off:.1f} mm off the "
-                     f"initial position at {1e3 * math.hypot(*st.vel_enu_m_s):.1f} mm/s")
+            self.log(
+                "fly",
+                f"flight started: scenario for {self.s.duration_s:g} s, from {1e3 * off:.1f} mm off the "
+                f"initial position at {1e3 * math.hypot(*st.vel_enu_m_s):.1f} mm/s",
+            )
 
     # -- the control law --------------------------------------------------------------------------
     def _control(self, state: VehicleState, t: float, now: float):
@@ -907,8 +992,11 @@ class Runner:
                 timed_out = tf - self._phase_t0 > self.s.settle_timeout_s
                 if (self._settled_since is not None and tf - self._settled_since >= SETTLE_HOLD_S) or timed_out:
                     if timed_out:
-                        self.log("fly", f"not settled within {self.s.settle_timeout_s:g} s (error {err:.3f} m); "
-                                 "starting the scenario anyway")
+                        self.log(
+                            "fly",
+                            f"not settled within {self.s.settle_timeout_s:g} s (error {err:.3f} m); "
+                            "starting the scenario anyway",
+                        )
                     self.phase = Phase.SCENARIO
                     self._scenario_t0 = tf
                     self.log("fly", f"scenario started for {self.s.duration_s:g} s")
@@ -920,8 +1008,9 @@ class Runner:
             params = self.params_scn
         try:
             cmd, adaptive, diag = self.step_fn(st, ref, params, self.adaptive, self._control_dt(tf))
-            sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range,
-                                       max_tilt_rad=self.cfg.limits.max_tilt_rad)
+            sp = setpoint_from_command(
+                cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad
+            )
         except OutOfBoundsError as exc:
             # keep the state that ended the flight in the record: it is the bound violation
             self.rows.append(self._state_only_row(state, tf, st, ref, now))
@@ -934,11 +1023,34 @@ class Runner:
         nan = math.nan
         rate = sp.rate_frd_rad_s or (nan, nan, nan)
         row = (
-            tf, *st.pos_enu_m, *st.vel_enu_m_s, *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
-            cmd.thrust_n, nan, nan, nan, *adaptive.eta_hat_m_s2, *adaptive.disturbance_hat_m_s2,
-            nan, nan, nan, nan, nan, nan, float(diag.tilt_limited),
-            PHASE_CODE[self.phase], state.t_vehicle_s, *sp.q_wxyz_ned_frd, sp.thrust_norm, *rate,
-            age_pos, age_att,
+            tf,
+            *st.pos_enu_m,
+            *st.vel_enu_m_s,
+            *ref.pos_enu_m,
+            roll,
+            pitch,
+            yaw,
+            ref.yaw_enu_rad,
+            cmd.thrust_n,
+            nan,
+            nan,
+            nan,
+            *adaptive.eta_hat_m_s2,
+            *adaptive.disturbance_hat_m_s2,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            float(diag.tilt_limited),
+            PHASE_CODE[self.phase],
+            state.t_vehicle_s,
+            *sp.q_wxyz_ned_frd,
+            sp.thrust_norm,
+            *rate,
+            age_pos,
+            age_att,
         )
         if finished:
             row = row + (0.0,)
@@ -951,10 +1063,40 @@ class Runner:
         nan = math.nan
         a = self.adaptive
         return (
-            tf, *st.pos_enu_m, *st.vel_enu_m_s, *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
-            nan, nan, nan, nan, *a.eta_hat_m_s2, *a.disturbance_hat_m_s2, nan, nan, nan, nan, nan, nan, nan,
-            PHASE_CODE[self.phase], state.t_vehicle_s, nan, nan, nan, nan, nan, nan, nan, nan,
-            age_pos, age_att, nan,
+            tf,
+            *st.pos_enu_m,
+            *st.vel_enu_m_s,
+            *ref.pos_enu_m,
+            roll,
+            pitch,
+            yaw,
+            ref.yaw_enu_rad,
+            nan,
+            nan,
+            nan,
+            nan,
+            *a.eta_hat_m_s2,
+            *a.disturbance_hat_m_s2,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            PHASE_CODE[self.phase],
+            state.t_vehicle_s,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            age_pos,
+            age_att,
+            nan,
         )
 
     def _control_dt(self, tf: float) -> float:
@@ -976,9 +1118,17 @@ class Runner:
         row = self.rows[-1]
         err = math.dist(row[1:4], row[7:10])
         ts = tf - self._scenario_t0 if self._scenario_t0 is not None else None
-        self.display.status({"phase": self.phase.value, "flight_s": tf, "scenario_s": ts,
-                             "duration_s": self.s.duration_s, "error_m": err, "thrust_norm": row[37],
-                             "age_s": max(row[41], row[42])})
+        self.display.status(
+            {
+                "phase": self.phase.value,
+                "flight_s": tf,
+                "scenario_s": ts,
+                "duration_s": self.s.duration_s,
+                "error_m": err,
+                "thrust_norm": row[37],
+                "age_s": max(row[41], row[42]),
+            }
+        )
 
     # -- faults and hand-over -------------------------------------------------------------------
     def _stop_streaming(self) -> None:
@@ -994,7 +1144,9 @@ class Runner:
             if self._armed_by_us and self.landed_start and self.link.vehicle and self.link.vehicle.armed:
                 self.link.arm(False)
                 action += "; disarm sent"
-            self._fault = FaultReport(f.fault, f.detail, phase, detected, action, self._rel(self.clock()), f.last_good_s)
+            self._fault = FaultReport(
+                f.fault, f.detail, phase, detected, action, self._rel(self.clock()), f.last_good_s
+            )
             self.log("failsafe", f"{f.fault.value} during {phase}: {f.detail} -> {action}")
             outcome = Outcome.INTERRUPTED if f.fault is Fault.INTERRUPTED else Outcome.FAILSAFE
             raise _Abort(outcome, f"{f.fault.value.replace('_', ' ')} before the flight: {f.detail}")
@@ -1007,11 +1159,16 @@ class Runner:
             mode = self.autopilot.land_mode if self.s.failsafe_action == "land" else self.autopilot.hold_mode
             best_effort = f.fault is Fault.LOST_HEARTBEAT
             self.link.set_mode(mode)
-            action = f"stopped streaming, sent {self.autopilot.mode_name(mode)}" + (" (best effort)" if best_effort else "")
+            action = f"stopped streaming, sent {self.autopilot.mode_name(mode)}" + (
+                " (best effort)" if best_effort else ""
+            )
         action_s = self._rel(self.clock())
         self._fault = FaultReport(f.fault, f.detail, phase, detected, action, action_s, f.last_good_s)
-        self.log("failsafe", f"{f.fault.value} during {phase}: {f.detail} -> {action} "
-                 f"({1e3 * (action_s - detected):.1f} ms after detection)")
+        self.log(
+            "failsafe",
+            f"{f.fault.value} during {phase}: {f.detail} -> {action} "
+            f"({1e3 * (action_s - detected):.1f} ms after detection)",
+        )
         if mode is not None and f.fault is not Fault.LOST_HEARTBEAT:
             self._fault.confirmed = self._confirm_mode(mode)
         elif mode is not None:
@@ -1048,8 +1205,12 @@ class Runner:
         if self._guid_options_orig is not None:
             req = self.link.param_set("GUID_OPTIONS", self._guid_options_orig, MAV_PARAM_TYPE_INT32)
             self.link.wait_for(lambda: req.done, 2.0)
-            self.log("param", f"GUID_OPTIONS restored to {self._guid_options_orig:g}" if req.ok
-                     else "GUID_OPTIONS could not be restored")
+            self.log(
+                "param",
+                f"GUID_OPTIONS restored to {self._guid_options_orig:g}"
+                if req.ok
+                else "GUID_OPTIONS could not be restored",
+            )
             self._guid_options_orig = None
 
     def _end(self) -> tuple[Outcome, str]:

@@ -45,7 +45,9 @@ class PaperTrajectory:
             (ax * s, ay * c, z),
             (ax * w * c, -ay * w * s, vz),
             (-ax * w * w * s, -ay * w * w * c, az),
-            a * sy, a * wy * cy, -a * wy * wy * sy,
+            a * sy,
+            a * wy * cy,
+            -a * wy * wy * sy,
         )
 
 
@@ -83,7 +85,9 @@ class Circle:
             (cx + r * c, cy + r * s, cz),
             (-r * w * s, r * w * c, 0.0),
             (-r * w * w * c, -r * w * w * s, 0.0),
-            yaw, yaw_rate, 0.0,
+            yaw,
+            yaw_rate,
+            0.0,
         )
 
 
@@ -123,7 +127,11 @@ class Shifted:
         o = self.offset_enu_m
         return ReferenceSample(
             (r.pos_enu_m[0] + o[0], r.pos_enu_m[1] + o[1], r.pos_enu_m[2] + o[2]),
-            r.vel_enu_m_s, r.acc_enu_m_s2, r.yaw_enu_rad, r.yaw_rate_rad_s, r.yaw_acc_rad_s2,
+            r.vel_enu_m_s,
+            r.acc_enu_m_s2,
+            r.yaw_enu_rad,
+            r.yaw_rate_rad_s,
+            r.yaw_acc_rad_s2,
         )
 
 
@@ -133,7 +141,7 @@ def _smoothstep5(u: float) -> tuple[float, float, float]:
         return 0.0, 0.0, 0.0
     if u >= 1.0:
         return 1.0, 0.0, 0.0
-    return (u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2, 60 * u * (1 - u) * (1 - 2 * u))
+    return (u**3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2, 60 * u * (1 - u) * (1 - 2 * u))
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,7 +164,7 @@ class Blend:
         a, b = self.first.sample(t_s), self.second.sample(t_s)
         s, ds, dds = _smoothstep5(u)
         ds /= self.duration_s
-        dds /= self.duration_s ** 2
+        dds /= self.duration_s**2
 
         def mix(pa, pb, va, vb, aa, ab):
             p = pa + s * (pb - pa)
@@ -164,13 +172,20 @@ class Blend:
             acc = aa + s * (ab - aa) + 2 * ds * (vb - va) + dds * (pb - pa)
             return p, v, acc
 
-        comps = [mix(a.pos_enu_m[i], b.pos_enu_m[i], a.vel_enu_m_s[i], b.vel_enu_m_s[i],
-                     a.acc_enu_m_s2[i], b.acc_enu_m_s2[i]) for i in range(3)]
-        yaw = mix(a.yaw_enu_rad, b.yaw_enu_rad, a.yaw_rate_rad_s, b.yaw_rate_rad_s,
-                  a.yaw_acc_rad_s2, b.yaw_acc_rad_s2)
+        comps = [
+            mix(
+                a.pos_enu_m[i], b.pos_enu_m[i], a.vel_enu_m_s[i], b.vel_enu_m_s[i], a.acc_enu_m_s2[i], b.acc_enu_m_s2[i]
+            )
+            for i in range(3)
+        ]
+        yaw = mix(a.yaw_enu_rad, b.yaw_enu_rad, a.yaw_rate_rad_s, b.yaw_rate_rad_s, a.yaw_acc_rad_s2, b.yaw_acc_rad_s2)
         return ReferenceSample(
-            tuple(c[0] for c in comps), tuple(c[1] for c in comps), tuple(c[2] for c in comps),  # type: ignore[arg-type]
-            yaw[0], yaw[1], yaw[2],
+            tuple(c[0] for c in comps),
+            tuple(c[1] for c in comps),
+            tuple(c[2] for c in comps),  # type: ignore[arg-type]
+            yaw[0],
+            yaw[1],
+            yaw[2],
         )
 
 

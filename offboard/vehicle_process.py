@@ -35,11 +35,20 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 class SimVehicle:
     """`with SimVehicle(...) as v:` runs the vehicle; `v.connect` is the runner's connection string."""
 
-    def __init__(self, personality: str = "px4", config: str | Path | None = None, preset: str | None = None,
-                 spawn: str = "hover", lockstep: bool = True, speed_up: float = 1.0,
-                 signing_key_hex: str | None = None, log_path: str | Path | None = None,
-                 ready_timeout_s: float = 20.0, extra_args: list[str] | None = None,
-                 udp_target_port: int | None = None):
+    def __init__(
+        self,
+        personality: str = "px4",
+        config: str | Path | None = None,
+        preset: str | None = None,
+        spawn: str = "hover",
+        lockstep: bool = True,
+        speed_up: float = 1.0,
+        signing_key_hex: str | None = None,
+        log_path: str | Path | None = None,
+        ready_timeout_s: float = 20.0,
+        extra_args: list[str] | None = None,
+        udp_target_port: int | None = None,
+    ):
         self.personality = personality
         self.config = config
         self.preset = preset
@@ -85,7 +94,7 @@ class SimVehicle:
             self.connect = f"tcp:{LOOPBACK}:{self.vehicle_port}"
         return a + self.extra_args
 
-    def start(self) -> "SimVehicle":
+    def start(self) -> SimVehicle:
         args = self.args()
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -102,9 +111,15 @@ class SimVehicle:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         # its own session: a Ctrl-C in the terminal reaches the runner only, which then commands
         # the vehicle's hold before we stop it by PID
-        self.proc = subprocess.Popen([sys.executable, "-m", "sim", *args], cwd=ROOT, stdout=self._log_fh,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sim", *args],
+            cwd=ROOT,
+            stdout=self._log_fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
+        )
         deadline = time.monotonic() + self.ready_timeout_s
         while True:
             text = out_path.read_text(errors="replace")
@@ -151,7 +166,7 @@ class SimVehicle:
             self._log_fh = None
         return code
 
-    def __enter__(self) -> "SimVehicle":
+    def __enter__(self) -> SimVehicle:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -98,10 +98,8 @@ class Airframe:
         t = self.t_s
         for _ in range(self._substeps):
             self._plant_count += 1
-            x = rk4_step(t, x, u, self._plant_dt, self.plant,
-                         renormalize=self._plant_count % RENORMALIZE_EVERY == 0)
+            x = rk4_step(t, x, u, self._plant_dt, self.plant, renormalize=self._plant_count % RENORMALIZE_EVERY == 0)
             t += self._plant_dt
         self.x = x
         self._inner_count += 1
         self.t_s = self._t0 + self._inner_count * self._inner_dt
-

@@ -15,8 +15,10 @@ import sys
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "vehicle", help="serve the simulated vehicle (a MAVLink autopilot) until Ctrl-C",
-        description="Serve the simulated PX4 or ArduPilot vehicle over MAVLink 2.")
+        "vehicle",
+        help="serve the simulated vehicle (a MAVLink autopilot) until Ctrl-C",
+        description="Serve the simulated PX4 or ArduPilot vehicle over MAVLink 2.",
+    )
     add_arguments(p)
     p.set_defaults(func=run)
 
@@ -25,20 +27,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--personality", choices=["px4", "ardupilot"], required=True)
     p.add_argument("--config", default=None, help="TOML config (default configs/paper.toml)")
     p.add_argument("--preset", default=None, help="preset of the config (default: the file's default)")
-    p.add_argument("--spawn", choices=["ground", "hover"], default="ground",
-                   help="ground: landed, disarmed at the local origin; hover: the paper's initial state, "
-                        "armed and holding")
+    p.add_argument(
+        "--spawn",
+        choices=["ground", "hover"],
+        default="ground",
+        help="ground: landed, disarmed at the local origin; hover: the paper's initial state, armed and holding",
+    )
     timing = p.add_mutually_exclusive_group()
-    timing.add_argument("--lockstep", action="store_true",
-                        help="advance one control period per setpoint received (real time while the client is quiet)")
+    timing.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance one control period per setpoint received (real time while the client is quiet)",
+    )
     timing.add_argument("--speed-up", type=float, default=1.0, metavar="K", help="real time times K (default 1)")
-    p.add_argument("--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 32 bytes as 64 hex digits")
+    p.add_argument(
+        "--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 32 bytes as 64 hex digits"
+    )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--udp-bind", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14580")
     p.add_argument("--udp-target", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14540")
     p.add_argument("--tcp", default=None, metavar="HOST:PORT", help="TCP server (ArduPilot default 127.0.0.1:5760)")
-    p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
-                   help="seconds between status lines (0: none)")
+    p.add_argument(
+        "--status-interval", type=float, default=5.0, metavar="S", help="seconds between status lines (0: none)"
+    )
 
 
 def options_from_args(args):
@@ -70,12 +81,20 @@ def options_from_args(args):
     if args.tcp is not None or (args.personality == "ardupilot" and not udp):
         spec = EndpointSpec("tcp", hp(args.tcp or "127.0.0.1:5760", "--tcp"))
     else:
-        spec = EndpointSpec("udp", hp(args.udp_bind or "127.0.0.1:14580", "--udp-bind"),
-                            hp(args.udp_target or "127.0.0.1:14540", "--udp-target"))
+        spec = EndpointSpec(
+            "udp",
+            hp(args.udp_bind or "127.0.0.1:14580", "--udp-bind"),
+            hp(args.udp_target or "127.0.0.1:14540", "--udp-target"),
+        )
     return VehicleOptions(
-        personality=args.personality, spawn=args.spawn, lockstep=bool(args.lockstep),
-        speed_up=1.0 if args.lockstep else float(args.speed_up), sysid=args.sysid, endpoint=spec,
-        signing_key=key, status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
+        personality=args.personality,
+        spawn=args.spawn,
+        lockstep=bool(args.lockstep),
+        speed_up=1.0 if args.lockstep else float(args.speed_up),
+        sysid=args.sysid,
+        endpoint=spec,
+        signing_key=key,
+        status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
         status_stream=sys.stdout if args.status_interval > 0 else None,
     )
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
@@ -33,8 +33,10 @@ class RunResult:
 
 def initial_plant_state(cfg: Config) -> PlantState:
     return PlantState(
-        cfg.initial_position_enu_m, (0.0, 0.0, 0.0),
-        matrix_from_euler_zyx(0.0, 0.0, cfg.initial_yaw_enu_rad), (0.0, 0.0, 0.0),
+        cfg.initial_position_enu_m,
+        (0.0, 0.0, 0.0),
+        matrix_from_euler_zyx(0.0, 0.0, cfg.initial_yaw_enu_rad),
+        (0.0, 0.0, 0.0),
     )
 
 
@@ -42,8 +44,9 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
     """Fly cfg's scenario with `method` for cfg.duration_s; stops early on divergence."""
     wall0 = time.perf_counter()
     params = cfg.outer_params(method)
-    airframe = Airframe(cfg.plant, cfg.attitude, AirframeRates(cfg.rates.inner_hz, cfg.rates.plant_hz),
-                        initial_plant_state(cfg))
+    airframe = Airframe(
+        cfg.plant, cfg.attitude, AirframeRates(cfg.rates.inner_hz, cfg.rates.plant_hz), initial_plant_state(cfg)
+    )
     dt = 1.0 / cfg.rates.outer_hz
     n_steps = int(round(cfg.duration_s * cfg.rates.outer_hz))
     adaptive = PositionAdaptiveState()
@@ -79,17 +82,38 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
             # keep the state that ended the run (it shows the violation); no command was made
             nan = math.nan
             roll, pitch, yaw = euler_zyx_from_matrix(x[6:15]) if airframe.is_finite() else (nan,) * 3
-            record.append((t, *x[0:6], *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
-                           *([nan] * (len(COLUMNS) - 14))))
+            record.append(
+                (t, *x[0:6], *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad, *([nan] * (len(COLUMNS) - 14)))
+            )
             break
         roll, pitch, yaw = euler_zyx_from_matrix(x[6:15])
         tau = airframe.last_torque_flu_n_m
         aa = airframe.attitude_adaptive
-        record.append((
-            t, x[0], x[1], x[2], x[3], x[4], x[5], *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
-            cmd.thrust_n, tau[0], tau[1], tau[2], *adaptive.eta_hat_m_s2, *adaptive.disturbance_hat_m_s2,
-            *aa.eta_hat_n_m, *aa.torque_hat_n_m, float(diag.tilt_limited),
-        ))
+        record.append(
+            (
+                t,
+                x[0],
+                x[1],
+                x[2],
+                x[3],
+                x[4],
+                x[5],
+                *ref.pos_enu_m,
+                roll,
+                pitch,
+                yaw,
+                ref.yaw_enu_rad,
+                cmd.thrust_n,
+                tau[0],
+                tau[1],
+                tau[2],
+                *adaptive.eta_hat_m_s2,
+                *adaptive.disturbance_hat_m_s2,
+                *aa.eta_hat_n_m,
+                *aa.torque_hat_n_m,
+                float(diag.tilt_limited),
+            )
+        )
         if k == n_steps:
             break
         airframe.advance(cmd, dt)

@@ -37,10 +37,12 @@ class SinusoidalDisturbance:
         b, a = self.bias, self.amplitude
         return (b[0] + a[0] * s, b[1] + a[1] * s, b[2] + a[2] * s)
 
-    def scaled(self, k: float) -> "SinusoidalDisturbance":
+    def scaled(self, k: float) -> SinusoidalDisturbance:
         return SinusoidalDisturbance(
-            tuple(k * x for x in self.bias), tuple(k * x for x in self.amplitude),  # type: ignore[arg-type]
-            self.omega_rad_s, self.phase_rad,
+            tuple(k * x for x in self.bias),
+            tuple(k * x for x in self.amplitude),  # type: ignore[arg-type]
+            self.omega_rad_s,
+            self.phase_rad,
         )
 
 
@@ -91,6 +93,7 @@ def _f(x, u, p: PlantParams, fd: Vec3, td: Vec3) -> list:
     az = (-A[2] * vz + fd[2]) / m + r22 * thrust_over_m - p.gravity_m_s2
     Jx, Jy, Jz = p.inertia_kg_m2
     # dot(R) = R hat(w), hat(w) = [[0,-wz,wy],[wz,0,-wx],[-wy,wx,0]]; J dot(w) = -w x Jw + tau + d
+    # fmt: off
     return [
         vx, vy, vz, ax, ay, az,
         r01 * wz - r02 * wy, r02 * wx - r00 * wz, r00 * wy - r01 * wx,
@@ -100,6 +103,7 @@ def _f(x, u, p: PlantParams, fd: Vec3, td: Vec3) -> list:
         ((Jz - Jx) * wz * wx + u[2] + td[1]) / Jy,
         ((Jx - Jy) * wx * wy + u[3] + td[2]) / Jz,
     ]
+    # fmt: on
 
 
 def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams, renormalize: bool = True) -> State:
@@ -137,7 +141,9 @@ def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams, renormalize: 
     b0x, b0y, b0z = (ux + tax * st0) / Jx, (uy + tay * st0) / Jy, (uz + taz * st0) / Jz
     b1x, b1y, b1z = (ux + tax * st1) / Jx, (uy + tay * st1) / Jy, (uz + taz * st1) / Jz
     b2x, b2y, b2z = (ux + tax * st2) / Jx, (uy + tay * st2) / Jy, (uz + taz * st2) / Jz
+    # fmt: off
     px_0, py_0, pz_0, vx_0, vy_0, vz_0, r00_0, r01_0, r02_0, r10_0, r11_0, r12_0, r20_0, r21_0, r22_0, wx_0, wy_0, wz_0 = x
+    # fmt: on
     dvx_0 = a0x - cAx * vx_0 + r02_0 * T_m
     dvy_0 = a0y - cAy * vy_0 + r12_0 * T_m
     dvz_0 = a0z - cAz * vz_0 + r22_0 * T_m - g

@@ -52,7 +52,7 @@ class EndpointSpec:
 class _Writer:
     """pymavlink's MAVLink.send writes here; bytes go to the transport."""
 
-    def __init__(self, endpoint: "Endpoint"):
+    def __init__(self, endpoint: Endpoint):
         self._endpoint = endpoint
 
     def write(self, data: bytes) -> None:

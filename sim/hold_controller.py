@@ -68,7 +68,8 @@ class HoldController:
         i = self.integral_m_s2
         self.integral_m_s2 = tuple(  # type: ignore[assignment]
             min(lim, max(-lim, i[k] + dt_s * g.ki[k] * (e_p[k] + g.integral_tau_s * e_v[k])))
-            if abs(e_p[k]) < g.integrate_within_m and abs(e_v[k]) < g.integrate_within_m_s else i[k]
+            if abs(e_p[k]) < g.integrate_within_m and abs(e_v[k]) < g.integrate_within_m_s
+            else i[k]
             for k in range(3)
         )
 

@@ -69,7 +69,7 @@ class ExternalSetpoint:
     thrust_norm: float = 0.0
     type_mask: int = 0
     received_us: int = 0
-    position: "PositionTarget | None" = None  # SET_POSITION_TARGET_LOCAL_NED: flown by the hold controller
+    position: PositionTarget | None = None  # SET_POSITION_TARGET_LOCAL_NED: flown by the hold controller
 
 
 @dataclass
@@ -122,8 +122,9 @@ def position_target_of(m) -> PositionTarget | str:
         return "nothing"
     from offboard.frames import yaw_enu_from_ned
 
-    return PositionTarget(pos, vel, acc, None if yaw is None else yaw_enu_from_ned(yaw),
-                          None if yaw_rate is None else -yaw_rate, mask)
+    return PositionTarget(
+        pos, vel, acc, None if yaw is None else yaw_enu_from_ned(yaw), None if yaw_rate is None else -yaw_rate, mask
+    )
 
 
 @dataclass
@@ -176,7 +177,7 @@ def thrust_body_of(msg) -> tuple[float, float, float]:
     buf = bytes(msg.get_msgbuf() or b"")
     if len(buf) < 10 or buf[0] != 0xFD:
         return (0.0, 0.0, 0.0)  # MAVLink 1 has no extensions
-    payload = buf[10:10 + buf[1]]
+    payload = buf[10 : 10 + buf[1]]
     ext = payload[39:51]
     ext = ext + b"\x00" * (12 - len(ext))
     return struct.unpack("<fff", ext)
@@ -198,4 +199,3 @@ class ModeChange:
 
     result: int
     text: str = ""
-

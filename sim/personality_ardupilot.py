@@ -55,8 +55,14 @@ GUID_OPTIONS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a cl
 SET_MODE_MSG_ID = mav.MAVLINK_MSG_ID_SET_MODE  # what ArduPilot puts in COMMAND_ACK.command for SET_MODE
 
 GUIDED_MODES = (CopterMode.GUIDED, CopterMode.GUIDED_NOGPS)
-SUPPORTED_MODES = (CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.GUIDED_NOGPS, CopterMode.LAND,
-                   CopterMode.LOITER, CopterMode.BRAKE)
+SUPPORTED_MODES = (
+    CopterMode.STABILIZE,
+    CopterMode.GUIDED,
+    CopterMode.GUIDED_NOGPS,
+    CopterMode.LAND,
+    CopterMode.LOITER,
+    CopterMode.BRAKE,
+)
 NOT_ARMABLE = (CopterMode.LAND, CopterMode.BRAKE)
 NEEDS_POSITION = (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE)  # need a GPS fix here
 
@@ -65,8 +71,11 @@ NEEDS_POSITION = (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE)  # nee
 M = mav
 DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     mav.MAV_DATA_STREAM_RAW_SENSORS: (),
-    mav.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
-                                          M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
+    mav.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        M.MAVLINK_MSG_ID_SYS_STATUS,
+        M.MAVLINK_MSG_ID_GPS_RAW_INT,
+        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    ),
     mav.MAV_DATA_STREAM_RC_CHANNELS: (),
     mav.MAV_DATA_STREAM_RAW_CONTROLLER: (M.MAVLINK_MSG_ID_ATTITUDE_TARGET,),
     mav.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
@@ -82,15 +91,21 @@ class ArduPilotPersonality:
     int_encoding = IntEncoding.C_CAST
     flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | 255  # 4.5.0 official
     capabilities = (
-        mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-        | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+        | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     )
 
     def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]:
         return (
-            ParamSpec("GUID_OPTIONS", 0, I32, "guided options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust"),
+            ParamSpec(
+                "GUID_OPTIONS", 0, I32, "guided options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust"
+            ),
             ParamSpec("GUID_TIMEOUT", 3.0, F, "guided attitude-setpoint timeout, s"),
             ParamSpec("DISARM_DELAY", 10, I8, "auto-disarm delay when landed, s (0 disables)"),
             ParamSpec("LAND_SPEED", 50, I16, "final landing descent speed, cm/s"),
@@ -119,8 +134,19 @@ class ArduPilotPersonality:
 
     def autopilot_version(self, v):
         return mav.MAVLink_autopilot_version_message(
-            self.capabilities, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740,
-            0x41504D00 + v.options.sysid, [0] * 18)
+            self.capabilities,
+            self.flight_sw_version,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x1209,
+            0x5740,
+            0x41504D00 + v.options.sysid,
+            [0] * 18,
+        )
 
     # ---- modes --------------------------------------------------------------------------------
     def spawn(self, v, spawn: str) -> None:
@@ -150,7 +176,9 @@ class ArduPilotPersonality:
             v.statustext(mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} not supported")
             return mav.MAV_RESULT_FAILED
         if mode in [int(m) for m in NEEDS_POSITION] and not v.gps_fix:
-            v.statustext(mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} requires position")
+            v.statustext(
+                mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} requires position"
+            )
             return mav.MAV_RESULT_FAILED
         if mode != v.custom_mode:
             self._enter_mode(v, mode)
@@ -187,7 +215,11 @@ class ArduPilotPersonality:
             if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in [int(m) for m in NOT_ARMABLE]:
                 v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
                 return mav.MAV_RESULT_FAILED
-            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in [int(m) for m in NEEDS_POSITION] and not v.gps_fix:
+            if (
+                magic != ARDUPILOT_FORCE_ARM_MAGIC
+                and v.custom_mode in [int(m) for m in NEEDS_POSITION]
+                and not v.gps_fix
+            ):
                 v.statustext(mav.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
                 return mav.MAV_RESULT_FAILED
             v.set_armed(True, "Arming motors")

@@ -71,17 +71,27 @@ class Px4Personality:
     int_encoding = IntEncoding.BYTEWISE
     flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
     capabilities = (
-        mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+        mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
         | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     )
 
     def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]:
         return (
             ParamSpec("COM_OF_LOSS_T", 1.0, F, "offboard setpoint loss timeout, s"),
-            ParamSpec("COM_OBL_RC_ACT", 0, I, "action on offboard loss: 0 Position, 1 Altitude, 4 Land, 5 Hold, 7 Disarm"),
-            ParamSpec("MPC_THR_HOVER", 0.5, F, "hover thrust, normalized (initial guess; the vehicle's own modes learn the truth)"),
+            ParamSpec(
+                "COM_OBL_RC_ACT", 0, I, "action on offboard loss: 0 Position, 1 Altitude, 4 Land, 5 Hold, 7 Disarm"
+            ),
+            ParamSpec(
+                "MPC_THR_HOVER",
+                0.5,
+                F,
+                "hover thrust, normalized (initial guess; the vehicle's own modes learn the truth)",
+            ),
             ParamSpec("MAV_FWDEXTSP", 1, I, "forward external setpoints"),
             ParamSpec("COM_DISARM_LAND", 2.0, F, "auto-disarm after landing, s"),
             ParamSpec("COM_DISARM_PRFLT", 10.0, F, "auto-disarm when armed and not taken off, s"),
@@ -117,12 +127,24 @@ class Px4Personality:
 
     def base_mode_flags(self, v) -> int:
         return mav.MAV_MODE_FLAG_STABILIZE_ENABLED | (
-            mav.MAV_MODE_FLAG_GUIDED_ENABLED if v.custom_mode != PX4_POSCTL else mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+            mav.MAV_MODE_FLAG_GUIDED_ENABLED if v.custom_mode != PX4_POSCTL else mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
 
     def autopilot_version(self, v):
         return mav.MAVLink_autopilot_version_message(
-            self.capabilities, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011,
-            0x4F464642 + v.options.sysid, [0] * 18)
+            self.capabilities,
+            self.flight_sw_version,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x26AC,
+            0x0011,
+            0x4F464642 + v.options.sysid,
+            [0] * 18,
+        )
 
     # ---- lifecycle --------------------------------------------------------------------------
     def spawn(self, v, spawn: str) -> None:
@@ -166,19 +188,31 @@ class Px4Personality:
             sub = Px4AutoSubMode.LOITER
         wanted = px4_custom_mode(main, sub if main == Px4MainMode.AUTO else 0)
         if wanted in NEEDS_GLOBAL_POSITION and not v.gps_fix:
-            return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"Switching to {px4_mode_name(wanted)} is currently not possible: no global position"
+            return (
+                mav.MAV_RESULT_TEMPORARILY_REJECTED,
+                f"Switching to {px4_mode_name(wanted)} is currently not possible: no global position",
+            )
         if wanted in (PX4_HOLD, PX4_POSCTL, PX4_LAND, PX4_TAKEOFF):
             if wanted != v.custom_mode or wanted == PX4_TAKEOFF:
                 self._set_mode(v, wanted)
             return mav.MAV_RESULT_ACCEPTED, ""
         if wanted == PX4_OFFBOARD:
             if v.armed and not self._stream_live(v):
-                return mav.MAV_RESULT_TEMPORARILY_REJECTED, "Switching to Offboard is currently not possible: no offboard signal"
+                return (
+                    mav.MAV_RESULT_TEMPORARILY_REJECTED,
+                    "Switching to Offboard is currently not possible: no offboard signal",
+                )
             self._set_mode(v, wanted)
             return mav.MAV_RESULT_ACCEPTED, ""
         if main in (Px4MainMode.MANUAL, Px4MainMode.ALTCTL, Px4MainMode.STABILIZED, Px4MainMode.ACRO):
-            return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"Switching to {px4_mode_name(wanted)} is currently not possible: no manual control input"
-        return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"Switching to {px4_mode_name(wanted)} is not supported by the simulated vehicle"
+            return (
+                mav.MAV_RESULT_TEMPORARILY_REJECTED,
+                f"Switching to {px4_mode_name(wanted)} is currently not possible: no manual control input",
+            )
+        return (
+            mav.MAV_RESULT_TEMPORARILY_REJECTED,
+            f"Switching to {px4_mode_name(wanted)} is not supported by the simulated vehicle",
+        )
 
     # ---- messages ---------------------------------------------------------------------------
     def on_command(self, v, c: CommandContext) -> int | None:
@@ -219,7 +253,10 @@ class Px4Personality:
                     v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: not allowed in Land mode")
                     return mav.MAV_RESULT_TEMPORARILY_REJECTED
                 if v.custom_mode in NEEDS_GLOBAL_POSITION and not v.gps_fix:
-                    v.statustext(mav.MAV_SEVERITY_CRITICAL, f"Arming denied: {px4_mode_name(v.custom_mode)} requires a global position")
+                    v.statustext(
+                        mav.MAV_SEVERITY_CRITICAL,
+                        f"Arming denied: {px4_mode_name(v.custom_mode)} requires a global position",
+                    )
                     return mav.MAV_RESULT_TEMPORARILY_REJECTED
             v.set_armed(True, "Armed by external command")
             self._set_mode(v, v.custom_mode)
@@ -254,7 +291,8 @@ class Px4Personality:
         rates_frd = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
         thrust_body = thrust_body_of(m)
         if not is_finite(m.thrust, *rates_frd, *thrust_body) or (
-                not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(*q)):
+            not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(*q)
+        ):
             v.counters["setpoint_non_finite"] += 1
             return False
         if not mask & TYPEMASK_ATTITUDE_IGNORE and not quat_unit_ok(q):

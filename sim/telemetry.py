@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.control.linalg import mat_T_vec
 from offboard.frames import (
     R_ned_from_frd_of,
     euler_zyx_from_matrix,
@@ -27,7 +28,6 @@ from offboard.frames import (
     ned_from_enu,
     quat_wxyz_from_matrix,
 )
-from offboard.control.linalg import mat_T_vec
 
 NAN = float("nan")
 
@@ -54,8 +54,20 @@ class Home:
 class Snapshot:
     """The airframe state at one instant in MAVLink frames (see module docstring)."""
 
-    __slots__ = ("pos_ned_m", "vel_ned_m_s", "R_ned_from_frd", "q_wxyz", "roll_rad", "pitch_rad",
-                 "yaw_rad", "rate_frd_rad_s", "vel_frd_m_s", "lat_deg", "lon_deg", "alt_m")
+    __slots__ = (
+        "pos_ned_m",
+        "vel_ned_m_s",
+        "R_ned_from_frd",
+        "q_wxyz",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+        "rate_frd_rad_s",
+        "vel_frd_m_s",
+        "lat_deg",
+        "lon_deg",
+        "alt_m",
+    )
 
     def __init__(self, x, home: Home):
         self.pos_ned_m = ned_from_enu((x[0], x[1], x[2]))
@@ -120,12 +132,20 @@ def _us_of_hz(hz: float) -> int:
 # Each takes the vehicle (for its clocks and status) and the step's Snapshot.
 
 SENSORS_PRESENT = (
-    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav.MAV_SYS_STATUS_SENSOR_GPS
-    | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mav.MAV_SYS_STATUS_SENSOR_GPS
+    | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_AHRS
+    | mav.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mav.MAV_SYS_STATUS_PREARM_CHECK
 )
 
 
@@ -150,7 +170,9 @@ def _attitude(v, s):
 
 def _attitude_quaternion(v, s):
     q, r = s.q_wxyz, s.rate_frd_rad_s
-    return mav.MAVLink_attitude_quaternion_message(v.time_boot_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], (0.0, 0.0, 0.0, 0.0))
+    return mav.MAVLink_attitude_quaternion_message(
+        v.time_boot_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], (0.0, 0.0, 0.0, 0.0)
+    )
 
 
 def _local_position_ned(v, s):
@@ -165,9 +187,24 @@ def _odometry(v, s):
     """PX4's ODOMETRY: pose in LOCAL_NED, velocity and rates in body FRD (child_frame_id)."""
     p, q, vb, r = s.pos_ned_m, s.q_wxyz, s.vel_frd_m_s, s.rate_frd_rad_s
     return mav.MAVLink_odometry_message(
-        v.time_usec, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q,
-        vb[0], vb[1], vb[2], r[0], r[1], r[2], _NAN21, _NAN21, v.reset_counter,
-        mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+        v.time_usec,
+        mav.MAV_FRAME_LOCAL_NED,
+        mav.MAV_FRAME_BODY_FRD,
+        p[0],
+        p[1],
+        p[2],
+        q,
+        vb[0],
+        vb[1],
+        vb[2],
+        r[0],
+        r[1],
+        r[2],
+        _NAN21,
+        _NAN21,
+        v.reset_counter,
+        mav.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+        100,
     )
 
 
@@ -178,30 +215,65 @@ def _global_position_int(v, s):
     hdg = int(round(math.degrees(s.yaw_rad) * 100.0)) % 36000
     rel_alt_m = s.alt_m - v.home.alt_m
     return mav.MAVLink_global_position_int_message(
-        v.time_boot_ms, int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)), int(round(s.alt_m * 1000.0)),
-        int(round(rel_alt_m * 1000.0)), _cm(vel[0]), _cm(vel[1]), _cm(vel[2]), hdg,
+        v.time_boot_ms,
+        int(round(s.lat_deg * 1e7)),
+        int(round(s.lon_deg * 1e7)),
+        int(round(s.alt_m * 1000.0)),
+        int(round(rel_alt_m * 1000.0)),
+        _cm(vel[0]),
+        _cm(vel[1]),
+        _cm(vel[2]),
+        hdg,
     )
 
 
 def _gps_raw_int(v, s):
     if not v.gps_fix:
-        return mav.MAVLink_gps_raw_int_message(v.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0,
-                                               65535, 0, 0, 0, 0, 0, 0, 0)
+        return mav.MAVLink_gps_raw_int_message(
+            v.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0, 0, 0, 0, 0, 0, 0
+        )
     vel = s.vel_ned_m_s
     ground_speed = math.hypot(vel[0], vel[1])
     cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100.0)) % 36000 if ground_speed > 0.2 else 65535
     return mav.MAVLink_gps_raw_int_message(
-        v.time_usec, mav.GPS_FIX_TYPE_3D_FIX, int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)),
-        int(round(s.alt_m * 1000.0)), 70, 100, int(round(ground_speed * 100.0)), cog, 12,
-        int(round(s.alt_m * 1000.0)), 500, 700, 200, 0, 0,
+        v.time_usec,
+        mav.GPS_FIX_TYPE_3D_FIX,
+        int(round(s.lat_deg * 1e7)),
+        int(round(s.lon_deg * 1e7)),
+        int(round(s.alt_m * 1000.0)),
+        70,
+        100,
+        int(round(ground_speed * 100.0)),
+        cog,
+        12,
+        int(round(s.alt_m * 1000.0)),
+        500,
+        700,
+        200,
+        0,
+        0,
     )
 
 
 def _sys_status(v, s):
     b = v.battery
     return mav.MAVLink_sys_status_message(
-        v.sensors_present(), v.sensors_present(), v.sensors_health(), 250, int(b.voltage_v * 1000.0),
-        int(b.current_a * 100.0), int(b.remaining_pct), 0, 0, 0, 0, 0, 0, 0, 0, 0,
+        v.sensors_present(),
+        v.sensors_present(),
+        v.sensors_health(),
+        250,
+        int(b.voltage_v * 1000.0),
+        int(b.current_a * 100.0),
+        int(b.remaining_pct),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
     )
 
 
@@ -212,15 +284,29 @@ def _extended_sys_state(v, s):
 def _home_position(v, s):
     h = v.home
     return mav.MAVLink_home_position_message(
-        int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)), int(round(h.alt_m * 1000.0)),
-        h.pos_ned_m[0], h.pos_ned_m[1], h.pos_ned_m[2], (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, v.time_usec,
+        int(round(h.lat_deg * 1e7)),
+        int(round(h.lon_deg * 1e7)),
+        int(round(h.alt_m * 1000.0)),
+        h.pos_ned_m[0],
+        h.pos_ned_m[1],
+        h.pos_ned_m[2],
+        (1.0, 0.0, 0.0, 0.0),
+        0.0,
+        0.0,
+        0.0,
+        v.time_usec,
     )
 
 
 def _attitude_target(v, s):
     t = v.attitude_target
     return mav.MAVLink_attitude_target_message(
-        v.time_boot_ms, t.type_mask, t.q_wxyz, t.rate_frd_rad_s[0], t.rate_frd_rad_s[1], t.rate_frd_rad_s[2],
+        v.time_boot_ms,
+        t.type_mask,
+        t.q_wxyz,
+        t.rate_frd_rad_s[0],
+        t.rate_frd_rad_s[1],
+        t.rate_frd_rad_s[2],
         t.thrust_norm,
     )
 
@@ -229,8 +315,20 @@ def _battery_status(v, s):
     b = v.battery
     cells = [min(65534, int(b.voltage_v * 1000.0))] + [65535] * 9
     return mav.MAVLink_battery_status_message(
-        0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 32767, cells, int(b.current_a * 100.0),
-        int(b.consumed_mah), -1, int(b.remaining_pct), 0, mav.MAV_BATTERY_CHARGE_STATE_OK, (0, 0, 0, 0), 0, 0,
+        0,
+        mav.MAV_BATTERY_FUNCTION_ALL,
+        mav.MAV_BATTERY_TYPE_LIPO,
+        32767,
+        cells,
+        int(b.current_a * 100.0),
+        int(b.consumed_mah),
+        -1,
+        int(b.remaining_pct),
+        0,
+        mav.MAV_BATTERY_CHARGE_STATE_OK,
+        (0, 0, 0, 0),
+        0,
+        0,
     )
 
 
@@ -243,7 +341,12 @@ def _vfr_hud(v, s):
     vel = s.vel_ned_m_s
     hdg = int(round(math.degrees(s.yaw_rad))) % 360
     return mav.MAVLink_vfr_hud_message(
-        0.0, math.hypot(vel[0], vel[1]), hdg, int(round(100.0 * v.attitude_target.thrust_norm)), s.alt_m, -vel[2],
+        0.0,
+        math.hypot(vel[0], vel[1]),
+        hdg,
+        int(round(100.0 * v.attitude_target.thrust_norm)),
+        s.alt_m,
+        -vel[2],
     )
 
 

@@ -50,8 +50,9 @@ def config_with(vehicle: dict | None = None, preset: str | None = None):
 
 def connect_udp_client(port: int = 0, signing_key: bytes | None = None):
     """A pymavlink client listening on 127.0.0.1:port (0: any free port); returns (conn, port)."""
-    conn = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=CLIENT_SYSID,
-                                      source_component=CLIENT_COMPID, dialect="ardupilotmega")
+    conn = mavutil.mavlink_connection(
+        f"udpin:{LOOPBACK}:{port}", source_system=CLIENT_SYSID, source_component=CLIENT_COMPID, dialect="ardupilotmega"
+    )
     bound = conn.port.getsockname()[1]
     if signing_key is not None:
         conn.setup_signing(signing_key, sign_outgoing=True)
@@ -65,24 +66,41 @@ class VehicleThread:
     is a TCP server on a free port and the client connects to it.
     """
 
-    def __init__(self, personality: str = "px4", spawn: str = "ground", lockstep: bool = False,
-                 speed_up: float = 1.0, signing_key: bytes | None = None, client_key: bytes | None = None,
-                 vehicle_keys: dict | None = None, sysid: int = 1, connect: bool = True, preset: str | None = None,
-                 lockstep_idle_s: float = 1.0):
+    def __init__(
+        self,
+        personality: str = "px4",
+        spawn: str = "ground",
+        lockstep: bool = False,
+        speed_up: float = 1.0,
+        signing_key: bytes | None = None,
+        client_key: bytes | None = None,
+        vehicle_keys: dict | None = None,
+        sysid: int = 1,
+        connect: bool = True,
+        preset: str | None = None,
+        lockstep_idle_s: float = 1.0,
+    ):
         """lockstep_idle_s: wall time without a setpoint before lockstep falls back to real time.
         Longer than the vehicle's 75 ms default because the test client shares this process (and a
         busy machine) with the vehicle: a slow client turn must not advance simulated time."""
         self.personality = personality
         self.cfg = config_with(vehicle_keys, preset)
-        self.opts = dict(personality=personality, spawn=spawn, lockstep=lockstep, speed_up=speed_up,
-                         sysid=sysid, signing_key=signing_key, lockstep_idle_s=lockstep_idle_s)
+        self.opts = dict(
+            personality=personality,
+            spawn=spawn,
+            lockstep=lockstep,
+            speed_up=speed_up,
+            sysid=sysid,
+            signing_key=signing_key,
+            lockstep_idle_s=lockstep_idle_s,
+        )
         self.client_key = client_key
         self.connect = connect
         self.vehicle: Vehicle | None = None
         self.client = None
         self._thread: threading.Thread | None = None
 
-    def __enter__(self) -> "VehicleThread":
+    def __enter__(self) -> VehicleThread:
         if self.personality == "px4":
             self.client, cport = connect_udp_client(0, self.client_key)
             spec = EndpointSpec("udp", (LOOPBACK, 0), (LOOPBACK, cport))
@@ -98,9 +116,14 @@ class VehicleThread:
 
     def connect_tcp(self):
         port = self.vehicle.endpoint.bound[1]
-        conn = mavutil.mavlink_connection(f"tcp:{LOOPBACK}:{port}", source_system=CLIENT_SYSID,
-                                          source_component=CLIENT_COMPID, dialect="ardupilotmega",
-                                          autoreconnect=False, retries=20)
+        conn = mavutil.mavlink_connection(
+            f"tcp:{LOOPBACK}:{port}",
+            source_system=CLIENT_SYSID,
+            source_component=CLIENT_COMPID,
+            dialect="ardupilotmega",
+            autoreconnect=False,
+            retries=20,
+        )
         if self.client_key is not None:
             conn.setup_signing(self.client_key, sign_outgoing=True)
         return conn
@@ -134,10 +157,15 @@ class VehicleProcess:
         self.ready_line = ""
         self.output: list[str] = []
 
-    def __enter__(self) -> "VehicleProcess":
+    def __enter__(self) -> VehicleProcess:
         root = Path(__file__).resolve().parent.parent
-        self.proc = subprocess.Popen([sys.executable, "-m", "sim", *self.args], cwd=root,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sim", *self.args],
+            cwd=root,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         deadline = time.monotonic() + self.ready_timeout_s
         import selectors
 
@@ -183,6 +211,7 @@ class VehicleProcess:
 
 # ---- client helpers ---------------------------------------------------------------------------
 
+
 def wait_msg(conn, kind, timeout_s: float = 5.0, cond=None):
     """The next message of type `kind` (a name or a list of names) satisfying cond, or None."""
     deadline = time.monotonic() + timeout_s
@@ -213,24 +242,48 @@ def wait_heartbeat(conn, timeout_s: float = 5.0, cond=None):
     return wait_msg(conn, "HEARTBEAT", timeout_s, cond)
 
 
-def set_attitude_target(conn, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust: float = 0.5, type_mask: int = 0,
-                        rates_frd=(0.0, 0.0, 0.0), target_system: int = 1, target_component: int = 1,
-                        time_boot_ms: int = 0) -> None:
-    conn.mav.set_attitude_target_send(time_boot_ms, target_system, target_component, type_mask, list(q_wxyz),
-                                      rates_frd[0], rates_frd[1], rates_frd[2], thrust)
+def set_attitude_target(
+    conn,
+    q_wxyz=(1.0, 0.0, 0.0, 0.0),
+    thrust: float = 0.5,
+    type_mask: int = 0,
+    rates_frd=(0.0, 0.0, 0.0),
+    target_system: int = 1,
+    target_component: int = 1,
+    time_boot_ms: int = 0,
+) -> None:
+    conn.mav.set_attitude_target_send(
+        time_boot_ms,
+        target_system,
+        target_component,
+        type_mask,
+        list(q_wxyz),
+        rates_frd[0],
+        rates_frd[1],
+        rates_frd[2],
+        thrust,
+    )
 
 
-def set_attitude_target_thrust_body(conn, thrust_body, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust: float = 0.0,
-                                    type_mask: int = 32, target_system: int = 1, target_component: int = 1) -> None:
+def set_attitude_target_thrust_body(
+    conn,
+    thrust_body,
+    q_wxyz=(1.0, 0.0, 0.0, 0.0),
+    thrust: float = 0.0,
+    type_mask: int = 32,
+    target_system: int = 1,
+    target_component: int = 1,
+) -> None:
     """SET_ATTITUDE_TARGET with the thrust_body extension (not in the installed dialect): the
     payload is extended by 12 bytes and the frame re-checksummed by hand."""
     import struct
 
-    m = mav.MAVLink_set_attitude_target_message(0, target_system, target_component, type_mask, list(q_wxyz),
-                                                0.0, 0.0, 0.0, thrust)
+    m = mav.MAVLink_set_attitude_target_message(
+        0, target_system, target_component, type_mask, list(q_wxyz), 0.0, 0.0, 0.0, thrust
+    )
     base = m.pack(conn.mav)  # MAVLink 2 frame, trailing zeros truncated
     payload_len = base[1]
-    payload = bytes(base[10:10 + payload_len]).ljust(39, b"\x00") + struct.pack("<fff", *thrust_body)
+    payload = bytes(base[10 : 10 + payload_len]).ljust(39, b"\x00") + struct.pack("<fff", *thrust_body)
     header = bytes([0xFD, len(payload), 0, 0, base[4], base[5], base[6]]) + bytes(base[7:10])
     crc = mavutil.x25crc(header[1:] + payload)
     crc.accumulate(bytes([m.crc_extra]))

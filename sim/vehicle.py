@@ -103,13 +103,22 @@ class VehicleParams:
     gps_fix: bool = True
 
     @staticmethod
-    def from_config(cfg: Config) -> "VehicleParams":
+    def from_config(cfg: Config) -> VehicleParams:
         t = cfg.tables["vehicle"]
         return VehicleParams(
-            t["max_thrust_n"], t["ground_below_hover_m"], t["home_lat_deg"], t["home_lon_deg"], t["home_alt_m"],
-            HoldGains(tuple(t["hold_kp"]), tuple(t["hold_kd"]), tuple(t["hold_ki"]),
-                      max_tilt_rad=math.radians(t["hold_max_tilt_deg"])),
-            t["battery_capacity_mah"], t["gps_fix"],
+            t["max_thrust_n"],
+            t["ground_below_hover_m"],
+            t["home_lat_deg"],
+            t["home_lon_deg"],
+            t["home_alt_m"],
+            HoldGains(
+                tuple(t["hold_kp"]),
+                tuple(t["hold_kd"]),
+                tuple(t["hold_ki"]),
+                max_tilt_rad=math.radians(t["hold_max_tilt_deg"]),
+            ),
+            t["battery_capacity_mah"],
+            t["gps_fix"],
         )
 
 
@@ -142,9 +151,14 @@ class Vehicle:
         inner_hz = max(cfg.rates.inner_hz, MIN_INNER_HZ)
         plant_hz = max(cfg.rates.plant_hz, inner_hz)
         plant_hz = inner_hz * max(1, round(plant_hz / inner_hz))
-        self.rates_note = "" if inner_hz == cfg.rates.inner_hz else (
-            f"inner loop raised from {cfg.rates.inner_hz:g} Hz to {inner_hz:g} Hz (a rate loop below 1 kHz "
-            "is unstable with these gains)")
+        self.rates_note = (
+            ""
+            if inner_hz == cfg.rates.inner_hz
+            else (
+                f"inner loop raised from {cfg.rates.inner_hz:g} Hz to {inner_hz:g} Hz (a rate loop below 1 kHz "
+                "is unstable with these gains)"
+            )
+        )
         self.period_us = int(round(1e6 / cfg.rates.outer_hz))
         self.period_s = self.period_us * 1e-6
 
@@ -206,7 +220,7 @@ class Vehicle:
         self._started = False
 
     # ---- lifecycle --------------------------------------------------------------------------
-    def start(self) -> "Vehicle":
+    def start(self) -> Vehicle:
         self.endpoint.start()
         self._pacer.anchor(self.sim_time_s)
         self._started = True
@@ -215,7 +229,7 @@ class Vehicle:
     def close(self) -> None:
         self.endpoint.close()
 
-    def __enter__(self) -> "Vehicle":
+    def __enter__(self) -> Vehicle:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -228,8 +242,10 @@ class Vehicle:
     def ready_line(self) -> str:
         timing = "lockstep" if self.options.lockstep else f"real time x{self.options.speed_up:g}"
         signed = ", signed" if self.options.signing_key else ""
-        return (f"vehicle ready: {self.options.personality} {self.endpoint.describe()}, {timing}, "
-                f"sysid {self.options.sysid}{signed}")
+        return (
+            f"vehicle ready: {self.options.personality} {self.endpoint.describe()}, {timing}, "
+            f"sysid {self.options.sysid}{signed}"
+        )
 
     # ---- clocks -----------------------------------------------------------------------------
     @property
@@ -410,8 +426,12 @@ class Vehicle:
             z_next = min(self.takeoff_z_enu_m, max(zr, x[2] - 0.5) + self.takeoff_speed_m_s * dt)
             climbing = z_next < self.takeoff_z_enu_m
             self.hold_pos_enu_m = (self.hold_pos_enu_m[0], self.hold_pos_enu_m[1], z_next)
-            ref = ReferenceSample(self.hold_pos_enu_m, (0.0, 0.0, self.takeoff_speed_m_s if climbing else 0.0),
-                                  ZERO3, self.hold_yaw_enu_rad)
+            ref = ReferenceSample(
+                self.hold_pos_enu_m,
+                (0.0, 0.0, self.takeoff_speed_m_s if climbing else 0.0),
+                ZERO3,
+                self.hold_yaw_enu_rad,
+            )
             return self.hold.update(state, ref, dt)
         if b is Behaviour.LAND:
             if self.landed:
@@ -427,8 +447,9 @@ class Vehicle:
         x = self.airframe.x
         pos = tuple(t.pos_enu_m[i] if t.pos_enu_m[i] is not None else x[i] for i in range(3))
         vel = tuple(
-            t.vel_enu_m_s[i] if t.vel_enu_m_s[i] is not None
-            else (0.0 if t.pos_enu_m[i] is not None else x[3 + i]) for i in range(3))
+            t.vel_enu_m_s[i] if t.vel_enu_m_s[i] is not None else (0.0 if t.pos_enu_m[i] is not None else x[3 + i])
+            for i in range(3)
+        )
         acc = tuple(a if a is not None else 0.0 for a in t.acc_enu_m_s2)
         if t.yaw_enu_rad is not None:
             self.hold_yaw_enu_rad = t.yaw_enu_rad
@@ -448,8 +469,13 @@ class Vehicle:
         n = af.inner_steps_for(dt)
         x_before = af.x
         contact = False
-        rate_only = (self.behaviour is Behaviour.EXTERNAL and self.setpoint is not None
-                     and self.setpoint.position is None and self.setpoint.R_enu_from_flu_d is None and self.armed)
+        rate_only = (
+            self.behaviour is Behaviour.EXTERNAL
+            and self.setpoint is not None
+            and self.setpoint.position is None
+            and self.setpoint.R_enu_from_flu_d is None
+            and self.armed
+        )
         if rate_only:
             R_d = cmd.R_enu_from_flu_d
             turn = rodrigues(cmd.rate_flu_rad_s_d, 1.0 / af.rates.inner_hz)
@@ -471,8 +497,18 @@ class Vehicle:
             # not reachable with the bounded commands accepted; never let NaN reach the wire:
             # the vehicle is put down on the ground below its last finite position, disarmed
             self.counters["non_finite_state"] += 1
-            af.x = (x_before[0], x_before[1], self.ground.z_m, 0.0, 0.0, 0.0,
-                    *matrix_from_euler_zyx(0.0, 0.0, yaw_of_matrix(x_before[6:15])), 0.0, 0.0, 0.0)
+            af.x = (
+                x_before[0],
+                x_before[1],
+                self.ground.z_m,
+                0.0,
+                0.0,
+                0.0,
+                *matrix_from_euler_zyx(0.0, 0.0, yaw_of_matrix(x_before[6:15])),
+                0.0,
+                0.0,
+                0.0,
+            )
             af.attitude_adaptive = type(af.attitude_adaptive)()
             self.armed = False
             contact = True
@@ -533,7 +569,8 @@ class Vehicle:
     # ---- receiving --------------------------------------------------------------------------
     def _target_ok(self, target_system: int, target_component: int | None) -> bool:
         ok = target_system in (0, self.options.sysid) and (
-            target_component is None or target_component in (0, self.options.compid))
+            target_component is None or target_component in (0, self.options.compid)
+        )
         if not ok:
             self.counters["wrong_target"] += 1
         return ok
@@ -567,7 +604,9 @@ class Vehicle:
         if kind == "SET_MODE":
             if not self._target_ok(m.target_system, None):
                 return False
-            self.personality.on_set_mode_message(self, m.base_mode, m.custom_mode, (m.get_srcSystem(), m.get_srcComponent()))
+            self.personality.on_set_mode_message(
+                self, m.base_mode, m.custom_mode, (m.get_srcSystem(), m.get_srcComponent())
+            )
             return False
         if kind == "PARAM_REQUEST_LIST":
             if self._target_ok(m.target_system, m.target_component):
@@ -608,8 +647,11 @@ class Vehicle:
 
     def _send_param(self, name: str) -> None:
         p = self.params
-        self.endpoint.send(mav.MAVLink_param_value_message(
-            name.encode(), p.wire_value(name), p.spec(name).param_type, len(p), p.index_of(name)))
+        self.endpoint.send(
+            mav.MAVLink_param_value_message(
+                name.encode(), p.wire_value(name), p.spec(name).param_type, len(p), p.index_of(name)
+            )
+        )
 
     def _param_set(self, name: str, wire_value: float, param_type: int) -> None:
         if name not in self.params:
@@ -717,16 +759,23 @@ class Vehicle:
             except Exception as exc:  # a bug must not silence the vehicle: count, say it once, go on
                 self.counters["loop_error"] += 1
                 if self.counters["loop_error"] == 1:
-                    print(f"vehicle: internal error ({type(exc).__name__}: {exc}); continuing",
-                          file=sys.stderr, flush=True)
+                    print(
+                        f"vehicle: internal error ({type(exc).__name__}: {exc}); continuing",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                 time.sleep(0.001)
 
     def status_line(self) -> str:
         n, e, d = (round(v, 2) + 0.0 for v in self.pos_ned_m())  # + 0.0: no "-0.00"
-        bad = sum(v for k, v in self.endpoint.counters.items() if k in ("bad_data", "unknown_id") or k.startswith("rejected_"))
-        return (f"vehicle: t={self.sim_time_s:.1f}s mode={self.mode_name()} armed={'yes' if self.armed else 'no'} "
-                f"{'landed' if self.landed else 'in air'} pos_ned=({n:.2f}, {e:.2f}, {d:.2f}) m "
-                f"rx={self.endpoint.counters['received']} rejected={bad}")
+        bad = sum(
+            v for k, v in self.endpoint.counters.items() if k in ("bad_data", "unknown_id") or k.startswith("rejected_")
+        )
+        return (
+            f"vehicle: t={self.sim_time_s:.1f}s mode={self.mode_name()} armed={'yes' if self.armed else 'no'} "
+            f"{'landed' if self.landed else 'in air'} pos_ned=({n:.2f}, {e:.2f}, {d:.2f}) m "
+            f"rx={self.endpoint.counters['received']} rejected={bad}"
+        )
 
 
 def _param_name(param_id) -> str:
@@ -740,7 +789,10 @@ def external_attitude(q_wxyz, rates_frd, ignore_mask: int):
     body rates (FRD), per type_mask bit."""
     from offboard.frames import flu_from_frd, matrix_from_quat_wxyz
     from sim.personality import (
-        TYPEMASK_ATTITUDE_IGNORE, TYPEMASK_PITCH_RATE_IGNORE, TYPEMASK_ROLL_RATE_IGNORE, TYPEMASK_YAW_RATE_IGNORE,
+        TYPEMASK_ATTITUDE_IGNORE,
+        TYPEMASK_PITCH_RATE_IGNORE,
+        TYPEMASK_ROLL_RATE_IGNORE,
+        TYPEMASK_YAW_RATE_IGNORE,
     )
 
     R = None

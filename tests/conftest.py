@@ -16,6 +16,7 @@ PAPER_TOML = ROOT / "configs" / "paper.toml"
 def paper_toml() -> Path:
     return PAPER_TOML
 
+
 # Shared, noisy CI machines: no per-example deadline and no "data generation too slow" health
 # check (they judge the machine, not the code). Assertions are unchanged.
 from hypothesis import HealthCheck, settings  # noqa: E402

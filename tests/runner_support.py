@@ -72,7 +72,7 @@ def frames_of(data: bytes):
         length, incompat = data[i + 1], data[i + 2]
         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
         end = i + 10 + length + 2 + (13 if incompat & 1 else 0)
-        yield msgid, data[i + 10:i + 10 + length], i, end
+        yield msgid, data[i + 10 : i + 10 + length], i, end
         i = end
 
 

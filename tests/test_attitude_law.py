@@ -29,11 +29,13 @@ def R_d(t):
 
 def body_rate(t, h=1e-5):
     """w_d = vee(R_d^T dR_d/dt) by central differences, and its derivative."""
+
     def w(tt):
         A, B = R_d(tt - h), R_d(tt + h)
         dR = tuple((b - a) / (2 * h) for a, b in zip(A, B))
         W = mat_T_mul(R_d(tt), dR)
         return vee(tuple(0.5 * (W[i] - W[3 * (i % 3) + i // 3]) for i in range(9)))
+
     w0, wp, wm = w(t), w(t + h), w(t - h)
     return w0, tuple((a - b) / (2 * h) for a, b in zip(wp, wm))
 
@@ -83,25 +85,38 @@ def test_180_degree_error_is_flagged_never_nan():
     R = rodrigues((0.0, 0.0, 1.0), math.pi)
     cmd = AttitudeThrustCommand(10.0, IDENTITY3)
     for form in AttitudeErrorForm:
-        out = attitude_law(RotationalState(R, (0.0, 0.0, 0.0)), cmd,
-                           AttitudeParams(error_form=form), AttitudeAdaptiveState(), 0.001)
+        out = attitude_law(
+            RotationalState(R, (0.0, 0.0, 0.0)), cmd, AttitudeParams(error_form=form), AttitudeAdaptiveState(), 0.001
+        )
         assert out.out_of_domain
         assert all(math.isfinite(v) for v in out.torque_flu_n_m)
 
 
 def test_paper_bound_estimate_law_grows_with_rate_error():
     p = AttitudeParams(J, (1, 1, 1), (1, 1, 1), adapt_lambda=0.5, adapt_sigma=0.01, robust_form=RobustForm.NORM)
-    out = attitude_law(RotationalState(IDENTITY3, (0.3, 0.0, -0.4)), AttitudeThrustCommand(1.0), p,
-                       AttitudeAdaptiveState(), 0.01)
+    out = attitude_law(
+        RotationalState(IDENTITY3, (0.3, 0.0, -0.4)), AttitudeThrustCommand(1.0), p, AttitudeAdaptiveState(), 0.01
+    )
     n = 0.5 + 0.01
     assert out.adaptive.eta_hat_n_m == pytest.approx((0.01 * 0.5 * 0.09 / n, 0.0, 0.01 * 0.5 * 0.16 / n))
 
 
 def hold_level_against(torque_bias, gain, seconds=6.0, dt=0.001):
-    plant = PlantParams(1.6, J, (0.0, 0.0, 0.0), 9.8,
-                        torque_disturbance_n_m=SinusoidalDisturbance(torque_bias, (0.0, 0.0, 0.0)))
-    p = AttitudeParams(J, (4.0, 4.0, 4.0), (0.2, 0.3, 0.3), 0.0, 0.001, AttitudeErrorForm.SQRT,
-                       RobustForm.PER_AXIS, (gain,) * 3, 20.0, 0.05)
+    plant = PlantParams(
+        1.6, J, (0.0, 0.0, 0.0), 9.8, torque_disturbance_n_m=SinusoidalDisturbance(torque_bias, (0.0, 0.0, 0.0))
+    )
+    p = AttitudeParams(
+        J,
+        (4.0, 4.0, 4.0),
+        (0.2, 0.3, 0.3),
+        0.0,
+        0.001,
+        AttitudeErrorForm.SQRT,
+        RobustForm.PER_AXIS,
+        (gain,) * 3,
+        20.0,
+        0.05,
+    )
     x = (0.0,) * 6 + IDENTITY3 + (0.0, 0.0, 0.0)
     adaptive = AttitudeAdaptiveState()
     cmd = AttitudeThrustCommand(0.0, IDENTITY3)
@@ -123,12 +138,25 @@ def test_torque_disturbance_estimate_removes_a_constant_torque():
 
 
 def test_torque_estimate_is_held_during_a_large_attitude_error():
-    p = AttitudeParams(J, (4.0, 4.0, 4.0), (0.2, 0.3, 0.3), 0.0, 0.001, AttitudeErrorForm.SQRT,
-                       RobustForm.PER_AXIS, (2.0, 2.0, 2.0), 20.0, 0.05, disturbance_freeze_error=0.05)
+    p = AttitudeParams(
+        J,
+        (4.0, 4.0, 4.0),
+        (0.2, 0.3, 0.3),
+        0.0,
+        0.001,
+        AttitudeErrorForm.SQRT,
+        RobustForm.PER_AXIS,
+        (2.0, 2.0, 2.0),
+        20.0,
+        0.05,
+        disturbance_freeze_error=0.05,
+    )
     cmd = AttitudeThrustCommand(10.0, IDENTITY3)
-    big = attitude_law(RotationalState(rodrigues((1.0, 0.0, 0.0), 0.3), (0.0, 0.0, 0.0)), cmd, p,
-                       AttitudeAdaptiveState(), 0.001)
+    big = attitude_law(
+        RotationalState(rodrigues((1.0, 0.0, 0.0), 0.3), (0.0, 0.0, 0.0)), cmd, p, AttitudeAdaptiveState(), 0.001
+    )
     assert big.adaptive.torque_hat_n_m == (0.0, 0.0, 0.0)  # |e_R| = sin(0.15) > 0.05: held
-    small = attitude_law(RotationalState(rodrigues((1.0, 0.0, 0.0), 0.05), (0.0, 0.0, 0.0)), cmd, p,
-                         AttitudeAdaptiveState(), 0.001)
+    small = attitude_law(
+        RotationalState(rodrigues((1.0, 0.0, 0.0), 0.05), (0.0, 0.0, 0.0)), cmd, p, AttitudeAdaptiveState(), 0.001
+    )
     assert small.adaptive.torque_hat_n_m[0] == pytest.approx(0.001 * 2.0 * 20.0 * math.sin(0.025))

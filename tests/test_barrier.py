@@ -5,9 +5,9 @@ import math
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from paper_printed import printed_h, printed_xi
 
 from offboard.control.barrier import AxisBarrier, BarrierForm, OutOfBoundsError, PositionBounds
-from paper_printed import printed_h, printed_xi
 
 finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False, allow_infinity=False)
 
@@ -32,6 +32,7 @@ def numerical_derivative(fn, x, h=1e-6):
 
 # ---- erratum 1: H is d xi / d x --------------------------------------------------------------
 
+
 def test_h_is_the_derivative_of_xi_where_the_paper_printed_form_is_not():
     b = AxisBarrier(-2.2, 2.2, BarrierForm.PAPER)
     for x in (-1.7, -0.4, 0.0, 0.3, 1.9):
@@ -44,6 +45,7 @@ def test_h_is_the_derivative_of_xi_where_the_paper_printed_form_is_not():
 
 
 # ---- erratum 2: the paper's xi needs lower < 0 < upper ------------------------------------------
+
 
 def test_paper_xi_is_not_monotonic_on_bounds_that_exclude_zero_and_the_centered_form_is():
     lo, hi = 0.5, 3.0
@@ -66,6 +68,7 @@ def test_centered_equals_paper_form_for_symmetric_bounds():
 
 
 # ---- properties --------------------------------------------------------------------------------
+
 
 @settings(max_examples=300, deadline=None)
 @given(bounds_and_point())
@@ -103,6 +106,7 @@ def test_inverse_stays_strictly_inside(xi):
 
 
 # ---- domain -------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("x", [-2.2, 2.2, 2.5, -10.0, math.nan, math.inf])
 def test_a_state_at_or_beyond_a_bound_is_reported_never_inf_or_nan(x):

@@ -15,16 +15,17 @@ import time
 from pathlib import Path
 
 import pytest
+from runner_support import wait_until, write_config
 
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import wait_until, write_config
 
 pytestmark = pytest.mark.timeout(120)
 
 
 def offboard(*args, cwd=None, timeout=90):
-    return subprocess.run([sys.executable, "-m", "offboard", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "offboard", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout
+    )
 
 
 def assert_one_line_error(proc, code, *words):
@@ -36,11 +37,28 @@ def assert_one_line_error(proc, code, *words):
     return last
 
 
-@pytest.mark.parametrize("command, words", [
-    ("fly", ["--connect", "--autopilot", "--rate", "--duration", "--log-dir", "--json", "--signing-key",
-             "udpin:0.0.0.0:14540", "udp://:14540", "tcp:127.0.0.1:5760", "serial:///dev/ttyACM0:57600"]),
-    ("sim", ["--personality", "--lockstep", "--realtime", "--log-dir", "--json", "--preset", "--config"]),
-])
+@pytest.mark.parametrize(
+    "command, words",
+    [
+        (
+            "fly",
+            [
+                "--connect",
+                "--autopilot",
+                "--rate",
+                "--duration",
+                "--log-dir",
+                "--json",
+                "--signing-key",
+                "udpin:0.0.0.0:14540",
+                "udp://:14540",
+                "tcp:127.0.0.1:5760",
+                "serial:///dev/ttyACM0:57600",
+            ],
+        ),
+        ("sim", ["--personality", "--lockstep", "--realtime", "--log-dir", "--json", "--preset", "--config"]),
+    ],
+)
 def test_help(command, words):
     proc = offboard(command, "--help")
     assert proc.returncode == 0
@@ -48,18 +66,21 @@ def test_help(command, words):
         assert w in proc.stdout
 
 
-@pytest.mark.parametrize("args, code, words", [
-    (["fly"], 2, ["--connect", "required"]),
-    (["fly", "--connect", "udpin:0.0.0.0:14540", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
-    (["fly", "--connect", "localhost:5760"], 2, ["offboard fly: --connect:", "not a connection string"]),
-    (["fly", "--connect", "udpin:0.0.0.0:14540", "--signing-key", "abc"], 2, ["--signing-key", "64 hex"]),
-    (["fly", "--connect", "udpin:0.0.0.0:14540", "--rate", "500"], 2, ["config error", "50..250 Hz"]),
-    (["fly", "--connect", "udpin:0.0.0.0:14540", "--duration", "-3"], 2, ["--duration must be positive"]),
-    (["fly", "--connect", "udpin:0.0.0.0:14540", "--config", "nope.toml"], 2, ["nope.toml: no such config file"]),
-    (["fly", "--connect", "udpin:0.0.0.0:14540", "--preset", "nope"], 2, ["no preset 'nope'"]),
-    (["sim", "--lockstep", "--realtime"], 2, ["not allowed with argument"]),
-    (["sim", "--personality", "inav"], 2, ["invalid choice: 'inav'"]),
-])
+@pytest.mark.parametrize(
+    "args, code, words",
+    [
+        (["fly"], 2, ["--connect", "required"]),
+        (["fly", "--connect", "udpin:0.0.0.0:14540", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
+        (["fly", "--connect", "localhost:5760"], 2, ["offboard fly: --connect:", "not a connection string"]),
+        (["fly", "--connect", "udpin:0.0.0.0:14540", "--signing-key", "abc"], 2, ["--signing-key", "64 hex"]),
+        (["fly", "--connect", "udpin:0.0.0.0:14540", "--rate", "500"], 2, ["config error", "50..250 Hz"]),
+        (["fly", "--connect", "udpin:0.0.0.0:14540", "--duration", "-3"], 2, ["--duration must be positive"]),
+        (["fly", "--connect", "udpin:0.0.0.0:14540", "--config", "nope.toml"], 2, ["nope.toml: no such config file"]),
+        (["fly", "--connect", "udpin:0.0.0.0:14540", "--preset", "nope"], 2, ["no preset 'nope'"]),
+        (["sim", "--lockstep", "--realtime"], 2, ["not allowed with argument"]),
+        (["sim", "--personality", "inav"], 2, ["invalid choice: 'inav'"]),
+    ],
+)
 def test_wrong_arguments(args, code, words, tmp_path):
     proc = offboard(*args, cwd=tmp_path)
     assert_one_line_error(proc, code, *words)
@@ -131,16 +152,34 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize("personality, sig, code, hold", [
-    ("px4", signal.SIGINT, 130, "AUTO.LOITER"),
-    ("ardupilot", signal.SIGTERM, 143, "GUIDED"),
-])
+@pytest.mark.parametrize(
+    "personality, sig, code, hold",
+    [
+        ("px4", signal.SIGINT, 130, "AUTO.LOITER"),
+        ("ardupilot", signal.SIGTERM, 143, "GUIDED"),
+    ],
+)
 def test_interrupt_in_flight_commands_hold(tmp_path, personality, sig, code, hold):
     cfg = write_config(tmp_path / "c.toml", runner={"end_action": "hold"})
     with SimVehicle(personality, cfg, "best", spawn="hover", lockstep=False) as v:
-        proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", "--connect", v.connect, "--config", str(cfg),
-                                 "--log-dir", str(tmp_path / "log")], cwd=tmp_path, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "fly",
+                "--connect",
+                v.connect,
+                "--config",
+                str(cfg),
+                "--log-dir",
+                str(tmp_path / "log"),
+            ],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         lines: list[str] = []
         reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
         reader.start()

@@ -63,8 +63,11 @@ def test_best_preset_with_a_heavier_vehicle():
 
 def test_best_preset_with_tripled_disturbances():
     cfg = config.load(preset="best")
-    res, m = fly("best", force_disturbance_n=cfg.plant.force_disturbance_n.scaled(3),
-                 torque_disturbance_n_m=cfg.plant.torque_disturbance_n_m.scaled(3))
+    res, m = fly(
+        "best",
+        force_disturbance_n=cfg.plant.force_disturbance_n.scaled(3),
+        torque_disturbance_n_m=cfg.plant.torque_disturbance_n_m.scaled(3),
+    )
     assert not res.diverged
     assert_within(m, [v / 5 for v in PAPER_M1_SSE_M], PAPER_M1_YAW_RAD / 5)
 
@@ -80,7 +83,24 @@ def test_adaptive_part_is_worth_something_in_best_against_method2():
 def test_record_has_the_columns_and_one_row_per_outer_period():
     res, _ = fly("retuned")
     assert len(res.record) == 5001
-    for name in ("t", "x", "y", "z", "x_d", "y_d", "z_d", "psi", "psi_d", "U1", "U2", "U3", "U4",
-                 "eta_p_x", "d_hat_p_z", "eta_a_x", "tau_hat_z"):
+    for name in (
+        "t",
+        "x",
+        "y",
+        "z",
+        "x_d",
+        "y_d",
+        "z_d",
+        "psi",
+        "psi_d",
+        "U1",
+        "U2",
+        "U3",
+        "U4",
+        "eta_p_x",
+        "d_hat_p_z",
+        "eta_a_x",
+        "tau_hat_z",
+    ):
         assert res.record.has(name)
     assert res.record.column("t")[-1] == pytest.approx(50.0)

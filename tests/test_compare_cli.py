@@ -10,16 +10,39 @@ from offboard.cli import main
 
 
 def test_compare_writes_json_records_and_plots(tmp_path, capsys):
-    code = main(["compare", "--preset", "retuned", "--set", "scenario.duration_s=12",
-                 "--json", str(tmp_path / "m.json"), "--record", str(tmp_path / "rec"), "--plots", str(tmp_path / "p")])
+    code = main(
+        [
+            "compare",
+            "--preset",
+            "retuned",
+            "--set",
+            "scenario.duration_s=12",
+            "--json",
+            str(tmp_path / "m.json"),
+            "--record",
+            str(tmp_path / "rec"),
+            "--plots",
+            str(tmp_path / "p"),
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "Proposed adaptive (Method 1)" in out and "PD control (Method 3)" in out
     doc = json.loads((tmp_path / "m.json").read_text())
     assert doc["preset"] == "retuned" and doc["config"].endswith("paper.toml")
     assert set(doc["runs"]) == {"adaptive", "non_adaptive", "pd"}
-    keys = {"diverged", "diverged_at_s", "bound_violation", "max_abs_position_m", "steady_state_error_m",
-            "steady_state_yaw_error_rad", "settling_time_s", "rms_position_error_m", "wall_time_s", "record"}
+    keys = {
+        "diverged",
+        "diverged_at_s",
+        "bound_violation",
+        "max_abs_position_m",
+        "steady_state_error_m",
+        "steady_state_yaw_error_rad",
+        "settling_time_s",
+        "rms_position_error_m",
+        "wall_time_s",
+        "record",
+    }
     for run in doc["runs"].values():
         assert keys <= set(run)
         assert len(run["max_abs_position_m"]) == 3 and len(run["steady_state_error_m"]) == 3
@@ -38,12 +61,15 @@ def test_diverging_preset_is_reported_not_raised(tmp_path, capsys):
     assert "diverged at" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["compare", "--preset", "nope"], "no preset 'nope'"),
-    (["compare", "--methods", "lqr"], "unknown method 'lqr'"),
-    (["compare", "--set", "position.k1=0"], "position.k1: must be > 0"),
-    (["compare", "--config", "/nonexistent.toml"], "no such config file"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["compare", "--preset", "nope"], "no preset 'nope'"),
+        (["compare", "--methods", "lqr"], "unknown method 'lqr'"),
+        (["compare", "--set", "position.k1=0"], "position.k1: must be > 0"),
+        (["compare", "--config", "/nonexistent.toml"], "no such config file"),
+    ],
+)
 def test_bad_input_is_one_line_and_no_traceback(argv, message):
     p = subprocess.run([sys.executable, "-m", "offboard", *argv], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2

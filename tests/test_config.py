@@ -53,21 +53,36 @@ def test_paper_numbers_are_the_papers(paper_toml):
     assert r.yaw_enu_rad == pytest.approx(0.1 * math.sin(0.2))
 
 
-@pytest.mark.parametrize("old, new, pattern", [
-    ("k1 = [5.0, 5.0, 2.0]", "k1 = [5.0, 5.0, 2.0]\nk7 = 1.0", r"position\.k7: unknown key"),
-    ("[pd]", "[pid]\nkp = 1\n[pd]", r"pid: unknown section"),
-    ("mass_kg = 2.0\n", "", r"model\.mass_kg: missing"),
-    ("k2 = [2.0, 2.0, 2.0]", "k2 = [2.0, 0.0, 2.0]", r"position\.k2: must be > 0"),
-    ("k3 = [0.2, 0.2, 4.0]", "k3 = [0.2, -0.2, 4.0]", r"attitude\.k3: must be > 0"),
-    ("lower_m = [-2.2, -2.2, -2.2]", "lower_m = [-2.2, 3.0, -2.2]", r"lower_m\[1\] = 3\.0 must be below upper_m\[1\]"),
-    ("upper_m = [2.2, 2.2, 2.2]", "upper_m = [1.5, 2.2, 2.2]", r"trajectory spans .* on x, which is not inside"),
-    ("mass_kg = 2.0", "mass_kg = \"two\"", r"model\.mass_kg: expected a number"),
-    ("k1 = [5.0, 5.0, 2.0]", "k1 = [5.0, 5.0]", r"position\.k1: expected a number or a list of 3"),
-    ("form = \"centered\"", "form = \"round\"", r"bounds\.form: expected one of"),
-    ("max_tilt_deg = 45.0", "max_tilt_deg = 95.0", r"max_tilt_deg: must be below 90"),
-    ("inner_hz = 100.0, plant_hz = 100.0 }", "inner_hz = 100.0, plant_hz = 150.0 }", r"plant_hz: must be an integer multiple"),
-    ("initial_position_m = [0.0, 0.0, 0.0]", "initial_position_m = [0.0, 0.0, 2.5]", r"initial_position_m: .* not inside"),
-])
+@pytest.mark.parametrize(
+    "old, new, pattern",
+    [
+        ("k1 = [5.0, 5.0, 2.0]", "k1 = [5.0, 5.0, 2.0]\nk7 = 1.0", r"position\.k7: unknown key"),
+        ("[pd]", "[pid]\nkp = 1\n[pd]", r"pid: unknown section"),
+        ("mass_kg = 2.0\n", "", r"model\.mass_kg: missing"),
+        ("k2 = [2.0, 2.0, 2.0]", "k2 = [2.0, 0.0, 2.0]", r"position\.k2: must be > 0"),
+        ("k3 = [0.2, 0.2, 4.0]", "k3 = [0.2, -0.2, 4.0]", r"attitude\.k3: must be > 0"),
+        (
+            "lower_m = [-2.2, -2.2, -2.2]",
+            "lower_m = [-2.2, 3.0, -2.2]",
+            r"lower_m\[1\] = 3\.0 must be below upper_m\[1\]",
+        ),
+        ("upper_m = [2.2, 2.2, 2.2]", "upper_m = [1.5, 2.2, 2.2]", r"trajectory spans .* on x, which is not inside"),
+        ("mass_kg = 2.0", 'mass_kg = "two"', r"model\.mass_kg: expected a number"),
+        ("k1 = [5.0, 5.0, 2.0]", "k1 = [5.0, 5.0]", r"position\.k1: expected a number or a list of 3"),
+        ('form = "centered"', 'form = "round"', r"bounds\.form: expected one of"),
+        ("max_tilt_deg = 45.0", "max_tilt_deg = 95.0", r"max_tilt_deg: must be below 90"),
+        (
+            "inner_hz = 100.0, plant_hz = 100.0 }",
+            "inner_hz = 100.0, plant_hz = 150.0 }",
+            r"plant_hz: must be an integer multiple",
+        ),
+        (
+            "initial_position_m = [0.0, 0.0, 0.0]",
+            "initial_position_m = [0.0, 0.0, 2.5]",
+            r"initial_position_m: .* not inside",
+        ),
+    ],
+)
 def test_bad_configs_are_rejected_with_key_and_reason(tmp_path, paper_toml, old, new, pattern):
     text = paper_text(paper_toml)
     assert old in text
@@ -97,14 +112,15 @@ def test_unknown_preset_missing_file_and_bad_toml(tmp_path, paper_toml):
 
 
 def test_preset_values_are_validated_too(tmp_path, paper_toml):
-    text = paper_text(paper_toml) + '\n[presets.bad]\nposition = { k9 = 1.0 }\n'
+    text = paper_text(paper_toml) + "\n[presets.bad]\nposition = { k9 = 1.0 }\n"
     with pytest.raises(ConfigError, match=re.escape("[bad] position.k9: unknown key")):
         config.load(write(tmp_path, text), "bad")
 
 
 def test_overrides_apply_and_are_validated(paper_toml):
-    cfg = config.load(paper_toml, "retuned", overrides=config.parse_overrides(["position.adapt_lambda=0.5",
-                                                                               "scenario.duration_s=5"]))
+    cfg = config.load(
+        paper_toml, "retuned", overrides=config.parse_overrides(["position.adapt_lambda=0.5", "scenario.duration_s=5"])
+    )
     assert cfg.backstepping.adapt_lambda == 0.5 and cfg.duration_s == 5.0
     with pytest.raises(ConfigError, match="position.adapt_lambda: must be >= 0"):
         config.load(paper_toml, "retuned", overrides=config.parse_overrides(["position.adapt_lambda=-1"]))

@@ -20,8 +20,12 @@ from sim.dynamics import (
 )
 
 PAPER_PLANT = PlantParams(
-    1.6, (0.0048, 0.008, 0.008), (0.0005,) * 3, 9.8,
-    SinusoidalDisturbance((0.16,) * 3, (0.08,) * 3, 1.0), SinusoidalDisturbance((0.001,) * 3, (0.0005,) * 3, 1.0),
+    1.6,
+    (0.0048, 0.008, 0.008),
+    (0.0005,) * 3,
+    9.8,
+    SinusoidalDisturbance((0.16,) * 3, (0.08,) * 3, 1.0),
+    SinusoidalDisturbance((0.001,) * 3, (0.0005,) * 3, 1.0),
 )
 
 
@@ -36,9 +40,14 @@ def test_fast_rk4_agrees_with_the_reference_rk4():
         x = random_state(rng)
         u = (rng.uniform(0, 30), rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1))
         t = rng.uniform(0, 50)
-        plant = PAPER_PLANT if rng.random() < 0.5 else PlantParams(
-            force_disturbance_n=SinusoidalDisturbance((0.1, 0.2, 0.3), (0.1, 0.0, 0.2), 2.0, 0.5),
-            torque_disturbance_n_m=SinusoidalDisturbance((0.01, 0.0, 0.0), (0.0, 0.02, 0.0), 0.7, 0.1))
+        plant = (
+            PAPER_PLANT
+            if rng.random() < 0.5
+            else PlantParams(
+                force_disturbance_n=SinusoidalDisturbance((0.1, 0.2, 0.3), (0.1, 0.0, 0.2), 2.0, 0.5),
+                torque_disturbance_n_m=SinusoidalDisturbance((0.01, 0.0, 0.0), (0.0, 0.02, 0.0), 0.7, 0.1),
+            )
+        )
         a, b = rk4_step(t, x, u, 0.001, plant), rk4_reference(t, x, u, 0.001, plant)
         assert a == pytest.approx(b, rel=1e-12, abs=1e-14)
 
@@ -101,8 +110,12 @@ def test_airframe_renormalising_every_tenth_step_keeps_R_a_rotation():
     from offboard.control.types import AttitudeThrustCommand
     from sim.airframe import Airframe, AirframeRates
 
-    af = Airframe(PAPER_PLANT, AttitudeParams(k3=(1.0, 1.0, 1.0), k4=(0.05, 0.05, 0.05)), AirframeRates(1000.0, 1000.0),
-                  PlantState(rate_flu_rad_s=(2.0, -1.0, 3.0)))
+    af = Airframe(
+        PAPER_PLANT,
+        AttitudeParams(k3=(1.0, 1.0, 1.0), k4=(0.05, 0.05, 0.05)),
+        AirframeRates(1000.0, 1000.0),
+        PlantState(rate_flu_rad_s=(2.0, -1.0, 3.0)),
+    )
     cmd = AttitudeThrustCommand(15.0, matrix_from_euler_zyx(0.3, -0.2, 1.0))
     for _ in range(20003):  # not a multiple of ten: checked between renormalisations too
         af.inner_step(cmd)

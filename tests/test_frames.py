@@ -79,7 +79,8 @@ def test_roll_keeps_its_sign_pitch_flips_between_frd_and_flu():
     assert roll_flu == pytest.approx(math.radians(10))
     # nose up is positive pitch in FRD and negative in FLU
     _, pitch_flu, _ = frames.euler_zyx_from_matrix(
-        frames.R_enu_from_flu_of(frames.matrix_from_euler_zyx(0.0, math.radians(5), 0.0)))
+        frames.R_enu_from_flu_of(frames.matrix_from_euler_zyx(0.0, math.radians(5), 0.0))
+    )
     assert pitch_flu == pytest.approx(math.radians(-5))
     # the thrust axis (body up) tilts toward the right wing: east, when facing north
     b3_enu = (R_enu[2], R_enu[5], R_enu[8])

@@ -10,13 +10,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from runner_support import FaultProxy
 
 from offboard.link.autopilot import ARDUPILOT, PX4, identify
 from offboard.link.connection import Link, LinkError
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.mav import mavlink
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import FaultProxy
 
 pytestmark = pytest.mark.timeout(60)
 M = mavlink()
@@ -61,8 +61,10 @@ def test_commands_and_acks(px4):
 
 def test_a_lost_ack_is_retried():
     port = free_port()
-    with FaultProxy(port) as proxy, SimVehicle("px4", spawn="ground", lockstep=False,
-                                               udp_target_port=proxy.vehicle_side_port):
+    with (
+        FaultProxy(port) as proxy,
+        SimVehicle("px4", spawn="ground", lockstep=False, udp_target_port=proxy.vehicle_side_port),
+    ):
         with connected(f"udpin:127.0.0.1:{port}") as link:
             proxy.drop_acks = 1
             cmd = link.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
@@ -86,7 +88,7 @@ def test_an_unanswered_command_times_out_after_its_attempts():
         while True:
             sink.recv(4096)
             received += 1
-    except socket.timeout:
+    except TimeoutError:
         pass
     assert received >= 3  # heartbeat(s) and three COMMAND_LONGs
     link.close()
@@ -107,17 +109,16 @@ def test_parameters_read_and_set_with_echo(px4):
 
 
 def test_ardupilot_over_tcp_sends_only_heartbeats_until_asked():
-    with SimVehicle("ardupilot", spawn="ground", lockstep=False) as v:
-        with connected(v.connect) as link:
-            assert link.autopilot is ARDUPILOT
-            link.poll(0.5)
-            assert link.telemetry.snapshot() is None
-            link.telemetry.set_source(ARDUPILOT.telemetry_source)
-            cmds = [link.set_message_interval(m, 50.0) for m in ARDUPILOT.telemetry_messages()]
-            assert link.wait_for(lambda: all(c.accepted for c in cmds), 3.0)
-            assert link.wait_for(lambda: link.telemetry.snapshot() is not None, 2.0)
-            opts = link.param_blocking("GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32)
-            assert opts.ok and opts.value == 8.0
+    with SimVehicle("ardupilot", spawn="ground", lockstep=False) as v, connected(v.connect) as link:
+        assert link.autopilot is ARDUPILOT
+        link.poll(0.5)
+        assert link.telemetry.snapshot() is None
+        link.telemetry.set_source(ARDUPILOT.telemetry_source)
+        cmds = [link.set_message_interval(m, 50.0) for m in ARDUPILOT.telemetry_messages()]
+        assert link.wait_for(lambda: all(c.accepted for c in cmds), 3.0)
+        assert link.wait_for(lambda: link.telemetry.snapshot() is not None, 2.0)
+        opts = link.param_blocking("GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32)
+        assert opts.ok and opts.value == 8.0
 
 
 def test_signing():
@@ -128,8 +129,9 @@ def test_signing():
             assert cmd.accepted
     with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
         with connected(v.connect) as link:  # no key: we hear it, it ignores us, and we can say why
-            cmd = link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4),
-                                        timeout_s=2.0, retry_s=0.3)
+            cmd = link.command_blocking(
+                M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4), timeout_s=2.0, retry_s=0.3
+            )
             assert cmd.timed_out
             assert "--signing-key" in link.signing_hint()
     with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
@@ -146,8 +148,12 @@ def test_tlog_has_both_directions_and_mavlogdump_reads_it(px4, tmp_path):
         link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 2e4))
         link.poll(0.3)
     tool = Path(sys.executable).parent / "mavlogdump.py"  # installed with pymavlink
-    out = subprocess.run([sys.executable, str(tool), "--types", "HEARTBEAT,COMMAND_LONG,COMMAND_ACK", str(tlog)],
-                         capture_output=True, text=True, timeout=30)
+    out = subprocess.run(
+        [sys.executable, str(tool), "--types", "HEARTBEAT,COMMAND_LONG,COMMAND_ACK", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 0, out.stderr
     assert "COMMAND_LONG" in out.stdout and "COMMAND_ACK" in out.stdout  # ours and the vehicle's
     assert "MAV_AUTOPILOT_PX4" in out.stdout or "autopilot : 12" in out.stdout

@@ -32,15 +32,18 @@ def test_network_forms(text, transport, host, port, device):
     assert ep.text == text
 
 
-@pytest.mark.parametrize("text, path, baud", [
-    ("serial:/dev/ttyACM0:921600", "/dev/ttyACM0", 921600),
-    ("serial:///dev/ttyACM0:57600", "/dev/ttyACM0", 57600),
-    ("serial:///dev/ttyUSB1", "/dev/ttyUSB1", DEFAULT_SERIAL_BAUD),
-    ("/dev/ttyAMA0:115200", "/dev/ttyAMA0", 115200),
-    ("/dev/serial/by-id/usb-Holybro_Pixhawk6C", "/dev/serial/by-id/usb-Holybro_Pixhawk6C", DEFAULT_SERIAL_BAUD),
-    ("serial://COM3:57600", "COM3", 57600),
-    ("COM4", "COM4", DEFAULT_SERIAL_BAUD),
-])
+@pytest.mark.parametrize(
+    "text, path, baud",
+    [
+        ("serial:/dev/ttyACM0:921600", "/dev/ttyACM0", 921600),
+        ("serial:///dev/ttyACM0:57600", "/dev/ttyACM0", 57600),
+        ("serial:///dev/ttyUSB1", "/dev/ttyUSB1", DEFAULT_SERIAL_BAUD),
+        ("/dev/ttyAMA0:115200", "/dev/ttyAMA0", 115200),
+        ("/dev/serial/by-id/usb-Holybro_Pixhawk6C", "/dev/serial/by-id/usb-Holybro_Pixhawk6C", DEFAULT_SERIAL_BAUD),
+        ("serial://COM3:57600", "COM3", 57600),
+        ("COM4", "COM4", DEFAULT_SERIAL_BAUD),
+    ],
+)
 def test_serial_forms(text, path, baud):
     ep = parse_endpoint(text)
     assert ep.transport is Transport.SERIAL
@@ -48,20 +51,23 @@ def test_serial_forms(text, path, baud):
     assert str(ep) == f"serial:{path}:{baud}"
 
 
-@pytest.mark.parametrize("text, words", [
-    ("", "empty"),
-    ("14540", "not a connection string"),
-    ("udp:14540", "HOST:PORT"),
-    ("udpin:0.0.0.0:port", "HOST:PORT"),
-    ("udpin:0.0.0.0:70000", "port 70000"),
-    ("udpin:0.0.0.0:0", "port 0"),
-    ("tcp::5760", "host is needed"),
-    ("udpout://:14580", "host is needed"),
-    ("tcp://127.0.0.1", "HOST:PORT"),
-    ("http://127.0.0.1:80", "unknown scheme"),
-    ("serial:", "serial:DEVICE"),
-    ("localhost:5760", "not a connection string"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("", "empty"),
+        ("14540", "not a connection string"),
+        ("udp:14540", "HOST:PORT"),
+        ("udpin:0.0.0.0:port", "HOST:PORT"),
+        ("udpin:0.0.0.0:70000", "port 70000"),
+        ("udpin:0.0.0.0:0", "port 0"),
+        ("tcp::5760", "host is needed"),
+        ("udpout://:14580", "host is needed"),
+        ("tcp://127.0.0.1", "HOST:PORT"),
+        ("http://127.0.0.1:80", "unknown scheme"),
+        ("serial:", "serial:DEVICE"),
+        ("localhost:5760", "not a connection string"),
+    ],
+)
 def test_rejected_with_the_accepted_forms(text, words):
     with pytest.raises(EndpointError) as err:
         parse_endpoint(text)

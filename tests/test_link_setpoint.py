@@ -34,7 +34,7 @@ def test_type_mask_bits_are_mavlinks():
     assert spm.BODY_PITCH_RATE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
     assert spm.BODY_YAW_RATE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
     # THRUST_BODY_SET (32) is newer than this pymavlink's common.xml; checked where it exists
-    assert spm.THRUST_BODY_SET == getattr(M, "ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET", 32)
+    assert getattr(M, "ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET", 32) == spm.THRUST_BODY_SET
     assert spm.THROTTLE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
     assert spm.ATTITUDE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
@@ -42,12 +42,15 @@ def test_type_mask_bits_are_mavlinks():
 # ---- yaw: the 90-degree pitfalls --------------------------------------------------------------
 
 
-@pytest.mark.parametrize("yaw_enu_deg, q_expected", [
-    (90.0, (1.0, 0.0, 0.0, 0.0)),  # facing north: NED heading 0 -> identity
-    (0.0, (S, 0.0, 0.0, S)),  # facing east: NED heading +90 (clockwise from north)
-    (180.0, (S, 0.0, 0.0, -S)),  # facing west: NED heading -90
-    (-90.0, (0.0, 0.0, 0.0, 1.0)),  # facing south: NED heading 180 (w >= 0 picks this sign)
-])
+@pytest.mark.parametrize(
+    "yaw_enu_deg, q_expected",
+    [
+        (90.0, (1.0, 0.0, 0.0, 0.0)),  # facing north: NED heading 0 -> identity
+        (0.0, (S, 0.0, 0.0, S)),  # facing east: NED heading +90 (clockwise from north)
+        (180.0, (S, 0.0, 0.0, -S)),  # facing west: NED heading -90
+        (-90.0, (0.0, 0.0, 0.0, 1.0)),  # facing south: NED heading 180 (w >= 0 picks this sign)
+    ],
+)
 def test_level_heading_quaternions(yaw_enu_deg, q_expected):
     R = frames.matrix_from_euler_zyx(0.0, 0.0, math.radians(yaw_enu_deg))
     q = q_wxyz_ned_frd_of(R)
@@ -137,12 +140,15 @@ def test_thrust_scaling_and_clamping():
     assert setpoint_from_command(AttitudeThrustCommand(100.0, R), MODEL).thrust_norm == 1.0
 
 
-@pytest.mark.parametrize("cmd", [
-    AttitudeThrustCommand(math.nan, frames.matrix_from_euler_zyx(0, 0, 0)),
-    AttitudeThrustCommand(math.inf, frames.matrix_from_euler_zyx(0, 0, 0)),
-    AttitudeThrustCommand(10.0, (math.nan,) * 9),
-    AttitudeThrustCommand(10.0, frames.matrix_from_euler_zyx(0, 0, 0), (math.nan, 0.0, 0.0)),
-])
+@pytest.mark.parametrize(
+    "cmd",
+    [
+        AttitudeThrustCommand(math.nan, frames.matrix_from_euler_zyx(0, 0, 0)),
+        AttitudeThrustCommand(math.inf, frames.matrix_from_euler_zyx(0, 0, 0)),
+        AttitudeThrustCommand(10.0, (math.nan,) * 9),
+        AttitudeThrustCommand(10.0, frames.matrix_from_euler_zyx(0, 0, 0), (math.nan, 0.0, 0.0)),
+    ],
+)
 def test_non_finite_commands_never_become_setpoints(cmd):
     with pytest.raises(InvalidSetpointError):
         setpoint_from_command(cmd, MODEL)
@@ -151,10 +157,12 @@ def test_non_finite_commands_never_become_setpoints(cmd):
 def test_validate_rejects_bad_setpoints():
     good = hold_setpoint(frames.matrix_from_euler_zyx(0, 0, 0), 0.5)
     validate(good)
-    for bad in (AttitudeSetpoint((1.0, 0.01, 0.0, 0.0), None, 0.5),  # not unit
-                AttitudeSetpoint(good.q_wxyz_ned_frd, None, 1.2),
-                AttitudeSetpoint(good.q_wxyz_ned_frd, None, -0.1),
-                AttitudeSetpoint(good.q_wxyz_ned_frd, (0.0, math.nan, 0.0), 0.5)):
+    for bad in (
+        AttitudeSetpoint((1.0, 0.01, 0.0, 0.0), None, 0.5),  # not unit
+        AttitudeSetpoint(good.q_wxyz_ned_frd, None, 1.2),
+        AttitudeSetpoint(good.q_wxyz_ned_frd, None, -0.1),
+        AttitudeSetpoint(good.q_wxyz_ned_frd, (0.0, math.nan, 0.0), 0.5),
+    ):
         with pytest.raises(InvalidSetpointError):
             validate(bad)
     tilted = hold_setpoint(frames.matrix_from_euler_zyx(0.0, math.radians(40.0), 0.0), 0.5)

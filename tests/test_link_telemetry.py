@@ -42,8 +42,11 @@ def _wire(msg):
 
 
 def odometry(t_us, pos_ned, q, vel, rates, child=M.MAV_FRAME_BODY_FRD, frame=M.MAV_FRAME_LOCAL_NED):
-    return _wire(MAV.odometry_encode(t_us, frame, child, *pos_ned, list(q), *vel, *rates,
-                                     [math.nan] * 21, [math.nan] * 21, 0, 0, 100))
+    return _wire(
+        MAV.odometry_encode(
+            t_us, frame, child, *pos_ned, list(q), *vel, *rates, [math.nan] * 21, [math.nan] * 21, 0, 0, 100
+        )
+    )
 
 
 def test_odometry_body_frame_velocity_is_rotated_into_the_world():
@@ -67,13 +70,16 @@ def test_odometry_world_frame_velocity():
     assert telem.snapshot().vel_enu_m_s == pytest.approx((0.0, 2.0, -0.5))  # north is ENU +y
 
 
-@pytest.mark.parametrize("pos, q, frame", [
-    ((math.nan, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_LOCAL_NED),  # PX4 sends NaN when invalid
-    ((0, 0, 0), (0, 0, 0, 0), M.MAV_FRAME_LOCAL_NED),
-    ((0, 0, 0), (1, 0.5, 0, 0), M.MAV_FRAME_LOCAL_NED),
-    ((0, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_GLOBAL),
-    ((0, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_LOCAL_FRD),  # its heading is not north
-])
+@pytest.mark.parametrize(
+    "pos, q, frame",
+    [
+        ((math.nan, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_LOCAL_NED),  # PX4 sends NaN when invalid
+        ((0, 0, 0), (0, 0, 0, 0), M.MAV_FRAME_LOCAL_NED),
+        ((0, 0, 0), (1, 0.5, 0, 0), M.MAV_FRAME_LOCAL_NED),
+        ((0, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_GLOBAL),
+        ((0, 0, 0), (1, 0, 0, 0), M.MAV_FRAME_LOCAL_FRD),  # its heading is not north
+    ],
+)
 def test_invalid_odometry_is_dropped(pos, q, frame):
     telem = Telemetry(Source.ODOMETRY)
     assert not telem.handle(odometry(1, pos, q, (0, 0, 0), (0, 0, 0), frame=frame), 0.0)

@@ -29,6 +29,7 @@ def test_signed_max_settling_and_rms():
     def fn(t):
         e = 1.5 * math.exp(-3 * t) + (0.002 * math.sin(t) - 0.003 if t > 40 else 0.0)
         return {"y": 1.5 - e, "y_d": 1.5, "psi": 0.1 + (0.0004 if t > 45 else 0.0), "psi_d": 0.1}
+
     m = table2(synthetic(fn), BOUNDS)
     assert m["steady_state_error_m"][1] == pytest.approx(0.003 - 0.002 * math.sin(4 * math.pi / 3 * 1.5), abs=2e-3)
     assert m["steady_state_error_m"][1] > 0  # signed: actual - desired

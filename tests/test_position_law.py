@@ -7,6 +7,7 @@ import random
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_printed import printed_thrust_n
 
 from offboard.control.barrier import PositionBounds
 from offboard.control.outer_loop import Method, OuterParams, outer_step
@@ -21,7 +22,6 @@ from offboard.control.position import (
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import ReferenceSample, RobustForm, TranslationalState
 from offboard.trajectory import PaperTrajectory
-from paper_printed import printed_thrust_n
 
 BOUNDS = PositionBounds((-2.2, -2.2, -2.2), (2.2, 2.2, 2.2))
 MODEL = NominalModel(2.0, (0.0005, 0.0005, 0.0005), 9.8)
@@ -76,8 +76,9 @@ def test_erratum4_the_law_makes_dV_exactly_negative_definite_and_the_printed_for
         assert lyapunov_rate(state, t, out.accel_cmd_enu_m_s2) == pytest.approx(expected, rel=1e-5, abs=1e-7)
         # the printed nu_p has - K1 eps1 where - H eps1 belongs
         axes = BOUNDS.axes()
-        printed = [out.accel_cmd_enu_m_s2[i] + (axes[i].h(state.pos_enu_m[i]) - GAINS.k1[i]) * out.eps1[i]
-                   for i in range(3)]
+        printed = [
+            out.accel_cmd_enu_m_s2[i] + (axes[i].h(state.pos_enu_m[i]) - GAINS.k1[i]) * out.eps1[i] for i in range(3)
+        ]
         if lyapunov_rate(state, t, printed) != pytest.approx(expected, rel=1e-3, abs=1e-6):
             printed_fails += 1
     assert printed_fails >= 45
@@ -108,8 +109,11 @@ def robust_term(form, eps2_target, eta):
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(0.0, 2.0), min_size=3, max_size=3),
-       st.lists(st.floats(-1, 1), min_size=3, max_size=3))
+@given(
+    st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+    st.lists(st.floats(0.0, 2.0), min_size=3, max_size=3),
+    st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+)
 def test_erratum5_per_axis_robust_term_bounds_every_axis(eps2, eta, unit):
     """Sum_i (Delta_i - r_i) eps_i <= sigma sum eta_i for any |Delta_i| <= eta_i: the per-axis
     Lyapunov inequality."""
@@ -127,8 +131,14 @@ def test_erratum5_the_norm_form_does_not_bound_a_per_axis_disturbance():
 
 def test_adaptive_law_is_the_papers_per_axis_and_only_grows():
     t = 2.0
-    out = backstepping_law(random_state(random.Random(1)), REF.sample(t), BOUNDS, MODEL,
-                           BacksteppingParams(adapt_lambda=0.5, adapt_sigma=0.01), PositionAdaptiveState())
+    out = backstepping_law(
+        random_state(random.Random(1)),
+        REF.sample(t),
+        BOUNDS,
+        MODEL,
+        BacksteppingParams(adapt_lambda=0.5, adapt_sigma=0.01),
+        PositionAdaptiveState(),
+    )
     for i in range(3):
         assert out.eta_rate[i] == pytest.approx(0.5 * out.eps2[i] ** 2 / (abs(out.eps2[i]) + 0.01))
         assert out.eta_rate[i] >= 0
@@ -137,8 +147,9 @@ def test_adaptive_law_is_the_papers_per_axis_and_only_grows():
 def fly_point_mass(disturbance_gain, disturbance_m_s2=(0.3, -0.2, 0.5), seconds=20.0):
     """The ideal translational plant (model = truth) with a constant disturbance, outer law at
     100 Hz, explicit Euler at 1 kHz; returns (final position error, final estimate)."""
-    params = BacksteppingParams((2.0, 2.0, 2.0), (4.0, 4.0, 4.0), 0.0, 0.001, RobustForm.PER_AXIS,
-                                (disturbance_gain,) * 3, 5.0)
+    params = BacksteppingParams(
+        (2.0, 2.0, 2.0), (4.0, 4.0, 4.0), 0.0, 0.001, RobustForm.PER_AXIS, (disturbance_gain,) * 3, 5.0
+    )
     ref = REF
     p, v = [0.0, 1.5, 0.0], [1.0, 0.0, 0.1]  # on the reference at t = 0
     adaptive = PositionAdaptiveState()
@@ -148,8 +159,12 @@ def fly_point_mass(disturbance_gain, disturbance_m_s2=(0.3, -0.2, 0.5), seconds=
         adaptive = integrate_adaptive(adaptive, out, 0.01, 5.0, freeze_disturbance=False)
         for _ in range(10):
             for i in range(3):
-                a = out.accel_cmd_enu_m_s2[i] - (9.8 if i == 2 else 0.0) - MODEL.drag_kg_s[i] * v[i] / MODEL.mass_kg \
+                a = (
+                    out.accel_cmd_enu_m_s2[i]
+                    - (9.8 if i == 2 else 0.0)
+                    - MODEL.drag_kg_s[i] * v[i] / MODEL.mass_kg
                     + disturbance_m_s2[i]
+                )
                 p[i] += 0.001 * v[i]
                 v[i] += 0.001 * a
     r = ref.sample(seconds).pos_enu_m
@@ -193,5 +208,10 @@ def test_outer_step_reports_out_of_bounds():
 
     params = OuterParams(Method.ADAPTIVE, BOUNDS, MODEL, GAINS, PDParams(), ThrustLimits())
     with pytest.raises(OutOfBoundsError):
-        outer_step(TranslationalState((2.3, 0.0, 0.0), (0.0, 0.0, 0.0)), ReferenceSample((0.0, 0.0, 0.0)),
-                   params, PositionAdaptiveState(), 0.01)
+        outer_step(
+            TranslationalState((2.3, 0.0, 0.0), (0.0, 0.0, 0.0)),
+            ReferenceSample((0.0, 0.0, 0.0)),
+            params,
+            PositionAdaptiveState(),
+            0.01,
+        )

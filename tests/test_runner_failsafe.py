@@ -11,6 +11,7 @@ import threading
 import time
 
 import pytest
+from runner_support import MSG_HEARTBEAT, MSG_ODOMETRY, FaultProxy, all_finite, wait_until, write_config
 
 from offboard import config
 from offboard.control.outer_loop import outer_step
@@ -21,14 +22,14 @@ from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_HOLD, PX4_POSCTL, px4_split_custom_mode
 from offboard.runner import Fault, Outcome, Pacing, Phase, Runner, RunnerSettings
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import MSG_HEARTBEAT, MSG_ODOMETRY, FaultProxy, all_finite, wait_until, write_config
 
 pytestmark = pytest.mark.timeout(90)
 
 MAX_AGE_S = 0.2
 HEARTBEAT_TIMEOUT_S = 1.2
-RUNNER = dict(telemetry_max_age_s=MAX_AGE_S, heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S, end_action="hold",
-              failsafe_action="hold")
+RUNNER = dict(
+    telemetry_max_age_s=MAX_AGE_S, heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S, end_action="hold", failsafe_action="hold"
+)
 
 
 class Flight:
@@ -47,18 +48,29 @@ class Flight:
 
     def fly(self):
         port = free_port()
-        with FaultProxy(port) as proxy, SimVehicle("px4", self.cfg_path, "best", spawn="hover", lockstep=self.lockstep,
-                                                   udp_target_port=proxy.vehicle_side_port) as vehicle:
+        with (
+            FaultProxy(port) as proxy,
+            SimVehicle(
+                "px4",
+                self.cfg_path,
+                "best",
+                spawn="hover",
+                lockstep=self.lockstep,
+                udp_target_port=proxy.vehicle_side_port,
+            ) as vehicle,
+        ):
             link = Link(parse_endpoint(f"udpin:127.0.0.1:{port}"))
             pacing = Pacing.LOCKSTEP if self.lockstep else Pacing.REALTIME
             settings = RunnerSettings.from_config(self.cfg, pacing=pacing, duration_s=self.duration_s)
             runner = Runner(self.cfg, settings, link, step_fn=self.step_fn)
             if self.trigger is not None:
+
                 def watch():
                     if wait_until(lambda: runner.phase is Phase.SCENARIO, 30.0):
                         time.sleep(1.0)
                         self.t_fault = time.monotonic()
                         self.trigger(proxy)
+
                 threading.Thread(target=watch, daemon=True).start()
             try:
                 result = runner.run()
@@ -143,9 +155,16 @@ def test_vehicle_leaving_offboard_stops_streaming(tmp_path):
 def test_state_outside_the_bounds_domain_commands_hold(tmp_path):
     # a force disturbance that grows past what 45 degrees of tilt can hold pushes the vehicle out of
     # the bounds: the barrier law has no answer outside its domain
-    flight = Flight(tmp_path, lockstep=True, duration_s=30.0,
-                    plant=dict(force_disturbance_bias_n=[0.0, 0.0, 0.0], force_disturbance_amplitude_n=[80.0, 0.0, 0.0],
-                               force_disturbance_omega_rad_s=0.05))
+    flight = Flight(
+        tmp_path,
+        lockstep=True,
+        duration_s=30.0,
+        plant=dict(
+            force_disturbance_bias_n=[0.0, 0.0, 0.0],
+            force_disturbance_amplitude_n=[80.0, 0.0, 0.0],
+            force_disturbance_omega_rad_s=0.05,
+        ),
+    )
     result = flight.fly()
     f = result.fault
     assert result.outcome is Outcome.FAILSAFE

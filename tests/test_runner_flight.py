@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from runner_support import ROOT, FaultProxy, wait_until
 
 from offboard import config
 from offboard.flight_log import metrics_of
@@ -16,7 +17,6 @@ from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, px4_split_custom_mode
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from offboard.vehicle_process import SimVehicle, free_port
-from runner_support import ROOT, FaultProxy, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 M = mavlink()

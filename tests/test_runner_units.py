@@ -4,6 +4,7 @@ flight record's time axis and phases."""
 import math
 
 import pytest
+from runner_support import write_config
 
 from offboard import config
 from offboard.config import ConfigError
@@ -12,7 +13,6 @@ from offboard.link.connection import Link
 from offboard.link.endpoint import parse_endpoint
 from offboard.record import COLUMNS
 from offboard.runner import EXIT_CODES, Outcome, Pacing, Runner, RunnerSettings, Timing, _FaultRaised
-from runner_support import write_config
 
 CFG = config.load()
 

@@ -6,8 +6,15 @@ import pytest
 
 from offboard.trajectory import Blend, Circle, FigureEight, Hover, PaperTrajectory, Shifted, extent
 
-REFS = [PaperTrajectory(), Hover((1.0, 2.0, 3.0), 0.5), Circle(yaw_follows=True), Circle(), FigureEight(),
-        Shifted(PaperTrajectory(), (0.5, -0.5, 2.0), 1.0), Blend(Hover((0.0, 0.0, 1.0)), Circle(), 2.0, 3.0)]
+REFS = [
+    PaperTrajectory(),
+    Hover((1.0, 2.0, 3.0), 0.5),
+    Circle(yaw_follows=True),
+    Circle(),
+    FigureEight(),
+    Shifted(PaperTrajectory(), (0.5, -0.5, 2.0), 1.0),
+    Blend(Hover((0.0, 0.0, 1.0)), Circle(), 2.0, 3.0),
+]
 
 
 @pytest.mark.parametrize("ref", REFS, ids=lambda r: type(r).__name__)

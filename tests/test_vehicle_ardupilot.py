@@ -16,9 +16,9 @@ from sim.testing import (
     command_ack,
     drain,
     latest,
-    until,
     q_of_euler_ned,
     set_attitude_target,
+    until,
     wait_heartbeat,
     wait_msg,
 )
@@ -241,7 +241,9 @@ def test_guided_takeoff_climbs_to_param7_then_holds():
         wait_heartbeat(c)
         request_all_streams(c, 10)
         set_mode(c, CopterMode.GUIDED)
-        assert command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == mav.MAV_RESULT_FAILED  # disarmed
+        assert (
+            command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == mav.MAV_RESULT_FAILED
+        )  # disarmed
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
         assert command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == mav.MAV_RESULT_ACCEPTED
         lp = wait_msg(c, "LOCAL_POSITION_NED", 5.0, lambda m: abs(m.z + 2.0) < 0.1 and abs(m.vz) < 0.1)
@@ -274,15 +276,24 @@ def test_guided_position_target_holds_and_velocity_target_times_out():
         wait_heartbeat(c)
         request_all_streams(c, 20)
         set_param(c, "GUID_TIMEOUT", 1.0, mav.MAV_PARAM_TYPE_REAL32)
-        c.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, POS_ONLY, 0.8, 0.0, -0.5,
-                                                 0, 0, 0, 0, 0, 0, 0, 0)
+        c.mav.set_position_target_local_ned_send(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, POS_ONLY, 0.8, 0.0, -0.5, 0, 0, 0, 0, 0, 0, 0, 0
+        )
         assert until(lambda: vt.vehicle.counters["setpoint_accepted"] == 1)
-        lp = wait_msg(c, "LOCAL_POSITION_NED", 5.0,
-                      lambda m: math.dist((m.x, m.y, m.z), (0.8, 0.0, -0.5)) < 0.05 and m.time_boot_ms > 2000 + vt.vehicle.last_setpoint_us / 1000)
+        lp = wait_msg(
+            c,
+            "LOCAL_POSITION_NED",
+            5.0,
+            lambda m: (
+                math.dist((m.x, m.y, m.z), (0.8, 0.0, -0.5)) < 0.05
+                and m.time_boot_ms > 2000 + vt.vehicle.last_setpoint_us / 1000
+            ),
+        )
         assert lp is not None  # reached, and still there past GUID_TIMEOUT: a position target stays in force
         assert vt.vehicle.counters["guided_timeout"] == 0
-        c.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0,
-                                                 0.0, 0.6, 0.0, 0, 0, 0, 0, 0)
+        c.mav.set_position_target_local_ned_send(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0, 0.0, 0.6, 0.0, 0, 0, 0, 0, 0
+        )
         lp = wait_msg(c, "LOCAL_POSITION_NED", 2.0, lambda m: m.vy > 0.5)
         assert lp is not None
         assert until(lambda: vt.vehicle.counters["guided_timeout"] == 1, 2.0)
@@ -317,7 +328,7 @@ def test_a_slow_tcp_client_gets_whole_frames_only():
             while time.monotonic() < t_end:
                 try:
                     data = s.recv(65536)
-                except socketlib.timeout:
+                except TimeoutError:
                     break
                 for m in parser.parse_buffer(data) or ():
                     kinds[m.get_type()] += 1

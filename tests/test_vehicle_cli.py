@@ -15,7 +15,7 @@ import pytest
 from sim.testing import VehicleProcess, free_port, wait_heartbeat
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 pytestmark = pytest.mark.timeout(60)
 ROOT = Path(__file__).resolve().parent.parent
@@ -25,8 +25,19 @@ def test_px4_ready_line_status_lines_and_sigterm_exit_0():
     cport, vport = free_port(), free_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{cport}", source_system=255, dialect="ardupilotmega")
     try:
-        args = ["--personality", "px4", "--lockstep", "--udp-bind", f"127.0.0.1:{vport}",
-                "--udp-target", f"127.0.0.1:{cport}", "--status-interval", "0.2", "--sysid", "3"]
+        args = [
+            "--personality",
+            "px4",
+            "--lockstep",
+            "--udp-bind",
+            f"127.0.0.1:{vport}",
+            "--udp-target",
+            f"127.0.0.1:{cport}",
+            "--status-interval",
+            "0.2",
+            "--sysid",
+            "3",
+        ]
         with VehicleProcess(args) as vp:
             assert vp.ready_line == f"vehicle ready: px4 udp 127.0.0.1:{vport} -> 127.0.0.1:{cport}, lockstep, sysid 3"
             hb = wait_heartbeat(conn, 5.0)
@@ -55,14 +66,17 @@ def test_ardupilot_default_is_a_tcp_server_and_sigint_exits_0():
 
 
 def run_cli(*args, timeout=20):
-    return subprocess.run([sys.executable, "-m", "offboard", "vehicle", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "offboard", "vehicle", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_offboard_vehicle_subcommand_errors_are_one_line():
     r = run_cli("--personality", "px4", "--signing-key", "abcd")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip().splitlines() == ["offboard vehicle: --signing-key must be 32 bytes (64 hex digits), got 2 bytes"]
+    assert r.stderr.strip().splitlines() == [
+        "offboard vehicle: --signing-key must be 32 bytes (64 hex digits), got 2 bytes"
+    ]
     r = run_cli("--personality", "px4", "--udp-bind", "nonsense")
     assert r.returncode == 2 and "expected HOST:PORT" in r.stderr and "Traceback" not in r.stderr
     r = run_cli("--personality", "px4", "--config", "/nonexistent.toml")
@@ -78,12 +92,34 @@ def test_offboard_vehicle_subcommand_errors_are_one_line():
 def test_offboard_vehicle_subcommand_serves_with_signing():
     cport, vport = free_port(), free_port()
     key = bytes(range(32)).hex()
-    proc = subprocess.Popen([sys.executable, "-m", "offboard", "vehicle", "--personality", "px4", "--signing-key", key,
-                             "--udp-bind", f"127.0.0.1:{vport}", "--udp-target", f"127.0.0.1:{cport}",
-                             "--status-interval", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "offboard",
+            "vehicle",
+            "--personality",
+            "px4",
+            "--signing-key",
+            key,
+            "--udp-bind",
+            f"127.0.0.1:{vport}",
+            "--udp-target",
+            f"127.0.0.1:{cport}",
+            "--status-interval",
+            "0",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()
-        assert line.strip() == f"vehicle ready: px4 udp 127.0.0.1:{vport} -> 127.0.0.1:{cport}, real time x1, sysid 1, signed"
+        assert (
+            line.strip()
+            == f"vehicle ready: px4 udp 127.0.0.1:{vport} -> 127.0.0.1:{cport}, real time x1, sysid 1, signed"
+        )
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(5) == 0

@@ -21,7 +21,9 @@ pytestmark = pytest.mark.timeout(90)
 FUZZ_SECONDS = 2.5
 
 
-def frame(msg_id: int, payload: bytes, crc_extra: int | None, seq: int = 0, sysid: int = 255, compid: int = 190) -> bytes:
+def frame(
+    msg_id: int, payload: bytes, crc_extra: int | None, seq: int = 0, sysid: int = 255, compid: int = 190
+) -> bytes:
     """A MAVLink 2 frame with a correct CRC (for crc_extra None, a CRC from a made-up extra)."""
     header = bytes([0xFD, len(payload), 0, 0, seq & 0xFF, sysid, compid]) + struct.pack("<I", msg_id)[:3]
     crc = mavutil.x25crc(header[1:] + payload)
@@ -69,7 +71,9 @@ def malformed_frames(rng: random.Random, codec):
             else:
                 yield bytes(buf) + bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200)))
         elif kind == 4:  # unknown message id with a plausible CRC
-            yield frame(rng.randrange(20000, 1 << 24), bytes(rng.randrange(256) for _ in range(rng.randrange(0, 60))), None)
+            yield frame(
+                rng.randrange(20000, 1 << 24), bytes(rng.randrange(256) for _ in range(rng.randrange(0, 60))), None
+            )
         elif kind == 5:  # NaN fields, non-unit quaternions, wrong targets
             yield rng.choice(valid).pack(codec)
         else:  # a well-formed frame of any known type with a random payload (random field values)

@@ -28,8 +28,13 @@ class MavProxy:
     def __init__(self, master: str, state_dir):
         self.proc = subprocess.Popen(
             [MAVPROXY, f"--master={master}", "--default-modules=mode,arm,param", f"--state-basedir={state_dir}"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            env={**os.environ, "MAVLINK20": "1"})
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            env={**os.environ, "MAVLINK20": "1"},
+        )
         self.lines: list[str] = []
 
     def wait_for(self, text: str, timeout_s: float = 20.0) -> bool:

@@ -51,8 +51,11 @@ async def fly(port: int) -> dict:
         offboard = OffboardAsync(system)
         param = ParamAsync(system)
 
-        health = await first(telemetry.subscribe_health(),
-                             lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable, 20.0)
+        health = await first(
+            telemetry.subscribe_health(),
+            lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+            20.0,
+        )
         out["health"] = health
 
         out["thr_hover"] = await param.get_param_float("MPC_THR_HOVER")
@@ -90,10 +93,23 @@ async def fly(port: int) -> dict:
 def test_mavsdk_arm_offboard_climb_hold_land_disarm_and_params():
     client_port = free_port()
     vehicle_port = free_port()
-    args = ["--personality", "px4", "--speed-up", "2", "--udp-bind", f"127.0.0.1:{vehicle_port}",
-            "--udp-target", f"127.0.0.1:{client_port}", "--status-interval", "0"]
+    args = [
+        "--personality",
+        "px4",
+        "--speed-up",
+        "2",
+        "--udp-bind",
+        f"127.0.0.1:{vehicle_port}",
+        "--udp-target",
+        f"127.0.0.1:{client_port}",
+        "--status-interval",
+        "0",
+    ]
     with VehicleProcess(args) as vp:
-        assert vp.ready_line == f"vehicle ready: px4 udp 127.0.0.1:{vehicle_port} -> 127.0.0.1:{client_port}, real time x2, sysid 1"
+        assert (
+            vp.ready_line
+            == f"vehicle ready: px4 udp 127.0.0.1:{vehicle_port} -> 127.0.0.1:{client_port}, real time x2, sysid 1"
+        )
         t0 = time.monotonic()
         out = asyncio.run(fly(client_port))
         wall = time.monotonic() - t0

@@ -8,20 +8,19 @@ import time
 from collections import Counter
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.link.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, Px4AutoSubMode, Px4MainMode
 from sim.testing import (
     VehicleThread,
     command_ack,
     drain,
+    q_of_euler_ned,
     set_attitude_target,
     set_attitude_target_thrust_body,
-    q_of_euler_ned,
     wait_heartbeat,
     wait_msg,
 )
-from pymavlink.dialects.v20 import ardupilotmega as mav
-
-from offboard.link.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, Px4MainMode, Px4AutoSubMode
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -82,7 +81,7 @@ def test_default_stream_rates_in_simulated_time():
         att = [m for m in got if m.get_type() == "ATTITUDE"]
         t0 = att[0].time_boot_ms
         window = [m for m in got if getattr(m, "time_boot_ms", None) is None or t0 < m.time_boot_ms <= t0 + 1000]
-        counts = Counter(m.get_type() for m in got[got.index(att[0]) + 1:])
+        counts = Counter(m.get_type() for m in got[got.index(att[0]) + 1 :])
         assert [m.time_boot_ms - t0 for m in att[1:]] == [10 * k for k in range(1, 101)]
         assert counts["ATTITUDE"] == 100
         assert counts["ATTITUDE_QUATERNION"] == 50
@@ -102,7 +101,11 @@ def test_set_message_interval_100hz_gives_one_per_step_and_minus_one_stops():
     with VehicleThread("px4", lockstep=True) as vt:
         c = vt.client
         wait_heartbeat(c)
-        for mid in (mav.MAVLINK_MSG_ID_ODOMETRY, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        for mid in (
+            mav.MAVLINK_MSG_ID_ODOMETRY,
+            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        ):
             ack = command_ack(c, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 10000)
             assert ack.result == mav.MAV_RESULT_ACCEPTED and ack.target_system == 255 and ack.target_component == 190
         ack = command_ack(c, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1)
@@ -252,7 +255,9 @@ def test_offboard_loss_fails_over_to_position_then_land_with_com_obl_rc_act_4():
         assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
         assert vt.vehicle.counters["failsafe_offboard_loss"] == 1
         assert vt.vehicle.sim_time_s - t_stop >= 1.0  # COM_OF_LOSS_T = 1 s of simulated time
-        c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], mav.MAV_PARAM_TYPE_INT32)
+        c.mav.param_set_send(
+            1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], mav.MAV_PARAM_TYPE_INT32
+        )
         pv = wait_msg(c, "PARAM_VALUE", 2.0, lambda m: m.param_id == "COM_OBL_RC_ACT")
         assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
         for _ in range(10):
@@ -267,7 +272,10 @@ def test_takeoff_hold_land_and_auto_disarm():
         c = vt.client
         wait_heartbeat(c)
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
-        assert command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == mav.MAV_RESULT_ACCEPTED
+        assert (
+            command_ack(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result
+            == mav.MAV_RESULT_ACCEPTED
+        )
         ess = wait_msg(c, "EXTENDED_SYS_STATE", 3.0, lambda m: m.landed_state == mav.MAV_LANDED_STATE_TAKEOFF)
         assert ess is not None
         mode_of(c, 8.0, cond=lambda m: m.custom_mode == PX4_HOLD)
@@ -275,7 +283,10 @@ def test_takeoff_hold_land_and_auto_disarm():
         assert abs(lp.z - (-2.5)) < 0.2  # MIS_TAKEOFF_ALT above home
         gp = wait_msg(c, "GLOBAL_POSITION_INT")
         assert abs(gp.relative_alt - 2500) < 200
-        assert command_ack(c, mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == mav.MAV_RESULT_ACCEPTED
+        assert (
+            command_ack(c, mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result
+            == mav.MAV_RESULT_ACCEPTED
+        )
         assert wait_msg(c, "EXTENDED_SYS_STATE", 3.0, lambda m: m.landed_state == mav.MAV_LANDED_STATE_LANDING)
         lp = wait_msg(c, "LOCAL_POSITION_NED", 2.0, lambda m: m.z > -1.5)
         assert abs(lp.vz - 0.7) < 0.1  # MPC_LAND_SPEED
@@ -328,7 +339,11 @@ def test_parameter_protocol_list_read_set():
         assert wait_msg(c, "PARAM_VALUE").param_id == "MPC_THR_HOVER"
         c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, mav.MAV_PARAM_TYPE_REAL32)
         pv = wait_msg(c, "PARAM_VALUE")
-        assert (pv.param_id, pv.param_value, pv.param_index) == ("COM_OF_LOSS_T", 0.5, by_name["COM_OF_LOSS_T"].param_index)
+        assert (pv.param_id, pv.param_value, pv.param_index) == (
+            "COM_OF_LOSS_T",
+            0.5,
+            by_name["COM_OF_LOSS_T"].param_index,
+        )
         assert vt.vehicle.params.get("COM_OF_LOSS_T") == 0.5
         c.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mav.MAV_PARAM_TYPE_REAL32)
         c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", math.nan, mav.MAV_PARAM_TYPE_REAL32)
@@ -448,8 +463,13 @@ def test_global_position_gps_sys_status_and_home_agree():
         gps = wait_msg(c, "GPS_RAW_INT")
         assert gps.fix_type == mav.GPS_FIX_TYPE_3D_FIX and gps.satellites_visible >= 8
         ss = wait_msg(c, "SYS_STATUS")
-        for bit in (mav.MAV_SYS_STATUS_SENSOR_GPS, mav.MAV_SYS_STATUS_PREARM_CHECK, mav.MAV_SYS_STATUS_SENSOR_3D_GYRO,
-                    mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL, mav.MAV_SYS_STATUS_SENSOR_3D_MAG):
+        for bit in (
+            mav.MAV_SYS_STATUS_SENSOR_GPS,
+            mav.MAV_SYS_STATUS_PREARM_CHECK,
+            mav.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+            mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+            mav.MAV_SYS_STATUS_SENSOR_3D_MAG,
+        ):
             assert ss.onboard_control_sensors_present & bit and ss.onboard_control_sensors_health & bit
         assert 14.0 < ss.voltage_battery / 1000.0 <= 16.8
         bs = wait_msg(c, "BATTERY_STATUS", 4.0)
@@ -534,7 +554,10 @@ def test_without_gps_fix_hold_is_refused_and_offboard_arms_with_a_stream():
         hb = wait_heartbeat(c)
         assert hb.custom_mode == PX4_POSCTL
         assert wait_msg(c, "GPS_RAW_INT", 2.0).fix_type == mav.GPS_FIX_TYPE_NO_FIX
-        assert command_ack(c, SET_MODE, CUSTOM, Px4MainMode.AUTO, Px4AutoSubMode.LOITER).result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        assert (
+            command_ack(c, SET_MODE, CUSTOM, Px4MainMode.AUTO, Px4AutoSubMode.LOITER).result
+            == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        )
         for _ in range(10):
             set_attitude_target(c, thrust=0.1)
             time.sleep(0.01)

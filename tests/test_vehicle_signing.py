@@ -47,8 +47,10 @@ def test_unsigned_and_wrongly_signed_commands_and_setpoints_are_ignored_and_coun
         assert until(lambda: ep["rejected_unsigned"] >= 2)
         assert not vt.vehicle.armed and vt.vehicle.counters["setpoint_accepted"] == 0
         wrong, _ = connect_udp_client(0, bytes(32 * [7]))
-        for msg in (wrong.mav.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0),
-                    wrong.mav.set_attitude_target_encode(0, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.9)):
+        for msg in (
+            wrong.mav.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0),
+            wrong.mav.set_attitude_target_encode(0, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.9),
+        ):
             wrong.port.sendto(msg.pack(wrong.mav), ("127.0.0.1", vt.port))  # signed with another key
         assert until(lambda: ep["rejected_bad_signature"] >= 2)
         wrong.close()

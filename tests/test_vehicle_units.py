@@ -12,8 +12,8 @@ from offboard import config
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample
 from offboard.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix, yaw_ned_from_enu
 from sim.airframe import Airframe, AirframeRates
-from sim.dynamics import PlantState
 from sim.clock import RealTimePacer
+from sim.dynamics import PlantState
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
 from sim.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, IntEncoding, ParamSpec, ParamStore
@@ -157,7 +157,7 @@ def test_setpoint_frames_q_ned_frd_to_R_enu_flu_and_rates_frd_to_flu():
 
     q_ned = quat_wxyz_from_matrix(R_ned_from_frd_of(R_enu))
     R, rates = external_attitude(q_ned, (0.1, 0.2, 0.3), 0)
-    assert R == pytest.approx(R_enu, abs=1e-12)
+    assert pytest.approx(R_enu, abs=1e-12) == R
     assert rates == pytest.approx((0.1, -0.2, -0.3))
     R, rates = external_attitude(q_ned, (0.1, 0.2, 50.0), 2 | 128)
     assert R is None and rates == pytest.approx((0.1, 0.0, -MAX_RATE_FRD_RAD_S[2]))

@@ -28,12 +28,23 @@ def register(sub) -> None:
         "same law without adaptation (Method 2) and a PD controller (Method 3), at the preset's "
         "loop rates, and print a table shaped like the paper's Table 2.",
     )
-    p.add_argument("--config", metavar="FILE", default=str(config_mod.DEFAULT_CONFIG), help="TOML file (default: configs/paper.toml)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        default=str(config_mod.DEFAULT_CONFIG),
+        help="TOML file (default: configs/paper.toml)",
+    )
     p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
-    p.add_argument("--methods", default="adaptive,non_adaptive,pd",
-                   help="comma-separated subset of adaptive,non_adaptive,pd")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
-                   help="override one config value (TOML syntax), e.g. --set position.adapt_lambda=1.0")
+    p.add_argument(
+        "--methods", default="adaptive,non_adaptive,pd", help="comma-separated subset of adaptive,non_adaptive,pd"
+    )
+    p.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one config value (TOML syntax), e.g. --set position.adapt_lambda=1.0",
+    )
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures")
     p.add_argument("--record", metavar="DIR", help="write one CSV per run")
@@ -61,7 +72,9 @@ def run_compare(args: argparse.Namespace) -> int:
     for method in methods:
         with Progress(f"{method.value:>12} {cfg.duration_s:.0f} s simulated") as bar:
             res = run(cfg, method, progress=bar.update)
-            bar.done(f"{res.wall_time_s:.2f} s wall" + (f", DIVERGED at {res.diverged_at_s:.2f} s" if res.diverged else ""))
+            bar.done(
+                f"{res.wall_time_s:.2f} s wall" + (f", DIVERGED at {res.diverged_at_s:.2f} s" if res.diverged else "")
+            )
         results[method] = res
 
     runs = {}
@@ -91,8 +104,9 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.plots:
         from offboard.plots import write_plots
 
-        paths = write_plots({m.value: r.record for m, r in results.items()}, cfg.bounds, args.plots,
-                            title=f"[{cfg.preset}]")
+        paths = write_plots(
+            {m.value: r.record for m, r in results.items()}, cfg.bounds, args.plots, title=f"[{cfg.preset}]"
+        )
         print(f"plots:   {args.plots}/ ({len(paths)} figures)")
     return 0
 
@@ -118,10 +132,19 @@ def _len(v: float) -> str:
 
 def format_table(cfg, runs: dict) -> str:
     """A text table with the paper's Table 2 columns and ours (RMS, max |position|)."""
-    head = (f"Table 2 [{cfg.preset}] {Path(cfg.path).name}: outer {cfg.rates.outer_hz:g} Hz, inner "
-            f"{cfg.rates.inner_hz:g} Hz, plant {cfg.rates.plant_hz:g} Hz, {cfg.duration_s:g} s")
-    cols = ("Method", "Bound violation", "Max steady-state error (x, y, z) mm", "Yaw mrad", "Settling s",
-            "RMS mm", "max |x|,|y|,|z| m")
+    head = (
+        f"Table 2 [{cfg.preset}] {Path(cfg.path).name}: outer {cfg.rates.outer_hz:g} Hz, inner "
+        f"{cfg.rates.inner_hz:g} Hz, plant {cfg.rates.plant_hz:g} Hz, {cfg.duration_s:g} s"
+    )
+    cols = (
+        "Method",
+        "Bound violation",
+        "Max steady-state error (x, y, z) mm",
+        "Yaw mrad",
+        "Settling s",
+        "RMS mm",
+        "max |x|,|y|,|z| m",
+    )
     rows = []
     for name, r in runs.items():
         label = LABELS[Method(name)]
@@ -136,9 +159,17 @@ def format_table(cfg, runs: dict) -> str:
         sse_txt = "-" if sse[0] is None else "(" + ", ".join(f"{1e3 * v:+.3f}" for v in sse) + ")"
         yaw = r["steady_state_yaw_error_rad"]
         rms = r["rms_position_error_m"]
-        rows.append((label, viol, sse_txt, _num(None if yaw is None else 1e3 * yaw, "{:+.4f}"),
-                     _num(r["settling_time_s"], "{:.2f}"), _num(None if rms is None else 1e3 * rms, "{:.3f}"),
-                     ", ".join(_len(v) for v in r["max_abs_position_m"])))
+        rows.append(
+            (
+                label,
+                viol,
+                sse_txt,
+                _num(None if yaw is None else 1e3 * yaw, "{:+.4f}"),
+                _num(r["settling_time_s"], "{:.2f}"),
+                _num(None if rms is None else 1e3 * rms, "{:.3f}"),
+                ", ".join(_len(v) for v in r["max_abs_position_m"]),
+            )
+        )
     widths = [max(len(c), *(len(row[i]) for row in rows)) for i, c in enumerate(cols)]
     line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
     out = [head, line(cols), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]

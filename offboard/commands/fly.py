@@ -36,20 +36,35 @@ def register(sub) -> None:
     )
     add_common(p)
     p.add_argument("--connect", required=True, metavar="URL", help="connection string (see below)")
-    p.add_argument("--autopilot", choices=["auto", "px4", "ardupilot"], default="auto",
-                   help="which autopilot to expect (default: from its heartbeat)")
-    p.add_argument("--rate", type=float, metavar="HZ", help="setpoint rate, 50..250 Hz (default: the config's "
-                   "rates.outer_hz, 100 Hz)")
+    p.add_argument(
+        "--autopilot",
+        choices=["auto", "px4", "ardupilot"],
+        default="auto",
+        help="which autopilot to expect (default: from its heartbeat)",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="setpoint rate, 50..250 Hz (default: the config's rates.outer_hz, 100 Hz)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="scenario length, s (default: the config's)")
     p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
-    p.add_argument("--lockstep", action="store_true",
-                   help="for a simulated vehicle run with --lockstep: be driven by its telemetry")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="for a simulated vehicle run with --lockstep: be driven by its telemetry",
+    )
     p.set_defaults(func=run_fly)
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG), metavar="FILE",
-                   help="TOML file (default: configs/paper.toml)")
+    p.add_argument(
+        "--config",
+        default=str(config_mod.DEFAULT_CONFIG),
+        metavar="FILE",
+        help="TOML file (default: configs/paper.toml)",
+    )
     p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
     p.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-<preset>/)")
     p.add_argument("--json", metavar="FILE", help="also write the JSON summary here")
@@ -83,8 +98,9 @@ def run_fly(args: argparse.Namespace) -> int:
     positive(args.duration, "--duration")
     cfg = config_mod.load(args.config, args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
-    settings = RunnerSettings.from_config(cfg, rate_hz=args.rate, duration_s=args.duration, pacing=pacing,
-                                          autopilot=args.autopilot)
+    settings = RunnerSettings.from_config(
+        cfg, rate_hz=args.rate, duration_s=args.duration, pacing=pacing, autopilot=args.autopilot
+    )
     result, summary, log_dir = fly(cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet)
     report(result, summary, log_dir, settings)
     if result.exit_code != 0:
@@ -92,8 +108,9 @@ def run_fly(args: argparse.Namespace) -> int:
     return 0
 
 
-def fly(cfg, settings, endpoint, key, log_dir_arg, json_path, command: str, quiet: bool = False, extra=None,
-        extra_fn=None):
+def fly(
+    cfg, settings, endpoint, key, log_dir_arg, json_path, command: str, quiet: bool = False, extra=None, extra_fn=None
+):
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
     adds keys to the summary (offboard sim adds the in-process comparison)."""
     from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
@@ -135,14 +152,20 @@ def report(result, summary, log_dir, settings, reference=None) -> None:
     if summary is None:
         return
     out = sys.stdout
-    print(f"flight: {result.outcome.value} ({result.reason}), {result.autopilot or 'no autopilot'}, "
-          f"{settings.pacing.value}, {result.wall_time_s:.1f} s wall", file=out)
+    print(
+        f"flight: {result.outcome.value} ({result.reason}), {result.autopilot or 'no autopilot'}, "
+        f"{settings.pacing.value}, {result.wall_time_s:.1f} s wall",
+        file=out,
+    )
     print(format_metrics(summary["metrics"], reference), file=out)
     print(format_timing(summary["timing"], settings.pacing.value), file=out)
     if summary.get("failsafe"):
         f = summary["failsafe"]
-        print(f"failsafe: {f['fault']} during {f['phase']}: {f['detail']} -> {f['action']} "
-              f"({1e3 * f['latency_s']:.1f} ms after detection)", file=out)
+        print(
+            f"failsafe: {f['fault']} during {f['phase']}: {f['detail']} -> {f['action']} "
+            f"({1e3 * f['latency_s']:.1f} ms after detection)",
+            file=out,
+        )
     files = summary["files"]
     print(f"logs:  {log_dir}/ (flight.tlog, flight.csv, summary.json)", file=out)
     if files.get("plots"):

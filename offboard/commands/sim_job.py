@@ -26,13 +26,26 @@ def register(sub) -> None:
         "flight's Table 2 metrics next to the in-process study's.",
     )
     add_common(p)
-    p.add_argument("--personality", choices=["px4", "ardupilot"], default="px4",
-                   help="autopilot the vehicle imitates (default px4)")
+    p.add_argument(
+        "--personality",
+        choices=["px4", "ardupilot"],
+        default="px4",
+        help="autopilot the vehicle imitates (default px4)",
+    )
     timing = p.add_mutually_exclusive_group()
-    timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
-                        help="the vehicle advances one period per setpoint (default; a 50 s flight in seconds)")
-    timing.add_argument("--realtime", dest="lockstep", action="store_false",
-                        help="the vehicle runs on the wall clock; the runner paces itself at the rate")
+    timing.add_argument(
+        "--lockstep",
+        dest="lockstep",
+        action="store_true",
+        default=True,
+        help="the vehicle advances one period per setpoint (default; a 50 s flight in seconds)",
+    )
+    timing.add_argument(
+        "--realtime",
+        dest="lockstep",
+        action="store_false",
+        help="the vehicle runs on the wall clock; the runner paces itself at the rate",
+    )
     p.set_defaults(func=run_sim)
 
 
@@ -48,8 +61,14 @@ def run_sim(args: argparse.Namespace) -> int:
     settings = RunnerSettings.from_config(cfg, pacing=pacing)
     if args.log_dir is None:
         args.log_dir = str(default_log_dir(cfg.preset))
-    vehicle = SimVehicle(args.personality, cfg.path, cfg.preset, spawn="hover", lockstep=args.lockstep,
-                         log_path=f"{args.log_dir}/vehicle.log")
+    vehicle = SimVehicle(
+        args.personality,
+        cfg.path,
+        cfg.preset,
+        spawn="hover",
+        lockstep=args.lockstep,
+        log_path=f"{args.log_dir}/vehicle.log",
+    )
     try:
         try:
             vehicle.start()
@@ -58,8 +77,14 @@ def run_sim(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
         endpoint = parse_endpoint(vehicle.connect)
-        extra = {"vehicle": {"personality": args.personality, "pid": vehicle.pid, "ready": vehicle.ready_line,
-                             "connect": vehicle.connect}}
+        extra = {
+            "vehicle": {
+                "personality": args.personality,
+                "pid": vehicle.pid,
+                "ready": vehicle.ready_line,
+                "connect": vehicle.connect,
+            }
+        }
         reference = {}
 
         def compare(result):
@@ -68,8 +93,18 @@ def run_sim(args: argparse.Namespace) -> int:
             reference.update(in_process(cfg, result))
             return reference
 
-        result, summary, log_dir = fly(cfg, settings, endpoint, None, args.log_dir, args.json, "sim",
-                                       quiet=args.quiet, extra=extra, extra_fn=compare)
+        result, summary, log_dir = fly(
+            cfg,
+            settings,
+            endpoint,
+            None,
+            args.log_dir,
+            args.json,
+            "sim",
+            quiet=args.quiet,
+            extra=extra,
+            extra_fn=compare,
+        )
     finally:
         code = vehicle.stop()
         if code not in (0, None, -15):

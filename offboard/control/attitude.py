@@ -154,7 +154,7 @@ def attitude_law(
     else:
         eta = adaptive.eta_hat_n_m
     gam = params.disturbance_gain
-    if (gam[0] or gam[1] or gam[2]) and eRx * eRx + eRy * eRy + eRz * eRz <= params.disturbance_freeze_error ** 2:
+    if (gam[0] or gam[1] or gam[2]) and eRx * eRx + eRy * eRy + eRz * eRz <= params.disturbance_freeze_error**2:
         k, lim = params.disturbance_cross, params.disturbance_max_n_m
         hat = (
             min(lim, max(-lim, hx + dt_s * gam[0] * (ewx + k * eRx))),
@@ -163,6 +163,4 @@ def attitude_law(
         )
     else:
         hat = adaptive.torque_hat_n_m
-    return AttitudeLawOutput(
-        torque, AttitudeAdaptiveState(eta, hat), (eRx, eRy, eRz), (ewx, ewy, ewz), bad
-    )
+    return AttitudeLawOutput(torque, AttitudeAdaptiveState(eta, hat), (eRx, eRy, eRz), (ewx, ewy, ewz), bad)

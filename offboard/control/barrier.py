@@ -140,8 +140,9 @@ class PositionBounds:
     _axes: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "_axes", tuple(
-            AxisBarrier(self.lower_m[i], self.upper_m[i], self.form, i) for i in range(3)))
+        object.__setattr__(
+            self, "_axes", tuple(AxisBarrier(self.lower_m[i], self.upper_m[i], self.form, i) for i in range(3))
+        )
 
     def axes(self) -> tuple[AxisBarrier, AxisBarrier, AxisBarrier]:
         """The three axis transforms (validated at construction)."""

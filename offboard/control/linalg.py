@@ -139,9 +139,11 @@ def orthonormalize(M: Mat3) -> Mat3:
     orthonormality to rounding.
     """
     E = mat_T_mul(M, M)
+    # fmt: off
     K = (1.5 - 0.5 * E[0], -0.5 * E[1], -0.5 * E[2],
          -0.5 * E[3], 1.5 - 0.5 * E[4], -0.5 * E[5],
          -0.5 * E[6], -0.5 * E[7], 1.5 - 0.5 * E[8])
+    # fmt: on
     return mat_mul(M, K)
 
 

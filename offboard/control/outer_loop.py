@@ -88,7 +88,10 @@ def outer_step(
         raise NonFiniteCommandError(f"outer loop produced a non-finite command from force {force}")
     if params.method is Method.ADAPTIVE:
         adaptive = integrate_adaptive(
-            adaptive, out, dt_s, params.backstepping.disturbance_max_m_s2,
+            adaptive,
+            out,
+            dt_s,
+            params.backstepping.disturbance_max_m_s2,
             freeze_disturbance=limited.tilt_limited or limited.thrust_limited,
         )
     diag = OuterDiagnostics(a, limited.thrust_enu_n, limited.tilt_limited, limited.thrust_limited, out.eps1, out.eps2)

@@ -192,7 +192,6 @@ def integrate_adaptive(
     else:
         lim = disturbance_max_m_s2
         dist = tuple(
-            min(lim, max(-lim, adaptive.disturbance_hat_m_s2[i] + dt_s * out.disturbance_rate[i]))
-            for i in range(3)
+            min(lim, max(-lim, adaptive.disturbance_hat_m_s2[i] + dt_s * out.disturbance_rate[i])) for i in range(3)
         )
     return PositionAdaptiveState(eta, dist)  # type: ignore[arg-type]

@@ -60,12 +60,12 @@ def limit_thrust_vector(force_enu_n: Vec3, limits: ThrustLimits) -> LimitedThrus
     if tilt_limited:
         k = max_horizontal / horizontal
         fx, fy, horizontal = fx * k, fy * k, max_horizontal
-    if fz * fz + horizontal * horizontal > limits.thrust_max_n ** 2:
+    if fz * fz + horizontal * horizontal > limits.thrust_max_n**2:
         thrust_limited = True
         if fz >= limits.thrust_max_n:
             fx, fy, fz = 0.0, 0.0, limits.thrust_max_n
         else:
-            k = math.sqrt(limits.thrust_max_n ** 2 - fz * fz) / horizontal
+            k = math.sqrt(limits.thrust_max_n**2 - fz * fz) / horizontal
             fx, fy = fx * k, fy * k
     return LimitedThrust((fx, fy, fz), tilt_limited, thrust_limited)
 

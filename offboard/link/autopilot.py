@@ -89,8 +89,16 @@ class HeartbeatInfo:
 
 
 def heartbeat_info(msg, rx_s: float) -> HeartbeatInfo:
-    return HeartbeatInfo(msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot, msg.type,
-                         msg.base_mode, msg.custom_mode, msg.system_status, rx_s)
+    return HeartbeatInfo(
+        msg.get_srcSystem(),
+        msg.get_srcComponent(),
+        msg.autopilot,
+        msg.type,
+        msg.base_mode,
+        msg.custom_mode,
+        msg.system_status,
+        rx_s,
+    )
 
 
 def is_autopilot_heartbeat(hb: HeartbeatInfo) -> bool:
@@ -102,7 +110,7 @@ class IdentifyError(ValueError):
     """The heartbeat is not from an autopilot this runner can fly."""
 
 
-def identify(hb: HeartbeatInfo, requested: str = "auto") -> "Autopilot":
+def identify(hb: HeartbeatInfo, requested: str = "auto") -> Autopilot:
     """The profile for this heartbeat; `requested` (auto|px4|ardupilot) must agree with it."""
     if hb.autopilot == MAV_AUTOPILOT_PX4:
         kind = AutopilotKind.PX4

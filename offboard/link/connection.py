@@ -13,11 +13,10 @@ from __future__ import annotations
 import errno
 import math
 import select
-import socket
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from offboard.link.autopilot import (
     MSG_ID_HEARTBEAT,
@@ -40,12 +39,23 @@ MAV_STATE_ACTIVE = 4
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_IN_PROGRESS = 5
-RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-                5: "IN_PROGRESS", 6: "CANCELLED"}
+RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
 
 MAV_CMD_NAMES = {
-    176: "DO_SET_MODE", 400: "COMPONENT_ARM_DISARM", 511: "SET_MESSAGE_INTERVAL",
-    512: "REQUEST_MESSAGE", 21: "NAV_LAND", 22: "NAV_TAKEOFF",
+    176: "DO_SET_MODE",
+    400: "COMPONENT_ARM_DISARM",
+    511: "SET_MESSAGE_INTERVAL",
+    512: "REQUEST_MESSAGE",
+    21: "NAV_LAND",
+    22: "NAV_TAKEOFF",
 }
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
@@ -190,8 +200,7 @@ class Link:
         """Open the port (TCP: connect, retrying until timeout_s). Raises LinkError."""
         mu = mavutil()
         ep = self.endpoint
-        kwargs = dict(source_system=self.source_system, source_component=self.source_component,
-                      autoreconnect=False)
+        kwargs = dict(source_system=self.source_system, source_component=self.source_component, autoreconnect=False)
         deadline = self.clock() + timeout_s
         last_exc: Exception | None = None
         while True:
@@ -203,10 +212,15 @@ class Link:
                 else:
                     self.conn = mu.mavlink_connection(ep.device, **kwargs)
                 break
-            except (OSError, socket.error) as exc:
+            except OSError as exc:
                 last_exc = exc
                 retryable = ep.transport is Transport.TCP_OUT and getattr(exc, "errno", None) in (
-                    errno.ECONNREFUSED, errno.ECONNRESET, errno.ETIMEDOUT, errno.EHOSTUNREACH, None)
+                    errno.ECONNREFUSED,
+                    errno.ECONNRESET,
+                    errno.ETIMEDOUT,
+                    errno.EHOSTUNREACH,
+                    None,
+                )
                 if not retryable or self.clock() >= deadline:
                     hint = ""
                     if getattr(exc, "errno", None) == errno.ECONNREFUSED:
@@ -214,16 +228,17 @@ class Link:
                     raise LinkError(f"cannot open {ep.text or ep}: {_reason(exc)}{hint}") from None
                 time.sleep(min(0.25, max(0.0, deadline - self.clock())))
             except ImportError as exc:
-                raise LinkError(f"cannot open {ep.text or ep}: {exc.name or 'a module'} is not installed"
-                                + (" (serial links need pyserial)" if ep.transport is Transport.SERIAL else "")) from None
+                raise LinkError(
+                    f"cannot open {ep.text or ep}: {exc.name or 'a module'} is not installed"
+                    + (" (serial links need pyserial)" if ep.transport is Transport.SERIAL else "")
+                ) from None
             except Exception as exc:  # pymavlink raises assorted exceptions for bad devices
                 raise LinkError(f"cannot open {ep.text or ep}: {_reason(exc)}") from None
         if ep.transport is Transport.TCP_OUT:
             _QuietTcp.patch(self.conn)
         self.mav = self.conn.mav
         if self.signing_key is not None:
-            self.conn.setup_signing(self.signing_key, sign_outgoing=True,
-                                    allow_unsigned_callback=self._unsigned)
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=self._unsigned)
         if self.tlog_path is not None:
             # written here for both directions (pymavlink's own logfile misses UDP input)
             self._tlog = open(self.tlog_path, "wb")
@@ -286,8 +301,9 @@ class Link:
         now_s = self.clock() if now_s is None else now_s
         if now_s - self._last_heartbeat_sent >= self.heartbeat_period_s:
             self._last_heartbeat_sent = now_s
-            self.send(self.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
-                                                MAV_STATE_ACTIVE))
+            self.send(
+                self.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+            )
 
     # -- receiving ----------------------------------------------------------------------------
     def poll(self, timeout_s: float = 0.0) -> int:
@@ -308,7 +324,7 @@ class Link:
         while True:
             try:
                 msg = self.conn.recv_msg()
-            except (OSError, socket.error) as exc:
+            except OSError as exc:
                 if getattr(exc, "errno", None) in (errno.EAGAIN, errno.EWOULDBLOCK):
                     break
                 if getattr(exc, "errno", None) == errno.ECONNREFUSED:
@@ -374,8 +390,13 @@ class Link:
             return math.inf
         return (self.clock() if now_s is None else now_s) - self.vehicle.rx_s
 
-    def wait_for(self, predicate: Callable[[], bool], timeout_s: float, tick: Callable[[], None] | None = None,
-                 step_s: float = 0.02) -> bool:
+    def wait_for(
+        self,
+        predicate: Callable[[], bool],
+        timeout_s: float,
+        tick: Callable[[], None] | None = None,
+        step_s: float = 0.02,
+    ) -> bool:
         """Poll until predicate() holds or timeout_s passes; `tick` runs every iteration."""
         deadline = self.clock() + timeout_s
         while True:
@@ -394,8 +415,15 @@ class Link:
         return self.vehicle
 
     # -- commands -----------------------------------------------------------------------------
-    def command(self, command: int, params=(), name: str | None = None, retry_s: float = 0.5,
-                max_attempts: int = 3, supersede: bool = True) -> Command:
+    def command(
+        self,
+        command: int,
+        params=(),
+        name: str | None = None,
+        retry_s: float = 0.5,
+        max_attempts: int = 3,
+        supersede: bool = True,
+    ) -> Command:
         """Send a COMMAND_LONG now; the poll loop resends it (confirmation + 1) every retry_s until
         a COMMAND_ACK arrives or max_attempts are used. ACKs carry only the command id, so they
         answer pending commands of that id in the order sent. With `supersede`, older pending
@@ -416,8 +444,11 @@ class Link:
     def _send_command(self, cmd: Command, now: float) -> None:
         if cmd.attempts == 0:
             cmd.first_sent_s = now
-        self.send(self.mav.command_long_encode(self.target_system, self.target_component, cmd.command,
-                                               min(cmd.attempts, 255), *cmd.params))
+        self.send(
+            self.mav.command_long_encode(
+                self.target_system, self.target_component, cmd.command, min(cmd.attempts, 255), *cmd.params
+            )
+        )
         cmd.attempts += 1
         cmd.last_sent_s = now
 
@@ -446,20 +477,26 @@ class Link:
 
     def set_message_interval(self, msg_id: int, rate_hz: float) -> Command:
         interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
-        return self.command(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), f"SET_MESSAGE_INTERVAL({msg_id})",
-                            supersede=False)
+        return self.command(
+            MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), f"SET_MESSAGE_INTERVAL({msg_id})", supersede=False
+        )
 
     def request_message(self, msg_id: int) -> Command:
         return self.command(MAV_CMD_REQUEST_MESSAGE, (msg_id,), f"REQUEST_MESSAGE({msg_id})", supersede=False)
 
     def arm(self, arm: bool = True, force: bool = False) -> Command:
-        return self.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, ARM_FORCE_MAGIC if force else 0.0),
-                            "ARM" if arm else "DISARM")
+        return self.command(
+            MAV_CMD_COMPONENT_ARM_DISARM,
+            (1.0 if arm else 0.0, ARM_FORCE_MAGIC if force else 0.0),
+            "ARM" if arm else "DISARM",
+        )
 
     def set_mode(self, custom_mode: int) -> Command:
         ap = self.autopilot
         assert ap is not None, "set_mode needs the autopilot identified"
-        return self.command(MAV_CMD_DO_SET_MODE, ap.set_mode_params(custom_mode), f"SET_MODE {ap.mode_name(custom_mode)}")
+        return self.command(
+            MAV_CMD_DO_SET_MODE, ap.set_mode_params(custom_mode), f"SET_MODE {ap.mode_name(custom_mode)}"
+        )
 
     # -- parameters ---------------------------------------------------------------------------
     def param_read(self, name: str) -> ParamRequest:
@@ -498,8 +535,9 @@ class Link:
         if req.want is not None:
             req.mismatch = not math.isclose(value, req.want, rel_tol=1e-6, abs_tol=1e-6)
 
-    def param_blocking(self, name: str, value: float | None = None, param_type: int = 9,
-                       timeout_s: float = 3.0) -> ParamRequest:
+    def param_blocking(
+        self, name: str, value: float | None = None, param_type: int = 9, timeout_s: float = 3.0
+    ) -> ParamRequest:
         req = self.param_read(name) if value is None else self.param_set(name, value, param_type)
         self.wait_for(lambda: req.done, timeout_s)
         if not req.done:

@@ -91,7 +91,8 @@ def setpoint_from_command(
     if max_tilt_rad is not None and R[8] < math.cos(max_tilt_rad) - 1e-9:  # R22 = cos(tilt), ENU or NED
         raise InvalidSetpointError(
             f"tilt {math.degrees(math.acos(max(-1.0, min(1.0, R[8])))):.2f} deg exceeds the limit "
-            f"{math.degrees(max_tilt_rad):.2f} deg")
+            f"{math.degrees(max_tilt_rad):.2f} deg"
+        )
     q = q_wxyz_ned_frd_of(R)
     rate = frames.frd_from_flu(cmd.rate_flu_rad_s_d) if with_rates else None
     thrust = model.norm_from_newtons(cmd.thrust_n, limits.lo, limits.hi)

@@ -179,8 +179,12 @@ class Telemetry:
                 return False
             try:
                 pos, vel, R, rate = odometry_to_enu(
-                    msg.frame_id, msg.child_frame_id, (msg.x, msg.y, msg.z), msg.q,
-                    (msg.vx, msg.vy, msg.vz), (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+                    msg.frame_id,
+                    msg.child_frame_id,
+                    (msg.x, msg.y, msg.z),
+                    msg.q,
+                    (msg.vx, msg.vy, msg.vz),
+                    (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
                 )
             except ValueError as exc:
                 self._reject(exc)
@@ -238,8 +242,10 @@ class Telemetry:
             return False
         if last is None:
             return True
-        return (self.position.t_vehicle_s > last.position.t_vehicle_s
-                and self.attitude.t_vehicle_s > last.attitude.t_vehicle_s)
+        return (
+            self.position.t_vehicle_s > last.position.t_vehicle_s
+            and self.attitude.t_vehicle_s > last.attitude.t_vehicle_s
+        )
 
     def recent_text(self, since_s: float) -> list[str]:
         return [t for (rx, _sev, t) in self.status.statustext if rx >= since_s]

@@ -33,7 +33,7 @@ from offboard import config  # noqa: E402
 from offboard.link.connection import Link  # noqa: E402
 from offboard.link.endpoint import parse_endpoint  # noqa: E402
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings  # noqa: E402
-from offboard.vehicle_process import SimVehicle  # noqa: E402
+from sim.vehicle_process import SimVehicle  # noqa: E402
 
 
 def bare_timer(rate_hz: float, duration_s: float) -> dict:

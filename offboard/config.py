@@ -21,6 +21,7 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
+from offboard.plant_params import PlantParams, SinusoidalDisturbance
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.toml"
 
@@ -343,7 +344,7 @@ class Config:
     initial_yaw_enu_rad: float
     bounds: PositionBounds
     model: NominalModel
-    plant: Any  # sim.dynamics.PlantParams
+    plant: PlantParams
     limits: ThrustLimits
     rates: Rates
     backstepping: BacksteppingParams
@@ -417,7 +418,6 @@ def parse_overrides(items: list[str]) -> dict:
 def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides: dict | None = None) -> Config:
     """Load and validate `preset` of the file (the file's `default_preset` when None), then apply
     `overrides` ({section: {key: value}}), validated like the file."""
-    from sim.dynamics import PlantParams, SinusoidalDisturbance  # the truth lives with the plant
 
     path = Path(path)
     raw = _read(path)

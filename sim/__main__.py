@@ -5,7 +5,7 @@ import sys
 
 
 def main(argv=None) -> int:
-    from offboard.cli import run_guarded
+    from offboard.errors import run_guarded
     from sim import cli
 
     parser = argparse.ArgumentParser(prog="python -m sim", description="Serve the simulated vehicle over MAVLink 2.")

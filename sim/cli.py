@@ -53,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args):
-    from offboard.cli import UserError
+    from offboard.errors import UserError
     from sim.endpoint import EndpointSpec, parse_hostport
     from sim.vehicle import VehicleOptions
 
@@ -101,7 +101,7 @@ def options_from_args(args):
 
 def run(args) -> int:
     from offboard import config
-    from offboard.cli import UserError
+    from offboard.errors import UserError
     from sim.vehicle import Vehicle
 
     options = options_from_args(args)

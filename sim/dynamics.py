@@ -7,7 +7,8 @@
 
 World ENU (z up), body FLU, g = [0, 0, 9.8] entering as -g. The paper's force disturbance is given
 in N (0.16 + 0.08 sin t per axis), so it enters divided by the true mass; its torque disturbance in
-N m (0.001 + 0.0005 sin t per axis).
+N m (0.001 + 0.0005 sin t per axis). The parameters' type, `PlantParams`, is the config's
+(`offboard.plant_params`).
 
 The state is a flat 18-tuple for speed: (px, py, pz, vx, vy, vz, R00..R22 row-major, wx, wy, wz).
 `pack`/`unpack` convert to and from `PlantState`. After each RK4 step R is re-orthonormalised.
@@ -19,44 +20,9 @@ import math
 from dataclasses import dataclass
 
 from offboard.control.linalg import IDENTITY3, ZERO3, Mat3, Vec3, orthonormalize
+from offboard.plant_params import PlantParams
 
 State = tuple  # flat 18-tuple, see module docstring
-
-
-@dataclass(frozen=True, slots=True)
-class SinusoidalDisturbance:
-    """d(t) = bias + amplitude sin(omega t + phase), per axis, in the unit of its use (N or N m)."""
-
-    bias: Vec3 = ZERO3
-    amplitude: Vec3 = ZERO3
-    omega_rad_s: float = 1.0
-    phase_rad: float = 0.0
-
-    def at(self, t_s: float) -> Vec3:
-        s = math.sin(self.omega_rad_s * t_s + self.phase_rad)
-        b, a = self.bias, self.amplitude
-        return (b[0] + a[0] * s, b[1] + a[1] * s, b[2] + a[2] * s)
-
-    def scaled(self, k: float) -> SinusoidalDisturbance:
-        return SinusoidalDisturbance(
-            tuple(k * x for x in self.bias),
-            tuple(k * x for x in self.amplitude),  # type: ignore[arg-type]
-            self.omega_rad_s,
-            self.phase_rad,
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class PlantParams:
-    """The true vehicle: mass (kg), diag inertia (kg m^2, FLU), diag drag A (N per m/s, ENU),
-    gravity (m/s^2), force disturbance (N, ENU), torque disturbance (N m, FLU)."""
-
-    mass_kg: float = 1.6
-    inertia_kg_m2: Vec3 = (0.0048, 0.008, 0.008)
-    drag_kg_s: Vec3 = (0.0005, 0.0005, 0.0005)
-    gravity_m_s2: float = 9.8
-    force_disturbance_n: SinusoidalDisturbance = SinusoidalDisturbance()
-    torque_disturbance_n_m: SinusoidalDisturbance = SinusoidalDisturbance()
 
 
 @dataclass(frozen=True, slots=True)

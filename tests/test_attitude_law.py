@@ -15,7 +15,8 @@ from offboard.control.attitude import (
 from offboard.control.linalg import IDENTITY3, cross, mat_T_mul, mat_vec, rodrigues, trace, vee
 from offboard.control.types import AttitudeThrustCommand, RobustForm, RotationalState
 from offboard.frames import matrix_from_euler_zyx
-from sim.dynamics import PlantParams, SinusoidalDisturbance, rk4_step
+from offboard.plant_params import PlantParams, SinusoidalDisturbance
+from sim.dynamics import rk4_step
 
 J = (0.006, 0.01, 0.01)
 PLANT = PlantParams(1.6, J, (0.0, 0.0, 0.0), 9.8)  # truth = model here

@@ -17,14 +17,14 @@ from pathlib import Path
 import pytest
 from runner_support import wait_until, write_config
 
-from offboard.vehicle_process import SimVehicle, free_port
+from sim.vehicle_process import SimVehicle, free_port
 
 pytestmark = pytest.mark.timeout(120)
 
 
 def offboard(*args, cwd=None, timeout=90):
     return subprocess.run(
-        [sys.executable, "-m", "offboard", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout
+        [sys.executable, "-m", "offboard_cli", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout
     )
 
 
@@ -166,7 +166,7 @@ def test_interrupt_in_flight_commands_hold(tmp_path, personality, sig, code, hol
             [
                 sys.executable,
                 "-m",
-                "offboard",
+                "offboard_cli",
                 "fly",
                 "--connect",
                 v.connect,

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from offboard.cli import main
+from offboard_cli import main
 
 
 def test_compare_writes_json_records_and_plots(tmp_path, capsys):
@@ -71,12 +71,12 @@ def test_diverging_preset_is_reported_not_raised(tmp_path, capsys):
     ],
 )
 def test_bad_input_is_one_line_and_no_traceback(argv, message):
-    p = subprocess.run([sys.executable, "-m", "offboard", *argv], capture_output=True, text=True, timeout=120)
+    p = subprocess.run([sys.executable, "-m", "offboard_cli", *argv], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     assert message in p.stderr
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
 def test_help_lists_the_subcommands():
-    p = subprocess.run([sys.executable, "-m", "offboard", "--help"], capture_output=True, text=True, timeout=60)
+    p = subprocess.run([sys.executable, "-m", "offboard_cli", "--help"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0 and "compare" in p.stdout

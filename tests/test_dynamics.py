@@ -8,10 +8,9 @@ import pytest
 
 from offboard.control.linalg import IDENTITY3, mat_T_mul
 from offboard.frames import matrix_from_euler_zyx
+from offboard.plant_params import PlantParams, SinusoidalDisturbance
 from sim.dynamics import (
-    PlantParams,
     PlantState,
-    SinusoidalDisturbance,
     f,
     pack,
     rk4_reference,

@@ -16,7 +16,7 @@ from offboard.link.autopilot import ARDUPILOT, PX4, identify
 from offboard.link.connection import Link, LinkError
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.mav import mavlink
-from offboard.vehicle_process import SimVehicle, free_port
+from sim.vehicle_process import SimVehicle, free_port
 
 pytestmark = pytest.mark.timeout(60)
 M = mavlink()

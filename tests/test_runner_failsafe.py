@@ -21,7 +21,7 @@ from offboard.link.endpoint import parse_endpoint
 from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_HOLD, PX4_POSCTL, px4_split_custom_mode
 from offboard.runner import Fault, Outcome, Pacing, Phase, Runner, RunnerSettings
-from offboard.vehicle_process import SimVehicle, free_port
+from sim.vehicle_process import SimVehicle, free_port
 
 pytestmark = pytest.mark.timeout(90)
 

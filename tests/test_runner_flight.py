@@ -16,7 +16,7 @@ from offboard.link.endpoint import parse_endpoint
 from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, px4_split_custom_mode
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
-from offboard.vehicle_process import SimVehicle, free_port
+from sim.vehicle_process import SimVehicle, free_port
 
 pytestmark = pytest.mark.timeout(120)
 M = mavlink()

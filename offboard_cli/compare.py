@@ -52,7 +52,7 @@ def register(sub) -> None:
 
 
 def _methods(text: str) -> list[Method]:
-    from offboard.cli import UserError
+    from offboard.errors import UserError
 
     out = []
     for name in text.split(","):

@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from offboard import config as config_mod
-from offboard.commands.fly import add_common, fly, report
+from offboard_cli.fly import add_common, fly, report
 
 
 def register(sub) -> None:
@@ -50,11 +50,11 @@ def register(sub) -> None:
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from offboard.cli import UserError
+    from offboard.errors import UserError
     from offboard.flight_log import default_log_dir
     from offboard.link.endpoint import parse_endpoint
     from offboard.runner import Pacing, RunnerSettings
-    from offboard.vehicle_process import SimVehicle, VehicleStartError
+    from sim.vehicle_process import SimVehicle, VehicleStartError
 
     cfg = config_mod.load(args.config, args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME

@@ -72,7 +72,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
 
 
 def positive(value, name):
-    from offboard.cli import UserError
+    from offboard.errors import UserError
 
     if value is not None and not value > 0:
         raise UserError(f"{name} must be positive, got {value:g}")
@@ -80,7 +80,7 @@ def positive(value, name):
 
 
 def run_fly(args: argparse.Namespace) -> int:
-    from offboard.cli import UserError
+    from offboard.errors import UserError
     from offboard.link.endpoint import EndpointError, parse_endpoint
     from offboard.link.mav import parse_signing_key
     from offboard.runner import Pacing, RunnerSettings

@@ -1,5 +1,0 @@
-import sys
-
-from offboard.cli import main
-
-sys.exit(main())

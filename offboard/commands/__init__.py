@@ -1,1 +1,0 @@
-"""One module per `offboard` subcommand (see offboard.cli)."""

@@ -1,0 +1,33 @@
+"""Expected failures and how a command line reports them: one line on stderr and an exit code,
+never a traceback (`offboard ...` and `python -m sim ...` share this)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+from offboard.config import ConfigError
+
+
+class UserError(Exception):
+    """An expected failure: printed as one line, exit code `code` (2: usage or config)."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
+def run_guarded(prog: str, func: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
+    """func(args) with expected failures turned into one line on stderr and an exit code."""
+    try:
+        return int(func(args) or 0)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except ConfigError as exc:
+        print(f"{prog}: config error: {exc}", file=sys.stderr)
+        return 2
+    except UserError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return exc.code

@@ -1,0 +1,40 @@
+"""The `offboard` command line: the one place where the product (`offboard`) and the simulator
+(`sim`) are wired together. `offboard` never imports `sim`; this package imports both.
+
+Each subcommand lives in its own module exposing `register(subparsers)`, which adds its parser and
+sets `func` to a callable taking the parsed arguments and returning the exit code. Expected
+failures (bad config, unreachable endpoint, refused arming) end with one line on stderr and a
+non-zero code, never a traceback (`offboard.errors.run_guarded`).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import sim.cli
+from offboard import __version__
+from offboard.errors import run_guarded
+from offboard_cli import compare, fly, sim_job
+
+# in the order --help lists them: the loopback main job, flying an autopilot, the in-process
+# study, serving the simulated vehicle
+SUBCOMMANDS = (sim_job, fly, compare, sim.cli)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="offboard",
+        description="Adaptive position-constrained quadrotor tracking controller over MAVLink "
+        "(PX4 / ArduPilot), with a simulated vehicle.",
+    )
+    parser.add_argument("--version", action="version", version=f"offboard {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in SUBCOMMANDS:
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return run_guarded(f"offboard {args.command}", args.func, args)

@@ -36,15 +36,16 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class Key:
     kind: str  # "float", "vec3", "int", "bool", "str"
-    check: str = ""  # "", "positive", "nonnegative", "unit" (0..1]
+    check: str = ""  # "", "positive", "nonnegative", "unit" (0 < x < 1)
     choices: tuple[str, ...] = ()
     required: bool = True
     default: Any = None
     doc: str = ""
+    minimum: float = -math.inf  # inclusive, on top of `check`
 
 
-def _f(check="", doc="", required=True, default=None):
-    return Key("float", check, (), required, default, doc)
+def _f(check="", doc="", required=True, default=None, minimum=-math.inf):
+    return Key("float", check, (), required, default, doc, minimum)
 
 
 def _v(check="", doc="", required=True, default=None):
@@ -194,9 +195,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
         "prestream_s": _f(
             "positive",
-            "stream setpoints this long before arming / the mode switch, s (>= 1)",
+            "stream setpoints this long before arming / the mode switch, s (>= 1: autopilots want a live "
+            "stream first)",
             required=False,
             default=1.0,
+            minimum=1.0,
         ),
         "origin_altitude_m": _f(
             "",
@@ -295,8 +298,10 @@ def _range(path: str, key: Key, values) -> None:
         raise ConfigError(f"{path}: must be > 0, got {values if len(values) > 1 else values[0]}")
     if key.check == "nonnegative" and not all(x >= 0 for x in values):
         raise ConfigError(f"{path}: must be >= 0, got {values if len(values) > 1 else values[0]}")
-    if key.check == "unit" and not all(0 < x <= 1 for x in values):
-        raise ConfigError(f"{path}: must be in (0, 1], got {values[0]}")
+    if key.check == "unit" and not all(0 < x < 1 for x in values):
+        raise ConfigError(f"{path}: must be in (0, 1), got {values[0]}")
+    if not all(x >= key.minimum for x in values):
+        raise ConfigError(f"{path}: must be >= {key.minimum:g}, got {values if len(values) > 1 else values[0]}")
 
 
 def _validate_tables(raw: dict, where: str) -> dict[str, dict[str, Any]]:

@@ -30,10 +30,16 @@ def test_settings_from_config_and_command_line():
         RunnerSettings.from_config(CFG, duration_s=0)
 
 
-def test_prestream_below_a_second_is_refused(tmp_path):
-    cfg = config.load(write_config(tmp_path / "c.toml", runner={"prestream_s": 0.5}))
-    with pytest.raises(ConfigError, match="prestream_s: must be >= 1 s"):
-        RunnerSettings.from_config(cfg)
+def test_prestream_below_a_second_is_refused_at_load(tmp_path):
+    with pytest.raises(ConfigError, match="runner.prestream_s: must be >= 1"):
+        config.load(write_config(tmp_path / "c.toml", runner={"prestream_s": 0.5}))
+
+
+@pytest.mark.parametrize("hover", [1.0, 0.0, 1.5])
+def test_a_hover_thrust_outside_the_open_unit_interval_is_refused_at_load(tmp_path, hover):
+    # the schema is the one place of the runner's ranges: it used to accept 1.0 that the runner refused
+    with pytest.raises(ConfigError, match=r"runner.hover_thrust_norm: must be in \(0, 1\)"):
+        config.load(write_config(tmp_path / "c.toml", runner={"hover_thrust_norm": hover}))
 
 
 def test_unknown_runner_key_is_refused_at_load(tmp_path):

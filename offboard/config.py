@@ -344,7 +344,7 @@ class Config:
     path: str
     preset: str
     duration_s: float
-    reference: Any
+    reference: traj.Reference
     initial_position_enu_m: tuple[float, float, float]
     initial_yaw_enu_rad: float
     bounds: PositionBounds
@@ -367,7 +367,7 @@ class Config:
         return replace(self, plant=replace(self.plant, **changes))
 
 
-def _reference(t: dict) -> Any:
+def _reference(t: dict) -> traj.Reference:
     kind = t["scenario"]["trajectory"]
     tr = t["trajectory"]
     if kind == "paper":
@@ -387,11 +387,6 @@ def _reference(t: dict) -> Any:
     return traj.FigureEight(
         tr["center_m"], tr["half_length_m"], tr["half_width_m"], tr["omega_rad_s"], math.radians(tr["yaw_deg"])
     )
-
-
-def preset_names(path: str | Path = DEFAULT_CONFIG) -> list[str]:
-    raw = _read(Path(path))
-    return list(raw.get("presets", {}))
 
 
 def _read(path: Path) -> dict:

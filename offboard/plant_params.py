@@ -28,11 +28,9 @@ class SinusoidalDisturbance:
         return (b[0] + a[0] * s, b[1] + a[1] * s, b[2] + a[2] * s)
 
     def scaled(self, k: float) -> SinusoidalDisturbance:
+        b, a = self.bias, self.amplitude
         return SinusoidalDisturbance(
-            tuple(k * x for x in self.bias),
-            tuple(k * x for x in self.amplitude),  # type: ignore[arg-type]
-            self.omega_rad_s,
-            self.phase_rad,
+            (k * b[0], k * b[1], k * b[2]), (k * a[0], k * a[1], k * a[2]), self.omega_rad_s, self.phase_rad
         )
 
 

@@ -9,9 +9,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from offboard.control.linalg import ZERO3, Vec3
 from offboard.control.types import ReferenceSample
+
+
+class Reference(Protocol):
+    """Anything with `sample(t_s) -> ReferenceSample` (t_s in s from the reference's start)."""
+
+    def sample(self, t_s: float) -> ReferenceSample: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +125,7 @@ class FigureEight:
 class Shifted:
     """`inner` moved by `offset_enu_m` and started `t0_s` later."""
 
-    inner: object
+    inner: Reference
     offset_enu_m: Vec3 = ZERO3
     t0_s: float = 0.0
 
@@ -150,8 +157,8 @@ class Blend:
     velocity and acceleration stay continuous. Yaw blends the same way (no wrap handling needed
     as long as both yaws are within pi of each other)."""
 
-    first: object
-    second: object
+    first: Reference
+    second: Reference
     t0_s: float
     duration_s: float
 
@@ -179,17 +186,18 @@ class Blend:
             for i in range(3)
         ]
         yaw = mix(a.yaw_enu_rad, b.yaw_enu_rad, a.yaw_rate_rad_s, b.yaw_rate_rad_s, a.yaw_acc_rad_s2, b.yaw_acc_rad_s2)
+        x, y, z = comps
         return ReferenceSample(
-            tuple(c[0] for c in comps),
-            tuple(c[1] for c in comps),
-            tuple(c[2] for c in comps),  # type: ignore[arg-type]
+            (x[0], y[0], z[0]),
+            (x[1], y[1], z[1]),
+            (x[2], y[2], z[2]),
             yaw[0],
             yaw[1],
             yaw[2],
         )
 
 
-def extent(reference, duration_s: float, step_s: float = 0.01) -> tuple[Vec3, Vec3]:
+def extent(reference: Reference, duration_s: float, step_s: float = 0.01) -> tuple[Vec3, Vec3]:
     """(min, max) of the reference position over [0, duration_s], sampled every step_s."""
     lo = [math.inf] * 3
     hi = [-math.inf] * 3

@@ -1,4 +1,5 @@
-"""The pure control core: the paper's laws, standard library (and numpy, where it pays) only.
+"""The pure control core: the paper's laws, on plain floats and the standard library only (on
+3-vectors numpy's per-call overhead costs about ten times the arithmetic; see `linalg`).
 
 - `barrier`: the position-bound transform xi, H, dH/dt, inverse (errata 1, 2)
 - `position`: adaptive backstepping (Methods 1, 2), PD (Method 3), disturbance estimate

@@ -51,9 +51,10 @@ class AttitudeParams:
     inertia_kg_m2: the controller's nominal diag(J). k3 (N m per unit e_R), k4 (N m s/rad).
     adapt_lambda, adapt_sigma (rad/s): the paper's bound-estimate law; lambda 0 turns it off.
     disturbance_gain: gamma_a (N m per rad of accumulated rate error), 0 = off; disturbance_cross:
-    c_a (1/s), the weight of e_R in the update; disturbance_max_n_m: projection bound; disturbance_freeze_error: |e_R| above which the
-    estimate is held (a large error is a manoeuvre the loop is still catching up with, not a
-    disturbance: integrating it winds the estimate up against the projection bound).
+    c_a (1/s), the weight of e_R in the update; disturbance_max_n_m: projection bound;
+    disturbance_freeze_error: |e_R| above which the estimate is held (a large error is a manoeuvre
+    the loop is still catching up with, not a disturbance: integrating it winds the estimate up
+    against the projection bound).
     """
 
     inertia_kg_m2: Vec3 = (0.006, 0.01, 0.01)

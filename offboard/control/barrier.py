@@ -9,7 +9,7 @@ unconstrained one,
 which goes to -inf / +inf at the bounds, so a bounded xi keeps x strictly inside. Its derivative is
 `H = d xi / d x`, so that `d xi / dt = H(x) dx/dt`.
 
-Errata (see ARCHITECTURE.md):
+Errata (docs/paper.md lists all six):
 
 1. The paper prints `h = (upper + lower - 2x) / D^2` with D = (x - lower)(upper - x). That is
    the derivative of 1/D, not of x/D; it vanishes at x = 0, where the vehicle starts, so H^-1 is

@@ -29,10 +29,6 @@ def scale(k: float, a: Vec3) -> Vec3:
     return (k * a[0], k * a[1], k * a[2])
 
 
-def hadamard(a: Vec3, b: Vec3) -> Vec3:
-    return (a[0] * b[0], a[1] * b[1], a[2] * b[2])
-
-
 def dot(a: Vec3, b: Vec3) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 

@@ -60,10 +60,6 @@ class OuterDiagnostics:
     eps2: Vec3 = ZERO3
 
 
-def initial_adaptive_state() -> PositionAdaptiveState:
-    return PositionAdaptiveState()
-
-
 def outer_step(
     state: TranslationalState,
     ref: ReferenceSample,

@@ -158,7 +158,7 @@ def backstepping_law(
         denom = math.sqrt(eps2[0] ** 2 + eps2[1] ** 2 + eps2[2] ** 2) + sigma
         denoms = (denom, denom, denom)
     else:
-        denoms = tuple(abs(e) + sigma for e in eps2)
+        denoms = (abs(eps2[0]) + sigma, abs(eps2[1]) + sigma, abs(eps2[2]) + sigma)
     eta, dhat = adaptive.eta_hat_m_s2, adaptive.disturbance_hat_m_s2
     accel = tuple(base[i] - eta[i] * eps2[i] / denoms[i] - dhat[i] for i in range(3))
     eta_rate = tuple(params.adapt_lambda * eps2[i] * eps2[i] / denoms[i] for i in range(3))
@@ -191,7 +191,10 @@ def integrate_adaptive(
         dist = adaptive.disturbance_hat_m_s2
     else:
         lim = disturbance_max_m_s2
-        dist = tuple(
-            min(lim, max(-lim, adaptive.disturbance_hat_m_s2[i] + dt_s * out.disturbance_rate[i])) for i in range(3)
+        d, rate = adaptive.disturbance_hat_m_s2, out.disturbance_rate
+        dist = (
+            min(lim, max(-lim, d[0] + dt_s * rate[0])),
+            min(lim, max(-lim, d[1] + dt_s * rate[1])),
+            min(lim, max(-lim, d[2] + dt_s * rate[2])),
         )
     return PositionAdaptiveState(eta, dist)  # type: ignore[arg-type]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -195,8 +195,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
         "prestream_s": _f(
             "positive",
-            "stream setpoints this long before arming / the mode switch, s (>= 1: autopilots want a live "
-            "stream first)",
+            "stream setpoints this long before arming / the mode switch, s (>= 1: autopilots want a live stream first)",
             required=False,
             default=1.0,
             minimum=1.0,
@@ -362,8 +361,6 @@ class Config:
 
     def with_plant(self, **changes) -> Config:
         """A copy with true-plant fields replaced (for robustness studies)."""
-        from dataclasses import replace
-
         return replace(self, plant=replace(self.plant, **changes))
 
 
@@ -418,25 +415,51 @@ def parse_overrides(items: list[str]) -> dict:
 def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides: dict | None = None) -> Config:
     """Load and validate `preset` of the file (the file's `default_preset` when None), then apply
     `overrides` ({section: {key: value}}), validated like the file."""
-
     path = Path(path)
-    raw = _read(path)
+    name, tables = _preset_tables(path, _read(path), preset, overrides)
+    where = f"{path.name}[{name}] "
+    t = _validate_tables(tables, where)
+    bounds = _bounds(t["bounds"], where)
+    _check_limits_and_rates(t["limits"], t["rates"], where)
+    reference = _reference(t)
+    _check_inside_bounds(reference, bounds, t["scenario"], where)
+    sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]
+    return Config(
+        path=str(path),
+        preset=name,
+        duration_s=sc["duration_s"],
+        reference=reference,
+        initial_position_enu_m=sc["initial_position_m"],
+        initial_yaw_enu_rad=math.radians(sc["initial_yaw_deg"]),
+        bounds=bounds,
+        model=NominalModel(m["mass_kg"], m["drag_kg_s"], m["gravity_m_s2"]),
+        plant=_plant(t["plant"], m["gravity_m_s2"]),
+        limits=ThrustLimits(math.radians(lim["max_tilt_deg"]), lim["thrust_min_n"], lim["thrust_max_n"]),
+        rates=Rates(r["outer_hz"], r["inner_hz"], r["plant_hz"]),
+        backstepping=_backstepping(t["position"]),
+        pd=PDParams(t["pd"]["kp"], t["pd"]["kd"]),
+        attitude=_attitude(t["attitude"], m["inertia_kg_m2"]),
+        tables=t,
+    )
+
+
+def _preset_tables(path: Path, raw: dict, preset: str | None, overrides: dict | None) -> tuple[str, dict]:
+    """(preset name, the file's base tables merged with the preset's and the overrides)."""
     presets = raw.pop("presets", {})
     default = raw.pop("default_preset", None)
     name = preset or default
     if name is None:
-        tables = raw
-        name = "base"
+        tables, name = raw, "base"
     else:
         if name not in presets:
             raise ConfigError(f"{path}: no preset {name!r} (presets: {', '.join(presets) or 'none'})")
         tables = _deep_merge(raw, presets[name])
     if overrides:
         tables = _deep_merge(tables, overrides)
-    t = _validate_tables(tables, f"{path.name}[{name}] ")
-    where = f"{path.name}[{name}] "
+    return name, tables
 
-    b = t["bounds"]
+
+def _bounds(b: dict, where: str) -> PositionBounds:
     for i in range(3):
         if not b["lower_m"][i] < b["upper_m"][i]:
             raise ConfigError(
@@ -447,38 +470,42 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
         bounds.axes()
     except ValueError as exc:
         raise ConfigError(f"{where}bounds: {exc}") from None
+    return bounds
 
-    lim = t["limits"]
+
+def _check_limits_and_rates(lim: dict, r: dict, where: str) -> None:
     if not lim["max_tilt_deg"] < 90.0:
         raise ConfigError(f"{where}limits.max_tilt_deg: must be below 90, got {lim['max_tilt_deg']}")
     if not lim["thrust_min_n"] < lim["thrust_max_n"]:
         raise ConfigError(f"{where}limits: thrust_min_n must be below thrust_max_n")
-    r = t["rates"]
     ratio = r["plant_hz"] / r["inner_hz"]
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ConfigError(f"{where}rates.plant_hz: must be an integer multiple of inner_hz")
     if r["inner_hz"] < r["outer_hz"]:
         raise ConfigError(f"{where}rates.inner_hz: must be >= outer_hz")
 
-    sc = t["scenario"]
-    reference = _reference(t)
+
+def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: dict, where: str) -> None:
+    """The reference over the scenario's duration and the initial position lie inside the bounds."""
     lo, hi = traj.extent(reference, sc["duration_s"])
+    lower, upper = bounds.lower_m, bounds.upper_m
     for i in range(3):
-        if not (b["lower_m"][i] < lo[i] and hi[i] < b["upper_m"][i]):
+        if not (lower[i] < lo[i] and hi[i] < upper[i]):
             raise ConfigError(
                 f"{where}bounds: the trajectory spans [{lo[i]:.3f}, {hi[i]:.3f}] m on {'xyz'[i]}, "
-                f"which is not inside ({b['lower_m'][i]}, {b['upper_m'][i]})"
+                f"which is not inside ({lower[i]}, {upper[i]})"
             )
     p0 = sc["initial_position_m"]
     if not bounds.contains(p0):
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
 
-    m, pl, pos, att = t["model"], t["plant"], t["position"], t["attitude"]
-    plant = PlantParams(
+
+def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:
+    return PlantParams(
         pl["mass_kg"],
         pl["inertia_kg_m2"],
         pl["drag_kg_s"],
-        m["gravity_m_s2"],
+        gravity_m_s2,
         SinusoidalDisturbance(
             pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"], pl["force_disturbance_omega_rad_s"]
         ),
@@ -488,40 +515,31 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
             pl["torque_disturbance_omega_rad_s"],
         ),
     )
-    return Config(
-        path=str(path),
-        preset=name,
-        duration_s=sc["duration_s"],
-        reference=reference,
-        initial_position_enu_m=p0,
-        initial_yaw_enu_rad=math.radians(sc["initial_yaw_deg"]),
-        bounds=bounds,
-        model=NominalModel(m["mass_kg"], m["drag_kg_s"], m["gravity_m_s2"]),
-        plant=plant,
-        limits=ThrustLimits(math.radians(lim["max_tilt_deg"]), lim["thrust_min_n"], lim["thrust_max_n"]),
-        rates=Rates(r["outer_hz"], r["inner_hz"], r["plant_hz"]),
-        backstepping=BacksteppingParams(
-            pos["k1"],
-            pos["k2"],
-            pos["adapt_lambda"],
-            pos["adapt_sigma"],
-            RobustForm(pos["robust_form"]),
-            pos["disturbance_gain"],
-            pos["disturbance_max_m_s2"],
-        ),
-        pd=PDParams(t["pd"]["kp"], t["pd"]["kd"]),
-        attitude=AttitudeParams(
-            m["inertia_kg_m2"],
-            att["k3"],
-            att["k4"],
-            att["adapt_lambda"],
-            att["adapt_sigma"],
-            AttitudeErrorForm(att["error_form"]),
-            RobustForm(att["robust_form"]),
-            att["disturbance_gain"],
-            att["disturbance_cross"],
-            att["disturbance_max_n_m"],
-            att["disturbance_freeze_error"],
-        ),
-        tables=t,
+
+
+def _backstepping(pos: dict) -> BacksteppingParams:
+    return BacksteppingParams(
+        pos["k1"],
+        pos["k2"],
+        pos["adapt_lambda"],
+        pos["adapt_sigma"],
+        RobustForm(pos["robust_form"]),
+        pos["disturbance_gain"],
+        pos["disturbance_max_m_s2"],
+    )
+
+
+def _attitude(att: dict, inertia_kg_m2: tuple[float, float, float]) -> AttitudeParams:
+    return AttitudeParams(
+        inertia_kg_m2,
+        att["k3"],
+        att["k4"],
+        att["adapt_lambda"],
+        att["adapt_sigma"],
+        AttitudeErrorForm(att["error_form"]),
+        RobustForm(att["robust_form"]),
+        att["disturbance_gain"],
+        att["disturbance_cross"],
+        att["disturbance_max_n_m"],
+        att["disturbance_freeze_error"],
     )

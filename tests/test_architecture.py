@@ -162,16 +162,19 @@ def _hand_written_numbers(tree: ast.Module) -> list[tuple[str, int, int]]:
 
 
 def _int_to_str_tables(tree: ast.Module) -> list[tuple[str, int]]:
-    """Module-level dicts from integers to strings: name tables pymavlink already has."""
+    """Module-level dicts from numbers (literals or named constants) to strings: name tables that
+    pymavlink already has (`enums[...][n].name`)."""
     out = []
     for node in tree.body:
-        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Dict) and node.value.keys:
-            keys, values = node.value.keys, node.value.values
-            if all(k is not None and not isinstance(k, ast.Constant | ast.Dict) for k in keys) or all(
-                k is not None and _int_literal(k) is not None for k in keys
-            ):
-                if all(isinstance(v, ast.Constant) and isinstance(v.value, str) for v in values):
-                    out.extend((t.id, node.lineno) for t in node.targets if isinstance(t, ast.Name))
+        if not (isinstance(node, ast.Assign) and isinstance(node.value, ast.Dict) and node.value.keys):
+            continue
+        keys, values = node.value.keys, node.value.values
+        numbers = all(
+            k is not None and (_int_literal(k) is not None or isinstance(k, ast.Name | ast.Attribute)) for k in keys
+        )
+        names = all(isinstance(v, ast.Constant) and isinstance(v.value, str) for v in values)
+        if numbers and names:
+            out.extend((t.id, node.lineno) for t in node.targets if isinstance(t, ast.Name))
     return out
 
 

@@ -46,7 +46,8 @@ def test_compare_writes_json_records_and_plots(tmp_path, capsys):
     for run in doc["runs"].values():
         assert keys <= set(run)
         assert len(run["max_abs_position_m"]) == 3 and len(run["steady_state_error_m"]) == 3
-        header = open(run["record"]).readline().strip().split(",")
+        with open(run["record"]) as fh:
+            header = fh.readline().strip().split(",")
         for col in ("t", "x", "y", "z", "x_d", "y_d", "z_d", "psi", "psi_d", "U1", "U2", "U3", "U4", "eta_p_x"):
             assert col in header
     pngs = sorted(p.name for p in (tmp_path / "p").glob("*.png"))

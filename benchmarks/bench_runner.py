@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))  # runner_support.dump_toml
 
 from offboard import config  # noqa: E402
-from offboard.link.connection import Link  # noqa: E402
+from offboard.link.link import Link  # noqa: E402
 from offboard.link.endpoint import parse_endpoint  # noqa: E402
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings  # noqa: E402
 from sim.vehicle_process import SimVehicle  # noqa: E402

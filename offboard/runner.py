@@ -50,25 +50,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 from offboard import frames
 from offboard.config import Config, ConfigError
 from offboard.control.barrier import OutOfBoundsError, PositionBounds
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, outer_step
 from offboard.control.position import PositionAdaptiveState
-from offboard.link.autopilot import (
-    GUID_OPTIONS_THRUST_AS_THRUST,
-    MAV_LANDED_STATE_ON_GROUND,
-    MAV_PARAM_TYPE_INT32,
-    MSG_ID_EXTENDED_SYS_STATE,
-    MSG_ID_GLOBAL_POSITION_INT,
-    MSG_ID_HEARTBEAT,
-    MSG_ID_HOME_POSITION,
-    AutopilotKind,
-    IdentifyError,
-    identify,
-)
-from offboard.link.connection import MAV_CMD_DO_SET_MODE, MAV_RESULT_TEMPORARILY_REJECTED, Command, Link, LinkError
+from offboard.link.autopilot import GUID_OPTIONS_THRUST_AS_THRUST, AutopilotKind, IdentifyError, identify
+from offboard.link.commands import Command, CommandResult
+from offboard.link.connection import LinkError
+from offboard.link.link import Link
 from offboard.link.setpoint import (
     AttitudeSetpoint,
     InvalidSetpointError,
@@ -421,17 +414,17 @@ class Runner:
 
     def _safe_abort(self) -> None:
         """After an abort outside a failsafe: a vehicle we armed on the ground is disarmed."""
-        hb = self.link.vehicle
+        hb = self.link.connection.vehicle
         if (
             self._fault is None
             and self._armed_by_us
             and self.landed_start
             and hb is not None
             and hb.armed
-            and self.link.conn is not None
-            and not self.link.dead
+            and self.link.connection.is_open
+            and not self.link.connection.dead
         ):
-            self.link.arm(False)
+            self.link.commands.arm(False)
             self.link.poll(0.2)
             self.log("abort", "disarm sent (the vehicle was armed for this flight and never took off)")
         self._restore_params()
@@ -452,7 +445,7 @@ class Runner:
 
     def _setup(self) -> None:
         s, link = self.s, self.link
-        ep = link.endpoint
+        ep = link.connection.endpoint
         self.log("link", f"connecting to {ep.text or ep} (up to {s.connect_timeout_s:g} s)")
         try:
             link.open(s.connect_timeout_s)
@@ -461,8 +454,8 @@ class Runner:
         self.log("link", f"opened {ep.text or ep}")
         try:
             hb = None
-            if self._wait(lambda: link.vehicle is not None, s.connect_timeout_s):
-                hb = link.vehicle
+            if self._wait(lambda: link.connection.vehicle is not None, s.connect_timeout_s):
+                hb = link.connection.vehicle
         except LinkError as exc:
             raise _Abort(Outcome.NO_CONNECTION, str(exc)) from None
         if hb is None:
@@ -484,9 +477,9 @@ class Runner:
         self._anchor()
 
     def _no_heartbeat_reason(self) -> str:
-        link, ep = self.link, self.link.endpoint
+        link, ep = self.link, self.link.connection.endpoint
         text = f"no heartbeat from {ep.text or ep} within {self.s.connect_timeout_s:g} s"
-        c = link.counters
+        c = link.connection.counters
         if c.unsigned_rejected:
             text += f" ({c.unsigned_rejected} unsigned messages refused: the vehicle does not sign; drop --signing-key)"
         elif c.bad_data:
@@ -500,29 +493,32 @@ class Runner:
     def _request_streams(self) -> None:
         link, ap, rate = self.link, self.autopilot, self.s.rate_hz
         link.telemetry.set_source(ap.telemetry_source)
-        cmds = [link.set_message_interval(m, rate) for m in ap.telemetry_messages()]
+        cmds = [link.commands.set_message_interval(m, rate) for m in ap.telemetry_messages()]
         # heartbeats faster than 1 Hz (where the autopilot allows it) so that a mode change by
         # someone else is seen within HEARTBEAT_RATE_HZ's period, not a second
-        hb_cmd = link.set_message_interval(MSG_ID_HEARTBEAT, HEARTBEAT_RATE_HZ)
-        extra = [hb_cmd, link.set_message_interval(MSG_ID_EXTENDED_SYS_STATE, 5.0)]
+        hb_cmd = link.commands.set_message_interval(mav.MAVLINK_MSG_ID_HEARTBEAT, HEARTBEAT_RATE_HZ)
+        extra = [hb_cmd, link.commands.set_message_interval(mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)]
         if ap.kind is AutopilotKind.ARDUPILOT:
-            extra.append(link.set_message_interval(MSG_ID_GLOBAL_POSITION_INT, 5.0))
-        extra.append(link.request_message(MSG_ID_HOME_POSITION))
+            extra.append(link.commands.set_message_interval(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0))
+        extra.append(link.commands.request_message(mav.MAVLINK_MSG_ID_HOME_POSITION))
         self._wait(lambda: all(c.done for c in cmds + extra), 4.0)
-        refused = [c for c in cmds if c.done and not c.accepted and not c.timed_out]
+        refused = [c for c in cmds if c.refused]
         if refused and ap.telemetry_source == Source.ODOMETRY:
             self.log("link", f"{refused[0].describe()}: falling back to LOCAL_POSITION_NED + ATTITUDE_QUATERNION")
             link.telemetry.set_source(Source.POSITION_AND_ATTITUDE)
-            from offboard.link.autopilot import MSG_ID_ATTITUDE_QUATERNION, MSG_ID_LOCAL_POSITION_NED
-
-            cmds = [link.set_message_interval(m, rate) for m in (MSG_ID_LOCAL_POSITION_NED, MSG_ID_ATTITUDE_QUATERNION)]
+            cmds = [
+                link.commands.set_message_interval(m, rate)
+                for m in (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+            ]
             self._wait(lambda: all(c.done for c in cmds), 4.0)
-            refused = [c for c in cmds if c.done and not c.accepted and not c.timed_out]
+            refused = [c for c in cmds if c.refused]
         if refused:
             raise _Abort(Outcome.REFUSED, f"vehicle refused the telemetry rate: {refused[0].describe()}")
         for c in cmds:
             if c.timed_out or not c.done:
-                self.log("link", f"{c.describe()} (continuing; the stream may already run){link.signing_hint()}")
+                self.log(
+                    "link", f"{c.describe()} (continuing; the stream may already run){link.connection.signing_hint()}"
+                )
         self.info["telemetry_source"] = link.telemetry.source
         self.info["heartbeat_hz"] = HEARTBEAT_RATE_HZ if hb_cmd.accepted else 1.0
         if hb_cmd.accepted:
@@ -532,10 +528,11 @@ class Runner:
         self.info["heartbeat_timeout_s"] = self.heartbeat_timeout_s
         self.log("link", f"requested {link.telemetry.source} at {rate:g} Hz")
 
-    def _param(self, name: str, value=None, param_type=9):
-        req = self.link.param_read(name) if value is None else self.link.param_set(name, value, param_type)
+    def _param(self, name: str, value=None, param_type=mav.MAV_PARAM_TYPE_REAL32):
+        params = self.link.params
+        req = params.read(name) if value is None else params.set(name, value, param_type)
         self._wait(lambda: req.done, 3.0)
-        return req
+        return params.settle(req)
 
     def _read_params(self) -> None:
         s, ap = self.s, self.autopilot
@@ -574,7 +571,7 @@ class Runner:
             self.info["GUID_OPTIONS_before"] = current
             if not current & GUID_OPTIONS_THRUST_AS_THRUST:
                 want = current | GUID_OPTIONS_THRUST_AS_THRUST
-                set_req = self._param("GUID_OPTIONS", want, req.value_type or MAV_PARAM_TYPE_INT32)
+                set_req = self._param("GUID_OPTIONS", want, req.param_type or mav.MAV_PARAM_TYPE_INT32)
                 if not set_req.ok:
                     got = "no echo" if set_req.value is None else f"echo {set_req.value:g}"
                     raise _Abort(Outcome.REFUSED, f"ArduPilot did not confirm GUID_OPTIONS = {want} ({got})")
@@ -594,7 +591,7 @@ class Runner:
             if self._wait(lambda: link.telemetry.snapshot() is not None, 0.5):
                 break
             now = self.clock()
-            if link.heartbeat_age_s(now) > max(s.heartbeat_timeout_s, 3.0):
+            if link.connection.heartbeat_age_s(now) > max(s.heartbeat_timeout_s, 3.0):
                 raise _Abort(Outcome.NO_CONNECTION, "vehicle heartbeat lost while waiting for its position")
             if now - t0 > s.position_timeout_s:
                 hint = ""
@@ -623,9 +620,9 @@ class Runner:
     def _anchor(self) -> None:
         link, s, cfg = self.link, self.s, self.cfg
         st = link.telemetry.snapshot()
-        hb = link.vehicle
+        hb = link.connection.vehicle
         landed_state = link.telemetry.status.landed_state
-        self.landed_start = (landed_state == MAV_LANDED_STATE_ON_GROUND) if landed_state else not hb.armed
+        self.landed_start = (landed_state == mav.MAV_LANDED_STATE_ON_GROUND) if landed_state else not hb.armed
         init = cfg.initial_position_enu_m
         if self.landed_start:
             p0 = st.pos_enu_m
@@ -691,7 +688,7 @@ class Runner:
     def _loop(self) -> None:
         link, s = self.link, self.s
         ap = self.autopilot
-        hb = link.vehicle
+        hb = link.connection.vehicle
         skip_prestream = hb.armed and ap.applies_setpoints_in(hb.custom_mode)
         if skip_prestream:
             self.log(
@@ -731,7 +728,9 @@ class Runner:
             try:
                 if link_error is not None:
                     raise _FaultRaised(
-                        Fault.LOST_HEARTBEAT, link_error, self._rel(link.vehicle.rx_s) if link.vehicle else None
+                        Fault.LOST_HEARTBEAT,
+                        link_error,
+                        self._rel(link.connection.vehicle.rx_s) if link.connection.vehicle else None,
                     )
                 self._check_faults(state, now, fresh, t_wait)
                 done = self._cycle(state, now)
@@ -765,18 +764,18 @@ class Runner:
     def _check_faults(self, state: VehicleState | None, now: float, fresh: bool, t_wait: float) -> None:
         self._check_signal()
         link, s, ap = self.link, self.s, self.autopilot
-        if link.dead:
+        if link.connection.dead:
             raise _FaultRaised(
                 Fault.LOST_HEARTBEAT,
                 "the vehicle closed the connection",
-                self._rel(link.vehicle.rx_s) if link.vehicle else None,
+                self._rel(link.connection.vehicle.rx_s) if link.connection.vehicle else None,
             )
-        hb_age = link.heartbeat_age_s(now)
+        hb_age = link.connection.heartbeat_age_s(now)
         if hb_age > self.heartbeat_timeout_s:
             raise _FaultRaised(
                 Fault.LOST_HEARTBEAT,
                 f"no HEARTBEAT for {hb_age:.2f} s (limit {self.heartbeat_timeout_s:g} s)",
-                self._rel(link.vehicle.rx_s),
+                self._rel(link.connection.vehicle.rx_s),
             )
         if state is None or not fresh:
             last = self._rel(state.position.rx_s) if state is not None else None
@@ -791,7 +790,7 @@ class Runner:
                 self._rel(rx),
             )
         if self._confirmed_s is not None:
-            hb = link.vehicle
+            hb = link.connection.vehicle
             if hb.rx_s > self._confirmed_s + MODE_GRACE_S:
                 if not ap.is_offboard(hb.custom_mode):
                     raise _FaultRaised(
@@ -849,13 +848,13 @@ class Runner:
 
     def _send(self, sp: AttitudeSetpoint, now: float) -> float:
         """Encode and send; returns perf_counter() after the send (self._t_encoded: before it)."""
-        link = self.link
-        buf = link.pack(encode(link.mav, sp, link.target_system, link.target_component, link.time_boot_ms()))
+        c = self.link.connection
+        buf = c.pack(encode(c.mav, sp, c.target_system, c.target_component, c.time_boot_ms()))
         self._t_encoded = time.perf_counter()
         self._c_encoded = time.thread_time()
-        link.write(buf)
+        c.write(buf)
         t_sent = time.perf_counter()
-        link.counters.setpoints_sent += 1
+        c.counters.setpoints_sent += 1
         if self.phase in FLYING and self._last_send_s is not None:
             self.timing.periods_s.append(now - self._last_send_s)
         self._last_send_s = now
@@ -867,11 +866,11 @@ class Runner:
         self._engage_step = step
         if step == "arm":
             self._armed_by_us = True
-            return link.arm(True)
-        return link.set_mode(ap.offboard_mode)
+            return link.commands.arm(True)
+        return link.commands.set_mode(ap.offboard_mode)
 
     def _step_state_ok(self, step: str) -> bool:
-        hb = self.link.vehicle
+        hb = self.link.connection.vehicle
         if step == "arm":
             return hb.armed
         return self.autopilot.is_offboard(hb.custom_mode)
@@ -906,7 +905,7 @@ class Runner:
             self.log("engage", f"{cmd.name}: no ACK, confirmed by the heartbeat")
             self._engage_cmd = None
             return
-        if cmd.result == MAV_RESULT_TEMPORARILY_REJECTED and self._engage_temp_rejects < ENGAGE_TEMP_REJECT_RETRIES:
+        if cmd.result is CommandResult.TEMPORARILY_REJECTED and self._engage_temp_rejects < ENGAGE_TEMP_REJECT_RETRIES:
             self._engage_temp_rejects += 1
             self.log("engage", f"{cmd.name} temporarily rejected{self._vehicle_says(cmd)}; retrying")
             self._engage_cmd = None
@@ -914,7 +913,7 @@ class Runner:
             self._engage_retry_at = now + cmd.retry_s
             return
         what = "arm" if step == "arm" else f"switch to {self.autopilot.offboard_name}"
-        hint = self.link.signing_hint() if cmd.timed_out else ""
+        hint = self.link.connection.signing_hint() if cmd.timed_out else ""
         raise _Abort(Outcome.REFUSED, f"vehicle refused to {what}: {cmd.describe()}{self._vehicle_says(cmd)}{hint}")
 
     def _vehicle_says(self, cmd: Command) -> str:
@@ -1141,8 +1140,13 @@ class Runner:
         phase = self.phase.value
         if not engaged:
             action = "stopped streaming (not engaged)"
-            if self._armed_by_us and self.landed_start and self.link.vehicle and self.link.vehicle.armed:
-                self.link.arm(False)
+            if (
+                self._armed_by_us
+                and self.landed_start
+                and self.link.connection.vehicle
+                and self.link.connection.vehicle.armed
+            ):
+                self.link.commands.arm(False)
                 action += "; disarm sent"
             self._fault = FaultReport(
                 f.fault, f.detail, phase, detected, action, self._rel(self.clock()), f.last_good_s
@@ -1158,7 +1162,7 @@ class Runner:
         else:
             mode = self.autopilot.land_mode if self.s.failsafe_action == "land" else self.autopilot.hold_mode
             best_effort = f.fault is Fault.LOST_HEARTBEAT
-            self.link.set_mode(mode)
+            self.link.commands.set_mode(mode)
             action = f"stopped streaming, sent {self.autopilot.mode_name(mode)}" + (
                 " (best effort)" if best_effort else ""
             )
@@ -1181,11 +1185,11 @@ class Runner:
         """Wait (streaming nothing) until the vehicle reports `mode`; falls back where one exists."""
         ap, link = self.autopilot, self.link
         self.phase = Phase.HANDOVER
-        cmd = link.commands.get(MAV_CMD_DO_SET_MODE)
+        cmd = link.commands.newest(mav.MAV_CMD_DO_SET_MODE)
         t0 = self.clock()
 
         def shows() -> bool:
-            return link.vehicle.rx_s > t0 and ap.same_mode(link.vehicle.custom_mode, mode)
+            return link.connection.vehicle.rx_s > t0 and ap.same_mode(link.connection.vehicle.custom_mode, mode)
 
         link.wait_for(lambda: (cmd is not None and cmd.done) or shows(), HANDOVER_CONFIRM_S)
         ok = (cmd is not None and cmd.accepted) or shows()
@@ -1194,7 +1198,7 @@ class Runner:
             refusal = cmd.describe() if cmd is not None else "no answer"
             if fallback is not None:
                 self.log("handover", f"{ap.mode_name(mode)} refused ({refusal}); trying {ap.mode_name(fallback)}")
-                link.set_mode(fallback)
+                link.commands.set_mode(fallback)
                 return self._confirm_mode(fallback)
             self.log("handover", f"{ap.mode_name(mode)} not confirmed ({refusal})")
             return False
@@ -1203,12 +1207,12 @@ class Runner:
 
     def _restore_params(self) -> None:
         if self._guid_options_orig is not None:
-            req = self.link.param_set("GUID_OPTIONS", self._guid_options_orig, MAV_PARAM_TYPE_INT32)
+            req = self.link.params.set("GUID_OPTIONS", self._guid_options_orig, mav.MAV_PARAM_TYPE_INT32)
             self.link.wait_for(lambda: req.done, 2.0)
             self.log(
                 "param",
                 f"GUID_OPTIONS restored to {self._guid_options_orig:g}"
-                if req.ok
+                if self.link.params.settle(req).ok
                 else "GUID_OPTIONS could not be restored",
             )
             self._guid_options_orig = None
@@ -1218,13 +1222,13 @@ class Runner:
         s, ap, link = self.s, self.autopilot, self.link
         self._stop_streaming()
         mode = ap.land_mode if s.end_action == "land" else ap.hold_mode
-        link.set_mode(mode)
+        link.commands.set_mode(mode)
         self.log("handover", f"flight complete; stopped streaming, sent {ap.mode_name(mode)}")
         confirmed = self._confirm_mode(mode)
         if not confirmed:
             self._restore_params()
             return Outcome.FAILSAFE, f"flight complete, but the vehicle did not confirm {ap.mode_name(mode)}"
-        final_mode = link.vehicle.custom_mode if link.vehicle else mode
+        final_mode = link.connection.vehicle.custom_mode if link.connection.vehicle else mode
         if s.end_action == "land" or ap.same_mode(final_mode, ap.land_mode):
             if not self._wait_landed():
                 self._restore_params()
@@ -1242,15 +1246,15 @@ class Runner:
             if self._signal is not None:
                 self.log("handover", "interrupted while landing; the vehicle keeps landing on its own")
                 return False
-            hb = link.vehicle
-            landed = link.telemetry.status.landed_state == MAV_LANDED_STATE_ON_GROUND
+            hb = link.connection.vehicle
+            landed = link.telemetry.status.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
             if landed and not hb.armed:
                 self.log("handover", f"landed and disarmed ({self.clock() - t0:.1f} s)")
                 return True
             if landed and landed_at is None:
                 landed_at = self.clock()
             if landed and hb.armed and not disarm_sent and self.clock() - landed_at > 5.0:
-                link.arm(False)
+                link.commands.arm(False)
                 disarm_sent = True
                 self.log("handover", "landed but still armed after 5 s: disarm sent")
         return False

@@ -114,7 +114,7 @@ def fly(
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
     adds keys to the summary (offboard sim adds the in-process comparison)."""
     from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
-    from offboard.link.connection import Link
+    from offboard.link.link import Link
     from offboard.runner import Outcome, Runner
 
     created = log_dir_arg is None
@@ -128,7 +128,7 @@ def fly(
     finally:
         display.close()
         link.close()
-    if result.outcome is Outcome.NO_CONNECTION and link.counters.received == 0 and created:
+    if result.outcome is Outcome.NO_CONNECTION and link.connection.counters.received == 0 and created:
         shutil.rmtree(log_dir, ignore_errors=True)  # nothing to keep from a wrong address
         if not root_existed:
             try:

@@ -1,6 +1,7 @@
 """The MAVLink link against the simulated vehicle (its own process on loopback): heartbeat and
-identification, commands with ACK and retry, parameters with echo, signing, the tlog, and the
-one-line errors of an endpoint that cannot be opened."""
+identification, commands with ACK and retry (serialised per command id, so a lost ACK cannot move
+an answer to another request), parameters with echo, signing, the tlog, and the one-line errors of
+an endpoint that cannot be opened."""
 
 from __future__ import annotations
 
@@ -13,9 +14,12 @@ import pytest
 from runner_support import FaultProxy
 
 from offboard.link.autopilot import ARDUPILOT, PX4, identify
-from offboard.link.connection import Link, LinkError
+from offboard.link.commands import CommandResult
+from offboard.link.connection import LinkError
 from offboard.link.endpoint import parse_endpoint
+from offboard.link.link import Link
 from offboard.link.mav import mavlink
+from offboard.link.params import ParamOutcome
 from sim.vehicle_process import SimVehicle, free_port
 
 pytestmark = pytest.mark.timeout(60)
@@ -27,7 +31,7 @@ def connected(url, **kw) -> Link:
     link = Link(parse_endpoint(url), **kw)
     link.open(5.0)
     assert link.wait_heartbeat(5.0) is not None
-    link.autopilot = identify(link.vehicle)
+    link.autopilot = identify(link.connection.vehicle)
     return link
 
 
@@ -40,21 +44,24 @@ def px4(tmp_path_factory):
 def test_heartbeat_identifies_px4_and_we_send_ours(px4):
     with connected(px4.connect) as link:
         assert link.autopilot is PX4
-        assert (link.target_system, link.target_component) == (1, 1)
-        assert not link.vehicle.armed
-        assert link.counters.sent >= 1  # our own HEARTBEAT went out at once
+        assert (link.connection.target_system, link.connection.target_component) == (1, 1)
+        assert not link.connection.vehicle.armed
+        assert link.connection.counters.sent >= 1  # our own HEARTBEAT went out at once
 
 
 def test_commands_and_acks(px4):
     with connected(px4.connect) as link:
-        a = link.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 100.0)
-        b = link.set_message_interval(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)
-        c = link.command(M.MAV_CMD_DO_FLIGHTTERMINATION + 1000, (), "UNKNOWN")  # not a command the vehicle knows
+        a = link.commands.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 100.0)
+        b = link.commands.set_message_interval(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)
+        assert a.attempts == 1 and b.attempts == 0  # same id: b waits for a's answer
+        c = link.commands.send(M.MAV_CMD_DO_FLIGHTTERMINATION + 1000, (), "UNKNOWN")  # not a command the vehicle knows
+        assert c.attempts == 1  # another id: in flight beside a
         assert link.wait_for(lambda: a.done and b.done and c.done, 3.0)
-        assert a.accepted and b.accepted and a.attempts == 1 and b.attempts == 1  # same id, answered in order
-        assert c.result == M.MAV_RESULT_UNSUPPORTED and "UNSUPPORTED" in c.describe()
+        assert a.accepted and b.accepted and a.attempts == 1 and b.attempts == 1
+        assert b.first_sent_s >= a.ack_s
+        assert c.result is CommandResult.UNSUPPORTED and c.refused and c.describe() == "UNKNOWN: UNSUPPORTED"
         seen = []
-        link.listeners.append(lambda m, rx: seen.append(m.get_type()))
+        link.connection.subscribe(lambda m, rx: seen.append(m.get_type()))
         link.wait_for(lambda: seen.count("ODOMETRY") >= 50, 3.0)
         assert seen.count("ODOMETRY") >= 50  # at 100 Hz now (30 Hz by default)
 
@@ -67,9 +74,30 @@ def test_a_lost_ack_is_retried():
     ):
         with connected(f"udpin:127.0.0.1:{port}") as link:
             proxy.drop_acks = 1
-            cmd = link.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
+            cmd = link.commands.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
             assert link.wait_for(lambda: cmd.done, 3.0)
             assert cmd.accepted and cmd.attempts == 2 and proxy.dropped == 1
+
+
+def test_a_lost_ack_does_not_move_an_answer_to_another_request_of_the_same_command():
+    # two SET_MESSAGE_INTERVAL: one the vehicle accepts, one it refuses (a message it cannot build).
+    # The first ACK (the accept) is dropped; matched by send order, the refusal would land on the
+    # first request. Serialised, the first is resent and answered, and only then the second goes.
+    port = free_port()
+    with (
+        FaultProxy(port) as proxy,
+        SimVehicle("px4", spawn="ground", lockstep=False, udp_target_port=proxy.vehicle_side_port),
+        connected(f"udpin:127.0.0.1:{port}") as link,
+    ):
+        proxy.drop_acks = 1
+        odometry = link.commands.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
+        unknown = link.commands.set_message_interval(M.MAVLINK_MSG_ID_CAMERA_INFORMATION, 5.0)
+        assert link.wait_for(lambda: odometry.done and unknown.done, 5.0)
+        assert proxy.dropped == 1
+        assert odometry.result is CommandResult.ACCEPTED and odometry.attempts == 2
+        assert unknown.result is CommandResult.DENIED and unknown.attempts == 1 and unknown.refused
+        assert unknown.describe() == f"SET_MESSAGE_INTERVAL({M.MAVLINK_MSG_ID_CAMERA_INFORMATION}): DENIED"
+        assert unknown.first_sent_s >= odometry.ack_s
 
 
 def test_an_unanswered_command_times_out_after_its_attempts():
@@ -79,9 +107,10 @@ def test_an_unanswered_command_times_out_after_its_attempts():
     link = Link(parse_endpoint(f"udpout:127.0.0.1:{sink.getsockname()[1]}"))
     link.open(1.0)
     link.autopilot = PX4
-    cmd = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "ARM", retry_s=0.1, max_attempts=3)
+    cmd = link.commands.send(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "ARM", retry_s=0.1, max_attempts=3)
     assert link.wait_for(lambda: cmd.done, 2.0)
-    assert cmd.timed_out and cmd.attempts == 3 and "no COMMAND_ACK after 3 attempts" in cmd.describe()
+    assert cmd.result is CommandResult.TIMED_OUT and cmd.timed_out and not cmd.refused and cmd.attempts == 3
+    assert cmd.describe() == "ARM: no COMMAND_ACK after 3 attempts"
     received = 0
     sink.settimeout(0.2)
     try:
@@ -105,7 +134,7 @@ def test_parameters_read_and_set_with_echo(px4):
         assert link.param_blocking("COM_OBL_RC_ACT").value == 5.0
         link.param_blocking("COM_OBL_RC_ACT", 0, M.MAV_PARAM_TYPE_INT32)
         missing = link.param_blocking("NO_SUCH_PARAM", timeout_s=2.0)
-        assert missing.timed_out and not missing.ok
+        assert missing.outcome is ParamOutcome.TIMED_OUT and not missing.ok and missing.value is None
 
 
 def test_ardupilot_over_tcp_sends_only_heartbeats_until_asked():
@@ -114,7 +143,7 @@ def test_ardupilot_over_tcp_sends_only_heartbeats_until_asked():
         link.poll(0.5)
         assert link.telemetry.snapshot() is None
         link.telemetry.set_source(ARDUPILOT.telemetry_source)
-        cmds = [link.set_message_interval(m, 50.0) for m in ARDUPILOT.telemetry_messages()]
+        cmds = [link.commands.set_message_interval(m, 50.0) for m in ARDUPILOT.telemetry_messages()]
         assert link.wait_for(lambda: all(c.accepted for c in cmds), 3.0)
         assert link.wait_for(lambda: link.telemetry.snapshot() is not None, 2.0)
         opts = link.param_blocking("GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32)
@@ -133,12 +162,12 @@ def test_signing():
                 M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4), timeout_s=2.0, retry_s=0.3
             )
             assert cmd.timed_out
-            assert "--signing-key" in link.signing_hint()
+            assert "--signing-key" in link.connection.signing_hint()
     with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
         link = Link(parse_endpoint(v.connect), signing_key=bytes(32))  # a wrong key: nothing verifies
         link.open(2.0)
         assert link.wait_heartbeat(2.0) is None
-        assert link.counters.bad_data > 0
+        assert link.connection.counters.bad_data > 0
         link.close()
 
 

@@ -82,7 +82,12 @@ def test_error_lists_both_spellings():
     assert "udpin:0.0.0.0:14540" in str(err.value) and "udp://:14540" in str(err.value)
 
 
-def test_loopback():
-    assert parse_endpoint("tcp:127.0.0.1:5760").is_loopback
-    assert parse_endpoint("udpin:localhost:1").is_loopback
-    assert not parse_endpoint("udpin:0.0.0.0:14540").is_loopback
+@pytest.mark.parametrize(
+    "text",
+    ["udpin://[::1]:14540", "udp://[::1]:14540", "udpout://[fe80::1]:14550", "tcp:[::1]:5760", "tcpin:[::]:5760"],
+)
+def test_ipv6_is_refused_in_the_parser_with_the_reason(text):
+    with pytest.raises(EndpointError) as err:
+        parse_endpoint(text)
+    message = str(err.value)
+    assert "IPv6" in message and "IPv4" in message and "\n" not in message

@@ -12,6 +12,7 @@ from offboard.control.thrust_attitude import ThrustLimits, attitude_thrust_from_
 from offboard.control.types import AttitudeThrustCommand
 from offboard.link import setpoint as spm
 from offboard.link.mav import mavlink
+from offboard.link.mavlink_extras import ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET
 from offboard.link.setpoint import (
     AttitudeSetpoint,
     InvalidSetpointError,
@@ -29,14 +30,18 @@ S = math.sqrt(0.5)
 MODEL = ThrustModel(2.0, 9.8, 0.5)  # 39.2 N per unit
 
 
-def test_type_mask_bits_are_mavlinks():
-    assert spm.BODY_ROLL_RATE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-    assert spm.BODY_PITCH_RATE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-    assert spm.BODY_YAW_RATE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-    # THRUST_BODY_SET (32) is newer than this pymavlink's common.xml; checked where it exists
-    assert getattr(M, "ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET", 32) == spm.THRUST_BODY_SET
-    assert spm.THROTTLE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-    assert spm.ATTITUDE_IGNORE == M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+def test_type_mask_ignores_exactly_the_three_rates_and_never_the_attitude_or_the_thrust():
+    sp = hold_setpoint(frames.matrix_from_euler_zyx(0.0, 0.0, 0.3), 0.4)
+    rates = (
+        M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+        M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+        M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+    )
+    assert sp.type_mask == spm.RATES_IGNORE == sum(rates)
+    assert not sp.type_mask & (M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    # bit 32 (THRUST_BODY_SET) is newer than this pymavlink's common.xml: defined in mavlink_extras, never set
+    assert getattr(M, "ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET", 32) == ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET
+    assert not sp.type_mask & ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET
 
 
 # ---- yaw: the 90-degree pitfalls --------------------------------------------------------------

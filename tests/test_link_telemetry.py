@@ -8,32 +8,48 @@ import struct
 import pytest
 
 from offboard import frames
-from offboard.link import autopilot as apm
-from offboard.link import telemetry as tm
 from offboard.link.autopilot import ARDUPILOT, PX4, HeartbeatInfo, IdentifyError, identify
-from offboard.link.mav import mavlink
-from offboard.link.modes import PX4_HOLD, PX4_OFFBOARD, PX4_POSCTL, CopterMode, px4_custom_mode
+from offboard.link.mav import mavlink, mavutil
+from offboard.link.modes import (
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_OFFBOARD,
+    PX4_POSCTL,
+    PX4_TAKEOFF,
+    CopterMode,
+    copter_mode_name,
+    px4_custom_mode,
+    px4_mode_name,
+)
 from offboard.link.telemetry import Source, Telemetry
 
 M = mavlink()
 MAV = M.MAVLink(None, srcSystem=1, srcComponent=1)
 
 
-def test_enum_values_are_mavlinks():
-    assert tm.MAV_FRAME_LOCAL_NED == M.MAV_FRAME_LOCAL_NED
-    assert tm.MAV_FRAME_BODY_FRD == M.MAV_FRAME_BODY_FRD
-    assert tm.MAV_FRAME_LOCAL_FRD == M.MAV_FRAME_LOCAL_FRD
-    assert apm.MAV_AUTOPILOT_PX4 == M.MAV_AUTOPILOT_PX4
-    assert apm.MAV_AUTOPILOT_ARDUPILOTMEGA == M.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert apm.MAV_AUTOPILOT_INVALID == M.MAV_AUTOPILOT_INVALID
-    assert apm.MAV_MODE_FLAG_SAFETY_ARMED == M.MAV_MODE_FLAG_SAFETY_ARMED
-    assert apm.MSG_ID_ODOMETRY == M.MAVLINK_MSG_ID_ODOMETRY
-    assert apm.MSG_ID_LOCAL_POSITION_NED == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-    assert apm.MSG_ID_ATTITUDE_QUATERNION == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
-    assert apm.MSG_ID_EXTENDED_SYS_STATE == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-    assert apm.MSG_ID_HOME_POSITION == M.MAVLINK_MSG_ID_HOME_POSITION
-    assert apm.MAV_LANDED_STATE_ON_GROUND == M.MAV_LANDED_STATE_ON_GROUND
-    assert apm.MAV_PARAM_TYPE_INT32 == M.MAV_PARAM_TYPE_INT32 and apm.MAV_PARAM_TYPE_REAL32 == M.MAV_PARAM_TYPE_REAL32
+def test_mode_numbers_agree_with_pymavlinks_mode_tables():
+    mu = mavutil()
+    px4 = {name: px4_custom_mode(main, sub) for name, (_base, main, sub) in mu.px4_map.items()}
+    assert (px4["OFFBOARD"], px4["LOITER"], px4["LAND"], px4["POSCTL"]) == (
+        PX4_OFFBOARD,
+        PX4_HOLD,
+        PX4_LAND,
+        PX4_POSCTL,
+    )
+    assert px4["TAKEOFF"] == PX4_TAKEOFF and px4_mode_name(px4["MISSION"]) == "AUTO.MISSION"
+    for mode in CopterMode:
+        assert mu.mode_mapping_acm[mode.value] == mode.name == copter_mode_name(mode)
+    assert copter_mode_name(13) == "SPORT" and copter_mode_name(99) == "MODE(99)"
+
+
+def test_every_integer_param_type_is_decoded_bytewise_on_px4():
+    wire = struct.unpack("<f", struct.pack("<i", 7))[0]
+    names = [e.name for e in M.enums["MAV_PARAM_TYPE"].values() if "INT" in e.name]
+    assert len(names) == 8
+    for name in names:
+        assert PX4.decode_param(wire, getattr(M, name)) == 7.0, name
+    for real in (M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_REAL64):
+        assert PX4.decode_param(0.25, real) == 0.25
 
 
 def _wire(msg):
@@ -136,6 +152,8 @@ def test_identify():
         identify(hb(M.MAV_AUTOPILOT_PX4), "ardupilot")
     with pytest.raises(IdentifyError, match="multicopter"):
         identify(hb(M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_FIXED_WING))
+    for multicopter in (M.MAV_TYPE_HEXAROTOR, M.MAV_TYPE_OCTOROTOR, M.MAV_TYPE_TRICOPTER, M.MAV_TYPE_COAXIAL):
+        assert identify(hb(M.MAV_AUTOPILOT_PX4, multicopter)) is PX4
     assert hb(M.MAV_AUTOPILOT_PX4, base=M.MAV_MODE_FLAG_SAFETY_ARMED).armed
 
 

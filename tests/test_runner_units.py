@@ -9,7 +9,7 @@ from runner_support import write_config
 from offboard import config
 from offboard.config import ConfigError
 from offboard.flight_log import FLIGHT_COLUMNS, flight_record, format_metrics, scenario_record
-from offboard.link.connection import Link
+from offboard.link.link import Link
 from offboard.link.endpoint import parse_endpoint
 from offboard.record import COLUMNS
 from offboard.runner import EXIT_CODES, Outcome, Pacing, Runner, RunnerSettings, Timing, _FaultRaised

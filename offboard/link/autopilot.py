@@ -24,6 +24,8 @@ import struct
 from dataclasses import dataclass
 from enum import Enum
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 from offboard.link.modes import (
     PX4_HOLD,
     PX4_LAND,
@@ -36,35 +38,34 @@ from offboard.link.modes import (
 )
 from offboard.link.telemetry import Source
 
-# MAVLink enum values (common.xml); tests compare them with pymavlink's.
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_INVALID = 8
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MULTIROTOR_TYPES = {2, 3, 4, 13, 14, 15, 29}  # QUADROTOR, COAXIAL, HELICOPTER, HEXA, OCTO, TRI, DODECA
-MAV_TYPE_GCS = 6
+MULTIROTOR_TYPES = frozenset(
+    {
+        mav.MAV_TYPE_QUADROTOR,
+        mav.MAV_TYPE_COAXIAL,
+        mav.MAV_TYPE_HELICOPTER,
+        mav.MAV_TYPE_HEXAROTOR,
+        mav.MAV_TYPE_OCTOROTOR,
+        mav.MAV_TYPE_TRICOPTER,
+        mav.MAV_TYPE_DODECAROTOR,
+    }
+)
 
-MSG_ID_HEARTBEAT = 0
-MSG_ID_SYS_STATUS = 1
-MSG_ID_LOCAL_POSITION_NED = 32
-MSG_ID_GLOBAL_POSITION_INT = 33
-MSG_ID_ATTITUDE_QUATERNION = 31
-MSG_ID_HOME_POSITION = 242
-MSG_ID_EXTENDED_SYS_STATE = 245
-MSG_ID_ODOMETRY = 331
+# ArduPilot's GUID_OPTIONS bit 3 (value 8): SET_ATTITUDE_TARGET's thrust field is thrust
+GUID_OPTIONS_THRUST_AS_THRUST = 8
 
-MAV_LANDED_STATE_UNDEFINED = 0
-MAV_LANDED_STATE_ON_GROUND = 1
-MAV_LANDED_STATE_IN_AIR = 2
-
-GUID_OPTIONS_THRUST_AS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET's thrust field is thrust
-
-# PARAM_VALUE.param_type values that are integers (MAV_PARAM_TYPE 1..8)
-INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6, 7, 8}
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+# PARAM_VALUE.param_type values that are integers (PX4 sends those bytewise in the float field)
+INT_PARAM_TYPES = frozenset(
+    {
+        mav.MAV_PARAM_TYPE_UINT8,
+        mav.MAV_PARAM_TYPE_INT8,
+        mav.MAV_PARAM_TYPE_UINT16,
+        mav.MAV_PARAM_TYPE_INT16,
+        mav.MAV_PARAM_TYPE_UINT32,
+        mav.MAV_PARAM_TYPE_INT32,
+        mav.MAV_PARAM_TYPE_UINT64,
+        mav.MAV_PARAM_TYPE_INT64,
+    }
+)
 
 
 class AutopilotKind(str, Enum):
@@ -85,7 +86,7 @@ class HeartbeatInfo:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        return bool(self.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
 def heartbeat_info(msg, rx_s: float) -> HeartbeatInfo:
@@ -103,7 +104,7 @@ def heartbeat_info(msg, rx_s: float) -> HeartbeatInfo:
 
 def is_autopilot_heartbeat(hb: HeartbeatInfo) -> bool:
     """A flight controller's heartbeat (not a GCS's, a camera's or our own)."""
-    return hb.autopilot not in (MAV_AUTOPILOT_INVALID,) and hb.mav_type != MAV_TYPE_GCS
+    return hb.autopilot != mav.MAV_AUTOPILOT_INVALID and hb.mav_type != mav.MAV_TYPE_GCS
 
 
 class IdentifyError(ValueError):
@@ -112,9 +113,9 @@ class IdentifyError(ValueError):
 
 def identify(hb: HeartbeatInfo, requested: str = "auto") -> Autopilot:
     """The profile for this heartbeat; `requested` (auto|px4|ardupilot) must agree with it."""
-    if hb.autopilot == MAV_AUTOPILOT_PX4:
+    if hb.autopilot == mav.MAV_AUTOPILOT_PX4:
         kind = AutopilotKind.PX4
-    elif hb.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    elif hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
         kind = AutopilotKind.ARDUPILOT
     else:
         kind = None
@@ -141,7 +142,7 @@ class Autopilot:
     offboard_mode: int
     hold_mode: int
     land_mode: int
-    telemetry_source: str
+    telemetry_source: Source
     hover_thrust_param: str
     engage_order: tuple[str, ...]  # "arm" and "offboard", in the order the autopilot wants them
 
@@ -180,13 +181,13 @@ class Autopilot:
         """MAV_CMD_DO_SET_MODE params 1..7 for this custom_mode."""
         if self.kind is AutopilotKind.PX4:
             main, sub = px4_split_custom_mode(custom_mode)
-            return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub), 0.0, 0.0, 0.0, 0.0)
-        return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode), 0.0, 0.0, 0.0, 0.0, 0.0)
+            return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub), 0.0, 0.0, 0.0, 0.0)
+        return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode), 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def telemetry_messages(self) -> tuple[int, ...]:
-        if self.telemetry_source == Source.ODOMETRY:
-            return (MSG_ID_ODOMETRY,)
-        return (MSG_ID_LOCAL_POSITION_NED, MSG_ID_ATTITUDE_QUATERNION)
+        if self.telemetry_source is Source.ODOMETRY:
+            return (mav.MAVLINK_MSG_ID_ODOMETRY,)
+        return (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 
     def fallback_hold_mode(self) -> int | None:
         """Where to go when the hold mode is refused (ArduPilot GUIDED needs a position)."""

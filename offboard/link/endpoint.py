@@ -7,7 +7,9 @@ MAVSDK:     udp://[HOST]:PORT (listen; empty host = all interfaces)   udpin://HO
             serial:///dev/ttyACM0[:BAUD]   serial://COM3[:BAUD]
 
 Everything is parsed into one `Endpoint` whose `device` is what `pymavlink.mavutil` opens. A string
-that fits none of these raises `EndpointError` naming the accepted forms.
+that fits none of these raises `EndpointError` naming the accepted forms. Hosts are IPv4 addresses
+or names: pymavlink opens its UDP and TCP sockets as AF_INET, so an IPv6 address ([::1]) is refused
+here rather than failing inside pymavlink.
 """
 
 from __future__ import annotations
@@ -54,10 +56,6 @@ class Endpoint:
             return self.device_path
         return f"{self.transport.value}:{self.host}:{self.port}"
 
-    @property
-    def is_loopback(self) -> bool:
-        return self.host in ("127.0.0.1", "localhost", "::1") or self.host.startswith("127.")
-
     def __str__(self) -> str:
         if self.transport is Transport.SERIAL:
             return f"serial:{self.device_path}:{self.baud}"
@@ -79,7 +77,12 @@ def _host_port(text: str, rest: str, default_host: str | None) -> tuple[str, int
     m = re.fullmatch(_HOST + ":" + _PORT, rest)
     if not m:
         raise EndpointError(f"{text!r}: expected HOST:PORT after the scheme (accepted: {FORMS})")
-    host = m.group("host").strip("[]")
+    host = m.group("host")
+    if host.startswith("["):
+        raise EndpointError(
+            f"{text!r}: IPv6 address {host} not supported (pymavlink's UDP and TCP links are IPv4): use an IPv4 "
+            "address or a host name"
+        )
     if not host:
         if default_host is None:
             raise EndpointError(f"{text!r}: a host is needed (accepted: {FORMS})")
@@ -98,45 +101,42 @@ def _serial(text: str, rest: str) -> Endpoint:
     return Endpoint(Transport.SERIAL, device_path=m.group("dev"), baud=baud, text=text)
 
 
+# scheme: (transport, the host when none is given; None: a host is needed)
+_ANY_HOST = "0.0.0.0"
+_NETWORK_SCHEMES: dict[str, tuple[Transport, str | None]] = {
+    "udp": (Transport.UDP_IN, _ANY_HOST),
+    "udpin": (Transport.UDP_IN, _ANY_HOST),
+    "udpout": (Transport.UDP_OUT, None),
+    "tcp": (Transport.TCP_OUT, None),
+    "tcpin": (Transport.TCP_IN, _ANY_HOST),
+}
+_MAVSDK_NETWORK_SCHEMES = {**_NETWORK_SCHEMES, "tcpout": (Transport.TCP_OUT, None)}
+
+
+def _network(text: str, rest: str, transport: Transport, default_host: str | None) -> Endpoint:
+    host, port = _host_port(text, rest, default_host)
+    return Endpoint(transport, host, port, text=text)
+
+
 def parse_endpoint(text: str) -> Endpoint:
     """Parse a pymavlink- or MAVSDK-style connection string (see the module docstring)."""
     s = text.strip()
     if not s:
         raise EndpointError(f"empty connection string (accepted: {FORMS})")
-    if "://" in s:
+    if "://" in s:  # MAVSDK
         scheme, rest = s.split("://", 1)
         scheme = scheme.lower()
-        if scheme in ("udp", "udpin"):
-            host, port = _host_port(text, rest, "0.0.0.0")
-            return Endpoint(Transport.UDP_IN, host, port, text=text)
-        if scheme == "udpout":
-            host, port = _host_port(text, rest, None)
-            return Endpoint(Transport.UDP_OUT, host, port, text=text)
-        if scheme in ("tcp", "tcpout"):
-            host, port = _host_port(text, rest, None)
-            return Endpoint(Transport.TCP_OUT, host, port, text=text)
-        if scheme == "tcpin":
-            host, port = _host_port(text, rest, "0.0.0.0")
-            return Endpoint(Transport.TCP_IN, host, port, text=text)
         if scheme == "serial":
             return _serial(text, rest)
-        raise EndpointError(f"{text!r}: unknown scheme {scheme!r}:// (accepted: {FORMS})")
-    scheme, sep, rest = s.partition(":")
-    scheme_l = scheme.lower()
-    if sep and scheme_l in ("udpin", "udp"):
-        host, port = _host_port(text, rest, "0.0.0.0")
-        return Endpoint(Transport.UDP_IN, host, port, text=text)
-    if sep and scheme_l == "udpout":
-        host, port = _host_port(text, rest, None)
-        return Endpoint(Transport.UDP_OUT, host, port, text=text)
-    if sep and scheme_l == "tcp":
-        host, port = _host_port(text, rest, None)
-        return Endpoint(Transport.TCP_OUT, host, port, text=text)
-    if sep and scheme_l == "tcpin":
-        host, port = _host_port(text, rest, "0.0.0.0")
-        return Endpoint(Transport.TCP_IN, host, port, text=text)
-    if sep and scheme_l == "serial":
+        if scheme not in _MAVSDK_NETWORK_SCHEMES:
+            raise EndpointError(f"{text!r}: unknown scheme {scheme!r}:// (accepted: {FORMS})")
+        return _network(text, rest, *_MAVSDK_NETWORK_SCHEMES[scheme])
+    scheme, sep, rest = s.partition(":")  # pymavlink
+    scheme = scheme.lower()
+    if sep and scheme == "serial":
         return _serial(text, rest)
+    if sep and scheme in _NETWORK_SCHEMES:
+        return _network(text, rest, *_NETWORK_SCHEMES[scheme])
     if s.startswith("/dev/") or re.fullmatch(r"COM\d+(:\d+)?", s, re.IGNORECASE):
         return _serial(text, s)
     raise EndpointError(f"{text!r}: not a connection string (accepted: {FORMS})")

@@ -1,5 +1,6 @@
 """Flight-mode numbers of PX4 and ArduPilot Copter, as they appear in HEARTBEAT.custom_mode and in
-MAV_CMD_DO_SET_MODE / SET_MODE. One place, shared by the runner and the simulated vehicle.
+MAV_CMD_DO_SET_MODE / SET_MODE. One place, shared by the runner and the simulated vehicle; the
+values and names are pymavlink's (mavutil's PX4_CUSTOM_*_MODE_*, the dialect's COPTER_MODE).
 
 PX4 packs `custom_mode = main_mode << 16 | sub_mode << 24` (px4_custom_mode.h).
 ArduPilot Copter's custom_mode is the mode number itself.
@@ -9,24 +10,30 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from offboard.link.mav import mavutil
+
+_mu = mavutil()
+
 
 class Px4MainMode(IntEnum):
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
+    MANUAL = _mu.PX4_CUSTOM_MAIN_MODE_MANUAL
+    ALTCTL = _mu.PX4_CUSTOM_MAIN_MODE_ALTCTL
+    POSCTL = _mu.PX4_CUSTOM_MAIN_MODE_POSCTL
+    AUTO = _mu.PX4_CUSTOM_MAIN_MODE_AUTO
+    ACRO = _mu.PX4_CUSTOM_MAIN_MODE_ACRO
+    OFFBOARD = _mu.PX4_CUSTOM_MAIN_MODE_OFFBOARD
+    STABILIZED = _mu.PX4_CUSTOM_MAIN_MODE_STABILIZED
 
 
 class Px4AutoSubMode(IntEnum):
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
+    READY = _mu.PX4_CUSTOM_SUB_MODE_AUTO_READY
+    TAKEOFF = _mu.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF
+    LOITER = _mu.PX4_CUSTOM_SUB_MODE_AUTO_LOITER
+    MISSION = _mu.PX4_CUSTOM_SUB_MODE_AUTO_MISSION
+    RTL = _mu.PX4_CUSTOM_SUB_MODE_AUTO_RTL
+    LAND = _mu.PX4_CUSTOM_SUB_MODE_AUTO_LAND
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -46,20 +53,20 @@ PX4_TAKEOFF = px4_custom_mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
 
 
 class CopterMode(IntEnum):
-    """ArduPilot Copter flight modes (custom_mode)."""
+    """The ArduPilot Copter flight modes (custom_mode) that the runner and the simulator use."""
 
-    STABILIZE = 0
-    ACRO = 1
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    CIRCLE = 7
-    LAND = 9
-    POSHOLD = 16
-    BRAKE = 17
-    GUIDED_NOGPS = 20
+    STABILIZE = mav.COPTER_MODE_STABILIZE
+    ACRO = mav.COPTER_MODE_ACRO
+    ALT_HOLD = mav.COPTER_MODE_ALT_HOLD
+    AUTO = mav.COPTER_MODE_AUTO
+    GUIDED = mav.COPTER_MODE_GUIDED
+    LOITER = mav.COPTER_MODE_LOITER
+    RTL = mav.COPTER_MODE_RTL
+    CIRCLE = mav.COPTER_MODE_CIRCLE
+    LAND = mav.COPTER_MODE_LAND
+    POSHOLD = mav.COPTER_MODE_POSHOLD
+    BRAKE = mav.COPTER_MODE_BRAKE
+    GUIDED_NOGPS = mav.COPTER_MODE_GUIDED_NOGPS
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -77,7 +84,8 @@ def px4_mode_name(custom_mode: int) -> str:
 
 
 def copter_mode_name(custom_mode: int) -> str:
-    try:
-        return CopterMode(custom_mode).name
-    except ValueError:
+    """The mode's name in the dialect's COPTER_MODE enum (every Copter mode, not only ours)."""
+    entry = mav.enums["COPTER_MODE"].get(custom_mode)
+    if entry is None or entry.name == "COPTER_MODE_ENUM_END":
         return f"MODE({custom_mode})"
+    return entry.name.removeprefix("COPTER_MODE_")

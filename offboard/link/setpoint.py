@@ -6,10 +6,11 @@ encoded: finite fields, a unit quaternion (ArduPilot holds on one whose norm is 
 thrust in [0, 1], tilt within the configured limit. Anything else raises `InvalidSetpointError` and
 is never sent.
 
-type_mask: bits 1/2/4 ignore the body roll/pitch/yaw rate, 64 ignores thrust, 128 the attitude.
-Rates are sent all or none (ArduPilot rejects a partial set). With an attitude, PX4 uses only the
-yaw rate (as yaw feed-forward) and ArduPilot all three as feed-forward; the simulated vehicle uses
-them as the paper's inner loop does.
+type_mask (ATTITUDE_TARGET_TYPEMASK): bits 1/2/4 ignore the body roll/pitch/yaw rate; the link
+sets only those (the attitude and the thrust are always sent). Rates are sent all or none
+(ArduPilot rejects a partial set). With an attitude, PX4 uses only the yaw rate (as yaw
+feed-forward) and ArduPilot all three as feed-forward; the simulated vehicle uses them as the
+paper's inner loop does.
 """
 
 from __future__ import annotations
@@ -17,22 +18,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 from offboard import frames
-from offboard.control.linalg import Mat3, Vec3
+from offboard.control.linalg import Mat3, Vec3, is_finite
 from offboard.control.types import AttitudeThrustCommand
 from offboard.thrust_model import ThrustModel
 
-# MAVLink ATTITUDE_TARGET_TYPEMASK bits (common.xml), spelled out to keep this module importable
-# without pymavlink; tests check them against pymavlink's enum.
-BODY_ROLL_RATE_IGNORE = 1
-BODY_PITCH_RATE_IGNORE = 2
-BODY_YAW_RATE_IGNORE = 4
-THRUST_BODY_SET = 32
-THROTTLE_IGNORE = 64
-ATTITUDE_IGNORE = 128
-RATES_IGNORE = BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE | BODY_YAW_RATE_IGNORE
+RATES_IGNORE = (
+    mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)
 
-QUAT_UNIT_TOLERANCE = 1e-6  # ours are normalised in float64; ArduPilot's own limit is 1e-3
+# Our own output check: the quaternions we send are normalised in float64, so anything further
+# from unit norm is a bug here (ArduPilot's acceptance limit, 1e-3, is the simulator's concern).
+SENT_QUAT_NORM_TOLERANCE = 1e-6
 
 
 class InvalidSetpointError(ValueError):
@@ -86,7 +87,7 @@ def setpoint_from_command(
     """Convert the outer loop's command; raises InvalidSetpointError on anything non-finite, and
     on a tilt above max_tilt_rad (the outer loop's limit; checked again here, at the wire)."""
     R = cmd.R_enu_from_flu_d
-    if not (math.isfinite(cmd.thrust_n) and all(math.isfinite(v) for v in R)):
+    if not (math.isfinite(cmd.thrust_n) and is_finite(R)):
         raise InvalidSetpointError(f"non-finite command (thrust {cmd.thrust_n} N)")
     if max_tilt_rad is not None and R[8] < math.cos(max_tilt_rad) - 1e-9:  # R22 = cos(tilt), ENU or NED
         raise InvalidSetpointError(
@@ -122,9 +123,9 @@ def tilt_rad_of_q(q_wxyz_ned_frd) -> float:
 def validate(sp: AttitudeSetpoint, max_tilt_rad: float | None = None) -> None:
     q = sp.q_wxyz_ned_frd
     values = list(q) + [sp.thrust_norm] + (list(sp.rate_frd_rad_s) if sp.rate_frd_rad_s is not None else [])
-    if not all(math.isfinite(v) for v in values):
+    if not is_finite(values):
         raise InvalidSetpointError(f"non-finite setpoint {sp}")
-    if frames.quat_norm_error(q) > QUAT_UNIT_TOLERANCE:
+    if frames.quat_norm_error(q) > SENT_QUAT_NORM_TOLERANCE:
         raise InvalidSetpointError(f"quaternion {q} is not unit")
     if not 0.0 <= sp.thrust_norm <= 1.0:
         raise InvalidSetpointError(f"normalized thrust {sp.thrust_norm} outside [0, 1]")

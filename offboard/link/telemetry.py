@@ -14,26 +14,38 @@ Non-finite or non-unit values are dropped and counted, never passed on.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
+from enum import Enum
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard import frames
-from offboard.control.linalg import Mat3, Vec3, mat_vec
+from offboard.control.linalg import Mat3, Vec3, is_finite, mat_vec
 from offboard.control.types import TranslationalState
-
-# MAVLink enum values used here (common.xml); tests check them against pymavlink.
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_FRD = 12
-MAV_FRAME_LOCAL_FRD = 20
 
 QUAT_VALID_TOLERANCE = 1e-2  # float32 quaternions on the wire; anything further off is garbage
 
+# the messages `Telemetry.handle` reads (the link subscribes it to these)
+MESSAGE_TYPES = (
+    "ODOMETRY",
+    "LOCAL_POSITION_NED",
+    "ATTITUDE_QUATERNION",
+    "EXTENDED_SYS_STATE",
+    "HOME_POSITION",
+    "GLOBAL_POSITION_INT",
+    "STATUSTEXT",
+)
 
-class Source:
+
+class Source(str, Enum):
+    """Where the state snapshot comes from (the value is what records and messages show)."""
+
     ODOMETRY = "odometry"
     POSITION_AND_ATTITUDE = "local_position_ned+attitude_quaternion"
+
+    def __str__(self) -> str:
+        return self.value
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,13 +108,9 @@ class VehicleState:
 # ---- pure conversions (numbers in, ENU/FLU out) ------------------------------------------------
 
 
-def _finite(values) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
 def attitude_from_q_ned_frd(q_wxyz, rate_frd_rad_s) -> tuple[Mat3, Vec3]:
     """(R_enu_from_flu, rate_flu_rad_s) from a MAVLink [w, x, y, z] quaternion and FRD rates."""
-    if not _finite(q_wxyz) or not _finite(rate_frd_rad_s):
+    if not is_finite(q_wxyz) or not is_finite(rate_frd_rad_s):
         raise ValueError("non-finite attitude")
     if frames.quat_norm_error(q_wxyz) > QUAT_VALID_TOLERANCE:
         raise ValueError(f"quaternion {tuple(q_wxyz)} is not unit")
@@ -111,7 +119,7 @@ def attitude_from_q_ned_frd(q_wxyz, rate_frd_rad_s) -> tuple[Mat3, Vec3]:
 
 
 def position_from_ned(pos_ned_m, vel_ned_m_s) -> tuple[Vec3, Vec3]:
-    if not _finite(pos_ned_m) or not _finite(vel_ned_m_s):
+    if not is_finite(pos_ned_m) or not is_finite(vel_ned_m_s):
         raise ValueError("non-finite position or velocity")
     return frames.enu_from_ned(tuple(pos_ned_m)), frames.enu_from_ned(tuple(vel_ned_m_s))
 
@@ -122,12 +130,12 @@ def odometry_to_enu(frame_id: int, child_frame_id: int, pos_ned_m, q_wxyz, vel_c
     The velocity is in child_frame_id: BODY_FRD (or BODY_NED, which MAVLink defines as BODY_FRD
     for velocities) -> rotated into NED with the message's own attitude; LOCAL_NED -> used as is.
     Other frames (LOCAL_FRD's heading is not north) are rejected (ValueError)."""
-    if frame_id != MAV_FRAME_LOCAL_NED:
+    if frame_id != mav.MAV_FRAME_LOCAL_NED:
         raise ValueError(f"ODOMETRY frame_id {frame_id} is not LOCAL_NED")
     R_enu_flu, rate_flu = attitude_from_q_ned_frd(q_wxyz, rate_frd_rad_s)
-    if child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED):
+    if child_frame_id in (mav.MAV_FRAME_BODY_FRD, mav.MAV_FRAME_BODY_NED):
         vel_ned = mat_vec(frames.matrix_from_quat_wxyz(q_wxyz), tuple(vel_child))
-    elif child_frame_id == MAV_FRAME_LOCAL_NED:
+    elif child_frame_id == mav.MAV_FRAME_LOCAL_NED:
         vel_ned = tuple(vel_child)
     else:
         raise ValueError(f"ODOMETRY child_frame_id {child_frame_id} not supported")
@@ -152,7 +160,7 @@ class LinkStatus:
 class Telemetry:
     """Feeds on pymavlink messages from the vehicle; keeps the newest valid samples."""
 
-    def __init__(self, source: str = Source.ODOMETRY):
+    def __init__(self, source: Source = Source.ODOMETRY):
         self.source = source
         self.position: PositionSample | None = None
         self.attitude: AttitudeSample | None = None
@@ -161,7 +169,7 @@ class Telemetry:
         self.rejected_reason = ""
         self.samples = 0
 
-    def set_source(self, source: str) -> None:
+    def set_source(self, source: Source) -> None:
         if source != self.source:
             self.source = source
             self.position = None
@@ -175,61 +183,67 @@ class Telemetry:
         """Update from one message; True when it changed the state snapshot."""
         kind = msg.get_type()
         if kind == "ODOMETRY":
-            if self.source != Source.ODOMETRY:
-                return False
-            try:
-                pos, vel, R, rate = odometry_to_enu(
-                    msg.frame_id,
-                    msg.child_frame_id,
-                    (msg.x, msg.y, msg.z),
-                    msg.q,
-                    (msg.vx, msg.vy, msg.vz),
-                    (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
-                )
-            except ValueError as exc:
-                self._reject(exc)
-                return False
-            t = msg.time_usec * 1e-6
-            self.position = PositionSample(t, rx_s, pos, vel)
-            self.attitude = AttitudeSample(t, rx_s, R, rate)
-            self.samples += 1
-            return True
+            return self.source is Source.ODOMETRY and self._odometry(msg, rx_s)
         if kind == "LOCAL_POSITION_NED":
-            if self.source != Source.POSITION_AND_ATTITUDE:
-                return False
-            try:
-                pos, vel = position_from_ned((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
-            except ValueError as exc:
-                self._reject(exc)
-                return False
-            self.position = PositionSample(msg.time_boot_ms * 1e-3, rx_s, pos, vel)
-            self.samples += 1
-            return True
+            return self.source is Source.POSITION_AND_ATTITUDE and self._local_position(msg, rx_s)
         if kind == "ATTITUDE_QUATERNION":
-            if self.source != Source.POSITION_AND_ATTITUDE:
-                return False
-            try:
-                R, rate = attitude_from_q_ned_frd(
-                    (msg.q1, msg.q2, msg.q3, msg.q4), (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-                )
-            except ValueError as exc:
-                self._reject(exc)
-                return False
-            self.attitude = AttitudeSample(msg.time_boot_ms * 1e-3, rx_s, R, rate)
-            return True
+            return self.source is Source.POSITION_AND_ATTITUDE and self._attitude_quaternion(msg, rx_s)
+        self._status(kind, msg, rx_s)
+        return False
+
+    def _odometry(self, msg, rx_s: float) -> bool:
+        try:
+            pos, vel, R, rate = odometry_to_enu(
+                msg.frame_id,
+                msg.child_frame_id,
+                (msg.x, msg.y, msg.z),
+                msg.q,
+                (msg.vx, msg.vy, msg.vz),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+            )
+        except ValueError as exc:
+            self._reject(exc)
+            return False
+        t = msg.time_usec * 1e-6
+        self.position = PositionSample(t, rx_s, pos, vel)
+        self.attitude = AttitudeSample(t, rx_s, R, rate)
+        self.samples += 1
+        return True
+
+    def _local_position(self, msg, rx_s: float) -> bool:
+        try:
+            pos, vel = position_from_ned((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        except ValueError as exc:
+            self._reject(exc)
+            return False
+        self.position = PositionSample(msg.time_boot_ms * 1e-3, rx_s, pos, vel)
+        self.samples += 1
+        return True
+
+    def _attitude_quaternion(self, msg, rx_s: float) -> bool:
+        try:
+            R, rate = attitude_from_q_ned_frd(
+                (msg.q1, msg.q2, msg.q3, msg.q4), (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            )
+        except ValueError as exc:
+            self._reject(exc)
+            return False
+        self.attitude = AttitudeSample(msg.time_boot_ms * 1e-3, rx_s, R, rate)
+        return True
+
+    def _status(self, kind: str, msg, rx_s: float) -> None:
         if kind == "EXTENDED_SYS_STATE":
             self.status.landed_state = msg.landed_state
             self.status.landed_rx_s = rx_s
         elif kind == "HOME_POSITION":
             xyz = (msg.x, msg.y, msg.z)
-            if _finite(xyz):
+            if is_finite(xyz):
                 self.status.home_enu_m = frames.enu_from_ned(xyz)
         elif kind == "GLOBAL_POSITION_INT":
             self.status.global_position_rx_s = rx_s
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
             self.status.statustext.append((rx_s, msg.severity, text.rstrip("\x00")))
-        return False
 
     def snapshot(self) -> VehicleState | None:
         if self.position is None or self.attitude is None:

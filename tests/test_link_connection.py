@@ -71,12 +71,12 @@ def test_a_lost_ack_is_retried():
     with (
         FaultProxy(port) as proxy,
         SimVehicle("px4", spawn="ground", lockstep=False, udp_target_port=proxy.vehicle_side_port),
+        connected(f"udpin:127.0.0.1:{port}") as link,
     ):
-        with connected(f"udpin:127.0.0.1:{port}") as link:
-            proxy.drop_acks = 1
-            cmd = link.commands.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
-            assert link.wait_for(lambda: cmd.done, 3.0)
-            assert cmd.accepted and cmd.attempts == 2 and proxy.dropped == 1
+        proxy.drop_acks = 1
+        cmd = link.commands.set_message_interval(M.MAVLINK_MSG_ID_ODOMETRY, 50.0)
+        assert link.wait_for(lambda: cmd.done, 3.0)
+        assert cmd.accepted and cmd.attempts == 2 and proxy.dropped == 1
 
 
 def test_a_lost_ack_does_not_move_an_answer_to_another_request_of_the_same_command():
@@ -124,6 +124,31 @@ def test_an_unanswered_command_times_out_after_its_attempts():
     sink.close()
 
 
+def test_a_superseding_command_waits_for_the_answer_window_of_the_one_in_flight():
+    # nothing answers: the ARM in flight keeps its claim on the next ACK for one retry period
+    # (so a late answer cannot be taken for the DISARM), is not resent, and then gives way
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    link = Link(parse_endpoint(f"udpout:127.0.0.1:{sink.getsockname()[1]}"))
+    link.open(1.0)
+    link.autopilot = PX4
+    arm = link.commands.arm(True)
+    waiting = link.commands.arm(False)
+    disarm = link.commands.arm(False)
+    assert (arm.attempts, waiting.attempts, disarm.attempts) == (1, 0, 0)
+    assert waiting.result is CommandResult.SUPERSEDED  # never sent: replaced at once
+    assert link.commands.newest(M.MAV_CMD_COMPONENT_ARM_DISARM) is disarm
+    assert link.wait_for(lambda: arm.done, 3.0)
+    assert arm.result is CommandResult.SUPERSEDED and arm.attempts == 1 and arm.describe() == "ARM: superseded"
+    assert disarm.attempts == 1 and not disarm.done
+    param = link.params.read("MPC_THR_HOVER")
+    link.close()
+    assert disarm.result is CommandResult.LINK_LOST and disarm.describe() == "DISARM: link lost"
+    assert not disarm.refused and not disarm.timed_out
+    assert link.params.settle(param).outcome is ParamOutcome.LINK_LOST
+    sink.close()
+
+
 def test_parameters_read_and_set_with_echo(px4):
     with connected(px4.connect) as link:
         hover = link.param_blocking("MPC_THR_HOVER")
@@ -152,17 +177,21 @@ def test_ardupilot_over_tcp_sends_only_heartbeats_until_asked():
 
 def test_signing():
     key = bytes.fromhex(KEY)
-    with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
-        with connected(v.connect, signing_key=key) as link:  # the right key: commands answered
-            cmd = link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4))
-            assert cmd.accepted
-    with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
-        with connected(v.connect) as link:  # no key: we hear it, it ignores us, and we can say why
-            cmd = link.command_blocking(
-                M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4), timeout_s=2.0, retry_s=0.3
-            )
-            assert cmd.timed_out
-            assert "--signing-key" in link.connection.signing_hint()
+    with (
+        SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v,
+        connected(v.connect, signing_key=key) as link,  # the right key: commands answered
+    ):
+        cmd = link.command_blocking(M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4))
+        assert cmd.accepted
+    with (
+        SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v,
+        connected(v.connect) as link,  # no key: we hear it, it ignores us, and we can say why
+    ):
+        cmd = link.command_blocking(
+            M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ODOMETRY, 1e4), timeout_s=2.0, retry_s=0.3
+        )
+        assert cmd.timed_out
+        assert "--signing-key" in link.connection.signing_hint()
     with SimVehicle("px4", spawn="ground", lockstep=False, signing_key_hex=KEY) as v:
         link = Link(parse_endpoint(v.connect), signing_key=bytes(32))  # a wrong key: nothing verifies
         link.open(2.0)

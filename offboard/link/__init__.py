@@ -1,1 +1,4 @@
-"""The MAVLink side: connection strings, mode numbers, telemetry into state, setpoint encoding."""
+"""The MAVLink side, a file per concept: `endpoint` (connection strings), `connection` (the
+transport), `commands` (COMMAND_LONG with ACK and retry), `params` (parameters), `telemetry` (state
+snapshots), `link` (the four composed), `autopilot` (PX4 / ArduPilot differences), `modes`,
+`setpoint` (SET_ATTITUDE_TARGET), `mav` (pymavlink) and `mavlink_extras` (what pymavlink lacks)."""

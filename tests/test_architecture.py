@@ -178,7 +178,6 @@ def _int_to_str_tables(tree: ast.Module) -> list[tuple[str, int]]:
     return out
 
 
-@IN_PROGRESS
 def test_the_link_takes_mavlink_numbers_from_pymavlink():
     known = _pymavlink_numbers()
     by_suffix: dict[str, list[tuple[str, int]]] = {}

@@ -124,29 +124,56 @@ def test_an_unanswered_command_times_out_after_its_attempts():
     sink.close()
 
 
-def test_a_superseding_command_waits_for_the_answer_window_of_the_one_in_flight():
-    # nothing answers: the ARM in flight keeps its claim on the next ACK for one retry period
-    # (so a late answer cannot be taken for the DISARM), is not resent, and then gives way
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    link = Link(parse_endpoint(f"udpout:127.0.0.1:{sink.getsockname()[1]}"))
+class FakeClock:
+    def __init__(self) -> None:
+        self.t_s = 100.0
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+def test_a_superseding_command_goes_out_at_once_and_takes_no_ambiguous_answer():
+    # a failsafe's command must not wait behind the one it replaces; an ACK that could answer
+    # either is credited to neither, and the answer to the resend is the new command's
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(5.0)
+    clock = FakeClock()
+    link = Link(parse_endpoint(f"udpout:127.0.0.1:{peer.getsockname()[1]}"), clock=clock)
     link.open(1.0)
     link.autopilot = PX4
     arm = link.commands.arm(True)
     waiting = link.commands.arm(False)
     disarm = link.commands.arm(False)
-    assert (arm.attempts, waiting.attempts, disarm.attempts) == (1, 0, 0)
-    assert waiting.result is CommandResult.SUPERSEDED  # never sent: replaced at once
+    assert arm.result is CommandResult.SUPERSEDED and arm.describe() == "ARM: superseded"
+    assert waiting.result is CommandResult.SUPERSEDED
     assert link.commands.newest(M.MAV_CMD_COMPONENT_ARM_DISARM) is disarm
-    assert link.wait_for(lambda: arm.done, 3.0)
-    assert arm.result is CommandResult.SUPERSEDED and arm.attempts == 1 and arm.describe() == "ARM: superseded"
-    assert disarm.attempts == 1 and not disarm.done
+    assert (arm.attempts, waiting.attempts, disarm.attempts) == (1, 1, 1)  # nothing held back
+    vehicle = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    ack = M.MAVLink_command_ack_message(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED)
+    sent, address = [], None
+    while len(sent) < 3:
+        data, address = peer.recvfrom(4096)
+        sent += [m for m in vehicle.parse_buffer(data) or [] if m.get_type() == "COMMAND_LONG"]
+    assert [m.param1 for m in sent] == [1.0, 0.0, 0.0]
+
+    def answer(at_s: float) -> None:
+        clock.t_s = at_s
+        peer.sendto(ack.pack(vehicle), address)
+        assert link.wait_for(lambda: link.connection.counters.received > 0, 2.0)
+        link.connection.counters.received = 0
+
+    answer(disarm.first_sent_s + 0.1)  # inside ARM's retry period: it may be ARM's late answer
+    assert not disarm.done
+    answer(disarm.ambiguous_until_s + 0.01)
+    assert disarm.accepted and disarm.ack_s == pytest.approx(disarm.ambiguous_until_s + 0.01)
     param = link.params.read("MPC_THR_HOVER")
+    pending = link.commands.arm(True)
     link.close()
-    assert disarm.result is CommandResult.LINK_LOST and disarm.describe() == "DISARM: link lost"
-    assert not disarm.refused and not disarm.timed_out
+    assert pending.result is CommandResult.LINK_LOST and pending.describe() == "ARM: link lost"
+    assert not pending.refused and not pending.timed_out
     assert link.params.settle(param).outcome is ParamOutcome.LINK_LOST
-    sink.close()
+    peer.close()
 
 
 def test_parameters_read_and_set_with_echo(px4):

@@ -6,10 +6,12 @@ lost ACK would put an accept or a refusal on the wrong request. As MAVSDK's comm
 commands of the same id are therefore serialised: a command waits until the one before it of its
 id has its answer (or has run out of attempts), and only then goes out. Different ids overlap.
 
-A command that supersedes (a new mode request replaces an older one) drops the waiting commands of
-its id and stops the retries of the one in flight; that one still owns the next ACK of the id
-until its current attempt's retry period is over, so a late answer cannot be taken for the new
-command's.
+A command that supersedes (a new mode request replaces an older one, as a failsafe's hold replaces
+the engage's OFFBOARD) goes out at once: it drops the waiting commands of its id and ends the one in
+flight as SUPERSEDED. An ACK that arrives while the old one's answer could still be on its way (its
+current attempt's retry period) may answer either, so it is credited to neither: the new command is
+resent after its own retry period and the answer to that is its own. Sending at once matters more
+than the first answer: the vehicle acts on the command, not on our bookkeeping.
 
 Nothing blocks: the link's poll loop calls `tick(now)` to send, resend and time out.
 """
@@ -76,7 +78,7 @@ class Command:
     mav_result: int | None = None  # the ACK's number, as received
     ack_s: float | None = None
     in_progress: bool = False  # the vehicle said IN_PROGRESS: wait, do not resend
-    retries_stopped: bool = False  # superseded while in flight
+    ambiguous_until_s: float = -1.0  # ACKs before this may answer the command it superseded
 
     @property
     def done(self) -> bool:
@@ -147,12 +149,11 @@ class CommandClient:
         cmd = Command(command, p, name or mav_cmd_name(command), retry_s, max_attempts)
         queue = self._queues.setdefault(command, deque())
         if supersede:
-            for old in list(queue):
-                if old.attempts == 0:
-                    old.result = CommandResult.SUPERSEDED
-                    queue.remove(old)
-                else:
-                    old.retries_stopped = True
+            for old in queue:
+                if old.attempts > 0:
+                    cmd.ambiguous_until_s = old.last_sent_s + old.retry_s
+                old.result = CommandResult.SUPERSEDED
+            queue.clear()
         self._newest[command] = cmd
         queue.append(cmd)
         if queue[0] is cmd:
@@ -214,8 +215,6 @@ class CommandClient:
         if cmd.in_progress:
             if now - cmd.last_sent_s > IN_PROGRESS_PATIENCE * cmd.retry_s:
                 self._finish(cmd, CommandResult.TIMED_OUT, now)
-        elif cmd.retries_stopped:
-            self._finish(cmd, CommandResult.SUPERSEDED, now)
         elif cmd.attempts >= cmd.max_attempts:
             self._finish(cmd, CommandResult.TIMED_OUT, now)
         else:
@@ -250,6 +249,8 @@ class CommandClient:
         if getattr(msg, "target_system", 0) not in (0, self.connection.source_system):
             return  # an ACK for someone else's command
         cmd = queue[0]
+        if rx < cmd.ambiguous_until_s:
+            return  # may answer the superseded command: the resend's answer will be this one's
         if msg.result == mav.MAV_RESULT_IN_PROGRESS:
             cmd.in_progress = True
             cmd.last_sent_s = rx  # keep waiting, do not resend

@@ -1,10 +1,11 @@
 """What every flight leaves in its log directory, and the progress shown while it flies.
 
     flight.tlog    the MAVLink traffic both ways, pymavlink's tlog format (mavlogdump.py reads it)
-    flight.csv     one row per control cycle: the in-process study's columns (offboard.record,
-                   scenario frame ENU, t = 0 at the scenario start, negative during a take-off
-                   transfer), then the phase, the clocks, the setpoint sent (q_ned_frd [w, x, y, z],
-                   normalized thrust, FRD body rates), telemetry ages and compute time
+    flight.csv     one row per control cycle, the columns of offboard.runner.cycle.CycleRecord: the
+                   in-process study's (offboard.record; scenario frame ENU, t = 0 at the scenario
+                   start, negative during a take-off transfer), then the phase, the clocks, the
+                   setpoint sent (q_ned_frd [w, x, y, z], normalized thrust, FRD body rates),
+                   telemetry ages and compute time
     summary.json   outcome, Table 2 metrics of the scenario (the keys of `offboard compare --json`,
                    as one run), loop timing, failsafe report, events
     plots/*.png    the figures of `offboard.plots` for the scenario part
@@ -21,27 +22,12 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from offboard.record import COLUMNS, Record
-
-EXTRA_COLUMNS = (
-    "phase",
-    "t_flight",
-    "t_vehicle",
-    "q_ned_frd_w",
-    "q_ned_frd_x",
-    "q_ned_frd_y",
-    "q_ned_frd_z",
-    "thrust_norm",
-    "rate_frd_x",
-    "rate_frd_y",
-    "rate_frd_z",
-    "age_position_s",
-    "age_attitude_s",
-    "compute_s",
-)
-FLIGHT_COLUMNS = COLUMNS + EXTRA_COLUMNS
-PHASE_NAMES = {0: "transfer", 1: "settle", 2: "scenario"}
-SCENARIO_PHASE = 2.0
+from offboard.config import Config
+from offboard.record import Record
+from offboard.runner.cycle import FLIGHT_COLUMNS, CycleRecord
+from offboard.runner.outcome import DIVERGED, FaultReport, FlightResult, Outcome
+from offboard.runner.phases import PHASE_CODE, Phase
+from offboard.runner.settings import RunnerSettings
 
 TLOG, CSV, SUMMARY, PLOTS = "flight.tlog", "flight.csv", "summary.json", "plots"
 
@@ -56,22 +42,21 @@ def default_log_dir(preset: str, root: str | Path = "runs") -> Path:
     return path
 
 
-def flight_record(rows: list, scenario_t0_s: float | None) -> Record:
-    """The per-cycle rows of a FlightResult as a Record with FLIGHT_COLUMNS (t from the scenario)."""
+def flight_record(rows: list[CycleRecord], scenario_t0_s: float | None) -> Record:
+    """The cycle records of a FlightResult as a Record with FLIGHT_COLUMNS (t from the scenario)."""
     rec = Record(FLIGHT_COLUMNS)
     t0 = scenario_t0_s or 0.0
-    n_base = len(COLUMNS)  # t + 30 values in the runner's row order
     for r in rows:
-        tf = r[0]
-        rec.append((tf - t0, *r[1:n_base], r[n_base], tf, *r[n_base + 1 :]))
+        rec.append(r.csv_row(t0))
     return rec
 
 
 def scenario_record(rec: Record) -> Record:
+    """The rows of the scenario phase."""
     out = Record(rec.columns)
     i = rec.columns.index("phase")
     for r in rec.rows:
-        if r[i] == SCENARIO_PHASE:
+        if r[i] == PHASE_CODE[Phase.SCENARIO]:
             out.append(r)
     return out
 
@@ -88,33 +73,56 @@ def _jsonable(x):
     return x
 
 
-def metrics_of(result, cfg) -> tuple[dict | None, Record, Record]:
+def _diverged(result: FlightResult) -> bool:
+    """The controller itself gave up (a bound violation or a non-finite command)."""
+    return result.fault is not None and result.fault.fault in DIVERGED
+
+
+def metrics_of(result: FlightResult, cfg: Config) -> tuple[dict | None, Record, Record]:
+    """Table 2 of the scenario part (None when none was flown), the whole record, the scenario's."""
     from offboard.metrics import table2
 
     rec = flight_record(result.rows, result.scenario_t0_flight_s)
     scn = scenario_record(rec)
     if len(scn) == 0:
         return None, rec, scn
-    completed = result.outcome.value == "completed"
-    m = table2(
-        scn,
-        cfg.bounds,
-        diverged=not completed
-        and result.fault is not None
-        and result.fault.fault.value in ("out_of_bounds", "non_finite_command"),
-    )
+    m = table2(scn, cfg.bounds, diverged=result.outcome is not Outcome.COMPLETED and _diverged(result))
     return m, rec, scn
 
 
+def _failsafe_summary(fault: FaultReport) -> dict:
+    return {
+        "fault": fault.fault.value,
+        "detail": fault.detail,
+        "phase": fault.phase,
+        "last_good_s": fault.last_good_s,
+        "detected_s": fault.detected_s,
+        "action": fault.action,
+        "action_s": fault.action_s,
+        "latency_s": fault.latency_s,
+        "confirmed": fault.confirmed,
+    }
+
+
 def write_records(
-    result, cfg, settings, out_dir: Path, command: str, extra: dict | None = None, plots: bool = True
+    result: FlightResult,
+    cfg: Config,
+    settings: RunnerSettings,
+    out_dir: Path,
+    command: str,
+    extra: dict | None = None,
+    plots: bool = True,
 ) -> dict:
     """Write CSV, JSON summary and plots (the tlog is written by the link); returns the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics, rec, scn = metrics_of(result, cfg)
     rec.write_csv(out_dir / CSV)
-    files = {"tlog": str(out_dir / TLOG), "csv": str(out_dir / CSV), "summary": str(out_dir / SUMMARY)}
+    files: dict[str, str | list[str]] = {
+        "tlog": str(out_dir / TLOG),
+        "csv": str(out_dir / CSV),
+        "summary": str(out_dir / SUMMARY),
+    }
     plot_paths: list[str] = []
     if plots and len(scn) > 1:
         try:
@@ -128,7 +136,7 @@ def write_records(
             print(f"offboard {command}: plots not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     files["plots"] = plot_paths
     fault = result.fault
-    diverged = fault is not None and fault.fault.value in ("out_of_bounds", "non_finite_command")
+    diverged = _diverged(result)
     summary = {
         "command": command,
         "config": cfg.path,
@@ -146,8 +154,8 @@ def write_records(
         else {
             "flight": {
                 "diverged": diverged,
-                "diverged_at_s": fault.detected_s if diverged else None,
-                "divergence_reason": fault.detail if diverged else None,
+                "diverged_at_s": fault.detected_s if fault is not None and diverged else None,
+                "divergence_reason": fault.detail if fault is not None and diverged else None,
                 **metrics,
                 "wall_time_s": result.wall_time_s,
                 "record": files["csv"],
@@ -155,19 +163,7 @@ def write_records(
         },
         "scenario_cycles": len(scn),
         "timing": result.timing,
-        "failsafe": None
-        if fault is None
-        else {
-            "fault": fault.fault.value,
-            "detail": fault.detail,
-            "phase": fault.phase,
-            "last_good_s": fault.last_good_s,
-            "detected_s": fault.detected_s,
-            "action": fault.action,
-            "action_s": fault.action_s,
-            "latency_s": fault.latency_s,
-            "confirmed": fault.confirmed,
-        },
+        "failsafe": None if fault is None else _failsafe_summary(fault),
         "info": result.info,
         "events": [{"t_s": round(e.t_s, 4), "kind": e.kind, "text": e.text} for e in result.events],
         "wall_time_s": result.wall_time_s,

@@ -1,18 +1,26 @@
-"""Runner pieces without a vehicle: settings validation, the flight clock's dt, timing figures, the
-flight record's time axis and phases."""
+"""Runner pieces without a vehicle: settings from the config schema, the typed cycle record and its
+CSV columns, timing figures, the flight record's time axis and phases."""
 
 import math
+from dataclasses import MISSING, fields
 
 import pytest
 from runner_support import write_config
 
 from offboard import config
-from offboard.config import ConfigError
-from offboard.flight_log import FLIGHT_COLUMNS, flight_record, format_metrics, scenario_record
-from offboard.link.connection import Link
-from offboard.link.endpoint import parse_endpoint
+from offboard.config import SCHEMA, ConfigError
+from offboard.flight_log import flight_record, format_metrics, scenario_record
 from offboard.record import COLUMNS
-from offboard.runner import EXIT_CODES, Outcome, Pacing, Runner, RunnerSettings, Timing, _FaultRaised
+from offboard.runner import (
+    EXIT_CODES,
+    FLIGHT_COLUMNS,
+    CycleRecord,
+    Outcome,
+    Pacing,
+    Phase,
+    RunnerSettings,
+    Timing,
+)
 
 CFG = config.load()
 
@@ -28,6 +36,23 @@ def test_settings_from_config_and_command_line():
             RunnerSettings.from_config(CFG, rate_hz=bad)
     with pytest.raises(ConfigError, match="duration"):
         RunnerSettings.from_config(CFG, duration_s=0)
+
+
+def test_settings_hold_every_runner_key_of_the_schema_and_declare_no_defaults():
+    names = {f.name for f in fields(RunnerSettings)}
+    assert set(SCHEMA["runner"]) <= names
+    assert names - set(SCHEMA["runner"]) == {"rate_hz", "duration_s", "pacing", "autopilot"}
+    assert all(f.default is MISSING and f.default_factory is MISSING for f in fields(RunnerSettings))
+    s = RunnerSettings.from_config(CFG)
+    for key, value in CFG.tables["runner"].items():
+        assert getattr(s, key) == value, key
+
+
+def test_a_default_comes_from_the_schema(tmp_path):
+    cfg = config.load(write_config(tmp_path / "c.toml", runner={"land_timeout_s": 12.0}))
+    s = RunnerSettings.from_config(cfg)
+    assert s.land_timeout_s == 12.0
+    assert s.settle_timeout_s == SCHEMA["runner"]["settle_timeout_s"].default
 
 
 def test_prestream_below_a_second_is_refused_at_load(tmp_path):
@@ -54,16 +79,6 @@ def test_exit_codes_are_distinct():
     assert len(set(EXIT_CODES.values())) == len(EXIT_CODES)
 
 
-def test_control_dt_follows_the_vehicle_clock():
-    r = Runner(CFG, RunnerSettings.from_config(CFG), Link(parse_endpoint("udpin:127.0.0.1:1")), handle_signals=False)
-    assert r._control_dt(10.0) == pytest.approx(0.01)  # the first step: the nominal period
-    assert r._control_dt(10.01) == pytest.approx(0.01)
-    assert r._control_dt(10.01) == 0.0  # the same sample twice: nothing elapsed
-    assert r._control_dt(10.5) == pytest.approx(0.2)  # a gap is capped at the staleness limit
-    with pytest.raises(_FaultRaised, match="clock went back"):
-        r._control_dt(10.4)
-
-
 def test_timing_summary():
     t = Timing(periods_s=[0.01, 0.011, 0.009, 0.01], compute_s=[1e-4, 2e-4], telemetry_age_s=[1e-3, 3e-3])
     s = t.summary(0.01)
@@ -72,13 +87,56 @@ def test_timing_summary():
     assert s["compute_s"]["max"] == pytest.approx(2e-4) and s["send_s"] is None
 
 
+def cycle(t_flight_s: float, phase: Phase, **kw) -> CycleRecord:
+    values = dict(
+        pos_enu_m=(1.0, 2.0, 3.0),
+        vel_enu_m_s=(0.1, 0.2, 0.3),
+        pos_ref_enu_m=(1.5, 2.5, 3.5),
+        roll_rad=0.01,
+        pitch_rad=0.02,
+        yaw_enu_rad=0.03,
+        yaw_ref_enu_rad=0.0,
+        eta_hat_m_s2=(0.0, 0.0, 0.0),
+        disturbance_hat_m_s2=(0.0, 0.0, 0.2),
+        phase=phase,
+        t_flight_s=t_flight_s,
+        t_vehicle_s=100.0 + t_flight_s,
+        age_position_s=0.001,
+        age_attitude_s=0.002,
+    )
+    values.update(kw)
+    return CycleRecord(**values)
+
+
+def test_the_csv_columns_come_from_the_records_fields():
+    assert FLIGHT_COLUMNS[: len(COLUMNS)] == COLUMNS  # the in-process study's columns first, in order
+    assert FLIGHT_COLUMNS[len(COLUMNS) :] == (
+        "phase",
+        "t_flight",
+        "t_vehicle",
+        "q_ned_frd_w",
+        "q_ned_frd_x",
+        "q_ned_frd_y",
+        "q_ned_frd_z",
+        "thrust_norm",
+        "rate_frd_x",
+        "rate_frd_y",
+        "rate_frd_z",
+        "age_position_s",
+        "age_attitude_s",
+        "compute_s",
+    )
+    row = dict(zip(FLIGHT_COLUMNS, cycle(1.25, Phase.SCENARIO, thrust_n=19.6, compute_s=1e-4).csv_row(1.0)))
+    assert len(row) == len(FLIGHT_COLUMNS)
+    assert row["t"] == pytest.approx(0.25) and row["t_flight"] == 1.25 and row["t_vehicle"] == 101.25
+    assert (row["x"], row["vz"], row["z_d"], row["psi"], row["U1"]) == (1.0, 0.3, 3.5, 0.03, 19.6)
+    assert row["d_hat_p_z"] == 0.2 and row["phase"] == 2.0 and row["compute_s"] == 1e-4
+    # what an autopilot does not report, and a cycle without a command, is NaN
+    assert all(math.isnan(row[c]) for c in ("U2", "eta_a_x", "tau_hat_z", "tilt_limited", "q_ned_frd_w", "rate_frd_z"))
+
+
 def test_flight_record_time_axis_and_phases():
-    n_extra = len(FLIGHT_COLUMNS) - len(COLUMNS) - 1  # the runner's row has no t_flight copy
-    rows = []
-    for k in range(10):
-        tf = 0.01 * k
-        phase = 0.0 if k < 4 else 2.0
-        rows.append((tf,) + (0.0,) * (len(COLUMNS) - 1) + (phase,) + (0.0,) * (n_extra - 2) + (1e-4,))
+    rows = [cycle(0.01 * k, Phase.TRANSFER if k < 4 else Phase.SCENARIO) for k in range(10)]
     rec = flight_record(rows, scenario_t0_s=0.04)
     assert rec.columns == FLIGHT_COLUMNS
     assert rec.column("t")[0] == pytest.approx(-0.04) and rec.column("t")[4] == pytest.approx(0.0)

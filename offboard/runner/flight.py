@@ -1,0 +1,240 @@
+"""The flying phases: take-off / transfer, settle, scenario. Each cycle: the phase this state puts
+the flight in, the reference, the outer law, the setpoint and the cycle's record.
+
+The flight clock is the vehicle's timestamp of the state, in both pacings: the reference is
+sampled at the instant the state was measured (as in the in-process study), so that telemetry
+latency and our own timing jitter do not show up as tracking error. The adaptive laws integrate
+the vehicle time that elapsed between the states used (0 for the same sample twice, capped at
+telemetry_max_age_s).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from offboard import frames
+from offboard.config import Config
+from offboard.control.barrier import OutOfBoundsError
+from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
+from offboard.control.position import PositionAdaptiveState
+from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
+from offboard.link.setpoint import (
+    AttitudeSetpoint,
+    InvalidSetpointError,
+    ThrustRange,
+    hold_setpoint,
+    level_attitude_enu,
+    setpoint_from_command,
+)
+from offboard.link.telemetry import VehicleState
+from offboard.runner.cycle import NAN3, CycleRecord
+from offboard.runner.journal import Journal
+from offboard.runner.monitor import FaultFound
+from offboard.runner.outcome import Fault
+from offboard.runner.phases import Phase
+from offboard.runner.plan import FlightPlan
+from offboard.runner.settings import RunnerSettings
+from offboard.thrust_model import ThrustModel
+
+SETTLE_SPEED_M_S = 0.1
+SETTLE_HOLD_S = 0.5
+END_TOLERANCE_S = 1e-9
+
+StepFn = Callable[
+    [TranslationalState, ReferenceSample, OuterParams, PositionAdaptiveState, float],
+    tuple[AttitudeThrustCommand, PositionAdaptiveState, OuterDiagnostics],
+]
+
+
+@dataclass(frozen=True)
+class FlightStep:
+    """One flying cycle: the phase it flew in, log lines for a phase change, the setpoint to send
+    (None when there is none to send), its record, whether the scenario is over, a fault."""
+
+    phase: Phase
+    notes: tuple[str, ...]
+    setpoint: AttitudeSetpoint | None
+    record: CycleRecord | None
+    finished: bool = False
+    fault: FaultFound | None = None
+
+
+class FlightControl:
+    def __init__(
+        self,
+        cfg: Config,
+        settings: RunnerSettings,
+        plan: FlightPlan,
+        thrust_model: ThrustModel,
+        thrust_range: ThrustRange,
+        step_fn: StepFn,
+        journal: Journal,
+    ):
+        self.cfg = cfg
+        self.s = settings
+        self.plan = plan
+        self.thrust_model = thrust_model
+        self.thrust_range = thrust_range
+        self.step_fn = step_fn
+        self.journal = journal
+        self.nominal_dt_s = 1.0 / settings.rate_hz
+        self.t0_s: float | None = None  # vehicle time at which the flight clock started
+        self.last_t_s: float | None = None  # vehicle time of the last state used
+        self.scenario_t0_s: float | None = None  # flight time at which the scenario started
+        self.adaptive = PositionAdaptiveState()
+        self._settle_t0_s = 0.0
+        self._settled_since_s: float | None = None
+
+    def safe_setpoint(self, state: VehicleState) -> AttitudeSetpoint:
+        """What streams before the flight: level at zero thrust on the ground, else the current
+        attitude at hover thrust."""
+        if self.plan.landed_start:
+            return hold_setpoint(level_attitude_enu(state.yaw_enu_rad), 0.0)
+        return hold_setpoint(state.R_enu_from_flu, self.thrust_model.hover_thrust_norm)
+
+    def start(self, state: VehicleState) -> tuple[Phase, str]:
+        """Start (or restart) the flight clock on this state: the first flying phase and its log line."""
+        self.t0_s = state.t_vehicle_s
+        self.last_t_s = None
+        self.adaptive = PositionAdaptiveState()
+        self._settled_since_s = None
+        transfer = self.plan.transfer
+        if transfer is not None:
+            self.scenario_t0_s = None
+            return Phase.TRANSFER, f"flight started: transfer to the initial position over {transfer.duration_s:.1f} s"
+        self.scenario_t0_s = 0.0
+        if self.plan.anchored_at_vehicle:
+            # re-anchor on the state the flight starts from (the autopilot's hold drifts a little
+            # during the pre-stream): the scenario starts exactly at its initial position
+            self.plan = self.plan.reanchored(state.pos_enu_m)
+            self.journal.info["origin_local_enu_m"] = list(self.plan.origin_enu_m)
+        st = state.translational(self.plan.origin_enu_m)
+        off = math.dist(st.pos_enu_m, self.plan.initial_enu_m)
+        return Phase.SCENARIO, (
+            f"flight started: scenario for {self.s.duration_s:g} s, from {1e3 * off:.1f} mm off the "
+            f"initial position at {1e3 * math.hypot(*st.vel_enu_m_s):.1f} mm/s"
+        )
+
+    def step(self, state: VehicleState, phase: Phase, now: float) -> FlightStep:
+        """The cycle for this state, flown in `phase` (TRANSFER, SETTLE or SCENARIO)."""
+        assert self.t0_s is not None, "start() first"
+        tf = state.t_vehicle_s - self.t0_s
+        st = state.translational(self.plan.origin_enu_m)
+        phase, notes = self._next_phase(phase, tf, st)
+        ref, params = self._reference(phase, tf)
+        finished = phase is Phase.SCENARIO and tf - (self.scenario_t0_s or 0.0) >= self.s.duration_s - END_TOLERANCE_S
+        dt = self._dt(state.t_vehicle_s)
+        try:
+            cmd, adaptive, diag = self.step_fn(st, ref, params, self.adaptive, dt)
+            sp = setpoint_from_command(
+                cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad
+            )
+        except OutOfBoundsError as exc:
+            # keep the state that ended the flight in the record: it is the bound violation
+            fault = FaultFound(Fault.OUT_OF_BOUNDS, f"state outside the bounds' domain: {exc}")
+            return FlightStep(phase, notes, None, self._record(state, tf, st, ref, phase, now), fault=fault)
+        except (NonFiniteCommandError, InvalidSetpointError, ValueError, ArithmeticError) as exc:
+            fault = FaultFound(Fault.NON_FINITE, f"{type(exc).__name__}: {exc}")
+            return FlightStep(phase, notes, None, None, fault=fault)
+        self.adaptive = adaptive
+        record = self._record(state, tf, st, ref, phase, now, cmd, diag, sp)
+        return FlightStep(phase, notes, sp, record, finished)
+
+    def status(self, record: CycleRecord) -> dict[str, Any]:
+        """The display's status line."""
+        ts = record.t_flight_s - self.scenario_t0_s if self.scenario_t0_s is not None else None
+        return {
+            "phase": record.phase.value,
+            "flight_s": record.t_flight_s,
+            "scenario_s": ts,
+            "duration_s": self.s.duration_s,
+            "error_m": math.dist(record.pos_enu_m, record.pos_ref_enu_m),
+            "thrust_norm": record.thrust_norm,
+            "age_s": max(record.age_position_s, record.age_attitude_s),
+        }
+
+    def _next_phase(self, phase: Phase, tf: float, st: TranslationalState) -> tuple[Phase, tuple[str, ...]]:
+        transfer = self.plan.transfer
+        if phase is Phase.SCENARIO or transfer is None:
+            return phase, ()
+        notes: list[str] = []
+        if phase is Phase.TRANSFER and tf >= transfer.duration_s:
+            phase = Phase.SETTLE
+            self._settle_t0_s = tf
+            notes.append("transfer done, settling")
+        if phase is Phase.SETTLE:
+            err = math.dist(st.pos_enu_m, transfer.reference.sample(tf).pos_enu_m)
+            if err < self.s.settle_tolerance_m and math.hypot(*st.vel_enu_m_s) < SETTLE_SPEED_M_S:
+                self._settled_since_s = self._settled_since_s if self._settled_since_s is not None else tf
+            else:
+                self._settled_since_s = None
+            timed_out = tf - self._settle_t0_s > self.s.settle_timeout_s
+            settled = self._settled_since_s is not None and tf - self._settled_since_s >= SETTLE_HOLD_S
+            if settled or timed_out:
+                if timed_out:
+                    notes.append(
+                        f"not settled within {self.s.settle_timeout_s:g} s (error {err:.3f} m); "
+                        "starting the scenario anyway"
+                    )
+                phase = Phase.SCENARIO
+                self.scenario_t0_s = tf
+                notes.append(f"scenario started for {self.s.duration_s:g} s")
+        return phase, tuple(notes)
+
+    def _reference(self, phase: Phase, tf: float) -> tuple[ReferenceSample, OuterParams]:
+        transfer = self.plan.transfer
+        if phase is Phase.SCENARIO or transfer is None:
+            return self.plan.reference.sample(tf - (self.scenario_t0_s or 0.0)), self.plan.params
+        return transfer.reference.sample(tf), transfer.params
+
+    def _dt(self, t_s: float) -> float:
+        """Vehicle time since the state last used (the nominal period for the first)."""
+        prev, self.last_t_s = self.last_t_s, t_s
+        if prev is None:
+            return self.nominal_dt_s
+        return min(max(t_s - prev, 0.0), self.s.telemetry_max_age_s)
+
+    def _record(
+        self,
+        state: VehicleState,
+        tf: float,
+        st: TranslationalState,
+        ref: ReferenceSample,
+        phase: Phase,
+        now: float,
+        cmd: AttitudeThrustCommand | None = None,
+        diag: OuterDiagnostics | None = None,
+        sp: AttitudeSetpoint | None = None,
+    ) -> CycleRecord:
+        """The cycle's record; without a command (a bound violation) its fields stay NaN."""
+        roll, pitch, yaw = frames.euler_zyx_from_matrix(state.R_enu_from_flu)
+        age_pos, age_att = state.ages_s(now)
+        command: dict[str, Any] = {}
+        if cmd is not None and diag is not None and sp is not None:
+            command = {
+                "thrust_n": cmd.thrust_n,
+                "tilt_limited": float(diag.tilt_limited),
+                "q_wxyz_ned_frd": sp.q_wxyz_ned_frd,
+                "thrust_norm": sp.thrust_norm,
+                "rate_frd_rad_s": sp.rate_frd_rad_s or NAN3,
+            }
+        return CycleRecord(
+            pos_enu_m=st.pos_enu_m,
+            vel_enu_m_s=st.vel_enu_m_s,
+            pos_ref_enu_m=ref.pos_enu_m,
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_enu_rad=yaw,
+            yaw_ref_enu_rad=ref.yaw_enu_rad,
+            eta_hat_m_s2=self.adaptive.eta_hat_m_s2,
+            disturbance_hat_m_s2=self.adaptive.disturbance_hat_m_s2,
+            phase=phase,
+            t_flight_s=tf,
+            t_vehicle_s=state.t_vehicle_s,
+            age_position_s=age_pos,
+            age_attitude_s=age_att,
+            **command,
+        )

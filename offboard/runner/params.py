@@ -1,0 +1,31 @@
+"""Parameters the runner changed on the vehicle, put back when the flight ends, whatever ends it."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from offboard.link.connection import Link
+from offboard.runner.journal import Journal
+
+PARAM_RESTORE_TIMEOUT_S = 2.0
+
+
+class ChangedParams:
+    def __init__(self, link: Link, journal: Journal):
+        self.link = link
+        self.journal = journal
+        self.before: dict[str, tuple[float, int]] = {}  # name -> (old value, MAV_PARAM_TYPE)
+
+    def remember(self, name: str, old_value: float, param_type: int = mav.MAV_PARAM_TYPE_INT32) -> None:
+        self.before.setdefault(name, (old_value, param_type))
+
+    def restore(self) -> None:
+        """Set each changed parameter back (once), confirmed by its echo."""
+        while self.before:
+            name, (value, param_type) = self.before.popitem()
+            self._set(name, value, param_type)
+
+    def _set(self, name: str, value: float, param_type: int) -> None:
+        req = self.link.param_set(name, value, param_type)
+        self.link.wait_for(lambda: req.done, PARAM_RESTORE_TIMEOUT_S)
+        self.journal.log("param", f"{name} restored to {value:g}" if req.ok else f"{name} could not be restored")

@@ -1,0 +1,21 @@
+"""The phases of a flight, in the order they happen (the CSV's `phase` column codes the flying ones)."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class Phase(str, Enum):
+    SETUP = "setup"  # connect, identify, request streams, read parameters, wait for a position
+    PRESTREAM = "prestream"  # safe setpoints before arming / the mode switch
+    ENGAGE = "engage"  # arming / mode commands sent one by one, safe setpoints meanwhile
+    TRANSFER = "transfer"  # take-off / blend to the scenario's initial position
+    SETTLE = "settle"  # hold the initial position until settled
+    SCENARIO = "scenario"  # the configured reference
+    HANDOVER = "handover"  # streaming stopped; hold or land confirmed
+    DONE = "done"
+
+
+FLYING = (Phase.TRANSFER, Phase.SETTLE, Phase.SCENARIO)
+# the `phase` column of flight.csv (a number, so that the record stays numeric)
+PHASE_CODE = {Phase.TRANSFER: 0.0, Phase.SETTLE: 1.0, Phase.SCENARIO: 2.0}

@@ -1,0 +1,273 @@
+"""The runner: one flight, its phases in order (see the package's docstring)."""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+from offboard.config import Config
+from offboard.control.outer_loop import outer_step
+from offboard.link.connection import Link, LinkError
+from offboard.link.telemetry import VehicleState
+from offboard.runner.cycle import CycleRecord
+from offboard.runner.engage import Answer, Engage
+from offboard.runner.flight import FlightControl, StepFn
+from offboard.runner.handover import Handover, failsafe_abort
+from offboard.runner.journal import Display, Journal, SignalWatch
+from offboard.runner.monitor import FaultFound, Monitor, Tick
+from offboard.runner.outcome import EXIT_CODE_SIGTERM, EXIT_CODES, Abort, FaultReport, FlightResult, Outcome
+from offboard.runner.pacing import make_pacer
+from offboard.runner.params import ChangedParams
+from offboard.runner.phases import FLYING, Phase
+from offboard.runner.plan import EngageStep, FlightPlan, make_plan
+from offboard.runner.settings import RunnerSettings
+from offboard.runner.setup import Setup, VehicleSetup
+from offboard.runner.stream import SetpointStream, Timing
+
+
+@dataclass(frozen=True)
+class _Flight:
+    """The phases of one flight, once set-up has identified the vehicle and the plan is made."""
+
+    vehicle: VehicleSetup
+    plan: FlightPlan
+    engage: Engage
+    monitor: Monitor
+    control: FlightControl
+    handover: Handover
+    stream: SetpointStream
+
+    @property
+    def ours_on_ground(self) -> bool:
+        """We armed it, on the ground: ours to disarm when the flight never happens."""
+        return self.engage.armed_by_us and self.plan.landed_start
+
+
+class Runner:
+    """One flight. `run()` returns a FlightResult; it never raises for an expected failure.
+
+    step_fn: the outer law (default `outer_step`), injectable so that tests can make it fail.
+    display: optional progress (offboard.flight_log.FlightDisplay: events and a status line).
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        settings: RunnerSettings,
+        link: Link,
+        *,
+        step_fn: StepFn = outer_step,
+        display: Display | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        handle_signals: bool = True,
+    ):
+        self.cfg = cfg
+        self.s = settings
+        self.link = link
+        self.step_fn = step_fn
+        self.handle_signals = handle_signals
+        self.journal = Journal(clock, display)
+        self.signals = SignalWatch(urgent=lambda: self._phase is Phase.HANDOVER)
+        self.changed_params = ChangedParams(link, self.journal)
+        self.timing = Timing()
+        self.rows: list[CycleRecord] = []
+        self.fault: FaultReport | None = None
+        self._phase = Phase.SETUP
+        self._flight: _Flight | None = None
+        self._prestream_t0_s: float | None = None
+
+    @property
+    def phase(self) -> Phase:
+        return self._phase
+
+    def run(self) -> FlightResult:
+        if self.handle_signals:
+            self.signals.install()
+        try:
+            try:
+                outcome, reason = self._fly()
+            except Abort as a:
+                outcome, reason = a.outcome, a.reason
+                self.journal.note("abort", reason)  # the CLI prints it
+                if self._flight is not None:
+                    self._flight.handover.after_abort(self.fault is not None, self._flight.ours_on_ground)
+                self.changed_params.restore()
+            except KeyboardInterrupt:  # a second signal while handing over
+                outcome, reason = Outcome.INTERRUPTED, "interrupted"
+            except LinkError as exc:  # the socket itself failed outside the flight loop
+                engaged = self._phase in FLYING or self._phase is Phase.HANDOVER
+                outcome, reason = (Outcome.FAILSAFE if engaged else Outcome.NO_CONNECTION), str(exc)
+                self.journal.note("abort", reason)
+            self._enter(Phase.DONE)
+            return self._result(outcome, reason)
+        finally:
+            self.signals.restore()
+
+    def _fly(self) -> tuple[Outcome, str]:
+        """The flight in its order; raises Abort when it cannot go on."""
+        vehicle = Setup(self.cfg, self.s, self.link, self.journal, self.changed_params, lambda: self.signals.name).run()
+        f = self._flight = self._prepare(vehicle)  # the plan
+        found, now = self._stream(f)  # pre-stream, engage, fly
+        if found is not None:
+            self._failsafe(f, found, now)  # raises Abort
+        self._enter(Phase.HANDOVER)
+        return f.handover.end_of_flight()
+
+    def _enter(self, phase: Phase) -> None:
+        """The one place the phase changes."""
+        if phase in (Phase.HANDOVER, Phase.DONE) and "phase_at_end" not in self.journal.info:
+            self.journal.info["phase_at_end"] = self._phase.value  # the phase the flight ended in
+        self._phase = phase
+
+    def _prepare(self, vehicle: VehicleSetup) -> _Flight:
+        cfg, s, ap, j = self.cfg, self.s, vehicle.autopilot, self.journal
+        plan = make_plan(cfg, s, ap, vehicle.at_start)
+        j.info.update(
+            origin_local_enu_m=list(plan.origin_enu_m),
+            landed_start=plan.landed_start,
+            transfer=plan.transfer is not None,
+            start_scenario_enu_m=list(plan.start_scenario_enu_m),
+        )
+        j.log(
+            "plan",
+            f"scenario origin {plan.origin_note}; start {plan.start_error_m:.2f} m from the initial position"
+            + (", taking off / transferring first" if plan.transfer is not None else ""),
+        )
+        if plan.refusal is not None:
+            raise Abort(Outcome.REFUSED, plan.refusal)
+        return _Flight(
+            vehicle,
+            plan,
+            Engage(self.link, ap, plan.engage_steps, j),
+            Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s),
+            FlightControl(cfg, s, plan, vehicle.thrust_model, vehicle.thrust_range, self.step_fn, j),
+            Handover(self.link, ap, s, j, lambda: self.signals.received is not None, self.changed_params),
+            SetpointStream(self.link, self.timing),
+        )
+
+    def _stream(self, f: _Flight) -> tuple[FaultFound | None, float]:
+        """Stream until the flight is over (None) or a fault is found; and the cycle's time."""
+        ap, v = f.vehicle.autopilot, f.vehicle.at_start
+        if not f.plan.prestream:
+            self.journal.log(
+                "prestream",
+                f"{ap.name} applies setpoints in {ap.mode_name(v.custom_mode)}: no pre-stream, "
+                "engaging with the controller's first setpoint",
+            )
+            self._enter(Phase.ENGAGE)
+        else:
+            steps = " and ".join("arming" if x is EngageStep.ARM else ap.offboard_name for x in f.plan.engage_steps)
+            self._enter(Phase.PRESTREAM)
+            self.journal.log("prestream", f"streaming hold setpoints for {self.s.prestream_s:g} s before {steps}")
+        pacer = make_pacer(
+            self.s, self.link, self.journal.clock, self.timing, lambda: self.signals.received is not None
+        )
+        while True:
+            tick = pacer.wait()
+            found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name)
+            if found is None and tick.state is not None:
+                found, done = self._cycle(f, tick, tick.state)
+                if done:
+                    return None, tick.now_s
+            if found is not None:
+                return found, tick.now_s
+
+    def _cycle(self, f: _Flight, tick: Tick, state: VehicleState) -> tuple[FaultFound | None, bool]:
+        """One control period: (a fault, whether the flight is over)."""
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
+        now = tick.now_s
+        if self._phase is Phase.PRESTREAM:
+            f.stream.send(f.control.safe_setpoint(state), now, flying=False)
+            if self._prestream_t0_s is None:
+                self._prestream_t0_s = state.t_vehicle_s
+            streamed_s = state.t_vehicle_s - self._prestream_t0_s
+            if streamed_s >= self.s.prestream_s:
+                self._enter(Phase.ENGAGE)
+                self.journal.log("engage", f"pre-stream done ({streamed_s:.2f} s)")
+            return None, False
+        if self._phase is Phase.ENGAGE:
+            if not f.engage.step(now):
+                f.stream.send(f.control.safe_setpoint(state), now, flying=False)
+                return None, False
+            self._start_flight(f, state)  # the last step was just sent: this cycle's setpoint is the flight's
+        answer = f.engage.check(now)
+        if answer is Answer.RETRY:  # the vehicle never flew it: call the flight off until resent
+            self._enter(Phase.ENGAGE)
+            self.rows.clear()
+            f.stream.send(f.control.safe_setpoint(state), now, flying=False)
+            return None, False
+        if answer is Answer.CONFIRMED:
+            self.journal.info["engaged_attempts"] = f.engage.attempts
+            if f.engage.attempts > 1:
+                # an earlier attempt may have been lost: restart the flight clock at confirmation
+                self.journal.log("engage", f"confirmed on attempt {f.engage.attempts}: restarting the flight clock")
+                self._start_flight(f, state)
+        return self._control(f, tick, state, (t_start, cpu_start))
+
+    def _start_flight(self, f: _Flight, state: VehicleState) -> None:
+        phase, text = f.control.start(state)
+        self.rows.clear()
+        self._enter(phase)
+        self.journal.log("fly", text)
+
+    def _control(
+        self, f: _Flight, tick: Tick, state: VehicleState, started: tuple[float, float]
+    ) -> tuple[FaultFound | None, bool]:
+        """A flying cycle: the control law, the setpoint sent, the record and the timing."""
+        found = Monitor.vehicle_clock(f.control.last_t_s, state.t_vehicle_s)
+        if found is not None:
+            return found, False
+        step = f.control.step(state, self._phase, tick.now_s)
+        if step.phase is not self._phase:
+            self._enter(step.phase)
+        for note in step.notes:
+            self.journal.log("fly", note)
+        if step.record is None or step.setpoint is None or step.fault is not None:
+            if step.record is not None:
+                self.rows.append(step.record)  # the state that ended the flight
+            return step.fault, False
+        if step.finished:
+            self.rows.append(replace(step.record, compute_s=0.0))
+            return None, True
+        sent = f.stream.send(step.setpoint, tick.now_s, flying=True)
+        compute_s = sent.encoded_s - started[0]
+        self.timing.compute_s.append(compute_s)
+        self.timing.compute_cpu_s.append(sent.encoded_cpu_s - started[1])
+        self.timing.send_s.append(sent.sent_s - sent.encoded_s)
+        self.timing.telemetry_age_s.append(max(state.ages_s(tick.now_s)))
+        record = replace(step.record, compute_s=compute_s)
+        self.rows.append(record)
+        if self.journal.display is not None:
+            self.journal.status(f.control.status(record))
+        return None, False
+
+    def _failsafe(self, f: _Flight, found: FaultFound, now: float) -> None:
+        """Streaming has stopped (the loop is left): the failsafe action, then Abort."""
+        engaged = self._phase in FLYING
+        self.fault, sent = f.handover.act_on_fault(found, self._phase, now, engaged, f.ours_on_ground)
+        if engaged:
+            self._enter(Phase.HANDOVER)
+            f.handover.confirm_failsafe(self.fault, sent)
+        raise failsafe_abort(self.fault, engaged)
+
+    def _result(self, outcome: Outcome, reason: str) -> FlightResult:
+        code = EXIT_CODES[outcome]
+        if outcome is Outcome.INTERRUPTED and self.signals.received == signal.SIGTERM:
+            code = EXIT_CODE_SIGTERM
+        j = self.journal
+        return FlightResult(
+            outcome,
+            reason,
+            code,
+            j.info.get("autopilot"),
+            j.events,
+            self.fault,
+            self.rows,
+            self._flight.control.scenario_t0_s if self._flight is not None else None,
+            self.timing.summary(1.0 / self.s.rate_hz),
+            j.info,
+            j.clock() - j.t0_s,
+            j.t0_s,
+        )

@@ -1,0 +1,90 @@
+"""What a flight is flown with: the config's [runner] table plus the command line's choices.
+
+The [runner] keys, their defaults and ranges are declared once, in the config schema
+(offboard/config.py), which validates them at load; here they only become typed fields. The rate
+and the duration come from the command line (or the config's rates / scenario) and are checked here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from offboard.config import Config, ConfigError
+
+MIN_RATE_HZ, MAX_RATE_HZ = 50.0, 250.0
+
+
+class Pacing(str, Enum):
+    REALTIME = "realtime"  # a fixed rate on the monotonic clock
+    LOCKSTEP = "lockstep"  # driven by a simulated vehicle's telemetry (one period per setpoint)
+
+
+class HoverThrustSource(str, Enum):
+    CONFIG = "config"
+    VEHICLE = "vehicle"  # MPC_THR_HOVER / MOT_THST_HOVER when reported
+
+
+class AirborneAnchor(str, Enum):
+    VEHICLE = "vehicle"  # a flying vehicle is at the scenario's initial position
+    HOME = "home"  # HOME_POSITION + origin_altitude_m
+
+
+class EndAction(str, Enum):
+    HOLD = "hold"
+    LAND = "land"
+
+
+class FailsafeAction(str, Enum):
+    HOLD = "hold"
+    LAND = "land"
+    STOP_STREAMING = "stop_streaming"  # the autopilot's own offboard-loss failsafe acts
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    """Units in the names; see the [runner] table of offboard/config.py for each key's meaning."""
+
+    rate_hz: float
+    duration_s: float
+    pacing: Pacing
+    autopilot: str  # auto | px4 | ardupilot
+    hover_thrust_norm: float
+    hover_thrust_source: HoverThrustSource
+    telemetry_max_age_s: float
+    heartbeat_timeout_s: float
+    connect_timeout_s: float
+    position_timeout_s: float
+    prestream_s: float
+    origin_altitude_m: float
+    airborne_anchor: AirborneAnchor
+    transfer_speed_m_s: float
+    settle_tolerance_m: float
+    settle_timeout_s: float
+    blend_s: float
+    end_action: EndAction
+    failsafe_action: FailsafeAction
+    land_timeout_s: float
+
+    @staticmethod
+    def from_config(
+        cfg: Config,
+        rate_hz: float | None = None,
+        duration_s: float | None = None,
+        pacing: Pacing = Pacing.REALTIME,
+        autopilot: str = "auto",
+    ) -> RunnerSettings:
+        """The validated [runner] table of `cfg`; rate_hz / duration_s override the config's."""
+        rate = float(rate_hz) if rate_hz is not None else cfg.rates.outer_hz
+        if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+            raise ConfigError(f"setpoint rate {rate:g} Hz is outside {MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} Hz")
+        duration = float(duration_s) if duration_s is not None else cfg.duration_s
+        if not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"duration {duration} s must be positive")
+        r = dict(cfg.tables["runner"])
+        r["hover_thrust_source"] = HoverThrustSource(r["hover_thrust_source"])
+        r["airborne_anchor"] = AirborneAnchor(r["airborne_anchor"])
+        r["end_action"] = EndAction(r["end_action"])
+        r["failsafe_action"] = FailsafeAction(r["failsafe_action"])
+        return RunnerSettings(rate_hz=rate, duration_s=duration, pacing=pacing, autopilot=autopilot, **r)

@@ -5,17 +5,20 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import TextIO
 
 
 class Progress:
-    def __init__(self, label: str, stream=None):
+    """`with Progress(label) as bar: ... bar.update(fraction) ... bar.done(note)`."""
+
+    def __init__(self, label: str, stream: TextIO | None = None):
         self.label = label
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._t0 = time.monotonic()
         self._last = -1.0
 
-    def __enter__(self):
+    def __enter__(self) -> Progress:
         return self
 
     def update(self, fraction: float) -> None:
@@ -29,9 +32,7 @@ class Progress:
     def done(self, note: str = "") -> None:
         self.stream.write(("\r" if self.tty else "") + f"{self.label}: done {note}".rstrip() + " " * 20 + "\n")
         self.stream.flush()
-        self._finished = True
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         if exc[0] is not None and self.tty:
             self.stream.write("\n")
-        return False

@@ -9,6 +9,7 @@ eta_a (N m), tau_hat (N m).
 from __future__ import annotations
 
 import csv
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -51,13 +52,13 @@ COLUMNS = (
 class Record:
     """Rows appended as tuples; `column(name)` gives a numpy array."""
 
-    def __init__(self, columns=COLUMNS):
+    def __init__(self, columns: Iterable[str] = COLUMNS):
         self.columns = tuple(columns)
         self._index = {c: i for i, c in enumerate(self.columns)}
-        self.rows: list[tuple] = []
-        self._array = None
+        self.rows: list[tuple[float, ...]] = []
+        self._array: np.ndarray | None = None
 
-    def append(self, row: tuple) -> None:
+    def append(self, row: tuple[float, ...]) -> None:
         self.rows.append(row)
         self._array = None
 

@@ -22,7 +22,7 @@ class ThrustModel:
     gravity_m_s2: float
     hover_thrust_norm: float
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not 0.0 < self.hover_thrust_norm < 1.0:
             raise ValueError(f"hover thrust {self.hover_thrust_norm} must be in (0, 1)")
         if not (self.mass_kg > 0 and self.gravity_m_s2 > 0):
@@ -38,6 +38,3 @@ class ThrustModel:
         if not math.isfinite(thrust_n):
             return lo
         return min(hi, max(lo, thrust_n / self.newtons_per_unit))
-
-    def newtons_from_norm(self, thrust_norm: float) -> float:
-        return thrust_norm * self.newtons_per_unit

@@ -12,9 +12,16 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from offboard import config as config_mod
+
+if TYPE_CHECKING:
+    from offboard.config import Config
+    from offboard.link.endpoint import Endpoint
+    from offboard.runner import FlightResult, RunnerSettings
 
 EPILOG = """connection strings:
   pymavlink: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:HOST:PORT,
@@ -109,8 +116,17 @@ def run_fly(args: argparse.Namespace) -> int:
 
 
 def fly(
-    cfg, settings, endpoint, key, log_dir_arg, json_path, command: str, quiet: bool = False, extra=None, extra_fn=None
-):
+    cfg: Config,
+    settings: RunnerSettings,
+    endpoint: Endpoint,
+    key: bytes | None,
+    log_dir_arg: str | None,
+    json_path: str | None,
+    command: str,
+    quiet: bool = False,
+    extra: dict | None = None,
+    extra_fn: Callable[[FlightResult], dict] | None = None,
+) -> tuple[FlightResult, dict | None, Path | None]:
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
     adds keys to the summary (offboard sim adds the in-process comparison)."""
     from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
@@ -145,7 +161,13 @@ def fly(
     return result, summary, log_dir
 
 
-def report(result, summary, log_dir, settings, reference=None) -> None:
+def report(
+    result: FlightResult,
+    summary: dict | None,
+    log_dir: Path | None,
+    settings: RunnerSettings,
+    reference: dict | None = None,
+) -> None:
     """The flight's metrics and where its records are, on stdout."""
     from offboard.flight_log import format_metrics, format_timing
 

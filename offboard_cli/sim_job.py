@@ -12,9 +12,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
 from offboard_cli.fly import add_common, fly, report
+
+if TYPE_CHECKING:
+    from offboard.config import Config
+    from offboard.runner import FlightResult
 
 
 def register(sub) -> None:
@@ -53,7 +58,7 @@ def run_sim(args: argparse.Namespace) -> int:
     from offboard.errors import UserError
     from offboard.flight_log import default_log_dir
     from offboard.link.endpoint import parse_endpoint
-    from offboard.runner import Pacing, RunnerSettings
+    from offboard.runner import Outcome, Pacing, RunnerSettings
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
     cfg = config_mod.load(args.config, args.preset)
@@ -88,7 +93,7 @@ def run_sim(args: argparse.Namespace) -> int:
         reference = {}
 
         def compare(result):
-            if result.outcome.value == "interrupted":
+            if result.outcome is Outcome.INTERRUPTED:
                 return {}
             reference.update(in_process(cfg, result))
             return reference
@@ -115,7 +120,7 @@ def run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def in_process(cfg, result) -> dict:
+def in_process(cfg: Config, result: FlightResult) -> dict:
     """The in-process study of the same preset (Method 1) and the per-axis differences."""
     from offboard.control.outer_loop import Method
     from offboard.flight_log import metrics_of
@@ -125,7 +130,7 @@ def in_process(cfg, result) -> dict:
     res = run(cfg, Method.ADAPTIVE)
     ref = table2(res.record, cfg.bounds, diverged=res.diverged)
     flight, _rec, _scn = metrics_of(result, cfg)
-    diff = None
+    diff: dict[str, Any] | None = None
     if flight is not None:
         diff = {}
         for key in ("steady_state_error_m", "max_abs_position_m"):

@@ -1,5 +1,6 @@
 """Support for the runner's tests: config variants written as TOML, and a fault-injecting UDP
-proxy between the runner and the simulated vehicle. Loopback only."""
+proxy between the runner and the simulated vehicle. Loopback only. The proxy parses MAVLink 2
+frames by hand (it must not share the code under test), with pymavlink's message ids."""
 
 from __future__ import annotations
 
@@ -12,11 +13,16 @@ import time
 import tomllib
 from pathlib import Path
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.toml"
 LOOPBACK = "127.0.0.1"
 
-MSG_HEARTBEAT, MSG_COMMAND_ACK, MSG_SET_ATTITUDE_TARGET, MSG_ODOMETRY = 0, 77, 82, 331
+MSG_HEARTBEAT = mav.MAVLINK_MSG_ID_HEARTBEAT
+MSG_COMMAND_ACK = mav.MAVLINK_MSG_ID_COMMAND_ACK
+MSG_SET_ATTITUDE_TARGET = mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+MSG_ODOMETRY = mav.MAVLINK_MSG_ID_ODOMETRY
 
 
 # ---- configs -------------------------------------------------------------------------------------
@@ -59,7 +65,7 @@ def write_config(path: Path, base: Path = PAPER, **sections) -> Path:
     return path
 
 
-# ---- MAVLink 2 frames, parsed by hand (no pymavlink in the proxy) ------------------------------
+# ---- MAVLink 2 frames, parsed by hand ---------------------------------------------------------
 
 
 def frames_of(data: bytes):

@@ -4,6 +4,10 @@ This is what sits behind the autopilot's attitude setpoint, on a real vehicle th
 attitude and rate controllers plus the physics. Both the in-process study and the MAVLink vehicle
 use it: `advance(command, duration)` holds the outer loop's command (U1, R_d, rate feed-forward)
 and steps the inner law every inner period and the RK4 plant every plant period.
+
+The plant state is `x`, the integrator's flat tuple (sim.dynamics), stepped in place; the code
+around the airframe reads it by name: `state` (a PlantState), `pos_enu_m`, `vel_enu_m_s`,
+`R_enu_from_flu`, `rate_flu_rad_s`, `cos_tilt`.
 """
 
 from __future__ import annotations
@@ -11,9 +15,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from offboard.control.attitude import AttitudeAdaptiveState, AttitudeParams, attitude_law
-from offboard.control.linalg import ZERO3
+from offboard.control.linalg import ZERO3, Mat3, Vec3
 from offboard.control.types import AttitudeThrustCommand, RotationalState, TranslationalState
-from sim.dynamics import PlantParams, PlantState, is_finite_state, pack, rk4_step, unpack
+from sim.dynamics import (
+    R22,
+    R_ENU_FROM_FLU,
+    PlantParams,
+    PlantState,
+    is_finite_state,
+    pack,
+    plant_constants,
+    rk4_step_prepared,
+    unpack,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,7 +57,7 @@ class Airframe:
         plant: PlantParams,
         attitude: AttitudeParams,
         rates: AirframeRates,
-        initial: PlantState = PlantState(),
+        initial: PlantState = PlantState(),  # noqa: B008 (frozen: one shared default is safe)
         t0_s: float = 0.0,
     ):
         self.plant = plant
@@ -60,19 +74,44 @@ class Airframe:
         self._inner_count = 0  # steps taken, so that time does not drift by float accumulation
         self._plant_count = 0
         self._t0 = t0_s
+        self._plant_constants = plant_constants(plant)
 
     # -- views ------------------------------------------------------------------------------
     @property
     def state(self) -> PlantState:
         return unpack(self.x)
 
+    @state.setter
+    def state(self, s: PlantState) -> None:
+        self.x = pack(s)
+
+    @property
+    def pos_enu_m(self) -> Vec3:
+        x = self.x
+        return (x[0], x[1], x[2])
+
+    @property
+    def vel_enu_m_s(self) -> Vec3:
+        x = self.x
+        return (x[3], x[4], x[5])
+
+    @property
+    def R_enu_from_flu(self) -> Mat3:
+        return tuple(self.x[R_ENU_FROM_FLU])  # type: ignore[return-value]
+
+    @property
+    def rate_flu_rad_s(self) -> Vec3:
+        x = self.x
+        return (x[15], x[16], x[17])
+
+    @property
+    def cos_tilt(self) -> float:
+        """Body z projected on world up (R22): the share of the thrust that lifts."""
+        return self.x[R22]
+
     def translational(self) -> TranslationalState:
         x = self.x
         return TranslationalState((x[0], x[1], x[2]), (x[3], x[4], x[5]))
-
-    def rotational(self) -> RotationalState:
-        x = self.x
-        return RotationalState(tuple(x[6:15]), (x[15], x[16], x[17]))  # type: ignore[arg-type]
 
     def is_finite(self) -> bool:
         return is_finite_state(self.x)
@@ -83,23 +122,32 @@ class Airframe:
 
     def advance(self, cmd: AttitudeThrustCommand, duration_s: float) -> None:
         """Hold `cmd` for duration_s (rounded to whole inner periods) of simulated time."""
-        for _ in range(self.inner_steps_for(duration_s)):
-            self.inner_step(cmd)
+        self._run(cmd, self.inner_steps_for(duration_s))
 
     def inner_step(self, cmd: AttitudeThrustCommand) -> None:
-        x = self.x
-        rot = RotationalState(x[6:15], (x[15], x[16], x[17]))
-        out = attitude_law(rot, cmd, self.attitude, self.attitude_adaptive, self._inner_dt)
-        self.attitude_adaptive = out.adaptive
-        tau = out.torque_flu_n_m
-        u = (cmd.thrust_n, tau[0], tau[1], tau[2])
-        self.last_torque_flu_n_m = tau
-        self.last_thrust_n = cmd.thrust_n
-        t = self.t_s
-        for _ in range(self._substeps):
-            self._plant_count += 1
-            x = rk4_step(t, x, u, self._plant_dt, self.plant, renormalize=self._plant_count % RENORMALIZE_EVERY == 0)
-            t += self._plant_dt
-        self.x = x
-        self._inner_count += 1
-        self.t_s = self._t0 + self._inner_count * self._inner_dt
+        """One inner period: the attitude law once, the plant for its substeps."""
+        self._run(cmd, 1)
+
+    def _run(self, cmd: AttitudeThrustCommand, n: int) -> None:
+        """n inner periods holding cmd. The hot loop of every simulation: it works on locals and
+        writes the airframe's attributes back once at the end."""
+        x, adaptive = self.x, self.attitude_adaptive
+        attitude, inner_dt, t0, inner_count = self.attitude, self._inner_dt, self._t0, self._inner_count
+        k, dt, substeps, count = self._plant_constants, self._plant_dt, self._substeps, self._plant_count
+        thrust_n = cmd.thrust_n
+        t_s, tau = self.t_s, self.last_torque_flu_n_m
+        for _ in range(n):
+            out = attitude_law(RotationalState(x[6:15], (x[15], x[16], x[17])), cmd, attitude, adaptive, inner_dt)
+            adaptive = out.adaptive
+            tau = out.torque_flu_n_m
+            u = (thrust_n, tau[0], tau[1], tau[2])
+            t = t_s
+            for _ in range(substeps):
+                count += 1
+                x = rk4_step_prepared(t, x, u, dt, k, count % RENORMALIZE_EVERY == 0)
+                t += dt
+            inner_count += 1
+            t_s = t0 + inner_count * inner_dt  # counted, so that time does not drift by accumulation
+        self.x, self.attitude_adaptive, self.t_s = x, adaptive, t_s
+        self._inner_count, self._plant_count = inner_count, count
+        self.last_torque_flu_n_m, self.last_thrust_n = tau, thrust_n

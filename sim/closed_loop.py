@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
+from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import TranslationalState
@@ -53,67 +54,30 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
     record = Record(COLUMNS)
     result = RunResult(method, record)
     every = max(1, n_steps // 50)
-    # PD has no barrier, so leaving the bounds is a violation, not the end; a vehicle a whole box
-    # width beyond them is lost, and that counts as divergence for every method
-    lo, hi = cfg.bounds.lower_m, cfg.bounds.upper_m
-    far_lo = tuple(lo[i] - (hi[i] - lo[i]) for i in range(3))
-    far_hi = tuple(hi[i] + (hi[i] - lo[i]) for i in range(3))
+    far_lo, far_hi = _lost_box(cfg)
     for k in range(n_steps + 1):
         t = k * dt
-        x = airframe.x
-        state = TranslationalState((x[0], x[1], x[2]), (x[3], x[4], x[5]))
+        s = airframe.state
         ref = cfg.reference.sample(t)
         reason = ""
         if not airframe.is_finite():
             reason = "non-finite state"
-        elif not all(far_lo[i] < x[i] < far_hi[i] for i in range(3)):
+        elif not all(far_lo[i] < s.pos_enu_m[i] < far_hi[i] for i in range(3)):
             reason = "position a whole bounds width outside the bounds"
-        cmd = None
-        diag = None
         if not reason:
             try:
-                cmd, adaptive, diag = outer_step(state, ref, params, adaptive, dt)
+                cmd, adaptive, diag = outer_step(
+                    TranslationalState(s.pos_enu_m, s.vel_enu_m_s), ref, params, adaptive, dt
+                )
             except OutOfBoundsError as exc:
                 reason = f"state outside the bounds' domain ({exc})"
             except NonFiniteCommandError as exc:
                 reason = str(exc)
         if reason:
             result.diverged, result.diverged_at_s, result.divergence_reason = True, t, reason
-            # keep the state that ended the run (it shows the violation); no command was made
-            nan = math.nan
-            roll, pitch, yaw = euler_zyx_from_matrix(x[6:15]) if airframe.is_finite() else (nan,) * 3
-            record.append(
-                (t, *x[0:6], *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad, *([nan] * (len(COLUMNS) - 14)))
-            )
+            record.append(_divergence_row(t, s, ref, airframe.is_finite()))
             break
-        roll, pitch, yaw = euler_zyx_from_matrix(x[6:15])
-        tau = airframe.last_torque_flu_n_m
-        aa = airframe.attitude_adaptive
-        record.append(
-            (
-                t,
-                x[0],
-                x[1],
-                x[2],
-                x[3],
-                x[4],
-                x[5],
-                *ref.pos_enu_m,
-                roll,
-                pitch,
-                yaw,
-                ref.yaw_enu_rad,
-                cmd.thrust_n,
-                tau[0],
-                tau[1],
-                tau[2],
-                *adaptive.eta_hat_m_s2,
-                *adaptive.disturbance_hat_m_s2,
-                *aa.eta_hat_n_m,
-                *aa.torque_hat_n_m,
-                float(diag.tilt_limited),
-            )
-        )
+        record.append(_row(t, s, ref, cmd, airframe, adaptive, diag.tilt_limited))
         if k == n_steps:
             break
         airframe.advance(cmd, dt)
@@ -123,3 +87,32 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
         progress(1.0)
     result.wall_time_s = time.perf_counter() - wall0
     return result
+
+
+def _lost_box(cfg: Config) -> tuple[Vec3, Vec3]:
+    """PD has no barrier, so leaving the bounds is a violation, not the end; a vehicle a whole box
+    width beyond them is lost, and that counts as divergence for every method."""
+    lo, hi = cfg.bounds.lower_m, cfg.bounds.upper_m
+    far_lo = (lo[0] - (hi[0] - lo[0]), lo[1] - (hi[1] - lo[1]), lo[2] - (hi[2] - lo[2]))
+    far_hi = (hi[0] + (hi[0] - lo[0]), hi[1] + (hi[1] - lo[1]), hi[2] + (hi[2] - lo[2]))
+    return far_lo, far_hi
+
+
+def _row(t, s: PlantState, ref, cmd, airframe: Airframe, adaptive: PositionAdaptiveState, tilt_limited: bool) -> tuple:
+    """One record row (offboard.record.COLUMNS) of a step that made a command."""
+    roll, pitch, yaw = euler_zyx_from_matrix(s.R_enu_from_flu)
+    tau = airframe.last_torque_flu_n_m
+    aa = airframe.attitude_adaptive
+    return (
+        t, *s.pos_enu_m, *s.vel_enu_m_s, *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
+        cmd.thrust_n, *tau, *adaptive.eta_hat_m_s2, *adaptive.disturbance_hat_m_s2,
+        *aa.eta_hat_n_m, *aa.torque_hat_n_m, float(tilt_limited),
+    )  # fmt: skip
+
+
+def _divergence_row(t, s: PlantState, ref, finite: bool) -> tuple:
+    """The row of the state that ended the run (it shows the violation); no command was made."""
+    nan = math.nan
+    roll, pitch, yaw = euler_zyx_from_matrix(s.R_enu_from_flu) if finite else (nan,) * 3
+    return (t, *s.pos_enu_m, *s.vel_enu_m_s, *ref.pos_enu_m, roll, pitch, yaw, ref.yaw_enu_rad,
+            *([nan] * (len(COLUMNS) - 14)))  # fmt: skip

@@ -10,8 +10,10 @@ in N (0.16 + 0.08 sin t per axis), so it enters divided by the true mass; its to
 N m (0.001 + 0.0005 sin t per axis). The parameters' type, `PlantParams`, is the config's
 (`offboard.plant_params`).
 
-The state is a flat 18-tuple for speed: (px, py, pz, vx, vy, vz, R00..R22 row-major, wx, wy, wz).
-`pack`/`unpack` convert to and from `PlantState`. After each RK4 step R is re-orthonormalised.
+The state inside the integrator is a flat 18-tuple for speed: (px, py, pz, vx, vy, vz, R00..R22
+row-major, wx, wy, wz); `pack`/`unpack` convert to and from `PlantState` (the named form the code
+around the integrator reads), and the slices and indices below name its parts. After each RK4 step
+R is re-orthonormalised.
 """
 
 from __future__ import annotations
@@ -23,6 +25,15 @@ from offboard.control.linalg import IDENTITY3, ZERO3, Mat3, Vec3, orthonormalize
 from offboard.plant_params import PlantParams
 
 State = tuple  # flat 18-tuple, see module docstring
+
+# where each quantity sits in the flat state
+POS_ENU_M = slice(0, 3)
+VEL_ENU_M_S = slice(3, 6)
+R_ENU_FROM_FLU = slice(6, 15)  # row-major
+RATE_FLU_RAD_S = slice(15, 18)
+Z_ENU_M = 2  # height
+VZ_ENU_M_S = 5  # climb rate
+R22 = 14  # body z projected on world up: the cosine of the tilt
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,7 +49,12 @@ def pack(s: PlantState) -> State:
 
 
 def unpack(x: State) -> PlantState:
-    return PlantState(tuple(x[0:3]), tuple(x[3:6]), tuple(x[6:15]), tuple(x[15:18]))  # type: ignore[arg-type]
+    return PlantState(
+        tuple(x[POS_ENU_M]),  # type: ignore[arg-type]
+        tuple(x[VEL_ENU_M_S]),  # type: ignore[arg-type]
+        tuple(x[R_ENU_FROM_FLU]),  # type: ignore[arg-type]
+        tuple(x[RATE_FLU_RAD_S]),  # type: ignore[arg-type]
+    )
 
 
 def f(t_s: float, x: State, u: tuple[float, float, float, float], p: PlantParams) -> State:
@@ -72,168 +88,123 @@ def _f(x, u, p: PlantParams, fd: Vec3, td: Vec3) -> list:
     # fmt: on
 
 
+def _stage_derivative(vx, vy, vz, r00, r01, r02, r10, r11, r12, r20, r21, r22, wx, wy, wz, a, c) -> tuple:  # noqa: PLR0913
+    """d/dt of (v, R row-major, w) at one RK4 stage: the arithmetic of `_f` term for term.
+    a = (force disturbance / m per axis, (tau + torque disturbance) / J per axis) at the stage's
+    time; c = (drag / m per axis, U1 / m, g, the three (J_j - J_k) / J_i). Positions take no
+    derivative here (dp/dt is the stage's v)."""
+    ax, ay, az, bx, by, bz = a
+    cAx, cAy, cAz, T_m, g, cyz, czx, cxy = c
+    return (
+        ax - cAx * vx + r02 * T_m,
+        ay - cAy * vy + r12 * T_m,
+        az - cAz * vz + r22 * T_m - g,
+        r01 * wz - r02 * wy,
+        r02 * wx - r00 * wz,
+        r00 * wy - r01 * wx,
+        r11 * wz - r12 * wy,
+        r12 * wx - r10 * wz,
+        r10 * wy - r11 * wx,
+        r21 * wz - r22 * wy,
+        r22 * wx - r20 * wz,
+        r20 * wy - r21 * wx,
+        cyz * wy * wz + bx,
+        czx * wz * wx + by,
+        cxy * wx * wy + bz,
+    )
+
+
+def plant_constants(p: PlantParams) -> tuple:
+    """What `rk4_step_prepared` needs of the plant, computed once: mass, inertia, drag / m, g,
+    the (J_j - J_k) / J_i of the gyroscopic terms, and the disturbances' omega, phase, bias and
+    amplitude (force, then torque)."""
+    m = p.mass_kg
+    Jx, Jy, Jz = p.inertia_kg_m2
+    fd, td = p.force_disturbance_n, p.torque_disturbance_n_m
+    return (
+        m, Jx, Jy, Jz, p.drag_kg_s[0] / m, p.drag_kg_s[1] / m, p.drag_kg_s[2] / m, p.gravity_m_s2,
+        (Jy - Jz) / Jx, (Jz - Jx) / Jy, (Jx - Jy) / Jz,
+        fd.omega_rad_s, fd.phase_rad, td.omega_rad_s, td.phase_rad, *fd.bias, *fd.amplitude, *td.bias, *td.amplitude,
+    )  # fmt: skip
+
+
 def rk4_step(t_s: float, x: State, u, dt_s: float, p: PlantParams, renormalize: bool = True) -> State:
     """One classical Runge-Kutta step of length dt_s with u held, R re-orthonormalised after
     (unless `renormalize` is False: RK4 drifts off SO(3) by ~1e-13 a step, so a caller stepping
-    at 1 kHz may renormalise every few steps and save a tenth of the cost).
+    at 1 kHz may renormalise every few steps and save a tenth of the cost). See
+    `rk4_step_prepared`, which a caller stepping one plant many times calls directly."""
+    return rk4_step_prepared(t_s, x, u, dt_s, plant_constants(p), renormalize)
 
-    The same arithmetic as `rk4_reference` (RK4 over `f`) written out per state component, which
-    runs about twice as fast in CPython; `tests/test_dynamics.py` checks that the two agree. Stage
-    k's variables carry the suffix _k; d* are derivatives (dp = v, so positions take no stages).
+
+def rk4_step_prepared(t_s: float, x: State, u, dt_s: float, k: tuple, renormalize: bool = True) -> State:
+    """`rk4_step` with the plant's constants k = plant_constants(p) computed by the caller.
+
+    Why it is written this way: it is the hot path (50 000 calls per simulated 50 s), so it does
+    the arithmetic of `rk4_reference` (RK4 over `f`) in the same order but on local floats: the
+    constants of the plant once (`plant_constants`; the airframe keeps them), the disturbances
+    once per distinct stage time, each stage's derivative one `_stage_derivative`
+    call with the stage state as 15 floats, no lists. About twice as fast as the reference in
+    CPython; `tests/test_dynamics.py` checks that the two agree. v0x.., q00.., w0x..: the state
+    at the start; vNx: stage N's velocity; eN*: stage N's derivatives.
     """
     h2 = 0.5 * dt_s
     h6 = dt_s / 6.0
-    m = p.mass_kg
-    Jx, Jy, Jz = p.inertia_kg_m2
-    cAx, cAy, cAz = p.drag_kg_s[0] / m, p.drag_kg_s[1] / m, p.drag_kg_s[2] / m
-    cyz, czx, cxy = (Jy - Jz) / Jx, (Jz - Jx) / Jy, (Jx - Jy) / Jz
-    g = p.gravity_m_s2
-    T_m = u[0] / m
-    # disturbance accelerations at the three distinct stage times t, t + dt/2, t + dt:
-    # d(t) = bias + amplitude sin(omega t + phase), one sine per time when both share omega/phase
-    fdist, tdist = p.force_disturbance_n, p.torque_disturbance_n_m
-    fw, fph, tw, tph = fdist.omega_rad_s, fdist.phase_rad, tdist.omega_rad_s, tdist.phase_rad
+    # fmt: off
+    (m, Jx, Jy, Jz, cAx, cAy, cAz, g, cyz, czx, cxy, fw, fph, tw, tph,
+     fbx, fby, fbz, fax, fay, faz, tbx, tby, tbz, tax, tay, taz) = k
+    c = (cAx, cAy, cAz, u[0] / m, g, cyz, czx, cxy)
+    # disturbances at t, t + dt/2, t + dt: bias + amplitude sin(omega t + phase), one sine per time
+    # when force and torque share omega and phase
     sf0, sf1, sf2 = math.sin(fw * t_s + fph), math.sin(fw * (t_s + h2) + fph), math.sin(fw * (t_s + dt_s) + fph)
     if fw == tw and fph == tph:
         st0, st1, st2 = sf0, sf1, sf2
     else:
         st0, st1, st2 = math.sin(tw * t_s + tph), math.sin(tw * (t_s + h2) + tph), math.sin(tw * (t_s + dt_s) + tph)
-    (fbx, fby, fbz), (fax, fay, faz) = fdist.bias, fdist.amplitude
-    (tbx, tby, tbz), (tax, tay, taz) = tdist.bias, tdist.amplitude
-    a0x, a0y, a0z = (fbx + fax * sf0) / m, (fby + fay * sf0) / m, (fbz + faz * sf0) / m
-    a1x, a1y, a1z = (fbx + fax * sf1) / m, (fby + fay * sf1) / m, (fbz + faz * sf1) / m
-    a2x, a2y, a2z = (fbx + fax * sf2) / m, (fby + fay * sf2) / m, (fbz + faz * sf2) / m
     ux, uy, uz = u[1] + tbx, u[2] + tby, u[3] + tbz
-    b0x, b0y, b0z = (ux + tax * st0) / Jx, (uy + tay * st0) / Jy, (uz + taz * st0) / Jz
-    b1x, b1y, b1z = (ux + tax * st1) / Jx, (uy + tay * st1) / Jy, (uz + taz * st1) / Jz
-    b2x, b2y, b2z = (ux + tax * st2) / Jx, (uy + tay * st2) / Jy, (uz + taz * st2) / Jz
-    # fmt: off
-    px_0, py_0, pz_0, vx_0, vy_0, vz_0, r00_0, r01_0, r02_0, r10_0, r11_0, r12_0, r20_0, r21_0, r22_0, wx_0, wy_0, wz_0 = x
+    a0 = ((fbx + fax * sf0) / m, (fby + fay * sf0) / m, (fbz + faz * sf0) / m,
+          (ux + tax * st0) / Jx, (uy + tay * st0) / Jy, (uz + taz * st0) / Jz)
+    a1 = ((fbx + fax * sf1) / m, (fby + fay * sf1) / m, (fbz + faz * sf1) / m,
+          (ux + tax * st1) / Jx, (uy + tay * st1) / Jy, (uz + taz * st1) / Jz)
+    a2 = ((fbx + fax * sf2) / m, (fby + fay * sf2) / m, (fbz + faz * sf2) / m,
+          (ux + tax * st2) / Jx, (uy + tay * st2) / Jy, (uz + taz * st2) / Jz)
+    px, py, pz, v0x, v0y, v0z, q00, q01, q02, q10, q11, q12, q20, q21, q22, w0x, w0y, w0z = x
+    e0vx, e0vy, e0vz, e000, e001, e002, e010, e011, e012, e020, e021, e022, e0wx, e0wy, e0wz = _stage_derivative(
+        v0x, v0y, v0z, q00, q01, q02, q10, q11, q12, q20, q21, q22, w0x, w0y, w0z, a0, c)
+    v1x, v1y, v1z = v0x + h2 * e0vx, v0y + h2 * e0vy, v0z + h2 * e0vz
+    e1vx, e1vy, e1vz, e100, e101, e102, e110, e111, e112, e120, e121, e122, e1wx, e1wy, e1wz = _stage_derivative(
+        v1x, v1y, v1z, q00 + h2 * e000, q01 + h2 * e001, q02 + h2 * e002, q10 + h2 * e010, q11 + h2 * e011,
+        q12 + h2 * e012, q20 + h2 * e020, q21 + h2 * e021, q22 + h2 * e022,
+        w0x + h2 * e0wx, w0y + h2 * e0wy, w0z + h2 * e0wz, a1, c)
+    v2x, v2y, v2z = v0x + h2 * e1vx, v0y + h2 * e1vy, v0z + h2 * e1vz
+    e2vx, e2vy, e2vz, e200, e201, e202, e210, e211, e212, e220, e221, e222, e2wx, e2wy, e2wz = _stage_derivative(
+        v2x, v2y, v2z, q00 + h2 * e100, q01 + h2 * e101, q02 + h2 * e102, q10 + h2 * e110, q11 + h2 * e111,
+        q12 + h2 * e112, q20 + h2 * e120, q21 + h2 * e121, q22 + h2 * e122,
+        w0x + h2 * e1wx, w0y + h2 * e1wy, w0z + h2 * e1wz, a1, c)
+    v3x, v3y, v3z = v0x + dt_s * e2vx, v0y + dt_s * e2vy, v0z + dt_s * e2vz
+    e3vx, e3vy, e3vz, e300, e301, e302, e310, e311, e312, e320, e321, e322, e3wx, e3wy, e3wz = _stage_derivative(
+        v3x, v3y, v3z, q00 + dt_s * e200, q01 + dt_s * e201, q02 + dt_s * e202, q10 + dt_s * e210,
+        q11 + dt_s * e211, q12 + dt_s * e212, q20 + dt_s * e220, q21 + dt_s * e221, q22 + dt_s * e222,
+        w0x + dt_s * e2wx, w0y + dt_s * e2wy, w0z + dt_s * e2wz, a2, c)
     # fmt: on
-    dvx_0 = a0x - cAx * vx_0 + r02_0 * T_m
-    dvy_0 = a0y - cAy * vy_0 + r12_0 * T_m
-    dvz_0 = a0z - cAz * vz_0 + r22_0 * T_m - g
-    dr00_0 = r01_0 * wz_0 - r02_0 * wy_0
-    dr01_0 = r02_0 * wx_0 - r00_0 * wz_0
-    dr02_0 = r00_0 * wy_0 - r01_0 * wx_0
-    dr10_0 = r11_0 * wz_0 - r12_0 * wy_0
-    dr11_0 = r12_0 * wx_0 - r10_0 * wz_0
-    dr12_0 = r10_0 * wy_0 - r11_0 * wx_0
-    dr20_0 = r21_0 * wz_0 - r22_0 * wy_0
-    dr21_0 = r22_0 * wx_0 - r20_0 * wz_0
-    dr22_0 = r20_0 * wy_0 - r21_0 * wx_0
-    dwx_0 = cyz * wy_0 * wz_0 + b0x
-    dwy_0 = czx * wz_0 * wx_0 + b0y
-    dwz_0 = cxy * wx_0 * wy_0 + b0z
-    vx_1 = vx_0 + h2 * dvx_0
-    vy_1 = vy_0 + h2 * dvy_0
-    vz_1 = vz_0 + h2 * dvz_0
-    r00_1 = r00_0 + h2 * dr00_0
-    r01_1 = r01_0 + h2 * dr01_0
-    r02_1 = r02_0 + h2 * dr02_0
-    r10_1 = r10_0 + h2 * dr10_0
-    r11_1 = r11_0 + h2 * dr11_0
-    r12_1 = r12_0 + h2 * dr12_0
-    r20_1 = r20_0 + h2 * dr20_0
-    r21_1 = r21_0 + h2 * dr21_0
-    r22_1 = r22_0 + h2 * dr22_0
-    wx_1 = wx_0 + h2 * dwx_0
-    wy_1 = wy_0 + h2 * dwy_0
-    wz_1 = wz_0 + h2 * dwz_0
-    dvx_1 = a1x - cAx * vx_1 + r02_1 * T_m
-    dvy_1 = a1y - cAy * vy_1 + r12_1 * T_m
-    dvz_1 = a1z - cAz * vz_1 + r22_1 * T_m - g
-    dr00_1 = r01_1 * wz_1 - r02_1 * wy_1
-    dr01_1 = r02_1 * wx_1 - r00_1 * wz_1
-    dr02_1 = r00_1 * wy_1 - r01_1 * wx_1
-    dr10_1 = r11_1 * wz_1 - r12_1 * wy_1
-    dr11_1 = r12_1 * wx_1 - r10_1 * wz_1
-    dr12_1 = r10_1 * wy_1 - r11_1 * wx_1
-    dr20_1 = r21_1 * wz_1 - r22_1 * wy_1
-    dr21_1 = r22_1 * wx_1 - r20_1 * wz_1
-    dr22_1 = r20_1 * wy_1 - r21_1 * wx_1
-    dwx_1 = cyz * wy_1 * wz_1 + b1x
-    dwy_1 = czx * wz_1 * wx_1 + b1y
-    dwz_1 = cxy * wx_1 * wy_1 + b1z
-    vx_2 = vx_0 + h2 * dvx_1
-    vy_2 = vy_0 + h2 * dvy_1
-    vz_2 = vz_0 + h2 * dvz_1
-    r00_2 = r00_0 + h2 * dr00_1
-    r01_2 = r01_0 + h2 * dr01_1
-    r02_2 = r02_0 + h2 * dr02_1
-    r10_2 = r10_0 + h2 * dr10_1
-    r11_2 = r11_0 + h2 * dr11_1
-    r12_2 = r12_0 + h2 * dr12_1
-    r20_2 = r20_0 + h2 * dr20_1
-    r21_2 = r21_0 + h2 * dr21_1
-    r22_2 = r22_0 + h2 * dr22_1
-    wx_2 = wx_0 + h2 * dwx_1
-    wy_2 = wy_0 + h2 * dwy_1
-    wz_2 = wz_0 + h2 * dwz_1
-    dvx_2 = a1x - cAx * vx_2 + r02_2 * T_m
-    dvy_2 = a1y - cAy * vy_2 + r12_2 * T_m
-    dvz_2 = a1z - cAz * vz_2 + r22_2 * T_m - g
-    dr00_2 = r01_2 * wz_2 - r02_2 * wy_2
-    dr01_2 = r02_2 * wx_2 - r00_2 * wz_2
-    dr02_2 = r00_2 * wy_2 - r01_2 * wx_2
-    dr10_2 = r11_2 * wz_2 - r12_2 * wy_2
-    dr11_2 = r12_2 * wx_2 - r10_2 * wz_2
-    dr12_2 = r10_2 * wy_2 - r11_2 * wx_2
-    dr20_2 = r21_2 * wz_2 - r22_2 * wy_2
-    dr21_2 = r22_2 * wx_2 - r20_2 * wz_2
-    dr22_2 = r20_2 * wy_2 - r21_2 * wx_2
-    dwx_2 = cyz * wy_2 * wz_2 + b1x
-    dwy_2 = czx * wz_2 * wx_2 + b1y
-    dwz_2 = cxy * wx_2 * wy_2 + b1z
-    vx_3 = vx_0 + dt_s * dvx_2
-    vy_3 = vy_0 + dt_s * dvy_2
-    vz_3 = vz_0 + dt_s * dvz_2
-    r00_3 = r00_0 + dt_s * dr00_2
-    r01_3 = r01_0 + dt_s * dr01_2
-    r02_3 = r02_0 + dt_s * dr02_2
-    r10_3 = r10_0 + dt_s * dr10_2
-    r11_3 = r11_0 + dt_s * dr11_2
-    r12_3 = r12_0 + dt_s * dr12_2
-    r20_3 = r20_0 + dt_s * dr20_2
-    r21_3 = r21_0 + dt_s * dr21_2
-    r22_3 = r22_0 + dt_s * dr22_2
-    wx_3 = wx_0 + dt_s * dwx_2
-    wy_3 = wy_0 + dt_s * dwy_2
-    wz_3 = wz_0 + dt_s * dwz_2
-    dvx_3 = a2x - cAx * vx_3 + r02_3 * T_m
-    dvy_3 = a2y - cAy * vy_3 + r12_3 * T_m
-    dvz_3 = a2z - cAz * vz_3 + r22_3 * T_m - g
-    dr00_3 = r01_3 * wz_3 - r02_3 * wy_3
-    dr01_3 = r02_3 * wx_3 - r00_3 * wz_3
-    dr02_3 = r00_3 * wy_3 - r01_3 * wx_3
-    dr10_3 = r11_3 * wz_3 - r12_3 * wy_3
-    dr11_3 = r12_3 * wx_3 - r10_3 * wz_3
-    dr12_3 = r10_3 * wy_3 - r11_3 * wx_3
-    dr20_3 = r21_3 * wz_3 - r22_3 * wy_3
-    dr21_3 = r22_3 * wx_3 - r20_3 * wz_3
-    dr22_3 = r20_3 * wy_3 - r21_3 * wx_3
-    dwx_3 = cyz * wy_3 * wz_3 + b2x
-    dwy_3 = czx * wz_3 * wx_3 + b2y
-    dwz_3 = cxy * wx_3 * wy_3 + b2z
     y = (
-        px_0 + h6 * (vx_0 + 2.0 * (vx_1 + vx_2) + vx_3),
-        py_0 + h6 * (vy_0 + 2.0 * (vy_1 + vy_2) + vy_3),
-        pz_0 + h6 * (vz_0 + 2.0 * (vz_1 + vz_2) + vz_3),
-        vx_0 + h6 * (dvx_0 + 2.0 * (dvx_1 + dvx_2) + dvx_3),
-        vy_0 + h6 * (dvy_0 + 2.0 * (dvy_1 + dvy_2) + dvy_3),
-        vz_0 + h6 * (dvz_0 + 2.0 * (dvz_1 + dvz_2) + dvz_3),
-        r00_0 + h6 * (dr00_0 + 2.0 * (dr00_1 + dr00_2) + dr00_3),
-        r01_0 + h6 * (dr01_0 + 2.0 * (dr01_1 + dr01_2) + dr01_3),
-        r02_0 + h6 * (dr02_0 + 2.0 * (dr02_1 + dr02_2) + dr02_3),
-        r10_0 + h6 * (dr10_0 + 2.0 * (dr10_1 + dr10_2) + dr10_3),
-        r11_0 + h6 * (dr11_0 + 2.0 * (dr11_1 + dr11_2) + dr11_3),
-        r12_0 + h6 * (dr12_0 + 2.0 * (dr12_1 + dr12_2) + dr12_3),
-        r20_0 + h6 * (dr20_0 + 2.0 * (dr20_1 + dr20_2) + dr20_3),
-        r21_0 + h6 * (dr21_0 + 2.0 * (dr21_1 + dr21_2) + dr21_3),
-        r22_0 + h6 * (dr22_0 + 2.0 * (dr22_1 + dr22_2) + dr22_3),
-        wx_0 + h6 * (dwx_0 + 2.0 * (dwx_1 + dwx_2) + dwx_3),
-        wy_0 + h6 * (dwy_0 + 2.0 * (dwy_1 + dwy_2) + dwy_3),
-        wz_0 + h6 * (dwz_0 + 2.0 * (dwz_1 + dwz_2) + dwz_3),
+        px + h6 * (v0x + 2.0 * (v1x + v2x) + v3x),
+        py + h6 * (v0y + 2.0 * (v1y + v2y) + v3y),
+        pz + h6 * (v0z + 2.0 * (v1z + v2z) + v3z),
+        v0x + h6 * (e0vx + 2.0 * (e1vx + e2vx) + e3vx),
+        v0y + h6 * (e0vy + 2.0 * (e1vy + e2vy) + e3vy),
+        v0z + h6 * (e0vz + 2.0 * (e1vz + e2vz) + e3vz),
+        q00 + h6 * (e000 + 2.0 * (e100 + e200) + e300),
+        q01 + h6 * (e001 + 2.0 * (e101 + e201) + e301),
+        q02 + h6 * (e002 + 2.0 * (e102 + e202) + e302),
+        q10 + h6 * (e010 + 2.0 * (e110 + e210) + e310),
+        q11 + h6 * (e011 + 2.0 * (e111 + e211) + e311),
+        q12 + h6 * (e012 + 2.0 * (e112 + e212) + e312),
+        q20 + h6 * (e020 + 2.0 * (e120 + e220) + e320),
+        q21 + h6 * (e021 + 2.0 * (e121 + e221) + e321),
+        q22 + h6 * (e022 + 2.0 * (e122 + e222) + e322),
+        w0x + h6 * (e0wx + 2.0 * (e1wx + e2wx) + e3wx),
+        w0y + h6 * (e0wy + 2.0 * (e1wy + e2wy) + e3wy),
+        w0z + h6 * (e0wz + 2.0 * (e1wz + e2wz) + e3wz),
     )
     if not renormalize:
         return y

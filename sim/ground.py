@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from offboard.frames import matrix_from_euler_zyx, yaw_of_matrix
+from sim.dynamics import R22, R_ENU_FROM_FLU, RATE_FLU_RAD_S, VZ_ENU_M_S, Z_ENU_M, State
 
 CONTACT_TOLERANCE_M = 1e-3
 
@@ -42,24 +43,25 @@ class Ground:
     def z_m(self) -> float:
         return self.params.ground_z_enu_m
 
-    def near(self, x, margin_m: float) -> bool:
-        return x[2] - self.params.ground_z_enu_m < margin_m
+    def near(self, x: State, margin_m: float) -> bool:
+        return x[Z_ENU_M] - self.params.ground_z_enu_m < margin_m
 
-    def constrain(self, x: tuple, thrust_n: float) -> tuple[tuple, bool]:
-        """(state on or above the ground, in_contact). x is the airframe's flat 18-tuple."""
+    def constrain(self, x: State, thrust_n: float) -> tuple[State, bool]:
+        """(state on or above the ground, in_contact). x is the airframe's flat state (this runs
+        inside the inner loop near the ground, so it works on the integrator's layout)."""
         gz = self.params.ground_z_enu_m
-        z, vz = x[2], x[5]
+        z, vz = x[Z_ENU_M], x[VZ_ENU_M_S]
         if z > gz + CONTACT_TOLERANCE_M or (z >= gz and vz > 0.0):
             self._in_contact = False
             return x, False
         if not self._in_contact:
             self.touchdowns += 1
         self._in_contact = True
-        vertical_thrust_n = thrust_n * x[14]  # R22: body z projected on world up
+        vertical_thrust_n = thrust_n * x[R22]
         if vertical_thrust_n < self.weight_n:
-            R = matrix_from_euler_zyx(0.0, 0.0, yaw_of_matrix(x[6:15]))
-            return (x[0], x[1], gz, 0.0, 0.0, 0.0, *R, 0.0, 0.0, 0.0), True
-        return (x[0], x[1], max(z, gz), 0.0, 0.0, max(vz, 0.0), *x[6:18]), True
+            R = matrix_from_euler_zyx(0.0, 0.0, yaw_of_matrix(x[R_ENU_FROM_FLU]))
+            return (x[0], x[1], gz, 0.0, 0.0, 0.0, *R, 0.0, 0.0, 0.0), True  # position, velocity, R, rates
+        return (x[0], x[1], max(z, gz), 0.0, 0.0, max(vz, 0.0), *x[R_ENU_FROM_FLU], *x[RATE_FLU_RAD_S]), True
 
 
 class LandDetector:

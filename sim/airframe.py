@@ -97,7 +97,7 @@ class Airframe:
 
     @property
     def R_enu_from_flu(self) -> Mat3:
-        return tuple(self.x[R_ENU_FROM_FLU])  # type: ignore[return-value]
+        return tuple(self.x[R_ENU_FROM_FLU])
 
     @property
     def rate_flu_rad_s(self) -> Vec3:

@@ -3,7 +3,7 @@
 Defaults match the real SITL so clients need no new habits: PX4 binds UDP 127.0.0.1:14580 and
 sends to 127.0.0.1:14540 (and to whoever last sent to it); ArduPilot is a TCP server on
 127.0.0.1:5760 with one client at a time. One line starting `vehicle ready:` is printed and
-flushed when the endpoint is open; then a status line every few seconds.
+flushed when the server socket is open; then a status line every few seconds.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args):
     from offboard.errors import UserError
-    from sim.endpoint import EndpointSpec, parse_hostport
+    from sim.server_socket import SocketSpec, Transport, parse_hostport
     from sim.vehicle import VehicleOptions
 
     def hp(text, what):
@@ -79,10 +79,10 @@ def options_from_args(args):
     if args.tcp is not None and udp:
         raise UserError("give either --tcp or --udp-bind/--udp-target, not both")
     if args.tcp is not None or (args.personality == "ardupilot" and not udp):
-        spec = EndpointSpec("tcp", hp(args.tcp or "127.0.0.1:5760", "--tcp"))
+        spec = SocketSpec(Transport.TCP, hp(args.tcp or "127.0.0.1:5760", "--tcp"))
     else:
-        spec = EndpointSpec(
-            "udp",
+        spec = SocketSpec(
+            Transport.UDP,
             hp(args.udp_bind or "127.0.0.1:14580", "--udp-bind"),
             hp(args.udp_target or "127.0.0.1:14540", "--udp-target"),
         )
@@ -92,7 +92,7 @@ def options_from_args(args):
         lockstep=bool(args.lockstep),
         speed_up=1.0 if args.lockstep else float(args.speed_up),
         sysid=args.sysid,
-        endpoint=spec,
+        server_socket=spec,
         signing_key=key,
         status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
         status_stream=sys.stdout if args.status_interval > 0 else None,
@@ -110,7 +110,7 @@ def run(args) -> int:
     try:
         vehicle.start()
     except OSError as exc:
-        raise UserError(f"cannot open {options.endpoint.describe()}: {exc.strerror or exc}") from None
+        raise UserError(f"cannot open {options.server_socket.describe()}: {exc.strerror or exc}") from None
 
     def on_signal(signum, frame):
         vehicle.stop()

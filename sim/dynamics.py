@@ -50,14 +50,14 @@ def pack(s: PlantState) -> State:
 
 def unpack(x: State) -> PlantState:
     return PlantState(
-        tuple(x[POS_ENU_M]),  # type: ignore[arg-type]
-        tuple(x[VEL_ENU_M_S]),  # type: ignore[arg-type]
-        tuple(x[R_ENU_FROM_FLU]),  # type: ignore[arg-type]
-        tuple(x[RATE_FLU_RAD_S]),  # type: ignore[arg-type]
+        tuple(x[POS_ENU_M]),
+        tuple(x[VEL_ENU_M_S]),
+        tuple(x[R_ENU_FROM_FLU]),
+        tuple(x[RATE_FLU_RAD_S]),
     )
 
 
-def f(t_s: float, x: State, u: tuple[float, float, float, float], p: PlantParams) -> State:
+def f(t_s: float, x: State, u: tuple[float, float, float, float], p: PlantParams) -> list[float]:
     """dx/dt of the plant at time t_s for input u = (U1 [N], tau_x, tau_y, tau_z [N m, FLU])."""
     return _f(x, u, p, p.force_disturbance_n.at(t_s), p.torque_disturbance_n_m.at(t_s))
 
@@ -224,7 +224,7 @@ def rk4_reference(t_s: float, x: State, u, dt_s: float, p: PlantParams) -> State
     k4 = _f([a + dt_s * b for a, b in zip(x, k3)], u, p, fd2, td2)
     h6 = dt_s / 6.0
     y = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
-    R = orthonormalize(y[6:15])
+    R = orthonormalize(tuple(y[6:15]))
     return (*y[0:6], *R, *y[15:18])
 
 

@@ -16,12 +16,17 @@ import struct
 from dataclasses import dataclass
 from enum import Enum
 
-# MAV_PARAM_TYPE values (common.xml)
-MAV_PARAM_TYPE_INT8 = 2
-MAV_PARAM_TYPE_INT16 = 4
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
-_INT_TYPES = (1, 2, 3, 4, 5, 6)  # UINT8 .. INT32
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+# the integer types that fit PARAM_VALUE's float bytewise (UINT8 .. INT32)
+_INT_TYPES = (
+    mav.MAV_PARAM_TYPE_UINT8,
+    mav.MAV_PARAM_TYPE_INT8,
+    mav.MAV_PARAM_TYPE_UINT16,
+    mav.MAV_PARAM_TYPE_INT16,
+    mav.MAV_PARAM_TYPE_UINT32,
+    mav.MAV_PARAM_TYPE_INT32,
+)
 
 
 class IntEncoding(str, Enum):
@@ -35,7 +40,7 @@ class ParamSpec:
 
     name: str
     default: float | int
-    param_type: int = MAV_PARAM_TYPE_REAL32
+    param_type: int = mav.MAV_PARAM_TYPE_REAL32
     doc: str = ""
 
     @property

@@ -1,47 +1,36 @@
-"""What a personality (PX4, ArduPilot) provides to the vehicle core, and the pieces they share.
+"""What a personality (PX4, ArduPilot) is to the vehicle, and what the vehicle is to it.
 
-The core (`sim.vehicle.Vehicle`) owns the airframe, the ground, the clocks, the endpoint, the
-parameter table and the telemetry streams, and knows how to fly the own-mode behaviours
+The core (`sim.vehicle.Vehicle`) owns the airframe, the ground, the clocks, the server socket,
+the parameter table and the telemetry streams, and knows how to fly the own-mode behaviours
 (`Behaviour`). A personality owns the rules: its mode numbers and which behaviour each flies,
-arming checks, how SET_ATTITUDE_TARGET is interpreted, failsafes, parameter names and defaults,
-default telemetry rates and the COMMAND_ACK results it gives. Composition: the vehicle holds one
-personality object and calls it; nothing inherits from the plant.
+arming checks, how a setpoint is interpreted, failsafes, parameter names and defaults, default
+telemetry rates and the COMMAND_ACK results it gives.
+
+The interface is narrow and one-way: a personality READS the vehicle through `VehicleView` (and
+may count events), and RETURNS a `Decision` (mode, arming, behaviour, setpoint, stream rates,
+STATUSTEXTs, a command's result) that the vehicle applies in one place, `Vehicle.apply`. A
+personality imports no vehicle module and changes no vehicle state itself.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Protocol
 
-from pymavlink.dialects.v20 import ardupilotmega as mav
-
-from offboard.control.linalg import ZERO3, Mat3, Vec3
-
-# SET_ATTITUDE_TARGET type_mask bits (common.xml ATTITUDE_TARGET_TYPEMASK); THRUST_BODY_SET is
-# newer than the pymavlink dialect installed, so it is named here.
-TYPEMASK_ROLL_RATE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # 1
-TYPEMASK_PITCH_RATE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE  # 2
-TYPEMASK_YAW_RATE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE  # 4
-TYPEMASK_THRUST_BODY_SET = 32
-TYPEMASK_THROTTLE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # 64
-TYPEMASK_ATTITUDE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
-TYPEMASK_RATES_IGNORE = TYPEMASK_ROLL_RATE_IGNORE | TYPEMASK_PITCH_RATE_IGNORE | TYPEMASK_YAW_RATE_IGNORE
-
-# the magic numbers in MAV_CMD_COMPONENT_ARM_DISARM param2
-PX4_FORCE_MAGIC = 21196  # PX4: arm or disarm without checks; ArduPilot: disarm in flight
-ARDUPILOT_FORCE_ARM_MAGIC = 2989
-
-# tolerance on | |q|^2 - 1 | (ArduPilot's Quaternion::is_unit_length)
-QUAT_UNIT_TOLERANCE = 1e-3
+from offboard.control.linalg import Vec3
+from sim.home import Home
+from sim.params import IntEncoding, ParamSpec, ParamStore
+from sim.setpoint import ExternalSetpoint
 
 
 class Behaviour(str, Enum):
     """What the core flies. IDLE: motors at zero (disarmed, or armed and sitting on the ground);
     HOLD: position hold at `hold_pos_enu_m`; TAKEOFF: climb to `takeoff_z_enu_m` then the
     personality decides; LAND: descend at `land_speed_m_s` holding x/y, idle once landed;
-    EXTERNAL: the client's attitude setpoint (thrust in N, or a climb rate for ArduPilot);
-    LEVEL_ALT_HOLD: level at the current heading, climb rate zero (ArduPilot's GUID_TIMEOUT)."""
+    EXTERNAL: the client's setpoint (thrust in N, a climb rate for ArduPilot, or a position
+    target); LEVEL_ALT_HOLD: level at the current heading, climb rate zero (ArduPilot's
+    GUID_TIMEOUT)."""
 
     IDLE = "idle"
     HOLD = "hold"
@@ -51,139 +40,7 @@ class Behaviour(str, Enum):
     LEVEL_ALT_HOLD = "level_alt_hold"
 
 
-@dataclass
-class ExternalSetpoint:
-    """A decoded, accepted attitude setpoint in the controller's frames.
-
-    R_enu_from_flu_d: desired attitude, or None for rates only (attitude ignored);
-    rate_flu_rad_s_d: body-rate feed-forward (zero on ignored axes);
-    thrust_n: collective thrust, or None when `climb_rate_m_s` is the vertical demand (ArduPilot
-    without GUID_OPTIONS bit 3). The wire values are kept for ATTITUDE_TARGET. With `position`
-    set (a SET_POSITION_TARGET_LOCAL_NED), the other fields are unused.
-    """
-
-    R_enu_from_flu_d: Mat3 | None
-    rate_flu_rad_s_d: Vec3
-    thrust_n: float | None
-    climb_rate_m_s: float = 0.0
-    thrust_norm: float = 0.0
-    type_mask: int = 0
-    received_us: int = 0
-    position: PositionTarget | None = None  # SET_POSITION_TARGET_LOCAL_NED: flown by the hold controller
-
-
-@dataclass
-class PositionTarget:
-    """A decoded SET_POSITION_TARGET_LOCAL_NED in world ENU: per axis a position (m), velocity
-    (m/s) and acceleration feed-forward (m/s^2), each None when the type_mask ignores it; yaw
-    (ENU, rad) and yaw rate (rad/s, about up) likewise."""
-
-    pos_enu_m: tuple
-    vel_enu_m_s: tuple
-    acc_enu_m_s2: tuple
-    yaw_enu_rad: float | None
-    yaw_rate_rad_s: float | None
-    type_mask: int = 0
-
-    @property
-    def all_positions(self) -> bool:
-        return all(p is not None for p in self.pos_enu_m)
-
-
-def position_target_of(m) -> PositionTarget | str:
-    """The PositionTarget of a SET_POSITION_TARGET_LOCAL_NED, or the reason it cannot be flown
-    ('frame', 'force', 'non_finite', 'nothing'). Only MAV_FRAME_LOCAL_NED is flown."""
-    if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
-        return "frame"
-    mask = int(m.type_mask)
-    if mask & mav.POSITION_TARGET_TYPEMASK_FORCE_SET:
-        return "force"
-
-    def pick(values_ned, first_bit):
-        out = []
-        for i in range(3):
-            out.append(None if mask & (first_bit << i) else values_ned[i])
-        used = [x for x in out if x is not None]
-        if not is_finite(*used):
-            raise ValueError
-        return (out[1], out[0], None if out[2] is None else -out[2])  # NED -> ENU, per axis
-
-    try:
-        pos = pick((m.x, m.y, m.z), mav.POSITION_TARGET_TYPEMASK_X_IGNORE)
-        vel = pick((m.vx, m.vy, m.vz), mav.POSITION_TARGET_TYPEMASK_VX_IGNORE)
-        acc = pick((m.afx, m.afy, m.afz), mav.POSITION_TARGET_TYPEMASK_AX_IGNORE)
-    except ValueError:
-        return "non_finite"
-    yaw = None if mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE else m.yaw
-    yaw_rate = None if mask & mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else m.yaw_rate
-    if not is_finite(*(x for x in (yaw, yaw_rate) if x is not None)):
-        return "non_finite"
-    if all(x is None for x in (*pos, *vel, *acc)) and yaw is None and yaw_rate is None:
-        return "nothing"
-    from offboard.frames import yaw_enu_from_ned
-
-    return PositionTarget(
-        pos, vel, acc, None if yaw is None else yaw_enu_from_ned(yaw), None if yaw_rate is None else -yaw_rate, mask
-    )
-
-
-@dataclass
-class AttitudeTargetReport:
-    """What ATTITUDE_TARGET reports: the attitude, rates (FRD) and thrust the inner loop flies."""
-
-    q_wxyz: tuple = (1.0, 0.0, 0.0, 0.0)
-    rate_frd_rad_s: Vec3 = ZERO3
-    thrust_norm: float = 0.0
-    type_mask: int = 0
-
-
-@dataclass
-class Battery:
-    """A 4S LiPo drained by current that rises with thrust; voltage falls linearly with charge."""
-
-    capacity_mah: float = 5000.0
-    cells: int = 4
-    consumed_mah: float = 0.0
-    current_a: float = 0.5
-
-    @property
-    def remaining_pct(self) -> float:
-        return max(0.0, 100.0 * (1.0 - self.consumed_mah / self.capacity_mah))
-
-    @property
-    def voltage_v(self) -> float:
-        return self.cells * (3.5 + 0.7 * self.remaining_pct / 100.0)
-
-    def update(self, thrust_norm: float, armed: bool, dt_s: float) -> None:
-        self.current_a = 0.5 + (2.0 + 40.0 * thrust_norm * thrust_norm if armed else 0.0)
-        self.consumed_mah += self.current_a * dt_s / 3.6
-
-
-def is_finite(*values) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-def quat_unit_ok(q) -> bool:
-    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
-    return math.isfinite(n2) and abs(n2 - 1.0) < QUAT_UNIT_TOLERANCE
-
-
-def thrust_body_of(msg) -> tuple[float, float, float]:
-    """SET_ATTITUDE_TARGET's extension field thrust_body (float[3] after type_mask, payload bytes
-    39..51), read from the raw frame because the installed dialect predates it. MAVLink 2
-    truncates trailing zero bytes, so a short payload means zeros."""
-    import struct
-
-    buf = bytes(msg.get_msgbuf() or b"")
-    if len(buf) < 10 or buf[0] != 0xFD:
-        return (0.0, 0.0, 0.0)  # MAVLink 1 has no extensions
-    payload = buf[10 : 10 + buf[1]]
-    ext = payload[39:51]
-    ext = ext + b"\x00" * (12 - len(ext))
-    return struct.unpack("<fff", ext)
-
-
-@dataclass
+@dataclass(frozen=True)
 class CommandContext:
     """One COMMAND_LONG / COMMAND_INT as the personality sees it (params as floats)."""
 
@@ -193,9 +50,124 @@ class CommandContext:
     source_component: int
 
 
-@dataclass
-class ModeChange:
-    """The personality's answer to a mode request: a MAV_RESULT and a text when refused."""
+@dataclass(frozen=True)
+class StatusText:
+    severity: int  # MAV_SEVERITY
+    text: str
 
-    result: int
-    text: str = ""
+
+@dataclass(frozen=True)
+class Arming:
+    """Arm (True) or disarm (False); `reason` goes out as an INFO STATUSTEXT when it changes."""
+
+    armed: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Enter:
+    """Fly `behaviour`; own-mode target `hold_at_enu_m` (None: where the vehicle stops).
+    reset_hold: clear the position controller's integral first (taking over from the client)."""
+
+    behaviour: Behaviour
+    hold_at_enu_m: Vec3 | None = None
+    reset_hold: bool = False
+
+
+@dataclass(frozen=True)
+class Takeoff:
+    z_enu_m: float
+    speed_m_s: float
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A personality's answer. The vehicle applies it in this order: STATUSTEXTs, arming, custom
+    mode, setpoint cleared, land speed, behaviour, take-off target, setpoint received (it keeps
+    the stream alive), stream intervals; then it ACKs `result` when the decision answers a command
+    or a SET_MODE. `advances_lockstep`: a setpoint message that steps lockstep even when it is
+    not flown."""
+
+    result: int | None = None  # MAV_RESULT; None: this personality does not know the command
+    texts: tuple[StatusText, ...] = ()
+    arming: Arming | None = None
+    custom_mode: int | None = None
+    clear_setpoint: bool = False
+    land_speed_m_s: float | None = None
+    enter: Enter | None = None
+    takeoff: Takeoff | None = None
+    setpoint: ExternalSetpoint | None = None
+    stream_intervals_us: tuple[tuple[int, int], ...] = ()  # (message id, interval; -1 off)
+    advances_lockstep: bool = False
+
+
+NOTHING = Decision()
+
+
+class VehicleView(Protocol):
+    """What a personality may read of the vehicle, and the one thing it may do: count an event."""
+
+    @property
+    def armed(self) -> bool: ...
+    @property
+    def custom_mode(self) -> int: ...
+    @property
+    def behaviour(self) -> Behaviour: ...
+    @property
+    def landed(self) -> bool: ...
+    @property
+    def gps_fix(self) -> bool: ...
+    @property
+    def time_usec(self) -> int: ...
+    @property
+    def sysid(self) -> int: ...
+    @property
+    def params(self) -> ParamStore: ...
+    @property
+    def setpoint(self) -> ExternalSetpoint | None: ...
+    @property
+    def landed_since_us(self) -> int | None: ...
+    @property
+    def armed_at_us(self) -> int: ...
+    @property
+    def flew_since_arming(self) -> bool: ...
+    @property
+    def home(self) -> Home: ...
+    @property
+    def ground_z_enu_m(self) -> float: ...
+    @property
+    def max_thrust_n(self) -> float: ...
+    @property
+    def pos_enu_m(self) -> Vec3: ...
+    @property
+    def vel_enu_m_s(self) -> Vec3: ...
+    @property
+    def hold_pos_enu_m(self) -> Vec3: ...
+    @property
+    def takeoff_z_enu_m(self) -> float: ...
+    def setpoint_age_s(self) -> float: ...
+    def count(self, event: str) -> None: ...
+
+
+class Personality(Protocol):
+    """The rules of one autopilot; every hook returns a Decision and changes nothing itself."""
+
+    name: str
+    autopilot: int  # MAV_AUTOPILOT
+    int_encoding: IntEncoding
+    set_mode_ack_command: int  # COMMAND_ACK.command that answers a SET_MODE message
+
+    def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]: ...
+    def default_streams_hz(self) -> dict[int, float]: ...
+    def mode_name(self, custom_mode: int) -> str: ...
+    def base_mode_flags(self, custom_mode: int) -> int: ...
+    def autopilot_version(self, sysid: int): ...
+    def spawn(self, v: VehicleView, spawn: str) -> Decision: ...
+    def on_command(self, v: VehicleView, c: CommandContext) -> Decision: ...
+    def on_set_mode_message(self, v: VehicleView, base_mode: int, custom_mode: int) -> Decision: ...
+    def on_request_data_stream(self, v: VehicleView, stream_id: int, rate_hz: int, start: int) -> Decision: ...
+    def on_attitude_target(self, v: VehicleView, m) -> Decision: ...
+    def on_position_target(self, v: VehicleView, m) -> Decision: ...
+    def tick(self, v: VehicleView) -> Decision: ...
+    def on_landed(self, v: VehicleView) -> Decision: ...
+    def after_step(self, v: VehicleView) -> Decision: ...

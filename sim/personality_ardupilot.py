@@ -25,34 +25,41 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.control.linalg import is_finite
+from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import CopterMode, copter_mode_name
-from sim.params import (
-    MAV_PARAM_TYPE_INT8,
-    MAV_PARAM_TYPE_INT16,
-    MAV_PARAM_TYPE_INT32,
-    MAV_PARAM_TYPE_REAL32,
-    IntEncoding,
-    ParamSpec,
-)
+from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
-    ARDUPILOT_FORCE_ARM_MAGIC,
-    PX4_FORCE_MAGIC,
+    NOTHING,
+    Arming,
+    Behaviour,
+    CommandContext,
+    Decision,
+    Enter,
+    StatusText,
+    Takeoff,
+    VehicleView,
+)
+from sim.setpoint import (
     TYPEMASK_ATTITUDE_IGNORE,
     TYPEMASK_RATES_IGNORE,
     TYPEMASK_THROTTLE_IGNORE,
-    Behaviour,
-    CommandContext,
     ExternalSetpoint,
-    is_finite,
+    external_attitude,
+    position_setpoint,
     position_target_of,
     quat_unit_ok,
 )
+from sim.streams import us_of_hz
 
-F, I8, I16, I32 = MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32
+F, I8, I16, I32 = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_INT32
 GUID_OPTIONS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate
-SET_MODE_MSG_ID = mav.MAVLINK_MSG_ID_SET_MODE  # what ArduPilot puts in COMMAND_ACK.command for SET_MODE
+ARDUPILOT_FORCE_ARM_MAGIC = 2989  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm without checks (AP_Arming)
 
 GUIDED_MODES = (CopterMode.GUIDED, CopterMode.GUIDED_NOGPS)
 SUPPORTED_MODES = (
@@ -68,28 +75,33 @@ NEEDS_POSITION = (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE)  # nee
 
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM) -> the messages of ArduPilot's stream groups that
 # this vehicle can produce
-M = mav
 DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     mav.MAV_DATA_STREAM_RAW_SENSORS: (),
     mav.MAV_DATA_STREAM_EXTENDED_STATUS: (
-        M.MAVLINK_MSG_ID_SYS_STATUS,
-        M.MAVLINK_MSG_ID_GPS_RAW_INT,
-        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mav.MAVLINK_MSG_ID_SYS_STATUS,
+        mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     ),
     mav.MAV_DATA_STREAM_RC_CHANNELS: (),
-    mav.MAV_DATA_STREAM_RAW_CONTROLLER: (M.MAVLINK_MSG_ID_ATTITUDE_TARGET,),
-    mav.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-    mav.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),
-    mav.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
-    mav.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_HOME_POSITION),
+    mav.MAV_DATA_STREAM_RAW_CONTROLLER: (mav.MAVLINK_MSG_ID_ATTITUDE_TARGET,),
+    mav.MAV_DATA_STREAM_POSITION: (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+    mav.MAV_DATA_STREAM_EXTRA1: (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),
+    mav.MAV_DATA_STREAM_EXTRA2: (mav.MAVLINK_MSG_ID_VFR_HUD,),
+    mav.MAV_DATA_STREAM_EXTRA3: (mav.MAVLINK_MSG_ID_BATTERY_STATUS, mav.MAVLINK_MSG_ID_HOME_POSITION),
 }
+
+
+def _failed(text: str) -> Decision:
+    """ArduPilot refuses with FAILED and says why in a STATUSTEXT."""
+    return Decision(mav.MAV_RESULT_FAILED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
 
 
 class ArduPilotPersonality:
     name = "ardupilot"
     autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
     int_encoding = IntEncoding.C_CAST
-    flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | 255  # 4.5.0 official
+    set_mode_ack_command = mav.MAVLINK_MSG_ID_SET_MODE  # ArduPilot puts the message id in COMMAND_ACK.command
+    flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # 4.5.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -126,13 +138,13 @@ class ArduPilotPersonality:
     def mode_name(self, custom_mode: int) -> str:
         return copter_mode_name(custom_mode)
 
-    def base_mode_flags(self, v) -> int:
+    def base_mode_flags(self, custom_mode: int) -> int:
         flags = mav.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if v.custom_mode in GUIDED_MODES:
+        if custom_mode in GUIDED_MODES:
             flags |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
         return flags
 
-    def autopilot_version(self, v):
+    def autopilot_version(self, sysid: int):
         return mav.MAVLink_autopilot_version_message(
             self.capabilities,
             self.flight_sw_version,
@@ -144,202 +156,186 @@ class ArduPilotPersonality:
             [0] * 8,
             0x1209,
             0x5740,
-            0x41504D00 + v.options.sysid,
+            0x41504D00 + sysid,
             [0] * 18,
         )
 
     # ---- modes --------------------------------------------------------------------------------
-    def spawn(self, v, spawn: str) -> None:
+    def spawn(self, v: VehicleView, spawn: str) -> Decision:
         if spawn == "hover":
-            v.custom_mode = CopterMode.GUIDED if v.gps_fix else CopterMode.GUIDED_NOGPS
-            v.set_armed(True)
-            v.enter(Behaviour.HOLD if v.gps_fix else Behaviour.LEVEL_ALT_HOLD)
-        else:
-            v.custom_mode = CopterMode.STABILIZE
-            v.enter(Behaviour.IDLE)
+            mode = CopterMode.GUIDED if v.gps_fix else CopterMode.GUIDED_NOGPS
+            behaviour = Behaviour.HOLD if v.gps_fix else Behaviour.LEVEL_ALT_HOLD
+            return Decision(arming=Arming(True), custom_mode=mode, enter=Enter(behaviour))
+        return Decision(custom_mode=CopterMode.STABILIZE, enter=Enter(Behaviour.IDLE))
 
-    def _enter_mode(self, v, mode: int) -> None:
-        v.custom_mode = int(mode)
-        v.setpoint = None
+    def _mode(self, v: VehicleView, mode: int) -> Decision:
+        """Enter a mode whose checks passed: the previous setpoint is dropped."""
         if mode == CopterMode.LAND:
-            v.land_speed_m_s = float(v.params.get("LAND_SPEED")) / 100.0
-            v.enter(Behaviour.LAND)
-        elif mode == CopterMode.GUIDED_NOGPS:
-            v.enter(Behaviour.LEVEL_ALT_HOLD)
-        elif mode in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE):
-            v.enter(Behaviour.HOLD)
-        else:  # STABILIZE with no pilot: throttle zero
-            v.enter(Behaviour.IDLE)
-
-    def request_mode(self, v, mode: int) -> int:
-        if mode not in [int(m) for m in SUPPORTED_MODES]:
-            v.statustext(mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} not supported")
-            return mav.MAV_RESULT_FAILED
-        if mode in [int(m) for m in NEEDS_POSITION] and not v.gps_fix:
-            v.statustext(
-                mav.MAV_SEVERITY_WARNING, f"Flight mode change failed: {copter_mode_name(mode)} requires position"
+            speed = float(v.params.get("LAND_SPEED")) / 100.0
+            return Decision(
+                custom_mode=int(mode), clear_setpoint=True, land_speed_m_s=speed, enter=Enter(Behaviour.LAND)
             )
-            return mav.MAV_RESULT_FAILED
+        if mode == CopterMode.GUIDED_NOGPS:
+            behaviour = Behaviour.LEVEL_ALT_HOLD
+        elif mode in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE):
+            behaviour = Behaviour.HOLD
+        else:  # STABILIZE with no pilot: throttle zero
+            behaviour = Behaviour.IDLE
+        return Decision(custom_mode=int(mode), clear_setpoint=True, enter=Enter(behaviour))
+
+    def request_mode(self, v: VehicleView, mode: int) -> Decision:
+        if mode not in SUPPORTED_MODES:
+            return _warning_failed(f"Flight mode change failed: {copter_mode_name(mode)} not supported")
+        if mode in NEEDS_POSITION and not v.gps_fix:
+            return _warning_failed(f"Flight mode change failed: {copter_mode_name(mode)} requires position")
         if mode != v.custom_mode:
-            self._enter_mode(v, mode)
-        return mav.MAV_RESULT_ACCEPTED
+            return replace(self._mode(v, mode), result=mav.MAV_RESULT_ACCEPTED)
+        return Decision(mav.MAV_RESULT_ACCEPTED)
 
     # ---- messages -----------------------------------------------------------------------------
-    def on_command(self, v, c: CommandContext) -> int | None:
+    def on_command(self, v: VehicleView, c: CommandContext) -> Decision:
         p = c.params
         cmd = c.command
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm_disarm(v, p)
         if cmd == mav.MAV_CMD_DO_SET_MODE:
-            if not (is_finite(p[0], p[1]) and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-                return mav.MAV_RESULT_FAILED
+            if not (is_finite(p[0:2]) and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return Decision(mav.MAV_RESULT_FAILED)
             return self.request_mode(v, int(p[1]))
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
-            if v.custom_mode != CopterMode.GUIDED or not v.armed or not v.landed or not is_finite(p[6]):
-                return mav.MAV_RESULT_FAILED
-            v.enter(Behaviour.TAKEOFF)
-            v.takeoff_z_enu_m = v.ground.z_m + max(0.0, p[6])
-            v.takeoff_speed_m_s = float(v.params.get("WPNAV_SPEED_UP")) / 100.0
-            return mav.MAV_RESULT_ACCEPTED
+            if v.custom_mode != CopterMode.GUIDED or not v.armed or not v.landed or not math.isfinite(p[6]):
+                return Decision(mav.MAV_RESULT_FAILED)
+            speed = float(v.params.get("WPNAV_SPEED_UP")) / 100.0
+            takeoff = Takeoff(v.ground_z_enu_m + max(0.0, p[6]), speed)
+            return Decision(mav.MAV_RESULT_ACCEPTED, enter=Enter(Behaviour.TAKEOFF), takeoff=takeoff)
         if cmd == mav.MAV_CMD_NAV_LAND:
             return self.request_mode(v, CopterMode.LAND)
-        return None
+        return NOTHING
 
-    def _arm_disarm(self, v, p) -> int:
-        if not is_finite(p[0]) or round(p[0]) not in (0, 1):
-            return mav.MAV_RESULT_FAILED
-        magic = round(p[1]) if is_finite(p[1]) else 0
+    def _arm_disarm(self, v: VehicleView, p) -> Decision:
+        if not math.isfinite(p[0]) or round(p[0]) not in (0, 1):
+            return Decision(mav.MAV_RESULT_FAILED)
+        magic = round(p[1]) if math.isfinite(p[1]) else 0
+        accepted = Decision(mav.MAV_RESULT_ACCEPTED)
         if round(p[0]) == 1:
             if v.armed:
-                return mav.MAV_RESULT_ACCEPTED
-            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in [int(m) for m in NOT_ARMABLE]:
-                v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
-                return mav.MAV_RESULT_FAILED
-            if (
-                magic != ARDUPILOT_FORCE_ARM_MAGIC
-                and v.custom_mode in [int(m) for m in NEEDS_POSITION]
-                and not v.gps_fix
-            ):
-                v.statustext(mav.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
-                return mav.MAV_RESULT_FAILED
-            v.set_armed(True, "Arming motors")
-            self._enter_mode(v, v.custom_mode)
-            return mav.MAV_RESULT_ACCEPTED
+                return accepted
+            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in NOT_ARMABLE:
+                return _failed("Arm: Mode not armable")
+            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in NEEDS_POSITION and not v.gps_fix:
+                return _failed("PreArm: Need Position Estimate")
+            mode = self._mode(v, v.custom_mode)
+            return replace(mode, result=mav.MAV_RESULT_ACCEPTED, arming=Arming(True, "Arming motors"))
         if not v.armed:
-            return mav.MAV_RESULT_ACCEPTED
-        if not v.landed and magic != PX4_FORCE_MAGIC:
-            v.statustext(mav.MAV_SEVERITY_CRITICAL, "Disarm: not landed")
-            return mav.MAV_RESULT_FAILED
-        v.set_armed(False, "Disarming motors")
-        return mav.MAV_RESULT_ACCEPTED
+            return accepted
+        if not v.landed and magic != ARM_DISARM_FORCE_MAGIC:  # disarming in flight needs PX4's number
+            return _failed("Disarm: not landed")
+        return Decision(mav.MAV_RESULT_ACCEPTED, arming=Arming(False, "Disarming motors"))
 
-    def on_set_mode_message(self, v, base_mode: int, custom_mode: int, src) -> None:
+    def on_set_mode_message(self, v: VehicleView, base_mode: int, custom_mode: int) -> Decision:
         if base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            result = self.request_mode(v, int(custom_mode))
-        else:
-            result = mav.MAV_RESULT_FAILED
-        v.ack(SET_MODE_MSG_ID, result, src)
+            return self.request_mode(v, int(custom_mode))
+        return Decision(mav.MAV_RESULT_FAILED)
 
-    def on_request_data_stream(self, v, stream_id: int, rate_hz: int, start: int) -> None:
+    def on_request_data_stream(self, v: VehicleView, stream_id: int, rate_hz: int, start: int) -> Decision:
         groups = [stream_id] if stream_id != mav.MAV_DATA_STREAM_ALL else list(DATA_STREAM_GROUPS)
-        for g in groups:
-            for mid in DATA_STREAM_GROUPS.get(g, ()):
-                if start and rate_hz > 0:
-                    v.streams.set_rate_hz(mid, float(rate_hz), v.time_usec)
-                else:
-                    v.streams.set_interval_us(mid, -1, v.time_usec)
+        interval_us = us_of_hz(float(rate_hz)) if start and rate_hz > 0 else -1
+        intervals = tuple((mid, interval_us) for g in groups for mid in DATA_STREAM_GROUPS.get(g, ()))
         if stream_id not in DATA_STREAM_GROUPS and stream_id != mav.MAV_DATA_STREAM_ALL:
-            v.counters["data_stream_unknown"] += 1
+            v.count("data_stream_unknown")
+        return Decision(stream_intervals_us=intervals)
 
-    def on_param_set(self, v, name: str) -> None:
-        pass
-
-    def on_attitude_target(self, v, m) -> bool:
-        if v.custom_mode not in [int(x) for x in GUIDED_MODES]:
-            v.counters["setpoint_not_in_guided"] += 1
-            return True
+    def on_attitude_target(self, v: VehicleView, m) -> Decision:
+        if v.custom_mode not in GUIDED_MODES:
+            v.count("setpoint_not_in_guided")
+            return Decision(advances_lockstep=True)
         mask = int(m.type_mask)
         q = tuple(m.q)
         rates_frd = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
         if mask & TYPEMASK_THROTTLE_IGNORE:
-            v.counters["setpoint_throttle_ignored"] += 1
-            return True
+            v.count("setpoint_throttle_ignored")
+            return Decision(advances_lockstep=True)
         rate_bits = mask & TYPEMASK_RATES_IGNORE
         if rate_bits not in (0, TYPEMASK_RATES_IGNORE):
-            v.counters["setpoint_partial_rates"] += 1  # body rates all or none
-            return True
-        if not is_finite(m.thrust, *rates_frd) or (not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(*q)):
-            v.counters["setpoint_non_finite"] += 1
-            return False
+            v.count("setpoint_partial_rates")  # body rates all or none
+            return Decision(advances_lockstep=True)
+        if not is_finite((m.thrust, *rates_frd)) or (not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(q)):
+            v.count("setpoint_non_finite")
+            return NOTHING
         if not mask & TYPEMASK_ATTITUDE_IGNORE and not quat_unit_ok(q):
-            v.counters["setpoint_non_unit_quaternion"] += 1  # ignored: the previous setpoint holds
-            return False
-        from sim.vehicle import external_attitude
-
+            v.count("setpoint_non_unit_quaternion")  # ignored: the previous setpoint holds
+            return NOTHING
         R_d, rate_d = external_attitude(q, rates_frd, mask)
         if int(v.params.get("GUID_OPTIONS")) & GUID_OPTIONS_THRUST:
             thrust_norm = min(1.0, max(-1.0, m.thrust))
-            sp = ExternalSetpoint(R_d, rate_d, max(0.0, thrust_norm) * v.vp.max_thrust_n, 0.0, thrust_norm, mask)
+            thrust_n = max(0.0, thrust_norm) * v.max_thrust_n
+            sp = ExternalSetpoint(R_d, rate_d, thrust_n, 0.0, thrust_norm, mask, v.time_usec)
         else:
-            t = min(1.0, max(0.0, m.thrust))
-            if t == 0.5:
-                climb = 0.0
-            elif t > 0.5:
-                climb = (t - 0.5) * 2.0 * float(v.params.get("WPNAV_SPEED_UP")) / 100.0
-            else:
-                climb = (0.5 - t) * 2.0 * -abs(float(v.params.get("WPNAV_SPEED_DN"))) / 100.0
-            sp = ExternalSetpoint(R_d, rate_d, None, climb, t, mask)
-        sp.received_us = v.time_usec
-        v.setpoint = sp
-        v.last_setpoint_us = v.time_usec
-        v.counters["setpoint_accepted"] += 1
-        if v.behaviour is not Behaviour.EXTERNAL:
-            if v.behaviour is not Behaviour.TAKEOFF:
-                v.hold.reset()
-            v.enter(Behaviour.EXTERNAL)
-        return True
+            sp = ExternalSetpoint(
+                R_d, rate_d, None, self._climb_rate_m_s(v, m.thrust), min(1.0, max(0.0, m.thrust)), mask, v.time_usec
+            )
+        # taking over from TAKEOFF keeps the climb's integral; from anything else it starts fresh
+        return self._setpoint_received(v, sp, reset_hold=v.behaviour is not Behaviour.TAKEOFF)
 
-    def on_position_target(self, v, m) -> bool:
+    def _climb_rate_m_s(self, v: VehicleView, thrust: float) -> float:
+        """Thrust as a climb rate: 0.5 holds altitude, 1.0 climbs at WPNAV_SPEED_UP, 0.0 descends at
+        WPNAV_SPEED_DN."""
+        t = min(1.0, max(0.0, thrust))
+        if t == 0.5:
+            return 0.0
+        if t > 0.5:
+            return (t - 0.5) * 2.0 * float(v.params.get("WPNAV_SPEED_UP")) / 100.0
+        return (0.5 - t) * 2.0 * -abs(float(v.params.get("WPNAV_SPEED_DN"))) / 100.0
+
+    def on_position_target(self, v: VehicleView, m) -> Decision:
         """SET_POSITION_TARGET_LOCAL_NED in GUIDED (not GUIDED_NOGPS), LOCAL_NED only."""
         if v.custom_mode != CopterMode.GUIDED:
-            v.counters["setpoint_not_in_guided"] += 1
-            return True
+            v.count("setpoint_not_in_guided")
+            return Decision(advances_lockstep=True)
         t = position_target_of(m)
         if isinstance(t, str):
-            v.counters[f"position_target_{t}"] += 1
-            return t not in ("non_finite",)
-        v.setpoint = ExternalSetpoint(None, (0.0, 0.0, 0.0), None, 0.0, 0.0, 0, v.time_usec, position=t)
-        v.last_setpoint_us = v.time_usec
-        v.counters["setpoint_accepted"] += 1
-        if v.behaviour is not Behaviour.EXTERNAL:
-            v.hold.reset()
-            v.enter(Behaviour.EXTERNAL)
-        return True
+            v.count(f"position_target_{t}")
+            return Decision(advances_lockstep=t != "non_finite")
+        return self._setpoint_received(v, position_setpoint(t, v.time_usec), reset_hold=True)
+
+    def _setpoint_received(self, v: VehicleView, sp: ExternalSetpoint, reset_hold: bool) -> Decision:
+        """An accepted setpoint in GUIDED is flown at once."""
+        v.count("setpoint_accepted")
+        enter = None if v.behaviour is Behaviour.EXTERNAL else Enter(Behaviour.EXTERNAL, reset_hold=reset_hold)
+        return Decision(setpoint=sp, enter=enter, advances_lockstep=True)
 
     # ---- rules in time ------------------------------------------------------------------------
-    def tick(self, v) -> None:
-        if v.behaviour is Behaviour.EXTERNAL and v.custom_mode in [int(x) for x in GUIDED_MODES]:
-            timeout = float(v.params.get("GUID_TIMEOUT"))
+    def tick(self, v: VehicleView) -> Decision:
+        timeout = NOTHING
+        if v.behaviour is Behaviour.EXTERNAL and v.custom_mode in GUIDED_MODES:
             sp = v.setpoint
             if sp is not None and sp.position is not None and sp.position.all_positions:
                 pass  # a position target stays in force (ArduPilot times out velocity and angle control only)
-            elif v.setpoint_age_s() > timeout:
-                v.counters["guided_timeout"] += 1
+            elif v.setpoint_age_s() > float(v.params.get("GUID_TIMEOUT")):
+                v.count("guided_timeout")
                 # angle control levels and holds altitude; velocity control stops and holds position
-                v.enter(Behaviour.HOLD if sp is not None and sp.position is not None else Behaviour.LEVEL_ALT_HOLD)
+                held = sp is not None and sp.position is not None
+                timeout = Decision(enter=Enter(Behaviour.HOLD if held else Behaviour.LEVEL_ALT_HOLD))
         if v.armed and v.landed and v.landed_since_us is not None:
             landed_s = (v.time_usec - v.landed_since_us) * 1e-6
             since_arm_s = (v.time_usec - v.armed_at_us) * 1e-6
             delay = float(v.params.get("DISARM_DELAY"))
             if delay > 0 and min(landed_s, since_arm_s) >= delay and v.behaviour is not Behaviour.TAKEOFF:
-                v.set_armed(False, "Disarming motors (auto-disarm)")
+                return replace(timeout, arming=Arming(False, "Disarming motors (auto-disarm)"))
+        return timeout
 
-    def on_landed(self, v) -> None:
+    def on_landed(self, v: VehicleView) -> Decision:
         if v.armed and v.custom_mode == CopterMode.LAND:
-            v.set_armed(False, "Disarming motors (landed)")
+            return Decision(arming=Arming(False, "Disarming motors (landed)"))
+        return NOTHING
 
-    def after_step(self, v) -> None:
-        if v.behaviour is Behaviour.TAKEOFF and v.armed and not v.landed:
-            if abs(v.airframe.x[2] - v.takeoff_z_enu_m) < 0.15 and abs(v.airframe.x[5]) < 0.3:
-                hp = v.hold_pos_enu_m
-                v.enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m))
+    def after_step(self, v: VehicleView) -> Decision:
+        reached = abs(v.pos_enu_m[2] - v.takeoff_z_enu_m) < 0.15 and abs(v.vel_enu_m_s[2]) < 0.3
+        if v.behaviour is Behaviour.TAKEOFF and v.armed and not v.landed and reached:
+            hp = v.hold_pos_enu_m
+            return Decision(enter=Enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m)))
+        return NOTHING
+
+
+def _warning_failed(text: str) -> Decision:
+    return Decision(mav.MAV_RESULT_FAILED, (StatusText(mav.MAV_SEVERITY_WARNING, text),))

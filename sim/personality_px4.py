@@ -25,9 +25,12 @@ Rules imitated (commander, mavlink_receiver.cpp, mavlink_messages):
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.control.linalg import is_finite
+from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import (
     PX4_HOLD,
     PX4_LAND,
@@ -40,23 +43,32 @@ from offboard.link.modes import (
     px4_mode_name,
     px4_split_custom_mode,
 )
-from sim.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, IntEncoding, ParamSpec
+from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
-    PX4_FORCE_MAGIC,
+    NOTHING,
+    Arming,
+    Behaviour,
+    CommandContext,
+    Decision,
+    Enter,
+    StatusText,
+    Takeoff,
+    VehicleView,
+)
+from sim.setpoint import (
     TYPEMASK_ATTITUDE_IGNORE,
     TYPEMASK_RATES_IGNORE,
     TYPEMASK_THROTTLE_IGNORE,
     TYPEMASK_THRUST_BODY_SET,
-    Behaviour,
-    CommandContext,
     ExternalSetpoint,
-    is_finite,
+    external_attitude,
+    position_setpoint,
     position_target_of,
     quat_unit_ok,
     thrust_body_of,
 )
 
-F, I = MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_INT32
+F, I = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT32
 
 # modes that need a global position (GPS fix); Position, Land and Offboard run on local position
 NEEDS_GLOBAL_POSITION = (PX4_HOLD, PX4_TAKEOFF)
@@ -65,11 +77,17 @@ NEEDS_GLOBAL_POSITION = (PX4_HOLD, PX4_TAKEOFF)
 OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
 
 
+def _refused(text: str) -> Decision:
+    """PX4's commander refuses with TEMPORARILY_REJECTED and says why in a CRITICAL STATUSTEXT."""
+    return Decision(mav.MAV_RESULT_TEMPORARILY_REJECTED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
+
+
 class Px4Personality:
     name = "px4"
     autopilot = mav.MAV_AUTOPILOT_PX4
     int_encoding = IntEncoding.BYTEWISE
-    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
+    set_mode_ack_command = mav.MAV_CMD_DO_SET_MODE  # PX4 answers SET_MODE as the command
+    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # v1.15.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -125,12 +143,12 @@ class Px4Personality:
     def mode_name(self, custom_mode: int) -> str:
         return px4_mode_name(custom_mode)
 
-    def base_mode_flags(self, v) -> int:
+    def base_mode_flags(self, custom_mode: int) -> int:
         return mav.MAV_MODE_FLAG_STABILIZE_ENABLED | (
-            mav.MAV_MODE_FLAG_GUIDED_ENABLED if v.custom_mode != PX4_POSCTL else mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            mav.MAV_MODE_FLAG_GUIDED_ENABLED if custom_mode != PX4_POSCTL else mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         )
 
-    def autopilot_version(self, v):
+    def autopilot_version(self, sysid: int):
         return mav.MAVLink_autopilot_version_message(
             self.capabilities,
             self.flight_sw_version,
@@ -142,167 +160,136 @@ class Px4Personality:
             [0] * 8,
             0x26AC,
             0x0011,
-            0x4F464642 + v.options.sysid,
+            0x4F464642 + sysid,
             [0] * 18,
         )
 
     # ---- lifecycle --------------------------------------------------------------------------
-    def spawn(self, v, spawn: str) -> None:
-        v.custom_mode = PX4_HOLD if v.gps_fix else PX4_POSCTL
+    def spawn(self, v: VehicleView, spawn: str) -> Decision:
+        mode = PX4_HOLD if v.gps_fix else PX4_POSCTL
         if spawn == "hover":
-            v.set_armed(True)
-            v.enter(Behaviour.HOLD)
-        else:
-            v.enter(Behaviour.IDLE if not v.armed else Behaviour.HOLD)
+            return Decision(arming=Arming(True), custom_mode=mode, enter=Enter(Behaviour.HOLD))
+        return Decision(custom_mode=mode, enter=Enter(Behaviour.IDLE))
 
-    def _stream_live(self, v) -> bool:
+    def _stream_live(self, v: VehicleView) -> bool:
         return v.setpoint_age_s() <= float(v.params.get("COM_OF_LOSS_T"))
 
-    def _set_mode(self, v, custom_mode: int) -> None:
-        """Enter a mode whose checks passed."""
-        v.custom_mode = custom_mode
+    def _mode(self, v: VehicleView, custom_mode: int, home_z_enu_m: float | None = None) -> Decision:
+        """Enter a mode whose checks passed (home_z_enu_m: the home it will be, when not the current one)."""
         if custom_mode == PX4_OFFBOARD:
-            v.enter(Behaviour.EXTERNAL)
-        elif custom_mode == PX4_LAND:
-            v.land_speed_m_s = float(v.params.get("MPC_LAND_SPEED"))
-            v.enter(Behaviour.LAND)
-        elif custom_mode == PX4_TAKEOFF:
-            self._start_takeoff(v, None)
-        else:  # HOLD, POSITION
-            v.enter(Behaviour.HOLD)
+            return Decision(custom_mode=custom_mode, enter=Enter(Behaviour.EXTERNAL))
+        if custom_mode == PX4_LAND:
+            speed = float(v.params.get("MPC_LAND_SPEED"))
+            return Decision(custom_mode=custom_mode, land_speed_m_s=speed, enter=Enter(Behaviour.LAND))
+        if custom_mode == PX4_TAKEOFF:
+            return self._takeoff(v, None, home_z_enu_m)
+        return Decision(custom_mode=custom_mode, enter=Enter(Behaviour.HOLD))  # HOLD, POSITION
 
-    def _start_takeoff(self, v, alt_amsl_m: float | None) -> None:
-        v.custom_mode = PX4_TAKEOFF
-        home_z_enu = -v.home.pos_ned_m[2]
+    def _takeoff(self, v: VehicleView, alt_amsl_m: float | None, home_z_enu_m: float | None = None) -> Decision:
+        home_z_enu = -v.home.pos_ned_m[2] if home_z_enu_m is None else home_z_enu_m
         if alt_amsl_m is not None and math.isfinite(alt_amsl_m):
             target = home_z_enu + (alt_amsl_m - v.home.alt_m)
         else:
             target = home_z_enu + float(v.params.get("MIS_TAKEOFF_ALT"))
-        v.enter(Behaviour.TAKEOFF)
-        v.takeoff_z_enu_m = max(target, v.airframe.x[2])
-        v.takeoff_speed_m_s = float(v.params.get("MPC_TKO_SPEED"))
+        return Decision(
+            custom_mode=PX4_TAKEOFF,
+            enter=Enter(Behaviour.TAKEOFF),
+            takeoff=Takeoff(max(target, v.pos_enu_m[2]), float(v.params.get("MPC_TKO_SPEED"))),
+        )
 
-    def request_mode(self, v, main: int, sub: int) -> tuple[int, str]:
-        """(MAV_RESULT, refusal text) for a mode request, entering it when accepted."""
+    def request_mode(self, v: VehicleView, main: int, sub: int) -> Decision:
+        """The answer to a mode request: entering it when accepted, a refusal with its text when not."""
         if main == Px4MainMode.AUTO and sub == 0:
             sub = Px4AutoSubMode.LOITER
         wanted = px4_custom_mode(main, sub if main == Px4MainMode.AUTO else 0)
         if wanted in NEEDS_GLOBAL_POSITION and not v.gps_fix:
-            return (
-                mav.MAV_RESULT_TEMPORARILY_REJECTED,
-                f"Switching to {px4_mode_name(wanted)} is currently not possible: no global position",
-            )
+            return _refused(f"Switching to {px4_mode_name(wanted)} is currently not possible: no global position")
+        accepted = mav.MAV_RESULT_ACCEPTED
         if wanted in (PX4_HOLD, PX4_POSCTL, PX4_LAND, PX4_TAKEOFF):
             if wanted != v.custom_mode or wanted == PX4_TAKEOFF:
-                self._set_mode(v, wanted)
-            return mav.MAV_RESULT_ACCEPTED, ""
+                return replace(self._mode(v, wanted), result=accepted)
+            return Decision(accepted)
         if wanted == PX4_OFFBOARD:
             if v.armed and not self._stream_live(v):
-                return (
-                    mav.MAV_RESULT_TEMPORARILY_REJECTED,
-                    "Switching to Offboard is currently not possible: no offboard signal",
-                )
-            self._set_mode(v, wanted)
-            return mav.MAV_RESULT_ACCEPTED, ""
+                return _refused("Switching to Offboard is currently not possible: no offboard signal")
+            return replace(self._mode(v, wanted), result=accepted)
         if main in (Px4MainMode.MANUAL, Px4MainMode.ALTCTL, Px4MainMode.STABILIZED, Px4MainMode.ACRO):
-            return (
-                mav.MAV_RESULT_TEMPORARILY_REJECTED,
-                f"Switching to {px4_mode_name(wanted)} is currently not possible: no manual control input",
-            )
-        return (
-            mav.MAV_RESULT_TEMPORARILY_REJECTED,
-            f"Switching to {px4_mode_name(wanted)} is not supported by the simulated vehicle",
-        )
+            return _refused(f"Switching to {px4_mode_name(wanted)} is currently not possible: no manual control input")
+        return _refused(f"Switching to {px4_mode_name(wanted)} is not supported by the simulated vehicle")
 
     # ---- messages ---------------------------------------------------------------------------
-    def on_command(self, v, c: CommandContext) -> int | None:
+    def on_command(self, v: VehicleView, c: CommandContext) -> Decision:
         p = c.params
         cmd = c.command
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm_disarm(v, p)
         if cmd == mav.MAV_CMD_DO_SET_MODE:
-            if not (is_finite(p[0], p[1], p[2]) and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-                return mav.MAV_RESULT_DENIED
-            result, text = self.request_mode(v, int(p[1]), int(p[2]))
-            if text:
-                v.statustext(mav.MAV_SEVERITY_CRITICAL, text)
-            return result
+            if not (is_finite(p[0:3]) and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return Decision(mav.MAV_RESULT_DENIED)
+            return self.request_mode(v, int(p[1]), int(p[2]))
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
-            self._start_takeoff(v, p[6] if math.isfinite(p[6]) else None)
-            return mav.MAV_RESULT_ACCEPTED
+            return replace(self._takeoff(v, p[6] if math.isfinite(p[6]) else None), result=mav.MAV_RESULT_ACCEPTED)
         if cmd == mav.MAV_CMD_NAV_LAND:
-            self._set_mode(v, PX4_LAND)
-            return mav.MAV_RESULT_ACCEPTED
+            return replace(self._mode(v, PX4_LAND), result=mav.MAV_RESULT_ACCEPTED)
         if cmd == mav.MAV_CMD_DO_SET_HOME:
-            return mav.MAV_RESULT_ACCEPTED if is_finite(p[0]) else mav.MAV_RESULT_DENIED
-        return None
+            return Decision(mav.MAV_RESULT_ACCEPTED if math.isfinite(p[0]) else mav.MAV_RESULT_DENIED)
+        return NOTHING
 
-    def _arm_disarm(self, v, p) -> int:
-        if not is_finite(p[0]) or round(p[0]) not in (0, 1):
-            v.statustext(mav.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}")
-            return mav.MAV_RESULT_DENIED
-        forced = is_finite(p[1]) and round(p[1]) == PX4_FORCE_MAGIC
+    def _arm_disarm(self, v: VehicleView, p) -> Decision:
+        if not math.isfinite(p[0]) or round(p[0]) not in (0, 1):
+            return Decision(
+                mav.MAV_RESULT_DENIED,
+                (StatusText(mav.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}"),),
+            )
+        forced = math.isfinite(p[1]) and round(p[1]) == ARM_DISARM_FORCE_MAGIC
         if round(p[0]) == 1:
-            if v.armed:
-                return mav.MAV_RESULT_ACCEPTED
-            if not forced:
-                if v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
-                    v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: no offboard signal")
-                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
-                if v.custom_mode == PX4_LAND:
-                    v.statustext(mav.MAV_SEVERITY_CRITICAL, "Arming denied: not allowed in Land mode")
-                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
-                if v.custom_mode in NEEDS_GLOBAL_POSITION and not v.gps_fix:
-                    v.statustext(
-                        mav.MAV_SEVERITY_CRITICAL,
-                        f"Arming denied: {px4_mode_name(v.custom_mode)} requires a global position",
-                    )
-                    return mav.MAV_RESULT_TEMPORARILY_REJECTED
-            v.set_armed(True, "Armed by external command")
-            self._set_mode(v, v.custom_mode)
-            return mav.MAV_RESULT_ACCEPTED
+            return self._arm(v, forced)
         if not v.armed:
-            return mav.MAV_RESULT_ACCEPTED
+            return Decision(mav.MAV_RESULT_ACCEPTED)
         if not v.landed and not forced:
-            v.statustext(mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
-            return mav.MAV_RESULT_TEMPORARILY_REJECTED
-        v.set_armed(False, "Disarmed by external command")
-        return mav.MAV_RESULT_ACCEPTED
+            return _refused("Disarming denied: not landed")
+        return Decision(mav.MAV_RESULT_ACCEPTED, arming=Arming(False, "Disarmed by external command"))
 
-    def on_set_mode_message(self, v, base_mode: int, custom_mode: int, src) -> None:
+    def _arm(self, v: VehicleView, forced: bool) -> Decision:
+        if v.armed:
+            return Decision(mav.MAV_RESULT_ACCEPTED)
+        if not forced:
+            if v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
+                return _refused("Arming denied: no offboard signal")
+            if v.custom_mode == PX4_LAND:
+                return _refused("Arming denied: not allowed in Land mode")
+            if v.custom_mode in NEEDS_GLOBAL_POSITION and not v.gps_fix:
+                return _refused(f"Arming denied: {px4_mode_name(v.custom_mode)} requires a global position")
+        # arming on the ground moves home to here (the vehicle sets it as it arms)
+        mode = self._mode(v, v.custom_mode, v.pos_enu_m[2] if v.landed else None)
+        return replace(mode, result=mav.MAV_RESULT_ACCEPTED, arming=Arming(True, "Armed by external command"))
+
+    def on_set_mode_message(self, v: VehicleView, base_mode: int, custom_mode: int) -> Decision:
         if base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             main, sub = px4_split_custom_mode(custom_mode)
-            result, text = self.request_mode(v, main, sub)
-            if text:
-                v.statustext(mav.MAV_SEVERITY_CRITICAL, text)
-        else:
-            result = mav.MAV_RESULT_DENIED
-        v.ack(mav.MAV_CMD_DO_SET_MODE, result, src)
+            return self.request_mode(v, main, sub)
+        return Decision(mav.MAV_RESULT_DENIED)
 
-    def on_request_data_stream(self, v, stream_id: int, rate_hz: int, start: int) -> None:
-        v.counters["request_data_stream_ignored"] += 1  # PX4 does not implement it
+    def on_request_data_stream(self, v: VehicleView, stream_id: int, rate_hz: int, start: int) -> Decision:
+        v.count("request_data_stream_ignored")  # PX4 does not implement it
+        return NOTHING
 
-    def on_param_set(self, v, name: str) -> None:
-        pass
-
-    def on_attitude_target(self, v, m) -> bool:
+    def on_attitude_target(self, v: VehicleView, m) -> Decision:
         mask = int(m.type_mask)
         q = tuple(m.q)
         rates_frd = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
         thrust_body = thrust_body_of(m)
-        if not is_finite(m.thrust, *rates_frd, *thrust_body) or (
-            not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(*q)
+        if not is_finite((m.thrust, *rates_frd, *thrust_body)) or (
+            not mask & TYPEMASK_ATTITUDE_IGNORE and not is_finite(q)
         ):
-            v.counters["setpoint_non_finite"] += 1
-            return False
+            v.count("setpoint_non_finite")
+            return NOTHING
         if not mask & TYPEMASK_ATTITUDE_IGNORE and not quat_unit_ok(q):
-            v.counters["setpoint_non_unit_quaternion"] += 1
-            return False
+            v.count("setpoint_non_unit_quaternion")
+            return NOTHING
         if mask & TYPEMASK_ATTITUDE_IGNORE and mask & TYPEMASK_RATES_IGNORE:
-            v.counters["setpoint_nothing_to_fly"] += 1  # PX4 publishes no setpoint for this mask
-            return True
-        from sim.vehicle import external_attitude
-
+            v.count("setpoint_nothing_to_fly")  # PX4 publishes no setpoint for this mask
+            return Decision(advances_lockstep=True)
         R_d, rate_d = external_attitude(q, rates_frd, mask)
         if mask & TYPEMASK_THROTTLE_IGNORE:
             thrust_norm = v.setpoint.thrust_norm if v.setpoint is not None else 0.0
@@ -311,55 +298,64 @@ class Px4Personality:
         else:
             thrust_norm = m.thrust
         thrust_norm = min(1.0, max(0.0, thrust_norm))
-        v.last_setpoint_us = v.time_usec
-        v.counters["setpoint_accepted"] += 1
-        if v.custom_mode != PX4_OFFBOARD:
-            v.counters["setpoint_not_applied"] += 1  # keeps the stream alive; applied only in OFFBOARD
-        v.setpoint = ExternalSetpoint(R_d, rate_d, thrust_norm * v.vp.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec)
-        return True
+        sp = ExternalSetpoint(R_d, rate_d, thrust_norm * v.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec)
+        return self._setpoint_received(v, sp)
 
-    def on_position_target(self, v, m) -> bool:
+    def on_position_target(self, v: VehicleView, m) -> Decision:
         """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED only): keeps the offboard stream alive like an
         attitude setpoint and, in OFFBOARD, is flown by the position controller."""
         t = position_target_of(m)
         if isinstance(t, str):
-            v.counters[f"position_target_{t}"] += 1
-            return t not in ("non_finite",)
-        v.last_setpoint_us = v.time_usec
-        v.counters["setpoint_accepted"] += 1
+            v.count(f"position_target_{t}")
+            return Decision(advances_lockstep=t != "non_finite")
+        return self._setpoint_received(v, position_setpoint(t, v.time_usec))
+
+    def _setpoint_received(self, v: VehicleView, sp: ExternalSetpoint) -> Decision:
+        v.count("setpoint_accepted")
         if v.custom_mode != PX4_OFFBOARD:
-            v.counters["setpoint_not_applied"] += 1
-        v.setpoint = ExternalSetpoint(None, (0.0, 0.0, 0.0), None, 0.0, 0.0, 0, v.time_usec, position=t)
-        return True
+            v.count("setpoint_not_applied")  # keeps the stream alive; applied only in OFFBOARD
+        return Decision(setpoint=sp, advances_lockstep=True)
 
     # ---- rules in time ----------------------------------------------------------------------
-    def tick(self, v) -> None:
+    def tick(self, v: VehicleView) -> Decision:
+        failsafe = NOTHING
         if v.armed and v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
-            action = int(v.params.get("COM_OBL_RC_ACT"))
-            v.counters["failsafe_offboard_loss"] += 1
-            v.statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe: no offboard signal, activating failover")
-            if action in (OBL_POSITION, OBL_ALTITUDE):
-                self._set_mode(v, PX4_POSCTL)
-            elif action in (OBL_LAND, OBL_RETURN):
-                self._set_mode(v, PX4_LAND)
-            elif action == OBL_DISARM:
-                v.set_armed(False, "Disarmed: offboard loss")
-            else:
-                self._set_mode(v, PX4_HOLD if v.gps_fix else PX4_LAND)
+            failsafe = self._offboard_loss(v)
+            if failsafe.arming is not None:
+                return failsafe
         if v.armed and v.landed and v.landed_since_us is not None:
             landed_s = (v.time_usec - v.landed_since_us) * 1e-6
             limit = float(v.params.get("COM_DISARM_LAND" if v.flew_since_arming else "COM_DISARM_PRFLT"))
             since_arm_s = (v.time_usec - v.armed_at_us) * 1e-6
             if limit > 0 and min(landed_s, since_arm_s) >= limit and v.custom_mode != PX4_TAKEOFF:
-                v.set_armed(False, "Disarmed by landing" if v.flew_since_arming else "Disarmed: no takeoff")
+                reason = "Disarmed by landing" if v.flew_since_arming else "Disarmed: no takeoff"
+                return replace(failsafe, arming=Arming(False, reason))
+        return failsafe
 
-    def on_landed(self, v) -> None:
-        v.statustext(mav.MAV_SEVERITY_INFO, "Landing detected")
+    def _offboard_loss(self, v: VehicleView) -> Decision:
+        """COM_OBL_RC_ACT's failover, announced by a CRITICAL STATUSTEXT."""
+        action = int(v.params.get("COM_OBL_RC_ACT"))
+        v.count("failsafe_offboard_loss")
+        text = (StatusText(mav.MAV_SEVERITY_CRITICAL, "Failsafe: no offboard signal, activating failover"),)
+        if action in (OBL_POSITION, OBL_ALTITUDE):
+            return replace(self._mode(v, PX4_POSCTL), texts=text)
+        if action in (OBL_LAND, OBL_RETURN):
+            return replace(self._mode(v, PX4_LAND), texts=text)
+        if action == OBL_DISARM:
+            return Decision(texts=text, arming=Arming(False, "Disarmed: offboard loss"))
+        return replace(self._mode(v, PX4_HOLD if v.gps_fix else PX4_LAND), texts=text)
 
-    def after_step(self, v) -> None:
+    def on_landed(self, v: VehicleView) -> Decision:
+        return Decision(texts=(StatusText(mav.MAV_SEVERITY_INFO, "Landing detected"),))
+
+    def after_step(self, v: VehicleView) -> Decision:
         if v.custom_mode == PX4_TAKEOFF and v.armed and not v.landed:
-            if abs(v.airframe.x[2] - v.takeoff_z_enu_m) < 0.15 and abs(v.airframe.x[5]) < 0.3:
-                v.statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete")
-                v.custom_mode = PX4_HOLD
+            z, vz = v.pos_enu_m[2], v.vel_enu_m_s[2]
+            if abs(z - v.takeoff_z_enu_m) < 0.15 and abs(vz) < 0.3:
                 hp = v.hold_pos_enu_m
-                v.enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m))
+                return Decision(
+                    texts=(StatusText(mav.MAV_SEVERITY_INFO, "Takeoff complete"),),
+                    custom_mode=PX4_HOLD,
+                    enter=Enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m)),
+                )
+        return NOTHING

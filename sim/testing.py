@@ -11,6 +11,7 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import math
+import selectors
 import signal
 import socket
 import subprocess
@@ -19,12 +20,13 @@ import threading
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard import config
-from sim.endpoint import EndpointSpec
+from sim.server_socket import SocketSpec, Transport
 from sim.vehicle import Vehicle, VehicleOptions
 
 LOOPBACK = "127.0.0.1"
@@ -66,7 +68,7 @@ class VehicleThread:
     is a TCP server on a free port and the client connects to it.
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 (the keyword options of a harness)
         self,
         personality: str = "px4",
         spawn: str = "ground",
@@ -85,7 +87,7 @@ class VehicleThread:
         busy machine) with the vehicle: a slow client turn must not advance simulated time."""
         self.personality = personality
         self.cfg = config_with(vehicle_keys, preset)
-        self.opts = dict(
+        self.opts: dict[str, Any] = dict(
             personality=personality,
             spawn=spawn,
             lockstep=lockstep,
@@ -103,10 +105,10 @@ class VehicleThread:
     def __enter__(self) -> VehicleThread:
         if self.personality == "px4":
             self.client, cport = connect_udp_client(0, self.client_key)
-            spec = EndpointSpec("udp", (LOOPBACK, 0), (LOOPBACK, cport))
+            spec = SocketSpec(Transport.UDP, (LOOPBACK, 0), (LOOPBACK, cport))
         else:
-            spec = EndpointSpec("tcp", (LOOPBACK, 0))
-        self.vehicle = Vehicle(self.cfg, VehicleOptions(endpoint=spec, **self.opts))
+            spec = SocketSpec(Transport.TCP, (LOOPBACK, 0))
+        self.vehicle = Vehicle(self.cfg, VehicleOptions(server_socket=spec, **self.opts))
         self.vehicle.start()
         self._thread = threading.Thread(target=self.vehicle.serve, name="vehicle", daemon=True)
         self._thread.start()
@@ -115,7 +117,7 @@ class VehicleThread:
         return self
 
     def connect_tcp(self):
-        port = self.vehicle.endpoint.bound[1]
+        port = self.vehicle.server_socket.bound[1]
         conn = mavutil.mavlink_connection(
             f"tcp:{LOOPBACK}:{port}",
             source_system=CLIENT_SYSID,
@@ -128,9 +130,14 @@ class VehicleThread:
             conn.setup_signing(self.client_key, sign_outgoing=True)
         return conn
 
+    def is_alive(self) -> bool:
+        """The vehicle's thread is still serving."""
+        return self._thread is not None and self._thread.is_alive()
+
     @property
     def port(self) -> int:
-        return self.vehicle.endpoint.bound[1]
+        assert self.vehicle is not None and self.vehicle.server_socket.bound is not None
+        return self.vehicle.server_socket.bound[1]
 
     def __exit__(self, *exc) -> None:
         if self.vehicle is not None:
@@ -166,9 +173,8 @@ class VehicleProcess:
             stderr=subprocess.PIPE,
             text=True,
         )
+        assert self.proc.stdout is not None and self.proc.stderr is not None
         deadline = time.monotonic() + self.ready_timeout_s
-        import selectors
-
         sel = selectors.DefaultSelector()
         sel.register(self.proc.stdout, selectors.EVENT_READ)
         while time.monotonic() < deadline:
@@ -204,7 +210,8 @@ class VehicleProcess:
         if self.proc is not None:
             for f in (self.proc.stdout, self.proc.stderr):
                 try:
-                    f.close()
+                    if f is not None:
+                        f.close()
                 except Exception:
                     pass
 

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TextIO
 
 LOOPBACK = "127.0.0.1"
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,7 +36,7 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 class SimVehicle:
     """`with SimVehicle(...) as v:` runs the vehicle; `v.connect` is the runner's connection string."""
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 (the keyword options of a harness)
         self,
         personality: str = "px4",
         config: str | Path | None = None,
@@ -65,7 +66,7 @@ class SimVehicle:
         self.connect = ""
         self.vehicle_port = 0
         self.runner_port = 0
-        self._log_fh = None
+        self._log_fh: TextIO | None = None
 
     @property
     def pid(self) -> int | None:
@@ -107,7 +108,7 @@ class SimVehicle:
             out_path = Path(name)
             self._tmp_log = out_path
         self._out_path = out_path
-        self._log_fh = open(out_path, "w")
+        self._log_fh = open(out_path, "w")  # noqa: SIM115 (open while the process runs; closed in stop())
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         # its own session: a Ctrl-C in the terminal reaches the runner only, which then commands
         # the vehicle's hold before we stop it by PID

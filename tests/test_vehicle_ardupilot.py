@@ -263,7 +263,7 @@ def test_tcp_serves_one_client_at_a_time():
             first.close()
             vt.client = None
             assert wait_heartbeat(second, 3.0) is not None
-            assert vt.vehicle.endpoint.counters["tcp_clients"] == 2
+            assert vt.vehicle.server_socket.counters["tcp_clients"] == 2
         finally:
             second.close()
 
@@ -313,13 +313,13 @@ def test_a_slow_tcp_client_gets_whole_frames_only():
         s.setsockopt(socketlib.SOL_SOCKET, socketlib.SO_RCVBUF, 4096)
         s.connect(("127.0.0.1", vt.port))
         try:
-            assert until(lambda: vt.vehicle.endpoint.connected)
+            assert until(lambda: vt.vehicle.server_socket.connected)
             # a small kernel send buffer on the vehicle's side, so the backlog shows within a second
-            vt.vehicle.endpoint._sock.setsockopt(socketlib.SOL_SOCKET, socketlib.SO_SNDBUF, 4096)
+            vt.vehicle.server_socket.set_send_buffer_bytes(4096)
             codec = mav.MAVLink(None, 255, 190)
             s.sendall(codec.request_data_stream_encode(1, 1, mav.MAV_DATA_STREAM_ALL, 200, 1).pack(codec))
             time.sleep(1.5)  # not reading
-            assert vt.vehicle.endpoint.backlog_bytes > 0
+            assert vt.vehicle.server_socket.backlog_bytes > 0
             s.settimeout(0.5)
             parser = mav.MAVLink(None, 255, 190)
             parser.robust_parsing = True

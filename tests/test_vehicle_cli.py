@@ -67,7 +67,11 @@ def test_ardupilot_default_is_a_tcp_server_and_sigint_exits_0():
 
 def run_cli(*args, timeout=20):
     return subprocess.run(
-        [sys.executable, "-m", "offboard_cli", "vehicle", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "offboard_cli", "vehicle", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 

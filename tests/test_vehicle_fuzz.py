@@ -99,10 +99,10 @@ def _run_fuzz(vt, send):
         beats += m is not None
         time.sleep(0.002)
     assert sent > 1000
-    assert vt._thread.is_alive()
+    assert vt.is_alive()
     assert v.counters["handler_error"] == 0, v.counters
-    assert v.endpoint.counters["decode_exception"] == 0
-    ep = v.endpoint.counters
+    assert v.server_socket.counters["decode_exception"] == 0
+    ep = v.server_socket.counters
     assert ep["bad_data"] > 100 and ep["unknown_id"] > 50
     assert v.counters["setpoint_non_finite"] > 0 and v.counters["wrong_target"] > 0
     assert v.counters["setpoint_non_unit_quaternion"] > 0

@@ -32,7 +32,7 @@ def test_signed_commands_work_and_telemetry_is_signed():
         ack = command_ack(c, ARM, 1)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED and ack._signed
         assert vt.vehicle.armed
-        ep = vt.vehicle.endpoint.counters
+        ep = vt.vehicle.server_socket.counters
         assert ep["rejected_unsigned"] == ep["rejected_bad_signature"] == ep["rejected_replayed"] == 0
         assert vt.vehicle.ready_line().endswith(", signed")
 
@@ -43,7 +43,7 @@ def test_unsigned_and_wrongly_signed_commands_and_setpoints_are_ignored_and_coun
         assert wait_heartbeat(c) is not None
         assert command_ack(c, ARM, 1, timeout_s=1.0) is None
         set_attitude_target(c, thrust=0.9)
-        ep = vt.vehicle.endpoint.counters
+        ep = vt.vehicle.server_socket.counters
         assert until(lambda: ep["rejected_unsigned"] >= 2)
         assert not vt.vehicle.armed and vt.vehicle.counters["setpoint_accepted"] == 0
         wrong, _ = connect_udp_client(0, bytes(32 * [7]))
@@ -69,7 +69,7 @@ def test_replayed_signed_frame_is_rejected():
         assert command_ack(c, ARM, 0).result == mav.MAV_RESULT_ACCEPTED
         assert not vt.vehicle.armed
         c.write(arm_frame)  # the same signed bytes again: an old timestamp
-        ep = vt.vehicle.endpoint.counters
+        ep = vt.vehicle.server_socket.counters
         assert until(lambda: ep["rejected_replayed"] == 1)
         time.sleep(0.1)
         assert not vt.vehicle.armed

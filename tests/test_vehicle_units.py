@@ -7,19 +7,20 @@ import math
 import struct
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard import config
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample
 from offboard.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix, yaw_ned_from_enu
 from sim.airframe import Airframe, AirframeRates
 from sim.clock import RealTimePacer
-from sim.dynamics import PlantState
+from sim.dynamics import PlantState, unpack
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
-from sim.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, IntEncoding, ParamSpec, ParamStore
-from sim.personality import quat_unit_ok
-from sim.telemetry import Home, Snapshot, Streams
-from sim.vehicle import MAX_RATE_FRD_RAD_S, external_attitude
+from sim.home import Home
+from sim.params import IntEncoding, ParamSpec, ParamStore
+from sim.setpoint import MAX_RATE_FRD_RAD_S, external_attitude, quat_unit_ok
+from sim.streams import Snapshot, Streams
 
 
 class FakeClock:
@@ -103,15 +104,15 @@ def test_vertical_thrust_holds_a_climb_rate_whatever_the_tilt(cfg):
 
 
 def test_param_store_bytewise_and_c_cast_encodings():
-    specs = (ParamSpec("A_FLOAT", 1.5, MAV_PARAM_TYPE_REAL32), ParamSpec("B_INT", 7, MAV_PARAM_TYPE_INT32))
+    specs = (ParamSpec("A_FLOAT", 1.5, mav.MAV_PARAM_TYPE_REAL32), ParamSpec("B_INT", 7, mav.MAV_PARAM_TYPE_INT32))
     px4 = ParamStore(specs, IntEncoding.BYTEWISE)
     ap = ParamStore(specs, IntEncoding.C_CAST)
     assert px4.wire_value("A_FLOAT") == ap.wire_value("A_FLOAT") == 1.5
     assert struct.unpack("<i", struct.pack("<f", px4.wire_value("B_INT")))[0] == 7
     assert ap.wire_value("B_INT") == 7.0
     bits = struct.unpack("<f", struct.pack("<i", 12))[0]
-    assert px4.decode_wire("B_INT", bits, MAV_PARAM_TYPE_INT32) == 12
-    assert ap.decode_wire("B_INT", 12.0, MAV_PARAM_TYPE_INT32) == 12
+    assert px4.decode_wire("B_INT", bits, mav.MAV_PARAM_TYPE_INT32) == 12
+    assert ap.decode_wire("B_INT", 12.0, mav.MAV_PARAM_TYPE_INT32) == 12
     assert px4.set("B_INT", 3.6) == 4 and px4.get("B_INT") == 4
     with pytest.raises(ValueError):
         px4.set("A_FLOAT", math.inf)
@@ -162,7 +163,7 @@ def test_setpoint_frames_q_ned_frd_to_R_enu_flu_and_rates_frd_to_flu():
     R, rates = external_attitude(q_ned, (0.1, 0.2, 50.0), 2 | 128)
     assert R is None and rates == pytest.approx((0.1, 0.0, -MAX_RATE_FRD_RAD_S[2]))
     # the same attitude seen in telemetry: NED yaw is pi/2 - ENU yaw
-    snap = Snapshot((0, 0, 0, 0, 0, 0, *R_enu, 0, 0, 0), Home(47.0, 8.0, 400.0, (0, 0, 0)))
+    snap = Snapshot(unpack((0, 0, 0, 0, 0, 0, *R_enu, 0, 0, 0)), Home(47.0, 8.0, 400.0, (0, 0, 0)))
     assert snap.yaw_rad == pytest.approx(yaw_ned_from_enu(yaw_enu))
     assert quat_unit_ok(q_ned) and not quat_unit_ok((0.99, 0, 0, 0)) and not quat_unit_ok((math.nan, 0, 0, 0))
 
@@ -170,7 +171,7 @@ def test_setpoint_frames_q_ned_frd_to_R_enu_flu_and_rates_frd_to_flu():
 def test_snapshot_geodetic_and_body_velocity():
     home = Home(47.397742, 8.545594, 488.0, (0.0, 0.0, 5.0))
     R = matrix_from_euler_zyx(0.0, 0.0, math.pi / 2)  # ENU yaw 90 deg: nose north
-    snap = Snapshot((1.0, 111.0, 2.0, 0.0, 3.0, 0.0, *R, 0.0, 0.0, 0.0), home)
+    snap = Snapshot(unpack((1.0, 111.0, 2.0, 0.0, 3.0, 0.0, *R, 0.0, 0.0, 0.0)), home)
     assert snap.pos_ned_m == (111.0, 1.0, -2.0)
     assert snap.lat_deg == pytest.approx(47.397742 + math.degrees(111.0 / 6378137.0))
     assert snap.alt_m == pytest.approx(488.0 + 5.0 + 2.0)

@@ -1,5 +1,6 @@
-"""Telemetry: which messages are due (rates in simulated time) and how each is built from the
-vehicle's state, in MAVLink's frames (LOCAL_NED, body FRD) through `offboard.frames`.
+"""The vehicle's outgoing MAVLink streams: which messages are due (rates in simulated time) and
+how each is built from the vehicle's state, in MAVLink's frames (LOCAL_NED, body FRD) through
+`offboard.frames`. (The opposite direction, a client's telemetry in, is offboard/link/telemetry.py.)
 
 `Streams` keeps one interval per message id, in microseconds of simulated time (-1: off), and
 says which messages are due after a step. Intervals follow MAV_CMD_SET_MESSAGE_INTERVAL's meaning:
@@ -9,46 +10,55 @@ says which messages are due after a step. Intervals follow MAV_CMD_SET_MESSAGE_I
 NED-from-FRD rotation, its quaternion and Euler angles, geodetic position from the fixed home), so
 that the several messages sent after one step agree with each other and cost one conversion.
 
-Geodetic position: `offboard.frames.geodetic_from_ned` (flat-earth tangent plane at the origin).
+Geodetic position: `Home.geodetic_of` (flat-earth tangent plane at the origin). The builders read
+the vehicle through `StreamSource`, what a message needs of it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.control.linalg import mat_T_vec
-from offboard.frames import (
-    R_ned_from_frd_of,
-    euler_zyx_from_matrix,
-    frd_from_flu,
-    geodetic_from_ned,
-    ned_from_enu,
-    quat_wxyz_from_matrix,
-)
+from offboard.control.linalg import Vec3, mat_T_vec
+from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, frd_from_flu, ned_from_enu, quat_wxyz_from_matrix
+from sim.battery import Battery
+from sim.dynamics import PlantState
+from sim.home import Home
 
 NAN = float("nan")
 
 
-@dataclass(frozen=True, slots=True)
-class Home:
-    """Home: geodetic (deg, deg, m AMSL) and its place in LOCAL_NED (m). The local NED origin is at
-    geodetic (lat_deg, lon_deg) and altitude origin_alt_m."""
+@dataclass
+class AttitudeTargetReport:
+    """What ATTITUDE_TARGET reports: the attitude (NED/FRD), rates (FRD) and thrust the inner loop flies."""
 
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    pos_ned_m: tuple[float, float, float]
+    q_wxyz: tuple = (1.0, 0.0, 0.0, 0.0)
+    rate_frd_rad_s: Vec3 = (0.0, 0.0, 0.0)
+    thrust_norm: float = 0.0
+    type_mask: int = 0
+
+
+class StreamSource(Protocol):
+    """What the message builders read of the vehicle."""
 
     @property
-    def origin_alt_m(self) -> float:
-        return self.alt_m + self.pos_ned_m[2]  # home is pos_ned_m[2] below the origin (down +)
-
-    def geodetic_of(self, pos_ned_m) -> tuple[float, float, float]:
-        """(lat deg, lon deg, alt m AMSL) of a local NED position (tangent plane at the origin)."""
-        return geodetic_from_ned(pos_ned_m, self.lat_deg, self.lon_deg, self.origin_alt_m)
+    def time_usec(self) -> int: ...
+    @property
+    def time_boot_ms(self) -> int: ...
+    @property
+    def gps_fix(self) -> bool: ...
+    @property
+    def home(self) -> Home: ...
+    @property
+    def battery(self) -> Battery: ...
+    @property
+    def landed_state(self) -> int: ...
+    @property
+    def attitude_target(self) -> AttitudeTargetReport: ...
+    def heartbeat_message(self): ...
 
 
 class Snapshot:
@@ -69,14 +79,14 @@ class Snapshot:
         "alt_m",
     )
 
-    def __init__(self, x, home: Home):
-        self.pos_ned_m = ned_from_enu((x[0], x[1], x[2]))
-        self.vel_ned_m_s = ned_from_enu((x[3], x[4], x[5]))
-        R = R_ned_from_frd_of(tuple(x[6:15]))
+    def __init__(self, s: PlantState, home: Home):
+        self.pos_ned_m = ned_from_enu(s.pos_enu_m)
+        self.vel_ned_m_s = ned_from_enu(s.vel_enu_m_s)
+        R = R_ned_from_frd_of(s.R_enu_from_flu)
         self.R_ned_from_frd = R
         self.q_wxyz = quat_wxyz_from_matrix(R)
         self.roll_rad, self.pitch_rad, self.yaw_rad = euler_zyx_from_matrix(R)
-        self.rate_frd_rad_s = frd_from_flu((x[15], x[16], x[17]))
+        self.rate_frd_rad_s = frd_from_flu(s.rate_flu_rad_s)
         self.vel_frd_m_s = mat_T_vec(R, self.vel_ned_m_s)
         self.lat_deg, self.lon_deg, self.alt_m = home.geodetic_of(self.pos_ned_m)
 
@@ -85,7 +95,7 @@ class Streams:
     """Per-message intervals in simulated microseconds and the time each is next due."""
 
     def __init__(self, defaults_hz: dict[int, float]):
-        self._default_us = {mid: _us_of_hz(hz) for mid, hz in defaults_hz.items()}
+        self._default_us = {mid: us_of_hz(hz) for mid, hz in defaults_hz.items()}
         self._interval_us: dict[int, int] = dict(self._default_us)
         self._next_us: dict[int, int] = {mid: 0 for mid in self._interval_us}
 
@@ -104,7 +114,7 @@ class Streams:
         self._next_us[msg_id] = now_us  # first one at the next step
 
     def set_rate_hz(self, msg_id: int, rate_hz: float, now_us: int) -> None:
-        self.set_interval_us(msg_id, _us_of_hz(rate_hz), now_us)
+        self.set_interval_us(msg_id, us_of_hz(rate_hz), now_us)
 
     def due(self, now_us: int) -> list[int]:
         """Message ids due at now_us, each at most once; the schedule moves on by whole intervals
@@ -124,12 +134,29 @@ class Streams:
         return dict(self._interval_us)
 
 
-def _us_of_hz(hz: float) -> int:
+def us_of_hz(hz: float) -> int:
+    """A rate as an interval in microseconds; -1 (off) for a rate that is not positive."""
     return -1 if not hz > 0 else max(1, int(round(1e6 / hz)))
 
 
 # ---- builders ---------------------------------------------------------------------------------
 # Each takes the vehicle (for its clocks and status) and the step's Snapshot.
+
+
+def sensors_present(gps_fix: bool) -> int:
+    """SYS_STATUS sensors. Without a GPS fix the local position is taken to come from an
+    external source (motion capture, vision), reported as VISION_POSITION."""
+    if gps_fix:
+        return SENSORS_PRESENT
+    return SENSORS_PRESENT | mav.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+
+
+def sensors_health(gps_fix: bool) -> int:
+    """SYS_STATUS health: every present sensor healthy, but the GPS without a fix."""
+    if gps_fix:
+        return SENSORS_PRESENT
+    return sensors_present(gps_fix) & ~mav.MAV_SYS_STATUS_SENSOR_GPS
+
 
 SENSORS_PRESENT = (
     mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -149,7 +176,7 @@ SENSORS_PRESENT = (
 )
 
 
-def build(msg_id: int, v, s: Snapshot):
+def build(msg_id: int, v: StreamSource, s: Snapshot):
     """The message `msg_id` for vehicle v now, or None when this vehicle cannot produce it."""
     fn = _BUILDERS.get(msg_id)
     return fn(v, s) if fn is not None else None
@@ -159,23 +186,23 @@ def can_build(msg_id: int) -> bool:
     return msg_id in _BUILDERS
 
 
-def _heartbeat(v, s):
+def _heartbeat(v: StreamSource, s: Snapshot):
     return v.heartbeat_message()
 
 
-def _attitude(v, s):
+def _attitude(v: StreamSource, s: Snapshot):
     r = s.rate_frd_rad_s
     return mav.MAVLink_attitude_message(v.time_boot_ms, s.roll_rad, s.pitch_rad, s.yaw_rad, r[0], r[1], r[2])
 
 
-def _attitude_quaternion(v, s):
+def _attitude_quaternion(v: StreamSource, s: Snapshot):
     q, r = s.q_wxyz, s.rate_frd_rad_s
     return mav.MAVLink_attitude_quaternion_message(
         v.time_boot_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], (0.0, 0.0, 0.0, 0.0)
     )
 
 
-def _local_position_ned(v, s):
+def _local_position_ned(v: StreamSource, s: Snapshot):
     p, vel = s.pos_ned_m, s.vel_ned_m_s
     return mav.MAVLink_local_position_ned_message(v.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
@@ -183,7 +210,7 @@ def _local_position_ned(v, s):
 _NAN21 = (NAN,) + (0.0,) * 20
 
 
-def _odometry(v, s):
+def _odometry(v: StreamSource, s: Snapshot):
     """PX4's ODOMETRY: pose in LOCAL_NED, velocity and rates in body FRD (child_frame_id)."""
     p, q, vb, r = s.pos_ned_m, s.q_wxyz, s.vel_frd_m_s, s.rate_frd_rad_s
     return mav.MAVLink_odometry_message(
@@ -202,13 +229,13 @@ def _odometry(v, s):
         r[2],
         _NAN21,
         _NAN21,
-        v.reset_counter,
+        0,  # reset_counter: the estimate never jumps
         mav.MAV_ESTIMATOR_TYPE_AUTOPILOT,
         100,
     )
 
 
-def _global_position_int(v, s):
+def _global_position_int(v: StreamSource, s: Snapshot):
     if not v.gps_fix:
         return None  # no global position without a fix (local position still streams)
     vel = s.vel_ned_m_s
@@ -227,7 +254,7 @@ def _global_position_int(v, s):
     )
 
 
-def _gps_raw_int(v, s):
+def _gps_raw_int(v: StreamSource, s: Snapshot):
     if not v.gps_fix:
         return mav.MAVLink_gps_raw_int_message(
             v.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0, 0, 0, 0, 0, 0, 0
@@ -255,12 +282,12 @@ def _gps_raw_int(v, s):
     )
 
 
-def _sys_status(v, s):
+def _sys_status(v: StreamSource, s: Snapshot):
     b = v.battery
     return mav.MAVLink_sys_status_message(
-        v.sensors_present(),
-        v.sensors_present(),
-        v.sensors_health(),
+        sensors_present(v.gps_fix),
+        sensors_present(v.gps_fix),
+        sensors_health(v.gps_fix),
         250,
         int(b.voltage_v * 1000.0),
         int(b.current_a * 100.0),
@@ -277,11 +304,11 @@ def _sys_status(v, s):
     )
 
 
-def _extended_sys_state(v, s):
+def _extended_sys_state(v: StreamSource, s: Snapshot):
     return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
 
 
-def _home_position(v, s):
+def _home_position(v: StreamSource, s: Snapshot):
     h = v.home
     return mav.MAVLink_home_position_message(
         int(round(h.lat_deg * 1e7)),
@@ -298,7 +325,7 @@ def _home_position(v, s):
     )
 
 
-def _attitude_target(v, s):
+def _attitude_target(v: StreamSource, s: Snapshot):
     t = v.attitude_target
     return mav.MAVLink_attitude_target_message(
         v.time_boot_ms,
@@ -311,7 +338,7 @@ def _attitude_target(v, s):
     )
 
 
-def _battery_status(v, s):
+def _battery_status(v: StreamSource, s: Snapshot):
     b = v.battery
     cells = [min(65534, int(b.voltage_v * 1000.0))] + [65535] * 9
     return mav.MAVLink_battery_status_message(
@@ -332,12 +359,12 @@ def _battery_status(v, s):
     )
 
 
-def _timesync(v, s):
+def _timesync(v: StreamSource, s: Snapshot):
     """The autopilot's own time-sync request (tc1 = 0, ts1 = its time in ns)."""
     return mav.MAVLink_timesync_message(0, v.time_usec * 1000)
 
 
-def _vfr_hud(v, s):
+def _vfr_hud(v: StreamSource, s: Snapshot):
     vel = s.vel_ned_m_s
     hdg = int(round(math.degrees(s.yaw_rad))) % 360
     return mav.MAVLink_vfr_hud_message(

@@ -1,4 +1,4 @@
-"""The vehicle's MAVLink endpoint: one transport (UDP like PX4 SITL's offboard link, or a TCP
+"""The vehicle's server socket: one transport (UDP like PX4 SITL's offboard link, or a TCP
 server with one client at a time like ArduPilot SITL's SERIAL0) and one MAVLink 2 codec.
 
 Receiving never raises: every frame that does not decode (bad prefix, bad CRC, unknown message id,
@@ -16,6 +16,7 @@ import socket
 import time
 from collections import Counter
 from dataclasses import dataclass
+from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -33,17 +34,23 @@ def parse_hostport(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-@dataclass(frozen=True)
-class EndpointSpec:
-    """kind 'udp': bind (host, port) and default target (host, port); kind 'tcp': listen (host, port)."""
+class Transport(str, Enum):
+    UDP = "udp"  # bind (host, port), send to a default target and to whoever last sent to us
+    TCP = "tcp"  # listen on (host, port), one client at a time
 
-    kind: str
+
+@dataclass(frozen=True)
+class SocketSpec:
+    """Transport.UDP: bind (host, port) and default target (host, port); Transport.TCP: listen
+    on bind (host, port)."""
+
+    kind: Transport
     bind: tuple[str, int]
     target: tuple[str, int] | None = None
 
     def describe(self, bound: tuple[str, int] | None = None) -> str:
         b = bound or self.bind
-        if self.kind == "udp":
+        if self.kind == Transport.UDP:
             t = self.target
             return f"udp {b[0]}:{b[1]} -> {t[0]}:{t[1]}" if t else f"udp {b[0]}:{b[1]}"
         return f"tcp {b[0]}:{b[1]}"
@@ -52,18 +59,18 @@ class EndpointSpec:
 class _Writer:
     """pymavlink's MAVLink.send writes here; bytes go to the transport."""
 
-    def __init__(self, endpoint: Endpoint):
-        self._endpoint = endpoint
+    def __init__(self, server_socket: ServerSocket):
+        self._socket = server_socket
 
     def write(self, data: bytes) -> None:
-        self._endpoint._send_bytes(data)
+        self._socket._send_bytes(data)
 
 
-class Endpoint:
+class ServerSocket:
     """Socket + codec. `start()` opens the socket; `receive()` returns decoded messages; `send(msg)`
     encodes (and signs) one message to the current peer."""
 
-    def __init__(self, spec: EndpointSpec, sysid: int, compid: int, signing_key: bytes | None = None):
+    def __init__(self, spec: SocketSpec, sysid: int, compid: int, signing_key: bytes | None = None):
         self.spec = spec
         self.sysid = sysid
         self.compid = compid
@@ -82,7 +89,7 @@ class Endpoint:
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
-        if self.spec.kind == "udp":
+        if self.spec.kind == Transport.UDP:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -90,7 +97,7 @@ class Endpoint:
             s.setblocking(False)
             self._sock = s
             self.bound = s.getsockname()[:2]
-        elif self.spec.kind == "tcp":
+        elif self.spec.kind == Transport.TCP:
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.bind(self.spec.bind)
@@ -116,7 +123,7 @@ class Endpoint:
     @property
     def connected(self) -> bool:
         """UDP: someone to send to; TCP: a client is connected."""
-        return self._peer is not None if self.spec.kind == "udp" else self._sock is not None
+        return self._peer is not None if self.spec.kind == Transport.UDP else self._sock is not None
 
     def fileno_list(self) -> list[socket.socket]:
         out = []
@@ -148,7 +155,7 @@ class Endpoint:
                 self.counters["rejected_replayed" if last is not None and ts <= last else "rejected_bad_signature"] += 1
             return ok
 
-        self.codec.check_signature = counted_check  # type: ignore[method-assign]
+        self.codec.check_signature = counted_check
 
     def _allow_unsigned(self, codec, msg_id: int) -> bool:
         if msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS:
@@ -164,7 +171,7 @@ class Endpoint:
             self._accept()
         if self._sock is None:
             return out
-        if self.spec.kind == "udp":
+        if self.spec.kind == Transport.UDP:
             for _ in range(256):
                 try:
                     data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
@@ -227,6 +234,8 @@ class Endpoint:
             c.expected_length = mav.HEADER_LEN_V1 + 2
 
     def _accept(self) -> None:
+        if self._listen is None:
+            return
         try:
             conn, addr = self._listen.accept()
         except (BlockingIOError, InterruptedError, OSError):
@@ -240,7 +249,8 @@ class Endpoint:
 
     def _drop_client(self) -> None:
         try:
-            self._sock.close()
+            if self._sock is not None:
+                self._sock.close()
         except OSError:
             pass
         self._sock = None
@@ -281,7 +291,7 @@ class Endpoint:
             return
         if self._sock is None:
             return
-        if self.spec.kind == "tcp":
+        if self.spec.kind == Transport.TCP:
             # a TCP stream must never carry half a frame: whole frames queue here and go out as the
             # client reads; a client too slow for MAX_TCP_BACKLOG loses whole frames, counted
             if len(self._out) + len(data) > MAX_TCP_BACKLOG:
@@ -312,6 +322,12 @@ class Endpoint:
         except OSError:
             self.counters["send_error"] += 1
             self._drop_client()
+
+    def set_send_buffer_bytes(self, n_bytes: int) -> None:
+        """The kernel send buffer of the current client's socket (a test makes it small to see the
+        TCP backlog at work)."""
+        if self._sock is not None:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, n_bytes)
 
     @property
     def backlog_bytes(self) -> int:

@@ -78,7 +78,8 @@ def malformed_frames(rng: random.Random, codec):
             yield rng.choice(valid).pack(codec)
         else:  # a well-formed frame of any known type with a random payload (random field values)
             cls = rng.choice(types)
-            n = getattr(cls, "unpacker", None).size if getattr(cls, "unpacker", None) else 0
+            unpacker = getattr(cls, "unpacker", None)
+            n = unpacker.size if unpacker is not None else 0
             payload = bytes(rng.randrange(256) for _ in range(n))
             yield frame(cls.id, payload.rstrip(b"\x00") or b"\x00", cls.crc_extra, rng.randrange(256))
 

@@ -26,6 +26,7 @@ class MavProxy:
     """mavproxy.py as a subprocess fed commands on stdin; stopped by its own PID."""
 
     def __init__(self, master: str, state_dir):
+        assert MAVPROXY is not None
         self.proc = subprocess.Popen(
             [MAVPROXY, f"--master={master}", "--default-modules=mode,arm,param", f"--state-basedir={state_dir}"],
             stdin=subprocess.PIPE,
@@ -35,22 +36,24 @@ class MavProxy:
             bufsize=1,
             env={**os.environ, "MAVLINK20": "1"},
         )
+        assert self.proc.stdout is not None and self.proc.stdin is not None
+        self.stdout, self.stdin = self.proc.stdout, self.proc.stdin
         self.lines: list[str] = []
 
     def wait_for(self, text: str, timeout_s: float = 20.0) -> bool:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            ready, _, _ = select.select([self.proc.stdout], [], [], 0.2)
+            ready, _, _ = select.select([self.stdout], [], [], 0.2)
             if ready:
-                line = self.proc.stdout.readline()
+                line = self.stdout.readline()
                 self.lines.append(line)
                 if text in line:
                     return True
         return False
 
     def send(self, command: str) -> None:
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
+        self.stdin.write(command + "\n")
+        self.stdin.flush()
 
     def stop(self) -> None:
         if self.proc.poll() is None:

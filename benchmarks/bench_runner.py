@@ -42,8 +42,8 @@ from runner_support import MSG_HEARTBEAT, MSG_ODOMETRY, FaultProxy, wait_until, 
 from offboard import config  # noqa: E402
 from offboard.control.outer_loop import outer_step  # noqa: E402
 from offboard.control.types import AttitudeThrustCommand  # noqa: E402
-from offboard.link.link import Link  # noqa: E402
 from offboard.link.endpoint import parse_endpoint  # noqa: E402
+from offboard.link.link import Link  # noqa: E402
 from offboard.link.mav import mavlink  # noqa: E402
 from offboard.link.modes import PX4_POSCTL, px4_split_custom_mode  # noqa: E402
 from offboard.runner import Outcome, Pacing, Phase, Runner, RunnerSettings  # noqa: E402

@@ -36,8 +36,6 @@ def _modules() -> dict[str, Path]:
 
 
 MODULES = _modules()
-# the restructuring of issue 7 lands in steps; strict: a check that starts passing must lose its mark
-IN_PROGRESS = pytest.mark.xfail(strict=True, reason="issue 7: restructuring in progress")
 TREES = {name: ast.parse(path.read_text(), str(path)) for name, path in MODULES.items()}
 
 
@@ -85,7 +83,6 @@ def test_the_simulator_does_not_import_the_cli():
     assert not bad, bad
 
 
-@IN_PROGRESS
 def test_no_import_cycles():
     state: dict[str, int] = {}  # 1 on the stack, 2 done
     cycles: list[list[str]] = []
@@ -216,7 +213,6 @@ def _lengths(kind: type) -> list[tuple[str, int]]:
     [((ast.FunctionDef, ast.AsyncFunctionDef), MAX_FUNCTION_LINES), (ast.ClassDef, MAX_CLASS_LINES)],
     ids=["functions", "classes"],
 )
-@IN_PROGRESS
 def test_no_function_or_class_is_too_long(kind, limit):
     too_long = [f"{where}: {n} lines" for where, n in _lengths(kind) if n > limit]
     assert not too_long, f"longer than {limit} lines:\n" + "\n".join(too_long)

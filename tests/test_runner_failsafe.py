@@ -17,8 +17,8 @@ from runner_support import MSG_HEARTBEAT, MSG_ODOMETRY, FaultProxy, all_finite, 
 from offboard import config
 from offboard.control.outer_loop import outer_step
 from offboard.control.types import AttitudeThrustCommand
-from offboard.link.link import Link
 from offboard.link.endpoint import parse_endpoint
+from offboard.link.link import Link
 from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_HOLD, PX4_POSCTL, px4_split_custom_mode
 from offboard.runner import Fault, Outcome, Pacing, Phase, Runner, RunnerSettings

@@ -11,8 +11,8 @@ from runner_support import ROOT, FaultProxy, wait_until
 
 from offboard import config
 from offboard.flight_log import metrics_of
-from offboard.link.link import Link
 from offboard.link.endpoint import parse_endpoint
+from offboard.link.link import Link
 from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, px4_split_custom_mode
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings

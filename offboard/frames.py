@@ -158,3 +158,14 @@ def geodetic_from_ned(
     lat = origin_lat_deg + math.degrees(pos_ned_m[0] / EARTH_RADIUS_M)
     lon = origin_lon_deg + math.degrees(pos_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(origin_lat_deg))))
     return lat, lon, origin_alt_m - pos_ned_m[2]
+
+
+def ned_from_geodetic(
+    lat_deg: float, lon_deg: float, alt_m: float, origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float
+) -> Vec3:
+    """Local NED position (m) of a geodetic point (deg, deg, m AMSL) on the flat-earth tangent plane
+    at the origin: the inverse of `geodetic_from_ned` (the same approximation, so a round trip is
+    exact to rounding)."""
+    north = math.radians(lat_deg - origin_lat_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - origin_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(origin_lat_deg))
+    return (north, east, origin_alt_m - alt_m)

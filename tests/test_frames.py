@@ -100,3 +100,23 @@ def test_geodetic_from_ned_moves_north_and_east_by_the_right_angles():
     assert lon == 8.0 and alt == pytest.approx(410.0)
     _, lon, _ = frames.geodetic_from_ned((0.0, 100.0, 0.0), 60.0, 8.0, 0.0)
     assert (lon - 8.0) == pytest.approx(math.degrees(100.0 / (frames.EARTH_RADIUS_M * 0.5)))
+
+
+@pytest.mark.parametrize(
+    "pos_ned_m, origin",
+    [
+        ((3.2, -1.5, -2.0), (47.3977429, 8.5455932, 488.921)),  # PX4 SIH's default home
+        ((-250.0, 410.0, 12.5), (-35.363261, 149.1652299, 584.09)),  # ArduPilot SITL's
+        ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ],
+)
+def test_ned_from_geodetic_inverts_geodetic_from_ned(pos_ned_m, origin):
+    lat, lon, alt = frames.geodetic_from_ned(pos_ned_m, *origin)
+    back = frames.ned_from_geodetic(lat, lon, alt, *origin)
+    assert back == pytest.approx(pos_ned_m, abs=1e-6)
+    assert frames.geodetic_from_ned(back, *origin) == pytest.approx((lat, lon, alt), abs=1e-12)
+
+
+def test_ned_from_geodetic_one_microdegree_of_latitude_is_11_cm_north():
+    north, east, down = frames.ned_from_geodetic(47.000001, 8.0, 399.0, 47.0, 8.0, 400.0)
+    assert north == pytest.approx(0.1113195, rel=1e-5) and east == 0.0 and down == pytest.approx(1.0)

@@ -32,12 +32,9 @@ import numpy as np
 from pymavlink import mavutil
 
 from offboard import frames
+from offboard.link.truth import TRUTH_TYPES, HomePair, home_pair, local_ned_of, truth_geodetic
 from offboard.metrics import RMS_FROM_S
 
-# the truth message types and how each spells its position
-TRUTH_TYPES = ("HIL_STATE_QUATERNION", "SIM_STATE")
-DEG_E7 = 1e-7  # lat / lon integers: 1e-7 deg
-MM = 1e-3  # HOME_POSITION.altitude, HIL_STATE_QUATERNION.alt: mm
 SCENARIO_PHASE = 2  # flight.csv's `phase` code of the scenario (offboard.runner.phases)
 CLOCK_WINDOW = 101  # LOCAL_POSITION_NED frames in the clock offset's running median (~2 s at 50 Hz)
 
@@ -58,10 +55,10 @@ class LinkRecording:
     lpn_arrival_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lpn_ned_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     # HOME_POSITION as (arrival s, (lat deg, lon deg, alt m, x, y, z m NED)), in the order received
-    homes: list[tuple[float, tuple[float, float, float, float, float, float]]] = field(default_factory=list)
+    homes: list[tuple[float, HomePair]] = field(default_factory=list)
     messages: int = 0
 
-    def home_at(self, arrival_s: float) -> tuple[float, float, float, float, float, float]:
+    def home_at(self, arrival_s: float) -> HomePair:
         """The HOME_POSITION in effect at an arrival time: the last received before it (else the
         first). Its pair is quantized (1e-7 deg is 11 mm of latitude), so which one is used moves a
         figure by a few mm: this choice makes a trimmed copy of a tlog give the full file's figures."""
@@ -70,14 +67,9 @@ class LinkRecording:
         before = [home for t, home in self.homes if t <= arrival_s]
         return before[-1] if before else self.homes[0][1]
 
-    def truth_ned_m(self, home: tuple[float, float, float, float, float, float]) -> np.ndarray:
+    def truth_ned_m(self, home: HomePair) -> np.ndarray:
         """The truth in the local NED frame through a HOME_POSITION's global / local pair."""
-        lat0, lon0, alt0, x0, y0, z0 = home
-        out = np.empty_like(self.truth_geodetic)
-        for i, (lat, lon, alt) in enumerate(self.truth_geodetic):
-            n, e, d = frames.ned_from_geodetic(lat, lon, alt, lat0, lon0, alt0)
-            out[i] = (x0 + n, y0 + e, z0 + d)
-        return out
+        return np.array([local_ned_of(tuple(g), home) for g in self.truth_geodetic], dtype=float).reshape(-1, 3)
 
     def vehicle_time_of(self, arrival_s: np.ndarray) -> np.ndarray:
         """The vehicle's clock (s) at the given arrival times, from LOCAL_POSITION_NED's pairs of
@@ -101,12 +93,6 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
     return np.median(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), axis=1)
 
 
-def _truth_geodetic(msg) -> tuple[float, float, float]:
-    if msg.get_type() == "HIL_STATE_QUATERNION":
-        return msg.lat * DEG_E7, msg.lon * DEG_E7, msg.alt * MM
-    return msg.lat_int * DEG_E7, msg.lon_int * DEG_E7, float(msg.alt)  # SIM_STATE: alt in m
-
-
 def read_tlog(path: str | Path) -> LinkRecording:
     """Truth, HOME_POSITION (the last one) and LOCAL_POSITION_NED of one tlog."""
     path = Path(path)
@@ -124,12 +110,11 @@ def read_tlog(path: str | Path) -> LinkRecording:
             if kind in TRUTH_TYPES and (rec.truth_type in (None, kind)):
                 rec.truth_type = kind
                 truth_t.append(msg._timestamp)
-                truth_g.append(_truth_geodetic(msg))
+                truth_g.append(truth_geodetic(msg))
             elif kind == "LOCAL_POSITION_NED":
                 lpn.append((msg.time_boot_ms * 1e-3, msg._timestamp, msg.x, msg.y, msg.z))
             elif kind == "HOME_POSITION":
-                home = (msg.latitude * DEG_E7, msg.longitude * DEG_E7, msg.altitude * MM, msg.x, msg.y, msg.z)
-                rec.homes.append((msg._timestamp, home))
+                rec.homes.append((msg._timestamp, home_pair(msg)))
     except Exception as exc:  # pymavlink raises many kinds on a file that is not a tlog
         raise AnalysisError(f"{path}: not a readable tlog ({type(exc).__name__}: {exc})") from None
     if rec.messages == 0:

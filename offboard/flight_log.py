@@ -7,7 +7,9 @@
                    setpoint sent (q_ned_frd [w, x, y, z], normalized thrust, FRD body rates),
                    telemetry ages and compute time
     summary.json   outcome, Table 2 metrics of the scenario (the keys of `offboard compare --json`,
-                   as one run), loop timing, failsafe report, events
+                   as one run), loop timing, failsafe report, events, and `truth` (RMS vs the
+                   estimate, vs the simulator's ground truth, the estimate's own error) when the
+                   vehicle sent its truth (x_true, y_true, z_true in flight.csv)
     plots/*.png    the figures of `offboard.plots` for the scenario part
 
 U2..U4 and the inner-loop estimates (eta_a, tau_hat) are NaN: an autopilot does not report them.
@@ -162,6 +164,7 @@ def write_records(
             }
         },
         "scenario_cycles": len(scn),
+        "truth": truth_summary(scn),
         "timing": result.timing,
         "failsafe": None if fault is None else _failsafe_summary(fault),
         "info": result.info,
@@ -173,6 +176,25 @@ def write_records(
         summary.update(extra)
     (out_dir / SUMMARY).write_text(json.dumps(_jsonable(summary), indent=2))
     return summary
+
+
+def truth_summary(scn: Record) -> dict | None:
+    """The scenario's RMS vs the estimate, vs the ground truth and the estimate's own error, when
+    the vehicle sent a truth (a simulator); None otherwise."""
+    from offboard.metrics import truth_metrics
+
+    return truth_metrics(scn)
+
+
+def format_truth(t: dict | None) -> str:
+    """The truth figures as one line (mm), or nothing to print."""
+    if not t:
+        return ""
+    mm = [1e3 * t[k] for k in ("rms_vs_estimate_m", "rms_vs_truth_m", "estimate_error_rms_m")]
+    return (
+        f"ground truth ({t['truth_rows']} of {t['rows']} rows at t >= 10 s): RMS vs estimate {mm[0]:.3f} mm, "
+        f"vs truth {mm[1]:.3f} mm, the estimate's own error {mm[2]:.3f} mm"
+    )
 
 
 def write_json(summary: dict, path: str | Path) -> None:

@@ -69,3 +69,38 @@ def table2(record, bounds: PositionBounds, diverged: bool = False) -> dict:
             rms_position_error_m=None,
         )
     return out
+
+
+def truth_metrics(record) -> dict | None:
+    """RMS over t >= 10 s against the estimate, against the simulator's ground truth (columns
+    x_true, y_true, z_true) and the estimate's own error, total and per axis (m); None when the
+    record has no truth on those rows. The true tracking error is (p_est - p_ref) - (p_est - p_true)
+    on the rows that have a truth sample (`truth_rows` of `rows`)."""
+    if "x_true" not in record.columns or len(record) == 0:
+        return None
+    late = record.column("t") >= RMS_FROM_S
+    pos = np.stack([record.column(c) for c in ("x", "y", "z")], axis=1)[late]
+    ref = np.stack([record.column(c) for c in ("x_d", "y_d", "z_d")], axis=1)[late]
+    truth = np.stack([record.column(c) for c in ("x_true", "y_true", "z_true")], axis=1)[late]
+    valid = np.all(np.isfinite(truth), axis=1)
+    if not valid.any():
+        return None
+    e_est = pos - ref
+    est_err = pos[valid] - truth[valid]
+    true_err = e_est[valid] - est_err
+
+    def rms(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+    def axes(e: np.ndarray) -> list[float]:
+        return [float(np.sqrt(np.mean(e[:, i] ** 2))) for i in range(3)]
+
+    return {
+        "rows": int(late.sum()),
+        "truth_rows": int(valid.sum()),
+        "rms_vs_estimate_m": rms(e_est),
+        "rms_vs_truth_m": rms(true_err),
+        "rms_vs_truth_axes_m": axes(true_err),
+        "estimate_error_rms_m": rms(est_err),
+        "estimate_error_rms_axes_m": axes(est_err),
+    }

@@ -169,7 +169,7 @@ def report(
     reference: dict | None = None,
 ) -> None:
     """The flight's metrics and where its records are, on stdout."""
-    from offboard.flight_log import format_metrics, format_timing
+    from offboard.flight_log import format_metrics, format_timing, format_truth
 
     if summary is None:
         return
@@ -180,6 +180,8 @@ def report(
         file=out,
     )
     print(format_metrics(summary["metrics"], reference), file=out)
+    if summary.get("truth"):
+        print(format_truth(summary["truth"]), file=out)
     print(format_timing(summary["timing"], settings.pacing.value), file=out)
     if summary.get("failsafe"):
         f = summary["failsafe"]

@@ -210,7 +210,10 @@ class MessageHandlers:
 
     def _request_message(self, c: CommandContext) -> None:
         msg_id = _msg_id_param(c.params[0])
-        buildable = msg_id is not None and (msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION or can_build(msg_id))
+        offered = self.v.personality.truth_messages
+        buildable = msg_id is not None and (
+            msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION or can_build(msg_id, offered)
+        )
         self._ack(c, mav.MAV_RESULT_ACCEPTED if buildable else mav.MAV_RESULT_DENIED)
         if buildable and msg_id is not None:
             self.v.send_now(msg_id)
@@ -225,7 +228,8 @@ class MessageHandlers:
 
     def _set_message_interval(self, c: CommandContext) -> None:
         p = c.params
-        ok = math.isfinite(p[0]) and math.isfinite(p[1]) and can_build(int(p[0])) and p[1] >= -1
+        offered = self.v.personality.truth_messages
+        ok = math.isfinite(p[0]) and math.isfinite(p[1]) and can_build(int(p[0]), offered) and p[1] >= -1
         if ok:
             self.v.streams.set_interval_us(int(p[0]), int(p[1]), self.v.time_usec)
         self._ack(c, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED)
@@ -235,6 +239,6 @@ class MessageHandlers:
         if mid is None:
             self._ack(c, mav.MAV_RESULT_DENIED)
             return
-        interval = self.v.streams.interval_us(mid) if can_build(mid) else 0
+        interval = self.v.streams.interval_us(mid) if can_build(mid, self.v.personality.truth_messages) else 0
         self._ack(c, mav.MAV_RESULT_ACCEPTED)
         self.v.server_socket.send(mav.MAVLink_message_interval_message(mid, interval))

@@ -156,6 +156,7 @@ class Personality(Protocol):
     autopilot: int  # MAV_AUTOPILOT
     int_encoding: IntEncoding
     set_mode_ack_command: int  # COMMAND_ACK.command that answers a SET_MODE message
+    truth_messages: frozenset[int]  # the simulator's ground truth it sends on request
 
     def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]: ...
     def default_streams_hz(self) -> dict[int, float]: ...

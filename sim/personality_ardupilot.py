@@ -101,6 +101,7 @@ class ArduPilotPersonality:
     autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
     int_encoding = IntEncoding.C_CAST
     set_mode_ack_command = mav.MAVLINK_MSG_ID_SET_MODE  # ArduPilot puts the message id in COMMAND_ACK.command
+    truth_messages = frozenset({mav.MAVLINK_MSG_ID_SIM_STATE})  # ArduPilot SITL's ground truth
     flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # 4.5.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT

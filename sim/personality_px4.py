@@ -87,6 +87,7 @@ class Px4Personality:
     autopilot = mav.MAV_AUTOPILOT_PX4
     int_encoding = IntEncoding.BYTEWISE
     set_mode_ack_command = mav.MAV_CMD_DO_SET_MODE  # PX4 answers SET_MODE as the command
+    truth_messages = frozenset({mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # PX4 SITL's ground truth
     flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # v1.15.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT

@@ -29,6 +29,9 @@ from sim.dynamics import PlantState
 from sim.home import Home
 
 NAN = float("nan")
+STANDARD_GRAVITY_M_S2 = 9.80665
+# the simulators' ground truth: sent only by the personality that offers it (`can_build`)
+TRUTH_MESSAGES = frozenset({mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mav.MAVLINK_MSG_ID_SIM_STATE})
 
 
 @dataclass
@@ -182,8 +185,10 @@ def build(msg_id: int, v: StreamSource, s: Snapshot):
     return fn(v, s) if fn is not None else None
 
 
-def can_build(msg_id: int) -> bool:
-    return msg_id in _BUILDERS
+def can_build(msg_id: int, offered: frozenset[int] = frozenset()) -> bool:
+    """Whether this vehicle can send msg_id; a simulator's ground-truth message (TRUTH_MESSAGES) only
+    when the personality offers it (`offered`: PX4 HIL_STATE_QUATERNION, ArduPilot SIM_STATE)."""
+    return msg_id in _BUILDERS and (msg_id not in TRUTH_MESSAGES or msg_id in offered)
 
 
 def _heartbeat(v: StreamSource, s: Snapshot):
@@ -377,6 +382,63 @@ def _vfr_hud(v: StreamSource, s: Snapshot):
     )
 
 
+def _hil_state_quaternion(v: StreamSource, s: Snapshot):
+    """PX4 SITL's ground truth, from the plant's true state. time_usec is 0 as PX4 SIH sends it
+    (the recordings: the truth is aligned by its arrival); accelerations are not modelled (0)."""
+    vel = s.vel_ned_m_s
+    rate = s.rate_frd_rad_s
+    return mav.MAVLink_hil_state_quaternion_message(
+        0,
+        s.q_wxyz,
+        rate[0],
+        rate[1],
+        rate[2],
+        int(round(s.lat_deg * 1e7)),
+        int(round(s.lon_deg * 1e7)),
+        int(round(s.alt_m * 1000.0)),
+        _cm(vel[0]),
+        _cm(vel[1]),
+        _cm(vel[2]),
+        0,
+        min(65535, int(round(100.0 * math.hypot(*vel)))),
+        0,
+        0,
+        0,
+    )
+
+
+def _sim_state(v: StreamSource, s: Snapshot):
+    """ArduPilot SITL's ground truth (lat / lon also as 1e-7 deg floats, as ArduPilot fills them; alt
+    m AMSL), from the plant's true state; accelerations are not modelled (0, and -g in z as at rest)."""
+    q, rate, vel = s.q_wxyz, s.rate_frd_rad_s, s.vel_ned_m_s
+    lat_e7, lon_e7 = int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7))
+    return mav.MAVLink_sim_state_message(
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        s.roll_rad,
+        s.pitch_rad,
+        s.yaw_rad,
+        0.0,
+        0.0,
+        -STANDARD_GRAVITY_M_S2,
+        rate[0],
+        rate[1],
+        rate[2],
+        float(lat_e7),
+        float(lon_e7),
+        s.alt_m,
+        0.0,
+        0.0,
+        vel[0],
+        vel[1],
+        vel[2],
+        lat_e7,
+        lon_e7,
+    )
+
+
 def _cm(x_m_s: float) -> int:
     return max(-32768, min(32767, int(round(x_m_s * 100.0))))
 
@@ -396,4 +458,6 @@ _BUILDERS = {
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
     mav.MAVLINK_MSG_ID_TIMESYNC: _timesync,
     mav.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
+    mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: _hil_state_quaternion,
+    mav.MAVLINK_MSG_ID_SIM_STATE: _sim_state,
 }

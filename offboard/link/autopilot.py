@@ -15,6 +15,7 @@ engage order        arm (in its hold mode), then OFFBOARD    GUIDED_NOGPS, then 
 hold / land         AUTO.LOITER / AUTO.LAND                  GUIDED (needs a position) / LAND
 stream loss         COM_OF_LOSS_T then COM_OBL_RC_ACT        GUID_TIMEOUT: levels and holds altitude
 int parameters      bytewise in the float field              cast to float
+ground truth (SITL) HIL_STATE_QUATERNION (time_usec 0)       SIM_STATE (no timestamp)
 """
 
 from __future__ import annotations
@@ -188,6 +189,13 @@ class Autopilot:
         if self.telemetry_source is Source.ODOMETRY:
             return (mav.MAVLINK_MSG_ID_ODOMETRY,)
         return (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+
+    @property
+    def truth_message_id(self) -> int:
+        """The simulator's ground truth that the autopilot's SITL offers (a real vehicle refuses)."""
+        if self.kind is AutopilotKind.PX4:
+            return mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+        return mav.MAVLINK_MSG_ID_SIM_STATE
 
     def fallback_hold_mode(self) -> int | None:
         """Where to go when the hold mode is refused (ArduPilot GUIDED needs a position)."""

@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from offboard import frames
 from offboard.control.linalg import Mat3, Vec3, is_finite, mat_vec
 from offboard.control.types import TranslationalState
+from offboard.link.truth import TRUTH_TYPES, GroundTruth
 
 QUAT_VALID_TOLERANCE = 1e-2  # float32 quaternions on the wire; anything further off is garbage
 
@@ -35,6 +36,7 @@ MESSAGE_TYPES = (
     "HOME_POSITION",
     "GLOBAL_POSITION_INT",
     "STATUSTEXT",
+    *TRUTH_TYPES,  # the simulator's ground truth, when offered (`truth`)
 )
 
 
@@ -165,6 +167,7 @@ class Telemetry:
         self.position: PositionSample | None = None
         self.attitude: AttitudeSample | None = None
         self.status = LinkStatus()
+        self.truth = GroundTruth()  # HOME_POSITION and the truth messages also feed it
         self.rejected = 0  # samples dropped as invalid
         self.rejected_reason = ""
         self.samples = 0
@@ -232,6 +235,7 @@ class Telemetry:
         return True
 
     def _status(self, kind: str, msg, rx_s: float) -> None:
+        self.truth.handle(kind, msg, rx_s)
         if kind == "EXTENDED_SYS_STATE":
             self.status.landed_state = msg.landed_state
             self.status.landed_rx_s = rx_s

@@ -63,6 +63,9 @@ class CycleRecord:
     age_position_s: float = _col("age_position_s")
     age_attitude_s: float = _col("age_attitude_s")
     compute_s: float = _col("compute_s", default=NAN)  # state in -> setpoint encoded (wall)
+    # the simulator's ground truth at the state's receive time, in the frame of pos_enu_m (relative
+    # to the take-off point); NaN without one (a real vehicle)
+    truth_enu_m: Vec3 = _col("x_true", "y_true", "z_true", default=NAN3)
 
     def csv_row(self, scenario_t0_flight_s: float) -> tuple[float, ...]:
         """The values of FLIGHT_COLUMNS; `t` counts from the scenario's start (flight time)."""

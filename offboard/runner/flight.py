@@ -18,6 +18,7 @@ from typing import Any
 from offboard import frames
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
+from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
@@ -30,6 +31,7 @@ from offboard.link.setpoint import (
     setpoint_from_command,
 )
 from offboard.link.telemetry import VehicleState
+from offboard.link.truth import GroundTruth
 from offboard.runner.cycle import NAN3, CycleRecord
 from offboard.runner.journal import Journal
 from offboard.runner.monitor import FaultFound
@@ -72,8 +74,10 @@ class FlightControl:
         thrust_range: ThrustRange,
         step_fn: StepFn,
         journal: Journal,
+        truth: GroundTruth | None = None,
     ):
         self.cfg = cfg
+        self.truth = truth
         self.s = settings
         self.plan = plan
         self.thrust_model = thrust_model
@@ -236,5 +240,14 @@ class FlightControl:
             t_vehicle_s=state.t_vehicle_s,
             age_position_s=age_pos,
             age_attitude_s=age_att,
+            truth_enu_m=self._truth_of(state),
             **command,
         )
+
+    def _truth_of(self, state: VehicleState) -> Vec3:
+        """The ground truth when the state was received, in the record's frame (NaN without one)."""
+        p = None if self.truth is None else self.truth.enu_at(state.position.rx_s)
+        if p is None:
+            return NAN3
+        o = self.plan.origin_enu_m
+        return (p[0] - o[0], p[1] - o[1], p[2] - o[2])

@@ -143,7 +143,9 @@ class Runner:
             plan,
             Engage(self.link, ap, plan.engage_steps, j),
             Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s),
-            FlightControl(cfg, s, plan, vehicle.thrust_model, vehicle.thrust_range, self.step_fn, j),
+            FlightControl(
+                cfg, s, plan, vehicle.thrust_model, vehicle.thrust_range, self.step_fn, j, self.link.telemetry.truth
+            ),
             Handover(self.link, ap, s, j, lambda: self.signals.received is not None, self.changed_params),
             SetpointStream(self.link, self.timing),
         )

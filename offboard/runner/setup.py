@@ -68,6 +68,7 @@ class Setup:
         """Raises Abort (no connection, refused, interrupted)."""
         ap = self._connect()
         heartbeat_timeout_s = self._request_streams(ap)
+        self._request_truth(ap)
         model = self._hover_thrust(ap)
         lim = self.cfg.limits
         if ap.kind is AutopilotKind.PX4:
@@ -167,6 +168,20 @@ class Setup:
         info["heartbeat_timeout_s"] = timeout_s
         log("link", f"requested {link.telemetry.source} at {rate:g} Hz")
         return timeout_s
+
+    def _request_truth(self, ap: Autopilot) -> None:
+        """Ask for the simulator's ground truth at the control rate, without waiting: a real vehicle
+        refuses or ignores it (one attempt, so it holds the command queue for one retry period at
+        most), and the flight records whatever truth arrives (`Telemetry.truth`)."""
+        name = mav.mavlink_map[ap.truth_message_id].msgname
+        self.link.commands.send(
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (ap.truth_message_id, 1e6 / self.s.rate_hz),
+            f"SET_MESSAGE_INTERVAL({name})",
+            max_attempts=1,
+            supersede=False,
+        )
+        self.journal.log("link", f"requested {name} at {self.s.rate_hz:g} Hz (ground truth: a simulator offers it)")
 
     def _param(self, name: str, value: float | None = None, param_type: int = mav.MAV_PARAM_TYPE_REAL32) -> ParamResult:
         """Read (value None) or set a parameter; waits for its PARAM_VALUE."""

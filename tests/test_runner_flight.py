@@ -15,6 +15,7 @@ from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
 from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, px4_split_custom_mode
+from offboard.metrics import truth_metrics
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from sim.vehicle_process import SimVehicle, free_port
 
@@ -72,6 +73,11 @@ def test_px4_sih_takes_off_from_the_ground_and_lands():
     assert 0.45 < float(np.median(thrust)) < 0.53
     # MPC_THR_HOVER 0.50 against the true 0.49: 2 % more thrust than modelled, a +0.02 g disturbance
     assert float(scn.column("d_hat_p_z")[-1]) == pytest.approx(0.02 * 9.80665, abs=0.03)
+    # the PX4 personality's HIL_STATE_QUATERNION recorded beside the estimate (which is the truth
+    # today): they differ by the message's 1e-7 deg resolution only
+    truth = truth_metrics(scn)
+    assert truth is not None and truth["truth_rows"] == truth["rows"]
+    assert truth["estimate_error_rms_m"] < 0.006
 
 
 def _mode_command(custom_mode: int) -> bytes:

@@ -125,6 +125,9 @@ def test_the_csv_columns_come_from_the_records_fields():
         "age_position_s",
         "age_attitude_s",
         "compute_s",
+        "x_true",
+        "y_true",
+        "z_true",
     )
     row = dict(zip(FLIGHT_COLUMNS, cycle(1.25, Phase.SCENARIO, thrust_n=19.6, compute_s=1e-4).csv_row(1.0)))
     assert len(row) == len(FLIGHT_COLUMNS)
@@ -133,6 +136,7 @@ def test_the_csv_columns_come_from_the_records_fields():
     assert row["d_hat_p_z"] == 0.2 and row["phase"] == 2.0 and row["compute_s"] == 1e-4
     # what an autopilot does not report, and a cycle without a command, is NaN
     assert all(math.isnan(row[c]) for c in ("U2", "eta_a_x", "tau_hat_z", "tilt_limited", "q_ned_frd_w", "rate_frd_z"))
+    assert all(math.isnan(row[c]) for c in ("x_true", "y_true", "z_true"))  # no ground truth (a real vehicle)
 
 
 def test_flight_record_time_axis_and_phases():

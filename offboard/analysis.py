@@ -12,7 +12,8 @@ The method (that of the recorded flights' README):
   global and local coordinates (`frames.ned_from_geodetic` about home, plus home's local x, y, z);
 - the truth carries no usable timestamp (PX4's HIL_STATE_QUATERNION.time_usec is 0, SIM_STATE has
   none), so it is put on the vehicle's clock by its arrival time: the link's LOCAL_POSITION_NED
-  frames give the offset between arrival time and time_boot_ms (their median);
+  frames give the offset between arrival time and time_boot_ms (a running median: the offset
+  drifts, PX4 SIH's clock runs ~1.5 % slow);
 - the record's positions are relative to the take-off point; the offset between them and the local
   frame is measured, not assumed: the median of LOCAL_POSITION_NED (interpolated at each row's
   t_vehicle) minus the row's estimate, which also serves the native flights that have no summary;
@@ -85,7 +86,7 @@ class LinkRecording:
 
 
 def running_median(x: np.ndarray, window: int) -> np.ndarray:
-    """Centred running median of an odd `window` (shrunk near the ends: edge values repeated)."""
+    """Centred running median over `window` samples (made odd; the ends padded with the edge values)."""
     half = max(0, min(window, x.size) // 2)
     if half == 0:
         return x.copy()
@@ -94,7 +95,7 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def read_tlog(path: str | Path) -> LinkRecording:
-    """Truth, HOME_POSITION (the last one) and LOCAL_POSITION_NED of one tlog."""
+    """The truth, every HOME_POSITION and LOCAL_POSITION_NED of one tlog, with arrival times."""
     path = Path(path)
     if not path.is_file():
         raise AnalysisError(f"{path}: no such file")

@@ -112,3 +112,14 @@ class ParamStore:
                 return _int_of_float_bits(param_value)
             return int(round(param_value))
         return float(param_value)
+
+
+def hover_thrust_norm(mass_kg: float, gravity_m_s2: float, max_thrust_n: float) -> float:
+    """The normalized thrust the simulated vehicle really hovers at (thrust linear in the command,
+    1.0 = max_thrust_n): its true weight over its full-scale thrust. What a tuned autopilot reports
+    as its hover thrust (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER); both learn it in flight."""
+    if not (mass_kg > 0 and gravity_m_s2 > 0 and max_thrust_n > 0):
+        raise ValueError(
+            f"hover thrust needs positive mass, gravity and max thrust, got {mass_kg}, {gravity_m_s2}, {max_thrust_n}"
+        )
+    return mass_kg * gravity_m_s2 / max_thrust_n

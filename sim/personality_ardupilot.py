@@ -7,7 +7,8 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
   SET_MESSAGE_INTERVAL per message).
 - Modes: STABILIZE (no pilot: zero throttle), GUIDED (position hold, take-off, attitude
   setpoints), GUIDED_NOGPS (attitude setpoints; arms without a GPS fix), LAND (descend at
-  LAND_SPEED holding position, disarm on touchdown), LOITER and BRAKE (position hold). Others are
+  WPNAV_SPEED_DN high up, slowing onto LAND_SPEED at LAND_ALT_LOW, holding position; disarm on
+  touchdown), LOITER and BRAKE (position hold). Others are
   refused with MAV_RESULT_FAILED. Mode requests arrive as SET_MODE (acknowledged with
   COMMAND_ACK.command = 11, the SET_MODE message id, as ArduPilot does) or MAV_CMD_DO_SET_MODE.
 - Arming: param2 = 2989 skips checks; refused (FAILED) in LAND and BRAKE, and without a GPS fix
@@ -21,6 +22,7 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
   climbs at WPNAV_SPEED_UP, 0.0 descends at WPNAV_SPEED_DN (cm/s). thrust_body is not read.
 - GUID_TIMEOUT s without a setpoint: level at the current heading, climb rate zero (altitude hold).
 - Auto-disarm after DISARM_DELAY s landed while armed.
+- MOT_THST_HOVER reports the thrust the vehicle really hovers at (sim.params.hover_thrust_norm).
 """
 
 from __future__ import annotations
@@ -91,6 +93,55 @@ DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 }
 
 
+def sqrt_controller(error: float, p: float, second_order_limit: float) -> float:
+    """ArduPilot's proportional controller with square-root sections (AP_Math control.cpp): p times
+    the error near zero, sqrt(2 a (|error| - a / (2 p^2))) beyond a / p^2, so that the output's
+    rate of change stays within the second-order limit a (its dt clamp never binds here)."""
+    if second_order_limit <= 0.0:
+        return error * p
+    if p == 0.0:
+        return math.copysign(math.sqrt(2.0 * second_order_limit * abs(error)), error)
+    linear_dist = second_order_limit / (p * p)
+    if abs(error) <= linear_dist:
+        return error * p
+    return math.copysign(math.sqrt(2.0 * second_order_limit * (abs(error) - linear_dist / 2.0)), error)
+
+
+def land_descent_speed_cm_s(
+    height_cm: float,
+    alt_low_cm: float,
+    speed_cm_s: float,
+    speed_high_cm_s: float,
+    speed_dn_cm_s: float,
+    p: float,
+    accel_z_cm_s2: float,
+) -> float:
+    """ArduCopter's LAND descent speed (Mode::land_run_vertical_control, 4.x): the sqrt controller
+    aims at max(LAND_ALT_LOW, 1 m) with PSC_POSZ_P and WPNAV_ACCEL_Z, and the result is held between
+    LAND_SPEED and LAND_SPEED_HIGH (WPNAV_SPEED_DN when 0; never slower than LAND_SPEED): fast high
+    up, a square-root deceleration onto LAND_SPEED at LAND_ALT_LOW, LAND_SPEED below it."""
+    slow = abs(speed_cm_s)
+    fast = max(speed_high_cm_s if speed_high_cm_s > 0 else abs(speed_dn_cm_s), slow)
+    climb = sqrt_controller(max(alt_low_cm, 100.0) - height_cm, p, accel_z_cm_s2)
+    return min(fast, max(slow, -climb))
+
+
+def land_speed_m_s(v: VehicleView) -> float:
+    """LAND's descent speed now, from the height above home (ArduPilot's get_alt_above_ground_cm
+    without a rangefinder or terrain data)."""
+    q = v.params
+    cm_s = land_descent_speed_cm_s(
+        100.0 * (v.pos_enu_m[2] + v.home.pos_ned_m[2]),
+        float(q.get("LAND_ALT_LOW")),
+        float(q.get("LAND_SPEED")),
+        float(q.get("LAND_SPEED_HIGH")),
+        float(q.get("WPNAV_SPEED_DN")),
+        float(q.get("PSC_POSZ_P")),
+        float(q.get("WPNAV_ACCEL_Z")),
+    )
+    return cm_s / 100.0
+
+
 def _failed(text: str) -> Decision:
     """ArduPilot refuses with FAILED and says why in a STATUSTEXT."""
     return Decision(mav.MAV_RESULT_FAILED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
@@ -113,18 +164,22 @@ class ArduPilotPersonality:
         | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     )
 
-    def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]:
+    def param_specs(self, sysid: int, hover_thrust_norm: float) -> tuple[ParamSpec, ...]:
         return (
             ParamSpec(
                 "GUID_OPTIONS", 0, I32, "guided options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust"
             ),
             ParamSpec("GUID_TIMEOUT", 3.0, F, "guided attitude-setpoint timeout, s"),
             ParamSpec("DISARM_DELAY", 10, I8, "auto-disarm delay when landed, s (0 disables)"),
-            ParamSpec("LAND_SPEED", 50, I16, "final landing descent speed, cm/s"),
+            ParamSpec("LAND_SPEED", 50, I16, "final landing descent speed (below LAND_ALT_LOW), cm/s"),
+            ParamSpec("LAND_SPEED_HIGH", 0, I16, "landing descent speed above LAND_ALT_LOW, cm/s (0: WPNAV_SPEED_DN)"),
+            ParamSpec("LAND_ALT_LOW", 1000, I16, "height above home where LAND slows to LAND_SPEED, cm"),
+            ParamSpec("WPNAV_ACCEL_Z", 100.0, F, "vertical acceleration of the auto modes, cm/s/s"),
+            ParamSpec("PSC_POSZ_P", 1.0, F, "vertical position controller P gain, 1/s"),
             ParamSpec("WPNAV_SPEED_UP", 250.0, F, "climb speed (thrust 1.0 as a climb rate), cm/s"),
             ParamSpec("WPNAV_SPEED_DN", 150.0, F, "descent speed (thrust 0.0 as a climb rate), cm/s"),
             ParamSpec("PILOT_TKOFF_ALT", 0.0, F, "default take-off altitude, cm"),
-            ParamSpec("MOT_THST_HOVER", 0.35, F, "hover thrust estimate, normalized"),
+            ParamSpec("MOT_THST_HOVER", hover_thrust_norm, F, "hover thrust, normalized: what the vehicle hovers at"),
             ParamSpec("ANGLE_MAX", 3000, I16, "largest lean angle, cdeg"),
             ParamSpec("ARMING_CHECK", 1, I32, "pre-arm checks bitmask"),
             ParamSpec("FRAME_CLASS", 1, I8, "frame class: 1 quad"),
@@ -171,9 +226,11 @@ class ArduPilotPersonality:
     def _mode(self, v: VehicleView, mode: int) -> Decision:
         """Enter a mode whose checks passed: the previous setpoint is dropped."""
         if mode == CopterMode.LAND:
-            speed = float(v.params.get("LAND_SPEED")) / 100.0
             return Decision(
-                custom_mode=int(mode), clear_setpoint=True, land_speed_m_s=speed, enter=Enter(Behaviour.LAND)
+                custom_mode=int(mode),
+                clear_setpoint=True,
+                land_speed_m_s=land_speed_m_s(v),
+                enter=Enter(Behaviour.LAND),
             )
         if mode == CopterMode.GUIDED_NOGPS:
             behaviour = Behaviour.LEVEL_ALT_HOLD
@@ -306,6 +363,13 @@ class ArduPilotPersonality:
 
     # ---- rules in time ------------------------------------------------------------------------
     def tick(self, v: VehicleView) -> Decision:
+        """The rules in time, and LAND's descent speed for this step's height."""
+        d = self._tick_rules(v)
+        if v.behaviour is Behaviour.LAND and d.land_speed_m_s is None:
+            return replace(d, land_speed_m_s=land_speed_m_s(v))
+        return d
+
+    def _tick_rules(self, v: VehicleView) -> Decision:
         timeout = NOTHING
         if v.behaviour is Behaviour.EXTERNAL and v.custom_mode in GUIDED_MODES:
             sp = v.setpoint

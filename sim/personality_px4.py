@@ -10,7 +10,9 @@ Rules imitated (commander, mavlink_receiver.cpp, mavlink_messages):
   OFFBOARD while armed needs the stream; while disarmed it is accepted without one (the stream is
   then required to arm). Manual modes are refused (no RC). POSITION is flown as a position hold
   (sticks centred).
-- NAV_TAKEOFF (param7 = AMSL altitude, NaN: MIS_TAKEOFF_ALT above home) and NAV_LAND.
+- NAV_TAKEOFF (param7 = AMSL altitude, NaN: MIS_TAKEOFF_ALT above home) and NAV_LAND. LAND descends
+  at MPC_Z_V_AUTO_DN high up and slows to MPC_LAND_SPEED below MPC_LAND_ALT2 (land_descent_speed_m_s).
+- MPC_THR_HOVER reports the thrust the vehicle really hovers at (sim.params.hover_thrust_norm).
 - SET_ATTITUDE_TARGET, target sysid/compid ours or 0: every one keeps the offboard stream alive;
   it is applied only in OFFBOARD. type_mask bit by bit: 1/2/4 drop that body-rate feed-forward,
   32 THRUST_BODY_SET takes thrust from -thrust_body[2], 64 keeps the previous thrust, 128 flies
@@ -77,6 +79,38 @@ NEEDS_GLOBAL_POSITION = (PX4_HOLD, PX4_TAKEOFF)
 OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
 
 
+def land_descent_speed_m_s(
+    height_m: float, alt1_m: float, alt2_m: float, land_speed_m_s: float, vel_max_dn_m_s: float, auto_dn_m_s: float
+) -> float:
+    """PX4's LAND descent speed at a height above home (FlightTaskAuto::_prepareLandSetpoints,
+    v1.14 to v1.16): MPC_LAND_SPEED below MPC_LAND_ALT2, MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1,
+    linear in the height between (math::interpolate); MPC_LAND_ALT1 is raised to MPC_LAND_ALT2
+    when set below it (updateParams). The trajectory generator then caps every auto-mode descent
+    at MPC_Z_V_AUTO_DN (FlightTaskAuto::_updateTrajConstraints)."""
+    alt1_m = max(alt1_m, alt2_m)
+    if height_m <= alt2_m:
+        speed = land_speed_m_s
+    elif height_m >= alt1_m:
+        speed = vel_max_dn_m_s
+    else:
+        speed = land_speed_m_s + (height_m - alt2_m) / (alt1_m - alt2_m) * (vel_max_dn_m_s - land_speed_m_s)
+    return min(speed, auto_dn_m_s)
+
+
+def land_speed_m_s(v: VehicleView) -> float:
+    """LAND's descent speed now. PX4 measures the height from a distance sensor when it has one,
+    else above home (FlightTask::_evaluateDistanceToGround); this vehicle has none: above home."""
+    p = v.params
+    return land_descent_speed_m_s(
+        v.pos_enu_m[2] + v.home.pos_ned_m[2],
+        float(p.get("MPC_LAND_ALT1")),
+        float(p.get("MPC_LAND_ALT2")),
+        float(p.get("MPC_LAND_SPEED")),
+        float(p.get("MPC_Z_VEL_MAX_DN")),
+        float(p.get("MPC_Z_V_AUTO_DN")),
+    )
+
+
 def _refused(text: str) -> Decision:
     """PX4's commander refuses with TEMPORARILY_REJECTED and says why in a CRITICAL STATUSTEXT."""
     return Decision(mav.MAV_RESULT_TEMPORARILY_REJECTED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
@@ -98,7 +132,7 @@ class Px4Personality:
         | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     )
 
-    def param_specs(self, sysid: int) -> tuple[ParamSpec, ...]:
+    def param_specs(self, sysid: int, hover_thrust_norm: float) -> tuple[ParamSpec, ...]:
         return (
             ParamSpec("COM_OF_LOSS_T", 1.0, F, "offboard setpoint loss timeout, s"),
             ParamSpec(
@@ -106,16 +140,20 @@ class Px4Personality:
             ),
             ParamSpec(
                 "MPC_THR_HOVER",
-                0.5,
+                hover_thrust_norm,
                 F,
-                "hover thrust, normalized (initial guess; the vehicle's own modes learn the truth)",
+                "hover thrust, normalized: what the vehicle hovers at (a tuned PX4 has learned it)",
             ),
             ParamSpec("MAV_FWDEXTSP", 1, I, "forward external setpoints"),
             ParamSpec("COM_DISARM_LAND", 2.0, F, "auto-disarm after landing, s"),
             ParamSpec("COM_DISARM_PRFLT", 10.0, F, "auto-disarm when armed and not taken off, s"),
             ParamSpec("MIS_TAKEOFF_ALT", 2.5, F, "take-off altitude above home, m"),
             ParamSpec("MPC_TKO_SPEED", 1.5, F, "take-off climb speed, m/s"),
-            ParamSpec("MPC_LAND_SPEED", 0.7, F, "landing descent speed, m/s"),
+            ParamSpec("MPC_LAND_SPEED", 0.7, F, "landing descent speed below MPC_LAND_ALT2, m/s"),
+            ParamSpec("MPC_LAND_ALT1", 10.0, F, "LAND slows down from MPC_Z_VEL_MAX_DN below this height, m"),
+            ParamSpec("MPC_LAND_ALT2", 5.0, F, "LAND descends at MPC_LAND_SPEED below this height, m"),
+            ParamSpec("MPC_Z_V_AUTO_DN", 1.5, F, "descent speed limit of the auto modes, m/s"),
+            ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, F, "maximum descent speed (LAND's speed at MPC_LAND_ALT1), m/s"),
             ParamSpec("COM_RC_IN_MODE", 4, I, "RC input: 4 = none (stick input disabled)"),
             ParamSpec("NAV_DLL_ACT", 0, I, "data-link loss action (disabled)"),
             ParamSpec("MAV_SYS_ID", sysid, I, "MAVLink system id"),
@@ -179,8 +217,7 @@ class Px4Personality:
         if custom_mode == PX4_OFFBOARD:
             return Decision(custom_mode=custom_mode, enter=Enter(Behaviour.EXTERNAL))
         if custom_mode == PX4_LAND:
-            speed = float(v.params.get("MPC_LAND_SPEED"))
-            return Decision(custom_mode=custom_mode, land_speed_m_s=speed, enter=Enter(Behaviour.LAND))
+            return Decision(custom_mode=custom_mode, land_speed_m_s=land_speed_m_s(v), enter=Enter(Behaviour.LAND))
         if custom_mode == PX4_TAKEOFF:
             return self._takeoff(v, None, home_z_enu_m)
         return Decision(custom_mode=custom_mode, enter=Enter(Behaviour.HOLD))  # HOLD, POSITION
@@ -318,6 +355,13 @@ class Px4Personality:
 
     # ---- rules in time ----------------------------------------------------------------------
     def tick(self, v: VehicleView) -> Decision:
+        """The rules in time, and LAND's descent speed for this step's height."""
+        d = self._tick_rules(v)
+        if v.behaviour is Behaviour.LAND and d.land_speed_m_s is None:
+            return replace(d, land_speed_m_s=land_speed_m_s(v))
+        return d
+
+    def _tick_rules(self, v: VehicleView) -> Decision:
         failsafe = NOTHING
         if v.armed and v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
             failsafe = self._offboard_loss(v)

@@ -47,7 +47,7 @@ from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
 from sim.home import Home
 from sim.message_handlers import MessageHandlers
-from sim.params import ParamStore
+from sim.params import ParamStore, hover_thrust_norm
 from sim.personality import Behaviour, Decision, Personality
 from sim.personality_ardupilot import ArduPilotPersonality
 from sim.personality_px4 import Px4Personality
@@ -166,7 +166,8 @@ class Vehicle:
         self.vp = VehicleParams.from_config(cfg)
         self.personality = make_personality(options.personality)
         self.counters: Counter[str] = Counter()
-        self._params = ParamStore(self.personality.param_specs(options.sysid), self.personality.int_encoding)
+        hover = hover_thrust_norm(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, self.vp.max_thrust_n)
+        self._params = ParamStore(self.personality.param_specs(options.sysid, hover), self.personality.int_encoding)
         self.streams = streams.Streams(self.personality.default_streams_hz())
         rates, self.rates_note = inner_rates(cfg)
         self.period_us = int(round(1e6 / cfg.rates.outer_hz))

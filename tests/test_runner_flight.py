@@ -66,12 +66,14 @@ def test_px4_sih_takes_off_from_the_ground_and_lands():
     assert abs(scn.column("z")[0] - 2.0) < cfg.tables["runner"]["settle_tolerance_m"] + 0.01
     assert not m["bound_violation"]
     assert m["rms_position_error_m"] < 0.05
-    # the hover thrust came from the vehicle (MPC_THR_HOVER), and the 2 % error was learned
+    # the hover thrust came from the vehicle (MPC_THR_HOVER), and it is the true one
     assert result.info["hover_thrust_source"] == "MPC_THR_HOVER"
+    assert result.info["hover_thrust_norm"] == pytest.approx(1.0 * 9.80665 / 20.0, rel=1e-6)
     thrust = scn.column("thrust_norm")
     assert 0.45 < float(np.median(thrust)) < 0.53
-    # MPC_THR_HOVER 0.50 against the true 0.49: 2 % more thrust than modelled, a +0.02 g disturbance
-    assert float(scn.column("d_hat_p_z")[-1]) == pytest.approx(0.02 * 9.80665, abs=0.03)
+    # so there is no hover-thrust error left to learn in z (with MPC_THR_HOVER 0.50 against the true
+    # 0.49 the estimate settled at the 2 %: +0.2 m/s^2)
+    assert float(scn.column("d_hat_p_z")[-1]) == pytest.approx(0.0, abs=0.03)
 
 
 def _mode_command(custom_mode: int) -> bytes:

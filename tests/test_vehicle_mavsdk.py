@@ -115,7 +115,8 @@ def test_mavsdk_arm_offboard_climb_hold_land_disarm_and_params():
         wall = time.monotonic() - t0
         code = vp.stop()
     assert code == 0
-    assert out["thr_hover"] == pytest.approx(0.5) and out["thr_hover_set"] == pytest.approx(0.42)
+    # what the vehicle hovers at (1.6 kg x 9.8 / 39.2 N), then the value set
+    assert out["thr_hover"] == pytest.approx(0.4) and out["thr_hover_set"] == pytest.approx(0.42)
     assert out["obl_rc_act"] == 0 and out["obl_rc_act_set"] == 5  # PX4's bytewise int encoding, as MAVSDK expects
     assert out["armed"] and out["in_air"] and out["disarmed"] is False
     assert out["climbed_m"] > 1.5

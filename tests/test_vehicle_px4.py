@@ -329,7 +329,7 @@ def test_parameter_protocol_list_read_set():
         by_name = {p.param_id: p for p in seen.values()}
         assert by_name["COM_OF_LOSS_T"].param_value == 1.0
         assert by_name["COM_OF_LOSS_T"].param_type == mav.MAV_PARAM_TYPE_REAL32
-        assert by_name["MPC_THR_HOVER"].param_value == 0.5
+        assert by_name["MPC_THR_HOVER"].param_value == pytest.approx(0.4, rel=1e-6)  # 1.6 kg x 9.8 / 39.2 N
         fwd = by_name["MAV_FWDEXTSP"]
         assert fwd.param_type == mav.MAV_PARAM_TYPE_INT32
         assert struct.unpack("<i", struct.pack("<f", fwd.param_value))[0] == 1  # bytewise, as PX4

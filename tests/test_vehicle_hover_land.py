@@ -239,3 +239,31 @@ def test_ardupilot_land_speed_high_and_land_speed_are_read_live():
     assert speed_at(samples, 15.0) == pytest.approx(1.0, abs=0.03)
     assert speed_at(samples, 5.0) == pytest.approx(0.3, abs=0.03)
     assert t_touch == pytest.approx(ardupilot_rule_time_s(20.0, slow=0.3, fast=1.0), abs=1.0)
+
+
+# ---- the rules themselves ------------------------------------------------------------------------
+def test_px4_rule_edges_interpolation_cap_and_alt1_below_alt2():
+    from sim.personality_px4 import land_descent_speed_m_s as px4
+
+    assert px4(75.0, 10.0, 5.0, 0.7, 1.5, 1.5) == 1.5
+    assert px4(7.5, 10.0, 5.0, 0.7, 1.5, 1.5) == pytest.approx(1.1)  # half way between ALT2 and ALT1
+    assert px4(5.0, 10.0, 5.0, 0.7, 1.5, 1.5) == 0.7 and px4(-0.2, 10.0, 5.0, 0.7, 1.5, 1.5) == 0.7
+    assert px4(75.0, 10.0, 5.0, 0.7, 3.0, 1.5) == 1.5  # MPC_Z_V_AUTO_DN caps MPC_Z_VEL_MAX_DN
+    assert px4(75.0, 10.0, 5.0, 0.7, 1.5, 3.0) == 1.5  # and not the other way round
+    assert px4(4.0, 2.0, 5.0, 0.7, 1.5, 1.5) == 0.7 and px4(5.1, 2.0, 5.0, 0.7, 1.5, 1.5) == 1.5  # ALT1 -> ALT2
+
+
+def test_ardupilot_rule_sqrt_controller_pieces_and_limits():
+    from sim.personality_ardupilot import land_descent_speed_cm_s as ap
+    from sim.personality_ardupilot import sqrt_controller
+
+    assert sqrt_controller(50.0, 1.0, 100.0) == 50.0  # linear within a / p^2 = 100
+    assert sqrt_controller(-162.5, 1.0, 100.0) == pytest.approx(-150.0)  # sqrt(2 a (e - 50))
+    assert sqrt_controller(-30.0, 0.0, 100.0) == pytest.approx(-math.sqrt(6000.0))
+    assert ap(3000.0, 1000.0, 50.0, 0.0, 150.0, 1.0, 100.0) == 150.0  # WPNAV_SPEED_DN high up
+    assert ap(1080.0, 1000.0, 50.0, 0.0, 150.0, 1.0, 100.0) == pytest.approx(80.0)  # linear piece
+    assert ap(500.0, 1000.0, 50.0, 0.0, 150.0, 1.0, 100.0) == 50.0  # LAND_SPEED below LAND_ALT_LOW
+    assert ap(3000.0, 1000.0, 50.0, 90.0, 150.0, 1.0, 100.0) == 90.0  # LAND_SPEED_HIGH
+    assert ap(3000.0, 1000.0, 50.0, 30.0, 150.0, 1.0, 100.0) == 50.0  # never slower than LAND_SPEED
+    # LAND_ALT_LOW counts as at least 1 m: 80 cm above it, not 130 cm above 50 cm (126 cm/s)
+    assert ap(180.0, 50.0, 50.0, 0.0, 150.0, 1.0, 100.0) == pytest.approx(80.0)

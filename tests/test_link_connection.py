@@ -179,7 +179,7 @@ def test_a_superseding_command_goes_out_at_once_and_takes_no_ambiguous_answer():
 def test_parameters_read_and_set_with_echo(px4):
     with connected(px4.connect) as link:
         hover = link.param_blocking("MPC_THR_HOVER")
-        assert hover.ok and hover.value == pytest.approx(0.5)
+        assert hover.ok and hover.value == pytest.approx(0.4)  # the paper vehicle's true hover: 1.6 kg x 9.8 / 39.2 N
         # an int32 parameter travels bytewise on PX4
         act = link.param_blocking("COM_OBL_RC_ACT", 5, M.MAV_PARAM_TYPE_INT32)
         assert act.ok and act.value == 5.0

@@ -193,6 +193,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
             required=False,
             default=90.0,
         ),
+        "ready_timeout_s": _f(
+            "positive",
+            "wait this long for the vehicle to report it can arm (pre-arm checks, estimator), s; "
+            "then give up with its reason",
+            required=False,
+            default=60.0,
+            minimum=1.0,
+        ),
         "prestream_s": _f(
             "positive",
             "stream setpoints this long before arming / the mode switch, s (>= 1: autopilots want a live stream first)",

@@ -9,6 +9,7 @@ flushed when the server socket is open; then a status line every few seconds.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 
@@ -48,8 +49,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--udp-target", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14540")
     p.add_argument("--tcp", default=None, metavar="HOST:PORT", help="TCP server (ArduPilot default 127.0.0.1:5760)")
     p.add_argument(
+        "--boot",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="a cold boot: the estimate converges from an offset over S s and arming is refused until then (0: off)",
+    )
+    p.add_argument(
+        "--boot-reset-in-flight",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --boot: an estimator reset S s after arming (the estimate jumps 1 m up)",
+    )
+    p.add_argument(
         "--status-interval", type=float, default=5.0, metavar="S", help="seconds between status lines (0: none)"
     )
+
+
+def _boot(args):
+    from offboard.errors import UserError
+    from sim.boot import BootParams
+
+    if not (math.isfinite(args.boot) and args.boot >= 0):
+        raise UserError(f"--boot must be >= 0 s, got {args.boot}")
+    after = args.boot_reset_in_flight
+    if after is not None and not (math.isfinite(after) and after > 0 and args.boot > 0):
+        raise UserError("--boot-reset-in-flight needs --boot and a positive number of seconds")
+    if args.boot == 0:
+        return None
+    # the defaults' shape scaled to S: time constant 3/8 of it, one reset halfway (4 s: 1.5 s, 2 s)
+    s = args.boot
+    return BootParams(converge_s=s, tau_s=0.375 * s, reset_at_s=(s / 2,), reset_after_arming_s=after)
 
 
 def options_from_args(args):
@@ -87,6 +118,7 @@ def options_from_args(args):
             hp(args.udp_target or "127.0.0.1:14540", "--udp-target"),
         )
     return VehicleOptions(
+        boot=_boot(args),
         personality=args.personality,
         spawn=args.spawn,
         lockstep=bool(args.lockstep),

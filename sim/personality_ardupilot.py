@@ -96,6 +96,15 @@ def _failed(text: str) -> Decision:
     return Decision(mav.MAV_RESULT_FAILED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
 
 
+def _arm_refusal(v: VehicleView) -> str | None:
+    """Why an unforced ARM is refused (ArduPilot's words), or None."""
+    if v.custom_mode in NOT_ARMABLE:
+        return "Arm: Mode not armable"
+    if v.custom_mode in NEEDS_POSITION and not v.gps_fix:
+        return "PreArm: Need Position Estimate"
+    return v.prearm_failure  # a boot: the EKF has not converged
+
+
 class ArduPilotPersonality:
     name = "ardupilot"
     autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -220,10 +229,9 @@ class ArduPilotPersonality:
         if round(p[0]) == 1:
             if v.armed:
                 return accepted
-            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in NOT_ARMABLE:
-                return _failed("Arm: Mode not armable")
-            if magic != ARDUPILOT_FORCE_ARM_MAGIC and v.custom_mode in NEEDS_POSITION and not v.gps_fix:
-                return _failed("PreArm: Need Position Estimate")
+            refusal = _arm_refusal(v) if magic != ARDUPILOT_FORCE_ARM_MAGIC else None
+            if refusal is not None:
+                return _failed(refusal)
             mode = self._mode(v, v.custom_mode)
             return replace(mode, result=mav.MAV_RESULT_ACCEPTED, arming=Arming(True, "Arming motors"))
         if not v.armed:

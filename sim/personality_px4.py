@@ -254,6 +254,8 @@ class Px4Personality:
         if v.armed:
             return Decision(mav.MAV_RESULT_ACCEPTED)
         if not forced:
+            if v.prearm_failure is not None:  # a boot: the estimate has not converged
+                return _refused(v.prearm_failure)
             if v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
                 return _refused("Arming denied: no offboard signal")
             if v.custom_mode == PX4_LAND:

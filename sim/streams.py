@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from offboard.control.linalg import Vec3, mat_T_vec
 from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, frd_from_flu, ned_from_enu, quat_wxyz_from_matrix
 from sim.battery import Battery
+from sim.boot import EstimatorReport
 from sim.dynamics import PlantState
 from sim.home import Home
 
@@ -58,6 +59,8 @@ class StreamSource(Protocol):
     def landed_state(self) -> int: ...
     @property
     def attitude_target(self) -> AttitudeTargetReport: ...
+    @property
+    def estimator(self) -> EstimatorReport: ...
     def heartbeat_message(self): ...
 
 
@@ -151,8 +154,11 @@ def sensors_present(gps_fix: bool) -> int:
     return SENSORS_PRESENT | mav.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 
 
-def sensors_health(gps_fix: bool) -> int:
-    """SYS_STATUS health: every present sensor healthy, but the GPS without a fix."""
+def sensors_health(gps_fix: bool, prearm_ok: bool = True) -> int:
+    """SYS_STATUS health: every present sensor healthy, but the GPS without a fix, and the
+    pre-arm bit while the pre-arm checks fail (a boot)."""
+    if not prearm_ok:
+        return sensors_health(gps_fix) & ~mav.MAV_SYS_STATUS_PREARM_CHECK
     if gps_fix:
         return SENSORS_PRESENT
     return sensors_present(gps_fix) & ~mav.MAV_SYS_STATUS_SENSOR_GPS
@@ -229,7 +235,7 @@ def _odometry(v: StreamSource, s: Snapshot):
         r[2],
         _NAN21,
         _NAN21,
-        0,  # reset_counter: the estimate never jumps
+        v.estimator.reset_counter,  # counts the estimate's jumps (a boot's resets; else 0)
         mav.MAV_ESTIMATOR_TYPE_AUTOPILOT,
         100,
     )
@@ -287,7 +293,7 @@ def _sys_status(v: StreamSource, s: Snapshot):
     return mav.MAVLink_sys_status_message(
         sensors_present(v.gps_fix),
         sensors_present(v.gps_fix),
-        sensors_health(v.gps_fix),
+        sensors_health(v.gps_fix, v.estimator.prearm_failure is None),
         250,
         int(b.voltage_v * 1000.0),
         int(b.current_a * 100.0),
@@ -302,6 +308,18 @@ def _sys_status(v: StreamSource, s: Snapshot):
         0,
         0,
     )
+
+
+def _estimator_status(v: StreamSource, s: Snapshot):
+    """PX4's ESTIMATOR_STATUS: the flags (a boot's, else all good); ratios and accuracies nominal."""
+    return mav.MAVLink_estimator_status_message(
+        v.time_usec, v.estimator.px4_flags, 0.1, 0.1, 0.1, 0.1, 0.0, NAN, 0.5, 0.5
+    )
+
+
+def _ekf_status_report(v: StreamSource, s: Snapshot):
+    """ArduPilot's EKF_STATUS_REPORT: the flags (a boot's, else all good), variances nominal."""
+    return mav.MAVLink_ekf_status_report_message(v.estimator.ekf_flags, 0.1, 0.1, 0.1, 0.1, 0.1)
 
 
 def _extended_sys_state(v: StreamSource, s: Snapshot):
@@ -391,6 +409,8 @@ _BUILDERS = {
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,
     mav.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
     mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+    mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: _estimator_status,
+    mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _ekf_status_report,
     mav.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
     mav.MAVLINK_MSG_ID_ATTITUDE_TARGET: _attitude_target,
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,

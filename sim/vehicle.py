@@ -40,6 +40,7 @@ from offboard.frames import matrix_from_euler_zyx
 from sim import streams
 from sim.airframe import Airframe, AirframeRates
 from sim.battery import Battery
+from sim.boot import Boot, BootParams, boot_report, estimated
 from sim.clock import Clock, WallClock
 from sim.dynamics import PlantState
 from sim.flight_control import FlightControl
@@ -75,6 +76,7 @@ class VehicleOptions:
     lockstep_idle_s: float = 0.075
     status_interval_s: float = 5.0
     status_stream: object = None  # file for status lines; None = no status lines
+    boot: BootParams | None = None  # a cold boot (sim.boot); None: ready at once
 
 
 @dataclass(frozen=True)
@@ -193,6 +195,7 @@ class Vehicle:
         self._landed_since_us: int | None = 0 if options.spawn == "ground" else None
         self._flew_since_arming = False
         self.loop = ServeLoop(self)
+        self.boot = Boot(options.boot, options.personality) if options.boot is not None else None
         self.apply(self.personality.spawn(self, options.spawn))
 
     # ---- lifecycle --------------------------------------------------------------------------
@@ -259,6 +262,9 @@ class Vehicle:
     ground_z_enu_m = property(lambda self: self.ground.z_m)
     sysid = property(lambda self: self.options.sysid)
     compid = property(lambda self: self.options.compid)
+
+    estimator = property(lambda self: boot_report(self.boot, self.sim_time_s))  # resets, pre-arm verdict
+    prearm_failure = property(lambda self: self.estimator.prearm_failure)
 
     def count(self, event: str) -> None:
         self.counters[event] += 1
@@ -337,6 +343,8 @@ class Vehicle:
             self.disarmed_at_us = self.time_usec
         if armed:
             self._armed_at_us = self.time_usec
+            if self.boot is not None:
+                self.boot.on_armed(self.sim_time_s)
             self._flew_since_arming = not self.landed
             if self.landed:
                 # home is where the vehicle arms on the ground, as PX4 and ArduPilot set it
@@ -369,6 +377,8 @@ class Vehicle:
         self.battery.update(thrust_norm, self.armed, dt)
         self.flight.report(cmd, thrust_norm)
         self.apply(self.personality.after_step(self))
+        if self.boot is not None and (text := self.boot.text_due(self.sim_time_s)):
+            self.statustext(mav.MAV_SEVERITY_WARNING, text)
         self._send_due()
 
     def _advance(self, cmd: AttitudeThrustCommand, dt: float) -> bool:
@@ -397,7 +407,7 @@ class Vehicle:
         due = self.streams.due(self.time_usec)
         if not due:
             return
-        snap = streams.Snapshot(self.airframe.state, self.home)
+        snap = streams.Snapshot(estimated(self.airframe.state, self.boot, self.sim_time_s), self.home)
         sock = self.server_socket
         sock.begin_batch()
         try:
@@ -415,7 +425,9 @@ class Vehicle:
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.server_socket.send(self.personality.autopilot_version(self.sysid))
             return True
-        msg = streams.build(msg_id, self, streams.Snapshot(self.airframe.state, self.home))
+        msg = streams.build(
+            msg_id, self, streams.Snapshot(estimated(self.airframe.state, self.boot, self.sim_time_s), self.home)
+        )
         if msg is None:
             return False
         self.server_socket.send(msg)

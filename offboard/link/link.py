@@ -6,6 +6,7 @@ MavlinkParameterClient, telemetry), and driven by one non-blocking `poll`.
     link.commands    COMMAND_LONG with ACK and retry, serialised per command id
     link.params      parameters: read, set with echo
     link.telemetry   the vehicle's state snapshot (ENU/FLU) and status
+    link.health      whether the vehicle can arm (its pre-arm checks, its estimator) and its resets
 
 A caller keeps streaming setpoints while a command or a parameter request is in flight: `poll`
 advances them. The blocking helpers (`wait_for`, `command_blocking`, `param_blocking`) are for the
@@ -24,6 +25,8 @@ from offboard.link.autopilot import Autopilot, HeartbeatInfo
 from offboard.link.commands import Command, CommandClient, CommandResult
 from offboard.link.connection import Connection
 from offboard.link.endpoint import Endpoint
+from offboard.link.health import MESSAGE_TYPES as HEALTH_MESSAGE_TYPES
+from offboard.link.health import Health
 from offboard.link.params import ParamClient, ParamOutcome, ParamResult
 from offboard.link.telemetry import MESSAGE_TYPES, Telemetry
 
@@ -44,6 +47,8 @@ class Link:
         self.params = ParamClient(self.connection)
         self.telemetry = Telemetry()
         self.connection.subscribe(self.telemetry.handle, *MESSAGE_TYPES)
+        self.health = Health()  # readiness to arm, estimator resets
+        self.connection.subscribe(self.health.handle, *HEALTH_MESSAGE_TYPES)
         self._autopilot: Autopilot | None = None
 
     @property

@@ -32,6 +32,7 @@ class Engage:
         self.journal = journal
         self.pending: list[EngageStep] = list(steps)
         self.armed_by_us = False
+        self.arm_confirmed = False  # our ARM was accepted (or the heartbeat shows it armed)
         self.confirmed_s: float | None = None  # ACK time of the last step (monotonic)
         self.attempts = 0  # of the last step's command, once confirmed
         self._cmd: Command | None = None
@@ -83,6 +84,8 @@ class Engage:
         step = self._step
         assert step is not None
         self._cmd = None
+        if step is EngageStep.ARM and (cmd.accepted or (cmd.timed_out and self._taken(step))):
+            self.arm_confirmed = True
         if cmd.accepted:
             ack_ms = 1e3 * ((cmd.ack_s if cmd.ack_s is not None else now) - cmd.first_sent_s)
             self.journal.log("engage", f"{cmd.name} accepted ({ack_ms:.0f} ms, attempt {cmd.attempts})")

@@ -20,6 +20,7 @@ from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Abort, Fault, FaultReport, Outcome
 from offboard.runner.params import ChangedParams
 from offboard.runner.phases import Phase
+from offboard.runner.readiness import on_ground
 from offboard.runner.settings import EndAction, FailsafeAction, RunnerSettings
 
 HANDOVER_CONFIRM_S = 3.0
@@ -52,6 +53,7 @@ class Handover:
         self.journal = journal
         self.interrupted = interrupted
         self.changed_params = changed_params
+        self.disarm_sent: Command | None = None  # a failsafe on the ground disarmed the vehicle
 
     # -- the end of a flight ------------------------------------------------------------------
     def end_of_flight(self) -> tuple[Outcome, str]:
@@ -141,6 +143,9 @@ class Handover:
             if ours_on_ground and hb is not None and hb.armed:
                 self.link.commands.arm(False)
                 action += "; disarm sent"
+        elif ours_on_ground and found.fault is not Fault.LEFT_OFFBOARD and self._armed_on_ground():
+            self.disarm_sent = self.link.commands.arm(False)
+            action = "stopped streaming; still on the ground: disarm sent"
         elif found.fault is Fault.LEFT_OFFBOARD or self.s.failsafe_action is FailsafeAction.STOP_STREAMING:
             action = "stopped streaming"
             if found.fault is not Fault.LEFT_OFFBOARD:
@@ -162,11 +167,31 @@ class Handover:
 
     def confirm_failsafe(self, report: FaultReport, sent: ModeCommand | None) -> None:
         """After the failsafe action: the mode confirmed (not over a lost link), parameters restored."""
-        if sent is not None and report.fault is not Fault.LOST_HEARTBEAT:
+        if self.disarm_sent is not None:
+            report.confirmed = self._confirm_disarmed(self.disarm_sent)
+        elif sent is not None and report.fault is not Fault.LOST_HEARTBEAT:
             report.confirmed = self.confirm_mode(sent.mode, sent.cmd)
         elif sent is not None:
             self.link.poll(BEST_EFFORT_POLL_S)
         self.changed_params.restore()
+
+    def _armed_on_ground(self) -> bool:
+        hb = self.link.connection.vehicle
+        return hb is not None and hb.armed and on_ground(self.link)
+
+    def _confirm_disarmed(self, cmd: Command) -> bool:
+        """The disarm of a failsafe on the ground, confirmed by its ACK or the heartbeat."""
+        link, t0 = self.link, self.journal.clock()
+
+        def disarmed() -> bool:
+            hb = link.connection.vehicle
+            return hb is not None and hb.rx_s > t0 and not hb.armed
+
+        link.wait_for(lambda: cmd.accepted or disarmed(), HANDOVER_CONFIRM_S)
+        ok = cmd.accepted or disarmed()
+        text = "vehicle disarmed on the ground" if ok else f"disarm not confirmed ({cmd.describe()})"
+        self.journal.log("handover", text)
+        return ok
 
     def after_abort(self, fault_handled: bool, ours_on_ground: bool) -> None:
         """After an abort outside a failsafe: a vehicle we armed on the ground is disarmed (the

@@ -16,6 +16,7 @@ class Fault(str, Enum):
     LEFT_OFFBOARD = "left_offboard"
     OUT_OF_BOUNDS = "out_of_bounds"
     NON_FINITE = "non_finite_command"
+    ESTIMATOR_RESET = "estimator_reset"  # the vehicle's estimate jumped in flight
     INTERRUPTED = "interrupted"
 
 

@@ -7,6 +7,7 @@ from enum import Enum
 
 class Phase(str, Enum):
     SETUP = "setup"  # connect, identify, request streams, read parameters, wait for a position
+    READY = "ready"  # wait until the vehicle reports it can arm (pre-arm checks, estimator)
     PRESTREAM = "prestream"  # safe setpoints before arming / the mode switch
     ENGAGE = "engage"  # arming / mode commands sent one by one, safe setpoints meanwhile
     TRANSFER = "transfer"  # take-off / blend to the scenario's initial position

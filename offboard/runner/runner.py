@@ -23,6 +23,7 @@ from offboard.runner.pacing import make_pacer
 from offboard.runner.params import ChangedParams
 from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import EngageStep, FlightPlan, make_plan
+from offboard.runner.readiness import Anchoring, at_start_now, wait_ready
 from offboard.runner.settings import RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
@@ -39,6 +40,7 @@ class _Flight:
     control: FlightControl
     handover: Handover
     stream: SetpointStream
+    anchoring: Anchoring
 
     @property
     def ours_on_ground(self) -> bool:
@@ -109,6 +111,7 @@ class Runner:
     def _fly(self) -> tuple[Outcome, str]:
         """The flight in its order; raises Abort when it cannot go on."""
         vehicle = Setup(self.cfg, self.s, self.link, self.journal, self.changed_params, lambda: self.signals.name).run()
+        vehicle = self._ready(vehicle)  # the vehicle can arm: its estimate has converged
         f = self._flight = self._prepare(vehicle)  # the plan
         found, now = self._stream(f)  # pre-stream, engage, fly
         if found is not None:
@@ -121,6 +124,12 @@ class Runner:
         if phase in (Phase.HANDOVER, Phase.DONE) and "phase_at_end" not in self.journal.info:
             self.journal.info["phase_at_end"] = self._phase.value  # the phase the flight ended in
         self._phase = phase
+
+    def _ready(self, vehicle: VehicleSetup) -> VehicleSetup:
+        """Wait until the vehicle can arm; the state at start is then taken again."""
+        self._enter(Phase.READY)
+        wait_ready(self.link, vehicle.autopilot, self.s, self.journal, lambda: self.signals.name)
+        return replace(vehicle, at_start=at_start_now(self.link, vehicle.at_start))
 
     def _prepare(self, vehicle: VehicleSetup) -> _Flight:
         cfg, s, ap, j = self.cfg, self.s, vehicle.autopilot, self.journal
@@ -146,6 +155,7 @@ class Runner:
             FlightControl(cfg, s, plan, vehicle.thrust_model, vehicle.thrust_range, self.step_fn, j),
             Handover(self.link, ap, s, j, lambda: self.signals.received is not None, self.changed_params),
             SetpointStream(self.link, self.timing),
+            Anchoring(cfg, s, ap, vehicle.at_start, self.link),
         )
 
     def _stream(self, f: _Flight) -> tuple[FaultFound | None, float]:
@@ -179,6 +189,9 @@ class Runner:
         """One control period: (a fault, whether the flight is over)."""
         t_start, cpu_start = time.perf_counter(), time.thread_time()
         now = tick.now_s
+        found = self._anchor(f, state)
+        if found is not None:
+            return found, False
         if self._phase is Phase.PRESTREAM:
             f.stream.send(f.control.safe_setpoint(state), now, flying=False)
             if self._prestream_t0_s is None:
@@ -192,6 +205,7 @@ class Runner:
             if not f.engage.step(now):
                 f.stream.send(f.control.safe_setpoint(state), now, flying=False)
                 return None, False
+            self._anchor(f, state)  # the ARM may just have been confirmed (a reset is seen next cycle)
             self._start_flight(f, state)  # the last step was just sent: this cycle's setpoint is the flight's
         answer = f.engage.check(now)
         if answer is Answer.RETRY:  # the vehicle never flew it: call the flight off until resent
@@ -206,6 +220,13 @@ class Runner:
                 self.journal.log("engage", f"confirmed on attempt {f.engage.attempts}: restarting the flight clock")
                 self._start_flight(f, state)
         return self._control(f, tick, state, (t_start, cpu_start))
+
+    def _anchor(self, f: _Flight, state: VehicleState) -> FaultFound | None:
+        """The take-off point re-taken at arming or after a reset on the ground; a reset in flight."""
+        plan, found = f.anchoring.check(self._phase, state, f.engage.arm_confirmed, self.journal)
+        if plan is not None:
+            f.control.plan = plan
+        return found
 
     def _start_flight(self, f: _Flight, state: VehicleState) -> None:
         phase, text = f.control.start(state)

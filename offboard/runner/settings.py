@@ -56,6 +56,7 @@ class RunnerSettings:
     heartbeat_timeout_s: float
     connect_timeout_s: float
     position_timeout_s: float
+    ready_timeout_s: float
     prestream_s: float
     origin_altitude_m: float
     airborne_anchor: AirborneAnchor

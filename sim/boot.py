@@ -4,8 +4,9 @@ time constant `tau_s`), with estimator resets (the remaining offset drops to RES
 at once, and
 ODOMETRY.reset_counter counts up) at `reset_at_s`; the pre-arm check fails until it has
 converged, so arming is refused with the autopilot's reason and SYS_STATUS / ESTIMATOR_STATUS /
-EKF_STATUS_REPORT say so. `reset_after_arming_s`: one more reset, that long after arming, moving
-the estimate by `flight_jump_enu_m` for good (an estimator reset in flight, for tests).
+EKF_STATUS_REPORT say so. `reset_after_ready_s` / `reset_after_arming_s`: one more reset each, that
+long after the boot converged / after arming, moving the estimate by `jump_enu_m` for good (an
+estimator reset on the ground before take-off, or in flight, for tests).
 
 Taken from the recorded PX4 SIH boot (runner-at-boot): its local z starts ~2.4 m off and converges
 within ~2.5 s, reset_counter goes 2 -> 11 meanwhile, the pre-arm bit of SYS_STATUS's health stays
@@ -51,8 +52,9 @@ class BootParams:
     offset_enu_m: Vec3 = (0.3, -0.2, 4.0)
     tau_s: float = 1.5
     reset_at_s: tuple[float, ...] = (2.0,)
+    reset_after_ready_s: float | None = None
     reset_after_arming_s: float | None = None
-    flight_jump_enu_m: Vec3 = (0.0, 0.0, 1.0)
+    jump_enu_m: Vec3 = (0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -81,20 +83,27 @@ class Boot:
     def _resets_before(self, t_s: float) -> int:
         return sum(1 for r in self.p.reset_at_s if r <= t_s and r < self.p.converge_s)
 
-    def _flight_jumped(self, t_s: float) -> bool:
-        a, after = self.armed_at_s, self.p.reset_after_arming_s
-        return a is not None and after is not None and t_s >= a + after
+    def _late_resets(self, t_s: float) -> int:
+        """Resets after the boot: on the ground after it converged, and after arming."""
+        n = 0
+        for t0, after in (
+            (self.p.converge_s, self.p.reset_after_ready_s),
+            (self.armed_at_s, self.p.reset_after_arming_s),
+        ):
+            n += int(t0 is not None and after is not None and t_s >= t0 + after)
+        return n
 
     def offset_enu_m(self, t_s: float) -> Vec3:
         """Estimate minus truth."""
         if self.converged(t_s):
-            return self.p.flight_jump_enu_m if self._flight_jumped(t_s) else ZERO3
+            n, j = self._late_resets(t_s), self.p.jump_enu_m
+            return (n * j[0], n * j[1], n * j[2])
         k = math.exp(-t_s / self.p.tau_s) * RESET_KEEPS ** self._resets_before(t_s)
         o = self.p.offset_enu_m
         return (o[0] * k, o[1] * k, o[2] * k)
 
     def report(self, t_s: float) -> EstimatorReport:
-        resets = self._resets_before(t_s) + int(self._flight_jumped(t_s))
+        resets = self._resets_before(t_s) + self._late_resets(t_s)
         if self.converged(t_s):
             return EstimatorReport(resets)
         return EstimatorReport(resets, self.text, PX4_FLAGS_CONVERGING, EKF_FLAGS_CONVERGING)

@@ -63,6 +63,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --boot: an estimator reset S s after arming (the estimate jumps 1 m up)",
     )
     p.add_argument(
+        "--boot-reset-on-ground",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --boot: an estimator reset S s after the boot converged (the estimate jumps 1 m up)",
+    )
+    p.add_argument(
         "--status-interval", type=float, default=5.0, metavar="S", help="seconds between status lines (0: none)"
     )
 
@@ -73,14 +80,20 @@ def _boot(args):
 
     if not (math.isfinite(args.boot) and args.boot >= 0):
         raise UserError(f"--boot must be >= 0 s, got {args.boot}")
-    after = args.boot_reset_in_flight
-    if after is not None and not (math.isfinite(after) and after > 0 and args.boot > 0):
-        raise UserError("--boot-reset-in-flight needs --boot and a positive number of seconds")
+    for name, after in (("in-flight", args.boot_reset_in_flight), ("on-ground", args.boot_reset_on_ground)):
+        if after is not None and not (math.isfinite(after) and after > 0 and args.boot > 0):
+            raise UserError(f"--boot-reset-{name} needs --boot and a positive number of seconds")
     if args.boot == 0:
         return None
     # the defaults' shape scaled to S: time constant 3/8 of it, one reset halfway (4 s: 1.5 s, 2 s)
     s = args.boot
-    return BootParams(converge_s=s, tau_s=0.375 * s, reset_at_s=(s / 2,), reset_after_arming_s=after)
+    return BootParams(
+        converge_s=s,
+        tau_s=0.375 * s,
+        reset_at_s=(s / 2,),
+        reset_after_ready_s=args.boot_reset_on_ground,
+        reset_after_arming_s=args.boot_reset_in_flight,
+    )
 
 
 def options_from_args(args):

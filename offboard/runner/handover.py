@@ -176,8 +176,8 @@ class Handover:
         self.changed_params.restore()
 
     def _armed_on_ground(self) -> bool:
-        hb = self.link.connection.vehicle
-        return hb is not None and hb.armed and on_ground(self.link)
+        """We sent ARM (its ACK or heartbeat may still be on the way) and the vehicle is landed."""
+        return on_ground(self.link)
 
     def _confirm_disarmed(self, cmd: Command) -> bool:
         """The disarm of a failsafe on the ground, confirmed by its ACK or the heartbeat."""

@@ -13,9 +13,10 @@ Estimator resets: PX4 counts them in ODOMETRY.reset_counter; ArduPilot does not 
 jump in LOCAL_POSITION_NED counts: the new position further than POSITION_JUMP_M from the previous
 one moved on by its velocity, for samples at most MAX_JUMP_GAP_S apart. Why 0.5 m: a real motion
 that far from the constant-velocity prediction within 0.2 s needs 25 m/s^2 of unmodelled
-acceleration (2.5 g, beyond what a multicopter under a position-constrained controller does), while
-ArduPilot SITL's sample-to-sample prediction error is millimetres and EKF resets (a GPS glitch
-recovered, a lane or origin change) move the estimate by metres.
+acceleration (2.5 g, beyond what a multicopter under a position-constrained controller does); in
+the recorded flights the largest sample-to-sample prediction error is 2.4 mm (ArduPilot SITL, 60 Hz
+and 30 Hz) and 23 mm (PX4 SIH's noisy estimate, 30 Hz), while an EKF reset (a GPS glitch recovered,
+a lane or origin change) moves the estimate by metres.
 """
 
 from __future__ import annotations
@@ -124,7 +125,8 @@ class Health:
             return
         jump = position_jump_m(last, (t, pos, vel))
         if jump is not None and jump > POSITION_JUMP_M:
-            e = frames.enu_from_ned(tuple(pos[i] - last[1][i] for i in range(3)))
+            dt = t - last[0]
+            e = frames.enu_from_ned(tuple(pos[i] - last[1][i] - last[2][i] * dt for i in range(3)))
             self.resets.append(
                 Reset(rx_s, f"LOCAL_POSITION_NED jumped {jump:.2f} m (ENU {e[0]:+.2f}, {e[1]:+.2f}, {e[2]:+.2f})")
             )

@@ -29,8 +29,11 @@ from offboard.runner import (
     make_plan,
 )
 from offboard.runner.flight import FlightControl
+from offboard.runner.handover import Handover
 from offboard.runner.journal import Journal
+from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Abort, Outcome
+from offboard.runner.params import ChangedParams
 from offboard.runner.settings import AirborneAnchor
 from offboard.thrust_model import ThrustModel
 
@@ -302,3 +305,30 @@ def test_a_state_outside_the_bounds_is_a_fault_with_its_record():
     step = fc.step(state(0.01, (2.5, 0.0, 0.0)), Phase.SCENARIO, 0.01)
     assert step.fault is not None and step.fault.fault is Fault.OUT_OF_BOUNDS and step.setpoint is None
     assert step.record is not None and step.record.pos_enu_m[0] == 2.5
+
+
+# ---- the failsafe's action ---------------------------------------------------------------------
+
+
+class GroundedLink(ScriptedLink):
+    """An armed vehicle whose autopilot still reports it landed (its land detector lags a take-off)."""
+
+    def __init__(self):
+        super().__init__()
+        self.vehicle = heartbeat(PX4_OFFBOARD, armed=True)
+        self.status = self  # telemetry.status.landed_state
+        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+
+
+@pytest.mark.parametrize(("height_m", "disarms"), [(0.02, True), (None, True), (0.4, False)])
+def test_a_failsafe_disarms_only_a_vehicle_still_on_the_ground(height_m, disarms):
+    link, journal = GroundedLink(), Journal(lambda: 0.0)
+    handover = Handover(link, PX4, S, journal, lambda: False, ChangedParams(link, journal))  # type: ignore[arg-type]
+    found = FaultFound(Fault.NON_FINITE, "injected")
+    report, sent = handover.act_on_fault(found, Phase.TRANSFER, 0.0, True, True, height_m)
+    if disarms:
+        assert [c.name for c in link.sent] == ["DISARM"] and sent is None
+        assert report.action == "stopped streaming; still on the ground: disarm sent"
+    else:  # lifting: the autopilot's landed state lags, the vehicle is held, never dropped
+        assert [c.name for c in link.sent] == ["SET_MODE AUTO.LOITER"] and sent is not None
+        assert report.action == "stopped streaming, sent AUTO.LOITER"

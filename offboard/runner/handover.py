@@ -20,12 +20,17 @@ from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Abort, Fault, FaultReport, Outcome
 from offboard.runner.params import ChangedParams
 from offboard.runner.phases import Phase
+from offboard.runner.readiness import on_ground
 from offboard.runner.settings import EndAction, FailsafeAction, RunnerSettings
 
 HANDOVER_CONFIRM_S = 3.0
 LANDED_DISARM_AFTER_S = 5.0  # landed but still armed this long: disarm
 POLL_S = 0.05
 BEST_EFFORT_POLL_S = 0.2  # a lost link: give the best-effort command a moment on the wire
+# a failsafe disarms only a vehicle both the autopilot and the estimate put on the ground: an
+# autopilot's land detector lags a take-off by a fraction of a second, and a vehicle already
+# lifting must be held, not dropped; this much above the take-off point it is lifting
+GROUND_DISARM_MAX_HEIGHT_M = 0.15
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,7 @@ class Handover:
         self.journal = journal
         self.interrupted = interrupted
         self.changed_params = changed_params
+        self.disarm_sent: Command | None = None  # a failsafe on the ground disarmed the vehicle
 
     # -- the end of a flight ------------------------------------------------------------------
     def end_of_flight(self) -> tuple[Outcome, str]:
@@ -126,7 +132,13 @@ class Handover:
 
     # -- failsafes and aborts -----------------------------------------------------------------
     def act_on_fault(
-        self, found: FaultFound, phase: Phase, detected_mono_s: float, engaged: bool, ours_on_ground: bool
+        self,
+        found: FaultFound,
+        phase: Phase,
+        detected_mono_s: float,
+        engaged: bool,
+        ours_on_ground: bool,
+        height_above_takeoff_m: float | None = None,
     ) -> tuple[FaultReport, ModeCommand | None]:
         """Streaming has stopped; the failsafe action at once: (its report, the mode commanded).
 
@@ -141,6 +153,11 @@ class Handover:
             if ours_on_ground and hb is not None and hb.armed:
                 self.link.commands.arm(False)
                 action += "; disarm sent"
+        elif (
+            ours_on_ground and found.fault is not Fault.LEFT_OFFBOARD and self._armed_on_ground(height_above_takeoff_m)
+        ):
+            self.disarm_sent = self.link.commands.arm(False)
+            action = "stopped streaming; still on the ground: disarm sent"
         elif found.fault is Fault.LEFT_OFFBOARD or self.s.failsafe_action is FailsafeAction.STOP_STREAMING:
             action = "stopped streaming"
             if found.fault is not Fault.LEFT_OFFBOARD:
@@ -162,11 +179,33 @@ class Handover:
 
     def confirm_failsafe(self, report: FaultReport, sent: ModeCommand | None) -> None:
         """After the failsafe action: the mode confirmed (not over a lost link), parameters restored."""
-        if sent is not None and report.fault is not Fault.LOST_HEARTBEAT:
+        if self.disarm_sent is not None:
+            report.confirmed = self._confirm_disarmed(self.disarm_sent)
+        elif sent is not None and report.fault is not Fault.LOST_HEARTBEAT:
             report.confirmed = self.confirm_mode(sent.mode, sent.cmd)
         elif sent is not None:
             self.link.poll(BEST_EFFORT_POLL_S)
         self.changed_params.restore()
+
+    def _armed_on_ground(self, height_above_takeoff_m: float | None) -> bool:
+        """We armed it and it is on the ground: the autopilot says landed, and our estimate (when
+        there is one) has it within GROUND_DISARM_MAX_HEIGHT_M of the take-off point."""
+        low = height_above_takeoff_m is None or height_above_takeoff_m < GROUND_DISARM_MAX_HEIGHT_M
+        return low and on_ground(self.link)
+
+    def _confirm_disarmed(self, cmd: Command) -> bool:
+        """The disarm of a failsafe on the ground, confirmed by its ACK or the heartbeat."""
+        link, t0 = self.link, self.journal.clock()
+
+        def disarmed() -> bool:
+            hb = link.connection.vehicle
+            return hb is not None and hb.rx_s > t0 and not hb.armed
+
+        link.wait_for(lambda: cmd.accepted or disarmed(), HANDOVER_CONFIRM_S)
+        ok = cmd.accepted or disarmed()
+        text = "vehicle disarmed on the ground" if ok else f"disarm not confirmed ({cmd.describe()})"
+        self.journal.log("handover", text)
+        return ok
 
     def after_abort(self, fault_handled: bool, ours_on_ground: bool) -> None:
         """After an abort outside a failsafe: a vehicle we armed on the ground is disarmed (the

@@ -60,6 +60,35 @@ def _b(doc="", required=True, default=None):
     return Key("bool", "", (), required, default, doc)
 
 
+def _inner_loop_keys() -> dict[str, Key]:
+    """[inner_loop]: the autopilot's identified inner loop (`offboard identify` writes it; see
+    offboard/identify.py): per axis y = gain * G(s) e^(-delay s) u, G first order 1/(tau s + 1) or
+    second order wn^2/(s^2 + 2 zeta wn s + wn^2); thrust: a_up = accel_per_norm * (T cos tilt -
+    hover_thrust_norm) after delay and lag. All optional; the defaults are a generic fast loop."""
+    keys: dict[str, Key] = {
+        "source": Key("str", doc="the recording it was identified from", required=False, default="")
+    }
+    for axis in ("roll", "pitch", "yaw"):
+        keys |= {
+            f"{axis}_order": _s(["first", "second"], f"{axis} model order", required=False, default="first"),
+            f"{axis}_delay_s": _f("nonnegative", "pure delay, s (0 to ~0.3)", required=False, default=0.0),
+            f"{axis}_time_constant_s": _f("positive", "first order: tau, s (~0.01 to 3)", required=False, default=0.1),
+            f"{axis}_natural_frequency_rad_s": _f(
+                "positive", "second order: wn, rad/s (~1 to 120)", required=False, default=20.0
+            ),
+            f"{axis}_damping": _f("positive", "second order: zeta (~0.2 to 2)", required=False, default=0.7),
+            f"{axis}_gain": _f("positive", "steady-state gain, rad/rad (~1)", required=False, default=1.0),
+        }
+    return keys | {
+        "thrust_delay_s": _f("nonnegative", "thrust to vertical acceleration delay, s", required=False, default=0.0),
+        "thrust_time_constant_s": _f("positive", "thrust lag, s", required=False, default=0.05),
+        "thrust_accel_per_norm_m_s2": _f(
+            "positive", "vertical acceleration per unit normalized thrust, m/s^2", required=False, default=19.6
+        ),
+        "hover_thrust_norm": _f("unit", "normalized thrust that hovers, (0, 1)", required=False, default=0.5),
+    }
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "duration_s": _f("positive", "flight length, s"),
@@ -242,6 +271,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
         "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False, default=60.0),
     },
+    "inner_loop": _inner_loop_keys(),
 }
 
 

@@ -14,11 +14,11 @@ import argparse
 import sim.cli
 from offboard import __version__
 from offboard.errors import run_guarded
-from offboard_cli import compare, fly, sim_job
+from offboard_cli import compare, fly, identify, sim_job
 
 # in the order --help lists them: the loopback main job, flying an autopilot, the in-process
-# study, serving the simulated vehicle
-SUBCOMMANDS = (sim_job, fly, compare, sim.cli)
+# study, identifying an autopilot's inner loop, serving the simulated vehicle
+SUBCOMMANDS = (sim_job, fly, compare, identify, sim.cli)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,138 @@
+"""The time series `offboard.identify` fits, read from a flight's tlog (the runner's `flight.tlog`,
+both directions of the offboard link).
+
+Commands: the SET_ATTITUDE_TARGET frames we sent (attitude not masked). Response, from the vehicle
+the commands were addressed to: its attitude from whichever of ATTITUDE_QUATERNION, ATTITUDE or
+ODOMETRY it sent most often, and its NED vertical velocity from LOCAL_POSITION_NED (ODOMETRY's
+velocity may be in the body frame). Every time is the frame's arrival time in the tlog (s), one
+clock for both directions, so the fitted delay is the one our loop sees.
+
+The fit uses the flight's airborne part: the longest stretch with commands streaming (gaps below
+`MAX_COMMAND_GAP_S`) while the vehicle is at least `MIN_HEIGHT_M` above where it was when the first
+command was sent, less `EDGE_S` at each end (take-off and landing transients).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
+
+from offboard import frames
+
+mav = mavutil.mavlink
+
+MAX_COMMAND_GAP_S = 0.2
+MIN_HEIGHT_M = 0.5
+EDGE_S = 1.0
+ATTITUDE_TYPES = ("ATTITUDE_QUATERNION", "ATTITUDE", "ODOMETRY")
+KEPT_TYPES = ("SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED", *ATTITUDE_TYPES)
+
+
+class LogError(ValueError):
+    """A tlog that cannot be identified from; the message says why."""
+
+
+@dataclass(frozen=True)
+class FlightSeries:
+    t_cmd_s: np.ndarray
+    q_cmd_wxyz: np.ndarray  # (N, 4) LOCAL_NED -> body FRD
+    thrust_norm: np.ndarray
+    t_att_s: np.ndarray
+    q_att_wxyz: np.ndarray  # (M, 4)
+    attitude_source: str
+    t_pos_s: np.ndarray
+    z_ned_m: np.ndarray
+    vz_ned_m_s: np.ndarray
+    window_s: tuple[float, float]  # the airborne stretch the fit uses
+
+
+def _q_of(msg) -> tuple[float, float, float, float]:
+    if msg.get_type() == "ATTITUDE":
+        return frames.quat_wxyz_from_matrix(frames.matrix_from_euler_zyx(msg.roll, msg.pitch, msg.yaw))
+    if msg.get_type() == "ATTITUDE_QUATERNION":
+        return (msg.q1, msg.q2, msg.q3, msg.q4)
+    q = msg.q
+    return (q[0], q[1], q[2], q[3])
+
+
+def _collect(path: Path) -> tuple[list, dict[str, list]]:
+    try:
+        log = mavutil.mavlink_connection(str(path), dialect="common")
+    except Exception as exc:  # pymavlink raises whatever the file makes it raise
+        raise LogError(f"{path}: cannot open as a tlog: {exc}") from None
+    commands: list = []
+    replies: dict[str, list] = {t: [] for t in KEPT_TYPES[1:]}
+    try:
+        while (msg := log.recv_match(type=list(KEPT_TYPES))) is not None:
+            kind = msg.get_type()
+            if kind == "SET_ATTITUDE_TARGET":
+                if not msg.type_mask & mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+                    commands.append(msg)
+            else:
+                replies[kind].append(msg)
+    finally:
+        log.close()
+    return commands, replies
+
+
+def read_tlog(path: str | Path) -> FlightSeries:
+    """The command and response series of a tlog (LogError when it lacks them)."""
+    path = Path(path)
+    if not path.is_file():
+        raise LogError(f"{path}: no such file")
+    commands, replies = _collect(path)
+    if len(commands) < 100:
+        raise LogError(f"{path}: {len(commands)} SET_ATTITUDE_TARGET with an attitude (need >= 100)")
+    target = (commands[0].target_system, commands[0].target_component)
+    mine = {k: [m for m in v if (m.get_srcSystem(), m.get_srcComponent()) == target] for k, v in replies.items()}
+    source = max(ATTITUDE_TYPES, key=lambda k: len(mine[k]))
+    att, pos = mine[source], mine["LOCAL_POSITION_NED"]
+    if len(att) < 100 or len(pos) < 20:
+        raise LogError(
+            f"{path}: too little response from system {target[0]}: {len(att)} {source}, {len(pos)} LOCAL_POSITION_NED"
+        )
+    t_cmd = np.array([m._timestamp for m in commands])
+    t_pos = np.array([m._timestamp for m in pos])
+    z = np.array([m.z for m in pos])
+    series = FlightSeries(
+        t_cmd_s=t_cmd,
+        q_cmd_wxyz=np.array([tuple(m.q) for m in commands]),
+        thrust_norm=np.array([m.thrust for m in commands]),
+        t_att_s=np.array([m._timestamp for m in att]),
+        q_att_wxyz=np.array([_q_of(m) for m in att]),
+        attitude_source=source,
+        t_pos_s=t_pos,
+        z_ned_m=z,
+        vz_ned_m_s=np.array([m.vz for m in pos]),
+        window_s=airborne_window(t_cmd, t_pos, z),
+    )
+    return series
+
+
+def airborne_window(t_cmd_s: np.ndarray, t_pos_s: np.ndarray, z_ned_m: np.ndarray) -> tuple[float, float]:
+    """The longest stretch with commands streaming and the vehicle MIN_HEIGHT_M above its height
+    at the first command, less EDGE_S at each end (LogError when there is none)."""
+    z_ground = float(np.interp(t_cmd_s[0], t_pos_s, z_ned_m))
+    height = z_ground - np.interp(t_cmd_s, t_pos_s, z_ned_m)
+    ok = height >= MIN_HEIGHT_M
+    gap_before = np.diff(t_cmd_s, prepend=t_cmd_s[0]) > MAX_COMMAND_GAP_S
+    best, start = (0.0, 0.0), None
+    for i in range(t_cmd_s.size + 1):
+        run_ends = i == t_cmd_s.size or not ok[i] or gap_before[i]
+        if run_ends and start is not None:
+            span = (float(t_cmd_s[start]), float(t_cmd_s[i - 1]))
+            if span[1] - span[0] > best[1] - best[0]:
+                best = span
+            start = None
+        if i < t_cmd_s.size and ok[i] and start is None:
+            start = i
+    lo, hi = best[0] + EDGE_S, best[1] - EDGE_S
+    if hi - lo < 5.0:
+        raise LogError(
+            f"no airborne stretch of commands of at least {5.0 + 2 * EDGE_S:.0f} s "
+            f"(longest {hi - lo + 2 * EDGE_S:.1f} s)"
+        )
+    return lo, hi

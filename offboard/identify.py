@@ -37,9 +37,9 @@ How it is fitted (output error, grid over the nonlinear parameters)
    measurement samples gives them in closed form and the residual sum of squares
    RSS = Syy - Sxy^2 / Sxx (centred sums). This is the output-error criterion, which unlike an
    equation-error (ARX) fit is not biased by noise on the measured output.
-4. Search: a coarse grid (delay 0..max in 10 ms, lags log-spaced), then local grids around the
-   best candidate, each finer, down to 0.2 ms in delay and ~0.6 % in the lag, the finest repeated
-   while the optimum still moves.
+4. Search: a coarse grid (delay 0..max in 10 ms, lags log-spaced; scored on every 4th sample),
+   then local grids around the best candidate, each finer, down to 0.2 ms in delay and ~0.6 % in
+   the lag, the finest repeated while the optimum still moves.
 5. What the data fix: at the low frequencies a figure-eight excites, delay and lag trade off (a
    shorter delay with a slower lag fits almost as well), so `equivalent_delay_s` (delay + tau, or
    delay + 2 zeta / wn: the low-frequency phase delay) is better determined than either part.
@@ -65,6 +65,7 @@ from offboard import frames
 GRID_STEP_S = 0.005
 MAX_DELAY_S = 0.30
 REFINE_REPEATS = 6
+COARSE_SUBSAMPLE = 4  # the coarse grid is scored on every 4th sample
 SECOND_ORDER_GAIN = 0.10  # fraction of the first-order residual a second order must remove
 MIN_VAF = 0.5  # below this the model explains too little to be used
 AXES = ("roll", "pitch", "yaw")
@@ -149,27 +150,27 @@ def _discretise_second(wn: np.ndarray, zeta: np.ndarray, h: float) -> tuple[np.n
 
 
 def simulate_batch(order: Order, lag: np.ndarray, u_grid: np.ndarray, h: float) -> np.ndarray:
-    """Unit-DC responses (P, N) to the ZOH input u_grid (N,), for P lag parameter rows of `lag`
+    """Unit-DC responses (N, P) to the ZOH input u_grid (N,), for P lag parameter rows of `lag`
     ((P,) time constants, or (P, 2) natural frequencies and dampings), starting at rest at u[0]."""
     n = u_grid.size
     if order is Order.FIRST:
         a = np.exp(-h / np.asarray(lag, dtype=float).reshape(-1))
         b = 1.0 - a
-        y = np.empty((a.size, n))
+        y = np.empty((n, a.size))
         x = np.full(a.size, u_grid[0])
         for k in range(n):
-            y[:, k] = x
+            y[k] = x
             x = a * x + b * u_grid[k]
         return y
     lag2 = np.asarray(lag, dtype=float).reshape(-1, 2)
     Ad, Bd = _discretise_second(lag2[:, 0], lag2[:, 1], h)
     a00, a01, a10, a11 = Ad[:, 0, 0], Ad[:, 0, 1], Ad[:, 1, 0], Ad[:, 1, 1]
     b0, b1 = Bd[:, 0], Bd[:, 1]
-    y = np.empty((lag2.shape[0], n))
+    y = np.empty((n, lag2.shape[0]))
     x0 = np.full(lag2.shape[0], u_grid[0])
     x1 = np.zeros(lag2.shape[0])
     for k in range(n):
-        y[:, k] = x0
+        y[k] = x0
         uk = u_grid[k]
         x0, x1 = a00 * x0 + a01 * x1 + b0 * uk, a10 * x0 + a11 * x1 + b1 * uk
     return y
@@ -186,15 +187,15 @@ def predict(model: LagModel, t_in_s: np.ndarray, u: np.ndarray, t_out_s: np.ndar
     t0 = min(t_in_s[0], t_out_s[0] - model.delay_s)
     grid = np.arange(t0, t_out_s[-1] + 2 * GRID_STEP_S, GRID_STEP_S)
     y0 = simulate_batch(model.order, np.array([model.lag_params]), zoh(t_in_s, u, grid), GRID_STEP_S)
-    return model.gain * _shifted(y0, t0, GRID_STEP_S, t_out_s - model.delay_s)[0] + model.offset
+    return model.gain * _shifted(y0, t0, GRID_STEP_S, t_out_s - model.delay_s)[:, 0] + model.offset
 
 
 def _shifted(y0: np.ndarray, t0: float, h: float, t_s: np.ndarray) -> np.ndarray:
-    """y0 (P, N) on the grid t0 + k h, linearly interpolated at times t_s (M,): (P, M)."""
+    """y0 (N, P) on the grid t0 + k h, linearly interpolated at times t_s (M,): (M, P)."""
     pos = (t_s - t0) / h
-    i = np.clip(np.floor(pos).astype(int), 0, y0.shape[1] - 2)
-    f = pos - i
-    return y0[:, i] * (1.0 - f) + y0[:, i + 1] * f
+    i = np.clip(np.floor(pos).astype(int), 0, y0.shape[0] - 2)
+    f = (pos - i)[:, None]
+    return y0[i] * (1.0 - f) + y0[i + 1] * f
 
 
 # ---- the fit ------------------------------------------------------------------------------------
@@ -210,16 +211,24 @@ class _Problem:
     syy: float
 
 
+def _subsampled(prob: _Problem, step: int) -> _Problem:
+    """Every step-th sample (the coarse grid only needs to find the right neighbourhood)."""
+    y = (prob.yc + prob.y_mean)[::step]
+    return _Problem(
+        prob.t0, prob.u_grid, prob.t_out[::step], y - y.mean(), float(y.mean()), float(np.sum((y - y.mean()) ** 2))
+    )
+
+
 def _rss(prob: _Problem, y0: np.ndarray, delays: np.ndarray):
     """For each delay (D,) and simulated lag row (P): RSS (D, P), gain (D, P), offset (D, P)."""
-    D, P = delays.size, y0.shape[0]
+    D, P = delays.size, y0.shape[1]
     rss, gain, off = np.empty((D, P)), np.empty((D, P)), np.empty((D, P))
     for j, d in enumerate(delays):
         x = _shifted(y0, prob.t0, GRID_STEP_S, prob.t_out - d)
-        xm = x.mean(axis=1)
-        xc = x - xm[:, None]
-        sxx = np.einsum("pm,pm->p", xc, xc)
-        sxy = xc @ prob.yc
+        xm = x.mean(axis=0)
+        xc = x - xm
+        sxx = np.einsum("mp,mp->p", xc, xc)
+        sxy = prob.yc @ xc
         k = np.where(sxx > 0, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
         rss[j] = prob.syy - k * sxy
         gain[j] = k
@@ -255,7 +264,9 @@ def _coarse_lags(order: Order) -> np.ndarray:
 
 def _fit_order(prob: _Problem, order: Order, max_delay_s: float) -> tuple[float, LagModel]:
     """(rss, model): coarse grid, then two finer local grids."""
-    best = _search(prob, order, _coarse_lags(order), np.arange(0.0, max_delay_s + 1e-9, 0.010))
+    coarse = _subsampled(prob, COARSE_SUBSAMPLE)
+    best = _search(coarse, order, _coarse_lags(order), np.arange(0.0, max_delay_s + 1e-9, 0.010))
+    best = (math.inf, *best[1:])  # its RSS is over fewer samples
     # local grids, finer each round; the last is repeated while it still moves (delay and lag
     # trade off against each other, so the optimum can lie along a diagonal of the grid)
     rounds = ((0.012, 0.002, 1.15), (0.0024, 0.0002, 1.03)) + ((0.0024, 0.0002, 1.03),) * REFINE_REPEATS

@@ -44,12 +44,20 @@ How it is fitted (output error, grid over the nonlinear parameters)
    shorter delay with a slower lag fits almost as well), so `equivalent_delay_s` (delay + tau, or
    delay + 2 zeta / wn: the low-frequency phase delay) is better determined than either part.
 6. Goodness: variance accounted for, VAF = 1 - RSS / Syy (1 = perfect, 0 = no better than the
-   mean). The second-order model is chosen only when it removes at least `SECOND_ORDER_GAIN`
-   (10 %) of the first-order model's residual, since it always fits at least as well.
+   mean). The second-order model always fits at least as well, so it is chosen only when it
+   removes at least `SECOND_ORDER_GAIN` (10 %) of the first-order model's residual and at least
+   `SECOND_ORDER_MIN_VAF_GAIN` (0.1 %) of the whole variance: on the recorded flights both orders
+   explain 99.8 to 99.99 % and the second gains at most 0.02 %, a split of the same lag between
+   delay and dynamics that the data cannot make (see 5), so the simpler model is kept.
 
-An axis whose commanded angle hardly moves (`MIN_EXCITATION`, e.g. the yaw of a figure-eight flown
-at a constant heading) cannot be identified: its fit is returned but flagged `identified = False`.
-The same functions take the time series of a live excitation flight.
+Limits. An axis whose commanded angle hardly moves (`MIN_ATTITUDE_EXCITATION_RAD`, 0.5 deg std;
+`MIN_THRUST_EXCITATION` for the thrust; e.g. the yaw of a figure-eight flown at a constant heading)
+cannot be identified: its fit is returned but flagged `identified = False`, as is a fit that
+explains less than `MIN_VAF` or whose delay sits on the search's bound. A recorded flight is
+closed loop: our outer loop reacts to the estimate, so the command is correlated with the
+estimator's corrections; the output-error fit is consistent for noise on the measurement alone,
+not for disturbances fed back through the controller, which is why the thrust slope needs
+deliberate thrust steps. The same functions take the time series of a live excitation flight.
 """
 
 from __future__ import annotations
@@ -67,6 +75,7 @@ MAX_DELAY_S = 0.30
 REFINE_REPEATS = 6
 COARSE_SUBSAMPLE = 4  # the coarse grid is scored on every 4th sample
 SECOND_ORDER_GAIN = 0.10  # fraction of the first-order residual a second order must remove
+SECOND_ORDER_MIN_VAF_GAIN = 0.001  # ... and of the whole variance
 MIN_VAF = 0.5  # below this the model explains too little to be used
 AXES = ("roll", "pitch", "yaw")
 
@@ -319,12 +328,15 @@ def fit_channel(
     rss1, m1 = _fit_order(prob, Order.FIRST, max_delay_s)
     rss2, m2 = _fit_order(prob, Order.SECOND, max_delay_s)
     vaf1, vaf2 = 1.0 - rss1 / prob.syy, 1.0 - rss2 / prob.syy
-    chosen, vaf = (m2, vaf2) if rss2 <= (1.0 - SECOND_ORDER_GAIN) * rss1 else (m1, vaf1)
+    second = rss2 <= (1.0 - SECOND_ORDER_GAIN) * rss1 and vaf2 - vaf1 >= SECOND_ORDER_MIN_VAF_GAIN
+    chosen, vaf = (m2, vaf2) if second else (m1, vaf1)
     reason = ""
     if excitation < min_excitation:
         reason = f"input hardly varies (std {excitation:.3g} < {min_excitation:.3g})"
     elif vaf < MIN_VAF:
         reason = f"the model explains only {100 * vaf:.0f} % of the variance"
+    elif chosen.delay_s >= max_delay_s - 1e-9:
+        reason = f"the delay sits on the search's bound ({max_delay_s:g} s)"
     return ChannelFit(chosen, vaf, vaf1, vaf2, excitation, int(keep.sum()), not reason, reason)
 
 

@@ -136,6 +136,8 @@ def test_recorded_roll_and_pitch_explained_and_yaw_flagged(which, px4_fit, ardup
         ch = fit.axes[axis]
         assert ch.identified and ch.vaf > 0.98, (axis, ch)
         assert ch.model.gain == pytest.approx(1.0, abs=0.03)
+        # both orders explain > 99.8 %: the second's gain is below SECOND_ORDER_MIN_VAF_GAIN
+        assert ch.model.order is idf.Order.FIRST and ch.vaf_second - ch.vaf_first < idf.SECOND_ORDER_MIN_VAF_GAIN
     # a figure-eight at a constant heading commands no yaw: not identifiable, and said so
     assert not fit.axes["yaw"].identified
 
@@ -157,6 +159,8 @@ def test_two_halves_of_a_flight_agree(which, px4, ardupilot, px4_fit, ardupilot_
     for axis in ("roll", "pitch"):
         lags = [h.axes[axis].model.equivalent_delay_s for h in halves]
         assert lags[0] == pytest.approx(lags[1], rel=0.10), (axis, lags)
+        delays = [h.axes[axis].model.delay_s for h in halves]
+        assert delays[0] == pytest.approx(delays[1], abs=0.02), (axis, delays)
         assert lags[0] == pytest.approx(whole.axes[axis].model.equivalent_delay_s, rel=0.10)
         assert all(h.axes[axis].vaf > 0.98 for h in halves)
     hovers = [h.hover_thrust_norm for h in halves]

@@ -50,7 +50,9 @@ def write_channel_plot(trace: ChannelTrace, path: Path, title: str) -> Path:
     for ax, (lo, hi) in zip(axes, ((trace.t_out_s[0], t_end), (zoom_start, zoom_start + ZOOM_S))):
         sel_in = (trace.t_in_s >= lo) & (trace.t_in_s <= hi)
         sel = (trace.t_out_s >= lo) & (trace.t_out_s <= hi)
-        ax.step(trace.t_in_s[sel_in], trace.u[sel_in], where="post", color="0.6", lw=1, label="command")
+        ax.step(
+            trace.t_in_s[sel_in], trace.u[sel_in], where="post", color="0.6", lw=1, label="command (gain u + offset)"
+        )
         ax.plot(trace.t_out_s[sel], trace.y[sel], "C0", lw=1.2, label="measured")
         ax.plot(trace.t_out_s[sel], trace.y_model[sel], "C3--", lw=1.2, label="model")
         ax.set_xlim(lo, hi)

@@ -53,7 +53,8 @@ def run_identify(args: argparse.Namespace) -> int:
         out.write_text(inner_loop_toml(fit, source=Path(args.from_tlog).name))
         print(f"config: {out}")
     if args.plot:
-        paths = write_plots(series, fit, Path(args.plot), title=f"{Path(args.from_tlog).parent.name}: ")
+        where = Path(args.from_tlog).resolve().parent
+        paths = write_plots(series, fit, Path(args.plot), title=f"{where.parent.name}/{where.name}: ")
         print(f"plots:  {args.plot}/ ({len(paths)} figures)")
     return 0
 

@@ -18,11 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pymavlink import mavutil
 
 from offboard import frames
-
-mav = mavutil.mavlink
+from offboard.link.mav import mavlink, mavutil
 
 MAX_COMMAND_GAP_S = 0.2
 MIN_HEIGHT_M = 0.5
@@ -60,7 +58,7 @@ def _q_of(msg) -> tuple[float, float, float, float]:
 
 def _collect(path: Path) -> tuple[list, dict[str, list]]:
     try:
-        log = mavutil.mavlink_connection(str(path), dialect="common")
+        log = mavutil().mavlink_connection(str(path))
     except Exception as exc:  # pymavlink raises whatever the file makes it raise
         raise LogError(f"{path}: cannot open as a tlog: {exc}") from None
     commands: list = []
@@ -69,7 +67,7 @@ def _collect(path: Path) -> tuple[list, dict[str, list]]:
         while (msg := log.recv_match(type=list(KEPT_TYPES))) is not None:
             kind = msg.get_type()
             if kind == "SET_ATTITUDE_TARGET":
-                if not msg.type_mask & mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+                if not msg.type_mask & mavlink().ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
                     commands.append(msg)
             else:
                 replies[kind].append(msg)

@@ -225,10 +225,10 @@ def test_reader_rejects_a_ground_only_log(tmp_path):
     """Commands while the vehicle never leaves the ground: no airborne stretch."""
     import struct
 
-    from pymavlink import mavutil
+    from offboard.link.mav import mavlink
 
-    mav = mavutil.mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    veh = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav = mavlink().MAVLink(None, srcSystem=255, srcComponent=190)
+    veh = mavlink().MAVLink(None, srcSystem=1, srcComponent=1)
     frames_out = bytearray()
     for k in range(300):
         t = 1000.0 + 0.01 * k
@@ -242,3 +242,58 @@ def test_reader_rejects_a_ground_only_log(tmp_path):
     with pytest.raises(LogError, match="no airborne stretch"):
         read_tlog(path)
     assert math.isfinite(read_tlog.__code__.co_firstlineno)  # the reader itself stayed importable
+
+
+def _synthetic_flight_tlog(path: Path, roll_model, pitch_model) -> None:
+    """A flight tlog with known attitude dynamics: our SET_ATTITUDE_TARGET at 100 Hz (a heading of
+    1.2 rad NED), the vehicle's ODOMETRY (attitude through the models) and LOCAL_POSITION_NED
+    (climbing to 2 m, then holding)."""
+    import struct
+
+    from offboard import frames
+    from offboard.link.mav import mavlink
+
+    link = mavlink()
+    gcs, veh = link.MAVLink(None, srcSystem=255, srcComponent=190), link.MAVLink(None, srcSystem=1, srcComponent=1)
+    t_cmd = 1000.0 + 0.01 * np.arange(2500)
+    s = t_cmd - t_cmd[0]
+    roll = 0.05 * np.sin(1.1 * s) + 0.03 * np.sign(np.sin(0.7 * s))
+    pitch = -0.04 * np.sin(0.9 * s + 1.0) + 0.02 * np.sign(np.sin(1.9 * s))
+    t_out = t_cmd + 0.004
+    roll_y, pitch_y = idf.predict(roll_model, t_cmd, roll, t_out), idf.predict(pitch_model, t_cmd, pitch, t_out)
+    z = -np.clip(t_out - t_cmd[0], 0.0, 2.0)
+    vz = np.where(t_out - t_cmd[0] < 2.0, -1.0, 0.0)
+    buf = bytearray()
+    nan21 = [math.nan] * 21
+    for k in range(t_cmd.size):
+        q_cmd = frames.quat_wxyz_from_matrix(frames.matrix_from_euler_zyx(roll[k], pitch[k], 1.2))
+        q_veh = frames.quat_wxyz_from_matrix(frames.matrix_from_euler_zyx(roll_y[k], pitch_y[k], 1.2))
+        sat = gcs.set_attitude_target_encode(0, 1, 1, 7, list(q_cmd), 0, 0, 0, 0.5).pack(gcs)
+        odo = veh.odometry_encode(
+            k * 10000, link.MAV_FRAME_LOCAL_NED, link.MAV_FRAME_BODY_FRD, 0, 0, z[k], list(q_veh), 0, 0, 0, 0, 0, 0,
+            nan21, nan21,
+        ).pack(veh)  # fmt: skip
+        buf += struct.pack(">Q", int(t_cmd[k] * 1e6)) + sat + struct.pack(">Q", int(t_out[k] * 1e6)) + odo
+        if k % 3 == 0:
+            pos = veh.local_position_ned_encode(k * 10, 0, 0, z[k], 0, 0, vz[k]).pack(veh)
+            buf += struct.pack(">Q", int(t_out[k] * 1e6)) + pos
+    path.write_bytes(bytes(buf))
+
+
+def test_known_models_recovered_through_a_tlog(tmp_path):
+    """End to end through the reader and the frames: quaternions in, Euler angles fitted."""
+    roll_model = idf.LagModel(idf.Order.FIRST, 0.06, 1.0, 0.0, time_constant_s=0.11)
+    pitch_model = idf.LagModel(idf.Order.SECOND, 0.04, 1.0, 0.0, natural_frequency_rad_s=10.0, damping=0.5)
+    path = tmp_path / "synthetic.tlog"
+    _synthetic_flight_tlog(path, roll_model, pitch_model)
+    series = read_tlog(path)
+    assert series.attitude_source == "ODOMETRY"
+    fit = fit_series(series)
+    roll, pitch = fit.axes["roll"].model, fit.axes["pitch"].model
+    assert roll.order is idf.Order.FIRST
+    assert roll.delay_s == pytest.approx(0.06, rel=0.03) and roll.time_constant_s == pytest.approx(0.11, rel=0.03)
+    assert pitch.order is idf.Order.SECOND
+    assert pitch.natural_frequency_rad_s == pytest.approx(10.0, rel=0.03) and pitch.damping == pytest.approx(
+        0.5, rel=0.03
+    )
+    assert not fit.axes["yaw"].identified  # the heading is held

@@ -10,14 +10,14 @@ from __future__ import annotations
 import struct
 import sys
 
-from pymavlink import mavutil
+from offboard.link.mav import mavutil
 
 SPAN_S = 36.0
 
 
 def trim(src: str, dst: str, attitude_type: str) -> int:
     kept = ("SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED", attitude_type)
-    log = mavutil.mavlink_connection(src, dialect="common")
+    log = mavutil().mavlink_connection(src)
     t0, n = None, 0
     with open(dst, "wb") as out:
         while (msg := log.recv_match(type=list(kept))) is not None:

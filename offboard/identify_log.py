@@ -3,9 +3,10 @@ both directions of the offboard link).
 
 Commands: the SET_ATTITUDE_TARGET frames we sent (attitude not masked). Response, from the vehicle
 the commands were addressed to: its attitude from whichever of ATTITUDE_QUATERNION, ATTITUDE or
-ODOMETRY it sent most often, and its NED vertical velocity from LOCAL_POSITION_NED (ODOMETRY's
-velocity may be in the body frame). Every time is the frame's arrival time in the tlog (s), one
-clock for both directions, so the fitted delay is the one our loop sees.
+ODOMETRY it sent most often; its NED height and vertical velocity from LOCAL_POSITION_NED, or from
+ODOMETRY (velocity rotated from the body frame) when there is no LOCAL_POSITION_NED. Every time is
+the frame's arrival time in the tlog (s), one clock for both directions, so the fitted delay is the
+one our loop sees.
 
 The fit uses the flight's airborne part: the longest stretch with commands streaming (gaps below
 `MAX_COMMAND_GAP_S`) while the vehicle is at least `MIN_HEIGHT_M` above where it was when the first
@@ -21,6 +22,7 @@ import numpy as np
 
 from offboard import frames
 from offboard.link.mav import mavlink, mavutil
+from offboard.link.telemetry import odometry_to_enu
 
 MAX_COMMAND_GAP_S = 0.2
 MIN_HEIGHT_M = 0.5
@@ -87,14 +89,13 @@ def read_tlog(path: str | Path) -> FlightSeries:
     target = (commands[0].target_system, commands[0].target_component)
     mine = {k: [m for m in v if (m.get_srcSystem(), m.get_srcComponent()) == target] for k, v in replies.items()}
     source = max(ATTITUDE_TYPES, key=lambda k: len(mine[k]))
-    att, pos = mine[source], mine["LOCAL_POSITION_NED"]
-    if len(att) < 100 or len(pos) < 20:
+    att = mine[source]
+    t_pos, z, vz, pos_source = _vertical(mine)
+    if len(att) < 100 or t_pos.size < 20:
         raise LogError(
-            f"{path}: too little response from system {target[0]}: {len(att)} {source}, {len(pos)} LOCAL_POSITION_NED"
+            f"{path}: too little response from system {target[0]}: {len(att)} {source}, {t_pos.size} {pos_source}"
         )
     t_cmd = np.array([m._timestamp for m in commands])
-    t_pos = np.array([m._timestamp for m in pos])
-    z = np.array([m.z for m in pos])
     series = FlightSeries(
         t_cmd_s=t_cmd,
         q_cmd_wxyz=np.array([tuple(m.q) for m in commands]),
@@ -104,10 +105,31 @@ def read_tlog(path: str | Path) -> FlightSeries:
         attitude_source=source,
         t_pos_s=t_pos,
         z_ned_m=z,
-        vz_ned_m_s=np.array([m.vz for m in pos]),
+        vz_ned_m_s=vz,
         window_s=airborne_window(t_cmd, t_pos, z),
     )
     return series
+
+
+def _vertical(mine: dict[str, list]) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """(times, z NED m, vz NED m/s, source): LOCAL_POSITION_NED, or ODOMETRY when the vehicle sent
+    no LOCAL_POSITION_NED (its velocity rotated into NED by `telemetry.odometry_to_enu`)."""
+    pos = mine["LOCAL_POSITION_NED"]
+    if len(pos) >= 20 or not mine["ODOMETRY"]:
+        t = np.array([m._timestamp for m in pos])
+        return t, np.array([m.z for m in pos]), np.array([m.vz for m in pos]), "LOCAL_POSITION_NED"
+    t_list, z_list, vz_list = [], [], []
+    for m in mine["ODOMETRY"]:
+        try:
+            pos_enu, vel_enu, _, _ = odometry_to_enu(
+                m.frame_id, m.child_frame_id, (m.x, m.y, m.z), tuple(m.q), (m.vx, m.vy, m.vz), (0.0, 0.0, 0.0)
+            )
+        except ValueError:  # a frame we do not read, or a bad quaternion: skip the frame
+            continue
+        t_list.append(m._timestamp)
+        z_list.append(-pos_enu[2])
+        vz_list.append(-vel_enu[2])
+    return np.array(t_list), np.array(z_list), np.array(vz_list), "ODOMETRY"
 
 
 def airborne_window(t_cmd_s: np.ndarray, t_pos_s: np.ndarray, z_ned_m: np.ndarray) -> tuple[float, float]:

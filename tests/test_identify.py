@@ -244,7 +244,7 @@ def test_reader_rejects_a_ground_only_log(tmp_path):
     assert math.isfinite(read_tlog.__code__.co_firstlineno)  # the reader itself stayed importable
 
 
-def _synthetic_flight_tlog(path: Path, roll_model, pitch_model) -> None:
+def _synthetic_flight_tlog(path: Path, roll_model, pitch_model, local_position: bool = True) -> None:
     """A flight tlog with known attitude dynamics: our SET_ATTITUDE_TARGET at 100 Hz (a heading of
     1.2 rad NED), the vehicle's ODOMETRY (attitude through the models) and LOCAL_POSITION_NED
     (climbing to 2 m, then holding)."""
@@ -263,6 +263,8 @@ def _synthetic_flight_tlog(path: Path, roll_model, pitch_model) -> None:
     roll_y, pitch_y = idf.predict(roll_model, t_cmd, roll, t_out), idf.predict(pitch_model, t_cmd, pitch, t_out)
     z = -np.clip(t_out - t_cmd[0], 0.0, 2.0)
     vz = np.where(t_out - t_cmd[0] < 2.0, -1.0, 0.0)
+    R = [frames.matrix_from_euler_zyx(r, p, 1.2) for r, p in zip(roll_y, pitch_y)]
+    vel_frd = [(R[k][6] * vz[k], R[k][7] * vz[k], R[k][8] * vz[k]) for k in range(t_out.size)]  # R^T (0, 0, vz)
     buf = bytearray()
     nan21 = [math.nan] * 21
     for k in range(t_cmd.size):
@@ -270,24 +272,29 @@ def _synthetic_flight_tlog(path: Path, roll_model, pitch_model) -> None:
         q_veh = frames.quat_wxyz_from_matrix(frames.matrix_from_euler_zyx(roll_y[k], pitch_y[k], 1.2))
         sat = gcs.set_attitude_target_encode(0, 1, 1, 7, list(q_cmd), 0, 0, 0, 0.5).pack(gcs)
         odo = veh.odometry_encode(
-            k * 10000, link.MAV_FRAME_LOCAL_NED, link.MAV_FRAME_BODY_FRD, 0, 0, z[k], list(q_veh), 0, 0, 0, 0, 0, 0,
+            k * 10000, link.MAV_FRAME_LOCAL_NED, link.MAV_FRAME_BODY_FRD, 0, 0, z[k], list(q_veh), *vel_frd[k], 0, 0, 0,
             nan21, nan21,
         ).pack(veh)  # fmt: skip
         buf += struct.pack(">Q", int(t_cmd[k] * 1e6)) + sat + struct.pack(">Q", int(t_out[k] * 1e6)) + odo
-        if k % 3 == 0:
+        if local_position and k % 3 == 0:
             pos = veh.local_position_ned_encode(k * 10, 0, 0, z[k], 0, 0, vz[k]).pack(veh)
             buf += struct.pack(">Q", int(t_out[k] * 1e6)) + pos
     path.write_bytes(bytes(buf))
 
 
-def test_known_models_recovered_through_a_tlog(tmp_path):
-    """End to end through the reader and the frames: quaternions in, Euler angles fitted."""
+@pytest.mark.parametrize("local_position", [True, False])
+def test_known_models_recovered_through_a_tlog(tmp_path, local_position):
+    """End to end through the reader and the frames: quaternions in, Euler angles fitted; the
+    height from LOCAL_POSITION_NED, or from ODOMETRY when the vehicle sends only that."""
     roll_model = idf.LagModel(idf.Order.FIRST, 0.06, 1.0, 0.0, time_constant_s=0.11)
     pitch_model = idf.LagModel(idf.Order.SECOND, 0.04, 1.0, 0.0, natural_frequency_rad_s=10.0, damping=0.5)
     path = tmp_path / "synthetic.tlog"
-    _synthetic_flight_tlog(path, roll_model, pitch_model)
+    _synthetic_flight_tlog(path, roll_model, pitch_model, local_position)
     series = read_tlog(path)
     assert series.attitude_source == "ODOMETRY"
+    assert series.window_s[0] == pytest.approx(series.t_cmd_s[0] + 0.5 + 1.0, abs=0.05)  # 0.5 m up, + EDGE_S
+    climbing = series.t_pos_s < series.t_cmd_s[0] + 1.9
+    assert np.allclose(series.vz_ned_m_s[climbing & (series.t_pos_s > series.t_cmd_s[0] + 0.1)], -1.0, atol=1e-3)
     fit = fit_series(series)
     roll, pitch = fit.axes["roll"].model, fit.axes["pitch"].model
     assert roll.order is idf.Order.FIRST

@@ -332,7 +332,7 @@ def fit_channel(
     chosen, vaf = (m2, vaf2) if second else (m1, vaf1)
     reason = ""
     if excitation < min_excitation:
-        reason = f"input hardly varies (std {excitation:.3g} < {min_excitation:.3g})"
+        reason = f"input hardly varies (std {excitation:.3g} < {min_excitation:.3g}, input units)"
     elif vaf < MIN_VAF:
         reason = f"the model explains only {100 * vaf:.0f} % of the variance"
     elif chosen.delay_s >= max_delay_s - 1e-9:

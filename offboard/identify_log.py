@@ -82,7 +82,7 @@ def read_tlog(path: str | Path) -> FlightSeries:
     """The command and response series of a tlog (LogError when it lacks them)."""
     path = Path(path)
     if not path.is_file():
-        raise LogError(f"{path}: no such file")
+        raise LogError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     commands, replies = _collect(path)
     if len(commands) < 100:
         raise LogError(f"{path}: {len(commands)} SET_ATTITUDE_TARGET with an attitude (need >= 100)")

@@ -26,13 +26,17 @@ def register(sub) -> None:
         "acceleration per unit thrust with the hover thrust, from a flight's tlog (the runner's "
         "flight.tlog). Prints the models; writes them as an [inner_loop] TOML table and PNGs.",
     )
-    p.add_argument("--from-tlog", metavar="TLOG", required=True, help="a recorded flight (flight.tlog)")
+    p.add_argument(
+        "--from-tlog", metavar="TLOG", required=True, help="a recorded flight: its flight.tlog, or the log directory"
+    )
     p.add_argument("--out", metavar="FILE.toml", help="write the [inner_loop] table here")
     p.add_argument("--plot", metavar="DIR", help="write one PNG per channel (fit against data)")
     p.set_defaults(func=run_identify)
 
 
 def run_identify(args: argparse.Namespace) -> int:
+    if Path(args.from_tlog).is_dir() and (Path(args.from_tlog) / "flight.tlog").is_file():
+        args.from_tlog = str(Path(args.from_tlog) / "flight.tlog")
     try:
         series = read_tlog(args.from_tlog)
     except LogError as exc:
@@ -47,15 +51,18 @@ def run_identify(args: argparse.Namespace) -> int:
         f"{series.attitude_source}, {series.t_pos_s.size} LOCAL_POSITION_NED; fitted {hi - lo:.1f} s airborne"
     )
     print(format_fit(fit))
-    if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(inner_loop_toml(fit, source=Path(args.from_tlog).name))
-        print(f"config: {out}")
-    if args.plot:
-        where = Path(args.from_tlog).resolve().parent
-        paths = write_plots(series, fit, Path(args.plot), title=f"{where.parent.name}/{where.name}: ")
-        print(f"plots:  {args.plot}/ ({len(paths)} figures)")
+    try:
+        if args.out:
+            out = Path(args.out)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(inner_loop_toml(fit, source=Path(args.from_tlog).name))
+            print(f"config: {out}")
+        if args.plot:
+            where = Path(args.from_tlog).resolve().parent
+            paths = write_plots(series, fit, Path(args.plot), title=f"{where.parent.name}/{where.name}: ")
+            print(f"plots:  {args.plot}/ ({len(paths)} figures)")
+    except OSError as exc:
+        raise UserError(f"cannot write {exc.filename or ''}: {exc.strerror or exc}") from None
     return 0
 
 
@@ -90,13 +97,18 @@ def format_fit(fit: idf.InnerLoopFit) -> str:
     lines = []
     for name, ch in fit.axes.items():
         m = ch.model
-        state = "" if ch.identified else f"   NOT IDENTIFIED: {ch.reason}"
+        if not ch.identified:
+            lines.append(
+                f"  {name:6s} NOT IDENTIFIED: {ch.reason} (command std {math.degrees(ch.excitation):.3f} deg; "
+                f"best fit VAF {100 * ch.vaf:.1f} %)"
+            )
+            continue
         lines.append(
             f"  {name:6s} delay {1e3 * m.delay_s:5.1f} ms, {_lag_text(m)} "
             f"(delay + lag {1e3 * m.equivalent_delay_s:.0f} ms), "
             f"gain {m.gain:5.3f}; VAF {100 * ch.vaf:5.1f} % "
             f"(1st {100 * ch.vaf_first:.1f}, 2nd {100 * ch.vaf_second:.1f}), command std "
-            f"{math.degrees(ch.excitation):.2f} deg{state}"
+            f"{math.degrees(ch.excitation):.2f} deg"
         )
     th = fit.thrust
     gain, fitted = thrust_gain(fit)

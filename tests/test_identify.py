@@ -208,6 +208,20 @@ def test_cli_prints_writes_and_plots(tmp_path, capsys):
     assert all((tmp_path / "plots" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
+def test_cli_unwritable_output_is_one_line_and_exit_2(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["identify", "--from-tlog", str(AP_TLOG), "--out", str(blocker / "x.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("offboard identify: cannot write")
+
+
+def test_cli_accepts_the_log_directory(tmp_path, capsys):
+    (tmp_path / "flight.tlog").write_bytes(AP_TLOG.read_bytes())
+    assert main(["identify", "--from-tlog", str(tmp_path)]) == 0
+    assert "yaw    NOT IDENTIFIED" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     ("content", "expect"),
     [(None, "no such file"), (b"not a tlog at all\n" * 50, "SET_ATTITUDE_TARGET"), (b"", "SET_ATTITUDE_TARGET")],

@@ -89,6 +89,33 @@ def _inner_loop_keys() -> dict[str, Key]:
     }
 
 
+def _vehicle_prediction_keys() -> dict[str, Key]:
+    """[vehicle] keys of a simulated vehicle that imitates a real one (sim/inner_loop_model.py,
+    sim/estimate_error.py); all optional, off by default."""
+    return {
+        "inner_loop": _s(
+            ["auto", "paper", "identified"],
+            "the simulated inner loop: paper = the paper's attitude law; identified = the [inner_loop] "
+            "table's delays and lags; auto = identified when the config has an [inner_loop] table",
+            required=False,
+            default="auto",
+        ),
+        "estimate_error_horizontal_m": _f(
+            "nonnegative", "RMS of the estimate's error per horizontal axis, m (0 = off; ~0 to 1)", False, 0.0
+        ),
+        "estimate_error_vertical_m": _f(
+            "nonnegative", "RMS of the estimate's vertical error, m (0 = off; ~0 to 2)", False, 0.0
+        ),
+        "estimate_error_time_constant_s": _f(
+            "positive", "time constant of the filter the error's white noise goes through, s (~0.1 to 30)", False, 1.0
+        ),
+        "estimate_lag_s": _f(
+            "nonnegative", "the estimate is the truth this long ago, s (0 = off; ~0 to 0.2)", False, 0.0
+        ),
+        "estimate_seed": Key("int", "nonnegative", (), False, 0, "seed of the estimate's error (reproducible)"),
+    }
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "duration_s": _f("positive", "flight length, s"),
@@ -192,6 +219,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             required=False,
             default=True,
         ),
+        **_vehicle_prediction_keys(),
     },
     "runner": {
         # the offboard runner (offboard fly / offboard sim); everything but hover_thrust_norm is
@@ -319,6 +347,11 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
             raise ConfigError(f"{path}: must be finite, got {value!r}")
         _range(path, key, v3)
         return v3
+    if key.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        _range(path, key, (value,))
+        return value
     if key.kind == "str":
         if not isinstance(value, str) or (key.choices and value not in key.choices):
             raise ConfigError(f"{path}: expected one of {list(key.choices)}, got {value!r}")
@@ -393,6 +426,7 @@ class Config:
     pd: PDParams
     attitude: AttitudeParams
     tables: dict = field(repr=False, default_factory=dict)
+    given_sections: frozenset[str] = frozenset()  # the tables the file, preset or overrides gave
 
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
@@ -478,6 +512,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
         pd=PDParams(t["pd"]["kp"], t["pd"]["kd"]),
         attitude=_attitude(t["attitude"], m["inertia_kg_m2"]),
         tables=t,
+        given_sections=frozenset(tables),
     )
 
 

@@ -28,6 +28,7 @@ from sim.dynamics import (
     rk4_step_prepared,
     unpack,
 )
+from sim.inner_loop_model import InnerLoopModel, InnerLoopModelParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +60,7 @@ class Airframe:
         rates: AirframeRates,
         initial: PlantState = PlantState(),  # noqa: B008 (frozen: one shared default is safe)
         t0_s: float = 0.0,
+        inner_model: InnerLoopModelParams | None = None,
     ):
         self.plant = plant
         self.attitude = attitude
@@ -75,6 +77,10 @@ class Airframe:
         self._plant_count = 0
         self._t0 = t0_s
         self._plant_constants = plant_constants(plant)
+        # the identified autopilot inner loop instead of the paper's law (None: the paper's law)
+        self.inner_model = (
+            None if inner_model is None else InnerLoopModel(inner_model, self._inner_dt, initial.R_enu_from_flu)
+        )
 
     # -- views ------------------------------------------------------------------------------
     @property
@@ -84,6 +90,8 @@ class Airframe:
     @state.setter
     def state(self, s: PlantState) -> None:
         self.x = pack(s)
+        if self.inner_model is not None:
+            self.inner_model.reset(s.R_enu_from_flu)
 
     @property
     def pos_enu_m(self) -> Vec3:
@@ -131,6 +139,9 @@ class Airframe:
     def _run(self, cmd: AttitudeThrustCommand, n: int) -> None:
         """n inner periods holding cmd. The hot loop of every simulation: it works on locals and
         writes the airframe's attributes back once at the end."""
+        if self.inner_model is not None:
+            self._run_model(cmd, n)
+            return
         x, adaptive = self.x, self.attitude_adaptive
         attitude, inner_dt, t0, inner_count = self.attitude, self._inner_dt, self._t0, self._inner_count
         k, dt, substeps, count = self._plant_constants, self._plant_dt, self._substeps, self._plant_count
@@ -151,3 +162,26 @@ class Airframe:
         self.x, self.attitude_adaptive, self.t_s = x, adaptive, t_s
         self._inner_count, self._plant_count = inner_count, count
         self.last_torque_flu_n_m, self.last_thrust_n = tau, thrust_n
+
+    def _run_model(self, cmd: AttitudeThrustCommand, n: int) -> None:
+        """n inner periods through the identified inner loop (sim.inner_loop_model): each period
+        the model sets the attitude and body rates, and the plant integrates the translation under
+        the model's thrust with no torque (the autopilot's loop is inside the model)."""
+        x, model, inner_dt, t0, inner_count = self.x, self.inner_model, self._inner_dt, self._t0, self._inner_count
+        assert model is not None
+        k, dt, substeps, count = self._plant_constants, self._plant_dt, self._substeps, self._plant_count
+        t_s, thrust_n = self.t_s, self.last_thrust_n
+        for _ in range(n):
+            R, rate, thrust_n = model.step(cmd)
+            x = (*x[0:6], *R, *rate)
+            u = (thrust_n, 0.0, 0.0, 0.0)
+            t = t_s
+            for _ in range(substeps):
+                count += 1
+                x = rk4_step_prepared(t, x, u, dt, k, count % RENORMALIZE_EVERY == 0)
+                t += dt
+            inner_count += 1
+            t_s = t0 + inner_count * inner_dt
+        self.x, self.t_s = x, t_s
+        self._inner_count, self._plant_count = inner_count, count
+        self.last_torque_flu_n_m, self.last_thrust_n = ZERO3, thrust_n

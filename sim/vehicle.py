@@ -43,10 +43,12 @@ from sim.battery import Battery
 from sim.boot import Boot, BootParams, boot_report, estimated
 from sim.clock import Clock, WallClock
 from sim.dynamics import PlantState
+from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.flight_control import FlightControl
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
 from sim.home import Home
+from sim.inner_loop_model import InnerLoopModelParams
 from sim.message_handlers import MessageHandlers
 from sim.params import ParamStore, hover_thrust_norm
 from sim.personality import Behaviour, Decision, Personality
@@ -142,6 +144,17 @@ class Spawn:
         raise ValueError(f"unknown spawn {spawn!r} (ground or hover)")
 
 
+def identified_inner_loop(cfg: Config, vp: VehicleParams) -> InnerLoopModelParams | None:
+    """The identified inner loop the airframe flies instead of the paper's law, or None: [vehicle]
+    inner_loop = identified, or auto (the default) and the config has an [inner_loop] table."""
+    choice = cfg.tables["vehicle"]["inner_loop"]
+    if choice == "paper" or (choice == "auto" and "inner_loop" not in cfg.given_sections):
+        return None
+    return InnerLoopModelParams.from_table(
+        cfg.tables["inner_loop"], vp.max_thrust_n, cfg.plant.mass_kg, cfg.plant.gravity_m_s2
+    )
+
+
 def inner_rates(cfg: Config) -> tuple[AirframeRates, str]:
     """The airframe's rates (inner loop at least MIN_INNER_HZ, plant a whole multiple of it) and
     a note when the config's inner rate was raised."""
@@ -175,7 +188,9 @@ class Vehicle:
         self.period_us = int(round(1e6 / cfg.rates.outer_hz))
         self.period_s = self.period_us * 1e-6
         sp = Spawn.of(cfg, self.vp, options.spawn)
-        airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0)
+        airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg, self.vp))
+        est = EstimateErrorParams.from_vehicle_table(cfg.tables["vehicle"])
+        self.estimate_error = EstimateError(est, self.period_s) if est.enabled else None
         self.ground = Ground(GroundParams(sp.ground_z_enu_m), cfg.plant.mass_kg, cfg.plant.gravity_m_s2)
         self.land_detector = LandDetector(self.ground.params, landed=options.spawn == "ground")
         hold = HoldController(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, self.vp.hold, self.vp.max_thrust_n)
@@ -366,6 +381,8 @@ class Vehicle:
         cmd = self.flight.command(self.armed, self.landed, self.setpoint, dt)
         in_contact = self._advance(cmd, dt)
         self.step_count += 1
+        if self.estimate_error is not None:
+            self.estimate_error.step(self.airframe.pos_enu_m, self.airframe.vel_enu_m_s)
         was_landed = self.landed
         self.land_detector.update(in_contact, cmd.thrust_n * self.airframe.cos_tilt < self.ground.weight_n, dt)
         if self.landed and not was_landed:
@@ -408,12 +425,15 @@ class Vehicle:
         due = self.streams.due(self.time_usec)
         if not due:
             return
-        snap = streams.Snapshot(estimated(self.airframe.state, self.boot, self.sim_time_s), self.home)
+        snap = streams.Snapshot(self._estimate(), self.home)
+        truth: streams.Snapshot | None = None if self.estimate_error is not None else snap
         sock = self.server_socket
         sock.begin_batch()
         try:
             for mid in due:
-                msg = streams.build(mid, self, snap)
+                if mid in streams.TRUTH_MESSAGES:  # the simulator's truth, not the estimate
+                    truth = truth or streams.Snapshot(self.airframe.state, self.home)
+                msg = streams.build(mid, self, truth if mid in streams.TRUTH_MESSAGES else snap)
                 if msg is not None:
                     sock.send(msg)
                     if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
@@ -421,14 +441,22 @@ class Vehicle:
         finally:
             sock.flush()
 
+    def _estimate(self) -> PlantState:
+        """What the estimator reports: the truth, a boot's offset (sim.boot), the estimate's error
+        model (sim.estimate_error) when configured."""
+        s = self.airframe.state
+        if self.estimate_error is not None:
+            s = self.estimate_error.apply(s)
+        return estimated(s, self.boot, self.sim_time_s)
+
     def send_now(self, msg_id: int) -> bool:
         """Send one message now (REQUEST_MESSAGE); False when this vehicle cannot build it."""
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.server_socket.send(self.personality.autopilot_version(self.sysid))
             return True
-        msg = streams.build(
-            msg_id, self, streams.Snapshot(estimated(self.airframe.state, self.boot, self.sim_time_s), self.home)
-        )
+        truth = msg_id in streams.TRUTH_MESSAGES and self.estimate_error is not None
+        state = self.airframe.state if truth else self._estimate()
+        msg = streams.build(msg_id, self, streams.Snapshot(state, self.home))
         if msg is None:
             return False
         self.server_socket.send(msg)

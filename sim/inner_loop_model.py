@@ -1,0 +1,163 @@
+"""An identified autopilot inner loop, as an alternative to the paper's attitude law (pure, no I/O).
+
+A real autopilot's attitude and rate loops, seen from SET_ATTITUDE_TARGET, are what `offboard
+identify` fits (offboard/identify.py): per axis of the ZYX Euler angles in NED/FRD (what ATTITUDE
+reports and what the fit compares), y = gain * G(s) e^(-delay s) u with G first order
+1/(tau s + 1) or second order wn^2 / (s^2 + 2 zeta wn s + wn^2); and for the thrust channel a
+delay and a first-order lag. `InnerLoopModel.step` advances that model one inner period and says
+what the airframe flies: the attitude (and the body rates that go with the Euler rates) and the
+collective thrust. The airframe (sim.airframe) sets its attitude to it and integrates only the
+translational dynamics with that thrust: the torques, the torque disturbance and the rigid body's
+rotation are the autopilot's business, which is what the identified model summarises.
+
+Thrust: the command's normalized thrust T_cmd = thrust_n / max_thrust_n (the vehicle's own
+normalization, as SET_ATTITUDE_TARGET's thrust reached it) is delayed and lagged to T, and the
+force is m (accel_per_norm (T - hover_thrust_norm) + g): the identified slope, and exactly the
+weight at the identified hover thrust (when accel_per_norm = g / hover_thrust_norm, as `offboard
+identify` writes it when the slope is not identifiable, this is m accel_per_norm T).
+
+Yaw: a figure-eight flown at a constant heading does not identify it (the README's table), so the
+table usually has no yaw keys and the schema's defaults apply: no delay, a first-order lag of
+0.1 s, gain 1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from offboard.control.linalg import Mat3, Vec3
+from offboard.control.types import AttitudeThrustCommand
+from offboard.frames import (
+    R_enu_from_flu_of,
+    R_ned_from_frd_of,
+    euler_zyx_from_matrix,
+    flu_from_frd,
+    matrix_from_euler_zyx,
+    wrap_pi,
+)
+
+AXES = ("roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True)
+class AxisModel:
+    """One axis: y = gain G(s) e^(-delay_s s) u; order 'first' (tau) or 'second' (wn, zeta)."""
+
+    order: str = "first"
+    delay_s: float = 0.0
+    time_constant_s: float = 0.1
+    natural_frequency_rad_s: float = 20.0
+    damping: float = 0.7
+    gain: float = 1.0
+
+    @staticmethod
+    def from_table(t: dict, axis: str) -> AxisModel:
+        return AxisModel(
+            t[f"{axis}_order"],
+            t[f"{axis}_delay_s"],
+            t[f"{axis}_time_constant_s"],
+            t[f"{axis}_natural_frequency_rad_s"],
+            t[f"{axis}_damping"],
+            t[f"{axis}_gain"],
+        )
+
+
+@dataclass(frozen=True)
+class InnerLoopModelParams:
+    """The [inner_loop] table typed, with the vehicle's thrust normalization and true mass."""
+
+    roll: AxisModel
+    pitch: AxisModel
+    yaw: AxisModel
+    thrust_delay_s: float
+    thrust_time_constant_s: float
+    thrust_accel_per_norm_m_s2: float
+    hover_thrust_norm: float
+    max_thrust_n: float
+    mass_kg: float
+    gravity_m_s2: float
+
+    @staticmethod
+    def from_table(t: dict, max_thrust_n: float, mass_kg: float, gravity_m_s2: float) -> InnerLoopModelParams:
+        return InnerLoopModelParams(
+            *(AxisModel.from_table(t, a) for a in AXES),
+            t["thrust_delay_s"],
+            t["thrust_time_constant_s"],
+            t["thrust_accel_per_norm_m_s2"],
+            t["hover_thrust_norm"],
+            max_thrust_n,
+            mass_kg,
+            gravity_m_s2,
+        )
+
+
+class _Channel:
+    """A delay line (whole inner periods) and a first- or second-order lag, integrated exactly
+    for the first order and with semi-implicit Euler for the second (dt << 1/wn)."""
+
+    def __init__(self, m: AxisModel, dt: float, y0: float):
+        self.m, self.dt = m, dt
+        n = int(round(m.delay_s / dt))
+        self.line: deque[float] = deque([y0] * n, maxlen=n) if n > 0 else deque()
+        self.y, self.ydot = y0, 0.0
+        self._a = math.exp(-dt / m.time_constant_s)
+
+    def step(self, u: float) -> float:
+        if self.line.maxlen:
+            delayed = self.line[0]
+            self.line.append(u)
+        else:
+            delayed = u
+        target = self.m.gain * delayed
+        if self.m.order == "second":
+            wn, zeta = self.m.natural_frequency_rad_s, self.m.damping
+            self.ydot += self.dt * (wn * wn * (target - self.y) - 2.0 * zeta * wn * self.ydot)
+            self.y += self.dt * self.ydot
+        else:
+            y_next = target + (self.y - target) * self._a
+            self.ydot = (y_next - self.y) / self.dt
+            self.y = y_next
+        return self.y
+
+
+class InnerLoopModel:
+    """The identified inner loop, stepped once per inner period of `dt_s` (see module docstring)."""
+
+    def __init__(self, params: InnerLoopModelParams, dt_s: float, R0_enu_from_flu: Mat3):
+        self.p, self.dt = params, dt_s
+        self.reset(R0_enu_from_flu)
+
+    def reset(self, R_enu_from_flu: Mat3, thrust_norm: float = 0.0) -> None:
+        """Start at rest at this attitude (the channels hold it through their delay)."""
+        roll, pitch, yaw = euler_zyx_from_matrix(R_ned_from_frd_of(R_enu_from_flu))
+        self._yaw_cmd_unwrapped = yaw
+        self._axes = [
+            _Channel(m, self.dt, y0) for m, y0 in zip((self.p.roll, self.p.pitch, self.p.yaw), (roll, pitch, yaw))
+        ]
+        p = self.p
+        self._thrust = _Channel(AxisModel("first", p.thrust_delay_s, p.thrust_time_constant_s), self.dt, thrust_norm)
+
+    def step(self, cmd: AttitudeThrustCommand) -> tuple[Mat3, Vec3, float]:
+        """(R_enu_from_flu, body rates FLU rad/s, collective thrust N) after one inner period."""
+        roll_c, pitch_c, yaw_c = euler_zyx_from_matrix(R_ned_from_frd_of(cmd.R_enu_from_flu_d))
+        # yaw is followed the short way round: unwrap the command before the lag
+        self._yaw_cmd_unwrapped += wrap_pi(yaw_c - self._yaw_cmd_unwrapped)
+        ch = self._axes
+        roll, pitch, yaw = ch[0].step(roll_c), ch[1].step(pitch_c), ch[2].step(self._yaw_cmd_unwrapped)
+        R = R_enu_from_flu_of(matrix_from_euler_zyx(roll, pitch, yaw))
+        rate_frd = _body_rates_frd(roll, pitch, ch[0].ydot, ch[1].ydot, ch[2].ydot)
+        p = self.p
+        t_norm = self._thrust.step(cmd.thrust_n / p.max_thrust_n)
+        thrust_n = max(
+            0.0, p.mass_kg * (p.thrust_accel_per_norm_m_s2 * (t_norm - p.hover_thrust_norm) + p.gravity_m_s2)
+        )
+        return R, flu_from_frd(rate_frd), thrust_n
+
+
+def _body_rates_frd(roll: float, pitch: float, droll: float, dpitch: float, dyaw: float) -> Vec3:
+    """Body rates of ZYX Euler angles changing at these rates."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    return (droll - sp * dyaw, cr * dpitch + sr * cp * dyaw, -sr * dpitch + cr * cp * dyaw)

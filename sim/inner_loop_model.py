@@ -38,9 +38,6 @@ from offboard.frames import (
     wrap_pi,
 )
 
-AXES = ("roll", "pitch", "yaw")
-
-
 @dataclass(frozen=True)
 class AxisModel:
     """One axis: y = gain G(s) e^(-delay_s s) u; order 'first' (tau) or 'second' (wn, zeta)."""
@@ -82,7 +79,9 @@ class InnerLoopModelParams:
     @staticmethod
     def from_table(t: dict, max_thrust_n: float, mass_kg: float, gravity_m_s2: float) -> InnerLoopModelParams:
         return InnerLoopModelParams(
-            *(AxisModel.from_table(t, a) for a in AXES),
+            AxisModel.from_table(t, "roll"),
+            AxisModel.from_table(t, "pitch"),
+            AxisModel.from_table(t, "yaw"),
             t["thrust_delay_s"],
             t["thrust_time_constant_s"],
             t["thrust_accel_per_norm_m_s2"],

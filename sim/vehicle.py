@@ -155,6 +155,32 @@ def identified_inner_loop(cfg: Config, vp: VehicleParams) -> InnerLoopModelParam
     )
 
 
+def reported_state(msg_id: int, truth: PlantState, error: EstimateError | None, boot: Boot | None, t_s: float):
+    """The state a message reports: the estimate (the truth, with the estimate's error model when
+    configured and a boot's offset, sim.boot); a simulator's truth message (streams.TRUTH_MESSAGES)
+    the true state when the estimate has an error model (without one, the estimate, as before)."""
+    if error is None:
+        return estimated(truth, boot, t_s)
+    if msg_id in streams.TRUTH_MESSAGES:
+        return truth
+    return estimated(error.apply(truth), boot, t_s)
+
+
+def estimate_error_of(cfg: Config, period_s: float) -> EstimateError | None:
+    """The estimate's error model of the [vehicle] table, or None when it is off (the default)."""
+    p = EstimateErrorParams.from_vehicle_table(cfg.tables["vehicle"])
+    return EstimateError(p, period_s) if p.enabled else None
+
+
+def telemetry_snapshot(v: Vehicle, msg_id: int, cache: dict[bool, streams.Snapshot]) -> streams.Snapshot:
+    """The Snapshot msg_id is built from (reported_state), converted once per step into `cache`."""
+    truth = msg_id in streams.TRUTH_MESSAGES and v.estimate_error is not None
+    if truth not in cache:
+        state = reported_state(msg_id, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s)
+        cache[truth] = streams.Snapshot(state, v.home)
+    return cache[truth]
+
+
 def inner_rates(cfg: Config) -> tuple[AirframeRates, str]:
     """The airframe's rates (inner loop at least MIN_INNER_HZ, plant a whole multiple of it) and
     a note when the config's inner rate was raised."""
@@ -189,8 +215,7 @@ class Vehicle:
         self.period_s = self.period_us * 1e-6
         sp = Spawn.of(cfg, self.vp, options.spawn)
         airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg, self.vp))
-        est = EstimateErrorParams.from_vehicle_table(cfg.tables["vehicle"])
-        self.estimate_error = EstimateError(est, self.period_s) if est.enabled else None
+        self.estimate_error = estimate_error_of(cfg, self.period_s)
         self.ground = Ground(GroundParams(sp.ground_z_enu_m), cfg.plant.mass_kg, cfg.plant.gravity_m_s2)
         self.land_detector = LandDetector(self.ground.params, landed=options.spawn == "ground")
         hold = HoldController(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, self.vp.hold, self.vp.max_thrust_n)
@@ -425,15 +450,12 @@ class Vehicle:
         due = self.streams.due(self.time_usec)
         if not due:
             return
-        snap = streams.Snapshot(self._estimate(), self.home)
-        truth: streams.Snapshot | None = None if self.estimate_error is not None else snap
+        snaps: dict[bool, streams.Snapshot] = {}
         sock = self.server_socket
         sock.begin_batch()
         try:
             for mid in due:
-                if mid in streams.TRUTH_MESSAGES:  # the simulator's truth, not the estimate
-                    truth = truth or streams.Snapshot(self.airframe.state, self.home)
-                msg = streams.build(mid, self, truth if mid in streams.TRUTH_MESSAGES else snap)
+                msg = streams.build(mid, self, telemetry_snapshot(self, mid, snaps))
                 if msg is not None:
                     sock.send(msg)
                     if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
@@ -441,22 +463,12 @@ class Vehicle:
         finally:
             sock.flush()
 
-    def _estimate(self) -> PlantState:
-        """What the estimator reports: the truth, a boot's offset (sim.boot), the estimate's error
-        model (sim.estimate_error) when configured."""
-        s = self.airframe.state
-        if self.estimate_error is not None:
-            s = self.estimate_error.apply(s)
-        return estimated(s, self.boot, self.sim_time_s)
-
     def send_now(self, msg_id: int) -> bool:
         """Send one message now (REQUEST_MESSAGE); False when this vehicle cannot build it."""
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.server_socket.send(self.personality.autopilot_version(self.sysid))
             return True
-        truth = msg_id in streams.TRUTH_MESSAGES and self.estimate_error is not None
-        state = self.airframe.state if truth else self._estimate()
-        msg = streams.build(msg_id, self, streams.Snapshot(state, self.home))
+        msg = streams.build(msg_id, self, telemetry_snapshot(self, msg_id, {}))
         if msg is None:
             return False
         self.server_socket.send(msg)

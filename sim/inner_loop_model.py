@@ -38,6 +38,7 @@ from offboard.frames import (
     wrap_pi,
 )
 
+
 @dataclass(frozen=True)
 class AxisModel:
     """One axis: y = gain G(s) e^(-delay_s s) u; order 'first' (tau) or 'second' (wn, zeta)."""

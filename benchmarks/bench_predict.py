@@ -1,0 +1,105 @@
+"""Does the simulated vehicle predict the recorded real flights? `python benchmarks/bench_predict.py
+[--seeds N]`
+
+Flies `offboard sim` (lockstep, loopback, a vehicle process per run) with the `figure-eight-predicted`
+preset of configs/px4-sih.toml and configs/ardupilot-sitl.toml (the figure-eight, the identified
+inner loop, the estimate's error model) for N seeds of the estimate's error, and two variants that
+each leave one model out, then prints the RMS of the position error over t >= 10 s against the
+estimate (and against the truth, and the estimate's own error) next to the recorded real flights'
+(tests/data, the README's "Flights and what was measured"). The issue's target: the prediction
+within 30 % of the recorded RMS vs estimate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PRESET = "figure-eight-predicted"
+# the recorded runner flights (the README's table, reproduced by `offboard analyze` on tests/data), m
+RECORDED = {
+    "px4": {"config": "px4-sih.toml", "vs_estimate": 0.347, "runs": "240 to 347", "vs_truth": 0.815, "estimate": 0.533},
+    "ardupilot": {
+        "config": "ardupilot-sitl.toml",
+        "vs_estimate": 0.0194,
+        "runs": "19.4",
+        "vs_truth": 0.0374,
+        "estimate": 0.0218,
+    },
+}
+TOLERANCE = 0.30
+
+
+def variant_config(text: str, seed: int | None, inner_loop: str | None, estimate: bool) -> str:
+    """The config's text with the preset's [vehicle] line changed: the seed, the inner loop, or
+    the estimate's error model left out."""
+    pattern = re.compile(r"^(\[presets\.figure-eight-predicted\]\n(?:.*\n)*?)vehicle = \{(.*)\}$", re.M)
+    m = pattern.search(text)
+    if m is None:
+        raise SystemExit(f"no 'vehicle = {{...}}' line in [presets.{PRESET}]")
+    keys = [] if not estimate else [k.strip() for k in m.group(2).split(",") if k.strip()]
+    if seed is not None:
+        keys = [k for k in keys if not k.startswith("estimate_seed")] + [f"estimate_seed = {seed}"]
+    if inner_loop is not None:
+        keys.append(f'inner_loop = "{inner_loop}"')
+    return text[: m.start()] + m.group(1) + "vehicle = { " + ", ".join(keys) + " }" + text[m.end() :]
+
+
+def fly(autopilot: str, text: str, tmp: Path, name: str) -> dict:
+    cfg = tmp / f"{name}.toml"
+    cfg.write_text(text)
+    out = tmp / f"{name}.json"
+    cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(cfg), "--preset", PRESET]
+    cmd += ["--personality", autopilot, "--log-dir", str(tmp / name), "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    if proc.returncode != 0:
+        raise SystemExit(f"{name}: offboard sim exited {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.read_text())["truth"]
+
+
+def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
+    """One autopilot's rows: the seeds, the two variants, the recording and the verdict."""
+    text = (ROOT / "configs" / rec["config"]).read_text()
+    rows = [
+        (
+            f"{rec['config']} {PRESET}, seed {k}",
+            fly(autopilot, variant_config(text, k, None, True), tmp, f"{autopilot}-{k}"),
+        )
+        for k in range(1, seeds + 1)
+    ]
+    vs_est = [r["rms_vs_estimate_m"] for _, r in rows]
+    paper = fly(autopilot, variant_config(text, 1, "paper", True), tmp, f"{autopilot}-paper")
+    exact = fly(autopilot, variant_config(text, None, None, False), tmp, f"{autopilot}-exact")
+    rows += [("  the same, the paper's attitude law (seed 1)", paper), ("  the same, the estimate = the truth", exact)]
+    for name, r in rows:
+        figures = (r["rms_vs_estimate_m"], r["rms_vs_truth_m"], r["estimate_error_rms_m"])
+        print(f"{name:58s} {figures[0] * 1e3:12.1f} {figures[1] * 1e3:9.1f} {figures[2] * 1e3:9.1f}")
+    recorded = f"  recorded real flight (runs {rec['runs']} mm)"
+    print(f"{recorded:58s} {rec['vs_estimate'] * 1e3:12.1f} {rec['vs_truth'] * 1e3:9.1f} {rec['estimate'] * 1e3:9.1f}")
+    mean = sum(vs_est) / len(vs_est)
+    ratio = mean / rec["vs_estimate"] - 1.0
+    verdict = "within" if abs(ratio) <= TOLERANCE else "NOT within"
+    print(
+        f"  predicted (mean of {len(vs_est)} seeds) {mean * 1e3:.1f} mm: {ratio:+.0%} of the recorded, {verdict} 30 %\n"
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3, help="seeds of the estimate's error per autopilot (default 3)")
+    args = ap.parse_args()
+    print(f"{'run':58s} {'vs estimate':>12s} {'vs truth':>9s} {'estimate':>9s}  (mm; RMS over t >= 10 s)")
+    with tempfile.TemporaryDirectory() as d:
+        for autopilot, rec in RECORDED.items():
+            report(autopilot, rec, args.seeds, Path(d))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -145,6 +145,8 @@ def write_records(
         "preset": cfg.preset,
         "autopilot": result.autopilot,
         "pacing": settings.pacing.value,
+        # who flew the reference: null for our controller, "position" for the autopilot's own
+        "baseline": None if settings.baseline.value == "none" else settings.baseline.value,
         "rate_hz": settings.rate_hz,
         "duration_s": settings.duration_s,
         "outcome": result.outcome.value,

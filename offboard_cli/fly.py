@@ -76,6 +76,19 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-<preset>/)")
     p.add_argument("--json", metavar="FILE", help="also write the JSON summary here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument(
+        "--baseline",
+        choices=["position"],
+        help="fly the same reference with the autopilot's own position controller "
+        "(SET_POSITION_TARGET_LOCAL_NED; PX4 OFFBOARD, ArduPilot GUIDED) instead of ours",
+    )
+
+
+def baseline_of(args: argparse.Namespace):
+    """The --baseline choice as the runner's Baseline."""
+    from offboard.runner import Baseline
+
+    return Baseline(args.baseline) if args.baseline else Baseline.NONE
 
 
 def positive(value, name):
@@ -106,7 +119,12 @@ def run_fly(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config, args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(
-        cfg, rate_hz=args.rate, duration_s=args.duration, pacing=pacing, autopilot=args.autopilot
+        cfg,
+        rate_hz=args.rate,
+        duration_s=args.duration,
+        pacing=pacing,
+        autopilot=args.autopilot,
+        baseline=baseline_of(args),
     )
     result, summary, log_dir = fly(cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet)
     report(result, summary, log_dir, settings)

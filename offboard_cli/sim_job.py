@@ -15,7 +15,7 @@ import sys
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import add_common, fly, report
+from offboard_cli.fly import add_common, baseline_of, fly, report
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -63,7 +63,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
     cfg = config_mod.load(args.config, args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
-    settings = RunnerSettings.from_config(cfg, pacing=pacing)
+    settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
     if args.log_dir is None:
         args.log_dir = str(default_log_dir(cfg.preset))
     vehicle = SimVehicle(
@@ -93,8 +93,8 @@ def run_sim(args: argparse.Namespace) -> int:
         reference = {}
 
         def compare(result):
-            if result.outcome is Outcome.INTERRUPTED:
-                return {}
+            if result.outcome is Outcome.INTERRUPTED or args.baseline:
+                return {}  # the in-process study flies our controller: no reference for a baseline
             reference.update(in_process(cfg, result))
             return reference
 

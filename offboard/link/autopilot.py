@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -146,6 +146,12 @@ class Autopilot:
     telemetry_source: Source
     hover_thrust_param: str
     engage_order: tuple[str, ...]  # "arm" and "offboard", in the order the autopilot wants them
+    # the position baseline (SET_POSITION_TARGET_LOCAL_NED; position_baseline()): a landed start
+    # needs the autopilot's own NAV_TAKEOFF after arming (ArduPilot GUIDED keeps a landed vehicle
+    # on the ground under position targets), and the offboard mode is one where the autopilot
+    # holds position on its own, so a vehicle armed in it is taken over as from a hold
+    takeoff_when_landed: bool = False
+    offboard_holds_position: bool = False
 
     @property
     def name(self) -> str:
@@ -200,6 +206,21 @@ class Autopilot:
     def fallback_hold_mode(self) -> int | None:
         """Where to go when the hold mode is refused (ArduPilot GUIDED needs a position)."""
         return self.land_mode if self.kind is AutopilotKind.ARDUPILOT else None
+
+    def position_baseline(self) -> Autopilot:
+        """The profile for flying the reference with the autopilot's own position controller: PX4
+        in OFFBOARD as for attitude setpoints; ArduPilot in GUIDED (GUIDED_NOGPS takes no position
+        target), after NAV_TAKEOFF when landed, and BRAKE to hold: GUIDED itself would keep flying
+        the last target, velocity feed-forward included, until its timeout."""
+        if self.kind is AutopilotKind.PX4:
+            return self
+        return replace(
+            self,
+            offboard_mode=int(CopterMode.GUIDED),
+            hold_mode=int(CopterMode.BRAKE),
+            takeoff_when_landed=True,
+            offboard_holds_position=True,
+        )
 
     # -- parameters -------------------------------------------------------------------------
     def decode_param(self, value: float, param_type: int) -> float:

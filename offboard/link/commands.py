@@ -180,6 +180,10 @@ class CommandClient:
             "ARM" if arm else "DISARM",
         )
 
+    def takeoff(self, altitude_m: float) -> Command:
+        """MAV_CMD_NAV_TAKEOFF to altitude_m above home (param 7; ArduPilot Copter in GUIDED)."""
+        return self.send(mav.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m), "TAKEOFF")
+
     def set_mode(self, custom_mode: int) -> Command:
         ap = self.autopilot
         assert ap is not None, "set_mode needs the autopilot identified"

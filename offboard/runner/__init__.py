@@ -39,13 +39,14 @@ from offboard.runner.outcome import EXIT_CODES, Event, Fault, FaultReport, Fligh
 from offboard.runner.phases import Phase
 from offboard.runner.plan import EngageStep, FlightPlan, VehicleAtStart, make_plan
 from offboard.runner.runner import Runner
-from offboard.runner.settings import Pacing, RunnerSettings
+from offboard.runner.settings import Baseline, Pacing, RunnerSettings
 from offboard.runner.stream import Timing
 
 __all__ = [
     "EXIT_CODES",
     "FLIGHT_COLUMNS",
     "Answer",
+    "Baseline",
     "CycleRecord",
     "Engage",
     "EngageStep",

@@ -26,8 +26,16 @@ class Answer(Enum):
 class Engage:
     """`step(now)` while engaging, `check(now)` once the last step was sent."""
 
-    def __init__(self, link: Link, autopilot: Autopilot, steps: tuple[EngageStep, ...], journal: Journal):
+    def __init__(
+        self,
+        link: Link,
+        autopilot: Autopilot,
+        steps: tuple[EngageStep, ...],
+        journal: Journal,
+        takeoff_alt_m: float = 0.0,
+    ):
         self.link = link
+        self.takeoff_alt_m = takeoff_alt_m  # a TAKEOFF step's altitude above home
         self.autopilot = autopilot
         self.journal = journal
         self.pending: list[EngageStep] = list(steps)
@@ -70,6 +78,8 @@ class Engage:
         if step is EngageStep.ARM:
             self.armed_by_us = True
             return self.link.commands.arm(True)
+        if step is EngageStep.TAKEOFF:
+            return self.link.commands.takeoff(self.takeoff_alt_m)
         return self.link.commands.set_mode(self.autopilot.offboard_mode)
 
     def _taken(self, step: EngageStep) -> bool:
@@ -77,6 +87,8 @@ class Engage:
         hb = self.link.connection.vehicle
         if hb is None:
             return False
+        if step is EngageStep.TAKEOFF:
+            return False  # no heartbeat field shows a take-off: only its ACK confirms it
         return hb.armed if step is EngageStep.ARM else self.autopilot.is_offboard(hb.custom_mode)
 
     def _resolve(self, cmd: Command, now: float) -> None:
@@ -99,7 +111,9 @@ class Engage:
             self.pending.insert(0, step)
             self._retry_at_s = now + cmd.retry_s
             return
-        what = "arm" if step is EngageStep.ARM else f"switch to {self.autopilot.offboard_name}"
+        what = {EngageStep.ARM: "arm", EngageStep.TAKEOFF: f"take off to {self.takeoff_alt_m:g} m"}.get(
+            step, f"switch to {self.autopilot.offboard_name}"
+        )
         hint = self.link.connection.signing_hint() if cmd.timed_out else ""
         raise Abort(Outcome.REFUSED, f"vehicle refused to {what}: {cmd.describe()}{self._vehicle_says(cmd)}{hint}")
 

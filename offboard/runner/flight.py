@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from offboard import frames
 from offboard.config import Config
@@ -22,6 +22,7 @@ from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
+from offboard.link.position_target import InvalidPositionTargetError, PositionTargetSetpoint
 from offboard.link.setpoint import (
     AttitudeSetpoint,
     InvalidSetpointError,
@@ -50,6 +51,82 @@ StepFn = Callable[
     tuple[AttitudeThrustCommand, PositionAdaptiveState, OuterDiagnostics],
 ]
 
+# what one cycle sends: ours an attitude and thrust, the baseline a position target
+Setpoint = AttitudeSetpoint | PositionTargetSetpoint
+
+
+@dataclass(frozen=True)
+class Produced:
+    """A producer's answer for one cycle: the setpoint, the adaptive state after it, and the
+    record's fields it fills (command columns and estimates; what it leaves out stays NaN)."""
+
+    setpoint: Setpoint
+    adaptive: PositionAdaptiveState
+    fields: dict[str, Any]
+
+
+class SetpointProducer(Protocol):
+    """Who turns the reference into the setpoint the flight streams (the one seam between our
+    controller and the baseline: the phases, the failsafes and the record stay the same).
+    `produce` raises OutOfBoundsError for a state outside the bounds' domain, and
+    ValueError / ArithmeticError for anything that must not be sent."""
+
+    def safe_setpoint(self, state: VehicleState, plan: FlightPlan) -> Setpoint: ...
+
+    def produce(
+        self,
+        st: TranslationalState,
+        ref: ReferenceSample,
+        params: OuterParams,
+        adaptive: PositionAdaptiveState,
+        dt_s: float,
+        plan: FlightPlan,
+    ) -> Produced: ...
+
+    def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]: ...
+
+
+class AttitudeProducer:
+    """Ours: the outer law's thrust vector, as SET_ATTITUDE_TARGET."""
+
+    def __init__(self, cfg: Config, thrust_model: ThrustModel, thrust_range: ThrustRange, step_fn: StepFn):
+        self.cfg = cfg
+        self.thrust_model = thrust_model
+        self.thrust_range = thrust_range
+        self.step_fn = step_fn
+
+    def safe_setpoint(self, state: VehicleState, plan: FlightPlan) -> Setpoint:
+        """Level at zero thrust on the ground, else the current attitude at hover thrust."""
+        if plan.landed_start:
+            return hold_setpoint(level_attitude_enu(state.yaw_enu_rad), 0.0)
+        return hold_setpoint(state.R_enu_from_flu, self.thrust_model.hover_thrust_norm)
+
+    def produce(
+        self,
+        st: TranslationalState,
+        ref: ReferenceSample,
+        params: OuterParams,
+        adaptive: PositionAdaptiveState,
+        dt_s: float,
+        plan: FlightPlan,
+    ) -> Produced:
+        cmd, adaptive, diag = self.step_fn(st, ref, params, adaptive, dt_s)
+        sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad)
+        return Produced(sp, adaptive, {**self._command(cmd, diag, sp), **self.estimates(adaptive)})
+
+    def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]:
+        return {"eta_hat_m_s2": adaptive.eta_hat_m_s2, "disturbance_hat_m_s2": adaptive.disturbance_hat_m_s2}
+
+    @staticmethod
+    def _command(cmd: AttitudeThrustCommand, diag: OuterDiagnostics, sp: AttitudeSetpoint) -> dict[str, Any]:
+        return {
+            "thrust_n": cmd.thrust_n,
+            "tilt_limited": float(diag.tilt_limited),
+            "q_wxyz_ned_frd": sp.q_wxyz_ned_frd,
+            "thrust_norm": sp.thrust_norm,
+            "rate_frd_rad_s": sp.rate_frd_rad_s or NAN3,
+        }
+
 
 @dataclass(frozen=True)
 class FlightStep:
@@ -58,7 +135,7 @@ class FlightStep:
 
     phase: Phase
     notes: tuple[str, ...]
-    setpoint: AttitudeSetpoint | None
+    setpoint: Setpoint | None
     record: CycleRecord | None
     finished: bool = False
     fault: FaultFound | None = None
@@ -75,8 +152,10 @@ class FlightControl:
         step_fn: StepFn,
         journal: Journal,
         truth: GroundTruth | None = None,
+        producer: SetpointProducer | None = None,
     ):
         self.cfg = cfg
+        self.producer = producer or AttitudeProducer(cfg, thrust_model, thrust_range, step_fn)
         self.truth = truth
         self.s = settings
         self.plan = plan
@@ -92,12 +171,9 @@ class FlightControl:
         self._settle_t0_s = 0.0
         self._settled_since_s: float | None = None
 
-    def safe_setpoint(self, state: VehicleState) -> AttitudeSetpoint:
-        """What streams before the flight: level at zero thrust on the ground, else the current
-        attitude at hover thrust."""
-        if self.plan.landed_start:
-            return hold_setpoint(level_attitude_enu(state.yaw_enu_rad), 0.0)
-        return hold_setpoint(state.R_enu_from_flu, self.thrust_model.hover_thrust_norm)
+    def safe_setpoint(self, state: VehicleState) -> Setpoint:
+        """What streams before the flight (the producer's: see AttitudeProducer, baseline)."""
+        return self.producer.safe_setpoint(state, self.plan)
 
     def start(self, state: VehicleState) -> tuple[Phase, str]:
         """Start (or restart) the flight clock on this state: the first flying phase and its log line."""
@@ -132,20 +208,24 @@ class FlightControl:
         finished = phase is Phase.SCENARIO and tf - (self.scenario_t0_s or 0.0) >= self.s.duration_s - END_TOLERANCE_S
         dt = self._dt(state.t_vehicle_s)
         try:
-            cmd, adaptive, diag = self.step_fn(st, ref, params, self.adaptive, dt)
-            sp = setpoint_from_command(
-                cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad
-            )
+            produced = self.producer.produce(st, ref, params, self.adaptive, dt, self.plan)
         except OutOfBoundsError as exc:
             # keep the state that ended the flight in the record: it is the bound violation
             fault = FaultFound(Fault.OUT_OF_BOUNDS, f"state outside the bounds' domain: {exc}")
-            return FlightStep(phase, notes, None, self._record(state, tf, st, ref, phase, now), fault=fault)
-        except (NonFiniteCommandError, InvalidSetpointError, ValueError, ArithmeticError) as exc:
+            fields = self.producer.estimates(self.adaptive)
+            return FlightStep(phase, notes, None, self._record(state, tf, st, ref, phase, now, fields), fault=fault)
+        except (
+            NonFiniteCommandError,
+            InvalidSetpointError,
+            InvalidPositionTargetError,
+            ValueError,
+            ArithmeticError,
+        ) as exc:
             fault = FaultFound(Fault.NON_FINITE, f"{type(exc).__name__}: {exc}")
             return FlightStep(phase, notes, None, None, fault=fault)
-        self.adaptive = adaptive
-        record = self._record(state, tf, st, ref, phase, now, cmd, diag, sp)
-        return FlightStep(phase, notes, sp, record, finished)
+        self.adaptive = produced.adaptive
+        record = self._record(state, tf, st, ref, phase, now, produced.fields)
+        return FlightStep(phase, notes, produced.setpoint, record, finished)
 
     def status(self, record: CycleRecord) -> dict[str, Any]:
         """The display's status line."""
@@ -209,22 +289,12 @@ class FlightControl:
         ref: ReferenceSample,
         phase: Phase,
         now: float,
-        cmd: AttitudeThrustCommand | None = None,
-        diag: OuterDiagnostics | None = None,
-        sp: AttitudeSetpoint | None = None,
+        fields: dict[str, Any],
     ) -> CycleRecord:
-        """The cycle's record; without a command (a bound violation) its fields stay NaN."""
+        """The cycle's record with the producer's fields (without a command, after a bound
+        violation, or the baseline's: the command columns stay NaN)."""
         roll, pitch, yaw = frames.euler_zyx_from_matrix(state.R_enu_from_flu)
         age_pos, age_att = state.ages_s(now)
-        command: dict[str, Any] = {}
-        if cmd is not None and diag is not None and sp is not None:
-            command = {
-                "thrust_n": cmd.thrust_n,
-                "tilt_limited": float(diag.tilt_limited),
-                "q_wxyz_ned_frd": sp.q_wxyz_ned_frd,
-                "thrust_norm": sp.thrust_norm,
-                "rate_frd_rad_s": sp.rate_frd_rad_s or NAN3,
-            }
         return CycleRecord(
             pos_enu_m=st.pos_enu_m,
             vel_enu_m_s=st.vel_enu_m_s,
@@ -233,15 +303,13 @@ class FlightControl:
             pitch_rad=pitch,
             yaw_enu_rad=yaw,
             yaw_ref_enu_rad=ref.yaw_enu_rad,
-            eta_hat_m_s2=self.adaptive.eta_hat_m_s2,
-            disturbance_hat_m_s2=self.adaptive.disturbance_hat_m_s2,
             phase=phase,
             t_flight_s=tf,
             t_vehicle_s=state.t_vehicle_s,
             age_position_s=age_pos,
             age_attitude_s=age_att,
             truth_enu_m=self._truth_of(state),
-            **command,
+            **fields,
         )
 
     def _truth_of(self, state: VehicleState) -> Vec3:

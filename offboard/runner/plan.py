@@ -39,6 +39,7 @@ class Reference(Protocol):
 class EngageStep(str, Enum):
     ARM = "arm"
     OFFBOARD = "offboard"  # the autopilot's offboard mode (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS)
+    TAKEOFF = "takeoff"  # MAV_CMD_NAV_TAKEOFF (the position baseline on ArduPilot, landed)
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class FlightPlan:
     engage_steps: tuple[EngageStep, ...]
     prestream: bool  # False when the autopilot already applies setpoints in its current mode
     refusal: str | None  # why this vehicle must not be flown as it is, or None
+    takeoff_alt_m: float = 0.0  # NAV_TAKEOFF's altitude above the take-off point (the initial height)
 
     @property
     def start_error_m(self) -> float:
@@ -122,21 +124,25 @@ def _transfer(cfg: Config, s: RunnerSettings, params: OuterParams, start: Vec3, 
     return Transfer(duration, ref, replace(params, bounds=bounds))
 
 
-def engage_steps(ap: Autopilot, armed: bool, custom_mode: int) -> tuple[EngageStep, ...]:
-    """The autopilot's engage order without the steps the vehicle has already taken."""
+def engage_steps(ap: Autopilot, armed: bool, custom_mode: int, landed: bool = False) -> tuple[EngageStep, ...]:
+    """The autopilot's engage order without the steps the vehicle has already taken; then the
+    autopilot's own take-off where its profile needs one for a landed start."""
     steps = tuple(
         EngageStep(step)
         for step in ap.engage_order
         if not (step == EngageStep.ARM and armed) and not (step == EngageStep.OFFBOARD and ap.is_offboard(custom_mode))
     )
-    return steps or (EngageStep.OFFBOARD,)
+    steps = steps or (EngageStep.OFFBOARD,)
+    if ap.takeoff_when_landed and landed:
+        steps += (EngageStep.TAKEOFF,)
+    return steps
 
 
 def make_plan(cfg: Config, s: RunnerSettings, ap: Autopilot, v: VehicleAtStart) -> FlightPlan:
     """The plan for this vehicle; `refusal` is set when it is already armed in its offboard mode
     (someone else may be flying it)."""
     refusal = None
-    if v.armed and ap.is_offboard(v.custom_mode):
+    if v.armed and ap.is_offboard(v.custom_mode) and not ap.offboard_holds_position:
         refusal = f"vehicle is already armed in {ap.offboard_name}: switch it to a hold mode first"
     origin, note, at_vehicle = _origin(cfg, s, v)
     start = (v.pos_enu_m[0] - origin[0], v.pos_enu_m[1] - origin[1], v.pos_enu_m[2] - origin[2])
@@ -156,7 +162,8 @@ def make_plan(cfg: Config, s: RunnerSettings, ap: Autopilot, v: VehicleAtStart) 
         transfer=_transfer(cfg, s, params, start, v.yaw_enu_rad) if needs_transfer else None,
         params=params,
         reference=reference,
-        engage_steps=engage_steps(ap, v.armed, v.custom_mode),
+        engage_steps=engage_steps(ap, v.armed, v.custom_mode, v.landed),
         prestream=not (v.armed and ap.applies_setpoints_in(v.custom_mode)),
         refusal=refusal,
+        takeoff_alt_m=s.origin_altitude_m + init[2],
     )

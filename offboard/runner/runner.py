@@ -12,9 +12,10 @@ from offboard.control.outer_loop import outer_step
 from offboard.link.connection import LinkError
 from offboard.link.link import Link
 from offboard.link.telemetry import VehicleState
+from offboard.runner.baseline import PositionBaseline
 from offboard.runner.cycle import CycleRecord
 from offboard.runner.engage import Answer, Engage
-from offboard.runner.flight import FlightControl, StepFn
+from offboard.runner.flight import FlightControl, SetpointProducer, StepFn
 from offboard.runner.handover import Handover, failsafe_abort
 from offboard.runner.journal import Display, Journal, SignalWatch
 from offboard.runner.monitor import FaultFound, Monitor, Tick
@@ -24,7 +25,7 @@ from offboard.runner.params import ChangedParams
 from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import EngageStep, FlightPlan, make_plan
 from offboard.runner.readiness import Anchoring, at_start_now, wait_ready
-from offboard.runner.settings import RunnerSettings
+from offboard.runner.settings import Baseline, RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
 
@@ -132,6 +133,7 @@ class Runner:
         return replace(vehicle, at_start=at_start_now(self.link, vehicle.at_start))
 
     def _prepare(self, vehicle: VehicleSetup) -> _Flight:
+        vehicle, producer = self._producer(vehicle)
         cfg, s, ap, j = self.cfg, self.s, vehicle.autopilot, self.journal
         plan = make_plan(cfg, s, ap, vehicle.at_start)
         j.info.update(
@@ -150,15 +152,37 @@ class Runner:
         return _Flight(
             vehicle,
             plan,
-            Engage(self.link, ap, plan.engage_steps, j),
+            Engage(self.link, ap, plan.engage_steps, j, plan.takeoff_alt_m),
             Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s),
             FlightControl(
-                cfg, s, plan, vehicle.thrust_model, vehicle.thrust_range, self.step_fn, j, self.link.telemetry.truth
+                cfg,
+                s,
+                plan,
+                vehicle.thrust_model,
+                vehicle.thrust_range,
+                self.step_fn,
+                j,
+                self.link.telemetry.truth,
+                producer,
             ),
             Handover(self.link, ap, s, j, lambda: self.signals.received is not None, self.changed_params),
             SetpointStream(self.link, self.timing),
             Anchoring(cfg, s, ap, vehicle.at_start, self.link),
         )
+
+    def _producer(self, vehicle: VehicleSetup) -> tuple[VehicleSetup, SetpointProducer | None]:
+        """Who produces the setpoints: our outer law (None: the default), or with --baseline
+        position the autopilot's own position controller, under its position_baseline() profile."""
+        if self.s.baseline is not Baseline.POSITION:
+            return vehicle, None
+        ap = vehicle.autopilot.position_baseline()
+        self.journal.info["baseline"] = self.s.baseline.value
+        self.journal.log(
+            "plan",
+            f"baseline: the reference goes to {ap.name}'s own position controller as "
+            f"SET_POSITION_TARGET_LOCAL_NED in {ap.offboard_name}",
+        )
+        return replace(vehicle, autopilot=ap), PositionBaseline()
 
     def _stream(self, f: _Flight) -> tuple[FaultFound | None, float]:
         """Stream until the flight is over (None) or a fault is found; and the cycle's time."""
@@ -171,7 +195,8 @@ class Runner:
             )
             self._enter(Phase.ENGAGE)
         else:
-            steps = " and ".join("arming" if x is EngageStep.ARM else ap.offboard_name for x in f.plan.engage_steps)
+            names = {EngageStep.ARM: "arming", EngageStep.TAKEOFF: "take-off"}
+            steps = " and ".join(names.get(x, ap.offboard_name) for x in f.plan.engage_steps)
             self._enter(Phase.PRESTREAM)
             self.journal.log("prestream", f"streaming hold setpoints for {self.s.prestream_s:g} s before {steps}")
         pacer = make_pacer(

@@ -21,6 +21,14 @@ class Pacing(str, Enum):
     LOCKSTEP = "lockstep"  # driven by a simulated vehicle's telemetry (one period per setpoint)
 
 
+class Baseline(str, Enum):
+    """Who flies the reference: our outer law (NONE: SET_ATTITUDE_TARGET), or the autopilot's own
+    position controller (POSITION: SET_POSITION_TARGET_LOCAL_NED, offboard.runner.baseline)."""
+
+    NONE = "none"
+    POSITION = "position"
+
+
 class HoverThrustSource(str, Enum):
     CONFIG = "config"
     VEHICLE = "vehicle"  # MPC_THR_HOVER / MOT_THST_HOVER when reported
@@ -67,6 +75,7 @@ class RunnerSettings:
     end_action: EndAction
     failsafe_action: FailsafeAction
     land_timeout_s: float
+    baseline: Baseline  # a command-line choice (--baseline), not a config key
 
     @staticmethod
     def from_config(
@@ -75,6 +84,7 @@ class RunnerSettings:
         duration_s: float | None = None,
         pacing: Pacing = Pacing.REALTIME,
         autopilot: str = "auto",
+        baseline: Baseline = Baseline.NONE,
     ) -> RunnerSettings:
         """The validated [runner] table of `cfg`; rate_hz / duration_s override the config's."""
         rate = float(rate_hz) if rate_hz is not None else cfg.rates.outer_hz
@@ -88,4 +98,6 @@ class RunnerSettings:
         r["airborne_anchor"] = AirborneAnchor(r["airborne_anchor"])
         r["end_action"] = EndAction(r["end_action"])
         r["failsafe_action"] = FailsafeAction(r["failsafe_action"])
-        return RunnerSettings(rate_hz=rate, duration_s=duration, pacing=pacing, autopilot=autopilot, **r)
+        return RunnerSettings(
+            rate_hz=rate, duration_s=duration, pacing=pacing, autopilot=autopilot, baseline=baseline, **r
+        )

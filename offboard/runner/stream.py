@@ -1,4 +1,5 @@
-"""The setpoint stream: SET_ATTITUDE_TARGET encoded, packed and written, with the loop's timing
+"""The setpoint stream: SET_ATTITUDE_TARGET (ours) or SET_POSITION_TARGET_LOCAL_NED (the
+position baseline) encoded, packed and written, with the loop's timing
 (period between flying sends, compute, the send itself, the telemetry age of the state used)."""
 
 from __future__ import annotations
@@ -9,8 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from offboard.link import position_target, setpoint
 from offboard.link.link import Link
-from offboard.link.setpoint import AttitudeSetpoint, encode
+from offboard.link.position_target import PositionTargetSetpoint
+from offboard.link.setpoint import AttitudeSetpoint
 
 
 def _stats(xs: list[float]) -> dict[str, float] | None:
@@ -61,10 +64,14 @@ class SetpointStream:
         self.timing = timing
         self._last_send_s: float | None = None
 
-    def send(self, sp: AttitudeSetpoint, now: float, flying: bool) -> Sent:
+    def send(self, sp: AttitudeSetpoint | PositionTargetSetpoint, now: float, flying: bool) -> Sent:
         """Encode and send; a flying send's period (from the previous send) goes into the timing."""
         c = self.link.connection
-        buf = c.pack(encode(c.mav, sp, c.target_system, c.target_component, c.time_boot_ms()))
+        if isinstance(sp, PositionTargetSetpoint):
+            msg = position_target.encode(c.mav, sp, c.target_system, c.target_component, c.time_boot_ms())
+        else:
+            msg = setpoint.encode(c.mav, sp, c.target_system, c.target_component, c.time_boot_ms())
+        buf = c.pack(msg)
         encoded_s, encoded_cpu_s = time.perf_counter(), time.thread_time()
         c.write(buf)
         sent_s = time.perf_counter()

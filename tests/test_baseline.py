@@ -1,0 +1,256 @@
+"""The position baseline (`--baseline position`): the reference flown by the autopilot's own
+position controller through SET_POSITION_TARGET_LOCAL_NED. The encoding (exact fields, NED/ENU and
+yaw, decoded back by the simulated vehicle), the plan and engage steps of the baseline profile, the
+producer's failsafe and record, and whole loopback flights with each personality."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from runner_support import ROOT
+from test_runner_phases import AIRBORNE, CFG, S, state
+
+from offboard import config
+from offboard.analysis import analyze_inputs
+from offboard.control.types import ReferenceSample
+from offboard.flight_log import metrics_of
+from offboard.link import position_target as pt
+from offboard.link.autopilot import ARDUPILOT, PX4
+from offboard.link.endpoint import parse_endpoint
+from offboard.link.link import Link
+from offboard.link.mav import mavlink
+from offboard.link.modes import CopterMode
+from offboard.link.setpoint import thrust_range
+from offboard.runner import Baseline, EngageStep, Fault, Outcome, Pacing, Phase, Runner, RunnerSettings, make_plan
+from offboard.runner.baseline import PositionBaseline
+from offboard.runner.flight import FlightControl
+from offboard.runner.journal import Journal
+from offboard.runner.plan import VehicleAtStart
+from offboard.thrust_model import ThrustModel
+from sim.setpoint import position_target_of as sim_decode
+from sim.vehicle_process import SimVehicle
+
+SIH = ROOT / "configs" / "px4-sih.toml"
+ARDU = ROOT / "configs" / "ardupilot-sitl.toml"
+
+# a reference sample of the scenario frame (ENU), and the origin of that frame in the local frame
+REF = ReferenceSample((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.01, 0.02, 0.03), math.radians(30.0))
+ORIGIN = (10.0, 20.0, -0.5)
+
+
+def _wire(sp: pt.PositionTargetSetpoint):
+    """Encode, pack and parse again: the message as the vehicle receives it."""
+    m = mavlink().MAVLink(None, srcSystem=255, srcComponent=190)
+    buf = pt.encode(m, sp, 1, 1, 1234).pack(m)
+    return mavlink().MAVLink(None).parse_char(buf)
+
+
+# ---- the encoding --------------------------------------------------------------------------------
+
+
+def test_the_message_carries_the_reference_in_local_ned_with_its_yaw():
+    msg = _wire(pt.position_target_of(REF, ORIGIN))
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (msg.time_boot_ms, msg.target_system, msg.target_component) == (1234, 1, 1)
+    assert msg.coordinate_frame == mav.MAV_FRAME_LOCAL_NED
+    # position, velocity, acceleration and yaw used; the yaw rate ignored; accelerations, not forces
+    assert msg.type_mask == mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    assert not msg.type_mask & mav.POSITION_TARGET_TYPEMASK_FORCE_SET
+    # NED: north = ENU y, east = ENU x, down = -ENU z; the position moved by the origin first
+    assert (msg.x, msg.y, msg.z) == pytest.approx((22.0, 11.0, -2.5), abs=1e-6)
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.2, 0.1, -0.3), abs=1e-6)
+    assert (msg.afx, msg.afy, msg.afz) == pytest.approx((0.02, 0.01, -0.03), abs=1e-6)
+    # ENU yaw 30 deg (from east, counter-clockwise) is heading 60 deg (from north, clockwise)
+    assert msg.yaw == pytest.approx(math.radians(60.0), abs=1e-6)
+    assert msg.yaw_rate == 0.0
+
+
+@pytest.mark.parametrize("yaw_enu_deg", [-179.0, -90.0, 0.0, 45.0, 90.0, 135.0, 180.0])
+def test_the_target_round_trips_through_our_inverse_and_the_vehicles_decoder(yaw_enu_deg):
+    ref = ReferenceSample(REF.pos_enu_m, REF.vel_enu_m_s, REF.acc_enu_m_s2, math.radians(yaw_enu_deg))
+    sp = pt.position_target_of(ref, ORIGIN)
+    back = pt.reference_of(sp, ORIGIN)
+    assert back.pos_enu_m == pytest.approx(ref.pos_enu_m, abs=1e-12)
+    assert back.vel_enu_m_s == pytest.approx(ref.vel_enu_m_s) and back.acc_enu_m_s2 == pytest.approx(ref.acc_enu_m_s2)
+    assert math.cos(back.yaw_enu_rad - ref.yaw_enu_rad) == pytest.approx(1.0, abs=1e-12)
+    # what the simulated vehicle reads from the wire: the local ENU target, every field used
+    got = sim_decode(_wire(sp))
+    assert not isinstance(got, str)
+    local = tuple(r + o for r, o in zip(ref.pos_enu_m, ORIGIN))
+    assert got.pos_enu_m == pytest.approx(local, abs=1e-5)  # float32 on the wire
+    assert got.vel_enu_m_s == pytest.approx(ref.vel_enu_m_s, abs=1e-6)
+    assert got.acc_enu_m_s2 == pytest.approx(ref.acc_enu_m_s2, abs=1e-6)
+    assert got.yaw_enu_rad is not None and math.cos(got.yaw_enu_rad - ref.yaw_enu_rad) == pytest.approx(1.0, abs=1e-9)
+    assert got.yaw_rate_rad_s is None
+
+
+def test_a_non_finite_reference_is_never_encoded():
+    with pytest.raises(pt.InvalidPositionTargetError):
+        pt.position_target_of(ReferenceSample((math.nan, 0.0, 0.0)), ORIGIN)
+    with pytest.raises(pt.InvalidPositionTargetError):
+        pt.position_target_of(REF, (0.0, math.inf, 0.0))
+    bad = pt.PositionTargetSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, math.nan, 0.0), 0.0)
+    with pytest.raises(pt.InvalidPositionTargetError):
+        pt.encode(mavlink().MAVLink(None), bad, 1, 1, 0)
+
+
+# ---- the baseline profile and plan ---------------------------------------------------------------
+
+
+def test_the_baseline_profiles():
+    assert PX4.position_baseline() is PX4  # OFFBOARD takes position targets as it takes attitudes
+    ap = ARDUPILOT.position_baseline()
+    assert ap.offboard_mode == CopterMode.GUIDED and ap.hold_mode == CopterMode.BRAKE
+    assert ap.takeoff_when_landed and ap.is_offboard(CopterMode.GUIDED)
+    assert not ap.is_offboard(CopterMode.GUIDED_NOGPS)  # takes no position target
+    assert ARDUPILOT.offboard_mode == CopterMode.GUIDED_NOGPS  # ours is unchanged
+
+
+def test_ardupilot_landed_arms_in_guided_then_takes_off_to_the_initial_height():
+    cfg = config.load(ARDU, "figure-eight")
+    s = RunnerSettings.from_config(cfg, baseline=Baseline.POSITION)
+    landed = VehicleAtStart((0.0, 0.0, 0.0), 0.0, False, int(CopterMode.STABILIZE), mav.MAV_LANDED_STATE_ON_GROUND)
+    plan = make_plan(cfg, s, ARDUPILOT.position_baseline(), landed)
+    assert plan.engage_steps == (EngageStep.OFFBOARD, EngageStep.ARM, EngageStep.TAKEOFF)
+    assert plan.takeoff_alt_m == pytest.approx(3.0) and plan.transfer is not None
+    # ours: no take-off command, GUIDED_NOGPS
+    assert make_plan(cfg, s, ARDUPILOT, landed).engage_steps == (EngageStep.OFFBOARD, EngageStep.ARM)
+    # armed in GUIDED (ArduPilot holding on its own) is taken over, not refused
+    hovering = VehicleAtStart((0.0, 0.0, 3.0), 0.0, True, int(CopterMode.GUIDED), mav.MAV_LANDED_STATE_IN_AIR)
+    plan = make_plan(cfg, s, ARDUPILOT.position_baseline(), hovering)
+    assert plan.refusal is None and plan.engage_steps == (EngageStep.OFFBOARD,) and not plan.prestream
+
+
+# ---- the producer in the flight phase ------------------------------------------------------------
+
+
+def baseline_control(v: VehicleAtStart) -> FlightControl:
+    model = ThrustModel(CFG.model.mass_kg, CFG.model.gravity_m_s2, 0.5)
+    rng = thrust_range(model, CFG.limits.thrust_min_n, CFG.limits.thrust_max_n)
+    plan = make_plan(CFG, S, PX4, v)
+
+    def no_outer_law(*args):
+        pytest.fail("the outer law ran for the baseline")
+
+    return FlightControl(CFG, S, plan, model, rng, no_outer_law, Journal(lambda: 0.0), None, PositionBaseline())
+
+
+def test_the_baseline_sends_the_reference_and_records_no_outer_law():
+    fc = baseline_control(AIRBORNE)
+    assert fc.start(state(0.0))[0] is Phase.SCENARIO
+    step = fc.step(state(0.5), Phase.SCENARIO, 0.5)
+    assert step.fault is None and isinstance(step.setpoint, pt.PositionTargetSetpoint)
+    ref = fc.plan.reference.sample(0.5)
+    assert step.setpoint == pt.position_target_of(ref, fc.plan.origin_enu_m)
+    rec = step.record
+    assert rec is not None and rec.pos_ref_enu_m == ref.pos_enu_m
+    for value in (rec.thrust_n, rec.tilt_limited, rec.thrust_norm, *rec.q_wxyz_ned_frd, *rec.eta_hat_m_s2):
+        assert math.isnan(value)
+    # before the flight: stay where you are
+    hold = fc.safe_setpoint(state(0.0, (1.0, 2.0, 3.0)))
+    assert isinstance(hold, pt.PositionTargetSetpoint) and hold.pos_ned_m == (2.0, 1.0, -3.0)
+    assert hold.vel_ned_m_s == (0.0, 0.0, 0.0)
+
+
+def test_leaving_the_bounds_is_the_same_failsafe_for_the_baseline():
+    fc = baseline_control(AIRBORNE)
+    fc.start(state(0.0))
+    step = fc.step(state(0.01, (2.5, 0.0, 0.0)), Phase.SCENARIO, 0.01)
+    assert step.fault is not None and step.fault.fault is Fault.OUT_OF_BOUNDS and step.setpoint is None
+    assert step.record is not None and step.record.pos_enu_m[0] == 2.5
+
+
+# ---- loopback flights ----------------------------------------------------------------------------
+
+
+def sent_setpoints(tlog) -> dict[str, int]:
+    """How many SET_* setpoints we sent (source system 255 is the runner in the tlog)."""
+    counts = {"SET_POSITION_TARGET_LOCAL_NED": 0, "SET_ATTITUDE_TARGET": 0}
+    log = mavutil.mavlink_connection(str(tlog))
+    while (m := log.recv_match(type=list(counts))) is not None:
+        counts[m.get_type()] += 1
+    return counts
+
+
+# RMS vs estimate over t >= 10 s of the simulated vehicle's own position controller (sim/hold_controller:
+# PD + integral, no drag model) on the figure-eight, lockstep: PX4 personality 220.2 or 227.5 mm,
+# ArduPilot 36.35 or 36.93 mm, as the flight starts at vehicle time ~1 s or ~2 s (the set-up runs in
+# real time; the disturbance's phase moves with it); and our controller on the PX4 SIH config
+CASES = {
+    "px4": (SIH, "figure-eight", (0.215, 0.235), 0.0108),
+    "ardupilot": (ARDU, "figure-eight", (0.035, 0.0385), None),
+}
+
+
+@pytest.mark.parametrize("personality", list(CASES))
+def test_offboard_sim_baseline_position(tmp_path, personality):
+    cfg_path, preset, (rms_lo_m, rms_hi_m), ours_m = CASES[personality]
+    log_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(cfg_path), "--preset", preset]
+    cmd += ["--personality", personality, "--baseline", "position", "--log-dir", str(log_dir), "--quiet"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((log_dir / "summary.json").read_text())
+    assert summary["baseline"] == "position" and summary["outcome"] == "completed"
+    assert "in_process" not in summary  # the in-process study flies our controller
+    # only position targets went out (the pre-stream included), one per cycle
+    counts = sent_setpoints(log_dir / "flight.tlog")
+    assert counts["SET_ATTITUDE_TARGET"] == 0
+    assert summary["scenario_cycles"] == 4001  # the last row ends the flight: nothing sent for it
+    assert counts["SET_POSITION_TARGET_LOCAL_NED"] >= 4000
+    # the record: the same columns, the scenario rows, the outer law's columns NaN
+    m = summary["metrics"]
+    assert not m["bound_violation"]
+    assert rms_lo_m < m["rms_position_error_m"] < rms_hi_m
+    data = np.genfromtxt(log_dir / "flight.csv", delimiter=",", names=True)
+    assert np.isnan(data["U1"]).all() and np.isnan(data["thrust_norm"]).all()
+    assert (data["phase"] == 2).sum() == 4001
+    # offboard analyze treats it as any flight: the same figure from the files alone
+    res = analyze_inputs(str(log_dir), None)
+    assert res["rms_vs_estimate_m"] == pytest.approx(m["rms_position_error_m"], rel=1e-3)
+    if ours_m is not None:
+        assert ours_m * 10 < m["rms_position_error_m"]  # the simulated vehicle's own controller: far behind
+
+
+def test_ardupilot_baseline_from_the_ground_takes_off_with_nav_takeoff(tmp_path):
+    cfg = config.load(ARDU, "figure-eight")
+    settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, duration_s=12.0, baseline=Baseline.POSITION)
+    with SimVehicle("ardupilot", ARDU, "figure-eight", spawn="ground", lockstep=True) as v:
+        link = Link(parse_endpoint(v.connect), tlog_path=tmp_path / "flight.tlog")
+        try:
+            result = Runner(cfg, settings, link).run()
+        finally:
+            link.close()
+    assert result.outcome is Outcome.COMPLETED, result.reason
+    texts = [e.text for e in result.events]
+    steps = ("SET_MODE GUIDED accepted", "ARM accepted", "TAKEOFF accepted")
+    order = [t.split(" (")[0] for t in texts if t.split(" (")[0] in steps]
+    assert order == ["SET_MODE GUIDED accepted", "ARM accepted", "TAKEOFF accepted"]
+    assert "landed and disarmed" in " | ".join(texts)
+    m, rec, scn = metrics_of(result, cfg)
+    assert (rec.column("phase") == 0).any() and len(scn) == 1201 and not m["bound_violation"]
+    assert sent_setpoints(tmp_path / "flight.tlog")["SET_ATTITUDE_TARGET"] == 0
+
+
+@pytest.mark.slow
+def test_px4_baseline_from_the_ground_takes_off_in_offboard():
+    cfg = config.load(SIH)
+    settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, duration_s=12.0, baseline=Baseline.POSITION)
+    with SimVehicle("px4", SIH, None, spawn="ground", lockstep=True) as v:
+        link = Link(parse_endpoint(v.connect))
+        try:
+            result = Runner(cfg, settings, link).run()
+        finally:
+            link.close()
+    assert result.outcome is Outcome.COMPLETED, result.reason
+    texts = " | ".join(e.text for e in result.events)
+    assert "SET_MODE OFFBOARD accepted" in texts and "TAKEOFF" not in texts and "landed and disarmed" in texts
+    m, rec, scn = metrics_of(result, cfg)
+    assert (rec.column("phase") == 0).any() and len(scn) == 1201 and not m["bound_violation"]

@@ -19,10 +19,13 @@ def register(sub) -> None:
         "against the vehicle's estimate (flight.csv), against the simulator's ground truth "
         "(HIL_STATE_QUATERNION / SIM_STATE in a tlog) and the estimate's own error. DIR_OR_TLOG: a "
         "run directory (flight.csv, and second-link.tlog or flight.tlog for the truth) or a tlog "
-        "with a flight.csv beside it.",
+        "with a flight.csv beside it. Several: one column per flight, side by side (our controller "
+        "and `--baseline position` on the same config, or a recorded native flight).",
     )
-    p.add_argument("target", metavar="DIR_OR_TLOG")
-    p.add_argument("--second-link", metavar="TLOG", help="the tlog that carries the truth (default: see above)")
+    p.add_argument("target", metavar="DIR_OR_TLOG", nargs="+")
+    p.add_argument(
+        "--second-link", metavar="TLOG", help="the tlog that carries the truth (default: see above; one target only)"
+    )
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     p.set_defaults(func=run_analyze)
 
@@ -47,12 +50,49 @@ def format_table(res: dict) -> str:
     return "\n".join(lines)
 
 
-def run_analyze(args: argparse.Namespace) -> int:
+def flown_by(target: str) -> str:
+    """Who flew a recorded flight, from the summary.json beside its flight.csv: our controller, or
+    the autopilot's own position controller (`--baseline position`); unknown without a summary."""
+    path = Path(target)
+    summary = (path if path.is_dir() else path.parent) / "summary.json"
+    if not summary.is_file():
+        return "(no summary)"
     try:
-        res = analyze_inputs(args.target, args.second_link)
+        baseline = json.loads(summary.read_text()).get("baseline")
+    except (OSError, ValueError, AttributeError):
+        return "(no summary)"
+    return "ours" if baseline is None else f"autopilot ({baseline})"
+
+
+def format_side_by_side(targets: list[str], results: list[dict]) -> str:
+    """Several flights' figures, one column each (mm); '-' where a flight has no truth."""
+    width = max(24, *(len(Path(t).name) + 2 for t in targets))
+    head = f"{'RMS over t >= 10 s [mm]':<32}" + "".join(f"{Path(t).name:>{width}}" for t in targets)
+    lines = [head, f"{'flown by':<32}" + "".join(f"{flown_by(t):>{width}}" for t in targets)]
+    lines.append(f"{'rows at t >= 10 s':<32}" + "".join(f"{r['rows']:>{width}}" for r in results))
+    labels = [
+        ("vs the estimate", "rms_vs_estimate_m"),
+        ("vs the ground truth", "rms_vs_truth_m"),
+        ("the estimate's own error", "estimate_error_rms_m"),
+    ]
+    for label, key in labels:
+        cells = [f"{1000 * r[key]:.1f}" if "truth_source" in r or key == "rms_vs_estimate_m" else "-" for r in results]
+        lines.append(f"{label:<32}" + "".join(f"{c:>{width}}" for c in cells))
+    return "\n".join(lines)
+
+
+def run_analyze(args: argparse.Namespace) -> int:
+    if len(args.target) > 1 and args.second_link:
+        raise UserError("--second-link goes with one target only")
+    try:
+        results = [analyze_inputs(t, args.second_link) for t in args.target]
     except AnalysisError as exc:
         raise UserError(str(exc)) from None
-    print(format_table(res))
+    if len(results) == 1:
+        print(format_table(results[0]))
+    else:
+        print(format_side_by_side(args.target, results))
     if args.json:
-        Path(args.json).write_text(json.dumps(nan_to_none(res), indent=1) + "\n")
+        out = results[0] if len(results) == 1 else [dict(r, target=t) for t, r in zip(args.target, results)]
+        Path(args.json).write_text(json.dumps(nan_to_none(out), indent=1) + "\n")
     return 0

@@ -34,6 +34,7 @@ from offboard.runner.flight import FlightControl
 from offboard.runner.journal import Journal
 from offboard.runner.plan import VehicleAtStart
 from offboard.thrust_model import ThrustModel
+from offboard_cli import main
 from sim.setpoint import position_target_of as sim_decode
 from sim.vehicle_process import SimVehicle
 
@@ -182,16 +183,16 @@ def sent_setpoints(tlog) -> dict[str, int]:
 # RMS vs estimate over t >= 10 s of the simulated vehicle's own position controller (sim/hold_controller:
 # PD + integral, no drag model) on the figure-eight, lockstep: PX4 personality 220.2 or 227.5 mm,
 # ArduPilot 36.35 or 36.93 mm, as the flight starts at vehicle time ~1 s or ~2 s (the set-up runs in
-# real time; the disturbance's phase moves with it); and our controller on the PX4 SIH config
+# real time; the disturbance's phase moves with it)
 CASES = {
-    "px4": (SIH, "figure-eight", (0.215, 0.235), 0.0108),
-    "ardupilot": (ARDU, "figure-eight", (0.035, 0.0385), None),
+    "px4": (SIH, "figure-eight", (0.215, 0.235), "px4-sih"),
+    "ardupilot": (ARDU, "figure-eight", (0.035, 0.0385), "ardupilot-sitl"),
 }
 
 
 @pytest.mark.parametrize("personality", list(CASES))
-def test_offboard_sim_baseline_position(tmp_path, personality):
-    cfg_path, preset, (rms_lo_m, rms_hi_m), ours_m = CASES[personality]
+def test_offboard_sim_baseline_position(tmp_path, capsys, personality):
+    cfg_path, preset, (rms_lo_m, rms_hi_m), data = CASES[personality]
     log_dir = tmp_path / "run"
     cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(cfg_path), "--preset", preset]
     cmd += ["--personality", personality, "--baseline", "position", "--log-dir", str(log_dir), "--quiet"]
@@ -209,14 +210,20 @@ def test_offboard_sim_baseline_position(tmp_path, personality):
     m = summary["metrics"]
     assert not m["bound_violation"]
     assert rms_lo_m < m["rms_position_error_m"] < rms_hi_m
-    data = np.genfromtxt(log_dir / "flight.csv", delimiter=",", names=True)
-    assert np.isnan(data["U1"]).all() and np.isnan(data["thrust_norm"]).all()
-    assert (data["phase"] == 2).sum() == 4001
+    rows = np.genfromtxt(log_dir / "flight.csv", delimiter=",", names=True)
+    assert np.isnan(rows["U1"]).all() and np.isnan(rows["thrust_norm"]).all()
+    assert (rows["phase"] == 2).sum() == 4001
     # offboard analyze treats it as any flight: the same figure from the files alone
     res = analyze_inputs(str(log_dir), None)
     assert res["rms_vs_estimate_m"] == pytest.approx(m["rms_position_error_m"], rel=1e-3)
-    if ours_m is not None:
-        assert ours_m * 10 < m["rms_position_error_m"]  # the simulated vehicle's own controller: far behind
+    # side by side with the recorded real baseline (the autopilot's own controller, flown by hand)
+    native = ROOT / "tests" / "data" / data / "native-figure-eight"
+    assert main(["analyze", str(log_dir), str(native)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].startswith("flown by") and "autopilot (position)" in lines[1]
+    assert lines[1].endswith("(no summary)")
+    row = next(line for line in lines if line.startswith("vs the estimate")).split()
+    assert float(row[-2]) == pytest.approx(1000 * m["rms_position_error_m"], abs=0.06)
 
 
 def test_ardupilot_baseline_from_the_ground_takes_off_with_nav_takeoff(tmp_path):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
-from runner_support import ROOT
+from runner_support import ROOT, write_config
 from test_runner_phases import AIRBORNE, CFG, S, state
 
 from offboard import config
@@ -261,3 +261,29 @@ def test_px4_baseline_from_the_ground_takes_off_in_offboard():
     assert "SET_MODE OFFBOARD accepted" in texts and "TAKEOFF" not in texts and "landed and disarmed" in texts
     m, rec, scn = metrics_of(result, cfg)
     assert (rec.column("phase") == 0).any() and len(scn) == 1201 and not m["bound_violation"]
+
+
+def test_leaving_the_bounds_under_the_baseline_holds_in_brake_on_ardupilot(tmp_path):
+    """The same failsafe end to end: bounds just outside the figure-eight's x extent (2.0 m) that the
+    simulated controller's ~26 mm overshoot leaves; ArduPilot's hold for the baseline is BRAKE."""
+    preset = {
+        "scenario": {"trajectory": "figure_eight"},
+        "trajectory": {"center_m": [0.0, 0.0, 3.0], "half_length_m": 2.0, "half_width_m": 1.0, "omega_rad_s": 0.3},
+        "bounds": {"lower_m": [-2.8, -1.5, 1.2], "upper_m": [2.01, 1.5, 5.0]},
+    }
+    cfg_path = write_config(tmp_path / "tight.toml", base=ARDU, presets={"figure-eight": preset})
+    cfg = config.load(cfg_path, "figure-eight")
+    settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, baseline=Baseline.POSITION)
+    with SimVehicle("ardupilot", cfg_path, "figure-eight", spawn="hover", lockstep=True) as v:
+        link = Link(parse_endpoint(v.connect), tlog_path=tmp_path / "flight.tlog")
+        try:
+            result = Runner(cfg, settings, link).run()
+        finally:
+            link.close()
+    assert result.outcome is Outcome.FAILSAFE, result.reason
+    assert result.fault is not None and result.fault.fault is Fault.OUT_OF_BOUNDS
+    assert result.fault.phase == "scenario" and result.fault.latency_s < 0.5
+    assert result.fault.confirmed and "vehicle in BRAKE" in " | ".join(e.text for e in result.events)
+    last = result.rows[-1]
+    assert last.pos_enu_m[0] >= 2.01  # the record ends on the state that left the bounds
+    assert sent_setpoints(tmp_path / "flight.tlog")["SET_ATTITUDE_TARGET"] == 0

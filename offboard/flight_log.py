@@ -130,7 +130,8 @@ def write_records(
         try:
             from offboard.plots import write_plots
 
-            title = f"[{cfg.preset}] {result.autopilot or ''} {settings.pacing.value}".strip()
+            who = "" if settings.baseline.value == "none" else f" {settings.baseline.value} baseline"
+            title = f"[{cfg.preset}] {result.autopilot or ''}{who} {settings.pacing.value}".strip()
             plot_paths = [str(p) for p in write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title)]
         except ImportError:  # plots are optional (matplotlib missing)
             plot_paths = []

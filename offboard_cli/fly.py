@@ -194,7 +194,8 @@ def report(
     out = sys.stdout
     print(
         f"flight: {result.outcome.value} ({result.reason}), {result.autopilot or 'no autopilot'}, "
-        f"{settings.pacing.value}, {result.wall_time_s:.1f} s wall",
+        + (f"the autopilot's own controller (--baseline {summary['baseline']}), " if summary.get("baseline") else "")
+        + f"{settings.pacing.value}, {result.wall_time_s:.1f} s wall",
         file=out,
     )
     print(format_metrics(summary["metrics"], reference), file=out)

@@ -13,7 +13,9 @@ A flight, each step confirmed from the vehicle's own reports, one module per pha
               GUIDED_NOGPS, arm); the setpoint sent with the last engage command is already the
               controller's: the flight clock starts there
  5. flight    take-off / transfer, settle, scenario: reference, outer law, setpoint, the cycle's
-              record (cycle.CycleRecord, the flight.csv columns)
+              record (cycle.CycleRecord, the flight.csv columns); with --baseline position the
+              setpoint producer is baseline.PositionBaseline (the reference as the autopilot's own
+              position target, SET_POSITION_TARGET_LOCAL_NED) instead of our outer law
  6. handover  stop streaming, hold or land (runner.end_action), confirmed; landed and disarmed;
               parameters restored (params)
 

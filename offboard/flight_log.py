@@ -130,7 +130,8 @@ def write_records(
         try:
             from offboard.plots import write_plots
 
-            title = f"[{cfg.preset}] {result.autopilot or ''} {settings.pacing.value}".strip()
+            who = "" if settings.baseline.value == "none" else f" {settings.baseline.value} baseline"
+            title = f"[{cfg.preset}] {result.autopilot or ''}{who} {settings.pacing.value}".strip()
             plot_paths = [str(p) for p in write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title)]
         except ImportError:  # plots are optional (matplotlib missing)
             plot_paths = []
@@ -145,6 +146,8 @@ def write_records(
         "preset": cfg.preset,
         "autopilot": result.autopilot,
         "pacing": settings.pacing.value,
+        # who flew the reference: null for our controller, "position" for the autopilot's own
+        "baseline": None if settings.baseline.value == "none" else settings.baseline.value,
         "rate_hz": settings.rate_hz,
         "duration_s": settings.duration_s,
         "outcome": result.outcome.value,

@@ -4,6 +4,7 @@ never a traceback (`offboard ...` and `python -m sim ...` share this)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 
@@ -25,6 +26,10 @@ def run_guarded(prog: str, func: Callable[[argparse.Namespace], int | None], arg
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `offboard ... | head`: the reader left; nothing more to say
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail
+        return 141  # 128 + SIGPIPE, as a shell reports it
     except ConfigError as exc:
         print(f"{prog}: config error: {exc}", file=sys.stderr)
         return 2

@@ -81,3 +81,19 @@ def test_bad_input_is_one_line_and_no_traceback(argv, message):
 def test_help_lists_the_subcommands():
     p = subprocess.run([sys.executable, "-m", "offboard_cli", "--help"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0 and "compare" in p.stdout
+
+
+def test_a_reader_that_leaves_early_is_no_traceback():
+    # `offboard compare | head -1`: the pipe closes while the table is printed
+    p = subprocess.Popen(
+        [sys.executable, "-m", "offboard_cli", "compare", "--methods", "pd", "--set", "scenario.duration_s=2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.readline()
+    p.stdout.close()
+    err = p.stderr.read()
+    assert p.wait(timeout=120) in (0, 141)
+    assert "Traceback" not in err and "BrokenPipeError" not in err

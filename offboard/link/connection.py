@@ -127,7 +127,8 @@ class Connection:
             # for the connection's lifetime, closed by close()
             self._tlog = open(self.tlog_path, "wb")  # noqa: SIM115
 
-    def _connect(self):
+    def _connect(self) -> Any:
+        """A pymavlink connection to the endpoint (its type is pymavlink's, untyped)."""
         ep = self.endpoint
         kwargs: dict[str, Any] = dict(
             source_system=self.source_system, source_component=self.source_component, autoreconnect=False

@@ -296,10 +296,12 @@ class Runner:
         """Streaming has stopped (the loop is left): the failsafe action, then Abort."""
         engaged = self._phase in FLYING
         state, plan = self.link.telemetry.snapshot(), f.control.plan
-        height_m = None  # above the take-off point (the origin is that raised by origin_altitude_m)
+        height_above_takeoff_m = None  # the origin is the take-off point raised by origin_altitude_m
         if state is not None and plan.landed_start:
-            height_m = state.pos_enu_m[2] - (plan.origin_enu_m[2] - self.s.origin_altitude_m)
-        self.fault, sent = f.handover.act_on_fault(found, self._phase, now, engaged, f.ours_on_ground, height_m)
+            height_above_takeoff_m = state.pos_enu_m[2] - (plan.origin_enu_m[2] - self.s.origin_altitude_m)
+        self.fault, sent = f.handover.act_on_fault(
+            found, self._phase, now, engaged, f.ours_on_ground, height_above_takeoff_m
+        )
         if engaged:
             self._enter(Phase.HANDOVER)
             f.handover.confirm_failsafe(self.fault, sent)

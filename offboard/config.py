@@ -17,6 +17,7 @@ from typing import Any
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.compensation import ChannelLag, CompensationParams
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
@@ -113,6 +114,25 @@ def _vehicle_prediction_keys() -> dict[str, Key]:
             "nonnegative", "the estimate is the truth this long ago, s (0 = off; ~0 to 0.2)", False, 0.0
         ),
         "estimate_seed": Key("int", "nonnegative", (), False, 0, "seed of the estimate's error (reproducible)"),
+    }
+
+
+def _compensation_keys() -> dict[str, Key]:
+    """[compensation]: the outer loop's model of the autopilot's attitude loop
+    (offboard/control/compensation.py), taken from the [inner_loop] table; all optional, off."""
+    return {
+        "enabled": _b("compensate the [inner_loop] table's delays and lags in the outer loop", False, False),
+        "predict_delay": _b("evaluate the law on the state predicted over the delay", False, True),
+        "invert_lag": _b(
+            "one backstepping step through the lag (PX4: it ignores roll/pitch rate feed-forward)", False, True
+        ),
+        "rate_feedforward": _b(
+            "send the commanded attitude's body rate (ArduPilot follows it: then invert_lag = false)", False, False
+        ),
+        "lag_gain": _f("positive", "K3 T: how fast the model's acceleration error decays (~0.5 to 2)", False, 1.0),
+        "observer_time_constant_s": _f(
+            "positive", "of the observer of the acceleration the model does not explain, s (~0.1 to 5)", False, 0.5
+        ),
     }
 
 
@@ -308,6 +328,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False, default=60.0),
     },
     "inner_loop": _inner_loop_keys(),
+    "compensation": _compensation_keys(),
 }
 
 
@@ -427,6 +448,7 @@ class Config:
     attitude: AttitudeParams
     tables: dict = field(repr=False, default_factory=dict)
     given_sections: frozenset[str] = frozenset()  # the tables the file, preset or overrides gave
+    compensation: CompensationParams | None = None  # the autopilot's loop in the outer loop (None: off)
 
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
@@ -513,6 +535,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
         attitude=_attitude(t["attitude"], m["inertia_kg_m2"]),
         tables=t,
         given_sections=frozenset(tables),
+        compensation=_compensation(t, frozenset(tables), where),
     )
 
 
@@ -587,6 +610,41 @@ def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:
             pl["torque_disturbance_amplitude_n_m"],
             pl["torque_disturbance_omega_rad_s"],
         ),
+    )
+
+
+def _compensation(t: dict, given: frozenset[str], where: str) -> CompensationParams | None:
+    """[compensation] with the [inner_loop] table's figures: x and y get the mean of roll and
+    pitch (a second order as its equivalent first order, tau = 2 zeta / wn), z the thrust's."""
+    c = t["compensation"]
+    if not c["enabled"]:
+        return None
+    if "inner_loop" not in given:
+        raise ConfigError(
+            f"{where}compensation.enabled: needs an [inner_loop] table (what `offboard identify --out` writes)"
+        )
+    if c["invert_lag"] and c["rate_feedforward"]:
+        raise ConfigError(
+            f"{where}compensation: invert_lag and rate_feedforward both remove the same lag (an autopilot "
+            "that follows the rate feed-forward would lead twice): choose one"
+        )
+    il = t["inner_loop"]
+
+    def tau(axis: str) -> float:
+        if il[f"{axis}_order"] == "second":
+            return 2.0 * il[f"{axis}_damping"] / il[f"{axis}_natural_frequency_rad_s"]
+        return il[f"{axis}_time_constant_s"]
+
+    horizontal = ChannelLag(0.5 * (il["roll_delay_s"] + il["pitch_delay_s"]), 0.5 * (tau("roll") + tau("pitch")))
+    vertical = ChannelLag(il["thrust_delay_s"], il["thrust_time_constant_s"])
+    return CompensationParams(
+        horizontal,
+        vertical,
+        c["predict_delay"],
+        c["invert_lag"],
+        c["rate_feedforward"],
+        c["lag_gain"],
+        c["observer_time_constant_s"],
     )
 
 

@@ -12,14 +12,16 @@ from dataclasses import dataclass
 
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
+from offboard.control.compensation import CompensatedOuterLoop
 from offboard.control.linalg import Vec3
-from offboard.control.outer_loop import Method, NonFiniteCommandError, outer_step
+from offboard.control.outer_loop import Method, NonFiniteCommandError, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import TranslationalState
 from offboard.frames import euler_zyx_from_matrix, matrix_from_euler_zyx
 from offboard.record import COLUMNS, Record
 from sim.airframe import Airframe, AirframeRates
 from sim.dynamics import PlantState
+from sim.inner_loop_model import InnerLoopModelParams
 
 
 @dataclass
@@ -41,13 +43,42 @@ def initial_plant_state(cfg: Config) -> PlantState:
     )
 
 
+def identified_inner_loop(cfg: Config) -> InnerLoopModelParams | None:
+    """The identified inner loop the airframe flies instead of the paper's law, or None: [vehicle]
+    inner_loop = identified, or auto (the default) and the config has an [inner_loop] table."""
+    choice = cfg.tables["vehicle"]["inner_loop"]
+    if choice == "paper" or (choice == "auto" and "inner_loop" not in cfg.given_sections):
+        return None
+    return InnerLoopModelParams.from_table(
+        cfg.tables["inner_loop"], cfg.tables["vehicle"]["max_thrust_n"], cfg.plant.mass_kg, cfg.plant.gravity_m_s2
+    )
+
+
+def outer_law(cfg: Config, params: OuterParams) -> Callable[..., tuple]:
+    """step(t_s, state, adaptive, dt) of the outer loop: `outer_step`, or with [compensation]
+    the compensated loop (offboard.control.compensation)."""
+    comp = cfg.compensation
+    if comp is None:
+        return lambda t, st, adaptive, dt: outer_step(st, cfg.reference.sample(t), params, adaptive, dt)
+    g = cfg.model.gravity_m_s2
+    loop = CompensatedOuterLoop(comp, 0.0, (0.0, 0.0, g))
+    return lambda t, st, adaptive, dt: loop.step(t, st, cfg.reference.sample, params, adaptive, dt)
+
+
 def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = None) -> RunResult:
-    """Fly cfg's scenario with `method` for cfg.duration_s; stops early on divergence."""
+    """Fly cfg's scenario with `method` for cfg.duration_s; stops early on divergence. The airframe
+    flies the paper's inner law, or the identified inner loop (see identified_inner_loop)."""
     wall0 = time.perf_counter()
     params = cfg.outer_params(method)
     airframe = Airframe(
-        cfg.plant, cfg.attitude, AirframeRates(cfg.rates.inner_hz, cfg.rates.plant_hz), initial_plant_state(cfg)
+        cfg.plant,
+        cfg.attitude,
+        AirframeRates(cfg.rates.inner_hz, cfg.rates.plant_hz),
+        initial_plant_state(cfg),
+        0.0,
+        identified_inner_loop(cfg),
     )
+    step = outer_law(cfg, params)
     dt = 1.0 / cfg.rates.outer_hz
     n_steps = int(round(cfg.duration_s * cfg.rates.outer_hz))
     adaptive = PositionAdaptiveState()
@@ -66,9 +97,7 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
             reason = "position a whole bounds width outside the bounds"
         if not reason:
             try:
-                cmd, adaptive, diag = outer_step(
-                    TranslationalState(s.pos_enu_m, s.vel_enu_m_s), ref, params, adaptive, dt
-                )
+                cmd, adaptive, diag = step(t, TranslationalState(s.pos_enu_m, s.vel_enu_m_s), adaptive, dt)
             except OutOfBoundsError as exc:
                 reason = f"state outside the bounds' domain ({exc})"
             except NonFiniteCommandError as exc:

@@ -42,13 +42,13 @@ from sim.airframe import Airframe, AirframeRates
 from sim.battery import Battery
 from sim.boot import Boot, BootParams, boot_report, estimated
 from sim.clock import Clock, WallClock
+from sim.closed_loop import identified_inner_loop
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.flight_control import FlightControl
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
 from sim.home import Home
-from sim.inner_loop_model import InnerLoopModelParams
 from sim.message_handlers import MessageHandlers
 from sim.params import ParamStore, hover_thrust_norm
 from sim.personality import Behaviour, Decision, Personality
@@ -144,17 +144,6 @@ class Spawn:
         raise ValueError(f"unknown spawn {spawn!r} (ground or hover)")
 
 
-def identified_inner_loop(cfg: Config, vp: VehicleParams) -> InnerLoopModelParams | None:
-    """The identified inner loop the airframe flies instead of the paper's law, or None: [vehicle]
-    inner_loop = identified, or auto (the default) and the config has an [inner_loop] table."""
-    choice = cfg.tables["vehicle"]["inner_loop"]
-    if choice == "paper" or (choice == "auto" and "inner_loop" not in cfg.given_sections):
-        return None
-    return InnerLoopModelParams.from_table(
-        cfg.tables["inner_loop"], vp.max_thrust_n, cfg.plant.mass_kg, cfg.plant.gravity_m_s2
-    )
-
-
 def reported_state(msg_id: int, truth: PlantState, error: EstimateError | None, boot: Boot | None, t_s: float):
     """The state a message reports: the estimate (the truth, with the estimate's error model when
     configured and a boot's offset, sim.boot); a simulator's truth message (streams.TRUTH_MESSAGES)
@@ -214,7 +203,7 @@ class Vehicle:
         self.period_us = int(round(1e6 / cfg.rates.outer_hz))
         self.period_s = self.period_us * 1e-6
         sp = Spawn.of(cfg, self.vp, options.spawn)
-        airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg, self.vp))
+        airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg))
         self.estimate_error = estimate_error_of(cfg, self.period_s)
         self.ground = Ground(GroundParams(sp.ground_z_enu_m), cfg.plant.mass_kg, cfg.plant.gravity_m_s2)
         self.land_detector = LandDetector(self.ground.params, landed=options.spawn == "ground")

@@ -22,11 +22,12 @@ from offboard.control.position import (
     NominalModel,
     PDParams,
     PositionAdaptiveState,
+    PositionLawOutput,
     backstepping_law,
     integrate_adaptive,
     pd_law,
 )
-from offboard.control.thrust_attitude import ThrustLimits, attitude_thrust_from_force
+from offboard.control.thrust_attitude import LimitedThrust, ThrustLimits, attitude_thrust_from_force
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 
 
@@ -60,6 +61,49 @@ class OuterDiagnostics:
     eps2: Vec3 = ZERO3
 
 
+def position_law(
+    state: TranslationalState, ref: ReferenceSample, params: OuterParams, adaptive: PositionAdaptiveState
+) -> PositionLawOutput:
+    """The method's law: the thrust acceleration it wants (ENU, m/s^2, gravity included)."""
+    if params.method is Method.PD:
+        return pd_law(state, ref, params.model, params.pd)
+    if params.method is Method.NON_ADAPTIVE:
+        adaptive = PositionAdaptiveState()
+    return backstepping_law(state, ref, params.bounds, params.model, params.backstepping, adaptive)
+
+
+def command_from_accel(
+    accel_enu_m_s2: Vec3, ref: ReferenceSample, params: OuterParams
+) -> tuple[AttitudeThrustCommand, LimitedThrust]:
+    """The thrust vector m a as (U1, R_d) with the tilt and thrust limits; raises
+    NonFiniteCommandError for anything that must not be sent."""
+    m = params.model.mass_kg
+    a = accel_enu_m_s2
+    force = (m * a[0], m * a[1], m * a[2])
+    cmd, limited = attitude_thrust_from_force(
+        force, ref.yaw_enu_rad, ref.yaw_rate_rad_s, ref.yaw_acc_rad_s2, params.limits
+    )
+    if not (is_finite(force) and math.isfinite(cmd.thrust_n) and is_finite(cmd.R_enu_from_flu_d)):
+        raise NonFiniteCommandError(f"outer loop produced a non-finite command from force {force}")
+    return cmd, limited
+
+
+def advance_adaptive(
+    adaptive: PositionAdaptiveState, out: PositionLawOutput, params: OuterParams, limited: LimitedThrust, dt_s: float
+) -> PositionAdaptiveState:
+    """The adaptive laws over dt_s (Method 1 only); the disturbance estimate is held while a limit
+    is active (see `position`)."""
+    if params.method is not Method.ADAPTIVE:
+        return adaptive if params.method is Method.PD else PositionAdaptiveState()
+    return integrate_adaptive(
+        adaptive,
+        out,
+        dt_s,
+        params.backstepping.disturbance_max_m_s2,
+        freeze_disturbance=limited.tilt_limited or limited.thrust_limited,
+    )
+
+
 def outer_step(
     state: TranslationalState,
     ref: ReferenceSample,
@@ -67,28 +111,9 @@ def outer_step(
     adaptive: PositionAdaptiveState,
     dt_s: float,
 ) -> tuple[AttitudeThrustCommand, PositionAdaptiveState, OuterDiagnostics]:
-    if params.method is Method.PD:
-        out = pd_law(state, ref, params.model, params.pd)
-    else:
-        bs = params.backstepping
-        if params.method is Method.NON_ADAPTIVE:
-            adaptive = PositionAdaptiveState()
-        out = backstepping_law(state, ref, params.bounds, params.model, bs, adaptive)
-    m = params.model.mass_kg
+    out = position_law(state, ref, params, adaptive)
+    cmd, limited = command_from_accel(out.accel_cmd_enu_m_s2, ref, params)
+    adaptive = advance_adaptive(adaptive, out, params, limited, dt_s)
     a = out.accel_cmd_enu_m_s2
-    force = (m * a[0], m * a[1], m * a[2])
-    cmd, limited = attitude_thrust_from_force(
-        force, ref.yaw_enu_rad, ref.yaw_rate_rad_s, ref.yaw_acc_rad_s2, params.limits
-    )
-    if not (is_finite(force) and math.isfinite(cmd.thrust_n) and is_finite(cmd.R_enu_from_flu_d)):
-        raise NonFiniteCommandError(f"outer loop produced a non-finite command from force {force}")
-    if params.method is Method.ADAPTIVE:
-        adaptive = integrate_adaptive(
-            adaptive,
-            out,
-            dt_s,
-            params.backstepping.disturbance_max_m_s2,
-            freeze_disturbance=limited.tilt_limited or limited.thrust_limited,
-        )
     diag = OuterDiagnostics(a, limited.thrust_enu_n, limited.tilt_limited, limited.thrust_limited, out.eps1, out.eps2)
     return cmd, adaptive, diag

@@ -24,7 +24,7 @@ from offboard.control.types import ReferenceSample, TranslationalState
 from offboard.link.position_target import hold_target, position_target_of
 from offboard.link.telemetry import VehicleState
 from offboard.runner.cycle import NAN3
-from offboard.runner.flight import Produced, Setpoint
+from offboard.runner.flight import Lookahead, Produced, Setpoint
 from offboard.runner.plan import FlightPlan
 
 
@@ -53,9 +53,13 @@ class PositionBaseline:
         adaptive: PositionAdaptiveState,
         dt_s: float,
         plan: FlightPlan,
+        ahead: Lookahead,
     ) -> Produced:
         check_in_bounds(st, params)
         return Produced(position_target_of(ref, plan.origin_enu_m), adaptive, self.estimates(adaptive))
+
+    def start(self, t_s: float) -> None:
+        """Nothing to forget: the autopilot's controller keeps its own state."""
 
     def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]:
         return {"eta_hat_m_s2": NAN3, "disturbance_hat_m_s2": NAN3}

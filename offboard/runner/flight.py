@@ -18,6 +18,7 @@ from typing import Any, Protocol
 from offboard import frames
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
+from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
@@ -56,6 +57,18 @@ Setpoint = AttitudeSetpoint | PositionTargetSetpoint
 
 
 @dataclass(frozen=True)
+class Lookahead:
+    """What a producer that evaluates the law ahead of the measurement needs (the compensated
+    loop, offboard.control.compensation): the flight time of the state, the phase's reference as
+    a function of flight time, and whether to look ahead (not during the take-off and transfer,
+    where the ground holds the vehicle)."""
+
+    t_s: float
+    reference_at: ReferenceAt
+    active: bool
+
+
+@dataclass(frozen=True)
 class Produced:
     """A producer's answer for one cycle: the setpoint, the adaptive state after it, and the
     record's fields it fills (command columns and estimates; what it leaves out stays NaN)."""
@@ -73,6 +86,9 @@ class SetpointProducer(Protocol):
 
     def safe_setpoint(self, state: VehicleState, plan: FlightPlan) -> Setpoint: ...
 
+    def start(self, t_s: float) -> None:
+        """The flight clock (re)starts at t_s: forget what was sent before."""
+
     def produce(
         self,
         st: TranslationalState,
@@ -81,19 +97,30 @@ class SetpointProducer(Protocol):
         adaptive: PositionAdaptiveState,
         dt_s: float,
         plan: FlightPlan,
+        ahead: Lookahead,
     ) -> Produced: ...
 
     def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]: ...
 
 
 class AttitudeProducer:
-    """Ours: the outer law's thrust vector, as SET_ATTITUDE_TARGET."""
+    """Ours: the outer law's thrust vector, as SET_ATTITUDE_TARGET; with [compensation], the
+    compensated loop (the autopilot's identified delay and lag in the outer loop)."""
 
     def __init__(self, cfg: Config, thrust_model: ThrustModel, thrust_range: ThrustRange, step_fn: StepFn):
         self.cfg = cfg
         self.thrust_model = thrust_model
         self.thrust_range = thrust_range
         self.step_fn = step_fn
+        comp = cfg.compensation
+        self.compensated = None if comp is None else CompensatedOuterLoop(comp, 0.0, self._hover_accel())
+
+    def _hover_accel(self) -> Vec3:
+        return (0.0, 0.0, self.cfg.model.gravity_m_s2)
+
+    def start(self, t_s: float) -> None:
+        if self.compensated is not None:
+            self.compensated.reset(t_s, self._hover_accel())
 
     def safe_setpoint(self, state: VehicleState, plan: FlightPlan) -> Setpoint:
         """Level at zero thrust on the ground, else the current attitude at hover thrust."""
@@ -109,8 +136,14 @@ class AttitudeProducer:
         adaptive: PositionAdaptiveState,
         dt_s: float,
         plan: FlightPlan,
+        ahead: Lookahead,
     ) -> Produced:
-        cmd, adaptive, diag = self.step_fn(st, ref, params, adaptive, dt_s)
+        if self.compensated is None:
+            cmd, adaptive, diag = self.step_fn(st, ref, params, adaptive, dt_s)
+        else:
+            cmd, adaptive, diag = self.compensated.step(
+                ahead.t_s, st, ahead.reference_at, params, adaptive, dt_s, ahead.active
+            )
         sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad)
         return Produced(sp, adaptive, {**self._command(cmd, diag, sp), **self.estimates(adaptive)})
 
@@ -180,6 +213,7 @@ class FlightControl:
         self.t0_s = state.t_vehicle_s
         self.last_t_s = None
         self.adaptive = PositionAdaptiveState()
+        self.producer.start(0.0)
         self._settled_since_s = None
         transfer = self.plan.transfer
         if transfer is not None:
@@ -204,11 +238,12 @@ class FlightControl:
         tf = state.t_vehicle_s - self.t0_s
         st = state.translational(self.plan.origin_enu_m)
         phase, notes = self._next_phase(phase, tf, st)
-        ref, params = self._reference(phase, tf)
+        ref, params, reference_at = self._reference(phase, tf)
+        ahead = Lookahead(tf, reference_at, phase is not Phase.TRANSFER)
         finished = phase is Phase.SCENARIO and tf - (self.scenario_t0_s or 0.0) >= self.s.duration_s - END_TOLERANCE_S
         dt = self._dt(state.t_vehicle_s)
         try:
-            produced = self.producer.produce(st, ref, params, self.adaptive, dt, self.plan)
+            produced = self.producer.produce(st, ref, params, self.adaptive, dt, self.plan, ahead)
         except OutOfBoundsError as exc:
             # keep the state that ended the flight in the record: it is the bound violation
             fault = FaultFound(Fault.OUT_OF_BOUNDS, f"state outside the bounds' domain: {exc}")
@@ -268,11 +303,19 @@ class FlightControl:
                 notes.append(f"scenario started for {self.s.duration_s:g} s")
         return phase, tuple(notes)
 
-    def _reference(self, phase: Phase, tf: float) -> tuple[ReferenceSample, OuterParams]:
+    def _reference(self, phase: Phase, tf: float) -> tuple[ReferenceSample, OuterParams, ReferenceAt]:
+        """The phase's reference at flight time tf, its law's parameters, and the reference as a
+        function of flight time."""
         transfer = self.plan.transfer
         if phase is Phase.SCENARIO or transfer is None:
-            return self.plan.reference.sample(tf - (self.scenario_t0_s or 0.0)), self.plan.params
-        return transfer.reference.sample(tf), transfer.params
+            t0, reference, params = self.scenario_t0_s or 0.0, self.plan.reference, self.plan.params
+        else:
+            t0, reference, params = 0.0, transfer.reference, transfer.params
+
+        def reference_at(t_s: float) -> ReferenceSample:
+            return reference.sample(t_s - t0)
+
+        return reference_at(tf), params, reference_at
 
     def _dt(self, t_s: float) -> float:
         """Vehicle time since the state last used (the nominal period for the first)."""

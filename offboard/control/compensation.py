@@ -40,7 +40,9 @@ is the identification's). With lag_gain = 1: u = a_des + T dot(a_des) - T eps2, 
 lag's inverse applied to a_des. dot(a_des) is the law's derivative along the model's trajectory,
 by a central difference of the pure law over +-h (the state moved by its predicted velocity and
 acceleration, the reference by h): it holds the reference's jerk and the law's own derivative, and
-differences no measurement, so it amplifies no noise beyond the law's own velocity feedback.
+differences no measurement, so it amplifies no noise beyond the law's own velocity feedback; the
+disturbance estimate's own rate (-gamma eps2) is added (it moves a_des too), the robust term's is
+left out (a smoothed sign: its derivative is a spike at each zero crossing of eps2).
 
 Feed-forward: the body rate of the commanded attitude R_d(u, psi_d), omega = vee(R_d' dR_d/dt)
 with dR_d/dt from R_d at u +- h du/dt (du/dt ~ dot(a_des): the derivative of the lead term is of
@@ -315,6 +317,9 @@ class CompensatedOuterLoop:
         accel, accel_rate = out.accel_cmd_enu_m_s2, (0.0, 0.0, 0.0)
         if active and (p.invert_lag or p.rate_feedforward):
             accel_rate = self._law_rate(st_p, pred, reference_at, times, params, adaptive, bias)
+            if params.method is Method.ADAPTIVE:  # a_des holds -d_hat, which the adaptive law moves
+                r = out.disturbance_rate
+                accel_rate = (accel_rate[0] - r[0], accel_rate[1] - r[1], accel_rate[2] - r[2])
         if active and p.invert_lag:
             accel = self._through_lag(out, pred, accel_rate)
         cmd, limited = command_from_accel(accel, ref, params)

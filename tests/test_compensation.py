@@ -1,0 +1,156 @@
+"""The compensated outer loop (offboard/control/compensation.py): the autopilot model's exactness,
+the predictor, the rate feed-forward, and in closed loop with the identified PX4 SIH inner loop:
+tracking, stability at higher gains, and the barrier holding with the lag in the loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard import config
+from offboard.control.compensation import AutopilotModel, ChannelLag, CompensatedOuterLoop, CompensationParams
+from offboard.control.linalg import mat_T_mul
+from offboard.control.outer_loop import Method, outer_step
+from offboard.control.position import PositionAdaptiveState
+from offboard.control.types import TranslationalState
+from sim.airframe import Airframe, AirframeRates
+from sim.closed_loop import identified_inner_loop, initial_plant_state, run
+
+PX4 = "configs/px4-sih.toml"
+PREDICTED = "figure-eight-predicted"
+NO_ESTIMATE_ERROR = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}
+TAU, T = 0.1, 0.15
+
+
+def params(**kw) -> CompensationParams:
+    return CompensationParams(ChannelLag(TAU, T), ChannelLag(0.0, 0.05), **kw)
+
+
+def test_model_is_a_delayed_first_order_lag_exactly():
+    """A step of the command at t = 0 reaches a at t = tau, then a = u (1 - exp(-(t - tau)/T))."""
+    m = AutopilotModel(params(), 0.0, (0.0, 0.0, 0.0))
+    m.record(0.0, (1.0, 0.0, 0.0))
+    for t in (0.05, 0.1, 0.2, 0.4, 1.0):
+        m.advance(t)
+        want = 0.0 if t <= TAU else 1.0 - math.exp(-(t - TAU) / T)
+        assert m.accel[0] == pytest.approx(want, abs=1e-12)
+
+
+def test_prediction_matches_the_analytic_motion_under_a_constant_command():
+    """Steady a = u = 0.5 m/s^2 along x, no drag: over the delay x moves by v tau + u tau^2 / 2."""
+    cfg = config.load(PX4, PREDICTED, {"model": {"drag_kg_s": [0.0, 0.0, 0.0]}})
+    p = cfg.outer_params(Method.ADAPTIVE)
+    m = AutopilotModel(params(), 0.0, (0.5, 0.0, 9.80665))
+    state = TranslationalState((0.1, 0.0, 2.0), (0.3, 0.0, 0.0))
+    pred = m.predict(state, p, (0.0, 0.0, 0.0), (TAU, TAU, 0.0))
+    assert pred.pos_enu_m[0] == pytest.approx(0.1 + 0.3 * TAU + 0.5 * 0.5 * TAU**2, abs=1e-12)
+    assert pred.vel_enu_m_s[0] == pytest.approx(0.3 + 0.5 * TAU, abs=1e-12)
+    assert pred.pos_enu_m[2] == pytest.approx(2.0, abs=1e-12)  # thrust = weight: no vertical motion
+
+
+def test_inactive_is_outer_step_bit_for_bit():
+    cfg = config.load(PX4, PREDICTED)
+    p = cfg.outer_params(Method.ADAPTIVE)
+    loop = CompensatedOuterLoop(params(), 0.0)
+    adaptive = a2 = PositionAdaptiveState()
+    rng = np.random.default_rng(3)
+    for k in range(50):
+        t = 0.01 * k
+        st = TranslationalState(tuple(rng.uniform(-0.5, 0.5, 3) + (0, 0, 2)), tuple(rng.uniform(-1, 1, 3)))
+        c1, adaptive, d1 = loop.step(t, st, cfg.reference.sample, p, adaptive, 0.01, active=False)
+        c2, a2, d2 = outer_step(st, cfg.reference.sample(t), p, a2, 0.01)
+        assert (c1, adaptive, d1) == (c2, a2, d2)
+
+
+def test_rate_feedforward_is_the_rate_of_the_commanded_attitude():
+    """Flying the figure-eight in closed loop through the identified PX4 SIH loop, the feed-forward
+    of each cycle is the rate at which the commanded attitude actually turns from that cycle to
+    the next, in every body axis: the difference's RMS is under a fifth of the rate's (the
+    derivative is along the model's trajectory; the vehicle flies the truth's, with the breeze
+    the model only learns: a wrong frame or sign would give a difference as large as the rate)."""
+    cfg = config.load(
+        PX4, PREDICTED, calm(compensation={"enabled": True, "invert_lag": False, "rate_feedforward": True})
+    )
+    p = cfg.outer_params(Method.ADAPTIVE)
+    airframe = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), initial_plant_state(cfg), 0.0,
+                        identified_inner_loop(cfg))  # fmt: skip
+    loop = CompensatedOuterLoop(cfg.compensation, 0.0)
+    adaptive = PositionAdaptiveState()
+    dt = 0.01
+    cmds = []
+    for k in range(1500):
+        s = airframe.state
+        cmd, adaptive, _ = loop.step(k * dt, TranslationalState(s.pos_enu_m, s.vel_enu_m_s), cfg.reference.sample, p,
+                                     adaptive, dt)  # fmt: skip
+        cmds.append(cmd)
+        airframe.advance(cmd, dt)
+    actual, fed = [], []
+    for c0, c1 in zip(cmds[500:], cmds[501:]):
+        M = mat_T_mul(c0.R_enu_from_flu_d, c1.R_enu_from_flu_d)
+        actual.append(((M[7] - M[5]) / (2 * dt), (M[2] - M[6]) / (2 * dt), (M[3] - M[1]) / (2 * dt)))
+        fed.append([(a + b) / 2 for a, b in zip(c0.rate_flu_rad_s_d, c1.rate_flu_rad_s_d)])
+    actual_rad_s, fed_rad_s = np.array(actual), np.array(fed)
+    rms = float(np.sqrt(np.mean(actual_rad_s**2)))
+    miss = float(np.sqrt(np.mean((actual_rad_s - fed_rad_s) ** 2)))
+    assert rms > 0.01  # the figure-eight does turn the thrust direction
+    assert miss < 0.2 * rms, (miss, rms)  # explains > 96 % of its variance (measured: 98 %)
+
+
+def rms_mm(cfg: config.Config) -> float:
+    r = run(cfg, Method.ADAPTIVE)
+    assert not r.diverged, r.divergence_reason
+    rec = r.record
+    t = rec.column("t")
+    e = np.stack([rec.column(c) - rec.column(c + "_d") for c in "xyz"], 1)[t >= 10.0]
+    return 1e3 * math.sqrt(np.mean(np.sum(e * e, 1)))
+
+
+def calm(**extra) -> dict:
+    """The PX4 SIH predicted preset in-process (its identified inner loop), no estimate error."""
+    over: dict = {"vehicle": dict(NO_ESTIMATE_ERROR), "scenario": {"duration_s": 30.0}}
+    for section, table in extra.items():
+        over.setdefault(section, {}).update(table)
+    return over
+
+
+def test_compensation_tracks_better_through_the_identified_px4_loop():
+    """No disturbance: the lag costs the plain law most of its error; compensation removes most."""
+    still = {"force_disturbance_bias_n": [0.0, 0.0, 0.0], "force_disturbance_amplitude_n": [0.0, 0.0, 0.0]}
+    plain = rms_mm(config.load(PX4, PREDICTED, calm(plant=still)))
+    compensated = rms_mm(config.load(PX4, PREDICTED, calm(plant=still, compensation={"enabled": True})))
+    assert compensated < plain / 2.0, (plain, compensated)
+
+
+def test_compensation_keeps_higher_gains_stable():
+    """Gains that the 250 ms of delay and lag make oscillate grow no error with compensation."""
+    gains = {"k1": [4.0, 4.0, 5.0], "k2": [6.0, 6.0, 8.0]}
+    plain = rms_mm(config.load(PX4, PREDICTED, calm(position=gains)))
+    compensated = rms_mm(config.load(PX4, PREDICTED, calm(position=gains, compensation={"enabled": True})))
+    assert compensated < plain / 2.0, (plain, compensated)
+
+
+@pytest.mark.parametrize("margin_m", [0.10, 0.05])
+def test_the_barrier_holds_against_a_bound_with_the_lag_in_the_loop(margin_m):
+    """The figure-eight pushed to within margin_m of the x upper bound (2.5 m), the paper-style
+    disturbance tripled (0.45 N bias, 0.15 N sinusoid): with compensation no bound is crossed;
+    without it, the plain law crosses on the first approach (the lag overshoots the barrier)."""
+    push = {
+        "trajectory": {"center_m": [2.5 - 1.5 - margin_m, 0.0, 2.0]},
+        "plant": {"force_disturbance_bias_n": [0.45, -0.3, 0.0], "force_disturbance_amplitude_n": [0.15, 0.15, 0.0]},
+    }
+    plain = run(config.load(PX4, PREDICTED, calm(**push)), Method.ADAPTIVE)
+    assert plain.diverged and "outside" in plain.divergence_reason
+    comp = run(config.load(PX4, PREDICTED, calm(**push, compensation={"enabled": True})), Method.ADAPTIVE)
+    assert not comp.diverged, comp.divergence_reason
+    x = comp.record.column("x")
+    assert x.max() < 2.5
+    assert x.max() > 2.5 - margin_m - 0.05  # it did get close: the test pushes the bound
+
+
+def test_config_refuses_compensation_without_a_model_and_double_lead():
+    with pytest.raises(config.ConfigError, match="inner_loop"):
+        config.load(PX4, "figure-eight", {"compensation": {"enabled": True}})
+    with pytest.raises(config.ConfigError, match="choose one"):
+        config.load(PX4, PREDICTED, {"compensation": {"enabled": True, "rate_feedforward": True}})

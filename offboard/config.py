@@ -199,6 +199,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "robust_form": _s([f.value for f in RobustForm]),
         "disturbance_gain": _v("nonnegative", "disturbance-estimate gain, 1/s^2 (0 = off)"),
         "disturbance_max_m_s2": _f("positive", "projection bound of the disturbance estimate"),
+        "thrust_gain": _f(
+            "nonnegative",
+            "gain of the online hover-thrust (thrust effectiveness) estimate, s^3/m^2 (0 = off; ~0.001 to 0.05; "
+            "with the vertical disturbance_gain 0)",
+            required=False,
+            default=0.0,
+        ),
+        "thrust_scale_min": _f("positive", "lowest thrust effectiveness it may learn (1 = as assumed)", False, 0.7),
+        "thrust_scale_max": _f("positive", "highest thrust effectiveness it may learn", False, 1.4),
     },
     "pd": {
         "kp": _v("positive", "1/s^2"),
@@ -530,7 +539,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
         plant=_plant(t["plant"], m["gravity_m_s2"]),
         limits=ThrustLimits(math.radians(lim["max_tilt_deg"]), lim["thrust_min_n"], lim["thrust_max_n"]),
         rates=Rates(r["outer_hz"], r["inner_hz"], r["plant_hz"]),
-        backstepping=_backstepping(t["position"]),
+        backstepping=_backstepping(t["position"], where),
         pd=PDParams(t["pd"]["kp"], t["pd"]["kd"]),
         attitude=_attitude(t["attitude"], m["inertia_kg_m2"]),
         tables=t,
@@ -648,7 +657,14 @@ def _compensation(t: dict, given: frozenset[str], where: str) -> CompensationPar
     )
 
 
-def _backstepping(pos: dict) -> BacksteppingParams:
+def _backstepping(pos: dict, where: str = "") -> BacksteppingParams:
+    if pos["thrust_gain"] > 0.0 and pos["disturbance_gain"][2] > 0.0:
+        raise ConfigError(
+            f"{where}position.thrust_gain: the hover-thrust estimate and the vertical disturbance estimate "
+            "(disturbance_gain[2]) explain the same constant in hover and drift against each other: set one to 0"
+        )
+    if not pos["thrust_scale_min"] <= 1.0 <= pos["thrust_scale_max"]:
+        raise ConfigError(f"{where}position.thrust_scale_min/max: the interval must contain 1 (as assumed)")
     return BacksteppingParams(
         pos["k1"],
         pos["k2"],
@@ -657,6 +673,9 @@ def _backstepping(pos: dict) -> BacksteppingParams:
         RobustForm(pos["robust_form"]),
         pos["disturbance_gain"],
         pos["disturbance_max_m_s2"],
+        pos["thrust_gain"],
+        pos["thrust_scale_min"],
+        pos["thrust_scale_max"],
     )
 
 

@@ -154,3 +154,42 @@ def test_config_refuses_compensation_without_a_model_and_double_lead():
         config.load(PX4, "figure-eight", {"compensation": {"enabled": True}})
     with pytest.raises(config.ConfigError, match="choose one"):
         config.load(PX4, PREDICTED, {"compensation": {"enabled": True, "rate_feedforward": True}})
+
+
+def fly_in_process(cfg: config.Config, seconds: float) -> tuple[PositionAdaptiveState, float]:
+    """(the adaptive state at the end, RMS z error over the last half, m) of the plain loop."""
+    p = cfg.outer_params(Method.ADAPTIVE)
+    airframe = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), initial_plant_state(cfg), 0.0,
+                        identified_inner_loop(cfg))  # fmt: skip
+    adaptive, dt, errors = PositionAdaptiveState(), 0.01, []
+    n = int(seconds / dt)
+    for k in range(n):
+        s = airframe.state
+        ref = cfg.reference.sample(k * dt)
+        cmd, adaptive, _ = outer_step(TranslationalState(s.pos_enu_m, s.vel_enu_m_s), ref, p, adaptive, dt)
+        if k > n // 2:
+            errors.append(s.pos_enu_m[2] - ref.pos_enu_m[2])
+        airframe.advance(cmd, dt)
+    return adaptive, math.sqrt(float(np.mean(np.square(errors))))
+
+
+def test_the_hover_thrust_is_learnt_online():
+    """ArduPilot SITL's identified loop (hover at 0.369 of 81.7 N, where the controller's 3 kg
+    believe in 0.360) and no vertical disturbance estimate: without the estimate z sags by
+    centimetres; with it the thrust effectiveness converges to the identified curve's at hover
+    (an acceleration per unit command: the vehicle's mass cancels) and the sag goes."""
+    base = {"vehicle": dict(NO_ESTIMATE_ERROR)}
+    cfg = config.load("configs/ardupilot-sitl.toml", PREDICTED, {**base, "position": {"disturbance_gain": [2, 2, 0]}})
+    _, sag = fly_in_process(cfg, 30.0)
+    learn = {"disturbance_gain": [2, 2, 0], "thrust_gain": 0.02}
+    cfg = config.load("configs/ardupilot-sitl.toml", PREDICTED, {**base, "position": learn})
+    adaptive, err = fly_in_process(cfg, 30.0)
+    il = cfg.tables["inner_loop"]
+    thrust_n = 3.0 * 9.80665  # the weight the model believes in, and the acceleration the curve gives for it
+    given_m_s2 = il["thrust_accel_per_norm_m_s2"] * (thrust_n / 81.7 - il["hover_thrust_norm"]) + 9.80665
+    true_scale = given_m_s2 / 9.80665
+    assert sag > 0.02
+    assert err < 0.1 * sag
+    assert adaptive.thrust_scale_hat == pytest.approx(true_scale, rel=0.01)
+    with pytest.raises(config.ConfigError, match="drift against each other"):
+        config.load("configs/ardupilot-sitl.toml", PREDICTED, {"position": {"thrust_gain": 0.02}})

@@ -322,12 +322,13 @@ class CompensatedOuterLoop:
                 accel_rate = (accel_rate[0] - r[0], accel_rate[1] - r[1], accel_rate[2] - r[2])
         if active and p.invert_lag:
             accel = self._through_lag(out, pred, accel_rate)
-        cmd, limited = command_from_accel(accel, ref, params)
+        scale = adaptive.thrust_scale_hat if params.method is Method.ADAPTIVE else 1.0
+        cmd, limited = command_from_accel(accel, ref, params, scale)
         if active and p.rate_feedforward:
-            cmd = replace(cmd, rate_flu_rad_s_d=self._body_rate(accel, accel_rate, ref, params))
-        m = params.model.mass_kg
+            cmd = replace(cmd, rate_flu_rad_s_d=self._body_rate(accel, accel_rate, ref, params, scale))
+        k = scale / params.model.mass_kg  # the acceleration the sent force gives, as believed
         f = limited.thrust_enu_n
-        self.model.record(t_s, (f[0] / m, f[1] / m, f[2] / m))
+        self.model.record(t_s, (k * f[0], k * f[1], k * f[2]))
         adaptive = advance_adaptive(adaptive, out, params, limited, dt_s)
         diag = OuterDiagnostics(accel, f, limited.tilt_limited, limited.thrust_limited, out.eps1, out.eps2)
         return cmd, adaptive, diag
@@ -383,12 +384,14 @@ class CompensatedOuterLoop:
             u[i] = a + tau * (accel_rate[i] - out.eps2[i] - k3 * (a - a_des))
         return (u[0], u[1], u[2])
 
-    def _body_rate(self, accel: Vec3, accel_rate: Vec3, ref: ReferenceSample, params: OuterParams) -> Vec3:
+    def _body_rate(
+        self, accel: Vec3, accel_rate: Vec3, ref: ReferenceSample, params: OuterParams, scale: float
+    ) -> Vec3:
         """omega = vee(R_d' dR_d/dt), FLU, from R_d at the (limited) thrust vector +- h its rate."""
         h = self.p.derivative_step_s
         rots = []
         for k in (-h, h):
-            f = tuple(params.model.mass_kg * (accel[i] + k * accel_rate[i]) for i in range(3))
+            f = tuple(params.model.mass_kg / scale * (accel[i] + k * accel_rate[i]) for i in range(3))
             lim = limit_thrust_vector(f, params.limits).thrust_enu_n  # type: ignore[arg-type]
             n = math.sqrt(lim[0] ** 2 + lim[1] ** 2 + lim[2] ** 2)
             b3 = (lim[0] / n, lim[1] / n, lim[2] / n)

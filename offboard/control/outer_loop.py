@@ -73,11 +73,12 @@ def position_law(
 
 
 def command_from_accel(
-    accel_enu_m_s2: Vec3, ref: ReferenceSample, params: OuterParams
+    accel_enu_m_s2: Vec3, ref: ReferenceSample, params: OuterParams, thrust_scale: float = 1.0
 ) -> tuple[AttitudeThrustCommand, LimitedThrust]:
-    """The thrust vector m a as (U1, R_d) with the tilt and thrust limits; raises
-    NonFiniteCommandError for anything that must not be sent."""
-    m = params.model.mass_kg
+    """The thrust vector m a / thrust_scale (the learnt thrust effectiveness, `position`) as
+    (U1, R_d) with the tilt and thrust limits; raises NonFiniteCommandError for anything that must
+    not be sent."""
+    m = params.model.mass_kg / thrust_scale
     a = accel_enu_m_s2
     force = (m * a[0], m * a[1], m * a[2])
     cmd, limited = attitude_thrust_from_force(
@@ -95,12 +96,14 @@ def advance_adaptive(
     is active (see `position`)."""
     if params.method is not Method.ADAPTIVE:
         return adaptive if params.method is Method.PD else PositionAdaptiveState()
+    bs = params.backstepping
     return integrate_adaptive(
         adaptive,
         out,
         dt_s,
-        params.backstepping.disturbance_max_m_s2,
+        bs.disturbance_max_m_s2,
         freeze_disturbance=limited.tilt_limited or limited.thrust_limited,
+        thrust_scale_range=(bs.thrust_scale_min, bs.thrust_scale_max),
     )
 
 
@@ -112,7 +115,8 @@ def outer_step(
     dt_s: float,
 ) -> tuple[AttitudeThrustCommand, PositionAdaptiveState, OuterDiagnostics]:
     out = position_law(state, ref, params, adaptive)
-    cmd, limited = command_from_accel(out.accel_cmd_enu_m_s2, ref, params)
+    scale = adaptive.thrust_scale_hat if params.method is Method.ADAPTIVE else 1.0
+    cmd, limited = command_from_accel(out.accel_cmd_enu_m_s2, ref, params, scale)
     adaptive = advance_adaptive(adaptive, out, params, limited, dt_s)
     a = out.accel_cmd_enu_m_s2
     diag = OuterDiagnostics(a, limited.thrust_enu_n, limited.tilt_limited, limited.thrust_limited, out.eps1, out.eps2)

@@ -45,8 +45,20 @@ steady state (eps2 -> 0 requires d_hat -> Delta_p). The update is projected onto
 thrust limit is active, because then the delivered acceleration is not a_cmd and integrating the
 difference would wind the estimate up.
 
-A thrust-effectiveness (mass) estimate and a z-disturbance estimate explain the same constant in z
-and drift against each other; this module offers only the disturbance estimate.
+Hover thrust, learnt online (off unless configured): the autopilot's thrust per unit command is
+what its hover thrust says, and a hover thrust that is off (ArduPilot SITL hovers at 0.369 where
+MOT_THST_HOVER says 0.39) scales every delivered acceleration, horizontal ones included. With s the
+true thrust effectiveness relative to the one assumed (s = assumed hover thrust / true hover
+thrust) and s_hat its estimate, the command sent is a_cmd / s_hat and the vehicle gets
+(s / s_hat) a_cmd, so dot(eps2) gains (s - s_hat)/s_hat a_cmd. With V + (s - s_hat)^2/(2 gamma_s),
+
+    dot(V) gains (s - s_hat) (eps2'a_cmd / s_hat - dot(s_hat)/gamma_s)
+
+and `dot(s_hat) = gamma_s eps2'a_cmd / s_hat` removes it: the same argument as for d_hat, for a
+multiplicative error. Projected onto [thrust_scale_min, thrust_scale_max] and frozen while a
+limit is active. In hover a_cmd ~ g e3, so s_hat and the vertical d_hat then explain the same
+constant and would drift against each other: the config refuses both at once (see `config`).
+The hover thrust it implies, assumed / s_hat, is what the runner records.
 """
 
 from __future__ import annotations
@@ -77,6 +89,8 @@ class BacksteppingParams:
     adapt_sigma (m/s): the robust term's smoothing sigma_p.
     disturbance_gain (1/s^2): gamma of the disturbance estimate, 0 = off (the paper has none).
     disturbance_max_m_s2: projection bound |d_hat_i| <= this.
+    thrust_gain (s^3/m^2): gamma_s of the thrust-effectiveness (hover thrust) estimate, 0 = off;
+    thrust_scale_min / _max: its projection interval (dimensionless, 1 = as assumed).
     """
 
     k1: Vec3 = (5.0, 5.0, 2.0)
@@ -86,6 +100,9 @@ class BacksteppingParams:
     robust_form: RobustForm = RobustForm.PER_AXIS
     disturbance_gain: Vec3 = (0.0, 0.0, 0.0)
     disturbance_max_m_s2: float = 5.0
+    thrust_gain: float = 0.0
+    thrust_scale_min: float = 0.5
+    thrust_scale_max: float = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,10 +119,12 @@ class PDParams:
 @dataclass(frozen=True, slots=True)
 class PositionAdaptiveState:
     """The outer loop's adaptive estimates, world ENU, m/s^2: bound estimate eta_hat (>= 0) and
-    disturbance estimate d_hat. Explicit values so they can be logged, reset and restored."""
+    disturbance estimate d_hat; and the thrust effectiveness s_hat (1 = as assumed). Explicit
+    values so they can be logged, reset and restored."""
 
     eta_hat_m_s2: Vec3 = ZERO3
     disturbance_hat_m_s2: Vec3 = ZERO3
+    thrust_scale_hat: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +138,7 @@ class PositionLawOutput:
     disturbance_rate: Vec3 = ZERO3
     eps1: Vec3 = ZERO3
     eps2: Vec3 = ZERO3
+    thrust_scale_rate: float = 0.0
 
 
 def backstepping_law(
@@ -163,7 +183,9 @@ def backstepping_law(
     accel = tuple(base[i] - eta[i] * eps2[i] / denoms[i] - dhat[i] for i in range(3))
     eta_rate = tuple(params.adapt_lambda * eps2[i] * eps2[i] / denoms[i] for i in range(3))
     dist_rate = tuple(params.disturbance_gain[i] * eps2[i] for i in range(3))
-    return PositionLawOutput(accel, eta_rate, dist_rate, tuple(eps1), tuple(eps2))  # type: ignore[arg-type]
+    eps2_dot_accel = eps2[0] * accel[0] + eps2[1] * accel[1] + eps2[2] * accel[2]
+    s_rate = params.thrust_gain * eps2_dot_accel / adaptive.thrust_scale_hat
+    return PositionLawOutput(accel, eta_rate, dist_rate, tuple(eps1), tuple(eps2), s_rate)  # type: ignore[arg-type]
 
 
 def pd_law(state: TranslationalState, ref: ReferenceSample, model: NominalModel, params: PDParams) -> PositionLawOutput:
@@ -183,13 +205,18 @@ def integrate_adaptive(
     dt_s: float,
     disturbance_max_m_s2: float,
     freeze_disturbance: bool,
+    thrust_scale_range: tuple[float, float] = (0.5, 2.0),
 ) -> PositionAdaptiveState:
     """Explicit-Euler step of the adaptive laws; the disturbance estimate is projected onto
-    |d_i| <= disturbance_max_m_s2 and held while `freeze_disturbance` (a limit is active)."""
+    |d_i| <= disturbance_max_m_s2, the thrust scale onto thrust_scale_range, and both are held
+    while `freeze_disturbance` (a limit is active)."""
     eta = tuple(max(0.0, adaptive.eta_hat_m_s2[i] + dt_s * out.eta_rate[i]) for i in range(3))
+    s_hat = adaptive.thrust_scale_hat
     if freeze_disturbance:
         dist = adaptive.disturbance_hat_m_s2
     else:
+        if out.thrust_scale_rate != 0.0:
+            s_hat = min(thrust_scale_range[1], max(thrust_scale_range[0], s_hat + dt_s * out.thrust_scale_rate))
         lim = disturbance_max_m_s2
         d, rate = adaptive.disturbance_hat_m_s2, out.disturbance_rate
         dist = (
@@ -197,4 +224,4 @@ def integrate_adaptive(
             min(lim, max(-lim, d[1] + dt_s * rate[1])),
             min(lim, max(-lim, d[2] + dt_s * rate[2])),
         )
-    return PositionAdaptiveState(eta, dist)  # type: ignore[arg-type]
+    return PositionAdaptiveState(eta, dist, s_hat)  # type: ignore[arg-type]

@@ -66,6 +66,10 @@ class CycleRecord:
     # the simulator's ground truth at the state's receive time, in the frame of pos_enu_m (relative
     # to the take-off point); NaN without one (a real vehicle)
     truth_enu_m: Vec3 = _col("x_true", "y_true", "z_true", default=NAN3)
+    # the hover thrust the outer loop has learnt (position.thrust_gain; the assumed one without)
+    hover_thrust_norm_hat: float = _col("hover_thrust_hat", default=NAN)
+    # with [compensation]: the state predicted for the instant the command acts, same frame
+    pos_predicted_enu_m: Vec3 = _col("x_pred", "y_pred", "z_pred", default=NAN3)
 
     def csv_row(self, scenario_t0_flight_s: float) -> tuple[float, ...]:
         """The values of FLIGHT_COLUMNS; `t` counts from the scenario's start (flight time)."""

@@ -148,7 +148,15 @@ class AttitudeProducer:
         return Produced(sp, adaptive, {**self._command(cmd, diag, sp), **self.estimates(adaptive)})
 
     def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]:
-        return {"eta_hat_m_s2": adaptive.eta_hat_m_s2, "disturbance_hat_m_s2": adaptive.disturbance_hat_m_s2}
+        out = {
+            "eta_hat_m_s2": adaptive.eta_hat_m_s2,
+            "disturbance_hat_m_s2": adaptive.disturbance_hat_m_s2,
+            "hover_thrust_norm_hat": self.thrust_model.hover_thrust_norm / adaptive.thrust_scale_hat,
+        }
+        pred = None if self.compensated is None else self.compensated.last_prediction
+        if pred is not None:
+            out["pos_predicted_enu_m"] = pred.pos_enu_m
+        return out
 
     @staticmethod
     def _command(cmd: AttitudeThrustCommand, diag: OuterDiagnostics, sp: AttitudeSetpoint) -> dict[str, Any]:

@@ -1,7 +1,7 @@
 """Typed, validated configuration from TOML (`configs/*.toml`), with presets.
 
 A file holds base tables and a `[presets.NAME]` table per preset whose tables override the base
-ones key by key. Every key is declared below with its type, unit and range: an unknown key, a
+ones key by key (a preset with `extends = "OTHER"` overrides that preset's tables instead). Every key is declared below with its type, unit and range: an unknown key, a
 missing key, a value of the wrong type or outside its range, inverted bounds, or a trajectory that
 leaves the bounds are rejected at load with the key's dotted path and the reason (`ConfigError`).
 """
@@ -558,10 +558,35 @@ def _preset_tables(path: Path, raw: dict, preset: str | None, overrides: dict | 
     else:
         if name not in presets:
             raise ConfigError(f"{path}: no preset {name!r} (presets: {', '.join(presets) or 'none'})")
-        tables = _deep_merge(raw, presets[name])
+        tables = raw
+        for layer in _preset_chain(path, presets, name):
+            tables = _deep_merge(tables, layer)
     if overrides:
         tables = _deep_merge(tables, overrides)
     return name, tables
+
+
+def _preset_chain(path: Path, presets: dict, name: str) -> list[dict]:
+    """The preset's tables and those of the presets it extends (`extends = "OTHER"`), base-most
+    first, without the `extends` keys."""
+    chain: list[dict] = []
+    seen: list[str] = []
+    while True:
+        if name in seen:
+            raise ConfigError(f"{path}: presets extend each other in a circle: {' -> '.join([*seen, name])}")
+        seen.append(name)
+        if name not in presets:
+            raise ConfigError(f"{path}: [presets.{seen[-2]}] extends {name!r}, which is not a preset")
+        preset = presets[name]
+        if not isinstance(preset, dict):
+            raise ConfigError(f"{path}: presets.{name}: expected a table")
+        parent = preset.get("extends")
+        chain.insert(0, {k: v for k, v in preset.items() if k != "extends"})
+        if parent is None:
+            return chain
+        if not isinstance(parent, str):
+            raise ConfigError(f"{path}: presets.{name}.extends: expected a preset's name")
+        name = parent
 
 
 def _bounds(b: dict, where: str) -> PositionBounds:

@@ -2,6 +2,7 @@
 
 import math
 import re
+from pathlib import Path
 
 import pytest
 
@@ -130,3 +131,18 @@ def test_overrides_apply_and_are_validated(paper_toml):
 
 def test_default_preset_is_best(paper_toml):
     assert config.load(paper_toml).preset == "best"
+
+
+def test_a_preset_extends_another(tmp_path):
+    base = Path("configs/px4-sih.toml").read_text()
+    path = tmp_path / "c.toml"
+    path.write_text(base + '\n[presets.a]\nextends = "circle"\nscenario = { duration_s = 7.0 }\n'
+                    '[presets.b]\nextends = "a"\n[presets.c]\nextends = "d"\n[presets.d]\nextends = "c"\n'
+                    '[presets.e]\nextends = "nope"\n')  # fmt: skip
+    circle = config.load(path, "circle")
+    b = config.load(path, "b")
+    assert b.duration_s == 7.0 and b.bounds == circle.bounds and b.reference == circle.reference
+    with pytest.raises(config.ConfigError, match="circle: c -> d -> c"):
+        config.load(path, "c")
+    with pytest.raises(config.ConfigError, match="extends 'nope', which is not a preset"):
+        config.load(path, "e")

@@ -89,6 +89,29 @@ def _inner_loop_keys() -> dict[str, Key]:
     }
 
 
+def _estimate_spectrum_keys() -> dict[str, Key]:
+    """[vehicle] keys of the estimate error's filter shape (sim/estimate_error.py); the default,
+    first-order, is the filter of estimate_error_time_constant_s, as before these keys."""
+    return {
+        "estimate_error_filter": _s(
+            ["first-order", "second-order"],
+            "the filter of the estimate's error: first-order (time constant estimate_error_time_constant_s) "
+            "or second-order (estimate_error_corner_hz, estimate_error_damping), an EKF's smooth error",
+            required=False,
+            default="first-order",
+        ),
+        "estimate_error_corner_hz": _f(
+            "positive", "natural (corner) frequency of the second-order error filter, Hz (~0.01 to 1)", False, 0.05
+        ),
+        "estimate_error_damping": _f(
+            "positive",
+            "damping ratio of the second-order error filter (~0.3 to 2; 1 = two first-order stages)",
+            False,
+            math.sqrt(0.5),
+        ),
+    }
+
+
 def _vehicle_prediction_keys() -> dict[str, Key]:
     """[vehicle] keys of a simulated vehicle that imitates a real one (sim/inner_loop_model.py,
     sim/estimate_error.py); all optional, off by default."""
@@ -109,6 +132,7 @@ def _vehicle_prediction_keys() -> dict[str, Key]:
         "estimate_error_time_constant_s": _f(
             "positive", "time constant of the filter the error's white noise goes through, s (~0.1 to 30)", False, 1.0
         ),
+        **_estimate_spectrum_keys(),
         "estimate_lag_s": _f(
             "nonnegative", "the estimate is the truth this long ago, s (0 = off; ~0 to 0.2)", False, 0.0
         ),

@@ -5,11 +5,21 @@ A real autopilot reports an estimate, not the truth. Two effects dominate the re
 
 - PX4 SIH: its GNSS adds white noise (0.2 m horizontally, 0.5 m vertically) and the EKF, which
   takes its height from GNSS, passes it on low-pass filtered: the estimate wanders from the truth
-  by a few decimetres over seconds. Modelled per axis as white noise through a first-order filter,
-  i.e. a Gauss-Markov process e' = -e / tau + w, sampled exactly at each step:
-  e_k+1 = a e_k + sqrt(1 - a^2) sigma n_k, a = exp(-dt / tau), n_k ~ N(0, 1), so that sigma is the
-  error's RMS (the white noise w has the spectral density 2 sigma^2 / tau). The velocity estimate
-  is left true (an EKF's velocity comes from the IMU, not differentiated GNSS).
+  by a few decimetres over seconds. Modelled per axis as white noise through a filter, sampled
+  exactly at each step so that sigma is the error's RMS whatever dt:
+  - "first-order" (the default): a Gauss-Markov process e' = -e / tau + w,
+    e_k+1 = a e_k + sqrt(1 - a^2) sigma n_k, a = exp(-dt / tau), n_k ~ N(0, 1) (w has the
+    spectral density 2 sigma^2 / tau); autocorrelation exp(-|t| / tau).
+  - "second-order": e'' + 2 zeta w_n e' + w_n^2 e = w, w_n = 2 pi corner_hz. This is the shape
+    of a Kalman filter's error: an EKF fusing GNSS position into an inertial double integrator
+    has second-order error dynamics (zeta = 1/sqrt(2) for the steady-state filter of a double
+    integrator), so its error is smooth (flat autocorrelation at short lags, little power above
+    the corner), where a first order passes white noise's slope straight through. zeta = 1 is
+    white noise through two identical first-order stages of tau = 1 / w_n. The state (e, e' / w_n)
+    is sampled exactly: x_k+1 = Phi x_k + L n_k, Phi = exp(A dt), L L^T = P - Phi P Phi^T with P
+    the stationary covariance (identity in these units), so the RMS is sigma at every step.
+  The velocity estimate is left true (an EKF's velocity comes from the IMU, not differentiated
+  GNSS).
 - ArduPilot SITL: clean sensors; its estimate trails the truth (~20 mm at 0.6 m/s), modelled as a
   pure lag of position and velocity.
 
@@ -18,6 +28,7 @@ The attitude and rates are reported true. Off by default (all zero): the estimat
 
 from __future__ import annotations
 
+import cmath
 import math
 import random
 from collections import deque
@@ -29,14 +40,18 @@ from sim.dynamics import PlantState
 
 @dataclass(frozen=True)
 class EstimateErrorParams:
-    """RMS of the error (m) per horizontal axis and vertically, the filter's time constant (s),
-    the estimate's lag (s) and the seed; see the module docstring."""
+    """RMS of the error (m) per horizontal axis and vertically, the first-order filter's time
+    constant (s), the estimate's lag (s), the seed, the filter ("first-order" or "second-order")
+    and the second order's corner frequency (Hz) and damping ratio; see the module docstring."""
 
     horizontal_m: float = 0.0
     vertical_m: float = 0.0
     time_constant_s: float = 1.0
     lag_s: float = 0.0
     seed: int = 0
+    filter_kind: str = "first-order"
+    corner_hz: float = 0.05
+    damping: float = math.sqrt(0.5)
 
     @property
     def enabled(self) -> bool:
@@ -50,7 +65,37 @@ class EstimateErrorParams:
             t["estimate_error_time_constant_s"],
             t["estimate_lag_s"],
             t["estimate_seed"],
+            t["estimate_error_filter"],
+            t["estimate_error_corner_hz"],
+            t["estimate_error_damping"],
         )
+
+
+def second_order_transition(corner_hz: float, damping: float, dt_s: float) -> tuple[float, float, float, float]:
+    """Phi = exp(A dt) of the second order in the units x = (e, e' / w_n), row by row (see the
+    module docstring): A = w_n [[0, 1], [-1, -2 zeta]], so
+    Phi = exp(-zeta w_n dt) (cos(nu dt) I + sin(nu dt) / nu (A + zeta w_n I)), nu = w_n sqrt(1 - zeta^2)
+    (imaginary when zeta > 1: cosh and sinh; nu -> 0 at zeta = 1: 1 and dt)."""
+    w = 2.0 * math.pi * corner_hz
+    nu = w * cmath.sqrt(1.0 - damping * damping)
+    x = nu * dt_s
+    if abs(x) < 1e-6:
+        c, s = 1.0 - (x * x).real / 2.0, dt_s * (1.0 - (x * x).real / 6.0)
+    else:
+        c, s = cmath.cos(x).real, (cmath.sin(x) / nu).real
+    k = math.exp(-damping * w * dt_s)
+    return k * (c + damping * w * s), k * w * s, -k * w * s, k * (c - damping * w * s)
+
+
+def second_order_noise_gain(phi: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(L11, L21, L22) with L L^T = I - Phi Phi^T: the noise that keeps the stationary covariance I."""
+    p11, p12, p21, p22 = phi
+    q11 = 1.0 - p11 * p11 - p12 * p12
+    q21 = -(p21 * p11 + p22 * p12)
+    q22 = 1.0 - p21 * p21 - p22 * p22
+    l11 = math.sqrt(max(q11, 0.0))
+    l21 = q21 / l11 if l11 > 0.0 else 0.0
+    return l11, l21, math.sqrt(max(q22 - l21 * l21, 0.0))
 
 
 class EstimateError:
@@ -59,20 +104,41 @@ class EstimateError:
     def __init__(self, params: EstimateErrorParams, dt_s: float):
         self.p = params
         self._rng = random.Random(params.seed)
-        self._a = math.exp(-dt_s / params.time_constant_s)
-        self._b = math.sqrt(1.0 - self._a * self._a)
         h, v = params.horizontal_m, params.vertical_m
-        # start in the stationary distribution: the error is there from the start, as on PX4 SIH
-        self.offset_enu_m: Vec3 = (self._rng.gauss(0.0, h), self._rng.gauss(0.0, h), self._rng.gauss(0.0, v))
+        self._second = params.filter_kind == "second-order"
+        if self._second:
+            self._phi = second_order_transition(params.corner_hz, params.damping, dt_s)
+            self._gain = second_order_noise_gain(self._phi)
+            # stationary start: e / sigma and e' / (w_n sigma) independent unit normals per axis
+            self._x = [(self._rng.gauss(0.0, 1.0), self._rng.gauss(0.0, 1.0)) for _ in range(3)]
+            self.offset_enu_m: Vec3 = (h * self._x[0][0], h * self._x[1][0], v * self._x[2][0])
+        else:
+            self._a = math.exp(-dt_s / params.time_constant_s)
+            self._b = math.sqrt(1.0 - self._a * self._a)
+            # start in the stationary distribution: the error is there from the start, as on PX4 SIH
+            self.offset_enu_m = (self._rng.gauss(0.0, h), self._rng.gauss(0.0, h), self._rng.gauss(0.0, v))
         n = int(round(params.lag_s / dt_s))
         self._past: deque[tuple[Vec3, Vec3]] = deque(maxlen=n + 1)
 
     def step(self, pos_enu_m: Vec3, vel_enu_m_s: Vec3) -> None:
         """Advance one period; the truth of this instant enters the lag line."""
-        a, b, g, (h, v) = self._a, self._b, self._rng.gauss, (self.p.horizontal_m, self.p.vertical_m)
-        e = self.offset_enu_m
-        self.offset_enu_m = (a * e[0] + b * g(0.0, h), a * e[1] + b * g(0.0, h), a * e[2] + b * g(0.0, v))
+        if self._second:
+            self._step_second_order()
+        else:
+            a, b, g, (h, v) = self._a, self._b, self._rng.gauss, (self.p.horizontal_m, self.p.vertical_m)
+            e = self.offset_enu_m
+            self.offset_enu_m = (a * e[0] + b * g(0.0, h), a * e[1] + b * g(0.0, h), a * e[2] + b * g(0.0, v))
         self._past.append((pos_enu_m, vel_enu_m_s))
+
+    def _step_second_order(self) -> None:
+        (p11, p12, p21, p22), (l11, l21, l22), g = self._phi, self._gain, self._rng.gauss
+        out = []
+        for x1, x2 in self._x:
+            n1, n2 = g(0.0, 1.0), g(0.0, 1.0)
+            out.append((p11 * x1 + p12 * x2 + l11 * n1, p21 * x1 + p22 * x2 + l21 * n1 + l22 * n2))
+        self._x = out
+        h, v = self.p.horizontal_m, self.p.vertical_m
+        self.offset_enu_m = (h * out[0][0], h * out[1][0], v * out[2][0])
 
     def apply(self, truth: PlantState) -> PlantState:
         """The estimate of this instant: the truth lag_s ago (its oldest in the line), plus the error."""

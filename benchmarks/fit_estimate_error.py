@@ -1,0 +1,116 @@
+"""Fit the simulated estimate's error model to the recorded PX4 SIH flights:
+`python benchmarks/fit_estimate_error.py`
+
+Reads every PX4 SIH recording with a ground truth in tests/data (estimate minus truth over
+t >= 10 s; the method is sim/estimate_spectrum.py's docstring), prints what each shows, fits the
+first- and the second-order model to the pooled autocorrelation over lags 0 to 10 s (least
+squares; also per axis group, as a check of the spread), then the statistics of 30 s windows of
+each fitted model (seeded, the same methods), and the [vehicle] keys of the fit, which the
+`figure-eight-predicted` preset of configs/px4-sih.toml carries (rounded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from sim.estimate_error import EstimateErrorParams
+from sim.estimate_spectrum import (
+    SAMPLE_S,
+    ErrorShape,
+    WindowStats,
+    fit_recordings,
+    model_autocorrelation,
+    recorded_error_enu_m,
+    simulate_error_enu_m,
+    window_stats,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+RECORDINGS = ("runner-figure-eight", "native-figure-eight")
+WINDOW_S = 30.0
+
+
+def row(name: str, s: WindowStats) -> str:
+    def f(values: list[float], scale: float = 1.0, fmt: str = "{:6.2f}") -> str:
+        return " ".join(fmt.format(v * scale) for v in values)
+
+    return (
+        f"{name:34s} rms {f(s.rms_m, 1e3, '{:4.0f}')} mm | mean {f(s.mean_m, 1e3, '{:4.0f}')} mm | "
+        f"acf(1 s) {f(s.acf_1s)} | 1/e at {f(s.lag_1_e_s, 1.0, '{:4.1f}')} s | "
+        f"<0.1 Hz {f(s.low_fraction, 100, '{:3.0f}')} %"
+    )
+
+
+def mean_stats(stats: list[WindowStats]) -> WindowStats:
+    def m(name: str) -> list[float]:
+        return [float(np.nanmean([getattr(s, name)[i] for s in stats])) for i in range(3)]
+
+    rms = [float(np.sqrt(np.mean([s.rms_m[i] ** 2 for s in stats]))) for i in range(3)]  # of the mean square
+    return WindowStats(rms, m("mean_m"), m("acf_1s"), m("lag_1_e_s"), m("low_fraction"))
+
+
+def params_of(shape: ErrorShape, h: float, v: float, seed: int) -> EstimateErrorParams:
+    return EstimateErrorParams(
+        h, v, shape.time_constant_s, 0.0, seed, shape.filter_kind, shape.corner_hz, shape.damping
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", type=int, default=100, help="seeded 30 s windows per model (default 100)")
+    args = ap.parse_args()
+    errors = [recorded_error_enu_m(ROOT / "tests" / "data" / "px4-sih" / r) for r in RECORDINGS]
+    print("per axis x y z (ENU), t >= 10 s, the mean kept:")
+    for name, e in zip(RECORDINGS, errors):
+        print(row(f"recorded {name}", window_stats(e)))
+    fit = fit_recordings(errors)
+    print(
+        f"\nRMS pooled: {fit.horizontal_m * 1e3:.0f} mm per horizontal axis, {fit.vertical_m * 1e3:.0f} mm vertically"
+    )
+    lags = np.array([0.5, 1.0, 2.0, 3.0, 5.0, 8.0])
+    k = np.round(lags / SAMPLE_S).astype(int)
+    print(
+        "pooled autocorrelation at "
+        + ", ".join(f"{x:g}" for x in lags)
+        + " s: "
+        + " ".join(f"{fit.acf[i]:.3f}" for i in k)
+    )
+    for label, axes in (("every axis", (0, 1, 2)), ("x, y only", (0, 1)), ("z only", (2,))):
+        f = fit if axes == (0, 1, 2) else fit_recordings(errors, axes)
+        for m in (f.first_order, f.second_order):
+            rho = model_autocorrelation(lags, m.shape)
+            print(
+                f"  fit on {label:10s}: {m.shape.describe():46s} rms residual {m.rms_residual:.4f}  rho "
+                + " ".join(f"{r:.3f}" for r in rho)
+            )
+    print(
+        f"\n{args.windows} seeded {WINDOW_S:g} s windows of each model "
+        "(the RMS of the windows' RMS, the mean of the other figures):"
+    )
+    steps = int(round(WINDOW_S / SAMPLE_S))
+    old = ErrorShape("first-order", time_constant_s=3.5)
+    for name, shape, h, v in (
+        ("first order 3.5 s (0.20 / 0.45 m)", old, 0.20, 0.45),
+        ("fitted first order", fit.first_order.shape, fit.horizontal_m, fit.vertical_m),
+        ("fitted second order", fit.second_order.shape, fit.horizontal_m, fit.vertical_m),
+    ):
+        stats = [
+            window_stats(simulate_error_enu_m(params_of(shape, h, v, s), SAMPLE_S, steps)) for s in range(args.windows)
+        ]
+        print(row(name, mean_stats(stats)))
+    s2 = fit.second_order.shape
+    print(
+        f'\n[vehicle] keys of the fit: estimate_error_filter = "second-order", estimate_error_horizontal_m = '
+        f"{fit.horizontal_m:.3f}, estimate_error_vertical_m = {fit.vertical_m:.3f}, estimate_error_corner_hz = "
+        f"{s2.corner_hz:.4f}, estimate_error_damping = {s2.damping:.3f} (period of the damped oscillation "
+        f"{1.0 / (s2.corner_hz * math.sqrt(max(1.0 - s2.damping**2, 1e-12))):.0f} s)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -7,7 +7,10 @@ inner loop, the estimate's error model) for N seeds of the estimate's error, and
 each leave one model out, then prints the RMS of the position error over t >= 10 s against the
 estimate (and against the truth, and the estimate's own error) next to the recorded real flights'
 (tests/data, the README's "Flights and what was measured"). The issue's target: the prediction
-within 30 % of the recorded RMS vs estimate.
+within 30 % of the recorded RMS vs estimate. Then the shape of the estimate's error (estimate minus
+truth over t >= 10 s, per axis): its autocorrelation at 1 s and its power fraction below 0.1 Hz,
+the predicted (each seed's flight.csv) next to the recorded (tests/data, both PX4 SIH
+figure-eights), by the methods of sim/estimate_spectrum.py.
 """
 
 from __future__ import annotations
@@ -20,13 +23,29 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from offboard.analysis import read_flight_csv
+from offboard.metrics import RMS_FROM_S
+from sim.estimate_spectrum import WindowStats, recorded_error_enu_m, resample, window_stats
+
 ROOT = Path(__file__).resolve().parent.parent
 PRESET = "figure-eight-predicted"
 # the recorded runner flights (the README's table, reproduced by `offboard analyze` on tests/data), m
 RECORDED = {
-    "px4": {"config": "px4-sih.toml", "vs_estimate": 0.347, "runs": "240 to 347", "vs_truth": 0.815, "estimate": 0.533},
+    "px4": {
+        "config": "px4-sih.toml",
+        "data": "px4-sih",
+        "flights": ("runner-figure-eight", "native-figure-eight"),
+        "vs_estimate": 0.347,
+        "runs": "240 to 347",
+        "vs_truth": 0.815,
+        "estimate": 0.533,
+    },
     "ardupilot": {
         "config": "ardupilot-sitl.toml",
+        "data": "ardupilot-sitl",
+        "flights": ("runner-figure-eight", "native-figure-eight"),
         "vs_estimate": 0.0194,
         "runs": "19.4",
         "vs_truth": 0.0374,
@@ -51,6 +70,22 @@ def variant_config(text: str, seed: int | None, inner_loop: str | None, estimate
     return text[: m.start()] + m.group(1) + "vehicle = { " + ", ".join(keys) + " }" + text[m.end() :]
 
 
+def predicted_error_stats(log_dir: Path) -> WindowStats:
+    """The shape of a simulated flight's estimate error (its flight.csv's estimate minus x_true...)."""
+    table = read_flight_csv(log_dir / "flight.csv")
+    if table.truth_enu_m is None:
+        raise SystemExit(f"{log_dir}/flight.csv: no truth columns")
+    late = table.t_s >= RMS_FROM_S
+    return window_stats(resample(table.t_vehicle_s[late], table.pos_enu_m[late] - table.truth_enu_m[late]))
+
+
+def shape_row(name: str, stats: list[WindowStats]) -> str:
+    """acf(1 s) and the power below 0.1 Hz per axis, the mean over `stats`."""
+    acf = np.mean([s.acf_1s for s in stats], axis=0)
+    low = np.mean([s.low_fraction for s in stats], axis=0)
+    return f"{name:58s} {' '.join(f'{a:5.2f}' for a in acf)}   {' '.join(f'{100 * x:4.0f}' for x in low)}"
+
+
 def fly(autopilot: str, text: str, tmp: Path, name: str) -> dict:
     cfg = tmp / f"{name}.toml"
     cfg.write_text(text)
@@ -73,6 +108,7 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
         )
         for k in range(1, seeds + 1)
     ]
+    shapes = [predicted_error_stats(tmp / f"{autopilot}-{k}") for k in range(1, seeds + 1)]
     vs_est = [r["rms_vs_estimate_m"] for _, r in rows]
     paper = fly(autopilot, variant_config(text, 1, "paper", True), tmp, f"{autopilot}-paper")
     exact = fly(autopilot, variant_config(text, None, None, False), tmp, f"{autopilot}-exact")
@@ -86,8 +122,14 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     ratio = mean / rec["vs_estimate"] - 1.0
     verdict = "within" if abs(ratio) <= TOLERANCE else "NOT within"
     print(
-        f"  predicted (mean of {len(vs_est)} seeds) {mean * 1e3:.1f} mm: {ratio:+.0%} of the recorded, {verdict} 30 %\n"
+        f"  predicted (mean of {len(vs_est)} seeds) {mean * 1e3:.1f} mm: {ratio:+.0%} of the recorded, {verdict} 30 %"
     )
+    print(f"  the estimate's error, x y z: {'autocorrelation at 1 s':>29s}   power below 0.1 Hz (%)")
+    print(shape_row(f"    predicted (mean of {len(shapes)} seeds)", shapes))
+    for flight in rec["flights"]:
+        recorded_shape = window_stats(recorded_error_enu_m(ROOT / "tests" / "data" / rec["data"] / flight))
+        print(shape_row(f"    recorded {rec['data']}/{flight}", [recorded_shape]))
+    print()
 
 
 def main() -> int:

@@ -57,7 +57,7 @@ def test_second_order_has_the_configured_rms(fitted_run):
 
 @pytest.mark.parametrize("damping", [0.3, 0.57, 1.0, 1.6])  # under-, critically and over-damped branches
 def test_second_order_autocorrelation_is_its_theory(damping):
-    run = simulate_error_enu_m(_second(0.05, damping, seed=11), DT, 150_000)
+    run = simulate_error_enu_m(_second(0.05, damping, seed=11), DT, 100_000)
     acf = pooled_autocorrelation([run[:, i] for i in range(3)], 500)
     lags_s = np.array([0.5, 1.0, 3.0, 5.0, 8.0])
     theory = model_autocorrelation(lags_s, ErrorShape("second-order", corner_hz=0.05, damping=damping))

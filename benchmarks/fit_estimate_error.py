@@ -6,7 +6,8 @@ t >= 10 s; the method is sim/estimate_spectrum.py's docstring), prints what each
 first- and the second-order model to the pooled autocorrelation over lags 0 to 10 s (least
 squares; also per axis group, as a check of the spread), then the statistics of 30 s windows of
 each fitted model (seeded, the same methods), and the [vehicle] keys of the fit, which the
-`figure-eight-predicted` preset of configs/px4-sih.toml carries (rounded).
+`figure-eight-predicted` preset of configs/px4-sih.toml carries (rounded). `--plot FILE.png`
+draws the recorded autocorrelations against both fits.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from sim.estimate_spectrum import (
     SAMPLE_S,
     ErrorShape,
     WindowStats,
+    autocorrelation,
     fit_recordings,
     model_autocorrelation,
     recorded_error_enu_m,
@@ -59,9 +61,37 @@ def params_of(shape: ErrorShape, h: float, v: float, seed: int) -> EstimateError
     )
 
 
+def plot(path: Path, errors: list[np.ndarray], fit) -> None:
+    """The recorded autocorrelations (each series faint, the pooled one bold) and both fits."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lags = np.arange(fit.acf.size) * SAMPLE_S
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for e in errors:
+        for i in range(3):
+            ax.plot(lags, autocorrelation(e[:, i], lags.size - 1), color="0.75", lw=0.8)
+    ax.plot([], [], color="0.75", lw=0.8, label="recorded, each flight and axis")
+    ax.plot(lags, fit.acf, "k", lw=2, label="recorded, pooled")
+    for m, style in ((fit.first_order, "--"), (fit.second_order, "-")):
+        ax.plot(lags, model_autocorrelation(lags, m.shape), style, lw=1.5, label=f"fit: {m.shape.describe()}")
+    ax.axhline(0.0, color="0.5", lw=0.5)
+    ax.set_xlabel("lag, s")
+    ax.set_ylabel("autocorrelation of estimate - truth")
+    ax.set_title("PX4 SIH estimate error, t >= 10 s of both recorded figure-eights")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=100, help="seeded 30 s windows per model (default 100)")
+    ap.add_argument("--plot", type=Path, help="write the autocorrelations and the fits to this PNG")
     args = ap.parse_args()
     errors = [recorded_error_enu_m(ROOT / "tests" / "data" / "px4-sih" / r) for r in RECORDINGS]
     print("per axis x y z (ENU), t >= 10 s, the mean kept:")
@@ -102,6 +132,9 @@ def main() -> int:
             window_stats(simulate_error_enu_m(params_of(shape, h, v, s), SAMPLE_S, steps)) for s in range(args.windows)
         ]
         print(row(name, mean_stats(stats)))
+    if args.plot is not None:
+        plot(args.plot, errors, fit)
+        print(f"\nplot: {args.plot}")
     s2 = fit.second_order.shape
     print(
         f'\n[vehicle] keys of the fit: estimate_error_filter = "second-order", estimate_error_horizontal_m = '

@@ -13,8 +13,8 @@ A real autopilot reports an estimate, not the truth. Two effects dominate the re
   - "second-order": e'' + 2 zeta w_n e' + w_n^2 e = w, w_n = 2 pi corner_hz. This is the shape
     of a Kalman filter's error: an EKF fusing GNSS position into an inertial double integrator
     has second-order error dynamics (zeta = 1/sqrt(2) for the steady-state filter of a double
-    integrator), so its error is smooth (flat autocorrelation at short lags, little power above
-    the corner), where a first order passes white noise's slope straight through. zeta = 1 is
+    integrator), so its error is smooth: a flat autocorrelation at short lags, and a spectrum that
+    falls as 1/f^4 above the corner where a first order's falls as 1/f^2. zeta = 1 is
     white noise through two identical first-order stages of tau = 1 / w_n. The state (e, e' / w_n)
     is sampled exactly: x_k+1 = Phi x_k + L n_k, Phi = exp(A dt), L L^T = P - Phi P Phi^T with P
     the stationary covariance (identity in these units), so the RMS is sigma at every step.

@@ -1,9 +1,10 @@
 """Typed, validated configuration from TOML (`configs/*.toml`), with presets.
 
 A file holds base tables and a `[presets.NAME]` table per preset whose tables override the base
-ones key by key (a preset with `extends = "OTHER"` overrides that preset's tables instead). Every key is declared below with its type, unit and range: an unknown key, a
-missing key, a value of the wrong type or outside its range, inverted bounds, or a trajectory that
-leaves the bounds are rejected at load with the key's dotted path and the reason (`ConfigError`).
+ones key by key (a preset with `extends = "OTHER"` overrides that preset's tables instead). Every
+key is declared below with its type, unit and range: an unknown key, a missing key, a value of the
+wrong type or outside its range, inverted bounds, or a trajectory that leaves the bounds are
+rejected at load with the key's dotted path and the reason (`ConfigError`).
 """
 
 from __future__ import annotations

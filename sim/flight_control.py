@@ -119,13 +119,14 @@ class FlightControl:
             if self._rate_R_d is None or landed:
                 self._rate_R_d = R_now
             R_d = self._rate_R_d
+        rate_ff = sp.feedforward_flu_rad_s  # what this autopilot uses of the sent rates
         if sp.thrust_n is not None:
-            return AttitudeThrustCommand(sp.thrust_n, R_d, sp.rate_flu_rad_s_d)
+            return AttitudeThrustCommand(sp.thrust_n, R_d, rate_ff)
         if landed and sp.climb_rate_m_s <= 0.0:
             return AttitudeThrustCommand(0.0, R_now)
         af = self.airframe
         thrust = self.hold.vertical_thrust_n(af.vel_enu_m_s[2], sp.climb_rate_m_s, af.cos_tilt, dt)
-        return AttitudeThrustCommand(thrust, R_d, sp.rate_flu_rad_s_d)
+        return AttitudeThrustCommand(thrust, R_d, rate_ff)
 
     def _position_reference(self, t: PositionTarget, dt: float) -> ReferenceSample:
         """The hold controller's reference for a position target: per axis the target position,
@@ -194,8 +195,12 @@ class FlightControl:
         if self._target_stale:
             cmd = self._last_cmd
             t.q_wxyz = quat_wxyz_from_matrix(R_ned_from_frd_of(cmd.R_enu_from_flu_d))
-            t.rate_frd_rad_s = frd_from_flu(cmd.rate_flu_rad_s_d)
+            external = sp if self.behaviour is Behaviour.EXTERNAL else None
+            # a client's attitude setpoint is echoed with the rates it sent, also those PX4 ignores
+            sent = external is not None and external.position is None
+            rate_flu = external.rate_flu_rad_s_d if external is not None and sent else cmd.rate_flu_rad_s_d
+            t.rate_frd_rad_s = frd_from_flu(rate_flu)
             t.thrust_norm = self._last_thrust_norm
-            t.type_mask = sp.type_mask if (self.behaviour is Behaviour.EXTERNAL and sp) else 0
+            t.type_mask = external.type_mask if external is not None else 0
             self._target_stale = False
         return t

@@ -19,6 +19,16 @@ identify` writes it when the slope is not identifiable, this is m accel_per_norm
 Yaw: a figure-eight flown at a constant heading does not identify it (the README's table), so the
 table usually has no yaw keys and the schema's defaults apply: no delay, a first-order lag of
 0.1 s, gain 1.
+
+Body-rate feed-forward: the command's `rate_flu_rad_s_d` (what the personality kept of
+SET_ATTITUDE_TARGET's body rates: PX4 keeps only the yaw rate when an attitude is given, ArduPilot
+all three, see sim/personality_px4.py and sim/personality_ardupilot.py) is turned into Euler-angle
+rates at the commanded attitude and enters each axis after the same delay as its angle, as
+ArduPilot's input shaping uses it (AC_AttitudeControl::input_quaternion: the target rate is the
+feed-forward plus the shaped error): first order dy/dt = (gain u - y) / tau + gain w_ff, second
+order d2y/dt2 = wn^2 (gain u - y) + 2 zeta wn (gain w_ff - dy/dt). A ramp u = r t sent with its
+matching rate w_ff = r is then followed with the delay only, no lag; without it, tau (or
+2 zeta / wn) behind.
 """
 
 from __future__ import annotations
@@ -34,6 +44,7 @@ from offboard.frames import (
     R_ned_from_frd_of,
     euler_zyx_from_matrix,
     flu_from_frd,
+    frd_from_flu,
     matrix_from_euler_zyx,
     wrap_pi,
 )
@@ -94,29 +105,33 @@ class InnerLoopModelParams:
 
 
 class _Channel:
-    """A delay line (whole inner periods) and a first- or second-order lag, integrated exactly
-    for the first order and with semi-implicit Euler for the second (dt << 1/wn)."""
+    """A delay line (whole inner periods) of (command, rate feed-forward) and a first- or
+    second-order lag, integrated exactly for the first order (the feed-forward held over the
+    period) and with semi-implicit Euler for the second (dt << 1/wn)."""
 
     def __init__(self, m: AxisModel, dt: float, y0: float):
         self.m, self.dt = m, dt
         n = int(round(m.delay_s / dt))
-        self.line: deque[float] = deque([y0] * n, maxlen=n) if n > 0 else deque()
+        self.line: deque[tuple[float, float]] = deque([(y0, 0.0)] * n, maxlen=n) if n > 0 else deque()
         self.y, self.ydot = y0, 0.0
         self._a = math.exp(-dt / m.time_constant_s)
 
-    def step(self, u: float) -> float:
+    def step(self, u: float, rate_ff: float = 0.0) -> float:
+        """Advance one period with command u (rad) and its feed-forward rate (rad/s)."""
         if self.line.maxlen:
-            delayed = self.line[0]
-            self.line.append(u)
+            delayed, ff = self.line[0]
+            self.line.append((u, rate_ff))
         else:
-            delayed = u
-        target = self.m.gain * delayed
+            delayed, ff = u, rate_ff
+        target, ff = self.m.gain * delayed, self.m.gain * ff
         if self.m.order == "second":
             wn, zeta = self.m.natural_frequency_rad_s, self.m.damping
-            self.ydot += self.dt * (wn * wn * (target - self.y) - 2.0 * zeta * wn * self.ydot)
+            self.ydot += self.dt * (wn * wn * (target - self.y) + 2.0 * zeta * wn * (ff - self.ydot))
             self.y += self.dt * self.ydot
         else:
-            y_next = target + (self.y - target) * self._a
+            # dy/dt = (target - y) / tau + ff: the equilibrium is target + tau ff
+            settle = target + self.m.time_constant_s * ff
+            y_next = settle + (self.y - settle) * self._a
             self.ydot = (y_next - self.y) / self.dt
             self.y = y_next
         return self.y
@@ -144,8 +159,11 @@ class InnerLoopModel:
         roll_c, pitch_c, yaw_c = euler_zyx_from_matrix(R_ned_from_frd_of(cmd.R_enu_from_flu_d))
         # yaw is followed the short way round: unwrap the command before the lag
         self._yaw_cmd_unwrapped += wrap_pi(yaw_c - self._yaw_cmd_unwrapped)
+        droll_c, dpitch_c, dyaw_c = _euler_rates(roll_c, pitch_c, frd_from_flu(cmd.rate_flu_rad_s_d))
         ch = self._axes
-        roll, pitch, yaw = ch[0].step(roll_c), ch[1].step(pitch_c), ch[2].step(self._yaw_cmd_unwrapped)
+        roll = ch[0].step(roll_c, droll_c)
+        pitch = ch[1].step(pitch_c, dpitch_c)
+        yaw = ch[2].step(self._yaw_cmd_unwrapped, dyaw_c)
         R = R_enu_from_flu_of(matrix_from_euler_zyx(roll, pitch, yaw))
         rate_frd = _body_rates_frd(roll, pitch, ch[0].ydot, ch[1].ydot, ch[2].ydot)
         p = self.p
@@ -154,6 +172,17 @@ class InnerLoopModel:
             0.0, p.mass_kg * (p.thrust_accel_per_norm_m_s2 * (t_norm - p.hover_thrust_norm) + p.gravity_m_s2)
         )
         return R, flu_from_frd(rate_frd), thrust_n
+
+
+def _euler_rates(roll: float, pitch: float, rate_frd: Vec3) -> tuple[float, float, float]:
+    """ZYX Euler-angle rates of body rates (FRD) at this attitude (the inverse of
+    `_body_rates_frd`); pitch is below 90 deg here (the tilt limit)."""
+    p, q, r = rate_frd
+    if not (p or q or r):
+        return 0.0, 0.0, 0.0
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp, tp = math.cos(pitch), math.tan(pitch)
+    return p + (sr * q + cr * r) * tp, cr * q - sr * r, (sr * q + cr * r) / cp
 
 
 def _body_rates_frd(roll: float, pitch: float, droll: float, dpitch: float, dyaw: float) -> Vec3:

@@ -331,6 +331,9 @@ class ArduPilotPersonality:
         if not mask & TYPEMASK_ATTITUDE_IGNORE and not quat_unit_ok(q):
             v.count("setpoint_non_unit_quaternion")  # ignored: the previous setpoint holds
             return NOTHING
+        # all three body rates are kept: ModeGuided::set_angle hands them to
+        # AC_AttitudeControl::input_quaternion as the feed-forward of its input shaping (the target
+        # rate = the feed-forward + the shaped attitude error), which both inner loops fly
         R_d, rate_d = external_attitude(q, rates_frd, mask)
         if int(v.params.get("GUID_OPTIONS")) & GUID_OPTIONS_THRUST:
             thrust_norm = min(1.0, max(-1.0, m.thrust))

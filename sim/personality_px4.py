@@ -31,7 +31,7 @@ from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.control.linalg import is_finite
+from offboard.control.linalg import Vec3, is_finite
 from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import (
     PX4_HOLD,
@@ -339,6 +339,8 @@ class Px4Personality:
             thrust_norm = m.thrust
         thrust_norm = min(1.0, max(0.0, thrust_norm))
         sp = ExternalSetpoint(R_d, rate_d, thrust_norm * v.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec)
+        if R_d is not None:
+            sp = replace(sp, rate_feedforward_flu_rad_s=attitude_rate_feedforward_flu(rate_d))
         return self._setpoint_received(v, sp)
 
     def on_position_target(self, v: VehicleView, m) -> Decision:
@@ -406,3 +408,11 @@ class Px4Personality:
                     enter=Enter(Behaviour.HOLD, (hp[0], hp[1], v.takeoff_z_enu_m)),
                 )
         return NOTHING
+
+
+def attitude_rate_feedforward_flu(rate_flu_rad_s: Vec3) -> Vec3:
+    """What PX4 keeps of SET_ATTITUDE_TARGET's body rates when an attitude is given: only the yaw
+    rate (mavlink_receiver.cpp copies body_yaw_rate to vehicle_attitude_setpoint.yaw_sp_move_rate,
+    the attitude controller's yaw feed-forward); the roll and pitch rates are not used. Without an
+    attitude (ATTITUDE_IGNORE) the rates are the rate setpoint, all three."""
+    return (0.0, 0.0, rate_flu_rad_s[2])

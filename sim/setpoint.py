@@ -54,7 +54,11 @@ class ExternalSetpoint:
     """A decoded, accepted setpoint in the controller's frames.
 
     R_enu_from_flu_d: desired attitude, or None for rates only (attitude ignored);
-    rate_flu_rad_s_d: body-rate feed-forward (zero on ignored axes);
+    rate_flu_rad_s_d: the body rates as sent (zero on ignored axes): with an attitude the
+    feed-forward, without one the rate setpoint;
+    rate_feedforward_flu_rad_s: what of them the autopilot's attitude loop uses as feed-forward
+    when an attitude is given, as its personality decides (PX4: the yaw rate only); None: all of
+    `rate_flu_rad_s_d` (ArduPilot). `feedforward_flu_rad_s` is the one to fly;
     thrust_n: collective thrust, or None when `climb_rate_m_s` is the vertical demand (ArduPilot
     without GUID_OPTIONS bit 3). The wire values are kept for ATTITUDE_TARGET. With `position`
     set (a SET_POSITION_TARGET_LOCAL_NED), the other fields are unused.
@@ -68,6 +72,13 @@ class ExternalSetpoint:
     type_mask: int = 0
     received_us: int = 0
     position: PositionTarget | None = None  # flown by the hold controller
+    rate_feedforward_flu_rad_s: Vec3 | None = None
+
+    @property
+    def feedforward_flu_rad_s(self) -> Vec3:
+        """The body rates the inner loop flies with this setpoint (see the class docstring)."""
+        ff = self.rate_feedforward_flu_rad_s
+        return self.rate_flu_rad_s_d if ff is None or self.R_enu_from_flu_d is None else ff
 
 
 def position_setpoint(target: PositionTarget, now_us: int) -> ExternalSetpoint:

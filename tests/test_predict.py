@@ -4,6 +4,7 @@ attitude law (sim/inner_loop_model.py) and the estimate's error (sim/estimate_er
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,8 @@ from offboard.link.modes import Px4MainMode
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.inner_loop_model import AxisModel, InnerLoopModel, InnerLoopModelParams
+from sim.personality_px4 import attitude_rate_feedforward_flu
+from sim.setpoint import ExternalSetpoint
 from sim.testing import VehicleThread, command_ack, q_of_euler_ned, set_attitude_target, wait_heartbeat
 from sim.vehicle import Vehicle, VehicleOptions
 
@@ -164,3 +167,94 @@ def _steps(conn, n: int, **sp) -> list:
         assert m is not None, "no ATTITUDE after a lockstep setpoint"
         out.append(m)
     return out
+
+
+def _ramp_model(roll: AxisModel, rate_rad_s: float, with_rate: bool, n: int) -> list[float]:
+    """1 kHz: the roll command ramps at rate_rad_s from level, sent with (or without) its rate."""
+    m = InnerLoopModel(_params(roll), 0.001, R_enu_from_flu_of(LEVEL_NED))
+    out = []
+    for k in range(n):
+        R_d = R_enu_from_flu_of(matrix_from_euler_zyx(rate_rad_s * k * 0.001, 0.0, 0.0))
+        rate_flu = (rate_rad_s if with_rate else 0.0, 0.0, 0.0)  # roll: FRD x = FLU x
+        out.append(
+            euler_zyx_from_matrix(R_ned_from_frd_of(m.step(AttitudeThrustCommand(9.80665, R_d, rate_flu))[0]))[0]
+        )
+    return out
+
+
+@pytest.mark.parametrize("order", ["first", "second"])
+def test_a_ramp_with_its_rate_is_followed_with_the_delay_only(order):
+    """dy/dt = (u - y) / tau + w_ff (second order: + 2 zeta wn w_ff): a ramp sent with its matching
+    rate has no lag behind the delayed command; without it, tau (2 zeta / wn) behind."""
+    axis = AxisModel(order, 0.03, 0.13, natural_frequency_rad_s=12.0, damping=0.8)
+    lag_s = 0.13 if order == "first" else 2 * 0.8 / 12.0
+    r = 0.5
+    with_rate, without = _ramp_model(axis, r, True, 800), _ramp_model(axis, r, False, 800)
+    k = 799  # 0.8 s: the ramp's delayed command is r (t - delay)
+    delayed = r * (k - 30) * 0.001
+    # within 1 mrad (the discrete hold and Euler step leave 0.3 to 0.5 mrad) of 65 mrad without
+    assert delayed - with_rate[k] == pytest.approx(0.0, abs=1e-3)
+    assert delayed - without[k] == pytest.approx(r * lag_s, rel=0.05)
+
+
+def _roll_ramp_over_mavlink(personality: str, config: Path, hover: float, with_rate: bool) -> dict[int, float]:
+    """The predicted preset's vehicle in lockstep: 20 level steps, then a roll ramp of 0.5 rad/s
+    for 0.45 s, sent with its matching body rate or with zero rates (type_mask 0 either way:
+    the rates are not masked). Returns roll (rad) by ms since the ramp's first command."""
+    vt = VehicleThread(personality, spawn="hover", lockstep=True)
+    vt.cfg = config_mod.load(config, PREDICTED)
+    r = 0.5
+    with vt:
+        c = vt.client
+        wait_heartbeat(c)
+        if personality == "px4":
+            _steps(c, 2, thrust=hover)
+            mode = (mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Px4MainMode.OFFBOARD, 0)
+            assert command_ack(c, *mode).result == mav.MAV_RESULT_ACCEPTED
+        else:
+            c.mav.param_set_send(1, 1, b"GUID_OPTIONS", 8.0, mav.MAV_PARAM_TYPE_INT32)  # thrust is thrust
+            assert c.recv_match(type="PARAM_VALUE", blocking=True, timeout=3.0) is not None
+            c.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_ALL, 100, 1)
+        t0_ms = _steps(c, 20, thrust=hover)[-1].time_boot_ms
+        att = []
+        for k in range(45):
+            roll_c = r * 0.01 * k
+            rates = (r if with_rate else 0.0, 0.0, 0.0)
+            att += _steps(c, 1, q_wxyz=q_of_euler_ned(roll_c, 0.0, 0.0), thrust=hover, type_mask=0, rates_frd=rates)
+    return {m.time_boot_ms - t0_ms: m.roll for m in att}
+
+
+def _ramp_lag_rad(roll: dict[int, float], delay_s: float, t_ms: int) -> float:
+    """How far the roll is behind the delayed ramp r (t - delay) at t_ms (the command steps every
+    10 ms and holds: its mean is 5 ms behind the ramp it samples)."""
+    return 0.5 * (t_ms / 1000.0 - delay_s - 0.005) - roll[t_ms]
+
+
+@pytest.mark.parametrize(
+    ("personality", "config", "hover", "delay_s", "tau_s", "ff_used"),
+    [("px4", PX4, 0.4903, 0.103, 0.149, False), ("ardupilot", ARDUPILOT, 0.369, 0.030, 0.130, True)],
+)
+def test_roll_ramp_rate_feedforward_over_mavlink(personality, config, hover, delay_s, tau_s, ff_used):
+    """ArduPilot uses SET_ATTITUDE_TARGET's roll rate as feed-forward (the lag disappears, only the
+    delay is left); PX4 ignores roll and pitch rates with an attitude (the lag stays)."""
+    without = _roll_ramp_over_mavlink(personality, config, hover, False)
+    with_rate = _roll_ramp_over_mavlink(personality, config, hover, True)
+    t_ms = 440
+    expected_lag = 0.5 * tau_s * (1.0 - math.exp(-(t_ms / 1000.0 - delay_s) / tau_s))
+    assert _ramp_lag_rad(without, delay_s, t_ms) == pytest.approx(expected_lag, rel=0.1)
+    if ff_used:
+        assert abs(_ramp_lag_rad(with_rate, delay_s, t_ms)) < 0.1 * expected_lag
+    else:
+        assert with_rate[t_ms] == pytest.approx(without[t_ms], abs=1e-6)
+
+
+def test_each_personality_keeps_the_rates_its_autopilot_uses_as_feedforward():
+    """The seam both inner loops (the identified model and the paper's law) read: PX4 with an
+    attitude keeps the yaw rate only, ArduPilot all three; without an attitude both fly all three
+    as the rate setpoint."""
+    R = R_enu_from_flu_of(LEVEL_NED)
+    rates = (0.1, -0.2, -0.3)
+    px4 = ExternalSetpoint(R, rates, 10.0, rate_feedforward_flu_rad_s=attitude_rate_feedforward_flu(rates))
+    assert px4.feedforward_flu_rad_s == (0.0, 0.0, -0.3)
+    assert ExternalSetpoint(R, rates, 10.0).feedforward_flu_rad_s == rates  # ArduPilot
+    assert replace(px4, R_enu_from_flu_d=None).feedforward_flu_rad_s == rates  # rates only

@@ -8,9 +8,11 @@ is never sent.
 
 type_mask (ATTITUDE_TARGET_TYPEMASK): bits 1/2/4 ignore the body roll/pitch/yaw rate; the link
 sets only those (the attitude and the thrust are always sent). Rates are sent all or none
-(ArduPilot rejects a partial set). With an attitude, PX4 uses only the yaw rate (as yaw
-feed-forward) and ArduPilot all three as feed-forward; the simulated vehicle uses them as the
-paper's inner loop does.
+(ArduPilot rejects a partial set). With an attitude, PX4 uses only the yaw rate (mavlink_receiver
+copies body_yaw_rate to yaw_sp_move_rate, the yaw feed-forward) and ignores the roll and pitch
+rates; ArduPilot uses all three as the feed-forward of its input shaping (ModeGuided::set_angle ->
+AC_AttitudeControl::input_quaternion). The simulated vehicle's personalities do the same, for the
+paper's inner loop and for the identified one (sim/personality_px4.py, sim/inner_loop_model.py).
 """
 
 from __future__ import annotations

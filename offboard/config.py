@@ -113,6 +113,13 @@ def _vehicle_prediction_keys() -> dict[str, Key]:
             "nonnegative", "the estimate is the truth this long ago, s (0 = off; ~0 to 0.2)", False, 0.0
         ),
         "estimate_seed": Key("int", "nonnegative", (), False, 0, "seed of the estimate's error (reproducible)"),
+        "estimate_velocity_bias_m_s": _v(
+            "",
+            "constant error of the velocity estimate, ENU m/s, added to the reported velocity only (the "
+            "position estimate is not its integral; ArduPilot SITL's EKF: ~[0.011, -0.016, 0]; 0 = off)",
+            required=False,
+            default=(0.0, 0.0, 0.0),
+        ),
     }
 
 

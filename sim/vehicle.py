@@ -155,15 +155,35 @@ def identified_inner_loop(cfg: Config, vp: VehicleParams) -> InnerLoopModelParam
     )
 
 
-def reported_state(msg_id: int, truth: PlantState, error: EstimateError | None, boot: Boot | None, t_s: float):
+def reported_state(
+    msg_id: int,
+    truth: PlantState,
+    error: EstimateError | None,
+    boot: Boot | None,
+    t_s: float,
+    velocity_bias_enu_m_s: Vec3 = ZERO3,
+):
     """The state a message reports: the estimate (the truth, with the estimate's error model when
-    configured and a boot's offset, sim.boot); a simulator's truth message (streams.TRUTH_MESSAGES)
-    the true state when the estimate has an error model (without one, the estimate, as before)."""
-    if error is None:
+    configured, the velocity estimate's bias, and a boot's offset, sim.boot); a simulator's truth
+    message (streams.TRUTH_MESSAGES) the true state when the estimate has an error model or a
+    velocity bias (without either, the estimate, as before)."""
+    if error is None and velocity_bias_enu_m_s == ZERO3:
         return estimated(truth, boot, t_s)
     if msg_id in streams.TRUTH_MESSAGES:
         return truth
-    return estimated(error.apply(truth), boot, t_s)
+    est = error.apply(truth) if error is not None else truth
+    return estimated(with_velocity_bias(est, velocity_bias_enu_m_s), boot, t_s)
+
+
+def with_velocity_bias(state: PlantState, bias_enu_m_s: Vec3) -> PlantState:
+    """The estimate with its velocity off by a constant: ArduPilot SITL's EKF reports a velocity
+    that differs from the truth (and from the derivative of its own position) by ~(11, -16) mm/s
+    over the recorded figure-eight; a controller that damps on it holds the position off by about
+    -bias / k1 (README, "A simulated vehicle that predicts real flights")."""
+    if bias_enu_m_s == ZERO3:
+        return state
+    v, b = state.vel_enu_m_s, bias_enu_m_s
+    return replace(state, vel_enu_m_s=(v[0] + b[0], v[1] + b[1], v[2] + b[2]))
 
 
 def estimate_error_of(cfg: Config, period_s: float) -> EstimateError | None:
@@ -174,9 +194,10 @@ def estimate_error_of(cfg: Config, period_s: float) -> EstimateError | None:
 
 def telemetry_snapshot(v: Vehicle, msg_id: int, cache: dict[bool, streams.Snapshot]) -> streams.Snapshot:
     """The Snapshot msg_id is built from (reported_state), converted once per step into `cache`."""
-    truth = msg_id in streams.TRUTH_MESSAGES and v.estimate_error is not None
+    bias = v.estimate_velocity_bias_enu_m_s
+    truth = msg_id in streams.TRUTH_MESSAGES and (v.estimate_error is not None or bias != ZERO3)
     if truth not in cache:
-        state = reported_state(msg_id, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s)
+        state = reported_state(msg_id, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s, bias)
         cache[truth] = streams.Snapshot(state, v.home)
     return cache[truth]
 
@@ -216,6 +237,7 @@ class Vehicle:
         sp = Spawn.of(cfg, self.vp, options.spawn)
         airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg, self.vp))
         self.estimate_error = estimate_error_of(cfg, self.period_s)
+        self.estimate_velocity_bias_enu_m_s: Vec3 = tuple(cfg.tables["vehicle"]["estimate_velocity_bias_m_s"])
         self.ground = Ground(GroundParams(sp.ground_z_enu_m), cfg.plant.mass_kg, cfg.plant.gravity_m_s2)
         self.land_detector = LandDetector(self.ground.params, landed=options.spawn == "ground")
         hold = HoldController(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, self.vp.hold, self.vp.max_thrust_n)

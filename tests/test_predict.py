@@ -3,7 +3,10 @@ attitude law (sim/inner_loop_model.py) and the estimate's error (sim/estimate_er
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,7 +23,7 @@ from sim.inner_loop_model import AxisModel, InnerLoopModel, InnerLoopModelParams
 from sim.personality_px4 import attitude_rate_feedforward_flu
 from sim.setpoint import ExternalSetpoint
 from sim.testing import VehicleThread, command_ack, q_of_euler_ned, set_attitude_target, wait_heartbeat
-from sim.vehicle import Vehicle, VehicleOptions
+from sim.vehicle import Vehicle, VehicleOptions, reported_state
 
 pytestmark = pytest.mark.timeout(60)
 ROOT = Path(__file__).resolve().parent.parent
@@ -258,3 +261,35 @@ def test_each_personality_keeps_the_rates_its_autopilot_uses_as_feedforward():
     assert px4.feedforward_flu_rad_s == (0.0, 0.0, -0.3)
     assert ExternalSetpoint(R, rates, 10.0).feedforward_flu_rad_s == rates  # ArduPilot
     assert replace(px4, R_enu_from_flu_d=None).feedforward_flu_rad_s == rates  # rates only
+
+
+def test_velocity_bias_is_in_the_reported_velocity_only():
+    """estimate_velocity_bias_m_s: the estimate's velocity is off by it, its position is not, and
+    a truth message (SIM_STATE) stays true."""
+    truth = PlantState((1.0, 2.0, 3.0), (0.5, -0.5, 0.1))
+    bias = (0.011, -0.016, 0.0)
+    est = reported_state(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, truth, None, None, 0.0, bias)
+    assert est.pos_enu_m == truth.pos_enu_m
+    assert est.vel_enu_m_s == pytest.approx((0.511, -0.516, 0.1))
+    assert reported_state(mav.MAVLINK_MSG_ID_SIM_STATE, truth, None, None, 0.0, bias) == truth
+    assert reported_state(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, truth, None, None, 0.0) == truth  # off
+
+
+def test_velocity_bias_key_is_a_vector_and_off_by_default():
+    assert _vehicle(ARDUPILOT, None).estimate_velocity_bias_enu_m_s == (0.0, 0.0, 0.0)
+    assert _vehicle(ARDUPILOT, PREDICTED).estimate_velocity_bias_enu_m_s == (0.011, -0.016, 0.0)
+    with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_velocity_bias_m_s"):
+        config_mod.load(ARDUPILOT, overrides={"vehicle": {"estimate_velocity_bias_m_s": [0.0, 0.0]}})
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_ardupilot_prediction_is_within_30_percent_of_the_recorded_flight(tmp_path):
+    """`offboard sim` with ArduPilot SITL's predicted preset (seed 1): RMS vs estimate over t >= 10 s
+    within 30 % of the recorded runner flight's 19.4 mm (benchmarks/bench_predict.py prints more)."""
+    out = tmp_path / "sim.json"
+    cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(ARDUPILOT), "--preset", PREDICTED]
+    cmd += ["--personality", "ardupilot", "--log-dir", str(tmp_path / "logs"), "--json", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, timeout=280)
+    rms_m = json.loads(out.read_text())["truth"]["rms_vs_estimate_m"]
+    assert abs(rms_m / 0.0194 - 1.0) <= 0.30, rms_m

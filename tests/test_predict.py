@@ -20,10 +20,11 @@ from offboard.link.modes import Px4MainMode
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.inner_loop_model import AxisModel, InnerLoopModel, InnerLoopModelParams
+from sim.params import hover_thrust_norm
 from sim.personality_px4 import attitude_rate_feedforward_flu
 from sim.setpoint import ExternalSetpoint
 from sim.testing import VehicleThread, command_ack, q_of_euler_ned, set_attitude_target, wait_heartbeat
-from sim.vehicle import Vehicle, VehicleOptions, reported_state
+from sim.vehicle import Vehicle, VehicleOptions, VehicleParams, reported_state
 
 pytestmark = pytest.mark.timeout(60)
 ROOT = Path(__file__).resolve().parent.parent
@@ -200,12 +201,14 @@ def test_a_ramp_with_its_rate_is_followed_with_the_delay_only(order):
     assert delayed - without[k] == pytest.approx(r * lag_s, rel=0.05)
 
 
-def _roll_ramp_over_mavlink(personality: str, config: Path, hover: float, with_rate: bool) -> dict[int, float]:
-    """The predicted preset's vehicle in lockstep: 20 level steps, then a roll ramp of 0.5 rad/s
-    for 0.45 s, sent with its matching body rate or with zero rates (type_mask 0 either way:
-    the rates are not masked). Returns roll (rad) by ms since the ramp's first command."""
+def _roll_ramp_over_mavlink(
+    personality: str, config: Path, hover: float, with_rate: bool, preset: str | None = PREDICTED
+) -> dict[int, float]:
+    """The preset's vehicle in lockstep: 20 level steps, then a roll ramp of 0.5 rad/s for 0.45 s,
+    sent with its matching body rate or with zero rates (type_mask 0 either way: the rates are not
+    masked). Returns roll (rad) by ms since the ramp's first command."""
     vt = VehicleThread(personality, spawn="hover", lockstep=True)
-    vt.cfg = config_mod.load(config, PREDICTED)
+    vt.cfg = config_mod.load(config, preset)
     r = 0.5
     with vt:
         c = vt.client
@@ -293,3 +296,19 @@ def test_ardupilot_prediction_is_within_30_percent_of_the_recorded_flight(tmp_pa
     subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, timeout=280)
     rms_m = json.loads(out.read_text())["truth"]["rms_vs_estimate_m"]
     assert abs(rms_m / 0.0194 - 1.0) <= 0.30, rms_m
+
+
+@pytest.mark.parametrize(("personality", "config"), [("px4", PX4), ("ardupilot", ARDUPILOT)])
+def test_the_papers_attitude_law_uses_the_rates_its_personality_keeps(personality, config):
+    """The configs without the predicted preset fly the paper's law: it tracks a ramp's matching
+    rate as feed-forward on ArduPilot (the lag goes: 78 mrad to under 1), not on PX4 (unchanged)."""
+    cfg = config_mod.load(config)
+    hover = hover_thrust_norm(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, VehicleParams.from_config(cfg).max_thrust_n)
+    without = _roll_ramp_over_mavlink(personality, config, hover, False, preset=None)
+    with_rate = _roll_ramp_over_mavlink(personality, config, hover, True, preset=None)
+    lag_without = _ramp_lag_rad(without, 0.0, 440)
+    assert lag_without > 0.05  # the law lags a ramp it is not told the rate of
+    if personality == "ardupilot":
+        assert abs(_ramp_lag_rad(with_rate, 0.0, 440)) < 0.05 * lag_without
+    else:
+        assert with_rate[440] == pytest.approx(without[440], abs=1e-6)

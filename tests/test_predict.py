@@ -3,6 +3,7 @@ attitude law (sim/inner_loop_model.py) and the estimate's error (sim/estimate_er
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import subprocess
@@ -11,6 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard import config as config_mod
@@ -312,3 +314,42 @@ def test_the_papers_attitude_law_uses_the_rates_its_personality_keeps(personalit
         assert abs(_ramp_lag_rad(with_rate, 0.0, 440)) < 0.05 * lag_without
     else:
         assert with_rate[440] == pytest.approx(without[440], abs=1e-6)
+
+
+def _mean_velocity_bias_ned_mm_s(tlog: Path, t0_boot_s: float, t1_boot_s: float) -> tuple[list, list]:
+    """Over [t0, t1] of the vehicle's boot clock: LOCAL_POSITION_NED's mean velocity minus its
+    position's net displacement over the span, and minus SIM_STATE's true velocity (at arrival
+    time), north and east, mm/s."""
+    conn = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    est, true = [], []
+    while (m := conn.recv_match(type=["LOCAL_POSITION_NED", "SIM_STATE"])) is not None:
+        if m.get_type() == "SIM_STATE":
+            true.append((m._timestamp, m.vn, m.ve))
+        elif t0_boot_s <= m.time_boot_ms / 1000.0 <= t1_boot_s:
+            est.append((m._timestamp, m.time_boot_ms / 1000.0, m.x, m.y, m.vx, m.vy))
+    span_s = est[-1][1] - est[0][1]
+    vs_position, vs_truth = [], []
+    for axis in (0, 1):
+        mean_v = sum(e[4 + axis] for e in est) / len(est)
+        vs_position.append((mean_v - (est[-1][2 + axis] - est[0][2 + axis]) / span_s) * 1e3)
+        t_true = [s[0] for s in true]
+        v_true = [_interp(t_true, [s[1 + axis] for s in true], e[0]) for e in est]
+        vs_truth.append((mean_v - sum(v_true) / len(v_true)) * 1e3)
+    return vs_position, vs_truth
+
+
+def _interp(ts: list, ys: list, t: float) -> float:
+    i = min(max(bisect.bisect_left(ts, t), 1), len(ts) - 1)
+    w = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
+    return ys[i - 1] + w * (ys[i] - ys[i - 1])
+
+
+def test_the_presets_velocity_bias_is_the_recorded_one():
+    """ArduPilot SITL's recorded figure-eight (t >= 10 s: boot clock 60.64 to 90.64 s): its velocity
+    estimate is off from its own position's derivative by the preset's bias (how it was fitted),
+    and off from the true velocity by about as much, so the bias is the estimate's, not motion."""
+    tlog = ROOT / "tests" / "data" / "ardupilot-sitl" / "runner-figure-eight" / "second-link.tlog"
+    (n_pos, e_pos), (n_true, e_true) = _mean_velocity_bias_ned_mm_s(tlog, 60.644, 90.644)
+    bias_enu = _vehicle(ARDUPILOT, PREDICTED).estimate_velocity_bias_enu_m_s
+    assert (e_pos, n_pos) == (pytest.approx(bias_enu[0] * 1e3, abs=1.0), pytest.approx(bias_enu[1] * 1e3, abs=1.0))
+    assert (e_true, n_true) == (pytest.approx(e_pos, abs=2.0), pytest.approx(n_pos, abs=2.0))

@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from offboard import config
-from offboard.control.compensation import AutopilotModel, ChannelLag, CompensatedOuterLoop, CompensationParams
+from offboard.control.compensation import (
+    AutopilotModel,
+    ChannelLag,
+    CompensatedOuterLoop,
+    CompensationParams,
+    VelocityConsistency,
+)
 from offboard.control.linalg import mat_T_mul
 from offboard.control.outer_loop import Method, outer_step
 from offboard.control.position import PositionAdaptiveState
@@ -193,3 +199,17 @@ def test_the_hover_thrust_is_learnt_online():
     assert adaptive.thrust_scale_hat == pytest.approx(true_scale, rel=0.01)
     with pytest.raises(config.ConfigError, match="drift against each other"):
         config.load("configs/ardupilot-sitl.toml", PREDICTED, {"position": {"thrust_gain": 0.02}})
+
+
+def test_velocity_consistency_removes_a_velocity_bias_and_passes_real_motion():
+    """A vehicle at 0.5 m/s whose velocity estimate reads 0.05 m/s high: after a few time
+    constants the corrected velocity is the position's derivative; a real change of velocity is
+    passed at once (it is in both the velocity and the position's derivative)."""
+    f = VelocityConsistency(2.0)
+    dt, v_true, bias = 0.01, 0.5, 0.05
+    for k in range(2000):  # 20 s, ten time constants
+        out = f.correct(k * dt, TranslationalState((v_true * k * dt, 0.0, 2.0), (v_true + bias, 0.0, 0.0)))
+    assert out.vel_enu_m_s[0] == pytest.approx(v_true, abs=1e-4)
+    t, x = 2000 * dt, v_true * 2000 * dt
+    out = f.correct(t, TranslationalState((x, 0.0, 2.0), (1.0 + bias, 0.0, 0.0)))  # the vehicle speeds up
+    assert out.vel_enu_m_s[0] == pytest.approx(1.0, abs=0.01)

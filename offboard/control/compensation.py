@@ -96,6 +96,8 @@ class CompensationParams:
     predict_delay: evaluate the law on the predicted state; invert_lag: the backstepping step
     through the lag (K3 = lag_gain / T); rate_feedforward: send the commanded attitude's body rate.
     observer_time_constant_s: of the observer of the acceleration the model does not explain.
+    velocity_bias_time_constant_s: of the estimate of the velocity estimate's bias against its own
+    position's derivative (0 = off; see `VelocityConsistency`).
     derivative_step_s: h of the central differences; max_substep_s: the predictor's RK4 step."""
 
     horizontal: ChannelLag
@@ -105,6 +107,7 @@ class CompensationParams:
     rate_feedforward: bool = False
     lag_gain: float = 1.0
     observer_time_constant_s: float = 0.5
+    velocity_bias_time_constant_s: float = 0.0
     derivative_step_s: float = 0.005
     max_substep_s: float = 0.005
 
@@ -245,6 +248,40 @@ def _inside(pos_enu_m: Vec3, params: OuterParams) -> Vec3:
     return (out[0], out[1], out[2])
 
 
+class VelocityConsistency:
+    """The velocity estimate made consistent with the position estimate's derivative.
+
+    An autopilot's estimator can report a velocity that disagrees with the derivative of the
+    position it reports (ArduPilot SITL's EKF3: +11, -16 mm/s over whole flights, README "A
+    simulated vehicle that predicts real flights"). A law that damps on that velocity holds the
+    position off by -bias / k1 (9 and 13 mm with k1 = 1.2 /s). The bias is the low-passed
+    difference, b = LPF_T(v - dp/dt) (the position's derivative is noisy sample to sample; over T
+    of seconds its mean is the mean velocity), and the law gets v - b: it tracks the position
+    estimate it is judged against. A real velocity change passes unchanged (it is in both terms);
+    only what stays in the difference for several T is removed."""
+
+    def __init__(self, time_constant_s: float):
+        self.T = time_constant_s
+        self.bias_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
+        self._previous: tuple[float, Vec3] | None = None
+
+    def reset(self) -> None:
+        self.bias_enu_m_s, self._previous = (0.0, 0.0, 0.0), None
+
+    def correct(self, t_s: float, state: TranslationalState) -> TranslationalState:
+        prev, self._previous = self._previous, (t_s, state.pos_enu_m)
+        if prev is not None and t_s > prev[0]:
+            dt = t_s - prev[0]
+            k = min(1.0, dt / self.T)
+            b, p0, p, v = self.bias_enu_m_s, prev[1], state.pos_enu_m, state.vel_enu_m_s
+            self.bias_enu_m_s = tuple(  # type: ignore[assignment]
+                b[i] + k * ((v[i] - (p[i] - p0[i]) / dt) - b[i]) for i in range(3)
+            )
+        b = self.bias_enu_m_s
+        v = state.vel_enu_m_s
+        return TranslationalState(state.pos_enu_m, (v[0] - b[0], v[1] - b[1], v[2] - b[2]))
+
+
 class CompensatedOuterLoop:
     """The outer loop with the compensation of the module docstring; `step` is `outer_step` with
     the flight time and the reference as a function of it. With `active` False (the take-off and
@@ -259,6 +296,8 @@ class CompensatedOuterLoop:
 
     def reset(self, t_s: float, accel_enu_m_s2: Vec3) -> None:
         self.model.reset(t_s, accel_enu_m_s2)
+        T = self.p.velocity_bias_time_constant_s
+        self.velocity = VelocityConsistency(T) if T > 0.0 else None
         self.last_prediction: Prediction | None = None
         self.observed_bias_m_s2: Vec3 = (0.0, 0.0, 0.0)
         self._previous: tuple[float, TranslationalState, Vec3] | None = None  # t, state, model's a
@@ -301,6 +340,8 @@ class CompensatedOuterLoop:
         if params.method is not Method.PD:
             for i, axis in enumerate(params.bounds.axes()):
                 axis.check(state.pos_enu_m[i])  # the measured state outside: the fault, as always
+        if self.velocity is not None:
+            state = self.velocity.correct(t_s, state)
         d_hat = adaptive.disturbance_hat_m_s2 if params.method is Method.ADAPTIVE else (0.0, 0.0, 0.0)
         b = self._observe(t_s, state, params, d_hat)
         bias = (d_hat[0] + b[0], d_hat[1] + b[1], d_hat[2] + b[2])

@@ -687,7 +687,8 @@ def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:
 
 def _compensation(t: dict, given: frozenset[str], where: str) -> CompensationParams | None:
     """[compensation] with the [inner_loop] table's figures: x and y get the mean of roll and
-    pitch (a second order as its equivalent first order, tau = 2 zeta / wn), z the thrust's."""
+    pitch (a second order as its equivalent first order, tau = 2 zeta / wn; no lag with the rate
+    feed-forward, which the autopilot then follows), z the thrust's."""
     c = t["compensation"]
     if not c["enabled"]:
         return None
@@ -707,7 +708,9 @@ def _compensation(t: dict, given: frozenset[str], where: str) -> CompensationPar
             return 2.0 * il[f"{axis}_damping"] / il[f"{axis}_natural_frequency_rad_s"]
         return il[f"{axis}_time_constant_s"]
 
-    horizontal = ChannelLag(0.5 * (il["roll_delay_s"] + il["pitch_delay_s"]), 0.5 * (tau("roll") + tau("pitch")))
+    # an autopilot that follows the rate feed-forward (ArduPilot) has no lag left behind its delay
+    lag = 0.0 if c["rate_feedforward"] else 0.5 * (tau("roll") + tau("pitch"))
+    horizontal = ChannelLag(0.5 * (il["roll_delay_s"] + il["pitch_delay_s"]), lag)
     vertical = ChannelLag(il["thrust_delay_s"], il["thrust_time_constant_s"])
     return CompensationParams(
         horizontal,

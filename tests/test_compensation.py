@@ -25,6 +25,7 @@ from sim.airframe import Airframe, AirframeRates
 from sim.closed_loop import identified_inner_loop, initial_plant_state, run
 
 PX4 = "configs/px4-sih.toml"
+ARDUPILOT = "configs/ardupilot-sitl.toml"
 PREDICTED = "figure-eight-predicted"
 NO_ESTIMATE_ERROR = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}
 TAU, T = 0.1, 0.15
@@ -71,14 +72,15 @@ def test_inactive_is_outer_step_bit_for_bit():
 
 
 def test_rate_feedforward_is_the_rate_of_the_commanded_attitude():
-    """Flying the figure-eight in closed loop through the identified PX4 SIH loop, the feed-forward
-    of each cycle is the rate at which the commanded attitude actually turns from that cycle to
-    the next, in every body axis: the difference's RMS is under a fifth of the rate's (the
-    derivative is along the model's trajectory; the vehicle flies the truth's, with the breeze
-    the model only learns: a wrong frame or sign would give a difference as large as the rate)."""
-    cfg = config.load(
-        PX4, PREDICTED, calm(compensation={"enabled": True, "invert_lag": False, "rate_feedforward": True})
-    )
+    """Flying the figure-eight in closed loop through the identified ArduPilot SITL loop (which
+    follows the feed-forward, as ArduPilot's input shaping does) in calm air, the feed-forward of
+    each cycle (the reference's part of the command's rate: differential flatness) is the rate at
+    which the commanded attitude actually turns from that cycle to the next, in every body axis:
+    the difference's RMS is under a tenth of the rate's (a wrong frame or sign would give a
+    difference as large as the rate)."""
+    ff = {"enabled": True, "invert_lag": False, "rate_feedforward": True}
+    still = {"force_disturbance_bias_n": [0.0, 0.0, 0.0], "force_disturbance_amplitude_n": [0.0, 0.0, 0.0]}
+    cfg = config.load(ARDUPILOT, PREDICTED, calm(compensation=ff, plant=still))
     p = cfg.outer_params(Method.ADAPTIVE)
     airframe = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), initial_plant_state(cfg), 0.0,
                         identified_inner_loop(cfg))  # fmt: skip
@@ -100,8 +102,9 @@ def test_rate_feedforward_is_the_rate_of_the_commanded_attitude():
     actual_rad_s, fed_rad_s = np.array(actual), np.array(fed)
     rms = float(np.sqrt(np.mean(actual_rad_s**2)))
     miss = float(np.sqrt(np.mean((actual_rad_s - fed_rad_s) ** 2)))
-    assert rms > 0.01  # the figure-eight does turn the thrust direction
-    assert miss < 0.2 * rms, (miss, rms)  # explains > 96 % of its variance (measured: 98 %)
+    assert rms > 0.004  # the figure-eight does turn the thrust direction (0.0056 rad/s RMS)
+    print(f"feed-forward vs the commands own rate: RMS {rms:.4f} rad/s, difference {miss:.5f}")
+    assert miss < 0.1 * rms, (miss, rms)
 
 
 def rms_mm(cfg: config.Config) -> float:

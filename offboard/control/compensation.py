@@ -44,13 +44,18 @@ differences no measurement, so it amplifies no noise beyond the law's own veloci
 disturbance estimate's own rate (-gamma eps2) is added (it moves a_des too), the robust term's is
 left out (a smoothed sign: its derivative is a spike at each zero crossing of eps2).
 
-Feed-forward: the body rate of the commanded attitude R_d(u, psi_d), omega = vee(R_d' dR_d/dt)
-with dR_d/dt from R_d at u +- h du/dt (du/dt ~ dot(a_des): the derivative of the lead term is of
-second order) and psi_d +- h dpsi_d/dt, expressed in the commanded body frame FLU. ArduPilot adds
-it to its attitude target's rate (AC_AttitudeControl::input_quaternion), so it removes ArduPilot's
-input-shaping lag itself: use it there instead of inverting the lag, not with it (both would lead
-twice). PX4 ignores roll and pitch rates when an attitude is given (mavlink_receiver.cpp copies
-only the yaw rate), so on PX4 the lag is inverted here.
+Feed-forward: the body rate of the commanded attitude R_d(u, psi_d), omega = vee(R_d' dR_d/dt),
+with dR_d/dt from R_d at u +- h du/dt and psi_d +- h dpsi_d/dt, in the commanded body frame FLU.
+du/dt is the reference's part only: its jerk and the drag term's rate (differential flatness).
+The law's own derivative along the model's trajectory was tried there first and is wrong for this
+use: an autopilot that integrates the rate it is sent (ArduPilot) turns any difference between the
+model's trajectory and the vehicle's into attitude, and at the compensated presets' gains that
+closed a loop that limit-cycled (about 0.6 Hz, 80 mm in hover on the simulated ArduPilot).
+ArduPilot adds the rate to its attitude target's (AC_AttitudeControl::input_quaternion), so it
+removes ArduPilot's input-shaping lag for the reference's motion: use it there instead of
+inverting the lag, not with it (both would lead twice); the config then models no lag behind the
+delay. PX4 ignores roll and pitch rates when an attitude is given (mavlink_receiver.cpp copies only
+the yaw rate), so on PX4 the lag is inverted here.
 """
 
 from __future__ import annotations
@@ -356,7 +361,7 @@ class CompensatedOuterLoop:
         ref = _mixed_reference(reference_at, times)
         out = position_law(st_p, ref, params, adaptive)
         accel, accel_rate = out.accel_cmd_enu_m_s2, (0.0, 0.0, 0.0)
-        if active and (p.invert_lag or p.rate_feedforward):
+        if active and p.invert_lag:
             accel_rate = self._law_rate(st_p, pred, reference_at, times, params, adaptive, bias)
             if params.method is Method.ADAPTIVE:  # a_des holds -d_hat, which the adaptive law moves
                 r = out.disturbance_rate
@@ -366,7 +371,8 @@ class CompensatedOuterLoop:
         scale = adaptive.thrust_scale_hat if params.method is Method.ADAPTIVE else 1.0
         cmd, limited = command_from_accel(accel, ref, params, scale)
         if active and p.rate_feedforward:
-            cmd = replace(cmd, rate_flu_rad_s_d=self._body_rate(accel, accel_rate, ref, params, scale))
+            ff_rate = self._reference_rate(reference_at, times, params)
+            cmd = replace(cmd, rate_flu_rad_s_d=self._body_rate(accel, ff_rate, ref, params, scale))
         k = scale / params.model.mass_kg  # the acceleration the sent force gives, as believed
         f = limited.thrust_enu_n
         self.model.record(t_s, (k * f[0], k * f[1], k * f[2]))
@@ -411,6 +417,19 @@ class CompensatedOuterLoop:
                 return (0.0, 0.0, 0.0)  # at the domain's edge: no derivative, no lead
         lo, hi = ends
         return ((hi[0] - lo[0]) / (2 * h), (hi[1] - lo[1]) / (2 * h), (hi[2] - lo[2]) / (2 * h))
+
+    def _reference_rate(self, reference_at: ReferenceAt, times: Vec3, params: OuterParams) -> Vec3:
+        """d/dt of the reference's part of a_des, a_ref + g e3 + (A/m) v_ref: its jerk plus the
+        drag term's rate, by a central difference of the (analytic) reference."""
+        h = self.p.derivative_step_s
+        m = params.model
+        lo = _mixed_reference(reference_at, (times[0] - h, times[1] - h, times[2] - h))
+        hi = _mixed_reference(reference_at, (times[0] + h, times[1] + h, times[2] + h))
+        return tuple(  # type: ignore[return-value]
+            (hi.acc_enu_m_s2[i] - lo.acc_enu_m_s2[i]
+             + m.drag_kg_s[i] / m.mass_kg * (hi.vel_enu_m_s[i] - lo.vel_enu_m_s[i])) / (2 * h)
+            for i in range(3)
+        )  # fmt: skip
 
     def _through_lag(self, out: PositionLawOutput, pred: Prediction, accel_rate: Vec3) -> Vec3:
         """u = a + T (dot(a_des) - eps2 - K3 (a - a_des)) per axis (module docstring)."""

@@ -42,10 +42,16 @@ class Key:
     default: Any = None
     doc: str = ""
     minimum: float = -math.inf  # inclusive, on top of `check`
+    maximum: float = math.inf  # inclusive
 
 
 def _f(check="", doc="", required=True, default=None, minimum=-math.inf):
     return Key("float", check, (), required, default, doc, minimum)
+
+
+def _r(lo: float, hi: float, default: float, doc: str) -> Key:
+    """An optional float in [lo, hi] (a physically meaningful range)."""
+    return Key("float", "", (), False, default, doc, lo, hi)
 
 
 def _v(check="", doc="", required=True, default=None):
@@ -86,6 +92,28 @@ def _inner_loop_keys() -> dict[str, Key]:
             "positive", "vertical acceleration per unit normalized thrust, m/s^2", required=False, default=19.6
         ),
         "hover_thrust_norm": _f("unit", "normalized thrust that hovers, (0, 1)", required=False, default=0.5),
+    }
+
+
+def _identify_keys() -> dict[str, Key]:
+    """[identify]: the excitation flight of `offboard identify --connect` (offboard/excitation.py):
+    near hover, one channel at a time with rests between; the defaults keep a 1 kg SIH-like
+    vehicle within ~0.3 m of the hover point (the stop radius is the guard)."""
+    return {
+        "rest_s": _r(0.5, 10.0, 2.0, "rest between excitations (the law alone), s"),
+        "attitude_step_deg": _r(0.5, 10.0, 5.0, "roll / pitch step, deg (+ then -)"),
+        "attitude_step_s": _r(0.2, 5.0, 1.0, "roll / pitch step length, s"),
+        "yaw_step_deg": _r(5.0, 90.0, 30.0, "yaw step, deg (+ then -)"),
+        "yaw_step_s": _r(0.5, 10.0, 3.0, "yaw step length, s"),
+        "chirp_amplitude_deg": _r(0.5, 8.0, 3.0, "roll / pitch chirp amplitude, deg"),
+        "chirp_start_hz": _r(0.05, 2.0, 0.2, "chirp start frequency, Hz"),
+        "chirp_end_hz": _r(0.5, 10.0, 3.0, "chirp end frequency, Hz (above the start)"),
+        "chirp_s": _r(2.0, 60.0, 10.0, "chirp length per axis, s"),
+        "thrust_step_fraction": _r(0.01, 0.2, 0.05, "thrust step, fraction of the hover thrust (+ then -)"),
+        "thrust_step_s": _r(0.2, 5.0, 1.5, "thrust step length, s"),
+        "stop_radius_m": _r(
+            0.1, 5.0, 0.5, "the excitation stops for good beyond this distance from the hover point, m"
+        ),
     }
 
 
@@ -308,6 +336,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False, default=60.0),
     },
     "inner_loop": _inner_loop_keys(),
+    "identify": _identify_keys(),
 }
 
 
@@ -372,6 +401,8 @@ def _range(path: str, key: Key, values) -> None:
         raise ConfigError(f"{path}: must be in (0, 1), got {values[0]}")
     if not all(x >= key.minimum for x in values):
         raise ConfigError(f"{path}: must be >= {key.minimum:g}, got {values if len(values) > 1 else values[0]}")
+    if not all(x <= key.maximum for x in values):
+        raise ConfigError(f"{path}: must be <= {key.maximum:g}, got {values if len(values) > 1 else values[0]}")
 
 
 def _validate_tables(raw: dict, where: str) -> dict[str, dict[str, Any]]:

@@ -96,6 +96,7 @@ class LagModel:
     time_constant_s: float = math.nan  # first order
     natural_frequency_rad_s: float = math.nan  # second order
     damping: float = math.nan  # second order
+    regressor_gain: float = 0.0  # y also has regressor_gain * z (the thrust channel: -drag / mass, 1/s)
 
     @property
     def equivalent_delay_s(self) -> float:
@@ -215,42 +216,76 @@ class _Problem:
     t0: float
     u_grid: np.ndarray
     t_out: np.ndarray  # measurement times of the fitted samples
-    yc: np.ndarray  # centred measurements
+    yc: np.ndarray  # centred measurements (without their part explained by zc, when there is one)
     y_mean: float
-    syy: float
+    syy: float  # of yc
+    zc: np.ndarray | None = None  # a centred extra regressor at the samples (the thrust's velocity)
+    z_mean: float = 0.0
+    zy: float = 0.0  # zc . (the centred measurements)
+
+
+def _problem(t0: float, u_grid: np.ndarray, t_out: np.ndarray, y: np.ndarray, z: np.ndarray | None) -> _Problem:
+    """The fit's sums; with an extra regressor z, y is taken with its least-squares part in z
+    removed (Frisch-Waugh: then the lag's gain is fitted on what z does not explain)."""
+    yc = y - y.mean()
+    if z is None:
+        return _Problem(t0, u_grid, t_out, yc, float(y.mean()), float(yc @ yc))
+    zc = z - z.mean()
+    szz = float(zc @ zc)
+    zy = float(zc @ yc)
+    if szz > 0:
+        yc = yc - zc * (zy / szz)
+    return _Problem(t0, u_grid, t_out, yc, float(y.mean()), float(yc @ yc), zc, float(z.mean()), zy)
 
 
 def _subsampled(prob: _Problem, step: int) -> _Problem:
     """Every step-th sample (the coarse grid only needs to find the right neighbourhood)."""
     y = (prob.yc + prob.y_mean)[::step]
-    return _Problem(
-        prob.t0, prob.u_grid, prob.t_out[::step], y - y.mean(), float(y.mean()), float(np.sum((y - y.mean()) ** 2))
-    )
+    if prob.zc is not None:  # back to the measurements (yc had zc's part removed)
+        szz = float(prob.zc @ prob.zc)
+        y = y + (prob.zc * (prob.zy / szz if szz > 0 else 0.0))[::step]
+        return _problem(prob.t0, prob.u_grid, prob.t_out[::step], y, (prob.zc + prob.z_mean)[::step])
+    return _problem(prob.t0, prob.u_grid, prob.t_out[::step], y, None)
 
 
 def _rss(prob: _Problem, y0: np.ndarray, delays: np.ndarray):
-    """For each delay (D,) and simulated lag row (P): RSS (D, P), gain (D, P), offset (D, P)."""
+    """For each delay (D,) and simulated lag row (P): RSS (D, P), gain (D, P), offset (D, P), and
+    the extra regressor's coefficient (D, P; 0 without one)."""
     D, P = delays.size, y0.shape[1]
-    rss, gain, off = np.empty((D, P)), np.empty((D, P)), np.empty((D, P))
+    rss, gain, off, zgain = np.empty((D, P)), np.empty((D, P)), np.empty((D, P)), np.zeros((D, P))
+    zc = prob.zc
+    szz = float(zc @ zc) if zc is not None else 0.0
     for j, d in enumerate(delays):
         x = _shifted(y0, prob.t0, GRID_STEP_S, prob.t_out - d)
         xm = x.mean(axis=0)
         xc = x - xm
+        zx = zc @ xc if zc is not None and szz > 0 else np.zeros(P)
+        if zc is not None and szz > 0:
+            xc = xc - np.outer(zc, zx / szz)
         sxx = np.einsum("mp,mp->p", xc, xc)
         sxy = prob.yc @ xc
         k = np.where(sxx > 0, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
         rss[j] = prob.syy - k * sxy
         gain[j] = k
-        off[j] = prob.y_mean - k * xm
-    return rss, gain, off
+        if szz > 0:
+            zgain[j] = (prob.zy - k * zx) / szz
+        off[j] = prob.y_mean - k * xm - zgain[j] * prob.z_mean
+    return rss, gain, off, zgain
 
 
 def _search(prob: _Problem, order: Order, lags: np.ndarray, delays: np.ndarray):
-    """(rss, delay, lag row, gain, offset) of the best grid point."""
+    """(rss, delay, lag row, gain, offset, extra regressor's coefficient) of the best grid point."""
     y0 = simulate_batch(order, lags, prob.u_grid, GRID_STEP_S)
-    rss, gain, off = _rss(prob, y0, delays)
+    rss, gain, off, zgain = _rss(prob, y0, delays)
     j, p = np.unravel_index(int(np.argmin(rss)), rss.shape)
-    return float(rss[j, p]), float(delays[j]), np.atleast_1d(lags[p]), float(gain[j, p]), float(off[j, p])
+    return (
+        float(rss[j, p]),
+        float(delays[j]),
+        np.atleast_1d(lags[p]),
+        float(gain[j, p]),
+        float(off[j, p]),
+        float(zgain[j, p]),
+    )
 
 
 def _delay_grid(center: float, half: float, step: float, max_delay_s: float) -> np.ndarray:
@@ -286,10 +321,12 @@ def _fit_order(prob: _Problem, order: Order, max_delay_s: float) -> tuple[float,
             best = cand
         if not moved and step < 0.001:
             break
-    rss, delay, lag, gain, off = best
+    rss, delay, lag, gain, off, zgain = best
     if order is Order.FIRST:
-        return rss, LagModel(order, delay, gain, off, time_constant_s=float(lag[0]))
-    return rss, LagModel(order, delay, gain, off, natural_frequency_rad_s=float(lag[0]), damping=float(lag[1]))
+        return rss, LagModel(order, delay, gain, off, time_constant_s=float(lag[0]), regressor_gain=zgain)
+    return rss, LagModel(
+        order, delay, gain, off, natural_frequency_rad_s=float(lag[0]), damping=float(lag[1]), regressor_gain=zgain
+    )
 
 
 def fit_channel(
@@ -300,10 +337,12 @@ def fit_channel(
     window_s: tuple[float, float] | None = None,
     max_delay_s: float = MAX_DELAY_S,
     min_excitation: float = 0.0,
+    regressor: np.ndarray | None = None,
 ) -> ChannelFit:
     """Fit y(t) = K (G u)(t - d) + c (module docstring) to input events (t_in_s, u) and output
     samples (t_out_s, y), using the output samples inside window_s (default: all those at least
-    max_delay_s after the first input). Raises ValueError on too little data."""
+    max_delay_s after the first input); with `regressor` (values at t_out_s), y = K (G u)(t - d)
+    + b z + c, b in the model's regressor_gain. Raises ValueError on too little data."""
     t_in_s, u, t_out_s, y = (np.asarray(a, dtype=float) for a in (t_in_s, u, t_out_s, y))
     if t_in_s.size < 10 or t_out_s.size < 10:
         raise ValueError("too few samples to fit")
@@ -312,22 +351,24 @@ def fit_channel(
     if window_s is not None:
         lo, hi = max(lo, window_s[0]), min(hi, window_s[1])
     keep = (t_out_s >= lo) & (t_out_s <= hi) & np.isfinite(y)
+    if regressor is not None:
+        regressor = np.asarray(regressor, dtype=float)
+        keep &= np.isfinite(regressor)
     if keep.sum() < 20:
         raise ValueError(f"too few output samples in the window [{lo:.2f}, {hi:.2f}] s")
     t0 = t_in_s[0]
     grid = np.arange(t0, hi + 2 * GRID_STEP_S, GRID_STEP_S)
     u_grid = zoh(t_in_s, u, grid)
     y_k = y[keep]
-    prob = _Problem(
-        t0, u_grid, t_out_s[keep], y_k - y_k.mean(), float(y_k.mean()), float(np.sum((y_k - y_k.mean()) ** 2))
-    )
-    if prob.syy <= 0.0:
+    prob = _problem(t0, u_grid, t_out_s[keep], y_k, None if regressor is None else regressor[keep])
+    syy = float(np.sum((y_k - y_k.mean()) ** 2))  # the goodness is of the whole variance
+    if syy <= 0.0:
         raise ValueError("the output does not vary: nothing to fit")
     in_window = (grid >= lo) & (grid <= hi)
     excitation = float(np.std(u_grid[in_window]))
     rss1, m1 = _fit_order(prob, Order.FIRST, max_delay_s)
     rss2, m2 = _fit_order(prob, Order.SECOND, max_delay_s)
-    vaf1, vaf2 = 1.0 - rss1 / prob.syy, 1.0 - rss2 / prob.syy
+    vaf1, vaf2 = 1.0 - rss1 / syy, 1.0 - rss2 / syy
     second = rss2 <= (1.0 - SECOND_ORDER_GAIN) * rss1 and vaf2 - vaf1 >= SECOND_ORDER_MIN_VAF_GAIN
     chosen, vaf = (m2, vaf2) if second else (m1, vaf1)
     reason = ""
@@ -356,6 +397,11 @@ class InnerLoopFit:
     def hover_thrust_norm(self) -> float:
         m = self.thrust.model
         return -m.offset / m.gain if m.gain != 0 else math.nan
+
+    @property
+    def vertical_drag_1_s(self) -> float:
+        """Vertical drag per unit mass fitted with the thrust (1/s; 0 when not fitted)."""
+        return -self.thrust.model.regressor_gain
 
 
 def euler_series(q_wxyz: np.ndarray) -> np.ndarray:
@@ -386,20 +432,46 @@ def fit_inner_loop(
     t_vel_s: np.ndarray,
     vz_ned_m_s: np.ndarray,
     window_s: tuple[float, float] | None = None,
+    channel_windows_s: dict[str, tuple[float, float]] | None = None,
+    vertical_drag: bool = False,
 ) -> InnerLoopFit:
     """Fit roll, pitch, yaw and the thrust channel from the commands (SET_ATTITUDE_TARGET: times,
     q LOCAL_NED -> body FRD, normalized thrust), the reported attitude and the NED vertical velocity,
-    all on one clock (s)."""
+    all on one clock (s). channel_windows_s: a window per channel ("roll", "pitch", "yaw",
+    "thrust") in place of window_s, for a flight that excites one channel at a time (the
+    excitation of `offboard identify --connect`: each channel is fitted where it was excited, so
+    that the yaw steps identify yaw and the thrust steps the thrust slope). vertical_drag: the
+    thrust channel's output also has a term in the vertical velocity, a_up = K (G u) - (D / m) v_up
+    + c (the airframe's drag: a thrust step makes the vehicle climb, and the drag on that climb,
+    unmodelled, biases the slope: 13.7 instead of 17.0 m/s^2 in the loopback test's flight; with
+    the term, 16.8), the fitted D / m in InnerLoopFit.vertical_drag_1_s."""
+    windows = channel_windows_s or {}
     cmd = euler_series(np.asarray(q_cmd_wxyz, float))
     att = euler_series(np.asarray(q_att_wxyz, float))
     # the commanded yaw's unwrapping must start on the same branch as the measured one
     cmd[:, 2] += 2 * math.pi * np.round((att[0, 2] - cmd[0, 2]) / (2 * math.pi))
     axes = {
-        name: fit_channel(t_cmd_s, cmd[:, i], t_att_s, att[:, i], window_s, min_excitation=MIN_ATTITUDE_EXCITATION_RAD)
+        name: fit_channel(
+            t_cmd_s,
+            cmd[:, i],
+            t_att_s,
+            att[:, i],
+            windows.get(name, window_s),
+            min_excitation=MIN_ATTITUDE_EXCITATION_RAD,
+        )
         for i, name in enumerate(AXES)
     }
     tilt_cos = np.cos(att[:, 0]) * np.cos(att[:, 1])
     u_thrust = np.asarray(thrust_norm, float) * np.interp(t_cmd_s, t_att_s, tilt_cos)
     t_a, a_up = vertical_acceleration(t_vel_s, vz_ned_m_s)
-    thrust = fit_channel(t_cmd_s, u_thrust, t_a, a_up, window_s, min_excitation=MIN_THRUST_EXCITATION)
+    v_up = -np.interp(t_a, np.asarray(t_vel_s, float), np.asarray(vz_ned_m_s, float)) if vertical_drag else None
+    thrust = fit_channel(
+        t_cmd_s,
+        u_thrust,
+        t_a,
+        a_up,
+        windows.get("thrust", window_s),
+        min_excitation=MIN_THRUST_EXCITATION,
+        regressor=v_up,
+    )
     return InnerLoopFit(axes, thrust)

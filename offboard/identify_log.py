@@ -6,7 +6,11 @@ the commands were addressed to: its attitude from whichever of ATTITUDE_QUATERNI
 ODOMETRY it sent most often; its NED height and vertical velocity from LOCAL_POSITION_NED, or from
 ODOMETRY (velocity rotated from the body frame) when there is no LOCAL_POSITION_NED. Every time is
 the frame's arrival time in the tlog (s), one clock for both directions, so the fitted delay is the
-one our loop sees.
+one our loop sees. A lockstep flight (a simulated vehicle that advances one period per setpoint) is
+read on the vehicle's clock instead (`Clock.VEHICLE`): each response at its own timestamp
+(time_boot_ms, or ODOMETRY's time_usec), each command at the timestamp of the newest response
+received before it (the vehicle waits at that instant for the setpoint); the tlog's wall clock
+says nothing about a lockstep vehicle's time.
 
 The fit uses the flight's airborne part: the longest stretch with commands streaming (gaps below
 `MAX_COMMAND_GAP_S`) while the vehicle is at least `MIN_HEIGHT_M` above where it was when the first
@@ -15,7 +19,8 @@ command was sent, less `EDGE_S` at each end (take-off and landing transients).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +34,11 @@ MIN_HEIGHT_M = 0.5
 EDGE_S = 1.0
 ATTITUDE_TYPES = ("ATTITUDE_QUATERNION", "ATTITUDE", "ODOMETRY")
 KEPT_TYPES = ("SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED", *ATTITUDE_TYPES)
+
+
+class Clock(str, Enum):
+    TLOG = "tlog"  # arrival times (real time: the delay our loop sees)
+    VEHICLE = "vehicle"  # the vehicle's timestamps (lockstep)
 
 
 class LogError(ValueError):
@@ -47,6 +57,14 @@ class FlightSeries:
     z_ned_m: np.ndarray
     vz_ned_m_s: np.ndarray
     window_s: tuple[float, float]  # the airborne stretch the fit uses
+    clock: Clock = Clock.TLOG
+    # the responses' (vehicle timestamp, series time) pairs, to map a vehicle time onto the series
+    vehicle_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    series_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def series_time_of(self, t_vehicle_s: float) -> float:
+        """A vehicle timestamp (s) on this series' clock."""
+        return float(np.interp(t_vehicle_s, self.vehicle_times_s, self.series_times_s))
 
 
 def _q_of(msg) -> tuple[float, float, float, float]:
@@ -78,8 +96,26 @@ def _collect(path: Path) -> tuple[list, dict[str, list]]:
     return commands, replies
 
 
-def read_tlog(path: str | Path) -> FlightSeries:
-    """The command and response series of a tlog (LogError when it lacks them)."""
+def _vehicle_time(msg) -> float:
+    return msg.time_usec * 1e-6 if msg.get_type() == "ODOMETRY" else msg.time_boot_ms * 1e-3
+
+
+def _retimed(commands: list, mine: dict[str, list], clock: Clock) -> tuple[dict[int, float], np.ndarray, np.ndarray]:
+    """(time of each message by id(), the responses' vehicle timestamps, their series times)."""
+    replies = sorted((m for v in mine.values() for m in v), key=lambda m: m._timestamp)
+    arrival = np.array([m._timestamp for m in replies])
+    stamp = np.maximum.accumulate(np.array([_vehicle_time(m) for m in replies])) if replies else np.zeros(0)
+    if clock is Clock.TLOG:
+        return {id(m): m._timestamp for m in [*commands, *replies]}, stamp, arrival
+    times = {id(m): float(s) for m, s in zip(replies, stamp)}
+    if replies:
+        idx = np.clip(np.searchsorted(arrival, [c._timestamp for c in commands], side="right") - 1, 0, None)
+        times |= {id(c): float(stamp[i]) for c, i in zip(commands, idx)}
+    return times, stamp, stamp
+
+
+def read_tlog(path: str | Path, clock: Clock = Clock.TLOG) -> FlightSeries:
+    """The command and response series of a tlog (LogError when it lacks them), on `clock`."""
     path = Path(path)
     if not path.is_file():
         raise LogError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
@@ -90,33 +126,37 @@ def read_tlog(path: str | Path) -> FlightSeries:
     mine = {k: [m for m in v if (m.get_srcSystem(), m.get_srcComponent()) == target] for k, v in replies.items()}
     source = max(ATTITUDE_TYPES, key=lambda k: len(mine[k]))
     att = mine[source]
-    t_pos, z, vz, pos_source = _vertical(mine)
+    times, stamps, series_times = _retimed(commands, mine, clock)
+    t_pos, z, vz, pos_source = _vertical(mine, times)
     if len(att) < 100 or t_pos.size < 20:
         raise LogError(
             f"{path}: too little response from system {target[0]}: {len(att)} {source}, {t_pos.size} {pos_source}"
         )
-    t_cmd = np.array([m._timestamp for m in commands])
+    t_cmd = np.array([times[id(m)] for m in commands])
     series = FlightSeries(
         t_cmd_s=t_cmd,
         q_cmd_wxyz=np.array([tuple(m.q) for m in commands]),
         thrust_norm=np.array([m.thrust for m in commands]),
-        t_att_s=np.array([m._timestamp for m in att]),
+        t_att_s=np.array([times[id(m)] for m in att]),
         q_att_wxyz=np.array([_q_of(m) for m in att]),
         attitude_source=source,
         t_pos_s=t_pos,
         z_ned_m=z,
         vz_ned_m_s=vz,
         window_s=airborne_window(t_cmd, t_pos, z),
+        clock=clock,
+        vehicle_times_s=stamps,
+        series_times_s=series_times,
     )
     return series
 
 
-def _vertical(mine: dict[str, list]) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+def _vertical(mine: dict[str, list], times: dict[int, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """(times, z NED m, vz NED m/s, source): LOCAL_POSITION_NED, or ODOMETRY when the vehicle sent
     no LOCAL_POSITION_NED (its velocity rotated into NED by `telemetry.odometry_to_enu`)."""
     pos = mine["LOCAL_POSITION_NED"]
     if len(pos) >= 20 or not mine["ODOMETRY"]:
-        t = np.array([m._timestamp for m in pos])
+        t = np.array([times[id(m)] for m in pos])
         return t, np.array([m.z for m in pos]), np.array([m.vz for m in pos]), "LOCAL_POSITION_NED"
     t_list, z_list, vz_list = [], [], []
     for m in mine["ODOMETRY"]:
@@ -126,7 +166,7 @@ def _vertical(mine: dict[str, list]) -> tuple[np.ndarray, np.ndarray, np.ndarray
             )
         except ValueError:  # a frame we do not read, or a bad quaternion: skip the frame
             continue
-        t_list.append(m._timestamp)
+        t_list.append(times[id(m)])
         z_list.append(-pos_enu[2])
         vz_list.append(-vel_enu[2])
     return np.array(t_list), np.array(z_list), np.array(vz_list), "ODOMETRY"

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from offboard.config import Config
     from offboard.link.endpoint import Endpoint
     from offboard.runner import FlightResult, RunnerSettings
+    from offboard.runner.runner import ProducerFactory
 
 EPILOG = """connection strings:
   pymavlink: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:HOST:PORT,
@@ -144,9 +145,11 @@ def fly(
     quiet: bool = False,
     extra: dict | None = None,
     extra_fn: Callable[[FlightResult], dict] | None = None,
+    producer_factory: ProducerFactory | None = None,
 ) -> tuple[FlightResult, dict | None, Path | None]:
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
-    adds keys to the summary (offboard sim adds the in-process comparison)."""
+    adds keys to the summary (offboard sim adds the in-process comparison); producer_factory: the
+    runner's (offboard identify --connect flies its excitation with it)."""
     from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
     from offboard.link.link import Link
     from offboard.runner import Outcome, Runner
@@ -158,7 +161,7 @@ def fly(
     link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
     display = FlightDisplay(quiet=quiet)
     try:
-        result = Runner(cfg, settings, link, display=display).run()
+        result = Runner(cfg, settings, link, display=display, producer_factory=producer_factory).run()
     finally:
         display.close()
         link.close()

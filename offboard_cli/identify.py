@@ -1,6 +1,8 @@
-"""`offboard identify --from-tlog TLOG`: fit the autopilot's inner loop (attitude per axis, thrust
-channel; offboard.identify) to a recorded flight, print the models, write them as an
-`[inner_loop]` config table and plot each fit against the data."""
+"""`offboard identify --from-tlog TLOG | --connect URL`: fit the autopilot's inner loop (attitude
+per axis, thrust channel; offboard.identify) to a recorded flight, or to an excitation flight flown
+now (offboard.excitation, offboard.runner.excitation: the runner's whole sequence with the scenario
+replaced by excitations near hover), print the models, write them as an `[inner_loop]` config
+table and plot each fit against the data (the same code for both)."""
 
 from __future__ import annotations
 
@@ -24,17 +26,37 @@ def register(sub) -> None:
         description="Fit, per axis, a delay plus a first- or second-order lag from the "
         "SET_ATTITUDE_TARGET we sent to the attitude the autopilot reported, and the vertical "
         "acceleration per unit thrust with the hover thrust, from a flight's tlog (the runner's "
-        "flight.tlog). Prints the models; writes them as an [inner_loop] TOML table and PNGs.",
+        "flight.tlog), or fly an excitation flight first (--connect: take off, hold the config's "
+        "initial position with roll, pitch and yaw steps, roll and pitch chirps and thrust steps "
+        "on top, land; the config's [identify] table). Prints the models; writes them as an "
+        "[inner_loop] TOML table and PNGs.",
+        epilog="exit codes (--connect): 0 flown and fitted, 2 usage/config/fit, 3 no connection, "
+        "4 refused by the vehicle, 5 failsafe, 130/143 interrupted",
     )
-    p.add_argument(
-        "--from-tlog", metavar="TLOG", required=True, help="a recorded flight: its flight.tlog, or the log directory"
-    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--from-tlog", metavar="TLOG", help="a recorded flight: its flight.tlog, or the log directory")
+    src.add_argument("--connect", metavar="URL", help="fly the excitation on this vehicle (offboard fly's strings)")
     p.add_argument("--out", metavar="FILE.toml", help="write the [inner_loop] table here")
     p.add_argument("--plot", metavar="DIR", help="write one PNG per channel (fit against data)")
+    live = p.add_argument_group("the excitation flight (--connect)")
+    live.add_argument("--config", metavar="FILE", help="TOML file (default: configs/paper.toml)")
+    live.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
+    live.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-identify/)")
+    live.add_argument("--autopilot", choices=["auto", "px4", "ardupilot"], default="auto")
+    live.add_argument("--lockstep", action="store_true", help="for a simulated vehicle run with --lockstep")
+    live.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
+    live.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run_identify)
 
 
 def run_identify(args: argparse.Namespace) -> int:
+    if args.connect is not None:
+        from offboard_cli.identify_live import run_live
+
+        return run_live(args)
+    for name in ("config", "preset", "log_dir", "signing_key"):
+        if getattr(args, name) is not None:
+            raise UserError(f"--{name.replace('_', '-')} is for --connect (the excitation flight)")
     if Path(args.from_tlog).is_dir() and (Path(args.from_tlog) / "flight.tlog").is_file():
         args.from_tlog = str(Path(args.from_tlog) / "flight.tlog")
     try:
@@ -51,22 +73,39 @@ def run_identify(args: argparse.Namespace) -> int:
         f"{series.attitude_source}, {series.t_pos_s.size} LOCAL_POSITION_NED; fitted {hi - lo:.1f} s airborne"
     )
     print(format_fit(fit))
+    write_outputs(args, series, fit, Path(args.from_tlog))
+    return 0
+
+
+def write_outputs(
+    args: argparse.Namespace,
+    series: FlightSeries,
+    fit: idf.InnerLoopFit,
+    tlog: Path,
+    windows: dict[str, tuple[float, float]] | None = None,
+) -> None:
+    """--out (the [inner_loop] table) and --plot (one PNG per channel), for both sources."""
     try:
         if args.out:
             out = Path(args.out)
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(inner_loop_toml(fit, source=Path(args.from_tlog).name))
+            out.write_text(inner_loop_toml(fit, source=tlog.name))
             print(f"config: {out}")
         if args.plot:
-            where = Path(args.from_tlog).resolve().parent
-            paths = write_plots(series, fit, Path(args.plot), title=f"{where.parent.name}/{where.name}: ")
+            where = tlog.resolve().parent
+            title = f"{where.parent.name}/{where.name}: "
+            paths = write_plots(series, fit, Path(args.plot), title=title, windows=windows)
             print(f"plots:  {args.plot}/ ({len(paths)} figures)")
     except OSError as exc:
         raise UserError(f"cannot write {exc.filename or ''}: {exc.strerror or exc}") from None
-    return 0
 
 
-def fit_series(series: FlightSeries, window_s: tuple[float, float] | None = None) -> idf.InnerLoopFit:
+def fit_series(
+    series: FlightSeries,
+    window_s: tuple[float, float] | None = None,
+    channel_windows_s: dict[str, tuple[float, float]] | None = None,
+    vertical_drag: bool = False,
+) -> idf.InnerLoopFit:
     return idf.fit_inner_loop(
         series.t_cmd_s,
         series.q_cmd_wxyz,
@@ -76,6 +115,8 @@ def fit_series(series: FlightSeries, window_s: tuple[float, float] | None = None
         series.t_pos_s,
         series.vz_ned_m_s,
         window_s or series.window_s,
+        channel_windows_s,
+        vertical_drag,
     )
 
 
@@ -112,9 +153,10 @@ def format_fit(fit: idf.InnerLoopFit) -> str:
         )
     th = fit.thrust
     gain, fitted = thrust_gain(fit)
+    drag = f"; vertical drag {fit.vertical_drag_1_s:.2f} 1/s (fitted with it)" if th.model.regressor_gain else ""
     lines.append(
         f"  thrust delay {1e3 * th.model.delay_s:5.1f} ms, {_lag_text(th.model)}; VAF {100 * th.vaf:5.1f} %, "
-        f"thrust std {th.excitation:.4f}"
+        f"thrust std {th.excitation:.4f}{drag}"
     )
     lines.append(
         f"  hover thrust {fit.hover_thrust_norm:.3f}; "
@@ -170,21 +212,30 @@ def inner_loop_toml(fit: idf.InnerLoopFit, source: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_plots(series: FlightSeries, fit: idf.InnerLoopFit, out_dir: Path, title: str) -> list[Path]:
+def write_plots(
+    series: FlightSeries,
+    fit: idf.InnerLoopFit,
+    out_dir: Path,
+    title: str,
+    windows: dict[str, tuple[float, float]] | None = None,
+) -> list[Path]:
+    """One PNG per channel over the window it was fitted on (series.window_s, or its own)."""
     from offboard.identify_plots import write_channel_plot
 
-    lo, hi = series.window_s
+    windows = windows or {}
     cmd = idf.euler_series(series.q_cmd_wxyz)
     att = idf.euler_series(series.q_att_wxyz)
     cmd[:, 2] += 2 * math.pi * np.round((att[0, 2] - cmd[0, 2]) / (2 * math.pi))
     paths = []
     for i, (name, ch) in enumerate(fit.axes.items()):
+        lo, hi = windows.get(name, series.window_s)
         sel = (series.t_att_s >= lo) & (series.t_att_s <= hi)
         trace = _trace(name, "deg", series.t_cmd_s, cmd[:, i], series.t_att_s[sel], att[sel, i], ch, lo, 180 / math.pi)
         paths.append(write_channel_plot(trace, out_dir / f"inner-loop-{name}.png", title))
     tilt_cos = np.cos(att[:, 0]) * np.cos(att[:, 1])
     u = series.thrust_norm * np.interp(series.t_cmd_s, series.t_att_s, tilt_cos)
     t_a, a_up = idf.vertical_acceleration(series.t_pos_s, series.vz_ned_m_s)
+    lo, hi = windows.get("thrust", series.window_s)
     sel = (t_a >= lo) & (t_a <= hi)
     trace = _trace("a_up", "m/s^2", series.t_cmd_s, u, t_a[sel], a_up[sel], fit.thrust, lo, 1.0)
     paths.append(write_channel_plot(trace, out_dir / "inner-loop-thrust.png", title))

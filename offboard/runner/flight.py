@@ -171,6 +171,14 @@ class FlightControl:
         self._settle_t0_s = 0.0
         self._settled_since_s: float | None = None
 
+    @property
+    def scenario_time_s(self) -> float | None:
+        """The scenario's time of the state being flown (None before the scenario starts): what a
+        producer that acts on the scenario's clock reads (the excitation of `offboard identify`)."""
+        if self.scenario_t0_s is None or self.t0_s is None or self.last_t_s is None:
+            return None
+        return self.last_t_s - self.t0_s - self.scenario_t0_s
+
     def safe_setpoint(self, state: VehicleState) -> Setpoint:
         """What streams before the flight (the producer's: see AttitudeProducer, baseline)."""
         return self.producer.safe_setpoint(state, self.plan)

@@ -49,11 +49,19 @@ class _Flight:
         return self.engage.armed_by_us and self.plan.landed_start
 
 
+# who produces the setpoints in place of the default (our outer law): called once the vehicle is
+# set up, with the vehicle, the outer law, the scenario's clock (FlightControl.scenario_time_s)
+# and a progress log (an event line)
+ProducerFactory = Callable[[VehicleSetup, StepFn, Callable[[], float | None], Callable[[str], None]], SetpointProducer]
+
+
 class Runner:
     """One flight. `run()` returns a FlightResult; it never raises for an expected failure.
 
     step_fn: the outer law (default `outer_step`), injectable so that tests can make it fail.
     display: optional progress (offboard.flight_log.FlightDisplay: events and a status line).
+    producer_factory: another setpoint producer for the flight (the excitation of `offboard
+    identify --connect`, offboard.runner.excitation); the phases and failsafes stay the same.
     """
 
     def __init__(
@@ -66,8 +74,10 @@ class Runner:
         display: Display | None = None,
         clock: Callable[[], float] = time.monotonic,
         handle_signals: bool = True,
+        producer_factory: ProducerFactory | None = None,
     ):
         self.cfg = cfg
+        self.producer_factory = producer_factory
         self.s = settings
         self.link = link
         self.step_fn = step_fn
@@ -172,7 +182,11 @@ class Runner:
 
     def _producer(self, vehicle: VehicleSetup) -> tuple[VehicleSetup, SetpointProducer | None]:
         """Who produces the setpoints: our outer law (None: the default), or with --baseline
-        position the autopilot's own position controller, under its position_baseline() profile."""
+        position the autopilot's own position controller, under its position_baseline() profile;
+        or the factory's."""
+        if self.producer_factory is not None and self.s.baseline is not Baseline.POSITION:
+            log = lambda text: self.journal.log("excite", text)  # noqa: E731
+            return vehicle, self.producer_factory(vehicle, self.step_fn, self._scenario_time_s, log)
         if self.s.baseline is not Baseline.POSITION:
             return vehicle, None
         ap = vehicle.autopilot.position_baseline()
@@ -183,6 +197,9 @@ class Runner:
             f"SET_POSITION_TARGET_LOCAL_NED in {ap.offboard_name}",
         )
         return replace(vehicle, autopilot=ap), PositionBaseline()
+
+    def _scenario_time_s(self) -> float | None:
+        return self._flight.control.scenario_time_s if self._flight is not None else None
 
     def _stream(self, f: _Flight) -> tuple[FaultFound | None, float]:
         """Stream until the flight is over (None) or a fault is found; and the cycle's time."""

@@ -1,0 +1,137 @@
+"""`offboard identify --connect URL`: the excitation flight, then the fit (offboard_cli.identify).
+
+The runner's whole sequence (offboard.runner: readiness, arming, take-off / transfer to the
+config's initial position, settle, hand-over with runner.end_action, every failsafe) with the
+scenario replaced by the excitation phase: the scenario becomes a hover at the initial position for
+the excitation's length (offboard.excitation), and the producer (offboard.runner.excitation) adds
+the excitation to our law's setpoint. After the flight the recorded flight.tlog is fitted, each
+channel on the part of the phase that excited it (on the vehicle's clock in lockstep, on the tlog's
+otherwise), and the models, the [inner_loop] table and the PNGs are written as for --from-tlog.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from offboard import config as config_mod
+from offboard.errors import UserError
+from offboard.excitation import Channel, ExcitationRun, ExcitationSettings
+from offboard.identify_log import Clock, LogError, read_tlog
+from offboard_cli.fly import fly, report
+from offboard_cli.identify import fit_series, format_fit, write_outputs
+
+
+def excitation_config(path: str, preset: str | None) -> tuple[config_mod.Config, ExcitationSettings]:
+    """The config with its scenario replaced by a hover at its initial position for the
+    excitation's length, and the excitation's settings ([identify])."""
+    cfg = config_mod.load(path, preset)
+    try:
+        ex = ExcitationSettings.from_table(cfg.tables["identify"])
+    except ValueError as exc:
+        raise UserError(f"{Path(path).name}[{cfg.preset}] {exc}") from None
+    duration = ExcitationRun(ex).duration_s
+    hover = {
+        "scenario": {"trajectory": "hover", "duration_s": duration},
+        "trajectory": {
+            "center_m": list(cfg.initial_position_enu_m),
+            "yaw_deg": math.degrees(cfg.initial_yaw_enu_rad),
+        },
+    }
+    return config_mod.load(path, preset, overrides=hover), ex
+
+
+def _factory(cfg: config_mod.Config, run: ExcitationRun):
+    def make(vehicle, step_fn, scenario_time, log):
+        from offboard.runner.excitation import ExcitationProducer
+        from offboard.runner.flight import AttitudeProducer
+
+        law = AttitudeProducer(cfg, vehicle.thrust_model, vehicle.thrust_range, step_fn)
+        return ExcitationProducer(law, run, scenario_time, log)
+
+    return make
+
+
+def _scenario_vehicle_t0_s(result) -> float:
+    """The vehicle's timestamp at the start of the excitation phase (from the records)."""
+    from offboard.runner import Phase
+
+    for row in result.rows:
+        if row.phase is Phase.SCENARIO:
+            return row.t_vehicle_s - (row.t_flight_s - result.scenario_t0_flight_s)
+    raise UserError("the flight recorded no excitation phase: nothing to fit")
+
+
+def excited_text(run: ExcitationRun) -> str:
+    """Which channels were excited (and fitted on their own window), which not and why."""
+    windows = run.windows()
+    done = [c.value for c in Channel if c in windows]
+    missing = [c.value for c in Channel if c not in windows]
+    text = f"excited: {', '.join(done) or 'none'}"
+    if missing:
+        why = run.stop_reason or "not reached"
+        text += f"; not excited: {', '.join(missing)} (stopped: {why})"
+    elif run.stopped_at_s is not None:
+        text += f" (stopped after the last segment: {run.stop_reason})"
+    return text
+
+
+def run_live(args: argparse.Namespace) -> int:
+    from offboard.link.endpoint import EndpointError, parse_endpoint
+    from offboard.link.mav import parse_signing_key
+    from offboard.runner import Pacing, RunnerSettings
+
+    try:
+        endpoint = parse_endpoint(args.connect)
+    except EndpointError as exc:
+        raise UserError(f"--connect: {exc}") from None
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = parse_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise UserError(f"--signing-key: {exc}") from None
+    cfg, ex = excitation_config(args.config or str(config_mod.DEFAULT_CONFIG), args.preset)
+    pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
+    settings = RunnerSettings.from_config(cfg, pacing=pacing, autopilot=args.autopilot)
+    run = ExcitationRun(ex)
+    log_dir = args.log_dir or str(_default_log_dir())
+    result, summary, where = fly(
+        cfg, settings, endpoint, key, log_dir, None, "identify", args.quiet, producer_factory=_factory(cfg, run)
+    )
+    report(result, summary, where, settings)
+    if result.exit_code != 0:
+        raise UserError(result.reason, result.exit_code)
+    assert where is not None
+    return _fit_flight(args, where / "flight.tlog", result, run, Clock.VEHICLE if args.lockstep else Clock.TLOG)
+
+
+def _default_log_dir() -> Path:
+    from offboard.flight_log import default_log_dir
+
+    return default_log_dir("identify")
+
+
+def _fit_flight(args: argparse.Namespace, tlog: Path, result, run: ExcitationRun, clock: Clock) -> int:
+    """Fit the excitation phase of the flight just flown; print and write as --from-tlog does."""
+    try:
+        series = read_tlog(tlog, clock)
+    except LogError as exc:
+        raise UserError(str(exc)) from None
+    t0 = _scenario_vehicle_t0_s(result)
+    on_series = lambda t: series.series_time_of(t0 + t)  # noqa: E731
+    window = (on_series(0.0), on_series(run.duration_s))
+    windows = {c.value: (on_series(lo), on_series(hi)) for c, (lo, hi) in run.windows().items()}
+    try:
+        fit = fit_series(series, window, windows, vertical_drag=True)
+    except ValueError as exc:
+        raise UserError(f"{tlog}: cannot fit: {exc}") from None
+    print(
+        f"{tlog}: {series.t_cmd_s.size} SET_ATTITUDE_TARGET, {series.t_att_s.size} {series.attitude_source}; "
+        f"fitted the excitation phase, {run.duration_s:.1f} s ({clock.value} clock)"
+    )
+    print(excited_text(run))
+    print(format_fit(fit))
+    write_outputs(args, series, fit, tlog, windows)
+    return 0

@@ -103,10 +103,12 @@ class Segment:
             return 0.0
         if self.shape is Shape.STEP:
             return self.amplitude
-        tau = t_s - self.start_s
+        return self.amplitude * math.sin(self.phase_rad(t_s))
+
+    def phase_rad(self, t_s: float) -> float:
+        """A chirp's phase: its frequency f0 exp(k tau), k = ln(f1 / f0) / duration, integrated."""
         k = math.log(self.f1_hz / self.f0_hz) / self.duration_s
-        phase = 2.0 * math.pi * self.f0_hz * (math.exp(k * tau) - 1.0) / k
-        return self.amplitude * math.sin(phase)
+        return 2.0 * math.pi * self.f0_hz * (math.exp(k * (t_s - self.start_s)) - 1.0) / k
 
     def describe(self) -> str:
         unit, scale = ("% hover", 100.0) if self.channel is Channel.THRUST else ("deg", 180.0 / math.pi)

@@ -134,7 +134,7 @@ def run_fly(args: argparse.Namespace) -> int:
     return 0
 
 
-def fly(
+def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes its own options)
     cfg: Config,
     settings: RunnerSettings,
     endpoint: Endpoint,

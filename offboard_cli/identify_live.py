@@ -20,7 +20,7 @@ from offboard.errors import UserError
 from offboard.excitation import Channel, ExcitationRun, ExcitationSettings
 from offboard.identify_log import Clock, LogError, read_tlog
 from offboard_cli.fly import fly, report
-from offboard_cli.identify import fit_series, format_fit, write_outputs
+from offboard_cli.identify_common import fit_series, format_fit, write_outputs
 
 
 def excitation_config(path: str, preset: str | None) -> tuple[config_mod.Config, ExcitationSettings]:

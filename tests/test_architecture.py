@@ -21,7 +21,14 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("offboard", "offboard_cli", "sim")
 MAX_FUNCTION_LINES = 80
 MAX_CLASS_LINES = 300
-PURE = ("offboard.control", "offboard.frames", "offboard.plant_params", "offboard.identify", "sim.dynamics")
+PURE = (
+    "offboard.control",
+    "offboard.frames",
+    "offboard.plant_params",
+    "offboard.identify",
+    "offboard.excitation",
+    "sim.dynamics",
+)
 
 
 def _modules() -> dict[str, Path]:

@@ -5,13 +5,15 @@ parameters the fit must recover.
 Tolerances: the attitude delay + lag within 15 ms (one control period, 10 ms: in lockstep a
 command is known to the vehicle only at the period it was sent in, plus the fit's 5 ms grid; the
 measured bias is -6 ms on each axis, the lags within 1 ms); the lag itself within 15 %; the thrust
-slope within 3 % and the hover thrust within 0.005 (measured: 16.98 for 17.0 and 0.520 for 0.520).
+slope within 3 % and the hover thrust within 0.005 (measured: 16.98 (PX4) and 17.24 (ArduPilot)
+for 17.0, 0.520 for 0.520).
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import socket
 import subprocess
 import sys
 import tomllib
@@ -33,7 +35,7 @@ from offboard.excitation import (
 )
 from offboard.link.setpoint import AttitudeSetpoint, ThrustRange
 from offboard.runner.excitation import excited_setpoint
-from sim.vehicle_process import SimVehicle
+from sim.vehicle_process import SimVehicle, free_port
 
 PX4_SIH = ROOT / "configs" / "px4-sih.toml"
 KNOWN = {  # different from the recorded PX4 SIH's (README), yaw and thrust included
@@ -97,6 +99,7 @@ def test_the_chirp_sweeps_its_band_at_its_amplitude():
     ts = [chirp.start_s + k * h for k in range(int(chirp.duration_s / h))]
     vs = [chirp.value(t) for t in ts]
     assert max(abs(v) for v in vs) == pytest.approx(math.radians(3.0), rel=1e-3)
+
     def hz(t):
         return (chirp.phase_rad(t + 1e-6) - chirp.phase_rad(t - 1e-6)) / (2e-6 * 2 * math.pi)
 
@@ -163,8 +166,10 @@ def _fly_identify(tmp_path: Path, personality: str) -> tuple[subprocess.Complete
     return proc, out, log_dir
 
 
-def test_identify_connect_recovers_a_known_inner_loop_px4(tmp_path):
-    proc, out, log_dir = _fly_identify(tmp_path, "px4")
+@pytest.mark.parametrize("personality", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
+def test_identify_connect_recovers_a_known_inner_loop(tmp_path, personality):
+    """~16 s each (a 55 s excitation in lockstep, take-off and landing, the fit)."""
+    proc, out, log_dir = _fly_identify(tmp_path, personality)
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "excited: roll, pitch, yaw, thrust" in proc.stdout and "not excited" not in proc.stdout
     got = tomllib.loads(out.read_text())["inner_loop"]
@@ -181,10 +186,32 @@ def test_identify_connect_recovers_a_known_inner_loop_px4(tmp_path):
     assert len(list((tmp_path / "p").glob("inner-loop-*.png"))) == 4
     # inside the bounds all along the excitation, and landed
     cfg = config_mod.load(PX4_SIH)
-    rows = [r for r in csv.DictReader(open(log_dir / "flight.csv")) if float(r["t"]) >= 0]
+    with open(log_dir / "flight.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if float(r["t"]) >= 0]
     assert len(rows) > 5000
     for r in rows:
         p = (float(r["x"]), float(r["y"]), float(r["z"]))
         assert cfg.bounds.contains(p), p
         assert math.dist(p, cfg.initial_position_enu_m) < 0.5
     assert "landed and disarmed" in (log_dir / "summary.json").read_text()
+
+
+def _identify(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "offboard_cli", "identify", *args], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+
+
+def test_expected_failures_end_with_one_line_and_the_runners_exit_codes(tmp_path):
+    port = free_port(socket.SOCK_STREAM)  # nothing listens there
+    quick = write_config(tmp_path / "quick.toml", base=PX4_SIH, runner={"connect_timeout_s": 1.0})
+    p = _identify("--connect", f"tcp:127.0.0.1:{port}", "--config", str(quick), "--quiet", "--log-dir", str(tmp_path))
+    assert p.returncode == 3 and "Traceback" not in p.stderr
+    assert p.stderr.strip().count("\n") == 0 and "connection refused" in p.stderr
+    p = _identify("--from-tlog", str(tmp_path / "none.tlog"), "--connect", "tcp:127.0.0.1:1")
+    assert p.returncode == 2 and "not allowed with" in p.stderr
+    p = _identify("--from-tlog", str(tmp_path / "none.tlog"), "--config", str(PX4_SIH))
+    assert p.returncode == 2 and "--config is for --connect" in p.stderr and "Traceback" not in p.stderr
+    bad = write_config(tmp_path / "bad.toml", base=PX4_SIH, identify={"chirp_start_hz": 2.0, "chirp_end_hz": 1.0})
+    p = _identify("--connect", f"tcp:127.0.0.1:{port}", "--config", str(bad))
+    assert p.returncode == 2 and "chirp_end_hz" in p.stderr and "Traceback" not in p.stderr

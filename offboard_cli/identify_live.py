@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import replace
 from pathlib import Path
 
 from offboard import config as config_mod
+from offboard import identify as idf
 from offboard.errors import UserError
 from offboard.excitation import Channel, ExcitationRun, ExcitationSettings
 from offboard.identify_log import Clock, LogError, read_tlog
@@ -61,6 +63,20 @@ def _scenario_vehicle_t0_s(result) -> float:
         if row.phase is Phase.SCENARIO:
             return row.t_vehicle_s - (row.t_flight_s - result.scenario_t0_flight_s)
     raise UserError("the flight recorded no excitation phase: nothing to fit")
+
+
+def not_excited_marked(fit: idf.InnerLoopFit, run: ExcitationRun) -> idf.InnerLoopFit:
+    """A channel the excitation never completed (the radius stop) is not identified, whatever its
+    fit over the whole phase says: hover alone is not an identification. The hover thrust stays
+    (the thrust at which the vehicle neither climbs nor sinks needs no excitation)."""
+    windows = run.windows()
+    reason = f"not excited (the excitation stopped: {run.stop_reason})"
+
+    def marked(name: str, ch: idf.ChannelFit) -> idf.ChannelFit:
+        return ch if Channel(name) in windows else replace(ch, identified=False, reason=reason)
+
+    axes = {name: marked(name, ch) for name, ch in fit.axes.items()}
+    return idf.InnerLoopFit(axes, marked("thrust", fit.thrust))
 
 
 def excited_text(run: ExcitationRun) -> str:
@@ -124,7 +140,7 @@ def _fit_flight(args: argparse.Namespace, tlog: Path, result, run: ExcitationRun
     window = (on_series(0.0), on_series(run.duration_s))
     windows = {c.value: (on_series(lo), on_series(hi)) for c, (lo, hi) in run.windows().items()}
     try:
-        fit = fit_series(series, window, windows, vertical_drag=True)
+        fit = not_excited_marked(fit_series(series, window, windows, vertical_drag=True), run)
     except ValueError as exc:
         raise UserError(f"{tlog}: cannot fit: {exc}") from None
     print(

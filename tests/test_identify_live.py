@@ -215,3 +215,35 @@ def test_expected_failures_end_with_one_line_and_the_runners_exit_codes(tmp_path
     bad = write_config(tmp_path / "bad.toml", base=PX4_SIH, identify={"chirp_start_hz": 2.0, "chirp_end_hz": 1.0})
     p = _identify("--connect", f"tcp:127.0.0.1:{port}", "--config", str(bad))
     assert p.returncode == 2 and "chirp_end_hz" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_the_radius_stop_in_flight_leaves_the_law_holding_and_the_unexcited_channels_unidentified(tmp_path):
+    """A 0.12 m radius: the roll steps carry the vehicle past it (0.16 m in the flight above), so
+    the excitation stops after them, before the pitch steps; the flight goes on and lands; roll
+    (completed) is identified, the channels never excited are not, the hover thrust is."""
+    cfg = write_config(
+        tmp_path / "tight.toml",
+        base=PX4_SIH,
+        inner_loop=KNOWN,
+        identify={"stop_radius_m": 0.12, "rest_s": 1.0, "yaw_step_s": 1.0, "chirp_s": 2.0, "thrust_step_s": 0.5},
+    )
+    out, log_dir = tmp_path / "identified.toml", tmp_path / "run"
+    with SimVehicle("px4", cfg, spawn="ground", lockstep=True) as v:
+        cmd = [sys.executable, "-m", "offboard_cli", "identify", "--connect", v.connect, "--config", str(cfg)]
+        cmd += ["--lockstep", "--log-dir", str(log_dir), "--out", str(out)]
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert "excitation stopped at" in proc.stderr and "the law alone holds the position" in proc.stderr
+    assert "excitation 3/10" not in proc.stderr  # no pitch step after the stop
+    assert "excited: roll; not excited: pitch, yaw, thrust (stopped: 0.12 m" in proc.stdout
+    table = tomllib.loads(out.read_text())["inner_loop"]
+    assert table["roll_delay_s"] + table["roll_time_constant_s"] == pytest.approx(0.140, abs=EQUIVALENT_DELAY_TOL_S)
+    assert not any(k.startswith(("pitch_", "yaw_", "thrust_delay")) for k in table)
+    assert table["hover_thrust_norm"] == pytest.approx(0.52, abs=0.005)
+    cfg_b = config_mod.load(PX4_SIH)
+    with open(log_dir / "flight.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if float(r["t"]) >= 0]
+    assert all(cfg_b.bounds.contains((float(r["x"]), float(r["y"]), float(r["z"]))) for r in rows)
+    # the law alone brought it back: the last 5 s within 2 cm of the hover point
+    tail = [r for r in rows if float(r["t"]) > float(rows[-1]["t"]) - 5.0]
+    assert max(math.dist((float(r["x"]), float(r["y"]), float(r["z"])), (0, 0, 2)) for r in tail) < 0.02

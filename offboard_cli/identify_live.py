@@ -33,6 +33,13 @@ def excitation_config(path: str, preset: str | None) -> tuple[config_mod.Config,
         ex = ExcitationSettings.from_table(cfg.tables["identify"])
     except ValueError as exc:
         raise UserError(f"{Path(path).name}[{cfg.preset}] {exc}") from None
+    p, b = cfg.initial_position_enu_m, cfg.bounds
+    margin_m = min(min(p[i] - b.lower_m[i], b.upper_m[i] - p[i]) for i in range(3))
+    if not ex.stop_radius_m < margin_m:
+        raise UserError(
+            f"{Path(path).name}[{cfg.preset}] identify.stop_radius_m ({ex.stop_radius_m:g} m) must be below the "
+            f"hover point's distance to the nearest bound ({margin_m:.2f} m)"
+        )
     duration = ExcitationRun(ex).duration_s
     hover = {
         "scenario": {"trajectory": "hover", "duration_s": duration},

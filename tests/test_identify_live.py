@@ -215,6 +215,9 @@ def test_expected_failures_end_with_one_line_and_the_runners_exit_codes(tmp_path
     bad = write_config(tmp_path / "bad.toml", base=PX4_SIH, identify={"chirp_start_hz": 2.0, "chirp_end_hz": 1.0})
     p = _identify("--connect", f"tcp:127.0.0.1:{port}", "--config", str(bad))
     assert p.returncode == 2 and "chirp_end_hz" in p.stderr and "Traceback" not in p.stderr
+    wide = write_config(tmp_path / "wide.toml", base=PX4_SIH, identify={"stop_radius_m": 1.2})  # 1.2 m to z's
+    p = _identify("--connect", f"tcp:127.0.0.1:{port}", "--config", str(wide))
+    assert p.returncode == 2 and "must be below the hover point's distance to the nearest bound (1.20 m)" in p.stderr
 
 
 def test_the_radius_stop_in_flight_leaves_the_law_holding_and_the_unexcited_channels_unidentified(tmp_path):

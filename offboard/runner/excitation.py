@@ -74,6 +74,13 @@ class ExcitationProducer:
     def safe_setpoint(self, state: VehicleState, plan: FlightPlan) -> Setpoint:
         return self.law.safe_setpoint(state, plan)
 
+    def start(self, t_s: float) -> None:
+        """The flight clock (re)starts: forwarded to the law where it keeps state of its own (the
+        compensated loop of item 5 on the main line)."""
+        start = getattr(self.law, "start", None)
+        if start is not None:
+            start(t_s)
+
     def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]:
         return self.law.estimates(adaptive)
 
@@ -85,8 +92,11 @@ class ExcitationProducer:
         adaptive: PositionAdaptiveState,
         dt_s: float,
         plan: FlightPlan,
+        *more: Any,
     ) -> Produced:
-        produced = self.law.produce(st, ref, params, adaptive, dt_s, plan)
+        """The law's setpoint plus the excitation. `more`: whatever else the flight passes the
+        producer (the main line's Lookahead), handed to the law as it is."""
+        produced = self.law.produce(st, ref, params, adaptive, dt_s, plan, *more)
         t = self.scenario_time()
         if t is None:
             return produced

@@ -39,7 +39,9 @@ def register(sub) -> None:
     live.add_argument("--config", metavar="FILE", help="TOML file (default: configs/paper.toml)")
     live.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
     live.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-identify/)")
-    live.add_argument("--autopilot", choices=["auto", "px4", "ardupilot"], default="auto")
+    live.add_argument(
+        "--autopilot", choices=["auto", "px4", "ardupilot"], default="auto", help="which autopilot to expect"
+    )
     live.add_argument("--lockstep", action="store_true", help="for a simulated vehicle run with --lockstep")
     live.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
     live.add_argument("--quiet", action="store_true", help="no progress on stderr")

@@ -44,10 +44,16 @@ class Key:
     default: Any = None
     doc: str = ""
     minimum: float = -math.inf  # inclusive, on top of `check`
+    maximum: float = math.inf  # inclusive
 
 
 def _f(check="", doc="", required=True, default=None, minimum=-math.inf):
     return Key("float", check, (), required, default, doc, minimum)
+
+
+def _r(lo: float, hi: float, default: float, doc: str) -> Key:
+    """An optional float in [lo, hi] (a physically meaningful range)."""
+    return Key("float", "", (), False, default, doc, lo, hi)
 
 
 def _v(check="", doc="", required=True, default=None):
@@ -110,6 +116,28 @@ def _estimate_spectrum_keys() -> dict[str, Key]:
             "damping ratio of the second-order error filter (~0.3 to 2; 1 = two first-order stages)",
             False,
             math.sqrt(0.5),
+        ),
+    }
+
+
+def _identify_keys() -> dict[str, Key]:
+    """[identify]: the excitation flight of `offboard identify --connect` (offboard/excitation.py):
+    near hover, one channel at a time with rests between; the defaults keep a 1 kg SIH-like
+    vehicle within ~0.3 m of the hover point (the stop radius is the guard)."""
+    return {
+        "rest_s": _r(0.5, 10.0, 2.0, "rest between excitations (the law alone), s"),
+        "attitude_step_deg": _r(0.5, 10.0, 5.0, "roll / pitch step, deg (+ then -)"),
+        "attitude_step_s": _r(0.2, 5.0, 1.0, "roll / pitch step length, s"),
+        "yaw_step_deg": _r(5.0, 90.0, 30.0, "yaw step, deg (+ then -)"),
+        "yaw_step_s": _r(0.5, 10.0, 3.0, "yaw step length, s"),
+        "chirp_amplitude_deg": _r(0.5, 8.0, 3.0, "roll / pitch chirp amplitude, deg"),
+        "chirp_start_hz": _r(0.05, 2.0, 0.2, "chirp start frequency, Hz"),
+        "chirp_end_hz": _r(0.5, 10.0, 3.0, "chirp end frequency, Hz (above the start)"),
+        "chirp_s": _r(2.0, 60.0, 10.0, "chirp length per axis, s"),
+        "thrust_step_fraction": _r(0.01, 0.2, 0.05, "thrust step, fraction of the hover thrust (+ then -)"),
+        "thrust_step_s": _r(0.2, 5.0, 1.5, "thrust step length, s"),
+        "stop_radius_m": _r(
+            0.1, 5.0, 0.5, "the excitation stops for good beyond this distance from the hover point, m"
         ),
     }
 
@@ -376,6 +404,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "inner_loop": _inner_loop_keys(),
     "compensation": _compensation_keys(),
+    "identify": _identify_keys(),
 }
 
 
@@ -440,6 +469,8 @@ def _range(path: str, key: Key, values) -> None:
         raise ConfigError(f"{path}: must be in (0, 1), got {values[0]}")
     if not all(x >= key.minimum for x in values):
         raise ConfigError(f"{path}: must be >= {key.minimum:g}, got {values if len(values) > 1 else values[0]}")
+    if not all(x <= key.maximum for x in values):
+        raise ConfigError(f"{path}: must be <= {key.maximum:g}, got {values if len(values) > 1 else values[0]}")
 
 
 def _validate_tables(raw: dict, where: str) -> dict[str, dict[str, Any]]:

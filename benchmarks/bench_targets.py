@@ -9,7 +9,9 @@ N seeds of the estimate's error, and prints the RMS of the position error over t
 the estimate and the truth, and the bound violations, next to the recorded baselines (the
 autopilot's own position controller on the real autopilots) and the targets: RMS vs estimate at
 most a third of the autopilot's own controller's (PX4 SIH <= 135 mm, ArduPilot SITL <= 12 mm), vs
-truth on ArduPilot SITL <= 28 mm, no bound violation. Then the cold boot: the runner started
+truth on ArduPilot SITL <= 28 mm, no bound violation. Then how much identification error the
+compensation tolerates (in-process: the vehicle's delay and lag scaled against the model's), and
+the cold boot: the runner started
 together with a booting vehicle on the ground (its estimate converging over 3 s, arming refused
 until then) flies the compensated figure-eight, and lands, with no intervention.
 """
@@ -132,6 +134,37 @@ def cold_boot(autopilot: str, rec: dict) -> bool:
     return ok
 
 
+ROBUSTNESS = ((0.5, 0.5), (1.0, 1.0), (1.5, 1.0), (1.0, 1.5), (1.5, 1.5), (2.0, 1.0), (1.0, 2.0), (2.0, 2.0))
+
+
+def robustness(autopilot: str, rec: dict) -> None:
+    """In-process, no estimate error: the compensated preset keeps its model of the autopilot
+    (the identified [inner_loop]) while the vehicle's roll/pitch delay and lag are scaled."""
+    import dataclasses
+
+    import numpy as np
+
+    from offboard import config
+    from offboard.control.outer_loop import Method
+    from sim.closed_loop import run
+
+    calm = {"vehicle": {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}}
+    cfg = config.load(ROOT / "configs" / rec["config"], "figure-eight-compensated", calm)
+    cells = []
+    for delay_x, lag_x in ROBUSTNESS:
+        il = dict(cfg.tables["inner_loop"])
+        for axis in ("roll", "pitch"):
+            il[f"{axis}_delay_s"] *= delay_x
+            il[f"{axis}_time_constant_s"] *= lag_x
+        r = run(dataclasses.replace(cfg, tables={**cfg.tables, "inner_loop": il}), Method.ADAPTIVE)
+        rec_ = r.record
+        t = rec_.column("t")
+        e = np.stack([rec_.column(c) - rec_.column(c + "_d") for c in "xyz"], 1)[t >= 10.0]
+        rms = 1e3 * float(np.sqrt(np.mean(np.sum(e * e, 1)))) if not r.diverged else float("nan")
+        cells.append(f"{delay_x:g}x/{lag_x:g}x {rms:.1f}" + (" (diverged)" if r.diverged else ""))
+    print(f"  {autopilot}: vehicle delay/lag vs the model, RMS mm: " + ", ".join(cells))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the estimate's error per preset (default 3)")
@@ -141,6 +174,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         for autopilot, rec in AUTOPILOTS.items():
             ok = report(autopilot, rec, args.seeds, Path(d)) and ok
+    print("robustness (in-process, no estimate error; the model stays the identified one):")
+    for autopilot, rec in AUTOPILOTS.items():
+        robustness(autopilot, rec)
     if not args.skip_boot:
         print("cold boot (runner and vehicle started together, --boot 3, from the ground):")
         for autopilot, rec in AUTOPILOTS.items():

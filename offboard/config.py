@@ -114,6 +114,36 @@ def _estimate_spectrum_keys() -> dict[str, Key]:
     }
 
 
+def _estimate_velocity_keys() -> dict[str, Key]:
+    """[vehicle] keys of the velocity estimate's error coupled to the position's (sim/estimate_error.py;
+    PX4 SIH's EKF: README, "A simulated vehicle that predicts real flights"); off by default."""
+    return {
+        "estimate_velocity_error": _s(
+            ["true", "coupled"],
+            "the velocity estimate: true, or coupled = off by e_p' + k e_p, the error whose integral, "
+            "pulled towards GNSS at estimate_position_correction_per_s, is the position's (second-order only)",
+            required=False,
+            default="true",
+        ),
+        "estimate_position_correction_per_s": _v(
+            "nonnegative",
+            "k per ENU axis, 1/s: the rate at which the estimate's position is pulled towards GNSS "
+            "(PX4 SIH: ~[1.1, 1.1, 0.43]; used by estimate_velocity_error = coupled)",
+            required=False,
+            default=(0.0, 0.0, 0.0),
+        ),
+    }
+
+
+def _check_estimate_velocity(v: dict, where: str) -> None:
+    """The coupled velocity error needs the second order's state (its derivative is defined)."""
+    if v["estimate_velocity_error"] == "coupled" and v["estimate_error_filter"] != "second-order":
+        raise ConfigError(
+            f"{where}vehicle.estimate_velocity_error: coupled needs estimate_error_filter = second-order, "
+            f"got {v['estimate_error_filter']}"
+        )
+
+
 def _vehicle_prediction_keys() -> dict[str, Key]:
     """[vehicle] keys of a simulated vehicle that imitates a real one (sim/inner_loop_model.py,
     sim/estimate_error.py); all optional, off by default."""
@@ -135,6 +165,7 @@ def _vehicle_prediction_keys() -> dict[str, Key]:
             "positive", "time constant of the filter the error's white noise goes through, s (~0.1 to 30)", False, 1.0
         ),
         **_estimate_spectrum_keys(),
+        **_estimate_velocity_keys(),
         "estimate_lag_s": _f(
             "nonnegative", "the estimate is the truth this long ago, s (0 = off; ~0 to 0.2)", False, 0.0
         ),
@@ -556,6 +587,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
     t = _validate_tables(tables, where)
     bounds = _bounds(t["bounds"], where)
     _check_limits_and_rates(t["limits"], t["rates"], where)
+    _check_estimate_velocity(t["vehicle"], where)
     reference = _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
     sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]

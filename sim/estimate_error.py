@@ -18,8 +18,13 @@ A real autopilot reports an estimate, not the truth. Two effects dominate the re
     white noise through two identical first-order stages of tau = 1 / w_n. The state (e, e' / w_n)
     is sampled exactly: x_k+1 = Phi x_k + L n_k, Phi = exp(A dt), L L^T = P - Phi P Phi^T with P
     the stationary covariance (identity in these units), so the RMS is sigma at every step.
-  The velocity estimate is left true (an EKF's velocity comes from the IMU, not differentiated
-  GNSS).
+  The velocity estimate is true by default. With velocity_error = "coupled" it carries the error
+  that the position's error is the filtered integral of, as in the EKF: the estimate's position
+  integrates its velocity and is pulled towards GNSS at a rate k per axis, so
+  e_p' = e_v - k e_p, i.e. e_v = e_p' + k e_p (e_p' is the second order's own state, exact).
+  PX4 SIH's recorded velocity error follows this with k ~ 1.1 /s horizontally and 0.43 /s
+  vertically (sim/estimate_velocity.py fits it; R^2 0.83 to 0.96): its velocity is off by
+  0.1 to 0.3 m/s RMS, and a controller that damps on it holds the position off by ~ k e_p / k1.
 - ArduPilot SITL: clean sensors; its estimate trails the truth (~20 mm at 0.6 m/s), modelled as a
   pure lag of position and velocity.
 
@@ -52,6 +57,8 @@ class EstimateErrorParams:
     filter_kind: str = "first-order"
     corner_hz: float = 0.05
     damping: float = math.sqrt(0.5)
+    velocity_error: str = "true"
+    position_correction_enu_per_s: Vec3 = ZERO3
 
     @property
     def enabled(self) -> bool:
@@ -68,6 +75,8 @@ class EstimateErrorParams:
             t["estimate_error_filter"],
             t["estimate_error_corner_hz"],
             t["estimate_error_damping"],
+            t["estimate_velocity_error"],
+            tuple(t["estimate_position_correction_per_s"]),
         )
 
 
@@ -140,8 +149,22 @@ class EstimateError:
         h, v = self.p.horizontal_m, self.p.vertical_m
         self.offset_enu_m = (h * out[0][0], h * out[1][0], v * out[2][0])
 
+    @property
+    def velocity_error_enu_m_s(self) -> Vec3:
+        """The velocity estimate's error e_v = e_p' + k e_p (velocity_error "coupled", second order
+        only: e_p' = w_n sigma x2 is its state), else zero: the velocity is true."""
+        if self.p.velocity_error != "coupled" or not self._second:
+            return ZERO3
+        w, k, e = 2.0 * math.pi * self.p.corner_hz, self.p.position_correction_enu_per_s, self.offset_enu_m
+        sigma = (self.p.horizontal_m, self.p.horizontal_m, self.p.vertical_m)
+        return tuple(w * sigma[i] * self._x[i][1] + k[i] * e[i] for i in range(3))  # type: ignore[return-value]
+
     def apply(self, truth: PlantState) -> PlantState:
-        """The estimate of this instant: the truth lag_s ago (its oldest in the line), plus the error."""
+        """The estimate of this instant: the truth lag_s ago (its oldest in the line), plus the error
+        (the velocity's too, when it is coupled)."""
         pos, vel = self._past[0] if self._past else (truth.pos_enu_m, truth.vel_enu_m_s)
         e = self.offset_enu_m if self.p.horizontal_m > 0.0 or self.p.vertical_m > 0.0 else ZERO3
+        ev = self.velocity_error_enu_m_s
+        if ev != ZERO3:
+            vel = (vel[0] + ev[0], vel[1] + ev[1], vel[2] + ev[2])
         return replace(truth, pos_enu_m=(pos[0] + e[0], pos[1] + e[1], pos[2] + e[2]), vel_enu_m_s=vel)

@@ -1,0 +1,120 @@
+"""The velocity estimate's error in a recorded flight, and the fit of its coupling to the position's.
+
+PX4 SIH's EKF reports a velocity that is off from the truth by 0.1 to 0.3 m/s RMS per axis over the
+recorded figure-eights, and that error is not noise of its own: it follows the position's error,
+e_v = e_p' + k e_p (R^2 0.83 to 0.96 per axis), as in an EKF whose position integrates its velocity
+and is pulled towards GNSS at the rate k (e_p' = e_v - k e_p). sim/estimate_error.py's "coupled"
+velocity error is this relation; this module measures k from a recording (`python
+benchmarks/fit_estimate_error.py` prints it, tests/test_estimate_velocity.py recomputes it).
+
+The method, on the second link alone (LOCAL_POSITION_NED's position and velocity, the truth's
+position through HOME_POSITION and its velocity, HIL_STATE_QUATERNION's vx, vy, vz):
+
+- every series on LOCAL_POSITION_NED's vehicle clock (time_boot_ms); the truth by arrival time,
+  through offboard.analysis's clock (the two links' alignment: the truth's own velocity agrees
+  with its position's derivative, and shifting it by -0.3 to +0.3 s only raises the velocity
+  error's RMS);
+- over the metrics' window (t >= 10 s of the record's scenario): e_p = p_est - p_true, e_v =
+  v_est - v_true (NED, turned to ENU), e_p' by a central difference over +-DERIVATIVE_HALF_S (the
+  truth's latitude is quantized to 11 mm, so a 20 ms difference would be mostly quantization);
+- k per axis by least squares of e_v - e_p' on e_p, through the origin (the coefficient of e_p'
+  is 1 by the kinematics, not fitted); pooled over recordings by the sums of products.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
+
+from offboard.analysis import read_flight_csv, read_tlog
+from offboard.metrics import RMS_FROM_S
+
+DERIVATIVE_HALF_S = 0.25
+TRUTH_VELOCITY_TYPE = "HIL_STATE_QUATERNION"  # PX4 SITL's truth with a velocity, cm/s NED
+
+
+@dataclass
+class VelocityErrors:
+    """The estimate's errors over the window, ENU, on LOCAL_POSITION_NED's rows (m, m/s)."""
+
+    t_s: np.ndarray
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    pos_rate_m_s: np.ndarray  # e_p', NaN where the difference's span leaves the window
+
+
+def _ned_to_enu(a: np.ndarray) -> np.ndarray:
+    return a[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+
+
+def _read_velocities(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """LOCAL_POSITION_NED as rows (time_boot s, vx, vy, vz) and the truth's (arrival s, vx, vy, vz), NED m/s."""
+    log = mavutil.mavlink_connection(str(path))
+    lpn, truth = [], []
+    while (m := log.recv_match(type=["LOCAL_POSITION_NED", TRUTH_VELOCITY_TYPE])) is not None:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            lpn.append((m.time_boot_ms * 1e-3, m.vx, m.vy, m.vz))
+        else:
+            truth.append((m._timestamp, m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
+    return np.array(lpn, dtype=float).reshape(-1, 4), np.array(truth, dtype=float).reshape(-1, 4)
+
+
+def recorded_velocity_errors(run_dir: str | Path) -> VelocityErrors:
+    """e_p, e_v and e_p' of a recorded PX4 SITL run directory (flight.csv for the window,
+    second-link.tlog for the rest; see the module docstring)."""
+    run_dir = Path(run_dir)
+    table = read_flight_csv(run_dir / "flight.csv")
+    late = table.t_vehicle_s[table.t_s >= RMS_FROM_S]
+    t0, t1 = float(late.min()), float(late.max())
+    link = read_tlog(run_dir / "second-link.tlog")
+    lpn_v, truth_v = _read_velocities(run_dir / "second-link.tlog")
+    _, first = np.unique(link.lpn_time_boot_s, return_index=True)  # one row per vehicle instant
+    t = link.lpn_time_boot_s[first]
+    p_est, v_est = link.lpn_ned_m[first], lpn_v[np.argsort(lpn_v[:, 0], kind="stable")][:, 1:][first]
+    t_truth = link.vehicle_time_of(link.truth_arrival_s)
+    order = np.argsort(t_truth, kind="stable")
+    p_true = link.truth_ned_m(link.home_at(float(np.interp(t0, t_truth[order], link.truth_arrival_s[order]))))
+    e_p = p_est - np.stack([np.interp(t, t_truth[order], p_true[order, i]) for i in range(3)], axis=1)
+    tv = link.vehicle_time_of(truth_v[:, 0])
+    ov = np.argsort(tv, kind="stable")
+    e_v = v_est - np.stack([np.interp(t, tv[ov], truth_v[ov, 1 + i]) for i in range(3)], axis=1)
+    rate = np.full_like(e_p, np.nan)
+    for i in range(3):
+        ahead = np.interp(t + DERIVATIVE_HALF_S, t, e_p[:, i], right=np.nan)
+        behind = np.interp(t - DERIVATIVE_HALF_S, t, e_p[:, i], left=np.nan)
+        rate[:, i] = (ahead - behind) / (2.0 * DERIVATIVE_HALF_S)
+    w = (t >= t0) & (t <= t1) & np.all(np.isfinite(rate), axis=1)
+    return VelocityErrors(t[w], _ned_to_enu(e_p[w]), _ned_to_enu(e_v[w]), _ned_to_enu(rate[w]))
+
+
+@dataclass
+class CouplingFit:
+    """k per ENU axis (1/s), the velocity error's RMS and what is left of it after e_p' + k e_p (m/s)."""
+
+    k_per_s: list[float]
+    rms_m_s: list[float]
+    residual_rms_m_s: list[float]
+
+    @property
+    def explained(self) -> list[float]:
+        """The fraction of the velocity error's mean square that e_p' + k e_p explains, per axis."""
+        return [1.0 - (r / s) ** 2 for r, s in zip(self.residual_rms_m_s, self.rms_m_s)]
+
+
+def fit_coupling(errors: list[VelocityErrors], axes_pooled: tuple[tuple[int, ...], ...] = ((0,), (1,), (2,))) -> CouplingFit:
+    """k by least squares of e_v - e_p' on e_p over all the recordings, one k per group of axes
+    (((0, 1), (2,)): one horizontal and one vertical, as the preset carries it)."""
+    k = [0.0, 0.0, 0.0]
+    for group in axes_pooled:
+        x = np.concatenate([e.pos_m[:, i] for e in errors for i in group])
+        y = np.concatenate([e.vel_m_s[:, i] - e.pos_rate_m_s[:, i] for e in errors for i in group])
+        for i in group:
+            k[i] = float(x @ y / (x @ x))
+    ev = np.concatenate([e.vel_m_s for e in errors])
+    res = ev - np.concatenate([e.pos_rate_m_s + e.pos_m * np.array(k) for e in errors])
+    return CouplingFit(
+        k, [float(v) for v in np.sqrt(np.mean(ev**2, axis=0))], [float(v) for v in np.sqrt(np.mean(res**2, axis=0))]
+    )

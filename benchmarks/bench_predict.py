@@ -55,14 +55,18 @@ RECORDED = {
 TOLERANCE = 0.30
 
 
-def variant_config(text: str, seed: int | None, inner_loop: str | None, estimate: bool) -> str:
-    """The config's text with the preset's [vehicle] line changed: the seed, the inner loop, or
-    the estimate's error model left out."""
+def variant_config(
+    text: str, seed: int | None, inner_loop: str | None, estimate: bool, velocity_true: bool = False
+) -> str:
+    """The config's text with the preset's [vehicle] line changed: the seed, the inner loop, the
+    estimate's error model left out, or only its velocity's error (the velocity true)."""
     pattern = re.compile(r"^(\[presets\.figure-eight-predicted\]\n(?:.*\n)*?)vehicle = \{(.*)\}$", re.M)
     m = pattern.search(text)
     if m is None:
         raise SystemExit(f"no 'vehicle = {{...}}' line in [presets.{PRESET}]")
     keys = [] if not estimate else [k.strip() for k in m.group(2).split(",") if k.strip()]
+    if velocity_true:
+        keys = [k for k in keys if not k.startswith(("estimate_velocity_error", "estimate_position_correction"))]
     if seed is not None:
         keys = [k for k in keys if not k.startswith("estimate_seed")] + [f"estimate_seed = {seed}"]
     if inner_loop is not None:
@@ -113,6 +117,9 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     paper = fly(autopilot, variant_config(text, 1, "paper", True), tmp, f"{autopilot}-paper")
     exact = fly(autopilot, variant_config(text, None, None, False), tmp, f"{autopilot}-exact")
     rows += [("  the same, the paper's attitude law (seed 1)", paper), ("  the same, the estimate = the truth", exact)]
+    if "estimate_velocity_error" in text:
+        true_v = fly(autopilot, variant_config(text, 1, None, True, velocity_true=True), tmp, f"{autopilot}-true-v")
+        rows.append(("  the same, the velocity estimate true (seed 1)", true_v))
     for name, r in rows:
         figures = (r["rms_vs_estimate_m"], r["rms_vs_truth_m"], r["estimate_error_rms_m"])
         print(f"{name:58s} {figures[0] * 1e3:12.1f} {figures[1] * 1e3:9.1f} {figures[2] * 1e3:9.1f}")

@@ -62,9 +62,10 @@ def _read_velocities(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lpn, dtype=float).reshape(-1, 4), np.array(truth, dtype=float).reshape(-1, 4)
 
 
-def recorded_velocity_errors(run_dir: str | Path) -> VelocityErrors:
+def recorded_velocity_errors(run_dir: str | Path, truth_shift_s: float = 0.0) -> VelocityErrors:
     """e_p, e_v and e_p' of a recorded PX4 SITL run directory (flight.csv for the window,
-    second-link.tlog for the rest; see the module docstring)."""
+    second-link.tlog for the rest; see the module docstring); truth_shift_s compares the estimate
+    at t with the truth's velocity at t + shift (the alignment check)."""
     run_dir = Path(run_dir)
     table = read_flight_csv(run_dir / "flight.csv")
     late = table.t_vehicle_s[table.t_s >= RMS_FROM_S]
@@ -80,7 +81,7 @@ def recorded_velocity_errors(run_dir: str | Path) -> VelocityErrors:
     e_p = p_est - np.stack([np.interp(t, t_truth[order], p_true[order, i]) for i in range(3)], axis=1)
     tv = link.vehicle_time_of(truth_v[:, 0])
     ov = np.argsort(tv, kind="stable")
-    e_v = v_est - np.stack([np.interp(t, tv[ov], truth_v[ov, 1 + i]) for i in range(3)], axis=1)
+    e_v = v_est - np.stack([np.interp(t + truth_shift_s, tv[ov], truth_v[ov, 1 + i]) for i in range(3)], axis=1)
     rate = np.full_like(e_p, np.nan)
     for i in range(3):
         ahead = np.interp(t + DERIVATIVE_HALF_S, t, e_p[:, i], right=np.nan)

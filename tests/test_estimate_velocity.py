@@ -1,0 +1,137 @@
+"""The velocity estimate's error coupled to the position's (sim/estimate_error.py, velocity_error =
+"coupled": e_v = e_p' + k e_p), its fit on the recorded PX4 SIH figure-eights (sim/estimate_velocity.py),
+and the preset that carries it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from offboard import config as config_mod
+from sim.dynamics import PlantState
+from sim.estimate_error import EstimateError, EstimateErrorParams
+from sim.estimate_velocity import fit_coupling, recorded_velocity_errors
+from sim.vehicle import reported_state
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parent.parent
+PX4 = ROOT / "configs" / "px4-sih.toml"
+PX4_DATA = ROOT / "tests" / "data" / "px4-sih"
+FLIGHTS = ("runner-figure-eight", "native-figure-eight")
+K = (1.17, 1.17, 0.43)
+DT = 0.02
+ZERO = (0.0, 0.0, 0.0)
+
+
+def _coupled(seed: int = 3, k=K, filter_kind: str = "second-order") -> EstimateErrorParams:
+    return EstimateErrorParams(0.188, 0.355, 1.0, 0.0, seed, filter_kind, 0.047, 0.57, "coupled", k)
+
+
+def _run(p: EstimateErrorParams, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The position's and the velocity's error, one row per step."""
+    e = EstimateError(p, DT)
+    pos, vel = [], []
+    for _ in range(steps):
+        e.step(ZERO, ZERO)
+        est = e.apply(PlantState(ZERO, ZERO))
+        pos.append(est.pos_enu_m)
+        vel.append(est.vel_enu_m_s)
+    return np.array(pos), np.array(vel)
+
+
+def test_coupled_velocity_error_is_the_positions_rate_plus_k_times_it():
+    """e_v - k e_p is the position error's derivative: its central difference, to within a tenth of
+    its RMS (the noise's share of one step, ~12 % of e_p' per step, averages out over the two), and
+    without k the velocity's error is that derivative alone."""
+    pos, vel = _run(_coupled(), 20_000)
+    rate = (pos[2:] - pos[:-2]) / (2.0 * DT)
+    residual = vel[1:-1] - np.array(K) * pos[1:-1] - rate
+    rate_rms = np.sqrt(np.mean(rate**2, axis=0))
+    assert np.all(np.sqrt(np.mean(residual**2, axis=0)) < 0.1 * rate_rms)
+    pos0, vel0 = _run(_coupled(k=ZERO), 20_000)
+    rate0 = (pos0[2:] - pos0[:-2]) / (2.0 * DT)
+    residual0 = np.sqrt(np.mean((vel0[1:-1] - rate0) ** 2, axis=0))
+    assert np.all(residual0 < 0.1 * np.sqrt(np.mean(rate0**2, axis=0)))
+
+
+def test_coupled_velocity_errors_rms_is_sigma_times_the_root_of_k2_plus_wn2():
+    """Stationary: e_p and e_p' are uncorrelated, so RMS(e_v) = sigma sqrt(k^2 + w_n^2) per axis
+    (PX4 SIH's preset: 0.227 m/s horizontally, 0.185 m/s vertically)."""
+    _, vel = _run(_coupled(seed=11), 200_000)
+    wn = 2.0 * math.pi * 0.047
+    for i, sigma in enumerate((0.188, 0.188, 0.355)):
+        expected = sigma * math.sqrt(K[i] ** 2 + wn**2)
+        assert float(np.sqrt(np.mean(vel[:, i] ** 2))) == pytest.approx(expected, rel=0.15)
+
+
+def test_the_velocity_stays_true_by_default_and_the_position_error_is_unchanged():
+    """velocity_error "true" (the default) reports the true velocity; "coupled" leaves the
+    position's error bit for bit as it was (the same seed, the same draws)."""
+    true_v = EstimateErrorParams(0.188, 0.355, 1.0, 0.0, 3, "second-order", 0.047, 0.57)
+    pos_t, vel_t = _run(true_v, 500)
+    pos_c, vel_c = _run(_coupled(), 500)
+    assert np.all(vel_t == 0.0)
+    assert np.array_equal(pos_t, pos_c)
+    assert np.all(np.abs(vel_c).max(axis=0) > 0.01)
+
+
+def test_reported_state_carries_the_velocity_error_and_the_truth_message_stays_true():
+    e = EstimateError(_coupled(), DT)
+    for _ in range(50):
+        e.step((1.0, 2.0, 3.0), (0.5, -0.5, 0.1))
+    truth = PlantState((1.0, 2.0, 3.0), (0.5, -0.5, 0.1))
+    est = reported_state(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, truth, e, None, 1.0)
+    ev = e.velocity_error_enu_m_s
+    assert est.vel_enu_m_s == pytest.approx(tuple(truth.vel_enu_m_s[i] + ev[i] for i in range(3)))
+    assert reported_state(mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, truth, e, None, 1.0) == truth
+
+
+def test_coupled_needs_the_second_order_and_k_is_nonnegative():
+    over = {"estimate_error_horizontal_m": 0.2, "estimate_velocity_error": "coupled"}
+    with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_velocity_error: coupled needs"):
+        config_mod.load(PX4, overrides={"vehicle": over})
+    bad = {"estimate_position_correction_per_s": [1.0, 1.0, -0.1]}
+    with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_position_correction_per_s"):
+        config_mod.load(PX4, overrides={"vehicle": bad})
+    assert config_mod.load(PX4).tables["vehicle"]["estimate_velocity_error"] == "true"
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    return [recorded_velocity_errors(PX4_DATA / f) for f in FLIGHTS]
+
+
+def test_recorded_velocity_error_is_large_and_follows_the_positions(recorded):
+    """Both PX4 SIH figure-eights (t >= 10 s): the velocity estimate is off by 0.11 to 0.32 m/s RMS
+    per axis, and e_p' + k e_p explains at least 78 % of its mean square on every axis of each."""
+    for e in recorded:
+        fit = fit_coupling([e])
+        assert all(0.1 < r < 0.35 for r in fit.rms_m_s), fit.rms_m_s
+        assert min(fit.explained) > 0.78, fit.explained
+        assert fit.k_per_s[0] == pytest.approx(1.2, abs=0.05)  # east
+        assert fit.k_per_s[1] == pytest.approx(1.05, abs=0.06)  # north
+        assert fit.k_per_s[2] == pytest.approx(0.425, abs=0.01)
+
+
+def test_the_velocity_error_is_not_a_misaligned_truth(recorded):
+    """Shifting the truth's velocity by up to 0.3 s either way lowers the velocity error's RMS by
+    under 5 % on any axis: the error is the estimate's, not the two links' misalignment (at 0.6 m/s
+    and 1 m/s^2, a 0.3 s lag alone would make 0.3 m/s)."""
+    for flight, e in zip(FLIGHTS, recorded):
+        rms0 = np.sqrt(np.mean(e.vel_m_s**2, axis=0))
+        for shift_s in (-0.3, -0.1, 0.1, 0.3):
+            shifted = recorded_velocity_errors(PX4_DATA / flight, shift_s).vel_m_s
+            assert np.all(np.sqrt(np.mean(shifted**2, axis=0)) > 0.95 * rms0), (flight, shift_s)
+
+
+def test_the_preset_carries_the_pooled_fit(recorded):
+    """k pooled over both flights, one horizontal and one vertical, rounded to 0.01 /s, as the
+    figure-eight-predicted preset carries it (README, "A simulated vehicle that predicts real flights")."""
+    fit = fit_coupling(recorded, ((0, 1), (2,)))
+    v = config_mod.load(PX4, preset="figure-eight-predicted").tables["vehicle"]
+    assert v["estimate_velocity_error"] == "coupled"
+    assert tuple(v["estimate_position_correction_per_s"]) == pytest.approx(tuple(fit.k_per_s), abs=0.005)

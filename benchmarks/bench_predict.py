@@ -64,7 +64,9 @@ def variant_config(
     m = pattern.search(text)
     if m is None:
         raise SystemExit(f"no 'vehicle = {{...}}' line in [presets.{PRESET}]")
-    keys = [] if not estimate else [k.strip() for k in m.group(2).split(",") if k.strip()]
+    keys = (
+        [] if not estimate else [k.strip() for k in re.split(r",(?![^\[]*\])", m.group(2)) if k.strip()]
+    )  # not in [...]
     if velocity_true:
         keys = [k for k in keys if not k.startswith(("estimate_velocity_error", "estimate_position_correction"))]
     if seed is not None:

@@ -30,6 +30,7 @@ from sim.estimate_spectrum import (
     simulate_error_enu_m,
     window_stats,
 )
+from sim.estimate_velocity import fit_coupling, recorded_velocity_errors
 
 ROOT = Path(__file__).resolve().parent.parent
 RECORDINGS = ("runner-figure-eight", "native-figure-eight")
@@ -88,6 +89,31 @@ def plot(path: Path, errors: list[np.ndarray], fit) -> None:
     plt.close(fig)
 
 
+def print_velocity_coupling() -> None:
+    """The velocity estimate's error against e_p' + k e_p (sim/estimate_velocity.py), per flight
+    and axis, then k pooled (one horizontal, one vertical), the preset's
+    estimate_position_correction_per_s."""
+    print("\nthe velocity estimate's error, e_v = e_p' + k e_p (ENU x y z, t >= 10 s):")
+    errors = [recorded_velocity_errors(ROOT / "tests" / "data" / "px4-sih" / r) for r in RECORDINGS]
+
+    def js(values: list[float], scale: float, fmt: str) -> str:
+        return " ".join(fmt.format(v * scale) for v in values)
+
+    for name, e in zip(RECORDINGS, errors):
+        f = fit_coupling([e])
+        print(
+            f"  {name:22s} RMS {js(f.rms_m_s, 1e3, '{:4.0f}')} mm/s | k {js(f.k_per_s, 1.0, '{:5.3f}')} /s | "
+            f"left {js(f.residual_rms_m_s, 1e3, '{:3.0f}')} mm/s | explained {js(f.explained, 100, '{:3.0f}')} %"
+        )
+    f = fit_coupling(errors, ((0, 1), (2,)))
+    print(
+        f"  pooled, k horizontal {f.k_per_s[0]:.3f} /s, vertical {f.k_per_s[2]:.3f} /s: explained "
+        f"{' '.join(f'{100 * x:3.0f}' for x in f.explained)} %\n"
+        f'[vehicle] keys of the fit: estimate_velocity_error = "coupled", estimate_position_correction_per_s = '
+        f"[{f.k_per_s[0]:.2f}, {f.k_per_s[1]:.2f}, {f.k_per_s[2]:.2f}]"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=100, help="seeded 30 s windows per model (default 100)")
@@ -142,6 +168,7 @@ def main() -> int:
         f"{s2.corner_hz:.4f}, estimate_error_damping = {s2.damping:.3f} (period of the damped oscillation "
         f"{1.0 / (s2.corner_hz * math.sqrt(max(1.0 - s2.damping**2, 1e-12))):.0f} s)"
     )
+    print_velocity_coupling()
     return 0
 
 

@@ -105,7 +105,9 @@ class CouplingFit:
         return [1.0 - (r / s) ** 2 for r, s in zip(self.residual_rms_m_s, self.rms_m_s)]
 
 
-def fit_coupling(errors: list[VelocityErrors], axes_pooled: tuple[tuple[int, ...], ...] = ((0,), (1,), (2,))) -> CouplingFit:
+def fit_coupling(
+    errors: list[VelocityErrors], axes_pooled: tuple[tuple[int, ...], ...] = ((0,), (1,), (2,))
+) -> CouplingFit:
     """k by least squares of e_v - e_p' on e_p over all the recordings, one k per group of axes
     (((0, 1), (2,)): one horizontal and one vertical, as the preset carries it)."""
     k = [0.0, 0.0, 0.0]

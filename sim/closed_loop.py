@@ -65,9 +65,19 @@ def outer_law(cfg: Config, params: OuterParams) -> Callable[..., tuple]:
     return lambda t, st, adaptive, dt: loop.step(t, st, cfg.reference.sample, params, adaptive, dt)
 
 
-def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = None) -> RunResult:
+EstimateOf = Callable[[float, PlantState], TranslationalState]
+
+
+def run(
+    cfg: Config,
+    method: Method,
+    progress: Callable[[float], None] | None = None,
+    estimate: EstimateOf | None = None,
+) -> RunResult:
     """Fly cfg's scenario with `method` for cfg.duration_s; stops early on divergence. The airframe
-    flies the paper's inner law, or the identified inner loop (see identified_inner_loop)."""
+    flies the paper's inner law, or the identified inner loop (see identified_inner_loop). The law
+    sees the true state, or `estimate(t, truth)` when given (a replayed estimate error,
+    sim.estimate_velocity.RecordedEstimateError); the record keeps the truth."""
     wall0 = time.perf_counter()
     params = cfg.outer_params(method)
     airframe = Airframe(
@@ -97,7 +107,8 @@ def run(cfg: Config, method: Method, progress: Callable[[float], None] | None = 
             reason = "position a whole bounds width outside the bounds"
         if not reason:
             try:
-                cmd, adaptive, diag = step(t, TranslationalState(s.pos_enu_m, s.vel_enu_m_s), adaptive, dt)
+                seen = TranslationalState(s.pos_enu_m, s.vel_enu_m_s) if estimate is None else estimate(t, s)
+                cmd, adaptive, diag = step(t, seen, adaptive, dt)
             except OutOfBoundsError as exc:
                 reason = f"state outside the bounds' domain ({exc})"
             except NonFiniteCommandError as exc:

@@ -30,7 +30,12 @@ import numpy as np
 from pymavlink import mavutil
 
 from offboard.analysis import read_flight_csv, read_tlog
+from offboard.config import Config
+from offboard.control.outer_loop import Method
+from offboard.control.types import TranslationalState
 from offboard.metrics import RMS_FROM_S
+from sim import closed_loop
+from sim.dynamics import PlantState
 
 DERIVATIVE_HALF_S = 0.25
 TRUTH_VELOCITY_TYPE = "HIL_STATE_QUATERNION"  # PX4 SITL's truth with a velocity, cm/s NED
@@ -63,21 +68,33 @@ def _read_velocities(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def recorded_velocity_errors(run_dir: str | Path, truth_shift_s: float = 0.0) -> VelocityErrors:
-    """e_p, e_v and e_p' of a recorded PX4 SITL run directory (flight.csv for the window,
-    second-link.tlog for the rest; see the module docstring); truth_shift_s compares the estimate
-    at t with the truth's velocity at t + shift (the alignment check)."""
+    """e_p, e_v and e_p' over the metrics' window (t >= 10 s of the record) of a recorded PX4 SITL
+    run directory (flight.csv for the window, second-link.tlog for the rest; see the module
+    docstring); truth_shift_s compares the estimate at t with the truth's velocity at t + shift
+    (the alignment check)."""
     run_dir = Path(run_dir)
     table = read_flight_csv(run_dir / "flight.csv")
     late = table.t_vehicle_s[table.t_s >= RMS_FROM_S]
-    t0, t1 = float(late.min()), float(late.max())
-    link = read_tlog(run_dir / "second-link.tlog")
-    lpn_v, truth_v = _read_velocities(run_dir / "second-link.tlog")
+    e = recorded_estimate_errors(run_dir / "second-link.tlog", float(late.min()), truth_shift_s)
+    w = (e.t_s >= float(late.min())) & (e.t_s <= float(late.max())) & np.all(np.isfinite(e.pos_rate_m_s), axis=1)
+    return VelocityErrors(e.t_s[w], e.pos_m[w], e.vel_m_s[w], e.pos_rate_m_s[w])
+
+
+def recorded_estimate_errors(tlog: str | Path, t_home_s: float, truth_shift_s: float = 0.0) -> VelocityErrors:
+    """e_p, e_v and e_p' on every LOCAL_POSITION_NED instant of a PX4 SITL second link (vehicle
+    clock; e_p' NaN within DERIVATIVE_HALF_S of the ends), the truth through the HOME_POSITION in
+    effect at vehicle time t_home_s."""
+    link = read_tlog(tlog)
+    lpn_v, truth_v = _read_velocities(Path(tlog))
+    if link.truth_type != TRUTH_VELOCITY_TYPE or truth_v.shape[0] == 0:
+        raise ValueError(f"{tlog}: no {TRUTH_VELOCITY_TYPE} (the truth's velocity) in it")
     _, first = np.unique(link.lpn_time_boot_s, return_index=True)  # one row per vehicle instant
     t = link.lpn_time_boot_s[first]
     p_est, v_est = link.lpn_ned_m[first], lpn_v[np.argsort(lpn_v[:, 0], kind="stable")][:, 1:][first]
     t_truth = link.vehicle_time_of(link.truth_arrival_s)
     order = np.argsort(t_truth, kind="stable")
-    p_true = link.truth_ned_m(link.home_at(float(np.interp(t0, t_truth[order], link.truth_arrival_s[order]))))
+    home_arrival_s = float(np.interp(t_home_s, t_truth[order], link.truth_arrival_s[order]))
+    p_true = link.truth_ned_m(link.home_at(home_arrival_s))
     e_p = p_est - np.stack([np.interp(t, t_truth[order], p_true[order, i]) for i in range(3)], axis=1)
     tv = link.vehicle_time_of(truth_v[:, 0])
     ov = np.argsort(tv, kind="stable")
@@ -87,8 +104,8 @@ def recorded_velocity_errors(run_dir: str | Path, truth_shift_s: float = 0.0) ->
         ahead = np.interp(t + DERIVATIVE_HALF_S, t, e_p[:, i], right=np.nan)
         behind = np.interp(t - DERIVATIVE_HALF_S, t, e_p[:, i], left=np.nan)
         rate[:, i] = (ahead - behind) / (2.0 * DERIVATIVE_HALF_S)
-    w = (t >= t0) & (t <= t1) & np.all(np.isfinite(rate), axis=1)
-    return VelocityErrors(t[w], _ned_to_enu(e_p[w]), _ned_to_enu(e_v[w]), _ned_to_enu(rate[w]))
+    inside = (t >= t_truth.min()) & (t <= t_truth.max())
+    return VelocityErrors(t[inside], _ned_to_enu(e_p[inside]), _ned_to_enu(e_v[inside]), _ned_to_enu(rate[inside]))
 
 
 @dataclass
@@ -121,3 +138,58 @@ def fit_coupling(
     return CouplingFit(
         k, [float(v) for v in np.sqrt(np.mean(ev**2, axis=0))], [float(v) for v in np.sqrt(np.mean(res**2, axis=0))]
     )
+
+
+class RecordedEstimateError:
+    """A recorded estimate's error replayed into the in-process loop (sim.closed_loop.run's
+    `estimate`): at scenario time t the law sees truth + e_p and truth's velocity + e_v, the errors
+    of vehicle time t + offset_s (the record's t_vehicle - t). Before the recording's first instant
+    and after its last, its first and last values are held. velocity "recorded" (the default),
+    "true" (e_v = 0), or "coupled" (e_v = e_p' + k e_p from the recorded e_p, the model's relation).
+    e_p is replayed as recorded; a constant part of it only moves the truth, since the law tracks
+    the estimate."""
+
+    def __init__(self, errors: VelocityErrors, offset_s: float, velocity: str = "recorded", k_per_s=(0.0,) * 3):
+        self.t_s = errors.t_s - offset_s
+        self.pos_m = errors.pos_m
+        if velocity == "recorded":
+            self.vel_m_s = errors.vel_m_s
+        elif velocity == "true":
+            self.vel_m_s = np.zeros_like(errors.vel_m_s)
+        elif velocity == "coupled":
+            self.vel_m_s = np.nan_to_num(errors.pos_rate_m_s) + errors.pos_m * np.asarray(k_per_s, dtype=float)
+        else:
+            raise ValueError(f"velocity {velocity!r}: expected recorded, true or coupled")
+
+    def __call__(self, t_s: float, truth: PlantState) -> TranslationalState:
+        e_p = [float(np.interp(t_s, self.t_s, self.pos_m[:, i])) for i in range(3)]
+        e_v = [float(np.interp(t_s, self.t_s, self.vel_m_s[:, i])) for i in range(3)]
+        p, v = truth.pos_enu_m, truth.vel_enu_m_s
+        return TranslationalState(
+            (p[0] + e_p[0], p[1] + e_p[1], p[2] + e_p[2]), (v[0] + e_v[0], v[1] + e_v[1], v[2] + e_v[2])
+        )
+
+    def position_error_at(self, t_s: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(t_s, self.t_s, self.pos_m[:, i]) for i in range(3)], axis=1)
+
+
+def replay_recorded_estimate(cfg: Config, run_dir: str | Path, velocity: str = "recorded") -> tuple[float, list[float]]:
+    """Fly cfg (in process, the adaptive law) with the estimate error recorded in run_dir
+    (sim/estimate_velocity.py's method; the whole second link) and return the RMS of estimate
+    minus reference over t >= 10 s, total and per ENU axis (m): what the recorded flight's figure
+    would be if the simulated vehicle, the controller and the inner loop were all right, and the
+    estimate's error the only thing the vehicle lacked."""
+    run_dir = Path(run_dir)
+    table = read_flight_csv(run_dir / "flight.csv")
+    offset_s = float(np.median(table.t_vehicle_s - table.t_s))
+    errors = recorded_estimate_errors(run_dir / "second-link.tlog", float(table.t_vehicle_s[0]))
+    k = cfg.tables["vehicle"]["estimate_position_correction_per_s"]
+    replay = RecordedEstimateError(errors, offset_s, velocity, k)
+    result = closed_loop.run(cfg, Method.ADAPTIVE, estimate=replay)
+    if result.diverged:
+        raise ValueError(f"the replay diverged at {result.diverged_at_s} s: {result.divergence_reason}")
+    rec = result.record
+    t = np.asarray(rec.column("t"))
+    est = np.stack([rec.column(c) for c in "xyz"], axis=1) + replay.position_error_at(t)
+    e = (est - np.stack([rec.column(c + "_d") for c in "xyz"], axis=1))[t >= RMS_FROM_S]
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), [float(v) for v in np.sqrt(np.mean(e * e, axis=0))]

@@ -12,9 +12,16 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from offboard import config as config_mod
+from offboard.analysis import read_flight_csv
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
-from sim.estimate_velocity import fit_coupling, recorded_velocity_errors
+from sim.estimate_velocity import (
+    RecordedEstimateError,
+    VelocityErrors,
+    fit_coupling,
+    recorded_velocity_errors,
+    replay_recorded_estimate,
+)
 from sim.vehicle import reported_state
 
 pytestmark = pytest.mark.timeout(60)
@@ -25,6 +32,7 @@ FLIGHTS = ("runner-figure-eight", "native-figure-eight")
 K = (1.17, 1.17, 0.43)
 DT = 0.02
 ZERO = (0.0, 0.0, 0.0)
+NO_ERROR = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}
 
 
 def _coupled(seed: int = 3, k=K, filter_kind: str = "second-order") -> EstimateErrorParams:
@@ -135,3 +143,48 @@ def test_the_preset_carries_the_pooled_fit(recorded):
     v = config_mod.load(PX4, preset="figure-eight-predicted").tables["vehicle"]
     assert v["estimate_velocity_error"] == "coupled"
     assert tuple(v["estimate_position_correction_per_s"]) == pytest.approx(tuple(fit.k_per_s), abs=0.005)
+
+
+def _recorded_rms_vs_estimate(run_dir: Path) -> tuple[float, np.ndarray]:
+    """The recorded flight's RMS of estimate minus reference over t >= 10 s, total and per axis (m)."""
+    table = read_flight_csv(run_dir / "flight.csv")
+    e = (table.pos_enu_m - table.ref_enu_m)[table.t_s >= 10.0]
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), np.sqrt(np.mean(e * e, axis=0))
+
+
+@pytest.fixture(scope="module")
+def exact_estimate_cfg() -> config_mod.Config:
+    """The predicted preset with its own error model off: the replay brings the error."""
+    return config_mod.load(PX4, "figure-eight-predicted", {"vehicle": NO_ERROR})
+
+
+def test_replaying_the_recorded_estimate_error_reproduces_the_recorded_flight(exact_estimate_cfg):
+    """Our controller on the simulated PX4 SIH (identified inner loop, in process) with the runner
+    flight's recorded estimate error (trimmed second link) gives the recorded 347 mm within 5 %,
+    and each axis within 20 mm, the x excursion included: the vehicle lacked the estimate's error
+    and nothing else. With the velocity true it gives under a third of it; with the model's
+    coupled velocity (e_p' + k e_p of the recorded e_p) within 15 %."""
+    run_dir = PX4_DATA / "runner-figure-eight"
+    recorded, recorded_axes = _recorded_rms_vs_estimate(run_dir)
+    assert recorded == pytest.approx(0.347, abs=0.001)
+    replayed, axes = replay_recorded_estimate(exact_estimate_cfg, run_dir)
+    assert replayed == pytest.approx(recorded, rel=0.05)
+    assert np.all(np.abs(np.array(axes) - recorded_axes) < 0.020), (axes, recorded_axes)
+    true_velocity, _ = replay_recorded_estimate(exact_estimate_cfg, run_dir, "true")
+    assert true_velocity < recorded / 3.0
+    coupled, _ = replay_recorded_estimate(exact_estimate_cfg, run_dir, "coupled")
+    assert coupled == pytest.approx(recorded, rel=0.15)
+
+
+def test_recorded_estimate_error_is_held_outside_its_span_and_checks_its_velocity_choice():
+    t = np.array([1.0, 2.0])
+    errors = VelocityErrors(t, np.array([[0.1, 0.2, 0.3], [0.2, 0.4, 0.6]]), np.ones((2, 3)), np.zeros((2, 3)))
+    replay = RecordedEstimateError(errors, offset_s=1.0)
+    truth = PlantState((1.0, 1.0, 1.0), (0.5, 0.5, 0.5))
+    assert replay(-5.0, truth).pos_enu_m == pytest.approx((1.1, 1.2, 1.3))  # scenario t = vehicle t - 1
+    assert replay(0.5, truth).pos_enu_m == pytest.approx((1.15, 1.3, 1.45))
+    assert replay(9.0, truth).vel_enu_m_s == pytest.approx((1.5, 1.5, 1.5))
+    coupled = RecordedEstimateError(errors, 1.0, "coupled", (2.0, 0.0, 1.0))
+    assert coupled(1.0, truth).vel_enu_m_s == pytest.approx((0.9, 0.5, 1.1))
+    with pytest.raises(ValueError, match="expected recorded, true or coupled"):
+        RecordedEstimateError(errors, 1.0, "noisy")

@@ -10,7 +10,8 @@ estimate (and against the truth, and the estimate's own error) next to the recor
 within 30 % of the recorded RMS vs estimate. Then the shape of the estimate's error (estimate minus
 truth over t >= 10 s, per axis): its autocorrelation at 1 s and its power fraction below 0.1 Hz,
 the predicted (each seed's flight.csv) next to the recorded (tests/data, both PX4 SIH
-figure-eights), by the methods of sim/estimate_spectrum.py.
+figure-eights), by the methods of sim/estimate_spectrum.py. For PX4 SIH also each recorded
+flight's own estimate error replayed into the preset's in-process loop (sim/estimate_velocity.py).
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard import config
 from offboard.analysis import read_flight_csv
 from offboard.metrics import RMS_FROM_S
 from sim.estimate_spectrum import WindowStats, recorded_error_enu_m, resample, window_stats
+from sim.estimate_velocity import replay_recorded_estimate
 
 ROOT = Path(__file__).resolve().parent.parent
 PRESET = "figure-eight-predicted"
@@ -53,6 +56,7 @@ RECORDED = {
     },
 }
 TOLERANCE = 0.30
+NO_ERROR_MODEL = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}
 
 
 def variant_config(
@@ -104,6 +108,18 @@ def fly(autopilot: str, text: str, tmp: Path, name: str) -> dict:
     return json.loads(out.read_text())["truth"]
 
 
+def replay_rows(rec: dict) -> None:
+    """PX4 SIH: each recorded flight's own estimate error (position and velocity, tests/data)
+    replayed into the in-process loop of the preset (sim/estimate_velocity.py): the figure the
+    simulated vehicle gives when its estimate errs exactly as the recorded one did."""
+    cfg = config.load(ROOT / "configs" / rec["config"], PRESET, {"vehicle": NO_ERROR_MODEL})
+    for flight in rec["flights"]:
+        for velocity, what in (("recorded", "as recorded"), ("true", "true"), ("coupled", "e_p' + k e_p")):
+            rms, axes = replay_recorded_estimate(cfg, ROOT / "tests" / "data" / rec["data"] / flight, velocity)
+            name = f"  {flight}'s error replayed, velocity {what}"
+            print(f"{name:58s} {rms * 1e3:12.1f}   (x y z {' '.join(f'{a * 1e3:.0f}' for a in axes)})")
+
+
 def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     """One autopilot's rows: the seeds, the two variants, the recording and the verdict."""
     text = (ROOT / "configs" / rec["config"]).read_text()
@@ -125,6 +141,8 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     for name, r in rows:
         figures = (r["rms_vs_estimate_m"], r["rms_vs_truth_m"], r["estimate_error_rms_m"])
         print(f"{name:58s} {figures[0] * 1e3:12.1f} {figures[1] * 1e3:9.1f} {figures[2] * 1e3:9.1f}")
+    if rec["data"] == "px4-sih":
+        replay_rows(rec)
     recorded = f"  recorded real flight (runs {rec['runs']} mm)"
     print(f"{recorded:58s} {rec['vs_estimate'] * 1e3:12.1f} {rec['vs_truth'] * 1e3:9.1f} {rec['estimate'] * 1e3:9.1f}")
     mean = sum(vs_est) / len(vs_est)

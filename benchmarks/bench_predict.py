@@ -72,7 +72,11 @@ def variant_config(
         [] if not estimate else [k.strip() for k in re.split(r",(?![^\[]*\])", m.group(2)) if k.strip()]
     )  # not in [...]
     if velocity_true:
-        keys = [k for k in keys if not k.startswith(("estimate_velocity_error", "estimate_position_correction"))]
+        keys = [
+            k
+            for k in keys
+            if not k.startswith(("estimate_velocity_error", "estimate_position_correction", "estimate_velocity_noise"))
+        ]
     if seed is not None:
         keys = [k for k in keys if not k.startswith("estimate_seed")] + [f"estimate_seed = {seed}"]
     if inner_loop is not None:

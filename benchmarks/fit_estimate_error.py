@@ -30,7 +30,7 @@ from sim.estimate_spectrum import (
     simulate_error_enu_m,
     window_stats,
 )
-from sim.estimate_velocity import fit_coupling, recorded_velocity_errors
+from sim.estimate_velocity import NOISE_FIT_LAGS_S, fit_coupling, fit_velocity_noise, recorded_velocity_errors
 
 ROOT = Path(__file__).resolve().parent.parent
 RECORDINGS = ("runner-figure-eight", "native-figure-eight")
@@ -106,11 +106,17 @@ def print_velocity_coupling() -> None:
             f"left {js(f.residual_rms_m_s, 1e3, '{:3.0f}')} mm/s | explained {js(f.explained, 100, '{:3.0f}')} %"
         )
     f = fit_coupling(errors, ((0, 1), (2,)))
+    noise = fit_velocity_noise(errors, f.k_per_s)
     print(
         f"  pooled, k horizontal {f.k_per_s[0]:.3f} /s, vertical {f.k_per_s[2]:.3f} /s: explained "
         f"{' '.join(f'{100 * x:3.0f}' for x in f.explained)} %\n"
         f'[vehicle] keys of the fit: estimate_velocity_error = "coupled", estimate_position_correction_per_s = '
         f"[{f.k_per_s[0]:.2f}, {f.k_per_s[1]:.2f}, {f.k_per_s[2]:.2f}]"
+    )
+    print(
+        f"  the rest, pooled: {noise.rms_m_s * 1e3:.0f} mm/s RMS, a first order of {noise.time_constant_s:.2f} s "
+        f"(lags 0 to {NOISE_FIT_LAGS_S:g} s)\n[vehicle] keys: estimate_velocity_noise_m_s = {noise.rms_m_s:.3f}, "
+        f"estimate_velocity_noise_time_constant_s = {noise.time_constant_s:.2f}"
     )
 
 

@@ -132,6 +132,15 @@ def _estimate_velocity_keys() -> dict[str, Key]:
             required=False,
             default=(0.0, 0.0, 0.0),
         ),
+        "estimate_velocity_noise_m_s": _f(
+            "nonnegative",
+            "RMS of the velocity estimate's own noise per axis, m/s (first order; PX4 SIH: ~0.06; 0 = off)",
+            False,
+            0.0,
+        ),
+        "estimate_velocity_noise_time_constant_s": _f(
+            "positive", "time constant of the velocity estimate's own noise, s (~0.1 to 10)", False, 1.0
+        ),
     }
 
 

@@ -25,6 +25,9 @@ A real autopilot reports an estimate, not the truth. Two effects dominate the re
   PX4 SIH's recorded velocity error follows this with k ~ 1.1 /s horizontally and 0.43 /s
   vertically (sim/estimate_velocity.py fits it; R^2 0.83 to 0.96): its velocity is off by
   0.1 to 0.3 m/s RMS, and a controller that damps on it holds the position off by ~ k e_p / k1.
+  What that relation leaves (~63 mm/s RMS, correlation time ~1 s) is velocity_noise_m_s: a
+  first-order Gauss-Markov process per axis (velocity_noise_time_constant_s), drawn from its own
+  generator so that the position's error stays the same sequence.
 - ArduPilot SITL: clean sensors; its estimate trails the truth (~20 mm at 0.6 m/s), modelled as a
   pure lag of position and velocity.
 
@@ -59,6 +62,8 @@ class EstimateErrorParams:
     damping: float = math.sqrt(0.5)
     velocity_error: str = "true"
     position_correction_enu_per_s: Vec3 = ZERO3
+    velocity_noise_m_s: float = 0.0
+    velocity_noise_time_constant_s: float = 1.0
 
     @property
     def enabled(self) -> bool:
@@ -77,6 +82,8 @@ class EstimateErrorParams:
             t["estimate_error_damping"],
             t["estimate_velocity_error"],
             tuple(t["estimate_position_correction_per_s"]),
+            t["estimate_velocity_noise_m_s"],
+            t["estimate_velocity_noise_time_constant_s"],
         )
 
 
@@ -126,6 +133,12 @@ class EstimateError:
             self._b = math.sqrt(1.0 - self._a * self._a)
             # start in the stationary distribution: the error is there from the start, as on PX4 SIH
             self.offset_enu_m = (self._rng.gauss(0.0, h), self._rng.gauss(0.0, h), self._rng.gauss(0.0, v))
+        # the velocity's own noise: a separate generator, so the position's sequence stays the same
+        self._vrng = random.Random(f"velocity-{params.seed}")
+        self._va = math.exp(-dt_s / params.velocity_noise_time_constant_s)
+        self._vb = math.sqrt(1.0 - self._va * self._va)
+        sv = params.velocity_noise_m_s
+        self._v_noise: Vec3 = (self._vrng.gauss(0.0, sv), self._vrng.gauss(0.0, sv), self._vrng.gauss(0.0, sv))
         n = int(round(params.lag_s / dt_s))
         self._past: deque[tuple[Vec3, Vec3]] = deque(maxlen=n + 1)
 
@@ -137,6 +150,9 @@ class EstimateError:
             a, b, g, (h, v) = self._a, self._b, self._rng.gauss, (self.p.horizontal_m, self.p.vertical_m)
             e = self.offset_enu_m
             self.offset_enu_m = (a * e[0] + b * g(0.0, h), a * e[1] + b * g(0.0, h), a * e[2] + b * g(0.0, v))
+        if self.p.velocity_noise_m_s > 0.0:
+            va, vb, sv, n = self._va, self._vb, self.p.velocity_noise_m_s, self._v_noise
+            self._v_noise = tuple(va * x + vb * self._vrng.gauss(0.0, sv) for x in n)  # type: ignore[assignment]
         self._past.append((pos_enu_m, vel_enu_m_s))
 
     def _step_second_order(self) -> None:
@@ -151,13 +167,15 @@ class EstimateError:
 
     @property
     def velocity_error_enu_m_s(self) -> Vec3:
-        """The velocity estimate's error e_v = e_p' + k e_p (velocity_error "coupled", second order
-        only: e_p' = w_n sigma x2 is its state), else zero: the velocity is true."""
+        """The velocity estimate's error: e_p' + k e_p (velocity_error "coupled", second order only:
+        e_p' = w_n sigma x2 is its state) plus its own first-order noise (velocity_noise_m_s);
+        zero without either: the velocity is true."""
+        n = self._v_noise if self.p.velocity_noise_m_s > 0.0 else ZERO3
         if self.p.velocity_error != "coupled" or not self._second:
-            return ZERO3
+            return n
         w, k, e = 2.0 * math.pi * self.p.corner_hz, self.p.position_correction_enu_per_s, self.offset_enu_m
         sigma = (self.p.horizontal_m, self.p.horizontal_m, self.p.vertical_m)
-        return tuple(w * sigma[i] * self._x[i][1] + k[i] * e[i] for i in range(3))  # type: ignore[return-value]
+        return tuple(w * sigma[i] * self._x[i][1] + k[i] * e[i] + n[i] for i in range(3))  # type: ignore[return-value]
 
     def apply(self, truth: PlantState) -> PlantState:
         """The estimate of this instant: the truth lag_s ago (its oldest in the line), plus the error

@@ -36,6 +36,7 @@ from offboard.control.types import TranslationalState
 from offboard.metrics import RMS_FROM_S
 from sim import closed_loop
 from sim.dynamics import PlantState
+from sim.estimate_spectrum import pooled_autocorrelation
 
 DERIVATIVE_HALF_S = 0.25
 TRUTH_VELOCITY_TYPE = "HIL_STATE_QUATERNION"  # PX4 SITL's truth with a velocity, cm/s NED
@@ -138,6 +139,33 @@ def fit_coupling(
     return CouplingFit(
         k, [float(v) for v in np.sqrt(np.mean(ev**2, axis=0))], [float(v) for v in np.sqrt(np.mean(res**2, axis=0))]
     )
+
+
+NOISE_FIT_LAGS_S = 2.0  # the residual is not a clean first order: fitted over 0-1 s, 0.94 s; over 0-3 s, 1.38 s
+
+
+@dataclass
+class NoiseFit:
+    """The velocity error's rest after e_p' + k e_p: its RMS over all axes (m/s) and the time
+    constant of the first order fitted to its pooled autocorrelation (s)."""
+
+    rms_m_s: float
+    time_constant_s: float
+
+
+def fit_velocity_noise(errors: list[VelocityErrors], k_per_s: list[float], dt_s: float = 0.02) -> NoiseFit:
+    """The rest r = e_v - e_p' - k e_p of every axis and recording: its RMS, and the time constant
+    whose exp(-lag / tau) fits its pooled autocorrelation (sim.estimate_spectrum's method: mean
+    kept, unbiased) over lags 0 to NOISE_FIT_LAGS_S by least squares (on a 10 ms grid of tau)."""
+    k = np.asarray(k_per_s, dtype=float)
+    series = [(e.vel_m_s - e.pos_rate_m_s - k * e.pos_m)[:, i] for e in errors for i in range(3)]
+    n = int(round(NOISE_FIT_LAGS_S / dt_s))
+    acf = pooled_autocorrelation(series, n)
+    lags = np.arange(n + 1) * dt_s
+    taus = np.arange(0.05, 10.0, 0.01)
+    residual = [float(np.sum((acf - np.exp(-lags / tau)) ** 2)) for tau in taus]
+    rms = float(np.sqrt(np.mean(np.concatenate(series) ** 2)))
+    return NoiseFit(rms, float(taus[int(np.argmin(residual))]))
 
 
 class RecordedEstimateError:

@@ -5,6 +5,7 @@ and the preset that carries it."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from sim.estimate_velocity import (
     RecordedEstimateError,
     VelocityErrors,
     fit_coupling,
+    fit_velocity_noise,
     recorded_velocity_errors,
     replay_recorded_estimate,
 )
@@ -188,3 +190,31 @@ def test_recorded_estimate_error_is_held_outside_its_span_and_checks_its_velocit
     assert coupled(1.0, truth).vel_enu_m_s == pytest.approx((0.9, 0.5, 1.1))
     with pytest.raises(ValueError, match="expected recorded, true or coupled"):
         RecordedEstimateError(errors, 1.0, "noisy")
+
+
+def test_velocity_noise_is_seeded_first_order_noise_on_its_own_generator():
+    """velocity_noise_m_s: the velocity's error gains a first-order process of that RMS and time
+    constant (autocorrelation 1/e at tau), reproducible by seed; the position's error is the same
+    sequence as without it."""
+    base = EstimateErrorParams(0.188, 0.355, 1.0, 0.0, 4, "second-order", 0.047, 0.57)
+    noisy = replace(base, velocity_noise_m_s=0.063, velocity_noise_time_constant_s=1.15)
+    pos_b, vel_b = _run(base, 100_000)
+    pos_n, vel_n = _run(noisy, 100_000)
+    assert np.array_equal(pos_b, pos_n) and np.all(vel_b == 0.0)
+    assert np.array_equal(_run(noisy, 100)[1], vel_n[:100])
+    for i in range(3):
+        x = vel_n[:, i]
+        assert float(np.sqrt(np.mean(x**2))) == pytest.approx(0.063, rel=0.15)
+        lag = round(1.15 / DT)
+        assert float(np.dot(x[:-lag], x[lag:]) / np.dot(x[:-lag], x[:-lag])) == pytest.approx(math.exp(-1.0), abs=0.1)
+
+
+def test_the_preset_carries_the_fitted_velocity_noise(recorded):
+    """The rest of the recorded velocity error after e_p' + k e_p: 63 mm/s RMS, a first order of
+    about 1.15 s (lags 0 to 2 s), as the preset carries it."""
+    k = fit_coupling(recorded, ((0, 1), (2,))).k_per_s
+    fit = fit_velocity_noise(recorded, k)
+    v = config_mod.load(PX4, preset="figure-eight-predicted").tables["vehicle"]
+    assert v["estimate_velocity_noise_m_s"] == pytest.approx(fit.rms_m_s, abs=0.0005)
+    assert v["estimate_velocity_noise_time_constant_s"] == pytest.approx(fit.time_constant_s, abs=0.005)
+    assert 0.04 < fit.rms_m_s < 0.09

@@ -35,6 +35,7 @@ from sim.estimate_velocity import NOISE_FIT_LAGS_S, fit_coupling, fit_velocity_n
 ROOT = Path(__file__).resolve().parent.parent
 RECORDINGS = ("runner-figure-eight", "native-figure-eight")
 WINDOW_S = 30.0
+NO_ERROR_MODEL = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}  # the replay brings it
 
 
 def row(name: str, s: WindowStats) -> str:
@@ -120,10 +121,47 @@ def print_velocity_coupling() -> None:
     )
 
 
+def replay_plot(path: Path) -> None:
+    """The runner flight's recorded tracking error (estimate minus reference) against the replay of
+    its recorded estimate error into the preset's in-process loop, with the velocity as recorded,
+    true, and e_p' + k e_p (sim/estimate_velocity.py)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from offboard import config
+    from offboard.analysis import read_flight_csv
+    from sim.estimate_velocity import replay_tracking_error
+
+    run_dir = ROOT / "tests" / "data" / "px4-sih" / "runner-figure-eight"
+    cfg = config.load(ROOT / "configs" / "px4-sih.toml", "figure-eight-predicted", {"vehicle": NO_ERROR_MODEL})
+    table = read_flight_csv(run_dir / "flight.csv")
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    replays = [(v, *replay_tracking_error(cfg, run_dir, v)) for v in ("recorded", "coupled", "true")]
+    labels = {"recorded": "its velocity error as recorded", "coupled": "e_v = e_p' + k e_p", "true": "velocity true"}
+    for i, ax in enumerate(axes):
+        ax.plot(table.t_s, table.pos_enu_m[:, i] - table.ref_enu_m[:, i], "k", lw=2, label="recorded flight")
+        for v, t, e in replays:
+            ax.plot(t, e[:, i], lw=1.2, label=f"replayed, {labels[v]}")
+        ax.set_ylabel(f"{'xyz'[i]} (ENU), m")
+        ax.grid(alpha=0.3)
+    axes[0].set_xlim(8.0, float(table.t_s.max()))
+    axes[0].legend(fontsize=8, ncol=2)
+    axes[0].set_title("PX4 SIH runner figure-eight: estimate minus reference, recorded and replayed")
+    axes[-1].set_xlabel("t, s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=100, help="seeded 30 s windows per model (default 100)")
     ap.add_argument("--plot", type=Path, help="write the autocorrelations and the fits to this PNG")
+    ap.add_argument(
+        "--replay-plot", type=Path, help="write the replay of the runner flight's estimate error to this PNG"
+    )
     args = ap.parse_args()
     errors = [recorded_error_enu_m(ROOT / "tests" / "data" / "px4-sih" / r) for r in RECORDINGS]
     print("per axis x y z (ENU), t >= 10 s, the mean kept:")
@@ -175,6 +213,9 @@ def main() -> int:
         f"{1.0 / (s2.corner_hz * math.sqrt(max(1.0 - s2.damping**2, 1e-12))):.0f} s)"
     )
     print_velocity_coupling()
+    if args.replay_plot is not None:
+        replay_plot(args.replay_plot)
+        print(f"\nreplay plot: {args.replay_plot}")
     return 0
 
 

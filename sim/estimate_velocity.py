@@ -207,6 +207,16 @@ def replay_recorded_estimate(cfg: Config, run_dir: str | Path, velocity: str = "
     minus reference over t >= 10 s, total and per ENU axis (m): what the recorded flight's figure
     would be if the simulated vehicle, the controller and the inner loop were all right, and the
     estimate's error the only thing the vehicle lacked."""
+    t, e = replay_tracking_error(cfg, run_dir, velocity)
+    e = e[t >= RMS_FROM_S]
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), [float(v) for v in np.sqrt(np.mean(e * e, axis=0))]
+
+
+def replay_tracking_error(
+    cfg: Config, run_dir: str | Path, velocity: str = "recorded"
+) -> tuple[np.ndarray, np.ndarray]:
+    """The replay's (see replay_recorded_estimate) scenario time (s) and estimate minus reference
+    (ENU m), one row per outer period."""
     run_dir = Path(run_dir)
     table = read_flight_csv(run_dir / "flight.csv")
     offset_s = float(np.median(table.t_vehicle_s - table.t_s))
@@ -219,5 +229,4 @@ def replay_recorded_estimate(cfg: Config, run_dir: str | Path, velocity: str = "
     rec = result.record
     t = np.asarray(rec.column("t"))
     est = np.stack([rec.column(c) for c in "xyz"], axis=1) + replay.position_error_at(t)
-    e = (est - np.stack([rec.column(c + "_d") for c in "xyz"], axis=1))[t >= RMS_FROM_S]
-    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), [float(v) for v in np.sqrt(np.mean(e * e, axis=0))]
+    return t, est - np.stack([rec.column(c + "_d") for c in "xyz"], axis=1)

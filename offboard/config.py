@@ -128,7 +128,7 @@ def _estimate_velocity_keys() -> dict[str, Key]:
         "estimate_position_correction_per_s": _v(
             "nonnegative",
             "k per ENU axis, 1/s: the rate at which the estimate's position is pulled towards GNSS "
-            "(PX4 SIH: ~[1.1, 1.1, 0.43]; used by estimate_velocity_error = coupled)",
+            "(PX4 SIH: ~[1.17, 1.17, 0.43]; used by estimate_velocity_error = coupled)",
             required=False,
             default=(0.0, 0.0, 0.0),
         ),

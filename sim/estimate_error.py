@@ -22,8 +22,8 @@ A real autopilot reports an estimate, not the truth. Two effects dominate the re
   that the position's error is the filtered integral of, as in the EKF: the estimate's position
   integrates its velocity and is pulled towards GNSS at a rate k per axis, so
   e_p' = e_v - k e_p, i.e. e_v = e_p' + k e_p (e_p' is the second order's own state, exact).
-  PX4 SIH's recorded velocity error follows this with k ~ 1.1 /s horizontally and 0.43 /s
-  vertically (sim/estimate_velocity.py fits it; R^2 0.83 to 0.96): its velocity is off by
+  PX4 SIH's recorded velocity error follows this with k ~ 1.17 /s horizontally and 0.43 /s
+  vertically (sim/estimate_velocity.py fits it; 79 to 95 % of its mean square): it is off by
   0.1 to 0.3 m/s RMS, and a controller that damps on it holds the position off by ~ k e_p / k1.
   What that relation leaves (~63 mm/s RMS, correlation time ~1 s) is velocity_noise_m_s: a
   first-order Gauss-Markov process per axis (velocity_noise_time_constant_s), drawn from its own
@@ -179,7 +179,7 @@ class EstimateError:
 
     def apply(self, truth: PlantState) -> PlantState:
         """The estimate of this instant: the truth lag_s ago (its oldest in the line), plus the error
-        (the velocity's too, when it is coupled)."""
+        (the velocity's: velocity_error_enu_m_s)."""
         pos, vel = self._past[0] if self._past else (truth.pos_enu_m, truth.vel_enu_m_s)
         e = self.offset_enu_m if self.p.horizontal_m > 0.0 or self.p.vertical_m > 0.0 else ZERO3
         ev = self.velocity_error_enu_m_s

@@ -1,11 +1,13 @@
 """The velocity estimate's error in a recorded flight, and the fit of its coupling to the position's.
 
 PX4 SIH's EKF reports a velocity that is off from the truth by 0.1 to 0.3 m/s RMS per axis over the
-recorded figure-eights, and that error is not noise of its own: it follows the position's error,
-e_v = e_p' + k e_p (R^2 0.83 to 0.96 per axis), as in an EKF whose position integrates its velocity
-and is pulled towards GNSS at the rate k (e_p' = e_v - k e_p). sim/estimate_error.py's "coupled"
-velocity error is this relation; this module measures k from a recording (`python
-benchmarks/fit_estimate_error.py` prints it, tests/test_estimate_velocity.py recomputes it).
+recorded figure-eights, and that error is mostly not noise of its own: it follows the position's
+error, e_v = e_p' + k e_p (79 to 95 % of its mean square per axis), as in an EKF whose position
+integrates its velocity and is pulled towards GNSS at the rate k (e_p' = e_v - k e_p).
+sim/estimate_error.py's "coupled" velocity error is this relation, and its velocity noise the
+rest; this module measures both from a recording (`python benchmarks/fit_estimate_error.py`
+prints them, tests/test_estimate_velocity.py recomputes them) and replays a recorded error into
+the in-process loop (sim.closed_loop.run's `estimate`).
 
 The method, on the second link alone (LOCAL_POSITION_NED's position and velocity, the truth's
 position through HOME_POSITION and its velocity, HIL_STATE_QUATERNION's vx, vy, vz):

@@ -10,7 +10,8 @@ estimate (and against the truth, and the estimate's own error) next to the recor
 within 30 % of the recorded RMS vs estimate. Then the shape of the estimate's error (estimate minus
 truth over t >= 10 s, per axis): its autocorrelation at 1 s and its power fraction below 0.1 Hz,
 the predicted (each seed's flight.csv) next to the recorded (tests/data, both PX4 SIH
-figure-eights), by the methods of sim/estimate_spectrum.py.
+figure-eights), by the methods of sim/estimate_spectrum.py. For PX4 SIH also each recorded
+flight's own estimate error replayed into the preset's in-process loop (sim/estimate_velocity.py).
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard import config
 from offboard.analysis import read_flight_csv
 from offboard.metrics import RMS_FROM_S
 from sim.estimate_spectrum import WindowStats, recorded_error_enu_m, resample, window_stats
+from sim.estimate_velocity import replay_recorded_estimate
 
 ROOT = Path(__file__).resolve().parent.parent
 PRESET = "figure-eight-predicted"
@@ -53,16 +56,27 @@ RECORDED = {
     },
 }
 TOLERANCE = 0.30
+NO_ERROR_MODEL = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0}
 
 
-def variant_config(text: str, seed: int | None, inner_loop: str | None, estimate: bool) -> str:
-    """The config's text with the preset's [vehicle] line changed: the seed, the inner loop, or
-    the estimate's error model left out."""
+def variant_config(
+    text: str, seed: int | None, inner_loop: str | None, estimate: bool, velocity_true: bool = False
+) -> str:
+    """The config's text with the preset's [vehicle] line changed: the seed, the inner loop, the
+    estimate's error model left out, or only its velocity's error (the velocity true)."""
     pattern = re.compile(r"^(\[presets\.figure-eight-predicted\]\n(?:.*\n)*?)vehicle = \{(.*)\}$", re.M)
     m = pattern.search(text)
     if m is None:
         raise SystemExit(f"no 'vehicle = {{...}}' line in [presets.{PRESET}]")
-    keys = [] if not estimate else [k.strip() for k in m.group(2).split(",") if k.strip()]
+    keys = (
+        [] if not estimate else [k.strip() for k in re.split(r",(?![^\[]*\])", m.group(2)) if k.strip()]
+    )  # not in [...]
+    if velocity_true:
+        keys = [
+            k
+            for k in keys
+            if not k.startswith(("estimate_velocity_error", "estimate_position_correction", "estimate_velocity_noise"))
+        ]
     if seed is not None:
         keys = [k for k in keys if not k.startswith("estimate_seed")] + [f"estimate_seed = {seed}"]
     if inner_loop is not None:
@@ -98,6 +112,18 @@ def fly(autopilot: str, text: str, tmp: Path, name: str) -> dict:
     return json.loads(out.read_text())["truth"]
 
 
+def replay_rows(rec: dict) -> None:
+    """PX4 SIH: each recorded flight's own estimate error (position and velocity, tests/data)
+    replayed into the in-process loop of the preset (sim/estimate_velocity.py): the figure the
+    simulated vehicle gives when its estimate errs exactly as the recorded one did."""
+    cfg = config.load(ROOT / "configs" / rec["config"], PRESET, {"vehicle": NO_ERROR_MODEL})
+    for flight in rec["flights"]:
+        for velocity, what in (("recorded", "as recorded"), ("true", "true"), ("coupled", "e_p' + k e_p")):
+            rms, axes = replay_recorded_estimate(cfg, ROOT / "tests" / "data" / rec["data"] / flight, velocity)
+            name = f"  {flight}'s error replayed, velocity {what}"
+            print(f"{name:58s} {rms * 1e3:12.1f}   (x y z {' '.join(f'{a * 1e3:.0f}' for a in axes)})")
+
+
 def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     """One autopilot's rows: the seeds, the two variants, the recording and the verdict."""
     text = (ROOT / "configs" / rec["config"]).read_text()
@@ -113,9 +139,14 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     paper = fly(autopilot, variant_config(text, 1, "paper", True), tmp, f"{autopilot}-paper")
     exact = fly(autopilot, variant_config(text, None, None, False), tmp, f"{autopilot}-exact")
     rows += [("  the same, the paper's attitude law (seed 1)", paper), ("  the same, the estimate = the truth", exact)]
+    if "estimate_velocity_error" in text:
+        true_v = fly(autopilot, variant_config(text, 1, None, True, velocity_true=True), tmp, f"{autopilot}-true-v")
+        rows.append(("  the same, the velocity estimate true (seed 1)", true_v))
     for name, r in rows:
         figures = (r["rms_vs_estimate_m"], r["rms_vs_truth_m"], r["estimate_error_rms_m"])
         print(f"{name:58s} {figures[0] * 1e3:12.1f} {figures[1] * 1e3:9.1f} {figures[2] * 1e3:9.1f}")
+    if rec["data"] == "px4-sih":
+        replay_rows(rec)
     recorded = f"  recorded real flight (runs {rec['runs']} mm)"
     print(f"{recorded:58s} {rec['vs_estimate'] * 1e3:12.1f} {rec['vs_truth'] * 1e3:9.1f} {rec['estimate'] * 1e3:9.1f}")
     mean = sum(vs_est) / len(vs_est)

@@ -233,9 +233,10 @@ def _compensation_keys() -> dict[str, Key]:
         "observer_time_constant_s": _f(
             "positive", "of the observer of the acceleration the model does not explain, s (~0.1 to 5)", False, 0.5
         ),
-        "velocity_bias_time_constant_s": _f(
+        "velocity_crossover_s": _f(
             "nonnegative",
-            "learn the velocity estimate's bias against its position's derivative over this, s (0 = off; ~2 to 30)",
+            "damp on the position estimate's derivative below ~1/(2 pi this) and on the autopilot's velocity "
+            "above, s (0 = the velocity as reported; ~0.1 to 30)",
             False,
             0.0,
         ),
@@ -792,7 +793,7 @@ def _compensation(t: dict, given: frozenset[str], where: str) -> CompensationPar
         c["rate_feedforward"],
         c["lag_gain"],
         c["observer_time_constant_s"],
-        c["velocity_bias_time_constant_s"],
+        c["velocity_crossover_s"],
     )
 
 

@@ -5,6 +5,7 @@ tracking, stability at higher gains, and the barrier holding with the lag in the
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import TranslationalState
 from sim.airframe import Airframe, AirframeRates
 from sim.closed_loop import identified_inner_loop, initial_plant_state, run
+from sim.estimate_velocity import replay_recorded_estimate
 
 PX4 = "configs/px4-sih.toml"
 ARDUPILOT = "configs/ardupilot-sitl.toml"
@@ -216,3 +218,19 @@ def test_velocity_consistency_removes_a_velocity_bias_and_passes_real_motion():
     t, x = 2000 * dt, v_true * 2000 * dt
     out = f.correct(t, TranslationalState((x, 0.0, 2.0), (1.0 + bias, 0.0, 0.0)))  # the vehicle speeds up
     assert out.vel_enu_m_s[0] == pytest.approx(1.0, abs=0.01)
+
+
+@pytest.mark.parametrize("flight", ["runner-figure-eight", "native-figure-eight"])
+def test_the_recorded_px4_estimate_errors_replayed_meet_a_third_of_px4s_own_controller(flight):
+    """The most direct forecast we have for a real PX4 SIH: each recorded flight's own estimate
+    error (position and velocity, from its second link) replayed into the in-process loop through
+    PX4 SIH's identified inner loop. The controller of the recorded flights reproduces the
+    recorded figure this way (349 mm for the runner flight's 347, tests/test_estimate_velocity.py);
+    the compensated preset stays under a third of PX4's own position controller's 408 mm, and
+    would not without the velocity's complementary filter (measured: 116 and 109 mm with a 5 s
+    crossover, 32 to 50 mm at 0.1 to 0.5 s; 0.25 s in the preset)."""
+    cfg = config.load(PX4, "figure-eight-compensated")
+    rms_m, _ = replay_recorded_estimate(cfg, Path("tests/data/px4-sih") / flight)
+    assert rms_m <= 0.135
+    plain_m, _ = replay_recorded_estimate(config.load(PX4, PREDICTED), Path("tests/data/px4-sih") / flight)
+    assert rms_m < plain_m / 3.0

@@ -101,8 +101,8 @@ class CompensationParams:
     predict_delay: evaluate the law on the predicted state; invert_lag: the backstepping step
     through the lag (K3 = lag_gain / T); rate_feedforward: send the commanded attitude's body rate.
     observer_time_constant_s: of the observer of the acceleration the model does not explain.
-    velocity_bias_time_constant_s: of the estimate of the velocity estimate's bias against its own
-    position's derivative (0 = off; see `VelocityConsistency`).
+    velocity_crossover_s: T of the complementary filter of the velocity (0 = off; see
+    `VelocityConsistency`).
     derivative_step_s: h of the central differences; max_substep_s: the predictor's RK4 step."""
 
     horizontal: ChannelLag
@@ -112,7 +112,7 @@ class CompensationParams:
     rate_feedforward: bool = False
     lag_gain: float = 1.0
     observer_time_constant_s: float = 0.5
-    velocity_bias_time_constant_s: float = 0.0
+    velocity_crossover_s: float = 0.0
     derivative_step_s: float = 0.005
     max_substep_s: float = 0.005
 
@@ -254,16 +254,19 @@ def _inside(pos_enu_m: Vec3, params: OuterParams) -> Vec3:
 
 
 class VelocityConsistency:
-    """The velocity estimate made consistent with the position estimate's derivative.
+    """The velocity the law damps on, made consistent with the position estimate it tracks: a
+    complementary filter, v_used = v - LPF_T(v - dp/dt), i.e. the position estimate's derivative
+    below about 1/(2 pi T) and the autopilot's velocity above.
 
-    An autopilot's estimator can report a velocity that disagrees with the derivative of the
-    position it reports (ArduPilot SITL's EKF3: +11, -16 mm/s over whole flights, README "A
-    simulated vehicle that predicts real flights"). A law that damps on that velocity holds the
-    position off by -bias / k1 (9 and 13 mm with k1 = 1.2 /s). The bias is the low-passed
-    difference, b = LPF_T(v - dp/dt) (the position's derivative is noisy sample to sample; over T
-    of seconds its mean is the mean velocity), and the law gets v - b: it tracks the position
-    estimate it is judged against. A real velocity change passes unchanged (it is in both terms);
-    only what stays in the difference for several T is removed."""
+    An autopilot's estimator can report a velocity whose error is not the derivative of its
+    position's error. ArduPilot SITL's EKF3: a constant +11, -16 mm/s (a law that damps on it holds
+    the position off by -bias / k1). PX4 SIH's EKF2: e_v = de_p/dt + k e_p with k ~ 1.2 /s (its
+    position is pulled towards GNSS at that rate): a velocity 0.1 to 0.8 m/s off that moves with the
+    position's wander, and the recorded flight's 347 mm came from damping on it (README, "A
+    simulated vehicle that predicts real flights"). Either way v - dp/dt is the part to remove; the
+    position's derivative is noisy from sample to sample, so it is low-passed over T, and what the
+    autopilot's velocity says faster than that passes unchanged (a real change of velocity is in
+    both terms)."""
 
     def __init__(self, time_constant_s: float):
         self.T = time_constant_s
@@ -301,7 +304,7 @@ class CompensatedOuterLoop:
 
     def reset(self, t_s: float, accel_enu_m_s2: Vec3) -> None:
         self.model.reset(t_s, accel_enu_m_s2)
-        T = self.p.velocity_bias_time_constant_s
+        T = self.p.velocity_crossover_s
         self.velocity = VelocityConsistency(T) if T > 0.0 else None
         self.last_prediction: Prediction | None = None
         self.observed_bias_m_s2: Vec3 = (0.0, 0.0, 0.0)

@@ -165,6 +165,21 @@ def robustness(autopilot: str, rec: dict) -> None:
     print(f"  {autopilot}: vehicle delay/lag vs the model, RMS mm: " + ", ".join(cells))
 
 
+def replay() -> None:
+    """Each recorded PX4 SIH flight's own estimate error (its second link) replayed in-process
+    through the identified loop: the closest forecast of a real PX4 SIH (sim.estimate_velocity)."""
+    from offboard import config
+    from sim.estimate_velocity import replay_recorded_estimate
+
+    path = ROOT / "configs" / "px4-sih.toml"
+    for flight in ("runner-figure-eight", "native-figure-eight"):
+        cells = []
+        for preset in PRESETS:
+            rms, axes = replay_recorded_estimate(config.load(path, preset), ROOT / "tests/data/px4-sih" / flight)
+            cells.append(f"{preset} {1e3 * rms:.1f} mm (x, y, z {', '.join(f'{1e3 * a:.0f}' for a in axes)})")
+        print(f"  px4, {flight}'s recorded estimate error: " + "; ".join(cells))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the estimate's error per preset (default 3)")
@@ -174,6 +189,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         for autopilot, rec in AUTOPILOTS.items():
             ok = report(autopilot, rec, args.seeds, Path(d)) and ok
+    print("replayed recorded estimate errors (in-process, PX4 SIH's identified loop; target <= 135 mm):")
+    replay()
     print("robustness (in-process, no estimate error; the model stays the identified one):")
     for autopilot, rec in AUTOPILOTS.items():
         robustness(autopilot, rec)

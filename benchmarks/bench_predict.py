@@ -42,6 +42,9 @@ RECORDED = {
         "flights": ("runner-figure-eight", "native-figure-eight"),
         "vs_estimate": 0.347,
         "runs": "240 to 347",
+        # all four recorded runs of our runner on PX4 SIH (the recordings' README); only the 347 mm
+        # one has the second link and the truth
+        "all_runs": (0.347, 0.240, 0.286, 0.319),
         "vs_truth": 0.815,
         "estimate": 0.533,
     },
@@ -155,6 +158,12 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> None:
     print(
         f"  predicted (mean of {len(vs_est)} seeds) {mean * 1e3:.1f} mm: {ratio:+.0%} of the recorded, {verdict} 30 %"
     )
+    if "all_runs" in rec:
+        runs_mean = sum(rec["all_runs"]) / len(rec["all_runs"])
+        ratio = mean / runs_mean - 1.0
+        verdict = "within" if abs(ratio) <= TOLERANCE else "NOT within"
+        n = len(rec["all_runs"])
+        print(f"  ... and {ratio:+.0%} of the mean of all {n} recorded runs ({runs_mean * 1e3:.0f} mm), {verdict} 30 %")
     print(f"  the estimate's error, x y z: {'autocorrelation at 1 s':>29s}   power below 0.1 Hz (%)")
     print(shape_row(f"    predicted (mean of {len(shapes)} seeds)", shapes))
     for flight in rec["flights"]:

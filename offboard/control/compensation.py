@@ -294,8 +294,8 @@ class CompensatedOuterLoop:
     """The outer loop with the compensation of the module docstring; `step` is `outer_step` with
     the flight time and the reference as a function of it. With `active` False (the take-off and
     transfer, where the ground holds the vehicle and no prediction is meaningful) it is
-    `outer_step` exactly, and it still records what it sends, so that the model is full when
-    compensation starts."""
+    `outer_step` exactly (on the velocity of `VelocityConsistency` when velocity_crossover_s > 0),
+    and it still records what it sends, so that the model is full when compensation starts."""
 
     def __init__(self, params: CompensationParams, t_s: float = 0.0, hover_accel_enu_m_s2: Vec3 = (0.0, 0.0, 9.80665)):
         self.p = params

@@ -18,6 +18,7 @@ from typing import Any
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.barrier_margin import least_margin_m
 from offboard.control.compensation import ChannelLag, CompensationParams
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
@@ -637,6 +638,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
     _check_estimate_velocity(t["vehicle"], where)
     reference = _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
+    _check_barrier_margin(reference, bounds, t["position"], t["rates"]["outer_hz"], t["scenario"]["duration_s"], where)
     sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]
     return Config(
         path=str(path),
@@ -739,6 +741,37 @@ def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: 
     p0 = sc["initial_position_m"]
     if not bounds.contains(p0):
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
+
+
+def _check_barrier_margin(
+    reference: traj.Reference, bounds: PositionBounds, pos: dict, outer_hz: float, duration_s: float, where: str
+) -> None:
+    """The reference stays farther from each bound than the barrier's sampled loop needs
+    (offboard/control/barrier_margin.py: closer, the loop the barrier stiffens beyond what the
+    outer rate can hold oscillates through the bound)."""
+    lo, hi = traj.extent(reference, duration_s)
+    dt = 1.0 / outer_hz
+    for i, axis in enumerate(bounds.axes()):
+        k1, k2 = pos["k1"][i], pos["k2"][i]
+        for upper, distance in ((True, axis.upper - hi[i]), (False, lo[i] - axis.lower)):
+            need = least_margin_m(axis, k1, k2, dt, upper)
+            if distance < need:
+                bound = axis.upper if upper else axis.lower
+                raise ConfigError(
+                    f"{where}trajectory: {'xyz'[i]} comes within {1e3 * distance:.0f} mm of its "
+                    f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {k1:g}, k2 = {k2:g} /s at "
+                    f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * need:.0f} mm "
+                    "(offboard/control/barrier_margin.py): move the reference or the bound"
+                )
+
+
+def check_reference(cfg: Config, duration_s: float) -> None:
+    """The checks of the reference against the bounds for a flight of duration_s (a `--duration`
+    longer than the config's flies parts of the reference that load() did not check)."""
+    t, where = cfg.tables, f"{Path(cfg.path).name}[{cfg.preset}] "
+    sc = {**t["scenario"], "duration_s": duration_s}
+    _check_inside_bounds(cfg.reference, cfg.bounds, sc, where)
+    _check_barrier_margin(cfg.reference, cfg.bounds, t["position"], t["rates"]["outer_hz"], duration_s, where)
 
 
 def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:

@@ -11,9 +11,11 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from offboard.config import Config, ConfigError
+from offboard.config import Config, ConfigError, check_reference
 
 MIN_RATE_HZ, MAX_RATE_HZ = 50.0, 250.0
+# a battery's worth; the reference is checked every 10 ms over the whole flight
+MAX_FLIGHT_S = 3600.0
 
 
 class Pacing(str, Enum):
@@ -93,6 +95,10 @@ class RunnerSettings:
         duration = float(duration_s) if duration_s is not None else cfg.duration_s
         if not (math.isfinite(duration) and duration > 0):
             raise ConfigError(f"duration {duration} s must be positive")
+        if duration > MAX_FLIGHT_S:
+            raise ConfigError(f"duration {duration:g} s: longer than {MAX_FLIGHT_S:g} s is not one flight")
+        if duration != cfg.duration_s:
+            check_reference(cfg, duration)  # the reference beyond the config's duration, too
         r = dict(cfg.tables["runner"])
         r["hover_thrust_source"] = HoverThrustSource(r["hover_thrust_source"])
         r["airborne_anchor"] = AirborneAnchor(r["airborne_anchor"])

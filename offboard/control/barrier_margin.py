@@ -1,0 +1,78 @@
+"""How close to a bound the reference may come before the sampled barrier loop loses stability.
+
+Why a reference 5 cm inside a bound makes Methods 1 and 2 cross it (issue 9: `configs/paper.toml`
+with amplitude_z_m = 1.565, z_d peaking 51 mm below the 2.2 m bound, diverges at 48.5 s while the
+tracking error before it is 0.1 mm). Per axis, with H = dxi/dx frozen at the reference (see
+`position`: eps1 = xi - xi_d ~ H e, alpha ~ -K1 e, eps2 ~ de/dt + K1 e), the law's error dynamics
+are
+
+    d(eps1)/dt = -K1 eps1 + H eps2,   d(eps2)/dt = -H eps1 - K2 eps2
+
+that is, in the position error e,
+
+    e'' = -(K1 K2 + H^2) e - (K1 + K2) e'.
+
+The cross term -H eps1 that makes the Lyapunov function decrease adds a stiffness H^2, and H
+grows like 1/D^2 at a distance D from a bound (the centered form: H = (b^2 + x^2)/(b^2 - x^2)^2
+in the centred coordinate). In continuous time that only makes the loop stiffer; the outer loop,
+though, samples the state every dt and holds its command (zero-order hold), and the sampled
+double integrator under that PD law
+
+    [e, e']_{k+1} = [[1 - Kp dt^2/2, dt - Kd dt^2/2], [-Kp dt, 1 - Kd dt]] [e, e']_k,
+    Kp = K1 K2 + H^2, Kd = K1 + K2
+
+is stable only while its spectral radius is below 1: with the `best` gains (K1 = 10, K2 = 15 /s in
+z) at 100 Hz, beyond 85 mm from the 2.2 m bound, where H = 70 and sqrt(Kp) dt = 0.71. The run
+above peaks at 51 mm (radius 1.66): the loop oscillates at its sampling limit, hits both thrust
+limits and is thrown through the bound. `least_margin_m` is the distance at which the radius
+reaches 1; the config refuses a reference that comes closer. It is a linearization with the
+command neither limited nor delayed: measured, the same run holds at 78 mm and diverges at 51 mm,
+and at 1.05 times the margin it holds with the paper's disturbances tripled
+(tests/test_barrier_margin.py), so the margin is on the safe side of what was measured there; it
+is not a proof under tilt and thrust limits or any disturbance (issue 9's first item asks for
+that, and for a law whose stiffness the sampled loop can hold; this module states the limit of
+today's law).
+"""
+
+from __future__ import annotations
+
+import math
+
+from offboard.control.barrier import AxisBarrier
+
+
+def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float) -> float:
+    """The spectral radius of the sampled, linearized error dynamics (module docstring)."""
+    kp, kd = k1 * k2 + h * h, k1 + k2
+    a11, a12 = 1.0 - 0.5 * kp * dt_s * dt_s, dt_s - 0.5 * kd * dt_s * dt_s
+    a21, a22 = -kp * dt_s, 1.0 - kd * dt_s
+    tr, det = a11 + a22, a11 * a22 - a12 * a21
+    disc = tr * tr - 4.0 * det
+    if disc >= 0.0:
+        r = math.sqrt(disc)
+        return max(abs(0.5 * (tr + r)), abs(0.5 * (tr - r)))
+    return math.sqrt(det)  # complex pair: |lambda|^2 = det
+
+
+def least_margin_m(axis: AxisBarrier, k1: float, k2: float, dt_s: float, upper: bool) -> float:
+    """The smallest distance from the upper (or lower) bound at which the sampled loop is still
+    stable (spectral radius < 1), m; 0 when it is stable all the way to the bound's neighbourhood
+    that the barrier's numerics allow (1e-6 of the width)."""
+
+    def radius_at(d: float) -> float:
+        x = axis.upper - d if upper else axis.lower + d
+        return sampled_spectral_radius(axis.h(x), k1, k2, dt_s)
+
+    width = axis.upper - axis.lower
+    lo, hi = 1e-6 * width, 0.5 * width  # radius_at decreases with the distance
+    if radius_at(lo) < 1.0:
+        return 0.0
+    if radius_at(hi) >= 1.0:
+        return hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if radius_at(mid) >= 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return hi

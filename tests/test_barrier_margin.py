@@ -1,0 +1,77 @@
+"""The least margin between reference and bound (offboard/control/barrier_margin.py): the sampled
+loop's spectral radius, the margin where it reaches 1, the config refusing a reference closer
+than that (issue 9's case: z_d 51 mm below the bound), the flight at the margin holding with the
+paper's disturbances tripled, and `--duration` checking the reference it extends."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard import config
+from offboard.control.barrier_margin import least_margin_m, sampled_spectral_radius
+from offboard.control.outer_loop import Method
+from offboard.runner.settings import RunnerSettings
+from sim.closed_loop import run
+
+PAPER = "configs/paper.toml"
+PEAK = math.atan(0.1 * 50.0)  # the paper's z_d = a_z atan(0.1 t) at the end of its 50 s
+
+
+def test_the_spectral_radius_is_that_of_the_sampled_matrix():
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        h, k1, k2, dt = rng.uniform(0, 300), rng.uniform(0.1, 20), rng.uniform(0.1, 20), rng.uniform(0.001, 0.05)
+        kp, kd = k1 * k2 + h * h, k1 + k2
+        A = np.array([[1 - kp * dt * dt / 2, dt - kd * dt * dt / 2], [-kp * dt, 1 - kd * dt]])
+        assert sampled_spectral_radius(h, k1, k2, dt) == pytest.approx(max(abs(np.linalg.eigvals(A))), rel=1e-9)
+
+
+def test_the_margin_is_where_the_radius_reaches_one():
+    axis = config.load(PAPER).bounds.axes()[2]
+    d = least_margin_m(axis, 10.0, 15.0, 0.01, upper=True)
+    assert 0.08 < d < 0.09  # the best preset's z at 100 Hz: 85 mm
+    assert sampled_spectral_radius(axis.h(axis.upper - 0.99 * d), 10.0, 15.0, 0.01) > 1.0
+    assert sampled_spectral_radius(axis.h(axis.upper - 1.01 * d), 10.0, 15.0, 0.01) < 1.0
+    # a faster outer loop holds a stiffer barrier: the margin shrinks
+    assert least_margin_m(axis, 10.0, 15.0, 0.002, upper=True) < d / 1.5
+
+
+def test_the_config_refuses_a_reference_closer_than_the_margin():
+    """Issue 9's case: amplitude_z_m = 1.565 puts z_d 51 mm below the 2.2 m bound; the loop
+    diverged there (48.5 s) and now the config says why, with the computed margin."""
+    with pytest.raises(
+        config.ConfigError, match=r"z comes within 51 mm of its upper bound 2.2 m.*stable only from 85 mm"
+    ):
+        config.load(PAPER, None, {"trajectory": {"amplitude_z_m": 1.565}})
+
+
+@pytest.mark.parametrize("method", [Method.ADAPTIVE, Method.NON_ADAPTIVE])
+def test_at_the_margin_the_bound_holds_with_the_disturbances_tripled(method):
+    """z_d peaking at 1.05 times the margin from the bound (89 mm), the paper's force and torque
+    disturbances tripled: Methods 1 and 2 keep z below the bound."""
+    base = config.load(PAPER)
+    d = 1.05 * least_margin_m(base.bounds.axes()[2], *base.backstepping.k1[2:], *base.backstepping.k2[2:], 0.01, True)
+    keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
+    tripled = {k: [3 * x for x in base.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
+    cfg = config.load(PAPER, None, {"trajectory": {"amplitude_z_m": (2.2 - d) / PEAK}, "plant": tripled})
+    r = run(cfg, method)
+    assert not r.diverged, r.divergence_reason
+    z = r.record.column("z")
+    assert z.max() < 2.2
+    assert z.max() > 2.2 - d - 0.005  # it did go there
+
+
+def test_a_longer_duration_checks_the_reference_it_adds():
+    """z_d = 1.45 atan(0.1 t) is 210 mm inside the bound at the config's 50 s, but comes within
+    the margin by 120 s and leaves the bounds by 1000 s: a --duration that long is refused."""
+    cfg = config.load(PAPER, None, {"trajectory": {"amplitude_z_m": 1.45}})
+    assert RunnerSettings.from_config(cfg, duration_s=50.0).duration_s == 50.0
+    with pytest.raises(config.ConfigError, match="stable only from"):
+        RunnerSettings.from_config(cfg, duration_s=120.0)
+    with pytest.raises(config.ConfigError, match="not inside"):
+        RunnerSettings.from_config(cfg, duration_s=1000.0)
+    with pytest.raises(config.ConfigError, match="not one flight"):
+        RunnerSettings.from_config(cfg, duration_s=1e9)  # refused at once, not after sampling it

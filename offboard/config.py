@@ -314,6 +314,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
             required=False,
             default=0.0,
         ),
+        "barrier_cross_weight": _f(
+            "positive",
+            "c >= 1: the barrier's cross term -H eps1 / c, so a sampled loop holds it nearer a bound "
+            "(offboard/control/barrier_margin.py; 1 = the paper's; ~1 to 1000)",
+            required=False,
+            default=1.0,
+            minimum=1.0,
+        ),
         "thrust_scale_min": _f("positive", "lowest thrust effectiveness it may learn (1 = as assumed)", False, 0.7),
         "thrust_scale_max": _f("positive", "highest thrust effectiveness it may learn", False, 1.4),
     },
@@ -754,14 +762,15 @@ def _check_barrier_margin(
     for i, axis in enumerate(bounds.axes()):
         k1, k2 = pos["k1"][i], pos["k2"][i]
         for upper, distance in ((True, axis.upper - hi[i]), (False, lo[i] - axis.lower)):
-            need = least_margin_m(axis, k1, k2, dt, upper)
+            need = least_margin_m(axis, k1, k2, dt, upper, pos["barrier_cross_weight"])
             if distance < need:
                 bound = axis.upper if upper else axis.lower
                 raise ConfigError(
                     f"{where}trajectory: {'xyz'[i]} comes within {1e3 * distance:.0f} mm of its "
                     f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {k1:g}, k2 = {k2:g} /s at "
                     f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * need:.0f} mm "
-                    "(offboard/control/barrier_margin.py): move the reference or the bound"
+                    "(offboard/control/barrier_margin.py): move the reference or the bound, or raise "
+                    "position.barrier_cross_weight"
                 )
 
 
@@ -849,6 +858,7 @@ def _backstepping(pos: dict, where: str = "") -> BacksteppingParams:
         pos["thrust_gain"],
         pos["thrust_scale_min"],
         pos["thrust_scale_max"],
+        pos["barrier_cross_weight"],
     )
 
 

@@ -75,3 +75,27 @@ def test_a_longer_duration_checks_the_reference_it_adds():
         RunnerSettings.from_config(cfg, duration_s=1000.0)
     with pytest.raises(config.ConfigError, match="not one flight"):
         RunnerSettings.from_config(cfg, duration_s=1e9)  # refused at once, not after sampling it
+
+
+def test_a_weighted_cross_term_holds_the_bound_much_nearer():
+    """position.barrier_cross_weight = 100: the issue's case (51 mm) is accepted (the margin is
+    27 mm), and 1.05 times that margin (28 mm) holds with the disturbances tripled; far from the
+    bounds the paper run tracks as before (0.0613 against 0.0619 mm RMS)."""
+    base = config.load(PAPER, None, {"position": {"barrier_cross_weight": 100.0}})
+    d = least_margin_m(base.bounds.axes()[2], 10.0, 15.0, 0.01, True, 100.0)
+    assert 0.025 < d < 0.03
+    config.load(PAPER, None, {"trajectory": {"amplitude_z_m": 1.565}, "position": {"barrier_cross_weight": 100.0}})
+    keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
+    tripled = {k: [3 * x for x in base.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
+    over = {"trajectory": {"amplitude_z_m": (2.2 - 1.05 * d) / PEAK}, "plant": tripled}
+    cfg = config.load(PAPER, None, {**over, "position": {"barrier_cross_weight": 100.0}})
+    for method in (Method.ADAPTIVE, Method.NON_ADAPTIVE):
+        r = run(cfg, method)
+        assert not r.diverged, r.divergence_reason
+        assert 2.2 - 1.05 * d - 0.005 < r.record.column("z").max() < 2.2
+
+
+def test_the_default_cross_weight_is_the_papers_law_bit_for_bit():
+    a = run(config.load(PAPER), Method.ADAPTIVE).record.array()
+    b = run(config.load(PAPER, None, {"position": {"barrier_cross_weight": 1.0}}), Method.ADAPTIVE).record.array()
+    assert np.array_equal(a, b, equal_nan=True)

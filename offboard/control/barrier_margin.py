@@ -30,8 +30,17 @@ command neither limited nor delayed: measured, the same run holds at 78 mm and d
 and at 1.05 times the margin it holds with the paper's disturbances tripled
 (tests/test_barrier_margin.py), so the margin is on the safe side of what was measured there; it
 is not a proof under tilt and thrust limits or any disturbance (issue 9's first item asks for
-that, and for a law whose stiffness the sampled loop can hold; this module states the limit of
-today's law).
+that).
+
+The law can carry a stiffer barrier (`position.barrier_cross_weight`, c >= 1, the paper's c = 1):
+with V = eps1^2/2 + c (eps2^2/2 + the adaptive terms), the cross term H eps1 eps2 is cancelled by
+-(H/c) eps1 instead of -H eps1, and every other step of the proof is unchanged (the adaptive
+laws too: their terms in V carry the same c), so dot(V) = -K1 eps1^2 - c K2 eps2^2 + ... and the
+barrier keeps x inside for any finite V, for any c. What c changes: the stiffness the cross term
+adds near a bound is H^2/c, so the margin shrinks about as c^(-1/4) (85 mm -> 28 mm at c = 100
+for the `best` gains), and a disturbance moves eps1 further (its ultimate bound grows like
+sqrt(c)) where that costs millimetres, near the bound. Far from the bounds H ~ 1 and H^2 is small
+next to K1 K2: the `best` preset's paper run has RMS 0.0619 mm at c = 1 and 0.0613 mm at c = 100.
 """
 
 from __future__ import annotations
@@ -41,9 +50,10 @@ import math
 from offboard.control.barrier import AxisBarrier
 
 
-def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float) -> float:
-    """The spectral radius of the sampled, linearized error dynamics (module docstring)."""
-    kp, kd = k1 * k2 + h * h, k1 + k2
+def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float, cross_weight: float = 1.0) -> float:
+    """The spectral radius of the sampled, linearized error dynamics (module docstring); with the
+    law's cross term weighted 1 / cross_weight the stiffness it adds is H^2 / cross_weight."""
+    kp, kd = k1 * k2 + h * h / cross_weight, k1 + k2
     a11, a12 = 1.0 - 0.5 * kp * dt_s * dt_s, dt_s - 0.5 * kd * dt_s * dt_s
     a21, a22 = -kp * dt_s, 1.0 - kd * dt_s
     tr, det = a11 + a22, a11 * a22 - a12 * a21
@@ -54,14 +64,16 @@ def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float) -> floa
     return math.sqrt(det)  # complex pair: |lambda|^2 = det
 
 
-def least_margin_m(axis: AxisBarrier, k1: float, k2: float, dt_s: float, upper: bool) -> float:
+def least_margin_m(
+    axis: AxisBarrier, k1: float, k2: float, dt_s: float, upper: bool, cross_weight: float = 1.0
+) -> float:
     """The smallest distance from the upper (or lower) bound at which the sampled loop is still
     stable (spectral radius < 1), m; 0 when it is stable all the way to the bound's neighbourhood
     that the barrier's numerics allow (1e-6 of the width)."""
 
     def radius_at(d: float) -> float:
         x = axis.upper - d if upper else axis.lower + d
-        return sampled_spectral_radius(axis.h(x), k1, k2, dt_s)
+        return sampled_spectral_radius(axis.h(x), k1, k2, dt_s, cross_weight)
 
     width = axis.upper - axis.lower
     lo, hi = 1e-6 * width, 0.5 * width  # radius_at decreases with the distance

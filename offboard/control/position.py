@@ -14,9 +14,12 @@ Backstepping on the transformed coordinate xi = T(zeta) (see `barrier`), with xi
 
 so V1 = eps1'eps1/2 has the cross term eps1' H eps2, which the acceleration command cancels with
 `- H eps1` (erratum 4: the paper prints `- K1 eps1` there, and `ddot(alpha)` where the derivative
-of the virtual control `dot(alpha)` is meant). The commanded acceleration is
+of the virtual control `dot(alpha)` is meant). With `cross_weight` c (default 1, the paper's) the
+Lyapunov function is eps1'eps1/2 + c (eps2'eps2/2 + the adaptive terms) and the cancelling term
+is -H eps1 / c: the same proof, a stiffness near a bound that a sampled loop can hold
+(`barrier_margin`). The commanded acceleration is
 
-    a_cmd = dot(alpha) + g + (1/m) A dot(zeta) - H eps1 - K2 eps2 - r(eta_hat, eps2) - d_hat
+    a_cmd = dot(alpha) + g + (1/m) A dot(zeta) - H eps1 / c - K2 eps2 - r(eta_hat, eps2) - d_hat
 
 with r the robust term (per axis `eta_i eps_i / (|eps_i| + sigma)`, or the paper's norm form), and
 the paper's bound-estimate adaptive law
@@ -91,6 +94,7 @@ class BacksteppingParams:
     disturbance_max_m_s2: projection bound |d_hat_i| <= this.
     thrust_gain (s^3/m^2): gamma_s of the thrust-effectiveness (hover thrust) estimate, 0 = off;
     thrust_scale_min / _max: its projection interval (dimensionless, 1 = as assumed).
+    cross_weight: c >= 1 of the barrier's cross term -H eps1 / c (module docstring).
     """
 
     k1: Vec3 = (5.0, 5.0, 2.0)
@@ -103,6 +107,7 @@ class BacksteppingParams:
     thrust_gain: float = 0.0
     thrust_scale_min: float = 0.5
     thrust_scale_max: float = 2.0
+    cross_weight: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,7 +175,7 @@ def backstepping_law(
         de1 = h * v - dxi_d
         dalpha = (ddxi_d - k1 * de1) / h - b.dh_dt(x, v) * num / (h * h)
         g = model.gravity_m_s2 if i == 2 else 0.0
-        base[i] = dalpha + g + model.drag_kg_s[i] * v / model.mass_kg - h * e1 - params.k2[i] * e2
+        base[i] = dalpha + g + model.drag_kg_s[i] * v / model.mass_kg - h * e1 / params.cross_weight - params.k2[i] * e2
         eps1[i], eps2[i] = e1, e2
 
     sigma = params.adapt_sigma

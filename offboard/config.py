@@ -646,7 +646,7 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
     _check_estimate_velocity(t["vehicle"], where)
     reference = _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
-    _check_barrier_margin(reference, bounds, t["position"], t["rates"]["outer_hz"], t["scenario"]["duration_s"], where)
+    _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where)
     sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]
     return Config(
         path=str(path),
@@ -751,18 +751,40 @@ def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: 
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
 
 
+def _inner_response(t: dict, given: frozenset[str]) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(lag, delay) of the inner loop as the outer loop sees it, horizontal and vertical, s: with
+    [compensation] none (the compensated loop removes them, to the model's accuracy); with an
+    [inner_loop] table its roll/pitch and thrust figures (a real autopilot flying the plain law);
+    else none: the paper's inner law is not modelled here (its adaptive attitude loop has no one
+    lag; a known limit of the margin, README)."""
+    if t["compensation"]["enabled"] or "inner_loop" not in given:
+        return (0.0, 0.0), (0.0, 0.0)
+    il = t["inner_loop"]
+    lag = 0.5 * (il["roll_time_constant_s"] + il["pitch_time_constant_s"])
+    delay = 0.5 * (il["roll_delay_s"] + il["pitch_delay_s"])
+    return (lag, delay), (il["thrust_time_constant_s"], il["thrust_delay_s"])
+
+
 def _check_barrier_margin(
-    reference: traj.Reference, bounds: PositionBounds, pos: dict, outer_hz: float, duration_s: float, where: str
+    reference: traj.Reference,
+    bounds: PositionBounds,
+    t: dict,
+    given: frozenset[str],
+    duration_s: float,
+    where: str,
 ) -> None:
     """The reference stays farther from each bound than the barrier's sampled loop needs
     (offboard/control/barrier_margin.py: closer, the loop the barrier stiffens beyond what the
-    outer rate can hold oscillates through the bound)."""
+    outer rate and the inner loop's lag can hold oscillates through the bound)."""
+    pos, outer_hz = t["position"], t["rates"]["outer_hz"]
     lo, hi = traj.extent(reference, duration_s)
     dt = 1.0 / outer_hz
+    inner = _inner_response(t, given)
     for i, axis in enumerate(bounds.axes()):
         k1, k2 = pos["k1"][i], pos["k2"][i]
+        lag, delay = inner[1] if i == 2 else inner[0]
         for upper, distance in ((True, axis.upper - hi[i]), (False, lo[i] - axis.lower)):
-            need = least_margin_m(axis, k1, k2, dt, upper, pos["barrier_cross_weight"])
+            need = least_margin_m(axis, k1, k2, dt, upper, pos["barrier_cross_weight"], lag, delay)
             if distance < need:
                 bound = axis.upper if upper else axis.lower
                 raise ConfigError(
@@ -780,7 +802,7 @@ def check_reference(cfg: Config, duration_s: float) -> None:
     t, where = cfg.tables, f"{Path(cfg.path).name}[{cfg.preset}] "
     sc = {**t["scenario"], "duration_s": duration_s}
     _check_inside_bounds(cfg.reference, cfg.bounds, sc, where)
-    _check_barrier_margin(cfg.reference, cfg.bounds, t["position"], t["rates"]["outer_hz"], duration_s, where)
+    _check_barrier_margin(cfg.reference, cfg.bounds, t, cfg.given_sections, duration_s, where)
 
 
 def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:

@@ -99,3 +99,69 @@ def test_the_default_cross_weight_is_the_papers_law_bit_for_bit():
     a = run(config.load(PAPER), Method.ADAPTIVE).record.array()
     b = run(config.load(PAPER, None, {"position": {"barrier_cross_weight": 1.0}}), Method.ADAPTIVE).record.array()
     assert np.array_equal(a, b, equal_nan=True)
+
+
+def _tripled(cfg: config.Config) -> dict:
+    keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
+    return {k: [3 * x for x in cfg.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
+
+
+def _margin(cfg: config.Config, axis: int, upper: bool) -> float:
+    """The margin the config's check uses (with the identified inner loop's lag and delay when
+    the config has an [inner_loop] table)."""
+    bs = cfg.backstepping
+    lag, delay = config._inner_response(cfg.tables, cfg.given_sections)[1 if axis == 2 else 0]
+    dt = 1.0 / cfg.rates.outer_hz
+    return least_margin_m(cfg.bounds.axes()[axis], bs.k1[axis], bs.k2[axis], dt, upper, 1.0, lag, delay)
+
+
+def _pushed_paper(axis: int, bounds: dict | None = None) -> config.Config:
+    """The paper's trajectory with axis x or y's amplitude taken to 1.05 margins of its upper bound."""
+    over: dict = {"bounds": bounds} if bounds else {}
+    cfg = config.load(PAPER, None, over)
+    d = 1.05 * _margin(cfg, axis, True)
+    name = "amplitude_x_m" if axis == 0 else "amplitude_y_m"
+    a = cfg.bounds.upper_m[axis] - d
+    p0 = [0.0, a, 0.0] if axis == 1 else [0.0, cfg.tables["trajectory"]["amplitude_y_m"], 0.0]
+    # start on the reference (the paper starts 1.5 m off it in y: a transient, not the margin's case)
+    over = {**over, "trajectory": {name: a}, "plant": _tripled(cfg), "scenario": {"initial_position_m": p0}}
+    return config.load(PAPER, None, over)
+
+
+def _pushed_hover(axis: int, upper: bool) -> config.Config:
+    """The PX4 SIH vehicle as predicted (its identified inner loop in-process, which the margin
+    models: 100 ms + 150 ms) holding a hover 1.05 margins from a bound, no estimate error."""
+    calm = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0, "estimate_velocity_error": "true"}
+    hover = {"scenario": {"trajectory": "hover", "duration_s": 20.0}, "vehicle": calm}
+    cfg = config.load(PX4_SIH, "figure-eight-predicted", hover)
+    d = 1.05 * _margin(cfg, axis, upper)
+    c = list(cfg.tables["trajectory"]["center_m"])
+    c[axis] = cfg.bounds.upper_m[axis] - d if upper else cfg.bounds.lower_m[axis] + d
+    p0 = list(cfg.tables["scenario"]["initial_position_m"])
+    p0[axis] = c[axis]
+    over = {**hover, "trajectory": {"center_m": c}, "scenario": {**hover["scenario"], "initial_position_m": p0}}
+    return config.load(PX4_SIH, "figure-eight-predicted", {**over, "plant": _tripled(cfg)})
+
+
+PX4_SIH = "configs/px4-sih.toml"
+PUSHED = {
+    "paper x, both bounds": lambda: _pushed_paper(0),
+    "paper y, both bounds": lambda: _pushed_paper(1),
+    "paper x, offset bounds (-3.0, 2.2)": lambda: _pushed_paper(0, {"lower_m": [-3.0, -2.2, -2.2]}),
+    "hover at the z lower bound": lambda: _pushed_hover(2, False),
+    "hover at the z upper bound": lambda: _pushed_hover(2, True),
+    "hover at the y upper bound": lambda: _pushed_hover(1, True),
+}
+
+
+@pytest.mark.parametrize("case", list(PUSHED))
+def test_references_at_the_margin_of_each_bound_hold_with_the_disturbances_tripled(case):
+    """Within 5 % of the computed margin of a bound, on each axis, symmetric and offset bounds,
+    the paper's trajectory (from on the reference) and a hover through PX4 SIH's identified loop,
+    the disturbance tripled: Method 1 crosses no bound."""
+    cfg = PUSHED[case]()
+    r = run(cfg, Method.ADAPTIVE)
+    assert not r.diverged, r.divergence_reason
+    pos = np.stack([r.record.column(c) for c in "xyz"], 1)
+    lo, hi = np.array(cfg.bounds.lower_m), np.array(cfg.bounds.upper_m)
+    assert (pos > lo).all() and (pos < hi).all()

@@ -47,6 +47,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from offboard.control.barrier import AxisBarrier
 
 
@@ -64,8 +66,42 @@ def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float, cross_w
     return math.sqrt(det)  # complex pair: |lambda|^2 = det
 
 
+def lagged_spectral_radius(
+    h: float, k1: float, k2: float, dt_s: float, cross_weight: float, lag_s: float, delay_s: float
+) -> float:
+    """The same sampled loop with the inner loop's response in it: the acceleration follows the
+    command through delay_s (whole periods) and a first-order lag lag_s (the attitude loop, for
+    the horizontal axes), exactly discretised: state [e, e', a, u(k-1) .. u(k-n)]."""
+    if lag_s <= 0.0 and delay_s <= 0.0:
+        return sampled_spectral_radius(h, k1, k2, dt_s, cross_weight)
+    kp, kd = k1 * k2 + h * h / cross_weight, k1 + k2
+    n = int(round(delay_s / dt_s))
+    tau, dt = max(lag_s, 1e-9), dt_s
+    q = math.exp(-dt / tau)
+    phi = np.array([[1.0, dt, tau * tau * (q - 1.0) + tau * dt], [0.0, 1.0, tau * (1.0 - q)], [0.0, 0.0, q]])
+    gam = np.array([dt * dt / 2 - tau * dt + tau * tau * (1.0 - q), dt - tau * (1.0 - q), 1.0 - q])
+    m = np.zeros((3 + n, 3 + n))
+    m[:3, :3] = phi
+    gain = np.array([-kp, -kd, 0.0])
+    if n == 0:
+        m[:3, :3] += np.outer(gam, gain)
+    else:
+        m[:3, 3 + n - 1] = gam  # the command of n periods ago acts now
+        m[3, :3] = gain  # this period's command enters the delay line
+        for i in range(1, n):
+            m[3 + i, 3 + i - 1] = 1.0
+    return float(max(abs(np.linalg.eigvals(m))))
+
+
 def least_margin_m(
-    axis: AxisBarrier, k1: float, k2: float, dt_s: float, upper: bool, cross_weight: float = 1.0
+    axis: AxisBarrier,
+    k1: float,
+    k2: float,
+    dt_s: float,
+    upper: bool,
+    cross_weight: float = 1.0,
+    lag_s: float = 0.0,
+    delay_s: float = 0.0,
 ) -> float:
     """The smallest distance from the upper (or lower) bound at which the sampled loop is still
     stable (spectral radius < 1), m; 0 when it is stable all the way to the bound's neighbourhood
@@ -73,7 +109,7 @@ def least_margin_m(
 
     def radius_at(d: float) -> float:
         x = axis.upper - d if upper else axis.lower + d
-        return sampled_spectral_radius(axis.h(x), k1, k2, dt_s, cross_weight)
+        return lagged_spectral_radius(axis.h(x), k1, k2, dt_s, cross_weight, lag_s, delay_s)
 
     width = axis.upper - axis.lower
     lo, hi = 1e-6 * width, 0.5 * width  # radius_at decreases with the distance

@@ -5,12 +5,14 @@ tracking, stability at higher gains, and the barrier holding with the lag in the
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from offboard import config
+from offboard.control.barrier_margin import least_margin_m
 from offboard.control.compensation import (
     AutopilotModel,
     ChannelLag,
@@ -135,25 +137,37 @@ def test_compensation_tracks_better_through_the_identified_px4_loop():
 
 
 def test_compensation_keeps_higher_gains_stable():
-    """Gains that the 250 ms of delay and lag make oscillate grow no error with compensation."""
+    """Gains that the 250 ms of delay and lag make oscillate grow no error with compensation. The
+    config refuses them for the plain law (the barrier margin's sampled model, with the identified
+    loop in it, is unstable everywhere); the test flies that loop anyway to show why."""
     gains = {"k1": [4.0, 4.0, 5.0], "k2": [6.0, 6.0, 8.0]}
-    plain = rms_mm(config.load(PX4, PREDICTED, calm(position=gains)))
-    compensated = rms_mm(config.load(PX4, PREDICTED, calm(position=gains, compensation={"enabled": True})))
+    with pytest.raises(config.ConfigError, match="stable only from"):
+        config.load(PX4, PREDICTED, calm(position=gains))
+    compensated_cfg = config.load(PX4, PREDICTED, calm(position=gains, compensation={"enabled": True}))
+    plain = rms_mm(replace(compensated_cfg, compensation=None))
+    compensated = rms_mm(compensated_cfg)
     assert compensated < plain / 2.0, (plain, compensated)
 
 
-@pytest.mark.parametrize("margin_m", [0.10, 0.05])
-def test_the_barrier_holds_against_a_bound_with_the_lag_in_the_loop(margin_m):
-    """The figure-eight pushed to within margin_m of the x upper bound (2.5 m), the paper-style
-    disturbance tripled (0.45 N bias, 0.15 N sinusoid): with compensation no bound is crossed;
-    without it, the plain law crosses on the first approach (the lag overshoots the barrier)."""
-    push = {
-        "trajectory": {"center_m": [2.5 - 1.5 - margin_m, 0.0, 2.0]},
-        "plant": {"force_disturbance_bias_n": [0.45, -0.3, 0.0], "force_disturbance_amplitude_n": [0.15, 0.15, 0.0]},
-    }
-    plain = run(config.load(PX4, PREDICTED, calm(**push)), Method.ADAPTIVE)
+def test_the_barrier_holds_against_a_bound_with_the_lag_in_the_loop():
+    """The figure-eight pushed to 1.05 times the compensated loop's computed margin from the x
+    upper bound (2.5 m; the margin of offboard/control/barrier_margin.py, 106 mm for the
+    compensated preset's gains), the paper-style disturbance tripled (0.45 N bias, 0.15 N
+    sinusoid): the compensated loop crosses no bound. The plain law with the recorded flights'
+    gains is refused there by the config (its margin, with PX4's identified loop in it, is 434 mm)
+    and, flown anyway, crosses on the first approach: the lag overshoots the barrier."""
+    disturbance = {"force_disturbance_bias_n": [0.45, -0.3, 0.0], "force_disturbance_amplitude_n": [0.15, 0.15, 0.0]}
+    base = config.load(PX4, "figure-eight-compensated", calm())
+    bs = base.backstepping
+    margin_m = 1.05 * least_margin_m(base.bounds.axes()[0], bs.k1[0], bs.k2[0], 0.01, True)
+    push = {"trajectory": {"center_m": [2.5 - 1.5 - margin_m, 0.0, 2.0]}, "plant": disturbance}
+    comp_cfg = config.load(PX4, "figure-eight-compensated", calm(**push))
+    with pytest.raises(config.ConfigError, match="stable only from 434 mm"):
+        config.load(PX4, PREDICTED, calm(**push))
+    gentle = config.load(PX4, PREDICTED).backstepping
+    plain = run(replace(comp_cfg, compensation=None, backstepping=gentle), Method.ADAPTIVE)
     assert plain.diverged and "outside" in plain.divergence_reason
-    comp = run(config.load(PX4, PREDICTED, calm(**push, compensation={"enabled": True})), Method.ADAPTIVE)
+    comp = run(comp_cfg, Method.ADAPTIVE)
     assert not comp.diverged, comp.divergence_reason
     x = comp.record.column("x")
     assert x.max() < 2.5

@@ -634,9 +634,15 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides: dict | None = None) -> Config:
+def load(
+    path: str | Path = DEFAULT_CONFIG,
+    preset: str | None = None,
+    overrides: dict | None = None,
+    barrier_law: bool = True,
+) -> Config:
     """Load and validate `preset` of the file (the file's `default_preset` when None), then apply
-    `overrides` ({section: {key: value}}), validated like the file."""
+    `overrides` ({section: {key: value}}), validated like the file. barrier_law False: the flight
+    will not fly our barrier law (`--baseline position`), so its margin is not checked."""
     path = Path(path)
     name, tables = _preset_tables(path, _read(path), preset, overrides)
     where = f"{path.name}[{name}] "
@@ -646,7 +652,8 @@ def load(path: str | Path = DEFAULT_CONFIG, preset: str | None = None, overrides
     _check_estimate_velocity(t["vehicle"], where)
     reference = _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
-    _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where)
+    if barrier_law:
+        _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where)
     sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]
     return Config(
         path=str(path),
@@ -796,13 +803,16 @@ def _check_barrier_margin(
                 )
 
 
-def check_reference(cfg: Config, duration_s: float) -> None:
-    """The checks of the reference against the bounds for a flight of duration_s (a `--duration`
-    longer than the config's flies parts of the reference that load() did not check)."""
+def check_reference(cfg: Config, duration_s: float, outer_hz: float | None = None, barrier_law: bool = True) -> None:
+    """The checks of the reference against the bounds for a flight of duration_s at outer_hz (a
+    `--duration` longer than the config's flies parts of the reference that load() did not
+    check; a `--rate` changes the sampled loop's margin)."""
     t, where = cfg.tables, f"{Path(cfg.path).name}[{cfg.preset}] "
     sc = {**t["scenario"], "duration_s": duration_s}
     _check_inside_bounds(cfg.reference, cfg.bounds, sc, where)
-    _check_barrier_margin(cfg.reference, cfg.bounds, t, cfg.given_sections, duration_s, where)
+    if barrier_law:
+        rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
+        _check_barrier_margin(cfg.reference, cfg.bounds, {**t, "rates": rates}, cfg.given_sections, duration_s, where)
 
 
 def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:

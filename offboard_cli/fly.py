@@ -117,7 +117,7 @@ def run_fly(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UserError(f"--signing-key: {exc}") from None
     positive(args.duration, "--duration")
-    cfg = config_mod.load(args.config, args.preset)
+    cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(
         cfg,

@@ -61,7 +61,7 @@ def run_sim(args: argparse.Namespace) -> int:
     from offboard.runner import Outcome, Pacing, RunnerSettings
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
-    cfg = config_mod.load(args.config, args.preset)
+    cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
     if args.log_dir is None:

@@ -150,7 +150,9 @@ def run(args) -> int:
     from sim.vehicle import Vehicle
 
     options = options_from_args(args)
-    cfg = config.load(args.config, args.preset) if args.config else config.load(preset=args.preset)
+    # the vehicle does not fly our barrier law: its margin is the runner's to check
+    path = args.config if args.config else config.DEFAULT_CONFIG
+    cfg = config.load(path, args.preset, barrier_law=False)
     vehicle = Vehicle(cfg, options)
     try:
         vehicle.start()

@@ -272,7 +272,9 @@ def test_leaving_the_bounds_under_the_baseline_holds_in_brake_on_ardupilot(tmp_p
         "bounds": {"lower_m": [-2.8, -1.5, 1.2], "upper_m": [2.01, 1.5, 5.0]},
     }
     cfg_path = write_config(tmp_path / "tight.toml", base=ARDU, presets={"figure-eight": preset})
-    cfg = config.load(cfg_path, "figure-eight")
+    with pytest.raises(config.ConfigError, match="stable only from"):
+        config.load(cfg_path, "figure-eight")  # too near the bound for our barrier law
+    cfg = config.load(cfg_path, "figure-eight", barrier_law=False)  # the baseline does not fly it
     settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, baseline=Baseline.POSITION)
     with SimVehicle("ardupilot", cfg_path, "figure-eight", spawn="hover", lockstep=True) as v:
         link = Link(parse_endpoint(v.connect), tlog_path=tmp_path / "flight.tlog")

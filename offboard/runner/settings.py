@@ -97,8 +97,9 @@ class RunnerSettings:
             raise ConfigError(f"duration {duration} s must be positive")
         if duration > MAX_FLIGHT_S:
             raise ConfigError(f"duration {duration:g} s: longer than {MAX_FLIGHT_S:g} s is not one flight")
-        if duration != cfg.duration_s:
-            check_reference(cfg, duration)  # the reference beyond the config's duration, too
+        if duration != cfg.duration_s or rate != cfg.rates.outer_hz:
+            # the reference beyond the config's duration, and the barrier's margin at this rate
+            check_reference(cfg, duration, rate, barrier_law=baseline is Baseline.NONE)
         r = dict(cfg.tables["runner"])
         r["hover_thrust_source"] = HoverThrustSource(r["hover_thrust_source"])
         r["airborne_anchor"] = AirborneAnchor(r["airborne_anchor"])

@@ -253,18 +253,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "trajectory": {
         # paper: 2 sin 0.5t, 1.5 cos 0.5t, atan 0.1t, 0.1 sin 0.1t; circle/figure-eight use
         # center/radius/half sizes; unused keys for a kind are allowed but ignored.
-        "amplitude_x_m": _f("", required=False, default=2.0),
-        "amplitude_y_m": _f("", required=False, default=1.5),
-        "omega_rad_s": _f("", required=False, default=0.5),
-        "amplitude_z_m": _f("", required=False, default=1.0),
-        "rate_z_1_s": _f("", required=False, default=0.1),
-        "yaw_amplitude_rad": _f("", required=False, default=0.1),
-        "yaw_omega_rad_s": _f("", required=False, default=0.1),
-        "center_m": _v("", required=False, default=(0.0, 0.0, 1.0)),
-        "radius_m": _f("positive", required=False, default=1.0),
-        "half_length_m": _f("positive", required=False, default=1.5),
-        "half_width_m": _f("positive", required=False, default=1.0),
-        "yaw_deg": _f("", required=False, default=0.0),
+        "amplitude_x_m": _f("", "paper: x amplitude, m", required=False, default=2.0),
+        "amplitude_y_m": _f("", "paper: y amplitude, m", required=False, default=1.5),
+        "omega_rad_s": _f("", "paper / circle / figure-eight: angular rate, rad/s", required=False, default=0.5),
+        "amplitude_z_m": _f("", "paper: z = amplitude atan(rate t), m", required=False, default=1.0),
+        "rate_z_1_s": _f("", "paper: the rate in z's atan, 1/s", required=False, default=0.1),
+        "yaw_amplitude_rad": _f("", "paper: yaw amplitude, rad", required=False, default=0.1),
+        "yaw_omega_rad_s": _f("", "paper: yaw angular rate, rad/s", required=False, default=0.1),
+        "center_m": _v("", "hover / circle / figure-eight: center, ENU m", required=False, default=(0.0, 0.0, 1.0)),
+        "radius_m": _f("positive", "circle: radius, m", required=False, default=1.0),
+        "half_length_m": _f("positive", "figure-eight: half length, m", required=False, default=1.5),
+        "half_width_m": _f("positive", "figure-eight: half width, m", required=False, default=1.0),
+        "yaw_deg": _f("", "hover / circle / figure-eight: heading, ENU deg", required=False, default=0.0),
     },
     "bounds": {
         "lower_m": _v("", "lower position bounds, ENU m, relative to the take-off point"),
@@ -272,21 +272,21 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "form": _s([f.value for f in BarrierForm], "barrier form (centered fixes erratum 2)"),
     },
     "model": {
-        "mass_kg": _f("positive", "the controller's nominal mass"),
-        "inertia_kg_m2": _v("positive", "nominal diag(J), FLU"),
+        "mass_kg": _f("positive", "the controller's nominal mass, kg"),
+        "inertia_kg_m2": _v("positive", "nominal diag(J), FLU, kg m^2"),
         "drag_kg_s": _v("nonnegative", "nominal diag(A), N per m/s"),
-        "gravity_m_s2": _f("positive"),
+        "gravity_m_s2": _f("positive", "gravity, m/s^2"),
     },
     "plant": {
-        "mass_kg": _f("positive", "true mass"),
-        "inertia_kg_m2": _v("positive", "true diag(J), FLU"),
-        "drag_kg_s": _v("nonnegative", "true diag(A)"),
+        "mass_kg": _f("positive", "true mass, kg"),
+        "inertia_kg_m2": _v("positive", "true diag(J), FLU, kg m^2"),
+        "drag_kg_s": _v("nonnegative", "true diag(A), N per m/s"),
         "force_disturbance_bias_n": _v("", "constant part of the force disturbance, ENU N"),
         "force_disturbance_amplitude_n": _v("", "sinusoidal part, N"),
-        "force_disturbance_omega_rad_s": _f("nonnegative"),
+        "force_disturbance_omega_rad_s": _f("nonnegative", "its angular frequency, rad/s"),
         "torque_disturbance_bias_n_m": _v("", "constant part of the torque disturbance, FLU N m"),
-        "torque_disturbance_amplitude_n_m": _v(""),
-        "torque_disturbance_omega_rad_s": _f("nonnegative"),
+        "torque_disturbance_amplitude_n_m": _v("", "sinusoidal part, N m"),
+        "torque_disturbance_omega_rad_s": _f("nonnegative", "its angular frequency, rad/s"),
     },
     "limits": {
         "max_tilt_deg": _f("positive", "largest tilt the outer loop commands, deg (< 90)"),
@@ -294,18 +294,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "thrust_max_n": _f("positive", "largest collective thrust command, N"),
     },
     "rates": {
-        "outer_hz": _f("positive", "position-law rate (the offboard setpoint rate)"),
-        "inner_hz": _f("positive", "attitude-law rate"),
-        "plant_hz": _f("positive", "plant integrator rate (RK4), multiple of inner_hz"),
+        "outer_hz": _f("positive", "position-law rate (the offboard setpoint rate), Hz"),
+        "inner_hz": _f("positive", "attitude-law rate, Hz"),
+        "plant_hz": _f("positive", "plant integrator rate (RK4), multiple of inner_hz, Hz"),
     },
     "position": {
         "k1": _v("positive", "1/s"),
         "k2": _v("positive", "1/s"),
-        "adapt_lambda": _f("nonnegative", "bound-estimate rate lambda_p"),
+        "adapt_lambda": _f("nonnegative", "bound-estimate rate lambda_p, 1/s"),
         "adapt_sigma": _f("positive", "robust-term smoothing sigma_p, m/s"),
         "robust_form": _s([f.value for f in RobustForm]),
         "disturbance_gain": _v("nonnegative", "disturbance-estimate gain, 1/s^2 (0 = off)"),
-        "disturbance_max_m_s2": _f("positive", "projection bound of the disturbance estimate"),
+        "disturbance_max_m_s2": _f("positive", "projection bound of the disturbance estimate, m/s^2"),
         "thrust_gain": _f(
             "nonnegative",
             "gain of the online hover-thrust (thrust effectiveness) estimate, s^3/m^2 (0 = off; ~0.001 to 0.05; "
@@ -313,8 +313,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
             required=False,
             default=0.0,
         ),
-        "thrust_scale_min": _f("positive", "lowest thrust effectiveness it may learn (1 = as assumed)", False, 0.7),
-        "thrust_scale_max": _f("positive", "highest thrust effectiveness it may learn", False, 1.4),
+        "thrust_scale_min": _f("positive", "lowest thrust effectiveness it may learn, ratio (1 = as assumed)", False, 0.7),
+        "thrust_scale_max": _f("positive", "highest thrust effectiveness it may learn, ratio", False, 1.4),
     },
     "pd": {
         "kp": _v("positive", "1/s^2"),
@@ -323,15 +323,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "attitude": {
         "k3": _v("positive", "N m per unit attitude error"),
         "k4": _v("positive", "N m s/rad"),
-        "adapt_lambda": _f("nonnegative", "lambda_a"),
+        "adapt_lambda": _f("nonnegative", "lambda_a, 1/s"),
         "adapt_sigma": _f("positive", "sigma_a, rad/s"),
         "error_form": _s([f.value for f in AttitudeErrorForm]),
         "robust_form": _s([f.value for f in RobustForm]),
-        "disturbance_gain": _v("nonnegative", "torque-disturbance estimate gain (0 = off)"),
+        "disturbance_gain": _v("nonnegative", "torque-disturbance estimate gain, 1/s (0 = off)"),
         "disturbance_cross": _f("nonnegative", "weight of e_R in its update, 1/s"),
-        "disturbance_max_n_m": _f("positive"),
+        "disturbance_max_n_m": _f("positive", "projection bound of the torque-disturbance estimate, N m"),
         "disturbance_freeze_error": _f(
-            "positive", "hold the torque estimate while |e_R| exceeds this", required=False, default=math.inf
+            "positive",
+            "hold the torque estimate while |e_R| (dimensionless) exceeds this (default: never)",
+            required=False,
+            default=math.inf,
         ),
     },
     "vehicle": {
@@ -449,6 +452,132 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 
 
+# ---- ranges ----------------------------------------------------------------------------------
+# Every numeric key's physically meaningful range (inclusive, on top of its `check`): what any
+# multirotor this controller could fly can have (10 g to 500 kg, up to an hour of flight, rates a
+# process can keep). They make bad input a ConfigError instead of an overflow, a hang (an
+# hour-long duration bounds validation's sampling of the reference to 360 000 samples; rates
+# bound the work of one simulated period) or a vehicle that cannot fly. `_apply_ranges` adds
+# each to its key's doc; tests/hostile/test_bad_input.py checks that every numeric key has one
+# and that none refuses a shipped preset.
+_AXES = ("roll", "pitch", "yaw")
+RANGES: dict[str, tuple[float, float]] = {
+    "scenario.duration_s": (0.01, 3600.0),
+    "scenario.initial_position_m": (-1000.0, 1000.0),
+    "scenario.initial_yaw_deg": (-360.0, 360.0),
+    "trajectory.amplitude_x_m": (-100.0, 100.0),
+    "trajectory.amplitude_y_m": (-100.0, 100.0),
+    "trajectory.omega_rad_s": (-10.0, 10.0),
+    "trajectory.amplitude_z_m": (-100.0, 100.0),
+    "trajectory.rate_z_1_s": (-10.0, 10.0),
+    "trajectory.yaw_amplitude_rad": (-math.pi, math.pi),
+    "trajectory.yaw_omega_rad_s": (-10.0, 10.0),
+    "trajectory.center_m": (-1000.0, 1000.0),
+    "trajectory.radius_m": (0.01, 100.0),
+    "trajectory.half_length_m": (0.01, 100.0),
+    "trajectory.half_width_m": (0.01, 100.0),
+    "trajectory.yaw_deg": (-360.0, 360.0),
+    "bounds.lower_m": (-1000.0, 1000.0),
+    "bounds.upper_m": (-1000.0, 1000.0),
+    "model.mass_kg": (0.01, 500.0),
+    "model.inertia_kg_m2": (1e-6, 1000.0),
+    "model.drag_kg_s": (0.0, 100.0),
+    "model.gravity_m_s2": (1.0, 30.0),
+    "plant.mass_kg": (0.01, 500.0),
+    "plant.inertia_kg_m2": (1e-6, 1000.0),
+    "plant.drag_kg_s": (0.0, 100.0),
+    "plant.force_disturbance_bias_n": (-10000.0, 10000.0),
+    "plant.force_disturbance_amplitude_n": (-10000.0, 10000.0),
+    "plant.force_disturbance_omega_rad_s": (0.0, 1000.0),
+    "plant.torque_disturbance_bias_n_m": (-1000.0, 1000.0),
+    "plant.torque_disturbance_amplitude_n_m": (-1000.0, 1000.0),
+    "plant.torque_disturbance_omega_rad_s": (0.0, 1000.0),
+    "limits.max_tilt_deg": (1.0, 89.0),
+    "limits.thrust_min_n": (0.001, 20000.0),
+    "limits.thrust_max_n": (0.01, 20000.0),
+    "rates.outer_hz": (1.0, 1000.0),
+    "rates.inner_hz": (1.0, 10000.0),
+    "rates.plant_hz": (1.0, 10000.0),
+    "position.k1": (0.001, 1000.0),
+    "position.k2": (0.001, 1000.0),
+    "position.adapt_lambda": (0.0, 1000.0),
+    "position.adapt_sigma": (1e-6, 100.0),
+    "position.disturbance_gain": (0.0, 100000.0),
+    "position.disturbance_max_m_s2": (0.001, 100.0),
+    "position.thrust_gain": (0.0, 10.0),
+    "position.thrust_scale_min": (0.1, 1.0),
+    "position.thrust_scale_max": (1.0, 10.0),
+    "pd.kp": (0.001, 100000.0),
+    "pd.kd": (0.001, 1000.0),
+    "attitude.k3": (1e-6, 10000.0),
+    "attitude.k4": (1e-6, 1000.0),
+    "attitude.adapt_lambda": (0.0, 1000.0),
+    "attitude.adapt_sigma": (1e-6, 100.0),
+    "attitude.disturbance_gain": (0.0, 10000.0),
+    "attitude.disturbance_cross": (0.0, 10000.0),
+    "attitude.disturbance_max_n_m": (1e-6, 100.0),
+    "attitude.disturbance_freeze_error": (1e-6, 10.0),
+    "vehicle.max_thrust_n": (0.1, 20000.0),
+    "vehicle.ground_below_hover_m": (0.1, 1000.0),
+    "vehicle.home_lat_deg": (-90.0, 90.0),
+    "vehicle.home_lon_deg": (-180.0, 180.0),
+    "vehicle.home_alt_m": (-500.0, 10000.0),
+    "vehicle.hold_kp": (0.001, 1000.0),
+    "vehicle.hold_kd": (0.001, 1000.0),
+    "vehicle.hold_ki": (0.0, 1000.0),
+    "vehicle.hold_max_tilt_deg": (1.0, 89.0),
+    "vehicle.battery_capacity_mah": (1.0, 1e6),
+    "vehicle.estimate_error_horizontal_m": (0.0, 100.0),
+    "vehicle.estimate_error_vertical_m": (0.0, 100.0),
+    "vehicle.estimate_error_time_constant_s": (0.001, 1000.0),
+    "vehicle.estimate_error_corner_hz": (1e-4, 100.0),
+    "vehicle.estimate_error_damping": (0.01, 10.0),
+    "vehicle.estimate_position_correction_per_s": (0.0, 100.0),
+    "vehicle.estimate_velocity_noise_m_s": (0.0, 10.0),
+    "vehicle.estimate_velocity_noise_time_constant_s": (0.001, 1000.0),
+    "vehicle.estimate_lag_s": (0.0, 2.0),
+    "vehicle.estimate_seed": (0, 2**63 - 1),
+    "vehicle.estimate_velocity_bias_m_s": (-10.0, 10.0),
+    "runner.hover_thrust_norm": (0.01, 0.99),
+    "runner.telemetry_max_age_s": (0.001, 10.0),
+    "runner.heartbeat_timeout_s": (0.01, 60.0),
+    "runner.connect_timeout_s": (0.01, 3600.0),
+    "runner.position_timeout_s": (0.01, 3600.0),
+    "runner.ready_timeout_s": (1.0, 3600.0),
+    "runner.prestream_s": (1.0, 60.0),
+    "runner.origin_altitude_m": (-100.0, 1000.0),
+    "runner.transfer_speed_m_s": (0.01, 20.0),
+    "runner.settle_tolerance_m": (0.001, 10.0),
+    "runner.settle_timeout_s": (0.01, 600.0),
+    "runner.blend_s": (0.0, 600.0),
+    "runner.land_timeout_s": (0.01, 3600.0),
+    **{f"inner_loop.{a}_delay_s": (0.0, 2.0) for a in _AXES},
+    **{f"inner_loop.{a}_time_constant_s": (1e-4, 10.0) for a in _AXES},
+    **{f"inner_loop.{a}_natural_frequency_rad_s": (0.01, 1000.0) for a in _AXES},
+    **{f"inner_loop.{a}_damping": (0.01, 10.0) for a in _AXES},
+    **{f"inner_loop.{a}_gain": (0.01, 10.0) for a in _AXES},
+    "inner_loop.thrust_delay_s": (0.0, 2.0),
+    "inner_loop.thrust_time_constant_s": (1e-4, 10.0),
+    "inner_loop.thrust_accel_per_norm_m_s2": (0.1, 1000.0),
+    "inner_loop.hover_thrust_norm": (0.01, 0.99),
+    "compensation.lag_gain": (0.001, 100.0),
+    "compensation.observer_time_constant_s": (0.001, 100.0),
+    "compensation.velocity_crossover_s": (0.0, 100.0),
+}
+
+
+def _apply_ranges() -> None:
+    """Each RANGES entry into its key (minimum, maximum) and its doc ("range LO to HI")."""
+    for dotted, (lo, hi) in RANGES.items():
+        section, name = dotted.split(".")
+        key = SCHEMA[section][name]
+        doc = f"{key.doc}; range {lo:g} to {hi:g}" if key.doc else f"range {lo:g} to {hi:g}"
+        SCHEMA[section][name] = replace(key, minimum=max(lo, key.minimum), maximum=min(hi, key.maximum), doc=doc)
+
+
+_apply_ranges()
+
+
 # ---- parsing ---------------------------------------------------------------------------------
 
 
@@ -466,7 +595,7 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
     if key.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{path}: expected a number, got {value!r}")
-        v = float(value)
+        v = _as_float(path, value)
         if not math.isfinite(v):
             raise ConfigError(f"{path}: must be finite, got {value!r}")
         _range(path, key, (v,))
@@ -480,7 +609,7 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
             or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in value)
         ):
             raise ConfigError(f"{path}: expected a number or a list of 3 numbers, got {value!r}")
-        v3 = tuple(float(x) for x in value)
+        v3 = tuple(_as_float(path, x) for x in value)
         if not all(math.isfinite(x) for x in v3):
             raise ConfigError(f"{path}: must be finite, got {value!r}")
         _range(path, key, v3)
@@ -499,6 +628,14 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
             raise ConfigError(f"{path}: expected true or false, got {value!r}")
         return value
     raise AssertionError(key.kind)
+
+
+def _as_float(path: str, value: int | float) -> float:
+    """float(value); an integer too large for a float (TOML allows 64-bit) is out of range."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(f"{path}: too large, got an integer of {len(str(abs(value)))} digits") from None
 
 
 def _range(path: str, key: Key, values) -> None:
@@ -599,14 +736,30 @@ def _reference(t: dict) -> traj.Reference:
     )
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a config is a few kB; anything larger is not one (and would be slow to parse)
+
+
 def _read(path: Path) -> dict:
+    """The file's TOML, checked first: a regular file (not a directory, a FIFO that would block
+    or a device), at most MAX_CONFIG_BYTES, UTF-8; every failure is a ConfigError."""
     try:
+        if not path.exists():
+            raise ConfigError(f"{path}: no such config file")
+        if not path.is_file():
+            raise ConfigError(f"{path}: not a regular file (a config is a TOML file)")
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES} bytes: not a config")
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}): not a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -663,6 +816,10 @@ def _preset_tables(path: Path, raw: dict, preset: str | None, overrides: dict | 
     """(preset name, the file's base tables merged with the preset's and the overrides)."""
     presets = raw.pop("presets", {})
     default = raw.pop("default_preset", None)
+    if not isinstance(presets, dict):
+        raise ConfigError(f"{path}: presets: expected a table of [presets.NAME] tables, got {presets!r:.60}")
+    if default is not None and not isinstance(default, str):
+        raise ConfigError(f"{path}: default_preset: expected a preset's name, got {default!r:.60}")
     name = preset or default
     if name is None:
         tables, name = raw, "base"

@@ -117,6 +117,9 @@ def run_fly(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UserError(f"--signing-key: {exc}") from None
     positive(args.duration, "--duration")
+    longest_s = config_mod.SCHEMA["scenario"]["duration_s"].maximum
+    if args.duration is not None and not args.duration <= longest_s:  # as the config's key (NaN too)
+        raise UserError(f"--duration must be at most {longest_s:g} s, got {args.duration:g}")
     cfg = config_mod.load(args.config, args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(
@@ -157,7 +160,7 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     created = log_dir_arg is None
     log_dir = Path(log_dir_arg) if log_dir_arg else default_log_dir(cfg.preset)
     root_existed = log_dir.parent.exists()
-    log_dir.mkdir(parents=True, exist_ok=True)
+    check_before_flying(log_dir, json_path, endpoint)
     link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
     display = FlightDisplay(quiet=quiet)
     try:
@@ -180,6 +183,60 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     if json_path:
         write_json(summary, json_path)
     return result, summary, log_dir
+
+
+def check_before_flying(log_dir: Path, json_path: str | None, endpoint: Endpoint | None = None) -> None:
+    """Refuse (UserError, exit 2) before connecting, let alone arming, what would fail after the
+    flight or lose its records: a serial endpoint that is no device, a --json that is a directory
+    or cannot be written, a log directory that is a file, cannot be made or is not writable (a
+    read-only file system). Creates the log directory (as the flight would)."""
+    from offboard.errors import UserError
+    from offboard.link.endpoint import serial_device_problem
+
+    problem = serial_device_problem(endpoint) if endpoint is not None else ""
+    if problem:
+        raise UserError(f"--connect: {problem}")
+    if json_path is not None:
+        problem = _unwritable_file(Path(json_path))
+        if problem:
+            raise UserError(f"--json {json_path}: {problem}")
+    if log_dir.exists() and not log_dir.is_dir():
+        raise UserError(f"--log-dir {log_dir}: exists and is not a directory")
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--log-dir {log_dir}: cannot create it: {exc.strerror or exc}") from None
+    problem = _unwritable_dir(log_dir)
+    if problem:
+        raise UserError(f"--log-dir {log_dir}: {problem}")
+
+
+def _unwritable_dir(directory: Path) -> str:
+    """Why no file can be written in `directory` ("" when one can): by trying (a read-only file
+    system or a full disk shows only then; permission bits do not bind root)."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as exc:
+        return f"cannot write there: {exc.strerror or exc}"
+    return ""
+
+
+def _unwritable_file(path: Path) -> str:
+    """Why `path` cannot be written as a file later ("" when it can): a directory, or its nearest
+    existing ancestor is not a writable directory (write_json makes the missing ones)."""
+    if path.is_dir():
+        return "is a directory (give a file name)"
+    if path.exists() and not path.is_file():
+        return "exists and is not a regular file"
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"{ancestor} is not a directory"
+    return _unwritable_dir(ancestor)
 
 
 def report(

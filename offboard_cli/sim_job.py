@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import add_common, baseline_of, fly, report
+from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, report
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -66,6 +67,7 @@ def run_sim(args: argparse.Namespace) -> int:
     settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
     if args.log_dir is None:
         args.log_dir = str(default_log_dir(cfg.preset))
+    check_before_flying(Path(args.log_dir), args.json)  # before the vehicle starts
     vehicle = SimVehicle(
         args.personality,
         cfg.path,
@@ -77,8 +79,8 @@ def run_sim(args: argparse.Namespace) -> int:
     try:
         try:
             vehicle.start()
-        except VehicleStartError as exc:
-            raise UserError(str(exc), 3) from None
+        except VehicleStartError as exc:  # a config the vehicle refuses is the user's (2), else no vehicle (3)
+            raise UserError(str(exc), 2 if exc.exit_code == 2 else 3) from None
         if not args.quiet:
             print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
         endpoint = parse_endpoint(vehicle.connect)
@@ -112,7 +114,7 @@ def run_sim(args: argparse.Namespace) -> int:
         )
     finally:
         code = vehicle.stop()
-        if code not in (0, None, -15):
+        if vehicle.ready_line and code not in (0, None, -15):  # (a refusal to start is reported above)
             print(f"offboard sim: the vehicle exited with code {code} (see {vehicle.log_path})", file=sys.stderr)
     report(result, summary, log_dir, settings, reference.get("in_process"))
     if result.exit_code != 0:

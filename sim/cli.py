@@ -147,10 +147,13 @@ def options_from_args(args):
 def run(args) -> int:
     from offboard import config
     from offboard.errors import UserError
-    from sim.vehicle import Vehicle
+    from sim.vehicle import Vehicle, cannot_fly
 
     options = options_from_args(args)
     cfg = config.load(args.config, args.preset) if args.config else config.load(preset=args.preset)
+    refusal = cannot_fly(cfg)
+    if refusal:
+        raise UserError(f"refusing to start: {refusal}")
     vehicle = Vehicle(cfg, options)
     try:
         vehicle.start()

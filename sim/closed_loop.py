@@ -113,6 +113,8 @@ def run(
                 reason = f"state outside the bounds' domain ({exc})"
             except NonFiniteCommandError as exc:
                 reason = str(exc)
+            except (ArithmeticError, ValueError) as exc:  # an overflow in the law is a divergence, not a crash
+                reason = f"numerical failure in the law ({type(exc).__name__}: {exc})"
         if reason:
             result.diverged, result.diverged_at_s, result.divergence_reason = True, t, reason
             record.append(_divergence_row(t, s, ref, airframe.is_finite()))
@@ -120,7 +122,12 @@ def run(
         record.append(_row(t, s, ref, cmd, airframe, adaptive, diag.tilt_limited))
         if k == n_steps:
             break
-        airframe.advance(cmd, dt)
+        try:
+            airframe.advance(cmd, dt)
+        except (ArithmeticError, ValueError) as exc:  # the same in the plant's integration
+            reason = f"numerical failure in the plant ({type(exc).__name__}: {exc})"
+            result.diverged, result.diverged_at_s, result.divergence_reason = True, t + dt, reason
+            break
         if progress is not None and k % every == 0:
             progress(k / n_steps)
     if progress is not None:

@@ -112,13 +112,15 @@ class ServeLoop:
             time.sleep(wait)
         sock.pump()
         for m in sock.receive():
+            if self._stop.is_set():  # SIGTERM between periods: stop now, not after the backlog
+                return
             if v.handle(m) and o.lockstep:
                 self._last_setpoint_wall = v.clock.monotonic()
                 self._realtime_active = False
                 v.step()
         if self._realtime_active:
             for _ in range(50):  # bounded catch-up, then read the socket again
-                if not self._pacer.due(v.sim_time_s + v.period_s):
+                if self._stop.is_set() or not self._pacer.due(v.sim_time_s + v.period_s):
                     break
                 v.step()
         now = v.clock.monotonic()

@@ -191,6 +191,25 @@ def telemetry_snapshot(v: Vehicle, msg_id: int, cache: dict[bool, streams.Snapsh
     return cache[truth]
 
 
+MAX_HOVER_THRUST_NORM = 0.95  # a multirotor needs thrust above its weight to control (tuned ones hover at ~0.2-0.6)
+
+
+def cannot_fly(cfg: Config) -> str:
+    """Why this airframe cannot fly ("" when it can): its full thrust (vehicle.max_thrust_n) must
+    lift its true weight with MAX_HOVER_THRUST_NORM's headroom; below that it never leaves the
+    ground or falls, and its own hold controller has no thrust range (so the vehicle refuses to
+    start, with this reason, rather than serve a vehicle that cannot fly)."""
+    weight_n = cfg.plant.mass_kg * cfg.plant.gravity_m_s2
+    max_thrust_n = cfg.tables["vehicle"]["max_thrust_n"]
+    hover = weight_n / max_thrust_n
+    if hover < MAX_HOVER_THRUST_NORM:
+        return ""
+    return (
+        f"vehicle.max_thrust_n = {max_thrust_n:g} N cannot lift the plant's weight {weight_n:.3g} N with "
+        f"{100 * (1 - MAX_HOVER_THRUST_NORM):.0f} % to spare (it would hover at {hover:.3g} of full thrust)"
+    )
+
+
 def inner_rates(cfg: Config) -> tuple[AirframeRates, str]:
     """The airframe's rates (inner loop at least MIN_INNER_HZ, plant a whole multiple of it) and
     a note when the config's inner rate was raised."""

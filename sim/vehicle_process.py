@@ -24,7 +24,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 class VehicleStartError(RuntimeError):
-    """The vehicle process did not come up; the message has its last output lines."""
+    """The vehicle process did not come up; the message has its last output lines, exit_code the
+    process's (2: it refused its arguments or config; None: it did not exit)."""
+
+    def __init__(self, message: str, exit_code: int | None = None):
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -74,8 +79,8 @@ class SimVehicle:
 
     def args(self) -> list[str]:
         a = ["--personality", self.personality, "--spawn", self.spawn, "--status-interval", "0"]
-        if self.config:
-            a += ["--config", str(self.config)]
+        if self.config:  # absolute: the vehicle process runs in the repository's root, not our directory
+            a += ["--config", str(Path(self.config).resolve())]
         if self.preset:
             a += ["--preset", self.preset]
         if self.lockstep:
@@ -131,7 +136,8 @@ class SimVehicle:
             if self.proc.poll() is not None:
                 self.stop()
                 tail = " | ".join(text.strip().splitlines()[-3:]) or "no output"
-                raise VehicleStartError(f"simulated vehicle exited with code {self.proc.returncode}: {tail}")
+                code = self.proc.returncode
+                raise VehicleStartError(f"simulated vehicle exited with code {code}: {tail}", code)
             if time.monotonic() > deadline:
                 self.stop()
                 raise VehicleStartError(f"simulated vehicle not ready within {self.ready_timeout_s:g} s")

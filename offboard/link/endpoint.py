@@ -14,7 +14,9 @@ here rather than failing inside pymavlink.
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 from dataclasses import dataclass
 from enum import Enum
 
@@ -140,3 +142,19 @@ def parse_endpoint(text: str) -> Endpoint:
     if s.startswith("/dev/") or re.fullmatch(r"COM\d+(:\d+)?", s, re.IGNORECASE):
         return _serial(text, s)
     raise EndpointError(f"{text!r}: not a connection string (accepted: {FORMS})")
+
+
+def serial_device_problem(ep: Endpoint) -> str:
+    """Why a serial endpoint's device cannot be a serial port ("" when it can, or for a network
+    endpoint or a Windows COM port): checked before flying, since pymavlink opens a regular file
+    as if it were one and then fails on the first write."""
+    if ep.transport is not Transport.SERIAL or not ep.device_path.startswith("/"):
+        return ""
+    try:
+        mode = os.stat(ep.device_path).st_mode
+    except OSError as exc:
+        return f"{ep.device_path}: {exc.strerror or exc}"
+    if not stat.S_ISCHR(mode):
+        kind = "a directory" if stat.S_ISDIR(mode) else "a regular file" if stat.S_ISREG(mode) else "not a device"
+        return f"{ep.device_path} is {kind}, not a serial device (a character device such as /dev/ttyACM0)"
+    return ""

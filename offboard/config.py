@@ -313,7 +313,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
             required=False,
             default=0.0,
         ),
-        "thrust_scale_min": _f("positive", "lowest thrust effectiveness it may learn, ratio (1 = as assumed)", False, 0.7),
+        "thrust_scale_min": _f(
+            "positive", "lowest thrust effectiveness it may learn, ratio (1 = as assumed)", False, 0.7
+        ),
         "thrust_scale_max": _f("positive", "highest thrust effectiveness it may learn, ratio", False, 1.4),
     },
     "pd": {
@@ -818,6 +820,9 @@ def _preset_tables(path: Path, raw: dict, preset: str | None, overrides: dict | 
     default = raw.pop("default_preset", None)
     if not isinstance(presets, dict):
         raise ConfigError(f"{path}: presets: expected a table of [presets.NAME] tables, got {presets!r:.60}")
+    for other, table in presets.items():  # every preset, chosen or not: a file is valid or not as a whole
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: presets.{other}: expected a table, got {table!r:.60}")
     if default is not None and not isinstance(default, str):
         raise ConfigError(f"{path}: default_preset: expected a preset's name, got {default!r:.60}")
     name = preset or default

@@ -71,7 +71,7 @@ def run_sim(args: argparse.Namespace) -> int:
     vehicle = SimVehicle(
         args.personality,
         cfg.path,
-        cfg.preset,
+        args.preset,  # the user's choice (None: the file's default; a file without presets has no "base" preset)
         spawn="hover",
         lockstep=args.lockstep,
         log_path=f"{args.log_dir}/vehicle.log",

@@ -71,7 +71,7 @@ def test_paper_numbers_are_the_papers(paper_toml):
         ("mass_kg = 2.0", 'mass_kg = "two"', r"model\.mass_kg: expected a number"),
         ("k1 = [5.0, 5.0, 2.0]", "k1 = [5.0, 5.0]", r"position\.k1: expected a number or a list of 3"),
         ('form = "centered"', 'form = "round"', r"bounds\.form: expected one of"),
-        ("max_tilt_deg = 45.0", "max_tilt_deg = 95.0", r"max_tilt_deg: must be below 90"),
+        ("max_tilt_deg = 45.0", "max_tilt_deg = 95.0", r"max_tilt_deg: must be <= 89"),
         (
             "inner_hz = 100.0, plant_hz = 100.0 }",
             "inner_hz = 100.0, plant_hz = 150.0 }",

@@ -147,12 +147,15 @@ def options_from_args(args):
 def run(args) -> int:
     from offboard import config
     from offboard.errors import UserError
-    from sim.vehicle import Vehicle
+    from sim.vehicle import Vehicle, cannot_fly
 
     options = options_from_args(args)
     # the vehicle does not fly our barrier law: its margin is the runner's to check
     path = args.config if args.config else config.DEFAULT_CONFIG
     cfg = config.load(path, args.preset, barrier_law=False)
+    refusal = cannot_fly(cfg)
+    if refusal:
+        raise UserError(f"refusing to start: {refusal}")
     vehicle = Vehicle(cfg, options)
     try:
         vehicle.start()

@@ -17,12 +17,16 @@ U2..U4 and the inner-loop estimates (eta_a, tau_hat) are NaN: an autopilot does 
 
 from __future__ import annotations
 
+import csv
 import json
 import math
+import os
 import sys
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
+from typing import IO, Any
 
 from offboard.config import Config
 from offboard.record import Record
@@ -32,6 +36,48 @@ from offboard.runner.phases import PHASE_CODE, Phase
 from offboard.runner.settings import RunnerSettings
 
 TLOG, CSV, SUMMARY, PLOTS = "flight.tlog", "flight.csv", "summary.json", "plots"
+FLUSH_S = 1.0  # the live flight.csv is flushed at least this often, in flight time and in wall time
+
+
+class FlightCsv:
+    """flight.csv written as the flight goes (offboard.runner.recording.RecordSink), so that a
+    crash of our process loses at most the last FLUSH_S: flushed once a second of flight time (the
+    lockstep vehicle flies ~12 s a second) or of wall time. `t` is NaN for rows before the scenario
+    starts (its start is not known yet; `t_flight` is there); write_records rewrites the file at the
+    end with `t` filled in. `opener(path)` opens the file for text writing (a test's size-limited
+    one)."""
+
+    def __init__(self, path: Path | str, opener: Callable[[Path], IO[str]] | None = None):
+        self.path = Path(path)
+        self.opener = opener or (lambda p: open(p, "w", newline=""))  # noqa: SIM115
+        self._fh: IO[str] | None = None
+        self._writer: Any = None
+        self._flushed_flight_s = -math.inf
+        self._flushed_wall_s = -math.inf
+
+    def write(self, record: CycleRecord, scenario_t0_s: float | None) -> bool:
+        if self._fh is None:
+            self._fh = self.opener(self.path)
+            self._writer = csv.writer(self._fh)
+            self._writer.writerow(FLIGHT_COLUMNS)
+        row = record.csv_row(scenario_t0_s if scenario_t0_s is not None else math.nan)
+        self._writer.writerow([f"{v:.9g}" for v in row])
+        wall_s = time.monotonic()
+        if record.t_flight_s - self._flushed_flight_s >= FLUSH_S or wall_s - self._flushed_wall_s >= FLUSH_S:
+            self._fh.flush()
+            self._flushed_flight_s, self._flushed_wall_s = record.t_flight_s, wall_s
+            return True
+        return False
+
+    def restart(self) -> None:
+        """The flight clock restarted: start the file again."""
+        self.close()
+        self._flushed_flight_s = self._flushed_wall_s = -math.inf
+
+    def close(self) -> None:
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            fh.close()
 
 
 def default_log_dir(preset: str, root: str | Path = "runs") -> Path:
@@ -119,8 +165,10 @@ def write_records(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics, rec, scn = metrics_of(result, cfg)
-    rec.write_csv(out_dir / CSV)
-    files: dict[str, str | list[str]] = {
+    lost = list(result.info.get("logging_lost", []))
+    if not any(x["file"] == CSV for x in lost):
+        lost += _rewrite_csv(rec, out_dir / CSV, result.wall_time_s, command)
+    files: dict[str, str | list[str] | None] = {
         "tlog": str(out_dir / TLOG),
         "csv": str(out_dir / CSV),
         "summary": str(out_dir / SUMMARY),
@@ -174,11 +222,42 @@ def write_records(
         "events": [{"t_s": round(e.t_s, 4), "kind": e.kind, "text": e.text} for e in result.events],
         "wall_time_s": result.wall_time_s,
         "files": files,
+        # the files whose logging stopped (a full disk): which, when (t_s since the runner's start), why
+        "logging_lost": lost or None,
     }
     if extra:
         summary.update(extra)
-    (out_dir / SUMMARY).write_text(json.dumps(_jsonable(summary), indent=2))
+    _write_summary(summary, out_dir / SUMMARY, files, command)
     return summary
+
+
+def _write_summary(summary: dict, path: Path, files: dict, command: str) -> None:
+    """summary.json; when it cannot be written (a full disk), stderr says so and the summary is
+    still returned (--json may be on another disk)."""
+    try:
+        path.write_text(json.dumps(_jsonable(summary), indent=2))
+    except OSError as exc:
+        print(f"offboard {command}: {path} not written: {_os_reason(exc)}", file=sys.stderr)
+        files["summary"] = None
+
+
+def _rewrite_csv(rec: Record, path: Path, t_s: float, command: str) -> list[dict]:
+    """flight.csv again, complete (`t` filled in), through a temporary file: a full disk leaves the
+    live one as it was. The loss, as a logging_lost entry, when it cannot be written."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        rec.write_csv(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        reason = _os_reason(exc)
+        print(f"offboard {command}: {path} not rewritten at the end ({reason}); kept as flown", file=sys.stderr)
+        return [{"file": CSV, "t_s": t_s, "reason": reason}]
+    return []
+
+
+def _os_reason(exc: OSError) -> str:
+    return exc.strerror.lower() if exc.strerror else str(exc)
 
 
 def truth_summary(scn: Record) -> dict | None:

@@ -150,7 +150,7 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
     adds keys to the summary (offboard sim adds the in-process comparison); producer_factory: the
     runner's (offboard identify --connect flies its excitation with it)."""
-    from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
+    from offboard.flight_log import CSV, TLOG, FlightCsv, FlightDisplay, default_log_dir, write_json, write_records
     from offboard.link.link import Link
     from offboard.runner import Outcome, Runner
 
@@ -161,7 +161,10 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
     display = FlightDisplay(quiet=quiet)
     try:
-        result = Runner(cfg, settings, link, display=display, producer_factory=producer_factory).run()
+        runner = Runner(
+            cfg, settings, link, display=display, producer_factory=producer_factory, records=FlightCsv(log_dir / CSV)
+        )
+        result = runner.run()
     finally:
         display.close()
         link.close()

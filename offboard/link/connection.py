@@ -33,6 +33,7 @@ SOURCE_SYSTEM = 245
 SOURCE_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_PERIOD_S = 1.0
 MAX_MESSAGES_PER_RECEIVE = 10000  # a flood cannot keep receive() from returning
+TLOG_FLUSH_S = 1.0  # a crash of our process loses at most this much of the tlog
 RETRYABLE_CONNECT_ERRNOS = (errno.ECONNREFUSED, errno.ECONNRESET, errno.ETIMEDOUT, errno.EHOSTUNREACH, None)
 
 Handler = Callable[[Any, float], object]  # f(msg, rx_s); what it returns is ignored
@@ -40,6 +41,14 @@ Handler = Callable[[Any, float], object]  # f(msg, rx_s); what it returns is ign
 
 class LinkError(Exception):
     """The connection cannot be opened or has failed; the message is one line for the user."""
+
+
+@dataclass(frozen=True)
+class LogFailure:
+    """The tlog could not be written (a full disk): logging stopped there, the link goes on."""
+
+    t_mono_s: float
+    reason: str
 
 
 @dataclass
@@ -84,6 +93,8 @@ class Connection:
         self.conn: Any = None  # the pymavlink connection
         self.mav: Any = None  # its MAVLink encoder (sequence numbers, signing)
         self._tlog: Any = None
+        self.tlog_failure: LogFailure | None = None
+        self._tlog_flushed_s = -math.inf
         self.vehicle: HeartbeatInfo | None = None  # newest heartbeat of the vehicle
         self.target_system = 0
         self.target_component = 0
@@ -125,7 +136,14 @@ class Connection:
         if self.tlog_path is not None:
             # written here for both directions (pymavlink's own logfile misses UDP input); open
             # for the connection's lifetime, closed by close()
-            self._tlog = open(self.tlog_path, "wb")  # noqa: SIM115
+            try:
+                self._tlog = self._open_tlog()
+            except OSError as exc:
+                self.tlog_failure = LogFailure(self.clock(), _reason(exc))
+
+    def _open_tlog(self) -> Any:
+        """The tlog's file (a test replaces this with a size-limited one)."""
+        return open(self.tlog_path, "wb")  # type: ignore[arg-type]
 
     def _connect(self) -> Any:
         """A pymavlink connection to the endpoint (its type is pymavlink's, untyped)."""
@@ -188,7 +206,30 @@ class Connection:
 
     def _log(self, buf: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1.0e6) & ~3) + buf)
+            try:
+                self._tlog.write(struct.pack(">Q", int(time.time() * 1.0e6) & ~3) + buf)
+                if self.clock() - self._tlog_flushed_s >= TLOG_FLUSH_S:
+                    self.flush_tlog()
+            except OSError as exc:
+                self._tlog_failed(exc)
+
+    def flush_tlog(self) -> None:
+        """Hand what the tlog has buffered to the OS (a crash of our process then loses none of it)."""
+        if self._tlog is not None:
+            try:
+                self._tlog.flush()
+            except OSError as exc:
+                self._tlog_failed(exc)
+            self._tlog_flushed_s = self.clock()
+
+    def _tlog_failed(self, exc: OSError) -> None:
+        """A failed tlog write (ENOSPC, EFBIG, EIO) stops the tlog, never the link."""
+        tlog, self._tlog = self._tlog, None
+        self.tlog_failure = LogFailure(self.clock(), _reason(exc))
+        try:
+            tlog.close()
+        except OSError:
+            pass
 
     def time_boot_ms(self) -> int:
         return int((self.clock() - self._t0) * 1000.0)

@@ -220,7 +220,8 @@ class Handover:
 
 def failsafe_abort(report: FaultReport, engaged: bool) -> Abort:
     """How a failsafe ends the run."""
-    outcome = Outcome.INTERRUPTED if report.fault is Fault.INTERRUPTED else Outcome.FAILSAFE
+    outcomes = {Fault.INTERRUPTED: Outcome.INTERRUPTED, Fault.INTERNAL_ERROR: Outcome.INTERNAL_ERROR}
+    outcome = outcomes.get(report.fault, Outcome.FAILSAFE)
     words = report.fault.value.replace("_", " ")
     if not engaged:
         return Abort(outcome, f"{words} before the flight: {report.detail}")

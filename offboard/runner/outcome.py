@@ -18,6 +18,7 @@ class Fault(str, Enum):
     NON_FINITE = "non_finite_command"
     ESTIMATOR_RESET = "estimator_reset"  # the vehicle's estimate jumped in flight
     INTERRUPTED = "interrupted"
+    INTERNAL_ERROR = "internal_error"  # an exception in our own loop (a bug, the law, a record writer)
 
 
 DIVERGED = (Fault.OUT_OF_BOUNDS, Fault.NON_FINITE)  # the controller itself gave up (Table 2 "diverged")
@@ -29,6 +30,7 @@ class Outcome(str, Enum):
     REFUSED = "refused"  # the vehicle refused to arm, to change mode or a parameter
     NO_CONNECTION = "no_connection"
     INTERRUPTED = "interrupted"
+    INTERNAL_ERROR = "internal_error"  # our own process failed; the safe action was commanded first
 
 
 EXIT_CODES = {
@@ -36,6 +38,7 @@ EXIT_CODES = {
     Outcome.NO_CONNECTION: 3,
     Outcome.REFUSED: 4,
     Outcome.FAILSAFE: 5,
+    Outcome.INTERNAL_ERROR: 6,
     Outcome.INTERRUPTED: 130,
 }
 EXIT_CODE_SIGTERM = 143  # an interruption by SIGTERM rather than SIGINT

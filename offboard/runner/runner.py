@@ -19,12 +19,13 @@ from offboard.runner.flight import FlightControl, SetpointProducer, StepFn
 from offboard.runner.handover import Handover, failsafe_abort
 from offboard.runner.journal import Display, Journal, SignalWatch
 from offboard.runner.monitor import FaultFound, Monitor, Tick
-from offboard.runner.outcome import EXIT_CODE_SIGTERM, EXIT_CODES, Abort, FaultReport, FlightResult, Outcome
+from offboard.runner.outcome import EXIT_CODE_SIGTERM, EXIT_CODES, Abort, Fault, FaultReport, FlightResult, Outcome
 from offboard.runner.pacing import make_pacer
 from offboard.runner.params import ChangedParams
 from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import EngageStep, FlightPlan, make_plan
 from offboard.runner.readiness import Anchoring, at_start_now, wait_ready
+from offboard.runner.recording import Recording, RecordSink
 from offboard.runner.settings import Baseline, RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
@@ -62,6 +63,7 @@ class Runner:
     display: optional progress (offboard.flight_log.FlightDisplay: events and a status line).
     producer_factory: another setpoint producer for the flight (the excitation of `offboard
     identify --connect`, offboard.runner.excitation); the phases and failsafes stay the same.
+    records: where each cycle's record is written at once (offboard.runner.recording; FlightCsv).
     """
 
     def __init__(
@@ -75,6 +77,7 @@ class Runner:
         clock: Callable[[], float] = time.monotonic,
         handle_signals: bool = True,
         producer_factory: ProducerFactory | None = None,
+        records: RecordSink | None = None,
     ):
         self.cfg = cfg
         self.producer_factory = producer_factory
@@ -83,10 +86,11 @@ class Runner:
         self.step_fn = step_fn
         self.handle_signals = handle_signals
         self.journal = Journal(clock, display)
+        self.recording = Recording(records, self.journal, link.connection)
         self.signals = SignalWatch(urgent=lambda: self._phase is Phase.HANDOVER)
         self.changed_params = ChangedParams(link, self.journal)
         self.timing = Timing()
-        self.rows: list[CycleRecord] = []
+        self.rows: list[CycleRecord] = self.recording.rows  # one per cycle flown, written as they come
         self.fault: FaultReport | None = None
         self._phase = Phase.SETUP
         self._flight: _Flight | None = None
@@ -114,6 +118,9 @@ class Runner:
                 engaged = self._phase in FLYING or self._phase is Phase.HANDOVER
                 outcome, reason = (Outcome.FAILSAFE if engaged else Outcome.NO_CONNECTION), str(exc)
                 self.journal.note("abort", reason)
+            except Exception as exc:  # a bug outside the flight loop (that one's is a failsafe)
+                outcome, reason = Outcome.INTERNAL_ERROR, _internal_error(self, exc)
+            self.recording.close()
             self._enter(Phase.DONE)
             return self._result(outcome, reason)
         finally:
@@ -220,12 +227,17 @@ class Runner:
             self.s, self.link, self.journal.clock, self.timing, lambda: self.signals.received is not None
         )
         while True:
-            tick = pacer.wait()
-            found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name)
-            if found is None and tick.state is not None:
-                found, done = self._cycle(f, tick, tick.state)
-                if done:
-                    return None, tick.now_s
+            try:
+                tick = pacer.wait()
+                found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name)
+                if found is None and tick.state is not None:
+                    found, done = self._cycle(f, tick, tick.state)
+                    if done:
+                        return None, tick.now_s
+            except (Abort, LinkError):
+                raise
+            except Exception as exc:  # our own fault (the law, a record writer, a bug): the safe action
+                return FaultFound(Fault.INTERNAL_ERROR, one_line(exc)), self.journal.clock()
             if found is not None:
                 return found, tick.now_s
 
@@ -254,7 +266,7 @@ class Runner:
         answer = f.engage.check(now)
         if answer is Answer.RETRY:  # the vehicle never flew it: call the flight off until resent
             self._enter(Phase.ENGAGE)
-            self.rows.clear()
+            self.recording.clear()
             f.stream.send(f.control.safe_setpoint(state), now, flying=False)
             return None, False
         if answer is Answer.CONFIRMED:
@@ -274,7 +286,7 @@ class Runner:
 
     def _start_flight(self, f: _Flight, state: VehicleState) -> None:
         phase, text = f.control.start(state)
-        self.rows.clear()
+        self.recording.clear()
         self._enter(phase)
         self.journal.log("fly", text)
 
@@ -292,10 +304,10 @@ class Runner:
             self.journal.log("fly", note)
         if step.record is None or step.setpoint is None or step.fault is not None:
             if step.record is not None:
-                self.rows.append(step.record)  # the state that ended the flight
+                self.recording.keep(f.control.scenario_t0_s, step.record)  # the state that ended the flight
             return step.fault, False
         if step.finished:
-            self.rows.append(replace(step.record, compute_s=0.0))
+            self.recording.keep(f.control.scenario_t0_s, replace(step.record, compute_s=0.0))
             return None, True
         sent = f.stream.send(step.setpoint, tick.now_s, flying=True)
         compute_s = sent.encoded_s - started[0]
@@ -304,7 +316,7 @@ class Runner:
         self.timing.send_s.append(sent.sent_s - sent.encoded_s)
         self.timing.telemetry_age_s.append(max(state.ages_s(tick.now_s)))
         record = replace(step.record, compute_s=compute_s)
-        self.rows.append(record)
+        self.recording.keep(f.control.scenario_t0_s, record)
         if self.journal.display is not None:
             self.journal.status(f.control.status(record))
         return None, False
@@ -343,3 +355,26 @@ class Runner:
             j.clock() - j.t0_s,
             j.t0_s,
         )
+
+
+def _internal_error(runner: Runner, exc: Exception) -> str:
+    """An exception escaped a phase outside the flight loop: the safe action when none was taken
+    yet (a vehicle we fly or armed), best effort; the reason, one line."""
+    reason = f"internal error: {one_line(exc)}"
+    runner.journal.note("abort", reason)
+    f, phase = runner._flight, runner.phase
+    if f is None or runner.fault is not None or not (phase in FLYING or phase is Phase.ENGAGE):
+        return reason
+    try:
+        runner._failsafe(f, FaultFound(Fault.INTERNAL_ERROR, one_line(exc)), runner.journal.clock())
+    except Abort:
+        pass
+    except Exception as again:  # the failsafe itself failed: nothing more we can command
+        runner.journal.note("abort", f"the safe action failed too: {one_line(again)}")
+    return reason
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line for the user: its type and its first line."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__

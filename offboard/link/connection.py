@@ -210,7 +210,7 @@ class Connection:
                 self._tlog.write(struct.pack(">Q", int(time.time() * 1.0e6) & ~3) + buf)
                 if self.clock() - self._tlog_flushed_s >= TLOG_FLUSH_S:
                     self.flush_tlog()
-            except OSError as exc:
+            except Exception as exc:  # the tlog never takes the link down with it
                 self._tlog_failed(exc)
 
     def flush_tlog(self) -> None:
@@ -218,17 +218,18 @@ class Connection:
         if self._tlog is not None:
             try:
                 self._tlog.flush()
-            except OSError as exc:
+            except Exception as exc:
                 self._tlog_failed(exc)
             self._tlog_flushed_s = self.clock()
 
-    def _tlog_failed(self, exc: OSError) -> None:
-        """A failed tlog write (ENOSPC, EFBIG, EIO) stops the tlog, never the link."""
+    def _tlog_failed(self, exc: Exception) -> None:
+        """A failed tlog write (ENOSPC, EFBIG, EIO, or a bug) stops the tlog, never the link."""
         tlog, self._tlog = self._tlog, None
-        self.tlog_failure = LogFailure(self.clock(), _reason(exc))
+        reason = _reason(exc) if isinstance(exc, OSError) else f"{type(exc).__name__}: {_reason(exc)}"
+        self.tlog_failure = LogFailure(self.clock(), reason)
         try:
             tlog.close()
-        except OSError:
+        except Exception:
             pass
 
     def time_boot_ms(self) -> int:

@@ -4,7 +4,8 @@ Connects, checks, arms, takes off, flies the configured reference inside the con
 then holds or lands (runner.end_action). Writes the flight's records to --log-dir. An unreachable
 endpoint, a refusal by the vehicle or a config that cannot be flown ends with one line on stderr
 and a non-zero exit code: 2 usage or config, 3 no connection, 4 refused by the vehicle,
-5 failsafe, 130 / 143 interrupted by SIGINT / SIGTERM.
+5 failsafe, 6 internal error (the safe action commanded first), 130 / 143 interrupted by SIGINT /
+SIGTERM.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ EPILOG = """connection strings:
   MAVSDK:    udp://:14540, udpin://0.0.0.0:14540, tcp://HOST:PORT, serial:///dev/ttyACM0:57600
 
 exit codes: 0 flown, 2 usage/config, 3 no connection, 4 refused by the vehicle, 5 failsafe,
-            130/143 interrupted"""
+            6 internal error (hold / land commanded first), 130/143 interrupted"""
 
 
 def register(sub) -> None:

@@ -28,7 +28,7 @@ def register(sub) -> None:
         "on top, land; the config's [identify] table). Prints the models; writes them as an "
         "[inner_loop] TOML table and PNGs.",
         epilog="exit codes (--connect): 0 flown and fitted, 2 usage/config/fit, 3 no connection, "
-        "4 refused by the vehicle, 5 failsafe, 130/143 interrupted",
+        "4 refused by the vehicle, 5 failsafe, 6 internal error, 130/143 interrupted",
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--from-tlog", metavar="TLOG", help="a recorded flight: its flight.tlog, or the log directory")

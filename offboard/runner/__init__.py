@@ -30,6 +30,10 @@ detects it (handover.Handover.act_on_fault):
     state outside the bounds' domain        stop streaming + failsafe action
     non-finite command / invalid setpoint   never sent; stop streaming + failsafe action
     Ctrl-C / SIGTERM                        stop streaming + failsafe action, exit 130 / 143
+    an exception in our own loop            stop streaming + failsafe action, exit 6 (internal_error)
+
+The records go out as they are made (recording.Recording): a crash loses at most the last second,
+and a failed write (a full disk) stops that log, not the flight.
 
 `runner.Runner` runs the phases in that order and is the one place the phase changes.
 """

@@ -358,18 +358,28 @@ class Runner:
 
 
 def _internal_error(runner: Runner, exc: Exception) -> str:
-    """An exception escaped a phase outside the flight loop: the safe action when none was taken
-    yet (a vehicle we fly or armed), best effort; the reason, one line."""
+    """An exception escaped a phase outside the flight loop (set-up, hand-over, a failsafe's own
+    confirmation): the safe action, best effort, when none was taken yet and the vehicle is ours
+    (engaging, flying, or handed over but not yet shown holding or landing); the reason, one line."""
     reason = f"internal error: {one_line(exc)}"
     runner.journal.note("abort", reason)
     f, phase = runner._flight, runner.phase
-    if f is None or runner.fault is not None or not (phase in FLYING or phase is Phase.ENGAGE):
+    if f is None or runner.fault is not None or phase not in (*FLYING, Phase.ENGAGE, Phase.HANDOVER):
         return reason
+    ap, hb = f.vehicle.autopilot, runner.link.connection.vehicle
+    if (
+        phase is Phase.HANDOVER
+        and hb is not None
+        and any(ap.same_mode(hb.custom_mode, m) for m in (ap.hold_mode, ap.land_mode))
+    ):
+        return reason  # the end of the flight's hold or land is already flying
+    engaged = phase is not Phase.ENGAGE
     try:
-        runner._failsafe(f, FaultFound(Fault.INTERNAL_ERROR, one_line(exc)), runner.journal.clock())
-    except Abort:
-        pass
-    except Exception as again:  # the failsafe itself failed: nothing more we can command
+        found = FaultFound(Fault.INTERNAL_ERROR, one_line(exc))
+        runner.fault, sent = f.handover.act_on_fault(found, phase, runner.journal.clock(), engaged, f.ours_on_ground)
+        if engaged:
+            f.handover.confirm_failsafe(runner.fault, sent)
+    except Exception as again:  # the safe action itself failed: nothing more we can command
         runner.journal.note("abort", f"the safe action failed too: {one_line(again)}")
     return reason
 

@@ -37,6 +37,7 @@ from offboard.link.mav import mavutil
 from offboard.link.modes import PX4_HOLD
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from offboard.runner.cycle import CycleRecord
+from offboard.runner.handover import Handover
 from offboard.runner.outcome import EXIT_CODES, Fault
 from offboard.runner.phases import Phase
 from sim.vehicle_process import SimVehicle, free_port
@@ -204,6 +205,22 @@ def test_exception_in_the_record_writer_commands_hold(tmp_path):
     assert summary["exit_code"] == 6 and summary["failsafe"]["fault"] == "internal_error"
     assert len(csv_rows(log_dir / CSV)) == len(result.rows) == FAULT_AT_CYCLE
     assert json.loads((log_dir / "summary.json").read_text())["outcome"] == "internal_error"
+
+
+def test_exception_at_the_hand_over_still_commands_hold(tmp_path, monkeypatch):
+    """A bug after streaming stopped but before the end of the flight's mode was sent: the vehicle
+    would be left in OFFBOARD without setpoints; the safe action is commanded instead."""
+
+    def broken_end_of_flight(self):
+        raise KeyError("injected bug at the hand-over")
+
+    monkeypatch.setattr(Handover, "end_of_flight", broken_end_of_flight)
+    result, _runner, proxy, log_dir, _cfg, _s = fly(tmp_path)
+    assert result.outcome is Outcome.INTERNAL_ERROR and result.exit_code == 6
+    assert_one_line(result.reason, "internal error: KeyError: 'injected bug at the hand-over'")
+    assert result.fault.fault is Fault.INTERNAL_ERROR and result.fault.phase == "handover"
+    assert_hold_commanded(result, proxy)
+    assert len(csv_rows(log_dir / CSV)) == len(result.rows) >= DURATION_S * 100 - 1
 
 
 def test_full_disk_degrades_logging_not_flight(tmp_path):

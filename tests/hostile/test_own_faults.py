@@ -387,3 +387,50 @@ def _record() -> CycleRecord:
         age_position_s=0.0,
         age_attitude_s=0.0,
     )
+
+
+def tlog_last_wall_s(path: Path) -> float:
+    """The tlog timestamp (wall clock) of the newest complete message on disk."""
+    newest = -math.inf
+    m = mavutil().mavlink_connection(str(path))
+    while True:
+        msg = m.recv_msg()
+        if msg is None:
+            break
+        newest = max(newest, getattr(msg, "_timestamp", -math.inf))
+    m.close()
+    return newest
+
+
+def test_a_killed_runner_leaves_all_but_the_last_second(tmp_path):
+    """The crash nothing can catch (SIGKILL, the OOM killer), in real time: the files on disk lack at
+    most the last second of the flight."""
+    cfg = write_config(tmp_path / "c.toml", runner=RUNNER)
+    log_dir = tmp_path / "log"
+    with SimVehicle("px4", cfg, "best", spawn="hover", lockstep=False) as v:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "offboard_cli", "fly", "--connect", v.connect, "--config", str(cfg)]
+            + ["--log-dir", str(log_dir)],
+            cwd=tmp_path,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            started = None
+            for line in iter(proc.stderr.readline, ""):
+                if "flight started" in line:
+                    started = time.monotonic()
+                    break
+            assert started is not None
+            time.sleep(2.5)
+            flown_s, killed_wall_s = time.monotonic() - started, time.time()
+            proc.kill()
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.stderr.close()
+    rows = csv_rows(log_dir / CSV)
+    assert rows and flown_s - rows[-1]["t_flight"] <= LOST_AT_MOST_S, (flown_s, rows[-1]["t_flight"])
+    assert killed_wall_s - tlog_last_wall_s(log_dir / TLOG) <= LOST_AT_MOST_S

@@ -4,7 +4,8 @@ Connects, checks, arms, takes off, flies the configured reference inside the con
 then holds or lands (runner.end_action). Writes the flight's records to --log-dir. An unreachable
 endpoint, a refusal by the vehicle or a config that cannot be flown ends with one line on stderr
 and a non-zero exit code: 2 usage or config, 3 no connection, 4 refused by the vehicle,
-5 failsafe, 130 / 143 interrupted by SIGINT / SIGTERM.
+5 failsafe, 6 internal error (the safe action commanded first), 130 / 143 interrupted by SIGINT /
+SIGTERM.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ EPILOG = """connection strings:
   MAVSDK:    udp://:14540, udpin://0.0.0.0:14540, tcp://HOST:PORT, serial:///dev/ttyACM0:57600
 
 exit codes: 0 flown, 2 usage/config, 3 no connection, 4 refused by the vehicle, 5 failsafe,
-            130/143 interrupted"""
+            6 internal error (hold / land commanded first), 130/143 interrupted"""
 
 
 def register(sub) -> None:
@@ -153,7 +154,7 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
     adds keys to the summary (offboard sim adds the in-process comparison); producer_factory: the
     runner's (offboard identify --connect flies its excitation with it)."""
-    from offboard.flight_log import TLOG, FlightDisplay, default_log_dir, write_json, write_records
+    from offboard.flight_log import CSV, TLOG, FlightCsv, FlightDisplay, default_log_dir, write_json, write_records
     from offboard.link.link import Link
     from offboard.runner import Outcome, Runner
 
@@ -164,7 +165,10 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
     display = FlightDisplay(quiet=quiet)
     try:
-        result = Runner(cfg, settings, link, display=display, producer_factory=producer_factory).run()
+        runner = Runner(
+            cfg, settings, link, display=display, producer_factory=producer_factory, records=FlightCsv(log_dir / CSV)
+        )
+        result = runner.run()
     finally:
         display.close()
         link.close()

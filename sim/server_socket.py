@@ -35,7 +35,7 @@ def parse_hostport(text: str) -> tuple[str, int]:
 
 
 class Transport(str, Enum):
-    UDP = "udp"  # bind (host, port), send to a default target and to whoever last sent to us
+    UDP = "udp"  # bind (host, port), send to the target and to whoever last sent to us
     TCP = "tcp"  # listen on (host, port), one client at a time
 
 
@@ -80,7 +80,8 @@ class ServerSocket:
         self.codec.robust_parsing = True
         self._sock: socket.socket | None = None
         self._listen: socket.socket | None = None
-        self._peer: tuple[str, int] | None = spec.target
+        self._peer: tuple[str, int] | None = spec.target  # UDP: the last valid sender; TCP: the client
+        self._target: tuple[str, int] | None = spec.target  # resolved by start(), to compare with senders
         self._batch: list[bytes] | None = None
         self._out = bytearray()  # TCP: whole frames not yet taken by the socket
         self.bound: tuple[str, int] | None = None
@@ -97,6 +98,9 @@ class ServerSocket:
             s.setblocking(False)
             self._sock = s
             self.bound = s.getsockname()[:2]
+            if self.spec.target is not None:
+                self._target = (socket.gethostbyname(self.spec.target[0]), self.spec.target[1])
+                self._peer = self._target
         elif self.spec.kind == Transport.TCP:
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -185,8 +189,9 @@ class ServerSocket:
                 self._decode(data, out)
                 self._reset_partial()
                 if len(out) > n_before:
-                    # answer whoever last sent a valid (and, with a key, signed) frame, as PX4's
-                    # UDP link does; garbage or rejected frames cannot redirect the telemetry
+                    # also answer whoever last sent a valid (and, with a key, signed) frame;
+                    # garbage or rejected frames cannot redirect the telemetry, and no sender can
+                    # take it from the configured target (`_udp_destinations`)
                     self._peer = addr[:2]
         else:
             for _ in range(64):
@@ -301,14 +306,25 @@ class ServerSocket:
             self.counters["sent"] += 1
             self.pump()
             return
-        try:
-            if self._peer is not None:
-                self._sock.sendto(data, self._peer)
-            self.counters["sent"] += 1
-        except (BlockingIOError, InterruptedError):
-            self.counters["send_dropped"] += 1
-        except OSError:
-            self.counters["send_error"] += 1
+        for dest in self._udp_destinations():
+            try:
+                self._sock.sendto(data, dest)
+                self.counters["sent"] += 1
+            except (BlockingIOError, InterruptedError):
+                self.counters["send_dropped"] += 1
+            except OSError:
+                self.counters["send_error"] += 1
+
+    def _udp_destinations(self) -> tuple[tuple[str, int], ...]:
+        """The configured target always (PX4 SITL's `-o` remote port: the runner listens there),
+        and the last valid sender when it is another address (a GCS or script talking to us). A
+        local client streaming frames at the vehicle so cannot starve the target of telemetry."""
+        target, peer = self._target, self._peer
+        if target is None:
+            return () if peer is None else (peer,)
+        if peer is None or peer == target:
+            return (target,)
+        return (target, peer)
 
     def pump(self) -> None:
         """Write as much of the TCP backlog as the socket takes now."""

@@ -44,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 32 bytes as 64 hex digits"
     )
+    p.add_argument(
+        "--signing-state",
+        default=None,
+        metavar="FILE",
+        help="keep the signing timestamp in FILE across restarts (replayed frames stay refused)",
+    )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--udp-bind", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14580")
     p.add_argument("--udp-target", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14540")
@@ -119,6 +125,7 @@ def options_from_args(args):
             raise UserError("--signing-key must be hexadecimal") from None
         if len(key) != 32:
             raise UserError(f"--signing-key must be 32 bytes (64 hex digits), got {len(key)} bytes")
+    signing_state = _signing_state(args.signing_state, key)
     udp = args.udp_bind is not None or args.udp_target is not None
     if args.tcp is not None and udp:
         raise UserError("give either --tcp or --udp-bind/--udp-target, not both")
@@ -139,9 +146,31 @@ def options_from_args(args):
         sysid=args.sysid,
         server_socket=spec,
         signing_key=key,
+        signing_state=signing_state,
         status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
         status_stream=sys.stdout if args.status_interval > 0 else None,
     )
+
+
+def _signing_state(text: str | None, key: bytes | None):
+    """The --signing-state path, checked now so that a bad file is one line, not a traceback."""
+    from pathlib import Path
+
+    from offboard.errors import UserError
+    from sim.signing_state import load_timestamp
+
+    if text is None:
+        return None
+    if key is None:
+        raise UserError("--signing-state needs --signing-key")
+    path = Path(text)
+    if path.is_dir():
+        raise UserError(f"--signing-state {text}: is a directory")
+    try:
+        load_timestamp(path)
+    except ValueError as exc:
+        raise UserError(f"--signing-state: {exc}") from None
+    return path
 
 
 def run(args) -> int:

@@ -6,7 +6,11 @@ wrong length, truncated at the end of a datagram, a missing / wrong / replayed s
 counted in `counters` by reason and dropped. With a signing key, outgoing frames are signed and
 incoming frames must carry a valid signature with a timestamp newer than the last one seen on
 their (link, system, component) stream, as pymavlink's signing code checks; only RADIO_STATUS may
-arrive unsigned (the same exception PX4 and ArduPilot make for radios).
+arrive unsigned (the same exception PX4 and ArduPilot make for radios). A stream seen for the first
+time must not be older than the vehicle's own timestamp at start (the wall clock, or the timestamp
+kept in the signing state file across restarts, whichever is later: `sim.signing_state`), so that
+signed frames captured before a restart are refused: pymavlink alone accepts a new stream up to a
+minute old.
 """
 
 from __future__ import annotations
@@ -17,11 +21,12 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 from enum import Enum
+from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-# seconds from the Unix epoch to 2015-01-01, the origin of MAVLink signing timestamps
-_SIGNING_EPOCH_S = 1420070400
+from sim import signing_state
+
 _MAX_DATAGRAM = 65535
 MAX_BATCH_BYTES = 1400  # below a typical MTU
 MAX_TCP_BACKLOG = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
@@ -70,7 +75,14 @@ class ServerSocket:
     """Socket + codec. `start()` opens the socket; `receive()` returns decoded messages; `send(msg)`
     encodes (and signs) one message to the current peer."""
 
-    def __init__(self, spec: SocketSpec, sysid: int, compid: int, signing_key: bytes | None = None):
+    def __init__(
+        self,
+        spec: SocketSpec,
+        sysid: int,
+        compid: int,
+        signing_key: bytes | None = None,
+        signing_state_path: Path | None = None,
+    ):
         self.spec = spec
         self.sysid = sysid
         self.compid = compid
@@ -85,6 +97,9 @@ class ServerSocket:
         self._batch: list[bytes] | None = None
         self._out = bytearray()  # TCP: whole frames not yet taken by the socket
         self.bound: tuple[str, int] | None = None
+        self.signing_state_path = signing_state_path
+        self._signing_floor = 0  # a new signed stream older than this is refused
+        self._signing_saved_wall_s = -1e18
         if signing_key is not None:
             self._setup_signing(signing_key)
 
@@ -113,6 +128,7 @@ class ServerSocket:
             raise ValueError(f"unknown endpoint kind {self.spec.kind!r}")
 
     def close(self) -> None:
+        self.save_signing_state()
         for s in (self._sock, self._listen):
             if s is not None:
                 try:
@@ -145,7 +161,9 @@ class ServerSocket:
         sg.secret_key = key
         sg.sign_outgoing = True
         sg.link_id = 0
-        sg.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100000)
+        stored = 0 if self.signing_state_path is None else signing_state.load_timestamp(self.signing_state_path)
+        sg.timestamp = max(signing_state.wall_clock_timestamp(), stored + 1)
+        self._signing_floor = sg.timestamp
         sg.allow_unsigned_callback = self._allow_unsigned
         check = self.codec.check_signature
 
@@ -154,12 +172,27 @@ class ServerSocket:
             link_id = msgbuf[-13]
             ts = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
             last = sg.stream_timestamps.get((link_id, src_system, src_component))
+            if last is None and ts < self._signing_floor:
+                self.counters["rejected_replayed"] += 1  # signed before this vehicle started
+                return False
             ok = _check(msgbuf, src_system, src_component)
             if not ok:
                 self.counters["rejected_replayed" if last is not None and ts <= last else "rejected_bad_signature"] += 1
             return ok
 
         self.codec.check_signature = counted_check
+
+    def save_signing_state(self, force: bool = True) -> None:
+        """Keep the signing timestamp (with a state file): at close, and at most SAVE_PERIOD_S
+        apart while frames arrive (`receive`)."""
+        if self.signing_state_path is None or self.signing_key is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._signing_saved_wall_s < signing_state.SAVE_PERIOD_S:
+            return
+        self._signing_saved_wall_s = now
+        if not signing_state.save_timestamp(self.signing_state_path, self.codec.signing.timestamp):
+            self.counters["signing_state_save_error"] += 1
 
     def _allow_unsigned(self, codec, msg_id: int) -> bool:
         if msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS:
@@ -205,6 +238,8 @@ class ServerSocket:
                     self._drop_client()
                     break
                 self._decode(data, out)
+        if out:
+            self.save_signing_state(force=False)
         return out
 
     def _decode(self, data: bytes, out: list) -> None:

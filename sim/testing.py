@@ -81,6 +81,7 @@ class VehicleThread:
         connect: bool = True,
         preset: str | None = None,
         lockstep_idle_s: float = 1.0,
+        signing_state: Path | None = None,
     ):
         """lockstep_idle_s: wall time without a setpoint before lockstep falls back to real time.
         Longer than the vehicle's 75 ms default because the test client shares this process (and a
@@ -95,6 +96,7 @@ class VehicleThread:
             sysid=sysid,
             signing_key=signing_key,
             lockstep_idle_s=lockstep_idle_s,
+            signing_state=signing_state,
         )
         self.client_key = client_key
         self.connect = connect

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -75,6 +76,7 @@ class VehicleOptions:
     compid: int = 1
     server_socket: SocketSpec = SocketSpec(Transport.UDP, ("127.0.0.1", 14580), ("127.0.0.1", 14540))
     signing_key: bytes | None = None
+    signing_state: Path | None = None  # where the signing timestamp is kept across restarts
     lockstep_idle_s: float = 0.075
     status_interval_s: float = 5.0
     status_stream: object = None  # file for status lines; None = no status lines
@@ -234,7 +236,9 @@ class Vehicle:
         self.airframe = airframe
         self._home = Home(self.vp.home_lat_deg, self.vp.home_lon_deg, self.vp.home_alt_m, sp.home_ned_m)
         self._battery = Battery(self.vp.battery_capacity_mah)
-        self.server_socket = ServerSocket(options.server_socket, options.sysid, options.compid, options.signing_key)
+        self.server_socket = ServerSocket(
+            options.server_socket, options.sysid, options.compid, options.signing_key, options.signing_state
+        )
         self.handlers = MessageHandlers(self)
         # flight state
         self.step_count = 0

@@ -3,7 +3,10 @@
 It opens the port (TCP: connecting with retries), signs what it sends when given a key, writes both
 directions to the .tlog, sends our own HEARTBEAT once a second, counts what it sees, and tracks the
 vehicle's heartbeat (the first autopilot heartbeat fixes the target system; messages from other
-systems are dropped). Every other message is handed to the subscribers of its type: the command
+systems are dropped). Over UDP it also pins the vehicle's address: once that heartbeat has come
+from one source address, datagrams from any other address are dropped unread and counted (said
+once through `on_note`), so a local sender cannot pose as the vehicle with its system id nor
+redirect our setpoints. Every other message is handed to the subscribers of its type: the command
 client, the parameter client and the telemetry (see `offboard.link.link`).
 
 Nothing here blocks for longer than it is asked to: `receive(timeout_s)` waits on the socket with
@@ -17,6 +20,7 @@ import math
 import select
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +37,8 @@ SOURCE_SYSTEM = 245
 SOURCE_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_PERIOD_S = 1.0
 MAX_MESSAGES_PER_RECEIVE = 10000  # a flood cannot keep receive() from returning
+MAX_FOREIGN_DATAGRAMS_PER_READ = 1000  # nor can a flood from another address
+UDP_MAX_DATAGRAM = 65535
 RETRYABLE_CONNECT_ERRNOS = (errno.ECONNREFUSED, errno.ECONNRESET, errno.ETIMEDOUT, errno.EHOSTUNREACH, None)
 
 Handler = Callable[[Any, float], object]  # f(msg, rx_s); what it returns is ignored
@@ -50,6 +56,7 @@ class LinkCounters:
     unsigned_rejected: int = 0
     signed_unchecked: int = 0  # signed messages received while we have no key
     setpoints_sent: int = 0
+    foreign_source_dropped: int = 0  # UDP datagrams from an address other than the pinned vehicle's
 
 
 def _quiet_tcp(conn) -> None:
@@ -92,6 +99,9 @@ class Connection:
         self._any_handlers: list[Handler] = []
         self._last_heartbeat_sent = -math.inf
         self._t0 = clock()
+        self.vehicle_address: tuple[str, int] | None = None  # UDP: pinned by the vehicle's first heartbeat
+        self.on_note: Callable[[str], None] | None = None  # one-line notes for the caller's log
+        self._udp_queue: deque = deque()  # (message, source address) parsed from one datagram
 
     # -- open / close -------------------------------------------------------------------------
     def open(self, timeout_s: float = 10.0) -> None:
@@ -217,12 +227,17 @@ class Connection:
         Returns the number of messages handled."""
         if self.conn is None:
             raise LinkError("link is closed")
-        if timeout_s > 0:
+        if timeout_s > 0 and not self._udp_queue:
             self._wait_readable(timeout_s)
         n = 0
+        udp = self.endpoint.transport in (Transport.UDP_IN, Transport.UDP_OUT) and hasattr(self.conn, "port")
         while n < MAX_MESSAGES_PER_RECEIVE:
+            addr = None
             try:
-                msg = self.conn.recv_msg()
+                if udp:
+                    msg, addr = self._next_udp_message()
+                else:
+                    msg = self.conn.recv_msg()
             except OSError as exc:
                 if getattr(exc, "errno", None) in (errno.EAGAIN, errno.EWOULDBLOCK):
                     break
@@ -232,8 +247,58 @@ class Connection:
             if msg is None:
                 break
             n += 1
-            self._dispatch(msg)
+            self._dispatch(msg, addr)
         return n
+
+    def _next_udp_message(self) -> tuple[Any, tuple[str, int] | None]:
+        """(message, source address) of the next message over UDP, (None, None) when none waits.
+        A datagram is parsed whole so that each message is known by the address it came from
+        (pymavlink's recv_msg reads a datagram per message and loses that)."""
+        conn = self.conn
+        foreign = 0
+        while not self._udp_queue:
+            data, addr = conn.port.recvfrom(UDP_MAX_DATAGRAM)
+            if not data:
+                return None, None
+            addr = (addr[0], addr[1])
+            if self.vehicle_address is not None and addr != self.vehicle_address:
+                self._foreign_datagram(addr)
+                foreign += 1
+                if foreign >= MAX_FOREIGN_DATAGRAMS_PER_READ:
+                    return None, None
+                continue
+            if getattr(conn, "udp_server", False) and self.vehicle_address is None:
+                conn.clients.add(addr)  # as pymavlink's udpin: answer whoever sent
+                conn.clients_last_alive[addr] = time.time()
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            m = conn.mav.parse_char(data)
+            while m is not None:
+                conn.post_message(m)
+                self._udp_queue.append((m, addr))
+                m = conn.mav.parse_char(b"")
+        return self._udp_queue.popleft()
+
+    def _foreign_datagram(self, addr: tuple[str, int]) -> None:
+        self.counters.foreign_source_dropped += 1
+        if self.counters.foreign_source_dropped == 1:
+            self._note(
+                f"ignoring MAVLink from {addr[0]}:{addr[1]}: the vehicle is pinned at "
+                f"{self.vehicle_address[0]}:{self.vehicle_address[1]}"  # type: ignore[index]
+            )
+
+    def _note(self, text: str) -> None:
+        if self.on_note is not None:
+            self.on_note(text)
+
+    def _pin(self, addr: tuple[str, int]) -> None:
+        """From now on only addr is the vehicle (and, listening, the only address we send to)."""
+        self.vehicle_address = addr
+        conn = self.conn
+        if getattr(conn, "udp_server", False):
+            conn.clients = {addr}
+            conn.clients_last_alive = {addr: time.time()}
+        self._udp_queue = deque(item for item in self._udp_queue if item[1] == addr)
 
     def _wait_readable(self, timeout_s: float) -> None:
         fd = getattr(self.conn, "fd", None)
@@ -245,7 +310,7 @@ class Connection:
         except (OSError, ValueError):
             time.sleep(timeout_s)
 
-    def _dispatch(self, msg) -> None:
+    def _dispatch(self, msg, addr: tuple[str, int] | None = None) -> None:
         rx = self.clock()
         kind = msg.get_type()
         if kind == "BAD_DATA":
@@ -257,7 +322,7 @@ class Connection:
         if self.signing_key is None and len(buf) > 2 and buf[0] == 0xFD and buf[2] & mav.MAVLINK_IFLAG_SIGNED:
             self.counters.signed_unchecked += 1
         if kind == "HEARTBEAT":
-            if not self._on_heartbeat(msg, rx):
+            if not self._on_heartbeat(msg, rx, addr):
                 return
         elif self.target_system and msg.get_srcSystem() != self.target_system:
             return  # another system on the link (a GCS, a second vehicle)
@@ -266,13 +331,15 @@ class Connection:
         for handler in self._any_handlers:
             handler(msg, rx)
 
-    def _on_heartbeat(self, msg, rx: float) -> bool:
+    def _on_heartbeat(self, msg, rx: float, addr: tuple[str, int] | None = None) -> bool:
         """Track the vehicle's heartbeat; False for a heartbeat that is not an autopilot's."""
         hb = heartbeat_info(msg, rx)
         if not is_autopilot_heartbeat(hb):
             return False
         if self.target_system == 0:
             self.target_system, self.target_component = hb.sysid, hb.compid
+            if addr is not None:
+                self._pin(addr)
         if hb.sysid == self.target_system and hb.compid == self.target_component:
             self.vehicle = hb
         return True

@@ -9,7 +9,11 @@ Sources (chosen per autopilot, see `autopilot`):
 
 Each part keeps the vehicle's timestamp (s, from time_usec or time_boot_ms) and the monotonic time
 it was received, so that the runner can use the vehicle's clock (lockstep) and measure ages.
-Non-finite or non-unit values are dropped and counted, never passed on.
+Non-finite or non-unit values are dropped and counted, never passed on. So is a sample older than
+(or as old as) the newest of its message type by the vehicle's own timestamp: a link that reorders
+datagrams must not put an old state in front of the controller (`stale`); a jump back of more than
+CLOCK_RESTART_S is the vehicle's clock starting again (a reboot) and is taken, counted in
+`clock_restarts`.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ from offboard.control.types import TranslationalState
 from offboard.link.truth import TRUTH_TYPES, GroundTruth
 
 QUAT_VALID_TOLERANCE = 1e-2  # float32 quaternions on the wire; anything further off is garbage
+# a vehicle timestamp this far behind the newest is a restarted clock, not a late datagram: a
+# reordering link delays by a few telemetry periods (tens of ms), a reboot goes back by the uptime
+CLOCK_RESTART_S = 1.0
 
 # the messages `Telemetry.handle` reads (the link subscribes it to these)
 MESSAGE_TYPES = (
@@ -171,12 +178,27 @@ class Telemetry:
         self.rejected = 0  # samples dropped as invalid
         self.rejected_reason = ""
         self.samples = 0
+        self.stale = 0  # samples dropped as older than the newest of their type
+        self.clock_restarts = 0
+        self._newest_t_s: dict[str, float] = {}  # per message type, the vehicle's timestamp
+
+    def _is_stale(self, kind: str, t_vehicle_s: float) -> bool:
+        """True (counted) for a sample not newer than the newest of its type; else it becomes it."""
+        newest = self._newest_t_s.get(kind)
+        if newest is not None and t_vehicle_s <= newest:
+            if newest - t_vehicle_s <= CLOCK_RESTART_S:
+                self.stale += 1
+                return True
+            self.clock_restarts += 1
+        self._newest_t_s[kind] = t_vehicle_s
+        return False
 
     def set_source(self, source: Source) -> None:
         if source != self.source:
             self.source = source
             self.position = None
             self.attitude = None
+            self._newest_t_s.clear()
 
     def _reject(self, exc: Exception) -> None:
         self.rejected += 1
@@ -208,6 +230,8 @@ class Telemetry:
             self._reject(exc)
             return False
         t = msg.time_usec * 1e-6
+        if self._is_stale("ODOMETRY", t):
+            return False
         self.position = PositionSample(t, rx_s, pos, vel)
         self.attitude = AttitudeSample(t, rx_s, R, rate)
         self.samples += 1
@@ -219,7 +243,10 @@ class Telemetry:
         except ValueError as exc:
             self._reject(exc)
             return False
-        self.position = PositionSample(msg.time_boot_ms * 1e-3, rx_s, pos, vel)
+        t = msg.time_boot_ms * 1e-3
+        if self._is_stale("LOCAL_POSITION_NED", t):
+            return False
+        self.position = PositionSample(t, rx_s, pos, vel)
         self.samples += 1
         return True
 
@@ -231,7 +258,10 @@ class Telemetry:
         except ValueError as exc:
             self._reject(exc)
             return False
-        self.attitude = AttitudeSample(msg.time_boot_ms * 1e-3, rx_s, R, rate)
+        t = msg.time_boot_ms * 1e-3
+        if self._is_stale("ATTITUDE_QUATERNION", t):
+            return False
+        self.attitude = AttitudeSample(t, rx_s, R, rate)
         return True
 
     def _status(self, kind: str, msg, rx_s: float) -> None:

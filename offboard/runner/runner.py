@@ -83,6 +83,7 @@ class Runner:
         self.step_fn = step_fn
         self.handle_signals = handle_signals
         self.journal = Journal(clock, display)
+        link.connection.on_note = lambda text: self.journal.log("link", text)
         self.signals = SignalWatch(urgent=lambda: self._phase is Phase.HANDOVER)
         self.changed_params = ChangedParams(link, self.journal)
         self.timing = Timing()

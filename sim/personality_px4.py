@@ -116,6 +116,27 @@ def land_speed_m_s(v: VehicleView) -> float:
 MAX_TAKEOFF_HEIGHT_M = 1000.0
 
 
+def takeoff_altitude(v: VehicleView, alt_amsl_m: float) -> tuple[float | None, tuple[StatusText, ...], Decision | None]:
+    """NAV_TAKEOFF's param7 as PX4's Navigator reads it (`Takeoff::set_takeoff_position`): NaN means
+    MIS_TAKEOFF_ALT above home (None), a target below home + MIS_TAKEOFF_ALT is raised to it (with
+    PX4's "Using minimum takeoff altitude" when more than 0.1 m below). PX4 puts any other float
+    straight into its setpoint; here an infinite one, or one more than MAX_TAKEOFF_HEIGHT_M above
+    home, is a DENIED refusal (the third item) instead of a climb without limit."""
+    if math.isnan(alt_amsl_m):
+        return None, (), None
+    min_height_m = float(v.params.get("MIS_TAKEOFF_ALT"))
+    height_m = alt_amsl_m - v.home.alt_m
+    if not math.isfinite(height_m) or height_m > MAX_TAKEOFF_HEIGHT_M:
+        text = f"Takeoff denied: {height_m:.6g} m above home (limit {MAX_TAKEOFF_HEIGHT_M:.0f} m)"
+        return None, (), Decision(mav.MAV_RESULT_DENIED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
+    if height_m >= min_height_m:
+        return alt_amsl_m, (), None
+    texts: tuple[StatusText, ...] = ()
+    if height_m < min_height_m - 0.1:
+        texts = (StatusText(mav.MAV_SEVERITY_CRITICAL, f"Using minimum takeoff altitude: {min_height_m:.2f} m"),)
+    return v.home.alt_m + min_height_m, texts, None
+
+
 def _refused(text: str) -> Decision:
     """PX4's commander refuses with TEMPORARILY_REJECTED and says why in a CRITICAL STATUSTEXT."""
     return Decision(mav.MAV_RESULT_TEMPORARILY_REJECTED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
@@ -240,26 +261,6 @@ class Px4Personality:
             takeoff=Takeoff(max(target, v.pos_enu_m[2]), float(v.params.get("MPC_TKO_SPEED"))),
         )
 
-    def _takeoff_command(self, v: VehicleView, alt_amsl_m: float) -> Decision:
-        """NAV_TAKEOFF as PX4's Navigator reads param7 (`Takeoff::set_takeoff_position`): NaN means
-        MIS_TAKEOFF_ALT above home, a target below home + MIS_TAKEOFF_ALT is raised to it (with
-        PX4's "Using minimum takeoff altitude" when more than 0.1 m below). PX4 puts the float
-        straight into its setpoint; here an infinite one, or one more than
-        MAX_TAKEOFF_HEIGHT_M above home, is DENIED instead of climbing without limit."""
-        if math.isnan(alt_amsl_m):
-            return replace(self._takeoff(v, None), result=mav.MAV_RESULT_ACCEPTED)
-        min_height_m = float(v.params.get("MIS_TAKEOFF_ALT"))
-        height_m = alt_amsl_m - v.home.alt_m
-        if not math.isfinite(height_m) or height_m > MAX_TAKEOFF_HEIGHT_M:
-            text = f"Takeoff denied: altitude {alt_amsl_m:.6g} m is {height_m:.6g} m above home (limit {MAX_TAKEOFF_HEIGHT_M:.0f} m)"
-            return Decision(mav.MAV_RESULT_DENIED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
-        texts: tuple[StatusText, ...] = ()
-        if height_m < min_height_m:
-            if height_m < min_height_m - 0.1:
-                texts = (StatusText(mav.MAV_SEVERITY_CRITICAL, f"Using minimum takeoff altitude: {min_height_m:.2f} m"),)
-            alt_amsl_m = v.home.alt_m + min_height_m
-        return replace(self._takeoff(v, alt_amsl_m), result=mav.MAV_RESULT_ACCEPTED, texts=texts)
-
     def request_mode(self, v: VehicleView, main: int, sub: int) -> Decision:
         """The answer to a mode request: entering it when accepted, a refusal with its text when not."""
         if main == Px4MainMode.AUTO and sub == 0:
@@ -291,7 +292,8 @@ class Px4Personality:
                 return Decision(mav.MAV_RESULT_DENIED)
             return self.request_mode(v, int(p[1]), int(p[2]))
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
-            return self._takeoff_command(v, p[6])
+            alt_amsl_m, texts, refusal = takeoff_altitude(v, p[6])
+            return refusal or replace(self._takeoff(v, alt_amsl_m), result=mav.MAV_RESULT_ACCEPTED, texts=texts)
         if cmd == mav.MAV_CMD_NAV_LAND:
             return replace(self._mode(v, PX4_LAND), result=mav.MAV_RESULT_ACCEPTED)
         if cmd == mav.MAV_CMD_DO_SET_HOME:

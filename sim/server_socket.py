@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import errno
 import socket
-import time
 from collections import Counter
 from dataclasses import dataclass
 from enum import Enum
@@ -97,9 +96,8 @@ class ServerSocket:
         self._batch: list[bytes] | None = None
         self._out = bytearray()  # TCP: whole frames not yet taken by the socket
         self.bound: tuple[str, int] | None = None
-        self.signing_state_path = signing_state_path
+        self._signing_file = signing_state.SigningStateFile(signing_state_path)
         self._signing_floor = 0  # a new signed stream older than this is refused
-        self._signing_saved_wall_s = -1e18
         if signing_key is not None:
             self._setup_signing(signing_key)
 
@@ -161,9 +159,7 @@ class ServerSocket:
         sg.secret_key = key
         sg.sign_outgoing = True
         sg.link_id = 0
-        stored = 0 if self.signing_state_path is None else signing_state.load_timestamp(self.signing_state_path)
-        sg.timestamp = max(signing_state.wall_clock_timestamp(), stored + 1)
-        self._signing_floor = sg.timestamp
+        sg.timestamp = self._signing_floor = self._signing_file.start_timestamp()
         sg.allow_unsigned_callback = self._allow_unsigned
         check = self.codec.check_signature
 
@@ -185,13 +181,7 @@ class ServerSocket:
     def save_signing_state(self, force: bool = True) -> None:
         """Keep the signing timestamp (with a state file): at close, and at most SAVE_PERIOD_S
         apart while frames arrive (`receive`)."""
-        if self.signing_state_path is None or self.signing_key is None:
-            return
-        now = time.monotonic()
-        if not force and now - self._signing_saved_wall_s < signing_state.SAVE_PERIOD_S:
-            return
-        self._signing_saved_wall_s = now
-        if not signing_state.save_timestamp(self.signing_state_path, self.codec.signing.timestamp):
+        if self.signing_key is not None and not self._signing_file.save(self.codec.signing.timestamp, force):
             self.counters["signing_state_save_error"] += 1
 
     def _allow_unsigned(self, codec, msg_id: int) -> bool:
@@ -341,7 +331,7 @@ class ServerSocket:
             self.counters["sent"] += 1
             self.pump()
             return
-        for dest in self._udp_destinations():
+        for dest in udp_destinations(self._target, self._peer):
             try:
                 self._sock.sendto(data, dest)
                 self.counters["sent"] += 1
@@ -349,17 +339,6 @@ class ServerSocket:
                 self.counters["send_dropped"] += 1
             except OSError:
                 self.counters["send_error"] += 1
-
-    def _udp_destinations(self) -> tuple[tuple[str, int], ...]:
-        """The configured target always (PX4 SITL's `-o` remote port: the runner listens there),
-        and the last valid sender when it is another address (a GCS or script talking to us). A
-        local client streaming frames at the vehicle so cannot starve the target of telemetry."""
-        target, peer = self._target, self._peer
-        if target is None:
-            return () if peer is None else (peer,)
-        if peer is None or peer == target:
-            return (target,)
-        return (target, peer)
 
     def pump(self) -> None:
         """Write as much of the TCP backlog as the socket takes now."""
@@ -383,6 +362,23 @@ class ServerSocket:
     @property
     def backlog_bytes(self) -> int:
         return len(self._out)
+
+
+def udp_destinations(target: tuple[str, int] | None, peer: tuple[str, int] | None) -> tuple[tuple[str, int], ...]:
+    """Where UDP frames go: the configured target always (PX4 SITL's remote port: the runner
+    listens there), and the last valid sender when it is another address (a GCS or a script
+    talking to us). A local client streaming frames at the vehicle so cannot starve the target."""
+    if target is None:
+        return () if peer is None else (peer,)
+    if peer is None or peer == target:
+        return (target,)
+    return (target, peer)
+
+
+def vehicle_socket(options) -> ServerSocket:
+    """The server socket of a vehicle's options (sim.vehicle.VehicleOptions)."""
+    o = options
+    return ServerSocket(o.server_socket, o.sysid, o.compid, o.signing_key, o.signing_state)
 
 
 def _reason_key(reason: str) -> str:

@@ -54,3 +54,27 @@ def save_timestamp(path: Path, timestamp: int) -> bool:
     except OSError:
         return False
     return True
+
+
+class SigningStateFile:
+    """Where one vehicle keeps its signing timestamp (path None: nowhere, the wall clock alone)."""
+
+    def __init__(self, path: Path | None):
+        self.path = path
+        self._saved_mono_s = -float("inf")
+
+    def start_timestamp(self) -> int:
+        """The timestamp to start from: the wall clock's or one past the stored one, the later."""
+        stored = -1 if self.path is None else load_timestamp(self.path)
+        return max(wall_clock_timestamp(), stored + 1)
+
+    def save(self, timestamp: int, force: bool = True) -> bool:
+        """Store it (unless force is False and the last save is under SAVE_PERIOD_S old); False
+        when the disk refused."""
+        if self.path is None:
+            return True
+        now = time.monotonic()
+        if not force and now - self._saved_mono_s < SAVE_PERIOD_S:
+            return True
+        self._saved_mono_s = now
+        return save_timestamp(self.path, timestamp)

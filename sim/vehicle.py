@@ -56,7 +56,7 @@ from sim.personality import Behaviour, Decision, Personality
 from sim.personality_ardupilot import ArduPilotPersonality
 from sim.personality_px4 import Px4Personality
 from sim.serve_loop import ServeLoop
-from sim.server_socket import ServerSocket, SocketSpec, Transport
+from sim.server_socket import SocketSpec, Transport, vehicle_socket
 from sim.setpoint import ExternalSetpoint
 from sim.streams import AttitudeTargetReport
 
@@ -236,9 +236,7 @@ class Vehicle:
         self.airframe = airframe
         self._home = Home(self.vp.home_lat_deg, self.vp.home_lon_deg, self.vp.home_alt_m, sp.home_ned_m)
         self._battery = Battery(self.vp.battery_capacity_mah)
-        self.server_socket = ServerSocket(
-            options.server_socket, options.sysid, options.compid, options.signing_key, options.signing_state
-        )
+        self.server_socket = vehicle_socket(options)
         self.handlers = MessageHandlers(self)
         # flight state
         self.step_count = 0

@@ -21,7 +21,7 @@ from types import SimpleNamespace
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
-from runner_support import LOOPBACK, wait_until
+from runner_support import LOOPBACK, MSG_ODOMETRY, frames_of, wait_until
 
 from offboard import config
 from offboard.link.connection import Connection
@@ -301,3 +301,120 @@ def test_a_bad_signing_state_file_is_one_line_and_exit_2(tmp_path):
             timeout=30,
         )
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+
+
+# ---- a link that reorders telemetry -----------------------------------------------------------
+
+
+class SwapProxy:
+    """runner <-> proxy <-> vehicle over UDP. Of the datagrams carrying ODOMETRY from the vehicle,
+    mode "swap" delivers every two in the opposite order (the first is held until the second has
+    gone, at most HOLD_S), "drop" drops every second one (the same samples lost, none late), "pass"
+    forwards them all. Everything else passes at once. Frames are parsed by hand."""
+
+    HOLD_S = 0.05
+
+    def __init__(self, runner_port: int, mode: str):
+        self.runner_port, self.mode = runner_port, mode
+        self.to_vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_vehicle.bind((LOOPBACK, 0))
+        self.to_runner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_runner.bind((LOOPBACK, 0))
+        self.vehicle_side_port = self.to_vehicle.getsockname()[1]
+        self.vehicle_addr = None
+        self.swapped = 0
+        self._held: tuple[float, bytes] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="swap-proxy", daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(2.0)
+        self.to_vehicle.close()
+        self.to_runner.close()
+
+    def _to_runner(self, data: bytes) -> None:
+        self.to_runner.sendto(data, (LOOPBACK, self.runner_port))
+
+    def _from_vehicle(self, data: bytes, now: float) -> None:
+        if self.mode == "pass" or not any(msgid == MSG_ODOMETRY for msgid, *_ in frames_of(data)):
+            self._to_runner(data)
+        elif self._held is None:
+            self._held = (now, data)
+        else:
+            if self.mode == "swap":  # the second on time, then the first, late
+                self._to_runner(data)
+                self._to_runner(self._held[1])
+            self._held = None  # "drop": the first went on time (_run), the second is lost
+            self.swapped += 1
+
+    def _run(self) -> None:
+        socks = [self.to_vehicle, self.to_runner]
+        while not self._stop.is_set():
+            r, _, _ = select.select(socks, [], [], 0.005)
+            now = time.monotonic()
+            for s in r:
+                try:
+                    data, addr = s.recvfrom(65536)
+                except OSError:
+                    continue
+                if s is self.to_vehicle:
+                    self.vehicle_addr = addr
+                    self._from_vehicle(data, now)
+                elif self.vehicle_addr is not None:
+                    self.to_vehicle.sendto(data, self.vehicle_addr)
+            if self._held is not None and self.mode == "drop":
+                self._to_runner(self._held[1])  # the first of a pair on time; the second is dropped
+                self._held = (now, b"")
+            if self._held is not None and self._held[1] and now - self._held[0] > self.HOLD_S:
+                self._to_runner(self._held[1])
+                self._held = None
+
+
+def fly_through(mode: str, duration_s: float = 12.0):
+    from runner_support import PAPER
+
+    from offboard.flight_log import metrics_of
+    from offboard.link.link import Link
+    from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
+    from sim.vehicle_process import SimVehicle
+
+    cfg = config.load(PAPER, "best")
+    port = free_port()
+    with (
+        SwapProxy(port, mode) as proxy,
+        SimVehicle("px4", PAPER, "best", spawn="hover", lockstep=False, udp_target_port=proxy.vehicle_side_port),
+    ):
+        link = Link(parse_endpoint(f"udpin:{LOOPBACK}:{port}"))
+        try:
+            settings = RunnerSettings.from_config(cfg, pacing=Pacing.REALTIME, duration_s=duration_s)
+            result = Runner(cfg, settings, link).run()
+        finally:
+            link.close()
+    assert result.outcome is Outcome.COMPLETED, result.reason
+    m, _rec, _scn = metrics_of(result, cfg)
+    return SimpleNamespace(
+        rms_m=m["rms_position_error_m"],
+        steady_m=max(abs(e) for e in m["steady_state_error_m"]),
+        swapped=proxy.swapped,
+        stale=link.telemetry.stale,
+    )
+
+
+def test_a_link_that_swaps_adjacent_telemetry_datagrams_costs_no_more_than_losing_the_late_ones():
+    """Real time, PX4 personality, the paper's scenario for 12 s. Every second ODOMETRY datagram
+    arrives after the next one: the late sample is dropped by its timestamp (before, it replaced
+    the newer state, and the RMS error rose from ~0.03 mm to ~17 mm). A late sample is no use to
+    a controller that does not extrapolate, so the figure to hold is that of the same link losing
+    those samples instead: measured 0.50 / 0.51 mm RMS, 8.7 / 9.1 mm steady state (swapped: 0.54 /
+    0.90 mm, 8.8 / 9.4 mm)."""
+    lost = fly_through("drop")
+    late = fly_through("swap")
+    assert late.swapped > 500 and late.stale >= 0.95 * late.swapped  # every late sample discarded
+    assert lost.stale == 0
+    assert late.steady_m <= 1.5 * lost.steady_m
+    assert late.rms_m <= 3e-3  # 17 mm when late samples overwrote newer ones

@@ -103,6 +103,11 @@ class Decision:
 
 NOTHING = Decision()
 
+# a NAV_TAKEOFF target further above home than this is refused by both personalities (neither
+# autopilot has such a limit of its own besides an optional geofence; an unbounded climb is no
+# answer to a bad float: the vehicle climbed to 1e30 m before)
+MAX_TAKEOFF_HEIGHT_M = 1000.0
+
 
 class VehicleView(Protocol):
     """What a personality may read of the vehicle, and the one thing it may do: count an event."""

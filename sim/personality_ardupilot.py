@@ -37,6 +37,7 @@ from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import CopterMode, copter_mode_name
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
+    MAX_TAKEOFF_HEIGHT_M,
     NOTHING,
     Arming,
     Behaviour,
@@ -270,7 +271,9 @@ class ArduPilotPersonality:
                 return Decision(mav.MAV_RESULT_FAILED)
             return self.request_mode(v, int(p[1]))
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
-            if v.custom_mode != CopterMode.GUIDED or not v.armed or not v.landed or not math.isfinite(p[6]):
+            if v.custom_mode != CopterMode.GUIDED or not v.armed or not v.landed:
+                return Decision(mav.MAV_RESULT_FAILED)
+            if not math.isfinite(p[6]) or p[6] > MAX_TAKEOFF_HEIGHT_M:  # param7: m above home
                 return Decision(mav.MAV_RESULT_FAILED)
             speed = float(v.params.get("WPNAV_SPEED_UP")) / 100.0
             takeoff = Takeoff(v.ground_z_enu_m + max(0.0, p[6]), speed)

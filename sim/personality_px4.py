@@ -47,6 +47,7 @@ from offboard.link.modes import (
 )
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
+    MAX_TAKEOFF_HEIGHT_M,
     NOTHING,
     Arming,
     Behaviour,
@@ -109,11 +110,6 @@ def land_speed_m_s(v: VehicleView) -> float:
         float(p.get("MPC_Z_VEL_MAX_DN")),
         float(p.get("MPC_Z_V_AUTO_DN")),
     )
-
-
-# a NAV_TAKEOFF target further above home than this is refused (PX4 has no such limit of its own
-# besides an optional geofence, GF_MAX_VER_DIST; an unbounded climb is no answer to a bad float)
-MAX_TAKEOFF_HEIGHT_M = 1000.0
 
 
 def takeoff_altitude(v: VehicleView, alt_amsl_m: float) -> tuple[float | None, tuple[StatusText, ...], Decision | None]:

@@ -28,7 +28,8 @@ from offboard.link.connection import Connection
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.telemetry import CLOCK_RESTART_S, Telemetry
 from sim import signing_state
-from sim.personality_px4 import MAX_TAKEOFF_HEIGHT_M, PX4_HOLD, PX4_TAKEOFF
+from sim.personality import MAX_TAKEOFF_HEIGHT_M
+from sim.personality_px4 import PX4_HOLD, PX4_TAKEOFF
 from sim.server_socket import SocketSpec, Transport
 from sim.testing import VehicleThread, command_ack, command_long, free_port, until, wait_heartbeat
 from sim.vehicle import Vehicle, VehicleOptions
@@ -89,6 +90,22 @@ def test_takeoff_below_the_minimum_is_raised_to_mis_takeoff_alt_as_px4_does():
         assert abs(v.takeoff_z_enu_m - (home_z_enu_m + 2.5)) < 1e-6
         assert until(lambda: v.custom_mode == PX4_HOLD, 8.0)
         assert abs(v.pos_enu_m[2] - (home_z_enu_m + 2.5)) < 0.2
+
+
+def test_ardupilot_takeoff_to_an_infinite_or_absurd_height_fails():
+    from offboard.link.modes import CopterMode
+
+    with VehicleThread("ardupilot") as vt:
+        c, v = vt.client, vt.vehicle
+        wait_heartbeat(c)
+        ack = command_ack(c, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.GUIDED)
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
+        for height_m in (1e30, math.inf, math.nan, MAX_TAKEOFF_HEIGHT_M + 1.0):
+            ack = command_ack(c, TAKEOFF, 0, 0, 0, 0, 0, 0, height_m)
+            assert ack.result == mav.MAV_RESULT_FAILED, height_m
+        assert v.landed and v.pos_enu_m[2] < 0.05
+        assert command_ack(c, TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == mav.MAV_RESULT_ACCEPTED
 
 
 # ---- the vehicle's telemetry goes to its target ------------------------------------------------

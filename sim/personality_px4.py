@@ -47,6 +47,7 @@ from offboard.link.modes import (
 )
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
+    MAX_TAKEOFF_HEIGHT_M,
     NOTHING,
     Arming,
     Behaviour,
@@ -109,6 +110,27 @@ def land_speed_m_s(v: VehicleView) -> float:
         float(p.get("MPC_Z_VEL_MAX_DN")),
         float(p.get("MPC_Z_V_AUTO_DN")),
     )
+
+
+def takeoff_altitude(v: VehicleView, alt_amsl_m: float) -> tuple[float | None, tuple[StatusText, ...], Decision | None]:
+    """NAV_TAKEOFF's param7 as PX4's Navigator reads it (`Takeoff::set_takeoff_position`): NaN means
+    MIS_TAKEOFF_ALT above home (None), a target below home + MIS_TAKEOFF_ALT is raised to it (with
+    PX4's "Using minimum takeoff altitude" when more than 0.1 m below). PX4 puts any other float
+    straight into its setpoint; here an infinite one, or one more than MAX_TAKEOFF_HEIGHT_M above
+    home, is a DENIED refusal (the third item) instead of a climb without limit."""
+    if math.isnan(alt_amsl_m):
+        return None, (), None
+    min_height_m = float(v.params.get("MIS_TAKEOFF_ALT"))
+    height_m = alt_amsl_m - v.home.alt_m
+    if not math.isfinite(height_m) or height_m > MAX_TAKEOFF_HEIGHT_M:
+        text = f"Takeoff denied: {height_m:.6g} m above home (limit {MAX_TAKEOFF_HEIGHT_M:.0f} m)"
+        return None, (), Decision(mav.MAV_RESULT_DENIED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
+    if height_m >= min_height_m:
+        return alt_amsl_m, (), None
+    texts: tuple[StatusText, ...] = ()
+    if height_m < min_height_m - 0.1:
+        texts = (StatusText(mav.MAV_SEVERITY_CRITICAL, f"Using minimum takeoff altitude: {min_height_m:.2f} m"),)
+    return v.home.alt_m + min_height_m, texts, None
 
 
 def _refused(text: str) -> Decision:
@@ -266,7 +288,8 @@ class Px4Personality:
                 return Decision(mav.MAV_RESULT_DENIED)
             return self.request_mode(v, int(p[1]), int(p[2]))
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
-            return replace(self._takeoff(v, p[6] if math.isfinite(p[6]) else None), result=mav.MAV_RESULT_ACCEPTED)
+            alt_amsl_m, texts, refusal = takeoff_altitude(v, p[6])
+            return refusal or replace(self._takeoff(v, alt_amsl_m), result=mav.MAV_RESULT_ACCEPTED, texts=texts)
         if cmd == mav.MAV_CMD_NAV_LAND:
             return replace(self._mode(v, PX4_LAND), result=mav.MAV_RESULT_ACCEPTED)
         if cmd == mav.MAV_CMD_DO_SET_HOME:

@@ -6,22 +6,26 @@ wrong length, truncated at the end of a datagram, a missing / wrong / replayed s
 counted in `counters` by reason and dropped. With a signing key, outgoing frames are signed and
 incoming frames must carry a valid signature with a timestamp newer than the last one seen on
 their (link, system, component) stream, as pymavlink's signing code checks; only RADIO_STATUS may
-arrive unsigned (the same exception PX4 and ArduPilot make for radios).
+arrive unsigned (the same exception PX4 and ArduPilot make for radios). A stream seen for the first
+time must not be older than the vehicle's own timestamp at start (the wall clock, or the timestamp
+kept in the signing state file across restarts, whichever is later: `sim.signing_state`), so that
+signed frames captured before a restart are refused: pymavlink alone accepts a new stream up to a
+minute old.
 """
 
 from __future__ import annotations
 
 import errno
 import socket
-import time
 from collections import Counter
 from dataclasses import dataclass
 from enum import Enum
+from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-# seconds from the Unix epoch to 2015-01-01, the origin of MAVLink signing timestamps
-_SIGNING_EPOCH_S = 1420070400
+from sim import signing_state
+
 _MAX_DATAGRAM = 65535
 MAX_BATCH_BYTES = 1400  # below a typical MTU
 MAX_TCP_BACKLOG = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
@@ -35,7 +39,7 @@ def parse_hostport(text: str) -> tuple[str, int]:
 
 
 class Transport(str, Enum):
-    UDP = "udp"  # bind (host, port), send to a default target and to whoever last sent to us
+    UDP = "udp"  # bind (host, port), send to the target and to whoever last sent to us
     TCP = "tcp"  # listen on (host, port), one client at a time
 
 
@@ -70,7 +74,14 @@ class ServerSocket:
     """Socket + codec. `start()` opens the socket; `receive()` returns decoded messages; `send(msg)`
     encodes (and signs) one message to the current peer."""
 
-    def __init__(self, spec: SocketSpec, sysid: int, compid: int, signing_key: bytes | None = None):
+    def __init__(
+        self,
+        spec: SocketSpec,
+        sysid: int,
+        compid: int,
+        signing_key: bytes | None = None,
+        signing_state_path: Path | None = None,
+    ):
         self.spec = spec
         self.sysid = sysid
         self.compid = compid
@@ -80,10 +91,13 @@ class ServerSocket:
         self.codec.robust_parsing = True
         self._sock: socket.socket | None = None
         self._listen: socket.socket | None = None
-        self._peer: tuple[str, int] | None = spec.target
+        self._peer: tuple[str, int] | None = spec.target  # UDP: the last valid sender; TCP: the client
+        self._target: tuple[str, int] | None = spec.target  # resolved by start(), to compare with senders
         self._batch: list[bytes] | None = None
         self._out = bytearray()  # TCP: whole frames not yet taken by the socket
         self.bound: tuple[str, int] | None = None
+        self._signing_file = signing_state.SigningStateFile(signing_state_path)
+        self._signing_floor = 0  # a new signed stream older than this is refused
         if signing_key is not None:
             self._setup_signing(signing_key)
 
@@ -97,6 +111,9 @@ class ServerSocket:
             s.setblocking(False)
             self._sock = s
             self.bound = s.getsockname()[:2]
+            if self.spec.target is not None:
+                self._target = (socket.gethostbyname(self.spec.target[0]), self.spec.target[1])
+                self._peer = self._target
         elif self.spec.kind == Transport.TCP:
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -109,6 +126,7 @@ class ServerSocket:
             raise ValueError(f"unknown endpoint kind {self.spec.kind!r}")
 
     def close(self) -> None:
+        self.save_signing_state()
         for s in (self._sock, self._listen):
             if s is not None:
                 try:
@@ -141,7 +159,7 @@ class ServerSocket:
         sg.secret_key = key
         sg.sign_outgoing = True
         sg.link_id = 0
-        sg.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100000)
+        sg.timestamp = self._signing_floor = self._signing_file.start_timestamp()
         sg.allow_unsigned_callback = self._allow_unsigned
         check = self.codec.check_signature
 
@@ -150,12 +168,21 @@ class ServerSocket:
             link_id = msgbuf[-13]
             ts = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
             last = sg.stream_timestamps.get((link_id, src_system, src_component))
+            if last is None and ts < self._signing_floor:
+                self.counters["rejected_replayed"] += 1  # signed before this vehicle started
+                return False
             ok = _check(msgbuf, src_system, src_component)
             if not ok:
                 self.counters["rejected_replayed" if last is not None and ts <= last else "rejected_bad_signature"] += 1
             return ok
 
         self.codec.check_signature = counted_check
+
+    def save_signing_state(self, force: bool = True) -> None:
+        """Keep the signing timestamp (with a state file): at close, and at most SAVE_PERIOD_S
+        apart while frames arrive (`receive`)."""
+        if self.signing_key is not None and not self._signing_file.save(self.codec.signing.timestamp, force):
+            self.counters["signing_state_save_error"] += 1
 
     def _allow_unsigned(self, codec, msg_id: int) -> bool:
         if msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS:
@@ -185,8 +212,9 @@ class ServerSocket:
                 self._decode(data, out)
                 self._reset_partial()
                 if len(out) > n_before:
-                    # answer whoever last sent a valid (and, with a key, signed) frame, as PX4's
-                    # UDP link does; garbage or rejected frames cannot redirect the telemetry
+                    # also answer whoever last sent a valid (and, with a key, signed) frame;
+                    # garbage or rejected frames cannot redirect the telemetry, and no sender can
+                    # take it from the configured target (`_udp_destinations`)
                     self._peer = addr[:2]
         else:
             for _ in range(64):
@@ -200,6 +228,8 @@ class ServerSocket:
                     self._drop_client()
                     break
                 self._decode(data, out)
+        if out:
+            self.save_signing_state(force=False)
         return out
 
     def _decode(self, data: bytes, out: list) -> None:
@@ -301,14 +331,14 @@ class ServerSocket:
             self.counters["sent"] += 1
             self.pump()
             return
-        try:
-            if self._peer is not None:
-                self._sock.sendto(data, self._peer)
-            self.counters["sent"] += 1
-        except (BlockingIOError, InterruptedError):
-            self.counters["send_dropped"] += 1
-        except OSError:
-            self.counters["send_error"] += 1
+        for dest in udp_destinations(self._target, self._peer):
+            try:
+                self._sock.sendto(data, dest)
+                self.counters["sent"] += 1
+            except (BlockingIOError, InterruptedError):
+                self.counters["send_dropped"] += 1
+            except OSError:
+                self.counters["send_error"] += 1
 
     def pump(self) -> None:
         """Write as much of the TCP backlog as the socket takes now."""
@@ -332,6 +362,23 @@ class ServerSocket:
     @property
     def backlog_bytes(self) -> int:
         return len(self._out)
+
+
+def udp_destinations(target: tuple[str, int] | None, peer: tuple[str, int] | None) -> tuple[tuple[str, int], ...]:
+    """Where UDP frames go: the configured target always (PX4 SITL's remote port: the runner
+    listens there), and the last valid sender when it is another address (a GCS or a script
+    talking to us). A local client streaming frames at the vehicle so cannot starve the target."""
+    if target is None:
+        return () if peer is None else (peer,)
+    if peer is None or peer == target:
+        return (target,)
+    return (target, peer)
+
+
+def vehicle_socket(options) -> ServerSocket:
+    """The server socket of a vehicle's options (sim.vehicle.VehicleOptions)."""
+    o = options
+    return ServerSocket(o.server_socket, o.sysid, o.compid, o.signing_key, o.signing_state)
 
 
 def _reason_key(reason: str) -> str:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from offboard.link.connection import LogFailure
+from offboard.link.tlog import LogFailure
 from offboard.runner.cycle import CycleRecord
 from offboard.runner.journal import Journal
 
@@ -43,7 +43,8 @@ class LoggingLost:
 class TlogWriter(Protocol):
     """The connection's tlog (offboard.link.connection.Connection)."""
 
-    tlog_failure: LogFailure | None
+    @property
+    def tlog_failure(self) -> LogFailure | None: ...
 
     def flush_tlog(self) -> None: ...
 

@@ -313,7 +313,7 @@ class FakeClock:
 
 def _connection_with_tlog(path: Path, clock: FakeClock) -> Connection:
     c = Connection(parse_endpoint("udpin:127.0.0.1:9"), tlog_path=path, clock=clock)
-    c._tlog = c._open_tlog()  # as open() does, without a socket
+    c.tlog.open(c._open_tlog)  # as open() does, without a socket
     return c
 
 
@@ -343,13 +343,13 @@ def test_a_tlog_writer_that_raises_stops_the_tlog_not_the_link(tmp_path):
 
     clock = FakeClock()
     c = Connection(parse_endpoint("udpin:127.0.0.1:9"), tlog_path=tmp_path / TLOG, clock=clock)
-    c._tlog = Broken()
+    c.tlog.file = Broken()
     clock.t = 2.5
     c._log(b"\xfd" + bytes(40))  # does not raise
     assert c.tlog_failure is not None and c.tlog_failure.t_mono_s == 2.5
     assert c.tlog_failure.reason == "TypeError: injected bug in the tlog writer"
     c._log(b"\xfd" + bytes(40))  # stopped: nothing more is tried
-    assert c._tlog is None
+    assert c.tlog.file is None
 
 
 def test_flight_csv_is_flushed_once_a_second_of_flight_time(tmp_path):

@@ -175,7 +175,9 @@ def px4_land(c) -> None:
 
 
 def test_px4_land_from_75_m_takes_the_time_of_px4s_rule():
-    with vehicle("px4", spawn="hover", speed_up=30.0, vehicle_keys={"ground_below_hover_m": 75.0}) as vt:
+    # 10x real time, not 30x: at 30x a stall of a loaded host is seconds of flight, and this
+    # clean-clone CI run once measured touchdown 1.2 s late (56.45 s) that way
+    with vehicle("px4", spawn="hover", speed_up=10.0, vehicle_keys={"ground_below_hover_m": 75.0}) as vt:
         wait_heartbeat(vt.client)
         t_touch, samples = land_and_record(vt, px4_land)
     expected = px4_rule_time_s(75.0)  # 43.3 s at 1.5 m/s, 4.8 s slowing down, 7.1 s at 0.7 m/s

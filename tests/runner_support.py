@@ -188,3 +188,14 @@ def wait_until(predicate, timeout_s: float, step_s: float = 0.01) -> bool:
             return True
         time.sleep(step_s)
     return predicate()
+
+
+def assert_scenario_flown(scn, duration_s: float, rate_hz: float) -> None:
+    """The scenario record (offboard.flight_log.metrics_of's) covers the whole duration at the
+    rate: from t = 0 to duration_s, one row per period, never more. In lockstep a loaded host can
+    merge a few periods into one (the vehicle steps on a setpoint the runner resends while it
+    waits): up to 1 % of the rows may be missing (seen: 1193 of 1201); the duration may not."""
+    t = scn.column("t")
+    n = int(round(duration_s * rate_hz)) + 1
+    assert abs(t[0]) < 1.0 / rate_hz and t[-1] >= duration_s - 1e-6, (t[0], t[-1])
+    assert 0.99 * n <= len(t) <= n, (len(t), n)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
-from runner_support import ROOT, write_config
+from runner_support import ROOT, assert_scenario_flown, write_config
 from test_runner_phases import AIRBORNE, CFG, S, state
 
 from offboard import config
@@ -242,7 +242,8 @@ def test_ardupilot_baseline_from_the_ground_takes_off_with_nav_takeoff(tmp_path)
     assert order == ["SET_MODE GUIDED accepted", "ARM accepted", "TAKEOFF accepted"]
     assert "landed and disarmed" in " | ".join(texts)
     m, rec, scn = metrics_of(result, cfg)
-    assert (rec.column("phase") == 0).any() and len(scn) == 1201 and not m["bound_violation"]
+    assert (rec.column("phase") == 0).any() and not m["bound_violation"]
+    assert_scenario_flown(scn, 12.0, 100.0)
     assert sent_setpoints(tmp_path / "flight.tlog")["SET_ATTITUDE_TARGET"] == 0
 
 
@@ -260,7 +261,8 @@ def test_px4_baseline_from_the_ground_takes_off_in_offboard():
     texts = " | ".join(e.text for e in result.events)
     assert "SET_MODE OFFBOARD accepted" in texts and "TAKEOFF" not in texts and "landed and disarmed" in texts
     m, rec, scn = metrics_of(result, cfg)
-    assert (rec.column("phase") == 0).any() and len(scn) == 1201 and not m["bound_violation"]
+    assert (rec.column("phase") == 0).any() and not m["bound_violation"]
+    assert_scenario_flown(scn, 12.0, 100.0)
 
 
 def test_leaving_the_bounds_under_the_baseline_holds_in_brake_on_ardupilot(tmp_path):

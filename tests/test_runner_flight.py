@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from runner_support import ROOT, FaultProxy, wait_until
+from runner_support import ROOT, FaultProxy, assert_scenario_flown, wait_until
 
 from offboard import config
 from offboard.flight_log import metrics_of
@@ -45,7 +45,7 @@ def test_ardupilot_personality_paper_scenario():
     assert any("SET_MODE GUIDED_NOGPS accepted" in t for t in texts)
     assert any("vehicle in GUIDED" in t for t in texts) and any("GUID_OPTIONS restored to 0" in t for t in texts)
     m, rec, scn = metrics_of(result, cfg)
-    assert len(scn) == 2001
+    assert_scenario_flown(scn, 20.0, 100.0)
     assert not m["bound_violation"] and m["settling_time_s"] < 1.5
     assert max(abs(e) for e in m["steady_state_error_m"]) < 1e-3  # ~0.1 mm, as in-process
     assert result.info["telemetry_source"] == "local_position_ned+attitude_quaternion"

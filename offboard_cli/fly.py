@@ -101,11 +101,11 @@ def positive(value, name):
     return value
 
 
-def run_fly(args: argparse.Namespace) -> int:
+def link_arguments(args: argparse.Namespace):
+    """(the Endpoint of --connect, the --signing-key bytes or None); a bad one is a UserError."""
     from offboard.errors import UserError
     from offboard.link.endpoint import EndpointError, parse_endpoint
     from offboard.link.mav import parse_signing_key
-    from offboard.runner import Pacing, RunnerSettings
 
     try:
         endpoint = parse_endpoint(args.connect)
@@ -117,6 +117,14 @@ def run_fly(args: argparse.Namespace) -> int:
             key = parse_signing_key(args.signing_key)
         except ValueError as exc:
             raise UserError(f"--signing-key: {exc}") from None
+    return endpoint, key
+
+
+def run_fly(args: argparse.Namespace) -> int:
+    from offboard.errors import UserError
+    from offboard.runner import Pacing, RunnerSettings
+
+    endpoint, key = link_arguments(args)
     positive(args.duration, "--duration")
     longest_s = config_mod.SCHEMA["scenario"]["duration_s"].maximum
     if args.duration is not None and not args.duration <= longest_s:  # as the config's key (NaN too)

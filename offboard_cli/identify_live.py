@@ -21,7 +21,7 @@ from offboard import identify as idf
 from offboard.errors import UserError
 from offboard.excitation import Channel, ExcitationRun, ExcitationSettings
 from offboard.identify_log import Clock, LogError, read_tlog
-from offboard_cli.fly import fly, report
+from offboard_cli.fly import fly, link_arguments, report
 from offboard_cli.identify_common import fit_series, format_fit, write_outputs
 
 
@@ -101,20 +101,9 @@ def excited_text(run: ExcitationRun) -> str:
 
 
 def run_live(args: argparse.Namespace) -> int:
-    from offboard.link.endpoint import EndpointError, parse_endpoint
-    from offboard.link.mav import parse_signing_key
     from offboard.runner import Pacing, RunnerSettings
 
-    try:
-        endpoint = parse_endpoint(args.connect)
-    except EndpointError as exc:
-        raise UserError(f"--connect: {exc}") from None
-    key = None
-    if args.signing_key is not None:
-        try:
-            key = parse_signing_key(args.signing_key)
-        except ValueError as exc:
-            raise UserError(f"--signing-key: {exc}") from None
+    endpoint, key = link_arguments(args)
     cfg, ex = excitation_config(args.config or str(config_mod.DEFAULT_CONFIG), args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, autopilot=args.autopilot)

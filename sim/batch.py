@@ -16,40 +16,8 @@ import numpy as np
 from offboard.config import Config
 from offboard.control.outer_loop import Method
 from offboard.record import COLUMNS
-
-
-@dataclass(frozen=True)
-class LinkImpairment:
-    """What the MAVLink loop does to the in-process loop between the outer law and the vehicle.
-
-    Latencies and jitters in s (jitter: an extra delay drawn uniformly from [0, jitter] per
-    sample, never reordering samples), losses as probabilities per sample: a lost setpoint leaves
-    the vehicle holding the last one it received, a lost telemetry sample leaves the law with the
-    last one it saw. `seed` draws the impairment's own random numbers. The failsafe rules are the
-    runner's and the vehicle's: telemetry older than `stale_telemetry_s` commands a hold, and a
-    setpoint gap longer than `setpoint_timeout_s` is the autopilot's offboard loss; either ends
-    the flight as a failsafe (BatchRecord.failsafe), not as a divergence.
-    """
-
-    telemetry_latency_s: float = 0.0
-    telemetry_jitter_s: float = 0.0
-    telemetry_loss: float = 0.0
-    setpoint_latency_s: float = 0.0
-    setpoint_jitter_s: float = 0.0
-    setpoint_loss: float = 0.0
-    stale_telemetry_s: float = 0.2
-    setpoint_timeout_s: float = 0.5
-    seed: int = 0
-
-    @property
-    def is_ideal(self) -> bool:
-        return (
-            self.telemetry_latency_s == self.telemetry_jitter_s == self.telemetry_loss == 0.0
-            and self.setpoint_latency_s == self.setpoint_jitter_s == self.setpoint_loss == 0.0
-        )
-
-
-IDEAL_LINK = LinkImpairment()
+from sim.closed_loop import run
+from sim.link_impairment import LinkImpairment
 
 
 @dataclass
@@ -86,8 +54,6 @@ def fly_batch_reference(
     progress: Progress | None = None,
 ) -> BatchRecord:
     """Fly each config with the readable reference loop, one after another (slow, exact)."""
-    from sim.closed_loop import run  # here: closed_loop will import this module for LinkImpairment
-
     if impairments is not None and len(impairments) != len(cfgs):
         raise ValueError(f"{len(impairments)} impairments for {len(cfgs)} configs")
     n_rows = max((int(round(c.duration_s * c.rates.outer_hz)) + 1 for c in cfgs), default=0)
@@ -97,8 +63,7 @@ def fly_batch_reference(
     at = np.full(len(cfgs), np.nan)
     reasons = []
     for i, cfg in enumerate(cfgs):
-        kwargs = {} if impairments is None or impairments[i].is_ideal else {"impairment": impairments[i]}
-        result = run(cfg, method, **kwargs)
+        result = run(cfg, method, impairment=None if impairments is None else impairments[i])
         arr = result.record.array()
         values[i, : len(arr)] = arr
         rows[i] = len(arr)

@@ -22,6 +22,7 @@ from offboard.record import COLUMNS, Record
 from sim.airframe import Airframe, AirframeRates
 from sim.dynamics import PlantState
 from sim.inner_loop_model import InnerLoopModelParams
+from sim.link_impairment import LinkImpairment
 
 
 @dataclass
@@ -73,11 +74,14 @@ def run(
     method: Method,
     progress: Callable[[float], None] | None = None,
     estimate: EstimateOf | None = None,
+    impairment: LinkImpairment | None = None,
 ) -> RunResult:
     """Fly cfg's scenario with `method` for cfg.duration_s; stops early on divergence. The airframe
     flies the paper's inner law, or the identified inner loop (see identified_inner_loop). The law
     sees the true state, or `estimate(t, truth)` when given (a replayed estimate error,
     sim.estimate_velocity.RecordedEstimateError); the record keeps the truth."""
+    if impairment is not None and not impairment.is_ideal:
+        raise NotImplementedError("link impairments in the reference loop: being built (issue 10)")
     wall0 = time.perf_counter()
     params = cfg.outer_params(method)
     airframe = Airframe(

@@ -4,8 +4,9 @@ import numpy as np
 
 from offboard import config
 from offboard.control.outer_loop import Method
-from sim.batch import IDEAL_LINK, LinkImpairment, fly_batch_reference
+from sim.batch import fly_batch_reference
 from sim.closed_loop import run
+from sim.link_impairment import IDEAL_LINK, LinkImpairment
 
 
 def test_reference_batch_is_the_runs_record():

@@ -31,7 +31,7 @@ class BatchRecord:
     values: np.ndarray  # (n_flights, n_rows, n_columns), float64
     rows_flown: np.ndarray  # (n_flights,), int
     diverged: np.ndarray  # (n_flights,), bool
-    diverged_at_s: np.ndarray  # (n_flights,), float, NaN when it did not diverge
+    diverged_at_s: np.ndarray  # (n_flights,), float: when it ended early (diverged or failsafe), else NaN
     reasons: list[str] = field(default_factory=list)  # why each flight ended early ("" if it did not)
     failsafe: np.ndarray | None = None  # (n_flights,), bool: ended by a link failsafe (LinkImpairment)
     engine: str = "reference"  # which engine flew it: "reference" or "kernel"
@@ -61,19 +61,36 @@ def fly_batch_reference(
     rows = np.zeros(len(cfgs), dtype=int)
     diverged = np.zeros(len(cfgs), dtype=bool)
     at = np.full(len(cfgs), np.nan)
+    failsafe = np.zeros(len(cfgs), dtype=bool)
     reasons = []
     for i, cfg in enumerate(cfgs):
         result = run(cfg, method, impairment=None if impairments is None else impairments[i])
         arr = result.record.array()
         values[i, : len(arr)] = arr
         rows[i] = len(arr)
-        diverged[i] = result.diverged
+        diverged[i], failsafe[i] = result.diverged, result.failsafe
         at[i] = _nan_if_none(result.diverged_at_s)
         reasons.append(result.divergence_reason)
         if progress is not None:
             progress(i + 1, len(cfgs))
-    return BatchRecord(COLUMNS, values, rows, diverged, at, reasons)
+    return BatchRecord(COLUMNS, values, rows, diverged, at, reasons, failsafe)
 
 
 def _nan_if_none(v: float | None) -> float:
     return float("nan") if v is None else float(v)
+
+
+ENGINES = ("reference",)  # the compiled kernel (issue 10) adds "kernel" and "auto"
+
+
+def fly_batch(
+    cfgs: Sequence[Config],
+    method: Method,
+    impairments: Sequence[LinkImpairment] | None = None,
+    progress: Progress | None = None,
+    engine: str = "reference",
+) -> BatchRecord:
+    """Fly a batch with the named engine (ENGINES)."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}: one of {', '.join(ENGINES)}")
+    return fly_batch_reference(cfgs, method, impairments, progress)

@@ -16,13 +16,13 @@ from offboard.control.compensation import CompensatedOuterLoop
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
-from offboard.control.types import TranslationalState
+from offboard.control.types import AttitudeThrustCommand, TranslationalState
 from offboard.frames import euler_zyx_from_matrix, matrix_from_euler_zyx
 from offboard.record import COLUMNS, Record
 from sim.airframe import Airframe, AirframeRates
 from sim.dynamics import PlantState
 from sim.inner_loop_model import InnerLoopModelParams
-from sim.link_impairment import LinkImpairment
+from sim.link_impairment import ARRIVAL_TOLERANCE_S, ImpairedLink, LinkImpairment
 
 
 @dataclass
@@ -31,8 +31,9 @@ class RunResult:
     record: Record
     diverged: bool = False
     diverged_at_s: float | None = None
-    divergence_reason: str = ""
+    divergence_reason: str = ""  # why it ended early (a divergence or a link failsafe), "" if it did not
     wall_time_s: float = 0.0
+    failsafe: bool = False  # ended by a link failsafe (sim.link_impairment), at diverged_at_s
 
 
 def initial_plant_state(cfg: Config) -> PlantState:
@@ -69,6 +70,55 @@ def outer_law(cfg: Config, params: OuterParams) -> Callable[..., tuple]:
 EstimateOf = Callable[[float, PlantState], TranslationalState]
 
 
+class _DirectWire:
+    """The law sees this tick's state and the vehicle holds its command for the whole period."""
+
+    def __init__(self, estimate: EstimateOf | None):
+        self.estimate = estimate
+
+    def seen(self, k: int, t: float, s: PlantState) -> tuple[TranslationalState, str]:
+        if self.estimate is None:
+            return TranslationalState(s.pos_enu_m, s.vel_enu_m_s), ""
+        return self.estimate(t, s), ""
+
+    def advance(self, airframe: Airframe, k: int, cmd, dt: float) -> str:
+        airframe.advance(cmd, dt)
+        return ""
+
+
+class _ImpairedWire:
+    """The law sees the telemetry sample the impaired link has delivered (sim.link_impairment),
+    and the vehicle switches to each setpoint at the inner period it arrives in; the runner's
+    stale-telemetry hold and the autopilot's offboard-loss timeout end the flight (a failsafe)."""
+
+    def __init__(self, cfg: Config, impairment: LinkImpairment, dt: float, n_ticks: int):
+        hover = AttitudeThrustCommand(
+            cfg.model.mass_kg * cfg.model.gravity_m_s2, matrix_from_euler_zyx(0.0, 0.0, cfg.initial_yaw_enu_rad)
+        )
+        self.link = ImpairedLink(impairment, dt, n_ticks, hover)
+        self.initial = TranslationalState(cfg.initial_position_enu_m, (0.0, 0.0, 0.0))
+        self.history: list[TranslationalState] = []  # the true state at every tick so far
+
+    def seen(self, k: int, t: float, s: PlantState) -> tuple[TranslationalState, str]:
+        self.history.append(TranslationalState(s.pos_enu_m, s.vel_enu_m_s))
+        sample, age_s = self.link.telemetry_at(k)
+        if age_s > self.link.imp.stale_telemetry_s + ARRIVAL_TOLERANCE_S:
+            return self.initial, f"failsafe: telemetry {age_s * 1e3:.0f} ms old (the runner holds)"
+        return (self.history[sample] if sample >= 0 else self.initial), ""
+
+    def advance(self, airframe: Airframe, k: int, cmd, dt: float) -> str:
+        self.link.send(k, cmd)
+        inner_dt = 1.0 / airframe.rates.inner_hz
+        for m in range(airframe.inner_steps_for(dt)):
+            t = k * dt + m * inner_dt
+            held = self.link.command_at(t)
+            if t - self.link.command_received_s > self.link.imp.setpoint_timeout_s + ARRIVAL_TOLERANCE_S:
+                gap_ms = (t - self.link.command_received_s) * 1e3
+                return f"failsafe: no setpoint for {gap_ms:.0f} ms (the autopilot's offboard loss)"
+            airframe.inner_step(held)
+        return ""
+
+
 def run(
     cfg: Config,
     method: Method,
@@ -79,9 +129,8 @@ def run(
     """Fly cfg's scenario with `method` for cfg.duration_s; stops early on divergence. The airframe
     flies the paper's inner law, or the identified inner loop (see identified_inner_loop). The law
     sees the true state, or `estimate(t, truth)` when given (a replayed estimate error,
-    sim.estimate_velocity.RecordedEstimateError); the record keeps the truth."""
-    if impairment is not None and not impairment.is_ideal:
-        raise NotImplementedError("link impairments in the reference loop: being built (issue 10)")
+    sim.estimate_velocity.RecordedEstimateError), or what an impaired link delivers
+    (`impairment`, sim.link_impairment); the record keeps the truth."""
     wall0 = time.perf_counter()
     params = cfg.outer_params(method)
     airframe = Airframe(
@@ -95,6 +144,7 @@ def run(
     step = outer_law(cfg, params)
     dt = 1.0 / cfg.rates.outer_hz
     n_steps = int(round(cfg.duration_s * cfg.rates.outer_hz))
+    wire = _wire(cfg, estimate, impairment, dt, n_steps + 1)
     adaptive = PositionAdaptiveState()
     record = Record(COLUMNS)
     result = RunResult(method, record)
@@ -104,33 +154,24 @@ def run(
         t = k * dt
         s = airframe.state
         ref = cfg.reference.sample(t)
-        reason = ""
-        if not airframe.is_finite():
-            reason = "non-finite state"
-        elif not all(far_lo[i] < s.pos_enu_m[i] < far_hi[i] for i in range(3)):
-            reason = "position a whole bounds width outside the bounds"
+        reason = _lost_reason(airframe, s, far_lo, far_hi)
         if not reason:
-            try:
-                seen = TranslationalState(s.pos_enu_m, s.vel_enu_m_s) if estimate is None else estimate(t, s)
-                cmd, adaptive, diag = step(t, seen, adaptive, dt)
-            except OutOfBoundsError as exc:
-                reason = f"state outside the bounds' domain ({exc})"
-            except NonFiniteCommandError as exc:
-                reason = str(exc)
-            except (ArithmeticError, ValueError) as exc:  # an overflow in the law is a divergence, not a crash
-                reason = f"numerical failure in the law ({type(exc).__name__}: {exc})"
+            seen, reason = wire.seen(k, t, s)
+        if not reason:
+            cmd, adaptive, diag, reason = _law(step, t, seen, adaptive, dt)
         if reason:
-            result.diverged, result.diverged_at_s, result.divergence_reason = True, t, reason
+            _end(result, t, reason)
             record.append(_divergence_row(t, s, ref, airframe.is_finite()))
             break
         record.append(_row(t, s, ref, cmd, airframe, adaptive, diag.tilt_limited))
         if k == n_steps:
             break
         try:
-            airframe.advance(cmd, dt)
+            reason = wire.advance(airframe, k, cmd, dt)
         except (ArithmeticError, ValueError) as exc:  # the same in the plant's integration
             reason = f"numerical failure in the plant ({type(exc).__name__}: {exc})"
-            result.diverged, result.diverged_at_s, result.divergence_reason = True, t + dt, reason
+        if reason:
+            _end(result, t + dt, reason)
             break
         if progress is not None and k % every == 0:
             progress(k / n_steps)
@@ -138,6 +179,45 @@ def run(
         progress(1.0)
     result.wall_time_s = time.perf_counter() - wall0
     return result
+
+
+def _wire(cfg: Config, estimate, impairment, dt: float, n_ticks: int) -> _DirectWire | _ImpairedWire:
+    if impairment is None or impairment.is_ideal:
+        return _DirectWire(estimate)
+    if estimate is not None:
+        raise ValueError("an impaired link and a replayed estimate together are not modelled")
+    return _ImpairedWire(cfg, impairment, dt, n_ticks)
+
+
+def _lost_reason(airframe: Airframe, s: PlantState, far_lo: Vec3, far_hi: Vec3) -> str:
+    if not airframe.is_finite():
+        return "non-finite state"
+    if not all(far_lo[i] < s.pos_enu_m[i] < far_hi[i] for i in range(3)):
+        return "position a whole bounds width outside the bounds"
+    return ""
+
+
+def _law(step, t: float, seen: TranslationalState, adaptive: PositionAdaptiveState, dt: float) -> tuple:
+    """(command, adaptive state, diagnostics, "") of one outer step, or (None, adaptive, None, why
+    the law failed): a law that leaves its domain or overflows ends the flight as a divergence."""
+    try:
+        cmd, adaptive, diag = step(t, seen, adaptive, dt)
+    except OutOfBoundsError as exc:
+        return None, adaptive, None, f"state outside the bounds' domain ({exc})"
+    except NonFiniteCommandError as exc:
+        return None, adaptive, None, str(exc)
+    except (ArithmeticError, ValueError) as exc:  # an overflow in the law is a divergence, not a crash
+        return None, adaptive, None, f"numerical failure in the law ({type(exc).__name__}: {exc})"
+    return cmd, adaptive, diag, ""
+
+
+def _end(result: RunResult, t: float, reason: str) -> None:
+    """The flight ended early: a link failsafe, or a divergence."""
+    if reason.startswith("failsafe"):
+        result.failsafe = True
+    else:
+        result.diverged = True
+    result.diverged_at_s, result.divergence_reason = t, reason
 
 
 def _lost_box(cfg: Config) -> tuple[Vec3, Vec3]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class LinkImpairment:
@@ -37,3 +39,81 @@ class LinkImpairment:
 
 
 IDEAL_LINK = LinkImpairment()
+
+
+@dataclass(frozen=True)
+class ImpairmentDraws:
+    """The random numbers one impaired flight uses, drawn up front in a fixed order so that the
+    reference loop and the compiled kernel fly the same link: per outer tick, U[0, 1) for the
+    telemetry sample's jitter, its loss, the setpoint's jitter, its loss."""
+
+    telemetry_jitter_u: np.ndarray
+    telemetry_lost: np.ndarray  # bool
+    setpoint_jitter_u: np.ndarray
+    setpoint_lost: np.ndarray  # bool
+
+
+def draw(imp: LinkImpairment, n_ticks: int) -> ImpairmentDraws:
+    rng = np.random.default_rng(imp.seed)
+    tj, tl, sj, sl = (rng.random(n_ticks) for _ in range(4))
+    return ImpairmentDraws(tj, tl < imp.telemetry_loss, sj, sl < imp.setpoint_loss)
+
+
+def arrival_times_s(dt_s: float, latency_s: float, jitter_s: float, u: np.ndarray) -> np.ndarray:
+    """When each tick's sample (sent at k dt) arrives: latency plus its jitter, and never before
+    the sample sent ahead of it (a link that delays does not reorder here; the runner drops
+    reordered telemetry anyway)."""
+    a = np.arange(len(u)) * dt_s + latency_s + jitter_s * u
+    return np.maximum.accumulate(a) if len(a) else a
+
+
+ARRIVAL_TOLERANCE_S = 1e-9  # a sample due exactly on a tick arrives on that tick
+
+
+class ImpairedLink:
+    """The link of one flight, tick by tick (outer period dt_s): which telemetry sample the law
+    sees at tick j, and which setpoint the vehicle holds at a given time.
+
+    Telemetry: the newest sample that has arrived by t_j; before any has, the state the vehicle
+    started in, taken as `telemetry_latency_s` old (the runner streamed before the scenario).
+    Setpoints: the vehicle holds the newest that has arrived, and before any has, the hover
+    command it was given before the scenario (`initial`)."""
+
+    def __init__(self, imp: LinkImpairment, dt_s: float, n_ticks: int, initial_command):
+        d = draw(imp, n_ticks)
+        self.imp, self.dt_s = imp, dt_s
+        tel_lat, tel_jit, sp_lat, sp_jit = (
+            imp.telemetry_latency_s,
+            imp.telemetry_jitter_s,
+            imp.setpoint_latency_s,
+            imp.setpoint_jitter_s,
+        )
+        self._telemetry_arrival = arrival_times_s(dt_s, tel_lat, tel_jit, d.telemetry_jitter_u)
+        self._telemetry_lost = d.telemetry_lost
+        self._setpoint_arrival = arrival_times_s(dt_s, sp_lat, sp_jit, d.setpoint_jitter_u)
+        self._setpoint_lost = d.setpoint_lost
+        self._next_sample = 0  # the first telemetry sample not yet arrived
+        self.sample = -1  # the newest arrived sample (-1: the state before the scenario)
+        self._sent: list[tuple[float, object]] = []  # setpoints in flight: (arrival, command)
+        self.command = initial_command
+        self.command_received_s = 0.0
+
+    def telemetry_at(self, j: int) -> tuple[int, float]:
+        """(index of the sample the law sees at tick j, -1 for the initial state; its age in s)."""
+        t = j * self.dt_s + ARRIVAL_TOLERANCE_S
+        while self._next_sample <= j and self._telemetry_arrival[self._next_sample] <= t:
+            if not self._telemetry_lost[self._next_sample]:
+                self.sample = self._next_sample
+            self._next_sample += 1
+        sampled_s = self.sample * self.dt_s if self.sample >= 0 else -self.imp.telemetry_latency_s
+        return self.sample, j * self.dt_s - sampled_s
+
+    def send(self, j: int, command) -> None:
+        if not self._setpoint_lost[j]:
+            self._sent.append((float(self._setpoint_arrival[j]), command))
+
+    def command_at(self, t_s: float):
+        """The setpoint the vehicle holds at t_s (and when it received it: command_received_s)."""
+        while self._sent and self._sent[0][0] <= t_s + ARRIVAL_TOLERANCE_S:
+            self.command_received_s, self.command = self._sent.pop(0)
+        return self.command

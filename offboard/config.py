@@ -18,7 +18,11 @@ from typing import Any
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import BarrierForm, PositionBounds
-from offboard.control.barrier_margin import least_margin_m
+from offboard.control.barrier_margin import (
+    AxisLoop,
+    acceleration_authority_m_s2,
+    least_margin_with_disturbance_m,
+)
 from offboard.control.compensation import ChannelLag, CompensationParams
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
@@ -293,6 +297,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_tilt_deg": _f("positive", "largest tilt the outer loop commands, deg (< 90)"),
         "thrust_min_n": _f("positive", "smallest collective thrust command, N"),
         "thrust_max_n": _f("positive", "largest collective thrust command, N"),
+        "disturbance_bound_m_s2": _v(
+            "nonnegative",
+            "largest acceleration disturbance per axis (ENU) the barrier's margin must absorb, m/s^2: "
+            "what the adaptive estimates may leave (gusts, model error); default 0.36, the paper's "
+            "force disturbance tripled over the nominal 2 kg",
+            required=False,
+            default=(0.36, 0.36, 0.36),
+        ),
     },
     "rates": {
         "outer_hz": _f("positive", "position-law rate (the offboard setpoint rate), Hz"),
@@ -506,6 +518,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "limits.max_tilt_deg": (1.0, 89.0),
     "limits.thrust_min_n": (0.001, 20000.0),
     "limits.thrust_max_n": (0.01, 20000.0),
+    "limits.disturbance_bound_m_s2": (0.0, 50.0),
     "rates.outer_hz": (1.0, 1000.0),
     "rates.inner_hz": (1.0, 10000.0),
     "rates.plant_hz": (1.0, 10000.0),
@@ -908,7 +921,7 @@ def _check_limits_and_rates(lim: dict, r: dict, where: str) -> None:
 
 def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: dict, where: str) -> None:
     """The reference over the scenario's duration and the initial position lie inside the bounds."""
-    lo, hi = traj.extent(reference, sc["duration_s"])
+    lo, hi = _extent(reference, sc["duration_s"]).position
     lower, upper = bounds.lower_m, bounds.upper_m
     for i in range(3):
         if not (lower[i] < lo[i] and hi[i] < upper[i]):
@@ -943,27 +956,93 @@ def _check_barrier_margin(
     duration_s: float,
     where: str,
 ) -> None:
-    """The reference stays farther from each bound than the barrier's sampled loop needs
-    (offboard/control/barrier_margin.py: closer, the loop the barrier stiffens beyond what the
-    outer rate and the inner loop's lag can hold oscillates through the bound)."""
+    """The reference stays far enough from each bound for the barrier's sampled loop to keep the
+    vehicle inside under the disturbance bound, and asks no more acceleration than the limits
+    give (offboard/control/barrier_margin.py states the guarantee: closer, the loop the barrier
+    stiffens beyond what the outer rate and the inner loop's lag can hold oscillates through the
+    bound)."""
     pos, outer_hz = t["position"], t["rates"]["outer_hz"]
-    lo, hi = traj.extent(reference, duration_s)
+    extent = _extent(reference, duration_s)
+    lo, hi = extent.position
     dt = 1.0 / outer_hz
     inner = _inner_response(t, given)
+    d_bar = t["limits"]["disturbance_bound_m_s2"]
+    command_gain = [1.0, 1.0, 1.0]
     for i, axis in enumerate(bounds.axes()):
-        k1, k2 = pos["k1"][i], pos["k2"][i]
         lag, delay = inner[1] if i == 2 else inner[0]
+        loop = AxisLoop(pos["k1"][i], pos["k2"][i], dt, pos["barrier_cross_weight"], lag, delay)
         for upper, distance in ((True, axis.upper - hi[i]), (False, lo[i] - axis.lower)):
-            need = least_margin_m(axis, k1, k2, dt, upper, pos["barrier_cross_weight"], lag, delay)
-            if distance < need:
-                bound = axis.upper if upper else axis.lower
-                raise ConfigError(
-                    f"{where}trajectory: {'xyz'[i]} comes within {1e3 * distance:.0f} mm of its "
-                    f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {k1:g}, k2 = {k2:g} /s at "
-                    f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * need:.0f} mm "
-                    "(offboard/control/barrier_margin.py): move the reference or the bound, or raise "
-                    "position.barrier_cross_weight"
-                )
+            stable_from = loop.stable_from_m(axis, upper)
+            gains = loop.gains(axis, upper, distance) if distance > 0.0 else None
+            if gains is not None and distance - d_bar[i] * gains.error_s2 >= stable_from:  # margin_slack_m >= 0
+                command_gain[i] = max(command_gain[i], gains.command)
+                continue
+            need = least_margin_with_disturbance_m(axis, loop, upper, d_bar[i])
+            bound = axis.upper if upper else axis.lower
+            raise ConfigError(
+                f"{where}trajectory: {'xyz'[i]} comes within {1e3 * distance:.0f} mm of its "
+                f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {loop.k1:g}, k2 = {loop.k2:g} /s at "
+                f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * stable_from:.0f} mm, "
+                f"and keeps the bound under limits.disturbance_bound_m_s2 = {d_bar[i]:g} m/s^2 from "
+                f"{1e3 * need:.0f} mm (offboard/control/barrier_margin.py): move the reference or the bound, "
+                "or raise position.barrier_cross_weight"
+            )
+    _check_authority(extent, t, [d_bar[i] * command_gain[i] for i in range(3)], where)
+
+
+@dataclass(frozen=True)
+class _Extent:
+    position: tuple[tuple[float, float, float], tuple[float, float, float]]  # (min, max) per axis, m
+    horizontal_acc_max_m_s2: float
+    vertical_acc_m_s2: tuple[float, float]  # (min, max)
+
+
+_last_extent: list = []  # (reference, duration_s, _Extent): the checks of one load share one pass
+
+
+def _extent(reference: traj.Reference, duration_s: float, step_s: float = 0.01) -> _Extent:
+    """The reference's position and acceleration extremes over [0, duration_s], sampled every
+    step_s (one pass for every check of a load: an hour's reference is 360,000 samples)."""
+    if _last_extent and _last_extent[0][0] is reference and _last_extent[0][1] == duration_s:
+        return _last_extent[0][2]
+    lo, hi = [math.inf] * 3, [-math.inf] * 3
+    a_h, a_z_lo, a_z_hi = 0.0, math.inf, -math.inf
+    for k in range(int(round(duration_s / step_s)) + 1):
+        smp = reference.sample(k * step_s)
+        p, a = smp.pos_enu_m, smp.acc_enu_m_s2
+        for i in range(3):
+            lo[i], hi[i] = min(lo[i], p[i]), max(hi[i], p[i])
+        a_h, a_z_lo, a_z_hi = max(a_h, math.hypot(a[0], a[1])), min(a_z_lo, a[2]), max(a_z_hi, a[2])
+    ext = _Extent((tuple(lo), tuple(hi)), a_h, (a_z_lo, a_z_hi))  # type: ignore[arg-type]
+    _last_extent[:] = [(reference, duration_s, ext)]
+    return ext
+
+
+def _check_authority(extent: _Extent, t: dict, reserve_m_s2: list, where: str) -> None:
+    """The reference's acceleration plus the loop's answer to the disturbance bound (reserve, per
+    axis: the bound times the loop's peak command gain where the reference comes nearest a bound)
+    stays inside what the tilt and thrust limits give (taken at the reference's extreme vertical
+    accelerations, where the horizontal room is least); beyond it the command is limited and the
+    margin's linear analysis no longer holds."""
+    lim, m = t["limits"], t["model"]
+    limits = ThrustLimits(math.radians(lim["max_tilt_deg"]), lim["thrust_min_n"], lim["thrust_max_n"])
+    az_lo, az_hi = extent.vertical_acc_m_s2
+    h_lo, _, down = acceleration_authority_m_s2(limits, m["mass_kg"], m["gravity_m_s2"], az_lo)
+    h_hi, up, _ = acceleration_authority_m_s2(limits, m["mass_kg"], m["gravity_m_s2"], az_hi)
+    asks = (
+        ("horizontal", extent.horizontal_acc_max_m_s2 + math.hypot(reserve_m_s2[0], reserve_m_s2[1]), min(h_lo, h_hi)),
+        ("upward", reserve_m_s2[2], up),
+        ("downward", reserve_m_s2[2], down),
+    )
+    for kind, need, room in asks:
+        if need > room:
+            raise ConfigError(
+                f"{where}trajectory: the loop may need {need:.2f} m/s^2 of {kind} acceleration (the reference's "
+                f"own plus its answer to limits.disturbance_bound_m_s2 near the bounds) and limits.max_tilt_deg / "
+                f"thrust_min_n / thrust_max_n leave {room:.2f}: the command would be limited and the barrier's "
+                "margin would not hold; slow the reference, move it from the bounds, widen the limits or lower "
+                "the disturbance bound"
+            )
 
 
 def check_reference(cfg: Config, duration_s: float, outer_hz: float | None = None, barrier_law: bool = True) -> None:

@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from offboard import config
-from offboard.control.barrier_margin import least_margin_m, sampled_spectral_radius
+from offboard.control.barrier_margin import (
+    AxisLoop,
+    least_margin_m,
+    least_margin_with_disturbance_m,
+    sampled_spectral_radius,
+)
 from offboard.control.outer_loop import Method
 from offboard.runner.settings import RunnerSettings
 from sim.closed_loop import run
@@ -50,18 +55,44 @@ def test_the_config_refuses_a_reference_closer_than_the_margin():
 
 @pytest.mark.parametrize("method", [Method.ADAPTIVE, Method.NON_ADAPTIVE])
 def test_at_the_margin_the_bound_holds_with_the_disturbances_tripled(method):
-    """z_d peaking at 1.05 times the margin from the bound (89 mm), the paper's force and torque
-    disturbances tripled: Methods 1 and 2 keep z below the bound."""
-    base = config.load(PAPER)
-    d = 1.05 * least_margin_m(base.bounds.axes()[2], *base.backstepping.k1[2:], *base.backstepping.k2[2:], 0.01, True)
-    keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
-    tripled = {k: [3 * x for x in base.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
-    cfg = config.load(PAPER, None, {"trajectory": {"amplitude_z_m": (2.2 - d) / PEAK}, "plant": tripled})
+    """z_d peaking at 1.05 times the margin from the bound, the paper's force and torque
+    disturbances tripled and the disturbance bound covering them: Methods 1 and 2 keep z below
+    the bound."""
+    base = config.load(PAPER, None, {"plant": _tripled(config.load(PAPER))})
+    over = {"plant": _tripled(config.load(PAPER)), "limits": {"disturbance_bound_m_s2": _bound_m_s2(base)}}
+    d = 1.05 * _margin(config.load(PAPER, None, over), 2, True)
+    assert 0.09 < d < 0.1
+    cfg = config.load(PAPER, None, {**over, "trajectory": {"amplitude_z_m": (2.2 - d) / PEAK}})
     r = run(cfg, method)
     assert not r.diverged, r.divergence_reason
     z = r.record.column("z")
     assert z.max() < 2.2
     assert z.max() > 2.2 - d - 0.005  # it did go there
+
+
+def test_the_disturbance_bound_widens_the_margin_and_the_message_says_so():
+    """The margin under a disturbance bound: D - d_max g_e(D) >= D_s, larger than the stability
+    margin D_s alone, growing with the bound; the refusal names both."""
+    axis = config.load(PAPER).bounds.axes()[2]
+    loop = AxisLoop(10.0, 15.0, 0.01)
+    d_s = least_margin_m(axis, 10.0, 15.0, 0.01, True)
+    margins = [least_margin_with_disturbance_m(axis, loop, True, d) for d in (0.0, 0.36, 3.0, 10.0)]
+    assert margins[0] == d_s and margins == sorted(margins) and margins[3] > d_s + 0.01
+    over = {"trajectory": {"amplitude_z_m": (2.2 - 0.089) / PEAK}, "limits": {"disturbance_bound_m_s2": [0, 0, 3]}}
+    with pytest.raises(
+        config.ConfigError, match=r"stable only from 85 mm, and keeps the bound .* = 3 m/s\^2 from 93 mm"
+    ):
+        config.load(PAPER, None, over)
+
+
+def test_a_reference_that_needs_more_than_the_limits_is_refused():
+    """The loop's answer to the disturbance bound must fit in the tilt and thrust limits on top of
+    the reference's own acceleration, or the command is limited and the margin does not hold."""
+    with pytest.raises(config.ConfigError, match="of upward acceleration"):
+        config.load(PAPER, None, {"limits": {"thrust_max_n": 21.0, "disturbance_bound_m_s2": [0.0, 0.0, 1.0]}})
+    with pytest.raises(config.ConfigError, match="of horizontal acceleration"):
+        config.load(PAPER, None, {"limits": {"max_tilt_deg": 3.0}})
+    config.load(PAPER, None, {"limits": {"max_tilt_deg": 10.0}})  # the paper's 0.5 m/s^2 fits in 10 deg
 
 
 def test_a_longer_duration_checks_the_reference_it_adds():
@@ -78,21 +109,23 @@ def test_a_longer_duration_checks_the_reference_it_adds():
 
 
 def test_a_weighted_cross_term_holds_the_bound_much_nearer():
-    """position.barrier_cross_weight = 100: the issue's case (51 mm) is accepted (the margin is
-    27 mm), and 1.05 times that margin (28 mm) holds with the disturbances tripled; far from the
-    bounds the paper run tracks as before (0.0613 against 0.0619 mm RMS)."""
-    base = config.load(PAPER, None, {"position": {"barrier_cross_weight": 100.0}})
-    d = least_margin_m(base.bounds.axes()[2], 10.0, 15.0, 0.01, True, 100.0)
-    assert 0.025 < d < 0.03
-    config.load(PAPER, None, {"trajectory": {"amplitude_z_m": 1.565}, "position": {"barrier_cross_weight": 100.0}})
-    keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
-    tripled = {k: [3 * x for x in base.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
-    over = {"trajectory": {"amplitude_z_m": (2.2 - 1.05 * d) / PEAK}, "plant": tripled}
-    cfg = config.load(PAPER, None, {**over, "position": {"barrier_cross_weight": 100.0}})
+    """position.barrier_cross_weight = 100: the issue's case (51 mm) is accepted (the stability
+    margin is 27 mm), and 1.05 times the margin under the tripled disturbances' bound holds with
+    them; far from the bounds the paper run tracks as before (0.0613 against 0.0619 mm RMS)."""
+    heavy = {"position": {"barrier_cross_weight": 100.0}}
+    d_s = least_margin_m(config.load(PAPER).bounds.axes()[2], 10.0, 15.0, 0.01, True, 100.0)
+    assert 0.025 < d_s < 0.03
+    config.load(PAPER, None, {**heavy, "trajectory": {"amplitude_z_m": 1.565}})
+    tripled = _tripled(config.load(PAPER))
+    over = {**heavy, "plant": tripled}
+    over["limits"] = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, over))}
+    d = 1.05 * _margin(config.load(PAPER, None, over), 2, True)
+    assert d < 0.06
+    cfg = config.load(PAPER, None, {**over, "trajectory": {"amplitude_z_m": (2.2 - d) / PEAK}})
     for method in (Method.ADAPTIVE, Method.NON_ADAPTIVE):
         r = run(cfg, method)
         assert not r.diverged, r.divergence_reason
-        assert 2.2 - 1.05 * d - 0.005 < r.record.column("z").max() < 2.2
+        assert 2.2 - d - 0.005 < r.record.column("z").max() < 2.2
 
 
 def test_the_default_cross_weight_is_the_papers_law_bit_for_bit():
@@ -106,18 +139,34 @@ def _tripled(cfg: config.Config) -> dict:
     return {k: [3 * x for x in cfg.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
 
 
+def _tripled_paper() -> dict:
+    return _tripled(config.load(PAPER))
+
+
+def _bound_m_s2(cfg: config.Config) -> list[float]:
+    """The disturbance bound of cfg's plant disturbance: its force peak over the true mass, per
+    axis. (The model's mass error is not in it: Method 1 estimates it; Method 2 does not, and the
+    barrier's stiffness near the bound absorbs it, as measured below.)"""
+    pl, m_true = cfg.tables["plant"], cfg.plant.mass_kg
+    return [
+        (abs(b) + abs(a)) / m_true for b, a in zip(pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"])
+    ]
+
+
 def _margin(cfg: config.Config, axis: int, upper: bool) -> float:
     """The margin the config's check uses (with the identified inner loop's lag and delay when
-    the config has an [inner_loop] table)."""
+    the config has an [inner_loop] table, and its disturbance bound)."""
     bs = cfg.backstepping
     lag, delay = config._inner_response(cfg.tables, cfg.given_sections)[1 if axis == 2 else 0]
-    dt = 1.0 / cfg.rates.outer_hz
-    return least_margin_m(cfg.bounds.axes()[axis], bs.k1[axis], bs.k2[axis], dt, upper, 1.0, lag, delay)
+    loop = AxisLoop(bs.k1[axis], bs.k2[axis], 1.0 / cfg.rates.outer_hz, bs.cross_weight, lag, delay)
+    d_bar = cfg.tables["limits"]["disturbance_bound_m_s2"][axis]
+    return least_margin_with_disturbance_m(cfg.bounds.axes()[axis], loop, upper, d_bar)
 
 
 def _pushed_paper(axis: int, bounds: dict | None = None) -> config.Config:
     """The paper's trajectory with axis x or y's amplitude taken to 1.05 margins of its upper bound."""
     over: dict = {"bounds": bounds} if bounds else {}
+    over["limits"] = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, {"plant": _tripled_paper()}))}
     cfg = config.load(PAPER, None, over)
     d = 1.05 * _margin(cfg, axis, True)
     name = "amplitude_x_m" if axis == 0 else "amplitude_y_m"
@@ -132,7 +181,10 @@ def _pushed_hover(axis: int, upper: bool) -> config.Config:
     """The PX4 SIH vehicle as predicted (its identified inner loop in-process, which the margin
     models: 100 ms + 150 ms) holding a hover 1.05 margins from a bound, no estimate error."""
     calm = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0, "estimate_velocity_error": "true"}
-    hover = {"scenario": {"trajectory": "hover", "duration_s": 20.0}, "vehicle": calm}
+    hover: dict = {"scenario": {"trajectory": "hover", "duration_s": 20.0}, "vehicle": calm}
+    sih = config.load(PX4_SIH, "figure-eight-predicted", hover)
+    tripled = config.load(PX4_SIH, "figure-eight-predicted", {**hover, "plant": _tripled(sih)})
+    hover["limits"] = {"disturbance_bound_m_s2": _bound_m_s2(tripled)}
     cfg = config.load(PX4_SIH, "figure-eight-predicted", hover)
     d = 1.05 * _margin(cfg, axis, upper)
     c = list(cfg.tables["trajectory"]["center_m"])
@@ -165,3 +217,68 @@ def test_references_at_the_margin_of_each_bound_hold_with_the_disturbances_tripl
     pos = np.stack([r.record.column(c) for c in "xyz"], 1)
     lo, hi = np.array(cfg.bounds.lower_m), np.array(cfg.bounds.upper_m)
     assert (pos > lo).all() and (pos < hi).all()
+
+
+# ---- over MAVLink: the runner against the simulated vehicle, lockstep ---------------------------
+
+
+def _fly_over_mavlink(tmp_path, personality: str, sections: dict):
+    from runner_support import write_config
+
+    from offboard.flight_log import metrics_of
+    from offboard.link.endpoint import parse_endpoint
+    from offboard.link.link import Link
+    from offboard.runner import Outcome, Pacing, Runner
+    from sim.vehicle_process import SimVehicle
+
+    path = write_config(tmp_path / "pushed.toml", **sections)
+    cfg = config.load(path, "best")
+    with SimVehicle(personality, path, "best", spawn="hover", lockstep=True) as v:
+        link = Link(parse_endpoint(v.connect))
+        try:
+            result = Runner(cfg, RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP), link).run()
+        finally:
+            link.close()
+    assert result.outcome is Outcome.COMPLETED, result.reason
+    m, _, scn = metrics_of(result, cfg)
+    return cfg, m, scn
+
+
+@pytest.mark.timeout(120)
+def test_over_mavlink_z_at_the_margin_of_its_upper_bound_holds(tmp_path):
+    """The issue's case over MAVLink (PX4 personality): z_d peaking at 1.05 margins below the
+    2.2 m bound (z_d = a atan(0.2 t) for 25 s), the paper's disturbances tripled in the vehicle's
+    plant and the disturbance bound covering them: the runner flies it to the end, no bound
+    crossed, and the vehicle did go there."""
+    plant = _tripled_paper()
+    limits = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, {"plant": plant}))}
+    d = 1.05 * _margin(config.load(PAPER, None, {"plant": plant, "limits": limits}), 2, True)
+    trajectory = {"amplitude_z_m": (2.2 - d) / math.atan(0.2 * 25.0), "rate_z_1_s": 0.2}
+    sections = {"plant": plant, "limits": limits, "trajectory": trajectory, "scenario": {"duration_s": 25.0}}
+    cfg, m, scn = _fly_over_mavlink(tmp_path, "px4", sections)
+    z = scn.column("z")
+    assert not m["bound_violation"] and z.max() < 2.2
+    assert z.max() > 2.2 - d - 0.005
+
+
+@pytest.mark.timeout(120)
+def test_over_mavlink_x_at_the_margin_of_offset_bounds_holds(tmp_path):
+    """The paper's trajectory with x's amplitude at 1.05 margins of its upper bound, bounds offset
+    to (-3.0, 2.2) on x, disturbances tripled, over MAVLink to the ArduPilot personality."""
+    plant = _tripled_paper()
+    bounds = {"lower_m": [-3.0, -2.2, -2.2]}
+    limits = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, {"plant": plant}))}
+    d = 1.05 * _margin(config.load(PAPER, None, {"plant": plant, "limits": limits, "bounds": bounds}), 0, True)
+    a = 2.2 - d
+    y0 = config.load(PAPER).tables["trajectory"]["amplitude_y_m"]
+    sections = {
+        "plant": plant,
+        "limits": limits,
+        "bounds": bounds,
+        "trajectory": {"amplitude_x_m": a},
+        "scenario": {"duration_s": 15.0, "initial_position_m": [0.0, y0, 0.0]},
+    }
+    cfg, m, scn = _fly_over_mavlink(tmp_path, "ardupilot", sections)
+    x = scn.column("x")
+    assert not m["bound_violation"] and x.max() < 2.2
+    assert x.max() > 2.2 - d - 0.005

@@ -24,13 +24,33 @@ double integrator under that PD law
 is stable only while its spectral radius is below 1: with the `best` gains (K1 = 10, K2 = 15 /s in
 z) at 100 Hz, beyond 85 mm from the 2.2 m bound, where H = 70 and sqrt(Kp) dt = 0.71. The run
 above peaks at 51 mm (radius 1.66): the loop oscillates at its sampling limit, hits both thrust
-limits and is thrown through the bound. `least_margin_m` is the distance at which the radius
-reaches 1; the config refuses a reference that comes closer. It is a linearization with the
-command neither limited nor delayed: measured, the same run holds at 78 mm and diverges at 51 mm,
-and at 1.05 times the margin it holds with the paper's disturbances tripled
-(tests/test_barrier_margin.py), so the margin is on the safe side of what was measured there; it
-is not a proof under tilt and thrust limits or any disturbance (issue 9's first item asks for
-that).
+limits and is thrown through the bound. `least_margin_m` is the distance D_s at which the radius
+reaches 1 (with the identified inner loop's lag and delay in the loop when the config has them:
+`closed_loop_matrices`).
+
+The guarantee the config checks (per axis and bound, for the loop linearized about the reference
+with H frozen where the reference comes nearest the bound, distance D):
+
+1. stability: D >= D_s;
+2. disturbance: for ANY acceleration disturbance with |d(t)| <= d_max
+   (`limits.disturbance_bound_m_s2`: what the adaptive estimates may leave), the sampled loop's
+   position error is at most d_max g_e(D), where g_e is the l1 norm of its impulse response from
+   d to e (`disturbance_gains`: an exact peak-to-peak bound for the linear sampled loop, summed
+   over its modes), and D - d_max g_e(D) >= D_s keeps the vehicle inside the stable region
+   (`least_margin_with_disturbance_m` is the least such D). The barrier only stiffens toward the
+   bound, so the excursion from D is no larger than the loop as stiff as at D allows;
+3. authority: the law's command never reaches the limits, so 1 and 2 apply: the reference's
+   acceleration plus d_max g_u (g_u: the same bound from d to the feedback command, >= 1) fits in
+   what the tilt and thrust limits give about it (`acceleration_authority_m_s2`), at every sample.
+
+Under 1 to 3 the bound is kept with at least D_s - (the excursion) to spare. What it is not: a
+proof for the nonlinear law (H varies along the excursion; the analysis freezes it), nor for a
+disturbance beyond d_max (the model's mass error is one, for Method 2, which does not estimate
+it), nor for an inner loop unlike the identified first-order lag and delay. Measured
+(tests/test_barrier_margin.py): at 1.05 times this margin, on each axis, symmetric and offset
+bounds, the paper's trajectory and hovers through PX4 SIH's identified loop, with the paper's
+disturbances tripled and d_max set to cover them, no bound is crossed; the issue's run holds at
+78 mm and diverges at 51 mm against a computed 85 to 87 mm.
 
 The law can carry a stiffer barrier (`position.barrier_cross_weight`, c >= 1, the paper's c = 1):
 with V = eps1^2/2 + c (eps2^2/2 + the adaptive terms), the cross term H eps1 eps2 is cancelled by
@@ -45,11 +65,14 @@ next to K1 K2: the `best` preset's paper run has RMS 0.0619 mm at c = 1 and 0.06
 
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from offboard.control.barrier import AxisBarrier
+from offboard.control.thrust_attitude import ThrustLimits
 
 
 def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float, cross_weight: float = 1.0) -> float:
@@ -66,14 +89,15 @@ def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float, cross_w
     return math.sqrt(det)  # complex pair: |lambda|^2 = det
 
 
-def lagged_spectral_radius(
-    h: float, k1: float, k2: float, dt_s: float, cross_weight: float, lag_s: float, delay_s: float
-) -> float:
-    """The same sampled loop with the inner loop's response in it: the acceleration follows the
-    command through delay_s (whole periods) and a first-order lag lag_s (the attitude loop, for
-    the horizontal axes), exactly discretised: state [e, e', a, u(k-1) .. u(k-n)]."""
-    if lag_s <= 0.0 and delay_s <= 0.0:
-        return sampled_spectral_radius(h, k1, k2, dt_s, cross_weight)
+def closed_loop_matrices(
+    h: float, k1: float, k2: float, dt_s: float, cross_weight: float = 1.0, lag_s: float = 0.0, delay_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M, b) of the sampled, linearized loop of one axis with the inner loop's response in it:
+    x_{k+1} = M x_k + b d_k, state [e, e', a, u(k-1) .. u(k-n)], where the acceleration a follows
+    the command through delay_s (whole periods) and a first-order lag lag_s (exactly
+    discretised), and d is an acceleration disturbance held over the period, acting on the
+    vehicle directly (not through the lag). The command is u = -Kp e - Kd e' (Kp = K1 K2 +
+    H^2 / c, Kd = K1 + K2); with no lag and no delay a is the command itself."""
     kp, kd = k1 * k2 + h * h / cross_weight, k1 + k2
     n = int(round(delay_s / dt_s))
     tau, dt = max(lag_s, 1e-9), dt_s
@@ -90,9 +114,62 @@ def lagged_spectral_radius(
         m[3, :3] = gain  # this period's command enters the delay line
         for i in range(1, n):
             m[3 + i, 3 + i - 1] = 1.0
+    b = np.zeros(3 + n)
+    b[:2] = (0.5 * dt * dt, dt)
+    return m, b
+
+
+def lagged_spectral_radius(
+    h: float, k1: float, k2: float, dt_s: float, cross_weight: float, lag_s: float, delay_s: float
+) -> float:
+    """The spectral radius of closed_loop_matrices' M (the sampled PD alone without lag or delay)."""
+    if lag_s <= 0.0 and delay_s <= 0.0:
+        return sampled_spectral_radius(h, k1, k2, dt_s, cross_weight)
+    m, _ = closed_loop_matrices(h, k1, k2, dt_s, cross_weight, lag_s, delay_s)
     return float(max(abs(np.linalg.eigvals(m))))
 
 
+@dataclass(frozen=True)
+class DisturbanceGains:
+    """Peak-to-peak gains of the sampled loop from an acceleration disturbance bounded by 1 m/s^2
+    (any sign, any time course, held over each period): the largest position error it can cause
+    (s^2, i.e. m per m/s^2) and the largest feedback command it makes the law ask for (m/s^2 per
+    m/s^2; at least 1, the command that cancels it). inf when the loop is not stable. These are
+    the l1 norms of the impulse responses, exact bounds for the linear sampled loop."""
+
+    error_s2: float
+    command: float
+
+
+MAX_TERMS = 20_000  # periods of the impulse response summed exactly (200 s at 100 Hz)
+RADIUS_TOO_CLOSE_TO_ONE = 1.0 - 1e-4  # the loop barely decays: its gains are ~1e4 times the static ones
+
+
+@functools.lru_cache(maxsize=65536)  # configs are loaded again and again with the same loop
+def disturbance_gains(
+    h: float, k1: float, k2: float, dt_s: float, cross_weight: float = 1.0, lag_s: float = 0.0, delay_s: float = 0.0
+) -> DisturbanceGains:
+    m, b = closed_loop_matrices(h, k1, k2, dt_s, cross_weight, lag_s, delay_s)
+    lam, vec = np.linalg.eig(m)
+    r = float(max(abs(lam)))
+    if r >= RADIUS_TOO_CLOSE_TO_ONE:
+        return DisturbanceGains(math.inf, math.inf)
+    # the impulse response summed over its modes, x_k = V diag(lam^k) V^-1 b, for at most
+    # MAX_TERMS periods, plus a bound on the rest (|e_k| <= S r^k): exact or on the safe side
+    kp, kd = k1 * k2 + h * h / cross_weight, k1 + k2
+    coef = np.linalg.solve(vec, b.astype(complex))
+    n_terms = MAX_TERMS if r <= 0.0 else min(MAX_TERMS, int(math.ceil(math.log(1e-12) / math.log(r))) + 2)
+    powers = lam[None, :] ** np.arange(n_terms)[:, None]  # (k, modes)
+    e_modes, de_modes = vec[0] * coef, vec[1] * coef
+    e = (powers @ e_modes).real
+    de = (powers @ de_modes).real
+    tail = r**n_terms / (1.0 - r)
+    err = float(np.abs(e).sum()) + float(np.abs(e_modes).sum()) * tail
+    cmd = float(np.abs(kp * e + kd * de).sum()) + float(np.abs(kp * e_modes + kd * de_modes).sum()) * tail
+    return DisturbanceGains(err, max(cmd, 1.0))
+
+
+@functools.lru_cache(maxsize=65536)
 def least_margin_m(
     axis: AxisBarrier,
     k1: float,
@@ -124,3 +201,77 @@ def least_margin_m(
         else:
             hi = mid
     return hi
+
+
+@dataclass(frozen=True)
+class AxisLoop:
+    """One axis's sampled loop: the law's gains K1, K2 (1/s), the outer period (s), the barrier's
+    cross weight and the inner loop's lag and delay (s)."""
+
+    k1: float
+    k2: float
+    dt_s: float
+    cross_weight: float = 1.0
+    lag_s: float = 0.0
+    delay_s: float = 0.0
+
+    def stable_from_m(self, axis: AxisBarrier, upper: bool) -> float:
+        return least_margin_m(axis, self.k1, self.k2, self.dt_s, upper, self.cross_weight, self.lag_s, self.delay_s)
+
+    def gains(self, axis: AxisBarrier, upper: bool, distance_m: float) -> DisturbanceGains:
+        """disturbance_gains of the loop as stiff as the barrier makes it distance_m from the bound."""
+        x = axis.upper - distance_m if upper else axis.lower + distance_m
+        return disturbance_gains(axis.h(x), self.k1, self.k2, self.dt_s, self.cross_weight, self.lag_s, self.delay_s)
+
+
+def margin_slack_m(
+    axis: AxisBarrier, loop: AxisLoop, upper: bool, disturbance_m_s2: float, distance_m: float, stable_from_m: float
+) -> float:
+    """distance - d_max g_e(distance) - D_s, m: >= 0 when a reference at distance_m from the bound
+    keeps the vehicle in the stable region (D_s = stable_from_m, least_margin_m) under the
+    disturbance bound d_max (least_margin_with_disturbance_m is the least distance where it is >= 0)."""
+    return distance_m - disturbance_m_s2 * loop.gains(axis, upper, distance_m).error_s2 - stable_from_m
+
+
+@functools.lru_cache(maxsize=4096)  # a campaign loads many configs with the same gains and bounds
+def least_margin_with_disturbance_m(axis: AxisBarrier, loop: AxisLoop, upper: bool, disturbance_m_s2: float) -> float:
+    """The least distance D from the bound at which a reference keeps the vehicle in the loop's
+    stable region under any disturbance bounded by disturbance_m_s2: D - d_max g_e(D) >= D_s,
+    where D_s is least_margin_m (stability) and g_e(D) the error gain (disturbance_gains) of the
+    loop as stiff as it is at D (the barrier only stiffens toward the bound, so the excursion
+    from D is no larger than that). inf when no distance inside half the width is enough."""
+    d_s = loop.stable_from_m(axis, upper)
+    if disturbance_m_s2 <= 0.0:
+        return d_s
+    half = 0.5 * (axis.upper - axis.lower)
+
+    def slack(d: float) -> float:
+        return margin_slack_m(axis, loop, upper, disturbance_m_s2, d, d_s)
+
+    # slack is -inf at d_s (the loop's gain diverges there) and grows about like d beyond; take
+    # the first sign change on a geometric grid, then bisect
+    prev, grid = d_s, [d_s + (half - d_s) * (2.0 ** (k - 24)) for k in range(25)]  # from 2^-24 of the room
+    for d in grid:
+        if slack(d) >= 0.0:
+            lo, hi = prev, d
+            for _ in range(24):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if slack(mid) >= 0.0 else (mid, hi)
+            return hi
+        prev = d
+    return math.inf
+
+
+def acceleration_authority_m_s2(
+    limits: ThrustLimits, mass_kg: float, gravity_m_s2: float, acc_z_m_s2: float
+) -> tuple[float, float, float]:
+    """(horizontal, up, down) acceleration the limits allow, m/s^2, about a vertical acceleration
+    acc_z_m_s2 (thrust_attitude.limit_thrust_vector: the vertical part has priority, the
+    horizontal part is bounded by the tilt and by what is left of the thrust magnitude)."""
+    f_z = mass_kg * (gravity_m_s2 + acc_z_m_s2)
+    up = limits.thrust_max_n / mass_kg - gravity_m_s2 - acc_z_m_s2
+    down = gravity_m_s2 + acc_z_m_s2 - limits.thrust_min_n / mass_kg
+    if f_z <= 0.0 or f_z >= limits.thrust_max_n:
+        return 0.0, up, down
+    horizontal = min(f_z * math.tan(limits.max_tilt_rad), math.sqrt(limits.thrust_max_n**2 - f_z**2)) / mass_kg
+    return horizontal, up, down

@@ -342,6 +342,13 @@ class Runner:
         if outcome is Outcome.INTERRUPTED and self.signals.received == signal.SIGTERM:
             code = EXIT_CODE_SIGTERM
         j = self.journal
+        c, tel = self.link.connection.counters, self.link.telemetry
+        # what the link dropped, for the summary: frames it could not trust and samples it refused
+        j.info["link_counters"] = {
+            **vars(c),
+            "telemetry_invalid_dropped": tel.rejected,
+            "telemetry_older_dropped": tel.stale,
+        }
         return FlightResult(
             outcome,
             reason,

@@ -419,6 +419,7 @@ def fly_through(mode: str, duration_s: float = 12.0):
         steady_m=max(abs(e) for e in m["steady_state_error_m"]),
         swapped=proxy.swapped,
         stale=link.telemetry.stale,
+        summary_stale=result.info["link_counters"]["telemetry_older_dropped"],
     )
 
 
@@ -433,5 +434,6 @@ def test_a_link_that_swaps_adjacent_telemetry_datagrams_costs_no_more_than_losin
     late = fly_through("swap")
     assert late.swapped > 500 and late.stale >= 0.95 * late.swapped  # every late sample discarded
     assert lost.stale == 0
+    assert late.summary_stale == late.stale  # and the summary counts them
     assert late.steady_m <= 1.5 * lost.steady_m
     assert late.rms_m <= 3e-3  # 17 mm when late samples overwrote newer ones

@@ -195,8 +195,23 @@ def _pushed_hover(axis: int, upper: bool) -> config.Config:
     return config.load(PX4_SIH, "figure-eight-predicted", {**over, "plant": _tripled(cfg)})
 
 
+def _pushed_eight(axis: int, lower: bool) -> config.Config:
+    """The `best` preset flying a figure-eight (x = a sin wt, y = b sin 2wt / 2 about the origin
+    at z = 1 m) with axis x's (a) or y's (b / 2) reach taken to 1.05 margins of a bound."""
+    plant = _tripled_paper()
+    base = {"scenario": {"trajectory": "figure_eight", "duration_s": 25.0, "initial_position_m": [0.0, 0.0, 1.0]}}
+    base["plant"] = plant
+    base["limits"] = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, {"plant": plant}))}
+    cfg = config.load(PAPER, None, {**base, "trajectory": {"center_m": [0.0, 0.0, 1.0], "omega_rad_s": 0.5}})
+    reach = 2.2 - 1.05 * _margin(cfg, axis, not lower)
+    shape = {"half_length_m": reach} if axis == 0 else {"half_width_m": 2.0 * reach}
+    return config.load(PAPER, None, {**base, "trajectory": {"center_m": [0.0, 0.0, 1.0], "omega_rad_s": 0.5, **shape}})
+
+
 PX4_SIH = "configs/px4-sih.toml"
 PUSHED = {
+    "figure-eight x, lower bound": lambda: _pushed_eight(0, True),
+    "figure-eight y, upper bound": lambda: _pushed_eight(1, False),
     "paper x, both bounds": lambda: _pushed_paper(0),
     "paper y, both bounds": lambda: _pushed_paper(1),
     "paper x, offset bounds (-3.0, 2.2)": lambda: _pushed_paper(0, {"lower_m": [-3.0, -2.2, -2.2]}),

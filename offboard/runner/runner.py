@@ -342,13 +342,6 @@ class Runner:
         if outcome is Outcome.INTERRUPTED and self.signals.received == signal.SIGTERM:
             code = EXIT_CODE_SIGTERM
         j = self.journal
-        c, tel = self.link.connection.counters, self.link.telemetry
-        # what the link dropped, for the summary: frames it could not trust and samples it refused
-        j.info["link_counters"] = {
-            **vars(c),
-            "telemetry_invalid_dropped": tel.rejected,
-            "telemetry_older_dropped": tel.stale,
-        }
         return FlightResult(
             outcome,
             reason,
@@ -359,10 +352,20 @@ class Runner:
             self.rows,
             self._flight.control.scenario_t0_s if self._flight is not None else None,
             self.timing.summary(1.0 / self.s.rate_hz),
-            j.info,
+            j.info | {"link_counters": _link_counters(self.link)},
             j.clock() - j.t0_s,
             j.t0_s,
         )
+
+
+def _link_counters(link: Link) -> dict:
+    """What the link dropped, for the summary: frames it could not trust and samples it refused."""
+    tel = link.telemetry
+    return {
+        **vars(link.connection.counters),
+        "telemetry_invalid_dropped": tel.rejected,
+        "telemetry_older_dropped": tel.stale,
+    }
 
 
 def _internal_error(runner: Runner, exc: Exception) -> str:

@@ -244,6 +244,15 @@ def _compensation_keys() -> dict[str, Key]:
     }
 
 
+def _fence_keys() -> dict[str, Key]:
+    """[fence]: the bounds, widened, as the autopilot's own geofence (offboard.runner.fence)."""
+    return {
+        "enabled": _b("upload the bounds as the vehicle's geofence before arming", required=False, default=False),
+        "margin_m": _r(0.0, 50.0, 1.0, "the fence is the flight's bounds widened by this on every side, m"),
+        "action": _s(["hold", "land"], "the autopilot's action on a breach", required=False, default="hold"),
+    }
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "duration_s": _f("positive", "flight length, s"),
@@ -457,6 +466,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
         "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False, default=60.0),
     },
+    "fence": _fence_keys(),
     "inner_loop": _inner_loop_keys(),
     "compensation": _compensation_keys(),
     "identify": _identify_keys(),

@@ -169,3 +169,22 @@ def ned_from_geodetic(
     north = math.radians(lat_deg - origin_lat_deg) * EARTH_RADIUS_M
     east = math.radians(lon_deg - origin_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(origin_lat_deg))
     return (north, east, origin_alt_m - alt_m)
+
+
+def geodetic_from_local_ned(
+    pos_ned_m: Vec3, ref_geodetic: tuple[float, float, float], ref_ned_m: Vec3
+) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of a local NED position, through a reference point known in
+    both frames (HOME_POSITION's global / local pair: the vehicle's local origin itself is not
+    sent); the flat-earth tangent plane at the reference, as `geodetic_from_ned`."""
+    rel = (pos_ned_m[0] - ref_ned_m[0], pos_ned_m[1] - ref_ned_m[1], pos_ned_m[2] - ref_ned_m[2])
+    return geodetic_from_ned(rel, *ref_geodetic)
+
+
+def local_ned_from_geodetic(
+    geodetic: tuple[float, float, float], ref_geodetic: tuple[float, float, float], ref_ned_m: Vec3
+) -> Vec3:
+    """Local NED position (m) of a geodetic point through a reference known in both frames: the
+    inverse of `geodetic_from_local_ned`."""
+    n, e, d = ned_from_geodetic(*geodetic, *ref_geodetic)
+    return (ref_ned_m[0] + n, ref_ned_m[1] + e, ref_ned_m[2] + d)

@@ -16,10 +16,21 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sim.fence import Fence
 from sim.params import ParamStore
 from sim.personality import CommandContext, Decision, Personality, VehicleView
 from sim.server_socket import ServerSocket
 from sim.streams import Streams, can_build
+
+# the mission protocol's messages (sim.fence: the fence type is served, the others answered empty)
+MISSION_MESSAGES = (
+    "MISSION_COUNT",
+    "MISSION_ITEM_INT",
+    "MISSION_REQUEST_LIST",
+    "MISSION_REQUEST_INT",
+    "MISSION_ACK",
+    "MISSION_CLEAR_ALL",
+)
 
 
 class HandlerHost(VehicleView, Protocol):
@@ -68,7 +79,9 @@ class MessageHandlers:
             "REQUEST_DATA_STREAM": self._request_data_stream,
             "TIMESYNC": self._timesync,
             "HEARTBEAT": lambda m: False,
+            **{kind: self._mission for kind in MISSION_MESSAGES},
         }
+        self.fence = Fence(v.server_socket.send, lambda: v.home, v.counters)  # the geofence and its protocol
         self._commands: dict[int, Callable[[CommandContext], None]] = {
             mav.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._request_autopilot_capabilities,
@@ -113,6 +126,11 @@ class MessageHandlers:
         d = self.v.personality.on_position_target(self.v, m)
         self.v.apply(d)
         return d.advances_lockstep
+
+    def _mission(self, m) -> bool:
+        if self._target_ok(m.target_system, m.target_component):
+            self.fence.handle(m)
+        return False
 
     def _unsupported_setpoint(self, m) -> bool:
         self.v.counters["unsupported_setpoint"] += 1

@@ -32,9 +32,10 @@ from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.control.linalg import is_finite
+from offboard.control.linalg import Vec3, is_finite
 from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import CopterMode, copter_mode_name
+from sim import fence as gf
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
     MAX_TAKEOFF_HEIGHT_M,
@@ -157,12 +158,89 @@ def _arm_refusal(v: VehicleView) -> str | None:
     return v.prearm_failure  # a boot: the EKF has not converged
 
 
+# ---- the geofence (AC_Fence and Copter's fence_check, FENCE_*) ----------------------------------
+FENCE_REPORT_ONLY, FENCE_RTL_OR_LAND, FENCE_ALWAYS_LAND, FENCE_SMARTRTL_OR_RTL_OR_LAND, FENCE_BRAKE_OR_LAND = range(5)
+
+ARDUPILOT_FENCE_PARAMS = (
+    ParamSpec("FENCE_ENABLE", 0, I8, "fence on (1) or off (0)"),
+    ParamSpec("FENCE_TYPE", 7, I8, "fences: bit 0 max altitude, 1 circle about home, 2 polygons, 3 min altitude"),
+    ParamSpec("FENCE_ACTION", FENCE_RTL_OR_LAND, I8, "on a breach: 0 report, 1 RTL or Land, 2 Land, 4 Brake or Land"),
+    ParamSpec("FENCE_ALT_MAX", 100.0, F, "ceiling above home, m"),
+    ParamSpec("FENCE_ALT_MIN", -10.0, F, "floor above home, m (active once the vehicle climbed FENCE_MARGIN above it)"),
+    ParamSpec("FENCE_RADIUS", 300.0, F, "circle about home, m"),
+    ParamSpec(
+        "FENCE_MARGIN", 2.0, F, "distance the autopilot keeps from the fence, m (here: the floor's enabling height)"
+    ),
+)
+
+
+class ArduPilotFence:
+    """ArduPilot's AC_Fence as Copter runs it (25 Hz there; every control period here) on the EKF's
+    position: with FENCE_ENABLE = 1, the FENCE_TYPE fences: FENCE_ALT_MAX and FENCE_ALT_MIN above
+    home, FENCE_RADIUS about home, the uploaded polygons and circles. The floor is enabled only once
+    the vehicle is FENCE_MARGIN above it and is disabled again while landing or landed (AC_Fence's
+    auto-enable of the minimum altitude). A new breach sends "Fence Breached" (NOTICE) and, armed
+    and flying, FENCE_ACTION: Brake or Land: BRAKE (LAND without a position); Land: LAND; the RTL
+    and SmartRTL actions fall back to LAND (this vehicle has no RTL); a landed vehicle is disarmed;
+    one already in LAND keeps landing. Leaving the breach sends "Fence breach cleared"."""
+
+    def breaches(self, v: VehicleView, fence: gf.Fence, pos_enu_m: Vec3) -> frozenset[str]:
+        p = v.params
+        if int(p.get("FENCE_ENABLE")) != 1 or not v.armed:
+            fence.rule_state["floor_enabled"] = False
+            return frozenset()
+        kinds, found = int(p.get("FENCE_TYPE")), set()
+        h = v.home.pos_ned_m
+        alt_m = pos_enu_m[2] + h[2]
+        if kinds & mav.FENCE_TYPE_ALT_MAX and alt_m >= float(p.get("FENCE_ALT_MAX")):
+            found.add(gf.MAX_ALT)
+        if kinds & mav.FENCE_TYPE_CIRCLE and math.hypot(pos_enu_m[0] - h[1], pos_enu_m[1] - h[0]) >= float(
+            p.get("FENCE_RADIUS")
+        ):
+            found.add(gf.CIRCLE)
+        if kinds & mav.FENCE_TYPE_POLYGON and gf.outside(fence.regions, pos_enu_m):
+            found.add(gf.POLYGON)
+        floor_m = float(p.get("FENCE_ALT_MIN"))
+        if v.landed or v.custom_mode == CopterMode.LAND or not kinds & mav.FENCE_TYPE_ALT_MIN:
+            fence.rule_state["floor_enabled"] = False
+        elif alt_m >= floor_m + float(p.get("FENCE_MARGIN")):
+            fence.rule_state["floor_enabled"] = True
+        if fence.rule_state.get("floor_enabled") and alt_m <= floor_m:
+            found.add(gf.MIN_ALT)
+        return frozenset(found)
+
+    def on_breach(self, v: VehicleView, fence: gf.Fence, new: frozenset[str]) -> Decision:
+        action = int(v.params.get("FENCE_ACTION"))
+        texts = () if v.landed else (StatusText(mav.MAV_SEVERITY_NOTICE, "Fence Breached"),)
+        if action == FENCE_REPORT_ONLY:
+            return Decision(texts=texts)
+        if v.landed:
+            return Decision(texts=texts, arming=Arming(False, "Disarming: fence breach"))
+        if v.custom_mode == CopterMode.LAND:
+            return Decision(texts=texts)
+        if action == FENCE_BRAKE_OR_LAND and v.gps_fix:
+            return Decision(
+                texts=texts, custom_mode=int(CopterMode.BRAKE), clear_setpoint=True, enter=Enter(Behaviour.HOLD)
+            )
+        return Decision(
+            texts=texts,
+            custom_mode=int(CopterMode.LAND),
+            clear_setpoint=True,
+            land_speed_m_s=land_speed_m_s(v),
+            enter=Enter(Behaviour.LAND),
+        )
+
+    def on_cleared(self, v: VehicleView, fence: gf.Fence) -> Decision:
+        return Decision(texts=(StatusText(mav.MAV_SEVERITY_NOTICE, "Fence breach cleared"),))
+
+
 class ArduPilotPersonality:
     name = "ardupilot"
     autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
     int_encoding = IntEncoding.C_CAST
     set_mode_ack_command = mav.MAVLINK_MSG_ID_SET_MODE  # ArduPilot puts the message id in COMMAND_ACK.command
     truth_messages = frozenset({mav.MAVLINK_MSG_ID_SIM_STATE})  # ArduPilot SITL's ground truth
+    fence_rules: gf.FenceRules = ArduPilotFence()
     flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # 4.5.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -196,6 +274,7 @@ class ArduPilotPersonality:
             ParamSpec("FRAME_CLASS", 1, I8, "frame class: 1 quad"),
             ParamSpec("FS_GCS_ENABLE", 0, I8, "GCS failsafe (off)"),
             ParamSpec("SYSID_THISMAV", sysid, I16, "MAVLink system id"),
+            *ARDUPILOT_FENCE_PARAMS,
         )
 
     def default_streams_hz(self) -> dict[int, float]:

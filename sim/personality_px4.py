@@ -45,6 +45,7 @@ from offboard.link.modes import (
     px4_mode_name,
     px4_split_custom_mode,
 )
+from sim import fence as gf
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
     MAX_TAKEOFF_HEIGHT_M,
@@ -138,12 +139,79 @@ def _refused(text: str) -> Decision:
     return Decision(mav.MAV_RESULT_TEMPORARILY_REJECTED, (StatusText(mav.MAV_SEVERITY_CRITICAL, text),))
 
 
+# ---- the geofence (Navigator's geofence, GF_*) ------------------------------------------------
+GF_NONE, GF_WARN, GF_HOLD, GF_RETURN, GF_TERMINATE, GF_LAND = range(6)  # GF_ACTION values
+
+PX4_FENCE_PARAMS = (
+    ParamSpec(
+        "GF_ACTION", GF_HOLD, I, "on a breach: 0 none, 1 warn, 2 Hold, 3 Return (Land here), 4 terminate, 5 Land"
+    ),
+    ParamSpec("GF_MAX_HOR_DIST", 0.0, F, "largest horizontal distance from home, m (0: off)"),
+    ParamSpec("GF_MAX_VER_DIST", 0.0, F, "largest height above home, m (0: off)"),
+    ParamSpec("GF_PREDICT", 0, I, "pre-emptive breach prediction (PX4's default off; not imitated)"),
+)
+
+
+class Px4Fence:
+    """PX4's geofence as Navigator checks it on the estimated global position (GF_SOURCE 0): the
+    uploaded polygons and circles (2-D: PX4 ignores their altitude), GF_MAX_VER_DIST above home and
+    GF_MAX_HOR_DIST from home; no minimum altitude exists. A new breach while armed and flying takes
+    GF_ACTION (Hold: AUTO.LOITER where the vehicle stops; Land: AUTO.LAND; Return is flown as Land,
+    this vehicle has no Return; terminate disarms), announced as a CRITICAL STATUSTEXT ("Geofence
+    exceeded max vertical / horizontal distance by X m", Navigator's words; "Geofence violation"
+    for the polygon, the failsafe's reason as PX4 names it)."""
+
+    def breaches(self, v: VehicleView, fence: gf.Fence, pos_enu_m: Vec3) -> frozenset[str]:
+        if not v.armed or v.landed:
+            return frozenset()
+        found = set()
+        if gf.outside(fence.regions, pos_enu_m):
+            found.add(gf.POLYGON)
+        h = v.home.pos_ned_m
+        height_m = pos_enu_m[2] + h[2]
+        distance_m = math.hypot(pos_enu_m[0] - h[1], pos_enu_m[1] - h[0])
+        max_ver, max_hor = float(v.params.get("GF_MAX_VER_DIST")), float(v.params.get("GF_MAX_HOR_DIST"))
+        if max_ver > 0 and height_m > max_ver:
+            found.add(gf.MAX_ALT)
+        if max_hor > 0 and distance_m > max_hor:
+            found.add(gf.CIRCLE)
+        fence.rule_state["excess_m"] = {gf.MAX_ALT: height_m - max_ver, gf.CIRCLE: distance_m - max_hor}
+        return frozenset(found)
+
+    def on_breach(self, v: VehicleView, fence: gf.Fence, new: frozenset[str]) -> Decision:
+        action = int(v.params.get("GF_ACTION"))
+        excess_m = fence.rule_state["excess_m"]
+        if action == GF_NONE:
+            return NOTHING
+        words = {gf.MAX_ALT: "vertical", gf.CIRCLE: "horizontal"}
+        texts = tuple(
+            StatusText(mav.MAV_SEVERITY_CRITICAL, f"Geofence exceeded max {w} distance by {excess_m[b]:.1f} m")
+            for b, w in words.items()
+            if b in new
+        )
+        if gf.POLYGON in new:
+            texts += (StatusText(mav.MAV_SEVERITY_CRITICAL, "Geofence violation"),)
+        if action == GF_WARN or v.custom_mode == PX4_LAND:
+            return Decision(texts=texts)
+        if action == GF_TERMINATE:
+            return Decision(texts=texts, arming=Arming(False, "Flight termination active"))
+        if action == GF_HOLD and v.gps_fix:
+            return Decision(texts=texts, custom_mode=PX4_HOLD, enter=Enter(Behaviour.HOLD))
+        return Decision(
+            texts=texts, custom_mode=PX4_LAND, land_speed_m_s=land_speed_m_s(v), enter=Enter(Behaviour.LAND)
+        )
+
+    def on_cleared(self, v: VehicleView, fence: gf.Fence) -> Decision:
+        return NOTHING
+
+
 class Px4Personality:
     name = "px4"
     autopilot = mav.MAV_AUTOPILOT_PX4
     int_encoding = IntEncoding.BYTEWISE
     set_mode_ack_command = mav.MAV_CMD_DO_SET_MODE  # PX4 answers SET_MODE as the command
     truth_messages = frozenset({mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # PX4 SITL's ground truth
+    fence_rules: gf.FenceRules = Px4Fence()
     flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # v1.15.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -182,6 +250,7 @@ class Px4Personality:
             ParamSpec("MAV_SYS_ID", sysid, I, "MAVLink system id"),
             ParamSpec("MAV_COMP_ID", 1, I, "MAVLink component id"),
             ParamSpec("SYS_HITL", 0, I, "hardware in the loop (off)"),
+            *PX4_FENCE_PARAMS,
         )
 
     def default_streams_hz(self) -> dict[int, float]:

@@ -52,7 +52,7 @@ from sim.hold_controller import HoldController, HoldGains
 from sim.home import Home
 from sim.message_handlers import MessageHandlers
 from sim.params import ParamStore, hover_thrust_norm
-from sim.personality import Behaviour, Decision, Personality
+from sim.personality import NOTHING, Behaviour, Decision, Personality
 from sim.personality_ardupilot import ArduPilotPersonality
 from sim.personality_px4 import Px4Personality
 from sim.serve_loop import ServeLoop
@@ -191,6 +191,16 @@ def telemetry_snapshot(v: Vehicle, msg_id: int, cache: dict[bool, streams.Snapsh
         state = reported_state(msg_id, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s, bias)
         cache[truth] = streams.Snapshot(state, v.home)
     return cache[truth]
+
+
+def fence_decision(v: Vehicle) -> Decision:
+    """The personality's geofence on the estimated position (PX4 and ArduPilot both check their
+    estimate, not a truth they do not have): its decision on a new breach, else nothing."""
+    bias = v.estimate_velocity_bias_enu_m_s
+    est = reported_state(
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s, bias
+    )
+    return v.handlers.fence.check(v, v.personality.fence_rules, est.pos_enu_m) or NOTHING
 
 
 MAX_HOVER_THRUST_NORM = 0.95  # a multirotor needs thrust above its weight to control (tuned ones hover at ~0.2-0.6)
@@ -435,6 +445,7 @@ class Vehicle:
         """One control period of simulated time: rules, command, plant, landed state, telemetry."""
         dt = self.period_s
         self.apply(self.personality.tick(self))
+        self.apply(fence_decision(self))
         cmd = self.flight.command(self.armed, self.landed, self.setpoint, dt)
         in_contact = self._advance(cmd, dt)
         self.step_count += 1

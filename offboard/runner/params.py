@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.link.link import Link
@@ -15,12 +17,19 @@ class ChangedParams:
         self.link = link
         self.journal = journal
         self.before: dict[str, tuple[float, int]] = {}  # name -> (old value, MAV_PARAM_TYPE)
+        self._restorers: list[Callable[[], None]] = []  # more to put back (the fence's items), newest first
 
     def remember(self, name: str, old_value: float, param_type: int = mav.MAV_PARAM_TYPE_INT32) -> None:
         self.before.setdefault(name, (old_value, param_type))
 
+    def on_restore(self, action: Callable[[], None]) -> None:
+        """Run `action` (once) when the parameters are restored, before them."""
+        self._restorers.append(action)
+
     def restore(self) -> None:
-        """Set each changed parameter back (once), confirmed by its echo."""
+        """Run the restore actions, then set each changed parameter back (once), confirmed by its echo."""
+        while self._restorers:
+            self._restorers.pop()()
         while self.before:
             name, (value, param_type) = self.before.popitem()
             self._set(name, value, param_type)

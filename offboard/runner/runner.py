@@ -15,6 +15,7 @@ from offboard.link.telemetry import VehicleState
 from offboard.runner.baseline import PositionBaseline
 from offboard.runner.cycle import CycleRecord
 from offboard.runner.engage import Answer, Engage
+from offboard.runner.fence import install_fence
 from offboard.runner.flight import FlightControl, SetpointProducer, StepFn
 from offboard.runner.handover import Handover, failsafe_abort
 from offboard.runner.journal import Display, Journal, SignalWatch
@@ -167,6 +168,7 @@ class Runner:
         )
         if plan.refusal is not None:
             raise Abort(Outcome.REFUSED, plan.refusal)
+        install_fence(cfg, self.link, ap, j, self.changed_params, plan)  # before arming: the vehicle's own fence
         return _Flight(
             vehicle,
             plan,
@@ -189,9 +191,8 @@ class Runner:
         )
 
     def _producer(self, vehicle: VehicleSetup) -> tuple[VehicleSetup, SetpointProducer | None]:
-        """Who produces the setpoints: our outer law (None: the default), or with --baseline
-        position the autopilot's own position controller, under its position_baseline() profile;
-        or the factory's."""
+        """Who produces the setpoints: our outer law (None: the default), or with --baseline position
+        the autopilot's own position controller, under its position_baseline() profile; or the factory's."""
         if self.producer_factory is not None and self.s.baseline is not Baseline.POSITION:
             log = lambda text: self.journal.log("excite", text)  # noqa: E731
             return vehicle, self.producer_factory(vehicle, self.step_fn, self._scenario_time_s, log)

@@ -29,8 +29,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import ROOT, write_config
 
 from offboard import config, frames
+from offboard.link.autopilot import ARDUPILOT, PX4
 from offboard.link.endpoint import parse_endpoint
-from offboard.link.fence import FenceBox, items_differ, polygon_enu_m, polygon_items
+from offboard.link.fence import (
+    FenceAction,
+    FenceBox,
+    FenceError,
+    fence_setup,
+    items_differ,
+    polygon_enu_m,
+    polygon_items,
+)
 from offboard.link.link import Link
 from offboard.link.mission import MissionClient, MissionItem
 from offboard.link.modes import PX4_HOLD, PX4_OFFBOARD, CopterMode, px4_mode_name
@@ -77,6 +86,36 @@ def test_the_box_corners_round_trip_through_the_fence_items_to_a_centimetre():
     assert isinstance(regions, list) and len(regions) == 1
     assert not gf.outside(regions, (3.2, 2.45, 0.0)) and gf.outside(regions, (3.3, 0.0, 0.0))
     assert gf.outside(regions, (0.0, -2.8, 0.0)) and not gf.outside(regions, (-3.1, -2.6, 0.0))
+
+
+# ---- what each autopilot is sent (offboard.link.fence) and the config -------------------------------
+def test_each_autopilot_gets_its_own_parameters_and_is_told_what_it_cannot_express():
+    box = FenceBox((-2.7, -2.7, -7.0), (2.7, 2.7, 3.0))  # home 5 m below the local origin: z -5
+    px4 = fence_setup(PX4, box, HOME_PAIR, FenceAction.HOLD, 0.5)
+    assert px4.params == {"GF_ACTION": 2.0, "GF_MAX_VER_DIST": pytest.approx(8.0)}
+    assert "no minimum altitude" in px4.not_expressed[0]
+    assert fence_setup(PX4, box, HOME_PAIR, FenceAction.LAND, 0.5).params["GF_ACTION"] == 5.0
+    ap = fence_setup(ARDUPILOT, box, HOME_PAIR, FenceAction.HOLD, 0.5).params
+    assert ap["FENCE_TYPE"] == mav.FENCE_TYPE_ALT_MAX | mav.FENCE_TYPE_POLYGON | mav.FENCE_TYPE_ALT_MIN
+    assert (ap["FENCE_ALT_MAX"], ap["FENCE_ALT_MIN"]) == (pytest.approx(8.0), pytest.approx(-2.0))
+    assert ap["FENCE_ACTION"] == 4 and ap["FENCE_MARGIN"] == 0.5 and list(ap)[-1] == "FENCE_ENABLE"
+    assert fence_setup(ARDUPILOT, box, HOME_PAIR, FenceAction.LAND, 0.5).params["FENCE_ACTION"] == 2
+    with pytest.raises(FenceError, match="above home"):
+        fence_setup(PX4, FenceBox((-1, -1, -9), (1, 1, -6)), HOME_PAIR, FenceAction.HOLD, 0.5)
+
+
+def test_a_different_vertex_read_back_is_named():
+    items = _square()
+    assert items_differ(items, list(items)) is None
+    assert items_differ(items, list(items[:3])) == "3 items read back, 4 sent"
+    moved = [items[0], replace(items[1], y=items[1].y + 1), *items[2:]]
+    assert items_differ(items, moved).startswith("item 1 read back as")
+
+
+@pytest.mark.parametrize(("key", "value"), [("margin_m", -0.1), ("margin_m", 51.0), ("action", "rtl")])
+def test_the_fence_config_refuses_values_out_of_range(key, value):
+    with pytest.raises(config.ConfigError, match=f"fence.{key}"):
+        config.load(ROOT / "configs" / "paper.toml", "best", overrides={"fence": {key: value}})
 
 
 # ---- the vehicle's fence protocol (sim.fence), message by message ----------------------------------
@@ -277,8 +316,6 @@ def _fly(cfg, connect: str, duration_s: float = 1.0):
 
 def _with_link(connect: str, personality: str, fn):
     """fn(link, mission client) over a fresh link to the vehicle (the runner's is closed)."""
-    from offboard.link.autopilot import ARDUPILOT, PX4
-
     link = Link(parse_endpoint(connect))
     try:
         link.open(5.0)

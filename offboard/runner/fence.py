@@ -86,6 +86,7 @@ class VehicleFence:
         except (FenceError, MissionError) as exc:
             raise Abort(Outcome.REFUSED, f"fence: {exc}") from None
         old_params = {name: self._read(name) for name in self.param_types}
+        self._check_horizontal_limit(old_params.get("GF_MAX_HOR_DIST"), box, home)
         self.changed.on_restore(lambda: self._restore_items(old_items))
         try:
             self.mission.upload(list(setup.items))
@@ -96,6 +97,18 @@ class VehicleFence:
         self._verify(setup)
         self._log(box, setup, len(old_items))
         return setup
+
+    def _check_horizontal_limit(self, limit_m: float | None, box: FenceBox, home: tuple[float, ...]) -> None:
+        """PX4's GF_MAX_HOR_DIST (left as it is) must not cut into the box: a warning when it does."""
+        if not limit_m or limit_m <= 0:
+            return
+        far_m = max(math.hypot(e - home[4], n - home[3]) for e, n in box.corners_enu_m())
+        if limit_m < far_m:
+            self.journal.log(
+                "fence",
+                f"warning: GF_MAX_HOR_DIST = {limit_m:g} m is closer to home than the box's far corner "
+                f"({far_m:.1f} m): PX4's own limit may act inside the box",
+            )
 
     def _home(self) -> tuple[float, float, float, float, float, float]:
         """HOME_POSITION's global / local pair (requested at set-up; asked again if not there)."""

@@ -409,16 +409,22 @@ def test_a_fence_read_back_wrong_is_refused_before_arming_and_the_old_one_restor
 
 # ---- the runner killed while flying toward a bound --------------------------------------------------
 class Tap:
-    """vehicle <-> tap <-> runner over UDP (the PX4 personality), decoding both directions with
-    pymavlink: the vehicle's position, modes and texts, the fence the runner uploaded."""
+    """runner <-> tap <-> vehicle, decoding both directions with pymavlink: the vehicle's position,
+    modes and texts, and the fence the runner uploaded. PX4 (UDP): the vehicle sends to the tap's
+    port, the tap to the runner's. ArduPilot (TCP): the runner connects to the tap, the tap to the
+    vehicle; when the runner dies the tap keeps the vehicle's side open (as a radio link would)."""
 
-    def __init__(self, runner_port: int):
+    def __init__(self, personality: str, runner_port: int = 0):
+        self.udp = personality == "px4"
         self.runner_port = runner_port
-        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        kind = socket.SOCK_DGRAM if self.udp else socket.SOCK_STREAM
+        self.vehicle_side = socket.socket(socket.AF_INET, kind)
         self.vehicle_side.bind((LOOPBACK, 0))
-        self.runner_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.runner_side = socket.socket(socket.AF_INET, kind)
         self.runner_side.bind((LOOPBACK, 0))
-        self.port = self.vehicle_side.getsockname()[1]
+        if not self.udp:
+            self.runner_side.listen(1)
+        self.port = (self.vehicle_side if self.udp else self.runner_side).getsockname()[1]
         self.from_vehicle, self.from_runner = mav.MAVLink(None), mav.MAVLink(None)
         self.vehicle_addr = None
         self.lock = threading.Lock()
@@ -430,32 +436,61 @@ class Tap:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="tap", daemon=True)
 
-    def __enter__(self) -> Tap:
+    def start(self, vehicle_tcp_port: int = 0) -> Tap:
+        if not self.udp:
+            self.vehicle_side.connect((LOOPBACK, vehicle_tcp_port))
         self._thread.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def close(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
         self.vehicle_side.close()
         self.runner_side.close()
 
     def _run(self) -> None:
+        runner = None  # TCP: the runner's connection
         while not self._stop.is_set():
-            ready, _, _ = select.select([self.vehicle_side, self.runner_side], [], [], 0.05)
+            socks = [self.vehicle_side, self.runner_side if self.udp or runner is None else runner]
+            ready, _, _ = select.select(socks, [], [], 0.05)
             for s in ready:
-                data, addr = s.recvfrom(65536)
-                now = time.monotonic()
+                if not self.udp and s is self.runner_side:
+                    runner, _ = s.accept()
+                    continue
+                try:
+                    data, addr = s.recvfrom(65536)
+                except OSError:
+                    data, addr = b"", None
                 if s is self.vehicle_side:
-                    self.vehicle_addr = addr
-                    self.runner_side.sendto(data, (LOOPBACK, self.runner_port))
-                    for m in self.from_vehicle.parse_buffer(data) or []:
-                        self._vehicle_says(now, m)
-                elif self.vehicle_addr is not None:
-                    self.vehicle_side.sendto(data, self.vehicle_addr)
-                    for m in self.from_runner.parse_buffer(data) or []:
-                        if m.get_type() == "MISSION_ITEM_INT" and m.mission_type == FENCE:
-                            self.fence_items[m.seq] = MissionItem(m.command, m.frame, m.param1, x=m.x, y=m.y)
+                    self._from_vehicle(data, addr, runner)
+                elif not data:  # the runner's TCP connection closed (it was killed)
+                    runner.close()
+                    runner = None
+                else:
+                    self._from_runner(data)
+
+    def _from_vehicle(self, data: bytes, addr, runner) -> None:
+        now = time.monotonic()
+        if self.udp:
+            self.vehicle_addr = addr
+            self.runner_side.sendto(data, (LOOPBACK, self.runner_port))
+        elif runner is not None:
+            try:
+                runner.sendall(data)
+            except OSError:
+                pass
+        for m in self.from_vehicle.parse_buffer(data) or []:
+            self._vehicle_says(now, m)
+
+    def _from_runner(self, data: bytes) -> None:
+        if self.udp and self.vehicle_addr is not None:
+            self.vehicle_side.sendto(data, self.vehicle_addr)
+        elif not self.udp:
+            self.vehicle_side.sendall(data)
+        for m in self.from_runner.parse_buffer(data) or []:
+            if m.get_type() == "MISSION_ITEM_INT" and m.mission_type == FENCE:
+                self.fence_items[m.seq] = MissionItem(m.command, m.frame, m.param1, x=m.x, y=m.y)
 
     def _vehicle_says(self, now: float, m) -> None:
         kind = m.get_type()
@@ -469,64 +504,89 @@ class Tap:
             elif kind == "HOME_POSITION":
                 self.home = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3, m.x, m.y, m.z)
 
+    def latest(self):
+        with self.lock:
+            return (self.modes[-1][1] if self.modes else None), (self.positions[-1] if self.positions else None)
 
-@pytest.mark.slow  # about 8 s (two processes, real time after the kill); the fast path: the breach tests above
-def test_the_runner_killed_near_a_bound_leaves_the_vehicle_to_its_own_fence(tmp_path):
-    """PX4 personality, a figure at twice the paper's speed, the fence at the bounds + 0.3 m, and
-    COM_OF_LOSS_T = 3 s (ArduPilot's GUID_TIMEOUT default; PX4's 1 s default would hand over to
-    Position first): the runner is killed while the vehicle heads east at > 1 m/s, the vehicle
-    flies its last setpoint on, and its fence (not the offboard-loss failsafe) switches it to
-    AUTO.LOITER, where it stops within OVERSHOOT_S x its speed beyond the fence."""
+
+# per personality: the mode the runner flies in, the fence's hold, its breach text, the failsafe's text
+KILL = {
+    "px4": (PX4_OFFBOARD, PX4_HOLD, "Geofence violation", "no offboard signal"),
+    "ardupilot": (int(CopterMode.GUIDED_NOGPS), int(CopterMode.BRAKE), "Fence Breached", None),
+}
+
+
+def _kill_when_heading_east(tap: Tap, runner: subprocess.Popen, flying: int) -> tuple[float, float]:
+    """SIGKILL the runner (by its PID) while the vehicle heads east at > 1 m/s inside the box:
+    (the monotonic time, the east position)."""
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and runner.poll() is None:
+        time.sleep(0.002)
+        mode, p = tap.latest()
+        if mode == flying and p is not None and -1.5 < p[1] < 0.0 and p[2] > 1.0:
+            os.kill(runner.pid, signal.SIGKILL)
+            return time.monotonic(), p[1]
+    raise AssertionError("the vehicle never headed east fast enough while the runner flew it")
+
+
+@pytest.mark.slow  # about 8 s each (two processes, real time after the kill); the fast path: the breach tests
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_the_runner_killed_near_a_bound_leaves_the_vehicle_to_its_own_fence(tmp_path, personality):
+    """A figure at twice the paper's speed, the fence at the bounds + 0.3 m; ArduPilot with its
+    defaults (GUID_TIMEOUT 3 s: the last setpoint is flown 3 s on), PX4 with COM_OF_LOSS_T = 3 s
+    (its 1 s default would hand over to Position first). The runner is killed while the vehicle
+    heads east at > 1 m/s; the vehicle flies its last setpoint on, and its fence (not the stream
+    loss) switches it to its hold (PX4 AUTO.LOITER, ArduPilot BRAKE), where it stops within
+    OVERSHOOT_S x its speed beyond the fence."""
+    flying, hold, breach_text, failsafe_text = KILL[personality]
     cfg_path = write_config(
         tmp_path / "kill.toml", trajectory={"omega_rad_s": 1.0}, fence={"enabled": True, "margin_m": 0.3}
     )
     runner_port = free_port()
-    with Tap(runner_port) as tap, SimVehicle("px4", cfg_path, "best", spawn="hover", udp_target_port=tap.port) as v:
-        gcs = mavutil.mavlink_connection(
-            f"udpout:{LOOPBACK}:{v.vehicle_port}", source_system=200, dialect="ardupilotmega"
-        )
-        gcs.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 3.0, mav.MAV_PARAM_TYPE_REAL32)
-        assert gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=3.0).param_value == 3.0
-        gcs.close()
-        args = ["fly", "--connect", f"udpin:{LOOPBACK}:{runner_port}", "--config", str(cfg_path), "--lockstep"]
-        args += ["--log-dir", str(tmp_path / "run"), "--quiet"]
-        runner = subprocess.Popen([sys.executable, "-m", "offboard_cli", *args], cwd=ROOT)
-        killed_s = None
-        try:
-            deadline = time.monotonic() + 30.0
-            while killed_s is None and time.monotonic() < deadline and runner.poll() is None:
-                time.sleep(0.002)
-                with tap.lock:
-                    mode = tap.modes[-1][1] if tap.modes else None
-                    p = tap.positions[-1] if tap.positions else None
-                if mode == PX4_OFFBOARD and p is not None and -1.5 < p[1] < 0.0 and p[2] > 1.0:
-                    os.kill(runner.pid, signal.SIGKILL)
-                    killed_s = time.monotonic()
-            assert killed_s is not None, "the vehicle never headed east fast enough while the runner flew it"
-            east_at_kill = p[1]
-
-            def stopped() -> bool:
-                with tap.lock:
-                    held = [t for t, m in tap.modes if t > killed_s and m == PX4_HOLD]
-                    return bool(held) and tap.positions[-1][0] > held[0] + 0.5 and abs(tap.positions[-1][2]) < 0.1
-
+    tap = Tap(personality, runner_port)
+    runner = None
+    try:
+        with SimVehicle(
+            personality, cfg_path, "best", spawn="hover", udp_target_port=tap.port if tap.udp else None
+        ) as v:
+            if tap.udp:
+                tap.start()
+                gcs = mavutil.mavlink_connection(f"udpout:{LOOPBACK}:{v.vehicle_port}", source_system=200)
+                gcs.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 3.0, mav.MAV_PARAM_TYPE_REAL32)
+                assert gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=3.0).param_value == 3.0
+                gcs.close()
+                connect = f"udpin:{LOOPBACK}:{runner_port}"
+            else:
+                tap.start(v.vehicle_port)
+                connect = f"tcp:{LOOPBACK}:{tap.port}"
+            args = ["fly", "--connect", connect, "--config", str(cfg_path), "--lockstep", "--quiet"]
+            runner = subprocess.Popen(
+                [sys.executable, "-m", "offboard_cli", *args, "--log-dir", str(tmp_path / "run")], cwd=ROOT
+            )
+            killed_s, east_at_kill = _kill_when_heading_east(tap, runner, flying)
             until = time.monotonic() + 8.0
-            while not stopped() and time.monotonic() < until:
+            while time.monotonic() < until:  # until held for 0.5 s and stopped
                 time.sleep(0.05)
-        finally:
-            if runner.poll() is None:
-                os.kill(runner.pid, signal.SIGKILL)
+                with tap.lock:
+                    held = [t for t, m in tap.modes if t > killed_s and m == hold]
+                    last = tap.positions[-1]
+                if held and last[0] > held[0] + 0.5 and abs(last[2]) < 0.1:
+                    break
+    finally:
+        if runner is not None and runner.poll() is None:
+            os.kill(runner.pid, signal.SIGKILL)
+        if runner is not None:
             runner.wait(5.0)
-    with tap.lock:
-        modes, positions, texts = list(tap.modes), list(tap.positions), list(tap.texts)
-    held_s = next(t for t, m in modes if t > killed_s and m != PX4_OFFBOARD)
-    assert next(m for t, m in modes if t > killed_s and m != PX4_OFFBOARD) == PX4_HOLD
-    assert held_s - killed_s < 3.0  # before COM_OF_LOSS_T: the fence, not the offboard-loss failsafe
-    assert any("Geofence violation" in text for t, text in texts if t > killed_s)
-    assert not any("no offboard signal" in text for t, text in texts if killed_s < t < held_s)
+        tap.close()
+    modes, positions, texts = list(tap.modes), list(tap.positions), list(tap.texts)
+    changed_s, changed_to = next((t, m) for t, m in modes if t > killed_s and m != flying)
+    assert changed_to == hold
+    assert changed_s - killed_s < 3.0  # before the stream-loss timeout: the fence acted, not the failsafe
+    assert any(breach_text in text for t, text in texts if t > killed_s)
+    assert failsafe_text is None or not any(failsafe_text in text for t, text in texts if killed_s < t < changed_s)
     fence_east_m = max(e for e, _ in polygon_enu_m(list(tap.fence_items.values()), tap.home))
     east_after = [(t, e, ve) for t, e, ve in positions if t > killed_s]
-    at_breach = next((e, ve) for t, e, ve in east_after if t >= held_s)
+    at_breach = next((e, ve) for t, e, ve in east_after if t >= changed_s)
     east_max = max(e for _, e, _ in east_after)
     assert east_at_kill < fence_east_m - 2.0 < east_max  # killed well inside; the vehicle flew on out
     assert east_max - fence_east_m < OVERSHOOT_S * at_breach[1], (east_max, fence_east_m, at_breach)

@@ -428,7 +428,7 @@ class Tap:
         self.from_vehicle, self.from_runner = mav.MAVLink(None), mav.MAVLink(None)
         self.vehicle_addr = None
         self.lock = threading.Lock()
-        self.positions: list[tuple[float, float, float]] = []  # (t, east m, east m/s)
+        self.positions: list[tuple[float, float, float, float]] = []  # (t, east m, east m/s, vehicle s)
         self.modes: list[tuple[float, int]] = []
         self.texts: list[tuple[float, str]] = []
         self.fence_items: dict[int, MissionItem] = {}
@@ -496,7 +496,7 @@ class Tap:
         kind = m.get_type()
         with self.lock:
             if kind == "LOCAL_POSITION_NED":
-                self.positions.append((now, m.y, m.vy))
+                self.positions.append((now, m.y, m.vy, m.time_boot_ms * 1e-3))
             elif kind == "HEARTBEAT" and m.get_srcSystem() == 1:
                 self.modes.append((now, m.custom_mode))
             elif kind == "STATUSTEXT":
@@ -516,16 +516,16 @@ KILL = {
 }
 
 
-def _kill_when_heading_east(tap: Tap, runner: subprocess.Popen, flying: int) -> tuple[float, float]:
+def _kill_when_heading_east(tap: Tap, runner: subprocess.Popen, flying: int) -> tuple[float, tuple]:
     """SIGKILL the runner (by its PID) while the vehicle heads east at > 1 m/s inside the box:
-    (the monotonic time, the east position)."""
+    (the monotonic time, the newest position sample then)."""
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline and runner.poll() is None:
         time.sleep(0.002)
         mode, p = tap.latest()
         if mode == flying and p is not None and -1.5 < p[1] < 0.0 and p[2] > 1.0:
             os.kill(runner.pid, signal.SIGKILL)
-            return time.monotonic(), p[1]
+            return time.monotonic(), p
     raise AssertionError("the vehicle never headed east fast enough while the runner flew it")
 
 
@@ -563,7 +563,7 @@ def test_the_runner_killed_near_a_bound_leaves_the_vehicle_to_its_own_fence(tmp_
             runner = subprocess.Popen(
                 [sys.executable, "-m", "offboard_cli", *args, "--log-dir", str(tmp_path / "run")], cwd=ROOT
             )
-            killed_s, east_at_kill = _kill_when_heading_east(tap, runner, flying)
+            killed_s, at_kill = _kill_when_heading_east(tap, runner, flying)
             until = time.monotonic() + 8.0
             while time.monotonic() < until:  # until held for 0.5 s and stopped
                 time.sleep(0.05)
@@ -581,13 +581,22 @@ def test_the_runner_killed_near_a_bound_leaves_the_vehicle_to_its_own_fence(tmp_
     modes, positions, texts = list(tap.modes), list(tap.positions), list(tap.texts)
     changed_s, changed_to = next((t, m) for t, m in modes if t > killed_s and m != flying)
     assert changed_to == hold
-    assert changed_s - killed_s < 3.0  # before the stream-loss timeout: the fence acted, not the failsafe
+    # before the stream-loss timeout (3 s of the vehicle's time, which a loaded machine runs slower
+    # than the wall clock): the fence acted, not the failsafe
+    changed_vehicle_s = next(tv for t, e, ve, tv in positions if t >= changed_s)
+    assert changed_vehicle_s - at_kill[3] < 3.0
     assert any(breach_text in text for t, text in texts if t > killed_s)
     assert failsafe_text is None or not any(failsafe_text in text for t, text in texts if killed_s < t < changed_s)
     fence_east_m = max(e for e, _ in polygon_enu_m(list(tap.fence_items.values()), tap.home))
-    east_after = [(t, e, ve) for t, e, ve in positions if t > killed_s]
-    at_breach = next((e, ve) for t, e, ve in east_after if t >= changed_s)
+    east_after = [(t, e, ve) for t, e, ve, _ in positions if t > killed_s]
+    # the speed at the breach: the fastest sample (it accelerates until the fence acts, then brakes;
+    # the mode is seen a heartbeat period after the switch)
+    v_breach = max(ve for t, e, ve in east_after if t <= changed_s + 0.1)
     east_max = max(e for _, e, _ in east_after)
-    assert east_at_kill < fence_east_m - 2.0 < east_max  # killed well inside; the vehicle flew on out
-    assert east_max - fence_east_m < OVERSHOOT_S * at_breach[1], (east_max, fence_east_m, at_breach)
+    assert at_kill[1] < fence_east_m - 2.0 < east_max  # killed well inside; the vehicle flew on out
+    assert east_max - fence_east_m < OVERSHOOT_S * v_breach, (east_max, fence_east_m, v_breach)
     assert abs(east_after[-1][2]) < 0.1  # it stopped
+    print(  # the figures README quotes (pytest -s)
+        f"{personality}: fence acted {changed_vehicle_s - at_kill[3]:.2f} s after the kill at {v_breach:.2f} m/s, "
+        f"stopped {east_max - fence_east_m:.2f} m beyond the fence"
+    )

@@ -372,8 +372,9 @@ def test_the_runner_uploads_verifies_and_restores_the_fence(personality):
     assert value == old_value
 
 
-def test_a_fence_read_back_wrong_is_refused_before_arming_and_the_old_one_restored():
-    cfg = config.load(ROOT / "configs" / "paper.toml", "best", overrides={"fence": {"enabled": True}})
+def _served_vehicle(cfg) -> tuple[Vehicle, threading.Thread, str]:
+    """A PX4 vehicle on the ground served by a thread of this process (so a test can change its
+    fence), and the runner's connection string."""
     port = free_port()
     opts = VehicleOptions(
         personality="px4",
@@ -382,6 +383,34 @@ def test_a_fence_read_back_wrong_is_refused_before_arming_and_the_old_one_restor
         server_socket=SocketSpec(Transport.UDP, (LOOPBACK, 0), (LOOPBACK, port)),
     )
     v = Vehicle(cfg, opts).start()
+    thread = threading.Thread(target=v.serve, daemon=True)
+    thread.start()
+    return v, thread, f"udpin:{LOOPBACK}:{port}"
+
+
+def test_a_vehicle_that_denies_the_fence_is_refused_before_arming():
+    cfg = config.load(ROOT / "configs" / "paper.toml", "best", overrides={"fence": {"enabled": True}})
+    v, thread, connect = _served_vehicle(cfg)
+    fence = v.handlers.fence
+    try:
+        fence._count = lambda count, src: fence._ack(src, mav.MAV_MISSION_DENIED)
+        result = _fly(cfg, connect)
+        assert result.outcome is Outcome.REFUSED and result.exit_code == 4
+        assert (
+            result.reason
+            == "fence not installed: MAV_MISSION_TYPE_FENCE upload: the vehicle answered MAV_MISSION_DENIED"
+        )
+        assert v.counters["armed"] == 0
+        assert any(e.text.startswith("fence not restored: ") for e in result.events)  # denied again: said so
+    finally:
+        v.stop()
+        thread.join(5.0)
+        v.close()
+
+
+def test_a_fence_read_back_wrong_is_refused_before_arming_and_the_old_one_restored():
+    cfg = config.load(ROOT / "configs" / "paper.toml", "best", overrides={"fence": {"enabled": True}})
+    v, thread, connect = _served_vehicle(cfg)
     fence = v.handlers.fence
     true_request = fence._request
 
@@ -390,11 +419,9 @@ def test_a_fence_read_back_wrong_is_refused_before_arming_and_the_old_one_restor
             fence.items[0] = replace(fence.items[0], x=fence.items[0].x + 1000)
         true_request(seq, src)
 
-    thread = threading.Thread(target=v.serve, daemon=True)
-    thread.start()
     try:
         fence._request = shifted
-        result = _fly(cfg, f"udpin:{LOOPBACK}:{port}")
+        result = _fly(cfg, connect)
         fence._request = true_request
         assert result.outcome is Outcome.REFUSED and result.exit_code == 4
         assert result.reason.startswith("fence not verified: item 0 read back as"), result.reason

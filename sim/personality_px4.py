@@ -159,7 +159,7 @@ class Px4Fence:
     GF_ACTION (Hold: AUTO.LOITER where the vehicle stops; Land: AUTO.LAND; Return is flown as Land,
     this vehicle has no Return; terminate disarms), announced as a CRITICAL STATUSTEXT ("Geofence
     exceeded max vertical / horizontal distance by X m", Navigator's words; "Geofence violation"
-    for the polygon, the failsafe's reason as PX4 names it)."""
+    for the polygon: our wording, PX4 1.15 words it through its failsafe framework, not verified)."""
 
     def breaches(self, v: VehicleView, fence: gf.Fence, pos_enu_m: Vec3) -> frozenset[str]:
         if not v.armed or v.landed:

@@ -38,7 +38,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Key:
-    kind: str  # "float", "vec3", "int", "bool", "str"
+    kind: str  # "float", "vec3", "int", "bool", "str", "vec3_list", "float_list" (one entry per vehicle)
     check: str = ""  # "", "positive", "nonnegative", "unit" (0 < x < 1)
     choices: tuple[str, ...] = ()
     required: bool = True
@@ -67,6 +67,25 @@ def _s(choices, doc="", required=True, default=None):
 
 def _b(doc="", required=True, default=None):
     return Key("bool", "", (), required, default, doc)
+
+
+def _fleet_keys() -> dict[str, Key]:
+    """[fleet]: several vehicles (`offboard fleet`, `offboard sim --vehicles N`; offboard/fleet.py):
+    vehicle i flies the config's reference, bounds and initial position moved by offsets_m[i] and
+    started time_offsets_s[i] later, and keeps min_separation_m from the others by the barrier of
+    offboard/control/separation.py (whose docstring derives these keys)."""
+    return {
+        "offsets_m": Key("vec3_list", "", (), False, (), "each vehicle's formation offset, ENU m (empty: none)"),
+        "time_offsets_s": Key("float_list", "", (), False, (), "each vehicle's reference starts this much later, s"),
+        "min_separation_m": _f("positive", "d_min: the least distance between two vehicles, m", False, 0.5),
+        "margin_m": _f("nonnegative", "delta: added to d_min for the others' information age, m", False, 0.05),
+        "activation_m": _f("positive", "h_a: the barrier acts within d_min + delta + this, m", False, 0.7),
+        "gain_m2_s2": _f("positive", "k: the barrier's gain, m^2/s^2", False, 2.0),
+        "damping_1_s": _f("nonnegative", "c: damping of the approach inside the zone, 1/s", False, 4.0),
+        "approach_accel_max_m_s2": _f(
+            "nonnegative", "inside the zone, the tracking law's largest pull towards a peer, m/s^2", False, 0.5
+        ),
+    }
 
 
 def _inner_loop_keys() -> dict[str, Key]:
@@ -458,6 +477,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "land_timeout_s": _f("positive", "longest wait for landed and disarmed, s", required=False, default=60.0),
     },
     "inner_loop": _inner_loop_keys(),
+    "fleet": _fleet_keys(),
     "compensation": _compensation_keys(),
     "identify": _identify_keys(),
 }
@@ -575,6 +595,14 @@ RANGES: dict[str, tuple[float, float]] = {
     "compensation.lag_gain": (0.001, 100.0),
     "compensation.observer_time_constant_s": (0.001, 100.0),
     "compensation.velocity_crossover_s": (0.0, 100.0),
+    "fleet.offsets_m": (-1000.0, 1000.0),
+    "fleet.time_offsets_s": (-3600.0, 3600.0),
+    "fleet.min_separation_m": (0.01, 100.0),
+    "fleet.margin_m": (0.0, 10.0),
+    "fleet.activation_m": (0.01, 100.0),
+    "fleet.gain_m2_s2": (0.001, 1000.0),
+    "fleet.damping_1_s": (0.0, 1000.0),
+    "fleet.approach_accel_max_m_s2": (0.0, 100.0),
 }
 
 
@@ -626,6 +654,8 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
             raise ConfigError(f"{path}: must be finite, got {value!r}")
         _range(path, key, v3)
         return v3
+    if key.kind in ("vec3_list", "float_list"):
+        return _coerce_list(path, key, value)
     if key.kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
@@ -640,6 +670,22 @@ def _coerce(path: str, key: Key, value: Any) -> Any:
             raise ConfigError(f"{path}: expected true or false, got {value!r}")
         return value
     raise AssertionError(key.kind)
+
+
+MAX_LIST_ENTRIES = 64  # one entry per vehicle of a fleet
+
+
+def _coerce_list(path: str, key: Key, value: Any) -> tuple:
+    """A list of 3-vectors (vec3_list) or of numbers (float_list), each entry as its kind."""
+    if not isinstance(value, list) or len(value) > MAX_LIST_ENTRIES:
+        raise ConfigError(f"{path}: expected a list of at most {MAX_LIST_ENTRIES} entries, got {value!r:.60}")
+    inner = replace(key, kind="vec3" if key.kind == "vec3_list" else "float")
+    out = []
+    for i, entry in enumerate(value):
+        if key.kind == "vec3_list" and not isinstance(entry, list):
+            raise ConfigError(f"{path}[{i}]: expected a list of 3 numbers, got {entry!r}")
+        out.append(_coerce(f"{path}[{i}]", inner, entry))
+    return tuple(out)
 
 
 def _as_float(path: str, value: int | float) -> float:

@@ -25,35 +25,54 @@ approach,
 
     a_sep_i = sum_j [phi(h_ij) + c s(h_ij) max(0, -h'_ij)] n_ij,     s(h) = 1 - h / h_a,
 
-and (inside the zone) limits how hard its own tracking law may pull it towards j: the component
-of the tracking acceleration along -n_ij is limited to P(h) = pull_max / sqrt(1 - h/h_a) by scaling
-it down (a_track = a_cmd - (g e3 - d_hat), the command less what holding still takes).
-The rule is reciprocal: j applies the mirror term (its n_ji = -n_ij), so the pair's relative
-acceleration gets twice the repulsion.
+and (inside the zone) limits how hard its own tracking law may pull it towards j: the tracking
+part of the command, a_track = a_cmd - (g e3 - d_hat) (the command less what holding still
+takes), is scaled down until its component along -n_ij is at most
 
-What it guarantees (a Lyapunov function for the gap of one pair). Let A bound everything else in
-the relative radial acceleration: |n'(a_i - a_j) - 2 phi - damping| <= A, i.e. twice the pull
-limit, the part of the disturbances the frozen estimates do not cancel, and the attitude loop's
-shortfall in delivering the command. While the pair approaches (h' < 0), h'' >= -A + 2 phi(h)
+    P(h) = pull_max / sqrt(1 - h / h_a)
+
+(pull_max at contact, unbounded towards the zone's edge, so that the tracking comes back
+continuously as a vehicle leaves the zone; scaled, not clipped: clipping along two normals in
+turn can add up to a push away from the reference). The rule is reciprocal: j applies the mirror
+term (its n_ji = -n_ij), so the pair's relative acceleration gets twice the repulsion. Nearer
+than bound_priority_m to its own bounds a vehicle's pull is not limited: there the bounds win
+and the peer, whose repulsion is the same, yields.
+
+What it guarantees (a Lyapunov function for the gap of one pair). Let A0 bound what else enters
+the relative radial acceleration: the part of the disturbances the held estimates do not cancel,
+the attitude loop's shortfall in delivering the command (and the other pairs' terms, below).
+While the pair approaches (h' < 0),
+
+    h'' >= 2 phi(h) - 2 P(h) - A0
+
 (the damping and the centripetal part only add). Take
 
-    W(h, h') = h'^2 / 2 + 2 B(h) - A (h_a - h).
+    W(h, h') = h'^2 / 2 + 2 B(h) - integral_h^h_a (A0 + 2 P(s)) ds.
 
-Then, for h' < 0,  dW/dt = h' h'' + 2 B'(h) h' + A h' <= h' (-A + 2 phi) - 2 phi h' + A h' = 0:
-W does not increase while the vehicles close in. An encounter that enters the zone (h = h_a,
-where B = 0) closing at speed v therefore reaches at its closest
+Then, for h' < 0, dW/dt = h' h'' + 2 B'(h) h' + (A0 + 2 P(h)) h'
+                        <= h' (2 phi - 2 P - A0) - 2 phi h' + (A0 + 2 P) h' = 0:
+W does not increase while the vehicles close in. The integral is at most A0 h_a + 4 h_a pull_max,
+so an encounter that enters the zone (h = h_a, where B = 0) closing at speed v reaches at its
+closest
 
-    2 B(h_min) <= v^2 / 2 + A h_a,
+    2 B(h_min) <= v^2 / 2 + (A0 + 4 pull_max) h_a,
 
 and since B -> inf as h -> 0, h_min > 0: the distance stays above d_min + delta
 (`guaranteed_min_gap_m` solves it for h_min). After the closest point the gap opens (h' > 0)
 and the bound holds again for the next approach from wherever it starts. The bound needs the
-command delivered: the repulsion at h_min, phi(h_min) plus the pull limit, must fit inside the
-tilt and thrust limits (`required_accel_m_s2`); a vehicle saturated there gets less than the law
-asks and the argument no longer holds. With three or more vehicles each pair's argument treats
-the other pairs' terms as part of A: the guarantee is the pair's, and it holds for the fleet when
-no vehicle is squeezed between two others at once (the closed-loop test flies three through a
-common crossing).
+command delivered: phi(h_min) + P(h_min) must fit inside the tilt and thrust limits
+(`required_accel_m_s2`; with the defaults, v = 0.9 m/s and A0 = 1 m/s^2: h_min = 0.18 m and
+9.0 m/s^2, inside the 9.8 m/s^2 a 45 degree tilt gives); a vehicle saturated there gets less than
+the law asks and the argument no longer holds, and neither does it for a vehicle within
+bound_priority_m of its bounds (its pull is then not bounded by P). With three or more vehicles
+each pair's argument counts the other pairs' terms in A0: the guarantee is the pair's, and it
+holds for the fleet when no vehicle is squeezed between two others at once (the closed-loop test
+flies three through one common crossing).
+
+The sampled loop: at 100 Hz the barrier's stiffness near h = 0, k / h^2, must stay well below
+(2 / T)^2 (as for the bounds' barrier, `barrier_margin`); a much larger gain k rings instead of
+repelling (measured in the fleet study: k = 4 with h_a = 0.5 m lost the separation where k = 2
+kept it).
 
 The others' positions at the telemetry rate. A peer's estimate is known only as its last sample,
 tau old (telemetry period plus latency). It is extrapolated with its own velocity,
@@ -279,9 +298,10 @@ def room_m(pos_enu_m: Vec3, bounds: PositionBounds) -> float:
 
 def guaranteed_min_gap_m(closing_speed_m_s: float, push_m_s2: float, p: SeparationParams) -> float:
     """The smallest gap h (beyond d_min + delta) an encounter entering the zone at closing speed
-    v can reach when everything else pushes the pair together with at most A: the h with
-    2 B(h) = v^2/2 + A h_a (see the module's docstring), by bisection."""
-    budget = 0.5 * closing_speed_m_s**2 + push_m_s2 * p.activation_m
+    v can reach when, besides the limited pulls, everything else pushes the pair together with at
+    most A0 = push: the h with 2 B(h) = v^2/2 + (A0 + 4 pull_max) h_a (see the module's
+    docstring), by bisection."""
+    budget = 0.5 * closing_speed_m_s**2 + (push_m_s2 + 4.0 * p.approach_accel_max_m_s2) * p.activation_m
     if budget <= 0.0:
         return p.activation_m
     lo, hi = 0.0, p.activation_m  # 2B(lo) = inf > budget >= 2B(hi) = 0
@@ -298,5 +318,6 @@ def guaranteed_min_gap_m(closing_speed_m_s: float, push_m_s2: float, p: Separati
 
 def required_accel_m_s2(closing_speed_m_s: float, push_m_s2: float, p: SeparationParams) -> float:
     """The acceleration a vehicle must be able to deliver for that guarantee: the repulsion at the
-    guaranteed closest gap plus the pull limit (the damping's part aside)."""
-    return repulsion(guaranteed_min_gap_m(closing_speed_m_s, push_m_s2, p), p) + p.approach_accel_max_m_s2
+    guaranteed closest gap plus the pull allowed there (the damping's part aside)."""
+    h = guaranteed_min_gap_m(closing_speed_m_s, push_m_s2, p)
+    return repulsion(h, p) + pull_limit(h, p)

@@ -12,10 +12,13 @@ point, which is not a common frame: a fleet refuses a landed start (see `FleetBo
 The board. Each vehicle's runner publishes its state (fleet frame) every cycle and reads the
 others' latest as separation peers (offboard.control.separation), extrapolated over their age.
 A fault on any vehicle (a failsafe, a refusal, a lost link, our own error) halts the board, and
-every other vehicle's runner then takes the hold (Fault.FLEET). In lockstep (simulated vehicles
-driven by our setpoints) the runners also wait for each other, so that the vehicles' scenario
-clocks stay within a period of each other: each cycle waits until every other running vehicle
-has reached the same scenario time (at most LOCKSTEP_WAIT_S of wall time).
+every other vehicle's runner then takes the hold (Fault.FLEET). The vehicles start together: each
+runner, once its vehicle is set up, waits for the others' (`gather`) before it streams, so that
+the scenario clocks (which the formation's time offsets are relative to) start within the
+engage times of each other. In lockstep (simulated vehicles driven by our setpoints) the runners
+also wait for each other every cycle, so that the vehicles' scenario clocks stay within a period
+of each other: until every other running vehicle has reached the same scenario time (at most
+LOCKSTEP_WAIT_S of wall time: the waiting vehicle flies its last setpoint meanwhile).
 """
 
 from __future__ import annotations
@@ -33,7 +36,10 @@ from offboard.control.separation import Peer, SeparationParams
 from offboard.trajectory import Shifted
 
 MAX_VEHICLES = 16
-LOCKSTEP_WAIT_S = 2.0  # the longest a lockstep runner waits for the others in one cycle
+# the longest a lockstep runner waits for the others in one cycle: its vehicle flies the last
+# setpoint meanwhile (in real time after 75 ms without one), so the wait must stay short
+LOCKSTEP_WAIT_S = 0.2
+GATHER_TIMEOUT_S = 180.0  # the longest a vehicle set up waits for the others' set-up (ArduPilot: ~40 s EKF)
 
 
 def separation_params(cfg: Config, max_age_s: float) -> SeparationParams:
@@ -123,8 +129,11 @@ class FleetBoard:
         self.clock = clock
         self._latest: dict[int, Published] = {}
         self._stopped: set[int] = set()  # finished or failed: not waited for
+        self._gathered: set[int] = set()  # set up and waiting to start together
         self._halt: str | None = None
         self._cond = threading.Condition()
+        self.t0_s = clock()
+        self.samples: list[tuple[float, int, float]] = []
         self.min_distance_m = math.inf  # the smallest distance any vehicle saw to a peer (estimates)
         self.waits = 0  # lockstep waits that ran out (LOCKSTEP_WAIT_S)
 
@@ -163,9 +172,29 @@ class FleetBoard:
         out = tuple(Peer(p.pos_enu_m, p.vel_enu_m_s, 0.0 if p.done else now - p.mono_s) for _j, p in items)
         return out
 
-    def note_distance(self, d_m: float) -> None:
+    def note_distance(self, i: int, d_m: float) -> None:
+        """Vehicle i's smallest distance to a peer this cycle (its estimates): the record of the
+        separation over time (`samples`: seconds since the board was made, vehicle, distance)."""
         with self._cond:
             self.min_distance_m = min(self.min_distance_m, d_m)
+            self.samples.append((self.clock() - self.t0_s, i, d_m))
+
+    def gather(self, i: int, idle: Callable[[], None], timeout_s: float = GATHER_TIMEOUT_S) -> bool:
+        """Vehicle i is set up (connected, ready, planned): wait until every other vehicle is too
+        (or has stopped, or the fleet halts), so that they all start streaming together and their
+        scenario clocks start within the engage times of each other. `idle()` meanwhile (its
+        link polled: heartbeats and telemetry keep arriving). False on the timeout."""
+        deadline = self.clock() + timeout_s
+        with self._cond:
+            self._gathered.add(i)
+            self._cond.notify_all()
+        while True:
+            with self._cond:
+                if self._halt is not None or len(self._gathered | self._stopped) >= self.n:
+                    return True
+            if self.clock() > deadline:
+                return False
+            idle()
 
     def wait_for_others(self, i: int, scenario_s: float | None, period_s: float) -> None:
         """Lockstep: until every other running vehicle has reached scenario time scenario_s (a

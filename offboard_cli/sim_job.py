@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
 from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, report
+from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -52,6 +53,7 @@ def register(sub) -> None:
         action="store_false",
         help="the vehicle runs on the wall clock; the runner paces itself at the rate",
     )
+    add_fleet_arguments(p)  # --vehicles N (offboard_cli/sim_fleet.py)
     p.set_defaults(func=run_sim)
 
 
@@ -62,6 +64,8 @@ def run_sim(args: argparse.Namespace) -> int:
     from offboard.runner import Outcome, Pacing, RunnerSettings
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
+    if args.vehicles is not None:  # several vehicles: offboard_cli/sim_fleet.py
+        return run_sim_fleet(args)
     cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))

@@ -14,7 +14,7 @@ from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method, NonFiniteCommandError
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.separation import Peer, SeparationParams, separated_outer_step
-from offboard.control.types import TranslationalState
+from offboard.control.types import AttitudeThrustCommand, TranslationalState
 from offboard.record import COLUMNS, Record
 from sim.airframe import Airframe, AirframeRates
 from sim.closed_loop import _row, identified_inner_loop, initial_plant_state
@@ -67,6 +67,7 @@ def run_fleet(configs: list[Config], sep: SeparationParams, peer_delay_steps: in
         run.active.append(any_active)
         if k < n_steps:
             for v in frames:
+                assert v.cmd is not None
                 v.airframe.advance(v.cmd, dt)
     return run
 
@@ -85,7 +86,7 @@ class _Vehicle:
         )
         self.adaptive = PositionAdaptiveState()
         self.record = Record(COLUMNS)
-        self.cmd = None
+        self.cmd: AttitudeThrustCommand | None = None
 
     def step(self, t: float, st: TranslationalState, peers: tuple[Peer, ...], sep: SeparationParams, dt: float) -> bool:
         """One outer period: the command held over the next; whether the separation acted."""

@@ -158,12 +158,15 @@ class Handover:
         ):
             self.disarm_sent = self.link.commands.arm(False)
             action = "stopped streaming; still on the ground: disarm sent"
-        elif found.fault is Fault.LEFT_OFFBOARD or self.s.failsafe_action is FailsafeAction.STOP_STREAMING:
+        elif found.fault is Fault.LEFT_OFFBOARD or (
+            self.s.failsafe_action is FailsafeAction.STOP_STREAMING and found.fault is not Fault.FLEET
+        ):
             action = "stopped streaming"
             if found.fault is not Fault.LEFT_OFFBOARD:
                 action += f" ({ap.name}'s own offboard-loss failsafe acts)"
         else:
-            mode = ap.land_mode if self.s.failsafe_action is FailsafeAction.LAND else ap.hold_mode
+            land = self.s.failsafe_action is FailsafeAction.LAND and found.fault is not Fault.FLEET  # a peer's: hold
+            mode = ap.land_mode if land else ap.hold_mode
             sent = ModeCommand(mode, self.link.commands.set_mode(mode))
             best_effort = " (best effort)" if found.fault is Fault.LOST_HEARTBEAT else ""
             action = f"stopped streaming, sent {ap.mode_name(mode)}{best_effort}"

@@ -19,6 +19,7 @@ class Fault(str, Enum):
     ESTIMATOR_RESET = "estimator_reset"  # the vehicle's estimate jumped in flight
     INTERRUPTED = "interrupted"
     INTERNAL_ERROR = "internal_error"  # an exception in our own loop (a bug, the law, a record writer)
+    FLEET = "fleet"  # another vehicle of the fleet failed: this one holds (offboard.fleet)
 
 
 DIVERGED = (Fault.OUT_OF_BOUNDS, Fault.NON_FINITE)  # the controller itself gave up (Table 2 "diverged")

@@ -64,6 +64,8 @@ class Runner:
     producer_factory: another setpoint producer for the flight (the excitation of `offboard
     identify --connect`, offboard.runner.excitation); the phases and failsafes stay the same.
     records: where each cycle's record is written at once (offboard.runner.recording; FlightCsv).
+    peer_fault: another vehicle's fault (one line) or None, asked every cycle (offboard.fleet: a
+    fault on one vehicle makes the others hold, Fault.FLEET).
     """
 
     def __init__(
@@ -78,8 +80,10 @@ class Runner:
         handle_signals: bool = True,
         producer_factory: ProducerFactory | None = None,
         records: RecordSink | None = None,
+        peer_fault: Callable[[], str | None] | None = None,
     ):
         self.cfg = cfg
+        self.peer_fault = peer_fault
         self.producer_factory = producer_factory
         self.s = settings
         self.link = link
@@ -230,7 +234,7 @@ class Runner:
         while True:
             try:
                 tick = pacer.wait()
-                found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name)
+                found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name) or self._peer_fault()
                 if found is None and tick.state is not None:
                     found, done = self._cycle(f, tick, tick.state)
                     if done:
@@ -241,6 +245,10 @@ class Runner:
                 return FaultFound(Fault.INTERNAL_ERROR, one_line(exc)), self.journal.clock()
             if found is not None:
                 return found, tick.now_s
+
+    def _peer_fault(self) -> FaultFound | None:
+        detail = self.peer_fault() if self.peer_fault is not None else None
+        return FaultFound(Fault.FLEET, detail) if detail else None
 
     def _cycle(self, f: _Flight, tick: Tick, state: VehicleState) -> tuple[FaultFound | None, bool]:
         """One control period: (a fault, whether the flight is over)."""

@@ -1,0 +1,107 @@
+"""The fleet's combined record and figure: `fleet.csv` (every vehicle's scenario rows with a
+`vehicle` column, fleet frame), `separation.csv` (each vehicle's smallest distance to a peer,
+every cycle, as its law saw it), the figure `fleet.png` (x-y tracks against their references, and
+the separation over time against d_min) and the summary's `fleet` part.
+
+The separation here is what the laws saw: the peers' latest estimates extrapolated over their
+age, on the wall clock of the fleet (seconds since it started), the one clock common to every
+pacing. Each vehicle's own records (flight.csv, summary.json, plots) are in vehicle-<i>/.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from offboard.control.barrier import PositionBounds
+from offboard.record import Record
+
+FLEET_CSV, SEPARATION_CSV, FLEET_PNG = "fleet.csv", "separation.csv", "fleet.png"
+
+
+def write_fleet_csv(records: list[Record], path: Path) -> None:
+    """The vehicles' records in one file, the `vehicle` column first."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        columns = records[0].columns if records else ()
+        w.writerow(("vehicle", *columns))
+        for i, rec in enumerate(records):
+            for row in rec.rows:
+                w.writerow((i, *(f"{x:.6g}" if isinstance(x, float) else x for x in row)))
+
+
+def write_separation_csv(samples: list[tuple[float, int, float]], path: Path) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(("t_s", "vehicle", "min_distance_m"))
+        for t, i, d in samples:
+            w.writerow((f"{t:.4f}", i, f"{d:.5f}" if math.isfinite(d) else "nan"))
+
+
+def separation_summary(samples: list[tuple[float, int, float]], d_min_m: float) -> dict:
+    finite = [d for _t, _i, d in samples if math.isfinite(d)]
+    closest = min(finite) if finite else None
+    return {
+        "min_separation_m": closest,
+        "d_min_m": d_min_m,
+        "separation_violations": sum(1 for d in finite if d <= d_min_m),
+        "samples": len(samples),
+    }
+
+
+def fleet_figure(
+    records: list[Record],
+    bounds: list[PositionBounds],
+    samples: list[tuple[float, int, float]],
+    d_min_m: float,
+    path: Path,
+    title: str = "",
+) -> Path:
+    """x-y tracks of every vehicle (solid) over its reference (dashed) and its bounds (dotted),
+    and each vehicle's smallest distance to a peer over time against d_min."""
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.6), gridspec_kw={"width_ratios": [1, 1.25]})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (rec, b) in enumerate(zip(records, bounds)):
+        c = colors[i % len(colors)]
+        if len(rec) == 0:
+            continue
+        ax.plot(rec.column("x_d"), rec.column("y_d"), "--", color=c, lw=0.8, alpha=0.6)
+        ax.plot(rec.column("x"), rec.column("y"), "-", color=c, lw=1.6, label=f"vehicle {i}")
+        ax.plot(rec.column("x")[0], rec.column("y")[0], "o", color=c, ms=4)
+        lo, hi = b.lower_m, b.upper_m
+        ax.plot([lo[0], hi[0], hi[0], lo[0], lo[0]], [lo[1], lo[1], hi[1], hi[1], lo[1]], ":", color=c, lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (east) m")
+    ax.set_ylabel("y (north) m")
+    ax.set_title("tracks (solid), references (dashed), bounds (dotted)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=8)
+    by_vehicle: dict[int, tuple[list[float], list[float]]] = {}
+    for t, i, d in samples:
+        if math.isfinite(d):
+            ts, ds = by_vehicle.setdefault(i, ([], []))
+            ts.append(t)
+            ds.append(d)
+    for i, (ts, ds) in sorted(by_vehicle.items()):
+        bx.plot(ts, ds, color=colors[i % len(colors)], lw=1.2, label=f"vehicle {i}: nearest peer")
+    bx.axhline(d_min_m, color="k", lw=1.2, ls="--", label=f"d_min = {d_min_m:g} m")
+    finite = [d for _t, _i, d in samples if math.isfinite(d)]
+    if finite:
+        bx.set_title(f"separation (as each law saw it): min {min(finite):.3f} m")
+    bx.set_ylim(0.0, None)
+    bx.set_xlabel("time since the fleet started, s")
+    bx.set_ylabel("distance to the nearest peer, m")
+    bx.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

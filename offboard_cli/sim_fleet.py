@@ -62,13 +62,32 @@ def _set(args: list[str], flag: str, value: str) -> None:
     args[args.index(flag) + 1] = value
 
 
+def _start_all(vehicles: list[FleetVehicle], quiet: bool) -> None:
+    """Start the vehicle processes at once (each start waits for its `vehicle ready:`); the first
+    failure as a UserError (2: a config it refused, else 3). The caller stops them all by PID."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from offboard.errors import UserError
+    from sim.vehicle_process import VehicleStartError
+
+    with ThreadPoolExecutor(len(vehicles)) as pool:
+        futures = [pool.submit(v.start) for v in vehicles]
+    for v, fut in zip(vehicles, futures):
+        exc = fut.exception()
+        if isinstance(exc, VehicleStartError):
+            raise UserError(f"vehicle {v.instance}: {exc}", 2 if exc.exit_code == 2 else 3) from None
+        if exc is not None:
+            raise exc
+        if not quiet:
+            print(f"offboard sim: vehicle {v.instance}: {v.ready_line} (pid {v.pid})", file=sys.stderr)
+
+
 def run_sim_fleet(args: argparse.Namespace) -> int:
     from offboard.errors import UserError
     from offboard.flight_log import default_log_dir
     from offboard.link.endpoint import parse_endpoint
     from offboard.runner import Pacing
     from offboard_cli.fleet import fleet_configs_of, fly_fleet, report_fleet, settings_of
-    from sim.vehicle_process import VehicleStartError
 
     if args.baseline:
         raise UserError("--vehicles flies our controller with the separation barrier: no --baseline")
@@ -92,13 +111,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
         for i in range(args.vehicles)
     ]
     try:
-        for v in vehicles:
-            try:
-                v.start()
-            except VehicleStartError as exc:
-                raise UserError(f"vehicle {v.instance}: {exc}", 2 if exc.exit_code == 2 else 3) from None
-            if not args.quiet:
-                print(f"offboard sim: vehicle {v.instance}: {v.ready_line} (pid {v.pid})", file=sys.stderr)
+        _start_all(vehicles, args.quiet)
         endpoints = [parse_endpoint(v.connect) for v in vehicles]
         extra = {"sim_vehicles": [{"pid": v.pid, "connect": v.connect, "ready": v.ready_line} for v in vehicles]}
         flown = fly_fleet(

@@ -33,7 +33,7 @@ def _reference_min_distance(configs, duration_s, step_s=0.01):
     return best
 
 
-@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("n", [pytest.param(2, marks=pytest.mark.slow), 3])
 def test_crossing_references_keep_separation_and_bounds_with_tripled_disturbances(n):
     cfg = config_mod.load(FLEET, overrides=TRIPLED)
     configs = fleet_configs([cfg], n)

@@ -9,10 +9,13 @@ values it is given (the cycle's state, the newest heartbeat), never the link its
     left offboard / disarmed                a heartbeat newer than MODE_GRACE_S after the engage
                                             confirmation shows another mode, or disarmed
     interrupted                             SIGINT / SIGTERM received
+    fleet                                   another vehicle of the fleet failed (peer_fault, given
+                                            by offboard.fleet: a fault on one makes the others hold)
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from offboard.link.autopilot import Autopilot, HeartbeatInfo
@@ -45,7 +48,15 @@ class Tick:
 
 
 class Monitor:
-    def __init__(self, autopilot: Autopilot, telemetry_max_age_s: float, heartbeat_timeout_s: float):
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        telemetry_max_age_s: float,
+        heartbeat_timeout_s: float,
+        peer_fault: Callable[[], str | None] | None = None,
+    ):
+        """peer_fault: another vehicle's fault (one line) or None (Runner(peer_fault=...))."""
+        self.peer_fault = peer_fault
         self.autopilot = autopilot
         self.telemetry_max_age_s = telemetry_max_age_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
@@ -64,7 +75,11 @@ class Monitor:
             age = tick.now_s - heartbeat.rx_s if heartbeat is not None else float("inf")
             detail = f"no HEARTBEAT for {age:.2f} s (limit {self.heartbeat_timeout_s:g} s)"
             return FaultFound(Fault.LOST_HEARTBEAT, detail, hb_rx)
-        return self._stale(tick) or self._left_offboard(heartbeat, engaged_since_s)
+        return self._stale(tick) or self._left_offboard(heartbeat, engaged_since_s) or self._peer()
+
+    def _peer(self) -> FaultFound | None:
+        detail = self.peer_fault() if self.peer_fault is not None else None
+        return FaultFound(Fault.FLEET, detail) if detail else None
 
     def _stale(self, tick: Tick) -> FaultFound | None:
         state, limit = tick.state, self.telemetry_max_age_s

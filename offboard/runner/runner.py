@@ -64,8 +64,6 @@ class Runner:
     producer_factory: another setpoint producer for the flight (the excitation of `offboard
     identify --connect`, offboard.runner.excitation); the phases and failsafes stay the same.
     records: where each cycle's record is written at once (offboard.runner.recording; FlightCsv).
-    peer_fault: another vehicle's fault (one line) or None, asked every cycle (offboard.fleet: a
-    fault on one vehicle makes the others hold, Fault.FLEET).
     """
 
     def __init__(
@@ -82,9 +80,7 @@ class Runner:
         records: RecordSink | None = None,
         peer_fault: Callable[[], str | None] | None = None,
     ):
-        self.cfg = cfg
-        self.peer_fault = peer_fault
-        self.producer_factory = producer_factory
+        self.cfg, self.producer_factory, self.peer_fault = cfg, producer_factory, peer_fault  # peer_fault: see Monitor
         self.s = settings
         self.link = link
         self.step_fn = step_fn
@@ -175,7 +171,7 @@ class Runner:
             vehicle,
             plan,
             Engage(self.link, ap, plan.engage_steps, j, plan.takeoff_alt_m),
-            Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s),
+            Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s, self.peer_fault),
             FlightControl(
                 cfg,
                 s,
@@ -234,7 +230,7 @@ class Runner:
         while True:
             try:
                 tick = pacer.wait()
-                found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name) or self._peer_fault()
+                found = f.monitor.check(tick, f.engage.confirmed_s, self.signals.name)
                 if found is None and tick.state is not None:
                     found, done = self._cycle(f, tick, tick.state)
                     if done:
@@ -245,10 +241,6 @@ class Runner:
                 return FaultFound(Fault.INTERNAL_ERROR, one_line(exc)), self.journal.clock()
             if found is not None:
                 return found, tick.now_s
-
-    def _peer_fault(self) -> FaultFound | None:
-        detail = self.peer_fault() if self.peer_fault is not None else None
-        return FaultFound(Fault.FLEET, detail) if detail else None
 
     def _cycle(self, f: _Flight, tick: Tick, state: VehicleState) -> tuple[FaultFound | None, bool]:
         """One control period: (a fault, whether the flight is over)."""

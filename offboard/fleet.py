@@ -133,7 +133,7 @@ class FleetBoard:
         self._halt: str | None = None
         self._cond = threading.Condition()
         self.t0_s = clock()
-        self.samples: list[tuple[float, int, float]] = []
+        self.samples: list[tuple[float, int, float, float]] = []
         self.min_distance_m = math.inf  # the smallest distance any vehicle saw to a peer (estimates)
         self.waits = 0  # lockstep waits that ran out (LOCKSTEP_WAIT_S)
 
@@ -172,12 +172,14 @@ class FleetBoard:
         out = tuple(Peer(p.pos_enu_m, p.vel_enu_m_s, 0.0 if p.done else now - p.mono_s) for _j, p in items)
         return out
 
-    def note_distance(self, i: int, d_m: float) -> None:
+    def note_distance(self, i: int, d_m: float, scenario_s: float | None) -> None:
         """Vehicle i's smallest distance to a peer this cycle (its estimates): the record of the
-        separation over time (`samples`: seconds since the board was made, vehicle, distance)."""
+        separation over time (`samples`: seconds since the board was made, vehicle, distance,
+        the vehicle's scenario time or NaN before its scenario)."""
         with self._cond:
             self.min_distance_m = min(self.min_distance_m, d_m)
-            self.samples.append((self.clock() - self.t0_s, i, d_m))
+            t_s = math.nan if scenario_s is None else scenario_s
+            self.samples.append((self.clock() - self.t0_s, i, d_m, t_s))
 
     def gather(self, i: int, idle: Callable[[], None], timeout_s: float = GATHER_TIMEOUT_S) -> bool:
         """Vehicle i is set up (connected, ready, planned): wait until every other vehicle is too

@@ -4,8 +4,9 @@ every cycle, as its law saw it), the figure `fleet.png` (x-y tracks against thei
 the separation over time against d_min) and the summary's `fleet` part.
 
 The separation here is what the laws saw: the peers' latest estimates extrapolated over their
-age, on the wall clock of the fleet (seconds since it started), the one clock common to every
-pacing. Each vehicle's own records (flight.csv, summary.json, plots) are in vehicle-<i>/.
+age, each cycle, with the fleet's wall clock (seconds since it started, the one clock common to
+every pacing) and the vehicle's scenario time (what the figure draws it against). Each
+vehicle's own records (flight.csv, summary.json, plots) are in vehicle-<i>/.
 """
 
 from __future__ import annotations
@@ -36,16 +37,19 @@ def write_fleet_csv(records: list[Record], path: Path) -> None:
                 w.writerow((i, *(f"{x:.6g}" if isinstance(x, float) else x for x in row)))
 
 
-def write_separation_csv(samples: list[tuple[float, int, float]], path: Path) -> None:
+Sample = tuple[float, int, float, float]  # fleet seconds, vehicle, distance to the nearest peer, scenario s
+
+
+def write_separation_csv(samples: list[Sample], path: Path) -> None:
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(("t_s", "vehicle", "min_distance_m"))
-        for t, i, d in samples:
-            w.writerow((f"{t:.4f}", i, f"{d:.5f}" if math.isfinite(d) else "nan"))
+        w.writerow(("t_s", "vehicle", "min_distance_m", "t_scenario_s"))
+        for t, i, d, ts in samples:
+            w.writerow((f"{t:.4f}", i, f"{d:.5f}" if math.isfinite(d) else "nan", f"{ts:.4f}"))
 
 
-def separation_summary(samples: list[tuple[float, int, float]], d_min_m: float) -> dict:
-    finite = [d for _t, _i, d in samples if math.isfinite(d)]
+def separation_summary(samples: list[Sample], d_min_m: float) -> dict:
+    finite = [d for _t, _i, d, _ts in samples if math.isfinite(d)]
     closest = min(finite) if finite else None
     return {
         "min_separation_m": closest,
@@ -55,10 +59,31 @@ def separation_summary(samples: list[tuple[float, int, float]], d_min_m: float) 
     }
 
 
+def aligned_min_distance(records: list[Record], prefix: str = "") -> float | None:
+    """The smallest distance between two vehicles at equal scenario times (rows matched to the
+    10 ms), from columns x, y, z (or x_true, ... with prefix "_true" as the suffix): in lockstep
+    equal scenario times are the same instant; in real time they are as far apart as the
+    vehicles' scenario starts (printed by `offboard fleet`). None without two vehicles' rows."""
+    cols = [f"{c}{prefix}" for c in ("x", "y", "z")]
+    at: dict[int, list[tuple[float, float, float]]] = {}
+    for rec in records:
+        if len(rec) == 0 or not all(rec.has(c) for c in cols):
+            continue
+        for t, x, y, z in zip(rec.column("t"), *(rec.column(c) for c in cols)):
+            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+                at.setdefault(round(float(t) * 100), []).append((float(x), float(y), float(z)))
+    best = math.inf
+    for ps in at.values():
+        for i in range(len(ps)):
+            for j in range(i + 1, len(ps)):
+                best = min(best, math.dist(ps[i], ps[j]))
+    return best if math.isfinite(best) else None
+
+
 def fleet_figure(
     records: list[Record],
     bounds: list[PositionBounds],
-    samples: list[tuple[float, int, float]],
+    samples: list[Sample],
     d_min_m: float,
     path: Path,
     title: str = "",
@@ -83,19 +108,19 @@ def fleet_figure(
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper right", fontsize=8)
     by_vehicle: dict[int, tuple[list[float], list[float]]] = {}
-    for t, i, d in samples:
-        if math.isfinite(d):
+    for _t, i, d, t in samples:  # against the scenario's clock (the references' clock)
+        if math.isfinite(d) and math.isfinite(t):
             ts, ds = by_vehicle.setdefault(i, ([], []))
             ts.append(t)
             ds.append(d)
     for i, (ts, ds) in sorted(by_vehicle.items()):
         bx.plot(ts, ds, color=colors[i % len(colors)], lw=1.2, label=f"vehicle {i}: nearest peer")
     bx.axhline(d_min_m, color="k", lw=1.2, ls="--", label=f"d_min = {d_min_m:g} m")
-    finite = [d for _t, _i, d in samples if math.isfinite(d)]
+    finite = [d for _t, _i, d, _ts in samples if math.isfinite(d)]
     if finite:
         bx.set_title(f"separation (as each law saw it): min {min(finite):.3f} m")
     bx.set_ylim(0.0, None)
-    bx.set_xlabel("time since the fleet started, s")
+    bx.set_xlabel("scenario time, s")
     bx.set_ylabel("distance to the nearest peer, m")
     bx.legend(fontsize=8)
     if title:

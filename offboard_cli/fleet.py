@@ -262,6 +262,7 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
         FLEET_CSV,
         FLEET_PNG,
         SEPARATION_CSV,
+        aligned_min_distance,
         fleet_figure,
         separation_summary,
         write_fleet_csv,
@@ -279,6 +280,8 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
         scenario_records.append(scn)
         vehicles.append(_vehicle_summary(i, res, summary, scn, cfg))
     sep = separation_summary(board.samples, d_min_m)
+    sep["aligned_min_m"] = aligned_min_distance(scenario_records)  # the records at equal scenario times
+    sep["aligned_min_true_m"] = aligned_min_distance(scenario_records, "_true")  # a simulator's truth
     write_separation_csv(board.samples, log_dir / SEPARATION_CSV)
     files = {"separation_csv": str(log_dir / SEPARATION_CSV)}
     if scenario_records:
@@ -363,9 +366,11 @@ def report_fleet(flown: Flown) -> None:
         )
     sep = flown.summary["separation"]
     if sep["min_separation_m"] is not None:
+        truth = sep.get("aligned_min_true_m")
         print(
             f"separation: min {sep['min_separation_m']:.3f} m (d_min {sep['d_min_m']:g} m), "
-            f"{sep['separation_violations']} violations in {sep['samples']} cycles",
+            f"{sep['separation_violations']} violations in {sep['samples']} cycles"
+            + (f"; true (simulator), at equal scenario times: {truth:.3f} m" if truth is not None else ""),
             file=out,
         )
     print(f"logs:  {flown.log_dir}/ (fleet.csv, separation.csv, fleet.json, fleet.png, vehicle-<i>/)", file=out)

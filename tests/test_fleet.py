@@ -103,6 +103,8 @@ def test_board_peers_halt_and_lockstep_wait():
     board = FleetBoard(2, lockstep=True, clock=lambda: clock[0])
     board.publish(0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1.0)
     clock[0] = 0.01
+    board.note_distance(1, 2.5, None)
+    assert board.samples[0][:3] == (0.01, 1, 2.5) and math.isnan(board.samples[0][3])
     (peer,) = board.peers(1)
     assert peer.age_s == pytest.approx(0.01) and peer.vel_enu_m_s == (1.0, 0.0, 0.0)
     board.stop(0)

@@ -63,6 +63,8 @@ def test_sim_three_vehicles_cross_in_lockstep(tmp_path):
     sep = summary["separation"]
     assert sep["separation_violations"] == 0 and sep["samples"] >= 1150
     assert 0.5 < sep["min_separation_m"] < 0.5 + 0.05 + 0.7  # kept, and by the barrier (inside its zone)
+    assert 0.5 < sep["aligned_min_true_m"] < 0.5 + 0.05 + 0.7  # the simulator's truth, same instants
+    assert abs(sep["aligned_min_true_m"] - sep["min_separation_m"]) < 0.05
     assert summary["halted"] is None and summary["lockstep_waits_timed_out"] == 0
     with open(log_dir / "fleet.csv") as fh:
         rows = list(csv.DictReader(fh))

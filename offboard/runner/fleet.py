@@ -49,7 +49,7 @@ class SeparatedStep:
         self.board.wait_for_others(self.i, t, self.period_s)
         peers = self.board.peers(self.i)
         cmd, adaptive, diag, term = separated_outer_step(st, ref, params, adaptive, dt_s, peers, self.sep)
-        self.board.note_distance(self.i, term.min_distance_m)
+        self.board.note_distance(self.i, term.min_distance_m, t)
         return cmd, adaptive, diag
 
 

@@ -65,15 +65,16 @@ def aligned_min_distance(records: list[Record], prefix: str = "") -> float | Non
     equal scenario times are the same instant; in real time they are as far apart as the
     vehicles' scenario starts (printed by `offboard fleet`). None without two vehicles' rows."""
     cols = [f"{c}{prefix}" for c in ("x", "y", "z")]
-    at: dict[int, list[tuple[float, float, float]]] = {}
-    for rec in records:
+    at: dict[int, dict[int, tuple[float, float, float]]] = {}  # 10 ms slot -> vehicle -> position
+    for v, rec in enumerate(records):
         if len(rec) == 0 or not all(rec.has(c) for c in cols):
             continue
         for t, x, y, z in zip(rec.column("t"), *(rec.column(c) for c in cols)):
             if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
-                at.setdefault(round(float(t) * 100), []).append((float(x), float(y), float(z)))
+                at.setdefault(round(float(t) * 100), {})[v] = (float(x), float(y), float(z))
     best = math.inf
-    for ps in at.values():
+    for by_vehicle in at.values():
+        ps = list(by_vehicle.values())  # one position per vehicle: never a vehicle against itself
         for i in range(len(ps)):
             for j in range(i + 1, len(ps)):
                 best = min(best, math.dist(ps[i], ps[j]))

@@ -294,12 +294,24 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
         "command": command,
         "vehicles": vehicles,
         "separation": sep,
+        "scenario_start_spread_s": _start_spread_s(results),
         "lockstep_waits_timed_out": board.waits,
         "halted": board.halted,
         "files": files,
         **(extra or {}),
     }
     return Flown(results, summary, log_dir)
+
+
+def _start_spread_s(results: list[FlightResult | None]) -> float | None:
+    """How far apart (monotonic clock) the vehicles' flight clocks started: what the formation's
+    time offsets are off by (in lockstep the vehicles' own clocks are kept together besides)."""
+    starts = []
+    for r in results:
+        t = [e.t_s for e in r.events if e.kind == "fly" and e.text.startswith("flight started")] if r else []
+        if r is not None and t:
+            starts.append(r.t0_monotonic_s + t[-1])
+    return max(starts) - min(starts) if len(starts) > 1 else None
 
 
 def _vehicle_summary(i: int, res: FlightResult, summary: dict, scn, cfg: Config) -> dict:

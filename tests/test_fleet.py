@@ -133,3 +133,16 @@ def test_lockstep_wait_releases_when_the_other_catches_up():
     board.publish(1, (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0)
     th.join(1.0)
     assert done and done[0] - t_pub < 0.1 and board.waits == 0
+
+
+def test_aligned_min_distance_compares_vehicles_not_samples_of_one():
+    from offboard.fleet_record import aligned_min_distance
+    from offboard.record import Record
+
+    a, b = Record(("t", "x", "y", "z")), Record(("t", "x", "y", "z"))
+    a.append((0.000, 0.0, 0.0, 0.0))
+    a.append((0.004, 0.0, 0.001, 0.0))  # the same 10 ms slot twice (real-time jitter): not a distance
+    b.append((0.001, 3.0, 4.0, 0.0))
+    b.append((0.010, 1.0, 0.0, 0.0))
+    assert aligned_min_distance([a, b]) == pytest.approx(5.0, abs=1e-3)
+    assert aligned_min_distance([a]) is None

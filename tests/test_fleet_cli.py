@@ -66,6 +66,7 @@ def test_sim_three_vehicles_cross_in_lockstep(tmp_path):
     assert 0.5 < sep["aligned_min_true_m"] < 0.5 + 0.05 + 0.7  # the simulator's truth, same instants
     assert abs(sep["aligned_min_true_m"] - sep["min_separation_m"]) < 0.05
     assert summary["halted"] is None and summary["lockstep_waits_timed_out"] == 0
+    assert summary["scenario_start_spread_s"] < 0.5  # gathered: they started streaming together
     with open(log_dir / "fleet.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert {r["vehicle"] for r in rows} == {"0", "1", "2"}

@@ -146,3 +146,21 @@ def test_aligned_min_distance_compares_vehicles_not_samples_of_one():
     b.append((0.010, 1.0, 0.0, 0.0))
     assert aligned_min_distance([a, b]) == pytest.approx(5.0, abs=1e-3)
     assert aligned_min_distance([a]) is None
+
+
+def test_one_config_per_vehicle_keeps_each_ones_reference(tmp_path):
+    from runner_support import write_config
+
+    a = write_config(tmp_path / "a.toml", FLEET, fleet={"offsets_m": [], "time_offsets_s": []})
+    b = write_config(
+        tmp_path / "b.toml",
+        FLEET,
+        fleet={"offsets_m": [], "time_offsets_s": []},
+        scenario={"initial_position_m": [2.0, 0.0, 0.0]},
+        trajectory={"center_m": [2.0, 0.0, 0.0]},
+        bounds={"lower_m": [-0.2, -2.2, -1.0], "upper_m": [4.2, 2.2, 1.0]},
+    )
+    ca, cb = fleet_configs([config_mod.load(a), config_mod.load(b)], 2)
+    assert ca.initial_position_enu_m == (0.0, 0.0, 0.0) and cb.initial_position_enu_m == (2.0, 0.0, 0.0)
+    assert cb.reference.sample(0.0).pos_enu_m == pytest.approx((3.0, 0.0, 0.0))
+    assert cb.bounds.lower_m[0] == pytest.approx(-0.2)

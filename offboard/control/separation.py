@@ -58,8 +58,9 @@ closest
     2 B(h_min) <= v^2 / 2 + (A0 + 4 pull_max) h_a,
 
 and since B -> inf as h -> 0, h_min > 0: the distance stays above d_min + delta
-(`guaranteed_min_gap_m` solves it for h_min). After the closest point the gap opens (h' > 0)
-and the bound holds again for the next approach from wherever it starts. The bound needs the
+(`guaranteed_min_gap_m` solves it for h_min). After the closest point the gap opens (h' > 0);
+a later approach that starts inside the zone at (h_s, h'_s) has the same bound with
+h'_s^2 / 2 + 2 B(h_s) added on the right (W at its start). The bound needs the
 command delivered: phi(h_min) + P(h_min) must fit inside the tilt and thrust limits
 (`required_accel_m_s2`; with the defaults, v = 0.9 m/s and A0 = 1 m/s^2: h_min = 0.18 m and
 9.0 m/s^2, inside the 9.8 m/s^2 a 45 degree tilt gives); a vehicle saturated there gets less than
@@ -94,8 +95,10 @@ error into 2 m/s^2 in one 10 ms step) would wind the estimates up against the ot
 they are held while a limit is active).
 Outside the zone the term is exactly zero and each vehicle's law, and its Lyapunov function, are
 the single vehicle's. The separation and the position bounds can conflict (a peer pushing a
-vehicle into its own bound): nothing here resolves that; the bounds' barrier then meets the
-separation's and the out-of-bounds failsafe is the backstop.
+vehicle into its own bound): within bound_priority_m the bounds win and the peer yields; two
+vehicles cornered at once, nothing here resolves. The backstops are the runner's: a gap at or
+inside d_min + delta makes `separation_term` raise (nothing is sent: the failsafe, and in a fleet
+every other vehicle holds), as a state outside the bounds does.
 """
 
 from __future__ import annotations

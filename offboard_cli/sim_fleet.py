@@ -24,7 +24,12 @@ PX4_RUNNER_PORT, PX4_VEHICLE_PORT, ARDUPILOT_PORT = 14540, 14580, 5760
 def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     """The fleet's options of `offboard sim` (their own block: other parts add theirs)."""
     g = p.add_argument_group("several vehicles")
-    g.add_argument("--vehicles", type=int, metavar="N", help="fly N simulated vehicles at once (offboard fleet)")
+    g.add_argument(
+        "--vehicles",
+        type=int,
+        metavar="N",
+        help="fly N simulated vehicles at once (offboard fleet; default config configs/fleet.toml)",
+    )
     g.add_argument(
         "--free-ports",
         action="store_true",

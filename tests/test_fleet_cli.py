@@ -204,3 +204,27 @@ def test_sim_vehicles_refuses_one_vehicle_before_starting_any(tmp_path, capsys):
     assert main(["sim", "--vehicles", "1", "--free-ports", "--log-dir", str(tmp_path / "x")]) == 2
     assert "a fleet has 2 to 16 vehicles" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow  # ~6 s
+def test_sigint_holds_every_vehicle_and_stops_every_process(tmp_path):
+    log_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "offboard_cli", "sim", "--vehicles", "3", "--free-ports", "--log-dir", str(log_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    csv_path = log_dir / "vehicle-2" / "flight.csv"
+    while time.monotonic() < deadline and not (csv_path.exists() and csv_path.stat().st_size > 30_000):
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert err.strip().splitlines()[-1] == "offboard sim: interrupted (SIGINT): every vehicle told to hold"
+    summary = json.loads((log_dir / "fleet.json").read_text())
+    for v in summary["vehicles"]:
+        assert v["failsafe"]["fault"] == "fleet" and v["failsafe"]["detail"] == "SIGINT received"
+        assert "sent AUTO.LOITER" in v["failsafe"]["action"] and v["failsafe"]["confirmed"]
+    assert all(_gone(v["pid"]) for v in summary["sim_vehicles"])

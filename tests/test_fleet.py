@@ -35,7 +35,7 @@ def _reference_min_distance(configs, duration_s, step_s=0.01):
 
 @pytest.mark.parametrize("n", [pytest.param(2, marks=pytest.mark.slow), 3])
 def test_crossing_references_keep_separation_and_bounds_with_tripled_disturbances(n):
-    cfg = config_mod.load(FLEET, overrides=TRIPLED)
+    cfg = config_mod.load(FLEET, overrides={**TRIPLED, "scenario": {"duration_s": 13.0}})  # one crossing, at 6 s
     configs = fleet_configs([cfg], n)
     sep = separation_params(cfg, 0.2)
     assert _reference_min_distance(configs, cfg.duration_s) < 0.01  # the references collide
@@ -49,8 +49,8 @@ def test_crossing_references_keep_separation_and_bounds_with_tripled_disturbance
     for rec in run.records:  # each vehicle back on its reference after the crossing
         t = rec.column("t")
         err = [math.dist(p, q) for p, q in zip(rec.array()[:, 1:4], rec.array()[:, 7:10])]
-        late = [e for tt, e in zip(t, err) if 12.0 <= tt <= 16.0]
-        assert max(late) < 0.05
+        late = [e for tt, e in zip(t, err) if 11.0 <= tt <= 13.0]
+        assert max(late) < 0.01
 
 
 def test_without_the_barrier_the_same_crossing_collides():

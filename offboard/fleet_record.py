@@ -15,11 +15,6 @@ import csv
 import math
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
 from offboard.control.barrier import PositionBounds
 from offboard.record import Record
 
@@ -90,7 +85,13 @@ def fleet_figure(
     title: str = "",
 ) -> Path:
     """x-y tracks of every vehicle (solid) over its reference (dashed) and its bounds (dotted),
-    and each vehicle's smallest distance to a peer over time against d_min."""
+    and each vehicle's smallest distance to a peer over time against d_min (matplotlib, Agg:
+    imported here, so that the records need no plotting library)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.6), gridspec_kw={"width_ratios": [1, 1.25]})
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (rec, b) in enumerate(zip(records, bounds)):

@@ -228,3 +228,22 @@ def test_sigint_holds_every_vehicle_and_stops_every_process(tmp_path):
         assert v["failsafe"]["fault"] == "fleet" and v["failsafe"]["detail"] == "SIGINT received"
         assert "sent AUTO.LOITER" in v["failsafe"]["action"] and v["failsafe"]["confirmed"]
     assert all(_gone(v["pid"]) for v in summary["sim_vehicles"])
+
+
+def test_a_vehicle_that_fails_to_start_stops_the_started_ones(tmp_path, monkeypatch, capsys):
+    from offboard_cli import main, sim_fleet
+    from sim.vehicle_process import VehicleStartError
+
+    started: list = []
+    real_start = sim_fleet.FleetVehicle.start
+
+    def start(self):
+        if self.instance == 1:
+            raise VehicleStartError("simulated vehicle exited with code 3: port taken", 3)
+        started.append(real_start(self))
+        return self
+
+    monkeypatch.setattr(sim_fleet.FleetVehicle, "start", start)
+    code = main(["sim", "--vehicles", "3", "--free-ports", "--log-dir", str(tmp_path / "run"), "--quiet"])
+    assert code == 3 and "vehicle 1: simulated vehicle exited with code 3" in capsys.readouterr().err
+    assert len(started) == 2 and all(_gone(v.pid) for v in started)  # both stopped by their PIDs

@@ -79,9 +79,9 @@ class Runner:
         handle_signals: bool = True,
         producer_factory: ProducerFactory | None = None,
         records: RecordSink | None = None,
+        peer_fault: Callable[[], str | None] | None = None,
     ):
-        self.cfg = cfg
-        self.producer_factory = producer_factory
+        self.cfg, self.producer_factory, self.peer_fault = cfg, producer_factory, peer_fault  # peer_fault: see Monitor
         self.s = settings
         self.link = link
         self.step_fn = step_fn
@@ -173,7 +173,7 @@ class Runner:
             vehicle,
             plan,
             Engage(self.link, ap, plan.engage_steps, j, plan.takeoff_alt_m),
-            Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s),
+            Monitor(ap, s.telemetry_max_age_s, vehicle.heartbeat_timeout_s, self.peer_fault),
             FlightControl(
                 cfg,
                 s,

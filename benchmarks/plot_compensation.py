@@ -27,20 +27,33 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from offboard import config  # noqa: E402
+from offboard.control.barrier_margin import AxisLoop, least_margin_with_disturbance_m  # noqa: E402
 from offboard.control.outer_loop import Method  # noqa: E402
 from sim.closed_loop import run  # noqa: E402
 
-MARGIN_M = 0.111  # 1.05 times the compensated preset's computed margin (barrier_margin.py: 106 mm)
-PUSH = {
-    "vehicle": {
-        "estimate_error_horizontal_m": 0.0,
-        "estimate_error_vertical_m": 0.0,
-        "estimate_velocity_error": "true",
-    },
-    "trajectory": {"center_m": [2.5 - 1.5 - MARGIN_M, 0.0, 2.0]},
-    "plant": {"force_disturbance_bias_n": [0.45, -0.3, 0.0], "force_disturbance_amplitude_n": [0.15, 0.15, 0.0]},
-    "scenario": {"duration_s": 30.0},
-}
+DISTURBANCE = {"force_disturbance_bias_n": [0.45, -0.3, 0.0], "force_disturbance_amplitude_n": [0.15, 0.15, 0.0]}
+CALM = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0, "estimate_velocity_error": "true"}
+
+
+def pushed_overrides(path: Path) -> tuple[dict, float]:
+    """The compensated figure-eight 1.05 times its computed margin from the x upper bound (2.5 m),
+    the disturbance tripled and the margin's disturbance bound set to its peak over the true mass;
+    the tilt limit at 45 deg so that the law's answer to that bound fits, as the guarantee needs
+    (tests/test_compensation.py flies the same case)."""
+    base = config.load(path, "figure-eight-compensated", {"vehicle": CALM})
+    bs, mass = base.backstepping, base.plant.mass_kg
+    bound = [(abs(b) + abs(a)) / mass for b, a in zip(*DISTURBANCE.values())]
+    margin = 1.05 * least_margin_with_disturbance_m(
+        base.bounds.axes()[0], AxisLoop(bs.k1[0], bs.k2[0], 0.01, bs.cross_weight), True, bound[0]
+    )
+    over = {
+        "vehicle": CALM,
+        "trajectory": {"center_m": [2.5 - 1.5 - margin, 0.0, 2.0]},
+        "plant": DISTURBANCE,
+        "limits": {"disturbance_bound_m_s2": bound, "max_tilt_deg": 45.0},
+        "scenario": {"duration_s": 30.0},
+    }
+    return over, margin
 
 
 def main() -> int:
@@ -51,12 +64,13 @@ def main() -> int:
     fig, ax = plt.subplots(figsize=(9, 4.5))
     # the config refuses the plain law this near the bound (the barrier margin with PX4's loop in
     # it, offboard/control/barrier_margin.py): it is flown here anyway, to show why
-    pushed = config.load(path, "figure-eight-compensated", PUSH)
+    push, margin = pushed_overrides(path)
+    pushed = config.load(path, "figure-eight-compensated", push)
     gentle = config.load(path, "figure-eight-predicted").backstepping
     plain = dataclasses.replace(pushed, compensation=None, backstepping=gentle)
     runs = (
         ("plain law, the recorded flights' gains", plain, "C3"),
-        ("compensated, its higher gains", config.load(path, "figure-eight-compensated", PUSH), "C0"),
+        ("compensated, its higher gains", pushed, "C0"),
     )
     for label, cfg, style in runs:
         r = run(cfg, Method.ADAPTIVE)
@@ -70,7 +84,8 @@ def main() -> int:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("x [m] (ENU)")
     ax.set_ylim(1.5, 2.6)
-    ax.set_title("PX4 SIH's identified loop in the loop: figure-eight 111 mm from the bound, disturbance x3")
+    where = f"figure-eight {margin * 1e3:.0f} mm from the bound"
+    ax.set_title(f"PX4 SIH's identified loop in the loop: {where}, disturbance x3")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from offboard import config
-from offboard.control.barrier_margin import least_margin_m
+from offboard.control.barrier_margin import AxisLoop, least_margin_with_disturbance_m
 from offboard.control.compensation import (
     AutopilotModel,
     ChannelLag,
@@ -151,16 +151,25 @@ def test_compensation_keeps_higher_gains_stable():
 
 def test_the_barrier_holds_against_a_bound_with_the_lag_in_the_loop():
     """The figure-eight pushed to 1.05 times the compensated loop's computed margin from the x
-    upper bound (2.5 m; the margin of offboard/control/barrier_margin.py, 106 mm for the
-    compensated preset's gains), the paper-style disturbance tripled (0.45 N bias, 0.15 N
-    sinusoid): the compensated loop crosses no bound. The plain law with the recorded flights'
+    upper bound (2.5 m; the margin of offboard/control/barrier_margin.py for the compensated
+    preset's gains, 106 mm for stability and 113 mm under the disturbance's bound), the
+    paper-style disturbance tripled (0.45 N bias, 0.15 N sinusoid; the disturbance bound set to
+    its peak over the true mass, and the tilt limit raised from 30 to 45 deg so that the law's
+    answer to that bound fits in it, as the guarantee requires): the compensated loop crosses no
+    bound. The plain law with the recorded flights'
     gains is refused there by the config (its margin, with PX4's identified loop in it, is 434 mm)
     and, flown anyway, crosses on the first approach: the lag overshoots the barrier."""
     disturbance = {"force_disturbance_bias_n": [0.45, -0.3, 0.0], "force_disturbance_amplitude_n": [0.15, 0.15, 0.0]}
     base = config.load(PX4, "figure-eight-compensated", calm())
-    bs = base.backstepping
-    margin_m = 1.05 * least_margin_m(base.bounds.axes()[0], bs.k1[0], bs.k2[0], 0.01, True)
+    bs, mass = base.backstepping, base.plant.mass_kg
+    bound = [
+        (abs(b) + abs(a)) / mass
+        for b, a in zip(disturbance["force_disturbance_bias_n"], disturbance["force_disturbance_amplitude_n"])
+    ]
+    loop = AxisLoop(bs.k1[0], bs.k2[0], 0.01, bs.cross_weight)
+    margin_m = 1.05 * least_margin_with_disturbance_m(base.bounds.axes()[0], loop, True, bound[0])
     push = {"trajectory": {"center_m": [2.5 - 1.5 - margin_m, 0.0, 2.0]}, "plant": disturbance}
+    push["limits"] = {"disturbance_bound_m_s2": bound, "max_tilt_deg": 45.0}  # room for the law's answer to it
     comp_cfg = config.load(PX4, "figure-eight-compensated", calm(**push))
     with pytest.raises(config.ConfigError, match="stable only from 434 mm"):
         config.load(PX4, PREDICTED, calm(**push))

@@ -123,7 +123,8 @@ def test_main_job_offboard_sim_matches_the_in_process_study(tmp_path):
             assert abs(flight[key][axis] - ref[key][axis]) < 0.01, (key, axis, flight[key], ref[key])
     assert abs(flight["rms_position_error_m"] - ref["rms_position_error_m"]) < 0.01
     assert flight["bound_violation"] is False and ref["bound_violation"] is False
-    assert doc["wall_time_s"] <= 10.0  # the 50 s flight (connect to hand-over), lockstep
+    # lockstep, not real time (the 50 s flight takes ~5 s; its speed is benchmarks/bench_runner.py's)
+    assert doc["wall_time_s"] < 40.0
     t = doc["timing"]
     assert t["cycles"] == 5000 and t["compute_s"]["mean"] < 500e-6
     # records

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -282,6 +283,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "trajectory": _s(["paper", "hover", "circle", "figure_eight"], "reference kind"),
         "initial_position_m": _v("", "initial position, ENU m"),
         "initial_yaw_deg": _f("", "initial heading, ENU deg", required=False, default=0.0),
+        "barrier_margin": _s(
+            ["enforce", "report"],
+            "a reference the barrier's margin cannot hold (offboard/control/barrier_margin.py): enforce "
+            "refuses the config; report loads it with the reason in Config.margin_warning, for studies "
+            "of setups that cannot hold (the paper's printed gains); `offboard fly` refuses it anyway",
+            required=False,
+            default="enforce",
+        ),
     },
     "trajectory": {
         # paper: 2 sin 0.5t, 1.5 cos 0.5t, atan 0.1t, 0.1 sin 0.1t; circle/figure-eight use
@@ -786,6 +795,7 @@ class Config:
     tables: dict = field(repr=False, default_factory=dict)
     given_sections: frozenset[str] = frozenset()  # the tables the file, preset or overrides gave
     compensation: CompensationParams | None = None  # the autopilot's loop in the outer loop (None: off)
+    margin_warning: str = ""  # why the barrier's margin does not hold ([scenario] barrier_margin = "report")
 
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
@@ -877,8 +887,12 @@ def load(
     _check_estimate_velocity(t["vehicle"], where)
     reference = _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
+    margin_warning = ""
     if barrier_law:
-        _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where)
+        margin_warning = _margin_or_report(
+            lambda: _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where),
+            t["scenario"]["barrier_margin"],
+        )
     sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]
     return Config(
         path=str(path),
@@ -898,6 +912,7 @@ def load(
         tables=t,
         given_sections=frozenset(tables),
         compensation=_compensation(t, frozenset(tables), where),
+        margin_warning=margin_warning,
     )
 
 
@@ -994,14 +1009,26 @@ def _inner_response(t: dict, given: frozenset[str]) -> tuple[tuple[float, float]
     """(lag, delay) of the inner loop as the outer loop sees it, horizontal and vertical, s: with
     [compensation] none (the compensated loop removes them, to the model's accuracy); with an
     [inner_loop] table its roll/pitch and thrust figures (a real autopilot flying the plain law);
-    else none: the paper's inner law is not modelled here (its adaptive attitude loop has no one
-    lag; a known limit of the margin, README)."""
-    if t["compensation"]["enabled"] or "inner_loop" not in given:
+    else the paper's inner law (what the in-process loop and the simulated vehicle fly), as
+    paper_inner_lag_s gives it, and no vertical lag (its thrust acts at once)."""
+    if t["compensation"]["enabled"]:
         return (0.0, 0.0), (0.0, 0.0)
+    if "inner_loop" not in given:
+        return (paper_inner_lag_s(t["attitude"]), 0.0), (0.0, 0.0)
     il = t["inner_loop"]
     lag = 0.5 * (il["roll_time_constant_s"] + il["pitch_time_constant_s"])
     delay = 0.5 * (il["roll_delay_s"] + il["pitch_delay_s"])
     return (lag, delay), (il["thrust_time_constant_s"], il["thrust_delay_s"])
+
+
+def paper_inner_lag_s(att: dict) -> float:
+    """The paper's attitude law as one lag, s: linearized about hover, tau = -K3 e_R - K4 e_w with
+    e_R ~ c theta (c = 1/2 for the sqrt error form, 1/4 for the paper's) makes each tilt axis
+    J theta'' + K4 theta' + c K3 theta = c K3 theta_d, whose mean delay (the sum of its time
+    constants, the lag of the first-order loop with the same area) is K4 / (c K3); the slower of
+    roll and pitch (27 ms for the `best` gains)."""
+    c = 0.5 if att["error_form"] == AttitudeErrorForm.SQRT.value else 0.25
+    return max(att["k4"][i] / (c * att["k3"][i]) for i in (0, 1))
 
 
 def _check_barrier_margin(
@@ -1035,10 +1062,17 @@ def _check_barrier_margin(
                 continue
             need = least_margin_with_disturbance_m(axis, loop, upper, d_bar[i])
             bound = axis.upper if upper else axis.lower
+            lags = f"the inner loop's lag {1e3 * lag:.0f} ms and delay {1e3 * delay:.0f} ms in it"
+            if stable_from >= 0.5 * (axis.upper - axis.lower):
+                raise ConfigError(
+                    f"{where}trajectory: with k1 = {loop.k1:g}, k2 = {loop.k2:g} /s at {outer_hz:g} Hz and {lags}, "
+                    f"the barrier's sampled loop on {'xyz'[i]} is stable nowhere between the bounds "
+                    "(offboard/control/barrier_margin.py): lower the gains, raise the rate, or fly [compensation]"
+                )
             raise ConfigError(
                 f"{where}trajectory: {'xyz'[i]} comes within {1e3 * distance:.0f} mm of its "
                 f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {loop.k1:g}, k2 = {loop.k2:g} /s at "
-                f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * stable_from:.0f} mm, "
+                f"{outer_hz:g} Hz ({lags}) the barrier's sampled loop is stable only from {1e3 * stable_from:.0f} mm, "
                 f"and keeps the bound under limits.disturbance_bound_m_s2 = {d_bar[i]:g} m/s^2 from "
                 f"{1e3 * need:.0f} mm (offboard/control/barrier_margin.py): move the reference or the bound, "
                 "or raise position.barrier_cross_weight"
@@ -1101,16 +1135,35 @@ def _check_authority(extent: _Extent, t: dict, reserve_m_s2: list, where: str) -
             )
 
 
-def check_reference(cfg: Config, duration_s: float, outer_hz: float | None = None, barrier_law: bool = True) -> None:
+def check_reference(
+    cfg: Config, duration_s: float, outer_hz: float | None = None, barrier_law: bool = True, enforce: bool = False
+) -> str:
     """The checks of the reference against the bounds for a flight of duration_s at outer_hz (a
     `--duration` longer than the config's flies parts of the reference that load() did not
-    check; a `--rate` changes the sampled loop's margin)."""
+    check; a `--rate` changes the sampled loop's margin). Returns the margin's warning when the
+    config reports rather than enforces it, unless `enforce` (a real flight)."""
     t, where = cfg.tables, f"{Path(cfg.path).name}[{cfg.preset}] "
     sc = {**t["scenario"], "duration_s": duration_s}
     _check_inside_bounds(cfg.reference, cfg.bounds, sc, where)
-    if barrier_law:
-        rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
-        _check_barrier_margin(cfg.reference, cfg.bounds, {**t, "rates": rates}, cfg.given_sections, duration_s, where)
+    if not barrier_law:
+        return ""
+    rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
+    at_rate = {**t, "rates": rates}
+    return _margin_or_report(
+        lambda: _check_barrier_margin(cfg.reference, cfg.bounds, at_rate, cfg.given_sections, duration_s, where),
+        "enforce" if enforce else t["scenario"]["barrier_margin"],
+    )
+
+
+def _margin_or_report(check: Callable[[], None], mode: str) -> str:
+    """Run the margin's check: raise its ConfigError (enforce), or return its message (report)."""
+    try:
+        check()
+    except ConfigError as exc:
+        if mode == "enforce":
+            raise
+        return str(exc)
+    return ""
 
 
 def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:

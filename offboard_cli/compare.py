@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from offboard import config as config_mod
@@ -67,6 +68,8 @@ def run_compare(args: argparse.Namespace) -> int:
     from sim.closed_loop import run
 
     cfg = config_mod.load(args.config, args.preset, overrides=config_mod.parse_overrides(args.set))
+    if cfg.margin_warning:  # [scenario] barrier_margin = "report": flown to show what happens
+        print(f"offboard compare: warning: the barrier's margin does not hold: {cfg.margin_warning}", file=sys.stderr)
     methods = _methods(args.methods)
     results = {}
     for method in methods:

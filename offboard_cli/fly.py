@@ -139,6 +139,8 @@ def run_fly(args: argparse.Namespace) -> int:
         autopilot=args.autopilot,
         baseline=baseline_of(args),
     )
+    # a real vehicle: the barrier's margin is enforced whatever the config's [scenario] barrier_margin says
+    config_mod.check_reference(cfg, settings.duration_s, settings.rate_hz, barrier_law=not args.baseline, enforce=True)
     result, summary, log_dir = fly(cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet)
     report(result, summary, log_dir, settings)
     if result.exit_code != 0:

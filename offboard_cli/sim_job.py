@@ -67,6 +67,8 @@ def run_sim(args: argparse.Namespace) -> int:
     if args.vehicles is not None:  # several vehicles: offboard_cli/sim_fleet.py
         return run_sim_fleet(args)
     cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
+    if cfg.margin_warning:  # [scenario] barrier_margin = "report": flown to show what happens
+        print(f"offboard sim: warning: the barrier's margin does not hold: {cfg.margin_warning}", file=sys.stderr)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
     if args.log_dir is None:

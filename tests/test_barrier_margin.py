@@ -85,6 +85,25 @@ def test_the_disturbance_bound_widens_the_margin_and_the_message_says_so():
         config.load(PAPER, None, over)
 
 
+def test_the_papers_inner_law_is_in_the_margin():
+    """Without an [inner_loop] table the margin holds the paper's attitude law as a lag of
+    K4 / (c K3) (27 ms for `best`): horizontally 169 mm (0.36 m/s^2), not the 100 mm of an instant inner loop,
+    so the hover 120 mm from the bound that came within 4 mm of it is refused; the printed gains'
+    20 s attitude lag is stable nowhere, which `paper-1khz` reports rather than refuses."""
+    best = config.load(PAPER)
+    assert config.paper_inner_lag_s(best.tables["attitude"]) == pytest.approx(0.0267, abs=1e-4)
+    c = [2.08, 0.0, 1.0]
+    hover = {"scenario": {"trajectory": "hover", "initial_position_m": c}, "trajectory": {"center_m": c}}
+    with pytest.raises(
+        config.ConfigError, match=r"x comes within 120 mm .* lag 27 ms .* stable only from 159 mm.* from 169 mm"
+    ):
+        config.load(PAPER, None, hover)
+    printed = config.load(PAPER, "paper-1khz")
+    assert "stable nowhere between the bounds" in printed.margin_warning
+    with pytest.raises(config.ConfigError, match="stable nowhere"):
+        config.check_reference(printed, printed.duration_s, enforce=True)  # what `offboard fly` does
+
+
 def test_a_reference_that_needs_more_than_the_limits_is_refused():
     """The loop's answer to the disturbance bound must fit in the tilt and thrust limits on top of
     the reference's own acceleration, or the command is limited and the margin does not hold."""
@@ -92,7 +111,7 @@ def test_a_reference_that_needs_more_than_the_limits_is_refused():
         config.load(PAPER, None, {"limits": {"thrust_max_n": 21.0, "disturbance_bound_m_s2": [0.0, 0.0, 1.0]}})
     with pytest.raises(config.ConfigError, match="of horizontal acceleration"):
         config.load(PAPER, None, {"limits": {"max_tilt_deg": 3.0}})
-    config.load(PAPER, None, {"limits": {"max_tilt_deg": 10.0}})  # the paper's 0.5 m/s^2 fits in 10 deg
+    config.load(PAPER, None, {"limits": {"max_tilt_deg": 15.0}})  # 0.5 m/s^2 and the answer to 0.36 fit in 15 deg
 
 
 def test_a_longer_duration_checks_the_reference_it_adds():
@@ -208,8 +227,25 @@ def _pushed_eight(axis: int, lower: bool) -> config.Config:
     return config.load(PAPER, None, {**base, "trajectory": {"center_m": [0.0, 0.0, 1.0], "omega_rad_s": 0.5, **shape}})
 
 
+def _pushed_paper_hover(axis: int) -> config.Config:
+    """A hover of the `best` preset 1.05 margins from axis x's or y's upper bound, flown by the
+    paper's inner law (its lag, 27 ms, is in the margin: without it a hover 120 mm from the bound
+    passed the check and came within 4 mm of the bound with the disturbances tripled)."""
+    plant = _tripled_paper()
+    limits = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, {"plant": plant}))}
+    d = 1.05 * _margin(config.load(PAPER, None, {"plant": plant, "limits": limits}), axis, True)
+    c = [0.0, 0.0, 1.0]
+    c[axis] = 2.2 - d
+    scenario = {"trajectory": "hover", "duration_s": 10.0, "initial_position_m": c}
+    return config.load(
+        PAPER, None, {"plant": plant, "limits": limits, "trajectory": {"center_m": c}, "scenario": scenario}
+    )
+
+
 PX4_SIH = "configs/px4-sih.toml"
 PUSHED = {
+    "hover, the paper's inner law, x upper bound": lambda: _pushed_paper_hover(0),
+    "hover, the paper's inner law, y upper bound": lambda: _pushed_paper_hover(1),
     "figure-eight x, lower bound": lambda: _pushed_eight(0, True),
     "figure-eight y, upper bound": lambda: _pushed_eight(1, False),
     "paper x, both bounds": lambda: _pushed_paper(0),

@@ -141,7 +141,7 @@ def test_compensation_keeps_higher_gains_stable():
     config refuses them for the plain law (the barrier margin's sampled model, with the identified
     loop in it, is unstable everywhere); the test flies that loop anyway to show why."""
     gains = {"k1": [4.0, 4.0, 5.0], "k2": [6.0, 6.0, 8.0]}
-    with pytest.raises(config.ConfigError, match="stable only from"):
+    with pytest.raises(config.ConfigError, match="sampled loop on x is stable nowhere"):
         config.load(PX4, PREDICTED, calm(position=gains))
     compensated_cfg = config.load(PX4, PREDICTED, calm(position=gains, compensation={"enabled": True}))
     plain = rms_mm(replace(compensated_cfg, compensation=None))

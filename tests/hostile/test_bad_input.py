@@ -45,9 +45,12 @@ def run_cli(capsys, *args) -> tuple[int, str]:
 
 
 def base_config(path: Path, **sections) -> Path:
-    """paper.toml's base tables (no presets) with the given tables updated key by key."""
+    """paper.toml's base tables with its `best` preset folded in (no presets: the paper's printed
+    gains alone cannot hold the bounds and are refused), the given tables updated key by key."""
     with open(PAPER, "rb") as fh:
         doc = tomllib.load(fh)
+    for section, values in doc["presets"]["best"].items():
+        doc[section].update(values)
     doc.pop("presets"), doc.pop("default_preset")
     for section, values in sections.items():
         doc[section].update(values)
@@ -270,7 +273,7 @@ def test_the_largest_gains_diverge_as_a_report(tmp_path):
     top = {k: RANGES[f"position.{k}"][1] for k in ("k1", "k2")}
     att = {k: RANGES[f"attitude.{k}"][1] for k in ("k3", "k4")}
     path = base_config(tmp_path / "g.toml", position=top, attitude=att, scenario={"duration_s": 2.0})
-    with pytest.raises(config.ConfigError, match="stable only from"):
+    with pytest.raises(config.ConfigError, match="sampled loop on x is stable nowhere"):
         config.load(path)
     cfg = config.load(path, barrier_law=False)
     from sim.closed_loop import run

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from offboard import path as path_mod
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import BarrierForm, PositionBounds
@@ -24,6 +25,7 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
+from offboard.path_file import read_waypoints
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.toml"
@@ -244,10 +246,36 @@ def _compensation_keys() -> dict[str, Key]:
     }
 
 
+def _path_keys() -> dict[str, Key]:
+    """[path]: scenario.trajectory = "path", waypoints from a file smoothed into a least-snap
+    reference (offboard/path.py, offboard/path_file.py); the limits hold on the smooth path, they
+    time an untimed file and are checked on a timed one."""
+    return {
+        "file": Key(
+            "str",
+            doc="the path file (.csv or .toml: t,x,y,z,yaw in s, ENU m, deg; t optional), relative to this "
+            "config file's directory",
+            required=False,
+            default="",
+        ),
+        "at_waypoints": _s(
+            ["pass", "stop"],
+            "pass: the least-snap curve flows through the waypoints (it rounds and can overshoot corners); "
+            "stop: at rest at each, straight lines between",
+            required=False,
+            default="pass",
+        ),
+        "max_speed_m_s": _r(0.01, 20.0, 1.0, "largest speed along the smooth path, m/s"),
+        "max_acceleration_m_s2": _r(0.01, 50.0, 1.0, "largest acceleration along the smooth path, m/s^2"),
+        "max_jerk_m_s3": _r(0.0, 1000.0, 0.0, "largest jerk along the smooth path, m/s^3 (0 = no limit)"),
+        "max_yaw_rate_deg_s": _r(1.0, 720.0, 45.0, "largest yaw rate along the smooth path, deg/s"),
+    }
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "duration_s": _f("positive", "flight length, s"),
-        "trajectory": _s(["paper", "hover", "circle", "figure_eight"], "reference kind"),
+        "trajectory": _s(["paper", "hover", "circle", "figure_eight", "path"], "reference kind (path: [path] file)"),
         "initial_position_m": _v("", "initial position, ENU m"),
         "initial_yaw_deg": _f("", "initial heading, ENU deg", required=False, default=0.0),
     },
@@ -267,6 +295,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "half_width_m": _f("positive", "figure-eight: half width, m", required=False, default=1.0),
         "yaw_deg": _f("", "hover / circle / figure-eight: heading, ENU deg", required=False, default=0.0),
     },
+    "path": _path_keys(),
     "bounds": {
         "lower_m": _v("", "lower position bounds, ENU m, relative to the take-off point"),
         "upper_m": _v("", "upper position bounds, ENU m"),
@@ -748,6 +777,34 @@ def _reference(t: dict) -> traj.Reference:
     )
 
 
+def _path_reference(t: dict, config_path: Path, where: str) -> traj.Reference:
+    """The [path] file's smooth reference. The file's name is made absolute against the config
+    file's directory, in `t` too (the records, and `offboard sim`'s vehicle process, which runs in
+    another directory, see it so); a PathError becomes a ConfigError naming the key."""
+    p = t["path"]
+    if not p["file"]:
+        raise ConfigError(f'{where}path.file: missing (scenario.trajectory = "path" flies the waypoints of a file)')
+    file = Path(p["file"]).expanduser()
+    if not file.is_absolute():
+        file = config_path.resolve().parent / file
+    p["file"] = str(file)
+    lim = t["limits"]
+    limits = path_mod.PathLimits(
+        p["max_speed_m_s"], p["max_acceleration_m_s2"], p["max_jerk_m_s3"], math.radians(p["max_yaw_rate_deg_s"])
+    )
+    vehicle = path_mod.VehicleLimits(
+        t["model"]["mass_kg"],
+        t["model"]["gravity_m_s2"],
+        math.radians(lim["max_tilt_deg"]),
+        lim["thrust_min_n"],
+        lim["thrust_max_n"],
+    )
+    try:
+        return path_mod.build(read_waypoints(file), limits, vehicle, stop=p["at_waypoints"] == "stop")
+    except path_mod.PathError as exc:
+        raise ConfigError(f"{where}path.file: {exc}") from None
+
+
 MAX_CONFIG_BYTES = 1 << 20  # a config is a few kB; anything larger is not one (and would be slow to parse)
 
 
@@ -806,7 +863,7 @@ def load(
     bounds = _bounds(t["bounds"], where)
     _check_limits_and_rates(t["limits"], t["rates"], where)
     _check_estimate_velocity(t["vehicle"], where)
-    reference = _reference(t)
+    reference = _path_reference(t, path, where) if t["scenario"]["trajectory"] == "path" else _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
     if barrier_law:
         _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where)
@@ -915,10 +972,19 @@ def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: 
             raise ConfigError(
                 f"{where}bounds: the trajectory spans [{lo[i]:.3f}, {hi[i]:.3f}] m on {'xyz'[i]}, "
                 f"which is not inside ({lower[i]}, {upper[i]})"
+                + _on_the_path(reference, i, not lower[i] < lo[i], sc["duration_s"])
             )
     p0 = sc["initial_position_m"]
     if not bounds.contains(p0):
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
+
+
+def _on_the_path(reference: traj.Reference, axis: int, upper: bool, duration_s: float) -> str:
+    """For a path from a file, where along it the bound is crossed or neared ("" for the others)."""
+    if not isinstance(reference, path_mod.PathReference):
+        return ""
+    t = reference.time_of_extreme(axis, upper, duration_s)
+    return f" (path outside the bounds: {reference.source} {reference.where(t)})"
 
 
 def _inner_response(t: dict, given: frozenset[str]) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -962,7 +1028,7 @@ def _check_barrier_margin(
                     f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {k1:g}, k2 = {k2:g} /s at "
                     f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * need:.0f} mm "
                     "(offboard/control/barrier_margin.py): move the reference or the bound, or raise "
-                    "position.barrier_cross_weight"
+                    "position.barrier_cross_weight" + _on_the_path(reference, i, upper, duration_s)
                 )
 
 

@@ -198,7 +198,12 @@ class Blend:
 
 
 def extent(reference: Reference, duration_s: float, step_s: float = 0.01) -> tuple[Vec3, Vec3]:
-    """(min, max) of the reference position over [0, duration_s], sampled every step_s."""
+    """(min, max) of the reference position over [0, duration_s], sampled every step_s; exactly
+    for a reference that computes its own (`position_extent(t0_s, t1_s)`: a path from a file,
+    whose polynomials can overshoot between samples)."""
+    exact = getattr(reference, "position_extent", None)
+    if exact is not None:
+        return exact(0.0, duration_s)
     lo = [math.inf] * 3
     hi = [-math.inf] * 3
     n = int(round(duration_s / step_s))

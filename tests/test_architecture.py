@@ -27,6 +27,7 @@ PURE = (
     "offboard.plant_params",
     "offboard.identify",
     "offboard.excitation",
+    "offboard.path",
     "sim.dynamics",
 )
 

@@ -984,7 +984,8 @@ def _on_the_path(reference: traj.Reference, axis: int, upper: bool, duration_s: 
     if not isinstance(reference, path_mod.PathReference):
         return ""
     t = reference.time_of_extreme(axis, upper, duration_s)
-    return f" (path outside the bounds: {reference.source} {reference.where(t)})"
+    hint = "add waypoints where it swings out" + ("" if reference.stops else ', or set path.at_waypoints = "stop"')
+    return f" (path outside the bounds: {reference.source} {reference.where(t)}; {hint})"
 
 
 def _inner_response(t: dict, given: frozenset[str]) -> tuple[tuple[float, float], tuple[float, float]]:

@@ -12,6 +12,7 @@ from offboard import config as config_mod
 from offboard.control.outer_loop import Method
 from offboard.metrics import table2
 from offboard.progress import Progress
+from offboard_cli.fly import add_path_option, path_overrides
 
 LABELS = {
     Method.ADAPTIVE: "Proposed adaptive (Method 1)",
@@ -35,6 +36,7 @@ def register(sub) -> None:
         help="TOML file (default: configs/paper.toml)",
     )
     p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
+    add_path_option(p)
     p.add_argument(
         "--methods", default="adaptive,non_adaptive,pd", help="comma-separated subset of adaptive,non_adaptive,pd"
     )
@@ -66,7 +68,10 @@ def _methods(text: str) -> list[Method]:
 def run_compare(args: argparse.Namespace) -> int:
     from sim.closed_loop import run
 
-    cfg = config_mod.load(args.config, args.preset, overrides=config_mod.parse_overrides(args.set))
+    overrides = config_mod.parse_overrides(args.set)
+    for section, table in path_overrides(args).items():  # --path wins over --set
+        overrides[section] = {**overrides.get(section, {}), **table}
+    cfg = config_mod.load(args.config, args.preset, overrides=overrides)
     methods = _methods(args.methods)
     results = {}
     for method in methods:

@@ -75,6 +75,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
         help="TOML file (default: configs/paper.toml)",
     )
     p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
+    add_path_option(p)
     p.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-<preset>/)")
     p.add_argument("--json", metavar="FILE", help="also write the JSON summary here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -84,6 +85,23 @@ def add_common(p: argparse.ArgumentParser) -> None:
         help="fly the same reference with the autopilot's own position controller "
         "(SET_POSITION_TARGET_LOCAL_NED; PX4 OFFBOARD, ArduPilot GUIDED) instead of ours",
     )
+
+
+def add_path_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--path",
+        metavar="FILE",
+        help='fly the waypoints of this path file (.csv or .toml; README, "Your own paths") instead of the '
+        'config\'s reference: scenario.trajectory = "path", path.file = FILE',
+    )
+
+
+def path_overrides(args: argparse.Namespace) -> dict:
+    """The config overrides of --path FILE ({} without it); FILE made absolute here (relative to
+    where the command runs, not to the config's directory as path.file is)."""
+    if not getattr(args, "path", None):
+        return {}
+    return {"scenario": {"trajectory": "path"}, "path": {"file": str(Path(args.path).expanduser().resolve())}}
 
 
 def baseline_of(args: argparse.Namespace):
@@ -129,7 +147,7 @@ def run_fly(args: argparse.Namespace) -> int:
     longest_s = config_mod.SCHEMA["scenario"]["duration_s"].maximum
     if args.duration is not None and not args.duration <= longest_s:  # as the config's key (NaN too)
         raise UserError(f"--duration must be at most {longest_s:g} s, got {args.duration:g}")
-    cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
+    cfg = config_mod.load(args.config, args.preset, path_overrides(args), barrier_law=not args.baseline)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(
         cfg,

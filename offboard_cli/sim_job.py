@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, report
+from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, path_overrides, report
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -62,7 +62,7 @@ def run_sim(args: argparse.Namespace) -> int:
     from offboard.runner import Outcome, Pacing, RunnerSettings
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
-    cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
+    cfg = config_mod.load(args.config, args.preset, path_overrides(args), barrier_law=not args.baseline)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
     if args.log_dir is None:

@@ -32,6 +32,11 @@ k^2, jerk by k^3. k is chosen from the peaks on a sample of 64 points per segmen
 margin, and the result is checked on a sample four times finer; a limit it exceeds is an error,
 never a silent excess.
 
+At rest at every waypoint (`stop`, path.at_waypoints = "stop"): every waypoint's velocity,
+acceleration and jerk are zero, so each segment is the septic smoothstep along the straight line
+between its two waypoints (the least snap that stops there): no overshoot, C^3 at the waypoints;
+segments are then independent and each is scaled in time by its own factor.
+
 Pure: the standard library and numpy (numpy only to build and check; `sample` is plain floats,
 as the laws call it at every step).
 """

@@ -310,7 +310,7 @@ def test_a_path_closer_to_a_bound_than_the_barriers_margin_is_refused(capsys, tm
 
 def test_limits_the_vehicle_cannot_meet(capsys, tmp_path):
     """The path's own thrust vector must fit limits.max_tilt_deg / thrust: a 1 m/s^2 path needs
-    5.8 deg of tilt; a 5 deg tilt limit cannot fly it."""
+    5.7 deg of tilt; a 5 deg tilt limit cannot fly it."""
     f = write(tmp_path, "p.csv", "x,y,z\n0,0,0\n1.5,0,0\n")
     cfg = write_config(
         tmp_path / "c.toml",
@@ -365,8 +365,8 @@ def _tripled(cfg: config.Config) -> dict:
 
 def test_the_example_path_flown_in_process_with_the_papers_disturbances_tripled():
     """configs/paper.toml [presets.path] (the slalom, best's gains), Method 1, the disturbances
-    tripled: no bound crossed, and the tracking as measured (RMS 0.13 mm for t >= 10 s, worst
-    5.5 mm, in z)."""
+    tripled: no bound crossed, and the tracking as measured (RMS 0.13 mm for t >= 10 s; worst
+    6.0 mm, at 0.14 s, the start's transient; benchmarks/plot_path.py draws it)."""
     cfg = config.load(PAPER, "path")
     cfg = config.load(PAPER, "path", {"plant": _tripled(cfg)})
     r = run(cfg, Method.ADAPTIVE)

@@ -54,6 +54,9 @@ from offboard.control.types import ReferenceSample
 MAX_WAYPOINTS = 10_000  # bounds the work of building and checking a path (a few tenths of a second)
 MAX_PATH_S = 3600.0  # the longest flight (scenario.duration_s's range)
 MIN_SEGMENT_S = 0.05  # an untimed segment is never shorter
+MIN_TIMED_SEGMENT_S = 0.001  # nor a timed one shorter than this (a 1 kHz log is the densest file)
+MAX_ABS_POSITION_M = 1000.0  # as the config's positions and bounds (scenario.initial_position_m's range)
+MAX_ABS_YAW_DEG = 3600.0  # ten turns
 CHECK_SAMPLES = 64  # per segment, for the peaks the time scale is chosen from
 VERIFY_SAMPLES = 256  # per segment, for the check of the result
 SAMPLE_BUDGET = 250_000  # at most this many instants per check (fewer per segment on long paths)
@@ -140,30 +143,16 @@ class VehicleLimits:
 
 
 def validate(w: Waypoints) -> None:
-    """Raise the named PathError of the first problem of `w`, in file order."""
+    """Raise the named PathError of the first problem of `w`: the count, then each row's values
+    (finite, in range), then the times (or, untimed, repeated waypoints)."""
     n = len(w.labels)
     if n < 2:
         raise TooFewWaypoints(w.source, "", f"{n} waypoint{'' if n == 1 else 's'}; a path needs at least two")
     if n > MAX_WAYPOINTS:
         raise PathFileError(w.source, "", f"{n} waypoints, more than the {MAX_WAYPOINTS} a path may have")
-    cols = {"x": w.pos_enu_m[:, 0], "y": w.pos_enu_m[:, 1], "z": w.pos_enu_m[:, 2], "yaw": w.yaw_deg}
+    _check_values(w)
     if w.t_s is not None:
-        cols = {"t": w.t_s, **cols}
-    for i in range(n):
-        for name, col in cols.items():
-            if not math.isfinite(col[i]):
-                raise NonFiniteValue(w.source, w.labels[i], f"{name} = {col[i]}")
-    if w.t_s is not None:
-        t = w.t_s
-        if t[0] < 0.0:
-            raise NonIncreasingTimes(w.source, w.labels[0], f"t = {t[0]:g} s is before the flight's start (0 s)")
-        for i in range(1, n):
-            if not t[i] > t[i - 1]:
-                raise NonIncreasingTimes(
-                    w.source, w.labels[i], f"t = {t[i]:g} s does not follow t = {t[i - 1]:g} s ({w.labels[i - 1]})"
-                )
-        if t[-1] > MAX_PATH_S:
-            raise LimitsUnmet(w.source, w.labels[-1], f"t = {t[-1]:g} s is beyond the longest flight, {MAX_PATH_S:g} s")
+        _check_times(w, w.t_s)
         return
     yaw = unwrapped_yaw_rad(w.yaw_deg)
     for i in range(1, n):
@@ -173,6 +162,41 @@ def validate(w: Waypoints) -> None:
                 w.labels[i],
                 f"the same as {w.labels[i - 1]}: an untimed path cannot time a segment of zero length",
             )
+
+
+def _check_values(w: Waypoints) -> None:
+    """Every value finite, positions within MAX_ABS_POSITION_M and yaws within MAX_ABS_YAW_DEG."""
+    p = w.pos_enu_m
+    cols = [("x", p[:, 0], MAX_ABS_POSITION_M, "m"), ("y", p[:, 1], MAX_ABS_POSITION_M, "m")]
+    cols += [("z", p[:, 2], MAX_ABS_POSITION_M, "m"), ("yaw", w.yaw_deg, MAX_ABS_YAW_DEG, "deg")]
+    if w.t_s is not None:
+        cols.insert(0, ("t", w.t_s, MAX_PATH_S, "s"))
+    for i in range(len(w.labels)):
+        for name, col, most, unit in cols:
+            if not math.isfinite(col[i]):
+                raise NonFiniteValue(w.source, w.labels[i], f"{name} = {col[i]}")
+            if name != "t" and abs(col[i]) > most:
+                raise PathFileError(w.source, w.labels[i], f"{name} = {col[i]:g} {unit} is beyond +-{most:g} {unit}")
+
+
+def _check_times(w: Waypoints, t: np.ndarray) -> None:
+    """Times from 0 s, increasing by at least MIN_TIMED_SEGMENT_S, within the longest flight."""
+    if t[0] < 0.0:
+        raise NonIncreasingTimes(w.source, w.labels[0], f"t = {t[0]:g} s is before the flight's start (0 s)")
+    for i in range(1, len(t)):
+        if not t[i] > t[i - 1]:
+            raise NonIncreasingTimes(
+                w.source, w.labels[i], f"t = {t[i]:g} s does not follow t = {t[i - 1]:g} s ({w.labels[i - 1]})"
+            )
+        if t[i] - t[i - 1] < MIN_TIMED_SEGMENT_S:
+            raise NonIncreasingTimes(
+                w.source,
+                w.labels[i],
+                f"t = {t[i]:g} s is less than {1e3 * MIN_TIMED_SEGMENT_S:g} ms after t = {t[i - 1]:g} s "
+                f"({w.labels[i - 1]})",
+            )
+    if t[-1] > MAX_PATH_S:
+        raise LimitsUnmet(w.source, w.labels[-1], f"t = {t[-1]:g} s is beyond the longest flight, {MAX_PATH_S:g} s")
 
 
 def unwrapped_yaw_rad(yaw_deg: np.ndarray) -> np.ndarray:

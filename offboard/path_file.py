@@ -75,6 +75,13 @@ def _columns(path: Path, where: str, names: list[str]) -> list[str]:
 
 
 def _csv_rows(path: Path, text: str) -> tuple[list[str], list[tuple[str, list[str]]]]:
+    try:
+        return _csv_table(path, text)
+    except csv.Error as exc:  # a field beyond csv's size limit, a stray quote in strict mode
+        raise PathFileError(str(path), "", f"not a CSV table: {exc}") from None
+
+
+def _csv_table(path: Path, text: str) -> tuple[list[str], list[tuple[str, list[str]]]]:
     header: list[str] | None = None
     rows: list[tuple[str, list[str]]] = []
     for lineno, fields in enumerate(csv.reader(io.StringIO(text)), start=1):

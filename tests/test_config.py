@@ -104,7 +104,10 @@ def test_paper_barrier_form_needs_zero_inside_the_bounds(tmp_path, paper_toml):
 
 
 def test_unknown_preset_missing_file_and_bad_toml(tmp_path, paper_toml):
-    with pytest.raises(ConfigError, match=r"no preset 'fastest' \(presets: paper, paper-1khz, retuned, best\)"):
+    with pytest.raises(
+        ConfigError,
+        match=r"no preset 'fastest' \(presets: paper, paper-1khz, retuned, best, path, path-timed, path-square\)",
+    ):
         config.load(paper_toml, "fastest")
     with pytest.raises(ConfigError, match="no such config file"):
         config.load(tmp_path / "nope.toml")

@@ -15,6 +15,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from runner_support import PAPER, ROOT, dump_toml
 
 import offboard_cli
@@ -407,3 +409,54 @@ def test_offboard_sim_flies_a_path_file_in_loopback(tmp_path):
     cols = header[0].split(",")
     last = dict(zip(cols, header[-1].split(",")))
     assert float(last["x_d"]) == pytest.approx(0.0, abs=1e-9)  # the path's end, held
+
+
+# ---- hostile files -----------------------------------------------------------------------------
+
+_cells = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(10**30), max_value=10**30),
+    st.sampled_from(["", "nan", "1e400", "-0", "1_0", '"3"', "x", "0x10", " 2 "]),
+)
+_csv_text = st.tuples(
+    st.lists(st.sampled_from(["t", "x", "y", "z", "yaw", "T", "q", ""]), min_size=0, max_size=6),
+    st.lists(st.lists(_cells, min_size=0, max_size=6), max_size=8),
+    st.sampled_from(["", "# c\n", "\n\n", '"', "\x00"]),
+).map(lambda a: a[2] + ",".join(a[0]) + "\n" + "\n".join(",".join(map(str, r)) for r in a[1]) + "\n")
+
+
+@settings(max_examples=150, deadline=None)
+@given(_csv_text, st.booleans())
+def test_random_csv_files_give_a_path_or_a_named_error(tmp_path_factory, text, stop):
+    f = tmp_path_factory.mktemp("p") / "p.csv"
+    f.write_text(text)
+    try:
+        ref = P.build(read_waypoints(f), LIMITS, stop=stop)
+    except P.PathError as exc:
+        assert str(exc).startswith(str(f)) and "\n" not in str(exc)
+        return
+    assert all(math.isfinite(x) for x in ref.sample(0.5 * ref.end_s).pos_enu_m)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.sampled_from(["t", "x", "y", "z", "yaw"]), max_size=5),
+    st.lists(st.one_of(st.lists(_cells, max_size=5), _cells), max_size=6),
+)
+def test_random_toml_files_give_a_path_or_a_named_error(tmp_path_factory, columns, rows):
+    f = tmp_path_factory.mktemp("p") / "p.toml"
+    f.write_text(dump_toml({"columns": columns, "waypoints": rows}) if _spellable(rows) else "columns = 3\n")
+    try:
+        P.build(read_waypoints(f), LIMITS)
+    except P.PathError as exc:
+        assert "\n" not in str(exc)
+
+
+def _spellable(rows) -> bool:
+    try:
+        dump_toml({"w": rows})
+    except (TypeError, ValueError):
+        return False
+    return all(
+        not (isinstance(x, float) and not math.isfinite(x)) for r in rows for x in (r if isinstance(r, list) else [r])
+    )

@@ -370,6 +370,7 @@ class PathReference:
     knots_s: tuple[float, ...]  # the waypoints' times
     waypoints: tuple[tuple[float, float, float, float], ...]  # x, y, z ENU m, yaw rad (unwrapped)
     stops: bool  # at rest at every waypoint (straight lines between)
+    timed: bool  # the file's times (else allocated from the limits)
     # derived from the above (so not compared): per segment, axis and derivative order the Horner
     # coefficients in s, for `sample`; and (N, 8, 4) ascending, for the vectorised checks
     polys: tuple = field(compare=False, repr=False)
@@ -492,6 +493,7 @@ def _reference(w: Waypoints, times_s: np.ndarray, values: np.ndarray, stop: bool
         tuple(float(t) for t in times_s),
         tuple((float(r[0]), float(r[1]), float(r[2]), float(r[3])) for r in values),
         stop,
+        w.timed,
         _axis_polys(coeffs),
         coeffs,
     )

@@ -104,6 +104,25 @@ def path_overrides(args: argparse.Namespace) -> dict:
     return {"scenario": {"trajectory": "path"}, "path": {"file": str(Path(args.path).expanduser().resolve())}}
 
 
+def path_record(cfg: Config) -> dict:
+    """For the summary: the path file a flight flew (--path replaces the config's), {} otherwise."""
+    from offboard.path import PathReference
+
+    ref = cfg.reference
+    if not isinstance(ref, PathReference):
+        return {}
+    p = cfg.tables["path"]
+    return {
+        "path": {
+            "file": p["file"],
+            "waypoints": len(ref.knots_s),
+            "timed": ref.timed,
+            "at_waypoints": p["at_waypoints"],
+            "end_s": ref.end_s,
+        }
+    }
+
+
 def baseline_of(args: argparse.Namespace):
     """The --baseline choice as the runner's Baseline."""
     from offboard.runner import Baseline
@@ -206,7 +225,7 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
             except OSError:
                 pass
         return result, None, None
-    more = dict(extra or {})
+    more = {**path_record(cfg), **(extra or {})}
     if extra_fn is not None:
         more.update(extra_fn(result))
     summary = write_records(result, cfg, settings, log_dir, command, more)

@@ -400,6 +400,14 @@ def test_offboard_sim_flies_a_path_file_in_loopback(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads((tmp_path / "out.json").read_text())
     assert doc["outcome"] == "completed" and doc["preset"] == "best"
+    assert doc["path"] == {
+        "file": str(f),
+        "waypoints": 3,
+        "timed": False,
+        "at_waypoints": "pass",
+        "end_s": doc["path"]["end_s"],
+    }
+    assert 6.0 < doc["path"]["end_s"] < 6.5
     flight, ref = doc["metrics"], doc["in_process"]
     assert flight["bound_violation"] is False
     assert flight["max_abs_position_m"][0] == pytest.approx(1.0, abs=0.01)

@@ -101,6 +101,13 @@ class LimitsUnmet(PathError):
     kind = "limits cannot be met"
 
 
+class IllConditioned(PathError):
+    kind = "path cannot be computed accurately"
+
+
+INTERPOLATION_TOLERANCE_M = 1e-6  # the built curve must pass this close to every waypoint
+
+
 @dataclass(frozen=True)
 class Waypoints:
     """What a path file holds. `labels[i]` says where waypoint i is in `source` ("row 4");
@@ -666,4 +673,21 @@ def build(w: Waypoints, limits: PathLimits, vehicle: VehicleLimits | None = None
     check_limits(ref, limits)
     if vehicle is not None:
         check_vehicle(ref, vehicle)
+    _check_accuracy(ref, values)
     return ref
+
+
+def _check_accuracy(ref: PathReference, values: np.ndarray) -> None:
+    """IllConditioned when rounding has moved the curve off a waypoint (times so uneven that a
+    long segment's polynomial cancels huge terms; limits that hold make it impossible in practice)."""
+    knots = np.asarray(ref.knots_s)
+    for side in (np.nextafter(knots, -np.inf), knots):
+        off = np.abs(ref.positions(side) - values)
+        i = int(np.argmax(off.max(axis=1)))
+        if off[i].max() > INTERPOLATION_TOLERANCE_M:
+            raise IllConditioned(
+                ref.source,
+                ref.labels[i],
+                f"the curve passes {off[i].max():.3g} m (or rad) from the waypoint (segment times too uneven: "
+                "add waypoints in the long segments)",
+            )

@@ -278,6 +278,16 @@ def test_each_bad_path_file_is_one_named_line_and_exit_2(capsys, tmp_path, name,
     assert code == 2 and f"path.file: {f} " in line.replace(f"{f}:", f"{f} ") and words in line, line
 
 
+def test_times_too_uneven_to_compute_are_refused_not_flown_off_the_waypoints():
+    """1 ms segments next to 100 s ones, no limits: the long segments' polynomials cancel terms
+    of 1e15; the curve would miss a waypoint by centimetres, so the build refuses it."""
+    w = waypoints([[t, math.sin(1.3 * i), 0, 0, 0] for i, t in enumerate([0, 0.001, 0.002, 100, 100.001, 200])])
+    with pytest.raises(P.IllConditioned, match="row 5: path cannot be computed accurately: the curve passes"):
+        P.build(w, P.PathLimits(math.inf, math.inf, 0.0, math.inf))
+    with pytest.raises(P.LimitsUnmet):  # with any limit a config allows, the limits refuse it first
+        P.build(w, P.PathLimits(20.0, 50.0, 0.0, 10.0))
+
+
 def test_a_missing_unreadable_or_absent_path_file(capsys, tmp_path):
     code, line = run_cli(capsys, "compare", "--config", str(_path_config(tmp_path, tmp_path / "none.csv")))
     assert code == 2 and "none.csv: unreadable path file: no such file" in line, line

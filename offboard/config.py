@@ -972,20 +972,20 @@ def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: 
             raise ConfigError(
                 f"{where}bounds: the trajectory spans [{lo[i]:.3f}, {hi[i]:.3f}] m on {'xyz'[i]}, "
                 f"which is not inside ({lower[i]}, {upper[i]})"
-                + _on_the_path(reference, i, not lower[i] < lo[i], sc["duration_s"])
+                + _on_the_path(reference, i, not lower[i] < lo[i], sc["duration_s"], "path outside the bounds")
             )
     p0 = sc["initial_position_m"]
     if not bounds.contains(p0):
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
 
 
-def _on_the_path(reference: traj.Reference, axis: int, upper: bool, duration_s: float) -> str:
+def _on_the_path(reference: traj.Reference, axis: int, upper: bool, duration_s: float, what: str) -> str:
     """For a path from a file, where along it the bound is crossed or neared ("" for the others)."""
     if not isinstance(reference, path_mod.PathReference):
         return ""
     t = reference.time_of_extreme(axis, upper, duration_s)
     hint = "add waypoints where it swings out" + ("" if reference.stops else ', or set path.at_waypoints = "stop"')
-    return f" (path outside the bounds: {reference.source} {reference.where(t)}; {hint})"
+    return f" ({what}: {reference.source} {reference.where(t)}; {hint})"
 
 
 def _inner_response(t: dict, given: frozenset[str]) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -1029,7 +1029,8 @@ def _check_barrier_margin(
                     f"{'upper' if upper else 'lower'} bound {bound} m; with k1 = {k1:g}, k2 = {k2:g} /s at "
                     f"{outer_hz:g} Hz the barrier's sampled loop is stable only from {1e3 * need:.0f} mm "
                     "(offboard/control/barrier_margin.py): move the reference or the bound, or raise "
-                    "position.barrier_cross_weight" + _on_the_path(reference, i, upper, duration_s)
+                    "position.barrier_cross_weight"
+                    + _on_the_path(reference, i, upper, duration_s, "path within the barrier's margin")
                 )
 
 

@@ -317,7 +317,7 @@ def test_a_path_closer_to_a_bound_than_the_barriers_margin_is_refused(capsys, tm
     f = write(tmp_path, "near.csv", "x,y,z,yaw\n0,0,0,0\n2.15,0,0,0\n0,0,0,0\n")
     code, line = run_cli(capsys, "compare", "--config", str(_path_config(tmp_path, f)), "--preset", "best")
     assert code == 2 and "trajectory: x comes within 50 mm of its upper bound 2.2 m" in line, line
-    assert f"path outside the bounds: {f} between row" in line
+    assert f"path within the barrier's margin: {f} between row" in line
 
 
 def test_limits_the_vehicle_cannot_meet(capsys, tmp_path):
@@ -391,6 +391,23 @@ def test_the_example_path_flown_in_process_with_the_papers_disturbances_tripled(
     err = np.stack([r.record.column(c) - r.record.column(c + "_d") for c in "xyz"], 1)
     assert np.abs(err).max() < 8e-3
     assert pos[:, 0].max() > 1.7  # it flew the whole slalom (the outer gates' overshoot: 1.77 m)
+
+
+def test_the_compensated_loop_flies_a_path_through_px4_sihs_identified_inner_loop(tmp_path):
+    """[compensation] differences the reference's acceleration for its jerk (the lag step, the
+    feed-forward): on a path that is the spline's jerk, continuous at the waypoints. PX4 SIH's
+    identified loop (100 ms delay, 150 ms lag) in-process, preset figure-eight-compensated, a 1 m
+    hop and back: no bound crossed, RMS 9.0 mm, worst 36 mm (at 0.2 s, the start's transient)."""
+    f = write(tmp_path, "hop.csv", "x,y,z,yaw\n0,0,2,0\n1.0,0.5,2.3,45\n0,0,2,0\n")
+    over = {"scenario": {"trajectory": "path", "duration_s": 8.0}, "path": {"file": str(f)}}
+    cfg = config.load(ROOT / "configs" / "px4-sih.toml", "figure-eight-compensated", over)
+    assert cfg.compensation is not None
+    r = run(cfg, Method.ADAPTIVE)
+    assert not r.diverged, r.divergence_reason
+    assert table2(r.record, cfg.bounds, diverged=r.diverged)["bound_violation"] is False
+    err = np.linalg.norm(np.stack([r.record.column(c) - r.record.column(c + "_d") for c in "xyz"], 1), axis=1)
+    assert np.sqrt(np.mean(err**2)) < 0.015 and err.max() < 0.06
+    assert r.record.column("x").max() > 0.95
 
 
 def test_offboard_sim_flies_a_path_file_in_loopback(tmp_path):

@@ -288,6 +288,17 @@ def test_times_too_uneven_to_compute_are_refused_not_flown_off_the_waypoints():
         P.build(w, P.PathLimits(20.0, 50.0, 0.0, 10.0))
 
 
+@pytest.mark.parametrize("command", [["fly", "--connect", "udpin:127.0.0.1:9"], ["sim"], ["compare"]])
+def test_fly_sim_and_compare_refuse_a_bad_path_before_flying(capsys, tmp_path, command):
+    """--path goes through the config's validation in every command, before any connection or
+    vehicle process (udpin:127.0.0.1:9 is never reached)."""
+    f = write(tmp_path, "times.csv", FILE_ERRORS[0][1])
+    extra = [] if command[0] == "compare" else ["--log-dir", str(tmp_path / "run")]
+    code, line = run_cli(capsys, *command, "--path", str(f), *extra)
+    assert code == 2 and f"{f} row 4: non-increasing times" in line, line
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_missing_unreadable_or_absent_path_file(capsys, tmp_path):
     code, line = run_cli(capsys, "compare", "--config", str(_path_config(tmp_path, tmp_path / "none.csv")))
     assert code == 2 and "none.csv: unreadable path file: no such file" in line, line

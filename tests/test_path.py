@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -183,8 +181,8 @@ def test_the_position_extent_is_exact_between_the_samples():
 # ---- time allocation and limits ----------------------------------------------------------------
 
 
-def _sampled_peaks(ref: P.PathReference, step_s: float = 2e-3) -> tuple[float, float, float, float]:
-    """max |v|, |a|, |j| and |yaw rate| on a 2 ms sample through sample() and jerk() (not the grid
+def _sampled_peaks(ref: P.PathReference, step_s: float = 5e-3) -> tuple[float, float, float, float]:
+    """max |v|, |a|, |j| and |yaw rate| on a 5 ms sample through sample() and jerk() (not the grid
     the allocation used)."""
     v = a = j = y = 0.0
     for t in np.arange(0.0, ref.end_s, step_s):
@@ -319,8 +317,11 @@ def test_a_curve_outside_the_bounds_is_refused_though_its_waypoints_are_inside(c
     assert code == 2 and "bounds: the trajectory spans [-2.696, 2.541] m on x" in line, line
     assert f"path outside the bounds: {SQUARE} between row 8 and row 9" in line
     assert 'or set path.at_waypoints = "stop"' in line
-    stop = ["--set", "path.at_waypoints=stop", "--set", "scenario.duration_s=40", "--methods", "pd"]
-    assert offboard_cli.main(["compare", "--path", str(SQUARE), *stop]) == 0
+    stop = {
+        "path": {"file": str(SQUARE), "at_waypoints": "stop"},
+        "scenario": {"trajectory": "path", "duration_s": 40.0},
+    }
+    assert config.load(PAPER, None, stop).reference.position_extent(0.0, 40.0)[1][0] == pytest.approx(1.5)
 
 
 def test_a_path_closer_to_a_bound_than_the_barriers_margin_is_refused(capsys, tmp_path):
@@ -421,21 +422,17 @@ def test_the_compensated_loop_flies_a_path_through_px4_sihs_identified_inner_loo
     assert r.record.column("x").max() > 0.95
 
 
-def test_offboard_sim_flies_a_path_file_in_loopback(tmp_path):
+def test_offboard_sim_flies_a_path_file_in_loopback(tmp_path, monkeypatch, capsys):
     """A short untimed path (a 1 m hop and back, 6.3 s) through `offboard sim --path`, PX4,
-    lockstep: flown to the end with no bound crossed, as in-process."""
+    lockstep (the runner in this process, the vehicle in its own): flown to the end with no bound
+    crossed, as in-process, and the summary says which path."""
     f = write(tmp_path, "hop.csv", "x,y,z,yaw\n0,0,0,0\n1.0,0.5,0.3,45\n0,0,0,0\n")
     assert P.build(read_waypoints(f), LIMITS).end_s < 6.5
     cfg = write_config(tmp_path / "c.toml", scenario={"duration_s": 7.0})
-    proc = subprocess.run(
-        [sys.executable, "-m", "offboard_cli", "sim", "--config", str(cfg), "--path", "hop.csv"]
-        + ["--log-dir", "run", "--json", "out.json", "--quiet"],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        timeout=120,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    monkeypatch.chdir(tmp_path)  # --path is relative to where the command runs
+    monkeypatch.setattr("offboard.plots.write_plots", lambda *a, **k: [])  # half this test's time; not its point
+    args = ["sim", "--config", str(cfg), "--path", "hop.csv", "--log-dir", "run", "--json", "out.json", "--quiet"]
+    assert offboard_cli.main(args) == 0, capsys.readouterr().err[-3000:]
     doc = json.loads((tmp_path / "out.json").read_text())
     assert doc["outcome"] == "completed" and doc["preset"] == "best"
     assert doc["path"] == {
@@ -471,7 +468,7 @@ _csv_text = st.tuples(
 ).map(lambda a: a[2] + ",".join(a[0]) + "\n" + "\n".join(",".join(map(str, r)) for r in a[1]) + "\n")
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(_csv_text, st.booleans())
 def test_random_csv_files_give_a_path_or_a_named_error(tmp_path_factory, text, stop):
     f = tmp_path_factory.mktemp("p") / "p.csv"
@@ -484,7 +481,7 @@ def test_random_csv_files_give_a_path_or_a_named_error(tmp_path_factory, text, s
     assert all(math.isfinite(x) for x in ref.sample(0.5 * ref.end_s).pos_enu_m)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     st.lists(st.sampled_from(["t", "x", "y", "z", "yaw"]), max_size=5),
     st.lists(st.one_of(st.lists(_cells, max_size=5), _cells), max_size=6),

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, report
+from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, path_overrides, report
 from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
 
 if TYPE_CHECKING:
@@ -66,7 +66,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
     if args.vehicles is not None:  # several vehicles: offboard_cli/sim_fleet.py
         return run_sim_fleet(args)
-    cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
+    cfg = config_mod.load(args.config, args.preset, path_overrides(args), barrier_law=not args.baseline)
     if cfg.margin_warning:  # [scenario] barrier_margin = "report": flown to show what happens
         print(f"offboard sim: warning: the barrier's margin does not hold: {cfg.margin_warning}", file=sys.stderr)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME

@@ -20,6 +20,24 @@ Errata (docs/paper.md lists all six):
    centered form is the default; the paper's form is refused for bounds that do not contain 0.
 
 A state at or beyond a bound raises `OutOfBoundsError`; the transform never returns inf or NaN.
+
+Moving bounds (a corridor, `offboard.control.corridor`): an axis may carry the bounds' rates
+l', u' (m/s) and accelerations l'', u'' (m/s^2) at the instant it describes. Only the centered form
+is derived for them (the paper's form would need 0 inside the bounds at every instant; the config
+refuses it). With dl = x - l and du = u - x the centered transform is a difference of two walls,
+
+    xi = (1/du - 1/dl) / 2,     H = d xi/dx = (1/du^2 + 1/dl^2) / 2,
+
+so xi depends on x and t through the distances to the walls alone, and
+
+    d xi/dt = H x' + P,                 P = (d xi/dl) l' + (d xi/du) u' = -(l'/dl^2 + u'/du^2) / 2
+    dH/dt   = (x' - u')/du^3 - (x' - l')/dl^3        (= dh_dx x' for fixed bounds)
+    dP/dt   = (x' - l') l'/dl^3 - l''/(2 dl^2) + (u' - x') u'/du^3 - u''/(2 du^2)
+
+(`partial_t`, `h_rate`, `partial_t_rate`): the mixed partials d2 xi/dx dl = 1/dl^3, d2 xi/dx du =
+-1/du^3, d2 xi/dl2 = -1/dl^3, d2 xi/du2 = 1/du^3, d2 xi/dl du = 0, collected along the motion.
+None of them needs the vehicle's acceleration. For fixed bounds P = dP/dt = 0 and every formula
+is the fixed one; `position` keeps the fixed law's own arithmetic for a static axis.
 """
 
 from __future__ import annotations
@@ -53,6 +71,10 @@ class AxisBarrier:
     upper: float
     form: BarrierForm = BarrierForm.CENTERED
     axis: int = 0
+    lower_rate: float = 0.0  # l', m/s (a moving corridor; 0 for fixed bounds)
+    upper_rate: float = 0.0  # u', m/s
+    lower_acc: float = 0.0  # l'', m/s^2
+    upper_acc: float = 0.0  # u'', m/s^2
     center: float = field(init=False, repr=False, compare=False)  # of xi's numerator, m
     half_width: float = field(init=False, repr=False, compare=False)  # m
 
@@ -66,6 +88,11 @@ class AxisBarrier:
                 f"the paper's barrier x/((x-L)(U-x)) is not monotonic on ({self.lower}, "
                 f"{self.upper}) because the interval does not contain 0; use the centered form"
             )
+        motion = (self.lower_rate, self.upper_rate, self.lower_acc, self.upper_acc)
+        if not all(math.isfinite(m) for m in motion):
+            raise ValueError(f"the bounds' rates and accelerations must be finite, got {motion}")
+        if self.form is BarrierForm.PAPER and any(m != 0.0 for m in motion):
+            raise ValueError("moving bounds are derived for the centered barrier form only, not the paper's")
         # derived once: the laws evaluate the transform several times per control cycle
         object.__setattr__(self, "center", 0.0 if self.form is BarrierForm.PAPER else 0.5 * (self.lower + self.upper))
         object.__setattr__(self, "half_width", 0.5 * (self.upper - self.lower))
@@ -107,6 +134,36 @@ class AxisBarrier:
         """d H / d t (1/(m^2 s)) for velocity v in m/s."""
         return self.dh_dx(x) * v
 
+    @property
+    def moving(self) -> bool:
+        """Whether the bounds move at this instant (any rate or acceleration non-zero)."""
+        return self.lower_rate != 0.0 or self.upper_rate != 0.0 or self.lower_acc != 0.0 or self.upper_acc != 0.0
+
+    def partial_t(self, x: float) -> float:
+        """P = d xi/dt at fixed x (1/(m s)): the bounds' motion through d xi/dl l' + d xi/du u'."""
+        self.check(x)
+        dl, du = x - self.lower, self.upper - x
+        return -0.5 * (self.lower_rate / (dl * dl) + self.upper_rate / (du * du))
+
+    def h_rate(self, x: float, v: float) -> float:
+        """dH/dt (1/(m^2 s)) along x(t) with velocity v (m/s) while the bounds move."""
+        self.check(x)
+        dl, du = x - self.lower, self.upper - x
+        return (v - self.upper_rate) / (du * du * du) - (v - self.lower_rate) / (dl * dl * dl)
+
+    def partial_t_rate(self, x: float, v: float) -> float:
+        """dP/dt (1/(m s^2)) along x(t) with velocity v (m/s): P's partials in x, l, u times x',
+        l', u' plus d xi/dl l'' + d xi/du u''."""
+        self.check(x)
+        dl, du = x - self.lower, self.upper - x
+        lr, ur = self.lower_rate, self.upper_rate
+        return (
+            (v - lr) * lr / (dl * dl * dl)
+            - 0.5 * self.lower_acc / (dl * dl)
+            + (ur - v) * ur / (du * du * du)
+            - 0.5 * self.upper_acc / (du * du)
+        )
+
     def inverse(self, xi: float) -> float:
         """The coordinate x in (lower, upper) whose transform is xi."""
         if not math.isfinite(xi):
@@ -137,12 +194,19 @@ class PositionBounds:
     lower_m: tuple[float, float, float]
     upper_m: tuple[float, float, float]
     form: BarrierForm = BarrierForm.CENTERED
+    # a moving corridor's walls at this instant: their rates (m/s) and accelerations (m/s^2)
+    lower_rate_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    upper_rate_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lower_acc_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    upper_acc_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     _axes: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        object.__setattr__(
-            self, "_axes", tuple(AxisBarrier(self.lower_m[i], self.upper_m[i], self.form, i) for i in range(3))
+        lr, ur, la, ua = self.lower_rate_m_s, self.upper_rate_m_s, self.lower_acc_m_s2, self.upper_acc_m_s2
+        axes = tuple(
+            AxisBarrier(self.lower_m[i], self.upper_m[i], self.form, i, lr[i], ur[i], la[i], ua[i]) for i in range(3)
         )
+        object.__setattr__(self, "_axes", axes)
 
     def axes(self) -> tuple[AxisBarrier, AxisBarrier, AxisBarrier]:
         """The three axis transforms (validated at construction)."""

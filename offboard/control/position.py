@@ -33,6 +33,33 @@ analytically from the state (no acceleration measurement):
     dot(alpha) = H^-1 (ddot(xi_d) - K1 dot(eps1)) - H^-2 dH/dt (dot(xi_d) - K1 eps1),
     ddot(xi_d) = H'(zeta_d) dot(zeta_d)^2 + H(zeta_d) ddot(zeta_d).
 
+Moving bounds (a corridor, `offboard.control.corridor`; centered form only, see `barrier`): the
+bounds l(t), u(t) have bounded first and second derivatives, and xi = T(zeta, l(t), u(t)) is, at
+every instant, a bijection of (l(t), u(t)) onto R with H > 0. Its time derivative gains the bounds'
+motion, dot(xi) = H dot(zeta) + P with P = (d xi/dl) dot(l) + (d xi/du) dot(u), and the reference
+is transformed with the same walls, xi_d = T(zeta_d, l(t), u(t)), so dot(xi_d) = H_d dot(zeta_d) +
+P_d. The virtual velocity takes P out:
+
+    alpha = H^-1 (dot(xi_d) - P - K1 eps1)
+    dot(eps1) = H dot(zeta) + P - dot(xi_d) = H (eps2 + alpha) + P - dot(xi_d) = -K1 eps1 + H eps2,
+
+the fixed law's error dynamics exactly, so the acceleration command keeps its form and the same
+V = eps1'eps1/2 + c (eps2'eps2/2 + the adaptive terms) gives the same dot(V) <= -eps1'K1 eps1 -
+c eps2'K2 eps2 + c sigma sum eta_i (V holds no H, so H's time dependence adds nothing). Only
+dot(alpha) changes; analytically, with dH/dt and dP/dt taken along the motion of x and the walls
+(the bounds' second derivatives and the mixed partials enter here, `barrier`):
+
+    dot(alpha)  = H^-1 (ddot(xi_d) - dP/dt - K1 dot(eps1)) - H^-2 dH/dt (dot(xi_d) - P - K1 eps1)
+    ddot(xi_d)  = dH_d/dt dot(zeta_d) + H_d ddot(zeta_d) + dP_d/dt.
+
+Why x stays inside: V is bounded by its initial value plus the residual set, so |eps1| is
+bounded; a reference kept a distance delta > 0 inside the walls at every instant has a bounded
+xi_d, so xi = xi_d + eps1 is bounded, and a bounded xi means x at least some delta' > 0 from
+either moving wall (xi -> +-inf as x reaches one). That needs the walls never to meet (a half
+width bounded below) and their derivatives bounded, so that dot(alpha) is; the config checks both
+on its samples. With the walls fixed P = dP/dt = 0 and every line above is the fixed law; an
+axis whose bounds do not move takes the fixed law's own arithmetic, bit for bit.
+
 Beyond the paper (d_hat, off unless configured): an adaptive estimate of the disturbance itself,
 acceleration units, per axis. With d_tilde = Delta_p - d_hat and Delta_p constant,
 
@@ -69,7 +96,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from offboard.control.barrier import PositionBounds
+from offboard.control.barrier import AxisBarrier, PositionBounds
 from offboard.control.linalg import ZERO3, Vec3
 from offboard.control.types import ReferenceSample, RobustForm, TranslationalState
 
@@ -164,16 +191,19 @@ def backstepping_law(
         b = axes[i]
         x, v = state.pos_enu_m[i], state.vel_enu_m_s[i]
         xd, vd, ad = ref.pos_enu_m[i], ref.vel_enu_m_s[i], ref.acc_enu_m_s2[i]
-        h, hd = b.h(x), b.h(xd)
-        dxi_d = hd * vd
-        ddxi_d = b.dh_dx(xd) * vd * vd + hd * ad
-        e1 = b.xi(x) - b.xi(xd)
-        k1 = params.k1[i]
-        num = dxi_d - k1 * e1
-        alpha = num / h
-        e2 = v - alpha
-        de1 = h * v - dxi_d
-        dalpha = (ddxi_d - k1 * de1) / h - b.dh_dt(x, v) * num / (h * h)
+        if b.moving:
+            e1, e2, h, dalpha = moving_axis_terms(b, x, v, xd, vd, ad, params.k1[i])
+        else:
+            h, hd = b.h(x), b.h(xd)
+            dxi_d = hd * vd
+            ddxi_d = b.dh_dx(xd) * vd * vd + hd * ad
+            e1 = b.xi(x) - b.xi(xd)
+            k1 = params.k1[i]
+            num = dxi_d - k1 * e1
+            alpha = num / h
+            e2 = v - alpha
+            de1 = h * v - dxi_d
+            dalpha = (ddxi_d - k1 * de1) / h - b.dh_dt(x, v) * num / (h * h)
         g = model.gravity_m_s2 if i == 2 else 0.0
         base[i] = dalpha + g + model.drag_kg_s[i] * v / model.mass_kg - h * e1 / params.cross_weight - params.k2[i] * e2
         eps1[i], eps2[i] = e1, e2
@@ -191,6 +221,23 @@ def backstepping_law(
     eps2_dot_accel = eps2[0] * accel[0] + eps2[1] * accel[1] + eps2[2] * accel[2]
     s_rate = params.thrust_gain * eps2_dot_accel / adaptive.thrust_scale_hat
     return PositionLawOutput(accel, eta_rate, dist_rate, tuple(eps1), tuple(eps2), s_rate)  # type: ignore[arg-type]
+
+
+def moving_axis_terms(
+    b: AxisBarrier, x: float, v: float, xd: float, vd: float, ad: float, k1: float
+) -> tuple[float, float, float, float]:
+    """(eps1, eps2, H, dot(alpha)) of one axis whose bounds move (module docstring: the virtual
+    control without P, dot(alpha) with dP/dt and the walls' part of dH/dt)."""
+    h, hd = b.h(x), b.h(xd)
+    p, pd = b.partial_t(x), b.partial_t(xd)
+    dxi_d = hd * vd + pd
+    ddxi_d = b.h_rate(xd, vd) * vd + hd * ad + b.partial_t_rate(xd, vd)
+    e1 = b.xi(x) - b.xi(xd)
+    num = dxi_d - p - k1 * e1
+    e2 = v - num / h
+    de1 = h * v + p - dxi_d
+    dalpha = (ddxi_d - b.partial_t_rate(x, v) - k1 * de1) / h - b.h_rate(x, v) * num / (h * h)
+    return e1, e2, h, dalpha
 
 
 def pd_law(state: TranslationalState, ref: ReferenceSample, model: NominalModel, params: PDParams) -> PositionLawOutput:

@@ -1,0 +1,193 @@
+"""Moving corridors (issue 11, item 2): the barrier with time-varying bounds, the law, the config,
+the in-process closed loop and a loopback flight."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from offboard.control.barrier import AxisBarrier, BarrierForm, PositionBounds
+from offboard.control.corridor import MovingBox, Tube, WidthSchedule, with_corridor
+from offboard.control.position import (
+    BacksteppingParams,
+    NominalModel,
+    PositionAdaptiveState,
+    backstepping_law,
+    moving_axis_terms,
+)
+from offboard.control.types import ReferenceSample, TranslationalState
+
+rate = st.floats(min_value=-3.0, max_value=3.0, allow_nan=False)
+acc = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)
+
+
+@st.composite
+def moving_axis(draw):
+    """An axis whose walls move (rates and accelerations), and a point inside it with a velocity."""
+    lo = draw(st.floats(min_value=-20.0, max_value=20.0))
+    width = draw(st.floats(min_value=0.1, max_value=10.0))
+    u = draw(st.floats(min_value=0.05, max_value=0.95))
+    b = AxisBarrier(lo, lo + width, BarrierForm.CENTERED, 0, draw(rate), draw(rate), draw(acc), draw(acc))
+    return b, lo + u * width, draw(rate)
+
+
+def walls_after(b: AxisBarrier, t: float) -> AxisBarrier:
+    """The axis t seconds later, its walls moving with constant acceleration."""
+    return AxisBarrier(
+        b.lower + b.lower_rate * t + 0.5 * b.lower_acc * t * t,
+        b.upper + b.upper_rate * t + 0.5 * b.upper_acc * t * t,
+        b.form,
+        b.axis,
+        b.lower_rate + b.lower_acc * t,
+        b.upper_rate + b.upper_acc * t,
+        b.lower_acc,
+        b.upper_acc,
+    )
+
+
+def d_dt(fn, h):
+    return (fn(h) - fn(-h)) / (2.0 * h)
+
+
+def step_of(b: AxisBarrier) -> float:
+    """A finite-difference step small next to the distances to both walls."""
+    return 1e-6 * (b.upper - b.lower)
+
+
+# ---- the transform with moving bounds ---------------------------------------------------------
+
+
+@settings(max_examples=300, deadline=None)
+@given(moving_axis(), st.floats(min_value=-1e6, max_value=1e6))
+def test_the_transform_is_a_bijection_of_the_moving_box_onto_r_with_h_positive(axis, xi):
+    b, x, _ = axis
+    assert b.h(x) > 0.0
+    assert b.inverse(b.xi(x)) == pytest.approx(x, abs=1e-9 * max(1.0, abs(x)))
+    y = b.inverse(xi)
+    assert b.lower < y < b.upper
+
+
+@settings(max_examples=300, deadline=None)
+@given(moving_axis())
+def test_partials_match_finite_differences_in_x_l_u_and_t(axis):
+    b, x, v = axis
+    h = step_of(b)
+    # in x: H
+    assert b.h(x) == pytest.approx((b.xi(x + h) - b.xi(x - h)) / (2 * h), rel=1e-5)
+    # in l and u: P with a unit rate of one wall is d xi/dl (d xi/du)
+    only_l = AxisBarrier(b.lower, b.upper, lower_rate=1.0)
+    only_u = AxisBarrier(b.lower, b.upper, upper_rate=1.0)
+    dxi_dl = (AxisBarrier(b.lower + h, b.upper).xi(x) - AxisBarrier(b.lower - h, b.upper).xi(x)) / (2 * h)
+    dxi_du = (AxisBarrier(b.lower, b.upper + h).xi(x) - AxisBarrier(b.lower, b.upper - h).xi(x)) / (2 * h)
+    assert only_l.partial_t(x) == pytest.approx(dxi_dl, rel=1e-5)
+    assert only_u.partial_t(x) == pytest.approx(dxi_du, rel=1e-5)
+    # in t: P at fixed x, dH/dt and dP/dt along x(t) = x + v t with the walls moving
+    dt = h / (1.0 + abs(b.lower_rate) + abs(b.upper_rate) + abs(v))
+    assert b.partial_t(x) == pytest.approx(d_dt(lambda s: walls_after(b, s).xi(x), dt), rel=1e-5, abs=1e-9)
+    assert b.h_rate(x, v) == pytest.approx(d_dt(lambda s: walls_after(b, s).h(x + v * s), dt), rel=1e-4, abs=1e-6)
+    dp = d_dt(lambda s: walls_after(b, s).partial_t(x + v * s), dt)
+    assert b.partial_t_rate(x, v) == pytest.approx(dp, rel=1e-4, abs=1e-6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(moving_axis(), st.floats(min_value=0.1, max_value=0.9), rate, acc, st.floats(min_value=0.5, max_value=10.0))
+def test_the_laws_alpha_dot_is_the_derivative_of_alpha_along_the_motion(axis, ud, vd, ad, k1):
+    """alpha depends on x, the reference and the walls (not on the vehicle's velocity), so its
+    derivative along x + v t, x_d + v_d t + a_d t^2 / 2 and the moving walls is alpha-dot."""
+    b, x, v = axis
+    xd = b.lower + ud * (b.upper - b.lower)
+
+    def alpha(s: float) -> float:
+        xd_s, vd_s = xd + vd * s + 0.5 * ad * s * s, vd + ad * s
+        _, e2, _, _ = moving_axis_terms(walls_after(b, s), x + v * s, v, xd_s, vd_s, ad, k1)
+        return v - e2
+
+    _, _, _, dalpha = moving_axis_terms(b, x, v, xd, vd, ad, k1)
+    dt = step_of(b) / (1.0 + abs(b.lower_rate) + abs(b.upper_rate) + abs(v) + abs(vd))
+    assert dalpha == pytest.approx(d_dt(alpha, dt), rel=1e-4, abs=1e-5 * (1.0 + abs(alpha(0.0))))
+
+
+@settings(max_examples=200, deadline=None)
+@given(moving_axis(), st.floats(min_value=0.1, max_value=0.9), rate, acc, st.floats(min_value=0.5, max_value=10.0))
+def test_the_moving_law_with_the_walls_at_rest_is_the_fixed_law(axis, ud, vd, ad, k1):
+    b, x, v = axis
+    rest = AxisBarrier(b.lower, b.upper)
+    xd = b.lower + ud * (b.upper - b.lower)
+    h, hd = rest.h(x), rest.h(xd)
+    e1 = rest.xi(x) - rest.xi(xd)
+    num = hd * vd - k1 * e1
+    fixed_dalpha = (rest.dh_dx(xd) * vd * vd + hd * ad - k1 * (h * v - hd * vd)) / h - rest.dh_dt(x, v) * num / (h * h)
+    got = moving_axis_terms(rest, x, v, xd, vd, ad, k1)
+    assert got[:3] == (e1, v - num / h, h)  # the same arithmetic, bit for bit
+    assert got[3] == pytest.approx(fixed_dalpha, rel=1e-9, abs=1e-9 * (1.0 + abs(num / h)))
+
+
+def test_a_corridor_at_rest_flies_the_fixed_law_bit_for_bit():
+    """A box that neither moves nor narrows gives the same PositionBounds as [bounds]: the law's
+    output is identical (==), not just close."""
+    box = MovingBox((0.0, 0.0, 1.0), WidthSchedule((2.0, 2.0, 1.5)))
+    fixed = PositionBounds((-2.0, -2.0, -0.5), (2.0, 2.0, 2.5))
+    state = TranslationalState((0.3, -0.2, 1.1), (0.1, 0.4, -0.3))
+    ref = ReferenceSample((0.5, 0.1, 1.3), (0.2, -0.1, 0.05), (0.01, 0.3, -0.2))
+    m, p, a = NominalModel(), BacksteppingParams(), PositionAdaptiveState((0.1, 0.2, 0.3))
+    assert box.bounds_at(7.0) == fixed
+    assert backstepping_law(state, ref, box.bounds_at(7.0), m, p, a) == backstepping_law(state, ref, fixed, m, p, a)
+
+
+def test_the_paper_form_is_refused_for_moving_bounds():
+    with pytest.raises(ValueError, match="centered barrier form only"):
+        AxisBarrier(-1.0, 1.0, BarrierForm.PAPER, 0, 0.5)
+
+
+# ---- corridors ----------------------------------------------------------------------------------
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(min_value=0.0, max_value=30.0), st.floats(min_value=0.05, max_value=1.0))
+def test_width_schedule_derivatives_match_finite_differences(t, factor):
+    sched = WidthSchedule((1.0, 0.5, 2.0), factor, 5.0, 10.0)
+    w, dw, ddw = sched.at(t)
+    h = 1e-5
+    for i in range(3):
+        assert dw[i] == pytest.approx((sched.at(t + h)[0][i] - sched.at(t - h)[0][i]) / (2 * h), abs=1e-6)
+        assert ddw[i] == pytest.approx((sched.at(t + h)[1][i] - sched.at(t - h)[1][i]) / (2 * h), abs=1e-5)
+        assert sched.least_m[i] <= w[i] <= sched.initial_m[i] * (1.0 + 1e-15)  # to the rounding of w0
+    assert sched.at(40.0)[0] == pytest.approx(sched.least_m)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(min_value=0.0, max_value=60.0))
+def test_moving_box_walls_have_the_derivatives_they_claim(t):
+    width = WidthSchedule((2.0, 2.0, 1.0), 0.5, 2.0, 8.0)
+    box = MovingBox((0.0, 0.0, 1.0), width, (0.1, -0.05, 0.0), (0.3, 0.0, 0.2), 0.4)
+    h = 1e-5
+    a, b, c = box.walls_at(t - h), box.walls_at(t), box.walls_at(t + h)
+    for i in range(3):
+        assert b.lower_rate_m_s[i] == pytest.approx((c.lower_m[i] - a.lower_m[i]) / (2 * h), abs=1e-6)
+        assert b.upper_rate_m_s[i] == pytest.approx((c.upper_m[i] - a.upper_m[i]) / (2 * h), abs=1e-6)
+        assert b.lower_acc_m_s2[i] == pytest.approx((c.lower_rate_m_s[i] - a.lower_rate_m_s[i]) / (2 * h), abs=1e-5)
+        assert b.upper_acc_m_s2[i] == pytest.approx((c.upper_rate_m_s[i] - a.upper_rate_m_s[i]) / (2 * h), abs=1e-5)
+
+
+def test_the_tube_keeps_the_reference_centred():
+    from offboard.trajectory import PaperTrajectory
+
+    ref = PaperTrajectory(2.0, 1.5, 0.5, 1.0, 0.1, 0.1, 0.1)
+    tube = Tube(ref, WidthSchedule((1.0, 1.0, 0.5), 0.2, 1.0, 4.0))
+    for t in (0.0, 2.0, 3.3, 9.0):
+        bounds, r = tube.bounds_at(t), ref.sample(t)
+        for b, xd, vd in zip(bounds.axes(), r.pos_enu_m, r.vel_enu_m_s):
+            assert b.xi(xd) == pytest.approx(0.0, abs=1e-12)
+            assert b.h(xd) * vd + b.partial_t(xd) == pytest.approx(0.0, abs=1e-9)  # d xi_d/dt = 0
+
+
+def test_with_corridor_is_the_identity_without_one():
+    from offboard.config import load
+    from offboard.control.outer_loop import Method
+
+    params = load().outer_params(Method.ADAPTIVE)
+    assert with_corridor(params, None, 3.0) is params
+    assert not math.isnan(params.bounds.lower_m[0])

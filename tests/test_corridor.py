@@ -85,11 +85,15 @@ def test_partials_match_finite_differences_in_x_l_u_and_t(axis):
     assert only_l.partial_t(x) == pytest.approx(dxi_dl, rel=1e-5)
     assert only_u.partial_t(x) == pytest.approx(dxi_du, rel=1e-5)
     # in t: P at fixed x, dH/dt and dP/dt along x(t) = x + v t with the walls moving
-    dt = h / (1.0 + abs(b.lower_rate) + abs(b.upper_rate) + abs(v))
-    assert b.partial_t(x) == pytest.approx(d_dt(lambda s: walls_after(b, s).xi(x), dt), rel=1e-5, abs=1e-9)
-    assert b.h_rate(x, v) == pytest.approx(d_dt(lambda s: walls_after(b, s).h(x + v * s), dt), rel=1e-4, abs=1e-6)
-    dp = d_dt(lambda s: walls_after(b, s).partial_t(x + v * s), dt)
-    assert b.partial_t_rate(x, v) == pytest.approx(dp, rel=1e-4, abs=1e-6)
+    dt = 100.0 * h / (1.0 + abs(b.lower_rate) + abs(b.upper_rate) + abs(v))
+    # the scale of each term (1/d^2, 1/d^3 at the nearer wall): the differences' rounding is relative to it
+    near = min(x - b.lower, b.upper - x)
+    p_fd = d_dt(lambda s: walls_after(b, s).xi(x), dt)
+    assert b.partial_t(x) == pytest.approx(p_fd, rel=1e-5, abs=1e-9 / near**2)
+    h_fd = d_dt(lambda s: walls_after(b, s).h(x + v * s), dt)
+    assert b.h_rate(x, v) == pytest.approx(h_fd, rel=1e-5, abs=1e-9 / near**3)
+    dp_fd = d_dt(lambda s: walls_after(b, s).partial_t(x + v * s), dt)
+    assert b.partial_t_rate(x, v) == pytest.approx(dp_fd, rel=1e-5, abs=1e-9 / near**3)
 
 
 @settings(max_examples=200, deadline=None)

@@ -9,17 +9,21 @@ rejected at load with the key's dotted path and the reason (`ConfigError`).
 
 from __future__ import annotations
 
+import bisect
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
-from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.barrier import AxisBarrier, BarrierForm, PositionBounds
 from offboard.control.barrier_margin import least_margin_m
 from offboard.control.compensation import ChannelLag, CompensationParams
+from offboard.control.corridor import Corridor, MovingBox, Tube, WidthSchedule
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
@@ -244,6 +248,34 @@ def _compensation_keys() -> dict[str, Key]:
     }
 
 
+class CorridorKind(str, Enum):
+    """[corridor] kind: fixed ([bounds] alone), a moving box, or a tube around the reference."""
+
+    FIXED = "fixed"
+    BOX = "box"
+    TUBE = "tube"
+
+
+def _corridor_keys() -> dict[str, Key]:
+    """[corridor]: bounds that move (offboard/control/corridor.py), inside the fixed [bounds]; all
+    optional, kind = "fixed" (the default) flies [bounds] as before."""
+    return {
+        "kind": _s(
+            [k.value for k in CorridorKind], "fixed, box (a moving box) or tube (around the reference)", False, "fixed"
+        ),
+        "center_m": _v("", "box: its centre at t = 0, ENU m", False, (0.0, 0.0, 1.0)),
+        "half_width_m": _v("positive", "box and tube: the half width at t = 0, m", False, (1.0, 1.0, 1.0)),
+        "velocity_m_s": _v("", "box: its centre's constant velocity, ENU m/s", False, (0.0, 0.0, 0.0)),
+        "amplitude_m": _v("", "box: its centre's sinusoid a sin(omega t), ENU m", False, (0.0, 0.0, 0.0)),
+        "omega_rad_s": _f("nonnegative", "box: the sinusoid's angular rate, rad/s", False, 0.0),
+        "narrow_factor": _f("positive", "the half width narrows to this share of half_width_m (1 = not)", False, 1.0),
+        "narrow_start_s": _f("nonnegative", "when the narrowing starts, scenario s", False, 0.0),
+        "narrow_duration_s": _f(
+            "nonnegative", "over how long (a quintic: continuous rate and acceleration), s", False, 0.0
+        ),
+    }
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "duration_s": _f("positive", "flight length, s"),
@@ -459,6 +491,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "inner_loop": _inner_loop_keys(),
     "compensation": _compensation_keys(),
+    "corridor": _corridor_keys(),
     "identify": _identify_keys(),
 }
 
@@ -575,6 +608,14 @@ RANGES: dict[str, tuple[float, float]] = {
     "compensation.lag_gain": (0.001, 100.0),
     "compensation.observer_time_constant_s": (0.001, 100.0),
     "compensation.velocity_crossover_s": (0.0, 100.0),
+    "corridor.center_m": (-1000.0, 1000.0),
+    "corridor.half_width_m": (0.01, 1000.0),
+    "corridor.velocity_m_s": (-20.0, 20.0),
+    "corridor.amplitude_m": (-100.0, 100.0),
+    "corridor.omega_rad_s": (0.0, 10.0),
+    "corridor.narrow_factor": (0.01, 1.0),
+    "corridor.narrow_start_s": (0.0, 3600.0),
+    "corridor.narrow_duration_s": (0.0, 3600.0),
 }
 
 
@@ -717,6 +758,7 @@ class Config:
     tables: dict = field(repr=False, default_factory=dict)
     given_sections: frozenset[str] = frozenset()  # the tables the file, preset or overrides gave
     compensation: CompensationParams | None = None  # the autopilot's loop in the outer loop (None: off)
+    corridor: Corridor | None = None  # moving bounds inside `bounds` ([corridor]; None: fixed bounds)
 
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
@@ -808,7 +850,12 @@ def load(
     _check_estimate_velocity(t["vehicle"], where)
     reference = _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
-    if barrier_law:
+    corridor = _corridor(t, reference, frozenset(tables), where)
+    if corridor is not None:
+        _check_corridor(
+            reference, bounds, corridor, t, frozenset(tables), t["scenario"]["duration_s"], where, barrier_law
+        )
+    elif barrier_law:
         _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where)
     sc, m, lim, r = t["scenario"], t["model"], t["limits"], t["rates"]
     return Config(
@@ -829,6 +876,7 @@ def load(
         tables=t,
         given_sections=frozenset(tables),
         compensation=_compensation(t, frozenset(tables), where),
+        corridor=corridor,
     )
 
 
@@ -973,9 +1021,116 @@ def check_reference(cfg: Config, duration_s: float, outer_hz: float | None = Non
     t, where = cfg.tables, f"{Path(cfg.path).name}[{cfg.preset}] "
     sc = {**t["scenario"], "duration_s": duration_s}
     _check_inside_bounds(cfg.reference, cfg.bounds, sc, where)
-    if barrier_law:
-        rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
+    rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
+    if cfg.corridor is not None:
+        tr = {**t, "rates": rates, "scenario": sc}
+        _check_corridor(cfg.reference, cfg.bounds, cfg.corridor, tr, cfg.given_sections, duration_s, where, barrier_law)
+    elif barrier_law:
         _check_barrier_margin(cfg.reference, cfg.bounds, {**t, "rates": rates}, cfg.given_sections, duration_s, where)
+
+
+def _corridor(t: dict, reference: traj.Reference, given: frozenset[str], where: str) -> Corridor | None:
+    """[corridor] as a Corridor (None for kind = fixed). Refused: the paper's barrier form (its
+    moving-bounds law is not derived, offboard/control/barrier.py) and [compensation] (its
+    prediction would need the walls ahead of time)."""
+    c = t["corridor"]
+    kind = CorridorKind(c["kind"])
+    if kind is CorridorKind.FIXED:
+        return None
+    if t["bounds"]["form"] != BarrierForm.CENTERED.value:
+        raise ConfigError(
+            f"{where}corridor.kind: a moving corridor needs bounds.form = 'centered' (the paper's form is "
+            "derived for fixed bounds containing 0 only)"
+        )
+    if t["compensation"]["enabled"]:
+        raise ConfigError(f"{where}corridor.kind: a moving corridor with [compensation] is not supported")
+    if c["narrow_factor"] < 1.0 and not c["narrow_duration_s"] > 0.0:
+        raise ConfigError(
+            f"{where}corridor.narrow_duration_s: a narrowing (narrow_factor < 1) needs a duration > 0 "
+            "(a step in the width has no derivative)"
+        )
+    width = WidthSchedule(c["half_width_m"], c["narrow_factor"], c["narrow_start_s"], c["narrow_duration_s"])
+    if kind is CorridorKind.TUBE:
+        return Tube(reference, width)
+    return MovingBox(c["center_m"], width, c["velocity_m_s"], c["amplitude_m"], c["omega_rad_s"])
+
+
+CORRIDOR_STEP_S = 0.01  # the config's checks sample the corridor and the reference this often
+CORRIDOR_MARGIN_WIDTHS = 32  # the barrier's margin is evaluated at this many half widths per axis
+
+
+def _check_corridor(
+    reference: traj.Reference,
+    bounds: PositionBounds,
+    corridor: Corridor,
+    t: dict,
+    given: frozenset[str],
+    duration_s: float,
+    where: str,
+    barrier_law: bool,
+) -> None:
+    """At every sampled time: the corridor lies inside [bounds], the reference inside the corridor,
+    farther from each wall than the barrier's sampled loop needs at that width (barrier_law), and
+    the initial position inside the corridor at t = 0. The margin (offboard/control/barrier_margin.py)
+    depends on the width alone for the centered form and grows as the width shrinks, so the one of
+    the nearest narrower evaluated width is taken (on the safe side). The walls' motion does not
+    enter it: the law's error dynamics are the fixed ones (offboard/control/position.py)."""
+    p0 = t["scenario"]["initial_position_m"]
+    if not corridor.bounds_at(0.0).contains(p0):
+        raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the corridor at t = 0")
+    need = _corridor_margins(corridor, t, given) if barrier_law else None
+    references = [reference]
+    blend_s = t["runner"]["blend_s"]
+    if blend_s > 0.0:  # the runner flies the blend from the initial position in this corridor
+        references.append(
+            traj.Blend(traj.Hover(p0, math.radians(t["scenario"]["initial_yaw_deg"])), reference, 0.0, blend_s)
+        )
+    n = int(round(duration_s / CORRIDOR_STEP_S))
+    for k, ref in ((k, ref) for ref in references for k in range(n + 1)):
+        ts = k * CORRIDOR_STEP_S
+        walls, x = corridor.walls_at(ts), ref.sample(ts).pos_enu_m
+        for i in range(3):
+            lo, hi, axis = walls.lower_m[i], walls.upper_m[i], "xyz"[i]
+            if lo < bounds.lower_m[i] or hi > bounds.upper_m[i]:
+                raise ConfigError(
+                    f"{where}corridor: at t = {ts:.2f} s its walls on {axis} are [{lo:.3f}, {hi:.3f}] m, "
+                    f"not inside bounds ({bounds.lower_m[i]}, {bounds.upper_m[i]})"
+                )
+            margin = 0.0 if need is None else need(i, 0.5 * (hi - lo))
+            if not (x[i] - lo > margin and hi - x[i] > margin):
+                raise ConfigError(
+                    f"{where}corridor: at t = {ts:.2f} s the {'' if ref is reference else 'blended '}reference's "
+                    f"{axis} = {x[i]:.3f} m is "
+                    f"{1e3 * min(x[i] - lo, hi - x[i]):.0f} mm from a wall of [{lo:.3f}, {hi:.3f}] m; the barrier's "
+                    f"sampled loop needs {1e3 * margin:.0f} mm there (offboard/control/barrier_margin.py): widen "
+                    "the corridor, slow its narrowing or move the reference"
+                )
+
+
+def _corridor_margins(corridor: Corridor, t: dict, given: frozenset[str]) -> Callable[[int, float], float]:
+    """need(axis, half_width) -> the barrier's margin, m, from margins evaluated at
+    CORRIDOR_MARGIN_WIDTHS half widths between the corridor's narrowest and widest."""
+    pos, dt = t["position"], 1.0 / t["rates"]["outer_hz"]
+    inner = _inner_response(t, given)
+    least, widest = corridor.width.least_m, corridor.width.initial_m
+    tables: list[list[tuple[float, float]]] = []
+    for i in range(3):
+        lag, delay = inner[1] if i == 2 else inner[0]
+        n = CORRIDOR_MARGIN_WIDTHS if widest[i] > least[i] else 1
+        widths = [least[i] * (widest[i] / least[i]) ** (j / max(1, n - 1)) for j in range(n)]
+        row = []
+        for w in widths:
+            axis = AxisBarrier(-w, w)
+            m = least_margin_m(axis, pos["k1"][i], pos["k2"][i], dt, True, pos["barrier_cross_weight"], lag, delay)
+            row.append((w, m))
+        tables.append(row)
+
+    def need(i: int, half_width: float) -> float:
+        row = tables[i]
+        at = bisect.bisect_right([w for w, _ in row], half_width * (1.0 + 1e-12)) - 1
+        return row[max(0, at)][1]
+
+    return need
 
 
 def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:

@@ -134,7 +134,8 @@ def metrics_of(result: FlightResult, cfg: Config) -> tuple[dict | None, Record, 
     scn = scenario_record(rec)
     if len(scn) == 0:
         return None, rec, scn
-    m = table2(scn, cfg.bounds, diverged=result.outcome is not Outcome.COMPLETED and _diverged(result))
+    diverged = result.outcome is not Outcome.COMPLETED and _diverged(result)
+    m = table2(scn, cfg.bounds, diverged=diverged, corridor=cfg.corridor)
     return m, rec, scn
 
 

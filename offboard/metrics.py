@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from offboard.control.barrier import PositionBounds
+from offboard.control.corridor import Corridor
 
 SETTLING_THRESHOLD_M = 0.075
 STEADY_WINDOW_S = 10.0
@@ -25,18 +26,28 @@ def _signed_max(e: np.ndarray) -> float | None:
     return float(e[np.argmax(np.abs(e))])
 
 
-def table2(record, bounds: PositionBounds, diverged: bool = False) -> dict:
+def walls_of(t: np.ndarray, bounds: PositionBounds, corridor: Corridor | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) per row of times t, shape (n, 3): the fixed bounds, or a moving corridor's
+    walls at each row's time (scenario s)."""
+    if corridor is None:
+        return np.array(bounds.lower_m)[None, :], np.array(bounds.upper_m)[None, :]
+    walls = [corridor.walls_at(float(ts)) for ts in t]
+    return np.array([w.lower_m for w in walls]).reshape(-1, 3), np.array([w.upper_m for w in walls]).reshape(-1, 3)
+
+
+def table2(record, bounds: PositionBounds, diverged: bool = False, corridor: Corridor | None = None) -> dict:
     """Metrics of one run as a dict with the keys of `offboard compare --json`.
 
     A diverged run has no steady state: its steady-state errors, settling time and RMS are None;
-    its maximum position and bound violation include the state that ended it."""
+    its maximum position and bound violation include the state that ended it. With a moving
+    corridor the bound violation is against its walls at each row's time."""
     t = record.column("t")
     pos = np.stack([record.column(c) for c in ("x", "y", "z")], axis=1)
     ref = np.stack([record.column(c) for c in ("x_d", "y_d", "z_d")], axis=1)
     e = pos - ref
     e_yaw = (record.column("psi") - record.column("psi_d") + np.pi) % (2 * np.pi) - np.pi
     norm = np.linalg.norm(e, axis=1)
-    lower, upper = np.array(bounds.lower_m), np.array(bounds.upper_m)
+    lower, upper = walls_of(t, bounds, corridor)
     violation = np.maximum(pos - upper, lower - pos)
     worst = float(np.nanmax(violation)) if len(t) else 0.0
     end = float(t[-1]) if len(t) else 0.0

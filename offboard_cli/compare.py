@@ -79,7 +79,7 @@ def run_compare(args: argparse.Namespace) -> int:
 
     runs = {}
     for method, res in results.items():
-        m = table2(res.record, cfg.bounds, diverged=res.diverged)
+        m = table2(res.record, cfg.bounds, diverged=res.diverged, corridor=cfg.corridor)
         record_path = None
         if args.record:
             record_path = str(Path(args.record) / f"{cfg.preset}-{method.value}.csv")

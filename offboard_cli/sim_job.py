@@ -130,7 +130,7 @@ def in_process(cfg: Config, result: FlightResult) -> dict:
     from sim.closed_loop import run
 
     res = run(cfg, Method.ADAPTIVE)
-    ref = table2(res.record, cfg.bounds, diverged=res.diverged)
+    ref = table2(res.record, cfg.bounds, diverged=res.diverged, corridor=cfg.corridor)
     flight, _rec, _scn = metrics_of(result, cfg)
     diff: dict[str, Any] | None = None
     if flight is not None:

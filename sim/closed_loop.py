@@ -11,8 +11,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from offboard.config import Config
-from offboard.control.barrier import OutOfBoundsError
+from offboard.control.barrier import OutOfBoundsError, PositionBounds
 from offboard.control.compensation import CompensatedOuterLoop
+from offboard.control.corridor import with_corridor
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
@@ -59,6 +60,11 @@ def outer_law(cfg: Config, params: OuterParams) -> Callable[..., tuple]:
     """step(t_s, state, adaptive, dt) of the outer loop: `outer_step`, or with [compensation]
     the compensated loop (offboard.control.compensation)."""
     comp = cfg.compensation
+    corridor = cfg.corridor
+    if corridor is not None:  # the bounds at t (the config refuses a corridor with [compensation])
+        return lambda t, st, adaptive, dt: outer_step(
+            st, cfg.reference.sample(t), with_corridor(params, corridor, t), adaptive, dt
+        )
     if comp is None:
         return lambda t, st, adaptive, dt: outer_step(st, cfg.reference.sample(t), params, adaptive, dt)
     g = cfg.model.gravity_m_s2
@@ -99,9 +105,11 @@ def run(
     record = Record(COLUMNS)
     result = RunResult(method, record)
     every = max(1, n_steps // 50)
-    far_lo, far_hi = _lost_box(cfg)
+    far_lo, far_hi = _lost_box(cfg.bounds)
     for k in range(n_steps + 1):
         t = k * dt
+        if cfg.corridor is not None:
+            far_lo, far_hi = _lost_box(cfg.corridor.bounds_at(t))
         s = airframe.state
         ref = cfg.reference.sample(t)
         reason = ""
@@ -140,10 +148,11 @@ def run(
     return result
 
 
-def _lost_box(cfg: Config) -> tuple[Vec3, Vec3]:
+def _lost_box(bounds: PositionBounds) -> tuple[Vec3, Vec3]:
     """PD has no barrier, so leaving the bounds is a violation, not the end; a vehicle a whole box
-    width beyond them is lost, and that counts as divergence for every method."""
-    lo, hi = cfg.bounds.lower_m, cfg.bounds.upper_m
+    width beyond them (a moving corridor's at that instant) is lost, and that counts as divergence
+    for every method."""
+    lo, hi = bounds.lower_m, bounds.upper_m
     far_lo = (lo[0] - (hi[0] - lo[0]), lo[1] - (hi[1] - lo[1]), lo[2] - (hi[2] - lo[2]))
     far_hi = (hi[0] + (hi[0] - lo[0]), hi[1] + (hi[1] - lo[1]), hi[2] + (hi[2] - lo[2]))
     return far_lo, far_hi

@@ -132,15 +132,12 @@ class MovingBox:
     def bounds_at(self, t_s: float) -> PositionBounds:
         return self.walls_at(t_s).bounds()
 
-    def around(self, reference: ReferenceLike) -> MovingBox:
-        """The same box (it does not follow the reference)."""
-        return self
-
 
 @dataclass(frozen=True, slots=True)
 class Tube:
     """Walls at the reference's position +- the half width of `width`: the reference is always
-    centred. `around` re-centres it on another reference (the runner's, with its blend-in)."""
+    centred (the configured reference: a runner's blend-in from the initial position is off
+    centre, and the config checks it too)."""
 
     reference: ReferenceLike
     width: WidthSchedule
@@ -151,9 +148,6 @@ class Tube:
 
     def bounds_at(self, t_s: float) -> PositionBounds:
         return self.walls_at(t_s).bounds()
-
-    def around(self, reference: ReferenceLike) -> Tube:
-        return Tube(reference, self.width)
 
 
 Corridor = MovingBox | Tube

@@ -19,6 +19,7 @@ from offboard import frames
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
+from offboard.control.corridor import with_corridor
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
@@ -325,6 +326,7 @@ class FlightControl:
         transfer = self.plan.transfer
         if phase is Phase.SCENARIO or transfer is None:
             t0, reference, params = self.scenario_t0_s or 0.0, self.plan.reference, self.plan.params
+            params = with_corridor(params, self.cfg.corridor, tf - t0)  # a moving corridor's bounds now
         else:
             t0, reference, params = 0.0, transfer.reference, transfer.params
 

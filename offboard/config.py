@@ -1097,6 +1097,12 @@ def _check_corridor(
                     f"not inside bounds ({bounds.lower_m[i]}, {bounds.upper_m[i]})"
                 )
             margin = 0.0 if need is None else need(i, 0.5 * (hi - lo))
+            if margin >= 0.5 * (hi - lo) * (1.0 - 1e-9):  # least_margin_m: the half width = unstable even centred
+                raise ConfigError(
+                    f"{where}corridor: at t = {ts:.2f} s its half width on {axis} is {1e3 * 0.5 * (hi - lo):.0f} mm, "
+                    "too narrow for the barrier's sampled loop to be stable anywhere in it at these gains and "
+                    "this rate (offboard/control/barrier_margin.py): widen it"
+                )
             if not (x[i] - lo > margin and hi - x[i] > margin):
                 raise ConfigError(
                     f"{where}corridor: at t = {ts:.2f} s the {'' if ref is reference else 'blended '}reference's "

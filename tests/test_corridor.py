@@ -49,7 +49,9 @@ def walls_after(b: AxisBarrier, t: float) -> AxisBarrier:
 
 
 def d_dt(fn, h):
-    return (fn(h) - fn(-h)) / (2.0 * h)
+    """d fn/dt at 0: central differences at h and h/2, Richardson-extrapolated (error O(h^4))."""
+    d1, d2 = (fn(h) - fn(-h)) / (2.0 * h), (fn(0.5 * h) - fn(-0.5 * h)) / h
+    return (4.0 * d2 - d1) / 3.0
 
 
 def step_of(b: AxisBarrier) -> float:
@@ -195,3 +197,71 @@ def test_with_corridor_is_the_identity_without_one():
     params = load().outer_params(Method.ADAPTIVE)
     assert with_corridor(params, None, 3.0) is params
     assert not math.isnan(params.bounds.lower_m[0])
+
+
+# ---- config -------------------------------------------------------------------------------------
+
+TRIPLED = {  # the paper's disturbances, tripled (configs/paper.toml [plant])
+    "force_disturbance_bias_n": [0.48] * 3,
+    "force_disturbance_amplitude_n": [0.24] * 3,
+    "torque_disturbance_bias_n_m": [0.003] * 3,
+    "torque_disturbance_amplitude_n_m": [0.0015] * 3,
+}
+HOVER = {"scenario": {"trajectory": "hover", "initial_position_m": [0, 0, 1], "duration_s": 25.0}}
+HOVER["trajectory"] = {"center_m": [0, 0, 1]}
+WIDE = {"bounds": {"lower_m": [-3, -3, -2], "upper_m": [3, 3, 4]}}
+# a box narrowing onto the hover point from 0.8 m (x, y) / 0.55 m (z) to 200 mm / 105 mm from its
+# nearest walls, which the disturbance pushes it towards (+x, +y, +z)
+SQUEEZE = {
+    "kind": "box",
+    "center_m": [-0.2, -0.2, 0.805],
+    "half_width_m": [1.0, 1.0, 0.75],
+    "narrow_factor": 0.4,
+    "narrow_start_s": 3.0,
+    "narrow_duration_s": 12.0,
+}
+
+
+def load_with(**tables):
+    from offboard.config import load
+
+    return load(overrides={**HOVER, **WIDE, **tables})
+
+
+def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
+    from offboard.config import RANGES, SCHEMA, load
+
+    assert load().corridor is None
+    numeric = [k for k, key in SCHEMA["corridor"].items() if key.kind in ("float", "vec3")]
+    assert numeric and all(f"corridor.{k}" in RANGES for k in numeric)
+
+
+@pytest.mark.parametrize(
+    "tables, words",
+    [
+        ({"bounds": {"form": "paper"}}, "needs bounds.form = 'centered'"),
+        ({"compensation": {"enabled": True}}, "with [compensation] is not supported"),
+        ({"corridor": {"narrow_duration_s": 0.0}}, "needs a duration > 0"),
+        ({"corridor": {"half_width_m": [2.9, 1.0, 0.75]}}, "its walls on x are [-3.100, 2.700] m, not inside bounds"),
+        ({"corridor": {"center_m": [-0.2, -0.2, 0.78]}}, "the reference's z = 1.000 m is 86 mm from a wall"),
+        ({"corridor": {"half_width_m": [1.0, 1.0, 0.2], "center_m": [0, 0, 1.0], "narrow_factor": 0.4}}, "too narrow"),
+        ({"corridor": {"center_m": [1.5, 0, 1.0]}}, "initial_position_m: [0.0, 0.0, 1.0] is not inside the corridor"),
+    ],
+)
+def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
+    from offboard.config import ConfigError
+
+    corridor = {**SQUEEZE, **tables.pop("corridor", {})}
+    with pytest.raises(ConfigError) as exc:
+        load_with(corridor=corridor, **tables)
+    assert words in str(exc.value)
+
+
+def test_the_tube_checks_its_half_width_against_the_barriers_margin():
+    from offboard.config import ConfigError, load
+
+    tube = {"kind": "tube", "half_width_m": [2.0, 2.0, 0.5], "narrow_start_s": 5.0, "narrow_duration_s": 15.0}
+    wide = {"bounds": {"lower_m": [-5, -5, -5], "upper_m": [5, 5, 5]}}
+    load(overrides={**wide, "corridor": {**tube, "narrow_factor": 0.3}})  # 150 mm in z: stable
+    with pytest.raises(ConfigError, match="half width on z is 100 mm, too narrow"):
+        load(overrides={**wide, "corridor": {**tube, "narrow_factor": 0.2}})

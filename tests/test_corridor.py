@@ -265,3 +265,124 @@ def test_the_tube_checks_its_half_width_against_the_barriers_margin():
     load(overrides={**wide, "corridor": {**tube, "narrow_factor": 0.3}})  # 150 mm in z: stable
     with pytest.raises(ConfigError, match="half width on z is 100 mm, too narrow"):
         load(overrides={**wide, "corridor": {**tube, "narrow_factor": 0.2}})
+
+
+# ---- closed loop, in process ------------------------------------------------------------------
+
+
+def distances_to_walls(record, corridor):
+    """Per row and axis, the distance from the position to the nearer wall at the row's time, m
+    (negative beyond a wall)."""
+    import numpy as np
+
+    from offboard.metrics import walls_of
+
+    t = record.column("t")
+    pos = np.stack([record.column(c) for c in ("x", "y", "z")], axis=1)
+    lower, upper = walls_of(t, None, corridor)  # type: ignore[arg-type]
+    return np.minimum(pos - lower, upper - pos), lower, upper
+
+
+@pytest.mark.parametrize("method", ["adaptive", "non_adaptive"])
+def test_a_corridor_narrowing_onto_a_disturbed_vehicle_is_never_crossed(method):
+    """The box narrows from 0.8 m to 200 mm (x, y) and from 0.55 m to 105 mm (z) of the hover
+    point while the paper's disturbances, tripled, push the vehicle towards those walls: no row
+    is beyond a wall at its time, and the vehicle used the corridor (it was pushed closer to the
+    upper z wall than its reference is)."""
+    from offboard.control.outer_loop import Method
+    from offboard.metrics import table2
+    from sim.closed_loop import run
+
+    cfg = load_with(corridor=SQUEEZE, plant=TRIPLED)
+    res = run(cfg, Method(method))
+    assert not res.diverged, res.divergence_reason
+    d, lower, upper = distances_to_walls(res.record, cfg.corridor)
+    assert len(d) == 2501 and (d > 0.0).all()
+    assert table2(res.record, cfg.bounds, corridor=cfg.corridor)["bound_violation"] is False
+    # the walls did close in: 200 mm / 105 mm from the reference at the end, from 800 / 555 mm
+    assert upper[-1] - (0.0, 0.0, 1.0) == pytest.approx((0.2, 0.2, 0.105), abs=1e-9)
+    assert upper[0] - (0.0, 0.0, 1.0) == pytest.approx((0.8, 0.8, 0.555), abs=1e-9)
+    # and the vehicle was pressed on the upper z wall, nearer than its reference (105 mm):
+    # measured 102.0 mm (adaptive), 104.1 mm (non-adaptive); PD, without a barrier, 89.5 mm
+    assert d[:, 2].min() < 0.105
+    assert d[:, 2].min() > 0.095  # the barrier held it off
+
+
+# ---- the runner -------------------------------------------------------------------------------
+
+
+def test_the_runner_flies_and_failsafes_on_the_corridor_at_the_scenario_time():
+    """The scenario's law gets the corridor's bounds at the scenario time, and a state inside the
+    fixed [bounds] but beyond the corridor's wall at that time is the out-of-bounds failsafe."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from offboard.control.linalg import IDENTITY3
+    from offboard.control.outer_loop import outer_step
+    from offboard.link.autopilot import PX4
+    from offboard.link.modes import PX4_HOLD
+    from offboard.link.setpoint import thrust_range
+    from offboard.link.telemetry import AttitudeSample, PositionSample, VehicleState
+    from offboard.runner import Fault, Phase, RunnerSettings, VehicleAtStart, make_plan
+    from offboard.runner.flight import FlightControl
+    from offboard.runner.journal import Journal
+    from offboard.thrust_model import ThrustModel
+
+    def state(t_s, pos=(0.0, 0.0, 1.0)):
+        return VehicleState(PositionSample(t_s, t_s, pos, (0.0,) * 3), AttitudeSample(t_s, t_s, IDENTITY3, (0.0,) * 3))
+
+    cfg = load_with(corridor=SQUEEZE)
+    settings = RunnerSettings.from_config(cfg, duration_s=20.0)
+    model = ThrustModel(cfg.model.mass_kg, cfg.model.gravity_m_s2, 0.5)
+    rng = thrust_range(model, cfg.limits.thrust_min_n, cfg.limits.thrust_max_n)
+    airborne = VehicleAtStart((0.0, 0.0, 1.0), 0.0, True, PX4_HOLD, mav.MAV_LANDED_STATE_IN_AIR)
+    seen: list[PositionBounds] = []
+
+    def recording(st, ref, params, adaptive, dt):
+        seen.append(params.bounds)
+        return outer_step(st, ref, params, adaptive, dt)
+
+    plan = make_plan(cfg, settings, PX4, airborne)
+    fc = FlightControl(cfg, settings, plan, model, rng, recording, Journal(lambda: 0.0))
+    assert fc.start(state(100.0))[0] is Phase.SCENARIO
+    for t in (0.0, 7.5, 12.0):
+        step = fc.step(state(100.0 + t, (0.1, 0.0, 1.0)), Phase.SCENARIO, 100.0 + t)
+        assert step.fault is None and seen[-1] == cfg.corridor.bounds_at(t)
+    assert seen[-1].axes()[0].moving and seen[-1].upper_m[0] < 0.8
+    # x = 0.3 m: inside [bounds] and the corridor at t = 0 (upper wall 0.8 m), beyond it at 15 s (0.2 m)
+    step = fc.step(state(115.0, (0.3, 0.0, 1.0)), Phase.SCENARIO, 115.0)
+    assert step.fault is not None and step.fault.fault is Fault.OUT_OF_BOUNDS and "axis x" in step.fault.detail
+
+
+@pytest.mark.timeout(120)
+def test_offboard_sim_flies_a_moving_box_in_loopback(tmp_path):
+    """`offboard sim` (PX4, lockstep) in a box that sways and narrows around the hover point: the
+    flight completes, no row of flight.csv is beyond a wall at its time, and it matches the
+    in-process study within 1 cm."""
+    import json
+    import subprocess
+    import sys
+
+    from runner_support import write_config
+
+    from offboard.config import load
+    from offboard.flight_log import scenario_record
+    from offboard.record import Record
+
+    box = {"kind": "box", "center_m": [0, 0, 1], "half_width_m": [0.6, 0.6, 0.5], "amplitude_m": [0.2, 0.15, 0.1]}
+    box |= {"omega_rad_s": 1.0, "narrow_factor": 0.7, "narrow_start_s": 2.0, "narrow_duration_s": 4.0}
+    scenario = {**HOVER["scenario"], "duration_s": 8.0}
+    path = write_config(tmp_path / "box.toml", scenario=scenario, trajectory=HOVER["trajectory"], corridor=box)
+    cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(path), "--json", "out.json", "--quiet"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=100)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((tmp_path / "out.json").read_text())
+    assert doc["outcome"] == "completed" and doc["scenario_cycles"] == 801
+    flight, ref = doc["metrics"], doc["in_process"]
+    assert flight["bound_violation"] is False and ref["bound_violation"] is False
+    for axis in range(3):
+        assert abs(flight["max_abs_position_m"][axis] - ref["max_abs_position_m"][axis]) < 0.01
+    cfg = load(path)
+    rec = scenario_record(Record.read_csv(tmp_path / doc["files"]["csv"]))
+    d, lower, upper = distances_to_walls(rec, cfg.corridor)
+    assert len(d) == 801 and (d > 0.0).all()
+    assert (lower.max(axis=0) - lower.min(axis=0) > 0.15).all()  # the walls did move, every axis

@@ -4,6 +4,7 @@ the in-process closed loop and a loopback flight."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -201,31 +202,16 @@ def test_with_corridor_is_the_identity_without_one():
 
 # ---- config -------------------------------------------------------------------------------------
 
-TRIPLED = {  # the paper's disturbances, tripled (configs/paper.toml [plant])
-    "force_disturbance_bias_n": [0.48] * 3,
-    "force_disturbance_amplitude_n": [0.24] * 3,
-    "torque_disturbance_bias_n_m": [0.003] * 3,
-    "torque_disturbance_amplitude_n_m": [0.0015] * 3,
-}
-HOVER = {"scenario": {"trajectory": "hover", "initial_position_m": [0, 0, 1], "duration_s": 25.0}}
-HOVER["trajectory"] = {"center_m": [0, 0, 1]}
-WIDE = {"bounds": {"lower_m": [-3, -3, -2], "upper_m": [3, 3, 4]}}
-# a box narrowing onto the hover point from 0.8 m (x, y) / 0.55 m (z) to 200 mm / 105 mm from its
-# nearest walls, which the disturbance pushes it towards (+x, +y, +z)
-SQUEEZE = {
-    "kind": "box",
-    "center_m": [-0.2, -0.2, 0.805],
-    "half_width_m": [1.0, 1.0, 0.75],
-    "narrow_factor": 0.4,
-    "narrow_start_s": 3.0,
-    "narrow_duration_s": 12.0,
-}
+CORRIDORS = Path(__file__).resolve().parent.parent / "configs" / "corridor.toml"
+# its presets fly the paper's disturbances tripled; `squeeze`: a box narrowing onto the hover point
+# at (0, 0, 1) from 0.8 m (x, y) / 0.555 m (z) to 200 mm / 105 mm from its nearest walls, which
+# the disturbance pushes it towards (+x, +y, +z)
 
 
-def load_with(**tables):
+def load_with(preset: str = "squeeze", **tables):
     from offboard.config import load
 
-    return load(overrides={**HOVER, **WIDE, **tables})
+    return load(CORRIDORS, preset, tables)
 
 
 def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
@@ -242,7 +228,7 @@ def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
         ({"bounds": {"form": "paper"}}, "needs bounds.form = 'centered'"),
         ({"compensation": {"enabled": True}}, "with [compensation] is not supported"),
         ({"corridor": {"narrow_duration_s": 0.0}}, "needs a duration > 0"),
-        ({"corridor": {"half_width_m": [2.9, 1.0, 0.75]}}, "its walls on x are [-3.100, 2.700] m, not inside bounds"),
+        ({"corridor": {"half_width_m": [3.9, 1.0, 0.75]}}, "its walls on x are [-4.100, 3.700] m, not inside bounds"),
         ({"corridor": {"center_m": [-0.2, -0.2, 0.78]}}, "the reference's z = 1.000 m is 86 mm from a wall"),
         ({"corridor": {"half_width_m": [1.0, 1.0, 0.2], "center_m": [0, 0, 1.0], "narrow_factor": 0.4}}, "too narrow"),
         ({"corridor": {"center_m": [1.5, 0, 1.0]}}, "initial_position_m: [0.0, 0.0, 1.0] is not inside the corridor"),
@@ -251,20 +237,18 @@ def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
 def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
     from offboard.config import ConfigError
 
-    corridor = {**SQUEEZE, **tables.pop("corridor", {})}
     with pytest.raises(ConfigError) as exc:
-        load_with(corridor=corridor, **tables)
+        load_with(**tables)
     assert words in str(exc.value)
 
 
 def test_the_tube_checks_its_half_width_against_the_barriers_margin():
-    from offboard.config import ConfigError, load
+    from offboard.config import ConfigError
 
     tube = {"kind": "tube", "half_width_m": [2.0, 2.0, 0.5], "narrow_start_s": 5.0, "narrow_duration_s": 15.0}
-    wide = {"bounds": {"lower_m": [-5, -5, -5], "upper_m": [5, 5, 5]}}
-    load(overrides={**wide, "corridor": {**tube, "narrow_factor": 0.3}})  # 150 mm in z: stable
+    load_with("tube", corridor={**tube, "narrow_factor": 0.3})  # 150 mm in z: stable
     with pytest.raises(ConfigError, match="half width on z is 100 mm, too narrow"):
-        load(overrides={**wide, "corridor": {**tube, "narrow_factor": 0.2}})
+        load_with("tube", corridor={**tube, "narrow_factor": 0.2})
 
 
 # ---- closed loop, in process ------------------------------------------------------------------
@@ -293,7 +277,8 @@ def test_a_corridor_narrowing_onto_a_disturbed_vehicle_is_never_crossed(method):
     from offboard.metrics import table2
     from sim.closed_loop import run
 
-    cfg = load_with(corridor=SQUEEZE, plant=TRIPLED)
+    cfg = load_with()
+    assert cfg.plant.force_disturbance_n.bias == pytest.approx((0.48,) * 3)  # the paper's, tripled
     res = run(cfg, Method(method))
     assert not res.diverged, res.divergence_reason
     d, lower, upper = distances_to_walls(res.record, cfg.corridor)
@@ -330,7 +315,7 @@ def test_the_runner_flies_and_failsafes_on_the_corridor_at_the_scenario_time():
     def state(t_s, pos=(0.0, 0.0, 1.0)):
         return VehicleState(PositionSample(t_s, t_s, pos, (0.0,) * 3), AttitudeSample(t_s, t_s, IDENTITY3, (0.0,) * 3))
 
-    cfg = load_with(corridor=SQUEEZE)
+    cfg = load_with()
     settings = RunnerSettings.from_config(cfg, duration_s=20.0)
     model = ThrustModel(cfg.model.mass_kg, cfg.model.gravity_m_s2, 0.5)
     rng = thrust_range(model, cfg.limits.thrust_min_n, cfg.limits.thrust_max_n)
@@ -362,18 +347,14 @@ def test_offboard_sim_flies_a_moving_box_in_loopback(tmp_path):
     import subprocess
     import sys
 
-    from runner_support import write_config
-
     from offboard.config import load
     from offboard.flight_log import scenario_record
     from offboard.record import Record
 
-    box = {"kind": "box", "center_m": [0, 0, 1], "half_width_m": [0.6, 0.6, 0.5], "amplitude_m": [0.2, 0.15, 0.1]}
-    box |= {"omega_rad_s": 1.0, "narrow_factor": 0.7, "narrow_start_s": 2.0, "narrow_duration_s": 4.0}
-    scenario = {**HOVER["scenario"], "duration_s": 8.0}
-    path = write_config(tmp_path / "box.toml", scenario=scenario, trajectory=HOVER["trajectory"], corridor=box)
-    cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(path), "--json", "out.json", "--quiet"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=100)
+    cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(CORRIDORS), "--preset", "sway"]
+    proc = subprocess.run(
+        [*cmd, "--json", "out.json", "--quiet"], capture_output=True, text=True, cwd=tmp_path, timeout=100
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads((tmp_path / "out.json").read_text())
     assert doc["outcome"] == "completed" and doc["scenario_cycles"] == 801
@@ -381,7 +362,7 @@ def test_offboard_sim_flies_a_moving_box_in_loopback(tmp_path):
     assert flight["bound_violation"] is False and ref["bound_violation"] is False
     for axis in range(3):
         assert abs(flight["max_abs_position_m"][axis] - ref["max_abs_position_m"][axis]) < 0.01
-    cfg = load(path)
+    cfg = load(CORRIDORS, "sway")
     rec = scenario_record(Record.read_csv(tmp_path / doc["files"]["csv"]))
     d, lower, upper = distances_to_walls(rec, cfg.corridor)
     assert len(d) == 801 and (d > 0.0).all()

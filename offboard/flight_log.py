@@ -181,7 +181,8 @@ def write_records(
 
             who = "" if settings.baseline.value == "none" else f" {settings.baseline.value} baseline"
             title = f"[{cfg.preset}] {result.autopilot or ''}{who} {settings.pacing.value}".strip()
-            plot_paths = [str(p) for p in write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title)]
+            paths = write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title, corridor=cfg.corridor)
+            plot_paths = [str(p) for p in paths]
         except ImportError:  # plots are optional (matplotlib missing)
             plot_paths = []
         except Exception as exc:  # a plotting bug must not lose the flight's records

@@ -14,6 +14,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from offboard.control.barrier import PositionBounds
+from offboard.control.corridor import Corridor
+from offboard.metrics import walls_of
 
 _STYLES = ("-", "--", ":", "-.")
 
@@ -22,14 +24,17 @@ def _runs(records) -> dict:
     return records if isinstance(records, dict) else {"flight": records}
 
 
-def write_plots(records, bounds: PositionBounds, out_dir: str | Path, title: str = "") -> list[Path]:
-    """Write the figures for one record or a {label: record} dict; returns the PNG paths."""
+def write_plots(
+    records, bounds: PositionBounds, out_dir: str | Path, title: str = "", corridor: Corridor | None = None
+) -> list[Path]:
+    """Write the figures for one record or a {label: record} dict; returns the PNG paths. With a
+    moving corridor the position figure draws its walls over time ([bounds] stays the 3-D box)."""
     runs = _runs(records)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [
         _path3d(runs, bounds, out / "path_3d.png", title),
-        _axes(runs, bounds, out / "position.png", title),
+        _axes(runs, bounds, out / "position.png", title, corridor),
         _errors(runs, out / "errors.png", title),
         _attitude(runs, out / "attitude.png", title),
         _inputs(runs, out / "inputs.png", title),
@@ -82,16 +87,23 @@ def _path3d(runs, bounds, path, title):
     return path
 
 
-def _axes(runs, bounds, path, title):
+def _axes(runs, bounds, path, title, corridor=None):
     fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     first = next(iter(runs.values()))
+    t = _col(first, "t")
+    if corridor is not None:
+        lower, upper = walls_of(t, bounds, corridor)
     for i, (name, axis) in enumerate((("x", "east"), ("y", "north"), ("z", "up"))):
         ax = axs[i]
-        ax.plot(_col(first, "t"), _col(first, f"{name}_d"), "k", lw=1, label="reference")
+        ax.plot(t, _col(first, f"{name}_d"), "k", lw=1, label="reference")
         for (label, rec), ls in zip(runs.items(), _STYLES):
             ax.plot(_col(rec, "t"), _col(rec, name), ls, lw=1.2, label=label)
-        ax.axhline(bounds.lower_m[i], color="r", lw=0.8, ls="--")
-        ax.axhline(bounds.upper_m[i], color="r", lw=0.8, ls="--", label="bounds")
+        if corridor is not None:  # the moving walls at each row's time
+            ax.plot(t, lower[:, i], color="r", lw=0.8, ls="--")
+            ax.plot(t, upper[:, i], color="r", lw=0.8, ls="--", label="corridor")
+        else:
+            ax.axhline(bounds.lower_m[i], color="r", lw=0.8, ls="--")
+            ax.axhline(bounds.upper_m[i], color="r", lw=0.8, ls="--", label="bounds")
         ax.set_ylabel(f"{name} ({axis}) [m]")
     axs[0].legend(fontsize=8, ncol=5, loc="upper right")
     axs[0].set_title(f"{title} position against reference, bounds dashed".strip())

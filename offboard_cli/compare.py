@@ -105,7 +105,11 @@ def run_compare(args: argparse.Namespace) -> int:
         from offboard.plots import write_plots
 
         paths = write_plots(
-            {m.value: r.record for m, r in results.items()}, cfg.bounds, args.plots, title=f"[{cfg.preset}]"
+            {m.value: r.record for m, r in results.items()},
+            cfg.bounds,
+            args.plots,
+            title=f"[{cfg.preset}]",
+            corridor=cfg.corridor,
         )
         print(f"plots:   {args.plots}/ ({len(paths)} figures)")
     return 0

@@ -242,6 +242,17 @@ def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
     assert words in str(exc.value)
 
 
+def test_a_slower_outer_rate_needs_more_margin_from_the_moving_walls():
+    """check_reference (the runner's --rate / --duration) checks the corridor too: at 25 Hz the
+    barrier needs 127 mm from the z wall, which the squeeze brings to 105 mm of the hover point."""
+    from offboard.config import ConfigError, check_reference
+
+    cfg = load_with()
+    check_reference(cfg, 40.0, 50.0)  # 104 mm needed at 50 Hz
+    with pytest.raises(ConfigError, match="reference's z = 1.000 m is .* sampled loop needs 127 mm"):
+        check_reference(cfg, 40.0, 25.0)
+
+
 def test_the_tube_checks_its_half_width_against_the_barriers_margin():
     from offboard.config import ConfigError
 
@@ -367,3 +378,4 @@ def test_offboard_sim_flies_a_moving_box_in_loopback(tmp_path):
     d, lower, upper = distances_to_walls(rec, cfg.corridor)
     assert len(d) == 801 and (d > 0.0).all()
     assert (lower.max(axis=0) - lower.min(axis=0) > 0.15).all()  # the walls did move, every axis
+    assert len(doc["files"]["plots"]) == 6  # position.png with the walls over time

@@ -56,9 +56,11 @@ Why x stays inside: V is bounded by its initial value plus the residual set, so 
 bounded; a reference kept a distance delta > 0 inside the walls at every instant has a bounded
 xi_d, so xi = xi_d + eps1 is bounded, and a bounded xi means x at least some delta' > 0 from
 either moving wall (xi -> +-inf as x reaches one). That needs the walls never to meet (a half
-width bounded below) and their derivatives bounded, so that dot(alpha) is; the config checks both
-on its samples. With the walls fixed P = dP/dt = 0 and every line above is the fixed law; an
-axis whose bounds do not move takes the fixed law's own arithmetic, bit for bit.
+width bounded below) and their derivatives bounded, so that dot(alpha) is: the corridors of
+`corridor` have both by construction (a quintic narrowing to a positive width, a sinusoid, the
+reference's analytic derivatives), and the config checks the reference's distance to the walls.
+With the walls fixed P = dP/dt = 0 and every line above is the fixed law; an axis whose bounds do
+not move takes the fixed law's own arithmetic, bit for bit.
 
 Beyond the paper (d_hat, off unless configured): an adaptive estimate of the disturbance itself,
 acceleration units, per axis. With d_tilde = Delta_p - d_hat and Delta_p constant,

@@ -9,7 +9,6 @@ rejected at load with the key's dotted path and the reason (`ConfigError`).
 
 from __future__ import annotations
 
-import bisect
 import math
 import tomllib
 from collections.abc import Callable
@@ -17,6 +16,8 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
@@ -1069,72 +1070,77 @@ def _check_corridor(
     where: str,
     barrier_law: bool,
 ) -> None:
-    """At every sampled time: the corridor lies inside [bounds], the reference inside the corridor,
-    farther from each wall than the barrier's sampled loop needs at that width (barrier_law), and
-    the initial position inside the corridor at t = 0. The margin (offboard/control/barrier_margin.py)
-    depends on the width alone for the centered form and grows as the width shrinks, so the one of
-    the nearest narrower evaluated width is taken (on the safe side). The walls' motion does not
-    enter it: the law's error dynamics are the fixed ones (offboard/control/position.py)."""
-    p0 = t["scenario"]["initial_position_m"]
+    """At every sampled time: the corridor lies inside [bounds], the reference (and the runner's
+    blend-in) inside the corridor, farther from each wall than the barrier's sampled loop needs at
+    that width (barrier_law), and the initial position inside the corridor at t = 0. The margin
+    (offboard/control/barrier_margin.py) depends on the width alone for the centered form and grows
+    as the width shrinks, so the one of the nearest narrower evaluated width is taken (on the safe
+    side). The walls' motion does not enter it: the law's error dynamics are the fixed ones
+    (offboard/control/position.py)."""
+    sc = t["scenario"]
+    p0 = sc["initial_position_m"]
     if not corridor.bounds_at(0.0).contains(p0):
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the corridor at t = 0")
-    need = _corridor_margins(corridor, t, given) if barrier_law else None
-    references = [reference]
-    blend_s = t["runner"]["blend_s"]
-    if blend_s > 0.0:  # the runner flies the blend from the initial position in this corridor
-        references.append(
-            traj.Blend(traj.Hover(p0, math.radians(t["scenario"]["initial_yaw_deg"])), reference, 0.0, blend_s)
-        )
+    references = [("reference", reference)]
+    if t["runner"]["blend_s"] > 0.0:  # the runner flies the blend from the initial position in this corridor
+        hover = traj.Hover(p0, math.radians(sc["initial_yaw_deg"]))
+        references.append(("blended reference", traj.Blend(hover, reference, 0.0, t["runner"]["blend_s"])))
     n = int(round(duration_s / CORRIDOR_STEP_S))
-    for k, ref in ((k, ref) for ref in references for k in range(n + 1)):
-        ts = k * CORRIDOR_STEP_S
-        walls, x = corridor.walls_at(ts), ref.sample(ts).pos_enu_m
-        for i in range(3):
-            lo, hi, axis = walls.lower_m[i], walls.upper_m[i], "xyz"[i]
-            if lo < bounds.lower_m[i] or hi > bounds.upper_m[i]:
-                raise ConfigError(
-                    f"{where}corridor: at t = {ts:.2f} s its walls on {axis} are [{lo:.3f}, {hi:.3f}] m, "
-                    f"not inside bounds ({bounds.lower_m[i]}, {bounds.upper_m[i]})"
-                )
-            margin = 0.0 if need is None else need(i, 0.5 * (hi - lo))
-            if margin >= 0.5 * (hi - lo) * (1.0 - 1e-9):  # least_margin_m: the half width = unstable even centred
-                raise ConfigError(
-                    f"{where}corridor: at t = {ts:.2f} s its half width on {axis} is {1e3 * 0.5 * (hi - lo):.0f} mm, "
-                    "too narrow for the barrier's sampled loop to be stable anywhere in it at these gains and "
-                    "this rate (offboard/control/barrier_margin.py): widen it"
-                )
-            if not (x[i] - lo > margin and hi - x[i] > margin):
-                raise ConfigError(
-                    f"{where}corridor: at t = {ts:.2f} s the {'' if ref is reference else 'blended '}reference's "
-                    f"{axis} = {x[i]:.3f} m is "
-                    f"{1e3 * min(x[i] - lo, hi - x[i]):.0f} mm from a wall of [{lo:.3f}, {hi:.3f}] m; the barrier's "
-                    f"sampled loop needs {1e3 * margin:.0f} mm there (offboard/control/barrier_margin.py): widen "
-                    "the corridor, slow its narrowing or move the reference"
-                )
+    ts = np.arange(n + 1) * CORRIDOR_STEP_S
+    positions = [np.array([r.sample(k * CORRIDOR_STEP_S).pos_enu_m for k in range(n + 1)]) for _, r in references]
+    lower, upper = corridor.walls_sampled(ts, positions[0])
+    half = 0.5 * (upper - lower)
+    outside = (lower < np.asarray(bounds.lower_m)) | (upper > np.asarray(bounds.upper_m))
+    if outside.any():
+        k, i = np.argwhere(outside)[0]
+        raise ConfigError(
+            f"{where}corridor: at t = {ts[k]:.2f} s its walls on {'xyz'[i]} are [{lower[k, i]:.3f}, "
+            f"{upper[k, i]:.3f}] m, not inside bounds ({bounds.lower_m[i]}, {bounds.upper_m[i]})"
+        )
+    margin = _corridor_margins(corridor, t, given)(half) if barrier_law else np.zeros_like(half)
+    narrow = margin >= half * (1.0 - 1e-9)  # least_margin_m gives the half width: unstable even centred
+    if narrow.any():
+        k, i = np.argwhere(narrow)[0]
+        raise ConfigError(
+            f"{where}corridor: at t = {ts[k]:.2f} s its half width on {'xyz'[i]} is {1e3 * half[k, i]:.0f} mm, "
+            "too narrow for the barrier's sampled loop to be stable anywhere in it at these gains and "
+            "this rate (offboard/control/barrier_margin.py): widen it"
+        )
+    for (name, _), x in zip(references, positions):
+        distance = np.minimum(x - lower, upper - x)
+        close = ~(distance > margin)  # NaN too
+        if close.any():
+            k, i = np.argwhere(close)[0]
+            raise ConfigError(
+                f"{where}corridor: at t = {ts[k]:.2f} s the {name}'s {'xyz'[i]} = {x[k, i]:.3f} m is "
+                f"{1e3 * distance[k, i]:.0f} mm from a wall of [{lower[k, i]:.3f}, {upper[k, i]:.3f}] m; the "
+                f"barrier's sampled loop needs {1e3 * margin[k, i]:.0f} mm there (offboard/control/barrier_margin.py): "
+                "widen the corridor, slow its narrowing or move the reference"
+            )
 
 
-def _corridor_margins(corridor: Corridor, t: dict, given: frozenset[str]) -> Callable[[int, float], float]:
-    """need(axis, half_width) -> the barrier's margin, m, from margins evaluated at
-    CORRIDOR_MARGIN_WIDTHS half widths between the corridor's narrowest and widest."""
+def _corridor_margins(corridor: Corridor, t: dict, given: frozenset[str]) -> Callable[[np.ndarray], np.ndarray]:
+    """need(half_widths (n, 3)) -> the barrier's margin per sample and axis, m, from margins
+    evaluated at CORRIDOR_MARGIN_WIDTHS half widths between the corridor's narrowest and widest
+    (at each, the nearest evaluated width at or below)."""
     pos, dt = t["position"], 1.0 / t["rates"]["outer_hz"]
     inner = _inner_response(t, given)
     least, widest = corridor.width.least_m, corridor.width.initial_m
-    tables: list[list[tuple[float, float]]] = []
+    widths, margins = [], []
     for i in range(3):
         lag, delay = inner[1] if i == 2 else inner[0]
         n = CORRIDOR_MARGIN_WIDTHS if widest[i] > least[i] else 1
-        widths = [least[i] * (widest[i] / least[i]) ** (j / max(1, n - 1)) for j in range(n)]
-        row = []
-        for w in widths:
-            axis = AxisBarrier(-w, w)
-            m = least_margin_m(axis, pos["k1"][i], pos["k2"][i], dt, True, pos["barrier_cross_weight"], lag, delay)
-            row.append((w, m))
-        tables.append(row)
+        ws = [least[i] * (widest[i] / least[i]) ** (j / max(1, n - 1)) for j in range(n)]
+        k1, k2, c = pos["k1"][i], pos["k2"][i], pos["barrier_cross_weight"]
+        widths.append(np.array(ws))
+        margins.append(np.array([least_margin_m(AxisBarrier(-w, w), k1, k2, dt, True, c, lag, delay) for w in ws]))
 
-    def need(i: int, half_width: float) -> float:
-        row = tables[i]
-        at = bisect.bisect_right([w for w, _ in row], half_width * (1.0 + 1e-12)) - 1
-        return row[max(0, at)][1]
+    def need(half: np.ndarray) -> np.ndarray:
+        out = np.empty_like(half)
+        for i in range(3):
+            at = np.searchsorted(widths[i], half[:, i] * (1.0 + 1e-12), side="right") - 1
+            out[:, i] = margins[i][np.clip(at, 0, len(widths[i]) - 1)]
+        return out
 
     return need
 

@@ -179,6 +179,25 @@ def test_moving_box_walls_have_the_derivatives_they_claim(t):
         assert b.upper_acc_m_s2[i] == pytest.approx((c.upper_rate_m_s[i] - a.upper_rate_m_s[i]) / (2 * h), abs=1e-5)
 
 
+def test_sampled_walls_are_the_walls_at_each_time():
+    """walls_sampled (the config's checks, vectorized) agrees with walls_at (what the law flies)."""
+    import numpy as np
+
+    from offboard.trajectory import PaperTrajectory
+
+    width = WidthSchedule((2.0, 1.0, 0.5), 0.3, 2.0, 8.0)
+    ts = np.arange(0, 1501) * 0.01
+    for corridor in (
+        MovingBox((0.0, 0.0, 1.0), width, (0.1, -0.05, 0.02), (0.3, 0.0, 0.2), 0.4),
+        Tube(PaperTrajectory(2.0, 1.5, 0.5, 1.0, 0.1, 0.1, 0.1), width),
+    ):
+        lower, upper = corridor.walls_sampled(ts)
+        for k in range(0, len(ts), 37):
+            w = corridor.walls_at(float(ts[k]))
+            assert lower[k] == pytest.approx(w.lower_m, abs=1e-12)
+            assert upper[k] == pytest.approx(w.upper_m, abs=1e-12)
+
+
 def test_the_tube_keeps_the_reference_centred():
     from offboard.trajectory import PaperTrajectory
 

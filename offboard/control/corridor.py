@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Protocol
 
+import numpy as np
+
 from offboard.control.barrier import BarrierForm, PositionBounds
 from offboard.control.linalg import ZERO3, Vec3
 from offboard.control.outer_loop import OuterParams
@@ -67,6 +69,16 @@ class WidthSchedule:
         dw = tuple(-span[i] * ds for i in range(3))
         ddw = tuple(-span[i] * dds for i in range(3))
         return w, dw, ddw  # type: ignore[return-value]
+
+    def sampled(self, t_s: np.ndarray) -> np.ndarray:
+        """w at each of the times t_s, shape (n, 3), m (what `at` gives, for many times at once)."""
+        w0 = np.asarray(self.initial_m, dtype=float)
+        if self.factor == 1.0:
+            return np.broadcast_to(w0, (len(t_s), 3)).copy()
+        u = np.clip((np.asarray(t_s, dtype=float) - self.start_s) / self.duration_s, 0.0, 1.0)
+        s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+        least = np.asarray(self.least_m)
+        return least[None, :] + (w0 - least)[None, :] * (1.0 - s)[:, None]
 
     @property
     def least_m(self) -> Vec3:
@@ -132,6 +144,16 @@ class MovingBox:
     def bounds_at(self, t_s: float) -> PositionBounds:
         return self.walls_at(t_s).bounds()
 
+    def walls_sampled(
+        self, t_s: np.ndarray, reference_pos_m: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) at each of the times t_s, shape (n, 3), m (reference_pos_m is unused)."""
+        t = np.asarray(t_s, dtype=float)[:, None]
+        c = np.asarray(self.center_m) + np.asarray(self.velocity_m_s) * t
+        c = c + np.asarray(self.amplitude_m) * np.sin(self.omega_rad_s * t)
+        w = self.width.sampled(t_s)
+        return c - w, c + w
+
 
 @dataclass(frozen=True, slots=True)
 class Tube:
@@ -148,6 +170,16 @@ class Tube:
 
     def bounds_at(self, t_s: float) -> PositionBounds:
         return self.walls_at(t_s).bounds()
+
+    def walls_sampled(
+        self, t_s: np.ndarray, reference_pos_m: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) at each of the times t_s, shape (n, 3), m; reference_pos_m: the
+        reference's positions at those times when the caller has sampled them already."""
+        if reference_pos_m is None:
+            reference_pos_m = np.array([self.reference.sample(float(t)).pos_enu_m for t in t_s]).reshape(-1, 3)
+        w = self.width.sampled(t_s)
+        return reference_pos_m - w, reference_pos_m + w
 
 
 Corridor = MovingBox | Tube

@@ -398,3 +398,23 @@ def test_offboard_sim_flies_a_moving_box_in_loopback(tmp_path):
     assert len(d) == 801 and (d > 0.0).all()
     assert (lower.max(axis=0) - lower.min(axis=0) > 0.15).all()  # the walls did move, every axis
     assert len(doc["files"]["plots"]) == 6  # position.png with the walls over time
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["adaptive", "non_adaptive", "pd"])
+def test_the_papers_trajectory_in_a_narrowing_tube_is_never_crossed(method):
+    """configs/corridor.toml [tube]: 50 s, the tube narrowing to 0.4 m (x, y) / 0.15 m (z) half
+    width around the paper's trajectory, the disturbances tripled; every method stays inside at
+    every row (PD has no barrier: its errors are simply smaller than the tube)."""
+    from offboard.control.outer_loop import Method
+    from offboard.metrics import table2
+    from sim.closed_loop import run
+
+    cfg = load_with("tube")
+    res = run(cfg, Method(method))
+    assert not res.diverged, res.divergence_reason
+    d, lower, upper = distances_to_walls(res.record, cfg.corridor)
+    assert len(d) == 5001 and (d > 0.0).all()
+    assert (0.5 * (upper[-1] - lower[-1])) == pytest.approx((0.4, 0.4, 0.15), abs=1e-9)
+    assert d[res.record.column("t") >= 20.0].min() > 0.1  # measured: 150.0 (Method 1), 148.9, 134.5 mm (PD), z
+    assert table2(res.record, cfg.bounds, corridor=cfg.corridor)["bound_violation"] is False

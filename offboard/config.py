@@ -13,19 +13,24 @@ import math
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from enum import Enum
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from offboard import path as path_mod
 from offboard import trajectory as traj
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
-from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.barrier import AxisBarrier, BarrierForm, PositionBounds
 from offboard.control.barrier_margin import (
     AxisLoop,
     acceleration_authority_m_s2,
+    least_margin_m,
     least_margin_with_disturbance_m,
 )
 from offboard.control.compensation import ChannelLag, CompensationParams
+from offboard.control.corridor import Corridor, MovingBox, Tube, WidthSchedule
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
@@ -305,6 +310,34 @@ def _path_keys() -> dict[str, Key]:
     }
 
 
+class CorridorKind(str, Enum):
+    """[corridor] kind: fixed ([bounds] alone), a moving box, or a tube around the reference."""
+
+    FIXED = "fixed"
+    BOX = "box"
+    TUBE = "tube"
+
+
+def _corridor_keys() -> dict[str, Key]:
+    """[corridor]: bounds that move (offboard/control/corridor.py), inside the fixed [bounds]; all
+    optional, kind = "fixed" (the default) flies [bounds] as before."""
+    return {
+        "kind": _s(
+            [k.value for k in CorridorKind], "fixed, box (a moving box) or tube (around the reference)", False, "fixed"
+        ),
+        "center_m": _v("", "box: its centre at t = 0, ENU m", False, (0.0, 0.0, 1.0)),
+        "half_width_m": _v("positive", "box and tube: the half width at t = 0, m", False, (1.0, 1.0, 1.0)),
+        "velocity_m_s": _v("", "box: its centre's constant velocity, ENU m/s", False, (0.0, 0.0, 0.0)),
+        "amplitude_m": _v("", "box: its centre's sinusoid a sin(omega t), ENU m", False, (0.0, 0.0, 0.0)),
+        "omega_rad_s": _f("nonnegative", "box: the sinusoid's angular rate, rad/s", False, 0.0),
+        "narrow_factor": _f("positive", "the half width narrows to this share of half_width_m (1 = not)", False, 1.0),
+        "narrow_start_s": _f("nonnegative", "when the narrowing starts, scenario s", False, 0.0),
+        "narrow_duration_s": _f(
+            "nonnegative", "over how long (a quintic: continuous rate and acceleration), s", False, 0.0
+        ),
+    }
+
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "scenario": {
         "duration_s": _f("positive", "flight length, s"),
@@ -539,6 +572,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "inner_loop": _inner_loop_keys(),
     "fleet": _fleet_keys(),
     "compensation": _compensation_keys(),
+    "corridor": _corridor_keys(),
     "identify": _identify_keys(),
 }
 
@@ -664,6 +698,14 @@ RANGES: dict[str, tuple[float, float]] = {
     "fleet.gain_m2_s2": (0.001, 1000.0),
     "fleet.damping_1_s": (0.0, 1000.0),
     "fleet.approach_accel_max_m_s2": (0.0, 100.0),
+    "corridor.center_m": (-1000.0, 1000.0),
+    "corridor.half_width_m": (0.01, 1000.0),
+    "corridor.velocity_m_s": (-20.0, 20.0),
+    "corridor.amplitude_m": (-100.0, 100.0),
+    "corridor.omega_rad_s": (0.0, 10.0),
+    "corridor.narrow_factor": (0.01, 1.0),
+    "corridor.narrow_start_s": (0.0, 3600.0),
+    "corridor.narrow_duration_s": (0.0, 3600.0),
 }
 
 
@@ -825,6 +867,7 @@ class Config:
     given_sections: frozenset[str] = frozenset()  # the tables the file, preset or overrides gave
     compensation: CompensationParams | None = None  # the autopilot's loop in the outer loop (None: off)
     margin_warning: str = ""  # why the barrier's margin does not hold ([scenario] barrier_margin = "report")
+    corridor: Corridor | None = None  # moving bounds inside `bounds` ([corridor]; None: fixed bounds)
 
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
@@ -945,7 +988,12 @@ def load(
     reference = _path_reference(t, path, where) if t["scenario"]["trajectory"] == "path" else _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
     margin_warning = ""
-    if barrier_law:
+    corridor = _corridor(t, reference, frozenset(tables), where)
+    if corridor is not None:
+        _check_corridor(
+            reference, bounds, corridor, t, frozenset(tables), t["scenario"]["duration_s"], where, barrier_law
+        )
+    elif barrier_law:
         margin_warning = _margin_or_report(
             lambda: _check_barrier_margin(reference, bounds, t, frozenset(tables), t["scenario"]["duration_s"], where),
             t["scenario"]["barrier_margin"],
@@ -970,6 +1018,7 @@ def load(
         given_sections=frozenset(tables),
         compensation=_compensation(t, frozenset(tables), where),
         margin_warning=margin_warning,
+        corridor=corridor,
     )
 
 
@@ -1215,9 +1264,13 @@ def check_reference(
     t, where = cfg.tables, f"{Path(cfg.path).name}[{cfg.preset}] "
     sc = {**t["scenario"], "duration_s": duration_s}
     _check_inside_bounds(cfg.reference, cfg.bounds, sc, where)
+    rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
+    if cfg.corridor is not None:
+        tr = {**t, "rates": rates, "scenario": sc}
+        _check_corridor(cfg.reference, cfg.bounds, cfg.corridor, tr, cfg.given_sections, duration_s, where, barrier_law)
+        return ""
     if not barrier_law:
         return ""
-    rates = {**t["rates"], "outer_hz": outer_hz if outer_hz is not None else t["rates"]["outer_hz"]}
     at_rate = {**t, "rates": rates}
     return _margin_or_report(
         lambda: _check_barrier_margin(cfg.reference, cfg.bounds, at_rate, cfg.given_sections, duration_s, where),
@@ -1234,6 +1287,121 @@ def _margin_or_report(check: Callable[[], None], mode: str) -> str:
             raise
         return str(exc)
     return ""
+
+
+def _corridor(t: dict, reference: traj.Reference, given: frozenset[str], where: str) -> Corridor | None:
+    """[corridor] as a Corridor (None for kind = fixed). Refused: the paper's barrier form (its
+    moving-bounds law is not derived, offboard/control/barrier.py) and [compensation] (its
+    prediction would need the walls ahead of time)."""
+    c = t["corridor"]
+    kind = CorridorKind(c["kind"])
+    if kind is CorridorKind.FIXED:
+        return None
+    if t["bounds"]["form"] != BarrierForm.CENTERED.value:
+        raise ConfigError(
+            f"{where}corridor.kind: a moving corridor needs bounds.form = 'centered' (the paper's form is "
+            "derived for fixed bounds containing 0 only)"
+        )
+    if t["compensation"]["enabled"]:
+        raise ConfigError(f"{where}corridor.kind: a moving corridor with [compensation] is not supported")
+    if c["narrow_factor"] < 1.0 and not c["narrow_duration_s"] > 0.0:
+        raise ConfigError(
+            f"{where}corridor.narrow_duration_s: a narrowing (narrow_factor < 1) needs a duration > 0 "
+            "(a step in the width has no derivative)"
+        )
+    width = WidthSchedule(c["half_width_m"], c["narrow_factor"], c["narrow_start_s"], c["narrow_duration_s"])
+    if kind is CorridorKind.TUBE:
+        return Tube(reference, width)
+    return MovingBox(c["center_m"], width, c["velocity_m_s"], c["amplitude_m"], c["omega_rad_s"])
+
+
+CORRIDOR_STEP_S = 0.01  # the config's checks sample the corridor and the reference this often
+CORRIDOR_MARGIN_WIDTHS = 32  # the barrier's margin is evaluated at this many half widths per axis
+
+
+def _check_corridor(
+    reference: traj.Reference,
+    bounds: PositionBounds,
+    corridor: Corridor,
+    t: dict,
+    given: frozenset[str],
+    duration_s: float,
+    where: str,
+    barrier_law: bool,
+) -> None:
+    """At every sampled time: the corridor lies inside [bounds], the reference (and the runner's
+    blend-in) inside the corridor, farther from each wall than the barrier's sampled loop needs at
+    that width (barrier_law), and the initial position inside the corridor at t = 0. The margin
+    (offboard/control/barrier_margin.py) depends on the width alone for the centered form and grows
+    as the width shrinks, so the one of the nearest narrower evaluated width is taken (on the safe
+    side). The walls' motion does not enter it: the law's error dynamics are the fixed ones
+    (offboard/control/position.py)."""
+    sc = t["scenario"]
+    p0 = sc["initial_position_m"]
+    if not corridor.bounds_at(0.0).contains(p0):
+        raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the corridor at t = 0")
+    references = [("reference", reference)]
+    if t["runner"]["blend_s"] > 0.0:  # the runner flies the blend from the initial position in this corridor
+        hover = traj.Hover(p0, math.radians(sc["initial_yaw_deg"]))
+        references.append(("blended reference", traj.Blend(hover, reference, 0.0, t["runner"]["blend_s"])))
+    n = int(round(duration_s / CORRIDOR_STEP_S))
+    ts = np.arange(n + 1) * CORRIDOR_STEP_S
+    positions = [np.array([r.sample(k * CORRIDOR_STEP_S).pos_enu_m for k in range(n + 1)]) for _, r in references]
+    lower, upper = corridor.walls_sampled(ts, positions[0])
+    half = 0.5 * (upper - lower)
+    outside = (lower < np.asarray(bounds.lower_m)) | (upper > np.asarray(bounds.upper_m))
+    if outside.any():
+        k, i = np.argwhere(outside)[0]
+        raise ConfigError(
+            f"{where}corridor: at t = {ts[k]:.2f} s its walls on {'xyz'[i]} are [{lower[k, i]:.3f}, "
+            f"{upper[k, i]:.3f}] m, not inside bounds ({bounds.lower_m[i]}, {bounds.upper_m[i]})"
+        )
+    margin = _corridor_margins(corridor, t, given)(half) if barrier_law else np.zeros_like(half)
+    narrow = margin >= half * (1.0 - 1e-9)  # least_margin_m gives the half width: unstable even centred
+    if narrow.any():
+        k, i = np.argwhere(narrow)[0]
+        raise ConfigError(
+            f"{where}corridor: at t = {ts[k]:.2f} s its half width on {'xyz'[i]} is {1e3 * half[k, i]:.0f} mm, "
+            "too narrow for the barrier's sampled loop to be stable anywhere in it at these gains and "
+            "this rate (offboard/control/barrier_margin.py): widen it"
+        )
+    for (name, _), x in zip(references, positions):
+        distance = np.minimum(x - lower, upper - x)
+        close = ~(distance > margin)  # NaN too
+        if close.any():
+            k, i = np.argwhere(close)[0]
+            raise ConfigError(
+                f"{where}corridor: at t = {ts[k]:.2f} s the {name}'s {'xyz'[i]} = {x[k, i]:.3f} m is "
+                f"{1e3 * distance[k, i]:.0f} mm from a wall of [{lower[k, i]:.3f}, {upper[k, i]:.3f}] m; the "
+                f"barrier's sampled loop needs {1e3 * margin[k, i]:.0f} mm there (offboard/control/barrier_margin.py): "
+                "widen the corridor, slow its narrowing or move the reference"
+            )
+
+
+def _corridor_margins(corridor: Corridor, t: dict, given: frozenset[str]) -> Callable[[np.ndarray], np.ndarray]:
+    """need(half_widths (n, 3)) -> the barrier's margin per sample and axis, m, from margins
+    evaluated at CORRIDOR_MARGIN_WIDTHS half widths between the corridor's narrowest and widest
+    (at each, the nearest evaluated width at or below)."""
+    pos, dt = t["position"], 1.0 / t["rates"]["outer_hz"]
+    inner = _inner_response(t, given)
+    least, widest = corridor.width.least_m, corridor.width.initial_m
+    widths, margins = [], []
+    for i in range(3):
+        lag, delay = inner[1] if i == 2 else inner[0]
+        n = CORRIDOR_MARGIN_WIDTHS if widest[i] > least[i] else 1
+        ws = [least[i] * (widest[i] / least[i]) ** (j / max(1, n - 1)) for j in range(n)]
+        k1, k2, c = pos["k1"][i], pos["k2"][i], pos["barrier_cross_weight"]
+        widths.append(np.array(ws))
+        margins.append(np.array([least_margin_m(AxisBarrier(-w, w), k1, k2, dt, True, c, lag, delay) for w in ws]))
+
+    def need(half: np.ndarray) -> np.ndarray:
+        out = np.empty_like(half)
+        for i in range(3):
+            at = np.searchsorted(widths[i], half[:, i] * (1.0 + 1e-12), side="right") - 1
+            out[:, i] = margins[i][np.clip(at, 0, len(widths[i]) - 1)]
+        return out
+
+    return need
 
 
 def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:

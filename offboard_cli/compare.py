@@ -87,7 +87,7 @@ def run_compare(args: argparse.Namespace) -> int:
 
     runs = {}
     for method, res in results.items():
-        m = table2(res.record, cfg.bounds, diverged=res.diverged)
+        m = table2(res.record, cfg.bounds, diverged=res.diverged, corridor=cfg.corridor)
         record_path = None
         if args.record:
             record_path = str(Path(args.record) / f"{cfg.preset}-{method.value}.csv")
@@ -113,7 +113,11 @@ def run_compare(args: argparse.Namespace) -> int:
         from offboard.plots import write_plots
 
         paths = write_plots(
-            {m.value: r.record for m, r in results.items()}, cfg.bounds, args.plots, title=f"[{cfg.preset}]"
+            {m.value: r.record for m, r in results.items()},
+            cfg.bounds,
+            args.plots,
+            title=f"[{cfg.preset}]",
+            corridor=cfg.corridor,
         )
         print(f"plots:   {args.plots}/ ({len(paths)} figures)")
     return 0

@@ -2,8 +2,10 @@
 
 Defaults match the real SITL so clients need no new habits: PX4 binds UDP 127.0.0.1:14580 and
 sends to 127.0.0.1:14540 (and to whoever last sent to it); ArduPilot is a TCP server on
-127.0.0.1:5760 with one client at a time. One line starting `vehicle ready:` is printed and
-flushed when the server socket is open; then a status line every few seconds.
+127.0.0.1:5760 with one client at a time. A second link serves a ground station as the SITLs do
+(sim.gcs_link; `--gcs-port`, `--no-gcs`): PX4 UDP 127.0.0.1:18570 -> 127.0.0.1:14550, ArduPilot a
+TCP server on 127.0.0.1:5763. One line starting `vehicle ready:` is printed and flushed when the
+server sockets are open; then a status line every few seconds.
 """
 
 from __future__ import annotations
@@ -78,6 +80,49 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--status-interval", type=float, default=5.0, metavar="S", help="seconds between status lines (0: none)"
     )
+    add_gcs_arguments(p)
+
+
+def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
+    """The second link, for a ground station (sim.gcs_link): on by default, as in the SITLs."""
+    g = p.add_argument_group("ground-station link (as the SITLs serve one)")
+    g.add_argument(
+        "--gcs-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="PX4: send the GCS link to UDP 127.0.0.1:PORT (default 14550); ArduPilot: serve it as a "
+        "TCP server on 127.0.0.1:PORT (default 5763)",
+    )
+    g.add_argument(
+        "--gcs-bind",
+        default=None,
+        metavar="HOST:PORT",
+        help="PX4: the GCS link's UDP port (default 127.0.0.1:18570)",
+    )
+    g.add_argument("--no-gcs", action="store_true", help="serve no ground-station link")
+
+
+def gcs_socket_of(args):
+    """The second link's SocketSpec of the arguments, or None (--no-gcs)."""
+    from offboard.errors import UserError
+    from sim.gcs_link import default_spec
+    from sim.server_socket import parse_hostport
+
+    port, bind_text = getattr(args, "gcs_port", None), getattr(args, "gcs_bind", None)
+    if getattr(args, "no_gcs", False):
+        if port is not None or bind_text is not None:
+            raise UserError("--no-gcs cannot be given with --gcs-port or --gcs-bind")
+        return None
+    if port is not None and not 1 <= port <= 65535:
+        raise UserError(f"--gcs-port must be 1..65535, got {port}")
+    if bind_text is not None and args.personality != "px4":
+        raise UserError("--gcs-bind is for the px4 personality (ArduPilot's GCS link is a TCP server: --gcs-port)")
+    try:
+        bind = parse_hostport(bind_text) if bind_text is not None else None
+    except ValueError as exc:
+        raise UserError(f"--gcs-bind: {exc}") from None
+    return default_spec(args.personality, port, bind)
 
 
 def _boot(args):
@@ -149,6 +194,7 @@ def options_from_args(args):
         signing_state=signing_state,
         status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
         status_stream=sys.stdout if args.status_interval > 0 else None,
+        gcs_socket=gcs_socket_of(args),
     )
 
 
@@ -190,6 +236,9 @@ def run(args) -> int:
         vehicle.start()
     except OSError as exc:
         raise UserError(f"cannot open {options.server_socket.describe()}: {exc.strerror or exc}") from None
+    if vehicle.gcs is not None:  # before the ready line, which stays as it was
+        gcs = vehicle.gcs
+        print(f"vehicle: {gcs.describe()}" if gcs.served else f"vehicle: no gcs link: {gcs.error}", flush=True)
 
     def on_signal(signum, frame):
         vehicle.stop()

@@ -16,9 +16,11 @@ import sys
 import threading
 import time
 from collections import Counter
+from contextlib import AbstractContextManager
 from typing import Protocol
 
 from sim.clock import Clock, RealTimePacer
+from sim.gcs_link import GcsLink
 from sim.server_socket import ServerSocket
 
 
@@ -29,6 +31,7 @@ class ServedVehicle(Protocol):
     clock: Clock
     server_socket: ServerSocket
     period_s: float
+    gcs: GcsLink | None  # the second link (sim.gcs_link)
 
     @property
     def options(self): ...  # sim.vehicle.VehicleOptions
@@ -39,6 +42,7 @@ class ServedVehicle(Protocol):
     def handle(self, m) -> bool: ...
     def heartbeat_message(self): ...
     def status_line(self) -> str: ...
+    def replying_on(self, link: GcsLink) -> AbstractContextManager[None]: ...
 
 
 class ServeLoop:
@@ -98,19 +102,36 @@ class ServeLoop:
             wait = o.lockstep_idle_s - (now - self._last_setpoint_wall)
         return max(0.0, min(wait, max_wait_s, 1.0 - (now - self._last_heartbeat_wall)))
 
+    def _serve_gcs(self) -> None:
+        """What arrived on the second link, handled and answered on it (sim.gcs_link); its
+        setpoints do not advance lockstep."""
+        v = self.v
+        assert v.gcs is not None
+        link = v.gcs
+        link.socket.pump()
+        for m in link.socket.receive():
+            if self._stop.is_set():
+                return
+            with v.replying_on(link):
+                v.handle(m)
+
     def poll(self, max_wait_s: float = 0.05) -> None:
         """Wait for input or the next due period (at most max_wait_s), then do what is due."""
         v, o, sock = self.v, self.v.options, self.v.server_socket
         wait = self._wait_s(v.clock.monotonic(), max_wait_s)
-        socks = sock.fileno_list()
+        gcs = v.gcs.socket if v.gcs is not None and v.gcs.served else None
+        socks = sock.fileno_list() + (gcs.fileno_list() if gcs is not None else [])
         if socks:
+            writable = [s.fileno_list()[0] for s in (sock, gcs) if s is not None and s.backlog_bytes]
             try:
-                select.select(socks, socks[:1] if sock.backlog_bytes else [], [], wait)
+                select.select(socks, writable, [], wait)
             except (OSError, ValueError):
                 pass
         else:
             time.sleep(wait)
         sock.pump()
+        if gcs is not None:
+            self._serve_gcs()
         for m in sock.receive():
             if self._stop.is_set():  # SIGTERM between periods: stop now, not after the backlog
                 return
@@ -126,6 +147,8 @@ class ServeLoop:
         now = v.clock.monotonic()
         if now - self._last_heartbeat_wall >= 1.0:
             sock.send(v.heartbeat_message())
+            if gcs is not None:
+                gcs.send(v.heartbeat_message())
             self._last_heartbeat_wall = now
         if o.status_stream is not None and now - self._last_status_wall >= o.status_interval_s:
             self._last_status_wall = now

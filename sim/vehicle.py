@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -47,6 +49,8 @@ from sim.closed_loop import identified_inner_loop
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.flight_control import FlightControl
+from sim.gcs_link import GcsLink
+from sim.gcs_link import streams_hz as gcs_streams_hz
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
 from sim.home import Home
@@ -56,7 +60,7 @@ from sim.personality import Behaviour, Decision, Personality
 from sim.personality_ardupilot import ArduPilotPersonality
 from sim.personality_px4 import Px4Personality
 from sim.serve_loop import ServeLoop
-from sim.server_socket import SocketSpec, Transport, vehicle_socket
+from sim.server_socket import ServerSocket, SocketSpec, Transport, vehicle_socket
 from sim.setpoint import ExternalSetpoint
 from sim.streams import AttitudeTargetReport
 
@@ -81,6 +85,7 @@ class VehicleOptions:
     status_interval_s: float = 5.0
     status_stream: object = None  # file for status lines; None = no status lines
     boot: BootParams | None = None  # a cold boot (sim.boot); None: ready at once
+    gcs_socket: SocketSpec | None = None  # the second link, for a ground station (sim.gcs_link); None: none
 
 
 @dataclass(frozen=True)
@@ -193,6 +198,14 @@ def telemetry_snapshot(v: Vehicle, msg_id: int, cache: dict[bool, streams.Snapsh
     return cache[truth]
 
 
+def gcs_link_of(options: VehicleOptions, offboard_defaults_hz: dict[int, float]) -> GcsLink | None:
+    """The second link of the options (sim.gcs_link), or None."""
+    if options.gcs_socket is None:
+        return None
+    defaults = gcs_streams_hz(options.personality, offboard_defaults_hz)
+    return GcsLink(options.gcs_socket, options.sysid, options.compid, defaults, options.signing_key)
+
+
 MAX_HOVER_THRUST_NORM = 0.95  # a multirotor needs thrust above its weight to control (tuned ones hover at ~0.2-0.6)
 
 
@@ -255,7 +268,9 @@ class Vehicle:
         self.airframe = airframe
         self._home = Home(self.vp.home_lat_deg, self.vp.home_lon_deg, self.vp.home_alt_m, sp.home_ned_m)
         self._battery = Battery(self.vp.battery_capacity_mah)
-        self.server_socket = vehicle_socket(options)
+        self.server_socket = vehicle_socket(options)  # the link being served (see replying_on)
+        self.offboard_socket = self.server_socket  # the offboard link's, always
+        self.gcs = gcs_link_of(options, self.personality.default_streams_hz())
         self.handlers = MessageHandlers(self)
         # flight state
         self.step_count = 0
@@ -274,11 +289,15 @@ class Vehicle:
     # ---- lifecycle --------------------------------------------------------------------------
     def start(self) -> Vehicle:
         self.server_socket.start()
+        if self.gcs is not None:
+            self.gcs.start()
         self.loop.started()
         return self
 
     def close(self) -> None:
         self.server_socket.close()
+        if self.gcs is not None:
+            self.gcs.close()
 
     def __enter__(self) -> Vehicle:
         return self.start()
@@ -301,6 +320,19 @@ class Vehicle:
             f"vehicle ready: {self.options.personality} {self.server_socket.describe()}, {timing}, "
             f"sysid {self.options.sysid}{signed}"
         )
+
+    @contextmanager
+    def replying_on(self, link: GcsLink) -> Iterator[None]:
+        """While a message from the GCS link is handled: answers (COMMAND_ACK, PARAM_VALUE, requested
+        messages) go out on that link and stream-rate changes apply to its streams, as each MAVLink
+        channel of an autopilot answers on itself (sim.gcs_link). Everything that writes to
+        `server_socket` / `streams` while handling a message so answers the link it came from."""
+        saved = self.server_socket, self.streams
+        self.server_socket, self.streams = link.socket, link.streams
+        try:
+            yield
+        finally:
+            self.server_socket, self.streams = saved
 
     # ---- what a personality and the streams read (sim.personality.VehicleView) ------------------
     @property
@@ -428,7 +460,18 @@ class Vehicle:
             self.statustext(mav.MAV_SEVERITY_INFO, reason)
 
     def statustext(self, severity: int, text: str) -> None:
-        self.server_socket.send(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        """To every link (an autopilot's STATUSTEXT goes to all its MAVLink channels)."""
+        msg = mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        for sock in self._sockets():
+            sock.send(msg)
+
+    def _sockets(self) -> tuple[ServerSocket, ...]:
+        """The socket being served now, and the other link's when it is served."""
+        gcs = self.gcs
+        if gcs is None or not gcs.served:
+            return (self.server_socket,)
+        other = gcs.socket if self.server_socket is not gcs.socket else self.offboard_socket
+        return (self.server_socket, other)
 
     # ---- stepping ---------------------------------------------------------------------------
     def step(self) -> None:
@@ -479,18 +522,23 @@ class Vehicle:
 
     # ---- telemetry --------------------------------------------------------------------------
     def _send_due(self) -> None:
-        due = self.streams.due(self.time_usec)
+        snaps: dict[bool, streams.Snapshot] = {}
+        self._send_streams(self.server_socket, self.streams, snaps)
+        if self.gcs is not None and self.gcs.served:
+            self._send_streams(self.gcs.socket, self.gcs.streams, snaps)
+
+    def _send_streams(self, sock: ServerSocket, link_streams: streams.Streams, snaps) -> None:
+        """The messages due on one link, from the step's snapshots (shared by both links)."""
+        due = link_streams.due(self.time_usec)
         if not due:
             return
-        snaps: dict[bool, streams.Snapshot] = {}
-        sock = self.server_socket
         sock.begin_batch()
         try:
             for mid in due:
                 msg = streams.build(mid, self, telemetry_snapshot(self, mid, snaps))
                 if msg is not None:
                     sock.send(msg)
-                    if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                    if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is self.offboard_socket:
                         self.loop.heartbeat_sent()
         finally:
             sock.flush()

@@ -5,7 +5,8 @@ runs in its own session so that a Ctrl-C meant for the runner does not kill it f
 
 PX4 personality: the vehicle binds UDP 127.0.0.1:P1 and sends to 127.0.0.1:P2, the runner listens
 on `udpin:127.0.0.1:P2`. ArduPilot: the vehicle is a TCP server on 127.0.0.1:P, the runner connects
-with `tcp:127.0.0.1:P`.
+with `tcp:127.0.0.1:P`. The ground-station link (sim.gcs_link) is off unless `gcs_port` is given
+(0: a free port), so that vehicles started here never share the SITL's fixed GCS ports.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class SimVehicle:
         ready_timeout_s: float = 20.0,
         extra_args: list[str] | None = None,
         udp_target_port: int | None = None,
+        gcs_port: int | None = None,
     ):
         self.personality = personality
         self.config = config
@@ -66,6 +68,8 @@ class SimVehicle:
         self.ready_timeout_s = ready_timeout_s
         self.extra_args = list(extra_args or [])
         self.udp_target_port = udp_target_port  # send to this port instead (a test's proxy)
+        self.gcs_port = gcs_port  # the second link (sim.gcs_link): None none, 0 a free port
+        self.gcs_connect = ""  # how a ground station connects to it (pymavlink), when served
         self.proc: subprocess.Popen | None = None
         self.ready_line = ""
         self.connect = ""
@@ -98,7 +102,21 @@ class SimVehicle:
             self.vehicle_port = free_port(socket.SOCK_STREAM)
             a += ["--tcp", f"{LOOPBACK}:{self.vehicle_port}"]
             self.connect = f"tcp:{LOOPBACK}:{self.vehicle_port}"
-        return a + self.extra_args
+        return a + self._gcs_args() + self.extra_args
+
+    def _gcs_args(self) -> list[str]:
+        """The second link on loopback: PX4 sends to UDP gcs_port from a free port of its own,
+        ArduPilot serves TCP gcs_port; `gcs_connect` is the ground station's connection string."""
+        if self.gcs_port is None:
+            self.gcs_connect = ""
+            return ["--no-gcs"]
+        if self.personality == "px4":
+            port = self.gcs_port or free_port()
+            self.gcs_connect = f"udpin:{LOOPBACK}:{port}"
+            return ["--gcs-port", str(port), "--gcs-bind", f"{LOOPBACK}:0"]
+        port = self.gcs_port or free_port(socket.SOCK_STREAM)
+        self.gcs_connect = f"tcp:{LOOPBACK}:{port}"
+        return ["--gcs-port", str(port)]
 
     def start(self) -> SimVehicle:
         args = self.args()

@@ -64,7 +64,32 @@ def register(sub) -> None:
         action="store_true",
         help="for a simulated vehicle run with --lockstep: be driven by its telemetry",
     )
+    add_gcs_argument(p)
     p.set_defaults(func=run_fly)
+
+
+def add_gcs_argument(p: argparse.ArgumentParser) -> None:
+    """`--gcs URL`: the flight forwarded to a ground station (offboard.link.gcs_forward)."""
+    p.add_argument(
+        "--gcs",
+        metavar="URL",
+        help="forward the vehicle's messages to a ground station at URL (e.g. udpout:127.0.0.1:14550); "
+        "what it sends back is forwarded except what would fly the vehicle beside us (README)",
+    )
+
+
+def gcs_endpoint(args: argparse.Namespace):
+    """The Endpoint of --gcs, or None; a bad one is a UserError."""
+    from offboard.errors import UserError
+    from offboard.link.endpoint import EndpointError, parse_endpoint
+
+    text = getattr(args, "gcs", None)
+    if text is None:
+        return None
+    try:
+        return parse_endpoint(text)
+    except EndpointError as exc:
+        raise UserError(f"--gcs: {exc}") from None
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -125,6 +150,7 @@ def run_fly(args: argparse.Namespace) -> int:
     from offboard.runner import Pacing, RunnerSettings
 
     endpoint, key = link_arguments(args)
+    gcs = gcs_endpoint(args)
     positive(args.duration, "--duration")
     longest_s = config_mod.SCHEMA["scenario"]["duration_s"].maximum
     if args.duration is not None and not args.duration <= longest_s:  # as the config's key (NaN too)
@@ -139,7 +165,9 @@ def run_fly(args: argparse.Namespace) -> int:
         autopilot=args.autopilot,
         baseline=baseline_of(args),
     )
-    result, summary, log_dir = fly(cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet)
+    result, summary, log_dir = fly(
+        cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet, gcs=gcs
+    )
     report(result, summary, log_dir, settings)
     if result.exit_code != 0:
         raise UserError(result.reason, result.exit_code)
@@ -158,10 +186,12 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     extra: dict | None = None,
     extra_fn: Callable[[FlightResult], dict] | None = None,
     producer_factory: ProducerFactory | None = None,
+    gcs: Endpoint | None = None,
 ) -> tuple[FlightResult, dict | None, Path | None]:
     """Fly once and write the records; returns (result, summary, log_dir). extra_fn(result) -> dict
     adds keys to the summary (offboard sim adds the in-process comparison); producer_factory: the
-    runner's (offboard identify --connect flies its excitation with it)."""
+    runner's (offboard identify --connect flies its excitation with it); gcs: forward the flight
+    to this ground station (`--gcs`)."""
     from offboard.flight_log import CSV, TLOG, FlightCsv, FlightDisplay, default_log_dir, write_json, write_records
     from offboard.link.link import Link
     from offboard.runner import Outcome, Runner
@@ -171,6 +201,7 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     root_existed = log_dir.parent.exists()
     check_before_flying(log_dir, json_path, endpoint)
     link = Link(endpoint, signing_key=key, tlog_path=log_dir / TLOG)
+    forward = start_gcs_forward(link, gcs)
     display = FlightDisplay(quiet=quiet)
     try:
         runner = Runner(
@@ -180,6 +211,8 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     finally:
         display.close()
         link.close()
+        if forward is not None:
+            forward.close()
     if result.outcome is Outcome.NO_CONNECTION and link.connection.counters.received == 0 and created:
         shutil.rmtree(log_dir, ignore_errors=True)  # nothing to keep from a wrong address
         if not root_existed:
@@ -189,12 +222,40 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
                 pass
         return result, None, None
     more = dict(extra or {})
+    if forward is not None:
+        more["gcs"] = gcs_summary(forward)
     if extra_fn is not None:
         more.update(extra_fn(result))
     summary = write_records(result, cfg, settings, log_dir, command, more)
     if json_path:
         write_json(summary, json_path)
     return result, summary, log_dir
+
+
+def start_gcs_forward(link, gcs: Endpoint | None):
+    """The forward to `gcs` started and attached to the link (None without one)."""
+    if gcs is None:
+        return None
+    from offboard.link.gcs_forward import GcsForward
+
+    forward = GcsForward(gcs).start()
+    link.forward_to(forward)
+    return forward
+
+
+def gcs_summary(forward) -> dict:
+    """summary.json's `gcs`: where it went, how many messages each way, what was refused."""
+    c = forward.counters
+    return {
+        "url": forward.endpoint.text,
+        "to_gcs": c["to_gcs"],
+        "dropped": c["dropped_queue_full"] + c["dropped_slow_gcs"],
+        "from_gcs": c["from_gcs"],
+        "to_vehicle": c["to_vehicle"],
+        "refused": {k.removeprefix("refused:"): v for k, v in sorted(c.items()) if k.startswith("refused:")},
+        "open_failed": c["open_failed"],
+        "errors": c["gcs_error"],
+    }
 
 
 def check_before_flying(log_dir: Path, json_path: str | None, endpoint: Endpoint | None = None) -> None:

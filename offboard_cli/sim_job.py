@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, report
+from offboard_cli.fly import add_common, add_gcs_argument, baseline_of, check_before_flying, fly, gcs_endpoint, report
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -52,7 +52,29 @@ def register(sub) -> None:
         action="store_false",
         help="the vehicle runs on the wall clock; the runner paces itself at the rate",
     )
+    add_gcs_arguments(p)
     p.set_defaults(func=run_sim)
+
+
+def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
+    """A ground station watching: the runner's forward (--gcs) and the vehicle's own second link."""
+    add_gcs_argument(p)
+    p.add_argument(
+        "--vehicle-gcs-port",
+        type=int,
+        metavar="PORT",
+        help="the vehicle also serves a ground-station link, as the SITLs do: PX4 sends it to UDP "
+        "127.0.0.1:PORT (QGroundControl: 14550), ArduPilot serves it on TCP 127.0.0.1:PORT (5763); 0: a free port",
+    )
+
+
+def vehicle_gcs_port(args: argparse.Namespace) -> int | None:
+    from offboard.errors import UserError
+
+    port = args.vehicle_gcs_port
+    if port is not None and not 0 <= port <= 65535:
+        raise UserError(f"--vehicle-gcs-port must be 0..65535, got {port}")
+    return port
 
 
 def run_sim(args: argparse.Namespace) -> int:
@@ -62,6 +84,7 @@ def run_sim(args: argparse.Namespace) -> int:
     from offboard.runner import Outcome, Pacing, RunnerSettings
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
+    gcs, gcs_port = gcs_endpoint(args), vehicle_gcs_port(args)
     cfg = config_mod.load(args.config, args.preset, barrier_law=not args.baseline)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
@@ -75,6 +98,7 @@ def run_sim(args: argparse.Namespace) -> int:
         spawn="hover",
         lockstep=args.lockstep,
         log_path=f"{args.log_dir}/vehicle.log",
+        gcs_port=gcs_port,
     )
     try:
         try:
@@ -83,6 +107,8 @@ def run_sim(args: argparse.Namespace) -> int:
             raise UserError(str(exc), 2 if exc.exit_code == 2 else 3) from None
         if not args.quiet:
             print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
+            if vehicle.gcs_connect:
+                print(f"offboard sim: the vehicle's ground-station link: {vehicle.gcs_connect}", file=sys.stderr)
         endpoint = parse_endpoint(vehicle.connect)
         extra = {
             "vehicle": {
@@ -90,6 +116,7 @@ def run_sim(args: argparse.Namespace) -> int:
                 "pid": vehicle.pid,
                 "ready": vehicle.ready_line,
                 "connect": vehicle.connect,
+                "gcs_connect": vehicle.gcs_connect or None,
             }
         }
         reference = {}
@@ -111,6 +138,7 @@ def run_sim(args: argparse.Namespace) -> int:
             quiet=args.quiet,
             extra=extra,
             extra_fn=compare,
+            gcs=gcs,
         )
     finally:
         code = vehicle.stop()

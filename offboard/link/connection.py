@@ -101,6 +101,8 @@ class Connection:
         self._t0 = clock()
         self.vehicle_address: tuple[str, int] | None = None  # UDP: pinned by the vehicle's first heartbeat
         self.on_note: Callable[[str], None] | None = None  # one-line notes for the caller's log
+        # every valid message from the vehicle's address, as bytes (a GCS forward: link.gcs_forward)
+        self.on_received: Callable[[bytes], None] | None = None
         self._udp_queue: deque = deque()  # (message, source address) parsed from one datagram
 
     # -- open / close -------------------------------------------------------------------------
@@ -326,6 +328,8 @@ class Connection:
         self.counters.received += 1
         buf = bytes(msg.get_msgbuf())
         self._log(buf)
+        if self.on_received is not None:
+            self.on_received(buf)
         if self.signing_key is None and len(buf) > 2 and buf[0] == 0xFD and buf[2] & mav.MAVLINK_IFLAG_SIGNED:
             self.counters.signed_unchecked += 1
         if kind == "HEARTBEAT":

@@ -25,6 +25,7 @@ from offboard.link.autopilot import Autopilot, HeartbeatInfo
 from offboard.link.commands import Command, CommandClient, CommandResult
 from offboard.link.connection import Connection
 from offboard.link.endpoint import Endpoint
+from offboard.link.gcs_forward import GcsForward, refusal
 from offboard.link.health import MESSAGE_TYPES as HEALTH_MESSAGE_TYPES
 from offboard.link.health import Health
 from offboard.link.params import ParamClient, ParamOutcome, ParamResult
@@ -50,6 +51,7 @@ class Link:
         self.health = Health()  # readiness to arm, estimator resets
         self.connection.subscribe(self.health.handle, *HEALTH_MESSAGE_TYPES)
         self._autopilot: Autopilot | None = None
+        self.gcs: GcsForward | None = None  # the flight forwarded to a ground station (`--gcs`)
 
     @property
     def autopilot(self) -> Autopilot | None:
@@ -79,11 +81,38 @@ class Link:
         """Wait up to timeout_s for data, then handle everything that has arrived; advance command
         and parameter retries and our heartbeat. Returns the number of messages handled."""
         n = self.connection.receive(timeout_s)
+        if self.gcs is not None:
+            self._from_gcs()
         now = self.connection.clock()
         self.commands.tick(now)
         self.params.tick(now)
         self.connection.send_heartbeat_if_due(now)
         return n
+
+    def forward_to(self, gcs: GcsForward) -> None:
+        """From now on every message from the vehicle also goes to `gcs`, and what the GCS sends
+        goes to the vehicle by the forward's rule (offboard.link.gcs_forward), in `poll`."""
+        self.gcs = gcs
+        self.connection.on_received = gcs.from_vehicle
+
+    def _from_gcs(self) -> None:
+        """The GCS's messages since the last poll: forwarded to the vehicle as the GCS sent them, or
+        refused (counted by reason, noted once in the journal)."""
+        gcs, conn = self.gcs, self.connection
+        assert gcs is not None
+        hb = conn.vehicle
+        signed = conn.signing_key is not None
+        for msg in gcs.take_from_gcs():
+            reason = refusal(msg, hb.autopilot if hb is not None else None, signed)
+            if reason:
+                gcs.counters[f"refused:{reason}"] += 1
+                gcs.note_once(f"refused:{reason}", f"gcs: not forwarded to the vehicle: {msg.get_type()} ({reason})")
+            elif conn.is_open:
+                conn.write(bytes(msg.get_msgbuf()))
+                gcs.counters["to_vehicle"] += 1
+        if conn.on_note is not None:
+            for text in gcs.take_notes():
+                conn.on_note(text)
 
     def wait_for(
         self,

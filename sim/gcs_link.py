@@ -14,7 +14,7 @@ state) with its own `Streams`. Both links see the same vehicle: telemetry is bui
 step's state, STATUSTEXT and the wall-clock heartbeat go to both, and every message received on
 the GCS link is handled as on the offboard link, answered on the GCS link (COMMAND_ACK,
 PARAM_VALUE, MESSAGE_INTERVAL, requested messages) and with stream-rate changes applied to the
-GCS link's streams (`Vehicle.replying_on`). One difference: only the offboard link's setpoints
+GCS link's streams (`replying_on`). One difference: only the offboard link's setpoints
 advance lockstep (lockstep is the offboard client's clock; a GCS's setpoint is flown by the same
 rules but does not step time).
 
@@ -24,6 +24,10 @@ it, as PX4 carries on when one MAVLink instance fails to start.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -97,3 +101,25 @@ class GcsLink:
     def send(self, msg) -> None:
         if self.served:
             self.socket.send(msg)
+
+
+class LinkedVehicle(Protocol):
+    """What `replying_on` swaps: the vehicle's link being served and its streams."""
+
+    server_socket: ServerSocket
+    streams: Streams
+
+
+@contextmanager
+def replying_on(v: LinkedVehicle, link: GcsLink) -> Iterator[None]:
+    """While a message from the GCS link is handled: answers (COMMAND_ACK, PARAM_VALUE, requested
+    messages) go out on that link and stream-rate changes apply to its streams, as each MAVLink
+    channel of an autopilot answers on itself. Everything that writes to the vehicle's
+    `server_socket` / `streams` while handling a message so answers the link it came from, the
+    handlers of later features included; STATUSTEXT goes to both links (`vehicle.serving_sockets`)."""
+    saved = v.server_socket, v.streams
+    v.server_socket, v.streams = link.socket, link.streams
+    try:
+        yield
+    finally:
+        v.server_socket, v.streams = saved

@@ -16,12 +16,12 @@ import sys
 import threading
 import time
 from collections import Counter
-from contextlib import AbstractContextManager
 from typing import Protocol
 
 from sim.clock import Clock, RealTimePacer
-from sim.gcs_link import GcsLink
+from sim.gcs_link import GcsLink, replying_on
 from sim.server_socket import ServerSocket
+from sim.streams import Streams
 
 
 class ServedVehicle(Protocol):
@@ -31,6 +31,7 @@ class ServedVehicle(Protocol):
     clock: Clock
     server_socket: ServerSocket
     period_s: float
+    streams: Streams
     gcs: GcsLink | None  # the second link (sim.gcs_link)
 
     @property
@@ -42,7 +43,6 @@ class ServedVehicle(Protocol):
     def handle(self, m) -> bool: ...
     def heartbeat_message(self): ...
     def status_line(self) -> str: ...
-    def replying_on(self, link: GcsLink) -> AbstractContextManager[None]: ...
 
 
 class ServeLoop:
@@ -112,7 +112,7 @@ class ServeLoop:
         for m in link.socket.receive():
             if self._stop.is_set():
                 return
-            with v.replying_on(link):
+            with replying_on(v, link):
                 v.handle(m)
 
     def poll(self, max_wait_s: float = 0.05) -> None:

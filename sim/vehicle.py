@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -268,7 +266,7 @@ class Vehicle:
         self.airframe = airframe
         self._home = Home(self.vp.home_lat_deg, self.vp.home_lon_deg, self.vp.home_alt_m, sp.home_ned_m)
         self._battery = Battery(self.vp.battery_capacity_mah)
-        self.server_socket = vehicle_socket(options)  # the link being served (see replying_on)
+        self.server_socket = vehicle_socket(options)  # the link being served (sim.gcs_link.replying_on)
         self.offboard_socket = self.server_socket  # the offboard link's, always
         self.gcs = gcs_link_of(options, self.personality.default_streams_hz())
         self.handlers = MessageHandlers(self)
@@ -320,19 +318,6 @@ class Vehicle:
             f"vehicle ready: {self.options.personality} {self.server_socket.describe()}, {timing}, "
             f"sysid {self.options.sysid}{signed}"
         )
-
-    @contextmanager
-    def replying_on(self, link: GcsLink) -> Iterator[None]:
-        """While a message from the GCS link is handled: answers (COMMAND_ACK, PARAM_VALUE, requested
-        messages) go out on that link and stream-rate changes apply to its streams, as each MAVLink
-        channel of an autopilot answers on itself (sim.gcs_link). Everything that writes to
-        `server_socket` / `streams` while handling a message so answers the link it came from."""
-        saved = self.server_socket, self.streams
-        self.server_socket, self.streams = link.socket, link.streams
-        try:
-            yield
-        finally:
-            self.server_socket, self.streams = saved
 
     # ---- what a personality and the streams read (sim.personality.VehicleView) ------------------
     @property
@@ -462,16 +447,8 @@ class Vehicle:
     def statustext(self, severity: int, text: str) -> None:
         """To every link (an autopilot's STATUSTEXT goes to all its MAVLink channels)."""
         msg = mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
-        for sock in self._sockets():
+        for sock in serving_sockets(self):
             sock.send(msg)
-
-    def _sockets(self) -> tuple[ServerSocket, ...]:
-        """The socket being served now, and the other link's when it is served."""
-        gcs = self.gcs
-        if gcs is None or not gcs.served:
-            return (self.server_socket,)
-        other = gcs.socket if self.server_socket is not gcs.socket else self.offboard_socket
-        return (self.server_socket, other)
 
     # ---- stepping ---------------------------------------------------------------------------
     def step(self) -> None:
@@ -523,25 +500,9 @@ class Vehicle:
     # ---- telemetry --------------------------------------------------------------------------
     def _send_due(self) -> None:
         snaps: dict[bool, streams.Snapshot] = {}
-        self._send_streams(self.server_socket, self.streams, snaps)
+        send_streams(self, self.server_socket, self.streams, snaps)
         if self.gcs is not None and self.gcs.served:
-            self._send_streams(self.gcs.socket, self.gcs.streams, snaps)
-
-    def _send_streams(self, sock: ServerSocket, link_streams: streams.Streams, snaps) -> None:
-        """The messages due on one link, from the step's snapshots (shared by both links)."""
-        due = link_streams.due(self.time_usec)
-        if not due:
-            return
-        sock.begin_batch()
-        try:
-            for mid in due:
-                msg = streams.build(mid, self, telemetry_snapshot(self, mid, snaps))
-                if msg is not None:
-                    sock.send(msg)
-                    if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is self.offboard_socket:
-                        self.loop.heartbeat_sent()
-        finally:
-            sock.flush()
+            send_streams(self, self.gcs.socket, self.gcs.streams, snaps)
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now (REQUEST_MESSAGE); False when this vehicle cannot build it."""
@@ -574,3 +535,30 @@ class Vehicle:
             f"{'landed' if self.landed else 'in air'} pos_ned=({n:.2f}, {e:.2f}, {d:.2f}) m "
             f"rx={self.server_socket.counters['received']} rejected={bad}"
         )
+
+
+def send_streams(v: Vehicle, sock: ServerSocket, link_streams: streams.Streams, snaps) -> None:
+    """The messages due on one link (the offboard one, or the GCS link with its own rates), built
+    from the step's snapshots, which both links share."""
+    due = link_streams.due(v.time_usec)
+    if not due:
+        return
+    sock.begin_batch()
+    try:
+        for mid in due:
+            msg = streams.build(mid, v, telemetry_snapshot(v, mid, snaps))
+            if msg is not None:
+                sock.send(msg)
+                if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is v.offboard_socket:
+                    v.loop.heartbeat_sent()
+    finally:
+        sock.flush()
+
+
+def serving_sockets(v: Vehicle) -> tuple[ServerSocket, ...]:
+    """The socket being served now (sim.gcs_link.replying_on), and the other link's when served."""
+    gcs = v.gcs
+    if gcs is None or not gcs.served:
+        return (v.server_socket,)
+    other = gcs.socket if v.server_socket is not gcs.socket else v.offboard_socket
+    return (v.server_socket, other)

@@ -148,6 +148,8 @@ class SimVehicle:
         while True:
             text = out_path.read_text(errors="replace")
             for line in text.splitlines():
+                if line.startswith("vehicle: no gcs link:"):
+                    self.gcs_connect = ""  # its port was busy: the vehicle serves without it
                 if line.startswith("vehicle ready:"):
                     self.ready_line = line
                     return self

@@ -1,0 +1,497 @@
+"""A ground station watching (issue 11, item 5): the simulated vehicle's second link, as the SITLs
+serve one (PX4: UDP to the GCS port with the normal-mode streams; ArduPilot: a second TCP port,
+its own channel and stream rates), and the runner's `--gcs URL` forward with its rule for what the
+GCS may send back. Loopback only, free ports; every process is stopped by its PID.
+
+The flights are `offboard sim` run in this process (`offboard_cli.main`) on a 15 s scenario, with
+the figures' plotting switched off to keep the suite's time: the plots are not what is tested.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from runner_support import write_config
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from offboard.link.endpoint import parse_endpoint
+from offboard.link.gcs_forward import GcsForward, refusal
+from offboard.link.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, CopterMode, Px4AutoSubMode, Px4MainMode
+from offboard_cli import main
+from sim.gcs_link import PX4_GCS_STREAMS_HZ
+from sim.personality_ardupilot import ArduPilotPersonality
+from sim.server_socket import SocketSpec, Transport
+from sim.testing import CLIENT_COMPID, CLIENT_SYSID, config_with, free_port
+from sim.vehicle import Vehicle, VehicleOptions
+
+pytestmark = pytest.mark.timeout(120)
+LOOPBACK = "127.0.0.1"
+SCENARIO_S = 15.0
+_codec = mav.MAVLink(None, CLIENT_SYSID, CLIENT_COMPID)
+
+
+def _msg(m):
+    """A message packed and parsed back, as the forward receives it from a GCS."""
+    buf = m.pack(_codec)
+    return mav.MAVLink(None).parse_char(buf)
+
+
+def _command(command: int, *params: float):
+    p = list(params) + [0.0] * (7 - len(params))
+    return _msg(mav.MAVLink_command_long_message(1, 1, command, 0, *p))
+
+
+# ---- the forward's rule -----------------------------------------------------------------------------
+
+PX4, AP = mav.MAV_AUTOPILOT_PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+_LAND_MAIN, _LAND_SUB = int(Px4MainMode.AUTO), int(Px4AutoSubMode.LAND)
+_OWN = "mode into the runner's"
+FENCE = mav.MAV_MISSION_TYPE_FENCE
+_DO_SET_MODE = mav.MAV_CMD_DO_SET_MODE
+
+
+def _set_mode(custom_mode: int):
+    return _msg(mav.MAVLink_set_mode_message(1, 1, custom_mode))
+
+
+_ATTITUDE_SETPOINT = mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.5)
+
+
+@pytest.mark.parametrize(
+    "name, msg, autopilot, expected",
+    [
+        ("gcs heartbeat", _msg(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)), PX4, "heartbeat"),
+        ("attitude setpoint", _msg(_ATTITUDE_SETPOINT), PX4, "setpoint"),
+        ("sticks", _msg(mav.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0)), PX4, "setpoint"),
+        ("data streams", _msg(mav.MAVLink_request_data_stream_message(1, 1, 0, 4, 1)), AP, "stream rate"),
+        ("message interval", _command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 250000), PX4, "stream rate"),
+        ("param set", _msg(mav.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 5.0, 9)), PX4, "parameter set"),
+        ("arm", _command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), PX4, "arm"),
+        ("take-off", _command(mav.MAV_CMD_NAV_TAKEOFF), AP, "take-off"),
+        ("PX4 into OFFBOARD", _command(_DO_SET_MODE, 1, int(Px4MainMode.OFFBOARD)), PX4, _OWN),
+        ("PX4 SET_MODE OFFBOARD", _set_mode(PX4_OFFBOARD), PX4, _OWN),
+        ("ArduPilot into GUIDED", _command(_DO_SET_MODE, 1, int(CopterMode.GUIDED)), AP, _OWN),
+        ("ArduPilot SET_MODE GUIDED_NOGPS", _set_mode(int(CopterMode.GUIDED_NOGPS)), AP, _OWN),
+        ("unknown autopilot into OFFBOARD", _set_mode(PX4_OFFBOARD), None, _OWN),
+        (
+            "fence upload",
+            _msg(mav.MAVLink_mission_count_message(1, 1, 4, mav.MAV_MISSION_TYPE_FENCE)),
+            PX4,
+            "mission write",
+        ),
+        # forwarded: the GCS's takeovers and reads
+        ("PX4 to Land", _command(_DO_SET_MODE, 1, _LAND_MAIN, _LAND_SUB), PX4, ""),
+        ("PX4 SET_MODE Hold", _set_mode(PX4_HOLD), PX4, ""),
+        ("ArduPilot to LAND", _command(_DO_SET_MODE, 1, int(CopterMode.LAND)), AP, ""),
+        ("ArduPilot SET_MODE BRAKE", _set_mode(int(CopterMode.BRAKE)), AP, ""),
+        ("land", _command(mav.MAV_CMD_NAV_LAND), PX4, ""),
+        ("return to launch", _command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), AP, ""),
+        ("disarm", _command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0), PX4, ""),
+        ("request a message", _command(mav.MAV_CMD_REQUEST_MESSAGE, 148), PX4, ""),
+        ("parameter list", _msg(mav.MAVLink_param_request_list_message(1, 1)), AP, ""),
+        ("parameter read", _msg(mav.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1)), PX4, ""),
+        ("mission download", _msg(mav.MAVLink_mission_request_list_message(1, 1, 0)), PX4, ""),
+    ],
+)
+def test_what_a_gcs_may_send_to_the_vehicle_through_the_runner(name, msg, autopilot, expected):
+    assert msg is not None, name
+    assert refusal(msg, autopilot) == expected, name
+
+
+def test_ardupilot_mode_numbers_are_not_read_as_px4_ones():
+    """ArduPilot LAND is 9, whose PX4 reading would be main mode 0: only the vehicle's own
+    autopilot's meaning counts once its heartbeat is known (and PX4 Land is never GUIDED)."""
+    assert refusal(_command(mav.MAV_CMD_DO_SET_MODE, 1, int(CopterMode.LAND)), AP) == ""
+    assert refusal(_msg(mav.MAVLink_set_mode_message(1, 1, PX4_LAND)), PX4) == ""
+    assert refusal(_msg(mav.MAVLink_set_mode_message(1, 1, int(CopterMode.GUIDED))), PX4) == ""
+
+
+def test_nothing_from_the_gcs_reaches_a_signed_vehicle():
+    for msg in (_msg(mav.MAVLink_param_request_list_message(1, 1)), _command(mav.MAV_CMD_NAV_LAND)):
+        assert refusal(msg, PX4, signed=True) == "signed link"
+
+
+# ---- the forward never waits for its GCS -----------------------------------------------------------
+
+
+def _frame(i: int) -> bytes:
+    return mav.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav.MAVLink(None, 1, 1))
+
+
+# The runner's side is a deque append; its worst single call still includes the host's stalls and
+# the GIL's switch interval (5 ms) while the forward's thread runs Python: far below a TCP connect's
+# timeout or a full socket's wait, which is what these bounds are to catch.
+WORST_CALL_S = 0.05
+
+
+def _push(forward: GcsForward, n: int) -> float:
+    """Seconds the runner's side takes to hand n frames to the forward (its worst single call)."""
+    worst = 0.0
+    frame = _frame(0)
+    for _ in range(n):
+        t0 = time.perf_counter()
+        forward.from_vehicle(frame)
+        worst = max(worst, time.perf_counter() - t0)
+    return worst
+
+
+def test_an_unreachable_gcs_never_holds_the_runner():
+    port = free_port(socket.SOCK_STREAM)  # nothing listens there: connection refused
+    forward = GcsForward(parse_endpoint(f"tcp:{LOOPBACK}:{port}"), reopen_s=0.1).start()
+    try:
+        t0 = time.perf_counter()
+        worst = _push(forward, 20000)
+        assert time.perf_counter() - t0 < 0.5
+        time.sleep(0.4)
+        assert forward.counters["open_failed"] >= 2  # and it keeps trying
+        notes = forward.take_notes()
+        assert len(notes) == 1 and "cannot open it" in notes[0], notes
+    finally:
+        t0 = time.perf_counter()
+        forward.close()
+        assert time.perf_counter() - t0 < 1.5
+    assert worst < WORST_CALL_S, worst
+
+
+def test_a_gcs_that_stops_reading_loses_frames_not_the_runners_time():
+    """A TCP GCS that accepts and never reads: the kernel's buffers fill, the forward's backlog
+    fills, whole frames are dropped and counted; the runner's side never waits."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind((LOOPBACK, 0))
+    server.listen(1)
+    forward = GcsForward(parse_endpoint(f"tcp:{LOOPBACK}:{server.getsockname()[1]}"), queue_messages=5000).start()
+    try:
+        conn, _ = server.accept()
+        conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        worst = 0.0
+        for _ in range(60):  # 60 x 5000 frames of 39 bytes: ~12 MB, far beyond every buffer
+            worst = max(worst, _push(forward, 5000))
+            time.sleep(0.005)
+        time.sleep(0.3)
+        c = forward.counters
+        assert c["dropped_slow_gcs"] + c["dropped_queue_full"] > 0, c
+        assert worst < WORST_CALL_S, worst
+        # and what did arrive are whole frames: the GCS's parser finds no broken one
+        conn.setblocking(False)
+        parser, good, bad = mav.MAVLink(None), 0, 0
+        parser.robust_parsing = True
+        try:
+            for _ in range(200):
+                data = conn.recv(65536)
+                for m in parser.parse_buffer(data) or ():
+                    bad, good = bad + (m.get_type() == "BAD_DATA"), good + (m.get_type() == "ATTITUDE")
+        except BlockingIOError:
+            pass
+        assert good > 0 and bad == 0, (good, bad)
+        conn.close()
+    finally:
+        forward.close()
+        server.close()
+
+
+# ---- the vehicle's second link: its own channel ----------------------------------------------------
+
+
+class _Served:
+    """A vehicle in a thread with a GCS link (loopback, free ports)."""
+
+    def __init__(self, personality: str, offboard: SocketSpec, gcs: SocketSpec):
+        opts = VehicleOptions(personality=personality, spawn="hover", server_socket=offboard, gcs_socket=gcs)
+        self.vehicle = Vehicle(config_with(), opts)
+
+    def __enter__(self):
+        self.vehicle.start()
+        self.thread = threading.Thread(target=self.vehicle.serve, daemon=True)
+        self.thread.start()
+        return self.vehicle
+
+    def __exit__(self, *exc):
+        self.vehicle.stop()
+        self.thread.join(5.0)
+        self.vehicle.close()
+
+
+def _collect(conn, seconds: float) -> Counter:
+    seen: Counter = Counter()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        m = conn.recv_match(blocking=True, timeout=0.05)
+        if m is not None:
+            seen[m.get_type()] += 1
+    return seen
+
+
+def _tcp_client(port: int):
+    return mavutil.mavlink_connection(
+        f"tcp:{LOOPBACK}:{port}", source_system=CLIENT_SYSID, source_component=CLIENT_COMPID, retries=20
+    )
+
+
+def test_ardupilot_second_port_is_its_own_channel_with_its_own_stream_rates():
+    """The GCS asks for every stream at 4 Hz on its port: it gets them, the offboard port keeps
+    its own (only HEARTBEAT until its client asks); answers go to the port that asked, STATUSTEXT
+    to both."""
+    offboard = SocketSpec(Transport.TCP, (LOOPBACK, 0))
+    gcs_port = free_port(socket.SOCK_STREAM)
+    with _Served("ardupilot", offboard, SocketSpec(Transport.TCP, (LOOPBACK, gcs_port))) as v:
+        assert v.gcs is not None and v.gcs.served
+        runner, gcs = _tcp_client(v.server_socket.bound[1]), _tcp_client(gcs_port)
+        try:
+            assert runner.wait_heartbeat(timeout=5) and gcs.wait_heartbeat(timeout=5)  # both ports' clients accepted
+            gcs.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_ALL, 4, 1)
+            gcs.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0)  # HOME_POSITION
+            disarm = mav.MAV_CMD_COMPONENT_ARM_DISARM
+            gcs.mav.command_long_send(1, 1, disarm, 0, 0, 0, 0, 0, 0, 0, 0)  # in the air: refused, with a text
+            seen_gcs, seen_runner = _collect(gcs, 1.0), _collect(runner, 0.2)
+        finally:
+            runner.close()
+            gcs.close()
+    assert 3 <= seen_gcs["LOCAL_POSITION_NED"] <= 6 and 3 <= seen_gcs["ATTITUDE"] <= 6, seen_gcs  # 4 Hz x 1 s
+    assert seen_gcs["COMMAND_ACK"] == 2 and seen_gcs["HOME_POSITION"] >= 1, seen_gcs
+    assert seen_gcs["STATUSTEXT"] >= 1 and seen_runner["STATUSTEXT"] >= 1  # the refusal's text: both ports
+    assert set(seen_runner) <= {"HEARTBEAT", "STATUSTEXT"}, seen_runner  # no streams, no ACKs on the runner's
+
+
+def test_px4_gcs_link_streams_the_normal_mode_set_and_answers_on_itself():
+    """PX4: the GCS link sends to the GCS's port with PX4's normal-mode rates (ATTITUDE 15 Hz, not
+    the offboard link's 100); a SET_MESSAGE_INTERVAL there changes that link only."""
+    runner = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:0", source_system=245, source_component=191)
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:0", source_system=CLIENT_SYSID, source_component=CLIENT_COMPID)
+    offboard = SocketSpec(Transport.UDP, (LOOPBACK, 0), (LOOPBACK, runner.port.getsockname()[1]))
+    gcs_spec = SocketSpec(Transport.UDP, (LOOPBACK, 0), (LOOPBACK, gcs.port.getsockname()[1]))
+    try:
+        with _Served("px4", offboard, gcs_spec) as v:
+            assert v.gcs is not None and v.gcs.served
+            seen = _collect(gcs, 1.2)
+            assert 14 <= seen["ATTITUDE"] <= 22 and 4 <= seen["GLOBAL_POSITION_INT"] <= 8, seen  # 15 and 5 Hz
+            assert "ODOMETRY" not in seen and seen["HEARTBEAT"] >= 1
+            assert set(seen) <= {mav.mavlink_map[mid].msgname for mid in PX4_GCS_STREAMS_HZ}, seen
+            gcs.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, -1, 0, 0, 0, 0, 0)  # ATTITUDE off
+            gcs.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
+            seen_gcs, seen_runner = _collect(gcs, 0.6), _collect(runner, 0.3)
+    finally:
+        runner.close()
+        gcs.close()
+    assert seen_gcs["COMMAND_ACK"] == 1 and seen_gcs["PARAM_VALUE"] == 1, seen_gcs
+    assert seen_gcs["ATTITUDE"] <= 1 and seen_gcs["GLOBAL_POSITION_INT"] >= 2, seen_gcs
+    assert seen_runner["ATTITUDE"] >= 15 and "PARAM_VALUE" not in seen_runner and "COMMAND_ACK" not in seen_runner
+
+
+# ---- during an `offboard sim` flight ---------------------------------------------------------------
+
+
+@pytest.fixture
+def sim(tmp_path, monkeypatch):
+    """`offboard sim` in this process on a 15 s scenario, plots off; returns its summary."""
+    monkeypatch.setattr("offboard.plots.write_plots", lambda *a, **k: [])
+    cfg = write_config(tmp_path / "short.toml", scenario={"duration_s": SCENARIO_S})
+    runs = iter(range(100))
+
+    def run(*args: str) -> dict:
+        n = next(runs)
+        out = tmp_path / f"run{n}.json"
+        log_dir = str(tmp_path / f"run{n}")
+        code = main(["sim", "--config", str(cfg), "--quiet", "--log-dir", log_dir, "--json", str(out), *args])
+        doc = json.loads(out.read_text())
+        assert code == 0 and doc["outcome"] == "completed", (code, doc.get("reason"))
+        return doc
+
+    return run
+
+
+class Watcher(threading.Thread):
+    """A pymavlink GCS on the vehicle's second link: what it sees while the vehicle is armed in
+    OFFBOARD, and one parameter read during the flight."""
+
+    def __init__(self, url: str, param: bytes, flying_modes: set[int]):
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(url, source_system=CLIENT_SYSID, source_component=CLIENT_COMPID)
+        self.param, self.flying_modes = param, flying_modes
+        self.flying = False
+        self.seen_flying: Counter = Counter()
+        self.boot_ms: list[int] = []  # time_boot_ms of ATTITUDE while flying
+        self.param_value = None
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        asked = False
+        while not self.done.is_set():
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            kind = m.get_type()
+            if kind == "HEARTBEAT" and m.get_srcSystem() == 1:
+                self.flying = m.custom_mode in self.flying_modes and bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+                if self.flying and not asked:
+                    self.conn.mav.param_request_read_send(1, 1, self.param, -1)
+                    asked = True
+            if kind == "PARAM_VALUE" and m.param_id == self.param.decode():
+                self.param_value = m.param_value
+            if self.flying:
+                self.seen_flying[kind] += 1
+                if kind == "ATTITUDE":
+                    self.boot_ms.append(m.time_boot_ms)
+
+    def stop(self) -> None:
+        self.done.set()
+        self.join(5.0)
+        self.conn.close()
+
+
+class Listener(threading.Thread):
+    """A GCS at the runner's --gcs udpout address: counts the vehicle's messages, sends a heartbeat,
+    a setpoint (to be refused) and a parameter request (to be forwarded), then goes away."""
+
+    def __init__(self, port: int, leave_after: int):
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, port))
+        self.leave_after = leave_after
+        self.seen: Counter = Counter()
+        self.left = threading.Event()
+
+    def run(self) -> None:
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        codec = mav.MAVLink(None, CLIENT_SYSID, CLIENT_COMPID)
+        sent = False
+        while sum(self.seen.values()) < self.leave_after:
+            if not select.select([self.sock], [], [], 5.0)[0]:
+                break
+            data, runner_addr = self.sock.recvfrom(65535)
+            for m in parser.parse_buffer(data) or ():
+                self.seen[m.get_type()] += 1
+            if not sent and self.seen["HEARTBEAT"]:
+                for out in (
+                    mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
+                    mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.0),
+                    mav.MAVLink_param_request_read_message(1, 1, b"MPC_THR_HOVER", -1),
+                ):
+                    self.sock.sendto(out.pack(codec), runner_addr)
+                sent = True
+        self.sock.close()  # the GCS goes away in the middle of the flight
+        self.left.set()
+
+
+def _assert_same_flight(a: dict, b: dict) -> None:
+    """Two lockstep flights of the same scenario agree within the start-up race's spread (README,
+    the main job: a flight starts after 0, 1 or 2 s of the vehicle's own hold, which moves the
+    errors by ~0.01 mm); a GCS that fought the runner (a second controller's setpoints, or its
+    telemetry cut to a GCS's 4 Hz) would move them by far more, or end the flight in a failsafe."""
+    ma, mb = a["metrics"], b["metrics"]
+    assert not ma["bound_violation"] and not mb["bound_violation"]
+    for key in ("steady_state_error_m", "max_abs_position_m"):
+        for axis in range(3):  # magnitudes: the largest error of a 5 s window may take either sign
+            assert abs(abs(ma[key][axis]) - abs(mb[key][axis])) < 5e-5, (key, axis, ma[key], mb[key])
+    assert abs(ma["rms_position_error_m"] - mb["rms_position_error_m"]) < 2e-5
+    assert a["scenario_cycles"] == b["scenario_cycles"]
+
+
+def test_a_ground_station_watches_an_offboard_sim_flight_on_both_paths(sim):
+    """PX4: a pymavlink GCS on the vehicle's second link sees heartbeats, position and attitude at
+    the GCS rates during the flight and reads a parameter; the runner's --gcs forward delivers
+    the vehicle's telemetry to a UDP listener, refuses its heartbeat and setpoint, forwards its
+    parameter request; the listener then goes away mid-flight; the flight is the same as one
+    with nobody watching."""
+    gcs_port, forward_port = free_port(), free_port()
+    watcher = Watcher(f"udpin:{LOOPBACK}:{gcs_port}", b"COM_OF_LOSS_T", {PX4_OFFBOARD})
+    listener = Listener(forward_port, leave_after=3000)
+    watcher.start()
+    listener.start()
+    try:
+        watched = sim("--vehicle-gcs-port", str(gcs_port), "--gcs", f"udpout:{LOOPBACK}:{forward_port}")
+    finally:
+        watcher.stop()
+        listener.join(5.0)
+    plain = sim()
+    # the vehicle's second link, during the flight
+    seen = watcher.seen_flying
+    assert seen["HEARTBEAT"] >= 5 and seen["GLOBAL_POSITION_INT"] >= 40 and seen["LOCAL_POSITION_NED"] >= 5, seen
+    span_s = (watcher.boot_ms[-1] - watcher.boot_ms[0]) / 1000.0
+    assert span_s >= SCENARIO_S - 2, span_s  # it watched the whole flight
+    assert 12.0 <= len(watcher.boot_ms) / span_s <= 18.0  # PX4 normal mode's 15 Hz, not the offboard 100 Hz
+    assert watcher.param_value == pytest.approx(1.0)  # COM_OF_LOSS_T, read over the second link
+    # the runner's forward
+    assert listener.left.is_set() and listener.seen["ODOMETRY"] >= 500 and listener.seen["HEARTBEAT"] >= 1
+    g = watched["gcs"]
+    assert g["to_gcs"] > listener.seen["ODOMETRY"] and g["errors"] == 0
+    assert g["refused"] == {"heartbeat": 1, "setpoint": 1} and g["to_vehicle"] == 1, g
+    assert watched["vehicle"]["gcs_connect"] == f"udpin:{LOOPBACK}:{gcs_port}"
+    _assert_same_flight(watched, plain)
+
+
+def _mavproxy_class():
+    from test_vehicle_mavproxy import MAVPROXY, MavProxy
+
+    return MAVPROXY, MavProxy
+
+
+@pytest.mark.slow  # MAVProxy's start and parameter download take seconds: a 50 s lockstep flight in a process
+@pytest.mark.timeout(200)
+def test_mavproxy_on_the_ardupilot_second_port_during_an_offboard_sim_flight(tmp_path):
+    """MAVProxy on SERIAL2's port while the runner flies on SERIAL0's: it downloads the parameters
+    and asks for its streams at 4 Hz (REQUEST_DATA_STREAM) on its own channel, and watches the
+    flight; the runner's telemetry keeps its own rates and the flight its figures."""
+    path, MavProxy = _mavproxy_class()
+    if path is None:
+        pytest.skip("MAVProxy not installed (pip install -e '.[interop]')")
+    port = free_port(socket.SOCK_STREAM)
+    state = tmp_path / "mavproxy"
+    state.mkdir()
+    args = ["sim", "--personality", "ardupilot", "--vehicle-gcs-port", str(port), "--json", "ap.json"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "offboard_cli", *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    mp = None
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline().decode()  # the vehicle is ready: the runner connects, MAVProxy too
+        assert "vehicle ready" in line, line
+        mp = MavProxy(f"tcp:{LOOPBACK}:{port}", state)
+        out, err = proc.communicate(timeout=150)
+        assert proc.returncode == 0, err.decode()[-2000:]
+        n = len(ArduPilotPersonality().param_specs(1, 0.4))
+        assert mp.wait_for(f"Received {n} parameters", 10.0), "".join(mp.lines)
+    finally:
+        if mp is not None:
+            mp.stop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    doc = json.loads((tmp_path / "ap.json").read_text())
+    assert doc["autopilot"] == "ArduPilot" and doc["outcome"] == "completed"
+    for key in ("steady_state_error_m", "max_abs_position_m"):
+        for axis in range(3):
+            assert abs(doc["metrics"][key][axis] - doc["in_process"][key][axis]) < 1e-4, (key, axis)
+    # MAVProxy's own log: what it saw of the flight, at the rate it asked for on its channel
+    boot_ms = _flying_position_times(state / "mav.tlog", {int(CopterMode.GUIDED), int(CopterMode.GUIDED_NOGPS)})
+    span_s = (boot_ms[-1] - boot_ms[0]) / 1000.0
+    assert span_s >= 10.0, span_s  # sim time: only the lockstep flight moves it this fast
+    assert 3.0 <= len(boot_ms) / span_s <= 5.0, (len(boot_ms), span_s)  # MAVProxy's 4 Hz
+
+
+def _flying_position_times(tlog: Path, flying_modes: set[int]) -> list[int]:
+    """time_boot_ms of the LOCAL_POSITION_NED a tlog holds while the vehicle was armed in a mode of
+    flying_modes."""
+    log = mavutil.mavlink_connection(str(tlog))
+    flying, out = False, []
+    while (m := log.recv_match()) is not None:
+        if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+            flying = m.custom_mode in flying_modes and bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif m.get_type() == "LOCAL_POSITION_NED" and flying:
+            out.append(m.time_boot_ms)
+    log.close()
+    return out

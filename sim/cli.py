@@ -236,9 +236,10 @@ def run(args) -> int:
         vehicle.start()
     except OSError as exc:
         raise UserError(f"cannot open {options.server_socket.describe()}: {exc.strerror or exc}") from None
-    if vehicle.gcs is not None:  # before the ready line, which stays as it was
+    if vehicle.gcs is not None:  # on stderr, as the notes: stdout's first line stays the ready line
         gcs = vehicle.gcs
-        print(f"vehicle: {gcs.describe()}" if gcs.served else f"vehicle: no gcs link: {gcs.error}", flush=True)
+        note = f"vehicle: {gcs.describe()}" if gcs.served else f"vehicle: no gcs link: {gcs.error}"
+        print(note, file=sys.stderr, flush=True)
 
     def on_signal(signum, frame):
         vehicle.stop()

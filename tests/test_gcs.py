@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from collections import Counter
 from pathlib import Path
 
@@ -296,7 +297,8 @@ def test_px4_gcs_link_streams_the_normal_mode_set_and_answers_on_itself():
 @pytest.fixture
 def sim(tmp_path, monkeypatch):
     """`offboard sim` in this process on a 15 s scenario, plots off; returns its summary."""
-    monkeypatch.setattr("offboard.plots.write_plots", lambda *a, **k: [])
+    # the figures are not what is tested: a stand-in module, so that matplotlib is not even imported
+    monkeypatch.setitem(sys.modules, "offboard.plots", types.SimpleNamespace(write_plots=lambda *a, **k: []))
     cfg = write_config(tmp_path / "short.toml", scenario={"duration_s": SCENARIO_S})
     runs = iter(range(100))
 

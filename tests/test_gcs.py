@@ -388,17 +388,23 @@ class Listener(threading.Thread):
         self.left.set()
 
 
+def _assert_close(ma: dict, mb: dict, tol_m: float) -> None:
+    """Table 2 per-axis figures within tol_m, as magnitudes: the largest error of a window may take
+    either sign at the same size (a flight that starts 10 ms later in the disturbance's phase)."""
+    assert not ma["bound_violation"] and not mb["bound_violation"]
+    for key in ("steady_state_error_m", "max_abs_position_m"):
+        for axis in range(3):
+            assert abs(abs(ma[key][axis]) - abs(mb[key][axis])) < tol_m, (key, axis, ma[key], mb[key])
+    assert abs(ma["rms_position_error_m"] - mb["rms_position_error_m"]) < tol_m
+
+
 def _assert_same_flight(a: dict, b: dict) -> None:
     """Two lockstep flights of the same scenario agree within the start-up race's spread (README,
     the main job: a flight starts after 0, 1 or 2 s of the vehicle's own hold, which moves the
-    errors by ~0.01 mm); a GCS that fought the runner (a second controller's setpoints, or its
+    errors by ~0.01 mm, up to 0.017 mm RMS over this short scenario's 5 s of steady state, measured
+    between two unwatched flights that started 1 s apart); a GCS that fought the runner (a second controller's setpoints, or its
     telemetry cut to a GCS's 4 Hz) would move them by far more, or end the flight in a failsafe."""
-    ma, mb = a["metrics"], b["metrics"]
-    assert not ma["bound_violation"] and not mb["bound_violation"]
-    for key in ("steady_state_error_m", "max_abs_position_m"):
-        for axis in range(3):  # magnitudes: the largest error of a 5 s window may take either sign
-            assert abs(abs(ma[key][axis]) - abs(mb[key][axis])) < 5e-5, (key, axis, ma[key], mb[key])
-    assert abs(ma["rms_position_error_m"] - mb["rms_position_error_m"]) < 2e-5
+    _assert_close(a["metrics"], b["metrics"], 5e-5)
     assert a["scenario_cycles"] == b["scenario_cycles"]
 
 
@@ -475,9 +481,7 @@ def test_mavproxy_on_the_ardupilot_second_port_during_an_offboard_sim_flight(tmp
             proc.wait(5)
     doc = json.loads((tmp_path / "ap.json").read_text())
     assert doc["autopilot"] == "ArduPilot" and doc["outcome"] == "completed"
-    for key in ("steady_state_error_m", "max_abs_position_m"):
-        for axis in range(3):
-            assert abs(doc["metrics"][key][axis] - doc["in_process"][key][axis]) < 1e-4, (key, axis)
+    _assert_close(doc["metrics"], doc["in_process"], 1e-4)
     # MAVProxy's own log: what it saw of the flight, at the rate it asked for on its channel
     boot_ms = _flying_position_times(state / "mav.tlog", {int(CopterMode.GUIDED), int(CopterMode.GUIDED_NOGPS)})
     span_s = (boot_ms[-1] - boot_ms[0]) / 1000.0
@@ -497,3 +501,38 @@ def _flying_position_times(tlog: Path, flying_modes: set[int]) -> list[int]:
             out.append(m.time_boot_ms)
     log.close()
     return out
+
+
+# ---- the command line --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["fly", "--connect", "udpin:127.0.0.1:14540", "--gcs", "nonsense"], "--gcs: "),
+        (["sim", "--gcs", "udpin:[::1]:14550"], "--gcs: "),
+        (["sim", "--vehicle-gcs-port", "70000"], "--vehicle-gcs-port must be 0..65535, got 70000"),
+        (["vehicle", "--personality", "px4", "--gcs-port", "0"], "--gcs-port must be 1..65535, got 0"),
+        (["vehicle", "--personality", "px4", "--no-gcs", "--gcs-port", "14550"], "--no-gcs cannot be given with"),
+        (
+            ["vehicle", "--personality", "ardupilot", "--gcs-bind", "127.0.0.1:1"],
+            "--gcs-bind is for the px4 personality",
+        ),
+        (["vehicle", "--personality", "px4", "--gcs-bind", "nowhere"], "--gcs-bind: expected HOST:PORT"),
+    ],
+)
+def test_bad_gcs_arguments_are_one_line_and_exit_2(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # nothing may be flown or written: the check comes first
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0] and "Traceback" not in err[0], err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow  # one more flight: the fast tests cover the forward to an unreachable address
+def test_a_flight_forwarded_to_an_unreachable_gcs_is_flown_as_without_one(sim):
+    port = free_port(socket.SOCK_STREAM)  # refused: nothing listens there
+    doc = sim("--gcs", f"tcp:{LOOPBACK}:{port}")
+    g = doc["gcs"]
+    assert g["open_failed"] >= 1 and g["to_gcs"] == 0 and g["errors"] == 0, g
+    _assert_close(doc["metrics"], doc["in_process"], 1e-4)

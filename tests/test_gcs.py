@@ -400,10 +400,11 @@ def _assert_close(ma: dict, mb: dict, tol_m: float) -> None:
 
 def _assert_same_flight(a: dict, b: dict) -> None:
     """Two lockstep flights of the same scenario agree within the start-up race's spread (README,
-    the main job: a flight starts after 0, 1 or 2 s of the vehicle's own hold, which moves the
-    errors by ~0.01 mm, up to 0.017 mm RMS over this short scenario's 5 s of steady state, measured
-    between two unwatched flights that started 1 s apart); a GCS that fought the runner (a second controller's setpoints, or its
-    telemetry cut to a GCS's 4 Hz) would move them by far more, or end the flight in a failsafe."""
+    the main job: a flight starts after 1 or 2 s of the vehicle's own hold; over this scenario's 5 s
+    of steady state two unwatched flights that started so measured RMS 0.038 / 0.055 mm, max |x|
+    2000.007 / 1999.980 mm, y's largest error -0.076 / +0.069 mm); a GCS that fought the runner (a
+    second controller's setpoints, or its telemetry cut to a GCS's 4 Hz) would move them by far
+    more, or end the flight in a failsafe."""
     _assert_close(a["metrics"], b["metrics"], 5e-5)
     assert a["scenario_cycles"] == b["scenario_cycles"]
 

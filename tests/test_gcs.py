@@ -442,36 +442,50 @@ def test_a_ground_station_watches_an_offboard_sim_flight_on_both_paths(sim):
     _assert_same_flight(watched, plain)
 
 
+GCS_STREAM_HZ = 5  # MAVProxy's stream rate in the test (its default is 4)
+
+
 def _mavproxy_class():
     from test_vehicle_mavproxy import MAVPROXY, MavProxy
 
     return MAVPROXY, MavProxy
 
 
-@pytest.mark.slow  # MAVProxy's start and parameter download take seconds: a 50 s lockstep flight in a process
+@pytest.mark.slow  # MAVProxy's start and a real-time flight: ~25 s
 @pytest.mark.timeout(200)
 def test_mavproxy_on_the_ardupilot_second_port_during_an_offboard_sim_flight(tmp_path):
     """MAVProxy on SERIAL2's port while the runner flies on SERIAL0's: it downloads the parameters
-    and asks for its streams at 4 Hz (REQUEST_DATA_STREAM) on its own channel, and watches the
-    flight; the runner's telemetry keeps its own rates and the flight its figures."""
+    and asks for its streams at 5 Hz (REQUEST_DATA_STREAM) on its own channel, and watches the
+    flight; the runner's telemetry keeps its own rates (at 5 Hz its stale-telemetry failsafe would
+    end the flight) and the flight its figures. Real time, so that MAVProxy, which takes a second
+    or two to connect and ask, watches most of the flight on a host of any speed."""
     path, MavProxy = _mavproxy_class()
     if path is None:
         pytest.skip("MAVProxy not installed (pip install -e '.[interop]')")
     port = free_port(socket.SOCK_STREAM)
     state = tmp_path / "mavproxy"
     state.mkdir()
-    args = ["sim", "--personality", "ardupilot", "--vehicle-gcs-port", str(port), "--json", "ap.json"]
+    cfg = write_config(tmp_path / "short.toml", scenario={"duration_s": SCENARIO_S})
+    args = ["sim", "--realtime", "--personality", "ardupilot", "--config", str(cfg), "--json", "ap.json"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "offboard_cli", *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        [sys.executable, "-m", "offboard_cli", *args, "--vehicle-gcs-port", str(port)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     mp = None
     try:
         assert proc.stderr is not None
-        line = proc.stderr.readline().decode()  # the vehicle is ready: the runner connects, MAVProxy too
+        line = proc.stderr.readline()
         assert "vehicle ready" in line, line
         mp = MavProxy(f"tcp:{LOOPBACK}:{port}", state)
-        out, err = proc.communicate(timeout=150)
-        assert proc.returncode == 0, err.decode()[-2000:]
+        assert mp.wait_for("online system 1", 20.0), "".join(mp.lines)
+        # MAVProxy sends REQUEST_DATA_STREAM every 15 s and when its rate setting changes (its first,
+        # at its start, went unanswered here): a new rate asks for it now, on its own channel
+        mp.send(f"set streamrate {GCS_STREAM_HZ}")
+        _out, err = proc.communicate(timeout=150)
+        assert proc.returncode == 0, err[-2000:]
         n = len(ArduPilotPersonality().param_specs(1, 0.4))
         assert mp.wait_for(f"Received {n} parameters", 10.0), "".join(mp.lines)
     finally:
@@ -481,13 +495,14 @@ def test_mavproxy_on_the_ardupilot_second_port_during_an_offboard_sim_flight(tmp
             proc.kill()
             proc.wait(5)
     doc = json.loads((tmp_path / "ap.json").read_text())
-    assert doc["autopilot"] == "ArduPilot" and doc["outcome"] == "completed"
-    _assert_close(doc["metrics"], doc["in_process"], 1e-4)
+    assert doc["autopilot"] == "ArduPilot" and doc["outcome"] == "completed" and doc["pacing"] == "realtime"
+    _assert_close(doc["metrics"], doc["in_process"], 2e-4)  # real time: 0.02 to 0.04 mm measured
     # MAVProxy's own log: what it saw of the flight, at the rate it asked for on its channel
     boot_ms = _flying_position_times(state / "mav.tlog", {int(CopterMode.GUIDED), int(CopterMode.GUIDED_NOGPS)})
+    assert len(boot_ms) >= 2, "".join(mp.lines)
     span_s = (boot_ms[-1] - boot_ms[0]) / 1000.0
-    assert span_s >= 10.0, span_s  # sim time: only the lockstep flight moves it this fast
-    assert 3.0 <= len(boot_ms) / span_s <= 5.0, (len(boot_ms), span_s)  # MAVProxy's 4 Hz
+    assert span_s >= SCENARIO_S - 5, span_s
+    assert GCS_STREAM_HZ - 1 <= len(boot_ms) / span_s <= GCS_STREAM_HZ + 1, (len(boot_ms), span_s)
 
 
 def _flying_position_times(tlog: Path, flying_modes: set[int]) -> list[int]:

@@ -250,6 +250,7 @@ def gcs_summary(forward) -> dict:
         "url": forward.endpoint.text,
         "to_gcs": c["to_gcs"],
         "dropped": c["dropped_queue_full"] + c["dropped_slow_gcs"],
+        "dropped_from_gcs": c["dropped_from_gcs"],
         "from_gcs": c["from_gcs"],
         "to_vehicle": c["to_vehicle"],
         "refused": {k.removeprefix("refused:"): v for k, v in sorted(c.items()) if k.startswith("refused:")},

@@ -80,6 +80,7 @@ _ATTITUDE_SETPOINT = mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1, 0, 
         ("data streams", _msg(mav.MAVLink_request_data_stream_message(1, 1, 0, 4, 1)), AP, "stream rate"),
         ("message interval", _command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 250000), PX4, "stream rate"),
         ("param set", _msg(mav.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 5.0, 9)), PX4, "parameter set"),
+        ("param set by command", _command(mav.MAV_CMD_DO_SET_PARAMETER, 1, 5.0), AP, "parameter set"),
         ("arm", _command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), PX4, "arm"),
         ("take-off", _command(mav.MAV_CMD_NAV_TAKEOFF), AP, "take-off"),
         ("PX4 into OFFBOARD", _command(_DO_SET_MODE, 1, int(Px4MainMode.OFFBOARD)), PX4, _OWN),
@@ -201,6 +202,32 @@ def test_a_gcs_that_stops_reading_loses_frames_not_the_runners_time():
     finally:
         forward.close()
         server.close()
+
+
+def test_a_gcs_that_floods_gets_a_bounded_share_of_each_poll():
+    """5000 messages from the GCS in 0.1 s: the runner takes at most FROM_GCS_PER_POLL per poll,
+    the thread keeps at most FROM_GCS_MESSAGES waiting and counts the rest as dropped."""
+    from offboard.link.gcs_forward import FROM_GCS_MESSAGES, FROM_GCS_PER_POLL
+
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind((LOOPBACK, 0))
+    forward = GcsForward(parse_endpoint(f"udpout:{LOOPBACK}:{gcs.getsockname()[1]}")).start()
+    try:
+        forward.from_vehicle(_frame(0))  # the GCS learns the forward's address from it
+        gcs.settimeout(5.0)
+        _data, forward_addr = gcs.recvfrom(65535)
+        request = mav.MAVLink_param_request_read_message(1, 1, b"MPC_THR_HOVER", -1).pack(_codec)
+        for _ in range(50):
+            gcs.sendto(request * 100, forward_addr)  # 100 frames a datagram
+            time.sleep(0.002)
+        time.sleep(0.5)
+        taken = forward.take_from_gcs()
+        assert len(taken) == FROM_GCS_PER_POLL and all(m.get_type() == "PARAM_REQUEST_READ" for m in taken)
+        c = forward.counters  # (a datagram the kernel dropped under load is not the forward's)
+        assert c["from_gcs"] >= 4000 and c["dropped_from_gcs"] == c["from_gcs"] - FROM_GCS_MESSAGES, c
+    finally:
+        forward.close()
+        gcs.close()
 
 
 # ---- the vehicle's second link: its own channel ----------------------------------------------------

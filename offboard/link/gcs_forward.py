@@ -22,8 +22,8 @@ journal):
 - stream rates (REQUEST_DATA_STREAM, MAV_CMD_SET_MESSAGE_INTERVAL): the vehicle keeps one set of
   rates per link and the GCS shares the runner's, so MAVProxy's 4 Hz request would starve the
   runner's 100 Hz telemetry (its stale-telemetry failsafe);
-- PARAM_SET: the runner checked and set the parameters its failsafes rely on before arming and
-  restores them after;
+- PARAM_SET (and MAV_CMD_DO_SET_PARAMETER): the runner checked and set the parameters its
+  failsafes rely on before arming and restores them after;
 - arming, NAV_TAKEOFF and a mode change into the runner's own mode (PX4 OFFBOARD, ArduPilot GUIDED
   / GUIDED_NOGPS): they would put the vehicle under a controller the runner is not running;
 - mission, fence and rally writes (MISSION_COUNT, MISSION_ITEM*, MISSION_CLEAR_ALL, ...): they
@@ -33,9 +33,11 @@ journal):
 
 A GCS that is unreachable, slow or gone never affects the flight: the GCS's socket is opened,
 written and read by a thread of its own; the runner's thread only appends the vehicle's bytes to a
-bounded queue (oldest dropped, counted, when the GCS does not keep up) and takes the GCS's parsed
-messages from another, without waiting. A GCS connection that fails is reopened every
-`REOPEN_S`; a TCP connect that hangs (an unroutable address) holds only that thread.
+bounded queue (dropped, counted, when the GCS does not keep up) and takes the GCS's parsed
+messages from another, without waiting, at most FROM_GCS_PER_POLL per poll (a GCS that floods
+cannot take the runner's cycle; what exceeds FROM_GCS_MESSAGES waiting is dropped, counted). A
+GCS connection that fails is reopened every `REOPEN_S`; a TCP connect that hangs (an unroutable
+address) holds only that thread.
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ from offboard.link.modes import CopterMode, Px4MainMode, px4_split_custom_mode
 
 REOPEN_S = 2.0  # between attempts to open the GCS's connection
 QUEUE_MESSAGES = 20000  # vehicle messages waiting for the GCS (~4 s of lockstep telemetry)
-FROM_GCS_MESSAGES = 1000  # GCS messages waiting for the runner
+FROM_GCS_MESSAGES = 1000  # GCS messages waiting for the runner (more are dropped, counted)
+FROM_GCS_PER_POLL = 20  # taken per runner poll: a GCS that floods cannot take the runner's cycle
 MAX_DATAGRAM_BYTES = 1400  # frames packed per UDP datagram, as the vehicle packs them
 POLL_S = 0.01  # the thread's wait for the GCS socket: the forward's added latency, at most
 MAX_TCP_BACKLOG = 1 << 20  # bytes waiting for a slow TCP GCS before whole frames are dropped
@@ -103,6 +106,8 @@ def _runner_mode(custom_mode: float, main_mode: float | None, autopilot: int | N
 def _command_refusal(command: int, params: tuple[float, ...], autopilot: int | None) -> str:
     if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
         return "stream rate"
+    if command == mav.MAV_CMD_DO_SET_PARAMETER:
+        return "parameter set"
     if command == mav.MAV_CMD_COMPONENT_ARM_DISARM and params[0] == 1:
         return "arm"
     if command == mav.MAV_CMD_NAV_TAKEOFF:
@@ -152,7 +157,7 @@ class GcsForward:
         self.counters: Counter[str] = Counter()
         self._to_gcs: deque[bytes] = deque()
         self._queue_messages = queue_messages
-        self._from_gcs: deque[Any] = deque(maxlen=FROM_GCS_MESSAGES)
+        self._from_gcs: deque[Any] = deque()
         self._notes: deque[str] = deque(maxlen=100)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -167,10 +172,10 @@ class GcsForward:
             return
         self._to_gcs.append(buf)
 
-    def take_from_gcs(self) -> list[Any]:
-        """The GCS's messages (parsed) received since the last call."""
-        out = []
-        while self._from_gcs:
+    def take_from_gcs(self, limit: int = FROM_GCS_PER_POLL) -> list[Any]:
+        """The GCS's oldest messages (parsed), at most `limit`."""
+        out: list[Any] = []
+        while self._from_gcs and len(out) < limit:
             out.append(self._from_gcs.popleft())
         return out
 
@@ -317,4 +322,7 @@ class GcsForward:
             if msg.get_type() == "BAD_DATA":
                 continue
             self.counters["from_gcs"] += 1
+            if len(self._from_gcs) >= FROM_GCS_MESSAGES:
+                self.counters["dropped_from_gcs"] += 1
+                continue
             self._from_gcs.append(msg)

@@ -3,8 +3,8 @@ serve one (PX4: UDP to the GCS port with the normal-mode streams; ArduPilot: a s
 its own channel and stream rates), and the runner's `--gcs URL` forward with its rule for what the
 GCS may send back. Loopback only, free ports; every process is stopped by its PID.
 
-The flights are `offboard sim` run in this process (`offboard_cli.main`) on a 15 s scenario, with
-the figures' plotting switched off to keep the suite's time: the plots are not what is tested.
+The flights are `offboard sim` processes on a 15 s scenario, with the figures' plotting switched
+off to keep the suite's time: the plots are not what is tested.
 """
 
 from __future__ import annotations
@@ -17,12 +17,11 @@ import subprocess
 import sys
 import threading
 import time
-import types
 from collections import Counter
 from pathlib import Path
 
 import pytest
-from runner_support import write_config
+from runner_support import ROOT, write_config
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -220,7 +219,9 @@ def test_a_gcs_that_floods_gets_a_bounded_share_of_each_poll():
         for _ in range(50):
             gcs.sendto(request * 100, forward_addr)  # 100 frames a datagram
             time.sleep(0.002)
-        time.sleep(0.5)
+        end = time.monotonic() + 1.0
+        while forward.counters["from_gcs"] < 5000 and time.monotonic() < end:
+            time.sleep(0.02)
         taken = forward.take_from_gcs()
         assert len(taken) == FROM_GCS_PER_POLL and all(m.get_type() == "PARAM_REQUEST_READ" for m in taken)
         c = forward.counters  # (a datagram the kernel dropped under load is not the forward's)
@@ -321,21 +322,36 @@ def test_px4_gcs_link_streams_the_normal_mode_set_and_answers_on_itself():
 # ---- during an `offboard sim` flight ---------------------------------------------------------------
 
 
+# `offboard sim` as a process of its own, as a user runs it (the runner must not share this test's
+# interpreter, whose GCS threads would stall it), with a stand-in for the figures' module: they are
+# not what is tested, and matplotlib's import and drawing are most of a short flight's time
+OFFBOARD_WITHOUT_PLOTS = (
+    "import sys, types; "
+    "sys.modules['offboard.plots'] = types.SimpleNamespace(write_plots=lambda *a, **k: []); "
+    "from offboard_cli import main; sys.exit(main(sys.argv[1:]))"
+)
+
+
 @pytest.fixture
-def sim(tmp_path, monkeypatch):
-    """`offboard sim` in this process on a 15 s scenario, plots off; returns its summary."""
-    # the figures are not what is tested: a stand-in module, so that matplotlib is not even imported
-    monkeypatch.setitem(sys.modules, "offboard.plots", types.SimpleNamespace(write_plots=lambda *a, **k: []))
+def sim(tmp_path):
+    """`offboard sim` on a 15 s scenario, plots off; returns its summary."""
     cfg = write_config(tmp_path / "short.toml", scenario={"duration_s": SCENARIO_S})
     runs = iter(range(100))
 
     def run(*args: str) -> dict:
         n = next(runs)
         out = tmp_path / f"run{n}.json"
-        log_dir = str(tmp_path / f"run{n}")
-        code = main(["sim", "--config", str(cfg), "--quiet", "--log-dir", log_dir, "--json", str(out), *args])
+        argv = ["sim", "--config", str(cfg), "--quiet", "--log-dir", str(tmp_path / f"run{n}"), "--json", str(out)]
+        proc = subprocess.run(
+            [sys.executable, "-c", OFFBOARD_WITHOUT_PLOTS, *argv, *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=110,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
         doc = json.loads(out.read_text())
-        assert code == 0 and doc["outcome"] == "completed", (code, doc.get("reason"))
+        assert doc["outcome"] == "completed", doc.get("reason")
         return doc
 
     return run

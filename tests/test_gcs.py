@@ -595,3 +595,56 @@ def test_a_flight_forwarded_to_an_unreachable_gcs_is_flown_as_without_one(sim):
     g = doc["gcs"]
     assert g["open_failed"] >= 1 and g["to_gcs"] == 0 and g["errors"] == 0, g
     _assert_close(doc["metrics"], doc["in_process"], 1e-4)
+
+
+class TakeoverGcs(threading.Thread):
+    """A GCS at the runner's --gcs address that, once it has seen the vehicle fly in OFFBOARD for a
+    while, switches it to Land (SET_MODE, as QGroundControl's mode menu sends it)."""
+
+    def __init__(self, port: int, after_offboard_heartbeats: int = 3):
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, port))
+        self.after = after_offboard_heartbeats
+        self.sent = threading.Event()
+
+    def run(self) -> None:
+        parser, codec = mav.MAVLink(None), mav.MAVLink(None, CLIENT_SYSID, CLIENT_COMPID)
+        parser.robust_parsing = True
+        seen = 0
+        while not self.sent.is_set() and select.select([self.sock], [], [], 10.0)[0]:
+            data, runner_addr = self.sock.recvfrom(65535)
+            for m in parser.parse_buffer(data) or ():
+                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.custom_mode == PX4_OFFBOARD:
+                    seen += 1
+            if seen >= self.after:
+                land = mav.MAVLink_set_mode_message(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_LAND)
+                self.sock.sendto(land.pack(codec), runner_addr)
+                self.sent.set()
+        self.sock.close()
+
+
+@pytest.mark.slow  # a flight that a GCS ends: the takeover path of the rule, end to end
+def test_a_gcs_takes_the_vehicle_back_through_the_runners_forward(tmp_path):
+    """The forward passes a mode change to Land (a takeover); the vehicle lands; the runner sees it
+    leave OFFBOARD, stops streaming and commands nothing (docs/runner.md, Failsafes): exit 5."""
+    port = free_port()
+    gcs = TakeoverGcs(port)
+    gcs.start()
+    cfg = write_config(tmp_path / "short.toml", scenario={"duration_s": SCENARIO_S})
+    argv = ["sim", "--config", str(cfg), "--quiet", "--json", str(tmp_path / "out.json"), "--log-dir", str(tmp_path)]
+    proc = subprocess.run(
+        [sys.executable, "-c", OFFBOARD_WITHOUT_PLOTS, *argv, "--gcs", f"udpout:{LOOPBACK}:{port}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=110,
+    )
+    gcs.join(5.0)
+    assert gcs.sent.is_set()
+    assert proc.returncode == 5, proc.stderr[-2000:]
+    assert "vehicle switched to AUTO.LAND" in proc.stderr.strip().splitlines()[-1]
+    doc = json.loads((tmp_path / "out.json").read_text())
+    assert doc["gcs"]["to_vehicle"] == 1 and doc["gcs"]["refused"] == {}, doc["gcs"]
+    f = doc["failsafe"]
+    assert f["fault"] == "left_offboard" and f["phase"] == "scenario" and f["action"] == "stopped streaming", f

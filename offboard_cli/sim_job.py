@@ -16,7 +16,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import add_common, baseline_of, check_before_flying, fly, path_overrides, report
+from offboard_cli.fly import (
+    add_common,
+    add_gcs_argument,
+    baseline_of,
+    check_before_flying,
+    fly,
+    gcs_endpoint,
+    path_overrides,
+    report,
+)
 from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
 
 if TYPE_CHECKING:
@@ -54,7 +63,29 @@ def register(sub) -> None:
         help="the vehicle runs on the wall clock; the runner paces itself at the rate",
     )
     add_fleet_arguments(p)  # --vehicles N (offboard_cli/sim_fleet.py)
+    add_gcs_arguments(p)
     p.set_defaults(func=run_sim)
+
+
+def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
+    """A ground station watching: the runner's forward (--gcs) and the vehicle's own second link."""
+    add_gcs_argument(p)
+    p.add_argument(
+        "--vehicle-gcs-port",
+        type=int,
+        metavar="PORT",
+        help="the vehicle also serves a ground-station link, as the SITLs do: PX4 sends it to UDP "
+        "127.0.0.1:PORT (QGroundControl: 14550), ArduPilot serves it on TCP 127.0.0.1:PORT (5763); 0: a free port",
+    )
+
+
+def vehicle_gcs_port(args: argparse.Namespace) -> int | None:
+    from offboard.errors import UserError
+
+    port = args.vehicle_gcs_port
+    if port is not None and not 0 <= port <= 65535:
+        raise UserError(f"--vehicle-gcs-port must be 0..65535, got {port}")
+    return port
 
 
 def run_sim(args: argparse.Namespace) -> int:
@@ -66,6 +97,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
     if args.vehicles is not None:  # several vehicles: offboard_cli/sim_fleet.py
         return run_sim_fleet(args)
+    gcs, gcs_port = gcs_endpoint(args), vehicle_gcs_port(args)
     cfg = config_mod.load(args.config, args.preset, path_overrides(args), barrier_law=not args.baseline)
     if cfg.margin_warning:  # [scenario] barrier_margin = "report": flown to show what happens
         print(f"offboard sim: warning: the barrier's margin does not hold: {cfg.margin_warning}", file=sys.stderr)
@@ -81,6 +113,7 @@ def run_sim(args: argparse.Namespace) -> int:
         spawn="hover",
         lockstep=args.lockstep,
         log_path=f"{args.log_dir}/vehicle.log",
+        gcs_port=gcs_port,
     )
     try:
         try:
@@ -89,6 +122,8 @@ def run_sim(args: argparse.Namespace) -> int:
             raise UserError(str(exc), 2 if exc.exit_code == 2 else 3) from None
         if not args.quiet:
             print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
+            if vehicle.gcs_connect:
+                print(f"offboard sim: the vehicle's ground-station link: {vehicle.gcs_connect}", file=sys.stderr)
         endpoint = parse_endpoint(vehicle.connect)
         extra = {
             "vehicle": {
@@ -96,6 +131,7 @@ def run_sim(args: argparse.Namespace) -> int:
                 "pid": vehicle.pid,
                 "ready": vehicle.ready_line,
                 "connect": vehicle.connect,
+                "gcs_connect": vehicle.gcs_connect or None,
             }
         }
         reference = {}
@@ -117,6 +153,7 @@ def run_sim(args: argparse.Namespace) -> int:
             quiet=args.quiet,
             extra=extra,
             extra_fn=compare,
+            gcs=gcs,
         )
     finally:
         code = vehicle.stop()

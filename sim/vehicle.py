@@ -47,6 +47,8 @@ from sim.closed_loop import identified_inner_loop
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.flight_control import FlightControl
+from sim.gcs_link import GcsLink
+from sim.gcs_link import streams_hz as gcs_streams_hz
 from sim.ground import Ground, GroundParams, LandDetector
 from sim.hold_controller import HoldController, HoldGains
 from sim.home import Home
@@ -56,7 +58,7 @@ from sim.personality import NOTHING, Behaviour, Decision, Personality
 from sim.personality_ardupilot import ArduPilotPersonality
 from sim.personality_px4 import Px4Personality
 from sim.serve_loop import ServeLoop
-from sim.server_socket import SocketSpec, Transport, vehicle_socket
+from sim.server_socket import ServerSocket, SocketSpec, Transport, vehicle_socket
 from sim.setpoint import ExternalSetpoint
 from sim.streams import AttitudeTargetReport
 
@@ -81,6 +83,7 @@ class VehicleOptions:
     status_interval_s: float = 5.0
     status_stream: object = None  # file for status lines; None = no status lines
     boot: BootParams | None = None  # a cold boot (sim.boot); None: ready at once
+    gcs_socket: SocketSpec | None = None  # the second link, for a ground station (sim.gcs_link); None: none
 
 
 @dataclass(frozen=True)
@@ -203,6 +206,14 @@ def fence_decision(v: Vehicle) -> Decision:
     return v.handlers.fence.check(v, v.personality.fence_rules, est.pos_enu_m) or NOTHING
 
 
+def gcs_link_of(options: VehicleOptions, offboard_defaults_hz: dict[int, float]) -> GcsLink | None:
+    """The second link of the options (sim.gcs_link), or None."""
+    if options.gcs_socket is None:
+        return None
+    defaults = gcs_streams_hz(options.personality, offboard_defaults_hz)
+    return GcsLink(options.gcs_socket, options.sysid, options.compid, defaults, options.signing_key)
+
+
 MAX_HOVER_THRUST_NORM = 0.95  # a multirotor needs thrust above its weight to control (tuned ones hover at ~0.2-0.6)
 
 
@@ -265,7 +276,9 @@ class Vehicle:
         self.airframe = airframe
         self._home = Home(self.vp.home_lat_deg, self.vp.home_lon_deg, self.vp.home_alt_m, sp.home_ned_m)
         self._battery = Battery(self.vp.battery_capacity_mah)
-        self.server_socket = vehicle_socket(options)
+        self.server_socket = vehicle_socket(options)  # the link being served (sim.gcs_link.replying_on)
+        self.offboard_socket = self.server_socket  # the offboard link's, always
+        self.gcs = gcs_link_of(options, self.personality.default_streams_hz())
         self.handlers = MessageHandlers(self)
         # flight state
         self.step_count = 0
@@ -284,11 +297,15 @@ class Vehicle:
     # ---- lifecycle --------------------------------------------------------------------------
     def start(self) -> Vehicle:
         self.server_socket.start()
+        if self.gcs is not None:
+            self.gcs.start()
         self.loop.started()
         return self
 
     def close(self) -> None:
         self.server_socket.close()
+        if self.gcs is not None:
+            self.gcs.close()
 
     def __enter__(self) -> Vehicle:
         return self.start()
@@ -438,7 +455,10 @@ class Vehicle:
             self.statustext(mav.MAV_SEVERITY_INFO, reason)
 
     def statustext(self, severity: int, text: str) -> None:
-        self.server_socket.send(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        """To every link (an autopilot's STATUSTEXT goes to all its MAVLink channels)."""
+        msg = mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        for sock in serving_sockets(self):
+            sock.send(msg)
 
     # ---- stepping ---------------------------------------------------------------------------
     def step(self) -> None:
@@ -490,21 +510,10 @@ class Vehicle:
 
     # ---- telemetry --------------------------------------------------------------------------
     def _send_due(self) -> None:
-        due = self.streams.due(self.time_usec)
-        if not due:
-            return
         snaps: dict[bool, streams.Snapshot] = {}
-        sock = self.server_socket
-        sock.begin_batch()
-        try:
-            for mid in due:
-                msg = streams.build(mid, self, telemetry_snapshot(self, mid, snaps))
-                if msg is not None:
-                    sock.send(msg)
-                    if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
-                        self.loop.heartbeat_sent()
-        finally:
-            sock.flush()
+        send_streams(self, self.server_socket, self.streams, snaps)
+        if self.gcs is not None and self.gcs.served:
+            send_streams(self, self.gcs.socket, self.gcs.streams, snaps)
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now (REQUEST_MESSAGE); False when this vehicle cannot build it."""
@@ -537,3 +546,30 @@ class Vehicle:
             f"{'landed' if self.landed else 'in air'} pos_ned=({n:.2f}, {e:.2f}, {d:.2f}) m "
             f"rx={self.server_socket.counters['received']} rejected={bad}"
         )
+
+
+def send_streams(v: Vehicle, sock: ServerSocket, link_streams: streams.Streams, snaps) -> None:
+    """The messages due on one link (the offboard one, or the GCS link with its own rates), built
+    from the step's snapshots, which both links share."""
+    due = link_streams.due(v.time_usec)
+    if not due:
+        return
+    sock.begin_batch()
+    try:
+        for mid in due:
+            msg = streams.build(mid, v, telemetry_snapshot(v, mid, snaps))
+            if msg is not None:
+                sock.send(msg)
+                if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is v.offboard_socket:
+                    v.loop.heartbeat_sent()
+    finally:
+        sock.flush()
+
+
+def serving_sockets(v: Vehicle) -> tuple[ServerSocket, ...]:
+    """The socket being served now (sim.gcs_link.replying_on), and the other link's when served."""
+    gcs = v.gcs
+    if gcs is None or not gcs.served:
+        return (v.server_socket,)
+    other = gcs.socket if v.server_socket is not gcs.socket else v.offboard_socket
+    return (v.server_socket, other)

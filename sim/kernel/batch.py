@@ -1,0 +1,174 @@
+"""Flying a batch with the compiled kernel: pack the configs, run the prange driver a chunk at a
+time (the link's draws are per tick, so a chunk bounds their memory), and word each early end as
+sim.closed_loop does."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import TextIO
+
+import numpy as np
+
+from offboard.config import Config
+from offboard.control.barrier import OutOfBoundsError
+from offboard.control.outer_loop import Method
+from offboard.record import COLUMNS
+from sim.kernel import layout as L
+from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_loop, unsupported_reason
+from sim.link_impairment import LinkImpairment
+
+CHUNK = 256  # flights per call of the compiled driver
+
+
+class KernelUnavailableError(RuntimeError):
+    """numba is not importable, so the kernel cannot run."""
+
+
+def available() -> tuple[bool, str]:
+    """(numba importable, why not)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError as exc:
+        return False, f"numba is not importable ({exc})"
+    return True, ""
+
+
+def _driver():
+    ok, why = available()
+    if not ok:
+        raise KernelUnavailableError(why)
+    from sim.kernel.driver import fly_many
+
+    return fly_many
+
+
+def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
+    """The driver's inputs for n flights, in the one layout (dtypes, C order) it is compiled for."""
+    P = np.zeros((n, L.SIZE))
+    init = (np.zeros((n, 5, 3)), np.zeros((n, 4, max(delay, 1), 2)))
+    draws = (np.zeros((n, ticks)), np.zeros((n, ticks), dtype=np.bool_), np.zeros((n, ticks)),
+             np.zeros((n, ticks), dtype=np.bool_))  # fmt: skip
+    results = (np.zeros((n, 2), dtype=np.int64), np.full(n, math.nan))
+    return P, init, draws, np.full((n, rows, len(COLUMNS)), math.nan), np.zeros((n, L.DETAIL_SIZE)), results
+
+
+_compiled = False
+
+
+def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
+    """Compile the kernel (or load it from numba's on-disk cache) once per process. Writes one line
+    to `stream` when it compiles ("compiling the kernel (once; cached on disk) ... 7.1 s") and
+    nothing when the cache serves it; returns the compile time in s, or None."""
+    global _compiled
+    fly_many = _driver()
+    if _compiled:
+        return None
+    from numba.core import event
+
+    started: list[float] = []
+
+    class _Notice(event.Listener):
+        def on_start(self, ev) -> None:
+            if not started:
+                started.append(time.perf_counter())
+                if stream is not None:
+                    stream.write("compiling the kernel (once; cached on disk) ...")
+                    stream.flush()
+
+        def on_end(self, ev) -> None:
+            pass
+
+    with event.install_listener("numba:compile", _Notice()):
+        P, init, draws, out, detail, results = _arrays(1, 1, 1, 0)
+        fly_many(P, init, draws, out, detail, results)  # N_STEPS 0, everything zero: ends at once
+    _compiled = True
+    if not started:
+        return None
+    took = time.perf_counter() - started[0]
+    if stream is not None:
+        stream.write(f" {took:.1f} s\n")
+        stream.flush()
+    return took
+
+
+def fly_batch_kernel(
+    cfgs: Sequence[Config],
+    method: Method,
+    impairments: Sequence[LinkImpairment] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+):
+    """sim.batch.fly_batch_reference's BatchRecord, flown by the kernel. Every config must be
+    supported (unsupported_reason None), else ValueError."""
+    from sim.batch import BatchRecord
+
+    if impairments is not None and len(impairments) != len(cfgs):
+        raise ValueError(f"{len(impairments)} impairments for {len(cfgs)} configs")
+    for cfg in cfgs:
+        reason = unsupported_reason(cfg, method)
+        if reason:
+            raise ValueError(f"the kernel cannot fly this config: {reason}")
+    warm_up()
+    fly_many = _driver()
+    n = len(cfgs)
+    rows = max((n_rows(c) for c in cfgs), default=0)
+    values = np.full((n, rows, len(COLUMNS)), math.nan)
+    counts, end_t, details = np.zeros((n, 2), dtype=np.int64), np.full(n, math.nan), np.zeros((n, L.DETAIL_SIZE))
+    for i0 in range(0, n, CHUNK):
+        part = list(range(i0, min(n, i0 + CHUNK)))
+        imps = [None if impairments is None else impairments[i] for i in part]
+        P, init, draws = _pack_chunk([cfgs[i] for i in part], method, imps)
+        res = (counts[i0 : i0 + len(part)], end_t[i0 : i0 + len(part)])
+        fly_many(P, init, draws, values[i0 : i0 + len(part)], details[i0 : i0 + len(part)], res)
+        if progress is not None:
+            progress(i0 + len(part), n)
+    codes = counts[:, 1]
+    failsafe = np.isin(codes, (L.END_STALE_TELEMETRY, L.END_SETPOINT_TIMEOUT))
+    diverged = (codes != L.END_NONE) & ~failsafe
+    reasons = [end_reason(int(codes[i]), details[i], cfgs[i]) for i in range(n)]
+    at = np.where(codes != L.END_NONE, end_t, math.nan)
+    return BatchRecord(COLUMNS, values, counts[:, 0].astype(int), diverged, at, reasons, failsafe, engine="kernel")
+
+
+def _pack_chunk(cfgs: list[Config], method: Method, imps: list[LinkImpairment | None]) -> tuple:
+    ticks = max(n_rows(c) for c in cfgs)
+    delay = max(delay_periods(c) for c in cfgs)
+    P, init, draws, _, _, _ = _arrays(len(cfgs), 0, ticks, delay)
+    for j, (cfg, imp) in enumerate(zip(cfgs, imps)):
+        P[j] = pack(cfg, method, imp)
+        pack_inner_loop(P[j], cfg, init[0][j], init[1][j])
+        if P[j, L.IMPAIRED]:
+            for a, d in zip(draws, link_draws(imp, 1.0 / cfg.rates.outer_hz, n_rows(cfg))):  # type: ignore[arg-type]
+                a[j, : len(d)] = d
+    return P, init, draws
+
+
+_LAW_FAILURE = "numerical failure in the law ({})"
+
+
+def end_reason(code: int, detail: np.ndarray, cfg: Config) -> str:
+    """sim.closed_loop's words for how a flight ended ("" if it flew its duration)."""
+    if code == L.END_NONE:
+        return ""
+    if code == L.END_NON_FINITE:
+        return "non-finite state"
+    if code == L.END_LOST:
+        return "position a whole bounds width outside the bounds"
+    if code == L.END_OUT_OF_BOUNDS:
+        axis = int(detail[0])
+        a = cfg.bounds.axes()[axis]
+        return f"state outside the bounds' domain ({OutOfBoundsError(axis, float(detail[1]), a.lower, a.upper)})"
+    if code == L.END_NON_FINITE_COMMAND:
+        force = (float(detail[0]), float(detail[1]), float(detail[2]))
+        return f"outer loop produced a non-finite command from force {force}"
+    if code == L.END_NORMALIZE:
+        return _LAW_FAILURE.format("ValueError: cannot normalize a zero or non-finite vector")
+    if code == L.END_OVERFLOW:
+        return _LAW_FAILURE.format("OverflowError: (34, 'Numerical result out of range')")
+    if code == L.END_STALE_TELEMETRY:
+        return f"failsafe: telemetry {float(detail[0]) * 1e3:.0f} ms old (the runner holds)"
+    if code == L.END_SETPOINT_TIMEOUT:
+        return f"failsafe: no setpoint for {float(detail[0]) * 1e3:.0f} ms (the autopilot's offboard loss)"
+    raise AssertionError(f"unknown end code {code}")

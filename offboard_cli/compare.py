@@ -45,6 +45,20 @@ def register(sub) -> None:
         default=[],
         help="override one config value (TOML syntax), e.g. --set position.adapt_lambda=1.0",
     )
+    p.add_argument(
+        "--engine",
+        choices=("auto", "kernel", "reference"),
+        default="auto",
+        help="auto (default): the compiled kernel (sim/kernel, numba) where it flies the config exactly, "
+        "else the readable reference loop; kernel: only the kernel (an error where it cannot); reference: "
+        "sim.closed_loop.run",
+    )
+    p.add_argument(
+        "--link",
+        metavar="KEY=VALUE,...",
+        help="impair the link between the outer and the inner loop (sim.link_impairment.LinkImpairment), "
+        "e.g. --link telemetry_latency_s=0.03,setpoint_loss=0.2,seed=11 (what a campaign prints to re-fly a flight)",
+    )
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures")
     p.add_argument("--record", metavar="DIR", help="write one CSV per run")
@@ -63,19 +77,39 @@ def _methods(text: str) -> list[Method]:
     return out
 
 
-def run_compare(args: argparse.Namespace) -> int:
-    from sim.closed_loop import run
+def parse_link(text: str | None):
+    """--link KEY=VALUE,... as a LinkImpairment (None without one); a bad key or value is a
+    UserError (exit 2)."""
+    import dataclasses
 
+    from offboard.errors import UserError
+    from sim.link_impairment import LinkImpairment
+
+    if text is None:
+        return None
+    fields = {f.name: f for f in dataclasses.fields(LinkImpairment)}
+    values: dict[str, float | int] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in fields:
+            raise UserError(f"--link {item!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
+        try:
+            number = int(value) if key == "seed" else float(value)
+        except ValueError:
+            kind = "an integer" if key == "seed" else "a number"
+            raise UserError(f"--link {key}: expected {kind}, got {value.strip()!r}") from None
+        if not (math.isfinite(number) and number >= 0) or (key.endswith("_loss") and number > 1):
+            raise UserError(f"--link {key}: must be >= 0{' and <= 1' if key.endswith('_loss') else ''}, got {value}")
+        values[key] = number
+    return LinkImpairment(**values)  # type: ignore[arg-type]
+
+
+def run_compare(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config, args.preset, overrides=config_mod.parse_overrides(args.set))
     methods = _methods(args.methods)
-    results = {}
-    for method in methods:
-        with Progress(f"{method.value:>12} {cfg.duration_s:.0f} s simulated") as bar:
-            res = run(cfg, method, progress=bar.update)
-            bar.done(
-                f"{res.wall_time_s:.2f} s wall" + (f", DIVERGED at {res.diverged_at_s:.2f} s" if res.diverged else "")
-            )
-        results[method] = res
+    impairment = parse_link(args.link)
+    results = {method: _fly(cfg, method, impairment, args.engine) for method in methods}
 
     runs = {}
     for method, res in results.items():
@@ -109,6 +143,65 @@ def run_compare(args: argparse.Namespace) -> int:
         )
         print(f"plots:   {args.plots}/ ({len(paths)} figures)")
     return 0
+
+
+def _fly(cfg, method: Method, impairment, engine: str):
+    """One method's flight by the chosen engine (auto: the kernel where unsupported_reason allows)."""
+    from offboard.errors import UserError
+    from sim.closed_loop import run
+
+    use_kernel = engine != "reference" and _kernel_can_fly(cfg, method, engine)
+    with Progress(f"{method.value:>12} {cfg.duration_s:.0f} s simulated") as bar:
+        if use_kernel:
+            from sim.kernel import warm_up
+
+            warm_up()  # one line on stderr when it compiles, nothing from the on-disk cache
+            res = _kernel_run(cfg, method, impairment)
+        else:
+            try:
+                res = run(cfg, method, progress=bar.update, impairment=impairment)
+            except ValueError as exc:  # a combination the reference does not model
+                raise UserError(f"compare: {exc}") from None
+        note = f"{res.wall_time_s:.2f} s wall" + (" (compiled kernel)" if use_kernel else "")
+        bar.done(note + (f", DIVERGED at {res.diverged_at_s:.2f} s" if res.diverged else ""))
+    return res
+
+
+def _kernel_can_fly(cfg, method: Method, engine: str) -> bool:
+    """Whether the kernel flies this (auto: say in one line why not; kernel: an error, exit 2)."""
+    import sys
+
+    from offboard.errors import UserError
+    from sim.kernel import available, unsupported_reason
+
+    ok, why = available()
+    reason = unsupported_reason(cfg, method) if ok else why
+    if reason is None:
+        return True
+    if engine == "kernel":
+        raise UserError(f"--engine kernel: {reason}")
+    print(f"{method.value}: the reference loop flies this ({reason})", file=sys.stderr)
+    return False
+
+
+def _kernel_run(cfg, method: Method, impairment):
+    """sim.closed_loop.RunResult of the kernel's flight (the same record, row for row)."""
+    import time
+
+    from offboard.record import COLUMNS, Record
+    from sim.batch import fly_batch
+    from sim.closed_loop import RunResult
+
+    t0 = time.perf_counter()
+    batch = fly_batch([cfg], method, None if impairment is None else [impairment], engine="kernel")
+    record = Record(COLUMNS)
+    for row in batch.values[0, : batch.rows_flown[0]].tolist():
+        record.append(tuple(row))
+    at = float(batch.diverged_at_s[0])
+    res = RunResult(method, record, bool(batch.diverged[0]), None if math.isnan(at) else at, batch.reasons[0])
+    res.failsafe = bool(batch.failsafe[0]) if batch.failsafe is not None else False
+    res.wall_time_s = time.perf_counter() - t0
+    return res
 
 
 def _jsonable(x):

@@ -8,6 +8,7 @@ impaired, and gets one BatchRecord back, whichever engine flew it.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -34,7 +35,7 @@ class BatchRecord:
     diverged_at_s: np.ndarray  # (n_flights,), float: when it ended early (diverged or failsafe), else NaN
     reasons: list[str] = field(default_factory=list)  # why each flight ended early ("" if it did not)
     failsafe: np.ndarray | None = None  # (n_flights,), bool: ended by a link failsafe (LinkImpairment)
-    engine: str = "reference"  # which engine flew it: "reference" or "kernel"
+    engine: str = "reference"  # which engine flew it: "reference", "kernel" or "mixed" (some of each)
 
     def __len__(self) -> int:
         return int(self.values.shape[0])
@@ -80,7 +81,11 @@ def _nan_if_none(v: float | None) -> float:
     return float("nan") if v is None else float(v)
 
 
-ENGINES = ("reference",)  # the compiled kernel (issue 10) adds "kernel" and "auto"
+ENGINES = ("reference", "kernel", "auto")  # auto: the compiled kernel where it can, else the reference
+
+
+def _stderr_line(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 def fly_batch(
@@ -89,8 +94,82 @@ def fly_batch(
     impairments: Sequence[LinkImpairment] | None = None,
     progress: Progress | None = None,
     engine: str = "reference",
+    *,
+    notice: Callable[[str], None] | None = _stderr_line,
 ) -> BatchRecord:
-    """Fly a batch with the named engine (ENGINES)."""
+    """Fly a batch with the named engine (ENGINES). "kernel" flies every flight compiled (an
+    unsupported flight, or numba missing, is an error: sim.kernel.KernelUnavailableError or
+    ValueError); "auto" flies compiled what sim.kernel.unsupported_reason accepts and the rest
+    with the reference, saying so in one line per reason through `notice` (BatchRecord.engine:
+    "kernel", "reference" or "mixed")."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}: one of {', '.join(ENGINES)}")
-    return fly_batch_reference(cfgs, method, impairments, progress)
+    if impairments is not None and len(impairments) != len(cfgs):
+        raise ValueError(f"{len(impairments)} impairments for {len(cfgs)} configs")
+    if engine == "reference":
+        return fly_batch_reference(cfgs, method, impairments, progress)
+    from sim import kernel
+
+    if engine == "kernel":
+        return _fly_kernel(cfgs, method, impairments, progress)
+    ok, why = kernel.available()
+    if not ok:
+        if notice is not None:
+            notice(f"{why}: flying the reference loop (slow; pip install numba for the compiled kernel)")
+        return fly_batch_reference(cfgs, method, impairments, progress)
+    return _fly_auto(cfgs, method, impairments, progress, notice)
+
+
+def _fly_auto(cfgs, method, impairments, progress, notice) -> BatchRecord:
+    from sim import kernel
+
+    reasons = [kernel.unsupported_reason(c, method) for c in cfgs]
+    fast = [i for i, r in enumerate(reasons) if r is None]
+    slow = [i for i, r in enumerate(reasons) if r is not None]
+    if notice is not None:
+        for reason in dict.fromkeys(r for r in reasons if r is not None):
+            count = sum(r == reason for r in reasons)
+            notice(f"{count} flight{'s' * (count != 1)} by the reference loop: {reason}")
+    if not slow:
+        return _fly_kernel(cfgs, method, impairments, progress)
+    if not fast:
+        return fly_batch_reference(cfgs, method, impairments, progress)
+
+    def imps(idx):
+        return None if impairments is None else [impairments[i] for i in idx]
+
+    done = [0, 0]
+
+    def part_progress(j: int):
+        def report(n_done: int, _: int) -> None:
+            done[j] = n_done
+            if progress is not None:
+                progress(done[0] + done[1], len(cfgs))
+
+        return report
+
+    a = _fly_kernel([cfgs[i] for i in fast], method, imps(fast), part_progress(0))
+    b = fly_batch_reference([cfgs[i] for i in slow], method, imps(slow), part_progress(1))
+    return _merge(len(cfgs), (fast, a), (slow, b))
+
+
+def _fly_kernel(cfgs, method, impairments=None, progress=None) -> BatchRecord:
+    from sim import kernel
+
+    k = kernel.fly_batch_kernel(cfgs, method, impairments, progress)
+    return BatchRecord(COLUMNS, k.values, k.rows_flown, k.diverged, k.diverged_at_s, k.reasons, k.failsafe, "kernel")
+
+
+def _merge(n: int, *parts: tuple[list[int], BatchRecord]) -> BatchRecord:
+    """One BatchRecord of flights flown in parts (indices into the whole, the part's record)."""
+    n_rows = max(p.values.shape[1] for _, p in parts)
+    values = np.full((n, n_rows, len(COLUMNS)), np.nan)
+    rows, diverged = np.zeros(n, dtype=int), np.zeros(n, dtype=bool)
+    at, failsafe, reasons = np.full(n, np.nan), np.zeros(n, dtype=bool), [""] * n
+    for idx, p in parts:
+        values[idx, : p.values.shape[1]] = p.values
+        rows[idx], diverged[idx], at[idx] = p.rows_flown, p.diverged, p.diverged_at_s
+        failsafe[idx] = p.failsafe if p.failsafe is not None else False
+        for j, i in enumerate(idx):
+            reasons[i] = p.reasons[j]
+    return BatchRecord(COLUMNS, values, rows, diverged, at, reasons, failsafe, engine="mixed")

@@ -7,7 +7,7 @@ readable Python laws stay the reference; tests/test_kernel.py holds this to them
 
 from __future__ import annotations
 
-from sim.kernel.batch import KernelUnavailableError, available, fly_batch_kernel, warm_up
+from sim.kernel.batch import KernelFlights, KernelUnavailableError, available, fly_batch_kernel, warm_up
 from sim.kernel.pack import unsupported_reason
 
-__all__ = ["KernelUnavailableError", "available", "fly_batch_kernel", "unsupported_reason", "warm_up"]
+__all__ = ["KernelFlights", "KernelUnavailableError", "available", "fly_batch_kernel", "unsupported_reason", "warm_up"]

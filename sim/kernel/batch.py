@@ -4,10 +4,13 @@ sim.closed_loop does."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TextIO
 
 import numpy as np
@@ -21,6 +24,18 @@ from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_
 from sim.link_impairment import LinkImpairment
 
 CHUNK = 256  # flights per call of the compiled driver
+
+
+@dataclass
+class KernelFlights:
+    """sim.batch.BatchRecord's fields (its columns are offboard.record.COLUMNS)."""
+
+    values: np.ndarray
+    rows_flown: np.ndarray
+    diverged: np.ndarray
+    diverged_at_s: np.ndarray
+    reasons: list[str]
+    failsafe: np.ndarray
 
 
 class KernelUnavailableError(RuntimeError):
@@ -56,6 +71,29 @@ def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
 
 
 _compiled = False
+_SOURCES = Path(__file__).resolve().parent
+
+
+def _drop_stale_cache(fly_many) -> None:
+    """numba keys a cached function on its own file only, so a caller's cache outlives a change
+    in a callee's file: drop the whole kernel's cache when any of its sources changed."""
+    cache_dir = Path(fly_many._cache._cache_path)
+    digest = hashlib.sha256()
+    stems = set()
+    for src in sorted(_SOURCES.glob("*.py")):
+        digest.update(src.name.encode() + b"\0" + src.read_bytes())
+        stems.add(src.stem)
+    stamp = cache_dir / "sim-kernel-sources.sha256"
+    try:
+        if stamp.exists() and stamp.read_text() == digest.hexdigest():
+            return
+        for f in cache_dir.glob("*.nb[ic]"):
+            if f.name.split(".")[0] in stems:
+                f.unlink(missing_ok=True)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:  # a read-only cache: numba then compiles in memory anyway
+        pass
 
 
 def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
@@ -66,6 +104,7 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
     fly_many = _driver()
     if _compiled:
         return None
+    _drop_stale_cache(fly_many)
     from numba.core import event
 
     started: list[float] = []
@@ -99,11 +138,9 @@ def fly_batch_kernel(
     method: Method,
     impairments: Sequence[LinkImpairment] | None = None,
     progress: Callable[[int, int], None] | None = None,
-):
-    """sim.batch.fly_batch_reference's BatchRecord, flown by the kernel. Every config must be
-    supported (unsupported_reason None), else ValueError."""
-    from sim.batch import BatchRecord
-
+) -> KernelFlights:
+    """What sim.batch.fly_batch_reference records, flown by the kernel (sim.batch wraps it in a
+    BatchRecord). Every config must be supported (unsupported_reason None), else ValueError."""
     if impairments is not None and len(impairments) != len(cfgs):
         raise ValueError(f"{len(impairments)} impairments for {len(cfgs)} configs")
     for cfg in cfgs:
@@ -129,7 +166,7 @@ def fly_batch_kernel(
     diverged = (codes != L.END_NONE) & ~failsafe
     reasons = [end_reason(int(codes[i]), details[i], cfgs[i]) for i in range(n)]
     at = np.where(codes != L.END_NONE, end_t, math.nan)
-    return BatchRecord(COLUMNS, values, counts[:, 0].astype(int), diverged, at, reasons, failsafe, engine="kernel")
+    return KernelFlights(values, counts[:, 0].astype(int), diverged, at, reasons, failsafe)
 
 
 def _pack_chunk(cfgs: list[Config], method: Method, imps: list[LinkImpairment | None]) -> tuple:
@@ -146,16 +183,19 @@ def _pack_chunk(cfgs: list[Config], method: Method, imps: list[LinkImpairment | 
 
 
 _LAW_FAILURE = "numerical failure in the law ({})"
+_FIXED_REASONS = {
+    L.END_NONE: "",
+    L.END_NON_FINITE: "non-finite state",
+    L.END_LOST: "position a whole bounds width outside the bounds",
+    L.END_NORMALIZE: _LAW_FAILURE.format("ValueError: cannot normalize a zero or non-finite vector"),
+    L.END_OVERFLOW: _LAW_FAILURE.format("OverflowError: (34, 'Numerical result out of range')"),
+}
 
 
 def end_reason(code: int, detail: np.ndarray, cfg: Config) -> str:
     """sim.closed_loop's words for how a flight ended ("" if it flew its duration)."""
-    if code == L.END_NONE:
-        return ""
-    if code == L.END_NON_FINITE:
-        return "non-finite state"
-    if code == L.END_LOST:
-        return "position a whole bounds width outside the bounds"
+    if code in _FIXED_REASONS:
+        return _FIXED_REASONS[code]
     if code == L.END_OUT_OF_BOUNDS:
         axis = int(detail[0])
         a = cfg.bounds.axes()[axis]
@@ -163,10 +203,6 @@ def end_reason(code: int, detail: np.ndarray, cfg: Config) -> str:
     if code == L.END_NON_FINITE_COMMAND:
         force = (float(detail[0]), float(detail[1]), float(detail[2]))
         return f"outer loop produced a non-finite command from force {force}"
-    if code == L.END_NORMALIZE:
-        return _LAW_FAILURE.format("ValueError: cannot normalize a zero or non-finite vector")
-    if code == L.END_OVERFLOW:
-        return _LAW_FAILURE.format("OverflowError: (34, 'Numerical result out of range')")
     if code == L.END_STALE_TELEMETRY:
         return f"failsafe: telemetry {float(detail[0]) * 1e3:.0f} ms old (the runner holds)"
     if code == L.END_SETPOINT_TIMEOUT:

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from sim.kernel.inner import CMD_SIZE, attitude_law, identified_step
-from sim.kernel.jit import kernel
+from sim.kernel.jit import entry_kernel, kernel
 from sim.kernel.layout import (
     DT,
     END_LOST,
@@ -145,7 +145,7 @@ def _advance_impaired(p, k: int, state, link, sp_arrival, sp_lost, sent, held, d
         while head <= k and (sp_lost[head] or sp_arrival[head] <= t + ARRIVAL_TOLERANCE_S):
             if not sp_lost[head]:
                 link[3] = sp_arrival[head]
-                held[:] = sent[head]
+                _copy(held, sent[head], CMD_SIZE)
             head += 1
         link[2] = head
         if t - link[3] > p[TIMEOUT_S] + ARRIVAL_TOLERANCE_S:
@@ -156,7 +156,15 @@ def _advance_impaired(p, k: int, state, link, sp_arrival, sp_lost, sent, held, d
 
 
 @kernel
-def _initial(p, nmax: int):
+def _copy(dst, src, n: int) -> None:
+    """dst[:n] = src[:n], as a loop: a slice assignment would compile numba's shape-mismatch
+    message (string formatting: seconds of compile time for nothing)."""
+    for i in range(n):
+        dst[i] = src[i]
+
+
+@kernel
+def _initial(p, init_ms, init_line):
     """The flight's mutable state: plant x, attitude estimates att, airframe af, identified
     loop's channels ms and delay lines line, outer estimates ad, command cmd, work."""
     x = np.zeros(18)
@@ -164,36 +172,35 @@ def _initial(p, nmax: int):
         x[i] = p[X0 + i]
     for i in range(9):
         x[6 + i] = p[R0 + i]
-    ms = np.zeros((5, 3))
-    line = np.zeros((4, max(nmax, 1), 2))
+    ms, line = init_ms.copy(), init_line.copy()
     ad = np.zeros(7)
     ad[6] = 1.0
     return x, np.zeros(6), np.zeros(6), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(19)
 
 
-@kernel
+@entry_kernel
 def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]:
     """Fly one flight into out (rows x N_COLUMNS, NaN-filled): (rows flown, END_* code, end time
     s). init_ms / init_line: the identified loop's channels at rest (pack.py); draws: the link's
     (telemetry arrival, lost, setpoint arrival, lost), each one number per tick."""
-    x, att, af, ms, line, ad, cmd, work = _initial(p, init_line.shape[1])
-    ms[:, :] = init_ms
-    line[:, :, :] = init_line
+    x, att, af, ms, line, ad, cmd, work = _initial(p, init_ms, init_line)
     n_steps, dt, impaired = int(p[N_STEPS]), p[DT], p[IMPAIRED] != 0.0
     n_hist = n_steps + 1 if impaired else 1
     hist, sent = np.zeros((n_hist, 6)), np.zeros((n_hist, CMD_SIZE))
-    held, seen, link = np.zeros(CMD_SIZE), np.zeros(6), np.array([0.0, -1.0, 0.0, 0.0])
+    held, seen, link = np.zeros(CMD_SIZE), np.zeros(6), np.zeros(4)
+    link[1] = -1.0  # no telemetry sample yet
     held[0] = p[HOVER_THRUST]
-    held[1:10] = p[R0 : R0 + 9]
+    for i in range(9):
+        held[1 + i] = p[R0 + i]
     for k in range(n_steps + 1):
         t = k * dt
         ref = sample(p, t)
         code = _lost(p, x)
         if code == END_NONE and impaired:
-            hist[k, :] = x[0:6]
+            _copy(hist[k], x, 6)
             code = _telemetry(p, k, link, draws[0], draws[1], hist, seen, detail)
         elif code == END_NONE:
-            seen[:] = x[0:6]
+            _copy(seen, x, 6)
         tilt = False
         if code == END_NONE:
             code, tilt = outer_step(p, seen[0:3], seen[3:6], ref, ad, cmd, work, dt, detail)
@@ -205,7 +212,7 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
             break
         if impaired:
             if not draws[3][k]:
-                sent[k, :] = cmd
+                _copy(sent[k], cmd, CMD_SIZE)
             code = _advance_impaired(p, k, (x, att, af, ms, line), link, draws[2], draws[3], sent, held, detail)
             if code != END_NONE:
                 return k + 1, code, t + dt

@@ -89,7 +89,9 @@ STALE_S = _slot("stale_s")
 TIMEOUT_S = _slot("timeout_s")
 TEL_LATENCY_S = _slot("tel_latency_s")
 HOVER_THRUST = _slot("hover_thrust")  # the command held before the first setpoint arrives
-TWO = _slot("two")  # 2.0, read at run time: math.pow(x, TWO) is libm's pow, as CPython's x ** 2 (a constant 2.0 would be folded to x * x)
+# 2.0, read at run time: math.pow(x, TWO) is libm's pow as CPython's x ** 2 is (a constant 2.0 would
+# be folded to x * x, which differs in the last bit on ~0.1 % of inputs)
+TWO = _slot("two")
 
 SIZE = sum(n for _, n in _names)
 

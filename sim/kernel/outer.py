@@ -198,7 +198,7 @@ def attitude_thrust_from_force(p, force, yaw: float, yaw_rate: float, yaw_acc: f
 
 @kernel
 def _all_finite(a) -> bool:
-    for v in a:
+    for v in a:  # noqa: SIM110 (numba has no all() over a generator)
         if not math.isfinite(v):
             return False
     return True

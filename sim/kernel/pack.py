@@ -14,10 +14,10 @@ import numpy as np
 
 from offboard import trajectory as traj
 from offboard.config import Config
+from offboard.control.attitude import AttitudeErrorForm
 from offboard.control.barrier import BarrierForm, PositionBounds
 from offboard.control.outer_loop import Method
 from offboard.control.types import RobustForm
-from offboard.control.attitude import AttitudeErrorForm
 from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, matrix_from_euler_zyx
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 from sim.closed_loop import _lost_box, identified_inner_loop
@@ -31,9 +31,9 @@ _REFERENCES = (traj.PaperTrajectory, traj.Hover, traj.Circle, traj.FigureEight)
 # the Config fields the kernel reads (or knows to be irrelevant to sim.closed_loop.run); a field
 # added later (a corridor, a fence, ...) that is not at its default sends the flight to the reference
 _KNOWN_FIELDS = frozenset(
-    "path preset duration_s reference initial_position_enu_m initial_yaw_enu_rad bounds model plant limits "
-    "rates backstepping pd attitude tables given_sections compensation".split()
-)
+    ("path", "preset", "duration_s", "reference", "initial_position_enu_m", "initial_yaw_enu_rad", "bounds", "model",
+     "plant", "limits", "rates", "backstepping", "pd", "attitude", "tables", "given_sections", "compensation")
+)  # fmt: skip
 
 
 def unsupported_reason(cfg: Config, method: Method) -> str | None:
@@ -124,11 +124,13 @@ def _pack_attitude(p: np.ndarray, cfg: Config) -> None:
     p[L.ATT_SQRT] = a.error_form is AttitudeErrorForm.SQRT
     p[L.ATT_ROBUST_NORM] = a.robust_form is RobustForm.NORM
     p[L.A_DGAIN : L.A_DGAIN + 3] = a.disturbance_gain
-    p[L.A_DCROSS], p[L.A_DMAX], p[L.A_FREEZE_SQ] = a.disturbance_cross, a.disturbance_max_n_m, a.disturbance_freeze_error**2
+    p[L.A_DCROSS], p[L.A_DMAX] = a.disturbance_cross, a.disturbance_max_n_m
+    p[L.A_FREEZE_SQ] = a.disturbance_freeze_error**2
 
 
 def _pack_reference(p: np.ndarray, ref) -> None:
     t = L.TRAJ
+    values: tuple[float, ...]
     if isinstance(ref, traj.PaperTrajectory):
         p[L.TRAJ_KIND] = L.TRAJ_PAPER
         values = (ref.amplitude_x_m, ref.amplitude_y_m, ref.omega_rad_s, ref.amplitude_z_m, ref.rate_z_1_s,
@@ -177,7 +179,8 @@ def pack_inner_loop(p: np.ndarray, cfg: Config, ms: np.ndarray, line: np.ndarray
         line[j, :n, 0] = y0
     ms[4, 0] = y0s[2]
     p[L.IL_MAX_THRUST], p[L.IL_MASS] = il.max_thrust_n, il.mass_kg
-    p[L.IL_ACCEL_PER_NORM], p[L.IL_HOVER], p[L.IL_G] = il.thrust_accel_per_norm_m_s2, il.hover_thrust_norm, il.gravity_m_s2
+    p[L.IL_ACCEL_PER_NORM], p[L.IL_HOVER] = il.thrust_accel_per_norm_m_s2, il.hover_thrust_norm
+    p[L.IL_G] = il.gravity_m_s2
 
 
 def link_draws(imp: LinkImpairment, dt_s: float, n_ticks: int) -> tuple[np.ndarray, ...]:

@@ -66,7 +66,7 @@ def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
     init = (np.zeros((n, 5, 3)), np.zeros((n, 4, max(delay, 1), 2)))
     draws = (np.zeros((n, ticks)), np.zeros((n, ticks), dtype=np.bool_), np.zeros((n, ticks)),
              np.zeros((n, ticks), dtype=np.bool_))  # fmt: skip
-    results = (np.zeros((n, 2), dtype=np.int64), np.full(n, math.nan))
+    results = np.zeros((n, 3))
     return P, init, draws, np.full((n, rows, len(COLUMNS)), math.nan), np.zeros((n, L.DETAIL_SIZE)), results
 
 
@@ -152,21 +152,21 @@ def fly_batch_kernel(
     n = len(cfgs)
     rows = max((n_rows(c) for c in cfgs), default=0)
     values = np.full((n, rows, len(COLUMNS)), math.nan)
-    counts, end_t, details = np.zeros((n, 2), dtype=np.int64), np.full(n, math.nan), np.zeros((n, L.DETAIL_SIZE))
+    results, details = np.zeros((n, 3)), np.zeros((n, L.DETAIL_SIZE))
     for i0 in range(0, n, CHUNK):
         part = list(range(i0, min(n, i0 + CHUNK)))
         imps = [None if impairments is None else impairments[i] for i in part]
         P, init, draws = _pack_chunk([cfgs[i] for i in part], method, imps)
-        res = (counts[i0 : i0 + len(part)], end_t[i0 : i0 + len(part)])
-        fly_many(P, init, draws, values[i0 : i0 + len(part)], details[i0 : i0 + len(part)], res)
+        i1 = i0 + len(part)
+        fly_many(P, init, draws, values[i0:i1], details[i0:i1], results[i0:i1])
         if progress is not None:
             progress(i0 + len(part), n)
-    codes = counts[:, 1]
+    codes = results[:, 1].astype(int)
     failsafe = np.isin(codes, (L.END_STALE_TELEMETRY, L.END_SETPOINT_TIMEOUT))
     diverged = (codes != L.END_NONE) & ~failsafe
     reasons = [end_reason(int(codes[i]), details[i], cfgs[i]) for i in range(n)]
-    at = np.where(codes != L.END_NONE, end_t, math.nan)
-    return KernelFlights(values, counts[:, 0].astype(int), diverged, at, reasons, failsafe)
+    at = np.where(codes != L.END_NONE, results[:, 2], math.nan)
+    return KernelFlights(values, results[:, 0].astype(int), diverged, at, reasons, failsafe)
 
 
 def _pack_chunk(cfgs: list[Config], method: Method, imps: list[LinkImpairment | None]) -> tuple:

@@ -1,0 +1,205 @@
+"""The compiled kernel (sim/kernel) against the readable reference (sim.closed_loop.run): full
+records compared value for value (NaN where the reference has NaN), with the same row counts,
+end times and reasons, on every preset of the configs and on randomized vehicles, states, options
+and link impairments; its fallback path; `offboard compare --engine / --link`.
+
+The kernel compiles once per session (or loads numba's on-disk cache): the `kernel` fixture."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import math
+import random
+
+import numpy as np
+import pytest
+
+from offboard import config
+from offboard.config import ConfigError
+from offboard.control.outer_loop import Method
+from offboard.control.types import RobustForm
+from offboard_cli import main
+from sim.batch import fly_batch
+from sim.link_impairment import LinkImpairment
+
+pytest.importorskip("numba")
+
+
+@pytest.fixture(scope="session")
+def kernel():
+    from sim import kernel as k
+
+    k.warm_up(stream=None)
+    return k
+
+
+def assert_same_flights(cfgs, method, impairments=None):
+    """The kernel's BatchRecord equals the reference's bit for bit (and says the same)."""
+    ref = fly_batch(cfgs, method, impairments, engine="reference")
+    ker = fly_batch(cfgs, method, impairments, engine="kernel")
+    assert ker.engine == "kernel" and ref.engine == "reference"
+    for i in range(len(cfgs)):
+        where = f"flight {i} ({cfgs[i].preset}, {method.value})"
+        assert ker.rows_flown[i] == ref.rows_flown[i], where
+        a, b = ker.values[i], ref.values[i]
+        same = (a == b) | (np.isnan(a) & np.isnan(b))
+        if not same.all():
+            k, j = np.argwhere(~same)[0]
+            pytest.fail(f"{where}: row {k} column {ref.columns[j]}: kernel {a[k, j]!r}, reference {b[k, j]!r}")
+        assert ker.reasons[i] == ref.reasons[i], where
+    np.testing.assert_array_equal(ker.diverged, ref.diverged)
+    np.testing.assert_array_equal(ker.failsafe, ref.failsafe)
+    np.testing.assert_array_equal(ker.diverged_at_s, ref.diverged_at_s)
+    return ref
+
+
+PRESETS = [
+    ("configs/paper.toml", name, 3.0) for name in ("paper", "paper-1khz", "retuned", "best")
+] + [
+    (f"configs/{f}", name, 2.0)
+    for f in ("px4-sih.toml", "ardupilot-sitl.toml")
+    for name in ("figure-eight", "hover", "circle", "figure-eight-predicted")
+]
+
+
+@pytest.mark.parametrize("method", list(Method), ids=lambda m: m.value)
+def test_every_preset_flies_the_same(kernel, method):
+    cfgs = [config.load(f, name, {"scenario": {"duration_s": d}}) for f, name, d in PRESETS]
+    ref = assert_same_flights(cfgs, method)
+    assert ref.diverged[0] and not ref.diverged[3]  # the paper's printed step diverges; best does not
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", list(Method), ids=lambda m: m.value)
+def test_a_full_paper_flight_is_the_same(kernel, method):
+    """The whole 50 s of the best preset (the paper scenario)."""
+    assert_same_flights([config.load("configs/paper.toml", "best")], method)
+
+
+def _edge_cases() -> list:
+    """(config, link) pairs that end early in every way sim.closed_loop words (configs past what
+    load() accepts are built with dataclasses.replace)."""
+    load = config.load
+    short = {"scenario": {"duration_s": 1.0}}
+    near = {"scenario": {"duration_s": 1.0, "initial_position_m": [2.0, 0.0, 0.0]}}
+    best = load("configs/paper.toml", "best", short)
+    pushed = load("configs/paper.toml", "best", near | {"plant": {"force_disturbance_bias_n": [40.0, 0, 0]}})
+    bs = best.backstepping
+    below = dc.replace(best, initial_position_enu_m=(-0.1, 0.0, -0.1))  # an error the PD gain multiplies
+    return [
+        (load("configs/paper.toml", "paper", short), None),  # lost: a whole bounds width outside
+        (pushed, None),  # the barrier's domain left (Methods 1, 2) or lost (PD)
+        (best, LinkImpairment(telemetry_latency_s=0.05, stale_telemetry_s=0.03)),  # stale at once
+        (best, LinkImpairment(telemetry_loss=0.7, stale_telemetry_s=0.05, seed=3)),  # stale later
+        (best, LinkImpairment(setpoint_loss=0.9, setpoint_timeout_s=0.03, seed=3)),  # offboard loss
+        (dc.replace(below, pd=dc.replace(best.pd, kp=(math.inf, 1.0, 1.0))), None),  # inf x thrust: NaN
+        (dc.replace(below, pd=dc.replace(best.pd, kp=(1.0, 1.0, math.inf))), None),  # inf z thrust
+        (dc.replace(best, backstepping=dc.replace(bs, k1=(1e300,) * 3, robust_form=RobustForm.NORM)), None),
+    ]
+
+
+@pytest.mark.parametrize("method", list(Method), ids=lambda m: m.value)
+def test_early_ends_are_the_same(kernel, method):
+    cases = _edge_cases()
+    ref = assert_same_flights([c for c, _ in cases], method, [lnk or LinkImpairment() for _, lnk in cases])
+    assert ref.diverged[0] and ref.failsafe[2:5].all() and ref.diverged[5:].any()
+    words = " ".join(ref.reasons)
+    assert "whole bounds width" in words and "telemetry" in words and "no setpoint" in words
+    if method is Method.PD:
+        assert "cannot normalize" in words and "non-finite command" in words
+    else:
+        assert "bounds' domain" in words and "OverflowError" in words
+
+
+# ---- randomized vehicles, states, options and links ----------------------------------------
+
+
+def _random_overrides(rng: random.Random) -> dict:
+    """A preset's tables perturbed across what the configs offer (some of it wild on purpose)."""
+    u = rng.uniform
+    o: dict = {
+        "scenario": {"duration_s": u(0.5, 1.5), "initial_yaw_deg": u(-60, 60),
+                     "trajectory": rng.choice(["paper", "hover", "circle", "figure_eight"])},
+        "plant": {"mass_kg": u(1.1, 2.1), "inertia_kg_m2": [u(0.003, 0.012) for _ in range(3)],
+                  "drag_kg_s": [u(0.0, 0.3) for _ in range(3)],
+                  "force_disturbance_bias_n": [u(-0.5, 0.5) for _ in range(3)],
+                  "force_disturbance_amplitude_n": [u(0, 0.3) for _ in range(3)],
+                  "force_disturbance_omega_rad_s": u(0.2, 3.0),
+                  "torque_disturbance_omega_rad_s": rng.choice([1.0, u(0.2, 3.0)])},
+        "bounds": {"form": rng.choice(["centered", "paper"])},
+        "position": {"robust_form": rng.choice(["per_axis", "norm"]), "adapt_lambda": rng.choice([0.0, 0.001, 0.5]),
+                     "barrier_cross_weight": rng.choice([1.0, u(1.0, 4.0)])},
+        "attitude": {"error_form": rng.choice(["paper", "sqrt"]), "robust_form": rng.choice(["per_axis", "norm"]),
+                     "adapt_lambda": rng.choice([0.0, 0.001, 0.1])},
+        "rates": rng.choice([{"outer_hz": 100.0, "inner_hz": 1000.0, "plant_hz": 1000.0},
+                             {"outer_hz": 50.0, "inner_hz": 500.0, "plant_hz": 1000.0},
+                             {"outer_hz": 100.0, "inner_hz": 100.0, "plant_hz": 100.0},
+                             {"outer_hz": 200.0, "inner_hz": 400.0, "plant_hz": 1200.0}]),
+    }  # fmt: skip
+    if rng.random() < 0.5:  # the force estimate with projection, or the hover-thrust estimate
+        if rng.random() < 0.5:
+            o["position"] |= {"disturbance_gain": [u(0, 300), u(0, 300), u(0, 300)], "disturbance_max_m_s2": u(0.1, 5)}
+        else:
+            o["position"] |= {"disturbance_gain": [u(0, 50), u(0, 50), 0.0], "thrust_gain": u(0.001, 0.05)}
+    if rng.random() < 0.5:  # the torque estimate, with freezing
+        o["attitude"] |= {"disturbance_gain": [u(0, 2) for _ in range(3)], "disturbance_cross": u(0, 30),
+                          "disturbance_freeze_error": u(0.01, 0.2), "disturbance_max_n_m": u(0.001, 0.05)}  # fmt: skip
+    if rng.random() < 0.2:  # a bold vehicle: tight tilt and thrust limits, big gains (limits and divergences)
+        o["limits"] = {"max_tilt_deg": u(5, 30), "thrust_max_n": u(18, 30)}
+        o["position"] |= {"k1": [u(1, 30) for _ in range(3)], "k2": [u(1, 40) for _ in range(3)]}
+    return o
+
+
+def _random_identified(rng: random.Random) -> dict:
+    u = rng.uniform
+    t: dict = {"thrust_delay_s": rng.choice([0.0, u(0, 0.05)]), "thrust_time_constant_s": u(0.01, 0.1),
+               "hover_thrust_norm": u(0.3, 0.6), "thrust_accel_per_norm_m_s2": u(15, 30)}  # fmt: skip
+    for axis in ("roll", "pitch", "yaw"):
+        t |= {f"{axis}_order": rng.choice(["first", "second"]), f"{axis}_delay_s": rng.choice([0.0, u(0, 0.08)]),
+              f"{axis}_time_constant_s": u(0.03, 0.2), f"{axis}_natural_frequency_rad_s": u(10, 40),
+              f"{axis}_damping": u(0.4, 1.2), f"{axis}_gain": u(0.9, 1.1)}  # fmt: skip
+    return t
+
+
+def _random_link(rng: random.Random) -> LinkImpairment | None:
+    if rng.random() < 0.35:
+        return None
+    u = rng.uniform
+    return LinkImpairment(
+        telemetry_latency_s=rng.choice([0.0, u(0, 0.06)]),
+        telemetry_jitter_s=rng.choice([0.0, u(0, 0.03)]),
+        telemetry_loss=rng.choice([0.0, u(0, 0.5)]),
+        setpoint_latency_s=rng.choice([0.0, u(0, 0.06)]),
+        setpoint_jitter_s=rng.choice([0.0, u(0, 0.03)]),
+        setpoint_loss=rng.choice([0.0, u(0, 0.6)]),
+        stale_telemetry_s=rng.choice([0.2, u(0.02, 0.1)]),  # short ones end flights as failsafes
+        setpoint_timeout_s=rng.choice([0.5, u(0.02, 0.1)]),
+        seed=rng.randrange(1000),
+    )
+
+
+def _random_flights(seed: int, n: int) -> tuple[list, list]:
+    rng = random.Random(seed)
+    cfgs, links = [], []
+    while len(cfgs) < n:
+        o = _random_overrides(rng)
+        if rng.random() < 0.3:
+            o["inner_loop"] = _random_identified(rng)
+        preset = rng.choice(["best", "retuned", "paper-1khz"])
+        o.setdefault("scenario", {})["initial_position_m"] = [rng.uniform(-0.5, 0.5) for _ in range(3)]
+        try:
+            cfgs.append(config.load("configs/paper.toml", preset, o))
+        except ConfigError:  # a draw the config refuses (the barrier's margin, the paper form's bounds)
+            continue
+        links.append(_random_link(rng))
+    return cfgs, links
+
+
+@pytest.mark.parametrize("method", list(Method), ids=lambda m: m.value)
+def test_randomized_flights_are_the_same(kernel, method):
+    cfgs, links = _random_flights(10 + list(Method).index(method), 14)
+    impairments = [lnk or LinkImpairment() for lnk in links]
+    ref = assert_same_flights(cfgs, method, impairments)
+    assert any(lnk is not None for lnk in links) and any("inner_loop" in c.given_sections for c in cfgs)
+    assert (~ref.diverged & ~ref.failsafe).any()  # not every flight ended early

@@ -203,3 +203,93 @@ def test_randomized_flights_are_the_same(kernel, method):
     ref = assert_same_flights(cfgs, method, impairments)
     assert any(lnk is not None for lnk in links) and any("inner_loop" in c.given_sections for c in cfgs)
     assert (~ref.diverged & ~ref.failsafe).any()  # not every flight ended early
+
+
+def test_hypot_is_cpythons(kernel):
+    """The kernel's hypot is CPython's (numba's math.hypot is the C library's: ~0.6 % differ)."""
+    from numba import njit
+
+    from sim.kernel.pymath import hypot
+
+    @njit
+    def both(a, b, out):
+        for i in range(a.size):
+            out[i] = hypot(a[i], b[i])
+
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal(20000) * rng.choice([1e-3, 1.0, 1e3, 1e200], 20000)
+    b = a * rng.choice([1e-6, 0.3, 1.0, 7.0], 20000) + rng.standard_normal(20000)
+    a[:4], b[:4] = (math.inf, math.nan, 0.0, 3.0), (math.nan, 1.0, -0.0, 4.0)
+    out = np.empty_like(a)
+    both(a, b, out)
+    expected = [math.hypot(x, y) for x, y in zip(a.tolist(), b.tolist())]
+    np.testing.assert_array_equal(out, expected)
+
+
+# ---- what the kernel does not fly --------------------------------------------------------------
+
+
+def test_unsupported_flights_fall_back_with_their_reason(kernel):
+    compensated = config.load("configs/px4-sih.toml", "figure-eight-compensated", {"scenario": {"duration_s": 0.5}})
+    plain = config.load("configs/px4-sih.toml", "figure-eight", {"scenario": {"duration_s": 0.5}})
+    assert "compensation" in kernel.unsupported_reason(compensated, Method.ADAPTIVE)
+    assert kernel.unsupported_reason(plain, Method.ADAPTIVE) is None
+    shifted = dc.replace(plain, reference=__import__("offboard.trajectory").trajectory.Shifted(plain.reference))
+    assert "Shifted" in kernel.unsupported_reason(shifted, Method.ADAPTIVE)
+    notices: list[str] = []
+    mixed = fly_batch([plain, compensated, plain], Method.ADAPTIVE, engine="auto", notice=notices.append)
+    assert mixed.engine == "mixed" and notices == [
+        "1 flight by the reference loop: [compensation] (the compensated outer loop) is not compiled"
+    ]
+    ref = fly_batch([plain, compensated, plain], Method.ADAPTIVE, engine="reference")
+    np.testing.assert_array_equal(mixed.values, ref.values)
+    assert mixed.reasons == ref.reasons
+    assert fly_batch([plain], Method.ADAPTIVE, engine="auto", notice=notices.append).engine == "kernel"
+    with pytest.raises(ValueError, match="compensation"):
+        fly_batch([compensated], Method.ADAPTIVE, engine="kernel")
+
+
+def test_without_numba_auto_falls_back_and_kernel_is_an_error(kernel, monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(kernel, "available", lambda: (False, "numba is not importable (test)"))
+    monkeypatch.setattr("sim.kernel.batch.available", lambda: (False, "numba is not importable (test)"))
+    cfg = config.load("configs/paper.toml", "best", {"scenario": {"duration_s": 0.3}})
+    notices: list[str] = []
+    batch = fly_batch([cfg], Method.PD, engine="auto", notice=notices.append)
+    assert batch.engine == "reference" and len(notices) == 1 and "numba is not importable (test)" in notices[0]
+    with pytest.raises(kernel.KernelUnavailableError):
+        fly_batch([cfg], Method.PD, engine="kernel")
+    assert main(["compare", "--engine", "kernel", "--methods", "pd", "--set", "scenario.duration_s=0.3"]) == 2
+    assert "numba is not importable (test)" in capsys.readouterr().err
+
+
+# ---- offboard compare ----------------------------------------------------------------------
+
+
+def _compare_json(tmp_path, name: str, *extra: str) -> dict:
+    path = tmp_path / f"{name}.json"
+    code = main(["compare", "--preset", "best", "--set", "scenario.duration_s=1.5", "--json", str(path), *extra])
+    assert code == 0
+    doc = json.loads(path.read_text())
+    for run in doc["runs"].values():
+        assert run.pop("wall_time_s") >= 0.0  # the only thing allowed to differ
+    return doc
+
+
+def test_compare_engines_write_the_same_json(kernel, tmp_path, capsys):
+    kernel_doc = _compare_json(tmp_path, "k", "--engine", "kernel")
+    assert "compiled kernel" in capsys.readouterr().err
+    assert kernel_doc == _compare_json(tmp_path, "r", "--engine", "reference")
+    assert kernel_doc == _compare_json(tmp_path, "a")  # auto is the default
+
+
+def test_compare_link_reflies_an_impaired_flight(kernel, tmp_path, capsys):
+    link = "telemetry_latency_s=0.03,setpoint_loss=0.6,setpoint_timeout_s=0.04,seed=11"
+    doc = _compare_json(tmp_path, "k", "--link", link)
+    assert doc == _compare_json(tmp_path, "r", "--link", link, "--engine", "reference")
+    assert doc != _compare_json(tmp_path, "ideal")
+    ends = {run["divergence_reason"] for run in doc["runs"].values()}
+    assert any(e and e.startswith("failsafe: no setpoint") for e in ends)
+    capsys.readouterr()
+    for bad in ("telemetry_latency=0.03", "seed=1.5", "setpoint_loss=2", "setpoint_loss"):
+        assert main(["compare", "--link", bad]) == 2
+        assert "--link" in capsys.readouterr().err

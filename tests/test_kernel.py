@@ -54,9 +54,7 @@ def assert_same_flights(cfgs, method, impairments=None):
     return ref
 
 
-PRESETS = [
-    ("configs/paper.toml", name, 3.0) for name in ("paper", "paper-1khz", "retuned", "best")
-] + [
+PRESETS = [("configs/paper.toml", name, 3.0) for name in ("paper", "paper-1khz", "retuned", "best")] + [
     (f"configs/{f}", name, 2.0)
     for f in ("px4-sih.toml", "ardupilot-sitl.toml")
     for name in ("figure-eight", "hover", "circle", "figure-eight-predicted")

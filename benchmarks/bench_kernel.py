@@ -5,8 +5,8 @@
 Prints: the kernel's cold compile (a fresh numba cache in a subprocess) and its load from that
 cache; one 50 s paper flight (the best preset, each method) after compilation, best of `repeat`
 (target <= 10 ms, >= 5,000x real time); vehicle-plant-steps/s for a batch of randomized vehicles
-(mass and inertia +/-30 %, disturbances 0 to 3x the paper's with random phase, initial position
-+/-0.5 m) on all cores (target >= 10 million on 2 cores); and the reference loop's figures
+(mass and inertia +/-30 %, disturbances 0 to 3x the paper's with a random phase, initial
+position +/-0.5 m) on all cores (target >= 10 million on 2 cores); and the reference loop's figures
 beside them. A busy machine inflates every figure: the load average is printed with them.
 """
 
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses as dc
+import math
 import os
 import random
 import subprocess
@@ -53,9 +54,9 @@ def randomized(base: config.Config, n: int, seed: int = 1) -> list[config.Config
     out = []
     p = base.plant
     for _ in range(n):
-        k = rng.uniform(0.0, 3.0)
-        fd = dc.replace(p.force_disturbance_n.scaled(k), phase_rad=rng.uniform(0, 6.283))
-        td = dc.replace(p.torque_disturbance_n_m.scaled(k), phase_rad=rng.uniform(0, 6.283))
+        k, phase = rng.uniform(0.0, 3.0), rng.uniform(0.0, 2.0 * math.pi)  # one phase: the paper's sin(t) in both
+        fd = dc.replace(p.force_disturbance_n.scaled(k), phase_rad=phase)
+        td = dc.replace(p.torque_disturbance_n_m.scaled(k), phase_rad=phase)
         plant = dc.replace(
             p,
             mass_kg=p.mass_kg * rng.uniform(0.7, 1.3),

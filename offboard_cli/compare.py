@@ -109,7 +109,8 @@ def run_compare(args: argparse.Namespace) -> int:
     cfg = config_mod.load(args.config, args.preset, overrides=config_mod.parse_overrides(args.set))
     methods = _methods(args.methods)
     impairment = parse_link(args.link)
-    results = {method: _fly(cfg, method, impairment, args.engine) for method in methods}
+    said: set[str] = set()  # each fallback reason once
+    results = {method: _fly(cfg, method, impairment, args.engine, said) for method in methods}
 
     runs = {}
     for method, res in results.items():
@@ -145,12 +146,12 @@ def run_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fly(cfg, method: Method, impairment, engine: str):
+def _fly(cfg, method: Method, impairment, engine: str, said: set[str]):
     """One method's flight by the chosen engine (auto: the kernel where unsupported_reason allows)."""
     from offboard.errors import UserError
     from sim.closed_loop import run
 
-    use_kernel = engine != "reference" and _kernel_can_fly(cfg, method, engine)
+    use_kernel = engine != "reference" and _kernel_can_fly(cfg, method, engine, said)
     with Progress(f"{method.value:>12} {cfg.duration_s:.0f} s simulated") as bar:
         if use_kernel:
             from sim.kernel import warm_up
@@ -167,7 +168,7 @@ def _fly(cfg, method: Method, impairment, engine: str):
     return res
 
 
-def _kernel_can_fly(cfg, method: Method, engine: str) -> bool:
+def _kernel_can_fly(cfg, method: Method, engine: str, said: set[str]) -> bool:
     """Whether the kernel flies this (auto: say in one line why not; kernel: an error, exit 2)."""
     import sys
 
@@ -180,7 +181,9 @@ def _kernel_can_fly(cfg, method: Method, engine: str) -> bool:
         return True
     if engine == "kernel":
         raise UserError(f"--engine kernel: {reason}")
-    print(f"{method.value}: the reference loop flies this ({reason})", file=sys.stderr)
+    if reason not in said:
+        said.add(reason)
+        print(f"compare: the reference loop flies this ({reason})", file=sys.stderr)
     return False
 
 

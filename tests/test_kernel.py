@@ -258,6 +258,9 @@ def test_without_numba_auto_falls_back_and_kernel_is_an_error(kernel, monkeypatc
         fly_batch([cfg], Method.PD, engine="kernel")
     assert main(["compare", "--engine", "kernel", "--methods", "pd", "--set", "scenario.duration_s=0.3"]) == 2
     assert "numba is not importable (test)" in capsys.readouterr().err
+    assert main(["compare", "--methods", "pd,adaptive", "--set", "scenario.duration_s=0.3"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("the reference loop flies this (numba is not importable (test))") == 1, err
 
 
 # ---- offboard compare ----------------------------------------------------------------------

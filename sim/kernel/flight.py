@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from sim.kernel.inner import CMD_SIZE, attitude_law, identified_step
-from sim.kernel.jit import entry_kernel, kernel
+from sim.kernel.jit import entry_kernel, inline_kernel, kernel
 from sim.kernel.layout import (
     DT,
     END_LOST,
@@ -45,7 +45,7 @@ N_COLUMNS = 31  # offboard.record.COLUMNS
 AF_T, AF_INNER, AF_PLANT, AF_TAU = 0, 1, 2, 3
 
 
-@kernel
+@inline_kernel
 def inner_period(p, x, cmd, att, af, ms, line) -> None:
     """sim.airframe.Airframe._run (or _run_model) for one inner period holding cmd."""
     inner_dt, plant_dt = p[INNER_DT], p[PLANT_DT]

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import math
 
-from sim.kernel.jit import kernel
+from sim.kernel.jit import inline_kernel, kernel
 from sim.kernel.layout import PLANT
 
 
-@kernel
+@inline_kernel
 def _stage(v, q, w, a, c):
     """sim.dynamics._stage_derivative: v (3), q (R row-major, 9), w (3) as tuples; a = the
     disturbances over m and J at the stage's time; c = (drag/m per axis, U1/m, g, gyroscopic)."""
@@ -34,7 +34,7 @@ def _stage(v, q, w, a, c):
     return dv, dq, dw
 
 
-@kernel
+@inline_kernel
 def _disturbances(p, s_f: float, s_t: float, ux: float, uy: float, uz: float):
     """(force disturbance / m, (torque + its disturbance) / J) per axis at one stage time."""
     k = PLANT
@@ -49,13 +49,13 @@ def _disturbances(p, s_f: float, s_t: float, ux: float, uy: float, uz: float):
     )
 
 
-@kernel
+@inline_kernel
 def _ahead3(base, d, h: float):
     """base + h d for 3-tuples."""
     return (base[0] + h * d[0], base[1] + h * d[1], base[2] + h * d[2])
 
 
-@kernel
+@inline_kernel
 def _ahead9(base, d, h: float):
     """base + h d for 9-tuples."""
     return (
@@ -108,7 +108,7 @@ def rk4_step(p, x, t_s: float, u, dt_s: float, renormalize: bool) -> None:
         orthonormalize(x)
 
 
-@kernel
+@inline_kernel
 def orthonormalize(x) -> None:
     """offboard.control.linalg.orthonormalize of R = x[6:15] in place: R (3I - R^T R) / 2."""
     M = (x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14])

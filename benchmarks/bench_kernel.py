@@ -74,13 +74,15 @@ def plant_steps(cfg: config.Config, rows: int) -> int:
     return (rows - 1) * max(1, round(r.inner_hz / r.outer_hz)) * round(r.plant_hz / r.inner_hz)
 
 
-def best_of(fn, repeat: int) -> float:
-    best = float("inf")
+def best_of(fn, repeat: int) -> tuple[float, float]:
+    """(best wall s, best CPU s of this process) of `repeat` calls: on a machine other jobs load,
+    the CPU time is what the work costs and the wall time what it took."""
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return best, best_cpu
 
 
 def main() -> None:
@@ -100,19 +102,22 @@ def main() -> None:
     warm_up(stream=None)
     best = config.load(ROOT / "configs/paper.toml", "best")
     for method in Method:
-        t = best_of(lambda m=method: fly_batch([best], m, engine="kernel"), args.repeat)
-        print(f"one 50 s paper flight [best] {method.value:>12}: kernel {t * 1e3:6.1f} ms ({50.0 / t:,.0f}x real time)")
-    t_ref = best_of(lambda: fly_batch([best], Method.ADAPTIVE, engine="reference"), 1)
+        t, cpu = best_of(lambda m=method: fly_batch([best], m, engine="kernel"), args.repeat)
+        print(f"one 50 s paper flight [best] {method.value:>12}: kernel {t * 1e3:6.1f} ms wall, "
+              f"{cpu * 1e3:5.1f} ms CPU ({50.0 / t:,.0f}x real time)")  # fmt: skip
+    t_ref, cpu_ref = best_of(lambda: fly_batch([best], Method.ADAPTIVE, engine="reference"), 1)
     steps = plant_steps(best, 5001)
-    print(f"one 50 s paper flight [best]     adaptive: reference {t_ref:.2f} s ({steps / t_ref:,.0f} plant steps/s)")
+    print(f"one 50 s paper flight [best]     adaptive: reference {t_ref:.2f} s wall, {cpu_ref:.2f} s CPU "
+          f"({steps / t_ref:,.0f} plant steps/s)")  # fmt: skip
     base = config.load(ROOT / "configs/paper.toml", "best", {"scenario": {"duration_s": args.duration}})
     cfgs = randomized(base, args.vehicles)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     batch = fly_batch(cfgs, Method.ADAPTIVE, engine="kernel")
-    t = time.perf_counter() - t0
+    t, cpu = time.perf_counter() - t0, time.process_time() - c0
     total = sum(plant_steps(c, int(r)) for c, r in zip(cfgs, batch.rows_flown))
-    print(f"{args.vehicles} randomized vehicles x {args.duration:g} s: kernel {t:.2f} s wall, "
-          f"{total / t / 1e6:.1f} million vehicle-plant-steps/s ({int(batch.diverged.sum())} diverged)")  # fmt: skip
+    print(f"{args.vehicles} randomized vehicles x {args.duration:g} s: kernel {t:.2f} s wall ({cpu:.1f} s CPU), "
+          f"{total / t / 1e6:.1f} million vehicle-plant-steps/s; per CPU-second {total / cpu / 1e6:.1f} million "
+          f"({int(batch.diverged.sum())} diverged)")  # fmt: skip
     few = cfgs[:2]
     t0 = time.perf_counter()
     fly_batch(few, Method.ADAPTIVE, engine="reference")

@@ -46,16 +46,9 @@ AF_T, AF_INNER, AF_PLANT, AF_TAU = 0, 1, 2, 3
 
 
 @inline_kernel
-def inner_period(p, x, cmd, att, af, ms, line) -> None:
-    """sim.airframe.Airframe._run (or _run_model) for one inner period holding cmd."""
-    inner_dt, plant_dt = p[INNER_DT], p[PLANT_DT]
-    if p[INNER_MODEL]:
-        u = (identified_step(p, ms, line, cmd, inner_dt, x), 0.0, 0.0, 0.0)
-        af[AF_TAU], af[AF_TAU + 1], af[AF_TAU + 2] = 0.0, 0.0, 0.0
-    else:
-        tau = attitude_law(p, x, cmd, att, inner_dt)
-        u = (cmd[0], tau[0], tau[1], tau[2])
-        af[AF_TAU], af[AF_TAU + 1], af[AF_TAU + 2] = tau
+def _plant_steps(p, x, u, af) -> None:
+    """The plant's substeps of one inner period with u held, and the airframe's clock after it."""
+    plant_dt = p[PLANT_DT]
     t = af[AF_T]
     count = int(af[AF_PLANT])
     for _ in range(int(p[SUBSTEPS])):
@@ -64,7 +57,23 @@ def inner_period(p, x, cmd, att, af, ms, line) -> None:
         t += plant_dt
     af[AF_PLANT] = count
     af[AF_INNER] += 1.0
-    af[AF_T] = 0.0 + af[AF_INNER] * inner_dt
+    af[AF_T] = 0.0 + af[AF_INNER] * p[INNER_DT]
+
+
+@kernel
+def inner_periods(p, x, cmd, att, af, ms, line, n: int) -> None:
+    """n inner periods holding cmd (sim.airframe.Airframe._run, or _run_model for the identified
+    loop): the hot loop, one loop per inner law so that each stays small and fast."""
+    if p[INNER_MODEL]:
+        for _ in range(n):
+            u = (identified_step(p, ms, line, cmd, p[INNER_DT], x), 0.0, 0.0, 0.0)
+            _plant_steps(p, x, u, af)
+        af[AF_TAU], af[AF_TAU + 1], af[AF_TAU + 2] = 0.0, 0.0, 0.0
+        return
+    for _ in range(n):
+        tau = attitude_law(p, x, cmd, att, p[INNER_DT])
+        _plant_steps(p, x, (cmd[0], tau[0], tau[1], tau[2]), af)
+        af[AF_TAU], af[AF_TAU + 1], af[AF_TAU + 2] = tau
 
 
 @kernel
@@ -151,7 +160,7 @@ def _advance_impaired(p, k: int, state, link, sp_arrival, sp_lost, sent, held, d
         if t - link[3] > p[TIMEOUT_S] + ARRIVAL_TOLERANCE_S:
             detail[0] = t - link[3]
             return END_SETPOINT_TIMEOUT
-        inner_period(p, x, held, att, af, ms, line)
+        inner_periods(p, x, held, att, af, ms, line, 1)
     return END_NONE
 
 
@@ -217,6 +226,5 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
             if code != END_NONE:
                 return k + 1, code, t + dt
         else:
-            for _ in range(int(p[INNER_PER_OUTER])):
-                inner_period(p, x, cmd, att, af, ms, line)
+            inner_periods(p, x, cmd, att, af, ms, line, int(p[INNER_PER_OUTER]))
     return n_steps + 1, END_NONE, math.nan

@@ -60,6 +60,16 @@ def _driver():
     return fly_many
 
 
+def _fly(P, init, draws, out, detail, results) -> None:
+    """The batch in parallel, or one flight on this thread (no thread pool to wake for it)."""
+    if len(P) != 1:
+        _driver()(P, init, draws, out, detail, results)
+        return
+    from sim.kernel.flight import fly_one
+
+    results[0] = fly_one(P[0], init[0][0], init[1][0], tuple(d[0] for d in draws), out[0], detail[0])
+
+
 def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
     """The driver's inputs for n flights, in the one layout (dtypes, C order) it is compiled for."""
     P = np.zeros((n, L.SIZE))
@@ -121,8 +131,8 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
             pass
 
     with event.install_listener("numba:compile", _Notice()):
-        P, init, draws, out, detail, results = _arrays(1, 1, 1, 0)
-        fly_many(P, init, draws, out, detail, results)  # N_STEPS 0, everything zero: ends at once
+        for n in (1, 2):  # one flight alone, and the parallel batch
+            _fly(*_arrays(n, 1, 1, 0))  # N_STEPS 0, everything zero: each ends at once
     _compiled = True
     if not started:
         return None
@@ -148,7 +158,6 @@ def fly_batch_kernel(
         if reason:
             raise ValueError(f"the kernel cannot fly this config: {reason}")
     warm_up()
-    fly_many = _driver()
     n = len(cfgs)
     rows = max((n_rows(c) for c in cfgs), default=0)
     values = np.full((n, rows, len(COLUMNS)), math.nan)
@@ -158,7 +167,7 @@ def fly_batch_kernel(
         imps = [None if impairments is None else impairments[i] for i in part]
         P, init, draws = _pack_chunk([cfgs[i] for i in part], method, imps)
         i1 = i0 + len(part)
-        fly_many(P, init, draws, values[i0:i1], details[i0:i1], results[i0:i1])
+        _fly(P, init, draws, values[i0:i1], details[i0:i1], results[i0:i1])
         if progress is not None:
             progress(i0 + len(part), n)
     codes = results[:, 1].astype(int)

@@ -160,7 +160,7 @@ def fly_batch_kernel(
     warm_up()
     n = len(cfgs)
     rows = max((n_rows(c) for c in cfgs), default=0)
-    values = np.full((n, rows, len(COLUMNS)), math.nan)
+    values = np.empty((n, rows, len(COLUMNS)))  # the kernel writes every value (first touch in parallel)
     results, details = np.zeros((n, 3)), np.zeros((n, L.DETAIL_SIZE))
     for i0 in range(0, n, CHUNK):
         part = list(range(i0, min(n, i0 + CHUNK)))

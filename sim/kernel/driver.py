@@ -12,7 +12,7 @@ from sim.kernel.jit import batch_kernel
 def fly_many(P, init, draws, out, detail, results) -> None:
     """Fly P.shape[0] flights in parallel. init = (channels (n, 5, 3), delay lines (n, 4, d, 2));
     draws = the link's (telemetry arrival, lost, setpoint arrival, lost), (n, ticks) each;
-    out (n, rows, columns) NaN-filled; detail (n, DETAIL_SIZE); results = (rows flown and end
+    out (n, rows, columns), every value written; detail (n, DETAIL_SIZE); results = (rows flown and end
     code and end time s, (n, 3) float64)."""
     ms, line = init
     tel_arrival, tel_lost, sp_arrival, sp_lost = draws

@@ -108,9 +108,19 @@ def _write_row(out, k: int, t: float, x, ref, cmd, af, ad, att, tilt: bool) -> N
 
 
 @kernel
+def _nan_rows(out, start: int) -> None:
+    """Rows from `start` on are NaN (the flight had ended; out may be uninitialised memory)."""
+    for k in range(start, out.shape[0]):
+        for j in range(out.shape[1]):
+            out[k, j] = math.nan
+
+
+@kernel
 def _write_end_row(out, k: int, t: float, x, ref, finite: bool) -> None:
-    """sim.closed_loop._divergence_row (the rest of the row stays NaN)."""
+    """sim.closed_loop._divergence_row: the state that ended the flight, NaN for the rest."""
     row = out[k]
+    for j in range(row.shape[0]):
+        row[j] = math.nan
     row[0] = t
     for i in range(6):
         row[1 + i] = x[i]
@@ -189,9 +199,10 @@ def _initial(p, init_ms, init_line):
 
 @entry_kernel
 def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]:
-    """Fly one flight into out (rows x N_COLUMNS, NaN-filled): (rows flown, END_* code, end time
-    s). init_ms / init_line: the identified loop's channels at rest (pack.py); draws: the link's
-    (telemetry arrival, lost, setpoint arrival, lost), each one number per tick."""
+    """Fly one flight into out (rows x N_COLUMNS; every value written, NaN after the end):
+    (rows flown, END_* code, end time s). init_ms / init_line: the identified loop's channels at
+    rest (pack.py); draws: the link's (telemetry arrival, lost, setpoint arrival, lost), each one
+    number per tick."""
     x, att, af, ms, line, ad, cmd, work = _initial(p, init_ms, init_line)
     n_steps, dt, impaired = int(p[N_STEPS]), p[DT], p[IMPAIRED] != 0.0
     n_hist = n_steps + 1 if impaired else 1
@@ -215,6 +226,7 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
             code, tilt = outer_step(p, seen[0:3], seen[3:6], ref, ad, cmd, work, dt, detail)
         if code != END_NONE:
             _write_end_row(out, k, t, x, ref, code != END_NON_FINITE)
+            _nan_rows(out, k + 1)
             return k + 1, code, t
         _write_row(out, k, t, x, ref, cmd, af, ad, att, tilt)
         if k == n_steps:
@@ -224,7 +236,9 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
                 _copy(sent[k], cmd, CMD_SIZE)
             code = _advance_impaired(p, k, (x, att, af, ms, line), link, draws[2], draws[3], sent, held, detail)
             if code != END_NONE:
+                _nan_rows(out, k + 1)
                 return k + 1, code, t + dt
         else:
             inner_periods(p, x, cmd, att, af, ms, line, int(p[INNER_PER_OUTER]))
+    _nan_rows(out, n_steps + 1)
     return n_steps + 1, END_NONE, math.nan

@@ -160,7 +160,7 @@ def fly_batch_kernel(
     warm_up()
     n = len(cfgs)
     rows = max((n_rows(c) for c in cfgs), default=0)
-    values = np.empty((n, rows, len(COLUMNS)))  # the kernel writes every value (first touch in parallel)
+    values = _uninitialised((n, rows, len(COLUMNS)))  # the kernel writes every value
     results, details = np.zeros((n, 3)), np.zeros((n, L.DETAIL_SIZE))
     for i0 in range(0, n, CHUNK):
         part = list(range(i0, min(n, i0 + CHUNK)))
@@ -176,6 +176,23 @@ def fly_batch_kernel(
     reasons = [end_reason(int(codes[i]), details[i], cfgs[i]) for i in range(n)]
     at = np.where(codes != L.END_NONE, results[:, 2], math.nan)
     return KernelFlights(values, results[:, 0].astype(int), diverged, at, reasons, failsafe)
+
+
+def _uninitialised(shape: tuple[int, ...]) -> np.ndarray:
+    """np.empty without numpy's transparent-huge-page hint: on this VM the first touch of a
+    freshly mapped GB with huge pages took 3.5 to 5.5 s (compaction), without them 0.6 s."""
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # numpy < 2
+        return np.empty(shape)
+    hint = getattr(multiarray, "_set_madvise_hugepage", None)
+    if hint is None:
+        return np.empty(shape)
+    previous = hint(False)
+    try:
+        return np.empty(shape)
+    finally:
+        hint(previous)
 
 
 def _pack_chunk(cfgs: list[Config], method: Method, imps: list[LinkImpairment | None]) -> tuple:

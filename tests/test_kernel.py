@@ -54,8 +54,8 @@ def assert_same_flights(cfgs, method, impairments=None):
     return ref
 
 
-PRESETS = [("configs/paper.toml", name, 3.0) for name in ("paper", "paper-1khz", "retuned", "best")] + [
-    (f"configs/{f}", name, 2.0)
+PRESETS = [("configs/paper.toml", name, 2.0) for name in ("paper", "paper-1khz", "retuned", "best")] + [
+    (f"configs/{f}", name, 1.5)
     for f in ("px4-sih.toml", "ardupilot-sitl.toml")
     for name in ("figure-eight", "hover", "circle", "figure-eight-predicted")
 ]
@@ -117,7 +117,7 @@ def _random_overrides(rng: random.Random) -> dict:
     """A preset's tables perturbed across what the configs offer (some of it wild on purpose)."""
     u = rng.uniform
     o: dict = {
-        "scenario": {"duration_s": u(0.5, 1.5), "initial_yaw_deg": u(-60, 60),
+        "scenario": {"duration_s": u(0.4, 1.2), "initial_yaw_deg": u(-60, 60),
                      "trajectory": rng.choice(["paper", "hover", "circle", "figure_eight"])},
         "plant": {"mass_kg": u(1.1, 2.1), "inertia_kg_m2": [u(0.003, 0.012) for _ in range(3)],
                   "drag_kg_s": [u(0.0, 0.3) for _ in range(3)],

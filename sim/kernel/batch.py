@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -60,10 +61,16 @@ def _driver():
     return fly_many
 
 
+_LAUNCH = threading.Lock()  # one parallel batch at a time per process (it takes every core; and
+# numba's workqueue threading layer, used where neither OpenMP nor TBB is, aborts on concurrent launches)
+
+
 def _fly(P, init, draws, out, detail, results) -> None:
     """The batch in parallel, or one flight on this thread (no thread pool to wake for it)."""
     if len(P) != 1:
-        _driver()(P, init, draws, out, detail, results)
+        fly_many = _driver()
+        with _LAUNCH:
+            fly_many(P, init, draws, out, detail, results)
         return
     from sim.kernel.flight import fly_one
 
@@ -87,7 +94,10 @@ _SOURCES = Path(__file__).resolve().parent
 def _drop_stale_cache(fly_many) -> None:
     """numba keys a cached function on its own file only, so a caller's cache outlives a change
     in a callee's file: drop the whole kernel's cache when any of its sources changed."""
-    cache_dir = Path(fly_many._cache._cache_path)
+    path = getattr(getattr(fly_many, "_cache", None), "_cache_path", None)
+    if path is None:  # another numba's internals: its own staleness rules then
+        return
+    cache_dir = Path(path)
     digest = hashlib.sha256()
     stems = set()
     for src in sorted(_SOURCES.glob("*.py")):

@@ -294,3 +294,23 @@ def test_compare_link_reflies_an_impaired_flight(kernel, tmp_path, capsys):
     for bad in ("telemetry_latency=0.03", "seed=1.5", "setpoint_loss=2", "setpoint_loss"):
         assert main(["compare", "--link", bad]) == 2
         assert "--link" in capsys.readouterr().err
+
+
+def test_a_changed_kernel_source_drops_the_whole_cache(tmp_path):
+    """numba checks only a function's own file; the kernel's cache goes when any source changes."""
+    from types import SimpleNamespace
+
+    from sim.kernel.batch import _drop_stale_cache
+
+    fake = SimpleNamespace(_cache=SimpleNamespace(_cache_path=str(tmp_path)))
+    ours, theirs = tmp_path / "flight.fly_one-200.py311.nbi", tmp_path / "campaign.stats-3.py311.nbi"
+    for f in (ours, theirs):
+        f.write_text("x")
+    _drop_stale_cache(fake)  # no stamp yet: ours goes, theirs stays, the stamp is written
+    assert not ours.exists() and theirs.exists() and (tmp_path / "sim-kernel-sources.sha256").exists()
+    ours.write_text("x")
+    _drop_stale_cache(fake)  # the sources are as stamped: nothing goes
+    assert ours.exists()
+    (tmp_path / "sim-kernel-sources.sha256").write_text("an older kernel")
+    _drop_stale_cache(fake)
+    assert not ours.exists() and theirs.exists()

@@ -89,6 +89,8 @@ def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
 
 _compiled = False
 _SOURCES = Path(__file__).resolve().parent
+# the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
+_COMPILED = ("jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "flight", "driver")
 
 
 def _drop_stale_cache(fly_many) -> None:
@@ -99,16 +101,14 @@ def _drop_stale_cache(fly_many) -> None:
         return
     cache_dir = Path(path)
     digest = hashlib.sha256()
-    stems = set()
-    for src in sorted(_SOURCES.glob("*.py")):
-        digest.update(src.name.encode() + b"\0" + src.read_bytes())
-        stems.add(src.stem)
+    for stem in _COMPILED:
+        digest.update(stem.encode() + b"\0" + (_SOURCES / f"{stem}.py").read_bytes())
     stamp = cache_dir / "sim-kernel-sources.sha256"
     try:
         if stamp.exists() and stamp.read_text() == digest.hexdigest():
             return
         for f in cache_dir.glob("*.nb[ic]"):
-            if f.name.split(".")[0] in stems:
+            if f.name.split(".")[0] in _COMPILED:
                 f.unlink(missing_ok=True)
         cache_dir.mkdir(parents=True, exist_ok=True)
         stamp.write_text(digest.hexdigest())

@@ -190,7 +190,11 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("personality", list(CASES))
+@pytest.mark.parametrize(
+    "personality",
+    # ArduPilot's is slow-marked for the suite's time: its baseline from the ground runs by default
+    ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)],
+)
 def test_offboard_sim_baseline_position(tmp_path, capsys, personality):
     cfg_path, preset, (rms_lo_m, rms_hi_m), data = CASES[personality]
     log_dir = tmp_path / "run"

@@ -423,6 +423,7 @@ def fly_through(mode: str, duration_s: float = 12.0):
     )
 
 
+@pytest.mark.slow  # two 12 s real-time flights; the dropping itself is tested above, by default
 def test_a_link_that_swaps_adjacent_telemetry_datagrams_costs_no_more_than_losing_the_late_ones():
     """Real time, PX4 personality, the paper's scenario for 12 s. Every second ODOMETRY datagram
     arrives after the next one: the late sample is dropped by its timestamp (before, it replaced

@@ -285,9 +285,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "force_disturbance_bias_n": _v("", "constant part of the force disturbance, ENU N"),
         "force_disturbance_amplitude_n": _v("", "sinusoidal part, N"),
         "force_disturbance_omega_rad_s": _f("nonnegative", "its angular frequency, rad/s"),
+        "force_disturbance_phase_rad": _f("", "its phase at t = 0, rad", required=False, default=0.0),
         "torque_disturbance_bias_n_m": _v("", "constant part of the torque disturbance, FLU N m"),
         "torque_disturbance_amplitude_n_m": _v("", "sinusoidal part, N m"),
         "torque_disturbance_omega_rad_s": _f("nonnegative", "its angular frequency, rad/s"),
+        "torque_disturbance_phase_rad": _f("", "its phase at t = 0, rad", required=False, default=0.0),
     },
     "limits": {
         "max_tilt_deg": _f("positive", "largest tilt the outer loop commands, deg (< 90)"),
@@ -500,9 +502,11 @@ RANGES: dict[str, tuple[float, float]] = {
     "plant.force_disturbance_bias_n": (-10000.0, 10000.0),
     "plant.force_disturbance_amplitude_n": (-10000.0, 10000.0),
     "plant.force_disturbance_omega_rad_s": (0.0, 1000.0),
+    "plant.force_disturbance_phase_rad": (-2 * math.pi, 2 * math.pi),
     "plant.torque_disturbance_bias_n_m": (-1000.0, 1000.0),
     "plant.torque_disturbance_amplitude_n_m": (-1000.0, 1000.0),
     "plant.torque_disturbance_omega_rad_s": (0.0, 1000.0),
+    "plant.torque_disturbance_phase_rad": (-2 * math.pi, 2 * math.pi),
     "limits.max_tilt_deg": (1.0, 89.0),
     "limits.thrust_min_n": (0.001, 20000.0),
     "limits.thrust_max_n": (0.01, 20000.0),
@@ -985,12 +989,16 @@ def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:
         pl["drag_kg_s"],
         gravity_m_s2,
         SinusoidalDisturbance(
-            pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"], pl["force_disturbance_omega_rad_s"]
+            pl["force_disturbance_bias_n"],
+            pl["force_disturbance_amplitude_n"],
+            pl["force_disturbance_omega_rad_s"],
+            pl["force_disturbance_phase_rad"],
         ),
         SinusoidalDisturbance(
             pl["torque_disturbance_bias_n_m"],
             pl["torque_disturbance_amplitude_n_m"],
             pl["torque_disturbance_omega_rad_s"],
+            pl["torque_disturbance_phase_rad"],
         ),
     )
 

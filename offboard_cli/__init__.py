@@ -14,12 +14,12 @@ import argparse
 import sim.cli
 from offboard import __version__
 from offboard.errors import run_guarded
-from offboard_cli import analyze, compare, fly, identify, sim_job
+from offboard_cli import analyze, campaign, compare, fly, identify, sim_job
 
 # in the order --help lists them: the loopback main job, flying an autopilot, the in-process
-# study, a flight analysed from its files, identifying an autopilot's inner loop, serving the
+# study and its campaigns, a flight analysed from its files, identifying an autopilot's inner loop, serving the
 # simulated vehicle
-SUBCOMMANDS = (sim_job, fly, compare, analyze, identify, sim.cli)
+SUBCOMMANDS = (sim_job, fly, compare, campaign, analyze, identify, sim.cli)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,111 @@
+"""`offboard campaign`: N randomized in-process flights of a config (sim.campaign), on the local
+cores or a Dask cluster, reported as counts, tails, Table 2 with confidence intervals and the
+worst flights with the `offboard compare` commands that re-fly them."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from offboard import config as config_mod
+from offboard.errors import UserError
+from offboard.progress import Progress
+from offboard_cli import compare
+from sim.batch import ENGINES
+from sim.campaign.executor import ClusterError, default_workers
+from sim.campaign.keys import KeyError_, parse_link, parse_vary
+from sim.campaign.plan import CampaignSpec
+from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
+from sim.campaign.sweep import OBJECTIVES
+
+DEFAULT_ENGINE = "auto" if "auto" in ENGINES else "reference"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help="fly N randomized in-process flights and report the envelope",
+        description="Fly N flights of the config's scenario in-process, each with the --vary values "
+        "drawn from its own seed, and report bound violations, divergences and failsafes, the tails "
+        "of Table 2's metrics, Table 2 with confidence intervals, and the worst flights with the "
+        "`offboard compare` command that re-flies each. DIST: uniform:a:b, normal:mu:sigma, "
+        "loguniform:a:b, [v1, v2, ...], a number, scale:a:b or scale:DIST (a factor of the config's "
+        "value); --sweep also takes grid:a:b:n.",
+    )
+    p.add_argument("config", metavar="CONFIG", help="TOML file, e.g. configs/paper.toml")
+    p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
+    p.add_argument("-n", "--flights", type=int, required=True, metavar="N", help="flights per gain set and method")
+    p.add_argument("--seed", type=int, default=0, help="the campaign's seed (flight i: SeedSequence(seed, (0, i)))")
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=DIST", help="SECTION.KEY[i] or link.FIELD")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="a fixed override (TOML)")
+    p.add_argument("--link", default="", metavar="FIELD=VALUE,...", help="fixed link impairment fields")
+    p.add_argument("--method", default="adaptive", help="comma-separated subset of adaptive,non_adaptive,pd")
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"default {DEFAULT_ENGINE}")
+    p.add_argument("--workers", type=int, default=default_workers(), help="local processes (1: in this one)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler's cluster instead")
+    p.add_argument("--chunk", type=int, metavar="FLIGHTS", help="flights per task (default: 4 tasks per worker)")
+    p.add_argument("--worst", type=int, default=5, metavar="K", help="keep the K worst flights' records")
+    p.add_argument("--sweep", action="append", default=[], metavar="KEY=GRID", help="gain sets: lists, grid:a:b:n")
+    p.add_argument("--sweep-n", type=int, default=8, metavar="M", help="random sweep: gain sets drawn")
+    p.add_argument("--objective", choices=tuple(OBJECTIVES), default="p95_rms", help="the sweep's ranking")
+    p.add_argument("--out", metavar="DIR", default="runs/campaign", help="where the table, summary, plots go")
+    p.add_argument("--table", choices=("auto", "parquet", "csv"), default="auto", help="auto: Parquet if pyarrow")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.set_defaults(func=run_campaign_command)
+
+
+def compare_options() -> frozenset[str]:
+    """The options `offboard compare` takes here (its --link / --engine come with the kernel)."""
+    parser = argparse.ArgumentParser()
+    compare.register(parser.add_subparsers())
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return frozenset(s for a in sub.choices["compare"]._actions for s in a.option_strings)
+
+
+def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
+    try:
+        varies = tuple(parse_vary(v) for v in args.vary)
+        sweeps = tuple(parse_vary(v, allow_grid=True) for v in args.sweep)
+        link = parse_link(args.link)
+    except KeyError_ as exc:
+        raise UserError(str(exc)) from None
+    if not 0 <= args.worst <= MAX_WORST:
+        raise UserError(f"--worst {args.worst}: must be 0 to {MAX_WORST}")
+    if args.workers < 1 or (args.chunk is not None and args.chunk < 1):
+        raise UserError("--workers and --chunk must be >= 1")
+    if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+        raise UserError(f"--scheduler {args.scheduler!r}: expected an address like tcp://HOST:PORT")
+    spec = CampaignSpec(
+        args.config,
+        args.preset,
+        args.flights,
+        args.seed,
+        varies,
+        config_mod.parse_overrides(args.set),
+        link,
+        tuple(compare._methods(args.method)),
+        args.engine,
+    )
+    opts = RunOptions(args.workers, args.scheduler, args.chunk, args.worst, sweeps, args.sweep_n)
+    return spec, opts
+
+
+def run_campaign_command(args: argparse.Namespace) -> int:
+    from sim.campaign.outputs import OutputOptions, write_outputs
+
+    t0 = time.perf_counter()
+    spec, opts = spec_from_args(args)
+    label = f"campaign {spec.n} flights"
+    with Progress(label) as bar:
+        try:
+            result = run_campaign(spec, opts, progress=lambda k, n: bar.update(k / n))
+        except KeyError_ as exc:
+            raise UserError(str(exc)) from None
+        except ClusterError as exc:
+            raise UserError(str(exc), code=1) from None
+        bar.done(f"{result.timing_s['fly_s']:.1f} s on {result.ran_on}")
+    out = OutputOptions(args.table, not args.no_plots, args.worst, args.objective)
+    text = write_outputs(result, Path(args.out), compare_options(), out, t0)
+    print(text)
+    return 0

@@ -1,0 +1,69 @@
+"""Where a campaign's chunks run: in this process (--workers 1), on the local cores (a process
+pool, the default) or on a Dask distributed cluster (--scheduler tcp://HOST:PORT). Each way runs
+the same tasks.fly_chunk on the same chunks and streams each result back as it completes, so the
+campaign's table does not depend on where it ran."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from sim.campaign.tasks import ChunkResult, ChunkTask, fly_chunk
+
+OnResult = Callable[[ChunkResult], None]
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster cannot be used (not installed, unreachable); the message says which."""
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def run_in_process(tasks: Sequence[ChunkTask], on_result: OnResult, on_flight=None) -> str:
+    for task in tasks:
+        on_result(fly_chunk(task, on_flight))
+    return "this process"
+
+
+def run_local(tasks: Sequence[ChunkTask], workers: int, on_result: OnResult) -> str:
+    """A pool of `workers` fresh processes (spawned: no state inherited from this one)."""
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(fly_chunk, t) for t in tasks]
+        try:
+            for fut in as_completed(futures):
+                on_result(fut.result())
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    return f"{workers} local processes"
+
+
+def run_dask(tasks: Sequence[ChunkTask], scheduler: str, on_result: OnResult, timeout_s: float = 30.0) -> str:
+    """Each chunk a task on the cluster at `scheduler`; results as they complete. The workers need
+    this package installed (the same version: they unpickle its Configs and run its loop)."""
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_as_completed
+    except ImportError:
+        raise ClusterError("--scheduler needs Dask: pip install 'offboard[cluster]'") from None
+    try:
+        client = Client(scheduler, timeout=timeout_s)
+    except (OSError, TimeoutError) as exc:
+        raise ClusterError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    with client:
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        if n_workers == 0:
+            raise ClusterError(f"--scheduler {scheduler}: the cluster has no workers")
+        futures = [client.submit(fly_chunk, t, pure=False) for t in tasks]
+        try:
+            for fut in dask_as_completed(futures):
+                on_result(fut.result())
+        finally:
+            client.cancel(futures)
+    return f"Dask at {scheduler} ({n_workers} workers)"

@@ -1,0 +1,90 @@
+"""A campaign's figures (Agg backend): the distributions of its metrics, one histogram per metric
+with every (gain set, method) overlaid, and the worst flights' tracks against the bounds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from offboard.record import COLUMNS as RECORD_COLUMNS
+from sim.campaign.run import CampaignResult, Group
+
+HISTOGRAMS = (
+    ("rms_m", 1e3, "RMS position error, t >= 10 s [mm]"),
+    ("sse_norm_m", 1e3, "steady-state error norm, last 10 s [mm]"),
+    ("settling_time_s", 1.0, "settling time [s]"),
+    ("least_wall_distance_m", 1.0, "least distance to any wall [m] (< 0: violated)"),
+    ("max_tilt_deg", 1.0, "largest tilt [deg]"),
+    ("bound_violation_m", 1e3, "deepest bound violation [mm]"),
+)
+
+
+def _label(g: Group) -> str:
+    return g.method.value + (f" set {g.gain_set.index}" if g.gain_set.values else "")
+
+
+def _values(g: Group, column: str) -> np.ndarray:
+    m = g.metrics
+    if column == "least_wall_distance_m":
+        return np.min(np.stack([m[k] for k in m if k.startswith("wall_distance_")]), axis=0)
+    return m[column]
+
+
+def histograms(result: CampaignResult, path: Path, max_groups: int = 6) -> Path:
+    groups = result.groups[:max_groups]
+    fig, axs = plt.subplots(3, 2, figsize=(11, 10))
+    for ax, (column, k, title) in zip(axs.flat, HISTOGRAMS):
+        data = [k * _values(g, column) for g in groups]
+        finite = [d[np.isfinite(d)] for d in data]
+        if any(d.size for d in finite):
+            lo = min(d.min() for d in finite if d.size)
+            hi = max(d.max() for d in finite if d.size)
+            bins = np.linspace(lo, hi if hi > lo else lo + 1e-9, 40)
+            for g, d in zip(groups, finite):
+                ax.hist(d, bins=bins, histtype="step", lw=1.3, label=f"{_label(g)} (n={d.size})")
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel("flights")
+        ax.grid(alpha=0.3)
+    axs.flat[0].legend(fontsize=7)
+    fig.suptitle(f"[{result.base.preset}] {len(result.groups[0].flights)} flights, seed {result.spec.seed}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Path) -> Path:
+    """The worst flights of each group: x-y path and each axis against time, bounds in red."""
+    fig, axs = plt.subplots(2, 2, figsize=(11, 9))
+    ax_xy, ax_t = axs[0, 0], (axs[0, 1], axs[1, 0], axs[1, 1])
+    ti, xi = RECORD_COLUMNS.index("t"), [RECORD_COLUMNS.index(a) for a in "xyz"]
+    lo, hi = result.base.bounds.lower_m, result.base.bounds.upper_m
+    for g in result.groups[:3]:
+        for w in worst.get(g.index, []):
+            v = g.worst[w["flight"]]
+            lbl = f"{_label(g)} #{w['flight']} {w['category']}"
+            ax_xy.plot(v[:, xi[0]], v[:, xi[1]], lw=0.9, label=lbl)
+            for i, ax in enumerate(ax_t):
+                ax.plot(v[:, ti], v[:, xi[i]], lw=0.9)
+    ax_xy.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, color="r", lw=1))
+    ax_xy.set_xlabel("x east [m]")
+    ax_xy.set_ylabel("y north [m]")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.legend(fontsize=6)
+    for i, ax in enumerate(ax_t):
+        ax.axhline(lo[i], color="r", lw=0.8, ls="--")
+        ax.axhline(hi[i], color="r", lw=0.8, ls="--")
+        ax.set_ylabel(f"{'xyz'[i]} [m]")
+        ax.set_xlabel("t [s]")
+    for ax in axs.flat:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"[{result.base.preset}] the worst flights (bounds in red)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

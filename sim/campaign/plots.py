@@ -50,7 +50,10 @@ def histograms(result: CampaignResult, path: Path, max_groups: int = 6) -> Path:
         ax.set_title(title, fontsize=9)
         ax.set_ylabel("flights")
         ax.grid(alpha=0.3)
-    axs.flat[0].legend(fontsize=7)
+    for ax in axs.flat:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+            break
     fig.suptitle(f"[{result.base.preset}] {len(result.groups[0].flights)} flights, seed {result.spec.seed}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -75,7 +78,8 @@ def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Pat
     ax_xy.set_xlabel("x east [m]")
     ax_xy.set_ylabel("y north [m]")
     ax_xy.set_aspect("equal", adjustable="datalim")
-    ax_xy.legend(fontsize=6)
+    if ax_xy.get_legend_handles_labels()[0]:
+        ax_xy.legend(fontsize=6)
     for i, ax in enumerate(ax_t):
         ax.axhline(lo[i], color="r", lw=0.8, ls="--")
         ax.axhline(hi[i], color="r", lw=0.8, ls="--")

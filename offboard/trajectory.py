@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -202,19 +203,20 @@ def extent(reference: Reference, duration_s: float, step_s: float = 0.01) -> tup
     """(min, max) of the reference position over [0, duration_s], sampled every step_s. Cached for
     hashable (frozen) references: a campaign loads a config per flight, each checking the same
     reference twice (5,000 samples a check for a 50 s flight)."""
-    try:
-        hash(reference)
-    except TypeError:
+    if not isinstance(reference, Hashable):
         return _extent(reference, duration_s, step_s)
-    return _extent_cached(reference, duration_s, step_s)
+    try:
+        return _extent_cached(reference, duration_s, step_s)
+    except TypeError:  # hashable by type, not by value (a frozen dataclass holding a list)
+        return _extent(reference, duration_s, step_s)
 
 
 @functools.lru_cache(maxsize=64)
-def _extent_cached(reference: Reference, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
+def _extent_cached(reference: Hashable, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
     return _extent(reference, duration_s, step_s)
 
 
-def _extent(reference: Reference, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
+def _extent(reference, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
     lo = [math.inf] * 3
     hi = [-math.inf] * 3
     n = int(round(duration_s / step_s))

@@ -65,7 +65,7 @@ def test_distributions_parse_and_draw():
     assert parse_distribution("scale:normal:1:0.1") == Scale(Normal(1.0, 0.1))
     assert parse_distribution("grid:1:3:3", allow_grid=True) == Grid((1.0, 2.0, 3.0))
     draws = [parse_distribution("loguniform:0.001:0.1").draw(rng) for _ in range(2000)]
-    assert 0.001 <= min(draws) and max(draws) <= 0.1
+    assert min(draws) >= 0.001 and max(draws) <= 0.1
     assert np.median(draws) == pytest.approx(0.01, rel=0.15)  # log-uniform: the geometric middle
     for bad in ("uniform:2:1", "uniform:1", "normal:0:0", "loguniform:0:1", "gauss:1:2", "[]", "[1, true]", "nan"):
         with pytest.raises(DistributionError):

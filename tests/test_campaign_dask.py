@@ -15,13 +15,13 @@ import pytest
 
 pytest.importorskip("distributed", reason="Dask distributed is not installed (pip install -e '.[cluster]')")
 
-from distributed import Client  # noqa: E402
+from distributed import Client
 
-from sim.campaign.keys import parse_vary  # noqa: E402
-from sim.campaign.plan import CampaignSpec  # noqa: E402
-from sim.campaign.report import table_columns  # noqa: E402
-from sim.campaign.run import RunOptions, run_campaign  # noqa: E402
-from sim.campaign.tasks import worst_first  # noqa: E402
+from sim.campaign.keys import parse_vary
+from sim.campaign.plan import CampaignSpec
+from sim.campaign.report import table_columns
+from sim.campaign.run import RunOptions, run_campaign
+from sim.campaign.tasks import worst_first
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -52,6 +52,11 @@ def _stop(procs: list[subprocess.Popen]) -> None:
                 p.wait(timeout=5)
 
 
+def _spawn(argv: list[str], log: Path, env: dict) -> subprocess.Popen:
+    with open(log, "w") as fh:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=fh, env=env, cwd=log.parent)
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """tcp://127.0.0.1:PORT with two single-threaded workers, torn down by PID even on failure."""
@@ -60,21 +65,13 @@ def cluster(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("dask")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
     common = ["--no-dashboard"]
-    procs = [
-        subprocess.Popen(
-            [*_dask(), "scheduler", "--host", "127.0.0.1", "--port", str(port), *common],
-            stdout=subprocess.DEVNULL, stderr=open(tmp / "scheduler.log", "w"), env=env, cwd=tmp,
-        )
-    ]  # fmt: skip
+    procs = [_spawn([*_dask(), "scheduler", "--host", "127.0.0.1", "--port", str(port), *common], tmp / "s.log", env)]
     try:
         for i in range(2):
+            worker = ["worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny"]
             procs.append(
-                subprocess.Popen(
-                    [*_dask(), "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny",
-                     "--local-directory", str(tmp / f"w{i}"), *common],
-                    stdout=subprocess.DEVNULL, stderr=open(tmp / f"worker{i}.log", "w"), env=env, cwd=tmp,
-                )
-            )  # fmt: skip
+                _spawn([*_dask(), *worker, "--local-directory", str(tmp / f"w{i}"), *common], tmp / f"w{i}.log", env)
+            )
         deadline = time.monotonic() + 60
         with Client(address, timeout=60) as client:
             while len(client.scheduler_info()["workers"]) < 2:

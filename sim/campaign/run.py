@@ -63,7 +63,7 @@ def plan(spec: CampaignSpec, opts: RunOptions) -> tuple[Config, list[Group]]:
     base = load_gain_set(spec, {})
     sets = gain_sets(list(opts.sweeps), base, opts.sweep_n, spec.seed)
     check_sizes(spec.n, len(sets), len(spec.methods))
-    groups = []
+    groups: list[Group] = []
     for gs in sets:
         flights = build_flights(spec, gs.index, gs.overrides, gs.link)
         for method in spec.methods:

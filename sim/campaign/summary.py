@@ -4,6 +4,7 @@ intervals, the worst flights with their commands, the sweep's ranking, the timin
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 from offboard.control.outer_loop import Method
@@ -71,7 +72,7 @@ def _fmt(v, k: float = 1.0, digits: int = 3) -> str:
     return "-" if v is None else f"{k * v:.{digits}f}"
 
 
-def _table(head: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+def _table(head: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> list[str]:
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
     line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
     return [line(head), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *(line(r) for r in rows)]

@@ -8,7 +8,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from sim.campaign.tasks import ChunkResult, ChunkTask, fly_chunk
 
@@ -30,17 +29,19 @@ def run_in_process(tasks: Sequence[ChunkTask], on_result: OnResult, on_flight=No
 
 
 def run_local(tasks: Sequence[ChunkTask], workers: int, on_result: OnResult) -> str:
-    """A pool of `workers` fresh processes (spawned: no state inherited from this one)."""
+    """A pool of `workers` fresh processes (spawned: no state inherited from this one), results as
+    they complete; an interrupt or a failure terminates the workers instead of waiting for them."""
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(fly_chunk, t) for t in tasks]
-        try:
-            for fut in as_completed(futures):
-                on_result(fut.result())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    pool = ctx.Pool(processes=workers)
+    try:
+        for result in pool.imap_unordered(fly_chunk, tasks, chunksize=1):
+            on_result(result)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
     return f"{workers} local processes"
 
 

@@ -8,7 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from offboard.control.outer_loop import Method
-from sim.campaign.report import _jsonable, group_summary
+from sim.campaign.edges import by_parameter, edges_text
+from sim.campaign.report import _jsonable, group_summary, vary_columns
 from sim.campaign.run import CampaignResult
 from sim.campaign.sweep import OBJECTIVES
 
@@ -50,6 +51,7 @@ def summary_doc(result: CampaignResult, worst: dict[int, list[dict]], ranking: l
                     **group_summary(g),
                     "gains": dict(zip([s.text for s in result.sweeps], g.gain_set.values)),
                     "worst": worst.get(g.index, []),
+                    "failures_by_parameter": by_parameter(g, vary_columns(result)),
                 }
                 for g in result.groups
             ],  # fmt: skip
@@ -132,6 +134,12 @@ def report_text(doc: dict) -> str:
             f"{c['bound_violations']} bound violations, {c['divergences']} divergences, {c['failsafes']} failsafes",
             *tails_text(g),
         ]
+        bad = c["bound_violations"] + c["divergences"] + c["failsafes"]
+        if bad and g["failures_by_parameter"]:
+            out += [
+                "  failed flights (violation, divergence or failsafe) per bin of the drawn values, most uneven first:"
+            ]
+            out += edges_text(g["failures_by_parameter"])
         for w in g["worst"]:
             why = f": {w['reason']}" if w["reason"] else f" (RMS {_fmt(w['rms_m'], 1e3)} mm)"
             out += [f"  worst: flight {w['flight']}, {w['category']}{why}; {w['record']}", f"    {w['command']}"]

@@ -107,16 +107,30 @@ def _table(result):
     return {k: [("nan" if isinstance(x, float) and x != x else x) for x in v] for k, v in cols.items()}
 
 
-def test_same_seed_same_table_whatever_the_chunking():
-    s = spec(n=4)
-    one = run_campaign(s, RunOptions(workers=1, chunk_size=4, keep_worst=2))
-    chunked = run_campaign(s, RunOptions(workers=1, chunk_size=1, keep_worst=2))
-    assert _table(one) == _table(chunked)
-    g1, g2 = one.groups[0], chunked.groups[0]  # chunks keep more candidates; the worst K agree
-    top = worst_first(g1.metrics, np.arange(4))[:2]
-    for j in top:
+@pytest.fixture(scope="module")
+def small():
+    """4 short impaired flights in one chunk, the 4 kept as records."""
+    return run_campaign(spec(n=4), RunOptions(workers=1, chunk_size=4, keep_worst=4))
+
+
+def test_same_seed_same_table_whatever_the_chunking(small):
+    chunked = run_campaign(spec(n=4), RunOptions(workers=1, chunk_size=1, keep_worst=2))
+    assert _table(small) == _table(chunked)
+    g1, g2 = small.groups[0], chunked.groups[0]  # chunks keep more candidates; the worst K agree
+    for j in worst_first(g1.metrics, np.arange(4))[:2]:
         np.testing.assert_array_equal(g1.worst[int(j)], g2.worst[int(j)])
-    assert _table(run_campaign(spec(n=4, seed=5), RunOptions(workers=1))) != _table(one)
+    other = run_campaign(spec(n=1, seed=5), RunOptions(workers=1))
+    assert other.groups[0].flights[0].drawn != small.groups[0].flights[0].drawn
+
+
+def test_plots(small, tmp_path):
+    from sim.campaign import plots
+    from sim.campaign.report import write_worst
+
+    worst = {0: write_worst(small, small.groups[0], tmp_path, frozenset(), 2)}
+    assert len(worst[0]) == 2 and (tmp_path / "worst").is_dir()
+    for path in (plots.histograms(small, tmp_path / "m.png"), plots.worst_tracks(small, worst, tmp_path / "w.png")):
+        assert path.stat().st_size > 20_000
 
 
 def test_vectorised_metrics_equal_table2_flight_by_flight():
@@ -187,7 +201,7 @@ def _campaign_cli(tmp_path, *extra):
 
 
 def test_the_worst_flights_command_re_flies_it_exactly(tmp_path, capsys):
-    assert _campaign_cli(tmp_path, "--table", "csv") == 0
+    assert _campaign_cli(tmp_path, "--table", "csv", "--no-plots") == 0
     out = capsys.readouterr().out
     assert "bound violations" in out and "Table 2 over the envelope" in out
     doc = json.loads((tmp_path / "c" / "summary.json").read_text())
@@ -201,17 +215,15 @@ def test_the_worst_flights_command_re_flies_it_exactly(tmp_path, capsys):
         assert a.read() == b.read()  # compare's record is the campaign's, value for value
     table = read_table(tmp_path / "c" / "flights.csv")
     assert table["flight"] == ["0", "1", "2"] and "plant.mass_kg:scale" in table
-    assert (tmp_path / "c" / "plots" / "metrics.png").stat().st_size > 10_000
 
 
-def test_an_impaired_worst_flight_re_flies_exactly_from_its_printed_values():
+def test_an_impaired_worst_flight_re_flies_exactly_from_its_printed_values(small):
     """The printed --set values and --link re-fly the flight bit for bit (in process; `offboard
     compare --link` arrives with the kernel, then the command itself carries it)."""
-    result = run_campaign(spec(n=3), RunOptions(workers=1, keep_worst=1))
-    g = result.groups[0]
+    g = small.groups[0]
     from sim.campaign.replay import compare_command
 
-    j = int(worst_first(g.metrics, np.arange(3))[0])
+    j = int(worst_first(g.metrics, np.arange(4))[0])
     f = g.flights[j]
     assert not f.link.is_ideal
     argv = shlex.split(compare_command(f, "configs/paper.toml", "best", Method.ADAPTIVE, "reference", frozenset(), "d"))
@@ -266,9 +278,9 @@ def test_sweep_grid_ranks_with_violations_as_a_hard_constraint():
 
 
 def test_a_sweep_flies_each_set_over_the_same_envelope(tmp_path, capsys):
-    assert _campaign_cli(tmp_path, "--sweep", "position.k2[0]=[9, 10]", "--no-plots") == 0
+    assert _campaign_cli(tmp_path, "--sweep", "position.k2[0]=[9, 10]", "--no-plots", "--workers", "2") == 0
     out = capsys.readouterr().out
-    assert "sweep ranked by p95_rms" in out
+    assert "sweep ranked by p95_rms" in out and "on 2 local processes" in out
     doc = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert [r["rank"] for r in doc["ranking"]] == [1, 2]
     table = read_table(tmp_path / "c" / "flights.parquet")

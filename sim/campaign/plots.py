@@ -55,7 +55,7 @@ def histograms(result: CampaignResult, path: Path, max_groups: int = 6) -> Path:
             ax.legend(fontsize=7)
             break
     fig.suptitle(f"[{result.base.preset}] {len(result.groups[0].flights)} flights, seed {result.spec.seed}")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.05, top=0.93, hspace=0.35, wspace=0.22)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -66,7 +66,13 @@ def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Pat
     fig, axs = plt.subplots(2, 2, figsize=(11, 9))
     ax_xy, ax_t = axs[0, 0], (axs[0, 1], axs[1, 0], axs[1, 1])
     ti, xi = RECORD_COLUMNS.index("t"), [RECORD_COLUMNS.index(a) for a in "xyz"]
+    di = [RECORD_COLUMNS.index(f"{a}_d") for a in "xyz"]
     lo, hi = result.base.bounds.lower_m, result.base.bounds.upper_m
+    first = next((g.worst[w[0]["flight"]] for g in result.groups if (w := worst.get(g.index))), None)
+    if first is not None:  # the reference (the same for every flight unless the trajectory is drawn)
+        ax_xy.plot(first[:, di[0]], first[:, di[1]], "k--", lw=0.8, label="reference")
+        for i, ax in enumerate(ax_t):
+            ax.plot(first[:, ti], first[:, di[i]], "k--", lw=0.8)
     for g in result.groups[:3]:
         for w in worst.get(g.index, []):
             v = g.worst[w["flight"]]
@@ -88,7 +94,7 @@ def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Pat
     for ax in axs.flat:
         ax.grid(alpha=0.3)
     fig.suptitle(f"[{result.base.preset}] the worst flights (bounds in red)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.06, top=0.93, hspace=0.25, wspace=0.25)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

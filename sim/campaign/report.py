@@ -147,6 +147,7 @@ def write_worst(result: CampaignResult, g: Group, out_dir: Path, options: frozen
     """The group's k worst flights: record CSV, and the command that re-flies each."""
     order = worst_first(g.metrics, np.arange(len(g.flights)))[:k]
     spec, rows = result.spec, []
+    engine = result.engine if "+" not in result.engine else spec.engine  # the engine that flew it
     for j in order:
         f = g.flights[int(j)]
         stem = f"set{g.gain_set.index}-{g.method.value}-flight{f.index}"
@@ -156,7 +157,7 @@ def write_worst(result: CampaignResult, g: Group, out_dir: Path, options: frozen
         path = out_dir / "worst" / f"{stem}.csv"
         rec.write_csv(path)
         cmd = compare_command(
-            f, spec.config_path, result.base.preset, g.method, spec.engine, options, str(out_dir / "refly" / stem)
+            f, spec.config_path, result.base.preset, g.method, engine, options, str(out_dir / "refly" / stem)
         )
         rows.append(
             {

@@ -297,3 +297,16 @@ def test_stats():
 def test_a_config_error_in_a_gain_set_is_named():
     with pytest.raises(ConfigError, match="gain set"):
         build_flights(spec(n=1), 0, {"position": {"k1": [0.0, 1.0, 1.0]}}, {})
+
+
+def test_failures_pile_up_in_the_bins_of_the_parameter_that_causes_them(small):
+    from sim.campaign.edges import by_parameter
+
+    g = small.groups[0]
+    fake = dict(g.metrics)
+    latency = np.array([f.drawn[-1] for f in g.flights])  # link.telemetry_latency_s, the last --vary
+    fake["bound_violation"] = latency >= np.sort(latency)[-1]  # the flight with the longest latency "fails"
+    fake["diverged"] = fake["failsafe"] = np.zeros(4, bool)
+    rows = by_parameter(type(g)(g.index, g.gain_set, g.method, g.flights, fake), [v.split("=")[0] for v in VARIES])
+    lat = next(r for r in rows if r["parameter"] == "link.telemetry_latency_s")
+    assert sum(lat["failed"]) == 1 and lat["failed"][-1] == 1 and sum(lat["flights"]) == 4

@@ -5,6 +5,8 @@ leaves zero is roughly where."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from sim.campaign.run import Group
@@ -21,7 +23,7 @@ def by_parameter(g: Group, names: list[str], bins: int = BINS) -> list[dict]:
     failures spread over its bins (the largest spread in rate first)."""
     bad = failed(g.metrics)
     drawn = np.array([f.drawn for f in g.flights], dtype=float).reshape(len(g.flights), -1)
-    out = []
+    out: list[dict[str, Any]] = []
     for j, name in enumerate(names):
         x = drawn[:, j]
         lo, hi = float(x.min()), float(x.max())

@@ -68,7 +68,7 @@ def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Pat
     ti, xi = RECORD_COLUMNS.index("t"), [RECORD_COLUMNS.index(a) for a in "xyz"]
     di = [RECORD_COLUMNS.index(f"{a}_d") for a in "xyz"]
     lo, hi = result.base.bounds.lower_m, result.base.bounds.upper_m
-    first = next((g.worst[w[0]["flight"]] for g in result.groups if (w := worst.get(g.index))), None)
+    first = next((g.worst[ws[0]["flight"]] for g in result.groups if (ws := worst.get(g.index))), None)
     if first is not None:  # the reference (the same for every flight unless the trajectory is drawn)
         ax_xy.plot(first[:, di[0]], first[:, di[1]], "k--", lw=0.8, label="reference")
         for i, ax in enumerate(ax_t):

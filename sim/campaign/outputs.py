@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sim.campaign import sweep
-from sim.campaign.report import write_table, write_worst
+from sim.campaign.report import sweep_labels, write_table, write_worst
 from sim.campaign.run import CampaignResult
 from sim.campaign.summary import plant_steps, report_text, summary_doc, write_summary
 
@@ -35,7 +35,7 @@ def write_outputs(
         ranking = sweep.rank(
             [
                 {"gain_set": g.gain_set.index, "method": g.method.value, "metrics": g.metrics,
-                 "gains": dict(zip([s.text for s in result.sweeps], g.gain_set.values))}
+                 "gains": dict(zip(sweep_labels(result), g.gain_set.values))}
                 for g in result.groups
             ],
             opts.objective,

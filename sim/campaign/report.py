@@ -36,8 +36,13 @@ def vary_columns(result: CampaignResult) -> list[str]:
     return [v.text + (":scale" if isinstance(v.dist, Scale) else "") for v in result.spec.varies]
 
 
+def sweep_labels(result: CampaignResult) -> list[str]:
+    """Each --sweep key, marked `:scale` when its values are factors of the config's."""
+    return [s.text + (":scale" if isinstance(s.dist, Scale) else "") for s in result.sweeps]
+
+
 def sweep_columns(result: CampaignResult) -> list[str]:
-    return ["sweep:" + s.text + (":scale" if isinstance(s.dist, Scale) else "") for s in result.sweeps]
+    return ["sweep:" + label for label in sweep_labels(result)]
 
 
 def table_columns(result: CampaignResult) -> dict[str, list]:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from offboard.control.outer_loop import Method
 from sim.campaign.edges import by_parameter, edges_text
-from sim.campaign.report import _jsonable, group_summary, vary_columns
+from sim.campaign.report import _jsonable, group_summary, sweep_labels, vary_columns
 from sim.campaign.run import CampaignResult
 from sim.campaign.sweep import OBJECTIVES
 
@@ -49,7 +49,7 @@ def summary_doc(result: CampaignResult, worst: dict[int, list[dict]], ranking: l
             "groups": [
                 {
                     **group_summary(g),
-                    "gains": dict(zip([s.text for s in result.sweeps], g.gain_set.values)),
+                    "gains": dict(zip(sweep_labels(result), g.gain_set.values)),
                     "worst": worst.get(g.index, []),
                     "failures_by_parameter": by_parameter(g, vary_columns(result)),
                 }

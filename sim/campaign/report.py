@@ -46,14 +46,16 @@ def sweep_columns(result: CampaignResult) -> list[str]:
 
 
 def table_columns(result: CampaignResult) -> dict[str, list]:
-    """One row per (gain set, method, flight): its seed, swept and drawn values, metrics, reason."""
-    cols: dict[str, list] = {"gain_set": [], "method": [], "flight": [], "link_seed": []}
+    """One row per (gain set, method, flight): the campaign's seed and the flight's index (together
+    they name its draws), its link's seed, swept and drawn values, metrics, why it ended early."""
+    cols: dict[str, list] = {"gain_set": [], "method": [], "seed": [], "flight": [], "link_seed": []}
     for name in (*sweep_columns(result), *vary_columns(result), *COLUMNS, "reason"):
         cols[name] = []
     for g in result.groups:
         for j, f in enumerate(g.flights):
             cols["gain_set"].append(g.gain_set.index)
             cols["method"].append(g.method.value)
+            cols["seed"].append(result.spec.seed)  # flight i draws from SeedSequence(seed, (0, i))
             cols["flight"].append(f.index)
             cols["link_seed"].append(f.link_seed)
             for name, v in zip(sweep_columns(result), g.gain_set.values):

@@ -248,6 +248,7 @@ def test_an_impaired_worst_flight_re_flies_exactly_from_its_printed_values(small
         (["--link", "latency=0.1"], "--link"),
         (["-n", "0"], "-n 0"),
         (["-n", str(MAX_FLIGHTS + 1)], "flight count"),
+        (["-n", "60000", "--sweep", "position.k2[0]=[9, 10]"], "configs to hold"),
         (["--worst", "1000"], "--worst"),
         (["--scheduler", "localhost:8786"], "tcp://"),
         (["--sweep", "position.k1[0]=[4, 5]", "--vary", "position.k1[0]=uniform:4:5"], "drawn twice"),

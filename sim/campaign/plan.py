@@ -21,7 +21,8 @@ from sim.campaign.keys import KeyError_, Vary, check_link, check_unique, set_val
 from sim.link_impairment import LinkImpairment
 
 MAX_FLIGHTS = 100_000  # per gain set and method
-MAX_TOTAL_FLIGHTS = 1_000_000  # gain sets x methods x flights
+MAX_CONFIGS = 100_000  # flights x gain sets: every flight's Config is built up front, ~14 kB each
+MAX_TOTAL_FLIGHTS = 300_000  # flights x gain sets x methods
 FLIGHT_STREAM = 0  # SeedSequence spawn_key[0] of the flights' draws
 SWEEP_STREAM = 1  # ... of a random sweep's gain sets
 
@@ -61,6 +62,8 @@ def flight_rng(seed: int, index: int) -> np.random.Generator:
 def check_sizes(n: int, n_sets: int, n_methods: int) -> None:
     if not 1 <= n <= MAX_FLIGHTS:
         raise KeyError_(f"-n {n}: the flight count must be 1 to {MAX_FLIGHTS}")
+    if n * n_sets > MAX_CONFIGS:
+        raise KeyError_(f"{n} flights x {n_sets} gain sets: more than {MAX_CONFIGS} configs to hold")
     if n * n_sets * n_methods > MAX_TOTAL_FLIGHTS:
         raise KeyError_(
             f"{n} flights x {n_sets} gain sets x {n_methods} methods = {n * n_sets * n_methods} flights: "

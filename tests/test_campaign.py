@@ -129,7 +129,13 @@ def test_plots(small, tmp_path):
 
     worst = {0: write_worst(small, small.groups[0], tmp_path, frozenset(), 2)}
     assert len(worst[0]) == 2 and (tmp_path / "worst").is_dir()
-    for path in (plots.histograms(small, tmp_path / "m.png"), plots.worst_tracks(small, worst, tmp_path / "w.png")):
+    g = small.groups[0]
+    one = plots.flight_figure(g.worst[worst[0][0]["flight"]], g.flights[0].cfg.bounds, tmp_path / "f.png", "worst")
+    for path in (
+        plots.histograms(small, tmp_path / "m.png"),
+        plots.worst_tracks(small, worst, tmp_path / "w.png"),
+        one,
+    ):
         assert path.stat().st_size > 20_000
 
 

@@ -25,7 +25,7 @@ def default_workers() -> int:
 def run_in_process(tasks: Sequence[ChunkTask], on_result: OnResult, on_flight=None) -> str:
     for task in tasks:
         on_result(fly_chunk(task, on_flight))
-    return "this process"
+    return "one process (this one)"
 
 
 def run_local(tasks: Sequence[ChunkTask], workers: int, on_result: OnResult) -> str:

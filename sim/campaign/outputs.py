@@ -48,6 +48,15 @@ def write_outputs(
         figures.append(plots.histograms(result, out_dir / "plots" / "metrics.png"))
         if any(worst.values()):
             figures.append(plots.worst_tracks(result, worst, out_dir / "plots" / "worst_tracks.png"))
+        for g in result.groups:
+            for w in worst[g.index]:
+                title = f"[{result.base.preset}] {g.method.value} flight {w['flight']}: {w['category']}" + (
+                    f": {w['reason'].split(' (')[0]}" if w["reason"] else ""
+                )
+                png = Path(w["record"]).with_suffix(".png")
+                w["plot"] = str(
+                    plots.flight_figure(g.worst[w["flight"]], g.flights[w["flight"]].cfg.bounds, png, title)
+                )
     end = time.perf_counter()
     fly_s = result.timing_s["fly_s"]
     timing = {

@@ -98,3 +98,30 @@ def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Pat
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def flight_figure(values: np.ndarray, bounds, path: Path, title: str) -> Path:
+    """One kept flight: each axis against its reference with the bounds, and the error norm."""
+    col = {c: RECORD_COLUMNS.index(c) for c in ("t", "x", "y", "z", "x_d", "y_d", "z_d")}
+    t = values[:, col["t"]]
+    fig, axs = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    for i, a in enumerate("xyz"):
+        axs[i].plot(t, values[:, col[f"{a}_d"]], "k--", lw=0.8, label="reference")
+        axs[i].plot(t, values[:, col[a]], lw=1.1, label="flown")
+        axs[i].axhline(bounds.lower_m[i], color="r", lw=0.8, ls="--")
+        axs[i].axhline(bounds.upper_m[i], color="r", lw=0.8, ls="--")
+        axs[i].set_ylabel(f"{a} [m]")
+    err = np.linalg.norm(
+        values[:, [col["x"], col["y"], col["z"]]] - values[:, [col["x_d"], col["y_d"], col["z_d"]]], axis=1
+    )
+    axs[3].semilogy(t, np.maximum(err, 1e-6), lw=1.0)
+    axs[3].set_ylabel("||e|| [m]")
+    axs[3].set_xlabel("t [s]")
+    axs[0].legend(fontsize=7, loc="upper right")
+    axs[0].set_title(title, fontsize=9)
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    fig.subplots_adjust(left=0.13, right=0.98, bottom=0.07, top=0.95, hspace=0.15)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

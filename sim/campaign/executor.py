@@ -49,7 +49,7 @@ def run_dask(tasks: Sequence[ChunkTask], scheduler: str, on_result: OnResult, ti
     """Each chunk a task on the cluster at `scheduler`; results as they complete. The workers need
     this package installed (the same version: they unpickle its Configs and run its loop)."""
     try:
-        from distributed import Client
+        from distributed import Client, KilledWorker
         from distributed import as_completed as dask_as_completed
     except ImportError:
         raise ClusterError("--scheduler needs Dask: pip install 'offboard[cluster]'") from None
@@ -65,6 +65,12 @@ def run_dask(tasks: Sequence[ChunkTask], scheduler: str, on_result: OnResult, ti
         try:
             for fut in dask_as_completed(futures):
                 on_result(fut.result())
+        except ImportError as exc:  # a worker without this package (or another version of it)
+            raise ClusterError(
+                f"a worker cannot run the campaign ({exc}): install this package on every worker"
+            ) from None
+        except KilledWorker as exc:
+            raise ClusterError(f"the cluster lost the workers running a chunk ({exc})") from None
         finally:
             client.cancel(futures)
     return f"Dask at {scheduler} ({n_workers} workers)"

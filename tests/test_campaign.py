@@ -4,6 +4,7 @@ re-flying it exactly, the named errors. Flights are a few seconds long."""
 
 import json
 import shlex
+import sys
 
 import numpy as np
 import pytest
@@ -317,3 +318,14 @@ def test_failures_pile_up_in_the_bins_of_the_parameter_that_causes_them(small):
     rows = by_parameter(type(g)(g.index, g.gain_set, g.method, g.flights, fake), [v.split("=")[0] for v in VARIES])
     lat = next(r for r in rows if r["parameter"] == "link.telemetry_latency_s")
     assert sum(lat["failed"]) == 1 and lat["failed"][-1] == 1 and sum(lat["flights"]) == 4
+
+
+def test_without_pyarrow_the_table_is_csv_with_exact_floats(small, tmp_path, monkeypatch):
+    from sim.campaign.report import write_table
+
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now raises ImportError
+    path = write_table(small, tmp_path, "auto")
+    assert path.name == "flights.csv"
+    table = read_table(path)
+    max_x = [float(v) for v in table["max_abs_x_m"]]
+    assert max_x == [float(v) for v in small.groups[0].metrics["max_abs_x_m"]]  # repr: the same doubles

@@ -93,6 +93,12 @@ def test_keys_parse_and_set():
     assert link == {"telemetry_latency_s": 0.04}
     imp = LinkImpairment(telemetry_latency_s=0.1 + 0.2, setpoint_loss=0.2, seed=9)
     assert LinkImpairment(**parse_link(format_link(imp))) == imp  # repr: exact round trip
+    import tomllib
+
+    from sim.campaign.replay import toml_value
+
+    for v in (0.1 + 0.2, 1e-300, -0.0, [1.0, 2, 3.5], 'a"b\\c', True, {"x": 1.5}, np.float64(1) / 3):
+        assert tomllib.loads(f"v = {toml_value(v)}")["v"] == v  # what --set reads back is what flew
 
 
 def test_flight_i_is_the_same_whatever_the_campaign():

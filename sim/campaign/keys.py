@@ -155,5 +155,5 @@ def parse_link(text: str) -> dict:
 def format_link(imp: LinkImpairment) -> str:
     """The fields that differ from an ideal link, and the seed, in parse_link's form (repr: exact)."""
     ideal = LinkImpairment()
-    parts = [f"{n}={getattr(imp, n)!r}" for n in LINK_FIELDS if getattr(imp, n) != getattr(ideal, n)]
-    return ",".join([*parts, f"seed={imp.seed!r}"])
+    parts = [f"{n}={float(getattr(imp, n))!r}" for n in LINK_FIELDS if getattr(imp, n) != getattr(ideal, n)]
+    return ",".join([*parts, f"seed={int(imp.seed)!r}"])

@@ -21,7 +21,7 @@ def toml_value(v) -> str:
     if isinstance(v, float):
         if math.isnan(v):
             return "nan"
-        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+        return repr(float(v)) if math.isfinite(v) else ("inf" if v > 0 else "-inf")  # numpy's repr differs
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
     if isinstance(v, str):

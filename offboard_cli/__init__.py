@@ -17,8 +17,8 @@ from offboard.errors import run_guarded
 from offboard_cli import analyze, campaign, compare, fly, identify, sim_job
 
 # in the order --help lists them: the loopback main job, flying an autopilot, the in-process
-# study and its campaigns, a flight analysed from its files, identifying an autopilot's inner loop, serving the
-# simulated vehicle
+# study, its campaigns, a flight analysed from its files, identifying an autopilot's inner loop,
+# serving the simulated vehicle
 SUBCOMMANDS = (sim_job, fly, compare, campaign, analyze, identify, sim.cli)
 
 

@@ -154,7 +154,8 @@ def write_worst(result: CampaignResult, g: Group, out_dir: Path, options: frozen
     """The group's k worst flights: record CSV, and the command that re-flies each."""
     order = worst_first(g.metrics, np.arange(len(g.flights)))[:k]
     spec, rows = result.spec, []
-    engine = result.engine if "+" not in result.engine else spec.engine  # the engine that flew it
+    # the engine that flew every chunk when there was one ("kernel", "reference"), else what was asked
+    engine = result.engine if result.engine in ("reference", "kernel") else spec.engine
     for j in order:
         f = g.flights[int(j)]
         stem = f"set{g.gain_set.index}-{g.method.value}-flight{f.index}"

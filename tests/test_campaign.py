@@ -335,3 +335,31 @@ def test_without_pyarrow_the_table_is_csv_with_exact_floats(small, tmp_path, mon
     table = read_table(path)
     max_x = [float(v) for v in table["max_abs_x_m"]]
     assert max_x == [float(v) for v in small.groups[0].metrics["max_abs_x_m"]]  # repr: the same doubles
+
+
+def test_metrics_against_moving_walls():
+    """A config with a moving corridor (issue 11's `corridor.walls_at(t_s)`) is measured against its
+    walls at each row's time: here walls that close onto the reference's x at t >= 1 s."""
+    from types import SimpleNamespace
+
+    from sim.campaign.metrics import walls_of
+
+    cfg = config.load("configs/paper.toml", "best", {"scenario": {"duration_s": 2.0}})
+    batch = fly_batch([cfg], Method.ADAPTIVE)
+    fixed = walls_of([cfg], batch.column("t"))
+    assert fixed[0].shape == (1, 3) and not flight_metrics(batch, *fixed)["bound_violation"][0]
+
+    def walls_at(t_s):
+        x_d = cfg.reference.sample(t_s).pos_enu_m[0]
+        lo, hi = (
+            ((x_d - 1e-4, -2.2, -2.2), (x_d + 1e-4, 2.2, 2.2))
+            if t_s >= 1.0
+            else (cfg.bounds.lower_m, cfg.bounds.upper_m)
+        )
+        return SimpleNamespace(lower_m=lo, upper_m=hi)
+
+    moving = SimpleNamespace(bounds=cfg.bounds, corridor=SimpleNamespace(walls_at=walls_at))
+    lo, hi = walls_of([moving], batch.column("t"))
+    assert lo.shape == (1, batch.values.shape[1], 3)
+    m = flight_metrics(batch, lo, hi)
+    assert m["bound_violation"][0] and m["wall_distance_x_lower_m"][0] < 0 < m["wall_distance_y_lower_m"][0]

@@ -77,8 +77,9 @@ def _nanmax(x: np.ndarray, valid: np.ndarray, axis: int) -> np.ndarray:
 
 
 def flight_metrics(batch: BatchRecord, lower_m: np.ndarray, upper_m: np.ndarray) -> dict[str, np.ndarray]:
-    """{column: (n_flights,) array} of COLUMNS; lower_m, upper_m: (n_flights, 3) bounds (each
-    flight's own). Booleans as bool arrays, undefined values NaN."""
+    """{column: (n_flights,) array} of COLUMNS; lower_m, upper_m: each flight's walls, (n_flights,
+    3) fixed bounds or (n_flights, n_rows, 3) at each row's time (a moving corridor, walls_of).
+    Booleans as bool arrays, undefined values NaN."""
     n, n_rows, _ = batch.values.shape
     rows = batch.rows_flown
     valid = np.arange(n_rows)[None, :] < rows[:, None]
@@ -87,7 +88,7 @@ def flight_metrics(batch: BatchRecord, lower_m: np.ndarray, upper_m: np.ndarray)
     e = pos - np.stack([batch.column(f"{a}_d") for a in AXES], axis=2)
     e_yaw = (batch.column("psi") - batch.column("psi_d") + np.pi) % (2 * np.pi) - np.pi
     norm = np.linalg.norm(e, axis=2)
-    lo, hi = lower_m[:, None, :], upper_m[:, None, :]
+    lo, hi = (lower_m, upper_m) if lower_m.ndim == 3 else (lower_m[:, None, :], upper_m[:, None, :])
     v3 = valid[:, :, None]
     worst = _nanmax(np.maximum(pos - hi, lo - pos), v3, axis=1).max(axis=1, initial=-np.inf)
     worst = np.where(rows > 0, worst, 0.0)
@@ -103,7 +104,7 @@ def flight_metrics(batch: BatchRecord, lower_m: np.ndarray, upper_m: np.ndarray)
         "bound_violation_m": np.maximum(0.0, worst),
     }
     max_abs = _nanmax(np.abs(pos), v3, axis=1)
-    least_lo, least_hi = -_nanmax(lo - pos, v3, axis=1), -_nanmax(pos - hi, v3, axis=1)
+    least_lo, least_hi = -_nanmax(lo - pos, v3, axis=1), -_nanmax(pos - hi, v3, axis=1)  # to each wall
     for i, a in enumerate(AXES):
         out[f"max_abs_{a}_m"] = max_abs[:, i]
         out[f"wall_distance_{a}_lower_m"] = least_lo[:, i]
@@ -117,3 +118,23 @@ def flight_metrics(batch: BatchRecord, lower_m: np.ndarray, upper_m: np.ndarray)
         out[k] = np.where(diverged, np.nan, v)
     out["max_tilt_deg"] = _tilt_deg(batch, valid)
     return {k: out[k] for k in COLUMNS}
+
+
+def walls_of(cfgs, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each flight's walls: (n, 3) fixed bounds, or (n, rows, 3) at each row's time t (n, rows)
+    when a config has a moving corridor (its `corridor.walls_at(t_s)`, as offboard.metrics
+    does for table2)."""
+    lower = np.array([c.bounds.lower_m for c in cfgs], dtype=float).reshape(-1, 3)
+    upper = np.array([c.bounds.upper_m for c in cfgs], dtype=float).reshape(-1, 3)
+    corridors = [getattr(c, "corridor", None) for c in cfgs]
+    if all(c is None for c in corridors):
+        return lower, upper
+    lo = np.repeat(lower[:, None, :], t.shape[1], axis=1)
+    hi = np.repeat(upper[:, None, :], t.shape[1], axis=1)
+    for i, corridor in enumerate(corridors):
+        if corridor is None:
+            continue
+        for k in np.nonzero(np.isfinite(t[i]))[0]:
+            w = corridor.walls_at(float(t[i, k]))
+            lo[i, k], hi[i, k] = w.lower_m, w.upper_m
+    return lo, hi

@@ -14,7 +14,7 @@ import numpy as np
 from offboard.config import Config
 from offboard.control.outer_loop import Method
 from sim.batch import fly_batch
-from sim.campaign.metrics import flight_metrics
+from sim.campaign.metrics import flight_metrics, walls_of
 from sim.link_impairment import LinkImpairment
 
 
@@ -62,8 +62,7 @@ def worst_first(metrics: dict[str, np.ndarray], indices: np.ndarray) -> np.ndarr
 def fly_chunk(task: ChunkTask, progress: Callable[[int, int], None] | None = None) -> ChunkResult:
     t0 = time.perf_counter()
     batch = fly_batch(task.cfgs, task.method, task.links, progress=progress, engine=task.engine)
-    lower = np.array([c.bounds.lower_m for c in task.cfgs], dtype=float).reshape(-1, 3)
-    upper = np.array([c.bounds.upper_m for c in task.cfgs], dtype=float).reshape(-1, 3)
+    lower, upper = walls_of(task.cfgs, batch.column("t"))
     metrics = flight_metrics(batch, lower, upper)
     indices = np.asarray(task.indices, dtype=int)
     keep = worst_first(metrics, indices)[: task.keep_worst]

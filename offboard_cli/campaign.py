@@ -14,7 +14,7 @@ from offboard.progress import Progress
 from offboard_cli import compare
 from sim.batch import ENGINES
 from sim.campaign.executor import ClusterError, default_workers
-from sim.campaign.keys import KeyError_, parse_link, parse_vary
+from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
 from sim.campaign.plan import CampaignSpec
 from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
 from sim.campaign.sweep import OBJECTIVES
@@ -68,7 +68,7 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
         varies = tuple(parse_vary(v) for v in args.vary)
         sweeps = tuple(parse_vary(v, allow_grid=True) for v in args.sweep)
         link = parse_link(args.link)
-    except KeyError_ as exc:
+    except CampaignInputError as exc:
         raise UserError(str(exc)) from None
     if not 0 <= args.worst <= MAX_WORST:
         raise UserError(f"--worst {args.worst}: must be 0 to {MAX_WORST}")
@@ -100,7 +100,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     with Progress(label) as bar:
         try:
             result = run_campaign(spec, opts, progress=lambda k, n: bar.update(k / n))
-        except KeyError_ as exc:
+        except CampaignInputError as exc:
             raise UserError(str(exc)) from None
         except ClusterError as exc:
             raise UserError(str(exc), code=1) from None

@@ -28,7 +28,7 @@ from sim.campaign.distributions import (
     Uniform,
     parse_distribution,
 )
-from sim.campaign.keys import KeyError_, format_link, parse_key, parse_link, parse_vary, set_value
+from sim.campaign.keys import CampaignInputError, format_link, parse_key, parse_link, parse_vary, set_value
 from sim.campaign.metrics import flight_metrics
 from sim.campaign.plan import MAX_FLIGHTS, CampaignSpec, build_flights
 from sim.campaign.report import read_table, table_columns
@@ -79,9 +79,9 @@ def test_keys_parse_and_set():
     assert parse_key("plant.inertia_kg_m2[2]").index == 2
     assert parse_key("link.setpoint_loss").is_link
     for bad in ("plant.mass", "nosuch.key", "plant.mass_kg[0]", "plant.inertia_kg_m2[3]", "scenario.trajectory"):
-        with pytest.raises(KeyError_):
+        with pytest.raises(CampaignInputError):
             parse_key(bad)
-    with pytest.raises(KeyError_, match="link field"):
+    with pytest.raises(CampaignInputError, match="link field"):
         parse_key("link.seed")  # drawn per flight
     base = config.load("configs/paper.toml", "best").tables
     over, link = {}, {}

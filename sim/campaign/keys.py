@@ -20,7 +20,7 @@ LOSS_FIELDS = ("telemetry_loss", "setpoint_loss")
 MAX_LINK_S = 10.0  # a latency, jitter or timeout beyond this is not a link any more
 
 
-class KeyError_(ValueError):
+class CampaignInputError(ValueError):
     """A --vary / --sweep / --link key or value that names nothing or cannot be set."""
 
 
@@ -45,23 +45,23 @@ class VaryKey:
 def parse_key(text: str) -> VaryKey:
     m = _KEY.match(text.strip())
     if not m:
-        raise KeyError_(f"{text!r}: expected SECTION.KEY, SECTION.KEY[i] or link.FIELD")
+        raise CampaignInputError(f"{text!r}: expected SECTION.KEY, SECTION.KEY[i] or link.FIELD")
     section, name, index = m.group(1), m.group(2), None if m.group(3) is None else int(m.group(3))
     if section == LINK:
         if name not in LINK_FIELDS:
-            raise KeyError_(f"{text!r}: unknown link field (known: {', '.join(LINK_FIELDS)})")
+            raise CampaignInputError(f"{text!r}: unknown link field (known: {', '.join(LINK_FIELDS)})")
         if index is not None:
-            raise KeyError_(f"{text!r}: a link field is a number, not a vector")
+            raise CampaignInputError(f"{text!r}: a link field is a number, not a vector")
         return VaryKey(section, name)
     if section not in SCHEMA:
-        raise KeyError_(f"{text!r}: unknown section (known: {', '.join([*SCHEMA, LINK])})")
+        raise CampaignInputError(f"{text!r}: unknown section (known: {', '.join([*SCHEMA, LINK])})")
     if name not in SCHEMA[section]:
-        raise KeyError_(f"{text!r}: unknown key (known in [{section}]: {', '.join(SCHEMA[section])})")
+        raise CampaignInputError(f"{text!r}: unknown key (known in [{section}]: {', '.join(SCHEMA[section])})")
     kind = SCHEMA[section][name].kind
     if kind not in ("float", "vec3", "int"):
-        raise KeyError_(f"{text!r}: a {kind} key cannot be drawn (only numbers and vectors)")
+        raise CampaignInputError(f"{text!r}: a {kind} key cannot be drawn (only numbers and vectors)")
     if index is not None and (kind != "vec3" or index > 2):
-        raise KeyError_(f"{text!r}: [i] is for a vector's element, i in 0..2")
+        raise CampaignInputError(f"{text!r}: [i] is for a vector's element, i in 0..2")
     return VaryKey(section, name, index)
 
 
@@ -77,15 +77,15 @@ class Vary:
 
 
 def parse_vary(text: str, allow_grid: bool = False) -> Vary:
-    """'KEY=DIST' -> Vary, every error a KeyError_ naming the item."""
+    """'KEY=DIST' -> Vary, every error a CampaignInputError naming the item."""
     key, sep, dist = text.partition("=")
     if not sep or not dist.strip():
-        raise KeyError_(f"{text!r}: expected KEY=DIST, e.g. plant.mass_kg=uniform:1.12:2.08")
+        raise CampaignInputError(f"{text!r}: expected KEY=DIST, e.g. plant.mass_kg=uniform:1.12:2.08")
     vk = parse_key(key)
     try:
         d = parse_distribution(dist, allow_grid)
     except DistributionError as exc:
-        raise KeyError_(f"{vk.text}: {exc}") from None
+        raise CampaignInputError(f"{vk.text}: {exc}") from None
     return Vary(vk, d, dist.strip())
 
 
@@ -96,7 +96,7 @@ def check_unique(varies: list[Vary]) -> None:
     for v in varies:
         prev = seen.setdefault((v.key.section, v.key.name), [])
         if v.key.index in prev or (prev and (v.key.index is None or None in prev)):
-            raise KeyError_(f"{v.text}: drawn twice (each value by one --vary or --sweep)")
+            raise CampaignInputError(f"{v.text}: drawn twice (each value by one --vary or --sweep)")
         prev.append(v.key.index)
 
 
@@ -128,11 +128,11 @@ def check_link(link: dict, where: str) -> LinkImpairment:
         if name == "seed":
             continue
         if name in LOSS_FIELDS and not 0.0 <= value <= 1.0:
-            raise KeyError_(f"{where}link.{name}: a probability, must be in [0, 1], got {value!r}")
+            raise CampaignInputError(f"{where}link.{name}: a probability, must be in [0, 1], got {value!r}")
         if name not in LOSS_FIELDS and not 0.0 <= value <= MAX_LINK_S:
-            raise KeyError_(f"{where}link.{name}: must be in [0, {MAX_LINK_S:g}] s, got {value!r}")
+            raise CampaignInputError(f"{where}link.{name}: must be in [0, {MAX_LINK_S:g}] s, got {value!r}")
         if name in ("stale_telemetry_s", "setpoint_timeout_s") and value <= 0.0:
-            raise KeyError_(f"{where}link.{name}: must be > 0 s, got {value!r}")
+            raise CampaignInputError(f"{where}link.{name}: must be > 0 s, got {value!r}")
     return LinkImpairment(**link)
 
 
@@ -144,11 +144,12 @@ def parse_link(text: str) -> dict:
         name, sep, value = item.partition("=")
         name = name.strip()
         if not sep or name not in (*LINK_FIELDS, "seed"):
-            raise KeyError_(f"--link {item!r}: expected FIELD=VALUE, FIELD one of {', '.join([*LINK_FIELDS, 'seed'])}")
+            known = ", ".join([*LINK_FIELDS, "seed"])
+            raise CampaignInputError(f"--link {item!r}: expected FIELD=VALUE, FIELD one of {known}")
         try:
             out[name] = int(value) if name == "seed" else float(value)
         except ValueError:
-            raise KeyError_(f"--link {item!r}: {value!r} is not a number") from None
+            raise CampaignInputError(f"--link {item!r}: {value!r} is not a number") from None
     return out
 
 

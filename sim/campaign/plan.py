@@ -17,7 +17,7 @@ import numpy as np
 from offboard import config as config_mod
 from offboard.config import Config, ConfigError
 from offboard.control.outer_loop import Method
-from sim.campaign.keys import KeyError_, Vary, check_link, check_unique, set_value
+from sim.campaign.keys import CampaignInputError, Vary, check_link, check_unique, set_value
 from sim.link_impairment import LinkImpairment
 
 MAX_FLIGHTS = 100_000  # per gain set and method
@@ -61,11 +61,11 @@ def flight_rng(seed: int, index: int) -> np.random.Generator:
 
 def check_sizes(n: int, n_sets: int, n_methods: int) -> None:
     if not 1 <= n <= MAX_FLIGHTS:
-        raise KeyError_(f"-n {n}: the flight count must be 1 to {MAX_FLIGHTS}")
+        raise CampaignInputError(f"-n {n}: the flight count must be 1 to {MAX_FLIGHTS}")
     if n * n_sets > MAX_CONFIGS:
-        raise KeyError_(f"{n} flights x {n_sets} gain sets: more than {MAX_CONFIGS} configs to hold")
+        raise CampaignInputError(f"{n} flights x {n_sets} gain sets: more than {MAX_CONFIGS} configs to hold")
     if n * n_sets * n_methods > MAX_TOTAL_FLIGHTS:
-        raise KeyError_(
+        raise CampaignInputError(
             f"{n} flights x {n_sets} gain sets x {n_methods} methods = {n * n_sets * n_methods} flights: "
             f"more than {MAX_TOTAL_FLIGHTS}"
         )

@@ -12,7 +12,7 @@ import numpy as np
 
 from offboard.config import Config
 from sim.campaign.distributions import grid_values
-from sim.campaign.keys import KeyError_, Vary, set_value
+from sim.campaign.keys import CampaignInputError, Vary, set_value
 from sim.campaign.plan import SWEEP_STREAM
 from sim.campaign.stats import tails
 
@@ -33,7 +33,7 @@ def _grid(sweeps: list[Vary]) -> list[tuple[float, ...]]:
         raise AssertionError("not a grid")
     count = math.prod(len(a) for a in axes if a is not None)
     if count > MAX_GAIN_SETS:
-        raise KeyError_(f"--sweep: a grid of {count} gain sets, more than {MAX_GAIN_SETS}")
+        raise CampaignInputError(f"--sweep: a grid of {count} gain sets, more than {MAX_GAIN_SETS}")
     return list(itertools.product(*[a for a in axes if a is not None]))
 
 
@@ -46,7 +46,7 @@ def gain_sets(sweeps: list[Vary], base: Config, n_random: int, seed: int) -> lis
         draws = _grid(sweeps)
     else:
         if not 1 <= n_random <= MAX_GAIN_SETS:
-            raise KeyError_(f"--sweep-n {n_random}: must be 1 to {MAX_GAIN_SETS}")
+            raise CampaignInputError(f"--sweep-n {n_random}: must be 1 to {MAX_GAIN_SETS}")
         draws = []
         for j in range(n_random):
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SWEEP_STREAM, j)))

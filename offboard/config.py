@@ -9,6 +9,7 @@ rejected at load with the key's dotted path and the reason (`ConfigError`).
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from collections.abc import Callable
@@ -388,9 +389,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "force_disturbance_bias_n": _v("", "constant part of the force disturbance, ENU N"),
         "force_disturbance_amplitude_n": _v("", "sinusoidal part, N"),
         "force_disturbance_omega_rad_s": _f("nonnegative", "its angular frequency, rad/s"),
+        "force_disturbance_phase_rad": _f("", "its phase at t = 0, rad", required=False, default=0.0),
         "torque_disturbance_bias_n_m": _v("", "constant part of the torque disturbance, FLU N m"),
         "torque_disturbance_amplitude_n_m": _v("", "sinusoidal part, N m"),
         "torque_disturbance_omega_rad_s": _f("nonnegative", "its angular frequency, rad/s"),
+        "torque_disturbance_phase_rad": _f("", "its phase at t = 0, rad", required=False, default=0.0),
     },
     "limits": {
         "max_tilt_deg": _f("positive", "largest tilt the outer loop commands, deg (< 90)"),
@@ -614,9 +617,11 @@ RANGES: dict[str, tuple[float, float]] = {
     "plant.force_disturbance_bias_n": (-10000.0, 10000.0),
     "plant.force_disturbance_amplitude_n": (-10000.0, 10000.0),
     "plant.force_disturbance_omega_rad_s": (0.0, 1000.0),
+    "plant.force_disturbance_phase_rad": (-2 * math.pi, 2 * math.pi),
     "plant.torque_disturbance_bias_n_m": (-1000.0, 1000.0),
     "plant.torque_disturbance_amplitude_n_m": (-1000.0, 1000.0),
     "plant.torque_disturbance_omega_rad_s": (0.0, 1000.0),
+    "plant.torque_disturbance_phase_rad": (-2 * math.pi, 2 * math.pi),
     "limits.max_tilt_deg": (1.0, 89.0),
     "limits.thrust_min_n": (0.001, 20000.0),
     "limits.thrust_max_n": (0.01, 20000.0),
@@ -1204,14 +1209,23 @@ class _Extent:
     vertical_acc_m_s2: tuple[float, float]  # (min, max)
 
 
-_last_extent: list = []  # (reference, duration_s, _Extent): the checks of one load share one pass
-
-
 def _extent(reference: traj.Reference, duration_s: float, step_s: float = 0.01) -> _Extent:
     """The reference's position and acceleration extremes over [0, duration_s], sampled every
-    step_s (one pass for every check of a load: an hour's reference is 360,000 samples)."""
-    if _last_extent and _last_extent[0][0] is reference and _last_extent[0][1] == duration_s:
-        return _last_extent[0][2]
+    step_s, in one pass for every check of a load (an hour's reference is 360,000 samples), and
+    cached by value for hashable (frozen) references: a campaign loads a config per flight with
+    the same reference."""
+    try:
+        return _extent_cached(reference, duration_s, step_s)  # type: ignore[arg-type]  # hashed, or TypeError
+    except TypeError:  # not hashable (by type or by value)
+        return _sampled_extent(reference, duration_s, step_s)
+
+
+@functools.lru_cache(maxsize=64)
+def _extent_cached(reference: traj.Reference, duration_s: float, step_s: float) -> _Extent:
+    return _sampled_extent(reference, duration_s, step_s)
+
+
+def _sampled_extent(reference: traj.Reference, duration_s: float, step_s: float) -> _Extent:
     lo, hi = [math.inf] * 3, [-math.inf] * 3
     a_h, a_z_lo, a_z_hi = 0.0, math.inf, -math.inf
     for k in range(int(round(duration_s / step_s)) + 1):
@@ -1222,9 +1236,7 @@ def _extent(reference: traj.Reference, duration_s: float, step_s: float = 0.01) 
         a_h, a_z_lo, a_z_hi = max(a_h, math.hypot(a[0], a[1])), min(a_z_lo, a[2]), max(a_z_hi, a[2])
     exact = getattr(reference, "position_extent", None)  # a path's polynomials overshoot between samples
     position = exact(0.0, duration_s) if exact is not None else (tuple(lo), tuple(hi))
-    ext = _Extent(position, a_h, (a_z_lo, a_z_hi))  # type: ignore[arg-type]
-    _last_extent[:] = [(reference, duration_s, ext)]
-    return ext
+    return _Extent(position, a_h, (a_z_lo, a_z_hi))  # type: ignore[arg-type]
 
 
 def _check_authority(extent: _Extent, t: dict, reserve_m_s2: list, where: str) -> None:
@@ -1411,12 +1423,16 @@ def _plant(pl: dict, gravity_m_s2: float) -> PlantParams:
         pl["drag_kg_s"],
         gravity_m_s2,
         SinusoidalDisturbance(
-            pl["force_disturbance_bias_n"], pl["force_disturbance_amplitude_n"], pl["force_disturbance_omega_rad_s"]
+            pl["force_disturbance_bias_n"],
+            pl["force_disturbance_amplitude_n"],
+            pl["force_disturbance_omega_rad_s"],
+            pl["force_disturbance_phase_rad"],
         ),
         SinusoidalDisturbance(
             pl["torque_disturbance_bias_n_m"],
             pl["torque_disturbance_amplitude_n_m"],
             pl["torque_disturbance_omega_rad_s"],
+            pl["torque_disturbance_phase_rad"],
         ),
     )
 

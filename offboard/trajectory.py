@@ -7,7 +7,9 @@ quintic smoothstep, used to go from where the vehicle is into a trajectory witho
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -200,10 +202,25 @@ class Blend:
 def extent(reference: Reference, duration_s: float, step_s: float = 0.01) -> tuple[Vec3, Vec3]:
     """(min, max) of the reference position over [0, duration_s], sampled every step_s; exactly
     for a reference that computes its own (`position_extent(t0_s, t1_s)`: a path from a file,
-    whose polynomials can overshoot between samples)."""
+    whose polynomials can overshoot between samples). Cached for hashable (frozen) references: a
+    campaign loads a config per flight, each checking the same reference."""
     exact = getattr(reference, "position_extent", None)
     if exact is not None:
         return exact(0.0, duration_s)
+    if not isinstance(reference, Hashable):
+        return _extent(reference, duration_s, step_s)
+    try:
+        return _extent_cached(reference, duration_s, step_s)
+    except TypeError:  # hashable by type, not by value (a frozen dataclass holding a list)
+        return _extent(reference, duration_s, step_s)
+
+
+@functools.lru_cache(maxsize=64)
+def _extent_cached(reference: Hashable, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
+    return _extent(reference, duration_s, step_s)
+
+
+def _extent(reference, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
     lo = [math.inf] * 3
     hi = [-math.inf] * 3
     n = int(round(duration_s / step_s))

@@ -56,7 +56,7 @@ def register(sub) -> None:
 
 
 def compare_options() -> frozenset[str]:
-    """The options `offboard compare` takes here (its --link / --engine come with the kernel)."""
+    """The options `offboard compare` takes (a worst flight's command uses only those)."""
     parser = argparse.ArgumentParser()
     compare.register(parser.add_subparsers())
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

@@ -66,8 +66,10 @@ def test_ardupilot_default_is_a_tcp_server_and_sigint_exits_0():
 
 
 def run_cli(*args, timeout=20):
+    # --no-gcs: `offboard vehicle` serves the SITLs' fixed ground-station ports by default; tests
+    # take no fixed port (the second link has its own tests, on free ports)
     return subprocess.run(
-        [sys.executable, "-m", "offboard_cli", "vehicle", *args],
+        [sys.executable, "-m", "offboard_cli", "vehicle", "--no-gcs", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -102,6 +104,7 @@ def test_offboard_vehicle_subcommand_serves_with_signing():
             "-m",
             "offboard_cli",
             "vehicle",
+            "--no-gcs",
             "--personality",
             "px4",
             "--signing-key",

@@ -156,6 +156,17 @@ def test_monitor_left_offboard_after_the_grace_period_only():
     assert found is not None and found.detail == "vehicle disarmed"
 
 
+def test_monitor_left_offboard_within_the_grace_once_the_switch_was_seen():
+    """A heartbeat after the engage that shows OFFBOARD ends the grace: a mode change right after
+    it is real (a ground station switching to Land at once), not a heartbeat from before."""
+    monitor = Monitor(PX4, telemetry_max_age_s=0.2, heartbeat_timeout_s=0.5)
+    assert monitor.check(tick(9.92, state(9.91), hb=heartbeat(PX4_OFFBOARD, rx_s=9.9)), engaged_since_s=9.8) is None
+    found = monitor.check(tick(9.97, state(9.96), hb=heartbeat(PX4_POSCTL, rx_s=9.95)), engaged_since_s=9.8)
+    assert found is not None and found.fault is Fault.LEFT_OFFBOARD and "POSCTL" in found.detail
+    # a new engage starts a new grace
+    assert monitor.check(tick(10.5, state(10.49), hb=heartbeat(PX4_POSCTL, rx_s=10.45)), engaged_since_s=10.4) is None
+
+
 def test_monitor_vehicle_clock_going_back():
     assert Monitor.vehicle_clock(None, 10.0) is None and Monitor.vehicle_clock(10.0, 10.0) is None
     found = Monitor.vehicle_clock(10.5, 10.4)

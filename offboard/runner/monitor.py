@@ -60,6 +60,7 @@ class Monitor:
         self.autopilot = autopilot
         self.telemetry_max_age_s = telemetry_max_age_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._switch_seen_for: float | None = None  # the engage whose switch a heartbeat has shown
 
     def check(self, tick: Tick, engaged_since_s: float | None, signal_name: str | None = None) -> FaultFound | None:
         """engaged_since_s: when the vehicle confirmed the last engage step (monotonic), or None."""
@@ -93,9 +94,17 @@ class Monitor:
         return None
 
     def _left_offboard(self, hb: HeartbeatInfo, engaged_since_s: float | None) -> FaultFound | None:
-        if engaged_since_s is None or hb.rx_s <= engaged_since_s + MODE_GRACE_S:
+        """A heartbeat in another mode, or disarmed. Within MODE_GRACE_S of the engage a heartbeat
+        may predate the switch, unless one after the engage has already shown it: then any mode
+        change is real (a ground station taking the vehicle back at once, seen in lockstep, where
+        0.3 s of wall clock is seconds of flight)."""
+        if engaged_since_s is None:
             return None
         ap = self.autopilot
+        if ap.is_offboard(hb.custom_mode) and hb.rx_s > engaged_since_s:
+            self._switch_seen_for = engaged_since_s
+        if hb.rx_s <= engaged_since_s + MODE_GRACE_S and self._switch_seen_for != engaged_since_s:
+            return None
         if not ap.is_offboard(hb.custom_mode):
             return FaultFound(Fault.LEFT_OFFBOARD, f"vehicle switched to {ap.mode_name(hb.custom_mode)}", hb.rx_s)
         if not hb.armed:

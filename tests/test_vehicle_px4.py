@@ -75,13 +75,17 @@ def test_default_stream_rates_in_simulated_time():
     with VehicleThread("px4", lockstep=True) as vt:
         c = vt.client
         wait_heartbeat(c)
+        # until its first setpoint the vehicle idles in real time: one step first, so that none of
+        # the idling's telemetry is still on its way when the second of lockstep is counted
+        steps(c, 1)
         time.sleep(0.1)
         drain(c)
         got = steps(c, 101)
         att = [m for m in got if m.get_type() == "ATTITUDE"]
         t0 = att[0].time_boot_ms
         window = [m for m in got if getattr(m, "time_boot_ms", None) is None or t0 < m.time_boot_ms <= t0 + 1000]
-        counts = Counter(m.get_type() for m in got[got.index(att[0]) + 1 :])
+        # a step's telemetry starts with its ATTITUDE: the steps after att[0]'s are one second
+        counts = Counter(m.get_type() for m in got[got.index(att[1]) :])
         assert [m.time_boot_ms - t0 for m in att[1:]] == [10 * k for k in range(1, 101)]
         assert counts["ATTITUDE"] == 100
         assert counts["ATTITUDE_QUATERNION"] == 50

@@ -9,7 +9,6 @@ rejected at load with the key's dotted path and the reason (`ConfigError`).
 
 from __future__ import annotations
 
-import functools
 import math
 import tomllib
 from collections.abc import Callable
@@ -1103,7 +1102,7 @@ def _check_limits_and_rates(lim: dict, r: dict, where: str) -> None:
 
 def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: dict, where: str) -> None:
     """The reference over the scenario's duration and the initial position lie inside the bounds."""
-    lo, hi = _extent(reference, sc["duration_s"]).position
+    lo, hi = traj.extent(reference, sc["duration_s"])
     lower, upper = bounds.lower_m, bounds.upper_m
     for i in range(3):
         if not (lower[i] < lo[i] and hi[i] < upper[i]):
@@ -1166,8 +1165,8 @@ def _check_barrier_margin(
     stiffens beyond what the outer rate and the inner loop's lag can hold oscillates through the
     bound)."""
     pos, outer_hz = t["position"], t["rates"]["outer_hz"]
-    extent = _extent(reference, duration_s)
-    lo, hi = extent.position
+    extent = traj.reference_extent(reference, duration_s)
+    lo, hi = extent.position_enu_m
     dt = 1.0 / outer_hz
     inner = _inner_response(t, given)
     d_bar = t["limits"]["disturbance_bound_m_s2"]
@@ -1202,44 +1201,7 @@ def _check_barrier_margin(
     _check_authority(extent, t, [d_bar[i] * command_gain[i] for i in range(3)], where)
 
 
-@dataclass(frozen=True)
-class _Extent:
-    position: tuple[tuple[float, float, float], tuple[float, float, float]]  # (min, max) per axis, m
-    horizontal_acc_max_m_s2: float
-    vertical_acc_m_s2: tuple[float, float]  # (min, max)
-
-
-def _extent(reference: traj.Reference, duration_s: float, step_s: float = 0.01) -> _Extent:
-    """The reference's position and acceleration extremes over [0, duration_s], sampled every
-    step_s, in one pass for every check of a load (an hour's reference is 360,000 samples), and
-    cached by value for hashable (frozen) references: a campaign loads a config per flight with
-    the same reference."""
-    try:
-        return _extent_cached(reference, duration_s, step_s)  # type: ignore[arg-type]  # hashed, or TypeError
-    except TypeError:  # not hashable (by type or by value)
-        return _sampled_extent(reference, duration_s, step_s)
-
-
-@functools.lru_cache(maxsize=64)
-def _extent_cached(reference: traj.Reference, duration_s: float, step_s: float) -> _Extent:
-    return _sampled_extent(reference, duration_s, step_s)
-
-
-def _sampled_extent(reference: traj.Reference, duration_s: float, step_s: float) -> _Extent:
-    lo, hi = [math.inf] * 3, [-math.inf] * 3
-    a_h, a_z_lo, a_z_hi = 0.0, math.inf, -math.inf
-    for k in range(int(round(duration_s / step_s)) + 1):
-        smp = reference.sample(k * step_s)
-        p, a = smp.pos_enu_m, smp.acc_enu_m_s2
-        for i in range(3):
-            lo[i], hi[i] = min(lo[i], p[i]), max(hi[i], p[i])
-        a_h, a_z_lo, a_z_hi = max(a_h, math.hypot(a[0], a[1])), min(a_z_lo, a[2]), max(a_z_hi, a[2])
-    exact = getattr(reference, "position_extent", None)  # a path's polynomials overshoot between samples
-    position = exact(0.0, duration_s) if exact is not None else (tuple(lo), tuple(hi))
-    return _Extent(position, a_h, (a_z_lo, a_z_hi))  # type: ignore[arg-type]
-
-
-def _check_authority(extent: _Extent, t: dict, reserve_m_s2: list, where: str) -> None:
+def _check_authority(extent: traj.ReferenceExtent, t: dict, reserve_m_s2: list, where: str) -> None:
     """The reference's acceleration plus the loop's answer to the disturbance bound (reserve, per
     axis: the bound times the loop's peak command gain where the reference comes nearest a bound)
     stays inside what the tilt and thrust limits give (taken at the reference's extreme vertical

@@ -199,34 +199,49 @@ class Blend:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class ReferenceExtent:
+    """A reference's extremes over a flight: position (min, max) per axis, ENU m; the largest
+    horizontal acceleration and the (min, max) vertical acceleration, m/s^2."""
+
+    position_enu_m: tuple[Vec3, Vec3]
+    horizontal_acc_max_m_s2: float
+    vertical_acc_m_s2: tuple[float, float]
+
+
 def extent(reference: Reference, duration_s: float, step_s: float = 0.01) -> tuple[Vec3, Vec3]:
-    """(min, max) of the reference position over [0, duration_s], sampled every step_s; exactly
-    for a reference that computes its own (`position_extent(t0_s, t1_s)`: a path from a file,
-    whose polynomials can overshoot between samples). Cached for hashable (frozen) references: a
-    campaign loads a config per flight, each checking the same reference."""
-    exact = getattr(reference, "position_extent", None)
-    if exact is not None:
-        return exact(0.0, duration_s)
+    """(min, max) of the reference position over [0, duration_s] (reference_extent's)."""
+    return reference_extent(reference, duration_s, step_s).position_enu_m
+
+
+def reference_extent(reference: Reference, duration_s: float, step_s: float = 0.01) -> ReferenceExtent:
+    """The reference's extremes over [0, duration_s], sampled every step_s in one pass (an hour's
+    reference is 360,000 samples); the position exactly for a reference that computes its own
+    (`position_extent(t0_s, t1_s)`: a path from a file, whose polynomials can overshoot between
+    samples). Cached by value for hashable (frozen) references: a campaign loads a config per
+    flight, each checking the same reference."""
     if not isinstance(reference, Hashable):
-        return _extent(reference, duration_s, step_s)
+        return _sampled(reference, duration_s, step_s)
     try:
-        return _extent_cached(reference, duration_s, step_s)
+        return _cached(reference, duration_s, step_s)
     except TypeError:  # hashable by type, not by value (a frozen dataclass holding a list)
-        return _extent(reference, duration_s, step_s)
+        return _sampled(reference, duration_s, step_s)
 
 
 @functools.lru_cache(maxsize=64)
-def _extent_cached(reference: Hashable, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
-    return _extent(reference, duration_s, step_s)
+def _cached(reference: Hashable, duration_s: float, step_s: float) -> ReferenceExtent:
+    return _sampled(reference, duration_s, step_s)
 
 
-def _extent(reference, duration_s: float, step_s: float) -> tuple[Vec3, Vec3]:
-    lo = [math.inf] * 3
-    hi = [-math.inf] * 3
-    n = int(round(duration_s / step_s))
-    for k in range(n + 1):
-        p = reference.sample(k * step_s).pos_enu_m
+def _sampled(reference, duration_s: float, step_s: float) -> ReferenceExtent:
+    lo, hi = [math.inf] * 3, [-math.inf] * 3
+    a_h, a_z_lo, a_z_hi = 0.0, math.inf, -math.inf
+    for k in range(int(round(duration_s / step_s)) + 1):
+        smp = reference.sample(k * step_s)
+        p, a = smp.pos_enu_m, smp.acc_enu_m_s2
         for i in range(3):
-            lo[i] = min(lo[i], p[i])
-            hi[i] = max(hi[i], p[i])
-    return tuple(lo), tuple(hi)  # type: ignore[return-value]
+            lo[i], hi[i] = min(lo[i], p[i]), max(hi[i], p[i])
+        a_h, a_z_lo, a_z_hi = max(a_h, math.hypot(a[0], a[1])), min(a_z_lo, a[2]), max(a_z_hi, a[2])
+    exact = getattr(reference, "position_extent", None)
+    position = exact(0.0, duration_s) if exact is not None else (tuple(lo), tuple(hi))
+    return ReferenceExtent(position, a_h, (a_z_lo, a_z_hi))  # type: ignore[arg-type]  # 3 per axis

@@ -31,6 +31,7 @@ from offboard.control.barrier_margin import (
 )
 from offboard.control.compensation import ChannelLag, CompensationParams
 from offboard.control.corridor import Corridor, MovingBox, Tube, WidthSchedule
+from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
@@ -1158,12 +1159,13 @@ def _check_barrier_margin(
     given: frozenset[str],
     duration_s: float,
     where: str,
-) -> None:
+) -> Vec3:
     """The reference stays far enough from each bound for the barrier's sampled loop to keep the
     vehicle inside under the disturbance bound, and asks no more acceleration than the limits
     give (offboard/control/barrier_margin.py states the guarantee: closer, the loop the barrier
     stiffens beyond what the outer rate and the inner loop's lag can hold oscillates through the
-    bound)."""
+    bound). Returns the slack per axis, m: how much closer the nearer bound could come and the
+    guarantee still hold (margin_slack_m, the lesser of the two sides)."""
     pos, outer_hz = t["position"], t["rates"]["outer_hz"]
     extent = traj.reference_extent(reference, duration_s)
     lo, hi = extent.position_enu_m
@@ -1171,6 +1173,7 @@ def _check_barrier_margin(
     inner = _inner_response(t, given)
     d_bar = t["limits"]["disturbance_bound_m_s2"]
     command_gain = [1.0, 1.0, 1.0]
+    slack = [math.inf, math.inf, math.inf]
     for i, axis in enumerate(bounds.axes()):
         lag, delay = inner[1] if i == 2 else inner[0]
         loop = AxisLoop(pos["k1"][i], pos["k2"][i], dt, pos["barrier_cross_weight"], lag, delay)
@@ -1179,6 +1182,7 @@ def _check_barrier_margin(
             gains = loop.gains(axis, upper, distance) if distance > 0.0 else None
             if gains is not None and distance - d_bar[i] * gains.error_s2 >= stable_from:  # margin_slack_m >= 0
                 command_gain[i] = max(command_gain[i], gains.command)
+                slack[i] = min(slack[i], distance - d_bar[i] * gains.error_s2 - stable_from)
                 continue
             need = least_margin_with_disturbance_m(axis, loop, upper, d_bar[i])
             bound = axis.upper if upper else axis.lower
@@ -1199,6 +1203,7 @@ def _check_barrier_margin(
                 + _on_the_path(reference, i, upper, duration_s, "path within the barrier's margin")
             )
     _check_authority(extent, t, [d_bar[i] * command_gain[i] for i in range(3)], where)
+    return (slack[0], slack[1], slack[2])
 
 
 def _check_authority(extent: traj.ReferenceExtent, t: dict, reserve_m_s2: list, where: str) -> None:
@@ -1252,7 +1257,32 @@ def check_reference(
     )
 
 
-def _margin_or_report(check: Callable[[], None], mode: str) -> str:
+def reset_room_m(cfg: Config, duration_s: float, outer_hz: float, barrier_law: bool = True) -> Vec3:
+    """How far, per axis (m), the estimate may jump at an estimator reset in flight and the flight's
+    guarantee still hold: the barrier's slack (the reference's least distance to its nearer bound
+    beyond what the barrier's margin needs, _check_barrier_margin / _check_corridor); without our
+    barrier law (the baseline) the reference's least distance to a bound. 0 where the margin does
+    not hold (a config loaded with barrier_margin = "report")."""
+    t, where = cfg.tables, ""
+    rates = {**t["rates"], "outer_hz": outer_hz}
+    tr = {**t, "rates": rates, "scenario": {**t["scenario"], "duration_s": duration_s}}
+    try:
+        if cfg.corridor is not None:
+            room = _check_corridor(
+                cfg.reference, cfg.bounds, cfg.corridor, tr, cfg.given_sections, duration_s, where, barrier_law
+            )
+        elif barrier_law:
+            room = _check_barrier_margin(cfg.reference, cfg.bounds, tr, cfg.given_sections, duration_s, where)
+        else:
+            lo, hi = traj.reference_extent(cfg.reference, duration_s).position_enu_m
+            b = cfg.bounds
+            room = tuple(min(lo[i] - b.lower_m[i], b.upper_m[i] - hi[i]) for i in range(3))  # type: ignore[assignment]
+    except ConfigError:
+        return (0.0, 0.0, 0.0)
+    return (max(0.0, room[0]), max(0.0, room[1]), max(0.0, room[2]))
+
+
+def _margin_or_report(check: Callable[[], object], mode: str) -> str:
     """Run the margin's check: raise its ConfigError (enforce), or return its message (report)."""
     try:
         check()
@@ -1302,14 +1332,14 @@ def _check_corridor(
     duration_s: float,
     where: str,
     barrier_law: bool,
-) -> None:
+) -> Vec3:
     """At every sampled time: the corridor lies inside [bounds], the reference (and the runner's
     blend-in) inside the corridor, farther from each wall than the barrier's sampled loop needs at
     that width (barrier_law), and the initial position inside the corridor at t = 0. The margin
     (offboard/control/barrier_margin.py) depends on the width alone for the centered form and grows
     as the width shrinks, so the one of the nearest narrower evaluated width is taken (on the safe
     side). The walls' motion does not enter it: the law's error dynamics are the fixed ones
-    (offboard/control/position.py)."""
+    (offboard/control/position.py). Returns the least distance beyond that margin per axis, m."""
     sc = t["scenario"]
     p0 = sc["initial_position_m"]
     if not corridor.bounds_at(0.0).contains(p0):
@@ -1339,8 +1369,10 @@ def _check_corridor(
             "too narrow for the barrier's sampled loop to be stable anywhere in it at these gains and "
             "this rate (offboard/control/barrier_margin.py): widen it"
         )
+    slack = np.full(3, np.inf)
     for (name, _), x in zip(references, positions):
         distance = np.minimum(x - lower, upper - x)
+        slack = np.minimum(slack, (distance - margin).min(axis=0))
         close = ~(distance > margin)  # NaN too
         if close.any():
             k, i = np.argwhere(close)[0]
@@ -1350,6 +1382,7 @@ def _check_corridor(
                 f"barrier's sampled loop needs {1e3 * margin[k, i]:.0f} mm there (offboard/control/barrier_margin.py): "
                 "widen the corridor, slow its narrowing or move the reference"
             )
+    return (float(slack[0]), float(slack[1]), float(slack[2]))
 
 
 def _corridor_margins(corridor: Corridor, t: dict, given: frozenset[str]) -> Callable[[np.ndarray], np.ndarray]:

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.control.linalg import Vec3
 from sim.dynamics import PlantState
+from sim.estimator_reset import TakeoffReset
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 PREARM_TEXT_EVERY_S = 2.0
@@ -120,14 +121,25 @@ class Boot:
         return self.text
 
 
-def boot_report(boot: Boot | None, t_s: float) -> EstimatorReport:
-    """The estimate's resets and the pre-arm verdict (always ready without a boot)."""
-    return boot.report(t_s) if boot is not None else EstimatorReport()
+def boot_report(boot: Boot | None, t_s: float, takeoff_reset: TakeoffReset | None = None) -> EstimatorReport:
+    """The estimate's resets (a boot's and the one after take-off) and the pre-arm verdict (always
+    ready without a boot)."""
+    report = boot.report(t_s) if boot is not None else EstimatorReport()
+    if takeoff_reset is None:
+        return report
+    return replace(report, reset_counter=report.reset_counter + takeoff_reset.count(t_s))
 
 
-def estimated(state: PlantState, boot: Boot | None, t_s: float) -> PlantState:
-    """What the vehicle's estimator reports: the true state, plus a boot's offset."""
-    if boot is None:
+def estimated(
+    state: PlantState, boot: Boot | None, t_s: float, takeoff_reset: TakeoffReset | None = None
+) -> PlantState:
+    """What the vehicle's estimator reports: the true state, plus a boot's offset and the step of
+    the reset after take-off."""
+    if boot is None and takeoff_reset is None:
         return state
-    o, p = boot.offset_enu_m(t_s), state.pos_enu_m
-    return replace(state, pos_enu_m=(p[0] + o[0], p[1] + o[1], p[2] + o[2]))
+    o = boot.offset_enu_m(t_s) if boot is not None else ZERO3
+    r = takeoff_reset.offset_enu_m(t_s) if takeoff_reset is not None else ZERO3
+    if o == ZERO3 and r == ZERO3:
+        return state
+    p = state.pos_enu_m
+    return replace(state, pos_enu_m=(p[0] + o[0] + r[0], p[1] + o[1] + r[1], p[2] + o[2] + r[2]))

@@ -68,14 +68,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="with --boot: an estimator reset S s after arming (the estimate jumps 1 m up)",
+        help="with --boot: an estimator reset S s after arming (the estimate jumps --boot-reset-jump up)",
+    )
+    p.add_argument(
+        "--boot-reset-jump",
+        type=float,
+        default=1.0,
+        metavar="M",
+        help="how far up the estimate jumps at --boot-reset-in-flight / --boot-reset-on-ground, m (default 1)",
+    )
+    p.add_argument(
+        "--no-takeoff-reset",
+        action="store_true",
+        help="PX4: no estimator reset 3 s after lift-off (by default the estimate steps 5 mm and "
+        "ODOMETRY.reset_counter counts it, as EKF2 resets after every take-off)",
     )
     p.add_argument(
         "--boot-reset-on-ground",
         type=float,
         default=None,
         metavar="S",
-        help="with --boot: an estimator reset S s after the boot converged (the estimate jumps 1 m up)",
+        help="with --boot: an estimator reset S s after the boot converged (the estimate jumps --boot-reset-jump up)",
     )
     p.add_argument(
         "--status-interval", type=float, default=5.0, metavar="S", help="seconds between status lines (0: none)"
@@ -134,6 +147,8 @@ def _boot(args):
     for name, after in (("in-flight", args.boot_reset_in_flight), ("on-ground", args.boot_reset_on_ground)):
         if after is not None and not (math.isfinite(after) and after > 0 and args.boot > 0):
             raise UserError(f"--boot-reset-{name} needs --boot and a positive number of seconds")
+    if not (math.isfinite(args.boot_reset_jump) and abs(args.boot_reset_jump) <= 100.0):
+        raise UserError(f"--boot-reset-jump must be within +/-100 m, got {args.boot_reset_jump}")
     if args.boot == 0:
         return None
     # the defaults' shape scaled to S: time constant 3/8 of it, one reset halfway (4 s: 1.5 s, 2 s)
@@ -144,6 +159,7 @@ def _boot(args):
         reset_at_s=(s / 2,),
         reset_after_ready_s=args.boot_reset_on_ground,
         reset_after_arming_s=args.boot_reset_in_flight,
+        jump_enu_m=(0.0, 0.0, args.boot_reset_jump),
     )
 
 
@@ -195,6 +211,7 @@ def options_from_args(args):
         status_interval_s=args.status_interval if args.status_interval > 0 else 1e18,
         status_stream=sys.stdout if args.status_interval > 0 else None,
         gcs_socket=gcs_socket_of(args),
+        takeoff_reset=not args.no_takeoff_reset,
     )
 
 

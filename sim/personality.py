@@ -19,6 +19,7 @@ from enum import Enum
 from typing import Protocol
 
 from offboard.control.linalg import Vec3
+from sim.estimator_reset import TakeoffResetParams
 from sim.fence import FenceRules
 from sim.home import Home
 from sim.params import IntEncoding, ParamSpec, ParamStore
@@ -166,6 +167,7 @@ class Personality(Protocol):
     set_mode_ack_command: int  # COMMAND_ACK.command that answers a SET_MODE message
     truth_messages: frozenset[int]  # the simulator's ground truth it sends on request
     fence_rules: FenceRules  # its geofence: the breaches a position makes and what a new one does
+    takeoff_reset: TakeoffResetParams | None  # its estimator's reset after lift-off (sim.estimator_reset)
 
     def param_specs(self, sysid: int, hover_thrust_norm: float) -> tuple[ParamSpec, ...]:
         """The parameter table; hover_thrust_norm: what the vehicle really hovers at (sim.params)."""

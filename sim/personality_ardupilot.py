@@ -36,6 +36,7 @@ from offboard.control.linalg import Vec3, is_finite
 from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import CopterMode, copter_mode_name
 from sim import fence as gf
+from sim.estimator_reset import TakeoffResetParams
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
     MAX_TAKEOFF_HEIGHT_M,
@@ -241,6 +242,7 @@ class ArduPilotPersonality:
     set_mode_ack_command = mav.MAVLINK_MSG_ID_SET_MODE  # ArduPilot puts the message id in COMMAND_ACK.command
     truth_messages = frozenset({mav.MAVLINK_MSG_ID_SIM_STATE})  # ArduPilot SITL's ground truth
     fence_rules: gf.FenceRules = ArduPilotFence()
+    takeoff_reset: TakeoffResetParams | None = None  # EKF3's resets are not seen in its telemetry (no counter)
     flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # 4.5.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT

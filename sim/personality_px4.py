@@ -46,6 +46,7 @@ from offboard.link.modes import (
     px4_split_custom_mode,
 )
 from sim import fence as gf
+from sim.estimator_reset import TakeoffResetParams
 from sim.params import IntEncoding, ParamSpec
 from sim.personality import (
     MAX_TAKEOFF_HEIGHT_M,
@@ -212,6 +213,7 @@ class Px4Personality:
     set_mode_ack_command = mav.MAV_CMD_DO_SET_MODE  # PX4 answers SET_MODE as the command
     truth_messages = frozenset({mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # PX4 SITL's ground truth
     fence_rules: gf.FenceRules = Px4Fence()
+    takeoff_reset: TakeoffResetParams | None = TakeoffResetParams()  # EKF2 resets after every take-off
     flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL  # v1.15.0
     capabilities = (
         mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT

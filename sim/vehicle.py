@@ -46,6 +46,7 @@ from sim.clock import Clock, WallClock
 from sim.closed_loop import identified_inner_loop
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
+from sim.estimator_reset import TakeoffReset
 from sim.flight_control import FlightControl
 from sim.gcs_link import GcsLink
 from sim.gcs_link import streams_hz as gcs_streams_hz
@@ -84,6 +85,7 @@ class VehicleOptions:
     status_stream: object = None  # file for status lines; None = no status lines
     boot: BootParams | None = None  # a cold boot (sim.boot); None: ready at once
     gcs_socket: SocketSpec | None = None  # the second link, for a ground station (sim.gcs_link); None: none
+    takeoff_reset: bool = True  # the personality's estimator reset after lift-off (sim.estimator_reset)
 
 
 @dataclass(frozen=True)
@@ -156,17 +158,18 @@ def reported_state(
     boot: Boot | None,
     t_s: float,
     velocity_bias_enu_m_s: Vec3 = ZERO3,
+    takeoff_reset: TakeoffReset | None = None,
 ):
     """The state a message reports: the estimate (the truth, with the estimate's error model when
     configured, the velocity estimate's bias, and a boot's offset, sim.boot); a simulator's truth
     message (streams.TRUTH_MESSAGES) the true state when the estimate has an error model or a
     velocity bias (without either, the estimate, as before)."""
     if error is None and velocity_bias_enu_m_s == ZERO3:
-        return estimated(truth, boot, t_s)
+        return estimated(truth, boot, t_s, takeoff_reset)
     if msg_id in streams.TRUTH_MESSAGES:
         return truth
     est = error.apply(truth) if error is not None else truth
-    return estimated(with_velocity_bias(est, velocity_bias_enu_m_s), boot, t_s)
+    return estimated(with_velocity_bias(est, velocity_bias_enu_m_s), boot, t_s, takeoff_reset)
 
 
 def with_velocity_bias(state: PlantState, bias_enu_m_s: Vec3) -> PlantState:
@@ -191,7 +194,7 @@ def telemetry_snapshot(v: Vehicle, msg_id: int, cache: dict[bool, streams.Snapsh
     bias = v.estimate_velocity_bias_enu_m_s
     truth = msg_id in streams.TRUTH_MESSAGES and (v.estimate_error is not None or bias != ZERO3)
     if truth not in cache:
-        state = reported_state(msg_id, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s, bias)
+        state = reported_state(msg_id, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s, bias, v.takeoff_reset)
         cache[truth] = streams.Snapshot(state, v.home)
     return cache[truth]
 
@@ -201,7 +204,13 @@ def fence_decision(v: Vehicle) -> Decision:
     estimate, not a truth they do not have): its decision on a new breach, else nothing."""
     bias = v.estimate_velocity_bias_enu_m_s
     est = reported_state(
-        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, v.airframe.state, v.estimate_error, v.boot, v.sim_time_s, bias
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        v.airframe.state,
+        v.estimate_error,
+        v.boot,
+        v.sim_time_s,
+        bias,
+        v.takeoff_reset,
     )
     return v.handlers.fence.check(v, v.personality.fence_rules, est.pos_enu_m) or NOTHING
 
@@ -292,6 +301,8 @@ class Vehicle:
         self._flew_since_arming = False
         self.loop = ServeLoop(self)
         self.boot = Boot(options.boot, options.personality) if options.boot is not None else None
+        reset = self.personality.takeoff_reset
+        self.takeoff_reset = TakeoffReset(reset) if reset is not None and options.takeoff_reset else None
         self.apply(self.personality.spawn(self, options.spawn))
 
     # ---- lifecycle --------------------------------------------------------------------------
@@ -363,7 +374,7 @@ class Vehicle:
     sysid = property(lambda self: self.options.sysid)
     compid = property(lambda self: self.options.compid)
 
-    estimator = property(lambda self: boot_report(self.boot, self.sim_time_s))  # resets, pre-arm verdict
+    estimator = property(lambda self: boot_report(self.boot, self.sim_time_s, self.takeoff_reset))  # resets, pre-arm
     prearm_failure = property(lambda self: self.estimator.prearm_failure)
 
     def count(self, event: str) -> None:
@@ -479,6 +490,8 @@ class Vehicle:
         elif was_landed and not self.landed:
             self._landed_since_us = None
             self._flew_since_arming = True
+            if self.takeoff_reset is not None:
+                self.takeoff_reset.on_airborne(self.sim_time_s)
         thrust_norm = cmd.thrust_n / self.vp.max_thrust_n
         self.battery.update(thrust_norm, self.armed, dt)
         self.flight.report(cmd, thrust_norm)

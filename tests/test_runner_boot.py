@@ -1,7 +1,8 @@
 """Cold boot, on loopback: the runner started with a booting simulated vehicle (`--boot S`: its
 estimate converges from ~4 m off over S s and it refuses to arm meanwhile) waits for it, anchors
 the take-off point at arming, flies and lands; gives up after runner.ready_timeout_s with the
-vehicle's reason; re-anchors after a reset on the ground; treats a reset in flight as a fault;
+vehicle's reason; re-anchors after a reset on the ground; follows a reset in flight by its delta, and
+treats one beyond the barrier's slack as a fault;
 and disarms a vehicle still on the ground when a failsafe fires. Both personalities."""
 
 from __future__ import annotations
@@ -86,10 +87,30 @@ def test_a_reset_on_the_ground_re_anchors_the_take_off_point():
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
-def test_a_reset_in_flight_is_a_fault_with_the_safe_action(personality):
+def test_a_reset_in_flight_that_the_barrier_can_absorb_moves_the_plan_with_the_estimate(personality):
+    """The estimate jumps 0.8 m up 2 s after arming (PX4: the counter counts it; ArduPilot: a
+    LOCAL_POSITION_NED jump): the plan follows by the delta, so the error does not jump (before
+    the fix: a failsafe; a plan left where it was would see 0.8 m of error)."""
     path = CONFIGS[personality]
     cfg = config.load(path)
-    extra = ["--boot", "2", "--boot-reset-in-flight", "2"]
+    extra = ["--boot", "2", "--boot-reset-in-flight", "2", "--boot-reset-jump", "0.8"]
+    with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=extra) as v:
+        result = fly(cfg, v.connect)
+    assert result.outcome is Outcome.COMPLETED, result.reason
+    followed = [x for x in texts(result) if x.startswith("estimator reset in flight") and "the plan with it" in x]
+    resets = result.info["estimator_resets"]  # PX4: also its usual 5 mm one after lift-off
+    assert len(followed) == len(resets) == (2 if personality == "px4" else 1), texts(result)
+    (jump,) = [r for r in resets if r["delta_enu_m"][2] > 0.5]
+    assert jump["delta_enu_m"] == pytest.approx([0.0, 0.0, 0.8], abs=0.02)
+    errors = [math.dist(r.pos_enu_m, r.pos_ref_enu_m) for r in result.rows]
+    assert max(errors) < 0.1
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_reset_in_flight_beyond_the_barriers_slack_is_a_fault_with_the_safe_action(personality):
+    path = CONFIGS[personality]
+    cfg = config.load(path)
+    extra = ["--boot", "2", "--boot-reset-in-flight", "2", "--boot-reset-jump", "2.0"]
     with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=extra) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.FAILSAFE and result.exit_code == 5
@@ -97,7 +118,7 @@ def test_a_reset_in_flight_is_a_fault_with_the_safe_action(personality):
     assert f is not None and f.fault is Fault.ESTIMATOR_RESET and f.phase in ("transfer", "settle", "scenario")
     hold = "AUTO.LOITER" if personality == "px4" else "GUIDED"
     assert f.action == f"stopped streaming, sent {hold}" and f.confirmed
-    assert "estimator reset in flight" in result.reason
+    assert "estimator reset in flight" in result.reason and "more than the barrier's slack" in result.reason
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])

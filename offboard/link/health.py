@@ -10,7 +10,12 @@ Fed with the vehicle's messages (the link subscribes it to MESSAGE_TYPES), pure 
   its "PreArm: ..." STATUSTEXTs (sent periodically while a check fails).
 
 Estimator resets: PX4 counts them in ODOMETRY.reset_counter; ArduPilot does not publish one, so a
-jump in LOCAL_POSITION_NED counts: the new position further than POSITION_JUMP_M from the previous
+jump in LOCAL_POSITION_NED counts. Each reset carries its delta, what the estimate moved by at the
+reset (ENU m, and the yaw in rad): the sample that shows it minus the one before moved on by that
+one's velocity (and yaw rate), the way PX4's own flight tasks learn it from vehicle_local_position's
+delta_xy / delta_z / delta_heading (MAVLink's ODOMETRY carries only the counter). Measured on PX4
+SIH's in-flight reset 3 s after take-off (tests/data/px4-sih/runner-reset-failsafe): position
+0.1 mm, yaw -5.5 deg. For ArduPilot the jump is: the new position further than POSITION_JUMP_M from the previous
 one moved on by its velocity, for samples at most MAX_JUMP_GAP_S apart. Why 0.5 m: a real motion
 that far from the constant-velocity prediction within 0.2 s needs 25 m/s^2 of unmodelled
 acceleration (2.5 g, beyond what a multicopter under a position-constrained controller does); in
@@ -29,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard import frames
 from offboard.control.linalg import Vec3, is_finite
+from offboard.link.telemetry import odometry_to_enu
 
 MESSAGE_TYPES = ("SYS_STATUS", "ESTIMATOR_STATUS", "EKF_STATUS_REPORT", "STATUSTEXT", "ODOMETRY", "LOCAL_POSITION_NED")
 POSITION_JUMP_M = 0.5
@@ -67,10 +73,25 @@ class Readiness:
 
 @dataclass
 class Reset:
-    """An estimator reset seen: when (monotonic receive time), and how it showed."""
+    """An estimator reset seen: when (monotonic receive time), how it showed, and what the estimate
+    moved by (ENU m, yaw rad; None when the samples around it are too far apart to tell)."""
 
     rx_s: float
     detail: str
+    delta_enu_m: Vec3 | None = None
+    delta_yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class OdometrySample:
+    """What a reset's delta is measured from: vehicle time (s), ENU position (m), velocity (m/s),
+    yaw (rad) and yaw rate (rad/s, ENU: counter-clockwise from above)."""
+
+    t_s: float
+    pos_enu_m: Vec3
+    vel_enu_m_s: Vec3
+    yaw_enu_rad: float
+    yaw_rate_enu_rad_s: float
 
 
 @dataclass
@@ -88,6 +109,7 @@ class Health:
     reset_counter: int | None = None
     resets: list[Reset] = field(default_factory=list)
     _last_position: tuple[float, Vec3, Vec3] | None = None
+    _last_odometry: OdometrySample | None = None
 
     def handle(self, msg, rx_s: float) -> None:
         kind = msg.get_type()
@@ -104,16 +126,21 @@ class Health:
             if text.startswith(PREARM_PREFIXES):
                 self.prearm_texts.append((rx_s, text))
         elif kind == "ODOMETRY":
-            self._odometry_reset(msg.reset_counter, rx_s)
+            self._odometry_reset(msg, rx_s)
         elif kind == "LOCAL_POSITION_NED" and self.jumps_count:
             self._position_jump(msg, rx_s)
 
-    def _odometry_reset(self, counter: int, rx_s: float) -> None:
+    def _odometry_reset(self, msg, rx_s: float) -> None:
         if self.jumps_count:
             return
+        sample, counter = odometry_sample(msg), msg.reset_counter
         if self.reset_counter is not None and counter != self.reset_counter:
-            self.resets.append(Reset(rx_s, f"ODOMETRY.reset_counter {self.reset_counter} -> {counter}"))
+            delta = reset_delta(self._last_odometry, sample)
+            detail = f"ODOMETRY.reset_counter {self.reset_counter} -> {counter}"
+            self.resets.append(Reset(rx_s, detail, *(delta if delta is not None else (None, None))))
         self.reset_counter = counter
+        if sample is not None:
+            self._last_odometry = sample
 
     def _position_jump(self, msg, rx_s: float) -> None:
         pos, vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
@@ -128,7 +155,7 @@ class Health:
             dt = t - last[0]
             e = frames.enu_from_ned(tuple(pos[i] - last[1][i] - last[2][i] * dt for i in range(3)))
             self.resets.append(
-                Reset(rx_s, f"LOCAL_POSITION_NED jumped {jump:.2f} m (ENU {e[0]:+.2f}, {e[1]:+.2f}, {e[2]:+.2f})")
+                Reset(rx_s, f"LOCAL_POSITION_NED jumped {jump:.2f} m (ENU {e[0]:+.2f}, {e[1]:+.2f}, {e[2]:+.2f})", e)
             )
 
     def last_prearm_text(self) -> str | None:
@@ -182,3 +209,34 @@ def position_jump_m(a: tuple[float, Vec3, Vec3], b: tuple[float, Vec3, Vec3]) ->
     if not 0.0 <= dt <= MAX_JUMP_GAP_S:
         return None
     return math.dist(b[1], tuple(a[1][i] + a[2][i] * dt for i in range(3)))
+
+
+def odometry_sample(msg) -> OdometrySample | None:
+    """The sample a reset's delta is measured from (None for a message that cannot be read)."""
+    try:
+        pos, vel, R, rate_flu = odometry_to_enu(
+            msg.frame_id,
+            msg.child_frame_id,
+            (msg.x, msg.y, msg.z),
+            msg.q,
+            (msg.vx, msg.vy, msg.vz),
+            (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+        )
+    except (ValueError, ArithmeticError):
+        return None
+    # the body z rate as the heading rate: exact level, within 1 - cos(tilt) otherwise
+    return OdometrySample(msg.time_usec * 1e-6, pos, vel, frames.yaw_of_matrix(R), rate_flu[2])
+
+
+def reset_delta(before: OdometrySample | None, after: OdometrySample | None) -> tuple[Vec3, float] | None:
+    """What the estimate moved by between two samples beyond its own motion (ENU m, yaw rad): after
+    minus before moved on by its velocity and yaw rate; None when either is missing or they are
+    more than MAX_JUMP_GAP_S apart (or out of order)."""
+    if before is None or after is None:
+        return None
+    dt = after.t_s - before.t_s
+    if not 0.0 <= dt <= MAX_JUMP_GAP_S:
+        return None
+    p, q, v = before.pos_enu_m, after.pos_enu_m, before.vel_enu_m_s
+    delta = (q[0] - p[0] - v[0] * dt, q[1] - p[1] - v[1] * dt, q[2] - p[2] - v[2] * dt)
+    return delta, frames.wrap_pi(after.yaw_enu_rad - before.yaw_enu_rad - before.yaw_rate_enu_rad_s * dt)

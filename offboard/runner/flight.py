@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 from offboard import frames
@@ -330,8 +330,11 @@ class FlightControl:
         else:
             t0, reference, params = 0.0, transfer.reference, transfer.params
 
+        yaw_offset = self.plan.yaw_offset_rad
+
         def reference_at(t_s: float) -> ReferenceSample:
-            return reference.sample(t_s - t0)
+            r = reference.sample(t_s - t0)
+            return r if yaw_offset == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + yaw_offset)
 
         return reference_at(tf), params, reference_at
 

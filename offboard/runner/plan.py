@@ -85,11 +85,21 @@ class FlightPlan:
     prestream: bool  # False when the autopilot already applies setpoints in its current mode
     refusal: str | None  # why this vehicle must not be flown as it is, or None
     takeoff_alt_m: float = 0.0  # NAV_TAKEOFF's altitude above the take-off point (the initial height)
+    yaw_offset_rad: float = 0.0  # added to every reference yaw: what in-flight estimator resets moved it by
 
     @property
     def start_error_m(self) -> float:
         """How far the vehicle is from the scenario's initial position."""
         return math.dist(self.start_scenario_enu_m, self.initial_enu_m)
+
+    def shifted(self, delta_enu_m: Vec3, delta_yaw_rad: float) -> FlightPlan:
+        """The plan moved with the estimate at an estimator reset in flight, as PX4's own flight
+        tasks move their setpoints by the reset's delta: the origin (so the reference and the
+        bounds, which are relative to it) by delta_enu_m, the reference's yaw by delta_yaw_rad.
+        The vehicle's state relative to the plan is then what it was before the reset."""
+        o, d = self.origin_enu_m, delta_enu_m
+        yaw = frames.wrap_pi(self.yaw_offset_rad + delta_yaw_rad)
+        return replace(self, origin_enu_m=(o[0] + d[0], o[1] + d[1], o[2] + d[2]), yaw_offset_rad=yaw)
 
     def reanchored(self, pos_enu_m: Vec3) -> FlightPlan:
         """The plan with the origin moved so that `pos_enu_m` is the scenario's initial position."""

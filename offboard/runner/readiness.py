@@ -7,8 +7,14 @@
    (refused, exit 4) with the vehicle's own reason. A vehicle already armed is not waited for.
 2. `Anchoring` (every streaming cycle): the take-off point is the estimate when the ARM is
    confirmed with the vehicle still on the ground (the plan's origin is re-taken there), and an
-   estimator reset before take-off re-takes it again; a reset in flight is a fault
-   (Fault.ESTIMATOR_RESET) that gets the configured failsafe action.
+   estimator reset before take-off re-takes it again. A reset in flight is what EKF2 does right
+   after every take-off (in-flight yaw alignment, a height source change; on PX4 SIH 3 s after
+   lift-off, 0.1 to 5 mm and 1 to 6 degrees): the plan moves with the estimate by the reset's
+   delta (FlightPlan.shifted), as PX4's flight tasks move their setpoints, so the vehicle's error
+   does not jump. Only a jump larger than the barrier's slack on some axis (config.reset_room_m:
+   how much nearer a bound the reference could come and the guarantee still hold), or one whose
+   size cannot be told, is a fault (Fault.ESTIMATOR_RESET) that gets the configured failsafe
+   action: the estimate was that far off, so the vehicle may have been outside the guarantee.
 
 "On the ground" is the autopilot's own view: EXTENDED_SYS_STATE's landed state when reported,
 else disarmed.
@@ -16,13 +22,15 @@ else disarmed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config import Config
+from offboard.config import Config, reset_room_m
 from offboard.link.autopilot import Autopilot, AutopilotKind
+from offboard.link.health import Reset
 from offboard.link.link import Link
 from offboard.link.telemetry import Source, VehicleState
 from offboard.runner.journal import Journal
@@ -30,7 +38,7 @@ from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Abort, Fault, Outcome
 from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import FlightPlan, VehicleAtStart, make_plan
-from offboard.runner.settings import RunnerSettings
+from offboard.runner.settings import Baseline, RunnerSettings
 
 READY_RATE_HZ = 5.0  # SYS_STATUS and the estimator's status while waiting
 READY_POLL_S = 0.1
@@ -98,23 +106,25 @@ def at_start_now(link: Link, before: VehicleAtStart) -> VehicleAtStart:
 
 
 class Anchoring:
-    """Re-takes the take-off point at arming and after a reset on the ground; a reset in flight
-    is a fault. `check` once per streaming cycle returns the new plan (or None) and a fault."""
+    """Re-takes the take-off point at arming and after a reset on the ground; follows a reset in
+    flight by its delta, or finds it a fault (module docstring). `check` once per streaming cycle
+    returns the new plan (or None) and a fault."""
 
     def __init__(self, cfg: Config, s: RunnerSettings, ap: Autopilot, at_start: VehicleAtStart, link: Link):
         self.cfg, self.s, self.ap, self.at_start, self.link = cfg, s, ap, at_start, link
         self.resets_seen = len(link.health.resets)
         self.anchored_at_arming = False
+        self.room_m = reset_room_m(cfg, s.duration_s, s.rate_hz, barrier_law=s.baseline is not Baseline.POSITION)
 
     def check(
-        self, phase: Phase, state: VehicleState, arm_confirmed: bool, journal: Journal
+        self, phase: Phase, state: VehicleState, arm_confirmed: bool, journal: Journal, plan: FlightPlan
     ) -> tuple[FlightPlan | None, FaultFound | None]:
         resets = self.link.health.resets
         new_reset = resets[-1] if len(resets) > self.resets_seen else None
         self.resets_seen = len(resets)
         grounded = self.at_start.landed and on_ground(self.link)
         if new_reset is not None and not grounded and phase in FLYING:
-            return None, FaultFound(Fault.ESTIMATOR_RESET, f"estimator reset in flight: {new_reset.detail}")
+            return self.follow(new_reset, plan, journal)
         if new_reset is not None and not grounded:  # airborne, not engaged: the start re-anchors
             journal.log("plan", f"estimator reset before engaging: {new_reset.detail}")
         why = None
@@ -130,6 +140,30 @@ class Anchoring:
         journal.log("plan", f"{why}: take-off point re-taken at ENU ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m")
         journal.info["origin_local_enu_m"] = list(plan.origin_enu_m)
         return plan, None
+
+    def follow(self, reset: Reset, plan: FlightPlan, journal: Journal) -> tuple[FlightPlan | None, FaultFound | None]:
+        """A reset in flight: the plan moved by its delta, or a fault when the barrier's slack
+        cannot absorb it (or its size is unknown)."""
+        d, yaw = reset.delta_enu_m, reset.delta_yaw_rad or 0.0
+        room = self.room_m
+        if d is None:
+            return None, FaultFound(Fault.ESTIMATOR_RESET, f"estimator reset in flight of unknown size: {reset.detail}")
+        moved = f"ENU ({1e3 * d[0]:+.1f}, {1e3 * d[1]:+.1f}, {1e3 * d[2]:+.1f}) mm, yaw {math.degrees(yaw):+.1f} deg"
+        too_far = [i for i in range(3) if abs(d[i]) > room[i]]
+        if too_far:
+            i = too_far[0]
+            why = (
+                f"estimator reset in flight: {reset.detail}: the estimate moved {moved}; {1e3 * abs(d[i]):.0f} mm on "
+                f"{'xyz'[i]} is more than the barrier's slack there ({1e3 * room[i]:.0f} mm)"
+            )
+            return None, FaultFound(Fault.ESTIMATOR_RESET, why)
+        journal.log("plan", f"estimator reset in flight: {reset.detail}: the estimate moved {moved}; the plan with it")
+        journal.info.setdefault("estimator_resets", []).append(
+            {"detail": reset.detail, "delta_enu_m": list(d), "delta_yaw_rad": yaw}
+        )
+        shifted = plan.shifted(d, yaw)
+        journal.info["origin_local_enu_m"] = list(shifted.origin_enu_m)
+        return shifted, None
 
     def replan(self, state: VehicleState) -> FlightPlan:
         """The plan from this state (the engage steps and pre-stream stay those of the start)."""

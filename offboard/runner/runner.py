@@ -281,7 +281,7 @@ class Runner:
 
     def _anchor(self, f: _Flight, state: VehicleState) -> FaultFound | None:
         """The take-off point re-taken at arming or after a reset on the ground; a reset in flight."""
-        plan, found = f.anchoring.check(self._phase, state, f.engage.arm_confirmed, self.journal)
+        plan, found = f.anchoring.check(self._phase, state, f.engage.arm_confirmed, self.journal, f.control.plan)
         if plan is not None:
             f.control.plan = plan
         return found

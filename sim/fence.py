@@ -48,6 +48,10 @@ GLOBAL_FRAMES = (
     mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 )
 INCLUSION = (mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION)
+INT_FRAME = {
+    mav.MAV_FRAME_GLOBAL: mav.MAV_FRAME_GLOBAL_INT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT: mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+}
 
 # breach kinds (what the rules name in their texts)
 POLYGON = "polygon"
@@ -153,6 +157,27 @@ class FenceRules(Protocol):
     def breaches(self, v: Any, fence: Fence, pos_enu_m: Vec3) -> frozenset[str]: ...
     def on_breach(self, v: Any, fence: Fence, new: frozenset[str]) -> Any: ...  # a sim.personality.Decision
     def on_cleared(self, v: Any, fence: Fence) -> Any: ...  # a sim.personality.Decision
+    def read_back(self, it: Item, seq: int) -> ReadBack:
+        """How a stored item is sent back on download: its frame, current and autocontinue flags."""
+        ...
+
+
+@dataclass(frozen=True)
+class ReadBack:
+    frame: int
+    current: int
+    autocontinue: int
+
+
+def as_sent(it: Item, seq: int) -> ReadBack:
+    """The item read back with the frame it was sent with (ArduPilot, as far as recorded)."""
+    return ReadBack(it.frame, 0, 1)
+
+
+def as_px4_stores(it: Item, seq: int) -> ReadBack:
+    """PX4's download (recorded on PX4 SIH): the frame as its *_INT variant, the first item current,
+    none autocontinue."""
+    return ReadBack(INT_FRAME.get(it.frame, it.frame), int(seq == 0), 0)
 
 
 @dataclass
@@ -165,8 +190,15 @@ class _Upload:
 class Fence:
     """The stored fence, its protocol (`handle`) and the breach watch (`check`)."""
 
-    def __init__(self, send: Callable[[Any], None], home: Callable[[], Home], counters: Counter[str]):
+    def __init__(
+        self,
+        send: Callable[[Any], None],
+        home: Callable[[], Home],
+        counters: Counter[str],
+        read_back: Callable[[Item, int], ReadBack] = as_sent,
+    ):
         self._send = send
+        self._read_back = read_back
         self._home = home
         self.counters = counters
         self.items: list[Item] = []
@@ -258,15 +290,16 @@ class Fence:
             self._ack(src, mav.MAV_MISSION_INVALID_SEQUENCE)
             return
         it = self.items[seq]
+        back = self._read_back(it, seq)
         self._send(
             mav.MAVLink_mission_item_int_message(
                 src[0],
                 src[1],
                 seq,
-                it.frame,
+                back.frame,
                 it.command,
-                0,
-                1,
+                back.current,
+                back.autocontinue,
                 it.param1,
                 it.param2,
                 it.param3,

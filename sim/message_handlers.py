@@ -81,7 +81,8 @@ class MessageHandlers:
             "HEARTBEAT": lambda m: False,
             **{kind: self._mission for kind in MISSION_MESSAGES},
         }
-        self.fence = Fence(v.server_socket.send, lambda: v.home, v.counters)  # the geofence and its protocol
+        # the geofence and its protocol, items read back as the personality's autopilot stores them
+        self.fence = Fence(v.server_socket.send, lambda: v.home, v.counters, v.personality.fence_rules.read_back)
         self._commands: dict[int, Callable[[CommandContext], None]] = {
             mav.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._request_autopilot_capabilities,

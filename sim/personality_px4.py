@@ -162,6 +162,8 @@ class Px4Fence:
     exceeded max vertical / horizontal distance by X m", Navigator's words; "Geofence violation"
     for the polygon: our wording, PX4 1.15 words it through its failsafe framework, not verified)."""
 
+    read_back = staticmethod(gf.as_px4_stores)
+
     def breaches(self, v: VehicleView, fence: gf.Fence, pos_enu_m: Vec3) -> frozenset[str]:
         if not v.armed or v.landed:
             return frozenset()

@@ -18,6 +18,7 @@ from dataclasses import replace
 
 import pytest
 from fence_support import KILL, fly_and_kill
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import ROOT
 
@@ -101,8 +102,44 @@ def test_a_different_vertex_read_back_is_named():
     items = _square()
     assert items_differ(items, list(items)) is None
     assert items_differ(items, list(items[:3])) == "3 items read back, 4 sent"
-    moved = [items[0], replace(items[1], y=items[1].y + 1), *items[2:]]
+    moved = [items[0], replace(items[1], y=items[1].y + 2), *items[2:]]
     assert items_differ(items, moved).startswith("item 1 read back as")
+    other = [items[0], replace(items[1], command=mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION), *items[2:]]
+    assert items_differ(items, other).startswith("item 1 read back as")
+
+
+def test_a_fence_is_compared_as_the_autopilot_stores_it():
+    """PX4 reads MAV_FRAME_GLOBAL back as MAV_FRAME_GLOBAL_INT (the same datum) and keeps vertices
+    as doubles in degrees (one unit of 1e-7 deg either way is its rounding, ~1 cm)."""
+    items = _square()
+    stored = [
+        replace(it, frame=mav.MAV_FRAME_GLOBAL_INT, x=it.x + (i % 2), y=it.y - (i % 2)) for i, it in enumerate(items)
+    ]
+    assert items_differ(items, stored) is None
+    relative = [replace(it, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT) for it in items]
+    assert items_differ(items, relative).startswith("item 0 read back as")
+
+
+def test_the_fence_real_px4_read_back_verifies():
+    """The exchange recorded on PX4 SIH (tests/data/px4-sih/runner-fence-refused: refused before the
+    fix with "item 0 read back as command 5001 frame 5 ..., sent ... frame 0")."""
+    m = mavutil.mavlink_connection(str(ROOT / "tests" / "data" / "px4-sih" / "runner-fence-refused" / "flight.tlog"))
+    sent, got = [], []
+    while (msg := m.recv_match(type="MISSION_ITEM_INT")) is not None:
+        it = MissionItem(msg.command, msg.frame, msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+        (sent if msg.get_srcSystem() != 1 else got).append(it)
+    assert len(sent) == len(got) == 4
+    assert {it.frame for it in sent} == {mav.MAV_FRAME_GLOBAL} and {it.frame for it in got} == {
+        mav.MAV_FRAME_GLOBAL_INT
+    }
+    assert items_differ(sent, got) is None
+
+
+def test_the_simulated_px4_reads_its_fence_back_as_px4_does():
+    items = [gf.Item(it.command, it.frame, it.param1, 0.0, 0.0, 0.0, it.x, it.y, 0.0) for it in _square()]
+    assert [gf.as_px4_stores(it, i) for i, it in enumerate(items)] == [
+        gf.ReadBack(mav.MAV_FRAME_GLOBAL_INT, int(i == 0), 0) for i in range(4)
+    ]
 
 
 @pytest.mark.parametrize(("key", "value"), [("margin_m", -0.1), ("margin_m", 51.0), ("action", "rtl")])

@@ -149,12 +149,34 @@ def fence_setup(ap: Autopilot, box: FenceBox, home: HomePair, action: FenceActio
     return FenceSetup(items, params, missing)
 
 
+# MAVLink's *_INT frames name the same datum as the plain ones (the integer encoding is the
+# message's, MISSION_ITEM_INT); PX4 stores a vertex sent with MAV_FRAME_GLOBAL and reads it back
+# as MAV_FRAME_GLOBAL_INT (recorded on PX4 SIH, tests/data/px4-sih/runner-fence-refused)
+SAME_DATUM = {
+    mav.MAV_FRAME_GLOBAL_INT: mav.MAV_FRAME_GLOBAL,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+# how far a stored vertex may read back from the one sent, 1e-7 deg (~1 cm): PX4 keeps vertices as
+# doubles in degrees, so x * 1e-7 and back may round to the neighbouring integer
+VERTEX_TOLERANCE_E7 = 1
+
+
+def same_datum(frame: int) -> int:
+    return SAME_DATUM.get(frame, frame)
+
+
 def items_differ(sent: tuple[MissionItem, ...] | list[MissionItem], got: list[MissionItem]) -> str | None:
-    """Why the fence read back is not the one sent (None: the same)."""
+    """Why the fence read back is not the one sent (None: the same as the autopilot stores it: the
+    command and vertex count, the frame's datum, the vertex within VERTEX_TOLERANCE_E7). The
+    `current` and `autocontinue` flags are not compared: PX4 reads its first item back as current
+    and none as autocontinue, which a fence does not use."""
     if len(sent) != len(got):
         return f"{len(got)} items read back, {len(sent)} sent"
     for i, (a, b) in enumerate(zip(sent, got, strict=True)):
-        if (a.command, a.frame, a.param1, a.x, a.y) != (b.command, b.frame, b.param1, b.x, b.y):
+        same = (a.command, same_datum(a.frame), a.param1) == (b.command, same_datum(b.frame), b.param1)
+        near = abs(a.x - b.x) <= VERTEX_TOLERANCE_E7 and abs(a.y - b.y) <= VERTEX_TOLERANCE_E7
+        if not (same and near):
             return (
                 f"item {i} read back as command {b.command} frame {b.frame} param1 {b.param1:g} "
                 f"lat {b.x * 1e-7:.7f} lon {b.y * 1e-7:.7f}, sent command {a.command} frame {a.frame} "

@@ -25,9 +25,10 @@ class TakeoffResetParams:
 
 
 class TakeoffReset:
-    """The reset as a function of simulated time (pure but for remembering the lift-off)."""
+    """The reset as a function of simulated time (pure but for remembering the lift-off); with no
+    params (an autopilot that shows none, or switched off) it never happens."""
 
-    def __init__(self, params: TakeoffResetParams):
+    def __init__(self, params: TakeoffResetParams | None):
         self.p = params
         self.airborne_at_s: float | None = None
 
@@ -37,8 +38,9 @@ class TakeoffReset:
 
     def count(self, t_s: float) -> int:
         """How many resets the counter shows (0 or 1)."""
-        return int(self.airborne_at_s is not None and t_s >= self.airborne_at_s + self.p.after_s)
+        p, t0 = self.p, self.airborne_at_s
+        return int(p is not None and t0 is not None and t_s >= t0 + p.after_s)
 
     def offset_enu_m(self, t_s: float) -> Vec3:
         """Estimate minus truth because of the reset."""
-        return self.p.jump_enu_m if self.count(t_s) else ZERO3
+        return self.p.jump_enu_m if self.p is not None and self.count(t_s) else ZERO3

@@ -169,9 +169,10 @@ class ReadBack:
     autocontinue: int
 
 
-def as_sent(it: Item, seq: int) -> ReadBack:
-    """The item read back with the frame it was sent with (ArduPilot, as far as recorded)."""
-    return ReadBack(it.frame, 0, 1)
+def as_ardupilot_stores(it: Item, seq: int) -> ReadBack:
+    """ArduPilot's download (checked on ArduCopter SITL 4.7.0-dev with MAV_FRAME_GLOBAL vertices):
+    the frame as sent, no item current, none autocontinue."""
+    return ReadBack(it.frame, 0, 0)
 
 
 def as_px4_stores(it: Item, seq: int) -> ReadBack:
@@ -195,7 +196,7 @@ class Fence:
         send: Callable[[Any], None],
         home: Callable[[], Home],
         counters: Counter[str],
-        read_back: Callable[[Item, int], ReadBack] = as_sent,
+        read_back: Callable[[Item, int], ReadBack] = as_ardupilot_stores,
     ):
         self._send = send
         self._read_back = read_back

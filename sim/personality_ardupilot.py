@@ -185,7 +185,7 @@ class ArduPilotFence:
     and SmartRTL actions fall back to LAND (this vehicle has no RTL); a landed vehicle is disarmed;
     one already in LAND keeps landing. Leaving the breach sends "Fence breach cleared"."""
 
-    read_back = staticmethod(gf.as_sent)  # not yet checked on a real ArduPilot's download
+    read_back = staticmethod(gf.as_ardupilot_stores)
 
     def breaches(self, v: VehicleView, fence: gf.Fence, pos_enu_m: Vec3) -> frozenset[str]:
         p = v.params

@@ -301,8 +301,7 @@ class Vehicle:
         self._flew_since_arming = False
         self.loop = ServeLoop(self)
         self.boot = Boot(options.boot, options.personality) if options.boot is not None else None
-        reset = self.personality.takeoff_reset
-        self.takeoff_reset = TakeoffReset(reset) if reset is not None and options.takeoff_reset else None
+        self.takeoff_reset = TakeoffReset(self.personality.takeoff_reset if options.takeoff_reset else None)
         self.apply(self.personality.spawn(self, options.spawn))
 
     # ---- lifecycle --------------------------------------------------------------------------
@@ -490,8 +489,7 @@ class Vehicle:
         elif was_landed and not self.landed:
             self._landed_since_us = None
             self._flew_since_arming = True
-            if self.takeoff_reset is not None:
-                self.takeoff_reset.on_airborne(self.sim_time_s)
+            self.takeoff_reset.on_airborne(self.sim_time_s)
         thrust_norm = cmd.thrust_n / self.vp.max_thrust_n
         self.battery.update(thrust_norm, self.armed, dt)
         self.flight.report(cmd, thrust_norm)

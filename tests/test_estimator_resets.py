@@ -66,10 +66,10 @@ def test_the_recorded_reset_is_followed_on_px4_sih_and_a_metre_on_x_is_a_fault()
     assert moved.yaw_offset_rad == pytest.approx(reset.delta_yaw_rad)
     assert journal.info["estimator_resets"][0]["detail"] == reset.detail
     big = Reset(0.0, "ODOMETRY.reset_counter 14 -> 15", (1.0, 0.0, 0.0), 0.0)
-    assert a.room_m[0] < 1.0  # px4-sih's figure-eight: 0.58 m of slack on x
+    assert a.room_m[0] < 1.0  # px4-sih's compensated figure-eight: 0.90 m of slack on x
     moved, fault = a.follow(big, plan, journal)
     assert moved is None and fault is not None and fault.fault is Fault.ESTIMATOR_RESET
-    assert "1000 mm on x is more than the barrier's slack there (576 mm)" in fault.detail
+    assert f"1000 mm on x is more than the barrier's slack there ({1e3 * a.room_m[0]:.0f} mm)" in fault.detail
     unknown = Reset(0.0, "ODOMETRY.reset_counter 15 -> 16")
     moved, fault = a.follow(unknown, plan, journal)
     assert moved is None and fault is not None and "unknown size" in fault.detail

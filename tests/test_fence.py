@@ -120,26 +120,41 @@ def test_a_fence_is_compared_as_the_autopilot_stores_it():
     assert items_differ(items, relative).startswith("item 0 read back as")
 
 
-def test_the_fence_real_px4_read_back_verifies():
-    """The exchange recorded on PX4 SIH (tests/data/px4-sih/runner-fence-refused: refused before the
-    fix with "item 0 read back as command 5001 frame 5 ..., sent ... frame 0")."""
-    m = mavutil.mavlink_connection(str(ROOT / "tests" / "data" / "px4-sih" / "runner-fence-refused" / "flight.tlog"))
-    sent, got = [], []
+def _recorded_exchange(flight: str) -> tuple[list[MissionItem], list[MissionItem], list]:
+    """The fence items we sent and the vehicle read back in a recorded flight, and how they came back."""
+    m = mavutil.mavlink_connection(str(ROOT / "tests" / "data" / flight / "flight.tlog"))
+    sent, got, raw = [], [], []
     while (msg := m.recv_match(type="MISSION_ITEM_INT")) is not None:
         it = MissionItem(msg.command, msg.frame, msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
-        (sent if msg.get_srcSystem() != 1 else got).append(it)
+        ours = msg.get_srcSystem() == 245  # the runner's MAVLink system id
+        (sent if ours else got).append(it)
+        if not ours:
+            raw.append(gf.ReadBack(msg.frame, msg.current, msg.autocontinue))
+    return sent, got, raw
+
+
+def _stored(items: list[MissionItem]) -> list[gf.Item]:
+    return [gf.Item(it.command, it.frame, it.param1, 0.0, 0.0, 0.0, it.x, it.y, 0.0) for it in items]
+
+
+def test_the_fence_real_px4_read_back_verifies():
+    """The exchange recorded on PX4 SIH (tests/data/px4-sih/runner-fence-refused: refused before the
+    fix with "item 0 read back as command 5001 frame 5 ..., sent ... frame 0"); the simulated PX4
+    reads its fence back the same way."""
+    sent, got, raw = _recorded_exchange("px4-sih/runner-fence-refused")
     assert len(sent) == len(got) == 4
-    assert {it.frame for it in sent} == {mav.MAV_FRAME_GLOBAL} and {it.frame for it in got} == {
-        mav.MAV_FRAME_GLOBAL_INT
-    }
+    assert {it.frame for it in sent} == {mav.MAV_FRAME_GLOBAL}
+    assert {it.frame for it in got} == {mav.MAV_FRAME_GLOBAL_INT}
     assert items_differ(sent, got) is None
+    assert [gf.as_px4_stores(it, i) for i, it in enumerate(_stored(sent))] == raw
 
 
-def test_the_simulated_px4_reads_its_fence_back_as_px4_does():
-    items = [gf.Item(it.command, it.frame, it.param1, 0.0, 0.0, 0.0, it.x, it.y, 0.0) for it in _square()]
-    assert [gf.as_px4_stores(it, i) for i, it in enumerate(items)] == [
-        gf.ReadBack(mav.MAV_FRAME_GLOBAL_INT, int(i == 0), 0) for i in range(4)
-    ]
+def test_the_fence_real_ardupilot_read_back_verifies():
+    """Recorded on ArduCopter SITL (tests/data/ardupilot-sitl/runner-fence-hover): the frame as sent,
+    no item current or autocontinue; the simulated ArduPilot the same."""
+    sent, got, raw = _recorded_exchange("ardupilot-sitl/runner-fence-hover")
+    assert len(sent) == len(got) == 4 and items_differ(sent, got) is None
+    assert [gf.as_ardupilot_stores(it, i) for i, it in enumerate(_stored(sent))] == raw
 
 
 @pytest.mark.parametrize(("key", "value"), [("margin_m", -0.1), ("margin_m", 51.0), ("action", "rtl")])

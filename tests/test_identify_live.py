@@ -52,6 +52,7 @@ KNOWN = {  # different from the recorded PX4 SIH's (README), yaw and thrust incl
     "hover_thrust_norm": 0.52,
 }
 EQUIVALENT_DELAY_TOL_S = 0.015
+PLAIN = "figure-eight"  # the plain law (the default preset compensates the identified SIH loop)
 LAG_REL_TOL = 0.15
 
 
@@ -159,9 +160,20 @@ def test_the_excited_setpoint_adds_euler_angles_turns_yaw_about_the_thrust_axis_
 def _fly_identify(tmp_path: Path, personality: str) -> tuple[subprocess.CompletedProcess, Path, Path]:
     cfg = write_config(tmp_path / "known.toml", base=PX4_SIH, inner_loop=KNOWN)
     out, log_dir = tmp_path / "identified.toml", tmp_path / "run"
-    with SimVehicle(personality, cfg, spawn="ground", lockstep=True) as v:
+    with SimVehicle(personality, cfg, PLAIN, spawn="ground", lockstep=True) as v:
         cmd = [sys.executable, "-m", "offboard_cli", "identify", "--connect", v.connect, "--config", str(cfg)]
-        cmd += ["--lockstep", "--quiet", "--log-dir", str(log_dir), "--out", str(out), "--plot", str(tmp_path / "p")]
+        cmd += [
+            "--preset",
+            PLAIN,
+            "--lockstep",
+            "--quiet",
+            "--log-dir",
+            str(log_dir),
+            "--out",
+            str(out),
+            "--plot",
+            str(tmp_path / "p"),
+        ]
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     return proc, out, log_dir
 
@@ -231,9 +243,9 @@ def test_the_radius_stop_in_flight_leaves_the_law_holding_and_the_unexcited_chan
         identify={"stop_radius_m": 0.12, "rest_s": 1.0, "yaw_step_s": 1.0, "chirp_s": 2.0, "thrust_step_s": 0.5},
     )
     out, log_dir = tmp_path / "identified.toml", tmp_path / "run"
-    with SimVehicle("px4", cfg, spawn="ground", lockstep=True) as v:
+    with SimVehicle("px4", cfg, PLAIN, spawn="ground", lockstep=True) as v:
         cmd = [sys.executable, "-m", "offboard_cli", "identify", "--connect", v.connect, "--config", str(cfg)]
-        cmd += ["--lockstep", "--log-dir", str(log_dir), "--out", str(out)]
+        cmd += ["--preset", PLAIN, "--lockstep", "--log-dir", str(log_dir), "--out", str(out)]
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "excitation stopped at" in proc.stderr and "the law alone holds the position" in proc.stderr

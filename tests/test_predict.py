@@ -122,14 +122,17 @@ def _vehicle(path: Path, preset: str | None, vehicle: dict | None = None) -> Veh
     return Vehicle(cfg, VehicleOptions(personality="px4", spawn="hover"))
 
 
-def test_the_default_configs_keep_the_papers_law_and_the_true_estimate():
-    for path in (PX4, ARDUPILOT, ROOT / "configs" / "paper.toml"):
-        v = _vehicle(path, None)
+def test_the_plain_presets_keep_the_papers_law_and_the_true_estimate():
+    """(The SITL configs' default preset is the compensated one, which flies the predicted vehicle.)"""
+    for path, preset in ((PX4, "figure-eight"), (ARDUPILOT, "circle"), (ROOT / "configs" / "paper.toml", None)):
+        v = _vehicle(path, preset)
         assert v.airframe.inner_model is None and v.estimate_error is None
     v = _vehicle(PX4, PREDICTED)
     assert v.airframe.inner_model is not None and v.estimate_error is not None
     assert _vehicle(PX4, PREDICTED, {"inner_loop": "paper"}).airframe.inner_model is None
-    assert _vehicle(PX4, None, {"inner_loop": "identified"}).airframe.inner_model is not None  # the table's defaults
+    assert (
+        _vehicle(PX4, "figure-eight", {"inner_loop": "identified"}).airframe.inner_model is not None
+    )  # the table's defaults
 
 
 def test_prediction_keys_are_range_checked():
@@ -281,7 +284,7 @@ def test_velocity_bias_is_in_the_reported_velocity_only():
 
 
 def test_velocity_bias_key_is_a_vector_and_off_by_default():
-    assert _vehicle(ARDUPILOT, None).estimate_velocity_bias_enu_m_s == (0.0, 0.0, 0.0)
+    assert _vehicle(ARDUPILOT, "circle").estimate_velocity_bias_enu_m_s == (0.0, 0.0, 0.0)
     assert _vehicle(ARDUPILOT, PREDICTED).estimate_velocity_bias_enu_m_s == (0.011, -0.016, 0.0)
     with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_velocity_bias_m_s"):
         config_mod.load(ARDUPILOT, overrides={"vehicle": {"estimate_velocity_bias_m_s": [0.0, 0.0]}})
@@ -304,10 +307,11 @@ def test_ardupilot_prediction_is_within_30_percent_of_the_recorded_flight(tmp_pa
 def test_the_papers_attitude_law_uses_the_rates_its_personality_keeps(personality, config):
     """The configs without the predicted preset fly the paper's law: it tracks a ramp's matching
     rate as feed-forward on ArduPilot (the lag goes: 78 mrad to under 1), not on PX4 (unchanged)."""
-    cfg = config_mod.load(config)
+    plain = "figure-eight" if personality == "px4" else "circle"
+    cfg = config_mod.load(config, plain)
     hover = hover_thrust_norm(cfg.plant.mass_kg, cfg.plant.gravity_m_s2, VehicleParams.from_config(cfg).max_thrust_n)
-    without = _roll_ramp_over_mavlink(personality, config, hover, False, preset=None)
-    with_rate = _roll_ramp_over_mavlink(personality, config, hover, True, preset=None)
+    without = _roll_ramp_over_mavlink(personality, config, hover, False, preset=plain)
+    with_rate = _roll_ramp_over_mavlink(personality, config, hover, True, preset=plain)
     lag_without = _ramp_lag_rad(without, 0.0, 440)
     assert lag_without > 0.05  # the law lags a ramp it is not told the rate of
     if personality == "ardupilot":

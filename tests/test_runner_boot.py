@@ -21,6 +21,7 @@ from sim.vehicle_process import SimVehicle
 
 pytestmark = pytest.mark.timeout(120)
 CONFIGS = {"px4": ROOT / "configs" / "px4-sih.toml", "ardupilot": ROOT / "configs" / "ardupilot-sitl.toml"}
+PLAIN = {"px4": "figure-eight", "ardupilot": "circle"}  # the plain law on the exact simulated vehicle
 REASON = {"px4": "pre-arm checks failing (SYS_STATUS)", "ardupilot": '"PreArm: EKF3 still initialising"'}
 
 
@@ -41,8 +42,10 @@ def texts(result) -> list[str]:
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_the_runner_waits_for_a_booting_vehicle_and_anchors_at_arming(personality):
     path = CONFIGS[personality]
-    cfg = config.load(path)
-    with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=["--boot", "3"]) as v:
+    cfg = config.load(path, PLAIN[personality])
+    with SimVehicle(
+        personality, path, PLAIN[personality], spawn="ground", lockstep=True, extra_args=["--boot", "3"]
+    ) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.COMPLETED, result.reason
     t = texts(result)
@@ -63,8 +66,10 @@ def test_the_runner_waits_for_a_booting_vehicle_and_anchors_at_arming(personalit
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_vehicle_that_never_gets_ready_ends_refused_with_its_reason(tmp_path, personality):
     path = write_config(tmp_path / "c.toml", CONFIGS[personality], runner={"ready_timeout_s": 1.5})
-    cfg = config.load(path)
-    with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=["--boot", "60"]) as v:
+    cfg = config.load(path, PLAIN[personality])
+    with SimVehicle(
+        personality, path, PLAIN[personality], spawn="ground", lockstep=True, extra_args=["--boot", "60"]
+    ) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.REFUSED and result.exit_code == 4
     assert result.reason.startswith("vehicle not ready to arm within 1.5 s: ")
@@ -74,9 +79,9 @@ def test_a_vehicle_that_never_gets_ready_ends_refused_with_its_reason(tmp_path, 
 
 def test_a_reset_on_the_ground_re_anchors_the_take_off_point():
     path = CONFIGS["px4"]
-    cfg = config.load(path)
+    cfg = config.load(path, PLAIN["px4"])
     extra = ["--boot", "2", "--boot-reset-on-ground", "0.4"]  # during the 1 s pre-stream
-    with SimVehicle("px4", path, None, spawn="ground", lockstep=True, extra_args=extra) as v:
+    with SimVehicle("px4", path, PLAIN["px4"], spawn="ground", lockstep=True, extra_args=extra) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.COMPLETED, result.reason
     t = texts(result)
@@ -92,9 +97,9 @@ def test_a_reset_in_flight_that_the_barrier_can_absorb_moves_the_plan_with_the_e
     LOCAL_POSITION_NED jump): the plan follows by the delta, so the error does not jump (before
     the fix: a failsafe; a plan left where it was would see 0.8 m of error)."""
     path = CONFIGS[personality]
-    cfg = config.load(path)
+    cfg = config.load(path, PLAIN[personality])
     extra = ["--boot", "2", "--boot-reset-in-flight", "2", "--boot-reset-jump", "0.8"]
-    with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=extra) as v:
+    with SimVehicle(personality, path, PLAIN[personality], spawn="ground", lockstep=True, extra_args=extra) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.COMPLETED, result.reason
     followed = [x for x in texts(result) if x.startswith("estimator reset in flight") and "the plan with it" in x]
@@ -109,9 +114,9 @@ def test_a_reset_in_flight_that_the_barrier_can_absorb_moves_the_plan_with_the_e
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_reset_in_flight_beyond_the_barriers_slack_is_a_fault_with_the_safe_action(personality):
     path = CONFIGS[personality]
-    cfg = config.load(path)
+    cfg = config.load(path, PLAIN[personality])
     extra = ["--boot", "2", "--boot-reset-in-flight", "2", "--boot-reset-jump", "2.0"]
-    with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=extra) as v:
+    with SimVehicle(personality, path, PLAIN[personality], spawn="ground", lockstep=True, extra_args=extra) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.FAILSAFE and result.exit_code == 5
     f = result.fault
@@ -124,12 +129,14 @@ def test_a_reset_in_flight_beyond_the_barriers_slack_is_a_fault_with_the_safe_ac
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_failsafe_on_the_ground_disarms_the_vehicle(personality):
     path = CONFIGS[personality]
-    cfg = config.load(path)
+    cfg = config.load(path, PLAIN[personality])
 
     def failing_step(state, ref, params, adaptive, dt):
         raise NonFiniteCommandError("injected in the first flying cycle")
 
-    with SimVehicle(personality, path, None, spawn="ground", lockstep=True, extra_args=["--boot", "1"]) as v:
+    with SimVehicle(
+        personality, path, PLAIN[personality], spawn="ground", lockstep=True, extra_args=["--boot", "1"]
+    ) as v:
         result = fly(cfg, v.connect, step_fn=failing_step)
     assert result.outcome is Outcome.FAILSAFE
     f = result.fault

@@ -52,8 +52,8 @@ def test_ardupilot_personality_paper_scenario():
 
 
 def test_px4_sih_takes_off_from_the_ground_and_lands():
-    cfg = config.load(SIH)
-    with SimVehicle("px4", SIH, None, spawn="ground", lockstep=True) as v:
+    cfg = config.load(SIH, "figure-eight")
+    with SimVehicle("px4", SIH, "figure-eight", spawn="ground", lockstep=True) as v:
         result = fly(cfg, v.connect, duration_s=15.0)
     assert result.outcome is Outcome.COMPLETED, result.reason
     texts = " | ".join(e.text for e in result.events)
@@ -92,7 +92,7 @@ def _vehicle_through_proxy(cfg_path, custom_mode):
     """The PX4 vehicle on the ground, switched to `custom_mode` by another client first."""
     port = free_port()
     proxy = FaultProxy(port).__enter__()
-    v = SimVehicle("px4", cfg_path, None, spawn="ground", lockstep=True, udp_target_port=proxy.vehicle_side_port)
+    v = SimVehicle("px4", cfg_path, "hover", spawn="ground", lockstep=True, udp_target_port=proxy.vehicle_side_port)
     v.start()
     assert wait_until(lambda: proxy.vehicle_addr is not None, 5.0)
     proxy.inject_to_vehicle(_mode_command(custom_mode))

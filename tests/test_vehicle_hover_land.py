@@ -95,7 +95,7 @@ def assert_holds_altitude(samples: list) -> None:
     ids=["paper-1.6kg", "px4-sih-1kg"],
 )
 def test_px4_mpc_thr_hover_is_the_thrust_that_holds_altitude_open_loop(cfg_path, true_hover):
-    cfg = without_vertical_wind(config.load(cfg_path) if cfg_path else config.load())
+    cfg = without_vertical_wind(config.load(cfg_path, "figure-eight") if cfg_path else config.load())  # plain
     with vehicle("px4", cfg, spawn="hover", lockstep=True) as vt:
         c = vt.client
         wait_heartbeat(c)
@@ -109,7 +109,7 @@ def test_px4_mpc_thr_hover_is_the_thrust_that_holds_altitude_open_loop(cfg_path,
 
 
 def test_ardupilot_mot_thst_hover_is_the_thrust_that_holds_altitude_open_loop():
-    cfg = without_vertical_wind(config.load("configs/ardupilot-sitl.toml"))
+    cfg = without_vertical_wind(config.load("configs/ardupilot-sitl.toml", "circle"))  # the exact vehicle
     with vehicle("ardupilot", cfg, spawn="hover", lockstep=True) as vt:
         c = vt.client
         wait_heartbeat(c)

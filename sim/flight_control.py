@@ -37,6 +37,7 @@ class FlightControl:
         self.hold_yaw_enu_rad = yaw_enu_rad
         self.takeoff_z_enu_m = 0.0
         self.takeoff_speed_m_s = 1.0
+        self.takeoff_spool_s = 0.0  # ground idle left before the take-off climbs
         self.land_speed_m_s = 0.7
         self._rate_R_d: Mat3 | None = None  # the turning attitude reference of a rates-only setpoint
         self._last_cmd = AttitudeThrustCommand(0.0, airframe.R_enu_from_flu)
@@ -60,6 +61,10 @@ class FlightControl:
             self.hold_yaw_enu_rad = yaw_of_matrix(self.airframe.R_enu_from_flu)
         self.behaviour = behaviour
 
+    def start_takeoff(self, z_enu_m: float, speed_m_s: float, spool_up_s: float = 0.0) -> None:
+        """The take-off's target and climb speed, climbing after spool_up_s at ground idle."""
+        self.takeoff_z_enu_m, self.takeoff_speed_m_s, self.takeoff_spool_s = z_enu_m, speed_m_s, spool_up_s
+
     # ---- the command --------------------------------------------------------------------------
     def command(self, armed: bool, landed: bool, sp: ExternalSetpoint | None, dt: float) -> AttitudeThrustCommand:
         """The command of this control period (advances the position controller by dt)."""
@@ -76,8 +81,8 @@ class FlightControl:
     def _external(self, sp: ExternalSetpoint, landed: bool, dt: float) -> AttitudeThrustCommand:
         if sp.position is None:
             return self._attitude_setpoint(sp, landed, dt)
-        if landed and not self._position_target_lifts(sp.position):
-            return AttitudeThrustCommand(0.0, self.airframe.R_enu_from_flu)
+        if landed and not (sp.lifts_off and self._position_target_lifts(sp.position)):
+            return AttitudeThrustCommand(0.0, self.airframe.R_enu_from_flu)  # on the ground at idle
         return self.hold.update(self.airframe.translational(), self._position_reference(sp.position, dt), dt)
 
     def _own_mode(self, b: Behaviour, dt: float) -> AttitudeThrustCommand:
@@ -88,6 +93,9 @@ class FlightControl:
             return AttitudeThrustCommand(self.hold.vertical_thrust_n(af.vel_enu_m_s[2], 0.0, af.cos_tilt, dt), R_d)
         if b is Behaviour.HOLD:
             ref = self._hold_reference(ZERO3)
+        elif b is Behaviour.TAKEOFF and self.takeoff_spool_s > 0.0:
+            self.takeoff_spool_s -= dt  # spooling up: still on the ground at idle
+            return AttitudeThrustCommand(0.0, af.R_enu_from_flu)
         elif b is Behaviour.TAKEOFF:
             ref = self._takeoff_reference(dt)
         else:  # LAND

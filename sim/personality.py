@@ -77,8 +77,12 @@ class Enter:
 
 @dataclass(frozen=True)
 class Takeoff:
+    """Climb to z_enu_m at speed_m_s, after spool_up_s at ground idle (ArduPilot's MOT_SPOOL_TIME:
+    its take-off stays landed until the motors have spooled up)."""
+
     z_enu_m: float
     speed_m_s: float
+    spool_up_s: float = 0.0
 
 
 @dataclass(frozen=True)

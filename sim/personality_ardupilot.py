@@ -21,7 +21,17 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
   (normalized, times the vehicle's max thrust); otherwise a climb rate, 0.5 holds altitude, 1.0
   climbs at WPNAV_SPEED_UP, 0.0 descends at WPNAV_SPEED_DN (cm/s). thrust_body is not read.
 - GUID_TIMEOUT s without a setpoint: level at the current heading, climb rate zero (altitude hold).
-- Auto-disarm after DISARM_DELAY s landed while armed.
+- MAV_CMD_NAV_TAKEOFF (GUIDED, armed, landed; param7 m above home): GUIDED's take-off sub-mode
+  spools up for MOT_SPOOL_TIME on the ground, climbs at WPNAV_SPEED_UP under the vehicle's own
+  controller and then holds the altitude;
+  EXTENDED_SYS_STATE says ON_GROUND while landed, TAKEOFF while climbing, IN_AIR once it is up
+  (GCS_MAVLINK_Copter::landed_state: land_complete, then is_taking_off()). A
+  SET_POSITION_TARGET_LOCAL_NED is accepted in GUIDED and replaces the take-off (the sub-mode
+  becomes PosVelAccel), but while the vehicle is landed that sub-mode only keeps the motors at
+  ground idle: a position target never lifts a landed ArduPilot, it stays ON_GROUND and is
+  auto-disarmed (the real ArduCopter SITL did this, tests/data/ardupilot-sitl/baseline-no-takeoff).
+- Auto-disarm after DISARM_DELAY s landed while armed (not during the take-off: its spool-up
+  keeps ArduPilot's auto_disarm_check from counting).
 - MOT_THST_HOVER reports the thrust the vehicle really hovers at (sim.params.hover_thrust_norm).
 """
 
@@ -268,6 +278,7 @@ class ArduPilotPersonality:
             ParamSpec("WPNAV_SPEED_UP", 250.0, F, "climb speed (thrust 1.0 as a climb rate), cm/s"),
             ParamSpec("WPNAV_SPEED_DN", 150.0, F, "descent speed (thrust 0.0 as a climb rate), cm/s"),
             ParamSpec("PILOT_TKOFF_ALT", 0.0, F, "default take-off altitude, cm"),
+            ParamSpec("MOT_SPOOL_TIME", 0.5, F, "motor spool-up time, s (a take-off stays landed meanwhile)"),
             ParamSpec("MOT_THST_HOVER", hover_thrust_norm, F, "hover thrust, normalized: what the vehicle hovers at"),
             ParamSpec("ANGLE_MAX", 3000, I16, "largest lean angle, cdeg"),
             ParamSpec("ARMING_CHECK", 1, I32, "pre-arm checks bitmask"),
@@ -355,7 +366,7 @@ class ArduPilotPersonality:
             if not math.isfinite(p[6]) or p[6] > MAX_TAKEOFF_HEIGHT_M:  # param7: m above home
                 return Decision(mav.MAV_RESULT_FAILED)
             speed = float(v.params.get("WPNAV_SPEED_UP")) / 100.0
-            takeoff = Takeoff(v.ground_z_enu_m + max(0.0, p[6]), speed)
+            takeoff = Takeoff(v.ground_z_enu_m + max(0.0, p[6]), speed, float(v.params.get("MOT_SPOOL_TIME")))
             return Decision(mav.MAV_RESULT_ACCEPTED, enter=Enter(Behaviour.TAKEOFF), takeoff=takeoff)
         if cmd == mav.MAV_CMD_NAV_LAND:
             return self.request_mode(v, CopterMode.LAND)
@@ -447,7 +458,10 @@ class ArduPilotPersonality:
         if isinstance(t, str):
             v.count(f"position_target_{t}")
             return Decision(advances_lockstep=t != "non_finite")
-        return self._setpoint_received(v, position_setpoint(t, v.time_usec), reset_hold=True)
+        # accepted, landed or not: it switches GUIDED's sub-mode (set_destination_posvelaccel ->
+        # posvelaccel_control_start), and while landed that sub-mode keeps the motors at ground idle:
+        # only the take-off sub-mode clears land_complete (mode_guided.cpp, takeoff.cpp)
+        return self._setpoint_received(v, position_setpoint(t, v.time_usec, lifts_off=False), reset_hold=True)
 
     def _setpoint_received(self, v: VehicleView, sp: ExternalSetpoint, reset_hold: bool) -> Decision:
         """An accepted setpoint in GUIDED is flown at once."""

@@ -61,7 +61,10 @@ class ExternalSetpoint:
     `rate_flu_rad_s_d` (ArduPilot). `feedforward_flu_rad_s` is the one to fly;
     thrust_n: collective thrust, or None when `climb_rate_m_s` is the vertical demand (ArduPilot
     without GUID_OPTIONS bit 3). The wire values are kept for ATTITUDE_TARGET. With `position`
-    set (a SET_POSITION_TARGET_LOCAL_NED), the other fields are unused.
+    set (a SET_POSITION_TARGET_LOCAL_NED), the other fields are unused; `lifts_off`: whether a
+    position target that asks to go up lifts a landed vehicle (PX4) or the autopilot keeps a
+    landed vehicle on the ground at idle under it (ArduPilot: ModeGuided's pos / posvelaccel
+    control run only make_safe_ground_handling() while is_disarmed_or_landed()).
     """
 
     R_enu_from_flu_d: Mat3 | None
@@ -73,6 +76,7 @@ class ExternalSetpoint:
     received_us: int = 0
     position: PositionTarget | None = None  # flown by the hold controller
     rate_feedforward_flu_rad_s: Vec3 | None = None
+    lifts_off: bool = True
 
     @property
     def feedforward_flu_rad_s(self) -> Vec3:
@@ -81,8 +85,8 @@ class ExternalSetpoint:
         return self.rate_flu_rad_s_d if ff is None or self.R_enu_from_flu_d is None else ff
 
 
-def position_setpoint(target: PositionTarget, now_us: int) -> ExternalSetpoint:
-    return ExternalSetpoint(None, (0.0, 0.0, 0.0), None, 0.0, 0.0, 0, now_us, position=target)
+def position_setpoint(target: PositionTarget, now_us: int, lifts_off: bool = True) -> ExternalSetpoint:
+    return ExternalSetpoint(None, (0.0, 0.0, 0.0), None, 0.0, 0.0, 0, now_us, position=target, lifts_off=lifts_off)
 
 
 def _pick(mask: int, values_ned, first_bit: int) -> tuple:

@@ -428,7 +428,7 @@ class Vehicle:
                 self.flight.hold.reset()
             self.flight.enter(d.enter.behaviour, d.enter.hold_at_enu_m)
         if d.takeoff is not None:
-            self.flight.takeoff_z_enu_m, self.flight.takeoff_speed_m_s = d.takeoff.z_enu_m, d.takeoff.speed_m_s
+            self.flight.start_takeoff(d.takeoff.z_enu_m, d.takeoff.speed_m_s, d.takeoff.spool_up_s)
         if d.setpoint is not None:
             self._setpoint = d.setpoint
             self.last_setpoint_us = self.time_usec

@@ -6,15 +6,19 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard import config
 from offboard.link.modes import CopterMode
+from sim.server_socket import SocketSpec, Transport
 from sim.testing import (
     VehicleThread,
     command_ack,
     drain,
+    free_port,
     latest,
     q_of_euler_ned,
     set_attitude_target,
@@ -22,11 +26,14 @@ from sim.testing import (
     wait_heartbeat,
     wait_msg,
 )
+from sim.vehicle import Vehicle, VehicleOptions
 
 pytestmark = pytest.mark.timeout(60)
 
 ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
 CUSTOM = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+ARDU_CFG = Path(__file__).resolve().parent.parent / "configs" / "ardupilot-sitl.toml"
+LOOPBACK = "127.0.0.1"
 
 
 def set_mode(c, mode: int):
@@ -251,6 +258,86 @@ def test_guided_takeoff_climbs_to_param7_then_holds():
         time.sleep(0.5)  # then it holds there
         lp = latest(c, "LOCAL_POSITION_NED", 1.0)
         assert lp.z == pytest.approx(-2.0, abs=0.1) and abs(lp.vz) < 0.1
+
+
+# ---- GUIDED's take-off and position targets on the ground, stepped in process ----------------------
+
+
+def _armed_in_guided_on_the_ground() -> Vehicle:
+    """The simulated ArduPilot on the ground, GUIDED and armed, stepped by the test (no client)."""
+    opts = VehicleOptions(
+        personality="ardupilot", server_socket=SocketSpec(Transport.UDP, (LOOPBACK, 0), (LOOPBACK, free_port()))
+    )
+    v = Vehicle(config.load(ARDU_CFG), opts).start()
+    v.handle(mav.MAVLink_set_mode_message(1, CUSTOM, int(CopterMode.GUIDED)))
+    v.handle(mav.MAVLink_command_long_message(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert v.armed and v.landed and v.custom_mode == CopterMode.GUIDED
+    return v
+
+
+def _position_target_up(v: Vehicle, up_m: float):
+    """Our baseline's message: position, velocity, acceleration and yaw (yaw rate ignored), LOCAL_NED."""
+    n, e, d = v.pos_ned_m()
+    return mav.MAVLink_set_position_target_local_ned_message(
+        v.time_boot_ms, 1, 1, mav.MAV_FRAME_LOCAL_NED, mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        n, e, d - up_m, 0, 0, -0.5, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
+def test_guided_takeoff_reports_on_ground_then_takeoff_then_in_air_as_ardupilot():
+    """GCS_MAVLINK_Copter::landed_state: ON_GROUND while land_complete, TAKEOFF while the take-off
+    sub-mode climbs (is_taking_off), IN_AIR once it is complete; the vehicle's own controller flies it."""
+    v = _armed_in_guided_on_the_ground()
+    try:
+        assert v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+        v.handle(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 3.0))
+        states = []
+        for _ in range(800):  # 8 s
+            v.step()
+            if not states or states[-1][0] != v.landed_state:
+                states.append((v.landed_state, v.sim_time_s, v.pos_enu_m[2]))
+        seq = [s for s, _, _ in states]
+        assert seq == [mav.MAV_LANDED_STATE_ON_GROUND, mav.MAV_LANDED_STATE_TAKEOFF, mav.MAV_LANDED_STATE_IN_AIR]
+        t_in_air, z_in_air = states[2][1], states[2][2]
+        assert z_in_air == pytest.approx(3.0, abs=0.15) and t_in_air < 4.0  # WPNAV_SPEED_UP 2.5 m/s
+        assert v.armed and v.pos_enu_m[2] == pytest.approx(3.0, abs=0.05)  # then it holds there
+        assert v.counters["setpoint_accepted"] == 0
+    finally:
+        v.close()
+
+
+def test_a_position_target_on_the_ground_keeps_ardupilot_landed_until_it_disarms():
+    """What the real ArduCopter SITL did (tests/data/ardupilot-sitl/baseline-no-takeoff): a position
+    target in GUIDED switches the sub-mode away from the take-off (set_destination_posvelaccel), and
+    that sub-mode only holds the motors at ground idle while landed; after DISARM_DELAY (10 s) on
+    the ground ArduPilot disarms."""
+    v = _armed_in_guided_on_the_ground()
+    try:
+        v.handle(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 3.0))
+        armed_s = v.armed_at_us * 1e-6
+        while v.armed and v.sim_time_s < 15.0:
+            v.handle(_position_target_up(v, 3.0))  # asks for 3 m up, every period, from the start
+            v.step()
+            assert v.pos_enu_m[2] == v.ground_z_enu_m and v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+        assert not v.armed
+        assert (v.disarmed_at_us * 1e-6 - armed_s) == pytest.approx(10.0, abs=0.011)
+        assert v.counters["setpoint_accepted"] > 900  # accepted, not refused: flown at ground idle
+    finally:
+        v.close()
+
+
+def test_once_the_takeoff_is_up_position_targets_fly():
+    v = _armed_in_guided_on_the_ground()
+    try:
+        v.handle(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 3.0))
+        while v.landed_state != mav.MAV_LANDED_STATE_IN_AIR:
+            v.step()
+        for _ in range(300):
+            v.handle(_position_target_up(v, 0.005))  # creeping up 0.5 m/s
+            v.step()
+        assert v.armed and v.pos_enu_m[2] > 3.5
+    finally:
+        v.close()
 
 
 def test_tcp_serves_one_client_at_a_time():

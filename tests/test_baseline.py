@@ -28,7 +28,18 @@ from offboard.link.link import Link
 from offboard.link.mav import mavlink
 from offboard.link.modes import CopterMode
 from offboard.link.setpoint import thrust_range
-from offboard.runner import Baseline, EngageStep, Fault, Outcome, Pacing, Phase, Runner, RunnerSettings, make_plan
+from offboard.runner import (
+    Baseline,
+    EngageStep,
+    Fault,
+    Outcome,
+    Pacing,
+    Phase,
+    Runner,
+    RunnerSettings,
+    make_plan,
+    takeoff,
+)
 from offboard.runner.baseline import PositionBaseline
 from offboard.runner.flight import FlightControl
 from offboard.runner.journal import Journal
@@ -230,25 +241,117 @@ def test_offboard_sim_baseline_position(tmp_path, capsys, personality):
     assert float(row[-2]) == pytest.approx(1000 * m["rms_position_error_m"], abs=0.06)
 
 
-def test_ardupilot_baseline_from_the_ground_takes_off_with_nav_takeoff(tmp_path):
+def takeoff_in_tlog(tlog) -> tuple[list[float], list[float]]:
+    """From the offboard link's tlog: the height (m, up) of each LOCAL_POSITION_NED at the
+    moment each of our SET_POSITION_TARGET_LOCAL_NED went out after our MAV_CMD_NAV_TAKEOFF, and
+    the height of what that target asked for."""
+    log = mavutil.mavlink_connection(str(tlog))
+    sent_takeoff, z_vehicle = False, math.nan
+    at_send, asked = [], []
+    while (
+        m := log.recv_match(type=["COMMAND_LONG", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"])
+    ) is not None:
+        if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_NAV_TAKEOFF:
+            sent_takeoff = True
+        elif m.get_type() == "LOCAL_POSITION_NED":
+            z_vehicle = -m.z
+        elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and sent_takeoff:
+            at_send.append(z_vehicle)
+            asked.append(-m.z)
+    return at_send, asked
+
+
+def fly_ardupilot_baseline_from_the_ground(tmp_path, duration_s: float = 12.0, display=None):
     cfg = config.load(ARDU, "figure-eight")
-    settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, duration_s=12.0, baseline=Baseline.POSITION)
+    settings = RunnerSettings.from_config(
+        cfg, pacing=Pacing.LOCKSTEP, duration_s=duration_s, baseline=Baseline.POSITION
+    )
     with SimVehicle("ardupilot", ARDU, "figure-eight", spawn="ground", lockstep=True) as v:
         link = Link(parse_endpoint(v.connect), tlog_path=tmp_path / "flight.tlog")
+        if display is not None:
+            display.vehicle = v
         try:
-            result = Runner(cfg, settings, link).run()
+            result = Runner(cfg, settings, link, display=display).run()
         finally:
             link.close()
+    return cfg, result
+
+
+def test_ardupilot_baseline_from_the_ground_takes_off_with_nav_takeoff(tmp_path):
+    """ArduPilot keeps a landed vehicle on the ground under position targets (the real ArduCopter
+    SITL did, tests/data/ardupilot-sitl/baseline-no-takeoff; so does the simulated one): after the
+    TAKEOFF the runner streams nothing until ArduPilot's own take-off is complete near the take-off
+    altitude, then flies the transfer from there. The runner that streamed at once failed here:
+    the vehicle stayed on the ground and ArduPilot disarmed it (left offboard: vehicle disarmed)."""
+    cfg, result = fly_ardupilot_baseline_from_the_ground(tmp_path)
     assert result.outcome is Outcome.COMPLETED, result.reason
     texts = [e.text for e in result.events]
     steps = ("SET_MODE GUIDED accepted", "ARM accepted", "TAKEOFF accepted")
     order = [t.split(" (")[0] for t in texts if t.split(" (")[0] in steps]
     assert order == ["SET_MODE GUIDED accepted", "ARM accepted", "TAKEOFF accepted"]
-    assert "landed and disarmed" in " | ".join(texts)
+    joined = " | ".join(texts)
+    assert "waiting for ArduPilot's take-off: z " in joined and "landed and disarmed" in joined
+    up = next(i for i, t in enumerate(texts) if t.startswith("ArduPilot's take-off is up"))
+    assert "(IN_AIR, armed)" in texts[up] and texts[up + 1].startswith("flight started: transfer")
+    assert texts.index(next(t for t in texts if t.startswith("TAKEOFF accepted"))) < up
+    # nothing went out between the TAKEOFF and the take-off's end; the first target is where the vehicle is
+    at_send, asked = takeoff_in_tlog(tmp_path / "flight.tlog")
+    assert at_send and min(at_send) > 3.0 - 0.25, min(at_send)
+    assert abs(asked[0] - at_send[0]) < 0.05  # the transfer starts from the vehicle, not from the ground
     m, rec, scn = metrics_of(result, cfg)
     assert (rec.column("phase") == 0).any() and not m["bound_violation"]
+    assert rec.column("z")[0] > 3.0 - 0.25  # the record's first row: already up (scenario frame = take-off point)
     assert_scenario_flown(scn, 12.0, 100.0)
     assert sent_setpoints(tmp_path / "flight.tlog")["SET_ATTITUDE_TARGET"] == 0
+
+
+class KillWhileClimbing:
+    """A display that kills the simulated vehicle (its own process, by its PID) at the first
+    progress line of the take-off wait that shows the vehicle climbing."""
+
+    vehicle: SimVehicle | None = None
+    killed_at: str | None = None
+
+    def event(self, ev) -> None:
+        if self.killed_at is None and ev.text.startswith("waiting for ArduPilot's take-off") and "(TAKEOFF," in ev.text:
+            self.killed_at = ev.text
+            assert self.vehicle is not None and self.vehicle.proc is not None
+            self.vehicle.proc.kill()
+
+    def status(self, st) -> None:
+        pass
+
+
+def test_the_monitor_watches_the_takeoff_wait(tmp_path):
+    """The vehicle lost in the middle of ArduPilot's take-off: the lost link is found in the take-off
+    phase and its failsafe acts (nothing to confirm over a dead link)."""
+    display = KillWhileClimbing()
+    _, result = fly_ardupilot_baseline_from_the_ground(tmp_path, display=display)
+    assert display.killed_at is not None
+    assert result.outcome is Outcome.FAILSAFE, result.reason
+    assert result.fault is not None and result.fault.fault is Fault.LOST_HEARTBEAT
+    assert result.fault.phase == "takeoff" and "BRAKE (best effort)" in result.fault.action
+    assert not result.rows  # the flight never started
+
+
+@pytest.mark.parametrize(
+    ("timeout_s", "action"),
+    [(0.05, "still on the ground: disarm sent"), (1.3, "sent BRAKE")],
+    ids=["on-the-ground", "climbing"],
+)
+def test_a_takeoff_that_is_not_up_in_time_is_a_failsafe(tmp_path, monkeypatch, timeout_s, action):
+    """The take-off's timeout (11 s for 3 m; shortened here): one line with the vehicle's state, and
+    the failsafe's action: disarmed when still on the ground (the 0.5 s spool-up), held when climbing."""
+    monkeypatch.setattr(takeoff, "TAKEOFF_BASE_S", timeout_s)
+    monkeypatch.setattr(takeoff, "TAKEOFF_MIN_CLIMB_M_S", 1e9)
+    _, result = fly_ardupilot_baseline_from_the_ground(tmp_path)
+    assert result.outcome is Outcome.FAILSAFE and result.exit_code == 5
+    f = result.fault
+    assert f is not None and f.fault is Fault.TAKEOFF_TIMEOUT and f.phase == "takeoff"
+    assert f.detail.startswith(f"ArduPilot's take-off did not reach 3.00 m within {timeout_s:g} s: z ")
+    assert action in f.action and f.confirmed
+    assert "\n" not in result.reason and result.reason.startswith("failsafe: takeoff timeout: ArduPilot's take-off")
+    assert not result.rows
 
 
 @pytest.mark.slow

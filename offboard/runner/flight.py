@@ -40,7 +40,7 @@ from offboard.runner.journal import Journal
 from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Fault
 from offboard.runner.phases import Phase
-from offboard.runner.plan import FlightPlan
+from offboard.runner.plan import FlightPlan, from_where_it_is
 from offboard.runner.settings import RunnerSettings
 from offboard.thrust_model import ThrustModel
 
@@ -224,6 +224,12 @@ class FlightControl:
     def safe_setpoint(self, state: VehicleState) -> Setpoint:
         """What streams before the flight (the producer's: see AttitudeProducer, baseline)."""
         return self.producer.safe_setpoint(state, self.plan)
+
+    def from_where_it_is(self, state: VehicleState) -> None:
+        """The plan's transfer made again from the vehicle's position (after the autopilot's own
+        take-off: plan.from_where_it_is), before start()."""
+        self.plan = from_where_it_is(self.cfg, self.s, self.plan, state.pos_enu_m, state.yaw_enu_rad)
+        self.journal.info["start_scenario_enu_m"] = list(self.plan.start_scenario_enu_m)
 
     def start(self, state: VehicleState) -> tuple[Phase, str]:
         """Start (or restart) the flight clock on this state: the first flying phase and its log line."""

@@ -17,6 +17,7 @@ class Fault(str, Enum):
     OUT_OF_BOUNDS = "out_of_bounds"
     NON_FINITE = "non_finite_command"
     ESTIMATOR_RESET = "estimator_reset"  # the vehicle's estimate jumped in flight
+    TAKEOFF_TIMEOUT = "takeoff_timeout"  # the autopilot's own take-off did not get the vehicle up in time
     INTERRUPTED = "interrupted"
     INTERNAL_ERROR = "internal_error"  # an exception in our own loop (a bug, the law, a record writer)
     FLEET = "fleet"  # another vehicle of the fleet failed: this one holds (offboard.fleet)

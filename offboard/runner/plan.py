@@ -124,6 +124,20 @@ def _transfer(cfg: Config, s: RunnerSettings, params: OuterParams, start: Vec3, 
     return Transfer(duration, ref, replace(params, bounds=bounds))
 
 
+def from_where_it_is(
+    cfg: Config, s: RunnerSettings, plan: FlightPlan, pos_enu_m: Vec3, yaw_enu_rad: float
+) -> FlightPlan:
+    """The plan with its transfer made again from the vehicle's position now, the origin kept: after
+    the autopilot's own take-off the flight starts from where the vehicle is, not from the ground
+    point (a reference starting below the vehicle would pull it down), and the take-off point stays
+    the scenario's origin."""
+    o = plan.origin_enu_m
+    start = (pos_enu_m[0] - o[0], pos_enu_m[1] - o[1], pos_enu_m[2] - o[2])
+    needs_transfer = math.dist(start, plan.initial_enu_m) > s.settle_tolerance_m
+    transfer = _transfer(cfg, s, plan.params, start, yaw_enu_rad) if needs_transfer else None
+    return replace(plan, start_scenario_enu_m=start, transfer=transfer)
+
+
 def engage_steps(ap: Autopilot, armed: bool, custom_mode: int, landed: bool = False) -> tuple[EngageStep, ...]:
     """The autopilot's engage order without the steps the vehicle has already taken; then the
     autopilot's own take-off where its profile needs one for a landed start."""

@@ -30,6 +30,7 @@ from offboard.runner.recording import Recording, RecordSink
 from offboard.runner.settings import Baseline, RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
+from offboard.runner.takeoff import AutopilotTakeoff
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class _Flight:
     handover: Handover
     stream: SetpointStream
     anchoring: Anchoring
+    takeoff: AutopilotTakeoff  # waiting for the autopilot's own take-off (a TAKEOFF engage step)
 
     @property
     def ours_on_ground(self) -> bool:
@@ -124,7 +126,7 @@ class Runner:
                 outcome, reason = Outcome.INTERNAL_ERROR, _internal_error(self, exc)
             self.recording.close()
             self._enter(Phase.DONE)
-            return self._result(outcome, reason)
+            return _result(self, outcome, reason)
         finally:
             self.signals.restore()
 
@@ -188,6 +190,7 @@ class Runner:
             Handover(self.link, ap, s, j, lambda: self.signals.received is not None, self.changed_params),
             SetpointStream(self.link, self.timing),
             Anchoring(cfg, s, ap, vehicle.at_start, self.link),
+            AutopilotTakeoff(self.link, ap.name, plan.takeoff_alt_m, j),
         )
 
     def _producer(self, vehicle: VehicleSetup) -> tuple[VehicleSetup, SetpointProducer | None]:
@@ -264,6 +267,13 @@ class Runner:
                 f.stream.send(f.control.safe_setpoint(state), now, flying=False)
                 return None, False
             self._anchor(f, state)  # the ARM may just have been confirmed (a reset is seen next cycle)
+            if f.plan.engage_steps[-1] is EngageStep.TAKEOFF:
+                # the autopilot's own take-off first: nothing sent meanwhile (takeoff.py: any position
+                # target would switch ArduPilot's GUIDED out of its take-off and keep it on the ground)
+                self._enter(Phase.TAKEOFF)
+                f.stream.pause()
+                f.takeoff.begin(now)
+                return None, False
             self._start_flight(f, state)  # the last step was just sent: this cycle's setpoint is the flight's
         answer = f.engage.check(now)
         if answer is Answer.RETRY:  # the vehicle never flew it: call the flight off until resent
@@ -273,10 +283,17 @@ class Runner:
             return None, False
         if answer is Answer.CONFIRMED:
             self.journal.info["engaged_attempts"] = f.engage.attempts
-            if f.engage.attempts > 1:
+            if f.engage.attempts > 1 and self._phase is not Phase.TAKEOFF:
                 # an earlier attempt may have been lost: restart the flight clock at confirmation
                 self.journal.log("engage", f"confirmed on attempt {f.engage.attempts}: restarting the flight clock")
                 self._start_flight(f, state)
+        if self._phase is Phase.TAKEOFF:
+            height_m = _height_above_takeoff_m(f.control.plan, self.s, state)
+            up, found = f.takeoff.up(now, height_m, state, f.engage.confirmed_s is not None)
+            if not up:
+                return found, False
+            f.control.from_where_it_is(state)  # the transfer from up there; the take-off point stays the origin
+            self._start_flight(f, state)
         return self._control(f, tick, state, (t_start, cpu_start))
 
     def _anchor(self, f: _Flight, state: VehicleState) -> FaultFound | None:
@@ -327,9 +344,9 @@ class Runner:
         """Streaming has stopped (the loop is left): the failsafe action, then Abort."""
         engaged = self._phase in FLYING
         state, plan = self.link.telemetry.snapshot(), f.control.plan
-        height_above_takeoff_m = None  # the origin is the take-off point raised by origin_altitude_m
+        height_above_takeoff_m = None
         if state is not None and plan.landed_start:
-            height_above_takeoff_m = state.pos_enu_m[2] - (plan.origin_enu_m[2] - self.s.origin_altitude_m)
+            height_above_takeoff_m = _height_above_takeoff_m(plan, self.s, state)
         self.fault, sent = f.handover.act_on_fault(
             found, self._phase, now, engaged, f.ours_on_ground, height_above_takeoff_m
         )
@@ -338,25 +355,32 @@ class Runner:
             f.handover.confirm_failsafe(self.fault, sent)
         raise failsafe_abort(self.fault, engaged)
 
-    def _result(self, outcome: Outcome, reason: str) -> FlightResult:
-        code = EXIT_CODES[outcome]
-        if outcome is Outcome.INTERRUPTED and self.signals.received == signal.SIGTERM:
-            code = EXIT_CODE_SIGTERM
-        j = self.journal
-        return FlightResult(
-            outcome,
-            reason,
-            code,
-            j.info.get("autopilot"),
-            j.events,
-            self.fault,
-            self.rows,
-            self._flight.control.scenario_t0_s if self._flight is not None else None,
-            self.timing.summary(1.0 / self.s.rate_hz),
-            j.info | {"link_counters": _link_counters(self.link)},
-            j.clock() - j.t0_s,
-            j.t0_s,
-        )
+
+def _result(runner: Runner, outcome: Outcome, reason: str) -> FlightResult:
+    """The flight's result from what the runner kept."""
+    code = EXIT_CODES[outcome]
+    if outcome is Outcome.INTERRUPTED and runner.signals.received == signal.SIGTERM:
+        code = EXIT_CODE_SIGTERM
+    j = runner.journal
+    return FlightResult(
+        outcome,
+        reason,
+        code,
+        j.info.get("autopilot"),
+        j.events,
+        runner.fault,
+        runner.rows,
+        runner._flight.control.scenario_t0_s if runner._flight is not None else None,
+        runner.timing.summary(1.0 / runner.s.rate_hz),
+        j.info | {"link_counters": _link_counters(runner.link)},
+        j.clock() - j.t0_s,
+        j.t0_s,
+    )
+
+
+def _height_above_takeoff_m(plan: FlightPlan, s: RunnerSettings, state: VehicleState) -> float:
+    """The estimate's height above the take-off point (the origin is it raised by origin_altitude_m)."""
+    return state.pos_enu_m[2] - (plan.origin_enu_m[2] - s.origin_altitude_m)
 
 
 def _link_counters(link: Link) -> dict:

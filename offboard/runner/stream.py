@@ -64,6 +64,11 @@ class SetpointStream:
         self.timing = timing
         self._last_send_s: float | None = None
 
+    def pause(self) -> None:
+        """Nothing is sent for a while (the autopilot's own take-off): the next flying send's period
+        is not measured from the last send before it."""
+        self._last_send_s = None
+
     def send(self, sp: AttitudeSetpoint | PositionTargetSetpoint, now: float, flying: bool) -> Sent:
         """Encode and send; a flying send's period (from the previous send) goes into the timing."""
         c = self.link.connection

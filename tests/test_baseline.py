@@ -340,7 +340,7 @@ def test_the_monitor_watches_the_takeoff_wait(tmp_path):
     ids=["on-the-ground", "climbing"],
 )
 def test_a_takeoff_that_is_not_up_in_time_is_a_failsafe(tmp_path, monkeypatch, timeout_s, action):
-    """The take-off's timeout (11 s for 3 m; shortened here): one line with the vehicle's state, and
+    """The take-off's timeout (16 s for 3 m; shortened here): one line with the vehicle's state, and
     the failsafe's action: disarmed when still on the ground (the 0.5 s spool-up), held when climbing."""
     monkeypatch.setattr(takeoff, "TAKEOFF_BASE_S", timeout_s)
     monkeypatch.setattr(takeoff, "TAKEOFF_MIN_CLIMB_M_S", 1e9)

@@ -68,12 +68,12 @@ def test_the_wait_logs_its_progress_then_is_up():
 
 def test_not_up_in_time_is_a_fault_with_the_vehicles_state():
     w, _ = wait(10.0)
-    assert w.timeout_s == pytest.approx(takeoff_timeout_s(3.0)) == pytest.approx(11.0)
-    assert w.check(10.0 + 11.0, TakeoffView(0.0, 0.0, ON_GROUND, True)) == (False, None)  # at the limit: not yet
-    up, found = w.check(10.0 + 11.01, TakeoffView(0.01, 0.0, ON_GROUND, True))
+    assert w.timeout_s == pytest.approx(takeoff_timeout_s(3.0)) == pytest.approx(16.0)
+    assert w.check(10.0 + 16.0, TakeoffView(0.0, 0.0, ON_GROUND, True)) == (False, None)  # at the limit: not yet
+    up, found = w.check(10.0 + 16.01, TakeoffView(0.01, 0.0, ON_GROUND, True))
     assert not up and found is not None and found.fault is Fault.TAKEOFF_TIMEOUT
     assert found.detail == (
-        "ArduPilot's take-off did not reach 3.00 m within 11 s: "
+        "ArduPilot's take-off did not reach 3.00 m within 16 s: "
         "z 0.01 m of 3.00 m, climbing 0.00 m/s (ON_GROUND, armed)"
     )
 
@@ -101,6 +101,6 @@ def test_once_up_the_transfer_starts_where_the_vehicle_is_and_the_origin_stays_t
     assert t.reference.sample(t.duration_s).pos_enu_m == pytest.approx(cfg.initial_position_enu_m)
     lo, hi = t.params.bounds.lower_m, t.params.bounds.upper_m
     assert all(lo[i] < up.start_scenario_enu_m[i] < hi[i] for i in range(3))
-    # at the initial position already: no transfer, the scenario at once
+    # at the initial position already: still a (short) transfer and the settle, the vehicle is still moving
     there = from_where_it_is(cfg, s, plan, (1.0, 2.0, 2.9), 0.0)
-    assert there.transfer is None
+    assert there.transfer is not None and there.transfer.duration_s == pytest.approx(2.0)

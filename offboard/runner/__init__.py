@@ -11,7 +11,10 @@ A flight, each step confirmed from the vehicle's own reports, one module per pha
     stream    (current attitude, safe thrust) for >= runner.prestream_s, then
  4. engage    arm / switch mode in the autopilot's order (PX4: arm, OFFBOARD; ArduPilot:
               GUIDED_NOGPS, arm); the setpoint sent with the last engage command is already the
-              controller's: the flight clock starts there
+              controller's: the flight clock starts there. The position baseline on ArduPilot
+              from the ground ends with NAV_TAKEOFF: then nothing is sent (takeoff: a position
+              target would keep it on the ground) until its own take-off is complete, and the
+              flight clock starts there
  5. flight    take-off / transfer, settle, scenario: reference, outer law, setpoint, the cycle's
               record (cycle.CycleRecord, the flight.csv columns); with --baseline position the
               setpoint producer is baseline.PositionBaseline (the reference as the autopilot's own
@@ -27,6 +30,7 @@ detects it (handover.Handover.act_on_fault):
     lost heartbeat / link closed            stop streaming (the autopilot's own offboard-loss
                                             failsafe acts) + the failsafe action, best effort
     vehicle left OFFBOARD / disarmed        stop streaming (someone else has the vehicle)
+    the autopilot's take-off not up in time the failsafe action (on the ground: disarm)
     state outside the bounds' domain        stop streaming + failsafe action
     non-finite command / invalid setpoint   never sent; stop streaming + failsafe action
     Ctrl-C / SIGTERM                        stop streaming + failsafe action, exit 130 / 143

@@ -130,12 +130,11 @@ def from_where_it_is(
     """The plan with its transfer made again from the vehicle's position now, the origin kept: after
     the autopilot's own take-off the flight starts from where the vehicle is, not from the ground
     point (a reference starting below the vehicle would pull it down), and the take-off point stays
-    the scenario's origin."""
+    the scenario's origin. Always a transfer (at least MIN_TRANSFER_S) and the settle: the vehicle
+    is still moving a little when its take-off ends."""
     o = plan.origin_enu_m
     start = (pos_enu_m[0] - o[0], pos_enu_m[1] - o[1], pos_enu_m[2] - o[2])
-    needs_transfer = math.dist(start, plan.initial_enu_m) > s.settle_tolerance_m
-    transfer = _transfer(cfg, s, plan.params, start, yaw_enu_rad) if needs_transfer else None
-    return replace(plan, start_scenario_enu_m=start, transfer=transfer)
+    return replace(plan, start_scenario_enu_m=start, transfer=_transfer(cfg, s, plan.params, start, yaw_enu_rad))
 
 
 def engage_steps(ap: Autopilot, armed: bool, custom_mode: int, landed: bool = False) -> tuple[EngageStep, ...]:

@@ -16,8 +16,8 @@ complete and the vehicle is there:
     without a landed state, armed; and the estimate within TAKEOFF_TOLERANCE_M of the take-off
     altitude above the take-off point, climbing or sinking slower than TAKEOFF_SPEED_M_S,
 
-and then starts the flight's transfer from where the vehicle is (a vehicle still climbing at
-2.5 m/s would overshoot a transfer that starts at rest). ArduPilot holds the altitude on its own
+and then starts the flight's transfer (and settle) from where the vehicle is (a vehicle still
+climbing at 2.5 m/s would overshoot a transfer that starts at rest). ArduPilot holds the altitude on its own
 once its take-off is complete (takeoff_run keeps flying auto_takeoff to it). Not there within
 `takeoff_timeout_s(alt)` is the TAKEOFF_TIMEOUT fault: the failsafe's action (on the ground:
 disarm; in the air: the hold). The monitor's faults (stale telemetry, heartbeat, leaving GUIDED or
@@ -38,7 +38,9 @@ from offboard.runner.outcome import Fault
 
 TAKEOFF_TOLERANCE_M = 0.2  # ArduPilot completes its take-off with the target within ~1 cm of it
 TAKEOFF_SPEED_M_S = 0.25  # ArduPilot's completion: the target's climb rate below WPNAV_SPEED_UP / 10
-TAKEOFF_BASE_S = 5.0  # spool-up (MOT_SPOOL_TIME 0.5 s) and the throttle ramp (TKOFF_SLEW_TIME 2 s), with margin
+# on the ground before it lifts: spool-up (MOT_SPOOL_TIME 0.5 s) and the throttle ramp (TKOFF_SLEW_TIME
+# 2 s); the real ArduCopter SITL took 3.3 to 4.0 s there and 6.9 to 7.1 s in all to 3 m
+TAKEOFF_BASE_S = 10.0
 TAKEOFF_MIN_CLIMB_M_S = 0.5  # a fifth of ArduPilot's default climb (WPNAV_SPEED_UP 2.5 m/s)
 TAKEOFF_NOTE_EVERY_S = 1.0
 

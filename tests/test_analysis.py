@@ -22,6 +22,9 @@ RECORDED_MM = {
     "px4-sih/native-figure-eight": (408.0, 701.0, 335.0),
     "ardupilot-sitl/runner-figure-eight": (19.4, 37.4, 21.8),
     "ardupilot-sitl/native-figure-eight": (38.1, 47.4, 21.4),
+    # the compensated controller on the real SITLs (2026-12-22; PX4 with the in-flight reset rule off)
+    "px4-sih/runner-compensated-reset-rule-off": (38.6, 373.0, 369.0),
+    "ardupilot-sitl/runner-compensated": (2.9, 22.4, 21.2),
 }
 # the README's per-axis estimate error where it gives one (mm; rounded there to the mm)
 RECORDED_AXES_MM = {

@@ -6,8 +6,11 @@ The fleet frame. Vehicle i flies the config's reference, bounds and initial posi
 whose frame is the same common one). Each runner's scenario frame is the fleet frame: a vehicle
 started in the air is anchored where it is as its own initial position (runner.airborne_anchor =
 "vehicle"), so the vehicles must start at their formation places relative to each other; that is
-what the simulated fleet does. A vehicle on the ground would be anchored at its own take-off
-point, which is not a common frame: a fleet refuses a landed start (see `FleetBoard`).
+what the simulated fleet does by default. A vehicle on the ground is taken to stand at its
+formation place: its take-off point is the fleet frame's (offset x, offset y) at ground level
+(`takeoff_place`, RunnerSettings.takeoff_place_enu_m), and it takes off and transfers to its
+initial position; before anything is armed the vehicles' HOME_POSITIONs are checked against the
+formation (offboard.fleet_ground, `FleetBoard.ground_refusal`).
 
 The board. Each vehicle's runner publishes its state (fleet frame) every cycle and reads the
 others' latest as separation peers (offboard.control.separation), extrapolated over their age.
@@ -15,10 +18,12 @@ A fault on any vehicle (a failsafe, a refusal, a lost link, our own error) halts
 every other vehicle's runner then takes the hold (Fault.FLEET). The vehicles start together: each
 runner, once its vehicle is set up, waits for the others' (`gather`) before it streams, so that
 the scenario clocks (which the formation's time offsets are relative to) start within the
-engage times of each other. In lockstep (simulated vehicles driven by our setpoints) the runners
-also wait for each other every cycle, so that the vehicles' scenario clocks stay within a period
-of each other: until every other running vehicle has reached the same scenario time (at most
-LOCKSTEP_WAIT_S of wall time: the waiting vehicle flies its last setpoint meanwhile).
+engage times of each other (a fleet started on the ground: the take-offs start together, the
+scenario clocks each after its own transfer and settle). In lockstep (simulated vehicles driven
+by our setpoints) the runners also wait for each other every cycle, so that the vehicles'
+scenario clocks stay within a period of each other: until every other running vehicle has
+reached the same scenario time (at most LOCKSTEP_WAIT_S of wall time: the waiting vehicle flies
+its last setpoint meanwhile).
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from offboard.config import Config, ConfigError
 from offboard.control.barrier import PositionBounds
 from offboard.control.linalg import Vec3
 from offboard.control.separation import Peer, SeparationParams
+from offboard.fleet_ground import GroundPlace, check_ground_places
 from offboard.trajectory import Shifted
 
 MAX_VEHICLES = 16
@@ -61,6 +67,13 @@ def offset_of(cfg: Config, i: int) -> tuple[Vec3, float]:
     offsets, times = f["offsets_m"], f["time_offsets_s"]
     off = offsets[i] if i < len(offsets) else (0.0, 0.0, 0.0)
     return off, (times[i] if i < len(times) else 0.0)
+
+
+def takeoff_place(cfg: Config, i: int) -> tuple[float, float]:
+    """Where vehicle i stands if it starts on the ground: its formation offset's (x, y), fleet
+    frame m (RunnerSettings.takeoff_place_enu_m)."""
+    off, _t0 = offset_of(cfg, i)
+    return (float(off[0]), float(off[1]))
 
 
 def vehicle_config(cfg: Config, i: int) -> Config:
@@ -136,6 +149,10 @@ class FleetBoard:
         self.samples: list[tuple[float, int, float, float]] = []
         self.min_distance_m = math.inf  # the smallest distance any vehicle saw to a peer (estimates)
         self.waits = 0  # lockstep waits that ran out (LOCKSTEP_WAIT_S)
+        self._places: dict[int, GroundPlace] = {}  # the landed vehicles' places, given at gather
+        self._ground_checked = False
+        self.ground_refusal_text: str | None = None
+        self.ground_notes: list[str] = []
 
     @property
     def halted(self) -> str | None:
@@ -181,13 +198,18 @@ class FleetBoard:
             t_s = math.nan if scenario_s is None else scenario_s
             self.samples.append((self.clock() - self.t0_s, i, d_m, t_s))
 
-    def gather(self, i: int, idle: Callable[[], None], timeout_s: float = GATHER_TIMEOUT_S) -> bool:
+    def gather(
+        self, i: int, idle: Callable[[], object], timeout_s: float = GATHER_TIMEOUT_S, place: GroundPlace | None = None
+    ) -> bool:
         """Vehicle i is set up (connected, ready, planned): wait until every other vehicle is too
         (or has stopped, or the fleet halts), so that they all start streaming together and their
         scenario clocks start within the engage times of each other. `idle()` meanwhile (its
-        link polled: heartbeats and telemetry keep arriving). False on the timeout."""
+        link polled: heartbeats and telemetry keep arriving). `place`: a landed vehicle's, for
+        `ground_refusal`. False on the timeout."""
         deadline = self.clock() + timeout_s
         with self._cond:
+            if place is not None:
+                self._places[i] = place
             self._gathered.add(i)
             self._cond.notify_all()
         while True:
@@ -197,6 +219,16 @@ class FleetBoard:
             if self.clock() > deadline:
                 return False
             idle()
+
+    def ground_refusal(self, sep: SeparationParams) -> str | None:
+        """After `gather`: why the landed vehicles must not take off (they do not stand where the
+        formation says, or too close: offboard.fleet_ground), or None. Judged once, on every
+        place given, so that every vehicle refuses with the same line."""
+        with self._cond:
+            if not self._ground_checked:
+                self._ground_checked = True
+                self.ground_refusal_text, self.ground_notes = check_ground_places(dict(self._places), sep)
+            return self.ground_refusal_text
 
     def wait_for_others(self, i: int, scenario_s: float | None, period_s: float) -> None:
         """Lockstep: until every other running vehicle has reached scenario time scenario_s (a

@@ -134,12 +134,21 @@ def run_fleet(args: argparse.Namespace) -> int:
 
 
 def settings_of(configs, pacing, rate_hz=None, duration_s=None, autopilot="auto") -> list[RunnerSettings]:
-    """Each vehicle's runner settings (each one's reference checked against its own bounds)."""
+    """Each vehicle's runner settings (each one's reference checked against its own bounds; on the
+    ground vehicle i stands at its formation offset's place, offboard.fleet.takeoff_place)."""
+    from offboard.fleet import takeoff_place
     from offboard.runner import RunnerSettings
 
     return [
-        RunnerSettings.from_config(c, rate_hz=rate_hz, duration_s=duration_s, pacing=pacing, autopilot=autopilot)
-        for c in configs
+        RunnerSettings.from_config(
+            c,
+            rate_hz=rate_hz,
+            duration_s=duration_s,
+            pacing=pacing,
+            autopilot=autopilot,
+            takeoff_place_enu_m=takeoff_place(c, i),
+        )
+        for i, c in enumerate(configs)
     ]
 
 
@@ -215,7 +224,16 @@ def _fly_one(i, cfg, settings, endpoint, log_dir, board: FleetBoard, sep, result
                 link,
                 display=FleetDisplay(board, i, quiet),
                 handle_signals=False,
-                producer_factory=fleet_producer(cfg, board, i, sep, 1.0 / settings.rate_hz, lambda: link.poll(0.02)),
+                producer_factory=fleet_producer(
+                    cfg,
+                    board,
+                    i,
+                    sep,
+                    1.0 / settings.rate_hz,
+                    lambda: link.poll(0.02),
+                    settings.takeoff_place_enu_m,
+                    lambda: link.telemetry.truth.home,
+                ),
                 records=FlightCsv(vdir / CSV),
                 peer_fault=lambda: board.halted,
             )
@@ -297,6 +315,7 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
         "scenario_start_spread_s": _start_spread_s(results),
         "lockstep_waits_timed_out": board.waits,
         "halted": board.halted,
+        "ground_check": {"refusal": board.ground_refusal_text, "notes": board.ground_notes},
         "files": files,
         **(extra or {}),
     }
@@ -345,6 +364,10 @@ def _outcome(flown: Flown, signal_name: str | None) -> None:
         return
     failed = [r for r in flown.results if r is None or r.outcome is not Outcome.COMPLETED]
     if not failed:
+        return
+    refusal = flown.summary["ground_check"]["refusal"]
+    if refusal is not None:  # every vehicle refused it before arming
+        flown.exit_code, flown.reason = 4, f"{refusal}; no vehicle armed"
         return
     first = next((r for r in failed if r is not None and (r.fault is None or r.fault.fault is not Fault.FLEET)), None)
     if first is None:

@@ -6,7 +6,10 @@ sends to 14540 + i, where its runner listens; ArduPilot instance i is a TCP serv
 so that the commands and ports are those of a real SITL fleet; `--free-ports` picks free ones
 (tests, or a machine where those are taken). Every vehicle process is stopped by its PID whatever
 happens (an error, a refusal, Ctrl-C). With the default config (configs/paper.toml, which has no
-formation) the fleet's configs/fleet.toml is flown instead.
+formation) the fleet's configs/fleet.toml is flown instead. `--spawn hover` (default): each in the
+air at its formation place (all at the same home); `--spawn ground`: each landed and disarmed at
+its formation place, its home lat / lon moved by its offset (`offboard vehicle --home`), as a
+real SITL fleet is started.
 """
 
 from __future__ import annotations
@@ -14,9 +17,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from offboard import config as config_mod
 from sim.vehicle_process import LOOPBACK, SimVehicle
+
+if TYPE_CHECKING:
+    from offboard.config import Config
 
 PX4_RUNNER_PORT, PX4_VEHICLE_PORT, ARDUPILOT_PORT = 14540, 14580, 5760
 
@@ -63,6 +70,19 @@ class FleetVehicle(SimVehicle):
         return a
 
 
+def home_args(cfg: Config, place_enu_m: tuple[float, float]) -> list[str]:
+    """`offboard vehicle --home LAT LON` of a vehicle standing on the ground at its place in the
+    fleet frame (x east, y north, m; its formation offset's, offboard.fleet.takeoff_place), from
+    the config's [vehicle] home (the fleet frame's origin), so that its HOME_POSITION says where
+    it stands."""
+    from offboard.frames import geodetic_from_ned
+
+    v = cfg.tables["vehicle"]
+    x, y = place_enu_m
+    lat, lon, _alt = geodetic_from_ned((y, x, 0.0), v["home_lat_deg"], v["home_lon_deg"], v["home_alt_m"])
+    return ["--home", f"{lat:.9f}", f"{lon:.9f}"]
+
+
 def _set(args: list[str], flag: str, value: str) -> None:
     args[args.index(flag) + 1] = value
 
@@ -89,6 +109,7 @@ def _start_all(vehicles: list[FleetVehicle], quiet: bool) -> None:
 
 def run_sim_fleet(args: argparse.Namespace) -> int:
     from offboard.errors import UserError
+    from offboard.fleet import takeoff_place
     from offboard.flight_log import default_log_dir
     from offboard.link.endpoint import parse_endpoint
     from offboard.runner import Pacing
@@ -102,6 +123,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     configs = fleet_configs_of(args, args.vehicles)
     settings = settings_of(configs, Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir("fleet")
+    spawn = getattr(args, "spawn", "hover")
     vehicles = [
         FleetVehicle(
             i,
@@ -109,11 +131,12 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
             personality=args.personality,
             config=cfg_path,
             preset=args.preset,
-            spawn="hover",
+            spawn=spawn,
             lockstep=args.lockstep,
             log_path=log_dir / f"vehicle-{i}" / "vehicle.log",
+            extra_args=home_args(c, takeoff_place(c, i)) if spawn == "ground" else None,
         )
-        for i in range(args.vehicles)
+        for i, c in enumerate(configs)
     ]
     try:
         _start_all(vehicles, args.quiet)

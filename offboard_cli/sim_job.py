@@ -5,7 +5,8 @@ flight next to the in-process study of the same preset, and where the logs and p
 
 With no options: configs/paper.toml, its default preset (best), PX4, lockstep. The vehicle starts
 in the paper's initial state (`--spawn hover`: at the initial position, level, at rest, armed and
-holding), so the flight is the paper's scenario and comparable to `offboard compare`.
+holding), so the flight is the paper's scenario and comparable to `offboard compare`; `--spawn
+ground` starts it landed and disarmed instead (the runner takes off and transfers first).
 """
 
 from __future__ import annotations
@@ -62,6 +63,13 @@ def register(sub) -> None:
         action="store_false",
         help="the vehicle runs on the wall clock; the runner paces itself at the rate",
     )
+    p.add_argument(
+        "--spawn",
+        choices=["hover", "ground"],
+        default="hover",
+        help="hover (default): at the initial position, armed and holding; ground: landed and disarmed, "
+        "as a SITL starts (with --vehicles: each at its formation place, its own home lat / lon)",
+    )
     add_fleet_arguments(p)  # --vehicles N (offboard_cli/sim_fleet.py)
     add_gcs_arguments(p)
     p.set_defaults(func=run_sim)
@@ -110,7 +118,7 @@ def run_sim(args: argparse.Namespace) -> int:
         args.personality,
         cfg.path,
         args.preset,  # the user's choice (None: the file's default; a file without presets has no "base" preset)
-        spawn="hover",
+        spawn=args.spawn,
         lockstep=args.lockstep,
         log_path=f"{args.log_dir}/vehicle.log",
         gcs_port=gcs_port,

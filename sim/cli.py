@@ -53,6 +53,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="keep the signing timestamp in FILE across restarts (replayed frames stay refused)",
     )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument(
+        "--home",
+        nargs=2,
+        type=float,
+        default=None,
+        metavar=("LAT_DEG", "LON_DEG"),
+        help="home latitude and longitude, deg, instead of the config's [vehicle] home_lat_deg / "
+        "home_lon_deg (PX4_HOME_LAT / PX4_HOME_LON of a SITL instance): where a vehicle of a fleet stands",
+    )
     p.add_argument("--udp-bind", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14580")
     p.add_argument("--udp-target", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14540")
     p.add_argument("--tcp", default=None, metavar="HOST:PORT", help="TCP server (ArduPilot default 127.0.0.1:5760)")
@@ -244,7 +253,9 @@ def run(args) -> int:
     options = options_from_args(args)
     # the vehicle does not fly our barrier law: its margin is the runner's to check
     path = args.config if args.config else config.DEFAULT_CONFIG
-    cfg = config.load(path, args.preset, barrier_law=False)
+    home = getattr(args, "home", None)
+    overrides = {"vehicle": {"home_lat_deg": home[0], "home_lon_deg": home[1]}} if home else None
+    cfg = config.load(path, args.preset, overrides, barrier_law=False)
     refusal = cannot_fly(cfg)
     if refusal:
         raise UserError(f"refusing to start: {refusal}")

@@ -41,7 +41,14 @@ def test_settings_from_config_and_command_line():
 def test_settings_hold_every_runner_key_of_the_schema_and_declare_no_defaults():
     names = {f.name for f in fields(RunnerSettings)}
     assert set(SCHEMA["runner"]) <= names
-    assert names - set(SCHEMA["runner"]) == {"rate_hz", "duration_s", "pacing", "autopilot", "baseline"}
+    assert names - set(SCHEMA["runner"]) == {
+        "rate_hz",
+        "duration_s",
+        "pacing",
+        "autopilot",
+        "baseline",
+        "takeoff_place_enu_m",
+    }
     assert all(f.default is MISSING and f.default_factory is MISSING for f in fields(RunnerSettings))
     s = RunnerSettings.from_config(CFG)
     for key, value in CFG.tables["runner"].items():

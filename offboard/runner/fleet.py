@@ -6,13 +6,16 @@ Each cycle the vehicle's state (its scenario frame, which is the fleet frame) go
 in lockstep the runner waits there for the others to reach the same scenario time, and the law
 is `separated_outer_step` with the others as peers. The runner itself is the single vehicle's:
 its phases and failsafes are unchanged, and it asks the board every cycle whether another vehicle
-has failed (Runner.peer_fault), which is then this vehicle's fault (Fault.FLEET: hold).
+has failed (Runner.peer_fault), which is then this vehicle's fault (Fault.FLEET: hold). A vehicle
+on the ground takes off from its formation place (RunnerSettings.takeoff_place_enu_m) once the
+board has found the landed vehicles standing where the formation says (offboard.fleet_ground).
 """
 
 from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import TextIO
 
@@ -22,9 +25,13 @@ from offboard.control.position import PositionAdaptiveState
 from offboard.control.separation import SeparationParams, separated_outer_step
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.fleet import FleetBoard
+from offboard.fleet_ground import GroundPlace, takeoff_geodetic
+from offboard.link.truth import HomePair
 from offboard.runner.flight import AttitudeProducer, SetpointProducer, StepFn
 from offboard.runner.outcome import Abort, Event, Outcome
 from offboard.runner.setup import VehicleSetup
+
+HOME_WAIT_S = 3.0  # a landed vehicle's HOME_POSITION, waited for before it is given up as not reported
 
 
 class SeparatedStep:
@@ -53,27 +60,47 @@ class SeparatedStep:
         return cmd, adaptive, diag
 
 
-def fleet_producer(cfg: Config, board: FleetBoard, i: int, sep: SeparationParams, period_s: float, idle):
+def fleet_producer(
+    cfg: Config,
+    board: FleetBoard,
+    i: int,
+    sep: SeparationParams,
+    period_s: float,
+    idle: Callable[[], object],
+    place_enu_m: tuple[float, float] = (0.0, 0.0),
+    home: Callable[[], HomePair | None] = lambda: None,
+):
     """The runner's producer_factory for vehicle i: our attitude producer over SeparatedStep,
     made once every vehicle is set up (FleetBoard.gather, `idle()` while waiting: they start
-    streaming together). A vehicle
-    on the ground is refused (its take-off point is not the fleet's frame)."""
+    streaming together). A vehicle on the ground gives the board its place (place_enu_m, the
+    fleet frame's, as its plan takes it) and where it stands (its estimate through `home()`,
+    HOME_POSITION's global / local pair); when the landed vehicles do not stand where the
+    formation says, every vehicle is refused before arming (FleetBoard.ground_refusal)."""
 
     def make(
         vehicle: VehicleSetup, _step_fn: StepFn, scenario_s: Callable[[], float | None], _log: Callable[[str], None]
     ) -> SetpointProducer:
+        place = None
         if vehicle.at_start.landed:
-            raise Abort(
-                Outcome.REFUSED,
-                f"vehicle {i} is on the ground: a fleet flies vehicles started in the air at their "
-                "formation places (a landed start anchors each at its own take-off point)",
-            )
-        if not board.gather(i, idle):
+            pair = _home_within(home, idle, HOME_WAIT_S)
+            place = GroundPlace(place_enu_m, takeoff_geodetic(vehicle.at_start.pos_enu_m, pair))
+        if not board.gather(i, idle, place=place):
             raise Abort(Outcome.NO_CONNECTION, f"vehicle {i}: the other vehicles were not set up in time")
+        refusal = board.ground_refusal(sep)
+        if refusal is not None:
+            raise Abort(Outcome.REFUSED, refusal)
         step = SeparatedStep(board, i, sep, scenario_s, period_s)
         return AttitudeProducer(cfg, vehicle.thrust_model, vehicle.thrust_range, step)
 
     return make
+
+
+def _home_within(home: Callable[[], HomePair | None], idle: Callable[[], object], wait_s: float) -> HomePair | None:
+    """HOME_POSITION's pair (requested at set-up), waited for up to wait_s (the link polled)."""
+    deadline = time.monotonic() + wait_s
+    while (pair := home()) is None and time.monotonic() < deadline:
+        idle()
+    return pair
 
 
 class FleetDisplay:

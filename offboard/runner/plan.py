@@ -1,7 +1,9 @@
 """The flight plan: a pure function of the vehicle's state at set-up and the config.
 
 Bounds and references are relative to the take-off point (a landed vehicle's position; PX4's
-local z on the ground is not 0), raised by runner.origin_altitude_m; a vehicle already flying is
+local z on the ground is not 0), raised by runner.origin_altitude_m, the take-off point at the
+scenario frame's (x, y) = RunnerSettings.takeoff_place_enu_m ((0, 0) for one vehicle, a fleet's
+vehicle its formation offset: `landed_origin`); a vehicle already flying is
 taken to be at the scenario's initial position (or, with airborne_anchor = home, the origin is
 HOME_POSITION). A vehicle away from the initial position first takes off / transfers there over
 a quintic blend inside bounds widened to contain its start, then settles. The engage steps are the
@@ -111,9 +113,7 @@ def _origin(cfg: Config, s: RunnerSettings, v: VehicleAtStart) -> tuple[Vec3, st
     """(origin, how it was chosen, anchored at the vehicle)."""
     alt = s.origin_altitude_m
     if v.landed:
-        p = v.pos_enu_m
-        note = f"landed: take-off point ENU ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m + {alt:g} m"
-        return (p[0], p[1], p[2] + alt), note, False
+        return landed_origin(v.pos_enu_m, s.takeoff_place_enu_m, alt)
     if s.airborne_anchor is AirborneAnchor.HOME and v.home_enu_m is not None:
         h = v.home_enu_m
         note = f"airborne: home ENU ({h[0]:.2f}, {h[1]:.2f}, {h[2]:.2f}) m + {alt:g} m"
@@ -121,6 +121,18 @@ def _origin(cfg: Config, s: RunnerSettings, v: VehicleAtStart) -> tuple[Vec3, st
     p, init = v.pos_enu_m, cfg.initial_position_enu_m
     origin = (p[0] - init[0], p[1] - init[1], p[2] - init[2])
     return origin, "airborne: the vehicle is at the scenario's initial position", True
+
+
+def landed_origin(takeoff_enu_m: Vec3, place_enu_m: tuple[float, float], alt_m: float) -> tuple[Vec3, str, bool]:
+    """A landed vehicle's origin (local ENU m): the take-off point is the scenario frame's
+    (place x, place y) at ground level, the frame's z = 0 alt_m above the ground; so the origin is
+    the take-off point minus (place x, place y, 0) plus alt_m up. One vehicle stands at (0, 0);
+    a fleet's vehicle i at its formation offset (its place on the ground). (origin, note, False)."""
+    p, (px, py) = takeoff_enu_m, place_enu_m
+    note = f"landed: take-off point ENU ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m + {alt_m:g} m"
+    if (px, py) != (0.0, 0.0):
+        note += f", standing at the scenario frame's ({px:.2f}, {py:.2f}) m"
+    return (p[0] - px, p[1] - py, p[2] + alt_m), note, False
 
 
 def _transfer(cfg: Config, s: RunnerSettings, params: OuterParams, start: Vec3, yaw0: float) -> Transfer:

@@ -78,6 +78,10 @@ class RunnerSettings:
     failsafe_action: FailsafeAction
     land_timeout_s: float
     baseline: Baseline  # a command-line choice (--baseline), not a config key
+    # where a vehicle started on the ground stands in the scenario frame, (x east, y north) m at
+    # ground level: its take-off point is there (offboard.runner.plan). Not a config key: (0, 0)
+    # for one vehicle; a fleet's vehicle i stands at its formation offset (offboard.fleet)
+    takeoff_place_enu_m: tuple[float, float]
 
     @staticmethod
     def from_config(
@@ -87,8 +91,10 @@ class RunnerSettings:
         pacing: Pacing = Pacing.REALTIME,
         autopilot: str = "auto",
         baseline: Baseline = Baseline.NONE,
+        takeoff_place_enu_m: tuple[float, float] = (0.0, 0.0),
     ) -> RunnerSettings:
-        """The validated [runner] table of `cfg`; rate_hz / duration_s override the config's."""
+        """The validated [runner] table of `cfg`; rate_hz / duration_s override the config's;
+        takeoff_place_enu_m: where a landed vehicle stands in the scenario frame (x, y m)."""
         rate = float(rate_hz) if rate_hz is not None else cfg.rates.outer_hz
         if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
             raise ConfigError(f"setpoint rate {rate:g} Hz is outside {MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} Hz")
@@ -105,6 +111,15 @@ class RunnerSettings:
         r["airborne_anchor"] = AirborneAnchor(r["airborne_anchor"])
         r["end_action"] = EndAction(r["end_action"])
         r["failsafe_action"] = FailsafeAction(r["failsafe_action"])
+        place = (float(takeoff_place_enu_m[0]), float(takeoff_place_enu_m[1]))
+        if not all(math.isfinite(c) for c in place):
+            raise ConfigError(f"take-off place {place} m must be finite")
         return RunnerSettings(
-            rate_hz=rate, duration_s=duration, pacing=pacing, autopilot=autopilot, baseline=baseline, **r
+            rate_hz=rate,
+            duration_s=duration,
+            pacing=pacing,
+            autopilot=autopilot,
+            baseline=baseline,
+            takeoff_place_enu_m=place,
+            **r,
         )

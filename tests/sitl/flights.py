@@ -108,6 +108,9 @@ class Run:
     def tail(self, lines: int = 30) -> str:
         return "\n".join(self.stderr.splitlines()[-lines:])
 
+    def __repr__(self) -> str:
+        return f"Run({' '.join(self.argv[1:3])}, exit {self.rc})"
+
     def describe(self) -> str:
         s = self.summary or {}
         return (

@@ -77,6 +77,9 @@ class SecondLink:
     conn: object = None
     _last_hb_sent: float = 0.0
 
+    def __repr__(self) -> str:
+        return f"SecondLink({self.url}, sysid {self.sysid}, mode {self.mode}, armed {self.armed})"
+
     def open(self, timeout_s: float = 15.0) -> SecondLink:
         """Connect; on PX4's UDP GCS link, heartbeats first so that PX4 sends to us. Waits for a
         heartbeat of the vehicle (its autopilot component)."""
@@ -85,6 +88,9 @@ class SecondLink:
             self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
         if self.wait(lambda: bool(self.beats), timeout_s) is None:
             raise TimeoutError(f"second link {self.url}: no heartbeat from sysid {self.sysid} in {timeout_s:.0f} s")
+        if self.kind == "ardupilot" and not self.url.startswith("udpin"):
+            # ArduPilot streams nothing but HEARTBEAT until asked; its rates are this link's own
+            self.stream(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
         return self
 
     def close(self) -> None:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 M = mavutil.mavlink
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -199,7 +199,9 @@ class SecondLink:
         """MAV_CMD_DO_SET_MODE to a PX4 ("AUTO.LOITER") or ArduCopter ("LOITER") mode; its ACK."""
         if self.kind == "px4":
             main, sub = PX4_SET[name]
-            return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, timeout_s=timeout_s)
+            return self.command(
+                M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, timeout_s=timeout_s
+            )
         number = mavutil.mode_mapping_acm[name] if name in mavutil.mode_mapping_acm else {"GUIDED_NOGPS": 20}[name]
         return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number, timeout_s=timeout_s)
 

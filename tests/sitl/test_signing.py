@@ -18,6 +18,7 @@ import time
 import pytest
 
 from sitl.flights import fly_args, wait_in_flight
+
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 
 KEY_HEX = "5a" * 8 + "0123456789abcdef" * 3

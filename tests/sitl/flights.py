@@ -26,7 +26,7 @@ from sitl.peer import SecondLink
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFBOARD_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
-HOLD_MODE = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}  # what a ground station switches to
+HOLD_MODE = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}  # a ground station's hold (SITL has no RC: LOITER descends)
 TAKEOFF_HEIGHT_M = {"px4": 2.0, "ardupilot": 3.0}  # the shipped configs' initial_position_m z
 
 
@@ -156,14 +156,18 @@ def ground_height(link: SecondLink) -> float:
     return link.positions[0].z_up_m if link.positions else 0.0
 
 
-def wait_in_flight(link: SecondLink, run: Run, kind: str, hold_s: float, timeout_s: float) -> bool:
+def wait_in_flight(
+    link: SecondLink, run: Run, kind: str, hold_s: float, timeout_s: float, also: tuple[SecondLink, ...] = ()
+) -> bool:
     """Pump until the vehicle has been in flight (in_flight) for hold_s; False when the runner
-    exited first or timeout_s passed."""
+    exited first or timeout_s passed. The links in `also` are pumped too."""
     since: float | None = None
     end = time.monotonic() + timeout_s
     height = 0.75 * TAKEOFF_HEIGHT_M[kind]
     while time.monotonic() < end and run.poll() is None:
         link.pump(0.05)
+        for other in also:
+            other.pump(0.0)
         if in_flight(link, kind, height):
             since = since or time.monotonic()
             if time.monotonic() - since >= hold_s:

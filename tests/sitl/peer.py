@@ -34,6 +34,7 @@ PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "L
 PX4_SET = {"AUTO.LOITER": (4, 3), "AUTO.LAND": (4, 6), "AUTO.RTL": (4, 5), "POSCTL": (3, 0), "OFFBOARD": (6, 0)}
 AP_MODES = {v: k for k, v in mavutil.mode_mapping_acm.items()}  # ArduCopter: 4 GUIDED, 5 LOITER, 9 LAND, ...
 AP_MODES[20] = "GUIDED_NOGPS"
+AP_NUMBERS = {name: number for number, name in mavutil.mode_mapping_acm.items()} | {"GUIDED_NOGPS": 20}
 
 
 def mode_name(kind: str, hb) -> str:
@@ -109,22 +110,24 @@ class SecondLink:
             self._last_hb_sent = now
             self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
 
-    def pump(self, timeout_s: float = 0.05):
-        """Read what has arrived (waiting up to timeout_s for the first message); record it.
-        Returns the messages of our vehicle that were read."""
+    def pump(self, timeout_s: float = 0.05, most: int = 5000):
+        """Read everything that has arrived (waiting up to timeout_s for the first message);
+        record it. Returns the messages of our vehicle that were read. (pymavlink's recv_match
+        with a timeout of 0 returns before reading: the reads after the first are non-blocking
+        without a timeout.)"""
         self.heartbeat_out()
         out = []
-        end = time.monotonic() + timeout_s
-        while True:
-            left = end - time.monotonic()
-            msg = self.conn.recv_match(blocking=left > 0, timeout=max(left, 0.0))
+        wait = timeout_s > 0
+        for _ in range(most):
+            msg = self.conn.recv_match(blocking=True, timeout=timeout_s) if wait else self.conn.recv_match()
+            wait = False
             if msg is None:
-                return out
+                break
             if msg.get_srcSystem() != self.sysid or msg.get_type() == "BAD_DATA":
                 continue
             self._record(msg)
             out.append(msg)
-            end = time.monotonic()  # after the first, only what is already there
+        return out
 
     def _record(self, msg) -> None:
         now, kind = time.monotonic(), msg.get_type()
@@ -202,7 +205,7 @@ class SecondLink:
             return self.command(
                 M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, timeout_s=timeout_s
             )
-        number = mavutil.mode_mapping_acm[name] if name in mavutil.mode_mapping_acm else {"GUIDED_NOGPS": 20}[name]
+        number = AP_NUMBERS[name]
         return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number, timeout_s=timeout_s)
 
     def param_msg(self, name: str, timeout_s: float = 3.0, tries: int = 3):

@@ -51,9 +51,7 @@ def test_gcs_forward_watches_and_takes_over(sitl, kind):
     sitl.links.append(gcs)
     run = sitl.run(fly_args(ap, "--preset", "hover", "--gcs", f"udpout:{LOOPBACK}:{port}"))
     gcs.open(timeout_s=90)  # the runner forwards once it has connected
-    assert wait_in_flight(watch, run, kind, hold_s=4.0, timeout_s=120), f"never in flight: {run.describe()}"
-    for _ in range(int(1 / 0.05)):
-        gcs.pump(0.05)
+    assert wait_in_flight(watch, run, kind, 4.0, 120, also=(gcs,)), f"never in flight: {run.describe()}"
     assert gcs.counts.get("HEARTBEAT", 0) > 0 and gcs.counts.get("ATTITUDE_QUATERNION", 0) > 0, gcs.counts
 
     t_switch = time.monotonic()

@@ -26,12 +26,19 @@ KEY = bytes.fromhex(KEY_HEX)
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps: 10 us units since 2015-01-01 UTC
 
 
+def signed(msg) -> bool:
+    """Does the frame carry a signature (MAVLink 2, incompat flag 1)? (pymavlink's `_signed` is
+    True only for a signature it checked against its own key.)"""
+    buf = msg.get_msgbuf()
+    return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
+
+
 def test_signed_flight_ardupilot(sitl):
     ap = sitl.start("ardupilot")
     setup = sitl.link(ap)  # SERIAL1, unsigned
     stamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
     setup.conn.mav.setup_signing_send(ap.sysid, 1, KEY, stamp)
-    signed_hb = setup.recv("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1 and m._signed)
+    signed_hb = setup.recv("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1 and signed(m))
     assert signed_hb is not None, "ArduPilot does not sign its frames after SETUP_SIGNING"
     assert setup.param("FRAME_CLASS", timeout_s=3) is None, "ArduPilot answered an unsigned request on SERIAL1"
     setup.close()
@@ -54,7 +61,7 @@ def test_px4_has_no_signing(sitl):
     assert link.param("MAV_SIGN_CFG") is None, "this PX4 has MAV_SIGN_CFG: give it a signed-flight test"
     link.conn.mav.setup_signing_send(ap.sysid, 1, KEY, int((time.time() - SIGNING_EPOCH_S) * 1e5))
     hb = link.recv("HEARTBEAT", 3, lambda m: m.get_srcComponent() == 1)
-    assert hb is not None and not hb._signed, "PX4 signs after SETUP_SIGNING: give it a signed-flight test"
+    assert hb is not None and not signed(hb), "PX4 signs after SETUP_SIGNING: give it a signed-flight test"
     run = sitl.run(fly_args(ap, "--preset", "hover", "--signing-key", KEY_HEX), timeout_s=90)
     run.wait(link)
     summary = run.summary

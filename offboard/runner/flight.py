@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 from offboard import frames
@@ -40,7 +40,7 @@ from offboard.runner.journal import Journal
 from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Fault
 from offboard.runner.phases import Phase
-from offboard.runner.plan import FlightPlan
+from offboard.runner.plan import FlightPlan, from_where_it_is
 from offboard.runner.settings import RunnerSettings
 from offboard.thrust_model import ThrustModel
 
@@ -225,6 +225,12 @@ class FlightControl:
         """What streams before the flight (the producer's: see AttitudeProducer, baseline)."""
         return self.producer.safe_setpoint(state, self.plan)
 
+    def from_where_it_is(self, state: VehicleState) -> None:
+        """The plan's transfer made again from the vehicle's position (after the autopilot's own
+        take-off: plan.from_where_it_is), before start()."""
+        self.plan = from_where_it_is(self.cfg, self.s, self.plan, state.pos_enu_m, state.yaw_enu_rad)
+        self.journal.info["start_scenario_enu_m"] = list(self.plan.start_scenario_enu_m)
+
     def start(self, state: VehicleState) -> tuple[Phase, str]:
         """Start (or restart) the flight clock on this state: the first flying phase and its log line."""
         self.t0_s = state.t_vehicle_s
@@ -330,8 +336,11 @@ class FlightControl:
         else:
             t0, reference, params = 0.0, transfer.reference, transfer.params
 
+        yaw_offset = self.plan.yaw_offset_rad
+
         def reference_at(t_s: float) -> ReferenceSample:
-            return reference.sample(t_s - t0)
+            r = reference.sample(t_s - t0)
+            return r if yaw_offset == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + yaw_offset)
 
         return reference_at(tf), params, reference_at
 

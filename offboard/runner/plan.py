@@ -85,11 +85,21 @@ class FlightPlan:
     prestream: bool  # False when the autopilot already applies setpoints in its current mode
     refusal: str | None  # why this vehicle must not be flown as it is, or None
     takeoff_alt_m: float = 0.0  # NAV_TAKEOFF's altitude above the take-off point (the initial height)
+    yaw_offset_rad: float = 0.0  # added to every reference yaw: what in-flight estimator resets moved it by
 
     @property
     def start_error_m(self) -> float:
         """How far the vehicle is from the scenario's initial position."""
         return math.dist(self.start_scenario_enu_m, self.initial_enu_m)
+
+    def shifted(self, delta_enu_m: Vec3, delta_yaw_rad: float) -> FlightPlan:
+        """The plan moved with the estimate at an estimator reset in flight, as PX4's own flight
+        tasks move their setpoints by the reset's delta: the origin (so the reference and the
+        bounds, which are relative to it) by delta_enu_m, the reference's yaw by delta_yaw_rad.
+        The vehicle's state relative to the plan is then what it was before the reset."""
+        o, d = self.origin_enu_m, delta_enu_m
+        yaw = frames.wrap_pi(self.yaw_offset_rad + delta_yaw_rad)
+        return replace(self, origin_enu_m=(o[0] + d[0], o[1] + d[1], o[2] + d[2]), yaw_offset_rad=yaw)
 
     def reanchored(self, pos_enu_m: Vec3) -> FlightPlan:
         """The plan with the origin moved so that `pos_enu_m` is the scenario's initial position."""
@@ -122,6 +132,19 @@ def _transfer(cfg: Config, s: RunnerSettings, params: OuterParams, start: Vec3, 
     yaw1 = yaw0 + frames.wrap_pi(cfg.initial_yaw_enu_rad - yaw0)
     ref = Blend(Hover(start, yaw0), Hover(init, yaw1), 0.0, duration)
     return Transfer(duration, ref, replace(params, bounds=bounds))
+
+
+def from_where_it_is(
+    cfg: Config, s: RunnerSettings, plan: FlightPlan, pos_enu_m: Vec3, yaw_enu_rad: float
+) -> FlightPlan:
+    """The plan with its transfer made again from the vehicle's position now, the origin kept: after
+    the autopilot's own take-off the flight starts from where the vehicle is, not from the ground
+    point (a reference starting below the vehicle would pull it down), and the take-off point stays
+    the scenario's origin. Always a transfer (at least MIN_TRANSFER_S) and the settle: the vehicle
+    is still moving a little when its take-off ends."""
+    o = plan.origin_enu_m
+    start = (pos_enu_m[0] - o[0], pos_enu_m[1] - o[1], pos_enu_m[2] - o[2])
+    return replace(plan, start_scenario_enu_m=start, transfer=_transfer(cfg, s, plan.params, start, yaw_enu_rad))
 
 
 def engage_steps(ap: Autopilot, armed: bool, custom_mode: int, landed: bool = False) -> tuple[EngageStep, ...]:

@@ -26,8 +26,8 @@ def assert_completed(run, summary) -> None:
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_cold_boot_default_preset(sitl, kind):
-    """The runner started at the same moment as the autopilot, the config's default preset
-    (PX4: figure-eight; ArduPilot: circle): it waits for the vehicle and completes."""
+    """The runner started at the same moment as the autopilot, with the config's default preset:
+    it waits for the vehicle to be ready, takes off, flies and completes without a failsafe."""
     ap = sitl.start(kind, wait=False)
     run = sitl.run(fly_args(ap))
     run.wait()

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sitl.autopilots import LOOPBACK, Autopilot
-from sitl.peer import SecondLink
+from sitl.peer import M, SecondLink
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFBOARD_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
@@ -186,7 +186,16 @@ class Descent:
     final_height_m: float
     final_mode: str | None
     final_armed: bool | None
+    final_landed_state: int | None  # EXTENDED_SYS_STATE.landed_state (1 on the ground, 2 in the air)
     modes: list[str] = field(default_factory=list)
+    armed_modes: list[str] = field(default_factory=list)  # the modes while armed
+    texts: list[str] = field(default_factory=list)  # the vehicle's STATUSTEXTs
+
+    @property
+    def landed(self) -> bool:
+        """Disarmed, and on the ground by its own land detector when it reports one (the height
+        is no test: PX4 SIH's estimate of it wanders by half a metre)."""
+        return self.final_armed is False and self.final_landed_state in (None, M.MAV_LANDED_STATE_ON_GROUND)
 
 
 def after(link: SecondLink, since: float) -> Descent:
@@ -198,7 +207,10 @@ def after(link: SecondLink, since: float) -> Descent:
         final_height_m=(pos[-1].z_up_m - ground) if pos else float("nan"),
         final_mode=link.mode,
         final_armed=link.armed,
+        final_landed_state=link.landed_states[-1][1] if link.landed_states else None,
         modes=link.modes_seen(since),
+        armed_modes=link.modes_seen(since, armed_only=True),
+        texts=[text for t, text in link.texts if t >= since],
     )
 
 

@@ -75,6 +75,7 @@ class SecondLink:
     texts: list[tuple[float, str]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
     last: dict = field(default_factory=dict)  # the newest message of each type
+    landed_states: list[tuple[float, int]] = field(default_factory=list)  # EXTENDED_SYS_STATE.landed_state
     conn: object = None
     _last_hb_sent: float = 0.0
 
@@ -92,6 +93,7 @@ class SecondLink:
         if self.kind == "ardupilot" and not self.url.startswith("udpin"):
             # ArduPilot streams nothing but HEARTBEAT until asked; its rates are this link's own
             self.stream(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0)
+            self.stream(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)
         return self
 
     def close(self) -> None:
@@ -138,6 +140,8 @@ class SecondLink:
             self.positions.append(Sample(now, -msg.z, -msg.vz, msg.y, msg.x))
         elif kind == "STATUSTEXT":
             self.texts.append((now, msg.text))
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_states.append((now, msg.landed_state))
         self.last[kind] = msg
 
     def wait(self, cond: Callable[[], object], timeout_s: float, tick: Callable[[], None] | None = None):
@@ -178,9 +182,13 @@ class SecondLink:
     def armed(self) -> bool | None:
         return self.beats[-1].armed if self.beats else None
 
-    def modes_seen(self, since: float = 0.0) -> list[str]:
+    def modes_seen(self, since: float = 0.0, armed_only: bool = False) -> list[str]:
+        """The modes the heartbeats showed from `since` on, each change once (armed_only: while
+        armed; PX4 shows the mode it was asked for again once a failsafe has disarmed it)."""
         out: list[str] = []
         for b in self.beats:
+            if armed_only and not b.armed:
+                continue
             if b.t >= since and (not out or out[-1] != b.mode):
                 out.append(b.mode)
         return out

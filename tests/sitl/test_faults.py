@@ -32,15 +32,15 @@ MAX_DESCENT_M_S = 2.0  # faster than any landing: a fall
 
 def assert_autopilot_took_over(link, kind: str, t_fault: float) -> None:
     seen = after(link, t_fault)
-    print(f"{kind} after the fault: modes {seen.modes}, {seen}")
+    print(f"{kind} after the fault: {seen}")
     assert seen.fastest_descent_m_s < MAX_DESCENT_M_S, f"fell: {seen}"
-    landed = seen.final_armed is False and seen.final_height_m < 0.5
-    assert landed or seen.lowest_height_m > 0.5, f"neither in the air nor landed: {seen}"
+    assert seen.landed or (seen.final_armed and seen.lowest_height_m > 0.5), f"neither in the air nor landed: {seen}"
     if kind == "px4":
         left = [b for b in link.beats if b.t >= t_fault and b.mode != OFFBOARD_MODE[kind]]
         assert left, f"PX4 stayed in OFFBOARD: {seen.modes}"
         assert left[0].t - t_fault < PX4_TAKEOVER_S, f"PX4 left OFFBOARD {left[0].t - t_fault:.1f} s after the fault"
-        assert seen.final_mode in PX4_OWN_MODES, seen.modes
+        own = seen.armed_modes[1:]  # after OFFBOARD, while armed
+        assert own and all(m in PX4_OWN_MODES for m in own), f"PX4's modes after the fault: {seen.armed_modes}"
     else:
         # ArduPilot's loss action keeps GUIDED_NOGPS: level, climb rate zero (GUID_TIMEOUT, 3 s)
         assert seen.final_armed is True and seen.final_mode == OFFBOARD_MODE[kind], seen

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import math
 import os
 import signal
 import socket
@@ -39,7 +40,9 @@ HOW_TO_BUILD = (
 KINDS = ("px4", "ardupilot")
 NAMES = {"px4": "PX4 SITL", "ardupilot": "ArduCopter SITL"}
 LOOPBACK = "127.0.0.1"
-AP_HOME = "-35.363261,149.165230,584,353"  # CMAC, sim_vehicle.py's default
+AP_HOME = (-35.363261, 149.165230, 584.0, 353.0)  # CMAC, sim_vehicle.py's default: lat, lon deg, alt m, heading deg
+PX4_HOME = (47.397742, 8.545594)  # SIH's default (SIH_LOC_LAT0 / LON0), deg
+EARTH_RADIUS_M = 6378137.0
 # Instance 0 last: it is the one a user's own SITL (and every tutorial) takes by default.
 INSTANCE_ORDER = (1, 2, 3, 4, 5, 6, 7, 8, 9, 0)
 PX4_READY = "Ready for takeoff"
@@ -261,7 +264,13 @@ class Autopilot:
         return f"{NAMES[self.kind]} #{self.instance} (sysid {self.sysid}, pid {self.proc.pid}) in {self.workdir}"
 
 
-def _spawn(kind: str, n: int, workdir: Path, env_extra: dict[str, str] | None) -> Autopilot:
+def east_of(lat_deg: float, lon_deg: float, east_m: float) -> float:
+    """The longitude east_m east of (lat, lon), deg (a fleet's homes laid out east-west: PX4 SIH keeps
+    its home latitude as a float32, 0.42 m steps at 47 deg N; the longitude's are 0.07 m)."""
+    return lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat_deg))))
+
+
+def _spawn(kind: str, n: int, workdir: Path, env_extra: dict[str, str] | None, home_east_m: float = 0.0) -> Autopilot:
     exe = binary(kind)
     if exe is None:
         raise SitlError(missing(kind) or kind)
@@ -270,6 +279,9 @@ def _spawn(kind: str, n: int, workdir: Path, env_extra: dict[str, str] | None) -
     env = dict(os.environ)
     if kind == "px4":
         env.update(PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim", PX4_SIM_MODEL="sihsim_quadx")
+        if home_east_m:
+            lat, lon = PX4_HOME
+            env.update(PX4_HOME_LAT=f"{lat:.9f}", PX4_HOME_LON=f"{east_of(lat, lon, home_east_m):.9f}")
         build = exe.parent.parent
         argv = [str(exe), "-d", "-i", str(n), "-w", str(workdir), str(build / "etc")]
         ports = px4_ports(n)
@@ -280,7 +292,9 @@ def _spawn(kind: str, n: int, workdir: Path, env_extra: dict[str, str] | None) -
         # ArduPilot exits when its parent dies (SITL_State checks getppid's PID): the parent is
         # this process, which lives as long as the test, and no simulator outlives it.
         argv = [str(exe), "-I", str(n), "--sysid", str(n + 1), "--model", "+", "--speedup", "1", "--wipe"]
-        argv += ["--home", AP_HOME, "--defaults", str(root / AP_DEFAULTS)]
+        lat, lon, alt, hdg = AP_HOME
+        home = f"{lat:.9f},{east_of(lat, lon, home_east_m):.9f},{alt:g},{hdg:g}"
+        argv += ["--home", home, "--defaults", str(root / AP_DEFAULTS)]
         argv += ["--serial0", f"tcp:{ports['serial0']}", "--serial1", f"tcp:{ports['serial1']}"]
         argv += ["--serial2", f"tcp:{ports['serial2']}"]
     env.update(env_extra or {})
@@ -322,16 +336,21 @@ def _wait_ready(ap: Autopilot, timeout_s: float) -> None:
 
 
 def start(
-    kind: str, workdir: Path, wait: bool = True, ready_timeout_s: float = 60.0, env: dict[str, str] | None = None
+    kind: str,
+    workdir: Path,
+    wait: bool = True,
+    ready_timeout_s: float = 60.0,
+    env: dict[str, str] | None = None,
+    home_east_m: float = 0.0,
 ) -> Autopilot:
     """A fresh instance of `kind` in `workdir` (made fresh), on the first free instance number.
     wait=False returns as soon as the process runs (a cold boot: the client starts with it);
-    `wait_ready(ap)` waits later. A start that loses a race for its ports is retried once on
-    the next free instance."""
+    `wait_ready(ap)` waits later. home_east_m: its home that far east of the default one (a
+    fleet). A start that loses a race for its ports is retried once on the next free instance."""
     last: Exception | None = None
     for _attempt in range(3):
         n = reserve_instance(kind)
-        ap = _spawn(kind, n, workdir / f"{kind}-{n}", env)
+        ap = _spawn(kind, n, workdir / f"{kind}-{n}", env, home_east_m)
         if not wait:
             return ap
         try:

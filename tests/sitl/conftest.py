@@ -27,11 +27,13 @@ class Sitl:
         self.links: list[SecondLink] = []
         self.closers: list = []
 
-    def start(self, kind: str, wait: bool = True, env: dict[str, str] | None = None) -> Autopilot:
+    def start(
+        self, kind: str, wait: bool = True, env: dict[str, str] | None = None, home_east_m: float = 0.0
+    ) -> Autopilot:
         why = autopilots.missing(kind)
         if why:
             pytest.skip(why)
-        ap = autopilots.start(kind, self.tmp, wait=wait, env=env)
+        ap = autopilots.start(kind, self.tmp, wait=wait, env=env, home_east_m=home_east_m)
         self.autopilots.append(ap)
         autopilots.say(f"started {ap.describe()}")
         return ap

@@ -1,6 +1,8 @@
 """`offboard fleet` on two real SITL instances at once (distinct instance numbers and system ids),
 started on the ground: each takes off from its own take-off point to its place in the formation,
-3 m apart, holds it, and lands. The config is the shipped one with a small [fleet] table."""
+3 m apart, holds it, and lands. The config is the shipped one with a small [fleet] table. Each
+simulator's home is at the vehicle's place (east-west: the fleet checks the take-off points'
+global positions against the formation before arming)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(300)]
 
 FLEET = """
 [fleet]                         # two vehicles 3 m apart (east-west), heights above their take-off points
-offsets_m = [[0.0, -1.5, 0.0], [0.0, 1.5, 0.0]]
+offsets_m = [[-1.5, 0.0, 0.0], [1.5, 0.0, 0.0]]
 time_offsets_s = [0.0, 0.0]
 min_separation_m = 0.5
 margin_m = 0.05
@@ -26,7 +28,7 @@ approach_accel_max_m_s2 = 0.5
 @pytest.mark.parametrize("kind", ["px4", "ardupilot"])
 def test_fleet_of_two(sitl, kind):
     a = sitl.start(kind)
-    b = sitl.start(kind)
+    b = sitl.start(kind, home_east_m=3.0)
     assert a.instance != b.instance and a.sysid != b.sysid
     config = config_with(a.config, FLEET, sitl.tmp / "fleet-sitl.toml")
     args = ["fleet", "--connect", a.connect, "--connect", b.connect, "--config", str(config), "--preset", "hover"]

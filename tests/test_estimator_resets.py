@@ -22,6 +22,7 @@ from offboard.link.link import Link
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from offboard.runner.journal import Journal
 from offboard.runner.outcome import Fault
+from offboard.runner.phases import Phase
 from offboard.runner.plan import VehicleAtStart, make_plan
 from offboard.runner.readiness import Anchoring
 from sim.vehicle_process import SimVehicle
@@ -116,3 +117,19 @@ def test_without_the_take_off_reset_the_simulated_px4_reports_none():
         result = fly(cfg, v.connect, duration_s=1.0)
     assert result.outcome is Outcome.COMPLETED, result.reason
     assert "estimator_resets" not in result.info
+
+
+def test_two_resets_seen_in_one_cycle_move_the_plan_by_both():
+    cfg = config.load(PX4_SIH)
+    at_start = VehicleAtStart((0.0, 0.0, 0.0), math.pi / 2, armed=False, custom_mode=0, landed_state=1)
+    plan = make_plan(cfg, RunnerSettings.from_config(cfg), PX4, at_start)
+    first = Reset(0.0, "ODOMETRY.reset_counter 1 -> 2", (0.01, 0.0, 0.0), 0.1)
+    second = Reset(0.0, "ODOMETRY.reset_counter 2 -> 3", (0.0, 0.02, 0.0), -0.05)
+    a = anchoring(cfg, at_start, [first, second])
+    in_air = SimpleNamespace(landed_state=2)  # MAV_LANDED_STATE_IN_AIR
+    a.link.telemetry = SimpleNamespace(status=in_air)  # type: ignore[attr-defined]
+    moved, fault = a.check(Phase.SCENARIO, None, True, Journal(time.monotonic), plan)  # type: ignore[arg-type]
+    assert fault is None and moved is not None
+    o = plan.origin_enu_m
+    assert moved.origin_enu_m == pytest.approx((o[0] + 0.01, o[1] + 0.02, o[2]))
+    assert moved.yaw_offset_rad == pytest.approx(0.05)

@@ -120,11 +120,18 @@ class Anchoring:
         self, phase: Phase, state: VehicleState, arm_confirmed: bool, journal: Journal, plan: FlightPlan
     ) -> tuple[FlightPlan | None, FaultFound | None]:
         resets = self.link.health.resets
-        new_reset = resets[-1] if len(resets) > self.resets_seen else None
+        new = resets[self.resets_seen :]
+        new_reset = new[-1] if new else None
         self.resets_seen = len(resets)
         grounded = self.at_start.landed and on_ground(self.link)
-        if new_reset is not None and not grounded and phase in FLYING:
-            return self.follow(new_reset, plan, journal)
+        if new and not grounded and phase in FLYING:  # each in turn: two in one cycle move the plan twice
+            moved: FlightPlan | None = plan
+            for reset in new:
+                moved, found = self.follow(reset, plan, journal)
+                if found is not None or moved is None:
+                    return None, found
+                plan = moved
+            return moved, None
         if new_reset is not None and not grounded:  # airborne, not engaged: the start re-anchors
             journal.log("plan", f"estimator reset before engaging: {new_reset.detail}")
         why = None

@@ -25,6 +25,7 @@ The method (that of the recorded flights' README):
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -140,29 +141,63 @@ class FlightTable:
     pos_enu_m: np.ndarray
     ref_enu_m: np.ndarray
     truth_enu_m: np.ndarray | None = None  # the runner's own truth columns, when it recorded them
+    cut: RecordCut | None = None  # the file ended mid-line (a killed process, a full disk)
+
+
+@dataclass(frozen=True)
+class RecordCut:
+    """Where a flight.csv was cut: what a SIGKILL or a full disk leaves (a last line without its
+    end, or the zeros a crash leaves past the data). Only the complete rows before it are read."""
+
+    at_byte: int  # the offset of the first byte not read
+    rows_read: int  # the complete data rows before it (every phase)
+    why: str
+
+    def text(self) -> str:
+        return f"{self.why} at byte {self.at_byte}: read the {self.rows_read} complete rows before it"
 
 
 NEEDED = ("t", "t_vehicle", "x", "y", "z", "x_d", "y_d", "z_d")
 TRUTH_COLUMNS = ("x_true", "y_true", "z_true")
 
 
+def _complete_part(raw: bytes) -> tuple[bytes, str]:
+    """(the bytes up to the end of the last complete line, why the rest was not read or "")."""
+    why = ""
+    nul = raw.find(b"\0")
+    if nul >= 0:  # a crash can leave the file's last blocks as zeros
+        raw, why = raw[:nul], "NUL bytes (not text)"
+    if raw and not raw.endswith(b"\n"):
+        raw, why = raw[: raw.rfind(b"\n") + 1], why or "cut mid-line"
+    return raw, why
+
+
 def read_flight_csv(path: str | Path) -> FlightTable:
-    """The scenario rows of a flight.csv (the runner's, or a native flight's shorter one)."""
+    """The scenario rows of a flight.csv (the runner's, or a native flight's shorter one). A file
+    cut mid-line is read up to its last complete line (`FlightTable.cut` says where); anything
+    else that is not a flight record is an AnalysisError naming the row."""
     path = Path(path)
     if not path.is_file():
         raise AnalysisError(f"{path}: no such file")
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in NEEDED if c not in (reader.fieldnames or ())]
-        if missing:
-            raise AnalysisError(f"{path}: not a flight record (no column {', '.join(missing)})")
-        rows = [r for r in reader if "phase" not in r or int(float(r["phase"])) == SCENARIO_PHASE]
-        has_truth = all(c in (reader.fieldnames or ()) for c in TRUTH_COLUMNS)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise AnalysisError(f"{path}: cannot read it: {exc.strerror or exc}") from None
+    part, why = _complete_part(raw)
+    try:
+        text = part.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise AnalysisError(f"{path}: not a flight record (not UTF-8 text at byte {exc.start})") from None
+    try:
+        header, rows, read = _scenario_rows(path, text)
+    except csv.Error as exc:
+        raise AnalysisError(f"{path}: not a flight record (not a CSV table: {exc})") from None
     if not rows:
-        raise AnalysisError(f"{path}: no scenario rows")
+        raise AnalysisError(f"{path}: no scenario rows" + (f" ({why} at byte {len(part)})" if why else ""))
+    col = {name: i for i, name in enumerate(header)}
 
     def cols(names) -> np.ndarray:
-        return np.array([[float(r[c]) for c in names] for r in rows], dtype=float)
+        return np.array([[values[col[c]] for c in names] for values in rows], dtype=float).reshape(-1, len(names))
 
     return FlightTable(
         path,
@@ -170,8 +205,36 @@ def read_flight_csv(path: str | Path) -> FlightTable:
         t_vehicle_s=cols(("t_vehicle",))[:, 0],
         pos_enu_m=cols(("x", "y", "z")),
         ref_enu_m=cols(("x_d", "y_d", "z_d")),
-        truth_enu_m=cols(TRUTH_COLUMNS) if has_truth else None,
+        truth_enu_m=cols(TRUTH_COLUMNS) if all(c in col for c in TRUTH_COLUMNS) else None,
+        cut=RecordCut(len(part), read, why) if why else None,
     )
+
+
+def _scenario_rows(path: Path, text: str) -> tuple[list[str], list[list[float]], int]:
+    """(header, the scenario rows' values as floats (the needed columns; others NaN), data rows read)."""
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, [])
+    missing = [c for c in NEEDED if c not in header]
+    if missing:
+        raise AnalysisError(f"{path}: not a flight record (no column {', '.join(missing)})")
+    wanted = [header.index(c) for c in (*NEEDED, *TRUTH_COLUMNS) if c in header]
+    phase = header.index("phase") if "phase" in header else None
+    rows, read = [], 0
+    for line, fields in enumerate(reader, start=2):
+        if not fields:  # a blank line
+            continue
+        if len(fields) != len(header):
+            raise AnalysisError(f"{path}: line {line}: {len(fields)} fields for {len(header)} columns")
+        read += 1
+        values = [math.nan] * len(header)
+        for i in wanted if phase is None else [phase, *wanted]:
+            try:
+                values[i] = float(fields[i])
+            except ValueError:
+                raise AnalysisError(f"{path}: line {line}: {header[i]} = {fields[i]!r:.30} is not a number") from None
+        if phase is None or values[phase] == SCENARIO_PHASE:
+            rows.append(values)
+    return header, rows, read
 
 
 def _interp3(t_query: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -296,4 +359,7 @@ def analyze_inputs(target: str | Path, second_link: str | Path | None = None) ->
         if link.truth_type is not None:
             links.append(link)
             break
-    return analyze(table, links[0] if links else None)
+    out = analyze(table, links[0] if links else None)
+    if table.cut is not None:
+        out["record_cut"] = {"at_byte": table.cut.at_byte, "rows_read": table.cut.rows_read, "why": table.cut.why}
+    return out

@@ -16,31 +16,34 @@ import math
 from pathlib import Path
 
 from offboard.control.barrier import PositionBounds
+from offboard.output_paths import atomic_path, save_figure
 from offboard.record import Record
 
 FLEET_CSV, SEPARATION_CSV, FLEET_PNG = "fleet.csv", "separation.csv", "fleet.png"
 
 
-def write_fleet_csv(records: list[Record], path: Path) -> None:
+def write_fleet_csv(records: list[Record], path: Path) -> Path:
     """The vehicles' records in one file, the `vehicle` column first."""
-    with open(path, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         columns = records[0].columns if records else ()
         w.writerow(("vehicle", *columns))
         for i, rec in enumerate(records):
             for row in rec.rows:
                 w.writerow((i, *(f"{x:.6g}" if isinstance(x, float) else x for x in row)))
+    return path
 
 
 Sample = tuple[float, int, float, float]  # fleet seconds, vehicle, distance to the nearest peer, scenario s
 
 
-def write_separation_csv(samples: list[Sample], path: Path) -> None:
-    with open(path, "w", newline="") as fh:
+def write_separation_csv(samples: list[Sample], path: Path) -> Path:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(("t_s", "vehicle", "min_distance_m", "t_scenario_s"))
         for t, i, d, ts in samples:
             w.writerow((f"{t:.4f}", i, f"{d:.5f}" if math.isfinite(d) else "nan", f"{ts:.4f}"))
+    return path
 
 
 def separation_summary(samples: list[Sample], d_min_m: float) -> dict:
@@ -128,7 +131,4 @@ def fleet_figure(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from offboard.config import Config
+from offboard.output_paths import os_reason, shown, write_atomic
 from offboard.record import Record
 from offboard.runner.cycle import FLIGHT_COLUMNS, CycleRecord
 from offboard.runner.outcome import DIVERGED, FaultReport, FlightResult, Outcome
@@ -174,20 +175,8 @@ def write_records(
         "csv": str(out_dir / CSV),
         "summary": str(out_dir / SUMMARY),
     }
-    plot_paths: list[str] = []
-    if plots and len(scn) > 1:
-        try:
-            from offboard.plots import write_plots
-
-            who = "" if settings.baseline.value == "none" else f" {settings.baseline.value} baseline"
-            title = f"[{cfg.preset}] {result.autopilot or ''}{who} {settings.pacing.value}".strip()
-            paths = write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title, corridor=cfg.corridor)
-            plot_paths = [str(p) for p in paths]
-        except ImportError:  # plots are optional (matplotlib missing)
-            plot_paths = []
-        except Exception as exc:  # a plotting bug must not lose the flight's records
-            print(f"offboard {command}: plots not written: {type(exc).__name__}: {exc}", file=sys.stderr)
-    files["plots"] = plot_paths
+    not_written: list[dict] = []  # what could not be written at the end (a full disk): file, reason
+    files["plots"] = _plots(result, cfg, settings, scn, out_dir, command, not_written) if plots else []
     fault = result.fault
     diverged = _diverged(result)
     summary = {
@@ -226,6 +215,8 @@ def write_records(
         "files": files,
         # the files whose logging stopped (a full disk): which, when (t_s since the runner's start), why
         "logging_lost": lost or None,
+        # the files that could not be written at the end (plots, this summary itself): file, reason
+        "not_written": not_written,
     }
     if extra:
         summary.update(extra)
@@ -233,14 +224,37 @@ def write_records(
     return summary
 
 
+def _plots(result, cfg: Config, settings: RunnerSettings, scn: Record, out_dir: Path, command: str, not_written):
+    """The scenario's figures under out_dir/plots (their paths); a failure (a full disk, a plotting
+    bug) is said on stderr and kept in not_written: it must not lose the flight's records."""
+    if len(scn) <= 1:
+        return []
+    try:
+        from offboard.plots import write_plots
+
+        who = "" if settings.baseline.value == "none" else f" {settings.baseline.value} baseline"
+        title = f"[{cfg.preset}] {result.autopilot or ''}{who} {settings.pacing.value}".strip()
+        paths = write_plots(scn, cfg.bounds, out_dir / PLOTS, title=title, corridor=cfg.corridor)
+        return [str(p) for p in paths]
+    except ImportError:  # plots are optional (matplotlib missing)
+        return []
+    except Exception as exc:
+        reason = _os_reason(exc) if isinstance(exc, OSError) else f"{type(exc).__name__}: {exc}"
+        print(f"offboard {command}: plots not written: {reason}", file=sys.stderr)
+        not_written.append({"file": str(out_dir / PLOTS), "reason": reason})
+        return []
+
+
 def _write_summary(summary: dict, path: Path, files: dict, command: str) -> None:
     """summary.json; when it cannot be written (a full disk), stderr says so and the summary is
     still returned (--json may be on another disk)."""
     try:
-        path.write_text(json.dumps(_jsonable(summary), indent=2))
+        write_atomic(path, json.dumps(_jsonable(summary), indent=2))
     except OSError as exc:
-        print(f"offboard {command}: {path} not written: {_os_reason(exc)}", file=sys.stderr)
+        reason = _os_reason(exc)
+        print(f"offboard {command}: {shown(path)} not written: {reason}", file=sys.stderr)
         files["summary"] = None
+        summary["not_written"].append({"file": str(path), "reason": reason})  # for --json, on another disk
 
 
 def _rewrite_csv(rec: Record, path: Path, t_s: float, command: str) -> list[dict]:
@@ -259,7 +273,7 @@ def _rewrite_csv(rec: Record, path: Path, t_s: float, command: str) -> list[dict
 
 
 def _os_reason(exc: OSError) -> str:
-    return exc.strerror.lower() if exc.strerror else str(exc)
+    return os_reason(exc)
 
 
 def truth_summary(scn: Record) -> dict | None:
@@ -282,9 +296,18 @@ def format_truth(t: dict | None) -> str:
 
 
 def write_json(summary: dict, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_jsonable(summary), indent=2))
+    """The summary as JSON into `path` (atomically: a failed write leaves no half file; an OSError
+    names `path`)."""
+    write_atomic(path, json.dumps(_jsonable(summary), indent=2))
+
+
+def records_lost(summary: dict | None) -> list[tuple[str, str]]:
+    """What a flight's records lack, (file, reason) a file: the logs that stopped and the files
+    not written at the end; [] when every one is whole."""
+    if summary is None:
+        return []
+    entries = [*(summary.get("logging_lost") or ()), *(summary.get("not_written") or ())]
+    return [(str(x["file"]), str(x["reason"])) for x in entries]
 
 
 def format_metrics(m: dict | None, reference: dict | None = None) -> str:

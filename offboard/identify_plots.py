@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from offboard.identify import ChannelFit
+from offboard.output_paths import save_figure
 
 ZOOM_S = 4.0
 
@@ -62,10 +63,7 @@ def write_channel_plot(trace: ChannelTrace, path: Path, title: str) -> Path:
     axes[1].set_xlabel("t [s] from the start of the fitted stretch")
     axes[0].set_title(f"{title}{trace.name}: {_describe(trace.fit)}", fontsize=9)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def degrees(x: np.ndarray) -> np.ndarray:

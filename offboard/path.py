@@ -106,6 +106,11 @@ class IllConditioned(PathError):
 
 
 INTERPOLATION_TOLERANCE_M = 1e-6  # the built curve must pass this close to every waypoint
+# untimed waypoints closer than this (and turning less than MIN_TURN_RAD) are one point repeated:
+# the curve itself is only held to INTERPOLATION_TOLERANCE_M, and a segment of 1e-300 m is timed
+# in 1e-300 s, whose powers overflow
+MIN_SPACING_M = INTERPOLATION_TOLERANCE_M
+MIN_TURN_RAD = 1e-6
 
 
 @dataclass(frozen=True)
@@ -163,11 +168,21 @@ def validate(w: Waypoints) -> None:
         return
     yaw = unwrapped_yaw_rad(w.yaw_deg)
     for i in range(1, n):
-        if np.array_equal(w.pos_enu_m[i], w.pos_enu_m[i - 1]) and yaw[i] == yaw[i - 1]:
+        apart_m = float(np.max(np.abs(w.pos_enu_m[i] - w.pos_enu_m[i - 1])))  # on the axis that moves most
+        turn_rad = abs(float(yaw[i] - yaw[i - 1]))
+        if apart_m == 0.0 and turn_rad == 0.0:
             raise RepeatedWaypoint(
                 w.source,
                 w.labels[i],
                 f"the same as {w.labels[i - 1]}: an untimed path cannot time a segment of zero length",
+            )
+        if apart_m < MIN_SPACING_M and turn_rad < MIN_TURN_RAD:
+            raise RepeatedWaypoint(
+                w.source,
+                w.labels[i],
+                f"{apart_m:.3g} m from {w.labels[i - 1]} (and {turn_rad:.3g} rad of yaw): within "
+                f"{1e6 * MIN_SPACING_M:g} um on every axis and {1e6 * MIN_TURN_RAD:g} urad, the same point to an "
+                "untimed path, which cannot time a segment of no length",
             )
 
 
@@ -614,7 +629,9 @@ def allocate_times(w: Waypoints, values: np.ndarray, limits: PathLimits, stop: b
     )
     first = _reference(w, np.concatenate([[0.0], np.cumsum(seg)]), values, stop)
     scales = _segment_scales(first, limits, samples_per_segment(len(seg), CHECK_SAMPLES, SAMPLE_BUDGET // 4))
-    seg = seg * (scales if stop else scales.max()) * (1.0 + TIME_MARGIN)
+    # never shorter than a timed segment may be: a tiny segment's own scale (stop) or a path whose
+    # limits are far from binding can be ~0 s, whose powers overflow; the checks see the result
+    seg = np.maximum(seg * (scales if stop else scales.max()) * (1.0 + TIME_MARGIN), MIN_TIMED_SEGMENT_S)
     times = np.concatenate([[0.0], np.cumsum(seg)])
     if times[-1] > MAX_PATH_S:
         raise LimitsUnmet(
@@ -668,8 +685,14 @@ def build(w: Waypoints, limits: PathLimits, vehicle: VehicleLimits | None = None
     otherwise."""
     validate(w)
     values = np.column_stack([np.asarray(w.pos_enu_m, dtype=float), unwrapped_yaw_rad(w.yaw_deg)])
-    times = np.asarray(w.t_s, dtype=float) if w.t_s is not None else allocate_times(w, values, limits, stop)
-    ref = _reference(w, times, values, stop)
+    try:
+        with np.errstate(over="raise", divide="raise", invalid="raise"):
+            times = np.asarray(w.t_s, dtype=float) if w.t_s is not None else allocate_times(w, values, limits, stop)
+            ref = _reference(w, times, values, stop)
+        if not np.all(np.isfinite(ref.coeffs)):
+            raise FloatingPointError("non-finite coefficients")
+    except (ArithmeticError, np.linalg.LinAlgError) as exc:  # a geometry the validation let through
+        raise IllConditioned(w.source, "", f"the spline cannot be computed ({type(exc).__name__}: {exc})") from None
     check_limits(ref, limits)
     if vehicle is not None:
         check_vehicle(ref, vehicle)

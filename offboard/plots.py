@@ -16,6 +16,7 @@ import numpy as np
 from offboard.control.barrier import PositionBounds
 from offboard.control.corridor import Corridor
 from offboard.metrics import walls_of
+from offboard.output_paths import save_figure
 
 _STYLES = ("-", "--", ":", "-.")
 
@@ -49,9 +50,7 @@ def _save(fig, axs, path):
         ax.grid(alpha=0.3)
     axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def _col(rec, name):
@@ -82,9 +81,7 @@ def _path3d(runs, bounds, path, title):
     ax.set_title(f"{title} 3-D path (bounds in red)".strip())
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def _axes(runs, bounds, path, title, corridor=None):

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from offboard.analysis import AnalysisError, analyze_inputs, nan_to_none
 from offboard.errors import UserError
+from offboard.output_paths import Outputs, check_output_file, shown, write_atomic
 
 
 def register(sub) -> None:
@@ -27,6 +29,11 @@ def register(sub) -> None:
         "--second-link", metavar="TLOG", help="the tlog that carries the truth (default: see above; one target only)"
     )
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    p.epilog = (
+        "a flight.csv cut mid-line (a killed process, a full disk) is analysed up to its last complete row, "
+        "with a warning saying where it was cut. exit codes: 0 done, 2 usage or an input that cannot be "
+        "analysed, 7 analysed but --json could not be written (a full disk)"
+    )
     p.set_defaults(func=run_analyze)
 
 
@@ -84,15 +91,29 @@ def format_side_by_side(targets: list[str], results: list[dict]) -> str:
 def run_analyze(args: argparse.Namespace) -> int:
     if len(args.target) > 1 and args.second_link:
         raise UserError("--second-link goes with one target only")
+    inputs = [*args.target, *(str(Path(t) / "flight.csv") for t in args.target), args.second_link]
+    check_output_file(args.json, "--json", inputs)  # before reading anything
     try:
         results = [analyze_inputs(t, args.second_link) for t in args.target]
     except AnalysisError as exc:
         raise UserError(str(exc)) from None
+    for r in results:
+        if "record_cut" in r:  # a killed process or a full disk: the complete rows are analysed
+            cut = r["record_cut"]
+            print(
+                f"offboard analyze: warning: {shown(r['record'])}: {cut['why']} at byte {cut['at_byte']}: "
+                f"read the {cut['rows_read']} complete rows before it",
+                file=sys.stderr,
+            )
     if len(results) == 1:
         print(format_table(results[0]))
     else:
         print(format_side_by_side(args.target, results))
     if args.json:
         out = results[0] if len(results) == 1 else [dict(r, target=t) for t, r in zip(args.target, results)]
-        Path(args.json).write_text(json.dumps(nan_to_none(out), indent=1) + "\n")
+        outputs = Outputs()
+        outputs.attempt(
+            "--json", args.json, lambda: write_atomic(args.json, json.dumps(nan_to_none(out), indent=1) + "\n")
+        )
+        outputs.check("the figures are above")
     return 0

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from offboard import config as config_mod
 from offboard.errors import UserError
+from offboard.output_paths import Outputs, check_output_dir
 from offboard.progress import Progress
 from offboard_cli import compare
 from sim.batch import ENGINES
@@ -20,6 +21,7 @@ from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
 from sim.campaign.sweep import OBJECTIVES
 
 DEFAULT_ENGINE = "auto" if "auto" in ENGINES else "reference"
+MAX_SEED = 2**63 - 1
 
 
 def register(sub) -> None:
@@ -52,6 +54,10 @@ def register(sub) -> None:
     p.add_argument("--out", metavar="DIR", default="runs/campaign", help="where the table, summary, plots go")
     p.add_argument("--table", choices=("auto", "parquet", "csv"), default="auto", help="auto: Parquet if pyarrow")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.epilog = (
+        "exit codes: 0 done, 1 the Dask cluster failed, 2 usage/config/output path, 7 flown but an output "
+        "could not be written (a full disk: each named on stderr; the report is still printed)"
+    )
     p.set_defaults(func=run_campaign_command)
 
 
@@ -91,10 +97,19 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
     return spec, opts
 
 
+def check_seed_and_out(args: argparse.Namespace) -> None:
+    """--seed within what numpy's SeedSequence and the table take, --out a directory where files
+    can be written (offboard.output_paths): refused (exit 2) before anything flies."""
+    if not 0 <= args.seed <= MAX_SEED:  # SeedSequence takes no negative; the table stores an int64
+        raise UserError(f"--seed {args.seed}: must be 0 to 2**63 - 1")
+    check_output_dir(args.out, "--out")
+
+
 def run_campaign_command(args: argparse.Namespace) -> int:
     from sim.campaign.outputs import OutputOptions, write_outputs
 
     t0 = time.perf_counter()
+    check_seed_and_out(args)
     spec, opts = spec_from_args(args)
     label = f"campaign {spec.n} flights"
     with Progress(label) as bar:
@@ -106,6 +121,8 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             raise UserError(str(exc), code=1) from None
         bar.done(f"{result.timing_s['fly_s']:.1f} s on {result.ran_on}")
     out = OutputOptions(args.table, not args.no_plots, args.worst, args.objective)
-    text = write_outputs(result, Path(args.out), compare_options(), out, t0)
+    outputs = Outputs()
+    text = write_outputs(result, Path(args.out), compare_options(), out, t0, outputs)
     print(text)
+    outputs.check("the report is above")
     return 0

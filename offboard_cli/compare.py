@@ -12,6 +12,7 @@ from pathlib import Path
 from offboard import config as config_mod
 from offboard.control.outer_loop import Method
 from offboard.metrics import table2
+from offboard.output_paths import Outputs, atomic_path, check_output_dir, check_output_file, shown, write_atomic
 from offboard.progress import Progress
 from offboard_cli.fly import add_path_option, path_overrides
 
@@ -117,16 +118,19 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"offboard compare: warning: the barrier's margin does not hold: {cfg.margin_warning}", file=sys.stderr)
     methods = _methods(args.methods)
     impairment = parse_link(args.link)
+    check_outputs(args)  # before anything flies
     said: set[str] = set()  # each fallback reason once
     results = {method: _fly(cfg, method, impairment, args.engine, said) for method in methods}
 
+    outputs = Outputs()
     runs = {}
     for method, res in results.items():
         m = table2(res.record, cfg.bounds, diverged=res.diverged, corridor=cfg.corridor)
         record_path = None
         if args.record:
-            record_path = str(Path(args.record) / f"{cfg.preset}-{method.value}.csv")
-            res.record.write_csv(record_path)
+            path = Path(args.record) / f"{cfg.preset}-{method.value}.csv"
+            if outputs.attempt("--record", path, _write_csv, res.record, path):
+                record_path = str(path)
         runs[method.value] = {
             "diverged": res.diverged,
             "diverged_at_s": res.diverged_at_s,
@@ -139,23 +143,42 @@ def run_compare(args: argparse.Namespace) -> int:
     print(format_table(cfg, runs))
     if args.json:
         doc = {"config": cfg.path, "preset": cfg.preset, "runs": runs}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(_jsonable(doc), indent=2))
-        print(f"metrics: {args.json}")
-    if args.record:
-        print(f"records: {args.record}/")
+        if outputs.attempt("--json", args.json, lambda: write_atomic(args.json, json.dumps(_jsonable(doc), indent=2))):
+            print(f"metrics: {shown(args.json)}")
+    if args.record and any(r["record"] for r in runs.values()):
+        print(f"records: {shown(args.record)}/")
     if args.plots:
         from offboard.plots import write_plots
 
-        paths = write_plots(
-            {m.value: r.record for m, r in results.items()},
-            cfg.bounds,
+        paths = outputs.attempt(
+            "--plots",
             args.plots,
-            title=f"[{cfg.preset}]",
-            corridor=cfg.corridor,
+            lambda: write_plots(
+                {m.value: r.record for m, r in results.items()},
+                cfg.bounds,
+                args.plots,
+                title=f"[{cfg.preset}]",
+                corridor=cfg.corridor,
+            ),
         )
-        print(f"plots:   {args.plots}/ ({len(paths)} figures)")
+        if paths is not None:
+            print(f"plots:   {shown(args.plots)}/ ({len(paths)} figures)")
+    outputs.check("the table is above")
     return 0
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """--json, --record and --plots refused (exit 2) before anything flies when they cannot be
+    written (offboard.output_paths); --json may not overwrite the config or the path file."""
+    check_output_file(args.json, "--json", inputs=(args.config, getattr(args, "path", None)))
+    check_output_dir(args.record, "--record")
+    check_output_dir(args.plots, "--plots")
+
+
+def _write_csv(record, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        record.write_csv(tmp)
+    return path
 
 
 def _fly(cfg, method: Method, impairment, engine: str, said: set[str]):

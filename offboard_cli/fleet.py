@@ -11,7 +11,8 @@ vehicle's failsafes are the single vehicle's; a fault on any one (a failsafe, a 
 link, our own error) makes the others hold (Fault.FLEET). Records: per vehicle in
 LOG_DIR/vehicle-<i>/ (flight.tlog, flight.csv, summary.json, plots), and for the fleet
 LOG_DIR/fleet.csv, separation.csv, fleet.json and fleet.png. Exit code: 0 when every vehicle
-flew its scenario, else the first failing vehicle's (130 / 143 on SIGINT / SIGTERM).
+flew its scenario, else the first failing vehicle's (130 / 143 on SIGINT / SIGTERM); 7 when every
+vehicle flew but a record could not be written (a full disk: each named on stderr).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import check_before_flying, positive
+from offboard.output_paths import Outputs
+from offboard_cli.fly import check_before_flying, positive, records_outputs
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -130,6 +132,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     report_fleet(flown)
     if flown.exit_code != 0:
         raise UserError(flown.reason, flown.exit_code)
+    flown.outputs.check("flown as planned", "records incomplete")
     return 0
 
 
@@ -163,6 +166,7 @@ class Flown:
     exit_code: int = 0
     reason: str = "every vehicle flew its scenario"
     errors: list[str] = field(default_factory=list)
+    outputs: Outputs = field(default_factory=Outputs)  # the records that could not be written
 
 
 def fly_fleet(
@@ -203,7 +207,7 @@ def fly_fleet(
     flown.errors = errors
     _outcome(flown, signal_name)
     flown.summary.update(exit_code=flown.exit_code, reason=flown.reason, errors=errors)
-    _write_json(flown.summary, log_dir / "fleet.json", json_path)
+    _write_json(flown, log_dir / "fleet.json", json_path)
     return flown
 
 
@@ -289,25 +293,37 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
     from offboard.flight_log import metrics_of, write_records
 
     vehicles, scenario_records = [], []
+    outputs = Outputs()  # a full disk: each file not written named, the others still written
     for i, (cfg, s, res) in enumerate(zip(configs, settings, results)):
         if res is None:
             vehicles.append({"vehicle": i, "outcome": None})
             continue
         summary = write_records(res, cfg, s, log_dir / f"vehicle-{i}", command, plots=vehicle_plots)
+        outputs.failed += [f"vehicle {i}: {x}" for x in records_outputs(summary).failed]
         _m, _rec, scn = metrics_of(res, cfg)
         scenario_records.append(scn)
-        vehicles.append(_vehicle_summary(i, res, summary, scn, cfg))
+        vehicles.append(_vehicle_summary(i, res, summary, scn, cfg, log_dir / f"vehicle-{i}"))
     sep = separation_summary(board.samples, d_min_m)
     sep["aligned_min_m"] = aligned_min_distance(scenario_records)  # the records at equal scenario times
     sep["aligned_min_true_m"] = aligned_min_distance(scenario_records, "_true")  # a simulator's truth
-    write_separation_csv(board.samples, log_dir / SEPARATION_CSV)
-    files = {"separation_csv": str(log_dir / SEPARATION_CSV)}
+    sep_csv = outputs.attempt(
+        "--log-dir", log_dir / SEPARATION_CSV, lambda: write_separation_csv(board.samples, log_dir / SEPARATION_CSV)
+    )
+    files = {"separation_csv": sep_csv and str(sep_csv)}
     if scenario_records:
-        write_fleet_csv(scenario_records, log_dir / FLEET_CSV)
         done = [c for c, r in zip(configs, results) if r is not None]
         title = f"{len(configs)} vehicles [{configs[0].preset}] {settings[0].pacing.value}"
-        fleet_figure(scenario_records, [c.bounds for c in done], board.samples, d_min_m, log_dir / FLEET_PNG, title)
-        files.update(fleet_csv=str(log_dir / FLEET_CSV), figure=str(log_dir / FLEET_PNG))
+        fleet_csv = outputs.attempt(
+            "--log-dir", log_dir / FLEET_CSV, lambda: write_fleet_csv(scenario_records, log_dir / FLEET_CSV)
+        )
+        figure = outputs.attempt(
+            "--log-dir",
+            log_dir / FLEET_PNG,
+            lambda: fleet_figure(
+                scenario_records, [c.bounds for c in done], board.samples, d_min_m, log_dir / FLEET_PNG, title
+            ),
+        )
+        files.update(fleet_csv=fleet_csv and str(fleet_csv), figure=figure and str(figure))
     summary = {
         "command": command,
         "vehicles": vehicles,
@@ -319,7 +335,7 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
         "files": files,
         **(extra or {}),
     }
-    return Flown(results, summary, log_dir)
+    return Flown(results, summary, log_dir, outputs=outputs)
 
 
 def _start_spread_s(results: list[FlightResult | None]) -> float | None:
@@ -333,7 +349,7 @@ def _start_spread_s(results: list[FlightResult | None]) -> float | None:
     return max(starts) - min(starts) if len(starts) > 1 else None
 
 
-def _vehicle_summary(i: int, res: FlightResult, summary: dict, scn, cfg: Config) -> dict:
+def _vehicle_summary(i: int, res: FlightResult, summary: dict, scn, cfg: Config, vdir: Path) -> dict:
     """One vehicle's line in fleet.json: outcome, failsafe, its bound violations (true, in the
     scenario rows), its tracking RMS."""
     outside = 0
@@ -350,7 +366,7 @@ def _vehicle_summary(i: int, res: FlightResult, summary: dict, scn, cfg: Config)
         "bound_violations": outside,
         "scenario_rows": len(scn),
         "rms_position_error_m": (summary.get("metrics") or {}).get("rms_position_error_m"),
-        "log_dir": str(Path(summary["files"]["summary"]).parent),
+        "log_dir": str(vdir),  # (its summary.json may be missing: a full disk)
     }
 
 
@@ -377,12 +393,13 @@ def _outcome(flown: Flown, signal_name: str | None) -> None:
     flown.reason = f"{flown.summary.get('halted') or first.reason}; the other vehicles held"
 
 
-def _write_json(summary: dict, path: Path, json_path: str | None) -> None:
+def _write_json(flown: Flown, path: Path, json_path: str | None) -> None:
+    """fleet.json and --json; one that cannot be written is kept in flown.outputs (exit 7)."""
     from offboard.flight_log import write_json
 
-    write_json(summary, path)
+    flown.outputs.attempt("--log-dir", path, lambda: write_json(flown.summary, path))
     if json_path:
-        write_json(summary, json_path)
+        flown.outputs.attempt("--json", json_path, lambda: write_json(flown.summary, json_path))
 
 
 def report_fleet(flown: Flown) -> None:

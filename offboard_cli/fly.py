@@ -4,8 +4,8 @@ Connects, checks, arms, takes off, flies the configured reference inside the con
 then holds or lands (runner.end_action). Writes the flight's records to --log-dir. An unreachable
 endpoint, a refusal by the vehicle or a config that cannot be flown ends with one line on stderr
 and a non-zero exit code: 2 usage or config, 3 no connection, 4 refused by the vehicle,
-5 failsafe, 6 internal error (the safe action commanded first), 130 / 143 interrupted by SIGINT /
-SIGTERM.
+5 failsafe, 6 internal error (the safe action commanded first), 7 flown but a record could not be
+written, 130 / 143 interrupted by SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ EPILOG = """connection strings:
   MAVSDK:    udp://:14540, udpin://0.0.0.0:14540, tcp://HOST:PORT, serial:///dev/ttyACM0:57600
 
 exit codes: 0 flown, 2 usage/config, 3 no connection, 4 refused by the vehicle, 5 failsafe,
-            6 internal error (hold / land commanded first), 130/143 interrupted"""
+            6 internal error (hold / land commanded first), 7 flown but a record could not be
+            written (a full disk; each named on stderr), 130/143 interrupted"""
 
 
 def register(sub) -> None:
@@ -210,6 +211,7 @@ def run_fly(args: argparse.Namespace) -> int:
     report(result, summary, log_dir, settings)
     if result.exit_code != 0:
         raise UserError(result.reason, result.exit_code)
+    records_incomplete(result, summary)
     return 0
 
 
@@ -233,6 +235,7 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     to this ground station (`--gcs`)."""
     from offboard.flight_log import CSV, TLOG, FlightCsv, FlightDisplay, default_log_dir, write_json, write_records
     from offboard.link.link import Link
+    from offboard.output_paths import os_reason, shown
     from offboard.runner import Outcome, Runner
 
     created = log_dir_arg is None
@@ -267,8 +270,32 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
         more.update(extra_fn(result))
     summary = write_records(result, cfg, settings, log_dir, command, more)
     if json_path:
-        write_json(summary, json_path)
+        try:
+            write_json(summary, json_path)
+        except OSError as exc:  # a full disk: stderr says so, the exit code too (records_incomplete)
+            reason = os_reason(exc)
+            print(f"offboard {command}: --json {shown(json_path)} not written: {reason}", file=sys.stderr)
+            summary["not_written"].append({"file": str(json_path), "reason": reason})
     return result, summary, log_dir
+
+
+def records_incomplete(result: FlightResult, summary: dict | None, command: str = "fly") -> None:
+    """After a flight that went as planned (exit 0) and was reported: a UserError with exit
+    WRITE_FAILED (7) when a record was lost (a full disk: a log stopped, summary.json, the plots or
+    --json not written), naming each; a flight that failed keeps its own code."""
+    if result.exit_code == 0:
+        records_outputs(summary).check("flown as planned", "records incomplete")
+
+
+def records_outputs(summary: dict | None):
+    """An offboard.output_paths.Outputs holding the flight's lost records (see records_incomplete)."""
+    from offboard.flight_log import records_lost
+    from offboard.output_paths import Outputs
+
+    outputs = Outputs()
+    for file, reason in records_lost(summary):
+        outputs.lost("", file, reason)
+    return outputs
 
 
 def start_gcs_forward(link, gcs: Endpoint | None):
@@ -302,54 +329,16 @@ def check_before_flying(log_dir: Path, json_path: str | None, endpoint: Endpoint
     """Refuse (UserError, exit 2) before connecting, let alone arming, what would fail after the
     flight or lose its records: a serial endpoint that is no device, a --json that is a directory
     or cannot be written, a log directory that is a file, cannot be made or is not writable (a
-    read-only file system). Creates the log directory (as the flight would)."""
+    read-only file system; offboard.output_paths). Creates the log directory (as the flight would)."""
     from offboard.errors import UserError
     from offboard.link.endpoint import serial_device_problem
+    from offboard.output_paths import check_output_dir, check_output_file
 
     problem = serial_device_problem(endpoint) if endpoint is not None else ""
     if problem:
         raise UserError(f"--connect: {problem}")
-    if json_path is not None:
-        problem = _unwritable_file(Path(json_path))
-        if problem:
-            raise UserError(f"--json {json_path}: {problem}")
-    if log_dir.exists() and not log_dir.is_dir():
-        raise UserError(f"--log-dir {log_dir}: exists and is not a directory")
-    try:
-        log_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--log-dir {log_dir}: cannot create it: {exc.strerror or exc}") from None
-    problem = _unwritable_dir(log_dir)
-    if problem:
-        raise UserError(f"--log-dir {log_dir}: {problem}")
-
-
-def _unwritable_dir(directory: Path) -> str:
-    """Why no file can be written in `directory` ("" when one can): by trying (a read-only file
-    system or a full disk shows only then; permission bits do not bind root)."""
-    import tempfile
-
-    try:
-        with tempfile.TemporaryFile(dir=directory):
-            pass
-    except OSError as exc:
-        return f"cannot write there: {exc.strerror or exc}"
-    return ""
-
-
-def _unwritable_file(path: Path) -> str:
-    """Why `path` cannot be written as a file later ("" when it can): a directory, or its nearest
-    existing ancestor is not a writable directory (write_json makes the missing ones)."""
-    if path.is_dir():
-        return "is a directory (give a file name)"
-    if path.exists() and not path.is_file():
-        return "exists and is not a regular file"
-    ancestor = path.parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        return f"{ancestor} is not a directory"
-    return _unwritable_dir(ancestor)
+    check_output_file(json_path, "--json")
+    check_output_dir(log_dir, "--log-dir", create=True)
 
 
 def report(

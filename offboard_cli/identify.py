@@ -11,7 +11,7 @@ from pathlib import Path
 
 from offboard.errors import UserError
 from offboard.identify_log import LogError, read_tlog
-from offboard_cli.identify_common import fit_series, format_fit, inner_loop_toml, write_outputs
+from offboard_cli.identify_common import check_outputs, fit_series, format_fit, inner_loop_toml, write_outputs
 
 __all__ = ["fit_series", "format_fit", "inner_loop_toml", "register", "run_identify", "write_outputs"]
 
@@ -28,7 +28,8 @@ def register(sub) -> None:
         "on top, land; the config's [identify] table). Prints the models; writes them as an "
         "[inner_loop] TOML table and PNGs.",
         epilog="exit codes (--connect): 0 flown and fitted, 2 usage/config/fit, 3 no connection, "
-        "4 refused by the vehicle, 5 failsafe, 6 internal error, 130/143 interrupted",
+        "4 refused by the vehicle, 5 failsafe, 6 internal error, 7 fitted but an output or a record could "
+        "not be written (a full disk: each named on stderr), 130/143 interrupted",
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--from-tlog", metavar="TLOG", help="a recorded flight: its flight.tlog, or the log directory")
@@ -58,6 +59,7 @@ def run_identify(args: argparse.Namespace) -> int:
             raise UserError(f"--{name.replace('_', '-')} is for --connect (the excitation flight)")
     if Path(args.from_tlog).is_dir() and (Path(args.from_tlog) / "flight.tlog").is_file():
         args.from_tlog = str(Path(args.from_tlog) / "flight.tlog")
+    check_outputs(args)
     try:
         series = read_tlog(args.from_tlog)
     except LogError as exc:

@@ -11,10 +11,17 @@ from pathlib import Path
 import numpy as np
 
 from offboard import identify as idf
-from offboard.errors import UserError
 from offboard.identify_log import FlightSeries
+from offboard.output_paths import Outputs, check_output_dir, check_output_file, shown, write_atomic
 
 GRAVITY_M_S2 = 9.80665
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """--out and --plot refused (exit 2) before fitting, let alone flying (--connect), when they
+    cannot be written (offboard.output_paths); --out may not overwrite the tlog or the config."""
+    check_output_file(args.out, "--out", inputs=(args.from_tlog, args.config))
+    check_output_dir(args.plot, "--plot")
 
 
 def write_outputs(
@@ -23,21 +30,23 @@ def write_outputs(
     fit: idf.InnerLoopFit,
     tlog: Path,
     windows: dict[str, tuple[float, float]] | None = None,
+    outputs: Outputs | None = None,
 ) -> None:
-    """--out (the [inner_loop] table) and --plot (one PNG per channel), for both sources."""
-    try:
-        if args.out:
-            out = Path(args.out)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(inner_loop_toml(fit, source=tlog.name))
-            print(f"config: {out}")
-        if args.plot:
-            where = tlog.resolve().parent
-            title = f"{where.parent.name}/{where.name}: "
-            paths = write_plots(series, fit, Path(args.plot), title=title, windows=windows)
-            print(f"plots:  {args.plot}/ ({len(paths)} figures)")
-    except OSError as exc:
-        raise UserError(f"cannot write {exc.filename or ''}: {exc.strerror or exc}") from None
+    """--out (the [inner_loop] table) and --plot (one PNG per channel), for both sources. One that
+    cannot be written (a full disk) does not stop the other: a UserError at the end, exit 7, with
+    `outputs`' earlier losses (the flight's records)."""
+    outputs = outputs or Outputs()
+    if args.out:
+        text = inner_loop_toml(fit, source=tlog.name)
+        if outputs.attempt("--out", args.out, lambda: write_atomic(args.out, text)):
+            print(f"config: {shown(args.out)}")
+    if args.plot:
+        where = tlog.resolve().parent
+        title = f"{where.parent.name}/{where.name}: "
+        paths = outputs.attempt("--plot", args.plot, lambda: write_plots(series, fit, Path(args.plot), title, windows))
+        if paths is not None:
+            print(f"plots:  {shown(args.plot)}/ ({len(paths)} figures)")
+    outputs.check("fitted (the models are above)")
 
 
 def fit_series(

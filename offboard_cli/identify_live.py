@@ -21,8 +21,8 @@ from offboard import identify as idf
 from offboard.errors import UserError
 from offboard.excitation import Channel, ExcitationRun, ExcitationSettings
 from offboard.identify_log import Clock, LogError, read_tlog
-from offboard_cli.fly import fly, link_arguments, report
-from offboard_cli.identify_common import fit_series, format_fit, write_outputs
+from offboard_cli.fly import fly, link_arguments, records_outputs, report
+from offboard_cli.identify_common import check_outputs, fit_series, format_fit, write_outputs
 
 
 def excitation_config(path: str, preset: str | None) -> tuple[config_mod.Config, ExcitationSettings]:
@@ -108,6 +108,7 @@ def run_live(args: argparse.Namespace) -> int:
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, autopilot=args.autopilot)
     run = ExcitationRun(ex)
+    check_outputs(args)  # --out, --plot: before connecting (fly checks --log-dir)
     log_dir = args.log_dir or str(_default_log_dir())
     result, summary, where = fly(
         cfg, settings, endpoint, key, log_dir, None, "identify", args.quiet, producer_factory=_factory(cfg, run)
@@ -116,7 +117,10 @@ def run_live(args: argparse.Namespace) -> int:
     if result.exit_code != 0:
         raise UserError(result.reason, result.exit_code)
     assert where is not None
-    return _fit_flight(args, where / "flight.tlog", result, run, Clock.VEHICLE if args.lockstep else Clock.TLOG)
+    outputs = records_outputs(summary)  # a record lost (a full disk) is said with the fit's outputs
+    return _fit_flight(
+        args, where / "flight.tlog", result, run, Clock.VEHICLE if args.lockstep else Clock.TLOG, outputs
+    )
 
 
 def _default_log_dir() -> Path:
@@ -125,7 +129,7 @@ def _default_log_dir() -> Path:
     return default_log_dir("identify")
 
 
-def _fit_flight(args: argparse.Namespace, tlog: Path, result, run: ExcitationRun, clock: Clock) -> int:
+def _fit_flight(args: argparse.Namespace, tlog: Path, result, run: ExcitationRun, clock: Clock, outputs=None) -> int:
     """Fit the excitation phase of the flight just flown; print and write as --from-tlog does."""
     try:
         series = read_tlog(tlog, clock)
@@ -145,5 +149,5 @@ def _fit_flight(args: argparse.Namespace, tlog: Path, result, run: ExcitationRun
     )
     print(excited_text(run))
     print(format_fit(fit))
-    write_outputs(args, series, fit, tlog, windows)
+    write_outputs(args, series, fit, tlog, windows, outputs)
     return 0

@@ -114,6 +114,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     from offboard.link.endpoint import parse_endpoint
     from offboard.runner import Pacing
     from offboard_cli.fleet import fleet_configs_of, fly_fleet, report_fleet, settings_of
+    from offboard_cli.fly import check_before_flying
 
     if args.baseline:
         raise UserError("--vehicles flies our controller with the separation barrier: no --baseline")
@@ -123,6 +124,8 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     configs = fleet_configs_of(args, args.vehicles)
     settings = settings_of(configs, Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir("fleet")
+    for i in range(len(configs)):  # before any vehicle starts (fly_fleet checks again, as it does for fleet)
+        check_before_flying(log_dir / f"vehicle-{i}", args.json if i == 0 else None)
     spawn = getattr(args, "spawn", "hover")
     vehicles = [
         FleetVehicle(
@@ -153,4 +156,5 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     report_fleet(flown)
     if flown.exit_code != 0:
         raise UserError(flown.reason, flown.exit_code)
+    flown.outputs.check("flown as planned", "records incomplete")
     return 0

@@ -25,6 +25,7 @@ from offboard_cli.fly import (
     fly,
     gcs_endpoint,
     path_overrides,
+    records_incomplete,
     report,
 )
 from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
@@ -170,6 +171,7 @@ def run_sim(args: argparse.Namespace) -> int:
     report(result, summary, log_dir, settings, reference.get("in_process"))
     if result.exit_code != 0:
         raise UserError(result.reason, result.exit_code)
+    records_incomplete(result, summary)
     return 0
 
 

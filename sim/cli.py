@@ -226,18 +226,16 @@ def options_from_args(args):
 
 def _signing_state(text: str | None, key: bytes | None):
     """The --signing-state path, checked now so that a bad file is one line, not a traceback."""
-    from pathlib import Path
-
     from offboard.errors import UserError
+    from offboard.output_paths import check_output_file
     from sim.signing_state import load_timestamp
 
     if text is None:
         return None
     if key is None:
         raise UserError("--signing-state needs --signing-key")
-    path = Path(text)
-    if path.is_dir():
-        raise UserError(f"--signing-state {text}: is a directory")
+    path = check_output_file(text, "--signing-state")  # it is rewritten while serving (offboard.output_paths)
+    assert path is not None
     try:
         load_timestamp(path)
     except ValueError as exc:

@@ -46,6 +46,7 @@ def save_timestamp(path: Path, timestamp: int) -> bool:
     """Store the timestamp atomically; False (and nothing raised) when the disk refuses it."""
     tmp = path.with_name(path.name + ".tmp")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)  # a new path: its directories made at the first save
         with open(tmp, "w", encoding="ascii") as fh:
             fh.write(f"{int(timestamp)}\n")
             fh.flush()

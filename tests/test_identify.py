@@ -213,7 +213,7 @@ def test_cli_unwritable_output_is_one_line_and_exit_2(tmp_path, capsys):
     blocker.write_text("")
     assert main(["identify", "--from-tlog", str(AP_TLOG), "--out", str(blocker / "x.toml")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and err.startswith("offboard identify: cannot write")
+    assert "\n" not in err and err == f"offboard identify: --out {blocker / 'x.toml'}: {blocker} is not a directory"
 
 
 def test_cli_accepts_the_log_directory(tmp_path, capsys):

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from offboard.output_paths import save_figure
 from offboard.record import COLUMNS as RECORD_COLUMNS
 from sim.campaign.run import CampaignResult, Group
 
@@ -56,9 +57,7 @@ def histograms(result: CampaignResult, path: Path, max_groups: int = 6) -> Path:
             break
     fig.suptitle(f"[{result.base.preset}] {len(result.groups[0].flights)} flights, seed {result.spec.seed}")
     fig.subplots_adjust(left=0.07, right=0.98, bottom=0.05, top=0.93, hspace=0.35, wspace=0.22)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Path) -> Path:
@@ -95,9 +94,7 @@ def worst_tracks(result: CampaignResult, worst: dict[int, list[dict]], path: Pat
         ax.grid(alpha=0.3)
     fig.suptitle(f"[{result.base.preset}] the worst flights (bounds in red)")
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.06, top=0.93, hspace=0.25, wspace=0.25)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def flight_figure(values: np.ndarray, bounds, path: Path, title: str) -> Path:
@@ -122,6 +119,4 @@ def flight_figure(values: np.ndarray, bounds, path: Path, title: str) -> Path:
     for ax in axs:
         ax.grid(alpha=0.3)
     fig.subplots_adjust(left=0.13, right=0.98, bottom=0.07, top=0.95, hspace=0.15)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.output_paths import Outputs, atomic_path
 from offboard.record import COLUMNS as RECORD_COLUMNS
 from offboard.record import Record
 from sim.campaign.distributions import Scale
@@ -80,10 +81,11 @@ def write_table(result: CampaignResult, out_dir: Path, fmt: str = "auto") -> Pat
                 raise
         else:
             path = out_dir / "flights.parquet"
-            pq.write_table(pa.table(cols), path)
+            with atomic_path(path) as tmp:
+                pq.write_table(pa.table(cols), tmp)
             return path
     path = out_dir / "flights.csv"
-    with open(path, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for row in zip(*cols.values()):
@@ -150,20 +152,35 @@ def category_of(m: dict, j: int) -> str:
     return "flown"
 
 
-def write_worst(result: CampaignResult, g: Group, out_dir: Path, options: frozenset[str], k: int) -> list[dict]:
-    """The group's k worst flights: record CSV, and the command that re-flies each."""
+def worst_stem(g: Group, flight: int) -> str:
+    """The name (no suffix) of a worst flight's files under worst/: its record and its figure."""
+    return f"set{g.gain_set.index}-{g.method.value}-flight{flight}"
+
+
+def _write_csv(rec: Record, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        rec.write_csv(tmp)
+    return path
+
+
+def write_worst(
+    result: CampaignResult, g: Group, out_dir: Path, options: frozenset[str], k: int, outputs: Outputs | None = None
+) -> list[dict]:
+    """The group's k worst flights: record CSV, and the command that re-flies each. With `outputs`
+    a record that cannot be written (a full disk) is kept there and its `record` is None."""
+    outputs = outputs or Outputs()
     order = worst_first(g.metrics, np.arange(len(g.flights)))[:k]
     spec, rows = result.spec, []
     # the engine that flew every chunk when there was one ("kernel", "reference"), else what was asked
     engine = result.engine if result.engine in ("reference", "kernel") else spec.engine
     for j in order:
         f = g.flights[int(j)]
-        stem = f"set{g.gain_set.index}-{g.method.value}-flight{f.index}"
+        stem = worst_stem(g, f.index)
         rec = Record(RECORD_COLUMNS)
         for row in g.worst[f.index]:
             rec.append(tuple(float(v) for v in row))
         path = out_dir / "worst" / f"{stem}.csv"
-        rec.write_csv(path)
+        written = outputs.attempt("--out", path, _write_csv, rec, path)
         cmd = compare_command(
             f, spec.config_path, result.base.preset, g.method, engine, options, str(out_dir / "refly" / stem)
         )
@@ -175,7 +192,7 @@ def write_worst(result: CampaignResult, g: Group, out_dir: Path, options: frozen
                 "reason": g.reasons[int(j)],
                 "rms_m": g.metrics["rms_m"][j].item(),
                 "bound_violation_m": g.metrics["bound_violation_m"][j].item(),
-                "record": str(path),
+                "record": str(written) if written else None,
                 "command": cmd,
             }
         )

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from offboard.control.outer_loop import Method
+from offboard.output_paths import write_atomic
 from sim.campaign.edges import by_parameter, edges_text
 from sim.campaign.report import _jsonable, group_summary, sweep_labels, vary_columns
 from sim.campaign.run import CampaignResult
@@ -66,7 +67,7 @@ def _dist_text(v) -> str:
 
 def write_summary(doc: dict, out_dir: Path) -> Path:
     path = out_dir / "summary.json"
-    path.write_text(json.dumps(doc, indent=2))
+    write_atomic(path, json.dumps(doc, indent=2))
     return path
 
 
@@ -142,7 +143,10 @@ def report_text(doc: dict) -> str:
             out += edges_text(g["failures_by_parameter"])
         for w in g["worst"]:
             why = f": {w['reason']}" if w["reason"] else f" (RMS {_fmt(w['rms_m'], 1e3)} mm)"
-            out += [f"  worst: flight {w['flight']}, {w['category']}{why}; {w['record']}", f"    {w['command']}"]
+            out += [
+                f"  worst: flight {w['flight']}, {w['category']}{why}; {w['record'] or '(its record not written)'}",
+                f"    {w['command']}",
+            ]
     out += ["", "Table 2 over the envelope (mean [95 % CI] over the flights that did not diverge):"]
     out += table2_text(doc["groups"])
     if doc.get("ranking"):

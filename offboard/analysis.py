@@ -184,6 +184,8 @@ def read_flight_csv(path: str | Path) -> FlightTable:
     except OSError as exc:
         raise AnalysisError(f"{path}: cannot read it: {exc.strerror or exc}") from None
     part, why = _complete_part(raw)
+    if why and b"\n" not in part:
+        raise AnalysisError(f"{path}: not a flight record ({why} at byte {len(part)}, before the end of its header)")
     try:
         text = part.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import stat
 import unicodedata
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -74,9 +75,18 @@ def unwritable_dir(directory: Path) -> str:
     return ""
 
 
+def _mode(path: Path) -> int | None:
+    """The st_mode of what is at `path` (links followed), None when nothing is (or it cannot be
+    looked at: a name too long, a loop of links; the checks below then say why)."""
+    try:
+        return os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+
+
 def _nearest_existing(path: Path) -> Path:
     ancestor = path
-    while not ancestor.exists() and ancestor != ancestor.parent:
+    while _mode(ancestor) is None and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     return ancestor
 
@@ -86,9 +96,9 @@ def _same_as_an_input(path: Path, inputs: Iterable[str | os.PathLike | None]) ->
         if given is None:
             continue
         try:
-            if path.exists() and os.path.samefile(path, given):
+            if os.path.samefile(path, given):
                 return f"is an input of this command ({shown(given)}): give another file"
-        except OSError:
+        except (OSError, ValueError):
             continue
     return ""
 
@@ -101,15 +111,15 @@ def file_problem(path: str | os.PathLike, inputs: Iterable[str | os.PathLike | N
     if problem:
         return problem
     p = Path(text)
-    if p.is_dir():
-        return "is a directory (give a file name)"
-    if p.exists() and not p.is_file():
-        return "exists and is not a regular file"
-    problem = _same_as_an_input(p, inputs)
-    if problem:
-        return problem
-    ancestor = _nearest_existing(p.parent)
-    if not ancestor.is_dir():
+    ancestor = _nearest_existing(p)
+    mode = _mode(ancestor)
+    if ancestor == p and mode is not None:  # it is there: rewritten if it is a regular file
+        if stat.S_ISDIR(mode):
+            return "is a directory (give a file name)"
+        if not stat.S_ISREG(mode):
+            return "exists and is not a regular file"
+        return _same_as_an_input(p, inputs) or unwritable_dir(p.parent)
+    if mode is None or not stat.S_ISDIR(mode):
         return f"{shown(ancestor)} is not a directory"
     return _too_long(p, ancestor) or unwritable_dir(ancestor)
 
@@ -140,34 +150,41 @@ def check_output_file(
     return Path(path)
 
 
-def check_output_dir(path: str | os.PathLike | None, flag: str, create: bool = False) -> Path | None:
-    """`path` as a Path, or a UserError (exit 2) naming `flag` when no file can be written in it:
-    it is not a directory, its nearest existing ancestor is not one, or nothing can be written
-    there. create: make it now (a flight's log directory, written as it flies); otherwise it is
-    made when written."""
-    if path is None:
-        return None
+def dir_problem(path: str | os.PathLike, create: bool = False) -> str:
+    """Why no file can be written in the directory `path` ("" when one can): see
+    `check_output_dir`."""
     text = os.fspath(path)
     problem = _name_problem(text)
     if problem:
-        raise UserError(f"{flag} {shown(text)}: {problem}")
+        return problem
     p = Path(text)
-    if p.exists() and not p.is_dir():
-        raise UserError(f"{flag} {shown(p)}: exists and is not a directory")
-    if create:
-        try:
-            p.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"{flag} {shown(p)}: cannot create it: {exc.strerror or exc}") from None
-        where = p
-    else:
-        where = _nearest_existing(p)
-        if not where.is_dir():
-            raise UserError(f"{flag} {shown(p)}: cannot create it: {shown(where)} is not a directory")
-    problem = _too_long(p, where) or unwritable_dir(where)
+    ancestor = _nearest_existing(p)
+    mode = _mode(ancestor)
+    if ancestor == p and mode is not None:
+        return unwritable_dir(p) if stat.S_ISDIR(mode) else "exists and is not a directory"
+    if mode is None or not stat.S_ISDIR(mode):
+        return f"cannot create it: {shown(ancestor)} is not a directory"
+    problem = _too_long(p, ancestor)
+    if problem or not create:
+        return problem or unwritable_dir(ancestor)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot create it: {exc.strerror or exc}"
+    return unwritable_dir(p)
+
+
+def check_output_dir(path: str | os.PathLike | None, flag: str, create: bool = False) -> Path | None:
+    """`path` as a Path, or a UserError (exit 2) naming `flag` when no file can be written in it:
+    it is not a directory, its nearest existing ancestor is not one, a name in it is too long, or
+    nothing can be written there. create: make it now (a flight's log directory, written as it
+    flies); otherwise it is made when written."""
+    if path is None:
+        return None
+    problem = dir_problem(path, create)
     if problem:
-        raise UserError(f"{flag} {shown(p)}: {problem}")
-    return p
+        raise UserError(f"{flag} {shown(path)}: {problem}")
+    return Path(path)
 
 
 @contextlib.contextmanager

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard.output_paths import Outputs
+from offboard.output_paths import Outputs, check_output_dir
 from offboard_cli.fly import check_before_flying, positive, records_outputs
 
 if TYPE_CHECKING:
@@ -187,6 +187,7 @@ def fly_fleet(
     from offboard.runner import Pacing
 
     log_dir = Path(log_dir_arg) if log_dir_arg else default_log_dir("fleet")
+    check_output_dir(log_dir, "--log-dir")  # named as given (then each vehicle's, made)
     for i, ep in enumerate(endpoints):
         check_before_flying(log_dir / f"vehicle-{i}", json_path if i == 0 else None, ep)
     board = FleetBoard(len(configs), lockstep=settings[0].pacing is Pacing.LOCKSTEP)

@@ -267,8 +267,9 @@ def _namespaces_work() -> bool:
 @pytest.mark.skipif(not _namespaces_work(), reason="no user namespaces here (unshare -rm)")
 def test_full_disk_for_real_on_a_tiny_tmpfs(tmp_path):
     """`offboard fly` with its log directory on a 160 KiB tmpfs: the disk fills during the flight
-    (tlog, CSV, then the summary itself); the flight completes and holds, stderr says what was lost,
-    and --json (on another disk) keeps the summary."""
+    (tlog, CSV, then the summary itself); the flight completes and holds, stderr says what was lost
+    (a line as each goes, then one naming them all), the exit code is 7 (flown, records
+    incomplete), and --json (on another disk) keeps the summary."""
     cfg = write_config(tmp_path / "c.toml", runner=RUNNER)
     mnt, keep = tmp_path / "mnt", tmp_path / "kept"
     mnt.mkdir()
@@ -286,11 +287,15 @@ def test_full_disk_for_real_on_a_tiny_tmpfs(tmp_path):
             timeout=50,
             cwd=tmp_path,
         )
-    assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
+    assert proc.returncode == 7, (proc.returncode, proc.stderr[-2000:])  # flown, records incomplete
     err = proc.stderr
     assert "Traceback" not in err
     assert err.count("logging stopped: flight.tlog: no space left on device") == 1, err
     assert f"{mnt / 'run' / 'summary.json'} not written: no space left on device" in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("offboard fly: flown as planned; but records incomplete: flight.tlog: no space"), last
+    assert f"{mnt / 'run' / 'summary.json'}: no space left on device" in last, last
+    assert "flight: completed" in proc.stdout  # the report is printed all the same
     doc = json.loads((tmp_path / "summary.json").read_text())
     assert doc["outcome"] == "completed" and doc["exit_code"] == 0
     assert any("vehicle in AUTO.LOITER" in e["text"] for e in doc["events"])

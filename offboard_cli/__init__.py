@@ -10,6 +10,7 @@ non-zero code, never a traceback (`offboard.errors.run_guarded`).
 from __future__ import annotations
 
 import argparse
+import sys
 
 import sim.cli
 from offboard import __version__
@@ -20,6 +21,15 @@ from offboard_cli import analyze, campaign, compare, fleet, fly, identify, sim_j
 # study, its campaigns, a flight analysed from its files, identifying an autopilot's inner loop,
 # several vehicles, serving the simulated vehicle
 SUBCOMMANDS = (sim_job, fly, compare, campaign, analyze, identify, fleet, sim.cli)
+
+
+def _printable_names() -> None:
+    """A file name that is not UTF-8 (Python keeps its bytes as surrogates) printed as escapes, on
+    stdout too: a strict stdout raised UnicodeEncodeError on the report after the work was done."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None and getattr(stream, "errors", None) == "strict":
+            reconfigure(errors="backslashreplace")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    _printable_names()
     parser = build_parser()
     args = parser.parse_args(argv)
     return run_guarded(f"offboard {args.command}", args.func, args)

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard.output_paths import Outputs, check_output_dir
+from offboard.output_paths import Outputs, check_output_dir, check_output_file
 from offboard_cli.fly import check_before_flying, positive, records_outputs
 
 if TYPE_CHECKING:
@@ -187,6 +187,7 @@ def fly_fleet(
     from offboard.runner import Pacing
 
     log_dir = Path(log_dir_arg) if log_dir_arg else default_log_dir("fleet")
+    check_output_file(json_path, "--json")
     check_output_dir(log_dir, "--log-dir")  # named as given (then each vehicle's, made)
     for i, ep in enumerate(endpoints):
         check_before_flying(log_dir / f"vehicle-{i}", json_path if i == 0 else None, ep)

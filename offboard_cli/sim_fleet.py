@@ -112,7 +112,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     from offboard.fleet import takeoff_place
     from offboard.flight_log import default_log_dir
     from offboard.link.endpoint import parse_endpoint
-    from offboard.output_paths import check_output_dir
+    from offboard.output_paths import check_output_dir, check_output_file
     from offboard.runner import Pacing
     from offboard_cli.fleet import fleet_configs_of, fly_fleet, report_fleet, settings_of
     from offboard_cli.fly import check_before_flying
@@ -125,6 +125,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     configs = fleet_configs_of(args, args.vehicles)
     settings = settings_of(configs, Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir("fleet")
+    check_output_file(args.json, "--json")
     check_output_dir(log_dir, "--log-dir")
     for i in range(len(configs)):  # before any vehicle starts (fly_fleet checks again, as it does for fleet)
         check_before_flying(log_dir / f"vehicle-{i}", args.json if i == 0 else None)

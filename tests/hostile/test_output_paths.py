@@ -383,3 +383,23 @@ def test_json_on_a_real_full_disk(tmp_path, command):
     assert ("| PD control" if command == "compare" else "vs the ground truth") in proc.stdout
     if command == "compare":
         assert len(list((tmp_path / "rec").glob("*.csv"))) == 2
+
+
+def test_a_name_that_is_not_utf8_on_a_strict_stdout(tmp_path):
+    """A run directory and a --json whose names are not UTF-8 (Python keeps the bytes as surrogates):
+    with a strict stdout (PYTHONIOENCODING=utf-8) the report used to raise UnicodeEncodeError after
+    the analysis; now the name is printed with escapes and the file is written under its own bytes."""
+    run_dir = Path(os.fsdecode(bytes(tmp_path) + b"/run-\xff"))
+    run_dir.mkdir()
+    shutil.copy(FIXTURE / "flight.csv", run_dir / "flight.csv")
+    out = Path(os.fsdecode(bytes(tmp_path) + b"/a-\xfe.json"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "offboard_cli", "analyze", str(run_dir), "--json", str(out)],
+        capture_output=True,
+        timeout=60,
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONIOENCODING="utf-8"),
+    )
+    assert b"Traceback" not in proc.stderr and proc.returncode == 0, proc.stderr[-2000:]
+    assert b"run-\\udcff/flight.csv" in proc.stdout
+    assert json.loads(out.read_text())["rows"] > 0

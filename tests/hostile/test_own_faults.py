@@ -293,7 +293,8 @@ def test_full_disk_for_real_on_a_tiny_tmpfs(tmp_path):
     assert err.count("logging stopped: flight.tlog: no space left on device") == 1, err
     assert f"{mnt / 'run' / 'summary.json'} not written: no space left on device" in err
     last = err.strip().splitlines()[-1]
-    assert last.startswith("offboard fly: flown as planned; but records incomplete: flight.tlog: no space"), last
+    assert last.startswith("offboard fly: flown as planned; but records incomplete: "), last
+    assert "flight.tlog: no space left on device" in last, last  # (and flight.csv, the plots: whichever filled)
     assert f"{mnt / 'run' / 'summary.json'}: no space left on device" in last, last
     assert "flight: completed" in proc.stdout  # the report is printed all the same
     doc = json.loads((tmp_path / "summary.json").read_text())

@@ -5,12 +5,14 @@ Receiving never raises: every frame that does not decode (bad prefix, bad CRC, u
 wrong length, truncated at the end of a datagram, a missing / wrong / replayed signature) is
 counted in `counters` by reason and dropped. With a signing key, outgoing frames are signed and
 incoming frames must carry a valid signature with a timestamp newer than the last one seen on
-their (link, system, component) stream, as pymavlink's signing code checks; only RADIO_STATUS may
-arrive unsigned (the same exception PX4 and ArduPilot make for radios). A stream seen for the first
-time must not be older than the vehicle's own timestamp at start (the wall clock, or the timestamp
-kept in the signing state file across restarts, whichever is later: `sim.signing_state`), so that
-signed frames captured before a restart are refused: pymavlink alone accepts a new stream up to a
-minute old.
+their (link, system, component) stream, as pymavlink's signing code checks, the signature checked
+first: a frame with a wrong one never moves its stream's timestamp (offboard.link.signing; in
+pymavlink's order one forged frame stamped near 2^48 made every genuine one a replay). Only
+RADIO_STATUS may arrive unsigned (the same exception PX4 and ArduPilot make for radios). A stream
+seen for the first time must not be older than the vehicle's own timestamp at start (the wall
+clock, or the timestamp kept in the signing state file across restarts, whichever is later:
+`sim.signing_state`), so that signed frames captured before a restart are refused: pymavlink alone
+accepts a new stream up to a minute old.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.link.signing import frame_timestamp, verify_signature_first
 from sim import signing_state
 
 _MAX_DATAGRAM = 65535
@@ -164,19 +167,25 @@ class ServerSocket:
         check = self.codec.check_signature
 
         def counted_check(msgbuf, src_system, src_component, _check=check):
-            # replayed = a timestamp not newer than the last one of its stream
+            # reached with a valid signature only (verify_signature_first, below): a forged frame
+            # cannot move its stream's timestamp; what is refused here is refused for its timestamp
+            # (not newer than its stream's last, or a new stream older than the vehicle's start)
             link_id = msgbuf[-13]
-            ts = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+            ts = frame_timestamp(msgbuf)
             last = sg.stream_timestamps.get((link_id, src_system, src_component))
             if last is None and ts < self._signing_floor:
                 self.counters["rejected_replayed"] += 1  # signed before this vehicle started
                 return False
             ok = _check(msgbuf, src_system, src_component)
             if not ok:
-                self.counters["rejected_replayed" if last is not None and ts <= last else "rejected_bad_signature"] += 1
+                self.counters["rejected_replayed"] += 1
             return ok
 
         self.codec.check_signature = counted_check
+        verify_signature_first(self.codec, self._forged)
+
+    def _forged(self, _frame) -> None:
+        self.counters["rejected_bad_signature"] += 1
 
     def save_signing_state(self, force: bool = True) -> None:
         """Keep the signing timestamp (with a state file): at close, and at most SAVE_PERIOD_S

@@ -199,3 +199,58 @@ def assert_scenario_flown(scn, duration_s: float, rate_hz: float) -> None:
     n = int(round(duration_s * rate_hz)) + 1
     assert abs(t[0]) < 1.0 / rate_hz and t[-1] >= duration_s - 1e-6, (t[0], t[-1])
     assert 0.99 * n <= len(t) <= n, (len(t), n)
+
+
+class HookProxy:
+    """runner <-> proxy <-> vehicle over UDP (PX4 personality), every datagram forwarded as it came,
+    through two hooks run in the proxy's thread: `from_vehicle(data)` and `from_runner(data)` return
+    the datagrams to forward instead (default: [data]); `inject_to_runner` / `inject_to_vehicle`
+    send datagrams of a test's own, from the proxy's addresses (so the runner's pinned address and
+    the vehicle's peer are the proxy's, as behind a router that merges several sources)."""
+
+    def __init__(self, runner_port: int, from_vehicle=None, from_runner=None):
+        self.runner_port = runner_port
+        self.from_vehicle = from_vehicle or (lambda data: [data])
+        self.from_runner = from_runner or (lambda data: [data])
+        self.to_vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_vehicle.bind((LOOPBACK, 0))
+        self.to_runner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_runner.bind((LOOPBACK, 0))
+        self.vehicle_side_port = self.to_vehicle.getsockname()[1]
+        self.vehicle_addr = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hook-proxy", daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.to_vehicle.close()
+        self.to_runner.close()
+
+    def inject_to_runner(self, data: bytes) -> None:
+        self.to_runner.sendto(data, (LOOPBACK, self.runner_port))
+
+    def inject_to_vehicle(self, data: bytes) -> None:
+        if self.vehicle_addr is not None:
+            self.to_vehicle.sendto(data, self.vehicle_addr)
+
+    def _run(self) -> None:
+        socks = [self.to_vehicle, self.to_runner]
+        while not self._stop.is_set():
+            r, _, _ = select.select(socks, [], [], 0.05)
+            for s in r:
+                try:
+                    data, addr = s.recvfrom(65536)
+                except OSError:
+                    continue
+                if s is self.to_vehicle:
+                    self.vehicle_addr = addr
+                    for out in self.from_vehicle(data):
+                        self.inject_to_runner(out)
+                else:
+                    for out in self.from_runner(data):
+                        self.inject_to_vehicle(out)

@@ -1,8 +1,9 @@
 """The transport: one pymavlink connection to one vehicle, and everything about the bytes on it.
 
-It opens the port (TCP: connecting with retries), signs what it sends when given a key, writes both
-directions to the .tlog, sends our own HEARTBEAT once a second, counts what it sees, and tracks the
-vehicle's heartbeat (the first autopilot heartbeat fixes the target system; messages from other
+It opens the port (TCP: connecting with retries), signs what it sends when given a key (and checks
+a frame's signature before its timestamp may move its stream's replay state: offboard.link.signing),
+writes both directions to the .tlog, sends our own HEARTBEAT once a second, counts what it sees,
+and tracks the vehicle's heartbeat (the first autopilot heartbeat fixes the target system; messages from other
 systems are dropped). Over UDP it also pins the vehicle's address: once that heartbeat has come
 from one source address, datagrams from any other address are dropped unread and counted (said
 once through `on_note`), so a local sender cannot pose as the vehicle with its system id nor
@@ -30,6 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from offboard.link.autopilot import HeartbeatInfo, heartbeat_info, is_autopilot_heartbeat
 from offboard.link.endpoint import Endpoint, Transport
 from offboard.link.mav import mavutil
+from offboard.link.signing import verify_signature_first
 from offboard.link.tlog import LogFailure, TlogFile, reason_of
 
 # our identity on the link: an onboard controller (MAVSDK-like ids; not 255, which GCSs use)
@@ -53,10 +55,30 @@ class LinkCounters:
     received: int = 0
     sent: int = 0
     bad_data: int = 0
-    unsigned_rejected: int = 0
+    unsigned_rejected: int = 0  # refused with a key: unsigned, or signed but not with our key
+    bad_signature_dropped: int = 0  # of those, signed frames whose signature is not our key's
+    replayed_dropped: int = 0  # and those with our key's signature but an old timestamp (a replay)
     signed_unchecked: int = 0  # signed messages received while we have no key
     setpoints_sent: int = 0
     foreign_source_dropped: int = 0  # UDP datagrams from an address other than the pinned vehicle's
+
+
+def _setup_signing(conn, key: bytes, counters: LinkCounters) -> None:
+    """Sign what we send; refuse (and count) what is unsigned, forged or replayed. The signature is
+    checked before a frame's timestamp may move its stream's replay state (offboard.link.signing)."""
+
+    def unsigned(_mav, _msg_id) -> bool:  # also called for a frame whose signature failed
+        counters.unsigned_rejected += 1
+        return False
+
+    def forged(_frame) -> None:
+        counters.bad_signature_dropped += 1
+
+    def replayed(_frame) -> None:
+        counters.replayed_dropped += 1
+
+    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=unsigned)
+    verify_signature_first(conn.mav, forged, replayed)
 
 
 def _quiet_tcp(conn) -> None:
@@ -133,7 +155,7 @@ class Connection:
             _quiet_tcp(self.conn)
         self.mav = self.conn.mav
         if self.signing_key is not None:
-            self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=self._unsigned)
+            _setup_signing(self.conn, self.signing_key, self.counters)
         if self.tlog_path is not None:
             # written here for both directions (pymavlink's own logfile misses UDP input); open
             # for the connection's lifetime, closed by close()
@@ -154,11 +176,6 @@ class Connection:
         elif ep.transport is Transport.TCP_OUT:
             kwargs["retries"] = 0
         return mavutil().mavlink_connection(ep.device, **kwargs)
-
-    def _unsigned(self, _mav, msg_id) -> bool:
-        """With a signing key, unsigned messages are refused (and counted)."""
-        self.counters.unsigned_rejected += 1
-        return False
 
     def close(self) -> None:
         if self.conn is not None:

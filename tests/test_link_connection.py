@@ -156,6 +156,11 @@ def test_a_superseding_command_goes_out_at_once_and_takes_no_ambiguous_answer():
         data, address = peer.recvfrom(4096)
         sent += [m for m in vehicle.parse_buffer(data) or [] if m.get_type() == "COMMAND_LONG"]
     assert [m.param1 for m in sent] == [1.0, 0.0, 0.0]
+    # the vehicle's heartbeat first: only its autopilot's messages are the vehicle's
+    heartbeat = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_STANDBY, 3)
+    peer.sendto(heartbeat.pack(vehicle), address)
+    assert link.wait_for(lambda: link.connection.vehicle is not None, 2.0)
+    link.connection.counters.received = 0
 
     def answer(at_s: float) -> None:
         clock.t_s = at_s

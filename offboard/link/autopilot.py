@@ -103,9 +103,36 @@ def heartbeat_info(msg, rx_s: float) -> HeartbeatInfo:
     )
 
 
+# MAV_TYPEs of components that are not the vehicle's flight controller, whatever MAV_AUTOPILOT they
+# claim (a companion computer, a gimbal or a camera may say GENERIC, a tracker runs ArduPilot)
+COMPONENT_TYPES = frozenset(
+    {
+        mav.MAV_TYPE_GCS,
+        mav.MAV_TYPE_ONBOARD_CONTROLLER,
+        mav.MAV_TYPE_ANTENNA_TRACKER,
+        mav.MAV_TYPE_GIMBAL,
+        mav.MAV_TYPE_CAMERA,
+        mav.MAV_TYPE_ADSB,
+        mav.MAV_TYPE_CHARGING_STATION,
+        mav.MAV_TYPE_FLARM,
+        mav.MAV_TYPE_SERVO,
+        mav.MAV_TYPE_ODID,
+        mav.MAV_TYPE_BATTERY,
+        mav.MAV_TYPE_PARACHUTE,
+        mav.MAV_TYPE_LOG,
+        mav.MAV_TYPE_OSD,
+        mav.MAV_TYPE_IMU,
+        mav.MAV_TYPE_GPS,
+        mav.MAV_TYPE_WINCH,
+        mav.MAV_TYPE_ILLUMINATOR,
+        mav.MAV_TYPE_GRIPPER,
+    }
+)
+
+
 def is_autopilot_heartbeat(hb: HeartbeatInfo) -> bool:
-    """A flight controller's heartbeat (not a GCS's, a camera's or our own)."""
-    return hb.autopilot != mav.MAV_AUTOPILOT_INVALID and hb.mav_type != mav.MAV_TYPE_GCS
+    """A flight controller's heartbeat (not a GCS's, a companion computer's, a camera's or our own)."""
+    return hb.autopilot != mav.MAV_AUTOPILOT_INVALID and hb.mav_type not in COMPONENT_TYPES
 
 
 class IdentifyError(ValueError):

@@ -3,12 +3,16 @@
 It opens the port (TCP: connecting with retries), signs what it sends when given a key (and checks
 a frame's signature before its timestamp may move its stream's replay state: offboard.link.signing),
 writes both directions to the .tlog, sends our own HEARTBEAT once a second, counts what it sees,
-and tracks the vehicle's heartbeat (the first autopilot heartbeat fixes the target system; messages from other
-systems are dropped). Over UDP it also pins the vehicle's address: once that heartbeat has come
-from one source address, datagrams from any other address are dropped unread and counted (said
-once through `on_note`), so a local sender cannot pose as the vehicle with its system id nor
-redirect our setpoints. Every other message is handed to the subscribers of its type: the command
-client, the parameter client and the telemetry (see `offboard.link.link`).
+and tracks the vehicle's heartbeat. The first autopilot heartbeat (not a GCS's, a companion
+computer's, a camera's: `is_autopilot_heartbeat`) fixes the target system and component: from then
+on only that component speaks for the vehicle. Messages from other systems are dropped, and so are
+those from other components of the vehicle's system, counted (`foreign_component_dropped`) and said
+once through `on_note`: a companion's visual odometry behind the same router must not fly us as
+the autopilot's estimate. Over UDP it also pins the vehicle's address: once that heartbeat has
+come from one source address, datagrams from any other address are dropped unread and counted
+(said once), so a local sender cannot pose as the vehicle with its system id nor redirect our
+setpoints. Every other message is handed to the subscribers of its type: the command client, the
+parameter client and the telemetry (see `offboard.link.link`).
 
 Nothing here blocks for longer than it is asked to: `receive(timeout_s)` waits on the socket with
 select and then drains every message that has arrived.
@@ -61,6 +65,7 @@ class LinkCounters:
     signed_unchecked: int = 0  # signed messages received while we have no key
     setpoints_sent: int = 0
     foreign_source_dropped: int = 0  # UDP datagrams from an address other than the pinned vehicle's
+    foreign_component_dropped: int = 0  # messages from another component of the vehicle's system
 
 
 def _setup_signing(conn, key: bytes, counters: LinkCounters) -> None:
@@ -79,6 +84,17 @@ def _setup_signing(conn, key: bytes, counters: LinkCounters) -> None:
 
     conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=unsigned)
     verify_signature_first(conn.mav, forged, replayed)
+
+
+def _wait_readable(conn, timeout_s: float) -> None:
+    fd = getattr(conn, "fd", None)
+    if fd is None:
+        time.sleep(timeout_s)
+        return
+    try:
+        select.select([fd], [], [], timeout_s)
+    except (OSError, ValueError):
+        time.sleep(timeout_s)
 
 
 def _quiet_tcp(conn) -> None:
@@ -241,8 +257,8 @@ class Connection:
 
     # -- receiving ----------------------------------------------------------------------------
     def subscribe(self, handler: Handler, *message_types: str) -> None:
-        """Call handler(msg, rx_s) for every vehicle message of these types (all types if none):
-        autopilot heartbeats of any system, everything else from the target system only."""
+        """Call handler(msg, rx_s) for every message of these types (all types if none) from the
+        vehicle's autopilot: the target system's target component (`_from_the_autopilot`)."""
         if not message_types:
             self._any_handlers.append(handler)
         for kind in message_types:
@@ -254,7 +270,7 @@ class Connection:
         if self.conn is None:
             raise LinkError("link is closed")
         if timeout_s > 0 and not self._udp_queue:
-            self._wait_readable(timeout_s)
+            _wait_readable(self.conn, timeout_s)
         n = 0
         udp = self.endpoint.transport in (Transport.UDP_IN, Transport.UDP_OUT) and hasattr(self.conn, "port")
         while n < MAX_MESSAGES_PER_RECEIVE:
@@ -326,16 +342,6 @@ class Connection:
             conn.clients_last_alive = {addr: time.time()}
         self._udp_queue = deque(item for item in self._udp_queue if item[1] == addr)
 
-    def _wait_readable(self, timeout_s: float) -> None:
-        fd = getattr(self.conn, "fd", None)
-        if fd is None:
-            time.sleep(timeout_s)
-            return
-        try:
-            select.select([fd], [], [], timeout_s)
-        except (OSError, ValueError):
-            time.sleep(timeout_s)
-
     def _dispatch(self, msg, addr: tuple[str, int] | None = None) -> None:
         rx = self.clock()
         kind = msg.get_type()
@@ -350,27 +356,44 @@ class Connection:
         if self.signing_key is None and len(buf) > 2 and buf[0] == 0xFD and buf[2] & mav.MAVLINK_IFLAG_SIGNED:
             self.counters.signed_unchecked += 1
         if kind == "HEARTBEAT":
-            if not self._on_heartbeat(msg, rx, addr):
-                return
-        elif self.target_system and msg.get_srcSystem() != self.target_system:
-            return  # another system on the link (a GCS, a second vehicle)
+            self._on_heartbeat(msg, rx, addr)
+        if not self._from_the_autopilot(msg):
+            return
         for handler in self._handlers.get(kind, ()):
             handler(msg, rx)
         for handler in self._any_handlers:
             handler(msg, rx)
 
-    def _on_heartbeat(self, msg, rx: float, addr: tuple[str, int] | None = None) -> bool:
-        """Track the vehicle's heartbeat; False for a heartbeat that is not an autopilot's."""
+    def _on_heartbeat(self, msg, rx: float, addr: tuple[str, int] | None = None) -> None:
+        """Track the vehicle's heartbeat; the first autopilot heartbeat fixes the target system and
+        component (and, over UDP, pins its address)."""
         hb = heartbeat_info(msg, rx)
         if not is_autopilot_heartbeat(hb):
-            return False
+            return
         if self.target_system == 0:
             self.target_system, self.target_component = hb.sysid, hb.compid
             if addr is not None:
                 self._pin(addr)
         if hb.sysid == self.target_system and hb.compid == self.target_component:
             self.vehicle = hb
-        return True
+
+    def _from_the_autopilot(self, msg) -> bool:
+        """Only the vehicle's autopilot speaks for it: nothing before its heartbeat; another system
+        (a GCS, a second vehicle) is not ours; another component of its system (a companion's visual
+        odometry behind a router, a camera, a gimbal) is dropped, counted and said once, so that its
+        ODOMETRY, position, attitude, landed state, mode or acknowledgements are never the vehicle's."""
+        if not self.target_system or msg.get_srcSystem() != self.target_system:
+            return False
+        compid = msg.get_srcComponent()
+        if compid == self.target_component:
+            return True
+        self.counters.foreign_component_dropped += 1
+        if self.counters.foreign_component_dropped == 1:
+            self._note(
+                f"ignoring {msg.get_type()} from component {compid} of system {self.target_system}: "
+                f"only the autopilot (component {self.target_component}) speaks for the vehicle"
+            )
+        return False
 
     # -- liveness -----------------------------------------------------------------------------
     def heartbeat_age_s(self, now_s: float | None = None) -> float:

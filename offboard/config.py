@@ -532,7 +532,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "origin_altitude_m": _f(
             "",
             "height of the scenario origin above the take-off point, m (a "
-            "vehicle starting landed takes off to initial_position_m + this)",
+            "vehicle starting landed takes off to initial_position_m + this); z = -this is the ground, "
+            "which no reference, initial position or lower bound of a flight may go below",
             required=False,
             default=0.0,
         ),
@@ -1115,6 +1116,50 @@ def _check_inside_bounds(reference: traj.Reference, bounds: PositionBounds, sc: 
     p0 = sc["initial_position_m"]
     if not bounds.contains(p0):
         raise ConfigError(f"{where}scenario.initial_position_m: {list(p0)} is not inside the bounds")
+
+
+GROUND_TOLERANCE_M = 1e-9  # touching the ground is not going below it
+
+
+def check_above_ground(cfg: Config, duration_s: float) -> None:
+    """A flight's plan stays above the ground (ConfigError otherwise). The ground is the scenario
+    frame's z = -runner.origin_altitude_m: a vehicle that starts landed has its origin that high
+    above the take-off point, so the ground is the take-off point's altitude there (a fleet's
+    vehicles all on one level ground); with runner.airborne_anchor = "home" it is home's; a vehicle
+    already flying (airborne_anchor = "vehicle") is flown in the same frame, whose ground the config
+    states the same way. Refused: a reference (over duration_s) whose lowest point, an initial
+    position (the take-off / transfer's end: the transfer runs between the start and it), or a lower
+    z bound below that ground. The transfer's own bounds reach TRANSFER_MARGIN_M below a landed
+    start by design (they must contain the vehicle standing on the ground) and are not refused."""
+    alt_m = cfg.tables["runner"]["origin_altitude_m"]
+    ground_z_m = -alt_m
+    where = f"{Path(cfg.path).name}[{cfg.preset}] "
+    ground = (
+        f"the ground (the take-off point, runner.origin_altitude_m = {alt_m:g} m below the scenario's "
+        f"origin) is at z = {ground_z_m:g} m"
+    )
+    lowest_m = traj.extent(cfg.reference, duration_s)[0][2]
+    if lowest_m < ground_z_m - GROUND_TOLERANCE_M:
+        t_s = _time_of_lowest(cfg.reference, duration_s)
+        raise ConfigError(
+            f"{where}trajectory: the reference goes {ground_z_m - lowest_m:.3f} m below the ground: its lowest "
+            f"point is z = {lowest_m:.3f} m at t = {t_s:.2f} s, and {ground}"
+            + _on_the_path(cfg.reference, 2, False, duration_s, "below the ground")
+        )
+    z0 = cfg.initial_position_enu_m[2]
+    if z0 < ground_z_m - GROUND_TOLERANCE_M:
+        raise ConfigError(f"{where}scenario.initial_position_m: z = {z0:g} m is below the ground: {ground}")
+    lower_m = cfg.bounds.lower_m[2]
+    if lower_m < ground_z_m - GROUND_TOLERANCE_M:
+        raise ConfigError(f"{where}bounds.lower_m[2]: {lower_m:g} m is below the ground: {ground}")
+
+
+def _time_of_lowest(reference: traj.Reference, duration_s: float, step_s: float = 0.01) -> float:
+    """When the reference is lowest over [0, duration_s] (sampled; for the message)."""
+    if isinstance(reference, path_mod.PathReference):
+        return reference.time_of_extreme(2, False, duration_s)
+    n = int(round(duration_s / step_s))
+    return min((reference.sample(k * step_s).pos_enu_m[2], k * step_s) for k in range(n + 1))[1]
 
 
 def _on_the_path(reference: traj.Reference, axis: int, upper: bool, duration_s: float, what: str) -> str:

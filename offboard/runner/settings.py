@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from offboard.config import Config, ConfigError, check_reference
+from offboard.config import Config, ConfigError, check_above_ground, check_reference
 
 MIN_RATE_HZ, MAX_RATE_HZ = 50.0, 250.0
 # a battery's worth; the reference is checked every 10 ms over the whole flight
@@ -106,6 +106,7 @@ class RunnerSettings:
         if duration != cfg.duration_s or rate != cfg.rates.outer_hz:
             # the reference beyond the config's duration, and the barrier's margin at this rate
             check_reference(cfg, duration, rate, barrier_law=baseline is Baseline.NONE)
+        check_above_ground(cfg, duration)  # a flight, not a study: the plan meets the ground
         r = dict(cfg.tables["runner"])
         r["hover_thrust_source"] = HoverThrustSource(r["hover_thrust_source"])
         r["airborne_anchor"] = AirborneAnchor(r["airborne_anchor"])

@@ -162,12 +162,13 @@ def test_every_numeric_key_has_a_finite_range_with_units():
 
 
 def test_no_range_refuses_a_shipped_preset():
+    """Nor does the ground (issue 17: test_ground.py): every shipped preset flies above it."""
     for path in sorted(glob.glob(str(ROOT / "configs" / "*.toml"))):
         with open(path, "rb") as fh:
             presets = tomllib.load(fh).get("presets", {})
-        config.load(path, None)
-        for name in presets:
-            config.load(path, name)
+        for name in (None, *presets):
+            cfg = config.load(path, name)
+            config.check_above_ground(cfg, cfg.duration_s)
 
 
 # ---- the vehicle ---------------------------------------------------------------------------------

@@ -88,21 +88,20 @@ def _set(args: list[str], flag: str, value: str) -> None:
 
 
 def _start_all(vehicles: list[FleetVehicle], quiet: bool) -> None:
-    """Start the vehicle processes at once (each start waits for its `vehicle ready:`); the first
-    failure as a UserError (2: a config it refused, else 3). The caller stops them all by PID."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    """Start the vehicle processes at once, from this (the main) thread: a child started from a
+    worker thread would die with that thread (sim.parent_death); then wait for each one's `vehicle
+    ready:` (they come up together). The first failure as a UserError (2: a config it refused,
+    else 3). The caller stops them all by PID."""
     from offboard.errors import UserError
     from sim.vehicle_process import VehicleStartError
 
-    with ThreadPoolExecutor(len(vehicles)) as pool:
-        futures = [pool.submit(v.start) for v in vehicles]
-    for v, fut in zip(vehicles, futures):
-        exc = fut.exception()
-        if isinstance(exc, VehicleStartError):
+    for v in vehicles:
+        v.launch()
+    for v in vehicles:
+        try:
+            v.wait_ready()
+        except VehicleStartError as exc:
             raise UserError(f"vehicle {v.instance}: {exc}", 2 if exc.exit_code == 2 else 3) from None
-        if exc is not None:
-            raise exc
         if not quiet:
             print(f"offboard sim: vehicle {v.instance}: {v.ready_line} (pid {v.pid})", file=sys.stderr)
 

@@ -5,6 +5,9 @@ import sys
 
 
 def main(argv=None) -> int:
+    from sim.parent_death import die_with_parent
+
+    die_with_parent()  # started by `offboard sim` (sim.vehicle_process): we end when it does
     from offboard.errors import run_guarded
     from sim import cli
 

@@ -26,6 +26,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard import config
+from sim.parent_death import child_env
 from sim.server_socket import SocketSpec, Transport
 from sim.vehicle import Vehicle, VehicleOptions
 
@@ -174,6 +175,7 @@ class VehicleProcess:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            env=child_env(),  # it dies with this process (sim.parent_death)
         )
         assert self.proc.stdout is not None and self.proc.stderr is not None
         deadline = time.monotonic() + self.ready_timeout_s

@@ -1,7 +1,8 @@
 """The simulated vehicle as its own process on 127.0.0.1 with free ports, for `offboard sim`, the
 tests and the benchmark. Started with `python -m sim`, ready when it prints `vehicle ready:`,
-stopped by its PID (SIGTERM, then SIGKILL) whatever happens to the caller (short of SIGKILL). It
-runs in its own session so that a Ctrl-C meant for the runner does not kill it first.
+stopped by its PID (SIGTERM, then SIGKILL) whatever happens to the caller, and gone when the caller
+is (SIGKILL included: sim.parent_death). It runs in its own session so that a Ctrl-C meant for the
+runner does not kill it first.
 
 PX4 personality: the vehicle binds UDP 127.0.0.1:P1 and sends to 127.0.0.1:P2, the runner listens
 on `udpin:127.0.0.1:P2`. ArduPilot: the vehicle is a TCP server on 127.0.0.1:P, the runner connects
@@ -19,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 from typing import TextIO
+
+from sim.parent_death import child_env
 
 LOOPBACK = "127.0.0.1"
 ROOT = Path(__file__).resolve().parent.parent
@@ -119,6 +122,13 @@ class SimVehicle:
         return ["--gcs-port", str(port)]
 
     def start(self) -> SimVehicle:
+        """Start the process and wait for its ready line (VehicleStartError if it does not come)."""
+        return self.launch().wait_ready()
+
+    def launch(self) -> SimVehicle:
+        """Start the process, not waiting for it. Call it from the thread that lives as long as
+        the vehicle should (the main thread): on Linux the child dies when the thread that started
+        it ends (sim.parent_death), and on the death of this process in any case."""
         args = self.args()
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -132,7 +142,8 @@ class SimVehicle:
             self._tmp_log = out_path
         self._out_path = out_path
         self._log_fh = open(out_path, "w")  # noqa: SIM115 (open while the process runs; closed in stop())
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # it dies with us, SIGKILL included (sim.parent_death: PDEATHSIG and a watch on its parent)
+        env = child_env(dict(os.environ, PYTHONUNBUFFERED="1"))
         # its own session: a Ctrl-C in the terminal reaches the runner only, which then commands
         # the vehicle's hold before we stop it by PID
         self.proc = subprocess.Popen(
@@ -144,6 +155,12 @@ class SimVehicle:
             env=env,
             start_new_session=True,
         )
+        return self
+
+    def wait_ready(self) -> SimVehicle:
+        """Wait for the launched process's `vehicle ready:` line."""
+        assert self.proc is not None, "launch() first"
+        out_path = self._out_path
         deadline = time.monotonic() + self.ready_timeout_s
         while True:
             text = out_path.read_text(errors="replace")

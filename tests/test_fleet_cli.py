@@ -234,16 +234,20 @@ def test_a_vehicle_that_fails_to_start_stops_the_started_ones(tmp_path, monkeypa
     from offboard_cli import main, sim_fleet
     from sim.vehicle_process import VehicleStartError
 
-    started: list = []
-    real_start = sim_fleet.FleetVehicle.start
+    launched: list = []
+    real_launch, real_wait = sim_fleet.FleetVehicle.launch, sim_fleet.FleetVehicle.wait_ready
 
-    def start(self):
-        if self.instance == 1:
-            raise VehicleStartError("simulated vehicle exited with code 3: port taken", 3)
-        started.append(real_start(self))
+    def launch(self):  # every process is started first (from the main thread), then waited for
+        launched.append(real_launch(self))
         return self
 
-    monkeypatch.setattr(sim_fleet.FleetVehicle, "start", start)
+    def wait_ready(self):
+        if self.instance == 1:
+            raise VehicleStartError("simulated vehicle exited with code 3: port taken", 3)
+        return real_wait(self)
+
+    monkeypatch.setattr(sim_fleet.FleetVehicle, "launch", launch)
+    monkeypatch.setattr(sim_fleet.FleetVehicle, "wait_ready", wait_ready)
     code = main(["sim", "--vehicles", "3", "--free-ports", "--log-dir", str(tmp_path / "run"), "--quiet"])
     assert code == 3 and "vehicle 1: simulated vehicle exited with code 3" in capsys.readouterr().err
-    assert len(started) == 2 and all(_gone(v.pid) for v in started)  # both stopped by their PIDs
+    assert len(launched) == 3 and all(_gone(v.pid) for v in launched)  # all stopped by their PIDs

@@ -10,6 +10,7 @@ import os
 from collections.abc import Callable, Sequence
 
 from sim.campaign.tasks import ChunkResult, ChunkTask, fly_chunk
+from sim.parent_death import pool_initargs, pool_initializer
 
 OnResult = Callable[[ChunkResult], None]
 
@@ -30,9 +31,10 @@ def run_in_process(tasks: Sequence[ChunkTask], on_result: OnResult, on_flight=No
 
 def run_local(tasks: Sequence[ChunkTask], workers: int, on_result: OnResult) -> str:
     """A pool of `workers` fresh processes (spawned: no state inherited from this one), results as
-    they complete; an interrupt or a failure terminates the workers instead of waiting for them."""
+    they complete; an interrupt or a failure terminates the workers instead of waiting for them, and
+    they die with this process however it dies (sim.parent_death)."""
     ctx = multiprocessing.get_context("spawn")
-    pool = ctx.Pool(processes=workers)
+    pool = ctx.Pool(processes=workers, initializer=pool_initializer, initargs=pool_initargs())
     try:
         for result in pool.imap_unordered(fly_chunk, tasks, chunksize=1):
             on_result(result)

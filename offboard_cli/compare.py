@@ -29,6 +29,9 @@ def register(sub) -> None:
         description="Fly the config's scenario in-process with the adaptive law (Method 1), the "
         "same law without adaptation (Method 2) and a PD controller (Method 3), at the preset's "
         "loop rates, and print a table shaped like the paper's Table 2.",
+        epilog="exit codes: 0 every run completed, 2 usage/config, 5 a run ended early (a link failsafe or a "
+        "divergence: its row's Outcome says which, when and why; the table, --json, --record and --plots are "
+        "written first)",
     )
     p.add_argument(
         "--config",
@@ -81,34 +84,39 @@ def _methods(text: str) -> list[Method]:
 
 
 def parse_link(text: str | None):
-    """--link KEY=VALUE,... as a LinkImpairment (None without one); a bad key or value is a
-    UserError (exit 2)."""
-    import dataclasses
-
+    """--link KEY=VALUE,... as a LinkImpairment (None without one); a bad key, a value that is not
+    a number or one outside its range (sim.link_impairment.FIELD_RANGES) is a UserError (exit 2)."""
     from offboard.errors import UserError
-    from sim.link_impairment import LinkImpairment
+    from sim.campaign.keys import CampaignInputError
+    from sim.campaign.keys import parse_link as parse_fields
+    from sim.link_impairment import checked
 
     if text is None:
         return None
-    fields = {f.name: f for f in dataclasses.fields(LinkImpairment)}
-    values: dict[str, float | int] = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or key not in fields:
-            raise UserError(f"--link {item!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
-        try:
-            number = int(value) if key == "seed" else float(value)
-        except ValueError:
-            kind = "an integer" if key == "seed" else "a number"
-            raise UserError(f"--link {key}: expected {kind}, got {value.strip()!r}") from None
-        if not (math.isfinite(number) and number >= 0) or (key.endswith("_loss") and number > 1):
-            raise UserError(f"--link {key}: must be >= 0{' and <= 1' if key.endswith('_loss') else ''}, got {value}")
-        values[key] = number
-    return LinkImpairment(**values)  # type: ignore[arg-type]
+    try:
+        return checked(parse_fields(text))
+    except CampaignInputError as exc:
+        raise UserError(str(exc)) from None
+    except ValueError as exc:
+        raise UserError(f"--link {exc}") from None
+
+
+FAILSAFE_EXIT = 5  # as `offboard fly` / `sim` exit on a failsafe (offboard/runner/outcome.py)
+
+
+def outcome_of(res) -> tuple[str, str]:
+    """(outcome, how it ended) of one run: completed, failsafe (the link's rule ended it: the
+    runner's stale-telemetry hold, the autopilot's offboard loss) or diverged, with when and why."""
+    if res.failsafe:
+        return "failsafe", f"failsafe at {res.diverged_at_s:.2f} s: {res.divergence_reason.removeprefix('failsafe: ')}"
+    if res.diverged:
+        return "diverged", f"diverged at {res.diverged_at_s:.2f} s: {res.divergence_reason}"
+    return "completed", "completed"
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    from offboard.errors import UserError
+
     overrides = config_mod.parse_overrides(args.set)
     for section, table in path_overrides(args).items():  # --path wins over --set
         overrides[section] = {**overrides.get(section, {}), **table}
@@ -122,12 +130,20 @@ def run_compare(args: argparse.Namespace) -> int:
 
     runs = {}
     for method, res in results.items():
+        # a run that ended early (a divergence, a failsafe) has no steady state
         m = table2(res.record, cfg.bounds, diverged=res.diverged, corridor=cfg.corridor)
+        if res.failsafe:
+            m.update(steady_state_error_m=[None] * 3, steady_state_yaw_error_rad=None)
+            m.update(settling_time_s=None, rms_position_error_m=None)
+        outcome, ended = outcome_of(res)
         record_path = None
         if args.record:
             record_path = str(Path(args.record) / f"{cfg.preset}-{method.value}.csv")
             res.record.write_csv(record_path)
         runs[method.value] = {
+            "outcome": outcome,
+            "ended": ended,
+            "failsafe": res.failsafe,
             "diverged": res.diverged,
             "diverged_at_s": res.diverged_at_s,
             "divergence_reason": res.divergence_reason or None,
@@ -155,6 +171,9 @@ def run_compare(args: argparse.Namespace) -> int:
             corridor=cfg.corridor,
         )
         print(f"plots:   {args.plots}/ ({len(paths)} figures)")
+    unfinished = [f"{name}: {r['ended']}" for name, r in runs.items() if r["outcome"] != "completed"]
+    if unfinished:  # the table and the records are written; the exit code says it too
+        raise UserError("; ".join(unfinished), FAILSAFE_EXIT)
     return 0
 
 
@@ -238,6 +257,12 @@ def _len(v: float) -> str:
     return f"{v:.3f}" if abs(v) < 1e3 else f"{v:.3g}"
 
 
+def _ended(r: dict) -> str:
+    """The Outcome cell: completed, or how and when the run ended (a long reason cut short)."""
+    text = r.get("ended") or r.get("outcome") or "completed"
+    return text if len(text) <= 72 else text[:69] + "..."
+
+
 def format_table(cfg, runs: dict) -> str:
     """A text table with the paper's Table 2 columns and ours (RMS, max |position|)."""
     head = (
@@ -246,6 +271,7 @@ def format_table(cfg, runs: dict) -> str:
     )
     cols = (
         "Method",
+        "Outcome",
         "Bound violation",
         "Max steady-state error (x, y, z) mm",
         "Yaw mrad",
@@ -261,8 +287,6 @@ def format_table(cfg, runs: dict) -> str:
             viol = f"{'xyz'[worst]} up to {_len(r['max_abs_position_m'][worst])} m"
         else:
             viol = "None"
-        if r["diverged"]:
-            viol += f"; diverged at {r['diverged_at_s']:.2f} s"
         sse = r["steady_state_error_m"]
         sse_txt = "-" if sse[0] is None else "(" + ", ".join(f"{1e3 * v:+.3f}" for v in sse) + ")"
         yaw = r["steady_state_yaw_error_rad"]
@@ -270,6 +294,7 @@ def format_table(cfg, runs: dict) -> str:
         rows.append(
             (
                 label,
+                _ended(r),
                 viol,
                 sse_txt,
                 _num(None if yaw is None else 1e3 * yaw, "{:+.4f}"),

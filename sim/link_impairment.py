@@ -40,6 +40,51 @@ class LinkImpairment:
 
 IDEAL_LINK = LinkImpairment()
 
+# Each field's range (inclusive): probabilities for the losses; for the times, a link that delays
+# by more than MAX_LINK_S s (or a failsafe rule that waits that long) is not a link any more (the
+# runner's own telemetry_max_age_s and heartbeat timeouts are at most 10 s: offboard.config.RANGES).
+MAX_LINK_S = 10.0
+MAX_SEED = 2**63 - 1
+FIELD_RANGES: dict[str, tuple[float, float]] = {
+    "telemetry_latency_s": (0.0, MAX_LINK_S),
+    "telemetry_jitter_s": (0.0, MAX_LINK_S),
+    "telemetry_loss": (0.0, 1.0),
+    "setpoint_latency_s": (0.0, MAX_LINK_S),
+    "setpoint_jitter_s": (0.0, MAX_LINK_S),
+    "setpoint_loss": (0.0, 1.0),
+    "stale_telemetry_s": (0.0, MAX_LINK_S),  # and > 0: a rule that trips on every sample
+    "setpoint_timeout_s": (0.0, MAX_LINK_S),  # and > 0
+    "seed": (0, MAX_SEED),
+}
+POSITIVE_FIELDS = ("stale_telemetry_s", "setpoint_timeout_s")
+
+
+def field_problem(name: str, value: float) -> str:
+    """Why `value` cannot be the field `name` ("" when it can): outside FIELD_RANGES, not finite,
+    not an integer seed."""
+    lo, hi = FIELD_RANGES[name]
+    if name == "seed":
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            return f"must be an integer from 0 to 2**63 - 1, got {value!r}"
+        return ""
+    unit = "" if name.endswith("_loss") else " s"
+    what = "a probability, " if name.endswith("_loss") else ""
+    if not (lo <= value <= hi) or (name in POSITIVE_FIELDS and not value > 0.0):  # NaN too
+        low = f"> {lo:g}" if name in POSITIVE_FIELDS else f">= {lo:g}"
+        return f"{what}must be {low} and <= {hi:g}{unit}, got {value!r}"
+    return ""
+
+
+def checked(fields: dict) -> LinkImpairment:
+    """The fields as a LinkImpairment, each in its range (ValueError naming the first that is not)."""
+    for name, value in fields.items():
+        if name not in FIELD_RANGES:
+            raise ValueError(f"{name}: not a link field (known: {', '.join(FIELD_RANGES)})")
+        problem = field_problem(name, value)
+        if problem:
+            raise ValueError(f"{name}: {problem}")
+    return LinkImpairment(**fields)
+
 
 @dataclass(frozen=True)
 class ImpairmentDraws:

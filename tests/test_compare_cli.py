@@ -56,10 +56,14 @@ def test_compare_writes_json_records_and_plots(tmp_path, capsys):
 
 
 def test_diverging_preset_is_reported_not_raised(tmp_path, capsys):
-    assert main(["compare", "--preset", "paper", "--methods", "adaptive", "--json", str(tmp_path / "m.json")]) == 0
+    # reported in the row and the JSON (written first), and by the exit code of a run that ended early
+    assert main(["compare", "--preset", "paper", "--methods", "adaptive", "--json", str(tmp_path / "m.json")]) == 5
     run = json.loads((tmp_path / "m.json").read_text())["runs"]["adaptive"]
     assert run["diverged"] and run["diverged_at_s"] < 1.0 and run["settling_time_s"] is None
-    assert "diverged at" in capsys.readouterr().out
+    assert run["outcome"] == "diverged" and run["ended"].startswith("diverged at 0.06 s")
+    captured = capsys.readouterr()
+    assert "diverged at" in captured.out
+    assert captured.err.strip().splitlines()[-1].startswith("offboard compare: adaptive: diverged at 0.06 s")
 
 
 @pytest.mark.parametrize(

@@ -266,10 +266,10 @@ def test_without_numba_auto_falls_back_and_kernel_is_an_error(kernel, monkeypatc
 # ---- offboard compare ----------------------------------------------------------------------
 
 
-def _compare_json(tmp_path, name: str, *extra: str) -> dict:
+def _compare_json(tmp_path, name: str, *extra: str, code: int = 0) -> dict:
     path = tmp_path / f"{name}.json"
-    code = main(["compare", "--preset", "best", "--set", "scenario.duration_s=1.5", "--json", str(path), *extra])
-    assert code == 0
+    argv = ["compare", "--preset", "best", "--set", "scenario.duration_s=1.5", "--json", str(path), *extra]
+    assert main(argv) == code
     doc = json.loads(path.read_text())
     for run in doc["runs"].values():
         assert run.pop("wall_time_s") >= 0.0  # the only thing allowed to differ
@@ -285,8 +285,8 @@ def test_compare_engines_write_the_same_json(kernel, tmp_path, capsys):
 
 def test_compare_link_reflies_an_impaired_flight(kernel, tmp_path, capsys):
     link = "telemetry_latency_s=0.03,setpoint_loss=0.6,setpoint_timeout_s=0.04,seed=11"
-    doc = _compare_json(tmp_path, "k", "--link", link)
-    assert doc == _compare_json(tmp_path, "r", "--link", link, "--engine", "reference")
+    doc = _compare_json(tmp_path, "k", "--link", link, code=5)  # a failsafe ended a run: exit 5
+    assert doc == _compare_json(tmp_path, "r", "--link", link, "--engine", "reference", code=5)
     assert doc != _compare_json(tmp_path, "ideal")
     ends = {run["divergence_reason"] for run in doc["runs"].values()}
     assert any(e and e.startswith("failsafe: no setpoint") for e in ends)

@@ -12,12 +12,10 @@ from dataclasses import dataclass, fields
 
 from offboard.config import SCHEMA
 from sim.campaign.distributions import Distribution, DistributionError, Scale, parse_distribution
-from sim.link_impairment import LinkImpairment
+from sim.link_impairment import LinkImpairment, checked
 
 LINK = "link"
 LINK_FIELDS = tuple(f.name for f in fields(LinkImpairment) if f.name != "seed")  # the seed is drawn per flight
-LOSS_FIELDS = ("telemetry_loss", "setpoint_loss")
-MAX_LINK_S = 10.0  # a latency, jitter or timeout beyond this is not a link any more
 
 
 class CampaignInputError(ValueError):
@@ -123,17 +121,12 @@ def set_value(overrides: dict, base_tables: dict, link: dict, vary: Vary, drawn:
 
 
 def check_link(link: dict, where: str) -> LinkImpairment:
-    """The link fields as a LinkImpairment, each in its range (losses probabilities, times in s)."""
-    for name, value in link.items():
-        if name == "seed":
-            continue
-        if name in LOSS_FIELDS and not 0.0 <= value <= 1.0:
-            raise CampaignInputError(f"{where}link.{name}: a probability, must be in [0, 1], got {value!r}")
-        if name not in LOSS_FIELDS and not 0.0 <= value <= MAX_LINK_S:
-            raise CampaignInputError(f"{where}link.{name}: must be in [0, {MAX_LINK_S:g}] s, got {value!r}")
-        if name in ("stale_telemetry_s", "setpoint_timeout_s") and value <= 0.0:
-            raise CampaignInputError(f"{where}link.{name}: must be > 0 s, got {value!r}")
-    return LinkImpairment(**link)
+    """The link fields as a LinkImpairment, each in its range (sim.link_impairment.FIELD_RANGES:
+    losses probabilities, times in s)."""
+    try:
+        return checked(link)
+    except ValueError as exc:
+        raise CampaignInputError(f"{where}link.{exc}") from None
 
 
 def parse_link(text: str) -> dict:

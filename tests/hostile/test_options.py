@@ -1,0 +1,65 @@
+"""Issue 17: options that were silently wrong, not honoured or unbounded. Each is refused before
+anything flies with one line on stderr and exit 2, or (a flight that did not complete) reported in
+its row and by its exit code. In-process where it can be (run_cli), in a process where the process
+is the point."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import offboard_cli
+
+pytestmark = pytest.mark.timeout(60)
+SHORT = ("--engine", "reference", "--set", "scenario.duration_s=0.5")
+
+
+def run_cli(capsys, *args) -> tuple[int, str]:
+    """offboard_cli.main(args) in-process: (exit code, the last line of stderr); no traceback."""
+    try:
+        code = offboard_cli.main(list(args))
+    except SystemExit as exc:  # argparse
+        code = int(exc.code or 0)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert lines, "no message"
+    return code, lines[-1]
+
+
+# ---- offboard compare: a row that does not hide how the flight ended; --link in its ranges -----
+
+
+def test_a_failsafe_ends_the_row_and_the_exit_code(capsys, tmp_path):
+    out = tmp_path / "m.json"
+    code, line = run_cli(
+        capsys, "compare", *SHORT, "--methods", "pd", "--link", "telemetry_latency_s=10", "--json", str(out)
+    )
+    # the table, the JSON and then the exit code of a failsafe (as offboard fly / sim: 5)
+    assert code == 5 and line.startswith("offboard compare: pd: failsafe at 0.00 s: telemetry 10000 ms old"), line
+    run = json.loads(out.read_text())["runs"]["pd"]
+    assert run["outcome"] == "failsafe" and run["failsafe"] and not run["diverged"], run
+    assert run["ended"].startswith("failsafe at 0.00 s") and run["steady_state_error_m"] == [None] * 3, run
+
+
+def test_a_completed_run_says_so(capsys):
+    assert offboard_cli.main(["compare", *SHORT, "--methods", "pd"]) == 0
+    row = next(r for r in capsys.readouterr().out.splitlines() if r.startswith("| PD control"))
+    assert row.split("|")[2].strip() == "completed", row
+
+
+@pytest.mark.parametrize(
+    "link, words",
+    [
+        ("telemetry_latency_s=1e9", "--link telemetry_latency_s: must be >= 0 and <= 10 s, got 1000000000.0"),
+        ("setpoint_jitter_s=inf", "setpoint_jitter_s: must be >= 0 and <= 10 s"),
+        ("telemetry_loss=nan", "telemetry_loss: a probability, must be >= 0 and <= 1"),
+        ("stale_telemetry_s=0", "stale_telemetry_s: must be > 0 and <= 10 s"),
+        ("seed=-1", "seed: must be an integer from 0 to 2**63 - 1"),
+        ("seed=" + "9" * 30, "seed: must be an integer from 0 to 2**63 - 1"),
+    ],
+)
+def test_link_values_outside_their_range(capsys, link, words):
+    code, line = run_cli(capsys, "compare", *SHORT, "--link", link)
+    assert code == 2 and words in line, line

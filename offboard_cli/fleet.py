@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
-from offboard_cli.fly import check_before_flying, positive
+from offboard_cli.fly import check_before_flying, positive, user_endpoint
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -77,12 +77,9 @@ def sitl_endpoints(base: str, n: int) -> list[Endpoint]:
     from dataclasses import replace
 
     from offboard.errors import UserError
-    from offboard.link.endpoint import EndpointError, Transport, parse_endpoint
+    from offboard.link.endpoint import Transport
 
-    try:
-        ep = parse_endpoint(base)
-    except EndpointError as exc:
-        raise UserError(f"--base-connect: {exc}") from None
+    ep = user_endpoint(base, "--base-connect", check_device=False)  # a serial one is refused below
     if ep.transport is Transport.SERIAL:
         raise UserError("--base-connect: a serial port has no instance numbering; give --connect per vehicle")
     step = UDP_STEP if ep.transport.value.startswith("udp") else TCP_STEP
@@ -94,18 +91,51 @@ def sitl_endpoints(base: str, n: int) -> list[Endpoint]:
 
 def endpoints_of(args: argparse.Namespace) -> list[Endpoint]:
     from offboard.errors import UserError
-    from offboard.link.endpoint import EndpointError, parse_endpoint
 
     if args.connect and (args.base_connect or args.vehicles):
         raise UserError("give --connect per vehicle, or --vehicles N with --base-connect, not both")
     if args.connect:
-        try:
-            return [parse_endpoint(url) for url in args.connect]
-        except EndpointError as exc:
-            raise UserError(f"--connect: {exc}") from None
-    if args.vehicles is None or args.base_connect is None:
+        endpoints = [user_endpoint(url, "--connect") for url in args.connect]
+    elif args.vehicles is None or args.base_connect is None:
         raise UserError("give --connect URL per vehicle, or --vehicles N and --base-connect URL")
-    return sitl_endpoints(args.base_connect, args.vehicles)
+    else:
+        endpoints = sitl_endpoints(args.base_connect, args.vehicles)
+    refuse_shared_endpoints(endpoints)
+    return endpoints
+
+
+def _wildcard(host: str) -> bool:
+    return host in ("", "0.0.0.0")
+
+
+def _same_place(a: Endpoint, b: Endpoint) -> bool:
+    """Whether two vehicles' endpoints are one place: the same serial device; the same socket
+    listened on (the same UDP or TCP port on the same address, or on all of them); the same
+    peer connected or sent to."""
+    from offboard.link.endpoint import Transport
+
+    if Transport.SERIAL in (a.transport, b.transport):
+        return a.transport is b.transport and a.device_path == b.device_path
+    listening = (Transport.UDP_IN, Transport.TCP_IN)
+    if a.transport in listening and b.transport in listening:
+        same_kind = (a.transport is Transport.UDP_IN) == (b.transport is Transport.UDP_IN)
+        return same_kind and a.port == b.port and (a.host == b.host or _wildcard(a.host) or _wildcard(b.host))
+    return a.transport is b.transport and (a.host, a.port) == (b.host, b.port)
+
+
+def refuse_shared_endpoints(endpoints: list[Endpoint]) -> None:
+    """One vehicle per endpoint: two vehicles on one endpoint would share one link (two runners
+    on one socket, or a second bind that fails), which showed only as "no heartbeat" after the
+    connect timeout. The vehicles' system ids are not known before their heartbeats (each link is
+    its own, so equal ids do not collide)."""
+    from offboard.errors import UserError
+
+    for j, b in enumerate(endpoints):
+        for i, a in enumerate(endpoints[:j]):
+            if _same_place(a, b):
+                raise UserError(
+                    f"vehicles {i} and {j} have the same endpoint ({a.text or a} and {b.text or b}): one per vehicle"
+                )
 
 
 def fleet_configs_of(args: argparse.Namespace, n: int) -> list[Config]:

@@ -80,16 +80,26 @@ def add_gcs_argument(p: argparse.ArgumentParser) -> None:
 
 def gcs_endpoint(args: argparse.Namespace):
     """The Endpoint of --gcs, or None; a bad one is a UserError."""
-    from offboard.errors import UserError
-    from offboard.link.endpoint import EndpointError, parse_endpoint
-
     text = getattr(args, "gcs", None)
-    if text is None:
-        return None
+    return None if text is None else user_endpoint(text, "--gcs")
+
+
+def user_endpoint(text: str, option: str, check_device: bool = True) -> Endpoint:
+    """A connection string the user gave to `option`, parsed (offboard.link.endpoint: its ports
+    in range) and, for a serial port, checked to be a device: every endpoint option of every
+    command goes through here, so that a bad one is one line (UserError, exit 2) before anything
+    connects, not a wait for a heartbeat that cannot come."""
+    from offboard.errors import UserError
+    from offboard.link.endpoint import EndpointError, parse_endpoint, serial_device_problem
+
     try:
-        return parse_endpoint(text)
+        endpoint = parse_endpoint(text)
     except EndpointError as exc:
-        raise UserError(f"--gcs: {exc}") from None
+        raise UserError(f"{option}: {exc}") from None
+    problem = serial_device_problem(endpoint) if check_device else ""
+    if problem:
+        raise UserError(f"{option}: {problem}")
+    return endpoint
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -166,13 +176,9 @@ def positive(value, name):
 def link_arguments(args: argparse.Namespace):
     """(the Endpoint of --connect, the --signing-key bytes or None); a bad one is a UserError."""
     from offboard.errors import UserError
-    from offboard.link.endpoint import EndpointError, parse_endpoint
     from offboard.link.mav import parse_signing_key
 
-    try:
-        endpoint = parse_endpoint(args.connect)
-    except EndpointError as exc:
-        raise UserError(f"--connect: {exc}") from None
+    endpoint = user_endpoint(args.connect, "--connect")
     key = None
     if args.signing_key is not None:
         try:

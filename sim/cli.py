@@ -177,9 +177,9 @@ def options_from_args(args):
     from sim.server_socket import SocketSpec, Transport, parse_hostport
     from sim.vehicle import VehicleOptions
 
-    def hp(text, what):
+    def hp(text, what, destination=False):
         try:
-            return parse_hostport(text)
+            return parse_hostport(text, destination)
         except ValueError as exc:
             raise UserError(f"{what}: {exc}") from None
 
@@ -205,7 +205,7 @@ def options_from_args(args):
         spec = SocketSpec(
             Transport.UDP,
             hp(args.udp_bind or "127.0.0.1:14580", "--udp-bind"),
-            hp(args.udp_target or "127.0.0.1:14540", "--udp-target"),
+            hp(args.udp_target or "127.0.0.1:14540", "--udp-target", destination=True),
         )
     return VehicleOptions(
         boot=_boot(args),

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.link.endpoint import parse_host_port
 from sim import signing_state
 
 _MAX_DATAGRAM = 65535
@@ -31,11 +32,10 @@ MAX_BATCH_BYTES = 1400  # below a typical MTU
 MAX_TCP_BACKLOG = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
 
 
-def parse_hostport(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
+def parse_hostport(text: str, destination: bool = False) -> tuple[str, int]:
+    """HOST:PORT as offboard.link.endpoint.parse_host_port parses it (the one parser of ports):
+    port 0 (a free one) only where a socket is bound, not where it is a destination; ValueError."""
+    return parse_host_port(text, destination)
 
 
 class Transport(str, Enum):

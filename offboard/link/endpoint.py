@@ -68,11 +68,29 @@ _HOST = r"(?P<host>[A-Za-z0-9_.\-]*|\[[0-9A-Fa-f:]+\])"
 _PORT = r"(?P<port>\d{1,5})"
 
 
-def _port(text: str, value: str) -> int:
+def _port(text: str, value: str, lowest: int = 1) -> int:
+    """A port number: 1..65535 (0, a free port the OS picks, only where a socket is bound and
+    lowest = 0; never where it is the address of a peer)."""
     port = int(value)
-    if not 0 < port < 65536:
-        raise EndpointError(f"{text!r}: port {port} is not in 1..65535")
+    if not lowest <= port <= 65535:
+        raise EndpointError(f"{text!r}: port {port} is not in {lowest}..65535")
     return port
+
+
+def parse_host_port(text: str, destination: bool = True) -> tuple[str, int]:
+    """HOST:PORT (an IPv4 address or a name) of a plain socket (the simulated vehicle's
+    --udp-bind, --udp-target, --tcp, --gcs-bind): a destination's port is 1..65535, a bound one
+    may be 0 (a free port). EndpointError otherwise, before any socket is opened."""
+    m = re.fullmatch(_HOST + ":" + r"(?P<port>\d+)", text.strip())
+    if not m or not m.group("host"):
+        raise EndpointError(f"expected HOST:PORT, got {text!r}")
+    host = m.group("host")
+    if host.startswith("["):
+        raise EndpointError(f"{text!r}: IPv6 address {host} not supported: use an IPv4 address or a host name")
+    digits = m.group("port")
+    if len(digits) > 5:
+        raise EndpointError(f"{text!r}: port {digits} is not in {0 if not destination else 1}..65535")
+    return host, _port(text, digits, lowest=1 if destination else 0)
 
 
 def _host_port(text: str, rest: str, default_host: str | None) -> tuple[str, int]:

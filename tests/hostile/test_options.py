@@ -63,3 +63,72 @@ def test_a_completed_run_says_so(capsys):
 def test_link_values_outside_their_range(capsys, link, words):
     code, line = run_cli(capsys, "compare", *SHORT, "--link", link)
     assert code == 2 and words in line, line
+
+
+# ---- endpoints: one parser, ports in range, a serial port that is a device ---------------------
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (
+            ["fly", "--connect", "udpin:127.0.0.1:99999"],
+            "--connect: 'udpin:127.0.0.1:99999': port 99999 is not in 1..65535",
+        ),
+        (["fly", "--connect", "udpin:127.0.0.1:9", "--gcs", "udpout:127.0.0.1:99999"], "--gcs: "),
+        (["sim", "--gcs", "udpout:127.0.0.1:0"], "--gcs: 'udpout:127.0.0.1:0': port 0 is not in 1..65535"),
+        (["identify", "--connect", "tcp:127.0.0.1:65536"], "--connect: 'tcp:127.0.0.1:65536': port 65536"),
+        (["fleet", "--connect", "udpin:127.0.0.1:99999", "--connect", "udpin:127.0.0.1:14541"], "port 99999"),
+        (["vehicle", "--personality", "px4", "--udp-target", "127.0.0.1:0"], "--udp-target: '127.0.0.1:0': port 0"),
+        (["vehicle", "--personality", "px4", "--udp-target", "127.0.0.1:99999"], "--udp-target: "),
+        (["vehicle", "--personality", "px4", "--udp-bind", "127.0.0.1:123456"], "port 123456 is not in 0..65535"),
+        (["vehicle", "--personality", "ardupilot", "--tcp", "127.0.0.1:70000"], "--tcp: "),
+        (["vehicle", "--personality", "px4", "--gcs-bind", "127.0.0.1:70000"], "--gcs-bind: "),
+    ],
+)
+def test_a_port_out_of_range_is_refused_up_front(capsys, tmp_path, monkeypatch, argv, words):
+    monkeypatch.chdir(tmp_path)  # nothing may be flown or written
+    code, line = run_cli(capsys, *argv)
+    assert code == 2 and words in line, line
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("command", [["sim"], ["fly", "--connect", "udpin:127.0.0.1:9"]])
+def test_gcs_serial_pointing_at_a_regular_file(capsys, tmp_path, monkeypatch, command):
+    monkeypatch.chdir(tmp_path)
+    file = tmp_path / "not-a-tty"
+    file.write_text("")
+    code, line = run_cli(capsys, *command, "--gcs", f"serial:{file}:57600")
+    assert code == 2 and line.endswith(
+        f"--gcs: {file} is a regular file, not a serial device (a character device such as /dev/ttyACM0)"
+    ), line
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    "urls",
+    [
+        ["udpin:127.0.0.1:14540", "udpin:127.0.0.1:14541", "udpin:127.0.0.1:14540"],
+        ["udpin:0.0.0.0:14540", "udp://:14540"],  # the same port listened on, two spellings
+        ["udpin:0.0.0.0:14540", "udpin:127.0.0.1:14540"],  # all addresses and one of them
+        ["tcp:127.0.0.1:5760", "tcp://127.0.0.1:5760"],
+    ],
+)
+def test_a_fleet_with_one_endpoint_twice(capsys, tmp_path, urls):
+    code, line = run_cli(
+        capsys, "fleet", *(a for u in urls for a in ("--connect", u)), "--log-dir", str(tmp_path / "l")
+    )
+    assert code == 2 and "have the same endpoint" in line and "one per vehicle" in line, line
+    assert not (tmp_path / "l").exists()
+
+
+def test_distinct_fleet_endpoints_are_not_duplicates():
+    from offboard.link.endpoint import parse_endpoint
+    from offboard_cli.fleet import refuse_shared_endpoints
+
+    refuse_shared_endpoints(
+        [
+            parse_endpoint(u)
+            for u in ("udpin:127.0.0.1:14540", "udpin:127.0.0.2:14540", "tcpin:0.0.0.0:14540", "tcp:127.0.0.1:14540")
+        ]
+    )

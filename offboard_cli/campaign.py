@@ -15,7 +15,7 @@ from offboard_cli import compare
 from sim.batch import ENGINES
 from sim.campaign.executor import ClusterError, default_workers
 from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
-from sim.campaign.plan import CampaignSpec
+from sim.campaign.plan import MAX_TOTAL_FLIGHTS, CampaignSpec
 from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
 from sim.campaign.sweep import OBJECTIVES
 
@@ -42,7 +42,12 @@ def register(sub) -> None:
     p.add_argument("--link", default="", metavar="FIELD=VALUE,...", help="fixed link impairment fields")
     p.add_argument("--method", default="adaptive", help="comma-separated subset of adaptive,non_adaptive,pd")
     p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"default {DEFAULT_ENGINE}")
-    p.add_argument("--workers", type=int, default=default_workers(), help="local processes (1: in this one)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help=f"local processes (1: in this one; default: one per usable core; at most {WORKERS_PER_CORE} per core)",
+    )
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler's cluster instead")
     p.add_argument("--chunk", type=int, metavar="FLIGHTS", help="flights per task (default: 4 tasks per worker)")
     p.add_argument("--worst", type=int, default=5, metavar="K", help="keep the K worst flights' records")
@@ -63,6 +68,20 @@ def compare_options() -> frozenset[str]:
     return frozenset(s for a in sub.choices["compare"]._actions for s in a.option_strings)
 
 
+WORKERS_PER_CORE = 4  # beyond the cores a worker only adds memory (each imports numpy and numba) and waits
+
+
+def max_workers() -> int:
+    """The most local worker processes --workers takes: WORKERS_PER_CORE per usable core."""
+    return WORKERS_PER_CORE * default_workers()
+
+
+def _is_scheduler_address(text: str) -> bool:
+    """A Dask scheduler's address: SCHEME://HOST[:PORT] (blank is no address: not "run locally")."""
+    scheme, sep, rest = text.strip().partition("://")
+    return bool(sep) and scheme in ("tcp", "tls", "inproc", "ws", "wss") and bool(rest.strip())
+
+
 def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
     try:
         varies = tuple(parse_vary(v) for v in args.vary)
@@ -72,9 +91,14 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
         raise UserError(str(exc)) from None
     if not 0 <= args.worst <= MAX_WORST:
         raise UserError(f"--worst {args.worst}: must be 0 to {MAX_WORST}")
-    if args.workers < 1 or (args.chunk is not None and args.chunk < 1):
-        raise UserError("--workers and --chunk must be >= 1")
-    if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+    if not 1 <= args.workers <= max_workers():
+        raise UserError(
+            f"--workers {args.workers}: must be 1 to {max_workers()} ({WORKERS_PER_CORE} per core of the "
+            f"{default_workers()} this process may use: each is a process flying flat out)"
+        )
+    if args.chunk is not None and not 1 <= args.chunk <= MAX_TOTAL_FLIGHTS:
+        raise UserError(f"--chunk {args.chunk}: must be 1 to {MAX_TOTAL_FLIGHTS} flights")
+    if args.scheduler is not None and not _is_scheduler_address(args.scheduler):
         raise UserError(f"--scheduler {args.scheduler!r}: expected an address like tcp://HOST:PORT")
     spec = CampaignSpec(
         args.config,
@@ -87,7 +111,8 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
         tuple(compare._methods(args.method)),
         args.engine,
     )
-    opts = RunOptions(args.workers, args.scheduler, args.chunk, args.worst, sweeps, args.sweep_n)
+    scheduler = None if args.scheduler is None else args.scheduler.strip()
+    opts = RunOptions(args.workers, scheduler, args.chunk, args.worst, sweeps, args.sweep_n)
     return spec, opts
 
 

@@ -132,3 +132,59 @@ def test_distinct_fleet_endpoints_are_not_duplicates():
             for u in ("udpin:127.0.0.1:14540", "udpin:127.0.0.2:14540", "tcpin:0.0.0.0:14540", "tcp:127.0.0.1:14540")
         ]
     )
+
+
+# ---- offboard campaign: a blank scheduler is no address; workers bounded -------------------------
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--scheduler", ""], "--scheduler '': expected an address like tcp://HOST:PORT"),
+        (["--scheduler", "  "], "--scheduler '  ': expected an address"),
+        (["--scheduler", "tcp://"], "--scheduler 'tcp://': expected an address"),
+        (["--workers", "100000"], "--workers 100000: must be 1 to "),
+        (["--workers", "0"], "--workers 0: must be 1 to "),
+        (["--chunk", "0"], "--chunk 0: must be 1 to 300000 flights"),
+        (["--link", "telemetry_latency_s=1e9"], "link.telemetry_latency_s: must be >= 0 and <= 10 s"),
+    ],
+)
+def test_campaign_options_out_of_range(capsys, tmp_path, extra, words):
+    out = tmp_path / "c"
+    code, line = run_cli(capsys, "campaign", "configs/paper.toml", "-n", "2", "--out", str(out), *extra)
+    assert code == 2 and words in line, line
+    assert not out.exists()  # refused before anything flew
+
+
+def test_the_workers_bound_is_per_core():
+    from offboard_cli.campaign import WORKERS_PER_CORE, max_workers
+    from sim.campaign.executor import default_workers
+
+    assert max_workers() == WORKERS_PER_CORE * default_workers() >= default_workers()  # the default is allowed
+
+
+def test_a_pool_never_starts_more_processes_than_tasks(monkeypatch):
+    """--workers 8 for 2 chunks starts 2 processes, not 8."""
+    from sim.campaign import executor
+
+    started = []
+
+    class FakePool:
+        def __init__(self, processes):
+            started.append(processes)
+
+        def imap_unordered(self, fn, tasks, chunksize):
+            return iter(())
+
+        def close(self):
+            pass
+
+        def join(self):
+            pass
+
+    class FakeContext:
+        Pool = FakePool
+
+    monkeypatch.setattr(executor.multiprocessing, "get_context", lambda kind: FakeContext())
+    assert executor.run_local(["a", "b"], 8, lambda r: None) == "2 local processes"
+    assert started == [2]

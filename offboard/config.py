@@ -1052,23 +1052,35 @@ def _preset_tables(path: Path, raw: dict, preset: str | None, overrides: dict | 
     return name, tables
 
 
+MAX_PRESET_CHAIN = 64  # presets extending one another; a config has a handful (paper.toml: 2)
+
+
 def _preset_chain(path: Path, presets: dict, name: str) -> list[dict]:
     """The preset's tables and those of the presets it extends (`extends = "OTHER"`), base-most
-    first, without the `extends` keys."""
+    first, without the `extends` keys. Linear in the chain's length (each name looked up once),
+    and the chain at most MAX_PRESET_CHAIN presets long: a longer one is refused (25 000 chained
+    presets took 15 s to resolve)."""
     chain: list[dict] = []
-    seen: list[str] = []
+    seen: dict[str, int] = {}  # name -> its place in the chain
+    first = name
     while True:
         if name in seen:
             raise ConfigError(f"{path}: presets extend each other in a circle: {' -> '.join([*seen, name])}")
-        seen.append(name)
+        if len(seen) == MAX_PRESET_CHAIN:
+            raise ConfigError(
+                f"{path}: [presets.{first}] extends a chain of more than {MAX_PRESET_CHAIN} presets "
+                f"(at most {MAX_PRESET_CHAIN}; {name!r} is the {MAX_PRESET_CHAIN + 1}th)"
+            )
         if name not in presets:
-            raise ConfigError(f"{path}: [presets.{seen[-2]}] extends {name!r}, which is not a preset")
+            raise ConfigError(f"{path}: [presets.{list(seen)[-1]}] extends {name!r}, which is not a preset")
+        seen[name] = len(seen)
         preset = presets[name]
         if not isinstance(preset, dict):
             raise ConfigError(f"{path}: presets.{name}: expected a table")
         parent = preset.get("extends")
-        chain.insert(0, {k: v for k, v in preset.items() if k != "extends"})
+        chain.append({k: v for k, v in preset.items() if k != "extends"})
         if parent is None:
+            chain.reverse()
             return chain
         if not isinstance(parent, str):
             raise ConfigError(f"{path}: presets.{name}.extends: expected a preset's name")

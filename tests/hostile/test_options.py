@@ -188,3 +188,41 @@ def test_a_pool_never_starts_more_processes_than_tasks(monkeypatch):
     monkeypatch.setattr(executor.multiprocessing, "get_context", lambda kind: FakeContext())
     assert executor.run_local(["a", "b"], 8, lambda r: None) == "2 local processes"
     assert started == [2]
+
+
+# ---- presets: a chain of `extends` bounded and resolved in linear time ------------------------
+
+
+def _chained(n: int) -> dict:
+    """n presets, p0 extends nothing, p{i} extends p{i-1}."""
+    presets: dict = {"p0": {"scenario": {"duration_s": 3.0}}}
+    for i in range(1, n):
+        presets[f"p{i}"] = {"extends": f"p{i - 1}"}
+    return presets
+
+
+def test_a_long_chain_of_presets_is_refused_at_once(tmp_path):
+    import time
+    from pathlib import Path
+
+    from offboard import config
+
+    presets = _chained(25_000)
+    t0 = time.perf_counter()
+    with pytest.raises(config.ConfigError, match=r"\[presets.p24999\] extends a chain of more than 64 presets"):
+        config._preset_chain(Path("c.toml"), presets, "p24999")
+    assert time.perf_counter() - t0 < 0.5  # (was 6 to 19 s: quadratic in the chain)
+    assert len(config._preset_chain(Path("c.toml"), presets, "p63")) == config.MAX_PRESET_CHAIN  # 64 is fine
+
+
+def test_a_chained_preset_file_loads_or_is_refused_in_one_line(capsys, tmp_path):
+    from pathlib import Path
+
+    text = Path("configs/paper.toml").read_text() + '\n[presets.p0]\nextends = "best"\n'
+    text += "".join(f'[presets.p{i}]\nextends = "p{i - 1}"\n' for i in range(1, 2000))
+    path = tmp_path / "chain.toml"
+    path.write_text(text)
+    code, line = run_cli(capsys, "compare", "--config", str(path), "--preset", "p1999", *SHORT)
+    assert code == 2 and "[presets.p1999] extends a chain of more than 64 presets" in line, line
+    assert offboard_cli.main(["compare", "--config", str(path), "--preset", "p62", *SHORT, "--methods", "pd"]) == 0
+    capsys.readouterr()

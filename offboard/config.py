@@ -36,6 +36,7 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
+from offboard.excitation import table_problem as excitation_table_problem
 from offboard.path_file import read_waypoints
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 
@@ -990,6 +991,9 @@ def load(
     bounds = _bounds(t["bounds"], where)
     _check_limits_and_rates(t["limits"], t["rates"], where)
     _check_estimate_velocity(t["vehicle"], where)
+    identify_problem = excitation_table_problem(t["identify"])  # the excitation of `offboard identify --connect`
+    if identify_problem:
+        raise ConfigError(f"{where}{identify_problem}")
     reference = _path_reference(t, path, where) if t["scenario"]["trajectory"] == "path" else _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
     margin_warning = ""

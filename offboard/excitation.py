@@ -59,11 +59,10 @@ class ExcitationSettings:
 
     @staticmethod
     def from_table(t: dict) -> ExcitationSettings:
-        """From the validated table; ValueError when the chirp band is inverted."""
-        if not t["chirp_end_hz"] > t["chirp_start_hz"]:
-            raise ValueError(
-                f"identify.chirp_end_hz ({t['chirp_end_hz']:g}) must be above chirp_start_hz ({t['chirp_start_hz']:g})"
-            )
+        """From the validated table; ValueError when it excites nothing (table_problem)."""
+        problem = table_problem(t)
+        if problem:
+            raise ValueError(problem)
         return ExcitationSettings(
             t["rest_s"],
             math.radians(t["attitude_step_deg"]),
@@ -78,6 +77,39 @@ class ExcitationSettings:
             t["thrust_step_s"],
             t["stop_radius_m"],
         )
+
+
+AMPLITUDE_KEYS = ("attitude_step_deg", "yaw_step_deg", "chirp_amplitude_deg", "thrust_step_fraction")
+LENGTH_KEYS = ("rest_s", "attitude_step_s", "yaw_step_s", "chirp_s", "thrust_step_s", "stop_radius_m")
+
+
+def table_problem(t: dict) -> str:
+    """Why the [identify] table would excite nothing or not what it says ("" when it is fine):
+    an amplitude or a length that is not positive (the config's ranges hold them; a table from
+    elsewhere need not), a chirp whose band is inverted or empty (end <= start: its sweep runs
+    down, or is a sine at one frequency), or one too short to complete one cycle (a bump, not an
+    oscillation: chirp_cycles < 1)."""
+    for key in (*AMPLITUDE_KEYS, *LENGTH_KEYS):
+        if not t[key] > 0.0:  # NaN too
+            return f"identify.{key} must be positive, got {t[key]:g}"
+    f0, f1, length = t["chirp_start_hz"], t["chirp_end_hz"], t["chirp_s"]
+    if not f0 > 0.0:
+        return f"identify.chirp_start_hz must be positive, got {f0:g}"
+    if not f1 > f0:
+        return f"identify.chirp_end_hz ({f1:g}) must be above chirp_start_hz ({f0:g})"
+    cycles = chirp_cycles(f0, f1, length)
+    if not cycles >= 1.0:
+        return (
+            f"identify.chirp_s ({length:g} s) is too short for one period: the sweep from {f0:g} to {f1:g} Hz "
+            f"completes {cycles:.2f} cycles in it (at least 1)"
+        )
+    return ""
+
+
+def chirp_cycles(f0_hz: float, f1_hz: float, duration_s: float) -> float:
+    """How many cycles the exponential sweep f0 -> f1 over duration_s completes: its phase at the
+    end over 2 pi, (f1 - f0) T / ln(f1 / f0) (Segment.phase_rad)."""
+    return (f1_hz - f0_hz) * duration_s / math.log(f1_hz / f0_hz)
 
 
 @dataclass(frozen=True)

@@ -226,3 +226,57 @@ def test_a_chained_preset_file_loads_or_is_refused_in_one_line(capsys, tmp_path)
     assert code == 2 and "[presets.p1999] extends a chain of more than 64 presets" in line, line
     assert offboard_cli.main(["compare", "--config", str(path), "--preset", "p62", *SHORT, "--methods", "pd"]) == 0
     capsys.readouterr()
+
+
+# ---- offboard identify: an excitation that excites nothing, or not what it says ----------------
+
+
+def _identify_config(tmp_path, **identify) -> str:
+    from pathlib import Path
+
+    text = Path("configs/px4-sih.toml").read_text()
+    lines = "".join(f"{k} = {v!r}\n" for k, v in identify.items())
+    path = tmp_path / "id.toml"
+    path.write_text(text.replace("[identify]", "[identify]\n" + lines, 1))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "identify, words",
+    [
+        ({"chirp_start_hz": 2.0, "chirp_end_hz": 0.5}, "identify.chirp_end_hz (0.5) must be above chirp_start_hz (2)"),
+        ({"chirp_start_hz": 1.0, "chirp_end_hz": 1.0}, "identify.chirp_end_hz (1) must be above chirp_start_hz (1)"),
+        (
+            {"chirp_start_hz": 0.05, "chirp_end_hz": 0.5, "chirp_s": 2.0},
+            "identify.chirp_s (2 s) is too short for one period: the sweep from 0.05 to 0.5 Hz completes 0.39 cycles",
+        ),
+        ({"chirp_amplitude_deg": 0.0}, "identify.chirp_amplitude_deg: must be >= 0.5"),
+        ({"thrust_step_fraction": 0.0}, "identify.thrust_step_fraction: must be >= 0.01"),
+    ],
+)
+def test_a_degenerate_excitation_is_refused_before_connecting(capsys, tmp_path, identify, words):
+    cfg = _identify_config(tmp_path, **identify)
+    log_dir = tmp_path / "log"
+    code, line = run_cli(
+        capsys, "identify", "--connect", "udpin:127.0.0.1:9", "--config", cfg, "--log-dir", str(log_dir)
+    )
+    assert code == 2 and words in line, line
+    assert not log_dir.exists()  # before the link was opened
+    code, line = run_cli(capsys, "compare", "--config", cfg, *SHORT)  # the file is refused as a whole
+    assert code == 2 and words in line, line
+
+
+def test_the_excitation_check_guards_the_pure_settings_too():
+    from offboard.excitation import ExcitationSettings
+
+    table = dict.fromkeys(
+        ("rest_s", "attitude_step_s", "yaw_step_s", "chirp_s", "thrust_step_s", "stop_radius_m"), 10.0
+    )
+    table |= {"attitude_step_deg": 5.0, "yaw_step_deg": 30.0, "chirp_amplitude_deg": 3.0, "thrust_step_fraction": 0.05}
+    ExcitationSettings.from_table({**table, "chirp_start_hz": 0.2, "chirp_end_hz": 3.0})
+    for bad, words in (
+        ({"chirp_amplitude_deg": 0.0}, "chirp_amplitude_deg must be positive"),
+        ({"chirp_start_hz": 0.0}, "positive"),
+    ):
+        with pytest.raises(ValueError, match=words):
+            ExcitationSettings.from_table({**table, "chirp_start_hz": 0.2, "chirp_end_hz": 3.0, **bad})

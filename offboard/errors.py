@@ -9,6 +9,7 @@ import sys
 from collections.abc import Callable
 
 from offboard.config import ConfigError
+from offboard.options import range_problem
 
 
 class UserError(Exception):
@@ -20,7 +21,12 @@ class UserError(Exception):
 
 
 def run_guarded(prog: str, func: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
-    """func(args) with expected failures turned into one line on stderr and an exit code."""
+    """func(args) with expected failures turned into one line on stderr and an exit code; first
+    every ranged option in its range (offboard.options)."""
+    problem = range_problem(args)
+    if problem:
+        print(f"{prog}: {problem}", file=sys.stderr)
+        return 2
     try:
         return int(func(args) or 0)
     except KeyboardInterrupt:

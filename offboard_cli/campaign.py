@@ -10,6 +10,7 @@ from pathlib import Path
 
 from offboard import config as config_mod
 from offboard.errors import UserError
+from offboard.options import add_ranged
 from offboard.progress import Progress
 from offboard_cli import compare
 from sim.batch import ENGINES
@@ -20,6 +21,14 @@ from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
 from sim.campaign.sweep import OBJECTIVES
 
 DEFAULT_ENGINE = "auto" if "auto" in ENGINES else "reference"
+
+
+WORKERS_PER_CORE = 4  # beyond the cores a worker only adds memory (each imports numpy and numba) and waits
+
+
+def max_workers() -> int:
+    """The most local worker processes --workers takes: WORKERS_PER_CORE per usable core."""
+    return WORKERS_PER_CORE * default_workers()
 
 
 def register(sub) -> None:
@@ -42,14 +51,26 @@ def register(sub) -> None:
     p.add_argument("--link", default="", metavar="FIELD=VALUE,...", help="fixed link impairment fields")
     p.add_argument("--method", default="adaptive", help="comma-separated subset of adaptive,non_adaptive,pd")
     p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=f"default {DEFAULT_ENGINE}")
-    p.add_argument(
+    add_ranged(
+        p,
         "--workers",
+        lo=1,
+        hi=max_workers(),
         type=int,
         default=default_workers(),
-        help=f"local processes (1: in this one; default: one per usable core; at most {WORKERS_PER_CORE} per core)",
+        help=f"local processes (1: in this one; default: one per usable core; at most {WORKERS_PER_CORE} per "
+        "core: each is a process flying flat out)",
     )
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler's cluster instead")
-    p.add_argument("--chunk", type=int, metavar="FLIGHTS", help="flights per task (default: 4 tasks per worker)")
+    add_ranged(
+        p,
+        "--chunk",
+        lo=1,
+        hi=MAX_TOTAL_FLIGHTS,
+        type=int,
+        metavar="FLIGHTS",
+        help="flights per task (default: 4 tasks per worker)",
+    )
     p.add_argument("--worst", type=int, default=5, metavar="K", help="keep the K worst flights' records")
     p.add_argument("--sweep", action="append", default=[], metavar="KEY=GRID", help="gain sets: lists, grid:a:b:n")
     p.add_argument("--sweep-n", type=int, default=8, metavar="M", help="random sweep: gain sets drawn")
@@ -68,14 +89,6 @@ def compare_options() -> frozenset[str]:
     return frozenset(s for a in sub.choices["compare"]._actions for s in a.option_strings)
 
 
-WORKERS_PER_CORE = 4  # beyond the cores a worker only adds memory (each imports numpy and numba) and waits
-
-
-def max_workers() -> int:
-    """The most local worker processes --workers takes: WORKERS_PER_CORE per usable core."""
-    return WORKERS_PER_CORE * default_workers()
-
-
 def _is_scheduler_address(text: str) -> bool:
     """A Dask scheduler's address: SCHEME://HOST[:PORT] (blank is no address: not "run locally")."""
     scheme, sep, rest = text.strip().partition("://")
@@ -91,13 +104,6 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
         raise UserError(str(exc)) from None
     if not 0 <= args.worst <= MAX_WORST:
         raise UserError(f"--worst {args.worst}: must be 0 to {MAX_WORST}")
-    if not 1 <= args.workers <= max_workers():
-        raise UserError(
-            f"--workers {args.workers}: must be 1 to {max_workers()} ({WORKERS_PER_CORE} per core of the "
-            f"{default_workers()} this process may use: each is a process flying flat out)"
-        )
-    if args.chunk is not None and not 1 <= args.chunk <= MAX_TOTAL_FLIGHTS:
-        raise UserError(f"--chunk {args.chunk}: must be 1 to {MAX_TOTAL_FLIGHTS} flights")
     if args.scheduler is not None and not _is_scheduler_address(args.scheduler):
         raise UserError(f"--scheduler {args.scheduler!r}: expected an address like tcp://HOST:PORT")
     spec = CampaignSpec(

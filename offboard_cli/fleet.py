@@ -91,9 +91,13 @@ def sitl_endpoints(base: str, n: int) -> list[Endpoint]:
 
 def endpoints_of(args: argparse.Namespace) -> list[Endpoint]:
     from offboard.errors import UserError
+    from offboard.fleet import MAX_VEHICLES
 
     if args.connect and (args.base_connect or args.vehicles):
         raise UserError("give --connect per vehicle, or --vehicles N with --base-connect, not both")
+    count = len(args.connect) if args.connect else args.vehicles
+    if count is not None and not 2 <= count <= MAX_VEHICLES:  # before a port or a pair is looked at
+        raise UserError(f"a fleet has 2 to {MAX_VEHICLES} vehicles, got {count}")
     if args.connect:
         endpoints = [user_endpoint(url, "--connect") for url in args.connect]
     elif args.vehicles is None or args.base_connect is None:

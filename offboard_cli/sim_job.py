@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from offboard import config as config_mod
+from offboard.options import add_ranged
 from offboard_cli.fly import (
     add_common,
     add_gcs_argument,
@@ -78,8 +79,11 @@ def register(sub) -> None:
 def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
     """A ground station watching: the runner's forward (--gcs) and the vehicle's own second link."""
     add_gcs_argument(p)
-    p.add_argument(
+    add_ranged(
+        p,
         "--vehicle-gcs-port",
+        lo=0,
+        hi=65535,
         type=int,
         metavar="PORT",
         help="the vehicle also serves a ground-station link, as the SITLs do: PX4 sends it to UDP "
@@ -88,12 +92,7 @@ def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def vehicle_gcs_port(args: argparse.Namespace) -> int | None:
-    from offboard.errors import UserError
-
-    port = args.vehicle_gcs_port
-    if port is not None and not 0 <= port <= 65535:
-        raise UserError(f"--vehicle-gcs-port must be 0..65535, got {port}")
-    return port
+    return args.vehicle_gcs_port  # in 0..65535 (its range, offboard.options)
 
 
 def run_sim(args: argparse.Namespace) -> int:

@@ -11,9 +11,16 @@ server sockets are open; then a status line every few seconds.
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
+
+from offboard.options import add_ranged
+
+# the ranges of the numeric options (offboard.options): what a simulated vehicle can be asked for
+MIN_SPEED_UP, MAX_SPEED_UP = 0.01, 100.0  # x real time: 1/100 (a 50 s flight in 83 min) to 100 (lockstep is faster)
+MAX_BOOT_S = 600.0  # a cold boot: an EKF converges in seconds to a minute
+MIN_RESET_S, MAX_RESET_S = 0.001, 3600.0  # an estimator reset after arming / after the boot, s
+MAX_RESET_JUMP_M = 100.0
 
 
 def register(subparsers) -> None:
@@ -42,7 +49,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="advance one control period per setpoint received (real time while the client is quiet)",
     )
-    timing.add_argument("--speed-up", type=float, default=1.0, metavar="K", help="real time times K (default 1)")
+    add_ranged(
+        timing,
+        "--speed-up",
+        lo=MIN_SPEED_UP,
+        hi=MAX_SPEED_UP,
+        default=1.0,
+        metavar="K",
+        help="real time times K (default 1)",
+    )
     p.add_argument(
         "--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 32 bytes as 64 hex digits"
     )
@@ -52,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="keep the signing timestamp in FILE across restarts (replayed frames stay refused)",
     )
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    add_ranged(p, "--sysid", lo=1, hi=255, type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument(
         "--home",
         nargs=2,
@@ -65,23 +80,49 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--udp-bind", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14580")
     p.add_argument("--udp-target", default=None, metavar="HOST:PORT", help="PX4 default 127.0.0.1:14540")
     p.add_argument("--tcp", default=None, metavar="HOST:PORT", help="TCP server (ArduPilot default 127.0.0.1:5760)")
-    p.add_argument(
+    add_boot_arguments(p)
+    add_ranged(
+        p,
+        "--status-interval",
+        lo=0.1,
+        hi=3600.0,
+        unit="s",
+        off=0.0,
+        default=5.0,
+        metavar="S",
+        help="seconds between status lines (0: none)",
+    )
+    add_gcs_arguments(p)
+
+
+def add_boot_arguments(p: argparse.ArgumentParser) -> None:
+    """A cold boot and the estimator resets (sim.boot)."""
+    add_ranged(
+        p,
         "--boot",
-        type=float,
+        lo=0.0,
+        hi=MAX_BOOT_S,
+        unit="s",
         default=0.0,
         metavar="S",
         help="a cold boot: the estimate converges from an offset over S s and arming is refused until then (0: off)",
     )
-    p.add_argument(
+    add_ranged(
+        p,
         "--boot-reset-in-flight",
-        type=float,
+        lo=MIN_RESET_S,
+        hi=MAX_RESET_S,
+        unit="s",
         default=None,
         metavar="S",
         help="with --boot: an estimator reset S s after arming (the estimate jumps --boot-reset-jump up)",
     )
-    p.add_argument(
+    add_ranged(
+        p,
         "--boot-reset-jump",
-        type=float,
+        lo=-MAX_RESET_JUMP_M,
+        hi=MAX_RESET_JUMP_M,
+        unit="m",
         default=1.0,
         metavar="M",
         help="how far up the estimate jumps at --boot-reset-in-flight / --boot-reset-on-ground, m (default 1)",
@@ -92,24 +133,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="PX4: no estimator reset 3 s after lift-off (by default the estimate steps 5 mm and "
         "ODOMETRY.reset_counter counts it, as EKF2 resets after every take-off)",
     )
-    p.add_argument(
+    add_ranged(
+        p,
         "--boot-reset-on-ground",
-        type=float,
+        lo=MIN_RESET_S,
+        hi=MAX_RESET_S,
+        unit="s",
         default=None,
         metavar="S",
         help="with --boot: an estimator reset S s after the boot converged (the estimate jumps --boot-reset-jump up)",
     )
-    p.add_argument(
-        "--status-interval", type=float, default=5.0, metavar="S", help="seconds between status lines (0: none)"
-    )
-    add_gcs_arguments(p)
 
 
 def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
     """The second link, for a ground station (sim.gcs_link): on by default, as in the SITLs."""
     g = p.add_argument_group("ground-station link (as the SITLs serve one)")
-    g.add_argument(
+    add_ranged(
+        g,
         "--gcs-port",
+        lo=1,
+        hi=65535,
         type=int,
         default=None,
         metavar="PORT",
@@ -136,8 +179,6 @@ def gcs_socket_of(args):
         if port is not None or bind_text is not None:
             raise UserError("--no-gcs cannot be given with --gcs-port or --gcs-bind")
         return None
-    if port is not None and not 1 <= port <= 65535:
-        raise UserError(f"--gcs-port must be 1..65535, got {port}")
     if bind_text is not None and args.personality != "px4":
         raise UserError("--gcs-bind is for the px4 personality (ArduPilot's GCS link is a TCP server: --gcs-port)")
     try:
@@ -151,13 +192,9 @@ def _boot(args):
     from offboard.errors import UserError
     from sim.boot import BootParams
 
-    if not (math.isfinite(args.boot) and args.boot >= 0):
-        raise UserError(f"--boot must be >= 0 s, got {args.boot}")
     for name, after in (("in-flight", args.boot_reset_in_flight), ("on-ground", args.boot_reset_on_ground)):
-        if after is not None and not (math.isfinite(after) and after > 0 and args.boot > 0):
-            raise UserError(f"--boot-reset-{name} needs --boot and a positive number of seconds")
-    if not (math.isfinite(args.boot_reset_jump) and abs(args.boot_reset_jump) <= 100.0):
-        raise UserError(f"--boot-reset-jump must be within +/-100 m, got {args.boot_reset_jump}")
+        if after is not None and not args.boot > 0:  # its range is checked with the others (offboard.options)
+            raise UserError(f"--boot-reset-{name} needs --boot")
     if args.boot == 0:
         return None
     # the defaults' shape scaled to S: time constant 3/8 of it, one reset halfway (4 s: 1.5 s, 2 s)
@@ -183,10 +220,6 @@ def options_from_args(args):
         except ValueError as exc:
             raise UserError(f"{what}: {exc}") from None
 
-    if not 1 <= args.sysid <= 255:
-        raise UserError(f"--sysid must be 1..255, got {args.sysid}")
-    if not args.speed_up > 0:
-        raise UserError(f"--speed-up must be > 0, got {args.speed_up}")
     key = None
     if args.signing_key is not None:
         try:

@@ -143,9 +143,9 @@ def test_distinct_fleet_endpoints_are_not_duplicates():
         (["--scheduler", ""], "--scheduler '': expected an address like tcp://HOST:PORT"),
         (["--scheduler", "  "], "--scheduler '  ': expected an address"),
         (["--scheduler", "tcp://"], "--scheduler 'tcp://': expected an address"),
-        (["--workers", "100000"], "--workers 100000: must be 1 to "),
-        (["--workers", "0"], "--workers 0: must be 1 to "),
-        (["--chunk", "0"], "--chunk 0: must be 1 to 300000 flights"),
+        (["--workers", "100000"], "--workers must be 1.."),
+        (["--workers", "0"], "--workers must be 1.."),
+        (["--chunk", "0"], "--chunk must be 1..300000, got 0"),
         (["--link", "telemetry_latency_s=1e9"], "link.telemetry_latency_s: must be >= 0 and <= 10 s"),
     ],
 )
@@ -280,3 +280,91 @@ def test_the_excitation_check_guards_the_pure_settings_too():
     ):
         with pytest.raises(ValueError, match=words):
             ExcitationSettings.from_table({**table, "chirp_start_hz": 0.2, "chirp_end_hz": 3.0, **bad})
+
+
+# ---- every numeric option of offboard vehicle in a range, refused in one line ----------------
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--speed-up", "1e-9"], "--speed-up must be 0.01..100, got 1e-09"),
+        (["--speed-up", "1e9"], "--speed-up must be 0.01..100"),
+        (["--speed-up", "nan"], "--speed-up must be 0.01..100, got nan"),
+        (["--boot", "1e12"], "--boot must be 0..600 s, got 1000000000000.0"),
+        (["--boot", "-1"], "--boot must be 0..600 s"),
+        (["--boot", "2", "--boot-reset-in-flight", "1e9"], "--boot-reset-in-flight must be 0.001..3600 s"),
+        (["--boot", "2", "--boot-reset-on-ground", "0"], "--boot-reset-on-ground must be 0.001..3600 s"),
+        (["--boot-reset-in-flight", "2"], "--boot-reset-in-flight needs --boot"),
+        (["--boot-reset-jump", "inf"], "--boot-reset-jump must be -100..100 m"),
+        (["--status-interval", "1e-9"], "--status-interval must be 0 (none) or 0.1..3600 s"),
+        (["--status-interval", "-1"], "--status-interval must be 0 (none) or 0.1..3600 s"),
+        (["--sysid", "0"], "--sysid must be 1..255, got 0"),
+        (["--sysid", "256"], "--sysid must be 1..255, got 256"),
+        (["--gcs-port", "70000"], "--gcs-port must be 1..65535, got 70000"),
+        (["--udp-target", "127.0.0.1:0"], "--udp-target: '127.0.0.1:0': port 0 is not in 1..65535"),
+        (["--home", "91", "0"], "vehicle.home_lat_deg: must be <= 90"),
+    ],
+)
+def test_vehicle_numbers_out_of_range(capsys, extra, words):
+    code, line = run_cli(capsys, "vehicle", "--personality", "px4", *extra)
+    assert code == 2 and words in line, line
+
+
+def test_python_m_sim_has_the_same_ranges(capsys):
+    from sim.__main__ import main
+
+    assert main(["--personality", "px4", "--speed-up", "0"]) == 2
+    assert capsys.readouterr().err.strip() == "python -m sim: --speed-up must be 0.01..100, got 0.0"
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["sim", "--vehicle-gcs-port", "70000"], "--vehicle-gcs-port must be 0..65535, got 70000"),
+        (
+            ["fleet", "--vehicles", "3000", "--base-connect", "udpin:0.0.0.0:1000"],
+            "a fleet has 2 to 16 vehicles, got 3000",
+        ),
+        (["fly", "--connect", "udpin:127.0.0.1:9", "--rate", "nan"], "50..250 Hz"),
+        (["fleet", "--vehicles", "2", "--base-connect", "udpin:0.0.0.0:14540", "--duration", "1e9"], "3600"),
+    ],
+)
+def test_other_numbers_out_of_range(capsys, tmp_path, monkeypatch, argv, words):
+    monkeypatch.chdir(tmp_path)
+    code, line = run_cli(capsys, *argv)
+    assert code == 2 and words in line, line
+    assert not (tmp_path / "runs").exists()
+
+
+def test_every_numeric_option_has_a_range_or_a_check():
+    """The sweep of every subcommand's options: a number is ranged where it is declared
+    (offboard.options), or named here with the place that bounds it."""
+    import argparse
+
+    from offboard.options import RANGES_DEST
+
+    bounded_elsewhere = {
+        ("fly", "--rate"): "RunnerSettings.from_config: 50..250 Hz",
+        ("fly", "--duration"): "run_fly and RunnerSettings.from_config: up to 3600 s",
+        ("fleet", "--rate"): "RunnerSettings.from_config",
+        ("fleet", "--duration"): "RunnerSettings.from_config",
+        ("fleet", "--vehicles"): "endpoints_of / offboard.fleet: 2..16",
+        ("sim", "--vehicles"): "offboard.fleet.fleet_configs: 2..16",
+        ("campaign", "--flights"): "sim.campaign.plan: 1..MAX_FLIGHTS",
+        ("campaign", "--seed"): "sim.campaign (issue 17, outputs)",
+        ("campaign", "--worst"): "spec_from_args: 0..MAX_WORST",
+        ("campaign", "--sweep-n"): "sim.campaign.sweep: 1..MAX_GAIN_SETS",
+        ("vehicle", "--home"): "offboard.config.RANGES: vehicle.home_lat_deg / home_lon_deg",
+    }
+    parser = offboard_cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    unbounded = []
+    for name, p in sub.choices.items():
+        ranged = {r.dest for r in p.get_default(RANGES_DEST) or ()}
+        for action in p._actions:
+            if action.type in (int, float) and action.dest not in ranged:
+                option = max(action.option_strings, key=len)
+                if (name, option) not in bounded_elsewhere:
+                    unbounded.append(f"{name} {option}")
+    assert not unbounded, unbounded

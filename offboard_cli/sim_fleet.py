@@ -148,6 +148,8 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     finally:
         for v in vehicles:  # every process by its PID, also on failure
             code = v.stop()
+            if v.log_error:  # its output was still read (a full disk)
+                print(f"offboard sim: vehicle {v.instance}: logging stopped: {v.log_error}", file=sys.stderr)
             if v.ready_line and code not in (0, None, -15):
                 print(f"offboard sim: vehicle {v.instance} exited with code {code} (see {v.log_path})", file=sys.stderr)
     report_fleet(flown)

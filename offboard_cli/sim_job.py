@@ -164,6 +164,8 @@ def run_sim(args: argparse.Namespace) -> int:
         )
     finally:
         code = vehicle.stop()
+        if vehicle.log_error:  # its output was still read (a full disk): the flight went on
+            print(f"offboard sim: logging stopped: {vehicle.log_error} (the vehicle's log)", file=sys.stderr)
         if vehicle.ready_line and code not in (0, None, -15):  # (a refusal to start is reported above)
             print(f"offboard sim: the vehicle exited with code {code} (see {vehicle.log_path})", file=sys.stderr)
     report(result, summary, log_dir, settings, reference.get("in_process"))

@@ -11,14 +11,15 @@ with `tcp:127.0.0.1:P`. The ground-station link (sim.gcs_link) is off unless `gc
 
 from __future__ import annotations
 
+import collections
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import TextIO
 
 LOOPBACK = "127.0.0.1"
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,6 +32,69 @@ class VehicleStartError(RuntimeError):
     def __init__(self, message: str, exit_code: int | None = None):
         super().__init__(message)
         self.exit_code = exit_code
+
+
+class OutputTee(threading.Thread):
+    """The vehicle's stdout and stderr (one pipe), line by line: kept here (the last MAX_LINES) and
+    copied to its log file, flushed per line. The parent reads the child's lines from here, not
+    from the file, so that a log that cannot be written (a full disk: ENOSPC, a read-only file
+    system) loses nothing it needs: the ready line, or the child's own reason for exiting. A write
+    that fails stops the file only (`error` says why, once); the pipe is always drained, so that
+    the child never blocks on its output."""
+
+    MAX_LINES = 10_000
+
+    def __init__(self, stream, path: Path | None):
+        super().__init__(name="vehicle-output", daemon=True)
+        self._stream, self.path = stream, path
+        self._lines: collections.deque[str] = collections.deque(maxlen=self.MAX_LINES)
+        self._lock = threading.Lock()
+        self.error = ""  # why the log file stopped ("" while it is written)
+
+    def run(self) -> None:
+        fh = self._open()
+        for raw in iter(self._stream.readline, b""):
+            line = raw.decode(errors="replace")
+            with self._lock:
+                self._lines.append(line)
+            if fh is not None:
+                try:
+                    fh.write(line)
+                    fh.flush()
+                except OSError as exc:
+                    self._failed(fh, exc)
+                    fh = None
+        if fh is not None:
+            try:
+                fh.close()
+            except OSError as exc:
+                self._failed(None, exc)
+
+    def _open(self):
+        if self.path is None:
+            return None
+        try:
+            return open(self.path, "w")  # written line by line while the child runs, closed in run()
+        except OSError as exc:
+            self._failed(None, exc)
+            return None
+
+    def _failed(self, fh, exc: OSError) -> None:
+        self.error = f"{self.path}: {exc.strerror or exc}"
+        if fh is not None:
+            try:
+                fh.close()
+            except OSError:
+                pass
+        return None
+
+    def lines(self) -> list[str]:
+        with self._lock:
+            return [line.rstrip("\n") for line in self._lines]
+
+    def text(self) -> str:
+        with self._lock:
+            return "".join(self._lines)
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -75,7 +139,7 @@ class SimVehicle:
         self.connect = ""
         self.vehicle_port = 0
         self.runner_port = 0
-        self._log_fh: TextIO | None = None
+        self._tee: OutputTee | None = None
 
     @property
     def pid(self) -> int | None:
@@ -122,40 +186,34 @@ class SimVehicle:
         args = self.args()
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
-            out_path = self.log_path
-        else:
-            import tempfile
-
-            fd, name = tempfile.mkstemp(prefix="offboard-vehicle-", suffix=".log")
-            os.close(fd)
-            out_path = Path(name)
-            self._tmp_log = out_path
-        self._out_path = out_path
-        self._log_fh = open(out_path, "w")  # noqa: SIM115 (open while the process runs; closed in stop())
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         # its own session: a Ctrl-C in the terminal reaches the runner only, which then commands
-        # the vehicle's hold before we stop it by PID
+        # the vehicle's hold before we stop it by PID; its output through a pipe (OutputTee)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "sim", *args],
             cwd=ROOT,
-            stdout=self._log_fh,
+            stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             env=env,
             start_new_session=True,
         )
+        self._tee = OutputTee(self.proc.stdout, self.log_path)
+        self._tee.start()
         deadline = time.monotonic() + self.ready_timeout_s
         while True:
-            text = out_path.read_text(errors="replace")
-            for line in text.splitlines():
+            exited = self.proc.poll() is not None
+            if exited:
+                self._tee.join(timeout=2.0)  # every line it wrote before it exited
+            for line in self._tee.lines():
                 if line.startswith("vehicle: no gcs link:"):
                     self.gcs_connect = ""  # its port was busy: the vehicle serves without it
                 if line.startswith("vehicle ready:"):
                     self.ready_line = line
                     return self
-            if self.proc.poll() is not None:
+            if exited:
                 self.stop()
-                tail = " | ".join(text.strip().splitlines()[-3:]) or "no output"
+                tail = " | ".join(self._tee.text().strip().splitlines()[-3:]) or "no output"
                 code = self.proc.returncode
                 raise VehicleStartError(f"simulated vehicle exited with code {code}: {tail}", code)
             if time.monotonic() > deadline:
@@ -163,11 +221,15 @@ class SimVehicle:
                 raise VehicleStartError(f"simulated vehicle not ready within {self.ready_timeout_s:g} s")
             time.sleep(0.02)
 
+    @property
+    def log_error(self) -> str:
+        """Why its log file stopped being written ("" while it is, or without one): its output is
+        still read (output())."""
+        return self._tee.error if self._tee is not None else ""
+
     def output(self) -> str:
-        try:
-            return self._out_path.read_text(errors="replace")
-        except (AttributeError, OSError):
-            return ""
+        """Everything it wrote (its last OutputTee.MAX_LINES lines), whether or not the log could be."""
+        return self._tee.text() if self._tee is not None else ""
 
     def stop(self, timeout_s: float = 5.0) -> int | None:
         """SIGTERM to our child by PID, SIGKILL if it does not exit; returns its exit code."""
@@ -188,9 +250,10 @@ class SimVehicle:
                         pass
                     p.wait(timeout=timeout_s)
             code = p.returncode
-        if self._log_fh is not None:
-            self._log_fh.close()
-            self._log_fh = None
+        if self._tee is not None:
+            self._tee.join(timeout=2.0)  # the pipe ends with the process
+            if p is not None and p.stdout is not None and not self._tee.is_alive():
+                p.stdout.close()
         return code
 
     def __enter__(self) -> SimVehicle:

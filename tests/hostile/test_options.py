@@ -368,3 +368,79 @@ def test_every_numeric_option_has_a_range_or_a_check():
                 if (name, option) not in bounded_elsewhere:
                     unbounded.append(f"{name} {option}")
     assert not unbounded, unbounded
+
+
+# ---- the vehicle child: its output reaches the parent whatever the disk ------------------------
+
+
+def test_a_vehicle_log_that_cannot_be_written_stops_the_log_only():
+    """/dev/full: every write fails with ENOSPC. The vehicle still comes up (its ready line went
+    through the pipe, not the file), serves, and the failure is named."""
+    from sim.vehicle_process import SimVehicle
+
+    with SimVehicle("px4", log_path="/dev/full") as v:
+        assert v.ready_line.startswith("vehicle ready:")
+        assert v.log_error == "/dev/full: No space left on device"
+        assert "vehicle ready:" in v.output()
+
+
+def test_a_vehicles_refusal_is_reported_with_its_reason_when_its_log_cannot_be_written(tmp_path):
+    """The child's own reason ("refusing to start ...") reaches the parent when its log cannot be
+    written (it said "exited with code 1: no output")."""
+    from runner_support import write_config
+
+    from sim.vehicle_process import SimVehicle, VehicleStartError
+
+    weak = write_config(tmp_path / "weak.toml", presets={"best": {"vehicle": {"max_thrust_n": 10.0}}})
+    with pytest.raises(VehicleStartError) as info:
+        SimVehicle("px4", weak, "best", log_path="/dev/full").start()
+    assert info.value.exit_code == 2 and "cannot lift the plant's weight" in str(info.value), info.value
+
+
+UNSHARE = __import__("shutil").which("unshare")
+
+
+def _namespaces_work() -> bool:
+    import subprocess
+
+    return (
+        UNSHARE is not None
+        and subprocess.run([UNSHARE, "-rm", "true"], capture_output=True, timeout=10).returncode == 0
+    )
+
+
+@pytest.mark.skipif(not _namespaces_work(), reason="no user namespaces here (unshare -rm)")
+def test_offboard_sim_with_its_log_dir_on_a_full_disk(tmp_path):
+    """--log-dir on a tmpfs filled to the last block: the vehicle starts and the flight is flown
+    (it said "simulated vehicle exited with code 1: no output", exit 3); each log that could not
+    be written says so in one line."""
+    import subprocess
+    import sys
+
+    from runner_support import ROOT, write_config
+
+    cfg = write_config(tmp_path / "short.toml", scenario={"duration_s": 1.0})
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    sim_cmd = [
+        sys.executable,
+        "-m",
+        "offboard_cli",
+        "sim",
+        "--config",
+        str(cfg),
+        "--quiet",
+        "--log-dir",
+        str(mnt / "run"),
+    ]
+    sim_cmd += ["--json", str(tmp_path / "summary.json")]
+    fill = f'dd if=/dev/zero of="{mnt}/fill" bs=4k 2>/dev/null'
+    script = f'mount -t tmpfs -o size=64k tmpfs "{mnt}" || exit 99; mkdir "{mnt}/run"; {fill}; exec "$@"'
+    proc = subprocess.run(
+        [UNSHARE, "-rm", "sh", "-c", script, "sh", *sim_cmd], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert f"logging stopped: {mnt}/run/vehicle.log: No space left on device (the vehicle's log)" in proc.stderr
+    assert "flight: completed" in proc.stdout
+    assert json.loads((tmp_path / "summary.json").read_text())["outcome"] == "completed"

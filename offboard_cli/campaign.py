@@ -18,7 +18,7 @@ from sim.campaign.executor import ClusterError, default_workers
 from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
 from sim.campaign.plan import MAX_TOTAL_FLIGHTS, CampaignSpec
 from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
-from sim.campaign.sweep import OBJECTIVES
+from sim.campaign.sweep import MAX_GAIN_SETS, OBJECTIVES
 
 DEFAULT_ENGINE = "auto" if "auto" in ENGINES else "reference"
 
@@ -73,7 +73,9 @@ def register(sub) -> None:
     )
     p.add_argument("--worst", type=int, default=5, metavar="K", help="keep the K worst flights' records")
     p.add_argument("--sweep", action="append", default=[], metavar="KEY=GRID", help="gain sets: lists, grid:a:b:n")
-    p.add_argument("--sweep-n", type=int, default=8, metavar="M", help="random sweep: gain sets drawn")
+    add_ranged(
+        p, "--sweep-n", lo=1, hi=MAX_GAIN_SETS, type=int, default=8, metavar="M", help="random sweep: gain sets drawn"
+    )
     p.add_argument("--objective", choices=tuple(OBJECTIVES), default="p95_rms", help="the sweep's ranking")
     p.add_argument("--out", metavar="DIR", default="runs/campaign", help="where the table, summary, plots go")
     p.add_argument("--table", choices=("auto", "parquet", "csv"), default="auto", help="auto: Parquet if pyarrow")

@@ -146,6 +146,7 @@ def test_distinct_fleet_endpoints_are_not_duplicates():
         (["--workers", "100000"], "--workers must be 1.."),
         (["--workers", "0"], "--workers must be 1.."),
         (["--chunk", "0"], "--chunk must be 1..300000, got 0"),
+        (["--sweep-n", "0"], "--sweep-n must be 1..10000, got 0"),  # (without --sweep it was ignored: it flew)
         (["--link", "telemetry_latency_s=1e9"], "link.telemetry_latency_s: must be >= 0 and <= 10 s"),
     ],
 )
@@ -354,7 +355,6 @@ def test_every_numeric_option_has_a_range_or_a_check():
         ("campaign", "--flights"): "sim.campaign.plan: 1..MAX_FLIGHTS",
         ("campaign", "--seed"): "sim.campaign (issue 17, outputs)",
         ("campaign", "--worst"): "spec_from_args: 0..MAX_WORST",
-        ("campaign", "--sweep-n"): "sim.campaign.sweep: 1..MAX_GAIN_SETS",
         ("vehicle", "--home"): "offboard.config.RANGES: vehicle.home_lat_deg / home_lon_deg",
     }
     parser = offboard_cli.build_parser()

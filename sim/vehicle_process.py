@@ -55,15 +55,15 @@ class OutputTee(threading.Thread):
         fh = self._open()
         for raw in iter(self._stream.readline, b""):
             line = raw.decode(errors="replace")
-            with self._lock:
-                self._lines.append(line)
-            if fh is not None:
+            if fh is not None:  # first: a line seen here is in the file, or `error` says why not
                 try:
                     fh.write(line)
                     fh.flush()
                 except OSError as exc:
                     self._failed(fh, exc)
                     fh = None
+            with self._lock:
+                self._lines.append(line)
         if fh is not None:
             try:
                 fh.close()

@@ -5,6 +5,7 @@ is the point."""
 
 from __future__ import annotations
 
+import errno
 import json
 
 import pytest
@@ -373,27 +374,48 @@ def test_every_numeric_option_has_a_range_or_a_check():
 # ---- the vehicle child: its output reaches the parent whatever the disk ------------------------
 
 
-def test_a_vehicle_log_that_cannot_be_written_stops_the_log_only():
-    """/dev/full: every write fails with ENOSPC. The vehicle still comes up (its ready line went
+class _FullDisk:
+    """A log file whose every write fails with ENOSPC (as a full disk's)."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def write(self, text):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_a_vehicle_log_that_cannot_be_written_stops_the_log_only(monkeypatch, tmp_path):
+    """Every write of the log fails (ENOSPC). The vehicle still comes up (its ready line went
     through the pipe, not the file), serves, and the failure is named."""
+    from sim import vehicle_process
     from sim.vehicle_process import SimVehicle
 
-    with SimVehicle("px4", log_path="/dev/full") as v:
+    monkeypatch.setattr(vehicle_process, "open", _FullDisk, raising=False)  # the log's open, in this process
+    log = tmp_path / "vehicle.log"
+    with SimVehicle("px4", log_path=log) as v:
         assert v.ready_line.startswith("vehicle ready:")
-        assert v.log_error == "/dev/full: No space left on device"
+        assert v.log_error == f"{log}: No space left on device"
         assert "vehicle ready:" in v.output()
 
 
-def test_a_vehicles_refusal_is_reported_with_its_reason_when_its_log_cannot_be_written(tmp_path):
+def test_a_vehicles_refusal_is_reported_with_its_reason_when_its_log_cannot_be_written(monkeypatch, tmp_path):
     """The child's own reason ("refusing to start ...") reaches the parent when its log cannot be
     written (it said "exited with code 1: no output")."""
     from runner_support import write_config
 
+    from sim import vehicle_process
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
+    monkeypatch.setattr(vehicle_process, "open", _FullDisk, raising=False)
     weak = write_config(tmp_path / "weak.toml", presets={"best": {"vehicle": {"max_thrust_n": 10.0}}})
     with pytest.raises(VehicleStartError) as info:
-        SimVehicle("px4", weak, "best", log_path="/dev/full").start()
+        SimVehicle("px4", weak, "best", log_path=tmp_path / "vehicle.log").start()
     assert info.value.exit_code == 2 and "cannot lift the plant's weight" in str(info.value), info.value
 
 

@@ -36,6 +36,7 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
+from offboard.excitation import table_problem as excitation_table_problem
 from offboard.path_file import read_waypoints
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 
@@ -991,6 +992,9 @@ def load(
     bounds = _bounds(t["bounds"], where)
     _check_limits_and_rates(t["limits"], t["rates"], where)
     _check_estimate_velocity(t["vehicle"], where)
+    identify_problem = excitation_table_problem(t["identify"])  # the excitation of `offboard identify --connect`
+    if identify_problem:
+        raise ConfigError(f"{where}{identify_problem}")
     reference = _path_reference(t, path, where) if t["scenario"]["trajectory"] == "path" else _reference(t)
     _check_inside_bounds(reference, bounds, t["scenario"], where)
     margin_warning = ""
@@ -1053,23 +1057,35 @@ def _preset_tables(path: Path, raw: dict, preset: str | None, overrides: dict | 
     return name, tables
 
 
+MAX_PRESET_CHAIN = 64  # presets extending one another; a config has a handful (paper.toml: 2)
+
+
 def _preset_chain(path: Path, presets: dict, name: str) -> list[dict]:
     """The preset's tables and those of the presets it extends (`extends = "OTHER"`), base-most
-    first, without the `extends` keys."""
+    first, without the `extends` keys. Linear in the chain's length (each name looked up once),
+    and the chain at most MAX_PRESET_CHAIN presets long: a longer one is refused (25 000 chained
+    presets took 15 s to resolve)."""
     chain: list[dict] = []
-    seen: list[str] = []
+    seen: dict[str, int] = {}  # name -> its place in the chain
+    first = name
     while True:
         if name in seen:
             raise ConfigError(f"{path}: presets extend each other in a circle: {' -> '.join([*seen, name])}")
-        seen.append(name)
+        if len(seen) == MAX_PRESET_CHAIN:
+            raise ConfigError(
+                f"{path}: [presets.{first}] extends a chain of more than {MAX_PRESET_CHAIN} presets "
+                f"(at most {MAX_PRESET_CHAIN}; {name!r} is the {MAX_PRESET_CHAIN + 1}th)"
+            )
         if name not in presets:
-            raise ConfigError(f"{path}: [presets.{seen[-2]}] extends {name!r}, which is not a preset")
+            raise ConfigError(f"{path}: [presets.{list(seen)[-1]}] extends {name!r}, which is not a preset")
+        seen[name] = len(seen)
         preset = presets[name]
         if not isinstance(preset, dict):
             raise ConfigError(f"{path}: presets.{name}: expected a table")
         parent = preset.get("extends")
-        chain.insert(0, {k: v for k, v in preset.items() if k != "extends"})
+        chain.append({k: v for k, v in preset.items() if k != "extends"})
         if parent is None:
+            chain.reverse()
             return chain
         if not isinstance(parent, str):
             raise ConfigError(f"{path}: presets.{name}.extends: expected a preset's name")

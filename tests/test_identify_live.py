@@ -233,14 +233,16 @@ def test_expected_failures_end_with_one_line_and_the_runners_exit_codes(tmp_path
 
 
 def test_the_radius_stop_in_flight_leaves_the_law_holding_and_the_unexcited_channels_unidentified(tmp_path):
-    """A 0.12 m radius: the roll steps carry the vehicle past it (0.16 m in the flight above), so
-    the excitation stops after them, before the pitch steps; the flight goes on and lands; roll
-    (completed) is identified, the channels never excited are not, the hover thrust is."""
+    """A 0.14 m radius: the roll steps carry the vehicle past it (0.16 m in the flight above), so
+    the excitation stops during them (at 3.7 s, in the second), before the pitch steps; the flight
+    goes on and lands; roll (its first step completed) is identified, the channels never excited
+    are not, the hover thrust is. (0.12 m, used before, is reached at 2.0 s, the very end of the
+    first roll step: whether that step counted as completed was a matter of one cycle.)"""
     cfg = write_config(
         tmp_path / "tight.toml",
         base=PX4_SIH,
         inner_loop=KNOWN,
-        identify={"stop_radius_m": 0.12, "rest_s": 1.0, "yaw_step_s": 1.0, "chirp_s": 2.0, "thrust_step_s": 0.5},
+        identify={"stop_radius_m": 0.14, "rest_s": 1.0, "yaw_step_s": 1.0, "chirp_s": 2.0, "thrust_step_s": 0.5},
     )
     out, log_dir = tmp_path / "identified.toml", tmp_path / "run"
     with SimVehicle("px4", cfg, PLAIN, spawn="ground", lockstep=True) as v:
@@ -250,7 +252,7 @@ def test_the_radius_stop_in_flight_leaves_the_law_holding_and_the_unexcited_chan
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "excitation stopped at" in proc.stderr and "the law alone holds the position" in proc.stderr
     assert "excitation 3/10" not in proc.stderr  # no pitch step after the stop
-    assert "excited: roll; not excited: pitch, yaw, thrust (stopped: 0.12 m" in proc.stdout
+    assert "excited: roll; not excited: pitch, yaw, thrust (stopped: 0.14 m" in proc.stdout
     table = tomllib.loads(out.read_text())["inner_loop"]
     assert table["roll_delay_s"] + table["roll_time_constant_s"] == pytest.approx(0.140, abs=EQUIVALENT_DELAY_TOL_S)
     assert not any(k.startswith(("pitch_", "yaw_", "thrust_delay")) for k in table)

@@ -32,7 +32,9 @@ def run_in_process(tasks: Sequence[ChunkTask], on_result: OnResult, on_flight=No
 def run_local(tasks: Sequence[ChunkTask], workers: int, on_result: OnResult) -> str:
     """A pool of `workers` fresh processes (spawned: no state inherited from this one), results as
     they complete; an interrupt or a failure terminates the workers instead of waiting for them, and
-    they die with this process however it dies (sim.parent_death)."""
+    they die with this process however it dies (sim.parent_death). No more processes than tasks (a
+    worker with nothing to do is a process started for nothing)."""
+    workers = max(1, min(workers, len(tasks)))
     ctx = multiprocessing.get_context("spawn")
     pool = ctx.Pool(processes=workers, initializer=pool_initializer, initargs=pool_initargs())
     try:

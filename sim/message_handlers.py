@@ -182,11 +182,10 @@ class MessageHandlers:
         if name not in params:
             self.v.counters["param_unknown"] += 1
             return False
-        try:
-            params.set(name, params.decode_wire(name, m.param_value, m.param_type))
-        except (ValueError, OverflowError):
-            self.v.counters["param_bad_value"] += 1
-        self._send_param(name)  # echo the value now in force, accepted or not
+        if params.set_from_wire(name, m.param_value, m.param_type):
+            self._send_param(name)  # the value now stored, as the autopilot echoes it
+        else:
+            self.v.counters["param_set_dropped"] += 1  # as the autopilot drops it: no answer
         return False
 
     def _send_param(self, name: str) -> None:

@@ -7,6 +7,26 @@ integer's bytes into that float ("bytewise", MAV_PROTOCOL_CAPABILITY_PARAM_ENCOD
 ArduPilot converts the integer to a float ("C cast", MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST);
 clients (MAVSDK, QGroundControl, MAVProxy) pick the decoding from the autopilot type, so the
 vehicle must encode as the real one does.
+
+A PARAM_SET is taken as the real autopilot takes it (`ParamStore.set_from_wire`); neither enforces
+its documented ranges. Measured on the pinned SITLs with pymavlink (PARAM_SET, then the PARAM_VALUE
+echoed and any STATUSTEXT):
+- PX4 (mavlink_parameters.cpp, parameters.cpp): any value of the parameter's own type is stored and
+  echoed, no STATUSTEXT: COM_OF_LOSS_T = 1e30 echoes 1.0000000150474662e+30 (float32), 100, -1,
+  61 (metadata 0..60), NaN and inf echo as sent; COM_OBL_RC_ACT = 99 and -1 echo 99 and -1;
+  COM_RCL_EXCEPT = 99 (metadata 0..31) echoes 99. A PARAM_SET of the other type (COM_OF_LOSS_T as
+  INT32, COM_OBL_RC_ACT as REAL32) is dropped: no echo, "param types mismatch" on PX4's console
+  only. A float parameter set to a value within FLT_EPSILON of the stored one, or to NaN (|old -
+  NaN| > FLT_EPSILON is false), is stored without the change notification, so the modules keep
+  the value they had until some other parameter changes (`get` is the value in force, `stored`
+  the one reported). A non-finite value is put in force only where the rules model it
+  (`ParamSpec.non_finite_in_force`: COM_OF_LOSS_T); elsewhere the last finite one stays. Not
+  imitated: after NaN or inf PX4 SITL's next parameter autosave fails its
+  verification (NaN != NaN) and the lockstep SITL stops answering for good.
+- ArduPilot (GCS_Param.cpp handle_param_set, AP_Param::set_float): NaN and inf are dropped (no
+  echo); any finite value is stored as the parameter's own type whatever PARAM_SET's type says, and
+  echoed: a float as float32 (GUID_TIMEOUT = 1e30, -1 echo as sent), an integer as value +- 0.01
+  constrained to its type's range and truncated (FS_GCS_ENABLE, an INT8, = 1000 echoes 127).
 """
 
 from __future__ import annotations
@@ -34,6 +54,32 @@ class IntEncoding(str, Enum):
     C_CAST = "c_cast"  # ArduPilot
 
 
+class SetRules(str, Enum):
+    """How a PARAM_SET is taken (module docstring)."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+FLT_EPSILON = 1.1920929e-07
+# ArduPilot's integer types and their ranges (AP_Param::set_float constrains to them)
+_INT_RANGES = {
+    mav.MAV_PARAM_TYPE_INT8: (-(1 << 7), (1 << 7) - 1),
+    mav.MAV_PARAM_TYPE_UINT8: (0, (1 << 8) - 1),
+    mav.MAV_PARAM_TYPE_INT16: (-(1 << 15), (1 << 15) - 1),
+    mav.MAV_PARAM_TYPE_UINT16: (0, (1 << 16) - 1),
+    mav.MAV_PARAM_TYPE_INT32: (-(1 << 31), (1 << 31) - 1),
+    mav.MAV_PARAM_TYPE_UINT32: (0, (1 << 32) - 1),
+}
+
+
+def float32(value: float) -> float:
+    """value rounded to the nearest float32 (inf beyond its range), as the autopilots store it."""
+    if math.isfinite(value) and abs(value) > 3.4028235677973366e38:
+        return math.copysign(math.inf, value)
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
 @dataclass(frozen=True, slots=True)
 class ParamSpec:
     """name: at most 16 characters; param_type: MAV_PARAM_TYPE; doc: meaning and unit."""
@@ -42,6 +88,9 @@ class ParamSpec:
     default: float | int
     param_type: int = mav.MAV_PARAM_TYPE_REAL32
     doc: str = ""
+    # PX4 stores NaN and inf too; only the parameters whose rules model them put them in force,
+    # every other keeps acting on its last finite value (the stored one is still reported)
+    non_finite_in_force: bool = False
 
     @property
     def is_int(self) -> bool:
@@ -59,12 +108,17 @@ def _int_of_float_bits(value: float) -> int:
 class ParamStore:
     """Ordered parameters with values; index order is declaration order (PARAM_VALUE.param_index)."""
 
-    def __init__(self, specs: tuple[ParamSpec, ...], encoding: IntEncoding):
+    def __init__(self, specs: tuple[ParamSpec, ...], encoding: IntEncoding, rules: SetRules | None = None):
+        """rules: how PARAM_SET is taken; None: the autopilot of the encoding (bytewise: PX4)."""
         self._specs = {s.name: s for s in specs}
         self._names = [s.name for s in specs]
         self._index = {n: i for i, n in enumerate(self._names)}
-        self._values: dict[str, float | int] = {s.name: s.default for s in specs}
+        self._values: dict[str, float | int] = {s.name: s.default for s in specs}  # stored, reported
+        self._in_force: dict[str, float | int] = dict(self._values)  # what the rules act on
         self.encoding = encoding
+        if rules is None:
+            rules = SetRules.PX4 if encoding is IntEncoding.BYTEWISE else SetRules.ARDUPILOT
+        self.rules = rules
 
     def __len__(self) -> int:
         return len(self._names)
@@ -85,16 +139,63 @@ class ParamStore:
         return self._specs[name]
 
     def get(self, name: str) -> float | int:
+        """The value in force: what the autopilot acts on."""
+        return self._in_force[name]
+
+    def stored(self, name: str) -> float | int:
+        """The value stored: what PARAM_VALUE reports (differs from `get` after a PX4 set that
+        sent no change notification)."""
         return self._values[name]
 
     def set(self, name: str, value: float | int) -> float | int:
-        """Set a value (integers are rounded); returns the stored value. Raises KeyError for an
-        unknown name and ValueError for a non-finite value."""
+        """Set a value and put it in force at once (integers are rounded); returns it. For the
+        vehicle's own use and tests: a PARAM_SET goes through `set_from_wire`. Raises KeyError
+        for an unknown name and ValueError for a non-finite value."""
         spec = self._specs[name]
         if not math.isfinite(float(value)):
             raise ValueError(f"{name}: non-finite value {value!r}")
-        self._values[name] = int(round(value)) if spec.is_int else float(value)
+        self._values[name] = self._in_force[name] = int(round(value)) if spec.is_int else float(value)
         return self._values[name]
+
+    def set_from_wire(self, name: str, param_value: float, param_type: int) -> bool:
+        """A PARAM_SET's value and type, taken as this autopilot takes it (module docstring);
+        True when it answers with a PARAM_VALUE of the value now stored, False when it drops the
+        message unanswered. Raises KeyError for an unknown name."""
+        spec = self._specs[name]
+        if self.rules is SetRules.PX4:
+            return self._set_px4(spec, param_value, param_type)
+        return self._set_ardupilot(spec, param_value)
+
+    def _set_px4(self, spec: ParamSpec, param_value: float, param_type: int) -> bool:
+        if param_type != (mav.MAV_PARAM_TYPE_INT32 if spec.is_int else mav.MAV_PARAM_TYPE_REAL32):
+            return False  # PX4 takes INT32 for an integer, REAL32 for a float, and drops the rest
+        old = self._values[spec.name]
+        new: float | int
+        if spec.is_int:
+            new = self.decode_wire(spec.name, param_value, param_type)
+            changed = new != old
+        else:
+            new = float32(float(param_value))
+            changed = abs(float(old) - new) > FLT_EPSILON  # False for NaN: no notification
+        self._values[spec.name] = new
+        if changed:  # param_notify_changes: every module reads all its parameters again
+            for n, v in self._values.items():
+                if math.isfinite(v) or self._specs[n].non_finite_in_force:
+                    self._in_force[n] = v
+        return True
+
+    def _set_ardupilot(self, spec: ParamSpec, param_value: float) -> bool:
+        value = float(param_value)
+        if not math.isfinite(value):
+            return False
+        if spec.is_int:
+            lo, hi = _INT_RANGES[spec.param_type]
+            v = float32(value + math.copysign(0.01, value))
+            new: float | int = int(min(max(v, lo), hi))  # constrain_float, then C's truncation
+        else:
+            new = float32(value)
+        self._values[spec.name] = self._in_force[spec.name] = new
+        return True
 
     # -- wire encoding -------------------------------------------------------------------------
     def wire_value(self, name: str) -> float:

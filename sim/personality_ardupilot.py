@@ -20,7 +20,10 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
   -> dropped, the previous setpoint holds. Thrust: with GUID_OPTIONS bit 3 (8) it is thrust
   (normalized, times the vehicle's max thrust); otherwise a climb rate, 0.5 holds altitude, 1.0
   climbs at WPNAV_SPEED_UP, 0.0 descends at WPNAV_SPEED_DN (cm/s). thrust_body is not read.
-- GUID_TIMEOUT s without a setpoint: level at the current heading, climb rate zero (altitude hold).
+- GUID_TIMEOUT s without a setpoint: level at the current heading, climb rate zero (altitude hold),
+  staying in GUIDED. The timeout is ModeGuided::get_timeout_ms, MAX(GUID_TIMEOUT, 0.1) * 1000 as
+  a uint32 of milliseconds (`guided_timeout_ms`): -1 is 0.1 s, 100 is 100 s, 1e30 is 0 ms (every
+  setpoint times out at once).
 - MAV_CMD_NAV_TAKEOFF (GUIDED, armed, landed; param7 m above home): GUIDED's take-off sub-mode
   spools up for MOT_SPOOL_TIME on the ground, climbs at WPNAV_SPEED_UP under the vehicle's own
   controller and then holds the altitude;
@@ -47,7 +50,7 @@ from offboard.link.mavlink_extras import ARM_DISARM_FORCE_MAGIC
 from offboard.link.modes import CopterMode, copter_mode_name
 from sim import fence as gf
 from sim.estimator_reset import TakeoffResetParams
-from sim.params import IntEncoding, ParamSpec
+from sim.params import IntEncoding, ParamSpec, float32
 from sim.personality import (
     MAX_TAKEOFF_HEIGHT_M,
     NOTHING,
@@ -74,6 +77,18 @@ from sim.streams import us_of_hz
 
 F, I8, I16, I32 = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_INT32
 GUID_OPTIONS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate
+
+
+def guided_timeout_ms(guid_timeout_s: float) -> int:
+    """`return MAX(copter.g2.guided_timeout, 0.1) * 1000;` into a uint32_t (mode_guided.cpp) as the
+    x86-64 SITL computes it: the float parameter widened to double, then gcc's double-to-uint32
+    conversion (cvttsd2si to 64 bits, the low 32 kept; 0x8000000000000000 for what does not fit an
+    int64, so 1e30 gives 0). An attitude target is timed out when its age in ms exceeds this."""
+    ms = max(float32(guid_timeout_s), 0.1) * 1000.0
+    wide = int(ms) if ms < 2.0**63 else 1 << 63
+    return wide & 0xFFFFFFFF
+
+
 ARDUPILOT_FORCE_ARM_MAGIC = 2989  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm without checks (AP_Arming)
 
 GUIDED_MODES = (CopterMode.GUIDED, CopterMode.GUIDED_NOGPS)
@@ -287,7 +302,10 @@ class ArduPilotPersonality:
             ParamSpec("ANGLE_MAX", 3000, I16, "largest lean angle, cdeg"),
             ParamSpec("ARMING_CHECK", 1, I32, "pre-arm checks bitmask"),
             ParamSpec("FRAME_CLASS", 1, I8, "frame class: 1 quad"),
-            ParamSpec("FS_GCS_ENABLE", 0, I8, "GCS failsafe (off)"),
+            ParamSpec("FS_GCS_ENABLE", 0, I8, "GCS failsafe action (0 off, 1 RTL, 5 Land, ...)"),
+            ParamSpec("FS_GCS_TIMEOUT", 5.0, F, "GCS failsafe timeout, s"),
+            ParamSpec("FS_OPTIONS", 16, I32, "failsafe options bitmask (16: continue in pilot-controlled modes)"),
+            ParamSpec("MAV_GCS_SYSID", 255, I16, "the GCS whose heartbeats the GCS failsafe watches"),
             ParamSpec("SYSID_THISMAV", sysid, I16, "MAVLink system id"),
             *ARDUPILOT_FENCE_PARAMS,
         )
@@ -487,7 +505,7 @@ class ArduPilotPersonality:
             sp = v.setpoint
             if sp is not None and sp.position is not None and sp.position.all_positions:
                 pass  # a position target stays in force (ArduPilot times out velocity and angle control only)
-            elif v.setpoint_age_s() > float(v.params.get("GUID_TIMEOUT")):
+            elif math.floor(v.setpoint_age_s() * 1e3) > guided_timeout_ms(float(v.params.get("GUID_TIMEOUT"))):
                 v.count("guided_timeout")
                 # angle control levels and holds altitude; velocity control stops and holds position
                 held = sp is not None and sp.position is not None

@@ -20,7 +20,10 @@ Rules imitated (commander, mavlink_receiver.cpp, mavlink_messages):
 - Without a GPS fix (`vehicle.gps_fix = false`: local position from an external source) Hold and
   Takeoff are refused (mode and arming, TEMPORARILY_REJECTED); the vehicle boots in Position.
 - Failsafes: no setpoint for COM_OF_LOSS_T in OFFBOARD -> COM_OBL_RC_ACT (0 Position, 1 Altitude
-  (flown as Position), 4 Land, 5 Hold, 7 Disarm; others Hold). Auto-disarm on the ground after
+  (flown as Position), 3 Return (flown as Land), 4 Land, 5 Hold, 7 Disarm, 2 and 6 Hold; any other
+  value Position, as failsafe.cpp's `default:`). COM_OF_LOSS_T is taken as commander takes it,
+  cast to microseconds (`px4_offboard_timeout_us`): -1, 0, inf or 1e30 make the stream never live
+  (arming and switching to OFFBOARD refused), 100 flies the last setpoint for 100 s. Auto-disarm on the ground after
   COM_DISARM_PRFLT s without a take-off and COM_DISARM_LAND s after landing. TAKEOFF ends in Hold.
 """
 
@@ -47,7 +50,7 @@ from offboard.link.modes import (
 )
 from sim import fence as gf
 from sim.estimator_reset import TakeoffResetParams
-from sim.params import IntEncoding, ParamSpec
+from sim.params import IntEncoding, ParamSpec, float32
 from sim.personality import (
     MAX_TAKEOFF_HEIGHT_M,
     NOTHING,
@@ -80,6 +83,27 @@ NEEDS_GLOBAL_POSITION = (PX4_HOLD, PX4_TAKEOFF)
 
 # COM_OBL_RC_ACT values
 OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
+_U64 = 1 << 64
+_I64_MIN_AS_U64 = 1 << 63  # x86-64's "integer indefinite" 0x8000000000000000
+
+
+def px4_offboard_timeout_us(com_of_loss_t_s: float) -> int:
+    """`static_cast<hrt_abstime>(_param_com_of_loss_t.get() * 1_s)` (offboardCheck.cpp) as the
+    x86-64 SITL computes it: the product in float32, then gcc's float-to-uint64 conversion (below
+    2^63 cvttss2si, which gives 0x8000000000000000 for NaN and for what does not fit an int64, a
+    negative value wrapping to 2^64 - |x|; from 2^63 on cvttss2si of x - 2^63 with bit 63 flipped,
+    so inf and anything past 2^64 give 0). Measured on PX4 SITL: 1e30, inf and -1 deny arming in
+    OFFBOARD (never live), 5 and 100 fly the last setpoint that long, NaN (once in force) never
+    fails over. The setpoints count as live while now < (last + this) mod 2^64."""
+    product = float32(float32(com_of_loss_t_s) * 1e6)
+    if math.isnan(product):
+        return _I64_MIN_AS_U64
+    if product >= 2.0**63:
+        rest = product - 2.0**63
+        return 0 if rest >= 2.0**63 else int(rest) ^ _I64_MIN_AS_U64
+    if product < -(2.0**63):
+        return _I64_MIN_AS_U64
+    return int(product) % _U64
 
 
 def land_descent_speed_m_s(
@@ -229,10 +253,11 @@ class Px4Personality:
 
     def param_specs(self, sysid: int, hover_thrust_norm: float) -> tuple[ParamSpec, ...]:
         return (
-            ParamSpec("COM_OF_LOSS_T", 1.0, F, "offboard setpoint loss timeout, s"),
+            ParamSpec("COM_OF_LOSS_T", 1.0, F, "offboard setpoint loss timeout, s", non_finite_in_force=True),
             ParamSpec(
                 "COM_OBL_RC_ACT", 0, I, "action on offboard loss: 0 Position, 1 Altitude, 4 Land, 5 Hold, 7 Disarm"
             ),
+            ParamSpec("COM_RCL_EXCEPT", 0, I, "RC loss exceptions bitmask: 0 Mission, 1 Hold, 2 Offboard"),
             ParamSpec(
                 "MPC_THR_HOVER",
                 hover_thrust_norm,
@@ -306,7 +331,13 @@ class Px4Personality:
         return Decision(custom_mode=mode, enter=Enter(Behaviour.IDLE))
 
     def _stream_live(self, v: VehicleView) -> bool:
-        return v.setpoint_age_s() <= float(v.params.get("COM_OF_LOSS_T"))
+        """offboardCheck.cpp: now < last setpoint + COM_OF_LOSS_T, in uint64 microseconds."""
+        age_s = v.setpoint_age_s()
+        if not math.isfinite(age_s):
+            return False  # none yet
+        last_us = v.time_usec - round(age_s * 1e6)
+        deadline_us = (last_us + px4_offboard_timeout_us(float(v.params.get("COM_OF_LOSS_T")))) % _U64
+        return v.time_usec < deadline_us
 
     def _mode(self, v: VehicleView, custom_mode: int, home_z_enu_m: float | None = None) -> Decision:
         """Enter a mode whose checks passed (home_z_enu_m: the home it will be, when not the current one)."""
@@ -482,7 +513,7 @@ class Px4Personality:
         action = int(v.params.get("COM_OBL_RC_ACT"))
         v.count("failsafe_offboard_loss")
         text = (StatusText(mav.MAV_SEVERITY_CRITICAL, "Failsafe: no offboard signal, activating failover"),)
-        if action in (OBL_POSITION, OBL_ALTITUDE):
+        if action in (OBL_POSITION, OBL_ALTITUDE) or not 0 <= action <= OBL_DISARM:  # `default:` Position
             return replace(self._mode(v, PX4_POSCTL), texts=text)
         if action in (OBL_LAND, OBL_RETURN):
             return replace(self._mode(v, PX4_LAND), texts=text)

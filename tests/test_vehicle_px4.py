@@ -352,8 +352,9 @@ def test_parameter_protocol_list_read_set():
         c.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mav.MAV_PARAM_TYPE_REAL32)
         c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", math.nan, mav.MAV_PARAM_TYPE_REAL32)
         pv = wait_msg(c, "PARAM_VALUE")
-        assert pv.param_value == 0.5  # NaN refused, the value in force echoed
-        assert vt.vehicle.counters["param_unknown"] == 1 and vt.vehicle.counters["param_bad_value"] == 1
+        # as PX4 SITL: NaN stored and echoed, but no change notification: 0.5 stays in force
+        assert math.isnan(pv.param_value) and vt.vehicle.params.get("COM_OF_LOSS_T") == 0.5
+        assert vt.vehicle.counters["param_unknown"] == 1
 
 
 def _target(got):

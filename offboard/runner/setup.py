@@ -2,7 +2,9 @@
 identify it, request the telemetry at the control rate (ODOMETRY, or LOCAL_POSITION_NED +
 ATTITUDE_QUATERNION), 10 Hz heartbeats, EXTENDED_SYS_STATE and HOME_POSITION, read the hover
 thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the autopilot's offboard parameters (ArduPilot:
-GUID_OPTIONS bit 3, thrust is thrust, checked by its echo), and wait for a valid local position."""
+GUID_OPTIONS bit 3, thrust is thrust, checked by its echo), judge the autopilot's own offboard-loss
+failsafe (offboard.runner.loss_failsafe: refused when a dead runner's last setpoint would fly on),
+and wait for a valid local position."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from offboard.link.params import ParamResult
 from offboard.link.setpoint import ThrustRange, thrust_range
 from offboard.link.telemetry import Source
 from offboard.runner.journal import Journal
+from offboard.runner.loss_failsafe import LossFailsafe, judge_ardupilot, judge_px4
 from offboard.runner.outcome import Abort, Outcome
 from offboard.runner.params import ChangedParams
 from offboard.runner.plan import VehicleAtStart
@@ -211,17 +214,39 @@ class Setup:
         )
         return model
 
+    def _read(self, name: str) -> float | None:
+        """A parameter's value as the vehicle reports it (None: not reported)."""
+        req = self._param(name)
+        return req.value if req.ok else None
+
+    def _loss_failsafe(self, judged: LossFailsafe) -> None:
+        """Record and print what the autopilot does once we are gone; refuse what would leave
+        the vehicle flying our last setpoint (offboard.runner.loss_failsafe)."""
+        self.journal.info["offboard_loss_failsafe"] = judged.summary()
+        self.journal.log("param", judged.line)
+        if judged.refusal is not None:
+            raise Abort(Outcome.REFUSED, judged.refusal)
+
     def _px4_params(self) -> None:
         fwd = self._param("MAV_FWDEXTSP")
         if fwd.ok and fwd.value is not None and int(fwd.value) == 0:
             raise Abort(Outcome.REFUSED, "MAV_FWDEXTSP = 0: PX4 ignores external setpoints (set it to 1)")
-        loss = self._param("COM_OF_LOSS_T")
-        if loss.ok:
-            self.journal.info["COM_OF_LOSS_T"] = loss.value
+        loss_t = self._read("COM_OF_LOSS_T")
+        self.journal.info["COM_OF_LOSS_T"] = loss_t
+        self._loss_failsafe(judge_px4(loss_t, self._read("COM_OBL_RC_ACT"), self._read("COM_RCL_EXCEPT")))
 
     def _ardupilot_params(self) -> None:
-        """GUID_OPTIONS bit 3 set (confirmed by its echo; the old value restored after the flight)."""
+        """The offboard-loss failsafe judged (before anything is changed), then GUID_OPTIONS bit 3
+        set (confirmed by its echo; the old value restored after the flight)."""
         log = self.journal.log
+        timeout = self._read("GUID_TIMEOUT")
+        self.journal.info["GUID_TIMEOUT"] = timeout
+        fs_gcs = self._read("FS_GCS_ENABLE")
+        gcs_timeout = gcs_sysid = None
+        if fs_gcs is not None and int(fs_gcs) != 0:  # whose heartbeats it watches, and how long
+            gcs_timeout, gcs_sysid = self._read("FS_GCS_TIMEOUT"), self._read("MAV_GCS_SYSID")
+        our_sysid = self.link.connection.source_system
+        self._loss_failsafe(judge_ardupilot(timeout, fs_gcs, gcs_timeout, gcs_sysid, our_sysid))
         req = self._param("GUID_OPTIONS")
         if not req.ok or req.value is None:
             raise Abort(Outcome.REFUSED, "ArduPilot did not report GUID_OPTIONS; cannot make thrust mean thrust")
@@ -237,9 +262,6 @@ class Setup:
             log("param", f"GUID_OPTIONS {current} -> {want} (thrust is thrust), confirmed by echo")
         else:
             log("param", f"GUID_OPTIONS = {current}: thrust is already thrust")
-        timeout = self._param("GUID_TIMEOUT")
-        if timeout.ok:
-            self.journal.info["GUID_TIMEOUT"] = timeout.value
 
     def _wait_position(self, ap: Autopilot) -> VehicleAtStart:
         link, s, clock = self.link, self.s, self.journal.clock

@@ -94,7 +94,8 @@ def px4_offboard_timeout_us(com_of_loss_t_s: float) -> int:
     negative value wrapping to 2^64 - |x|; from 2^63 on cvttss2si of x - 2^63 with bit 63 flipped,
     so inf and anything past 2^64 give 0). Measured on PX4 SITL: 1e30, inf and -1 deny arming in
     OFFBOARD (never live), 5 and 100 fly the last setpoint that long, NaN (once in force) never
-    fails over. The setpoints count as live while now < (last + this) mod 2^64."""
+    fails over. The setpoints count as live while now < (last + this) mod 2^64 (so -1 wraps to
+    last - 1 s, never live, except within PX4's first second after boot)."""
     product = float32(float32(com_of_loss_t_s) * 1e6)
     if math.isnan(product):
         return _I64_MIN_AS_U64

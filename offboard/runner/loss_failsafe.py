@@ -87,7 +87,7 @@ class LossFailsafe:
     """What was read (values: parameter name -> value, None when not reported), the console line,
     and the refusal (None: the failsafe will take over from a dead runner)."""
 
-    values: dict[str, float | None]
+    values: dict[str, float | int | None]
     line: str
     refusal: str | None = None
     info: dict[str, Any] = field(default_factory=dict)
@@ -95,6 +95,11 @@ class LossFailsafe:
     def summary(self) -> dict[str, Any]:
         """For summary.json's info."""
         return {**self.values, **self.info, "refused": self.refusal}
+
+
+def _int(value: float | None) -> int | None:
+    """An integer parameter as an int (PARAM_VALUE carries every value as a float)."""
+    return None if value is None else int(value)
 
 
 def _s(value: float) -> str:
@@ -129,7 +134,7 @@ def _timeout_refusal(
 
 def judge_px4(of_loss_t: float | None, obl_rc_act: float | None, rcl_except: float | None) -> LossFailsafe:
     """PX4's offboard-loss failsafe from COM_OF_LOSS_T (s), COM_OBL_RC_ACT and COM_RCL_EXCEPT."""
-    values = {"COM_OF_LOSS_T": of_loss_t, "COM_OBL_RC_ACT": obl_rc_act, "COM_RCL_EXCEPT": rcl_except}
+    values = {"COM_OF_LOSS_T": of_loss_t, "COM_OBL_RC_ACT": _int(obl_rc_act), "COM_RCL_EXCEPT": _int(rcl_except)}
     effective = of_loss_t if of_loss_t is not None and math.isfinite(of_loss_t) else math.nan
     refusal = _timeout_refusal("COM_OF_LOSS_T", of_loss_t, "PX4", PX4_DEFAULT_OF_LOSS_T_S, effective)
     timeout = "not reported" if of_loss_t is None else f"{_s(of_loss_t)} s"
@@ -157,9 +162,9 @@ def judge_ardupilot(
     MAV_GCS_SYSID: whose heartbeats it watches; our_sysid: ours)."""
     values = {
         "GUID_TIMEOUT": guid_timeout,
-        "FS_GCS_ENABLE": fs_gcs_enable,
+        "FS_GCS_ENABLE": _int(fs_gcs_enable),
         "FS_GCS_TIMEOUT": fs_gcs_timeout,
-        "MAV_GCS_SYSID": gcs_sysid,
+        "MAV_GCS_SYSID": _int(gcs_sysid),
     }
     finite = guid_timeout is not None and math.isfinite(guid_timeout)
     effective = max(guid_timeout, ARDUPILOT_GUID_TIMEOUT_MIN_S) if finite and guid_timeout is not None else math.nan

@@ -22,8 +22,10 @@ Rules imitated (GCS_MAVLink_Copter.cpp, GCS_Common.cpp, mode_guided.cpp, AP_Armi
   climbs at WPNAV_SPEED_UP, 0.0 descends at WPNAV_SPEED_DN (cm/s). thrust_body is not read.
 - GUID_TIMEOUT s without a setpoint: level at the current heading, climb rate zero (altitude hold),
   staying in GUIDED. The timeout is ModeGuided::get_timeout_ms, MAX(GUID_TIMEOUT, 0.1) * 1000 as
-  a uint32 of milliseconds (`guided_timeout_ms`): -1 is 0.1 s, 100 is 100 s, 1e30 is 0 ms (every
-  setpoint times out at once).
+  a uint32 of milliseconds (`guided_timeout_ms`): -1 is 0.1 s, 100 is 100 s (measured on
+  ArduCopter SITL: the last attitude and thrust flown on, 65 m up and climbing 7 s after the last
+  setpoint), 1e30 never times out (a flight controller's saturating conversion; ArduCopter SITL
+  aborts with a floating point exception as GUIDED runs, measured, which is not imitated).
 - MAV_CMD_NAV_TAKEOFF (GUIDED, armed, landed; param7 m above home): GUIDED's take-off sub-mode
   spools up for MOT_SPOOL_TIME on the ground, climbs at WPNAV_SPEED_UP under the vehicle's own
   controller and then holds the altitude;
@@ -80,13 +82,18 @@ GUID_OPTIONS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a cl
 
 
 def guided_timeout_ms(guid_timeout_s: float) -> int:
-    """`return MAX(copter.g2.guided_timeout, 0.1) * 1000;` into a uint32_t (mode_guided.cpp) as the
-    x86-64 SITL computes it: the float parameter widened to double, then gcc's double-to-uint32
-    conversion (cvttsd2si to 64 bits, the low 32 kept; 0x8000000000000000 for what does not fit an
-    int64, so 1e30 gives 0). An attitude target is timed out when its age in ms exceeds this."""
+    """`return MAX(copter.g2.guided_timeout, 0.1) * 1000;` into a uint32_t (mode_guided.cpp): the
+    float parameter widened to double, then converted. Below 2^63 ms as the x86-64 SITL does it
+    (cvttsd2si to 64 bits, the low 32 kept: 1e7 s wraps to 16 days); from 2^63 on the SITL's
+    cvttsd2si raises FE_INVALID, which its floating point traps turn into an abort (measured with
+    GUID_TIMEOUT = 1e30: "Floating point exception - aborting" once GUIDED_NOGPS runs). That is
+    not imitated: what a flight controller's conversion gives is (ARM VCVT saturates: 2^32 - 1 ms,
+    49.7 days, the last setpoint flown on). An attitude target is timed out when its age in ms
+    exceeds this."""
     ms = max(float32(guid_timeout_s), 0.1) * 1000.0
-    wide = int(ms) if ms < 2.0**63 else 1 << 63
-    return wide & 0xFFFFFFFF
+    if ms >= 2.0**63:
+        return 0xFFFFFFFF
+    return int(ms) & 0xFFFFFFFF
 
 
 ARDUPILOT_FORCE_ARM_MAGIC = 2989  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm without checks (AP_Arming)

@@ -29,7 +29,15 @@ from offboard.runner.loss_failsafe import LOSS_TIMEOUT_MAX_S, judge_ardupilot, j
 from offboard.runner.outcome import EXIT_CODES
 from sim.personality_ardupilot import guided_timeout_ms
 from sim.personality_px4 import px4_offboard_timeout_us
-from sim.testing import VehicleThread, command_ack, set_attitude_target, until, wait_heartbeat, wait_msg
+from sim.testing import (
+    VehicleThread,
+    command_ack,
+    q_of_euler_ned,
+    set_attitude_target,
+    until,
+    wait_heartbeat,
+    wait_msg,
+)
 from sim.vehicle_process import SimVehicle, free_port
 
 pytestmark = pytest.mark.timeout(60)
@@ -308,6 +316,7 @@ def test_simulated_ardupilot_takes_param_set_as_ardupilot_sitl_does():
         assert param_set(c, "GUID_TIMEOUT", math.inf, F32, timeout_s=0.5) is None
         assert vt.vehicle.params.get("GUID_TIMEOUT") == 100.0
         assert param_set(c, "FS_GCS_ENABLE", 1000.0, I32).param_value == 127.0  # INT8
+        assert param_set(c, "FS_GCS_ENABLE", -1000.0, I32).param_value == -128.0
         assert param_set(c, "FS_GCS_ENABLE", 2.98, F32).param_value == 2.0  # +0.01, then truncated
         assert param_set(c, "FS_GCS_ENABLE", 1.995, F32).param_value == 2.0
 
@@ -320,7 +329,8 @@ def test_the_loss_timeouts_as_the_sitl_binaries_compute_them():
     assert px4_offboard_timeout_us(-1.0) == 2**64 - 1_000_000  # wraps: now < last - 1 s never holds
     assert px4_offboard_timeout_us(math.nan) == px4_offboard_timeout_us(-1e30) == 2**63  # never fires
     assert guided_timeout_ms(3.0) == 3000 and guided_timeout_ms(-1.0) == guided_timeout_ms(0.0) == 100
-    assert guided_timeout_ms(1e30) == 0 and guided_timeout_ms(1e7) == 10**10 % 2**32
+    assert guided_timeout_ms(1e7) == 10**10 % 2**32  # wraps to 16 days
+    assert guided_timeout_ms(1e30) == 2**32 - 1  # saturated (the SITL aborts there instead)
 
 
 def _offboard_hover(c) -> None:
@@ -364,15 +374,22 @@ def test_simulated_px4_acts_on_the_offboard_loss_parameters():
         assert wait_heartbeat(c, 3.0, lambda m: m.custom_mode == PX4_POSCTL)
 
 
-def test_simulated_ardupilot_with_guid_timeout_1e30_times_out_every_setpoint():
-    """MAX(1e30, 0.1) * 1000 is 0 ms on x86-64: a setpoint is replaced by level at the next tick."""
-    with VehicleThread("ardupilot", spawn="hover", speed_up=4.0) as vt:
+def test_simulated_ardupilot_flies_the_last_setpoint_for_guid_timeout():
+    """GUID_TIMEOUT 100 s (accepted by ArduPilot; on its SITL the last attitude and thrust flew on,
+    65 m up 7 s after the last setpoint): the simulated one keeps the last roll past 5 s too."""
+    with VehicleThread("ardupilot", spawn="hover", speed_up=8.0) as vt:
         c = vt.client
         wait_heartbeat(c)
-        param_set(c, "GUID_TIMEOUT", 1e30, F32)
+        assert param_set(c, "GUID_TIMEOUT", 100.0, F32).param_value == 100.0
+        attitude = mav.MAVLINK_MSG_ID_ATTITUDE
+        assert command_ack(c, mav.MAV_CMD_SET_MESSAGE_INTERVAL, attitude, 50_000).result == mav.MAV_RESULT_ACCEPTED
         assert command_ack(c, mav.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED_NOGPS).result == mav.MAV_RESULT_ACCEPTED
+        q = q_of_euler_ned(0.1, 0.0, 0.0)
         for _ in range(5):
-            set_attitude_target(c, thrust=0.5)
+            set_attitude_target(c, q_wxyz=q, thrust=0.5, type_mask=7)
             time.sleep(0.02)
-        time.sleep(0.1)
-        assert vt.vehicle.counters["guided_timeout"] >= 4
+        t_stop = vt.vehicle.sim_time_s
+        assert until(lambda: vt.vehicle.sim_time_s - t_stop > 5.0, 10.0)
+        assert vt.vehicle.counters["guided_timeout"] == 0 and vt.vehicle.setpoint is not None
+        att = wait_msg(c, "ATTITUDE", 2.0, lambda m: m.time_boot_ms > 1e3 * (t_stop + 5.0))
+        assert att is not None and att.roll == pytest.approx(0.1, abs=0.03)

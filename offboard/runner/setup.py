@@ -245,6 +245,8 @@ class Setup:
         gcs_timeout = gcs_sysid = None
         if fs_gcs is not None and int(fs_gcs) != 0:  # whose heartbeats it watches, and how long
             gcs_timeout, gcs_sysid = self._read("FS_GCS_TIMEOUT"), self._read("MAV_GCS_SYSID")
+            if gcs_sysid is None:  # its older name
+                gcs_sysid = self._read("SYSID_MYGCS")
         our_sysid = self.link.connection.source_system
         self._loss_failsafe(judge_ardupilot(timeout, fs_gcs, gcs_timeout, gcs_sysid, our_sysid))
         req = self._param("GUID_OPTIONS")

@@ -245,6 +245,10 @@ def test_ardupilot_defaults_fly_and_a_short_timeout_is_taken_as_ardupilot_takes_
         time.sleep(0.3)
         stranger_sets_ardupilot(port, "GUID_TIMEOUT", -1.0)
         short = run(cfg, v.connect)
+        time.sleep(0.3)
+        stranger_sets_ardupilot(port, "FS_GCS_ENABLE", 5)
+        stranger_sets_ardupilot(port, "MAV_GCS_SYSID", 245)  # the runner's own sysid
+        gcs = run(cfg, v.connect)
     assert result.outcome is Outcome.COMPLETED, result.reason
     texts = [e.text for e in result.events]
     line = (
@@ -256,6 +260,16 @@ def test_ardupilot_defaults_fly_and_a_short_timeout_is_taken_as_ardupilot_takes_
     assert (got["GUID_TIMEOUT"], got["FS_GCS_ENABLE"], got["refused"]) == (3.0, 0, None)
     assert short.outcome is Outcome.COMPLETED, short.reason  # -1 s is 0.1 s to ArduPilot: it acts
     assert any("GUID_TIMEOUT -1 s (ArduPilot uses 0.1 s)" in e.text for e in short.events)
+    assert gcs.outcome is Outcome.COMPLETED, gcs.reason
+    line = "; GCS failsafe FS_GCS_ENABLE 5 (Land) after FS_GCS_TIMEOUT 5 s without heartbeats from sysid 245, ours"
+    assert any(e.text.endswith(line) for e in gcs.events), [e.text for e in gcs.events][:12]
+    got = gcs.info["offboard_loss_failsafe"]
+    assert (got["FS_GCS_ENABLE"], got["FS_GCS_TIMEOUT"], got["MAV_GCS_SYSID"], got["gcs_failsafe_watches_us"]) == (
+        5,
+        5.0,
+        245,
+        True,
+    )
 
 
 # ---- the judgement alone ---------------------------------------------------------------------

@@ -21,12 +21,14 @@ echoed and any STATUSTEXT):
   the value they had until some other parameter changes (`get` is the value in force, `stored`
   the one reported). A non-finite value is put in force only where the rules model it
   (`ParamSpec.non_finite_in_force`: COM_OF_LOSS_T); elsewhere the last finite one stays. Not
-  imitated: after NaN or inf PX4 SITL's next parameter autosave fails its
-  verification (NaN != NaN) and the lockstep SITL stops answering for good.
+  imitated: after NaN or inf PX4 SITL's next parameter autosave fails its verification (NaN !=
+  NaN, inf - inf) and the lockstep SITL stops answering for good (seen twice, restarted each time).
 - ArduPilot (GCS_Param.cpp handle_param_set, AP_Param::set_float): NaN and inf are dropped (no
-  echo); any finite value is stored as the parameter's own type whatever PARAM_SET's type says, and
-  echoed: a float as float32 (GUID_TIMEOUT = 1e30, -1 echo as sent), an integer as value +- 0.01
-  constrained to its type's range and truncated (FS_GCS_ENABLE, an INT8, = 1000 echoes 127).
+  echo, no STATUSTEXT, the value unchanged); any finite value is stored as the parameter's own type
+  whatever PARAM_SET's type says (GUID_TIMEOUT = 7 sent as INT32 echoes 7.0 as REAL32), and echoed:
+  a float as float32 (GUID_TIMEOUT = 1e30, -1, 100 and FS_GCS_TIMEOUT = 1e30 echo as sent), an
+  integer as value +- 0.01 constrained to its type's range and truncated (FS_GCS_ENABLE, an INT8,
+  = 1000 echoes 127, -1000 echoes -128, 2.98 echoes 2, 2.99 echoes 3).
 """
 
 from __future__ import annotations

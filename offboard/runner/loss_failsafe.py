@@ -9,10 +9,10 @@ console line `offboard-loss failsafe: ...`.
 
 PX4 (commander: HealthAndArmingChecks/checks/offboardCheck.cpp, failsafe/failsafe.cpp):
 - COM_OF_LOSS_T (s): the setpoints count as live while now < last + COM_OF_LOSS_T * 1 s, cast to
-  an unsigned 64-bit count of microseconds. Until then PX4 flies our LAST setpoint. A negative, zero,
-  infinite or huge value (1e30) makes the cast 0 or wrap: the stream is never live and PX4 denies
-  arming in OFFBOARD ("Resolve system health failures first", measured on PX4 SITL); a large finite
-  one (100) is flown for that long after we die (measured: armed in OFFBOARD without setpoints, no
+  an unsigned 64-bit count of microseconds. Until then PX4 flies our LAST setpoint. Measured on PX4
+  SITL: -1, 0, inf and 1e30 make the cast 0 or wrap, the stream is never live and PX4 denies arming
+  in OFFBOARD ("Resolve system health failures first"); -1e30 gives 2^63 us and 1e12 11.6 days:
+  armed, no failover; 100 is flown for 100 s after we die (armed in OFFBOARD without setpoints, no
   failover, as long as watched). NaN is stored but not taken until another parameter changes
   (param_set sees |old - NaN| > FLT_EPSILON as "unchanged"), then it is 2^63 us: never. Refused:
   not reported, not finite, <= 0, or > LOSS_TIMEOUT_MAX_S.
@@ -28,8 +28,11 @@ ArduPilot Copter (ArduCopter/mode_guided.cpp, events.cpp, GCS_Common.cpp):
 - GUID_TIMEOUT (s): in GUIDED and GUIDED_NOGPS an attitude target (and a velocity or acceleration
   one) older than max(GUID_TIMEOUT, 0.1) s is replaced by level at the current heading with a
   climb rate of zero (`angle_control_run`: it then holds its altitude, not its position, and stays
-  in GUIDED). Until then ArduPilot flies our LAST attitude and thrust. A value below 0.1 is 0.1 s.
-  Refused: not reported, not finite, or max(GUID_TIMEOUT, 0.1) > LOSS_TIMEOUT_MAX_S.
+  in GUIDED). Until then ArduPilot flies our LAST attitude and thrust (measured on ArduCopter SITL
+  with 100: still rolled and climbing, 65 m up, 7 s after the last setpoint; with 1e30 the SITL
+  aborts with a floating point exception as GUIDED runs). A value below 0.1 is 0.1 s. NaN and inf
+  are never taken (handle_param_set drops them). Refused: not reported, not finite, or
+  max(GUID_TIMEOUT, 0.1) > LOSS_TIMEOUT_MAX_S.
 - FS_GCS_ENABLE (with FS_GCS_TIMEOUT, s): the GCS failsafe watches heartbeats from MAV_GCS_SYSID
   (255 by default) only, not ours (SOURCE_SYSTEM 245): our death starts it only when the two are
   the same. Reported. FS_OPTIONS has no bit for a GCS failsafe in GUIDED (bit 2 is the RC failsafe

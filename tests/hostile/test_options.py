@@ -172,7 +172,7 @@ def test_a_pool_never_starts_more_processes_than_tasks(monkeypatch):
     started = []
 
     class FakePool:
-        def __init__(self, processes):
+        def __init__(self, processes, **pool_options):  # initializer: the parent-death watch
             started.append(processes)
 
         def imap_unordered(self, fn, tasks, chunksize):
@@ -461,8 +461,9 @@ def test_offboard_sim_with_its_log_dir_on_a_full_disk(tmp_path):
     proc = subprocess.run(
         [UNSHARE, "-rm", "sh", "-c", script, "sh", *sim_cmd], cwd=ROOT, capture_output=True, text=True, timeout=120
     )
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 7, proc.stderr  # flown as planned; the records that did not fit are named
     assert "Traceback" not in proc.stderr
+    assert "flown as planned; but records incomplete: flight.csv: no space left on device" in proc.stderr
     assert f"logging stopped: {mnt}/run/vehicle.log: No space left on device (the vehicle's log)" in proc.stderr
     assert "flight: completed" in proc.stdout
     assert json.loads((tmp_path / "summary.json").read_text())["outcome"] == "completed"

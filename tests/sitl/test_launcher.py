@@ -9,6 +9,7 @@ import socket
 import time
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl import autopilots
 from sitl.autopilots import LOOPBACK
@@ -43,27 +44,33 @@ def test_two_instances_distinct_and_stopped(sitl, kind):
 
 
 def test_px4_gcs_link_answers_its_peer_only(sitl):
+    """Every PX4 instance on the machine sends its GCS link to 14550 until a peer talks to it: only
+    the frames of this test's instance (its sysid) are counted, so that another PX4 running beside
+    the test (another user's, another test's) does not count against it."""
     if not autopilots.udp_free(14550):
         pytest.skip("UDP 14550 is taken by another program: cannot watch what PX4 sends there")
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind((LOOPBACK, 14550))
     listener.setblocking(False)
     sitl.on_teardown(listener.close)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
 
-    def drained() -> int:
+    def drained(sysid: int) -> int:
+        """Frames from `sysid` that arrived on 14550 since the last call."""
         n = 0
         while True:
             try:
-                listener.recv(65535)
+                data = listener.recv(65535)
             except BlockingIOError:
                 return n
-            n += 1
+            n += sum(1 for m in parser.parse_buffer(data) or [] if m.get_srcSystem() == sysid)
 
-    sitl.start("px4")
+    ap = sitl.start("px4")
     time.sleep(2.0)
-    assert drained() > 0, "PX4's GCS link sent nothing to 14550 before a peer talked to it"
+    assert drained(ap.sysid) > 0, "PX4's GCS link sent nothing to 14550 before a peer talked to it"
     link = sitl.link(sitl.autopilots[0])  # udpout to 18570+N, heartbeats first
-    drained()
+    drained(ap.sysid)
     link.wait(lambda: False, 2.0)
-    assert drained() == 0, "PX4 still sends to 14550 after a peer talked to it"
+    assert drained(ap.sysid) == 0, "PX4 still sends to 14550 after a peer talked to it"
     assert sum(link.counts.values()) > 100, link.counts

@@ -116,6 +116,26 @@ def test_arming_rules():
         assert command_ack(c, ARM, 0, 21196).result == mav.MAV_RESULT_ACCEPTED
 
 
+def _stream_thrust_for(vt: VehicleThread, thrust: float, sim_s: float) -> None:
+    """SET_ATTITUDE_TARGET at ~50 Hz of wall time until the vehicle's own clock has advanced by
+    sim_s: in simulated time, so that a loaded machine (the vehicle thread behind its pace) flies
+    the same seconds."""
+    v = vt.vehicle
+    t_end = v.sim_time_s + sim_s
+    wall_limit = time.monotonic() + 30.0
+    while v.sim_time_s < t_end and time.monotonic() < wall_limit:
+        set_attitude_target(vt.client, thrust=thrust)
+        time.sleep(0.02)
+    assert v.sim_time_s >= t_end, "the vehicle's clock did not advance"
+
+
+def _position_now(vt: VehicleThread):
+    """The first LOCAL_POSITION_NED stamped at or after the vehicle's time now: on a loaded machine
+    the TCP stream still carries older samples after a drain (the vehicle's send buffer)."""
+    now_ms = vt.vehicle.time_boot_ms
+    return latest(vt.client, "LOCAL_POSITION_NED", 5.0, lambda m: m.time_boot_ms >= now_ms)
+
+
 def test_guided_nogps_thrust_is_a_climb_rate_without_guid_options():
     """0.5 holds the ground / altitude; 0.7 climbs at 0.4 * WPNAV_SPEED_UP (2.5 m/s) = 1.0 m/s."""
     with VehicleThread("ardupilot", speed_up=4.0) as vt:
@@ -124,22 +144,13 @@ def test_guided_nogps_thrust_is_a_climb_rate_without_guid_options():
         request_all_streams(c)
         assert set_mode(c, CopterMode.GUIDED_NOGPS).result == mav.MAV_RESULT_ACCEPTED
         assert command_ack(c, ARM, 1).result == mav.MAV_RESULT_ACCEPTED
-        t_end = time.monotonic() + 0.5
-        while time.monotonic() < t_end:
-            set_attitude_target(c, thrust=0.5)
-            time.sleep(0.02)
+        _stream_thrust_for(vt, 0.5, 2.0)
         assert vt.vehicle.landed and abs(vt.vehicle.airframe.x[2]) < 1e-9
-        t_end = time.monotonic() + 1.0  # 4 s simulated
-        while time.monotonic() < t_end:
-            set_attitude_target(c, thrust=0.7)
-            time.sleep(0.02)
-        lp = latest(c, "LOCAL_POSITION_NED", 1.0)
+        _stream_thrust_for(vt, 0.7, 4.0)
+        lp = _position_now(vt)
         assert lp.vz == pytest.approx(-1.0, abs=0.1)
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
-            set_attitude_target(c, thrust=0.5)
-            time.sleep(0.02)
-        lp = latest(c, "LOCAL_POSITION_NED", 1.0)
+        _stream_thrust_for(vt, 0.5, 4.0)
+        lp = _position_now(vt)
         assert abs(lp.vz) < 0.1 and lp.z < -2.0
 
 

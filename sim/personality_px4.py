@@ -107,6 +107,16 @@ def px4_offboard_timeout_us(com_of_loss_t_s: float) -> int:
     return int(product) % _U64
 
 
+def offboard_stream_live(v: VehicleView) -> bool:
+    """offboardCheck.cpp: now < last setpoint + COM_OF_LOSS_T, in uint64 microseconds."""
+    age_s = v.setpoint_age_s()
+    if not math.isfinite(age_s):
+        return False  # none yet
+    last_us = v.time_usec - round(age_s * 1e6)
+    deadline_us = (last_us + px4_offboard_timeout_us(float(v.params.get("COM_OF_LOSS_T")))) % _U64
+    return v.time_usec < deadline_us
+
+
 def land_descent_speed_m_s(
     height_m: float, alt1_m: float, alt2_m: float, land_speed_m_s: float, vel_max_dn_m_s: float, auto_dn_m_s: float
 ) -> float:
@@ -331,15 +341,6 @@ class Px4Personality:
             return Decision(arming=Arming(True), custom_mode=mode, enter=Enter(Behaviour.HOLD))
         return Decision(custom_mode=mode, enter=Enter(Behaviour.IDLE))
 
-    def _stream_live(self, v: VehicleView) -> bool:
-        """offboardCheck.cpp: now < last setpoint + COM_OF_LOSS_T, in uint64 microseconds."""
-        age_s = v.setpoint_age_s()
-        if not math.isfinite(age_s):
-            return False  # none yet
-        last_us = v.time_usec - round(age_s * 1e6)
-        deadline_us = (last_us + px4_offboard_timeout_us(float(v.params.get("COM_OF_LOSS_T")))) % _U64
-        return v.time_usec < deadline_us
-
     def _mode(self, v: VehicleView, custom_mode: int, home_z_enu_m: float | None = None) -> Decision:
         """Enter a mode whose checks passed (home_z_enu_m: the home it will be, when not the current one)."""
         if custom_mode == PX4_OFFBOARD:
@@ -375,7 +376,7 @@ class Px4Personality:
                 return replace(self._mode(v, wanted), result=accepted)
             return Decision(accepted)
         if wanted == PX4_OFFBOARD:
-            if v.armed and not self._stream_live(v):
+            if v.armed and not offboard_stream_live(v):
                 return _refused("Switching to Offboard is currently not possible: no offboard signal")
             return replace(self._mode(v, wanted), result=accepted)
         if main in (Px4MainMode.MANUAL, Px4MainMode.ALTCTL, Px4MainMode.STABILIZED, Px4MainMode.ACRO):
@@ -422,7 +423,7 @@ class Px4Personality:
         if not forced:
             if v.prearm_failure is not None:  # a boot: the estimate has not converged
                 return _refused(v.prearm_failure)
-            if v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
+            if v.custom_mode == PX4_OFFBOARD and not offboard_stream_live(v):
                 return _refused("Arming denied: no offboard signal")
             if v.custom_mode == PX4_LAND:
                 return _refused("Arming denied: not allowed in Land mode")
@@ -496,7 +497,7 @@ class Px4Personality:
 
     def _tick_rules(self, v: VehicleView) -> Decision:
         failsafe = NOTHING
-        if v.armed and v.custom_mode == PX4_OFFBOARD and not self._stream_live(v):
+        if v.armed and v.custom_mode == PX4_OFFBOARD and not offboard_stream_live(v):
             failsafe = self._offboard_loss(v)
             if failsafe.arming is not None:
                 return failsafe

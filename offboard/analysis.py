@@ -34,6 +34,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from offboard import frames
+from offboard.autopilot_log import AutopilotLog, AutopilotLogError, is_autopilot_log, read_autopilot_log
 from offboard.link.truth import TRUTH_TYPES, HomePair, home_pair, local_ned_of, truth_geodetic
 from offboard.metrics import RMS_FROM_S
 
@@ -93,6 +94,42 @@ def running_median(x: np.ndarray, window: int) -> np.ndarray:
         return x.copy()
     padded = np.concatenate([np.full(half, x[0]), x, np.full(half, x[-1])])
     return np.median(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), axis=1)
+
+
+def read_link(path: str | Path) -> LinkRecording:
+    """The truth and the estimator's local position of a tlog, or of the autopilot's own log (a
+    PX4 ULog, an ArduPilot DataFlash .bin: `link_of_autopilot_log`), by the file's suffix."""
+    if is_autopilot_log(path):
+        try:
+            return link_of_autopilot_log(read_autopilot_log(path))
+        except AutopilotLogError as exc:
+            raise AnalysisError(str(exc)) from None
+    return read_tlog(path)
+
+
+def link_of_autopilot_log(log: AutopilotLog) -> LinkRecording:
+    """An autopilot log as the analysis reads a tlog. Its times are the vehicle's own clock, so the
+    'arrival' times are the vehicle times (the clock offset is 0: no running median is needed);
+    the estimator's local position (vehicle_local_position / XKF1) stands for LOCAL_POSITION_NED,
+    its origin (ref_lat/lon/alt / ORGN) for HOME_POSITION's global / local pair (the origin is at
+    local (0, 0, 0)), and the simulator's truth (vehicle_local_position_groundtruth / SIM) for
+    HIL_STATE_QUATERNION / SIM_STATE."""
+    rec = LinkRecording(log.path, messages=int(log.t_pos_s.size + log.t_truth_s.size))
+    if log.truth_source is not None and log.truth_geodetic.size:
+        rec.truth_type = f"{log.truth_source} ({log.format})"
+        rec.truth_arrival_s = log.t_truth_s
+        rec.truth_geodetic = log.truth_geodetic
+    if log.t_pos_s.size:
+        order = np.argsort(log.t_pos_s, kind="stable")
+        rec.lpn_time_boot_s = log.t_pos_s[order]
+        rec.lpn_arrival_s = log.t_pos_s[order]
+        rec.lpn_ned_m = log.pos_ned_m[order]
+    if log.origin_geodetic is not None:
+        first = float(log.t_pos_s[0]) if log.t_pos_s.size else 0.0
+        rec.homes.append((first, (*log.origin_geodetic, 0.0, 0.0, 0.0)))
+    elif rec.truth_type is not None:
+        raise AnalysisError(f"{log.path}: no origin of the estimator's local frame in it, cannot place the truth")
+    return rec
 
 
 def read_tlog(path: str | Path) -> LinkRecording:
@@ -350,14 +387,14 @@ def find_inputs(target: str | Path, second_link: str | Path | None) -> tuple[Pat
 def analyze_inputs(target: str | Path, second_link: str | Path | None = None) -> dict:
     """`offboard analyze`'s figures for a run directory or a tlog (see `find_inputs`)."""
     csv_path, candidates, required = find_inputs(target, second_link)
-    links = [read_tlog(candidates[0])] if required else []  # a named tlog is checked first
+    links = [read_link(candidates[0])] if required else []  # a named tlog is checked first
     if links and links[0].truth_type is None:
         raise AnalysisError(f"{candidates[0]}: no ground truth in it (no {' or '.join(TRUTH_TYPES)})")
     if not csv_path.is_file():
         raise AnalysisError(f"{csv_path}: no such file (the reference and the estimate are in the flight record)")
     table = read_flight_csv(csv_path)
     for path in [] if required else [p for p in candidates if p.exists()]:
-        link = read_tlog(path)
+        link = read_link(path)
         if link.truth_type is not None:
             links.append(link)
             break

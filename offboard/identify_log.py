@@ -61,6 +61,8 @@ class FlightSeries:
     # the responses' (vehicle timestamp, series time) pairs, to map a vehicle time onto the series
     vehicle_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     series_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    command_source: str = "SET_ATTITUDE_TARGET"
+    position_source: str = "LOCAL_POSITION_NED"
 
     def series_time_of(self, t_vehicle_s: float) -> float:
         """A vehicle timestamp (s) on this series' clock."""
@@ -149,6 +151,55 @@ def read_tlog(path: str | Path, clock: Clock = Clock.TLOG) -> FlightSeries:
         series_times_s=series_times,
     )
     return series
+
+
+def read_autopilot_series(path: str | Path) -> FlightSeries:
+    """The command and response series of the autopilot's own log (a PX4 ULog, an ArduPilot
+    DataFlash .bin; `offboard.autopilot_log`), on the vehicle's clock: the command is the attitude
+    setpoint the autopilot logged (PX4 vehicle_attitude_setpoint, ArduPilot GUIA, else ATT's
+    Des*), kept while it was an offboard computer's (PX4: nav_state OFFBOARD; ArduPilot: GUIA's
+    stretches), the response its attitude (vehicle_attitude / ATT) and its estimator's height and
+    vertical velocity (vehicle_local_position / XKF1). The delay fitted is the autopilot's own, from
+    the setpoint's arrival on board: a tlog's adds the link's latency."""
+    from offboard.autopilot_log import AutopilotLogError, read_autopilot_log
+
+    path = Path(path)
+    try:
+        log = read_autopilot_log(path)
+    except AutopilotLogError as exc:
+        raise LogError(str(exc)) from None
+    keep = np.ones(log.t_sp_s.size, bool)
+    if log.offboard_spans_s is not None:
+        keep = np.zeros(log.t_sp_s.size, bool)
+        for lo, hi in log.offboard_spans_s:
+            keep |= (log.t_sp_s >= lo) & (log.t_sp_s <= hi)
+    keep &= np.isfinite(log.thrust_sp_norm) if log.thrust_sp_norm.size == keep.size else False
+    if keep.sum() < 100:
+        raise LogError(f"{path}: {int(keep.sum())} attitude setpoints of an offboard computer (need >= 100)")
+    if log.t_att_s.size < 100 or log.t_pos_s.size < 20:
+        raise LogError(
+            f"{path}: too little response: {log.t_att_s.size} {log.attitude_source or 'attitude'}, "
+            f"{log.t_pos_s.size} {log.position_source or 'local position'}"
+        )
+    t_cmd = log.t_sp_s[keep]
+    z, vz = log.pos_ned_m[:, 2], log.vel_ned_m_s[:, 2]
+    return FlightSeries(
+        t_cmd_s=t_cmd,
+        q_cmd_wxyz=log.q_sp_wxyz[keep],
+        thrust_norm=log.thrust_sp_norm[keep],
+        t_att_s=log.t_att_s,
+        q_att_wxyz=log.q_att_wxyz,
+        attitude_source=log.attitude_source,
+        t_pos_s=log.t_pos_s,
+        z_ned_m=z,
+        vz_ned_m_s=vz,
+        window_s=airborne_window(t_cmd, log.t_pos_s, z),
+        clock=Clock.VEHICLE,
+        vehicle_times_s=log.t_att_s,
+        series_times_s=log.t_att_s,
+        command_source=log.setpoint_source,
+        position_source=log.position_source,
+    )
 
 
 def _vertical(mine: dict[str, list], times: dict[int, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:

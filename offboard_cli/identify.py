@@ -9,8 +9,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from offboard.autopilot_log import is_autopilot_log
 from offboard.errors import UserError
-from offboard.identify_log import LogError, read_tlog
+from offboard.identify_log import LogError, read_autopilot_series, read_tlog
 from offboard_cli.identify_common import check_outputs, fit_series, format_fit, inner_loop_toml, write_outputs
 
 __all__ = ["fit_series", "format_fit", "inner_loop_toml", "register", "run_identify", "write_outputs"]
@@ -32,7 +33,14 @@ def register(sub) -> None:
         "not be written (a full disk: each named on stderr), 130/143 interrupted",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--from-tlog", metavar="TLOG", help="a recorded flight: its flight.tlog, or the log directory")
+    src.add_argument(
+        "--from-tlog",
+        "--from-log",
+        dest="from_tlog",
+        metavar="LOG",
+        help="a recorded flight: its flight.tlog, the log directory, or the autopilot's own log "
+        "(PX4 .ulg, ArduPilot .bin: fitted from its attitude setpoint and attitude)",
+    )
     src.add_argument("--connect", metavar="URL", help="fly the excitation on this vehicle (offboard fly's strings)")
     p.add_argument("--out", metavar="FILE.toml", help="write the [inner_loop] table here")
     p.add_argument("--plot", metavar="DIR", help="write one PNG per channel (fit against data)")
@@ -61,7 +69,9 @@ def run_identify(args: argparse.Namespace) -> int:
         args.from_tlog = str(Path(args.from_tlog) / "flight.tlog")
     check_outputs(args)
     try:
-        series = read_tlog(args.from_tlog)
+        series = (
+            read_autopilot_series(args.from_tlog) if is_autopilot_log(args.from_tlog) else read_tlog(args.from_tlog)
+        )
     except LogError as exc:
         raise UserError(str(exc)) from None
     try:
@@ -69,9 +79,12 @@ def run_identify(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"{args.from_tlog}: cannot fit: {exc}") from None
     lo, hi = series.window_s
+    command, position = "SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"
+    if is_autopilot_log(args.from_tlog):
+        command, position = series.command_source, series.position_source
     print(
-        f"{args.from_tlog}: {series.t_cmd_s.size} SET_ATTITUDE_TARGET, {series.t_att_s.size} "
-        f"{series.attitude_source}, {series.t_pos_s.size} LOCAL_POSITION_NED; fitted {hi - lo:.1f} s airborne"
+        f"{args.from_tlog}: {series.t_cmd_s.size} {command}, {series.t_att_s.size} "
+        f"{series.attitude_source}, {series.t_pos_s.size} {position}; fitted {hi - lo:.1f} s airborne"
     )
     print(format_fit(fit))
     write_outputs(args, series, fit, Path(args.from_tlog))

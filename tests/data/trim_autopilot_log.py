@@ -1,0 +1,89 @@
+"""Trim an autopilot's own log to what `offboard.autopilot_log` reads, over a window of the
+vehicle's clock.
+
+    python tests/data/trim_autopilot_log.py SOURCE.ulg|SOURCE.bin DEST FROM_S TO_S
+
+ULog (pyulog): the topics of `ULOG_TOPICS` (first instance), their samples with FROM_S <= timestamp
+<= TO_S plus the last sample before FROM_S (so that a slow topic's state at FROM_S is kept), the
+header, formats and parameters as they were; written with pyulog's `write_ulog`.
+
+DataFlash: every FMT / FMTU / UNIT / MULT message, ORGN whenever it came, and the messages of
+`DATAFLASH_TYPES` with FROM_S <= TimeUS <= TO_S; each message byte for byte (a DataFlash file is a
+plain sequence of messages: 0xA3 0x95, the type, the fields of its FMT's length).
+"""
+
+from __future__ import annotations
+
+import struct
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from offboard.autopilot_log import DATAFLASH_TYPES, ULOG_TOPICS
+
+HEAD = b"\xa3\x95"
+FMT_TYPE = 128
+ALWAYS = {"FMT", "FMTU", "UNIT", "MULT", "ORGN"}
+
+
+def trim_ulog(src: Path, dst: Path, t0_s: float, t1_s: float) -> None:
+    from pyulog import ULog
+
+    ulog = ULog(str(src), list(ULOG_TOPICS))
+    kept = []
+    for d in ulog.data_list:
+        if d.multi_id != 0:
+            continue
+        t = d.data["timestamp"] * 1e-6
+        sel = (t >= t0_s) & (t <= t1_s)
+        before = np.nonzero(t < t0_s)[0]
+        if before.size:
+            sel[before[-1]] = True
+        d.data = {k: v[sel] for k, v in d.data.items()}
+        kept.append(d)
+    ulog._data_list = kept
+    ulog._logged_messages = []
+    ulog.write_ulog(str(dst))
+
+
+def trim_dataflash(src: Path, dst: Path, t0_s: float, t1_s: float) -> None:
+    raw = src.read_bytes()
+    fmts: dict[int, tuple[str, int, bool]] = {FMT_TYPE: ("FMT", 89, False)}  # name, length, TimeUS first
+    out, i = bytearray(), 0
+    while i + 3 <= len(raw):
+        if raw[i : i + 2] != HEAD or raw[i + 2] not in fmts:
+            i += 1  # resynchronise, as DFReader does
+            continue
+        name, length, timed = fmts[raw[i + 2]]
+        msg = raw[i : i + length]
+        if len(msg) < length:
+            break
+        if name == "FMT":
+            typ, ln = msg[3], msg[4]
+            fname = msg[5:9].rstrip(b"\0").decode()
+            form = msg[9:25].rstrip(b"\0").decode()
+            cols = msg[25:89].rstrip(b"\0").decode()
+            fmts[typ] = (fname, ln, form.startswith("Q") and cols.startswith("TimeUS"))
+        keep = name in ALWAYS
+        if not keep and name in DATAFLASH_TYPES and timed:
+            t = struct.unpack_from("<Q", msg, 3)[0] * 1e-6
+            keep = t0_s <= t <= t1_s
+        if keep:
+            out += msg
+        i += length
+    dst.write_bytes(bytes(out))
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 4:
+        print(__doc__, file=sys.stderr)
+        return 2
+    src, dst, t0, t1 = Path(argv[0]), Path(argv[1]), float(argv[2]), float(argv[3])
+    (trim_ulog if src.suffix.lower() == ".ulg" else trim_dataflash)(src, dst, t0, t1)
+    print(f"{dst}: {dst.stat().st_size} bytes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,9 +1,9 @@
 """Trim an autopilot's own log to what `offboard.autopilot_log` reads, over a window of the
 vehicle's clock.
 
-    python tests/data/trim_autopilot_log.py SOURCE.ulg|SOURCE.bin DEST FROM_S TO_S
+    python tests/data/trim_autopilot_log.py SOURCE.ulg|SOURCE.bin DEST FROM_S TO_S [TOPIC,...]
 
-ULog (pyulog): the topics of `ULOG_TOPICS` (first instance), their samples with FROM_S <= timestamp
+ULog (pyulog): the topics of `ULOG_TOPICS` (or those named; first instance), their samples with FROM_S <= timestamp
 <= TO_S plus the last sample before FROM_S (so that a slow topic's state at FROM_S is kept), the
 header, formats and parameters as they were; written with pyulog's `write_ulog`.
 
@@ -27,10 +27,10 @@ FMT_TYPE = 128
 ALWAYS = {"FMT", "FMTU", "UNIT", "MULT", "ORGN"}
 
 
-def trim_ulog(src: Path, dst: Path, t0_s: float, t1_s: float) -> None:
+def trim_ulog(src: Path, dst: Path, t0_s: float, t1_s: float, topics: list[str] | None = None) -> None:
     from pyulog import ULog
 
-    ulog = ULog(str(src), list(ULOG_TOPICS))
+    ulog = ULog(str(src), topics or list(ULOG_TOPICS))
     kept = []
     for d in ulog.data_list:
         if d.multi_id != 0:
@@ -76,11 +76,14 @@ def trim_dataflash(src: Path, dst: Path, t0_s: float, t1_s: float) -> None:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 4:
+    if len(argv) not in (4, 5):
         print(__doc__, file=sys.stderr)
         return 2
     src, dst, t0, t1 = Path(argv[0]), Path(argv[1]), float(argv[2]), float(argv[3])
-    (trim_ulog if src.suffix.lower() == ".ulg" else trim_dataflash)(src, dst, t0, t1)
+    if src.suffix.lower() == ".ulg":
+        trim_ulog(src, dst, t0, t1, argv[4].split(",") if len(argv) == 5 else None)
+    else:
+        trim_dataflash(src, dst, t0, t1)
     print(f"{dst}: {dst.stat().st_size} bytes")
     return 0
 

@@ -3,7 +3,8 @@ vehicle's clock.
 
     python tests/data/trim_autopilot_log.py SOURCE.ulg|SOURCE.bin DEST FROM_S TO_S [TOPIC,...]
 
-ULog (pyulog): the topics of `ULOG_TOPICS` (or those named; first instance), their samples with FROM_S <= timestamp
+ULog (pyulog): the topics of `ULOG_TOPICS` (or those named; first instance; of the bulky ones only
+the fields read, `FIELDS`), their samples with FROM_S <= timestamp
 <= TO_S plus the last sample before FROM_S (so that a slow topic's state at FROM_S is kept), the
 header, formats and parameters as they were; written with pyulog's `write_ulog`.
 
@@ -25,6 +26,25 @@ from offboard.autopilot_log import DATAFLASH_TYPES, ULOG_TOPICS
 HEAD = b"\xa3\x95"
 FMT_TYPE = 128
 ALWAYS = {"FMT", "FMTU", "UNIT", "MULT", "ORGN"}
+# the fields offboard.autopilot_log reads of the bulky topics (the others are kept whole)
+FIELDS = {
+    "vehicle_attitude": ("q",),
+    "vehicle_attitude_setpoint": ("q_d", "thrust_body"),
+    "vehicle_local_position": (
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "ref_lat",
+        "ref_lon",
+        "ref_alt",
+        "xy_global",
+        "z_global",
+    ),
+    "vehicle_status": ("nav_state",),
+}
 
 
 def trim_ulog(src: Path, dst: Path, t0_s: float, t1_s: float, topics: list[str] | None = None) -> None:
@@ -41,6 +61,11 @@ def trim_ulog(src: Path, dst: Path, t0_s: float, t1_s: float, topics: list[str] 
         if before.size:
             sel[before[-1]] = True
         d.data = {k: v[sel] for k, v in d.data.items()}
+        if d.name in FIELDS:  # only the fields read: the format is rewritten to match
+            wanted = {"timestamp", *FIELDS[d.name]}
+            d.field_data = [f for f in d.field_data if f.field_name.split("[")[0] in wanted]
+            fmt = ulog.message_formats[d.name]
+            fmt.fields = [f for f in fmt.fields if f[2] in wanted]
         kept.append(d)
     ulog._data_list = kept
     ulog._logged_messages = []

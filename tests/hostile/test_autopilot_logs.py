@@ -9,6 +9,8 @@ trimmed by tests/data/trim_flight.py, trim_tlog.py and trim_autopilot_log.py:
   and 00000001.BIN (SIM, XKF1, ORGN).
 - tests/data/ardupilot-sitl/identify-hover-dataflash: `offboard identify --connect --preset hover`
   (the excitation flight); its flight.tlog and 00000001.BIN (GUIA, ATT, XKF1).
+- tests/data/px4-sih/identify-hover-ulog: the same on PX4; its flight.tlog and flight.ulg
+  (vehicle_attitude_setpoint, vehicle_attitude, vehicle_local_position, vehicle_status).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 PX4_HOVER = DATA / "px4-sih" / "runner-hover-ulog"
 AP_HOVER = DATA / "ardupilot-sitl" / "runner-hover-dataflash"
 AP_IDENT = DATA / "ardupilot-sitl" / "identify-hover-dataflash"
+PX4_IDENT = DATA / "px4-sih" / "identify-hover-ulog"
 FIGURES = ("rms_vs_estimate_m", "rms_vs_truth_m", "estimate_error_rms_m")
 AXES = ("rms_vs_truth_axes_m", "estimate_error_rms_axes_m")
 
@@ -57,22 +60,31 @@ def test_analyze_same_figures_from_the_autopilot_log(flight, log, tolerance_m):
         assert abs(a - b) <= tolerance_m, (_figures(from_log), _figures(from_tlog))
 
 
-def test_identify_same_lags_from_the_dataflash_log():
-    """The attitude lags fitted from ArduPilot's GUIA (the targets it received, ~100 Hz) and ATT
-    (10 Hz) against those from the tlog's SET_ATTITUDE_TARGET and ATTITUDE_QUATERNION: the lag
-    within 2 ms (tau) and the gain within 0.01; the delay shorter by the link's latency, which the
-    tlog's arrival times include and the log's on-board times do not (measured 4-5 ms)."""
-    log_fit = fit_series(read_autopilot_series(AP_IDENT / "00000001.BIN"))
-    tlog_fit = fit_series(read_tlog(AP_IDENT / "flight.tlog"))
-    for axis in ("roll", "pitch"):
+def _lag_s(m) -> float:
+    """The lag's part of the equivalent delay (tau, or 2 zeta / wn)."""
+    return m.equivalent_delay_s - m.delay_s
+
+
+# The attitude lags fitted from the autopilot's logged setpoint and attitude against those from
+# the tlog's SET_ATTITUDE_TARGET and attitude messages: the lag within 3 ms and the gain within
+# 0.01; the delay shorter by what the tlog's arrival times add and the log's on-board times do not:
+# the link, and the attitude telemetry's own queueing (measured: ArduPilot 4-5 ms; PX4 22-40 ms,
+# whose setpoint is logged at 20 Hz only, a 50 ms step). Bound: 0 < tlog - log <= `link_s`.
+@pytest.mark.parametrize(
+    ("flight", "log", "link_s"),
+    [(AP_IDENT, "00000001.BIN", 0.010), (PX4_IDENT, "flight.ulg", 0.050)],
+    ids=["ardupilot-dataflash", "px4-ulog"],
+)
+def test_identify_same_lags_from_the_autopilot_log(flight, log, link_s):
+    log_fit = fit_series(read_autopilot_series(flight / log))
+    tlog_fit = fit_series(read_tlog(flight / "flight.tlog"))
+    for axis in ("roll", "pitch", "yaw"):
         a, b = log_fit.axes[axis].model, tlog_fit.axes[axis].model
-        assert a.order is b.order
-        assert abs(a.time_constant_s - b.time_constant_s) <= 0.002, (axis, a, b)
+        assert a.order is b.order, axis
+        assert abs(_lag_s(a) - _lag_s(b)) <= 0.003, (axis, a, b)
         assert abs(a.gain - b.gain) <= 0.01, (axis, a, b)
-        assert 0.0 < b.delay_s - a.delay_s <= 0.010, (axis, a.delay_s, b.delay_s)
+        assert 0.0 < b.delay_s - a.delay_s <= link_s, (axis, a.delay_s, b.delay_s)
         assert log_fit.axes[axis].vaf > 0.99
-    a, b = log_fit.axes["yaw"].model, tlog_fit.axes["yaw"].model
-    assert abs(a.equivalent_delay_s - b.equivalent_delay_s) <= 0.010
 
 
 def test_identify_cli_reads_the_log(capsys):

@@ -72,7 +72,12 @@ def _lag_s(m) -> float:
 # whose setpoint is logged at 20 Hz only, a 50 ms step). Bound: 0 < tlog - log <= `link_s`.
 @pytest.mark.parametrize(
     ("flight", "log", "link_s"),
-    [(AP_IDENT, "00000001.BIN", 0.010), (PX4_IDENT, "flight.ulg", 0.050)],
+    [
+        (AP_IDENT, "00000001.BIN", 0.010),
+        # 36 s of fits on 2 cores: in the slow tier (pytest -m slow); the default run fits the
+        # DataFlash pair and reads the ULog through analyze and the damaged-log cases
+        pytest.param(PX4_IDENT, "flight.ulg", 0.050, marks=pytest.mark.slow),
+    ],
     ids=["ardupilot-dataflash", "px4-ulog"],
 )
 def test_identify_same_lags_from_the_autopilot_log(flight, log, link_s):

@@ -31,6 +31,7 @@ from offboard.control.barrier_margin import (
 )
 from offboard.control.compensation import ChannelLag, CompensationParams
 from offboard.control.corridor import Corridor, MovingBox, Tube, WidthSchedule
+from offboard.control.latency import LatencyParams
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
@@ -272,6 +273,32 @@ def _compensation_keys() -> dict[str, Key]:
             "above, s (0 = the velocity as reported; ~0.1 to 30)",
             False,
             0.0,
+        ),
+    }
+
+
+def _latency_keys() -> dict[str, Key]:
+    """[latency]: the link's age in the law and in the barrier's margin (offboard/control/latency.py);
+    a config without the table is the law and the margin that assume the current period's state."""
+    return {
+        "aware": _b(
+            "evaluate the law on the state predicted over the sample's age and the setpoint's delay", False, False
+        ),
+        "worst_age_s": _f(
+            "positive",
+            "the largest telemetry age the barrier's margin is computed for; a flight that measures an older "
+            "sample takes the failsafe action, s",
+            False,
+            0.05,
+        ),
+        "setpoint_delay_s": _f(
+            "nonnegative", "our setpoint's delay to the vehicle, predicted over and in the margin, s", False, 0.0
+        ),
+        "observer_time_constant_s": _f(
+            "positive",
+            "of the predictor's observer of the vehicle's thrust effectiveness and unexplained acceleration, s",
+            False,
+            0.2,
         ),
     }
 
@@ -575,6 +602,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "inner_loop": _inner_loop_keys(),
     "fleet": _fleet_keys(),
     "compensation": _compensation_keys(),
+    "latency": _latency_keys(),
     "corridor": _corridor_keys(),
     "identify": _identify_keys(),
 }
@@ -695,6 +723,9 @@ RANGES: dict[str, tuple[float, float]] = {
     "compensation.lag_gain": (0.001, 100.0),
     "compensation.observer_time_constant_s": (0.001, 100.0),
     "compensation.velocity_crossover_s": (0.0, 100.0),
+    "latency.worst_age_s": (0.001, 1.0),
+    "latency.setpoint_delay_s": (0.0, 1.0),
+    "latency.observer_time_constant_s": (0.001, 100.0),
     "fleet.offsets_m": (-1000.0, 1000.0),
     "fleet.time_offsets_s": (-3600.0, 3600.0),
     "fleet.min_separation_m": (0.01, 100.0),
@@ -873,6 +904,7 @@ class Config:
     compensation: CompensationParams | None = None  # the autopilot's loop in the outer loop (None: off)
     margin_warning: str = ""  # why the barrier's margin does not hold ([scenario] barrier_margin = "report")
     corridor: Corridor | None = None  # moving bounds inside `bounds` ([corridor]; None: fixed bounds)
+    latency: LatencyParams | None = None  # the link's age in the law and the margin ([latency]; None: not)
 
     def outer_params(self, method: Method) -> OuterParams:
         return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
@@ -1024,6 +1056,7 @@ def load(
         compensation=_compensation(t, frozenset(tables), where),
         margin_warning=margin_warning,
         corridor=corridor,
+        latency=_latency(t, frozenset(tables), where),
     )
 
 
@@ -1152,6 +1185,26 @@ def paper_inner_lag_s(att: dict) -> float:
     return max(att["k4"][i] / (c * att["k3"][i]) for i in (0, 1))
 
 
+def paper_inner_delay_and_lag_s(att: dict, inertia_kg_m2) -> tuple[float, float]:
+    """The paper's attitude law as a delay and a first-order lag with its first two moments (s),
+    for the latency-aware law's predictor: each tilt axis J theta'' + K4 theta' + c K3 theta = c K3
+    theta_d (paper_inner_lag_s) is 1 / (1 + a1 s + a2 s^2), a1 = K4 / (c K3), a2 = J / (c K3),
+    whose impulse response has mean a1 and variance a1^2 - 2 a2; a delay tau and a lag T have
+    mean tau + T and variance T^2. With the model's inertia; the slower of roll and pitch (the
+    `best` gains: 14 ms and 12.5 ms, against the one 27 ms lag of the margin). A predictor over
+    50 ms with the single lag left the figure-eight's x oscillating at 1.8 mm RMS near its bound,
+    with these 0.02 mm (tests/hostile/test_latency.py)."""
+    c = 0.5 if att["error_form"] == AttitudeErrorForm.SQRT.value else 0.25
+    best = (0.0, 0.0)
+    for i in (0, 1):
+        a1 = att["k4"][i] / (c * att["k3"][i])
+        a2 = inertia_kg_m2[i] / (c * att["k3"][i])
+        lag = math.sqrt(max(0.0, a1 * a1 - 2.0 * a2))
+        if a1 > sum(best):
+            best = (a1 - lag, lag)
+    return best
+
+
 def _check_barrier_margin(
     reference: traj.Reference,
     bounds: PositionBounds,
@@ -1174,9 +1227,21 @@ def _check_barrier_margin(
     d_bar = t["limits"]["disturbance_bound_m_s2"]
     command_gain = [1.0, 1.0, 1.0]
     slack = [math.inf, math.inf, math.inf]
+    # the link's worst age and the setpoint's delay: a delay line in the plain law's loop, the
+    # prediction's horizon in the latency-aware law's (offboard/control/latency.py)
+    link_s = latency_periods(t, given, outer_hz) * dt
+    aware = "latency" in given and t["latency"]["aware"]
     for i, axis in enumerate(bounds.axes()):
         lag, delay = inner[1] if i == 2 else inner[0]
-        loop = AxisLoop(pos["k1"][i], pos["k2"][i], dt, pos["barrier_cross_weight"], lag, delay)
+        loop = AxisLoop(
+            pos["k1"][i],
+            pos["k2"][i],
+            dt,
+            pos["barrier_cross_weight"],
+            lag,
+            delay + (0.0 if aware else link_s),
+            link_s if aware else 0.0,
+        )
         for upper, distance in ((True, axis.upper - hi[i]), (False, lo[i] - axis.lower)):
             stable_from = loop.stable_from_m(axis, upper)
             gains = loop.gains(axis, upper, distance) if distance > 0.0 else None
@@ -1187,6 +1252,10 @@ def _check_barrier_margin(
             need = least_margin_with_disturbance_m(axis, loop, upper, d_bar[i])
             bound = axis.upper if upper else axis.lower
             lags = f"the inner loop's lag {1e3 * lag:.0f} ms and delay {1e3 * delay:.0f} ms in it"
+            if link_s > 0.0:
+                lags += f", the link's {1e3 * link_s:.0f} ms (latency.worst_age_s + setpoint_delay_s) " + (
+                    "predicted over" if aware else "as a delay: latency.aware = true predicts over it"
+                )
             if stable_from >= 0.5 * (axis.upper - axis.lower):
                 raise ConfigError(
                     f"{where}trajectory: with k1 = {loop.k1:g}, k2 = {loop.k2:g} /s at {outer_hz:g} Hz and {lags}, "
@@ -1469,6 +1538,43 @@ def _compensation(t: dict, given: frozenset[str], where: str) -> CompensationPar
         c["observer_time_constant_s"],
         c["velocity_crossover_s"],
     )
+
+
+def _latency(t: dict, given: frozenset[str], where: str) -> LatencyParams | None:
+    """[latency] when the config gives the table (None: the law and the margin as before). The
+    predictor's model of the inner loop is the margin's (_inner_response). Refused with
+    [compensation] (whose identified delay already holds the link's latency as identification saw
+    it: predicting over both is not derived) and with a moving corridor."""
+    if "latency" not in given:
+        return None
+    c = t["latency"]
+    if c["aware"] and t["compensation"]["enabled"]:
+        raise ConfigError(
+            f"{where}latency.aware: not with [compensation] (its identified delay already includes the link's "
+            "latency as identification measured it): choose one"
+        )
+    if c["aware"] and t["corridor"]["kind"] != CorridorKind.FIXED.value:
+        raise ConfigError(f"{where}latency.aware: a moving corridor with the latency-aware law is not supported")
+    (h_lag, h_delay), (v_lag, v_delay) = _inner_response(t, given)
+    if "inner_loop" not in given:  # the paper's attitude law: its first two moments, not one lag
+        h_delay, h_lag = paper_inner_delay_and_lag_s(t["attitude"], t["model"]["inertia_kg_m2"])
+    return LatencyParams(
+        c["aware"],
+        c["worst_age_s"],
+        c["setpoint_delay_s"],
+        ChannelLag(h_delay, h_lag),
+        ChannelLag(v_delay, v_lag),
+        c["observer_time_constant_s"],
+    )
+
+
+def latency_periods(t: dict, given: frozenset[str], outer_hz: float) -> int:
+    """The worst age plus the setpoint's delay in whole outer periods (rounded up: a sample is used
+    at the first tick after it arrives), 0 without a [latency] table."""
+    if "latency" not in given:
+        return 0
+    c = t["latency"]
+    return max(0, math.ceil((c["worst_age_s"] + c["setpoint_delay_s"]) * outer_hz - 1e-9))
 
 
 def _backstepping(pos: dict, where: str = "") -> BacksteppingParams:

@@ -14,6 +14,7 @@ from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError, PositionBounds
 from offboard.control.compensation import CompensatedOuterLoop
 from offboard.control.corridor import with_corridor
+from offboard.control.latency import LatencyAwareOuterLoop
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
@@ -58,19 +59,26 @@ def identified_inner_loop(cfg: Config) -> InnerLoopModelParams | None:
 
 
 def outer_law(cfg: Config, params: OuterParams) -> Callable[..., tuple]:
-    """step(t_s, state, adaptive, dt) of the outer loop: `outer_step`, or with [compensation]
-    the compensated loop (offboard.control.compensation)."""
+    """step(t_s, state, adaptive, dt, sampled_s) of the outer loop (sampled_s: the state's own
+    time, t_s less its age): `outer_step`, or with [compensation] the compensated loop
+    (offboard.control.compensation), or with [latency] aware = true the latency-aware loop
+    (offboard.control.latency), which predicts from sampled_s."""
     comp = cfg.compensation
     corridor = cfg.corridor
+    g = cfg.model.gravity_m_s2
     if corridor is not None:  # the bounds at t (the config refuses a corridor with [compensation])
-        return lambda t, st, adaptive, dt: outer_step(
+        return lambda t, st, adaptive, dt, sampled_s=None: outer_step(
             st, cfg.reference.sample(t), with_corridor(params, corridor, t), adaptive, dt
         )
+    if cfg.latency is not None and cfg.latency.aware:  # (the config refuses it with [compensation])
+        aware = LatencyAwareOuterLoop(cfg.latency, (0.0, 0.0, g))
+        return lambda t, st, adaptive, dt, sampled_s=None: aware.step(
+            t, t if sampled_s is None else sampled_s, st, cfg.reference.sample, params, adaptive, dt
+        )
     if comp is None:
-        return lambda t, st, adaptive, dt: outer_step(st, cfg.reference.sample(t), params, adaptive, dt)
-    g = cfg.model.gravity_m_s2
+        return lambda t, st, adaptive, dt, sampled_s=None: outer_step(st, cfg.reference.sample(t), params, adaptive, dt)
     loop = CompensatedOuterLoop(comp, 0.0, (0.0, 0.0, g))
-    return lambda t, st, adaptive, dt: loop.step(t, st, cfg.reference.sample, params, adaptive, dt)
+    return lambda t, st, adaptive, dt, sampled_s=None: loop.step(t, st, cfg.reference.sample, params, adaptive, dt)
 
 
 EstimateOf = Callable[[float, PlantState], TranslationalState]
@@ -82,10 +90,11 @@ class _DirectWire:
     def __init__(self, estimate: EstimateOf | None):
         self.estimate = estimate
 
-    def seen(self, k: int, t: float, s: PlantState) -> tuple[TranslationalState, str]:
+    def seen(self, k: int, t: float, s: PlantState) -> tuple[TranslationalState, float, str]:
+        """(the state the law sees, its time, why the flight ends here or "")."""
         if self.estimate is None:
-            return TranslationalState(s.pos_enu_m, s.vel_enu_m_s), ""
-        return self.estimate(t, s), ""
+            return TranslationalState(s.pos_enu_m, s.vel_enu_m_s), t, ""
+        return self.estimate(t, s), t, ""
 
     def advance(self, airframe: Airframe, k: int, cmd, dt: float) -> str:
         airframe.advance(cmd, dt)
@@ -104,13 +113,25 @@ class _ImpairedWire:
         self.link = ImpairedLink(impairment, dt, n_ticks, hover)
         self.initial = TranslationalState(cfg.initial_position_enu_m, (0.0, 0.0, 0.0))
         self.history: list[TranslationalState] = []  # the true state at every tick so far
+        # [latency] worst_age_s: a sample older than the margin was computed for ends the flight
+        # as the runner's failsafe does (offboard.runner.monitor), not as a silent crossing
+        self.worst_age_s = math.inf if cfg.latency is None else cfg.latency.worst_age_s
 
-    def seen(self, k: int, t: float, s: PlantState) -> tuple[TranslationalState, str]:
+    def seen(self, k: int, t: float, s: PlantState) -> tuple[TranslationalState, float, str]:
         self.history.append(TranslationalState(s.pos_enu_m, s.vel_enu_m_s))
         sample, age_s = self.link.telemetry_at(k)
         if age_s > self.link.imp.stale_telemetry_s + ARRIVAL_TOLERANCE_S:
-            return self.initial, f"failsafe: telemetry {age_s * 1e3:.0f} ms old (the runner holds)"
-        return (self.history[sample] if sample >= 0 else self.initial), ""
+            return self.initial, t, f"failsafe: telemetry {age_s * 1e3:.0f} ms old (the runner holds)"
+        if age_s > self.worst_age_s + ARRIVAL_TOLERANCE_S:
+            return (
+                self.initial,
+                t,
+                (
+                    f"failsafe: telemetry {age_s * 1e3:.0f} ms old, beyond latency.worst_age_s "
+                    f"{self.worst_age_s * 1e3:.0f} ms (the runner holds)"
+                ),
+            )
+        return (self.history[sample] if sample >= 0 else self.initial), t - age_s, ""
 
     def advance(self, airframe: Airframe, k: int, cmd, dt: float) -> str:
         self.link.send(k, cmd)
@@ -164,9 +185,9 @@ def run(
         ref = cfg.reference.sample(t)
         reason = _lost_reason(airframe, s, far_lo, far_hi)
         if not reason:
-            seen, reason = wire.seen(k, t, s)
+            seen, sampled_s, reason = wire.seen(k, t, s)
         if not reason:
-            cmd, adaptive, diag, reason = _law(step, t, seen, adaptive, dt)
+            cmd, adaptive, diag, reason = _law(step, t, seen, adaptive, dt, sampled_s)
         if reason:
             _end(result, t, reason)
             record.append(_divergence_row(t, s, ref, airframe.is_finite()))
@@ -205,11 +226,16 @@ def _lost_reason(airframe: Airframe, s: PlantState, far_lo: Vec3, far_hi: Vec3) 
     return ""
 
 
-def _law(step, t: float, seen: TranslationalState, adaptive: PositionAdaptiveState, dt: float) -> tuple:
+def _law(
+    step, t: float, seen: TranslationalState, adaptive: PositionAdaptiveState, dt: float, sampled_s: float
+) -> tuple:
     """(command, adaptive state, diagnostics, "") of one outer step, or (None, adaptive, None, why
     the law failed): a law that leaves its domain or overflows ends the flight as a divergence."""
     try:
-        cmd, adaptive, diag = step(t, seen, adaptive, dt)
+        # a state of this tick needs no time of its own (the law's own default: a wrapped law may
+        # take the four arguments alone)
+        args = (t, seen, adaptive, dt) if sampled_s == t else (t, seen, adaptive, dt, sampled_s)
+        cmd, adaptive, diag = step(*args)
     except OutOfBoundsError as exc:
         return None, adaptive, None, f"state outside the bounds' domain ({exc})"
     except NonFiniteCommandError as exc:

@@ -75,7 +75,8 @@ class ImpairedLink:
     sees at tick j, and which setpoint the vehicle holds at a given time.
 
     Telemetry: the newest sample that has arrived by t_j; before any has, the state the vehicle
-    started in, taken as `telemetry_latency_s` old (the runner streamed before the scenario).
+    started in, from the stream before the scenario: `telemetry_latency_s` old, and never younger
+    than the scenario's start (the vehicle rests there until t = 0).
     Setpoints: the vehicle holds the newest that has arrived, and before any has, the hover
     command it was given before the scenario (`initial`)."""
 
@@ -105,8 +106,9 @@ class ImpairedLink:
             if not self._telemetry_lost[self._next_sample]:
                 self.sample = self._next_sample
             self._next_sample += 1
-        sampled_s = self.sample * self.dt_s if self.sample >= 0 else -self.imp.telemetry_latency_s
-        return self.sample, j * self.dt_s - sampled_s
+        t_j = j * self.dt_s
+        sampled_s = self.sample * self.dt_s if self.sample >= 0 else min(t_j - self.imp.telemetry_latency_s, 0.0)
+        return self.sample, t_j - sampled_s
 
     def send(self, j: int, command) -> None:
         if not self._setpoint_lost[j]:

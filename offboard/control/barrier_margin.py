@@ -89,6 +89,16 @@ def sampled_spectral_radius(h: float, k1: float, k2: float, dt_s: float, cross_w
     return math.sqrt(det)  # complex pair: |lambda|^2 = det
 
 
+def plant_matrices(dt_s: float, lag_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi, Gamma) of one axis over a period, state [e, e', a]: a follows the held command
+    through the first-order lag lag_s, exactly discretised (a = the command with no lag)."""
+    tau, dt = max(lag_s, 1e-9), dt_s
+    q = math.exp(-dt / tau)
+    phi = np.array([[1.0, dt, tau * tau * (q - 1.0) + tau * dt], [0.0, 1.0, tau * (1.0 - q)], [0.0, 0.0, q]])
+    gam = np.array([dt * dt / 2 - tau * dt + tau * tau * (1.0 - q), dt - tau * (1.0 - q), 1.0 - q])
+    return phi, gam
+
+
 def closed_loop_matrices(
     h: float, k1: float, k2: float, dt_s: float, cross_weight: float = 1.0, lag_s: float = 0.0, delay_s: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -100,10 +110,7 @@ def closed_loop_matrices(
     H^2 / c, Kd = K1 + K2); with no lag and no delay a is the command itself."""
     kp, kd = k1 * k2 + h * h / cross_weight, k1 + k2
     n = int(round(delay_s / dt_s))
-    tau, dt = max(lag_s, 1e-9), dt_s
-    q = math.exp(-dt / tau)
-    phi = np.array([[1.0, dt, tau * tau * (q - 1.0) + tau * dt], [0.0, 1.0, tau * (1.0 - q)], [0.0, 0.0, q]])
-    gam = np.array([dt * dt / 2 - tau * dt + tau * tau * (1.0 - q), dt - tau * (1.0 - q), 1.0 - q])
+    phi, gam = plant_matrices(dt_s, lag_s)
     m = np.zeros((3 + n, 3 + n))
     m[:3, :3] = phi
     gain = np.array([-kp, -kd, 0.0])
@@ -115,7 +122,7 @@ def closed_loop_matrices(
         for i in range(1, n):
             m[3 + i, 3 + i - 1] = 1.0
     b = np.zeros(3 + n)
-    b[:2] = (0.5 * dt * dt, dt)
+    b[:2] = (0.5 * dt_s * dt_s, dt_s)
     return m, b
 
 
@@ -147,25 +154,58 @@ RADIUS_TOO_CLOSE_TO_ONE = 1.0 - 1e-4  # the loop barely decays: its gains are ~1
 
 @functools.lru_cache(maxsize=65536)  # configs are loaded again and again with the same loop
 def disturbance_gains(
-    h: float, k1: float, k2: float, dt_s: float, cross_weight: float = 1.0, lag_s: float = 0.0, delay_s: float = 0.0
+    h: float,
+    k1: float,
+    k2: float,
+    dt_s: float,
+    cross_weight: float = 1.0,
+    lag_s: float = 0.0,
+    delay_s: float = 0.0,
+    predicted_s: float = 0.0,
 ) -> DisturbanceGains:
+    """DisturbanceGains of closed_loop_matrices' loop; with predicted_s > 0 the law is evaluated
+    on the state predicted over that horizon (N = predicted_s / dt whole periods) by an exact
+    model that cannot see the disturbance (offboard/control/latency.py, item 4): the command is
+    u_k = -K (x_k - delta_k), delta_k = sum_{j=1..N} Phi^(j-1) b d_(k-j), so an impulse of d
+    reaches the error through the delay-free loop M and that finite filter; the response is
+    stepped exactly over the filter's N periods and summed over M's modes after."""
     m, b = closed_loop_matrices(h, k1, k2, dt_s, cross_weight, lag_s, delay_s)
     lam, vec = np.linalg.eig(m)
     r = float(max(abs(lam)))
     if r >= RADIUS_TOO_CLOSE_TO_ONE:
         return DisturbanceGains(math.inf, math.inf)
-    # the impulse response summed over its modes, x_k = V diag(lam^k) V^-1 b, for at most
-    # MAX_TERMS periods, plus a bound on the rest (|e_k| <= S r^k): exact or on the safe side
     kp, kd = k1 * k2 + h * h / cross_weight, k1 + k2
-    coef = np.linalg.solve(vec, b.astype(complex))
+    n_pred = int(round(predicted_s / dt_s))
+    # the first periods stepped exactly (the prediction error's filter acting), then the modes
+    e_head, u_head, start = [], [], b.astype(float)
+    if n_pred > 0:
+        phi, gam = plant_matrices(dt_s, lag_s)
+        g = np.zeros(m.shape[0])  # where a command enters the state: the lag, or the delay line
+        if m.shape[0] == 3:
+            g[:3] = gam
+        else:
+            g[3] = 1.0
+        gain = np.array([kp, kd, 0.0])
+        x, d = b.astype(float), b[:3].astype(float)  # x_1 = b; d = Phi^(k-1) b, the error's part from the impulse
+        for _ in range(n_pred):
+            ku = float(gain @ d)  # K delta_k
+            e_head.append(x[0])
+            u_head.append(-(kp * x[0] + kd * x[1]) + ku)
+            x = m @ x + g * ku
+            d = phi @ d
+        start = x
+    # the impulse response from `start` summed over its modes, x_k = V diag(lam^k) V^-1 start, for
+    # at most MAX_TERMS periods, plus a bound on the rest (|e_k| <= S r^k): exact or on the safe side
+    coef = np.linalg.solve(vec, start.astype(complex))
     n_terms = MAX_TERMS if r <= 0.0 else min(MAX_TERMS, int(math.ceil(math.log(1e-12) / math.log(r))) + 2)
     powers = lam[None, :] ** np.arange(n_terms)[:, None]  # (k, modes)
     e_modes, de_modes = vec[0] * coef, vec[1] * coef
     e = (powers @ e_modes).real
     de = (powers @ de_modes).real
     tail = r**n_terms / (1.0 - r)
-    err = float(np.abs(e).sum()) + float(np.abs(e_modes).sum()) * tail
+    err = float(np.abs(e).sum()) + float(np.abs(e_modes).sum()) * tail + float(np.abs(e_head).sum())
     cmd = float(np.abs(kp * e + kd * de).sum()) + float(np.abs(kp * e_modes + kd * de_modes).sum()) * tail
+    cmd += float(np.abs(u_head).sum())
     return DisturbanceGains(err, max(cmd, 1.0))
 
 
@@ -206,7 +246,8 @@ def least_margin_m(
 @dataclass(frozen=True)
 class AxisLoop:
     """One axis's sampled loop: the law's gains K1, K2 (1/s), the outer period (s), the barrier's
-    cross weight and the inner loop's lag and delay (s)."""
+    cross weight and the inner loop's lag and delay (s); predicted_s: the horizon over which the
+    law predicts the state it acts on (offboard/control/latency.py; 0: the plain law)."""
 
     k1: float
     k2: float
@@ -214,6 +255,7 @@ class AxisLoop:
     cross_weight: float = 1.0
     lag_s: float = 0.0
     delay_s: float = 0.0
+    predicted_s: float = 0.0
 
     def stable_from_m(self, axis: AxisBarrier, upper: bool) -> float:
         return least_margin_m(axis, self.k1, self.k2, self.dt_s, upper, self.cross_weight, self.lag_s, self.delay_s)
@@ -221,7 +263,9 @@ class AxisLoop:
     def gains(self, axis: AxisBarrier, upper: bool, distance_m: float) -> DisturbanceGains:
         """disturbance_gains of the loop as stiff as the barrier makes it distance_m from the bound."""
         x = axis.upper - distance_m if upper else axis.lower + distance_m
-        return disturbance_gains(axis.h(x), self.k1, self.k2, self.dt_s, self.cross_weight, self.lag_s, self.delay_s)
+        return disturbance_gains(
+            axis.h(x), self.k1, self.k2, self.dt_s, self.cross_weight, self.lag_s, self.delay_s, self.predicted_s
+        )
 
 
 def margin_slack_m(

@@ -167,6 +167,10 @@ class AutopilotModel:
             value = u[axis]
         return value
 
+    def segment_command(self, axis: int, s0: float, s1: float) -> float:
+        """The command held over the segment [s0, s1) between two breakpoints: the one at s0."""
+        return self.command_at(axis, s0)
+
     def breakpoints(self, axis: int, t0: float, t1: float) -> list[float]:
         """t0, the instants in (t0, t1) where the axis's delayed command changes, t1."""
         d = self.p.channel(axis).delay_s
@@ -181,7 +185,7 @@ class AutopilotModel:
             tau = self.p.channel(i).time_constant_s
             pts = self.breakpoints(i, self.t_s, t_s)
             for s0, s1 in zip(pts, pts[1:]):
-                u = self.command_at(i, s0)
+                u = self.segment_command(i, s0, s1)
                 a[i] = u if tau <= 0.0 else u + (a[i] - u) * math.exp(-(s1 - s0) / tau)
         self.accel, self.t_s = (a[0], a[1], a[2]), t_s
 
@@ -198,7 +202,7 @@ class AutopilotModel:
             x = (state.pos_enu_m[i], state.vel_enu_m_s[i], self.accel[i])
             pts = self.breakpoints(i, self.t_s, self.t_s + horizons_s[i])
             for s0, s1 in zip(pts, pts[1:]):
-                x = _integrate_axis(x, self.command_at(i, s0), tau, c, d - g, s1 - s0, self.p.max_substep_s)
+                x = _integrate_axis(x, self.segment_command(i, s0, s1), tau, c, d - g, s1 - s0, self.p.max_substep_s)
             pos[i], vel[i], acc[i] = x
         return Prediction((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]), (acc[0], acc[1], acc[2]))
 

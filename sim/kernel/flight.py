@@ -36,6 +36,7 @@ from sim.kernel.layout import (
 from sim.kernel.linalg import euler_zyx
 from sim.kernel.outer import outer_step
 from sim.kernel.plant import rk4_step
+from sim.kernel.pymath import py_min
 from sim.kernel.trajectory import sample
 
 ARRIVAL_TOLERANCE_S = 1e-9  # sim.link_impairment.ARRIVAL_TOLERANCE_S
@@ -142,8 +143,9 @@ def _telemetry(p, k: int, link, tel_arrival, tel_lost, hist, seen, detail) -> in
             smp = nxt
         nxt += 1
     link[0], link[1] = nxt, smp
-    sampled_s = smp * dt if smp >= 0 else -p[TEL_LATENCY_S]
-    age_s = k * dt - sampled_s
+    t_k = k * dt
+    sampled_s = smp * dt if smp >= 0 else py_min(t_k - p[TEL_LATENCY_S], 0.0)
+    age_s = t_k - sampled_s
     if age_s > p[STALE_S] + ARRIVAL_TOLERANCE_S:
         detail[0] = age_s
         return END_STALE_TELEMETRY

@@ -131,7 +131,7 @@ class _ImpairedWire:
                     f"{self.worst_age_s * 1e3:.0f} ms (the runner holds)"
                 ),
             )
-        return (self.history[sample] if sample >= 0 else self.initial), t - age_s, ""
+        return (self.history[sample] if sample >= 0 else self.initial), self.link.sampled_s, ""
 
     def advance(self, airframe: Airframe, k: int, cmd, dt: float) -> str:
         self.link.send(k, cmd)

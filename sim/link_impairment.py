@@ -108,6 +108,7 @@ class ImpairedLink:
             self._next_sample += 1
         t_j = j * self.dt_s
         sampled_s = self.sample * self.dt_s if self.sample >= 0 else min(t_j - self.imp.telemetry_latency_s, 0.0)
+        self.sampled_s = sampled_s  # when the sample was taken, s (the latency-aware law predicts from it)
         return self.sample, t_j - sampled_s
 
     def send(self, j: int, command) -> None:

@@ -90,7 +90,9 @@ def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
 _compiled = False
 _SOURCES = Path(__file__).resolve().parent
 # the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
-_COMPILED = ("jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "flight", "driver")
+_COMPILED = (
+    "jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "latency", "flight", "driver"
+)  # fmt: skip
 
 
 def _drop_stale_cache(fly_many) -> None:
@@ -181,7 +183,7 @@ def fly_batch_kernel(
         if progress is not None:
             progress(i0 + len(part), n)
     codes = results[:, 1].astype(int)
-    failsafe = np.isin(codes, (L.END_STALE_TELEMETRY, L.END_SETPOINT_TIMEOUT))
+    failsafe = np.isin(codes, (L.END_STALE_TELEMETRY, L.END_SETPOINT_TIMEOUT, L.END_WORST_AGE))
     diverged = (codes != L.END_NONE) & ~failsafe
     reasons = [end_reason(int(codes[i]), details[i], cfgs[i]) for i in range(n)]
     at = np.where(codes != L.END_NONE, results[:, 2], math.nan)
@@ -241,6 +243,12 @@ def end_reason(code: int, detail: np.ndarray, cfg: Config) -> str:
         return f"outer loop produced a non-finite command from force {force}"
     if code == L.END_STALE_TELEMETRY:
         return f"failsafe: telemetry {float(detail[0]) * 1e3:.0f} ms old (the runner holds)"
+    if code == L.END_WORST_AGE:
+        worst = cfg.latency.worst_age_s if cfg.latency is not None else math.inf
+        return (
+            f"failsafe: telemetry {float(detail[0]) * 1e3:.0f} ms old, beyond latency.worst_age_s "
+            f"{worst * 1e3:.0f} ms (the runner holds)"
+        )
     if code == L.END_SETPOINT_TIMEOUT:
         return f"failsafe: no setpoint for {float(detail[0]) * 1e3:.0f} ms (the autopilot's offboard loss)"
     raise AssertionError(f"unknown end code {code}")

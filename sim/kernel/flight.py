@@ -10,6 +10,7 @@ import numpy as np
 
 from sim.kernel.inner import CMD_SIZE, attitude_law, identified_step
 from sim.kernel.jit import entry_kernel, inline_kernel, kernel
+from sim.kernel.latency import ST_SIZE, aware_step
 from sim.kernel.layout import (
     DT,
     END_LOST,
@@ -17,6 +18,7 @@ from sim.kernel.layout import (
     END_NONE,
     END_SETPOINT_TIMEOUT,
     END_STALE_TELEMETRY,
+    END_WORST_AGE,
     FAR_HI,
     FAR_LO,
     HOVER_THRUST,
@@ -24,6 +26,7 @@ from sim.kernel.layout import (
     INNER_DT,
     INNER_MODEL,
     INNER_PER_OUTER,
+    LAT_AWARE,
     N_STEPS,
     PLANT_DT,
     R0,
@@ -31,6 +34,7 @@ from sim.kernel.layout import (
     SUBSTEPS,
     TEL_LATENCY_S,
     TIMEOUT_S,
+    WORST_AGE_S,
     X0,
 )
 from sim.kernel.linalg import euler_zyx
@@ -133,8 +137,9 @@ def _write_end_row(out, k: int, t: float, x, ref, finite: bool) -> None:
 
 @kernel
 def _telemetry(p, k: int, link, tel_arrival, tel_lost, hist, seen, detail) -> int:
-    """_ImpairedWire.seen: the sample the law sees at tick k into seen (6), or the stale failsafe.
-    link: [next sample, newest arrived sample, setpoint queue head, setpoint received at]."""
+    """_ImpairedWire.seen: the sample the law sees at tick k into seen (6), or the stale or the
+    worst-age failsafe. link: [next sample, newest arrived sample, setpoint queue head, setpoint
+    received at, when the sample seen was taken]."""
     dt = p[DT]
     t = k * dt + ARRIVAL_TOLERANCE_S
     nxt, smp = int(link[0]), int(link[1])
@@ -145,10 +150,14 @@ def _telemetry(p, k: int, link, tel_arrival, tel_lost, hist, seen, detail) -> in
     link[0], link[1] = nxt, smp
     t_k = k * dt
     sampled_s = smp * dt if smp >= 0 else py_min(t_k - p[TEL_LATENCY_S], 0.0)
+    link[4] = sampled_s
     age_s = t_k - sampled_s
     if age_s > p[STALE_S] + ARRIVAL_TOLERANCE_S:
         detail[0] = age_s
         return END_STALE_TELEMETRY
+    if age_s > p[WORST_AGE_S] + ARRIVAL_TOLERANCE_S:
+        detail[0] = age_s
+        return END_WORST_AGE
     for i in range(6):
         seen[i] = hist[smp, i] if smp >= 0 else (p[X0 + i] if i < 3 else 0.0)
     return END_NONE
@@ -196,7 +205,7 @@ def _initial(p, init_ms, init_line):
     ms, line = init_ms.copy(), init_line.copy()
     ad = np.zeros(7)
     ad[6] = 1.0
-    return x, np.zeros(6), np.zeros(6), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(19)
+    return x, np.zeros(6), np.zeros(6), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(22)
 
 
 @entry_kernel
@@ -209,8 +218,11 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
     n_steps, dt, impaired = int(p[N_STEPS]), p[DT], p[IMPAIRED] != 0.0
     n_hist = n_steps + 1 if impaired else 1
     hist, sent = np.zeros((n_hist, 6)), np.zeros((n_hist, CMD_SIZE))
-    held, seen, link = np.zeros(CMD_SIZE), np.zeros(6), np.zeros(4)
+    held, seen, link = np.zeros(CMD_SIZE), np.zeros(6), np.zeros(5)
     link[1] = -1.0  # no telemetry sample yet
+    aware = p[LAT_AWARE] != 0.0
+    cmds = np.zeros((n_steps + 2 if aware else 1, 4))  # the latency-aware law's commands sent
+    lat_state, pred = np.zeros(ST_SIZE), np.zeros(9)
     held[0] = p[HOVER_THRUST]
     for i in range(9):
         held[1 + i] = p[R0 + i]
@@ -224,7 +236,10 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
         elif code == END_NONE:
             _copy(seen, x, 6)
         tilt = False
-        if code == END_NONE:
+        if code == END_NONE and aware:
+            sampled_s = link[4] if impaired else t
+            code, tilt = aware_step(p, t, sampled_s, seen, ad, cmd, work, dt, detail, (cmds, lat_state, pred))
+        elif code == END_NONE:
             code, tilt = outer_step(p, seen[0:3], seen[3:6], ref, ad, cmd, work, dt, detail)
         if code != END_NONE:
             _write_end_row(out, k, t, x, ref, code != END_NON_FINITE)

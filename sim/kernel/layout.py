@@ -89,6 +89,16 @@ STALE_S = _slot("stale_s")
 TIMEOUT_S = _slot("timeout_s")
 TEL_LATENCY_S = _slot("tel_latency_s")
 HOVER_THRUST = _slot("hover_thrust")  # the command held before the first setpoint arrives
+# -- the latency-aware law (offboard.control.latency; sim/kernel/latency.py) ---------------------
+LAT_AWARE = _slot("lat_aware")  # 1: [latency] aware
+WORST_AGE_S = _slot("worst_age_s")  # [latency] worst_age_s (inf without [latency])
+LAT_SETPOINT_DELAY = _slot("lat_setpoint_delay")
+LAT_DELAY = _slot("lat_delay", 3)  # the predictor's channel delay per axis (x, y horizontal, z vertical), s
+LAT_TAU = _slot("lat_tau", 3)  # its lag per axis, s
+LAT_LONGEST_DELAY = _slot("lat_longest_delay")
+LAT_MAX_SUBSTEP = _slot("lat_max_substep")
+LAT_OBSERVER_T = _slot("lat_observer_t")
+LAT_HOVER = _slot("lat_hover", 3)  # the model's steady thrust acceleration before any command
 # 2.0, read at run time: math.pow(x, TWO) is libm's pow as CPython's x ** 2 is (a constant 2.0 would
 # be folded to x * x, which differs in the last bit on ~0.1 % of inputs)
 TWO = _slot("two")
@@ -108,4 +118,5 @@ END_NORMALIZE = 5  # the thrust direction could not be normalised (a NaN in the 
 END_OVERFLOW = 6  # x ** 2 overflowed in the law (the norm robust form)
 END_STALE_TELEMETRY = 7  # failsafe; detail: age, s
 END_SETPOINT_TIMEOUT = 8  # failsafe; detail: gap, s
+END_WORST_AGE = 9  # failsafe ([latency] worst_age_s); detail: age, s
 DETAIL_SIZE = 4

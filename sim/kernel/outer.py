@@ -173,10 +173,12 @@ def _cross(a, b):
 
 
 @kernel
-def attitude_thrust_from_force(p, force, yaw: float, yaw_rate: float, yaw_acc: float, cmd):
-    """offboard.control.thrust_attitude.attitude_thrust_from_force into cmd; returns (normalised,
-    tilt limited, thrust limited): normalised False where the reference raises ValueError."""
+def attitude_thrust_from_force(p, force, yaw: float, yaw_rate: float, yaw_acc: float, cmd, limited):
+    """offboard.control.thrust_attitude.attitude_thrust_from_force into cmd, the limited thrust
+    vector into limited (3); returns (normalised, tilt limited, thrust limited): normalised False
+    where the reference raises ValueError."""
     fx, fy, fz, tilt, thr = limit_thrust_vector(p, force[0], force[1], force[2])
+    limited[0], limited[1], limited[2] = fx, fy, fz
     thrust_n = math.sqrt(fx * fx + fy * fy + fz * fz)
     b3 = (fx / thrust_n, fy / thrust_n, fz / thrust_n)
     b2c = (-math.sin(yaw), math.cos(yaw), 0.0)
@@ -220,7 +222,8 @@ def integrate_adaptive(p, ad, work, dt: float, freeze: bool) -> None:
 
 @kernel
 def outer_step(p, pos, vel, ref, ad, cmd, work, dt: float, detail) -> tuple[int, bool]:
-    """One outer step: (END_* code, tilt limited); cmd and ad updated when the code is END_NONE;
+    """One outer step: (END_* code, tilt limited); cmd and ad updated when the code is END_NONE
+    (and the limited thrust vector in work[19:22], N ENU, as the latency-aware law records it);
     detail holds the axis and value (out of bounds) or the force (non-finite command)."""
     method = p[METHOD]
     if method == METHOD_PD:
@@ -233,7 +236,7 @@ def outer_step(p, pos, vel, ref, ad, cmd, work, dt: float, detail) -> tuple[int,
     scale = ad[6] if method == METHOD_ADAPTIVE else 1.0
     m = p[MODEL_MASS] / scale
     force = (m * work[0], m * work[1], m * work[2])
-    ok, tilt, thr = attitude_thrust_from_force(p, force, ref[9], ref[10], ref[11], cmd)
+    ok, tilt, thr = attitude_thrust_from_force(p, force, ref[9], ref[10], ref[11], cmd, work[19:22])
     if not ok:
         return END_NORMALIZE, False
     if not (_all_finite(force) and math.isfinite(cmd[0]) and _all_finite(cmd[1:10])):

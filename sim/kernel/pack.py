@@ -33,7 +33,7 @@ _REFERENCES = (traj.PaperTrajectory, traj.Hover, traj.Circle, traj.FigureEight)
 _KNOWN_FIELDS = frozenset(
     ("path", "preset", "duration_s", "reference", "initial_position_enu_m", "initial_yaw_enu_rad", "bounds", "model",
      "plant", "limits", "rates", "backstepping", "pd", "attitude", "tables", "given_sections", "compensation",
-     "margin_warning")  # a message about the config, not a part of the flight
+     "latency", "margin_warning")  # a message about the config, not a part of the flight
 )  # fmt: skip
 
 
@@ -92,7 +92,27 @@ def pack(cfg: Config, method: Method, impairment: LinkImpairment | None) -> np.n
         p[L.TEL_LATENCY_S] = impairment.telemetry_latency_s
     p[L.HOVER_THRUST] = cfg.model.mass_kg * cfg.model.gravity_m_s2
     p[L.TWO] = 2.0
+    _pack_latency(p, cfg)
     return p
+
+
+def _pack_latency(p: np.ndarray, cfg: Config) -> None:
+    """[latency]: the worst age the flight tolerates, and the aware law's predictor (its model's
+    channels as offboard.control.latency.LatencyParams.model_params computes them)."""
+    lat = cfg.latency
+    p[L.WORST_AGE_S] = math.inf if lat is None else lat.worst_age_s
+    if lat is None or not lat.aware:
+        return
+    model = lat.model_params()
+    p[L.LAT_AWARE] = 1.0
+    p[L.LAT_SETPOINT_DELAY] = lat.setpoint_delay_s
+    for i in range(3):
+        ch = model.channel(i)
+        p[L.LAT_DELAY + i], p[L.LAT_TAU + i] = ch.delay_s, ch.time_constant_s
+    p[L.LAT_LONGEST_DELAY] = model.longest_delay_s
+    p[L.LAT_MAX_SUBSTEP] = model.max_substep_s
+    p[L.LAT_OBSERVER_T] = lat.observer_time_constant_s
+    p[L.LAT_HOVER : L.LAT_HOVER + 3] = (0.0, 0.0, cfg.model.gravity_m_s2)
 
 
 def _pack_bounds(p: np.ndarray, cfg: Config) -> None:

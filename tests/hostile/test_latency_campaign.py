@@ -1,0 +1,99 @@
+"""The latency-aware law in the compiled kernel (bit for bit the reference loop's, as
+tests/test_kernel.py holds the plain law), and a small campaign of issue 10's envelope at the
+edge of its telemetry age, where the plain law crosses bounds and the aware one does not."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import random
+
+import numpy as np
+import pytest
+
+from offboard import config
+from offboard.control.outer_loop import Method
+from sim.batch import fly_batch
+from sim.link_impairment import LinkImpairment
+
+pytest.importorskip("numba")
+
+PAPER = config.DEFAULT_CONFIG
+PX4 = PAPER.parent / "px4-sih.toml"
+
+
+@pytest.fixture(scope="module")
+def kernel():
+    from sim import kernel as k
+
+    k.warm_up(stream=None)
+    return k
+
+
+def assert_same_flights(cfgs, method, impairments):
+    ref = fly_batch(cfgs, method, impairments, engine="reference")
+    ker = fly_batch(cfgs, method, impairments, engine="kernel")
+    assert ker.engine == "kernel"
+    for i in range(len(cfgs)):
+        where = f"flight {i} ({cfgs[i].preset}, {method.value})"
+        assert ker.rows_flown[i] == ref.rows_flown[i], where
+        a, b = ker.values[i], ref.values[i]
+        same = (a == b) | (np.isnan(a) & np.isnan(b))
+        if not same.all():
+            k, j = np.argwhere(~same)[0]
+            pytest.fail(f"{where}: row {k} column {ref.columns[j]}: kernel {a[k, j]!r}, reference {b[k, j]!r}")
+        assert ker.reasons[i] == ref.reasons[i], where
+    np.testing.assert_array_equal(ker.diverged, ref.diverged)
+    np.testing.assert_array_equal(ker.failsafe, ref.failsafe)
+    np.testing.assert_array_equal(ker.diverged_at_s, ref.diverged_at_s)
+    return ref
+
+
+def _aware(path, preset, duration_s, **latency):
+    over = {"latency": {"aware": True, "worst_age_s": 0.1, **latency}, "scenario": {"barrier_margin": "report"}}
+    return dc.replace(config.load(path, preset, over), duration_s=duration_s)
+
+
+def _randomized(rng: random.Random, i: int):
+    """A vehicle and a link drawn like tests/test_kernel.py's (mass, inertia, disturbances, start),
+    with the telemetry late, jittered and lost, setpoints late and lost, a setpoint delay the law
+    predicts over."""
+    cfg = _aware(PAPER, "best", 2.0, setpoint_delay_s=rng.choice([0.0, 0.01, 0.02]))
+    plant = cfg.plant
+    cfg = cfg.with_plant(
+        mass_kg=plant.mass_kg * rng.uniform(0.7, 1.3),
+        inertia_kg_m2=tuple(j * rng.uniform(0.7, 1.3) for j in plant.inertia_kg_m2),
+    )
+    cfg = dc.replace(cfg, initial_position_enu_m=tuple(rng.uniform(-0.4, 0.4) for _ in range(3)))
+    imp = LinkImpairment(
+        telemetry_latency_s=rng.uniform(0.0, 0.06),
+        telemetry_jitter_s=rng.choice([0.0, 0.015]),
+        telemetry_loss=rng.choice([0.0, 0.1]),
+        setpoint_latency_s=rng.choice([0.0, 0.01]),
+        setpoint_loss=rng.choice([0.0, 0.2]),
+        seed=i,
+    )
+    return cfg, imp
+
+
+@pytest.mark.parametrize("method", list(Method))
+def test_the_kernel_flies_the_aware_law_bit_for_bit(kernel, method):
+    """Randomized vehicles and links, the paper's law through the identified PX4 SIH inner loop
+    (its delays in the predictor's channels), a direct wire, and flights that end: the worst-age
+    failsafe and the divergence of the paper's printed gains."""
+    rng = random.Random(18)
+    cfgs, imps = [], []
+    for i in range(6):
+        cfg, imp = _randomized(rng, i)
+        cfgs.append(cfg)
+        imps.append(imp)
+    cfgs.append(_aware(PX4, "figure-eight-predicted", 1.5))
+    imps.append(LinkImpairment(telemetry_latency_s=0.03, setpoint_loss=0.2, seed=3))
+    cfgs.append(_aware(PAPER, "best", 1.0))
+    imps.append(LinkImpairment())
+    cfgs.append(_aware(PAPER, "best", 1.0, worst_age_s=0.03))
+    imps.append(LinkImpairment(telemetry_latency_s=0.02, telemetry_jitter_s=0.03, seed=4))
+    cfgs.append(_aware(PAPER, "paper", 2.0))
+    imps.append(LinkImpairment(telemetry_latency_s=0.02, seed=5))
+    ref = assert_same_flights(cfgs, method, imps)
+    assert any("beyond latency.worst_age_s" in r for r in ref.reasons)  # the worst age, reached
+    assert ref.failsafe.any() and len(set(ref.rows_flown)) > 2

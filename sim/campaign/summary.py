@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from offboard.control.outer_loop import Method
-from sim.campaign.edges import by_parameter, edges_text
+from sim.campaign.edges import age_text, by_age, by_parameter, edges_text
 from sim.campaign.report import _jsonable, group_summary, sweep_labels, vary_columns
 from sim.campaign.run import CampaignResult
 from sim.campaign.sweep import OBJECTIVES
@@ -52,6 +52,7 @@ def summary_doc(result: CampaignResult, worst: dict[int, list[dict]], ranking: l
                     "gains": dict(zip(sweep_labels(result), g.gain_set.values)),
                     "worst": worst.get(g.index, []),
                     "failures_by_parameter": by_parameter(g, vary_columns(result)),
+                    "by_age": by_age(g, vary_columns(result), 1.0 / result.base.rates.outer_hz),
                 }
                 for g in result.groups
             ],  # fmt: skip
@@ -140,6 +141,9 @@ def report_text(doc: dict) -> str:
                 "  failed flights (violation, divergence or failsafe) per bin of the drawn values, most uneven first:"
             ]
             out += edges_text(g["failures_by_parameter"])
+        if g.get("by_age"):
+            out += ["  per bin of the telemetry latency (the sample's age where the law uses it, in outer periods):"]
+            out += ["  " + line for line in age_text(g["by_age"])]
         for w in g["worst"]:
             why = f": {w['reason']}" if w["reason"] else f" (RMS {_fmt(w['rms_m'], 1e3)} mm)"
             out += [f"  worst: flight {w['flight']}, {w['category']}{why}; {w['record']}", f"    {w['command']}"]

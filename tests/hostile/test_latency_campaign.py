@@ -97,3 +97,46 @@ def test_the_kernel_flies_the_aware_law_bit_for_bit(kernel, method):
     ref = assert_same_flights(cfgs, method, imps)
     assert any("beyond latency.worst_age_s" in r for r in ref.reasons)  # the worst age, reached
     assert ref.failsafe.any() and len(set(ref.rows_flown)) > 2
+
+
+ENVELOPE_EDGE = [
+    "--vary", "plant.mass_kg=scale:0.7:1.3",
+    *(a for i in range(3) for a in ("--vary", f"plant.inertia_kg_m2[{i}]=scale:0.7:1.3")),
+    "--vary", "plant.force_disturbance_bias_n=scale:0:3", "--vary", "plant.force_disturbance_amplitude_n=scale:0:3",
+    "--vary", "plant.force_disturbance_phase_rad=uniform:0:6.283185307179586",
+    *(a for i in range(3) for a in ("--vary", f"scenario.initial_position_m[{i}]=uniform:-0.5:0.5")),
+    "--vary", "link.telemetry_latency_s=uniform:0.04:0.05", "--link", "setpoint_loss=0.2",
+]  # fmt: skip
+
+
+def _campaign(tmp_path, capsys, name: str, *extra: str) -> tuple[dict, str]:
+    from offboard_cli import main
+
+    argv = ["campaign", str(PAPER), "--preset", "best", "-n", "24", "--seed", "2026", *ENVELOPE_EDGE]
+    argv += ["--set", "scenario.duration_s=12", "--engine", "kernel", "--workers", "1", "--worst", "1"]
+    argv += ["--no-plots", "--out", str(tmp_path / name), *extra]
+    assert main(argv) == 0
+    import json
+
+    return json.loads((tmp_path / name / "summary.json").read_text()), capsys.readouterr().out
+
+
+def test_at_the_envelopes_edge_the_plain_law_crosses_bounds_and_the_aware_law_does_not(kernel, tmp_path, capsys):
+    """Issue 10's envelope with the telemetry 40 to 50 ms old, 24 flights of 12 s on the same
+    draws: the plain law crosses a bound in most of them (78 % of this bin over the 1,000 flights
+    of the README), the latency-aware one in none, at sub-millimetre RMS; the campaign prints the
+    violations per latency bin (one outer period: 40 to 50 ms)."""
+    plain, out_plain = _campaign(tmp_path, capsys, "plain")
+    aware, out_aware = _campaign(tmp_path, capsys, "aware", "--set", "latency.aware=true", "--set",
+                                 "latency.worst_age_s=0.05")  # fmt: skip
+    p, a = plain["groups"][0], aware["groups"][0]
+    assert p["counts"]["bound_violations"] >= 8
+    assert a["counts"] == {"bound_violations": 0, "divergences": 0, "failsafes": 0}
+    assert a["table2"]["rms_m"]["mean"] < 1e-3
+    for out, doc in ((out_plain, p), (out_aware, a)):
+        assert "per bin of the telemetry latency" in out
+        (row,) = doc["by_age"]["bins"][-1:]
+        assert (row["from_s"], row["to_s"]) == pytest.approx((0.04, 0.05))
+        line = next(x for x in out.splitlines() if x.startswith("  | 40 to 50"))
+        assert f"| {row['flights']} " in line and f"| {row['bound_violations']} " in line
+    assert p["by_age"]["bins"][-1]["bound_violations"] == p["counts"]["bound_violations"]

@@ -361,6 +361,17 @@ def format_timing(t: dict | None, pacing: str) -> str:
         f"compute mean {1e6 * c['mean']:.0f} us / p99 {1e6 * c['p99']:.0f} us, "
         f"telemetry age mean {1e3 * a['mean']:.2f} ms / p99 {1e3 * a['p99']:.2f} ms"
     )
+    g = t.get("sample_age_s")
+    sources = t.get("sample_age_source") or {}
+    if g and sources.get("timesync"):
+        out += (
+            f", sample age by the vehicle's clock (TIMESYNC) p50 {1e3 * g['p50']:.2f} ms / p99 {1e3 * g['p99']:.2f}"
+            f" ms / max {1e3 * g['max']:.2f} ms"
+        )
+        if len(sources) > 1:
+            out += (
+                " (" + ", ".join(f"{n} {k}" for k, n in sorted(sources.items()) if k != "timesync") + " cycles without)"
+            )
     if pacing == "lockstep":
         out += " (lockstep: periods are not paced to the wall clock)"
     return out

@@ -54,6 +54,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument(
+        "--clock-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="the vehicle's clock (timestamps, TIMESYNC) starts at S s instead of 0 (0 to 1e6)",
+    )
+    p.add_argument(
+        "--clock-drift",
+        type=float,
+        default=0.0,
+        metavar="PPM",
+        help="and runs PPM parts per million fast (negative: slow; -1e5 to 1e5)",
+    )
+    p.add_argument(
         "--home",
         nargs=2,
         type=float,
@@ -187,6 +201,10 @@ def options_from_args(args):
         raise UserError(f"--sysid must be 1..255, got {args.sysid}")
     if not args.speed_up > 0:
         raise UserError(f"--speed-up must be > 0, got {args.speed_up}")
+    if not 0.0 <= args.clock_offset <= 1e6:
+        raise UserError(f"--clock-offset must be 0 to 1e6 s, got {args.clock_offset}")
+    if not -1e5 <= args.clock_drift <= 1e5:
+        raise UserError(f"--clock-drift must be -1e5 to 1e5 ppm, got {args.clock_drift}")
     key = None
     if args.signing_key is not None:
         try:
@@ -221,6 +239,8 @@ def options_from_args(args):
         status_stream=sys.stdout if args.status_interval > 0 else None,
         gcs_socket=gcs_socket_of(args),
         takeoff_reset=not args.no_takeoff_reset,
+        clock_offset_s=float(args.clock_offset),
+        clock_drift_ppm=float(args.clock_drift),
     )
 
 

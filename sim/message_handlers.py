@@ -45,6 +45,8 @@ class HandlerHost(VehicleView, Protocol):
     def compid(self) -> int: ...
     @property
     def params(self) -> ParamStore: ...
+    @property
+    def timesync_usec(self) -> int: ...  # the vehicle's clock now, for a TIMESYNC answer
     def apply(self, d: Decision) -> None: ...
     def ack(self, command: int, result: int, src: tuple[int, int]) -> None: ...
     def send_now(self, msg_id: int) -> bool: ...
@@ -155,7 +157,7 @@ class MessageHandlers:
 
     def _timesync(self, m) -> bool:
         if m.tc1 == 0:
-            self.v.server_socket.send(mav.MAVLink_timesync_message(self.v.time_usec * 1000, m.ts1))
+            self.v.server_socket.send(mav.MAVLink_timesync_message(self.v.timesync_usec * 1000, m.ts1))
         return False
 
     # ---- parameters -----------------------------------------------------------------------------

@@ -139,6 +139,8 @@ def test_the_csv_columns_come_from_the_records_fields():
         "x_pred",
         "y_pred",
         "z_pred",
+        "age_s",
+        "horizon_s",
     )
     row = dict(zip(FLIGHT_COLUMNS, cycle(1.25, Phase.SCENARIO, thrust_n=19.6, compute_s=1e-4).csv_row(1.0)))
     assert len(row) == len(FLIGHT_COLUMNS)

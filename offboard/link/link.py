@@ -7,6 +7,7 @@ MavlinkParameterClient, telemetry), and driven by one non-blocking `poll`.
     link.params      parameters: read, set with echo
     link.telemetry   the vehicle's state snapshot (ENU/FLU) and status
     link.health      whether the vehicle can arm (its pre-arm checks, its estimator) and its resets
+    link.clock_sync  the vehicle's clock against ours (TIMESYNC), once sync_clock() is called
 
 A caller keeps streaming setpoints while a command or a parameter request is in flight: `poll`
 advances them. The blocking helpers (`wait_for`, `command_blocking`, `param_blocking`) are for the
@@ -30,6 +31,7 @@ from offboard.link.health import MESSAGE_TYPES as HEALTH_MESSAGE_TYPES
 from offboard.link.health import Health
 from offboard.link.params import ParamClient, ParamOutcome, ParamResult
 from offboard.link.telemetry import MESSAGE_TYPES, Telemetry
+from offboard.link.timesync import ClockSync
 
 
 class Link:
@@ -50,6 +52,10 @@ class Link:
         self.connection.subscribe(self.telemetry.handle, *MESSAGE_TYPES)
         self.health = Health()  # readiness to arm, estimator resets
         self.connection.subscribe(self.health.handle, *HEALTH_MESSAGE_TYPES)
+        # the vehicle's clock against ours (offboard.link.timesync), once sync_clock() starts it
+        self.clock_sync = ClockSync()
+        self._clock_sync_on = False
+        self.connection.subscribe(lambda msg, rx_s: self.clock_sync.handle(msg.tc1, msg.ts1, rx_s), "TIMESYNC")
         self._autopilot: Autopilot | None = None
         self.gcs: GcsForward | None = None  # the flight forwarded to a ground station (`--gcs`)
 
@@ -87,7 +93,16 @@ class Link:
         self.commands.tick(now)
         self.params.tick(now)
         self.connection.send_heartbeat_if_due(now)
+        if self._clock_sync_on and self.connection.target_system and self.connection.is_open:
+            ts1 = self.clock_sync.request_due(now)
+            if ts1 is not None:
+                self.connection.send(mav.MAVLink_timesync_message(0, ts1))
         return n
+
+    def sync_clock(self) -> None:
+        """From now on ask the vehicle's clock with TIMESYNC (offboard.link.timesync), from `poll`,
+        once the vehicle is known."""
+        self._clock_sync_on = True
 
     def forward_to(self, gcs: GcsForward) -> None:
         """From now on every message from the vehicle also goes to `gcs`, and what the GCS sends

@@ -68,8 +68,13 @@ class CycleRecord:
     truth_enu_m: Vec3 = _col("x_true", "y_true", "z_true", default=NAN3)
     # the hover thrust the outer loop has learnt (position.thrust_gain; the assumed one without)
     hover_thrust_norm_hat: float = _col("hover_thrust_hat", default=NAN)
-    # with [compensation]: the state predicted for the instant the command acts, same frame
+    # with [compensation] or [latency] aware: the state predicted for the instant the command acts, same frame
     pos_predicted_enu_m: Vec3 = _col("x_pred", "y_pred", "z_pred", default=NAN3)
+    # the state's age on the vehicle's clock (TIMESYNC: the link's latency included), s; 0 in
+    # lockstep; the receive-side age where the vehicle answered no TIMESYNC
+    age_s: float = _col("age_s", default=NAN)
+    # [latency] aware: the horizon the state was predicted over (its age and the setpoint's delay), s
+    horizon_s: float = _col("horizon_s", default=NAN)
 
     def csv_row(self, scenario_t0_flight_s: float) -> tuple[float, ...]:
         """The values of FLIGHT_COLUMNS; `t` counts from the scenario's start (flight time)."""

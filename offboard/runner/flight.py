@@ -20,6 +20,7 @@ from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
 from offboard.control.corridor import with_corridor
+from offboard.control.latency import LatencyAwareOuterLoop
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
@@ -67,6 +68,7 @@ class Lookahead:
     t_s: float
     reference_at: ReferenceAt
     active: bool
+    now_s: float | None = None  # the flight time now, on the vehicle's clock (None: t_s, no age known)
 
 
 @dataclass(frozen=True)
@@ -106,15 +108,20 @@ class SetpointProducer(Protocol):
 
 class AttitudeProducer:
     """Ours: the outer law's thrust vector, as SET_ATTITUDE_TARGET; with [compensation], the
-    compensated loop (the autopilot's identified delay and lag in the outer loop)."""
+    compensated loop (the autopilot's identified delay and lag in the outer loop); with [latency]
+    aware = true, the latency-aware loop (offboard.control.latency: the law on the state predicted
+    from the sample's time to now plus the setpoint's delay). The aware loop flies the settle and
+    the scenario; during a take-off transfer (the ground may hold the vehicle, and the model knows
+    no ground) the plain law flies and the aware loop starts afresh after it."""
 
     def __init__(self, cfg: Config, thrust_model: ThrustModel, thrust_range: ThrustRange, step_fn: StepFn):
         self.cfg = cfg
         self.thrust_model = thrust_model
         self.thrust_range = thrust_range
         self.step_fn = step_fn
-        comp = cfg.compensation
+        comp, lat = cfg.compensation, cfg.latency
         self.compensated = None if comp is None else CompensatedOuterLoop(comp, 0.0, self._hover_accel())
+        self.aware = None if lat is None or not lat.aware else LatencyAwareOuterLoop(lat, self._hover_accel())
 
     def _hover_accel(self) -> Vec3:
         return (0.0, 0.0, self.cfg.model.gravity_m_s2)
@@ -122,6 +129,8 @@ class AttitudeProducer:
     def start(self, t_s: float) -> None:
         if self.compensated is not None:
             self.compensated.reset(t_s, self._hover_accel())
+        if self.aware is not None:
+            self.aware.reset()
 
     def safe_setpoint(self, state: VehicleState, plan: FlightPlan) -> Setpoint:
         """Level at zero thrust on the ground, else the current attitude at hover thrust."""
@@ -139,7 +148,12 @@ class AttitudeProducer:
         plan: FlightPlan,
         ahead: Lookahead,
     ) -> Produced:
-        if self.compensated is None:
+        if self.aware is not None and ahead.active:
+            now = ahead.t_s if ahead.now_s is None else ahead.now_s
+            cmd, adaptive, diag = self.aware.step(now, ahead.t_s, st, ahead.reference_at, params, adaptive, dt_s)
+        elif self.compensated is None:
+            if self.aware is not None:
+                self.aware.reset()
             cmd, adaptive, diag = self.step_fn(st, ref, params, adaptive, dt_s)
         else:
             cmd, adaptive, diag = self.compensated.step(
@@ -155,6 +169,9 @@ class AttitudeProducer:
             "hover_thrust_norm_hat": self.thrust_model.hover_thrust_norm / adaptive.thrust_scale_hat,
         }
         pred = None if self.compensated is None else self.compensated.last_prediction
+        if self.aware is not None and self.aware.last_prediction is not None:
+            pred = self.aware.last_prediction
+            out["horizon_s"] = self.aware.last_horizon_s
         if pred is not None:
             out["pos_predicted_enu_m"] = pred.pos_enu_m
         return out
@@ -208,6 +225,7 @@ class FlightControl:
         self.nominal_dt_s = 1.0 / settings.rate_hz
         self.t0_s: float | None = None  # vehicle time at which the flight clock started
         self.last_t_s: float | None = None  # vehicle time of the last state used
+        self._last_now_s: float | None = None  # flight time of the last cycle (the aware law's)
         self.scenario_t0_s: float | None = None  # flight time at which the scenario started
         self.adaptive = PositionAdaptiveState()
         self._settle_t0_s = 0.0
@@ -235,6 +253,7 @@ class FlightControl:
         """Start (or restart) the flight clock on this state: the first flying phase and its log line."""
         self.t0_s = state.t_vehicle_s
         self.last_t_s = None
+        self._last_now_s = None
         self.adaptive = PositionAdaptiveState()
         self.producer.start(0.0)
         self._settled_since_s = None
@@ -255,16 +274,20 @@ class FlightControl:
             f"initial position at {1e3 * math.hypot(*st.vel_enu_m_s):.1f} mm/s"
         )
 
-    def step(self, state: VehicleState, phase: Phase, now: float) -> FlightStep:
-        """The cycle for this state, flown in `phase` (TRANSFER, SETTLE or SCENARIO)."""
+    def step(self, state: VehicleState, phase: Phase, now: float, age_s: float | None = None) -> FlightStep:
+        """The cycle for this state, flown in `phase` (TRANSFER, SETTLE or SCENARIO); age_s: the
+        state's age on the vehicle's clock (TIMESYNC), s, when known."""
         assert self.t0_s is not None, "start() first"
         tf = state.t_vehicle_s - self.t0_s
         st = state.translational(self.plan.origin_enu_m)
         phase, notes = self._next_phase(phase, tf, st)
         ref, params, reference_at = self._reference(phase, tf)
-        ahead = Lookahead(tf, reference_at, phase is not Phase.TRANSFER)
+        tf_now = None if age_s is None else tf + age_s
+        ahead = Lookahead(tf, reference_at, phase is not Phase.TRANSFER, tf_now)
         finished = phase is Phase.SCENARIO and tf - (self.scenario_t0_s or 0.0) >= self.s.duration_s - END_TOLERANCE_S
         dt = self._dt(state.t_vehicle_s)
+        if self.cfg.latency is not None and self.cfg.latency.aware:  # the aware law commands every cycle
+            dt = self._dt_now(tf if tf_now is None else tf_now)
         try:
             produced = self.producer.produce(st, ref, params, self.adaptive, dt, self.plan, ahead)
         except OutOfBoundsError as exc:
@@ -282,7 +305,8 @@ class FlightControl:
             fault = FaultFound(Fault.NON_FINITE, f"{type(exc).__name__}: {exc}")
             return FlightStep(phase, notes, None, None, fault=fault)
         self.adaptive = produced.adaptive
-        record = self._record(state, tf, st, ref, phase, now, produced.fields)
+        fields = produced.fields if age_s is None else {**produced.fields, "age_s": age_s}
+        record = self._record(state, tf, st, ref, phase, now, fields)
         return FlightStep(phase, notes, produced.setpoint, record, finished)
 
     def status(self, record: CycleRecord) -> dict[str, Any]:
@@ -343,6 +367,14 @@ class FlightControl:
             return r if yaw_offset == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + yaw_offset)
 
         return reference_at(tf), params, reference_at
+
+    def _dt_now(self, t_now_s: float) -> float:
+        """Flight time since the last cycle (the latency-aware law's adaptive laws integrate the
+        time between its commands; the nominal period for the first)."""
+        prev, self._last_now_s = self._last_now_s, t_now_s
+        if prev is None:
+            return self.nominal_dt_s
+        return min(max(t_now_s - prev, 0.0), self.s.telemetry_max_age_s)
 
     def _dt(self, t_s: float) -> float:
         """Vehicle time since the state last used (the nominal period for the first)."""

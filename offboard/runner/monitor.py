@@ -5,7 +5,8 @@ values it is given (the cycle's state, the newest heartbeat), never the link its
     lost heartbeat / link closed            the link failed or was closed, or no HEARTBEAT for
                                             heartbeat_timeout_s (0.5 s at most with 10 Hz heartbeats)
     stale telemetry                         no fresh state, a state older than telemetry_max_age_s,
-                                            or the vehicle's clock going back
+                                            or the vehicle's clock going back; with [latency], a
+                                            state older than its worst_age_s by the vehicle's clock
     left offboard / disarmed                a heartbeat newer than MODE_GRACE_S after the engage
                                             confirmation shows another mode, or disarmed
     interrupted                             SIGINT / SIGTERM received
@@ -109,6 +110,18 @@ class Monitor:
             return FaultFound(Fault.LEFT_OFFBOARD, f"vehicle switched to {ap.mode_name(hb.custom_mode)}", hb.rx_s)
         if not hb.armed:
             return FaultFound(Fault.LEFT_OFFBOARD, "vehicle disarmed", hb.rx_s)
+        return None
+
+    @staticmethod
+    def sample_age(age_s: float, source: str, worst_age_s: float) -> FaultFound | None:
+        """[latency] worst_age_s: the barrier's margin holds for samples up to that age; an older
+        one is the stale-telemetry failsafe (its configured safe action), not a silent crossing."""
+        if age_s > worst_age_s + CLOCK_BACK_TOLERANCE_S:
+            how = "by the vehicle's clock (TIMESYNC)" if source == "timesync" else f"({source} age)"
+            return FaultFound(
+                Fault.STALE_TELEMETRY,
+                f"the state is {1e3 * age_s:.0f} ms old {how}, beyond latency.worst_age_s {1e3 * worst_age_s:.0f} ms",
+            )
         return None
 
     @staticmethod

@@ -27,10 +27,12 @@ from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import EngageStep, FlightPlan, make_plan
 from offboard.runner.readiness import Anchoring, at_start_now, wait_ready
 from offboard.runner.recording import Recording, RecordSink
-from offboard.runner.settings import Baseline, RunnerSettings
+from offboard.runner.settings import Baseline, Pacing, RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
 from offboard.runner.takeoff import AutopilotTakeoff
+
+AGE_TOLERANCE_S = 0.002  # a TIMESYNC age this far below the receive-side one is a contradiction
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,8 @@ class Runner:
 
     def _fly(self) -> tuple[Outcome, str]:
         """The flight in its order; raises Abort when it cannot go on."""
+        if self.s.pacing is Pacing.REALTIME:
+            self.link.sync_clock()  # each state's true age: offboard.link.timesync
         vehicle = Setup(self.cfg, self.s, self.link, self.journal, self.changed_params, lambda: self.signals.name).run()
         vehicle = self._ready(vehicle)  # the vehicle can arm: its estimate has converged
         f = self._flight = self._prepare(vehicle)  # the plan
@@ -316,7 +320,14 @@ class Runner:
         found = Monitor.vehicle_clock(f.control.last_t_s, state.t_vehicle_s)
         if found is not None:
             return found, False
-        step = f.control.step(state, self._phase, tick.now_s)
+        age_s, source = self._sample_age(state, tick.now_s)
+        self.timing.sample_age_s.append(age_s)
+        self.timing.age_sources[source] += 1
+        lat = self.cfg.latency
+        found = None if lat is None else Monitor.sample_age(age_s, source, lat.worst_age_s)
+        if found is not None:
+            return found, False
+        step = f.control.step(state, self._phase, tick.now_s, age_s)
         if step.phase is not self._phase:
             self._enter(step.phase)
         for note in step.notes:
@@ -339,6 +350,24 @@ class Runner:
         if self.journal.display is not None:
             self.journal.status(f.control.status(record))
         return None, False
+
+    def _sample_age(self, state: VehicleState, now_s: float) -> tuple[float, str]:
+        """(the state's age on the vehicle's clock, s; where it came from): "timesync" (the
+        vehicle's clock now, offboard.link.timesync, minus the state's timestamp: the link's latency
+        included), "receive" (how long ago it arrived: no TIMESYNC answer yet, or an answer that
+        contradicts it), "lockstep" (0: the vehicle waits for our setpoint)."""
+        if self.s.pacing is Pacing.LOCKSTEP:
+            return 0.0, "lockstep"
+        received = max(0.0, now_s - state.position.rx_s)
+        sync = self.link.clock_sync
+        vehicle_now = sync.vehicle_time_s(now_s)
+        if vehicle_now is None:
+            return received, "receive"
+        age = vehicle_now - state.t_vehicle_s
+        # a sample cannot be younger than the time since it arrived (beyond the offset's own error)
+        if age < received - (sync.uncertainty_s or 0.0) - AGE_TOLERANCE_S:
+            return received, "receive"
+        return max(age, 0.0), "timesync"
 
     def _failsafe(self, f: _Flight, found: FaultFound, now: float) -> None:
         """Streaming has stopped (the loop is left): the failsafe action, then Abort."""
@@ -372,7 +401,7 @@ def _result(runner: Runner, outcome: Outcome, reason: str) -> FlightResult:
         runner.rows,
         runner._flight.control.scenario_t0_s if runner._flight is not None else None,
         runner.timing.summary(1.0 / runner.s.rate_hz),
-        j.info | {"link_counters": _link_counters(runner.link)},
+        j.info | {"link_counters": _link_counters(runner.link), "clock_sync": runner.link.clock_sync.summary()},
         j.clock() - j.t0_s,
         j.t0_s,
     )

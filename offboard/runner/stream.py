@@ -5,6 +5,7 @@ position baseline) encoded, packed and written, with the loop's timing
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,6 +24,13 @@ def _stats(xs: list[float]) -> dict[str, float] | None:
     return {"mean": float(a.mean()), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
+def _age_stats(xs: list[float]) -> dict[str, float] | None:
+    s = _stats(xs)
+    if s is None:
+        return None
+    return {**s, "p50": float(np.percentile(np.asarray(xs), 50))}
+
+
 @dataclass
 class Timing:
     periods_s: list[float] = field(default_factory=list)
@@ -30,6 +38,9 @@ class Timing:
     compute_cpu_s: list[float] = field(default_factory=list)  # the same in this thread's CPU time
     send_s: list[float] = field(default_factory=list)  # the send itself (socket syscall, tlog write)
     telemetry_age_s: list[float] = field(default_factory=list)
+    # the state's age on the vehicle's clock (offboard.runner.Runner._sample_age), and its sources
+    sample_age_s: list[float] = field(default_factory=list)
+    age_sources: Counter = field(default_factory=Counter)
     overruns: int = 0
 
     def summary(self, nominal_period_s: float) -> dict[str, Any]:
@@ -45,6 +56,8 @@ class Timing:
             "compute_cpu_s": _stats(self.compute_cpu_s),
             "send_s": _stats(self.send_s),
             "telemetry_age_s": _stats(self.telemetry_age_s),
+            "sample_age_s": _age_stats(self.sample_age_s),
+            "sample_age_source": dict(self.age_sources),
             "overruns": self.overruns,
         }
 

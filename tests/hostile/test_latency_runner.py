@@ -168,21 +168,22 @@ def test_the_runner_records_the_true_age_of_a_late_sample_and_fails_safe_beyond_
     assert "beyond latency.worst_age_s 30 ms" in bad.result.reason and "TIMESYNC" in bad.result.reason
 
 
-@pytest.mark.slow  # three 12 s real-time flights
+@pytest.mark.slow  # three 25 s real-time flights
 def test_with_the_aware_law_a_link_that_swaps_telemetry_costs_no_more_than_a_clean_one():
-    """Real time, PX4 personality, the paper's scenario for 12 s, the latency-aware law: every
-    second ODOMETRY datagram arriving after the next costs the RMS error at most 10 % over the
-    clean link's (the plain law on the same swapping link: the figure of a link that loses those
-    samples, README "What it survives")."""
+    """Real time, PX4 personality, the paper's scenario for 25 s (the RMS is over t >= 10 s: 12 s
+    flights leave 2 s of it, and the clean link alone then spreads by +-13 % from run to run), the
+    latency-aware law: every second ODOMETRY datagram arriving after the next costs the RMS error
+    at most 10 % over the clean link's (measured +1 and +6 %); the plain law on the same swapping
+    link pays the figure of a link that loses those samples (README "What it survives")."""
     aware = {"latency": {"aware": True, "worst_age_s": 0.1}}
-    clean = fly("pass", aware, 12.0)
-    late = fly("swap", aware, 12.0)
-    plain = fly("swap", None, 12.0)
+    clean = fly("pass", aware, 25.0)
+    late = fly("swap", aware, 25.0)
+    plain = fly("swap", None, 25.0)
     rms = {}
     for name, f in (("clean", clean), ("late", late), ("plain", plain)):
         assert f.result.outcome is Outcome.COMPLETED, f.result.reason
         rms[name] = metrics_of(f.result, f.cfg)[0]["rms_position_error_m"]
-    assert late.swapped > 500 and late.link.telemetry.stale > 0.9 * late.swapped
+    assert late.swapped > 1000 and late.link.telemetry.stale > 0.9 * late.swapped
     assert rms["late"] <= 1.1 * rms["clean"], rms
     assert rms["plain"] > 3 * rms["late"], rms
 

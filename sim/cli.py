@@ -53,20 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="keep the signing timestamp in FILE across restarts (replayed frames stay refused)",
     )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
-    p.add_argument(
-        "--clock-offset",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="the vehicle's clock (timestamps, TIMESYNC) starts at S s instead of 0 (0 to 1e6)",
-    )
-    p.add_argument(
-        "--clock-drift",
-        type=float,
-        default=0.0,
-        metavar="PPM",
-        help="and runs PPM parts per million fast (negative: slow; -1e5 to 1e5)",
-    )
+    _clock_arguments(p)
     p.add_argument(
         "--home",
         nargs=2,
@@ -241,6 +228,23 @@ def options_from_args(args):
         takeoff_reset=not args.no_takeoff_reset,
         clock_offset_s=float(args.clock_offset),
         clock_drift_ppm=float(args.clock_drift),
+    )
+
+
+def _clock_arguments(p) -> None:
+    p.add_argument(
+        "--clock-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="the vehicle's clock (timestamps, TIMESYNC) starts at S s instead of 0 (0 to 1e6)",
+    )
+    p.add_argument(
+        "--clock-drift",
+        type=float,
+        default=0.0,
+        metavar="PPM",
+        help="and runs PPM parts per million fast (negative: slow; -1e5 to 1e5)",
     )
 
 

@@ -64,3 +64,38 @@ class RealTimePacer:
 
     def seconds_until(self, next_sim_t_s: float) -> float:
         return max(0.0, self.wall_time_of(next_sim_t_s) - self.clock.monotonic())
+
+
+class VehicleClock:
+    """The vehicle's clock as its messages show it: simulated time (whole periods of period_us)
+    plus `clock_offset_s`, running `clock_drift_ppm` fast (VehicleOptions; simulated time itself
+    without them). `now_usec` is its reading for a TIMESYNC answer: in real time also the wall
+    time since the last period was simulated (a real autopilot's clock is microseconds, not
+    periods; answering a period's start would bias the offset a client learns by half a period)."""
+
+    def __init__(self, options, period_us: int, wall: Clock):
+        self.offset_s, self.drift_ppm = options.clock_offset_s, options.clock_drift_ppm
+        self.realtime, self.speed_up = not options.lockstep, options.speed_up
+        self.period_us, self.wall = period_us, wall
+        self._stepped_at_s: float | None = None
+
+    def stepped(self) -> None:
+        """A period was just simulated."""
+        self._stepped_at_s = self.wall.monotonic()
+
+    def _of(self, sim_us: float) -> int:
+        if self.offset_s == 0.0 and self.drift_ppm == 0.0:
+            return int(sim_us)
+        return int(round(self.offset_s * 1e6 + sim_us * (1.0 + self.drift_ppm * 1e-6)))
+
+    def usec(self, steps: int) -> int:
+        """The timestamp of period `steps` (what every stamped message carries), us."""
+        if self.offset_s == 0.0 and self.drift_ppm == 0.0:
+            return steps * self.period_us
+        return self._of(steps * self.period_us)
+
+    def now_usec(self, steps: int) -> int:
+        since = 0.0
+        if self.realtime and self._stepped_at_s is not None:
+            since = min(max((self.wall.monotonic() - self._stepped_at_s) * self.speed_up * 1e6, 0.0), self.period_us)
+        return self._of(steps * self.period_us + since)

@@ -42,7 +42,7 @@ from sim import streams
 from sim.airframe import Airframe, AirframeRates
 from sim.battery import Battery
 from sim.boot import Boot, BootParams, boot_report, estimated
-from sim.clock import Clock, WallClock
+from sim.clock import Clock, VehicleClock, WallClock
 from sim.closed_loop import identified_inner_loop
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
@@ -296,7 +296,7 @@ class Vehicle:
         self.handlers = MessageHandlers(self)
         # flight state
         self.step_count = 0
-        self._step_wall_s: float | None = None  # when the last period was simulated (wall clock)
+        self.vehicle_clock = VehicleClock(options, self.period_us, self.clock)
         self._armed = False
         self._custom_mode = 0
         self._setpoint: ExternalSetpoint | None = None
@@ -346,33 +346,9 @@ class Vehicle:
         )
 
     # ---- what a personality and the streams read (sim.personality.VehicleView) ------------------
-    def _vehicle_clock_us(self, sim_us: float) -> int:
-        """The vehicle's clock at simulated time sim_us (VehicleOptions.clock_offset_s, _drift_ppm)."""
-        o = self.options
-        if o.clock_offset_s == 0.0 and o.clock_drift_ppm == 0.0:
-            return int(sim_us)
-        return int(round(o.clock_offset_s * 1e6 + sim_us * (1.0 + o.clock_drift_ppm * 1e-6)))
-
-    @property
-    def time_usec(self) -> int:
-        if self.options.clock_offset_s == 0.0 and self.options.clock_drift_ppm == 0.0:
-            return self.step_count * self.period_us
-        return self._vehicle_clock_us(self.step_count * self.period_us)
-
-    @property
-    def time_boot_ms(self) -> int:
-        return self.time_usec // 1000
-
-    @property
-    def timesync_usec(self) -> int:
-        """The vehicle's clock now, for a TIMESYNC answer: its simulated time and, in real time,
-        the wall time since its last period (a real autopilot's clock is microseconds, not periods:
-        answering the period's start would bias the offset a client learns by half a period)."""
-        sim_us = float(self.step_count * self.period_us)
-        if not self.options.lockstep and self._step_wall_s is not None:
-            since = (self.clock.monotonic() - self._step_wall_s) * self.options.speed_up * 1e6
-            sim_us += min(max(since, 0.0), float(self.period_us))
-        return self._vehicle_clock_us(sim_us)
+    time_usec = property(lambda self: self.vehicle_clock.usec(self.step_count))  # the timestamps' clock
+    time_boot_ms = property(lambda self: self.time_usec // 1000)
+    timesync_usec = property(lambda self: self.vehicle_clock.now_usec(self.step_count))  # a TIMESYNC answer's
 
     @property
     def sim_time_s(self) -> float:
@@ -505,7 +481,7 @@ class Vehicle:
         cmd = self.flight.command(self.armed, self.landed, self.setpoint, dt)
         in_contact = self._advance(cmd, dt)
         self.step_count += 1
-        self._step_wall_s = self.clock.monotonic()
+        self.vehicle_clock.stepped()
         if self.estimate_error is not None:
             self.estimate_error.step(self.airframe.pos_enu_m, self.airframe.vel_enu_m_s)
         was_landed = self.landed

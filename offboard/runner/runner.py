@@ -320,11 +320,7 @@ class Runner:
         found = Monitor.vehicle_clock(f.control.last_t_s, state.t_vehicle_s)
         if found is not None:
             return found, False
-        age_s, source = self._sample_age(state, tick.now_s)
-        self.timing.sample_age_s.append(age_s)
-        self.timing.age_sources[source] += 1
-        lat = self.cfg.latency
-        found = None if lat is None else Monitor.sample_age(age_s, source, lat.worst_age_s)
+        age_s, found = _age_or_fault(self, state, tick.now_s)
         if found is not None:
             return found, False
         step = f.control.step(state, self._phase, tick.now_s, age_s)
@@ -351,24 +347,6 @@ class Runner:
             self.journal.status(f.control.status(record))
         return None, False
 
-    def _sample_age(self, state: VehicleState, now_s: float) -> tuple[float, str]:
-        """(the state's age on the vehicle's clock, s; where it came from): "timesync" (the
-        vehicle's clock now, offboard.link.timesync, minus the state's timestamp: the link's latency
-        included), "receive" (how long ago it arrived: no TIMESYNC answer yet, or an answer that
-        contradicts it), "lockstep" (0: the vehicle waits for our setpoint)."""
-        if self.s.pacing is Pacing.LOCKSTEP:
-            return 0.0, "lockstep"
-        received = max(0.0, now_s - state.position.rx_s)
-        sync = self.link.clock_sync
-        vehicle_now = sync.vehicle_time_s(now_s)
-        if vehicle_now is None:
-            return received, "receive"
-        age = vehicle_now - state.t_vehicle_s
-        # a sample cannot be younger than the time since it arrived (beyond the offset's own error)
-        if age < received - (sync.uncertainty_s or 0.0) - AGE_TOLERANCE_S:
-            return received, "receive"
-        return max(age, 0.0), "timesync"
-
     def _failsafe(self, f: _Flight, found: FaultFound, now: float) -> None:
         """Streaming has stopped (the loop is left): the failsafe action, then Abort."""
         engaged = self._phase in FLYING
@@ -383,6 +361,35 @@ class Runner:
             self._enter(Phase.HANDOVER)
             f.handover.confirm_failsafe(self.fault, sent)
         raise failsafe_abort(self.fault, engaged)
+
+
+def _age_or_fault(runner: Runner, state: VehicleState, now_s: float) -> tuple[float, FaultFound | None]:
+    """The state's age (sample_age; into the loop's timing), and the stale-telemetry fault when it
+    is older than [latency] worst_age_s."""
+    age_s, source = sample_age(runner.s.pacing, runner.link, state, now_s)
+    runner.timing.sample_age_s.append(age_s)
+    runner.timing.age_sources[source] += 1
+    lat = runner.cfg.latency
+    return age_s, None if lat is None else Monitor.sample_age(age_s, source, lat.worst_age_s)
+
+
+def sample_age(pacing: Pacing, link: Link, state: VehicleState, now_s: float) -> tuple[float, str]:
+    """(the state's age on the vehicle's clock, s; where it came from): "timesync" (the vehicle's
+    clock now, offboard.link.timesync, minus the state's timestamp: the link's latency included),
+    "receive" (how long ago it arrived: no TIMESYNC answer yet, or an answer that contradicts it),
+    "lockstep" (0: the vehicle waits for our setpoint)."""
+    if pacing is Pacing.LOCKSTEP:
+        return 0.0, "lockstep"
+    received = max(0.0, now_s - state.position.rx_s)
+    sync = link.clock_sync
+    vehicle_now = sync.vehicle_time_s(now_s)
+    if vehicle_now is None:
+        return received, "receive"
+    age = vehicle_now - state.t_vehicle_s
+    # a sample cannot be younger than the time since it arrived (beyond the offset's own error)
+    if age < received - (sync.uncertainty_s or 0.0) - AGE_TOLERANCE_S:
+        return received, "receive"
+    return max(age, 0.0), "timesync"
 
 
 def _result(runner: Runner, outcome: Outcome, reason: str) -> FlightResult:

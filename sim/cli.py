@@ -68,6 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="keep the signing timestamp in FILE across restarts (replayed frames stay refused)",
     )
     add_ranged(p, "--sysid", lo=1, hi=255, type=int, default=1, help="MAVLink system id (default 1)")
+    _clock_arguments(p)
     p.add_argument(
         "--home",
         nargs=2,
@@ -254,6 +255,31 @@ def options_from_args(args):
         status_stream=sys.stdout if args.status_interval > 0 else None,
         gcs_socket=gcs_socket_of(args),
         takeoff_reset=not args.no_takeoff_reset,
+        clock_offset_s=float(args.clock_offset),
+        clock_drift_ppm=float(args.clock_drift),
+    )
+
+
+def _clock_arguments(p) -> None:
+    add_ranged(
+        p,
+        "--clock-offset",
+        lo=0.0,
+        hi=1e6,
+        unit="s",
+        default=0.0,
+        metavar="S",
+        help="the vehicle's clock (timestamps, TIMESYNC) starts at S s instead of 0",
+    )
+    add_ranged(
+        p,
+        "--clock-drift",
+        lo=-1e5,
+        hi=1e5,
+        unit="ppm",
+        default=0.0,
+        metavar="PPM",
+        help="and runs PPM parts per million fast (negative: slow)",
     )
 
 

@@ -42,7 +42,7 @@ from sim import streams
 from sim.airframe import Airframe, AirframeRates
 from sim.battery import Battery
 from sim.boot import Boot, BootParams, boot_report, estimated
-from sim.clock import Clock, WallClock
+from sim.clock import Clock, VehicleClock, WallClock
 from sim.closed_loop import identified_inner_loop
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
@@ -86,6 +86,11 @@ class VehicleOptions:
     boot: BootParams | None = None  # a cold boot (sim.boot); None: ready at once
     gcs_socket: SocketSpec | None = None  # the second link, for a ground station (sim.gcs_link); None: none
     takeoff_reset: bool = True  # the personality's estimator reset after lift-off (sim.estimator_reset)
+    # the vehicle's clock (its timestamps and its TIMESYNC answers): this offset, s, plus its
+    # simulated time running this many parts per million fast (a real autopilot's boot clock is
+    # an arbitrary offset from ours, and its crystal drifts)
+    clock_offset_s: float = 0.0
+    clock_drift_ppm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -291,6 +296,7 @@ class Vehicle:
         self.handlers = MessageHandlers(self)
         # flight state
         self.step_count = 0
+        self.vehicle_clock = VehicleClock(options, self.period_us, self.clock)
         self._armed = False
         self._custom_mode = 0
         self._setpoint: ExternalSetpoint | None = None
@@ -340,13 +346,9 @@ class Vehicle:
         )
 
     # ---- what a personality and the streams read (sim.personality.VehicleView) ------------------
-    @property
-    def time_usec(self) -> int:
-        return self.step_count * self.period_us
-
-    @property
-    def time_boot_ms(self) -> int:
-        return (self.step_count * self.period_us) // 1000
+    time_usec = property(lambda self: self.vehicle_clock.usec(self.step_count))  # the timestamps' clock
+    time_boot_ms = property(lambda self: self.time_usec // 1000)
+    timesync_usec = property(lambda self: self.vehicle_clock.now_usec(self.step_count))  # a TIMESYNC answer's
 
     @property
     def sim_time_s(self) -> float:
@@ -479,6 +481,7 @@ class Vehicle:
         cmd = self.flight.command(self.armed, self.landed, self.setpoint, dt)
         in_contact = self._advance(cmd, dt)
         self.step_count += 1
+        self.vehicle_clock.stepped()
         if self.estimate_error is not None:
             self.estimate_error.step(self.airframe.pos_enu_m, self.airframe.vel_enu_m_s)
         was_landed = self.landed

@@ -21,6 +21,7 @@ import numpy as np
 
 from offboard import path as path_mod
 from offboard import trajectory as traj
+from offboard.config_path import DEFAULT_CONFIG
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import AxisBarrier, BarrierForm, PositionBounds
 from offboard.control.barrier_margin import (
@@ -36,16 +37,10 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
+from offboard.errors import ConfigError
 from offboard.excitation import table_problem as excitation_table_problem
 from offboard.path_file import read_waypoints
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
-
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.toml"
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot be flown; the message names the key and the reason."""
-
 
 # ---- key declarations ----------------------------------------------------------------------
 

@@ -8,8 +8,13 @@ import os
 import sys
 from collections.abc import Callable
 
-from offboard.config import ConfigError
 from offboard.options import range_problem
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be flown; the message names the key and the reason (raised by
+    offboard.config, which re-exports it; defined here so that a command line can catch it without
+    loading the configuration machinery)."""
 
 
 class UserError(Exception):

@@ -8,7 +8,6 @@ import json
 import sys
 from pathlib import Path
 
-from offboard.analysis import AnalysisError, analyze_inputs, nan_to_none
 from offboard.errors import UserError
 from offboard.output_paths import Outputs, check_output_file, shown, write_atomic
 
@@ -89,6 +88,8 @@ def format_side_by_side(targets: list[str], results: list[dict]) -> str:
 
 
 def run_analyze(args: argparse.Namespace) -> int:
+    from offboard.analysis import AnalysisError, analyze_inputs, nan_to_none  # numpy, pymavlink: on demand
+
     if len(args.target) > 1 and args.second_link:
         raise UserError("--second-link goes with one target only")
     inputs = [*args.target, *(str(Path(t) / "flight.csv") for t in args.target), args.second_link]

@@ -7,19 +7,19 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from offboard import config as config_mod
 from offboard.errors import UserError
 from offboard.options import add_ranged
 from offboard.output_paths import Outputs, check_output_dir
 from offboard.progress import Progress
 from offboard_cli import compare
-from sim.batch import ENGINES
-from sim.campaign.executor import ClusterError, default_workers
-from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
-from sim.campaign.plan import MAX_TOTAL_FLIGHTS, CampaignSpec
-from sim.campaign.run import MAX_WORST, RunOptions, run_campaign
-from sim.campaign.sweep import MAX_GAIN_SETS, OBJECTIVES
+from sim.campaign.limits import MAX_GAIN_SETS, MAX_TOTAL_FLIGHTS, MAX_WORST, OBJECTIVE_TEXT, default_workers
+from sim.engines import ENGINES
+
+if TYPE_CHECKING:  # the campaign machinery (numpy, numba) loads when a campaign runs, not for --help
+    from sim.campaign.plan import CampaignSpec
+    from sim.campaign.run import RunOptions
 
 DEFAULT_ENGINE = "auto" if "auto" in ENGINES else "reference"
 MAX_SEED = 2**63 - 1
@@ -78,7 +78,7 @@ def register(sub) -> None:
     add_ranged(
         p, "--sweep-n", lo=1, hi=MAX_GAIN_SETS, type=int, default=8, metavar="M", help="random sweep: gain sets drawn"
     )
-    p.add_argument("--objective", choices=tuple(OBJECTIVES), default="p95_rms", help="the sweep's ranking")
+    p.add_argument("--objective", choices=tuple(OBJECTIVE_TEXT), default="p95_rms", help="the sweep's ranking")
     p.add_argument("--out", metavar="DIR", default="runs/campaign", help="where the table, summary, plots go")
     p.add_argument("--table", choices=("auto", "parquet", "csv"), default="auto", help="auto: Parquet if pyarrow")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -104,6 +104,11 @@ def _is_scheduler_address(text: str) -> bool:
 
 
 def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
+    from offboard import config as config_mod
+    from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
+    from sim.campaign.plan import CampaignSpec
+    from sim.campaign.run import RunOptions
+
     try:
         varies = tuple(parse_vary(v) for v in args.vary)
         sweeps = tuple(parse_vary(v, allow_grid=True) for v in args.sweep)
@@ -139,7 +144,10 @@ def check_seed_and_out(args: argparse.Namespace) -> None:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
+    from sim.campaign.executor import ClusterError
+    from sim.campaign.keys import CampaignInputError
     from sim.campaign.outputs import OutputOptions, write_outputs
+    from sim.campaign.run import run_campaign
 
     t0 = time.perf_counter()
     check_seed_and_out(args)

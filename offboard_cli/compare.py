@@ -8,18 +8,20 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from offboard import config as config_mod
-from offboard.control.outer_loop import Method
-from offboard.metrics import table2
+from offboard.config_path import DEFAULT_CONFIG
 from offboard.output_paths import Outputs, atomic_path, check_output_dir, check_output_file, shown, write_atomic
 from offboard.progress import Progress
 from offboard_cli.fly import add_path_option, path_overrides
 
-LABELS = {
-    Method.ADAPTIVE: "Proposed adaptive (Method 1)",
-    Method.NON_ADAPTIVE: "Non-adaptive (Method 2)",
-    Method.PD: "PD control (Method 3)",
+if TYPE_CHECKING:  # the law and the configuration machinery load when a study runs, not for --help
+    from offboard.control.outer_loop import Method
+
+LABELS = {  # by Method's value (a str enum: Method.ADAPTIVE finds "adaptive")
+    "adaptive": "Proposed adaptive (Method 1)",
+    "non_adaptive": "Non-adaptive (Method 2)",
+    "pd": "PD control (Method 3)",
 }
 
 
@@ -37,7 +39,7 @@ def register(sub) -> None:
     p.add_argument(
         "--config",
         metavar="FILE",
-        default=str(config_mod.DEFAULT_CONFIG),
+        default=str(DEFAULT_CONFIG),
         help="TOML file (default: configs/paper.toml)",
     )
     p.add_argument("--preset", metavar="NAME", help="preset of the file (default: its default_preset)")
@@ -73,6 +75,7 @@ def register(sub) -> None:
 
 
 def _methods(text: str) -> list[Method]:
+    from offboard.control.outer_loop import Method
     from offboard.errors import UserError
 
     out = []
@@ -116,7 +119,9 @@ def outcome_of(res) -> tuple[str, str]:
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    from offboard import config as config_mod
     from offboard.errors import UserError
+    from offboard.metrics import table2
 
     overrides = config_mod.parse_overrides(args.set)
     for section, table in path_overrides(args).items():  # --path wins over --set
@@ -305,7 +310,7 @@ def format_table(cfg, runs: dict) -> str:
     )
     rows = []
     for name, r in runs.items():
-        label = LABELS[Method(name)]
+        label = LABELS[name]
         if r["bound_violation"]:
             worst = max(range(3), key=lambda i: r["max_abs_position_m"][i] or 0)
             viol = f"{'xyz'[worst]} up to {_len(r['max_abs_position_m'][worst])} m"

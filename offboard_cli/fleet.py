@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from offboard import config as config_mod
+from offboard.config_path import DEFAULT_CONFIG
 from offboard.output_paths import Outputs, check_output_dir, check_output_file
 from offboard_cli.fly import check_before_flying, positive, records_outputs, user_endpoint
 
@@ -145,9 +145,10 @@ def refuse_shared_endpoints(endpoints: list[Endpoint]) -> None:
 
 
 def fleet_configs_of(args: argparse.Namespace, n: int) -> list[Config]:
+    from offboard import config as config_mod
     from offboard.fleet import fleet_configs
 
-    paths = args.config or [str(config_mod.DEFAULT_CONFIG.parent / "fleet.toml")]
+    paths = args.config or [str(DEFAULT_CONFIG.parent / "fleet.toml")]
     return fleet_configs([config_mod.load(p, args.preset) for p in paths], n)
 
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from offboard import config as config_mod
+from offboard.config_path import DEFAULT_CONFIG
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -106,7 +106,7 @@ def user_endpoint(text: str, option: str, check_device: bool = True) -> Endpoint
 def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config",
-        default=str(config_mod.DEFAULT_CONFIG),
+        default=str(DEFAULT_CONFIG),
         metavar="FILE",
         help="TOML file (default: configs/paper.toml)",
     )
@@ -190,6 +190,7 @@ def link_arguments(args: argparse.Namespace):
 
 
 def run_fly(args: argparse.Namespace) -> int:
+    from offboard import config as config_mod
     from offboard.errors import UserError
     from offboard.runner import Pacing, RunnerSettings
 

@@ -10,10 +10,6 @@ import argparse
 from pathlib import Path
 
 from offboard.errors import UserError
-from offboard.identify_log import LogError, read_tlog
-from offboard_cli.identify_common import check_outputs, fit_series, format_fit, inner_loop_toml, write_outputs
-
-__all__ = ["fit_series", "format_fit", "inner_loop_toml", "register", "run_identify", "write_outputs"]
 
 
 def register(sub) -> None:
@@ -50,6 +46,9 @@ def register(sub) -> None:
 
 
 def run_identify(args: argparse.Namespace) -> int:
+    from offboard.identify_log import LogError, read_tlog  # numpy, pymavlink: on demand
+    from offboard_cli.identify_common import check_outputs, fit_series, format_fit, write_outputs
+
     if args.connect is not None:
         from offboard_cli.identify_live import run_live
 

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from offboard import config as config_mod
+from offboard.config_path import DEFAULT_CONFIG
 from sim.vehicle_process import LOOPBACK, SimVehicle
 
 if TYPE_CHECKING:
@@ -118,8 +118,8 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
 
     if args.baseline:
         raise UserError("--vehicles flies our controller with the separation barrier: no --baseline")
-    if args.config == str(config_mod.DEFAULT_CONFIG):
-        args.config = str(config_mod.DEFAULT_CONFIG.parent / "fleet.toml")
+    if args.config == str(DEFAULT_CONFIG):
+        args.config = str(DEFAULT_CONFIG.parent / "fleet.toml")
     cfg_path, args.config = args.config, [args.config]
     configs = fleet_configs_of(args, args.vehicles)
     settings = settings_of(configs, Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME)

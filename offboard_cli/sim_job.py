@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from offboard import config as config_mod
 from offboard.options import add_ranged
 from offboard_cli.fly import (
     add_common,
@@ -97,6 +96,7 @@ def vehicle_gcs_port(args: argparse.Namespace) -> int | None:
 
 
 def run_sim(args: argparse.Namespace) -> int:
+    from offboard import config as config_mod
     from offboard.errors import UserError
     from offboard.flight_log import default_log_dir
     from offboard.link.endpoint import parse_endpoint

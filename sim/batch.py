@@ -18,6 +18,7 @@ from offboard.config import Config
 from offboard.control.outer_loop import Method
 from offboard.record import COLUMNS
 from sim.closed_loop import run
+from sim.engines import ENGINES
 from sim.link_impairment import LinkImpairment
 
 
@@ -79,9 +80,6 @@ def fly_batch_reference(
 
 def _nan_if_none(v: float | None) -> float:
     return float("nan") if v is None else float(v)
-
-
-ENGINES = ("reference", "kernel", "auto")  # auto: the compiled kernel where it can, else the reference
 
 
 def _stderr_line(text: str) -> None:

@@ -224,3 +224,28 @@ def _lengths(kind: type) -> list[tuple[str, int]]:
 def test_no_function_or_class_is_too_long(kind, limit):
     too_long = [f"{where}: {n} lines" for where, n in _lengths(kind) if n > limit]
     assert not too_long, f"longer than {limit} lines:\n" + "\n".join(too_long)
+
+
+HEAVY = ("numpy", "matplotlib", "numba", "pyarrow", "dask", "pymavlink", "mavsdk")
+_HELP_IMPORTS = """
+import contextlib, io, json, sys
+import offboard_cli
+names = [a for a in offboard_cli.build_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict)]
+for command in [None, *names[0].choices]:
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):
+        offboard_cli.main(["--help"] if command is None else [command, "--help"])
+print(json.dumps(sorted({m.split(".")[0] for m in sys.modules})))
+"""
+
+
+def test_the_command_line_helps_without_loading_the_heavy_libraries():
+    """`offboard --help` and every `offboard SUB --help` import none of numpy, matplotlib, numba,
+    pyarrow, dask, pymavlink, mavsdk (issue 19: start-up; a command loads them when it runs)."""
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _HELP_IMPORTS], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    loaded = set(json.loads(out.stdout.splitlines()[-1]))
+    assert "offboard_cli" in loaded and "sim" in loaded  # it did build the parsers
+    assert not loaded & set(HEAVY), f"--help imported {sorted(loaded & set(HEAVY))}"

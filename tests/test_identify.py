@@ -16,7 +16,7 @@ from offboard import config as config_mod
 from offboard import identify as idf
 from offboard.identify_log import LogError, read_tlog
 from offboard_cli import main
-from offboard_cli.identify import fit_series, inner_loop_toml
+from offboard_cli.identify_common import fit_series, inner_loop_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data"

@@ -6,7 +6,6 @@ campaign's table does not depend on where it ran."""
 from __future__ import annotations
 
 import multiprocessing
-import os
 from collections.abc import Callable, Sequence
 
 from sim.campaign.tasks import ChunkResult, ChunkTask, fly_chunk
@@ -17,10 +16,6 @@ OnResult = Callable[[ChunkResult], None]
 
 class ClusterError(RuntimeError):
     """The Dask cluster cannot be used (not installed, unreachable); the message says which."""
-
-
-def default_workers() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def run_in_process(tasks: Sequence[ChunkTask], on_result: OnResult, on_flight=None) -> str:

@@ -18,11 +18,11 @@ from offboard import config as config_mod
 from offboard.config import Config, ConfigError
 from offboard.control.outer_loop import Method
 from sim.campaign.keys import CampaignInputError, Vary, check_link, check_unique, set_value
+from sim.campaign.limits import MAX_TOTAL_FLIGHTS
 from sim.link_impairment import LinkImpairment
 
 MAX_FLIGHTS = 100_000  # per gain set and method
 MAX_CONFIGS = 100_000  # flights x gain sets: every flight's Config is built up front, ~14 kB each
-MAX_TOTAL_FLIGHTS = 300_000  # flights x gain sets x methods
 FLIGHT_STREAM = 0  # SeedSequence spawn_key[0] of the flights' draws
 SWEEP_STREAM = 1  # ... of a random sweep's gain sets
 

@@ -19,7 +19,6 @@ from sim.campaign.plan import CampaignSpec, Flight, build_flights, check_sizes, 
 from sim.campaign.sweep import GainSet, gain_sets
 from sim.campaign.tasks import ChunkResult, ChunkTask
 
-MAX_WORST = 100
 CHUNKS_PER_WORKER = 4  # enough chunks to balance uneven flights (divergences end early), few enough to stay cheap
 
 

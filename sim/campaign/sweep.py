@@ -13,10 +13,9 @@ import numpy as np
 from offboard.config import Config
 from sim.campaign.distributions import grid_values
 from sim.campaign.keys import CampaignInputError, Vary, set_value
+from sim.campaign.limits import MAX_GAIN_SETS, OBJECTIVE_TEXT
 from sim.campaign.plan import SWEEP_STREAM
 from sim.campaign.stats import tails
-
-MAX_GAIN_SETS = 10_000
 
 
 @dataclass(frozen=True)
@@ -70,12 +69,13 @@ def _tail(x: np.ndarray, which: str) -> float:
     return math.inf if v is None else v
 
 
-OBJECTIVES = {
-    "p95_rms": ("the 95th percentile of the RMS position error over the envelope, m", _p95_rms),
-    "p99_rms": ("the 99th percentile of the RMS position error, m", lambda m: _tail(m["rms_m"], "tail99")),
-    "max_rms": ("the largest RMS position error, m", lambda m: _tail(m["rms_m"], "worst")),
-    "p95_sse": ("the 95th percentile of the steady-state error norm, m", lambda m: _tail(m["sse_norm_m"], "tail95")),
+_RANKINGS = {
+    "p95_rms": _p95_rms,
+    "p99_rms": lambda m: _tail(m["rms_m"], "tail99"),
+    "max_rms": lambda m: _tail(m["rms_m"], "worst"),
+    "p95_sse": lambda m: _tail(m["sse_norm_m"], "tail95"),
 }
+OBJECTIVES = {name: (text, _RANKINGS[name]) for name, text in OBJECTIVE_TEXT.items()}  # name -> (what, how)
 
 
 def violations(m: dict) -> int:

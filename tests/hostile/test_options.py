@@ -160,7 +160,7 @@ def test_campaign_options_out_of_range(capsys, tmp_path, extra, words):
 
 def test_the_workers_bound_is_per_core():
     from offboard_cli.campaign import WORKERS_PER_CORE, max_workers
-    from sim.campaign.executor import default_workers
+    from sim.campaign.limits import default_workers
 
     assert max_workers() == WORKERS_PER_CORE * default_workers() >= default_workers()  # the default is allowed
 

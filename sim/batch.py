@@ -9,7 +9,7 @@ impaired, and gets one BatchRecord back, whichever engine flew it.
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,6 +116,48 @@ def fly_batch(
             notice(f"{why}: flying the reference loop (slow; pip install numba for the compiled kernel)")
         return fly_batch_reference(cfgs, method, impairments, progress)
     return _fly_auto(cfgs, method, impairments, progress, notice)
+
+
+BATCH_FLIGHTS = 256  # flights per batch of fly_batches (the kernel's prange chunk): ~0.3 GB of 50 s records
+
+
+def fly_batches(
+    cfgs: Sequence[Config],
+    method: Method,
+    impairments: Sequence[LinkImpairment] | None = None,
+    progress: Progress | None = None,
+    engine: str = "reference",
+    *,
+    batch: int = BATCH_FLIGHTS,
+    notice: Callable[[str], None] | None = _stderr_line,
+) -> Iterator[tuple[int, BatchRecord]]:
+    """fly_batch over consecutive slices of at most `batch` flights, each yielded as it is flown as
+    (the index of its first flight in cfgs, its BatchRecord): a caller that keeps what it needs of
+    each (a campaign: the metrics and its worst flights) holds one slice's records at a time, not
+    all of them. The same flights as fly_batch(cfgs, ...) (each flight is flown on its own);
+    progress counts over all of cfgs, and each notice line is said once. No cfgs: one empty batch."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}: one of {', '.join(ENGINES)}")
+    if impairments is not None and len(impairments) != len(cfgs):
+        raise ValueError(f"{len(impairments)} impairments for {len(cfgs)} configs")
+    if batch < 1:
+        raise ValueError(f"batch {batch}: at least 1 flight")
+    said: set[str] = set()
+
+    def once(text: str) -> None:
+        if notice is not None and text not in said:
+            said.add(text)
+            notice(text)
+
+    for a in range(0, max(len(cfgs), 1), batch):
+        b = min(len(cfgs), a + batch)
+
+        def part(k: int, _: int, a: int = a) -> None:
+            if progress is not None:
+                progress(a + k, len(cfgs))
+
+        imps = None if impairments is None else impairments[a:b]
+        yield a, fly_batch(cfgs[a:b], method, imps, part, engine, notice=once)
 
 
 def _fly_auto(cfgs, method, impairments, progress, notice) -> BatchRecord:

@@ -363,3 +363,31 @@ def test_metrics_against_moving_walls():
     assert lo.shape == (1, batch.values.shape[1], 3)
     m = flight_metrics(batch, lo, hi)
     assert m["bound_violation"][0] and m["wall_distance_x_lower_m"][0] < 0 < m["wall_distance_y_lower_m"][0]
+
+
+def _summary_and_files(result, out):
+    """summary.json without its timing, and every CSV written (the table, the worst flights' records)."""
+    from sim.campaign.outputs import OutputOptions, write_outputs
+
+    write_outputs(result, out, compare_options(), OutputOptions("csv", False, 3), 0.0)
+    doc = json.loads((out / "summary.json").read_text().replace(str(out), "OUT"))  # the records' paths
+    doc.pop("timing")
+    return doc, {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*.csv"))}
+
+
+def test_a_campaign_streamed_in_small_batches_reports_what_one_batch_does(tmp_path):
+    """Issue 19: a chunk flies a batch at a time and keeps only its worst flights' records; chunks
+    of 7 flown 3 at a time give the summary, table and worst records of one chunk of 1,000."""
+    s = spec(n=16, varies=(*VARIES, "plant.force_disturbance_bias_n=scale:0:40"))  # some flights violate
+    small_batches = run_campaign(s, RunOptions(workers=1, chunk_size=7, keep_worst=3, batch=3))
+    one_batch = run_campaign(s, RunOptions(workers=1, chunk_size=1000, keep_worst=3, batch=1000))
+    a, b = small_batches.groups[0], one_batch.groups[0]
+    assert len(a.worst) == 3 + 3 + 2 and len(b.worst) == 3  # chunks of 7, 7, 2 flights each keep their worst
+    order = worst_first(b.metrics, np.arange(16))[:3]
+    assert sorted(b.worst) == sorted(int(j) for j in order)
+    for j in order:
+        np.testing.assert_array_equal(a.worst[int(j)], b.worst[int(j)])
+    doc_a, files_a = _summary_and_files(small_batches, tmp_path / "a")
+    doc_b, files_b = _summary_and_files(one_batch, tmp_path / "b")
+    assert doc_a == doc_b
+    assert files_a == files_b and any(name.startswith("worst") for name in files_a)

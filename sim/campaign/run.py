@@ -12,6 +12,7 @@ import numpy as np
 
 from offboard.config import Config
 from offboard.control.outer_loop import Method
+from sim.batch import BATCH_FLIGHTS
 from sim.campaign import executor
 from sim.campaign.keys import Vary, check_unique
 from sim.campaign.metrics import COLUMNS
@@ -30,6 +31,7 @@ class RunOptions:
     keep_worst: int = 5
     sweeps: tuple[Vary, ...] = ()
     sweep_n: int = 8
+    batch: int = BATCH_FLIGHTS  # flights a task flies at once (sim.batch.fly_batches): its records held at a time
 
 
 @dataclass
@@ -92,6 +94,7 @@ def tasks_of(groups: list[Group], spec: CampaignSpec, opts: RunOptions) -> list[
                     [f.link for f in part],
                     spec.engine,
                     min(opts.keep_worst, len(part)),
+                    opts.batch,
                 )
             )
     return out

@@ -10,7 +10,7 @@ random numbers: the sets differ by their gains, not by their luck).
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from sim.campaign.limits import MAX_TOTAL_FLIGHTS
 from sim.link_impairment import LinkImpairment
 
 MAX_FLIGHTS = 100_000  # per gain set and method
-MAX_CONFIGS = 100_000  # flights x gain sets: every flight's Config is built up front, ~14 kB each
+MAX_CONFIGS = 100_000  # flights x gain sets: every flight's Config is built up front, ~8 kB each (_sharing_tables)
 FLIGHT_STREAM = 0  # SeedSequence spawn_key[0] of the flights' draws
 SWEEP_STREAM = 1  # ... of a random sweep's gain sets
 
@@ -106,5 +106,13 @@ def build_flights(spec: CampaignSpec, gain_set: int, gain_overrides: dict, gain_
         except ConfigError as exc:
             values = ", ".join(f"{v.text}={d!r}" for v, d in zip(spec.varies, drawn))
             raise ConfigError(f"{where}{exc} (drawn: {values})") from None
-        flights.append(Flight(i, gain_set, link_seed, drawn, overrides, imp, cfg))
+        flights.append(Flight(i, gain_set, link_seed, drawn, overrides, imp, _sharing_tables(cfg, base)))
     return flights
+
+
+def _sharing_tables(cfg: Config, base: Config) -> Config:
+    """cfg with each of its raw tables that equals the gain set's (most: a --vary sets a few keys)
+    being that one object, not a copy: the campaign holds every flight's Config, and the raw
+    tables are half of one (~7 of ~15 kB). Nothing changes a Config's tables in place."""
+    shared = {k: base.tables[k] if base.tables.get(k) == v else v for k, v in cfg.tables.items()}
+    return replace(cfg, tables=shared)

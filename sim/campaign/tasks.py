@@ -76,6 +76,7 @@ def fly_chunk(task: ChunkTask, progress: Callable[[int, int], None] | None = Non
         reasons += batch.reasons
         engines.add(batch.engine)
         worst = _worst_so_far(parts, indices[: a + len(batch)], worst, batch, a, task.keep_worst)
+        del batch  # else it lives on while the next batch is flown: two batches' records at once
     metrics = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     engine = engines.pop() if len(engines) == 1 else "mixed"
     return ChunkResult(task.group, indices, metrics, reasons, worst, time.perf_counter() - t0, engine)

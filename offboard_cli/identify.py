@@ -9,12 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from offboard.autopilot_log import is_autopilot_log
 from offboard.errors import UserError
-from offboard.identify_log import LogError, read_autopilot_series, read_tlog
-from offboard_cli.identify_common import check_outputs, fit_series, format_fit, inner_loop_toml, write_outputs
-
-__all__ = ["fit_series", "format_fit", "inner_loop_toml", "register", "run_identify", "write_outputs"]
 
 
 def register(sub) -> None:
@@ -58,6 +53,10 @@ def register(sub) -> None:
 
 
 def run_identify(args: argparse.Namespace) -> int:
+    from offboard.autopilot_log import is_autopilot_log  # numpy, pymavlink, pyulog: on demand
+    from offboard.identify_log import LogError, read_autopilot_series, read_tlog
+    from offboard_cli.identify_common import check_outputs, fit_series, format_fit, write_outputs
+
     if args.connect is not None:
         from offboard_cli.identify_live import run_live
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from offboard.config import Config
 from offboard.control.outer_loop import Method
+from sim.batch import BATCH_FLIGHTS
 from sim.campaign import executor
 from sim.campaign.keys import Vary, check_unique
 from sim.campaign.metrics import COLUMNS
@@ -19,7 +20,6 @@ from sim.campaign.plan import CampaignSpec, Flight, build_flights, check_sizes, 
 from sim.campaign.sweep import GainSet, gain_sets
 from sim.campaign.tasks import ChunkResult, ChunkTask
 
-MAX_WORST = 100
 CHUNKS_PER_WORKER = 4  # enough chunks to balance uneven flights (divergences end early), few enough to stay cheap
 
 
@@ -31,6 +31,7 @@ class RunOptions:
     keep_worst: int = 5
     sweeps: tuple[Vary, ...] = ()
     sweep_n: int = 8
+    batch: int = BATCH_FLIGHTS  # flights a task flies at once (sim.batch.fly_batches): its records held at a time
 
 
 @dataclass
@@ -93,6 +94,7 @@ def tasks_of(groups: list[Group], spec: CampaignSpec, opts: RunOptions) -> list[
                     [f.link for f in part],
                     spec.engine,
                     min(opts.keep_worst, len(part)),
+                    opts.batch,
                 )
             )
     return out

@@ -55,7 +55,7 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     import offboard_cli.analyze
     import offboard_cli.campaign
     import offboard_cli.compare
-    import offboard_cli.identify
+    import offboard.identify_log
     import sim.vehicle
     import sim.vehicle_process
 
@@ -65,7 +65,7 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     mp.setattr(offboard_cli.compare, "_fly", _started)
     mp.setattr(offboard_cli.campaign, "run_campaign", _started)
     mp.setattr(offboard_cli.analyze, "analyze_inputs", _started)
-    mp.setattr(offboard_cli.identify, "read_tlog", _started)
+    mp.setattr(offboard.identify_log, "read_tlog", _started)  # identify imports it when it runs
     mp.setattr(sim.vehicle, "Vehicle", _started)  # offboard vehicle
 
 

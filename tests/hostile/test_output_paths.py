@@ -51,11 +51,11 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     """Where each subcommand's work begins (connecting, starting the simulated vehicle, flying
     in-process, analysing, fitting, serving): raise Started there."""
     import offboard.fleet
+    import offboard.identify_log
     import offboard.link.link
     import offboard_cli.analyze
     import offboard_cli.campaign
     import offboard_cli.compare
-    import offboard.identify_log
     import sim.vehicle
     import sim.vehicle_process
 

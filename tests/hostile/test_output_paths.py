@@ -50,12 +50,14 @@ def _started(*args, **kwargs):
 def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     """Where each subcommand's work begins (connecting, starting the simulated vehicle, flying
     in-process, analysing, fitting, serving): raise Started there."""
+    import offboard.analysis
     import offboard.fleet
     import offboard.identify_log
     import offboard.link.link
     import offboard_cli.analyze
     import offboard_cli.campaign
     import offboard_cli.compare
+    import sim.campaign.run
     import sim.vehicle
     import sim.vehicle_process
 
@@ -63,8 +65,8 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     mp.setattr(offboard.fleet, "FleetBoard", _started)  # fleet, sim --vehicles (after the checks)
     mp.setattr(sim.vehicle_process.SimVehicle, "start", _started)  # sim, sim --vehicles
     mp.setattr(offboard_cli.compare, "_fly", _started)
-    mp.setattr(offboard_cli.campaign, "run_campaign", _started)
-    mp.setattr(offboard_cli.analyze, "analyze_inputs", _started)
+    mp.setattr(sim.campaign.run, "run_campaign", _started)  # the commands import their machinery when they run
+    mp.setattr(offboard.analysis, "analyze_inputs", _started)
     mp.setattr(offboard.identify_log, "read_tlog", _started)  # identify imports it when it runs
     mp.setattr(sim.vehicle, "Vehicle", _started)  # offboard vehicle
 

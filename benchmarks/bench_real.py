@@ -5,7 +5,7 @@ simulator's truth, and the estimate's own error (RMS of estimate - truth), in mm
 Each flight gets a fresh simulator (fresh working dir, default parameters, its own free instance
 number and ports; tests/sitl/autopilots.py, the launcher of the SITL tier) and runs the real CLI
 as a subprocess: `offboard fly --connect ... --config ... --json .../summary.json --quiet`.
-Needs OFFBOARD_SITL_DIR (README, "The real-SITL tier"); run from the repo root:
+Needs OFFBOARD_SITL_DIR (docs/tutorials/sitl.md, "The real-SITL tier"); run from the repo root:
 
     OFFBOARD_SITL_DIR=/path/to/sitl python benchmarks/bench_real.py [--only px4|ardupilot]
         [--cases NAME,...] [--repeat N] [--out DIR] [--list]

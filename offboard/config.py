@@ -174,7 +174,8 @@ def _identify_keys() -> dict[str, Key]:
 
 def _estimate_velocity_keys() -> dict[str, Key]:
     """[vehicle] keys of the velocity estimate's error coupled to the position's (sim/estimate_error.py;
-    PX4 SIH's EKF: README, "A simulated vehicle that predicts real flights"); off by default."""
+    PX4 SIH's EKF: docs/howto/vehicle-prediction.md, "A simulated vehicle that predicts real flights");
+    off by default."""
     return {
         "estimate_velocity_error": _s(
             ["true", "coupled"],

@@ -127,8 +127,8 @@ def add_path_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--path",
         metavar="FILE",
-        help='fly the waypoints of this path file (.csv or .toml; README, "Your own paths") instead of the '
-        'config\'s reference: scenario.trajectory = "path", path.file = FILE',
+        help='fly the waypoints of this path file (.csv or .toml; docs/howto/paths.md, "Your own paths") instead '
+        'of the config\'s reference: scenario.trajectory = "path", path.file = FILE',
     )
 
 

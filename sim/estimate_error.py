@@ -1,7 +1,7 @@
 """The estimator's error, for a simulated vehicle that imitates a real one's estimate (pure, seeded).
 
 A real autopilot reports an estimate, not the truth. Two effects dominate the recorded SITL flights
-(see the README, "A simulated vehicle that predicts real flights"):
+(see docs/howto/vehicle-prediction.md, "A simulated vehicle that predicts real flights"):
 
 - PX4 SIH: its GNSS adds white noise (0.2 m horizontally, 0.5 m vertically) and the EKF, which
   takes its height from GNSS, passes it on low-pass filtered: the estimate wanders from the truth

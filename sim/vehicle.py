@@ -181,7 +181,7 @@ def with_velocity_bias(state: PlantState, bias_enu_m_s: Vec3) -> PlantState:
     """The estimate with its velocity off by a constant: ArduPilot SITL's EKF reports a velocity
     that differs from the truth (and from the derivative of its own position) by ~(11, -16) mm/s
     over the recorded figure-eight; a controller that damps on it holds the position off by about
-    -bias / k1 (README, "A simulated vehicle that predicts real flights")."""
+    -bias / k1 (docs/howto/vehicle-prediction.md, "A simulated vehicle that predicts real flights")."""
     if bias_enu_m_s == ZERO3:
         return state
     v, b = state.vel_enu_m_s, bias_enu_m_s

@@ -140,7 +140,8 @@ def test_the_velocity_error_is_not_a_misaligned_truth(recorded):
 
 def test_the_preset_carries_the_pooled_fit(recorded):
     """k pooled over both flights, one horizontal and one vertical, rounded to 0.01 /s, as the
-    figure-eight-predicted preset carries it (README, "A simulated vehicle that predicts real flights")."""
+    figure-eight-predicted preset carries it (docs/howto/vehicle-prediction.md, "A simulated vehicle
+    that predicts real flights")."""
     fit = fit_coupling(recorded, ((0, 1), (2,)))
     v = config_mod.load(PX4, preset="figure-eight-predicted").tables["vehicle"]
     assert v["estimate_velocity_error"] == "coupled"

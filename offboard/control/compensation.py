@@ -266,7 +266,7 @@ class VelocityConsistency:
     position's error. ArduPilot SITL's EKF3: a constant +11, -16 mm/s (a law that damps on it holds
     the position off by -bias / k1). PX4 SIH's EKF2: e_v = de_p/dt + k e_p with k ~ 1.2 /s (its
     position is pulled towards GNSS at that rate): a velocity 0.1 to 0.8 m/s off that moves with the
-    position's wander, and the recorded flight's 347 mm came from damping on it (README, "A
+    position's wander, and the recorded flight's 347 mm came from damping on it (docs/howto/vehicle-prediction.md, "A
     simulated vehicle that predicts real flights"). Either way v - dp/dt is the part to remove; the
     position's derivative is noisy from sample to sample, so it is low-passed over T, and what the
     autopilot's velocity says faster than that passes unchanged (a real change of velocity is in

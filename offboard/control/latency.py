@@ -5,7 +5,7 @@ Why. The law (`position`) is the paper's: it takes the state of the instant it c
 link it gets a sample a seconds old (the vehicle's timestamp against its clock now: the telemetry's
 latency, our own cycle's phase, a lost or late datagram), and its command reaches the vehicle tau_s
 later (the setpoint's own delay). The plain law treats that state as the present one: at 100 Hz
-two periods of age still hold issue 10's envelope, five lose 78 % of its flights (README, "The
+two periods of age still hold issue 10's envelope, five lose 78 % of its flights (docs/results/envelope.md, "The
 envelope"), and the in-process loop, which takes the reference now, tracks it v_d (a + tau_s)
 behind. Here the law is given the state predicted for the instant its command starts to act, s =
 t + tau_s (t: now, on the vehicle's clock), from the sample of t - a, and the reference at s. The

@@ -174,7 +174,7 @@ def test_with_the_aware_law_a_link_that_swaps_telemetry_costs_no_more_than_a_cle
     flights leave 2 s of it, and the clean link alone then spreads by +-13 % from run to run), the
     latency-aware law: every second ODOMETRY datagram arriving after the next costs the RMS error
     at most 10 % over the clean link's (measured +1 and +6 %); the plain law on the same swapping
-    link pays the figure of a link that loses those samples (README "What it survives")."""
+    link pays the figure of a link that loses those samples (docs/howto/robustness.md, "What it survives")."""
     aware = {"latency": {"aware": True, "worst_age_s": 0.1}}
     clean = fly("pass", aware, 25.0)
     late = fly("swap", aware, 25.0)

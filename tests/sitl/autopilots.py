@@ -4,7 +4,7 @@ and process group.
 
 The builds are found through OFFBOARD_SITL_DIR, a folder that holds
 `PX4-Autopilot/build/px4_sitl_default/bin/px4` and/or `ardupilot/build/sitl/bin/arducopter`
-(README, "The real-SITL tier"). Nothing of PX4 or ArduPilot is in this repository.
+(docs/tutorials/sitl.md, "The real-SITL tier"). Nothing of PX4 or ArduPilot is in this repository.
 
 Instance N of PX4 (`px4 -i N`, MAV_SYS_ID N + 1) binds UDP 18570+N (its GCS link), 14580+N (its
 offboard link, sending to 127.0.0.1:14540+N) and holds the machine-wide lock /tmp/px4_lock-N.
@@ -35,7 +35,7 @@ AP_BIN = Path("ardupilot/build/sitl/bin/arducopter")
 AP_DEFAULTS = Path("ardupilot/Tools/autotest/default_params/copter.parm")
 HOW_TO_BUILD = (
     "build PX4 SITL (SIH) and ArduCopter SITL from source and set OFFBOARD_SITL_DIR to the folder "
-    "that holds PX4-Autopilot/ and ardupilot/ (README, 'The real-SITL tier')"
+    "that holds PX4-Autopilot/ and ardupilot/ (docs/tutorials/sitl.md, 'The real-SITL tier')"
 )
 KINDS = ("px4", "ardupilot")
 NAMES = {"px4": "PX4 SITL", "ardupilot": "ArduCopter SITL"}

@@ -1,4 +1,4 @@
-"""Fixtures of the real-SITL tier (`pytest -m sitl`; README, "The real-SITL tier").
+"""Fixtures of the real-SITL tier (`pytest -m sitl`; docs/tutorials/sitl.md, "The real-SITL tier").
 
 `sitl.start(kind)` starts a fresh PX4 / ArduCopter SITL for this test (skipped, with how to build,
 when OFFBOARD_SITL_DIR does not hold that build); every instance, runner and second link the test

@@ -66,8 +66,16 @@ def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.Argument
 
 
 def _help(parser: argparse.ArgumentParser) -> str:
-    os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal; fixed so the page is reproducible
-    return parser.format_help().rstrip()
+    """The parser's --help at a fixed width (argparse wraps to the terminal), so the page is reproducible."""
+    before = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100"
+    try:
+        return parser.format_help().rstrip()
+    finally:
+        if before is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = before
 
 
 def cli_page() -> str:

@@ -2,6 +2,8 @@ site_name: offboard
 site_description: An adaptive, position-constrained quadrotor controller over MAVLink
 docs_dir: docs
 strict: true
+exclude_docs: |
+  gen_reference.py
 theme:
   name: material
   features:

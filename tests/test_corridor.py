@@ -88,9 +88,13 @@ def test_partials_match_finite_differences_in_x_l_u_and_t(axis):
     assert only_l.partial_t(x) == pytest.approx(dxi_dl, rel=1e-5)
     assert only_u.partial_t(x) == pytest.approx(dxi_du, rel=1e-5)
     # in t: P at fixed x, dH/dt and dP/dt along x(t) = x + v t with the walls moving
-    dt = 100.0 * h / (1.0 + abs(b.lower_rate) + abs(b.upper_rate) + abs(v))
     # the scale of each term (1/d^2, 1/d^3 at the nearer wall): the differences' rounding is relative to it
     near = min(x - b.lower, b.upper - x)
+    # the step: 0.2 % of the time the nearer wall takes to move by the distance to it (the terms
+    # change on that scale, so Richardson's O(dt^4) truncation is ~1e-11 relative); a step tied to
+    # `h` instead was so short that rounding in P (~1e3 near a wall) swamped a rate of ~0.5
+    # (a 0.1 m box closing at 1.8 m/s, found by hypothesis: 3e-4 off at dt = 2e-6, 8e-6 at 1e-4)
+    dt = 0.002 * near / (1.0 + abs(b.lower_rate) + abs(b.upper_rate) + abs(v))
     p_fd = d_dt(lambda s: walls_after(b, s).xi(x), dt)
     assert b.partial_t(x) == pytest.approx(p_fd, rel=1e-5, abs=1e-9 / near**2)
     h_fd = d_dt(lambda s: walls_after(b, s).h(x + v * s), dt)

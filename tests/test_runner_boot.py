@@ -65,14 +65,16 @@ def test_the_runner_waits_for_a_booting_vehicle_and_anchors_at_arming(personalit
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_vehicle_that_never_gets_ready_ends_refused_with_its_reason(tmp_path, personality):
-    path = write_config(tmp_path / "c.toml", CONFIGS[personality], runner={"ready_timeout_s": 1.5})
+    # 4 s of wall time (the vehicle boots for 60 s): room for its first PreArm STATUSTEXT on a
+    # loaded machine (1.5 s missed it there)
+    path = write_config(tmp_path / "c.toml", CONFIGS[personality], runner={"ready_timeout_s": 4.0})
     cfg = config.load(path, PLAIN[personality])
     with SimVehicle(
         personality, path, PLAIN[personality], spawn="ground", lockstep=True, extra_args=["--boot", "60"]
     ) as v:
         result = fly(cfg, v.connect)
     assert result.outcome is Outcome.REFUSED and result.exit_code == 4
-    assert result.reason.startswith("vehicle not ready to arm within 1.5 s: ")
+    assert result.reason.startswith("vehicle not ready to arm within 4 s: ")
     assert REASON[personality] in result.reason
     assert not any(x == "sent ARM" for x in texts(result)) and not result.rows
 

@@ -179,6 +179,8 @@ def check_case(capsys, root: Path, option: str, kind: str, name: str, control: s
     log = root / "log"
     names, argv_of = cases(str(log))[option]
     refusal = EXPECT[kind][0 if names == "file" else 1]
+    if option.endswith("--signing-state") and kind == "regular file":
+        refusal = "is not a timestamp"  # an existing state file is read first: "old" is none
     path = hostile(kind, root, name, control)
     with pytest.MonkeyPatch.context() as mp:
         _patch_sentinels(mp)

@@ -21,12 +21,12 @@ import sys
 import sim.cli
 from offboard import __version__
 from offboard.errors import run_guarded
-from offboard_cli import analyze, campaign, compare, fleet, fly, identify, sim_job
+from offboard_cli import analyze, campaign, compare, fleet, fly, identify, report, sim_job
 
 # in the order --help lists them: the loopback main job, flying an autopilot, the in-process
-# study, its campaigns, a flight analysed from its files, identifying an autopilot's inner loop,
+# study, its campaigns, a flight analysed from its files, its report page, identifying an autopilot's inner loop,
 # several vehicles, serving the simulated vehicle
-SUBCOMMANDS = (sim_job, fly, compare, campaign, analyze, identify, fleet, sim.cli)
+SUBCOMMANDS = (sim_job, fly, compare, campaign, analyze, report, identify, fleet, sim.cli)
 
 
 def _printable_names() -> None:

@@ -226,7 +226,7 @@ def test_no_function_or_class_is_too_long(kind, limit):
     assert not too_long, f"longer than {limit} lines:\n" + "\n".join(too_long)
 
 
-HEAVY = ("numpy", "matplotlib", "numba", "pyarrow", "dask", "pymavlink", "mavsdk")
+HEAVY = ("numpy", "matplotlib", "numba", "pyarrow", "dask", "pymavlink", "mavsdk", "bokeh")
 _HELP_IMPORTS = """
 import contextlib, io, json, sys
 import offboard_cli

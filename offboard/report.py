@@ -1,0 +1,468 @@
+"""`offboard report`: one self-contained report.html of a run directory, read in a browser.
+
+A flight's directory (flight.csv, with summary.json and a tlog when the runner wrote them): Table 2
+(summary.json's metrics, and `offboard.analysis`'s RMS figures recomputed from the files), the
+events and the failsafe as a timeline (on the runner's wall clock since its start: the clock of
+summary.json's `events`), and linked interactive plots on the scenario's time t (s) of each axis
+(scenario ENU m) against its reference, the bounds (from the run's config, when it still loads) and
+the simulator's ground truth when recorded, the errors, the attitude, the thrust and the telemetry
+ages. A campaign's directory (`offboard campaign --out`: summary.json with `groups`, the flights
+table): Table 2 over the envelope, the distributions of the per-flight metrics, the failures per bin
+of the drawn values and the worst flights.
+
+BokehJS is embedded inline (`bokeh.resources.INLINE`): the page needs no network.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offboard.errors import UserError
+from offboard.output_paths import shown, write_atomic
+
+REPORT = "report.html"
+COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#7f7f7f")
+CSS = (
+    "body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;margin:.5em 0}"
+    "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}th{background:#f3f3f3}"
+    "td.l,th.l{text-align:left}.bad{color:#b00;font-weight:bold}"
+)
+
+
+def kind_of(run_dir: Path) -> str:
+    """'flight' or 'campaign'; a UserError (one line, exit 2) for anything else."""
+    if not run_dir.is_dir():
+        raise UserError(
+            f"{shown(run_dir)}: not a directory (a run directory: --log-dir of fly / sim, --out of campaign)"
+        )
+    summary = _summary(run_dir)
+    if summary is not None and isinstance(summary.get("groups"), list):
+        return "campaign"
+    if (run_dir / "flight.csv").is_file():
+        return "flight"
+    raise UserError(f"{shown(run_dir)}: not a run directory (no flight.csv, no campaign summary.json)")
+
+
+def _summary(run_dir: Path) -> dict | None:
+    path = run_dir / "summary.json"
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{shown(path)}: not a readable summary ({exc})") from None
+    return doc if isinstance(doc, dict) else None
+
+
+def write_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    """Build the report of a run directory and write it atomically; returns its path."""
+    run_dir = Path(run_dir)
+    kind = kind_of(run_dir)
+    page = campaign_page(run_dir) if kind == "campaign" else flight_page(run_dir)
+    return write_atomic(Path(out) if out else run_dir / REPORT, page)
+
+
+# ---------------------------------------------------------------- HTML pieces
+
+
+def _esc(v: Any) -> str:
+    return html.escape(str(v))
+
+
+def _table(head: list[str], rows: list[list[Any]], left: int = 1) -> str:
+    def cell(tag: str, i: int, v: Any) -> str:
+        return f"<{tag}{' class=l' if i < left else ''}>{_esc(v)}</{tag}>"
+
+    out = ["<table><tr>" + "".join(cell("th", i, h) for i, h in enumerate(head)) + "</tr>"]
+    out += ["<tr>" + "".join(cell("td", i, v) for i, v in enumerate(r)) + "</tr>" for r in rows]
+    return "".join(out) + "</table>"
+
+
+def _mm(v: Any, digits: int = 3) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{1e3 * v:.{digits}f}"
+
+
+def _num(v: Any, digits: int = 3) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
+
+
+def _page(title: str, items: list) -> str:
+    """The page: `items` are HTML strings and bokeh models, in order, in one column."""
+    from bokeh.embed import file_html
+    from bokeh.layouts import column
+    from bokeh.models import Div  # type: ignore[attr-defined]
+    from bokeh.resources import INLINE
+
+    models = [Div(text=f"<style>{CSS}</style>" + x) if isinstance(x, str) else x for x in items]
+    return file_html(column(*models, sizing_mode="stretch_width"), resources=INLINE, title=title)
+
+
+# ---------------------------------------------------------------- a flight
+
+
+def read_columns(path: Path) -> dict[str, np.ndarray]:
+    """flight.csv as {column: float array}, its complete rows (a file cut mid-line: up to there)."""
+    try:
+        text = path.read_bytes().split(b"\0", 1)[0].decode("utf-8", "replace")
+    except OSError as exc:
+        raise UserError(f"{shown(path)}: cannot read it: {exc.strerror or exc}") from None
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    reader = csv.reader(text.splitlines())
+    header = next(reader, [])
+    if "t" not in header or "x" not in header:
+        raise UserError(f"{shown(path)}: not a flight record (no column t or x)")
+    rows = []
+    for fields in reader:
+        if len(fields) == len(header):
+            try:
+                rows.append([float(v) for v in fields])
+            except ValueError:
+                continue
+    arr = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: arr[:, i] for i, name in enumerate(header)}
+
+
+def _has(cols: dict[str, np.ndarray], *names: str) -> bool:
+    return all(n in cols and np.isfinite(cols[n]).any() for n in names)
+
+
+def _walls(summary: dict | None, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The run's bounds (lower, upper) per row, from its config when it still loads; else None."""
+    if not summary or not summary.get("config"):
+        return None
+    try:
+        from offboard import config
+        from offboard.metrics import walls_of
+
+        cfg = config.load(summary["config"], summary.get("preset"))
+        lower, upper = walls_of(t, cfg.bounds, cfg.corridor)
+        return np.broadcast_to(lower, (t.size, 3)), np.broadcast_to(upper, (t.size, 3))
+    except Exception:  # a moved or edited config: the plots go without the bounds
+        return None
+
+
+def _figure(title: str, y_label: str, x_range=None):
+    from bokeh.plotting import figure
+
+    kw = {"x_range": x_range} if x_range is not None else {}
+    fig = figure(
+        title=title,
+        height=260,
+        sizing_mode="stretch_width",
+        x_axis_label="t [s] (scenario)",
+        y_axis_label=y_label,
+        tools="pan,box_zoom,wheel_zoom,reset,save,hover",
+        active_scroll="wheel_zoom",
+        **kw,
+    )
+    return fig
+
+
+def _lines(fig, t: np.ndarray, series: list[tuple[str, np.ndarray, str]]) -> None:
+    for i, (label, y, dash) in enumerate(series):
+        ok = np.isfinite(y) & np.isfinite(t)
+        if ok.any():
+            fig.line(t[ok], y[ok], legend_label=label, color=COLOURS[i % len(COLOURS)], line_dash=dash, line_width=1.5)
+    if fig.legend:
+        fig.legend.click_policy = "hide"
+        fig.legend.location = "top_left"
+
+
+def flight_plots(cols: dict[str, np.ndarray], summary: dict | None) -> list:
+    """The linked time plots of one flight: each axis with its reference, bounds and truth, the
+    errors, the attitude, the thrust and the telemetry ages (each when its columns hold values)."""
+    t = cols["t"]
+    walls = _walls(summary, t)
+    figs: list = []
+    for i, axis in enumerate("xyz"):
+        fig = _figure(f"{axis} against its reference", f"{axis} [m] (scenario ENU)", figs[0].x_range if figs else None)
+        series = [(axis, cols[axis], "solid"), (f"{axis}_d (reference)", cols.get(f"{axis}_d", t * np.nan), "dashed")]
+        if _has(cols, f"{axis}_true"):
+            series.append((f"{axis}_true (ground truth)", cols[f"{axis}_true"], "dotted"))
+        if walls is not None:
+            series += [("lower bound", walls[0][:, i], "dotdash"), ("upper bound", walls[1][:, i], "dotdash")]
+        _lines(fig, t, series)
+        figs.append(fig)
+    shared = figs[0].x_range
+    err = [(f"e_{a}", cols[a] - cols[f"{a}_d"], "solid") for a in "xyz" if _has(cols, a, f"{a}_d")]
+    if err:
+        norm = np.sqrt(sum(e[1] ** 2 for e in err))
+        fig = _figure("position error p - p_ref (vs the estimate)", "[m]", shared)
+        _lines(fig, t, [*err, ("|e|", norm, "solid")])
+        figs.append(fig)
+    if _has(cols, "x_true", "x_d"):
+        fig = _figure("true tracking error p_true - p_ref (ground truth)", "[m]", shared)
+        _lines(fig, t, [(f"e_{a} true", cols[f"{a}_true"] - cols[f"{a}_d"], "solid") for a in "xyz"])
+        figs.append(fig)
+    groups = [
+        ("attitude (ZYX Euler, body FLU in ENU)", "[rad]", ("roll", "pitch", "psi", "psi_d")),
+        ("thrust U1", "[N]", ("U1",)),
+        ("normalized thrust sent, hover thrust learnt", "[0..1]", ("thrust_norm", "hover_thrust_hat")),
+        ("telemetry age", "[s]", ("age_position_s", "age_attitude_s", "age_s")),
+        ("compute time per cycle", "[s]", ("compute_s",)),
+    ]
+    for title, unit, names in groups:
+        present = [n for n in names if _has(cols, n)]
+        if present:
+            fig = _figure(title, unit, shared)
+            _lines(fig, t, [(n, cols[n], "dashed" if n.endswith("_d") else "solid") for n in present])
+            figs.append(fig)
+    return figs
+
+
+def timeline(summary: dict):
+    """The events (and the failsafe's instants) on the runner's wall clock since its start."""
+    from bokeh.models import ColumnDataSource, FactorRange, HoverTool
+    from bokeh.plotting import figure
+
+    events = [e for e in summary.get("events") or [] if isinstance(e, dict) and "t_s" in e]
+    fs = summary.get("failsafe") or {}
+    for key in ("last_good_s", "detected_s", "action_s"):
+        if isinstance(fs.get(key), (int, float)):
+            events.append({"t_s": fs[key], "kind": "FAILSAFE", "text": f"{fs.get('fault')}: {key}: {fs.get('detail')}"})
+    if not events:
+        return None
+    kinds = list(dict.fromkeys(str(e["kind"]) for e in events))
+    src = ColumnDataSource(
+        {
+            "t": [float(e["t_s"]) for e in events],
+            "kind": [str(e["kind"]) for e in events],
+            "text": [str(e["text"]) for e in events],
+            "colour": [COLOURS[kinds.index(str(e["kind"])) % len(COLOURS)] for e in events],
+        }
+    )
+    fig = figure(
+        title="events and failsafes (runner's wall clock since its start)",
+        y_range=FactorRange(factors=kinds[::-1]),
+        height=max(160, 28 * len(kinds) + 80),
+        sizing_mode="stretch_width",
+        x_axis_label="t [s] (runner)",
+        tools="pan,box_zoom,wheel_zoom,reset,save",
+    )
+    fig.scatter("t", "kind", source=src, size=10, color="colour", marker="diamond")
+    fig.add_tools(HoverTool(tooltips=[("t", "@t{0.000} s"), ("kind", "@kind"), ("", "@text")]))
+    return fig
+
+
+def table2_html(summary: dict | None, analysed: dict | str) -> str:
+    out = ["<h2>Table 2</h2>"]
+    m = (summary or {}).get("metrics")
+    if m:
+        vec = lambda k: ", ".join(_mm(v) for v in (m.get(k) or [None] * 3))  # noqa: E731
+        rows = [
+            ["max steady-state error x, y, z [mm]", vec("steady_state_error_m")],
+            ["max |x|, |y|, |z| [mm]", vec("max_abs_position_m")],
+            ["RMS position error t >= 10 s [mm]", _mm(m.get("rms_position_error_m"))],
+            ["steady-state yaw error [mrad]", _mm(m.get("steady_state_yaw_error_rad"))],
+            ["settling time [s]", _num(m.get("settling_time_s"))],
+            ["bound violation", "yes" if m.get("bound_violation") else "no"],
+        ]
+        out.append(_table(["metric (summary.json)", "flight"], rows))
+    elif summary is not None:
+        out.append("<p>no scenario flown: no Table 2 metrics in summary.json</p>")
+    if isinstance(analysed, str):
+        out.append(f"<p>recomputed from the files: {_esc(analysed)}</p>")
+    else:
+        rows = [["vs the estimate", "rms_vs_estimate"]]
+        if "truth_source" in analysed:
+            rows += [["vs the ground truth", "rms_vs_truth"], ["the estimate's own error", "estimate_error_rms"]]
+        body = [[label, _mm(analysed[k + "_m"]), *(_mm(v) for v in analysed[k + "_axes_m"])] for label, k in rows]
+        truth = analysed.get("truth_source", "none recorded")
+        out.append(
+            f"<p>recomputed from the files (offboard analyze): {analysed['rows']} rows at t >= 10 s; "
+            f"truth: {_esc(truth)}</p>"
+        )
+        out.append(_table(["RMS over t >= 10 s [mm]", "|e|", "x", "y", "z"], body))
+    return "".join(out)
+
+
+def _header(run_dir: Path, summary: dict | None) -> str:
+    out = [f"<h1>Flight report: {_esc(run_dir.resolve().name)}</h1>"]
+    if summary is None:
+        return out[0] + "<p>no summary.json (a recorded flight without the runner's summary)</p>"
+    keys = ("command", "config", "preset", "autopilot", "pacing", "baseline", "rate_hz", "duration_s", "exit_code")
+    out.append(_table(["", *keys], [["run", *(summary.get(k, "-") for k in keys)]]))
+    outcome = summary.get("outcome")
+    cls = "" if outcome == "completed" else " class=bad"
+    out.append(f"<p{cls}>outcome: {_esc(outcome)}: {_esc(summary.get('reason') or '')}</p>")
+    fs = summary.get("failsafe")
+    if fs:
+        out.append("<h2>Failsafe</h2>" + _table(list(fs), [list(fs.values())], left=len(fs)))
+    return "".join(out)
+
+
+def flight_page(run_dir: Path) -> str:
+    from offboard.analysis import AnalysisError, analyze_inputs
+
+    summary = _summary(run_dir)
+    cols = read_columns(run_dir / "flight.csv")
+    try:
+        analysed: dict | str = analyze_inputs(run_dir)
+    except AnalysisError as exc:
+        analysed = str(exc)
+    items: list = [_header(run_dir, summary) + table2_html(summary, analysed)]
+    line = timeline(summary) if summary else None
+    if line is not None:
+        items.append(line)
+        events = [[_num(e.get("t_s")), e.get("kind"), e.get("text")] for e in summary.get("events") or []]  # type: ignore[union-attr]
+        items.append(
+            "<details><summary>events as text</summary>" + _table(["t [s]", "kind", "text"], events, 0) + "</details>"
+        )
+    if cols["t"].size:
+        items.append(
+            f"<h2>The flight</h2><p>{cols['t'].size} cycles; the plots share the time axis (zoom one, all follow)</p>"
+        )
+        items += flight_plots(cols, summary)
+    else:
+        items.append("<p>flight.csv holds no rows</p>")
+    return _page(f"offboard report: {run_dir.name}", items)
+
+
+# ---------------------------------------------------------------- a campaign
+
+DISTRIBUTIONS = (
+    ("rms_m", "RMS position error t >= 10 s", 1e3, "mm"),
+    ("settling_time_s", "settling time", 1.0, "s"),
+    ("sse_norm_m", "|steady-state error|", 1e3, "mm"),
+    ("max_tilt_deg", "max tilt", 1.0, "deg"),
+    ("bound_violation_m", "bound violation depth", 1e3, "mm"),
+)
+
+
+def read_flights_table(run_dir: Path) -> dict[str, list] | None:
+    """The campaign's per-flight table (flights.parquet with pyarrow, or flights.csv); None if absent."""
+    parquet, text = run_dir / "flights.parquet", run_dir / "flights.csv"
+    try:
+        if parquet.is_file():
+            import pyarrow.parquet as pq
+
+            return pq.read_table(parquet).to_pydict()
+        if text.is_file():
+            with open(text, newline="") as fh:
+                rows = list(csv.DictReader(fh))
+            return {k: [r[k] for r in rows] for k in (rows[0] if rows else {})}
+    except Exception:  # an unreadable table: the page goes without the distributions
+        return None
+    return None
+
+
+def _floats(values: list) -> np.ndarray:
+    out = []
+    for v in values:
+        try:
+            out.append(float(v))
+        except (TypeError, ValueError):
+            out.append(math.nan)
+    return np.array(out, dtype=float)
+
+
+def distributions(table: dict[str, list]) -> list:
+    from bokeh.plotting import figure
+
+    groups = [f"{m} set {g}" for m, g in zip(table.get("method", []), table.get("gain_set", []))]
+    labels = list(dict.fromkeys(groups))
+    figs = []
+    for key, title, scale, unit in DISTRIBUTIONS:
+        if key not in table:
+            continue
+        values = _floats(table[key]) * scale
+        finite = values[np.isfinite(values)]
+        if finite.size == 0:
+            continue
+        edges = np.histogram_bin_edges(finite, bins=min(30, max(5, finite.size // 4)))
+        fig = figure(title=f"{title} [{unit}]", height=240, width=440, x_axis_label=unit, y_axis_label="flights",
+                     tools="pan,box_zoom,wheel_zoom,reset,save,hover")  # fmt: skip
+        for i, label in enumerate(labels):
+            mine = values[[g == label for g in groups]]
+            counts, _ = np.histogram(mine[np.isfinite(mine)], bins=edges)
+            fig.quad(top=counts, bottom=0, left=edges[:-1], right=edges[1:], fill_alpha=0.45,
+                     color=COLOURS[i % len(COLOURS)], legend_label=label)  # fmt: skip
+        fig.legend.label_text_font_size = "8pt"
+        figs.append(fig)
+    return figs
+
+
+def _ci_text(d: dict, k: float, digits: int = 2) -> str:
+    if not d or d.get("mean") is None:
+        return "-"
+    lo, hi = d["ci95"]
+    return f"{k * d['mean']:.{digits}f} [{k * lo:.{digits}f}, {k * hi:.{digits}f}]"
+
+
+def campaign_tables(doc: dict) -> str:
+    out = ["<h2>Table 2 over the envelope</h2><p>mean [95 % CI] over the flights that did not diverge</p>"]
+    rows = []
+    for g in doc["groups"]:
+        t, c = g.get("table2") or {}, g.get("counts") or {}
+        bv = t.get("bound_violation") or {}
+        viol = f"{bv.get('events')}/{bv.get('n')}" + (
+            f" [{100 * bv['ci95'][0]:.1f}, {100 * bv['ci95'][1]:.1f}] %" if bv.get("ci95") else ""
+        )
+        sse = ", ".join(_ci_text(t.get(f"abs_sse_{a}_m") or {}, 1e3) for a in "xyz")
+        settling, rms = _ci_text(t.get("settling_time_s") or {}, 1.0), _ci_text(t.get("rms_m") or {}, 1e3)
+        label = f"{g['method']} set {g['gain_set']}"
+        rows.append([label, g.get("flights"), viol, c.get("divergences"), c.get("failsafes"), sse, settling, rms])
+    head = [
+        "method",
+        "flights",
+        "bound violations [95 % CI]",
+        "divergences",
+        "failsafes",
+        "|sse| x, y, z mm",
+        "settling s",
+        "RMS mm",
+    ]
+    out.append(_table(head, rows))
+    out.append("<h2>Failures per bin of the drawn values</h2>")
+    any_bins = False
+    for g in doc["groups"]:
+        for p in g.get("failures_by_parameter") or []:
+            any_bins = True
+            e = p["edges"]
+            bins = [[f"{e[i]:.6g} .. {e[i + 1]:.6g}", n, f, f"{100 * r:.1f} %"]
+                    for i, (n, f, r) in enumerate(zip(p["flights"], p["failed"], p["rate"]))]  # fmt: skip
+            out.append(
+                f"<p>{_esc(g['method'])} set {g['gain_set']}: {_esc(p['parameter'])} "
+                f"(spread {p.get('spread', 0):.3g})</p>"
+            )
+            out.append(_table(["bin", "flights", "failed", "rate"], bins))
+    if not any_bins:
+        out.append("<p>no drawn values (no --vary)</p>")
+    out.append("<h2>The worst flights</h2>")
+    worst = [[f"{g['method']} set {g['gain_set']}", w.get("flight"), w.get("category"), w.get("reason") or "",
+              _mm(w.get("rms_m")), w.get("record") or "-", w.get("command") or ""]
+             for g in doc["groups"] for w in g.get("worst") or []]  # fmt: skip
+    out.append(
+        _table(["method", "flight", "category", "reason", "RMS mm", "record", "re-fly it"], worst, 7)
+        if worst
+        else "<p>none kept</p>"
+    )
+    return "".join(out)
+
+
+def campaign_page(run_dir: Path) -> str:
+    from bokeh.layouts import row
+
+    doc = _summary(run_dir) or {}
+    keys = ("config", "preset", "seed", "flights_per_set", "methods", "vary", "engine", "ran_on")
+    head = f"<h1>Campaign report: {_esc(run_dir.resolve().name)}</h1>" + _table(
+        list(keys),
+        [[", ".join(map(str, v)) if isinstance(v, list) else v for v in (doc.get(k, "-") for k in keys)]],
+        len(keys),
+    )
+    items: list = [head + campaign_tables(doc), "<h2>Distributions of the per-flight metrics</h2>"]
+    table = read_flights_table(run_dir)
+    figs = distributions(table) if table else []
+    if figs:
+        items += [row(*figs[i : i + 3]) for i in range(0, len(figs), 3)]
+    else:
+        items.append("<p>no flights table (flights.parquet / flights.csv) in the directory</p>")
+    return _page(f"offboard report: {run_dir.name}", items)

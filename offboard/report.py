@@ -299,11 +299,38 @@ def _header(run_dir: Path, summary: dict | None) -> str:
     return "".join(out)
 
 
+def truth_from_tlog(run_dir: Path, cols: dict[str, np.ndarray]) -> str | None:
+    """A record without the truth columns (a native flight, a trimmed one): the simulator's truth
+    from its tlog (second-link.tlog, else flight.tlog), put on the record's scenario rows the way
+    `offboard analyze` does, as x_true, y_true, z_true; returns the tlog's name, or None."""
+    from offboard.analysis import AnalysisError, align_truth, read_flight_csv, read_link
+    from offboard.metrics import RMS_FROM_S
+
+    for path in (run_dir / "second-link.tlog", run_dir / "flight.tlog"):
+        if not path.is_file():
+            continue
+        try:
+            link = read_link(path)
+            if link.truth_type is None:
+                continue
+            table = read_flight_csv(run_dir / "flight.csv")
+            truth = align_truth(table, link, RMS_FROM_S).truth_enu_m
+        except AnalysisError:
+            return None
+        for i, axis in enumerate("xyz"):
+            cols[f"{axis}_true"] = np.interp(cols["t"], table.t_s, truth[:, i], left=np.nan, right=np.nan)
+        return path.name
+    return None
+
+
 def flight_page(run_dir: Path) -> str:
     from offboard.analysis import AnalysisError, analyze_inputs
 
     summary = _summary(run_dir)
     cols = read_columns(run_dir / "flight.csv")
+    truth_tlog = None
+    if not _has(cols, "x_true") and cols["t"].size:
+        truth_tlog = truth_from_tlog(run_dir, cols)
     try:
         analysed: dict | str = analyze_inputs(run_dir)
     except AnalysisError as exc:
@@ -317,8 +344,10 @@ def flight_page(run_dir: Path) -> str:
             "<details><summary>events as text</summary>" + _table(["t [s]", "kind", "text"], events, 0) + "</details>"
         )
     if cols["t"].size:
+        also = f"; the ground truth from {truth_tlog}, aligned as offboard analyze does" if truth_tlog else ""
         items.append(
-            f"<h2>The flight</h2><p>{cols['t'].size} cycles; the plots share the time axis (zoom one, all follow)</p>"
+            f"<h2>The flight</h2><p>{cols['t'].size} cycles; the plots share the time axis (zoom one, all follow)"
+            f"{also}</p>"
         )
         items += flight_plots(cols, summary)
     else:

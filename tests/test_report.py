@@ -126,6 +126,7 @@ def test_the_flight_page_holds_table_2_the_events_and_a_plot_per_signal(built):
     # a real SITL flight's trimmed record: no attitude columns, the truth from its second link
     sitl = built["px4-sih"].read_text(encoding="utf-8")
     assert "HIL_STATE_QUATERNION in second-link.tlog" in sitl and "attitude (ZYX" not in sitl
+    assert "the ground truth from second-link.tlog" in sitl and "true tracking error" in sitl  # plotted too
 
 
 def test_the_campaign_page_holds_table_2_the_bins_and_the_worst_flights(built):

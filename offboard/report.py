@@ -61,11 +61,15 @@ def _summary(run_dir: Path) -> dict | None:
     return doc if isinstance(doc, dict) else None
 
 
-def write_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
-    """Build the report of a run directory and write it atomically; returns its path."""
+def write_report(run_dir: str | Path, out: str | Path | None = None, cfg: Any = None, tlogs: bool = True) -> Path:
+    """Build the report of a run directory and write it atomically; returns its path. `cfg`: the
+    flight's Config when the caller has it (fly, sim: the bounds as flown, overrides included);
+    else the bounds come from loading summary.json's config and preset. `tlogs` False (the page
+    written at the end of a flight): the tlogs are not read (their parsing is most of the cost); the
+    truth figures are then summary.json's, from flight.csv's truth columns."""
     run_dir = Path(run_dir)
     kind = kind_of(run_dir)
-    page = campaign_page(run_dir) if kind == "campaign" else flight_page(run_dir)
+    page = campaign_page(run_dir) if kind == "campaign" else flight_page(run_dir, cfg, tlogs)
     return write_atomic(Path(out) if out else run_dir / REPORT, page)
 
 
@@ -134,15 +138,16 @@ def _has(cols: dict[str, np.ndarray], *names: str) -> bool:
     return all(n in cols and np.isfinite(cols[n]).any() for n in names)
 
 
-def _walls(summary: dict | None, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The run's bounds (lower, upper) per row, from its config when it still loads; else None."""
-    if not summary or not summary.get("config"):
+def _walls(summary: dict | None, t: np.ndarray, cfg: Any = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The run's bounds (lower, upper) per row: `cfg`'s, else its config's when it still loads; else None."""
+    if cfg is None and (not summary or not summary.get("config")):
         return None
     try:
         from offboard import config
         from offboard.metrics import walls_of
 
-        cfg = config.load(summary["config"], summary.get("preset"))
+        if cfg is None:
+            cfg = config.load(summary["config"], summary.get("preset"))  # type: ignore[index,union-attr]
         lower, upper = walls_of(t, cfg.bounds, cfg.corridor)
         return np.broadcast_to(lower, (t.size, 3)), np.broadcast_to(upper, (t.size, 3))
     except Exception:  # a moved or edited config: the plots go without the bounds
@@ -176,11 +181,11 @@ def _lines(fig, t: np.ndarray, series: list[tuple[str, np.ndarray, str]]) -> Non
         fig.legend.location = "top_left"
 
 
-def flight_plots(cols: dict[str, np.ndarray], summary: dict | None) -> list:
+def flight_plots(cols: dict[str, np.ndarray], summary: dict | None, cfg: Any = None) -> list:
     """The linked time plots of one flight: each axis with its reference, bounds and truth, the
     errors, the attitude, the thrust and the telemetry ages (each when its columns hold values)."""
     t = cols["t"]
-    walls = _walls(summary, t)
+    walls = _walls(summary, t, cfg)
     figs: list = []
     for i, axis in enumerate("xyz"):
         fig = _figure(f"{axis} against its reference", f"{axis} [m] (scenario ENU)", figs[0].x_range if figs else None)
@@ -323,18 +328,35 @@ def truth_from_tlog(run_dir: Path, cols: dict[str, np.ndarray]) -> str | None:
     return None
 
 
-def flight_page(run_dir: Path) -> str:
-    from offboard.analysis import AnalysisError, analyze_inputs
+def figures_of(run_dir: Path, summary: dict | None, tlogs: bool) -> dict | str:
+    """`offboard analyze`'s figures (the truth from the tlogs); without `tlogs`, those of flight.csv
+    alone with summary.json's truth figures (from flight.csv's truth columns). An AnalysisError's
+    text when the files hold none (no scenario rows)."""
+    from offboard.analysis import AnalysisError, analyze, analyze_inputs, read_flight_csv
 
+    try:
+        if tlogs:
+            return analyze_inputs(run_dir)
+        out = analyze(read_flight_csv(run_dir / "flight.csv"), None)
+    except AnalysisError as exc:
+        return str(exc)
+    truth = (summary or {}).get("truth")
+    if truth:
+        out["truth_source"] = f"x_true, y_true, z_true in flight.csv, on {truth['truth_rows']} rows"
+        out.update({k: truth[k] for k in TRUTH_KEYS})
+    return out
+
+
+TRUTH_KEYS = ("rms_vs_truth_m", "rms_vs_truth_axes_m", "estimate_error_rms_m", "estimate_error_rms_axes_m")
+
+
+def flight_page(run_dir: Path, cfg: Any = None, tlogs: bool = True) -> str:
     summary = _summary(run_dir)
     cols = read_columns(run_dir / "flight.csv")
     truth_tlog = None
-    if not _has(cols, "x_true") and cols["t"].size:
+    if tlogs and not _has(cols, "x_true") and cols["t"].size:
         truth_tlog = truth_from_tlog(run_dir, cols)
-    try:
-        analysed: dict | str = analyze_inputs(run_dir)
-    except AnalysisError as exc:
-        analysed = str(exc)
+    analysed = figures_of(run_dir, summary, tlogs)
     items: list = [_header(run_dir, summary) + table2_html(summary, analysed)]
     line = timeline(summary) if summary else None
     if line is not None:
@@ -349,7 +371,7 @@ def flight_page(run_dir: Path) -> str:
             f"<h2>The flight</h2><p>{cols['t'].size} cycles; the plots share the time axis (zoom one, all follow)"
             f"{also}</p>"
         )
-        items += flight_plots(cols, summary)
+        items += flight_plots(cols, summary, cfg)
     else:
         items.append("<p>flight.csv holds no rows</p>")
     return _page(f"offboard report: {run_dir.name}", items)

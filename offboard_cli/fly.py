@@ -116,6 +116,12 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="also write the JSON summary here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument(
+        "--no-report",
+        dest="report_page",
+        action="store_false",
+        help="do not write report.html into the log directory (offboard report makes it later)",
+    )
+    p.add_argument(
         "--baseline",
         choices=["position"],
         help="fly the same reference with the autopilot's own position controller "
@@ -216,6 +222,7 @@ def run_fly(args: argparse.Namespace) -> int:
         cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet, gcs=gcs
     )
     report(result, summary, log_dir, settings)
+    report_page(summary, log_dir, cfg, "fly", args.report_page)
     if result.exit_code != 0:
         raise UserError(result.reason, result.exit_code)
     records_incomplete(result, summary)
@@ -346,6 +353,25 @@ def check_before_flying(log_dir: Path, json_path: str | None, endpoint: Endpoint
         raise UserError(f"--connect: {problem}")
     check_output_file(json_path, "--json")
     check_output_dir(log_dir, "--log-dir", create=True)
+
+
+def report_page(summary: dict | None, log_dir: Path | None, cfg: Config, command: str, enabled: bool = True) -> None:
+    """report.html in the log directory (`offboard report`), its path on stdout. It never changes
+    the flight's outcome: a page that cannot be made (a full disk, bokeh missing) is one line on
+    stderr, and the flight's exit code stays."""
+    if not enabled or summary is None or log_dir is None or not (log_dir / "flight.csv").is_file():
+        return
+    from offboard.output_paths import os_reason, shown
+
+    try:
+        from offboard.report import write_report
+
+        path = write_report(log_dir, cfg=cfg, tlogs=False)  # cheap: flight.csv and summary.json only
+    except Exception as exc:  # whatever it is, the flight's records are written and stay
+        reason = os_reason(exc) if isinstance(exc, OSError) else str(exc) or type(exc).__name__
+        print(f"offboard {command}: {shown(log_dir / 'report.html')} not written: {reason}", file=sys.stderr)
+        return
+    print(f"report: {path}")
 
 
 def report(

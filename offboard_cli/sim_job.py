@@ -27,6 +27,7 @@ from offboard_cli.fly import (
     path_overrides,
     records_incomplete,
     report,
+    report_page,
 )
 from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
 
@@ -170,6 +171,7 @@ def run_sim(args: argparse.Namespace) -> int:
         if vehicle.ready_line and code not in (0, None, -15):  # (a refusal to start is reported above)
             print(f"offboard sim: the vehicle exited with code {code} (see {vehicle.log_path})", file=sys.stderr)
     report(result, summary, log_dir, settings, reference.get("in_process"))
+    report_page(summary, log_dir, cfg, "sim", args.report_page)
     if result.exit_code != 0:
         raise UserError(result.reason, result.exit_code)
     records_incomplete(result, summary)

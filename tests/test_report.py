@@ -161,3 +161,33 @@ def test_a_directory_that_is_not_a_run_is_refused_in_one_line(tmp_path):
     (tmp_path / "flight.csv").write_text("a,b\n1,2\n")
     res = offboard("report", str(tmp_path))
     assert res.returncode == 2 and "not a flight record" in res.stderr and res.stderr.count("\n") == 1
+
+
+def test_the_page_at_the_end_of_a_flight_never_fails_it(tmp_path, capsys):
+    """fly / sim write report.html into --log-dir from flight.csv and summary.json alone (no tlog
+    read); one that cannot be made is one line on stderr and returns normally (the exit code stays)."""
+    import shutil
+
+    from offboard import config
+    from offboard_cli.fly import report_page
+
+    run = tmp_path / "run"
+    shutil.copytree(RUNS["loopback"], run)
+    cfg = config.load(ROOT / "configs" / "paper.toml", "best")
+    summary = json.loads((run / "summary.json").read_text())
+    report_page(summary, run, cfg, "sim")
+    out = capsys.readouterr()
+    assert out.out.strip() == f"report: {run / 'report.html'}" and out.err == ""
+    page = (run / "report.html").read_text(encoding="utf-8")
+    assert "x_true, y_true, z_true in flight.csv" in page and "lower bound" in page
+    (run / "report.html").unlink()
+    (run / "report.html").mkdir()  # the page cannot be written there (as a full disk)
+    report_page(summary, run, cfg, "sim")
+    out = capsys.readouterr()
+    assert (
+        out.out == ""
+        and out.err.count("\n") == 1
+        and out.err.startswith(f"offboard sim: {run / 'report.html'} not written")
+    )
+    report_page(summary, run, cfg, "sim", enabled=False)  # --no-report
+    assert capsys.readouterr().err == "" and (run / "report.html").is_dir()

@@ -329,19 +329,17 @@ def truth_from_tlog(run_dir: Path, cols: dict[str, np.ndarray]) -> str | None:
 
 
 def figures_of(run_dir: Path, summary: dict | None, tlogs: bool) -> dict | str:
-    """`offboard analyze`'s figures (the truth from the tlogs); without `tlogs`, those of flight.csv
-    alone with summary.json's truth figures (from flight.csv's truth columns). An AnalysisError's
-    text when the files hold none (no scenario rows)."""
+    """`offboard analyze`'s figures (the truth from the tlogs); without `tlogs`, or with no tlog
+    holding the truth, summary.json's truth figures (from flight.csv's truth columns). An
+    AnalysisError's text when the files hold none (no scenario rows)."""
     from offboard.analysis import AnalysisError, analyze, analyze_inputs, read_flight_csv
 
     try:
-        if tlogs:
-            return analyze_inputs(run_dir)
-        out = analyze(read_flight_csv(run_dir / "flight.csv"), None)
+        out = analyze_inputs(run_dir) if tlogs else analyze(read_flight_csv(run_dir / "flight.csv"), None)
     except AnalysisError as exc:
         return str(exc)
     truth = (summary or {}).get("truth")
-    if truth:
+    if truth and "truth_source" not in out:  # no tlog with the truth: flight.csv's truth columns
         out["truth_source"] = f"x_true, y_true, z_true in flight.csv, on {truth['truth_rows']} rows"
         out.update({k: truth[k] for k in TRUTH_KEYS})
     return out

@@ -117,6 +117,8 @@ def test_the_flight_page_holds_table_2_the_events_and_a_plot_per_signal(built):
     summary = json.loads((RUNS["loopback"] / "summary.json").read_text())
     rms_mm = f"{1e3 * summary['metrics']['rms_position_error_m']:.3f}"
     assert rms_mm in page  # Table 2 from summary.json
+    truth_mm = f"{1e3 * summary['truth']['rms_vs_truth_m']:.3f}"  # no tlog: flight.csv's truth columns
+    assert "truth: x_true, y_true, z_true in flight.csv" in page and truth_mm in page
     for title in ("x against its reference", "z against its reference", "attitude", "thrust U1", "telemetry age",
                   "true tracking error", "events and failsafes"):  # fmt: skip
         assert title in page, title

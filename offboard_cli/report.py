@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from offboard.output_paths import Outputs
+from offboard.output_paths import Outputs, check_output_file
 
 
 def register(sub) -> None:
@@ -30,9 +30,10 @@ def run_report(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run_dir)
     kind_of(run_dir)  # one line, exit 2, before building anything
-    out = Path(args.out) if args.out else run_dir / REPORT
+    inputs = [run_dir / name for name in ("flight.csv", "summary.json", "second-link.tlog", "flight.tlog")]
+    out = check_output_file(args.out or run_dir / REPORT, "--out", inputs)
     outputs = Outputs()
-    written = outputs.attempt("--out", out, write_report, run_dir, out)
+    written = outputs.attempt("--out", out, write_report, run_dir, out)  # type: ignore[arg-type]
     outputs.check()
     print(f"report: {written}")
     return 0

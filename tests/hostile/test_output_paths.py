@@ -54,6 +54,7 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     import offboard.fleet
     import offboard.identify_log
     import offboard.link.link
+    import offboard.report
     import offboard_cli.analyze
     import offboard_cli.campaign
     import offboard_cli.compare
@@ -67,6 +68,7 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     mp.setattr(offboard_cli.compare, "_fly", _started)
     mp.setattr(sim.campaign.run, "run_campaign", _started)  # the commands import their machinery when they run
     mp.setattr(offboard.analysis, "analyze_inputs", _started)
+    mp.setattr(offboard.report, "write_report", _started)
     mp.setattr(offboard.identify_log, "read_tlog", _started)  # identify imports it when it runs
     mp.setattr(sim.vehicle, "Vehicle", _started)  # offboard vehicle
 
@@ -89,6 +91,7 @@ def cases(log: str) -> dict[str, tuple[str, object]]:
         "compare --plots": ("dir", lambda p: ["compare", "--methods", "pd", "--plots", p]),
         "campaign --out": ("dir", lambda p: ["campaign", str(PAPER), "-n", "1", "--workers", "1", "--out", p]),
         "analyze --json": ("file", lambda p: ["analyze", str(FIXTURE), "--json", p]),
+        "report --out": ("file", lambda p: ["report", str(FIXTURE), "--out", p]),
         "identify --out": ("file", lambda p: ["identify", "--from-tlog", str(AP_TLOG), "--out", p]),
         "identify --plot": ("dir", lambda p: ["identify", "--from-tlog", str(AP_TLOG), "--plot", p]),
         "identify --connect --out": (
@@ -313,6 +316,18 @@ def test_analyze_json_on_a_full_disk(capsys, tmp_path):
     ]
     assert "vs the ground truth" in out
     assert not out_json.exists()
+    no_temporary_files(tmp_path)
+
+
+def test_report_on_a_full_disk(capsys, tmp_path):
+    page = tmp_path / "deep" / "report.html"
+    with pytest.MonkeyPatch.context() as mp:
+        full_disk_for(mp, page)
+        code = offboard_cli.main(["report", str(FIXTURE), "--out", str(page)])
+    out, err = capsys.readouterr()
+    assert code == WRITE_FAILED and out == "" and "Traceback" not in err
+    assert err.strip().splitlines() == [f"offboard report: not written: --out {page}: no space left on device"]
+    assert not page.exists()
     no_temporary_files(tmp_path)
 
 

@@ -28,6 +28,7 @@ from offboard.errors import UserError
 from offboard.output_paths import shown, write_atomic
 
 REPORT = "report.html"
+MAX_PLOTTED_ROWS = 20_000  # 200 s at 100 Hz; a longer flight's plots are decimated (the page stays ~10 MB)
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#7f7f7f")
 CSS = (
     "body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;margin:.5em 0}"
@@ -365,11 +366,14 @@ def flight_page(run_dir: Path, cfg: Any = None, tlogs: bool = True) -> str:
         )
     if cols["t"].size:
         also = f"; the ground truth from {truth_tlog}, aligned as offboard analyze does" if truth_tlog else ""
+        stride = -(-cols["t"].size // MAX_PLOTTED_ROWS)  # a long flight: every stride-th row is drawn
+        if stride > 1:
+            also += f"; every {stride}th row drawn (at most {MAX_PLOTTED_ROWS} a plot; the figures use them all)"
         items.append(
             f"<h2>The flight</h2><p>{cols['t'].size} cycles; the plots share the time axis (zoom one, all follow)"
             f"{also}</p>"
         )
-        items += flight_plots(cols, summary, cfg)
+        items += flight_plots({k: v[::stride] for k, v in cols.items()}, summary, cfg)
     else:
         items.append("<p>flight.csv holds no rows</p>")
     return _page(f"offboard report: {run_dir.name}", items)

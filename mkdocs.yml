@@ -32,6 +32,7 @@ nav:
       - What it survives: howto/robustness.md
       - The autopilot's controller as baseline: howto/baseline.md
       - Analyze a flight: howto/analyze.md
+      - Reports in the browser: report.md
       - Identify an inner loop: howto/identify.md
       - A simulated vehicle that predicts real flights: howto/vehicle-prediction.md
       - Compensate for the autopilot: howto/compensation.md

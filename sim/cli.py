@@ -286,7 +286,7 @@ def _clock_arguments(p) -> None:
 def _signing_state(text: str | None, key: bytes | None):
     """The --signing-state path, checked now so that a bad file is one line, not a traceback."""
     from offboard.errors import UserError
-    from offboard.output_paths import check_output_file
+    from offboard.output_paths import check_output_file, shown
     from sim.signing_state import load_timestamp
 
     if text is None:
@@ -298,7 +298,7 @@ def _signing_state(text: str | None, key: bytes | None):
     try:
         load_timestamp(path)
     except ValueError as exc:
-        raise UserError(f"--signing-state: {exc}") from None
+        raise UserError(f"--signing-state {shown(path)}: {exc}") from None
     return path
 
 

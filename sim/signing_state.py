@@ -30,15 +30,15 @@ def wall_clock_timestamp(now_s: float | None = None) -> int:
 
 def load_timestamp(path: Path) -> int:
     """The stored timestamp; 0 when the file does not exist yet. ValueError for a file that is not
-    one non-negative integer (the caller turns it into a one-line error)."""
+    one non-negative integer (the caller turns it into a one-line error naming the file)."""
     try:
         text = path.read_text(encoding="ascii").strip()
     except FileNotFoundError:
         return 0
     except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"cannot read the signing state {path}: {exc}") from None
+        raise ValueError(f"cannot read it: {exc}") from None
     if not text.isdigit() or len(text) > 20:
-        raise ValueError(f"the signing state {path} is not a timestamp (one non-negative integer)")
+        raise ValueError("is not a signing timestamp (one non-negative integer)")
     return int(text)
 
 

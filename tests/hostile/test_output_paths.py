@@ -24,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from runner_support import PAPER, ROOT
 
@@ -183,7 +183,7 @@ def check_case(capsys, root: Path, option: str, kind: str, name: str, control: s
     names, argv_of = cases(str(log))[option]
     refusal = EXPECT[kind][0 if names == "file" else 1]
     if option.endswith("--signing-state") and kind == "regular file":
-        refusal = "is not a timestamp"  # an existing state file is read first: "old" is none
+        refusal = "is not a signing timestamp"  # an existing state file is read first: "old" is none
     path = hostile(kind, root, name, control)
     with pytest.MonkeyPatch.context() as mp:
         _patch_sentinels(mp)
@@ -209,6 +209,7 @@ names = st.text(
 
 @settings(max_examples=90, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.sampled_from(OPTIONS), st.sampled_from(KINDS), names, st.sampled_from(CONTROL))
+@example(option="vehicle --signing-state", kind="regular file", name="0", control="\n")  # found once in CI's run
 def test_hostile_output_paths(capsys, tmp_path_factory, option, kind, name, control):
     """Any output option, any hostile kind, any leaf name: refused up front (exit 2, one line
     naming the option and the path, nothing started) or accepted (the work starts)."""

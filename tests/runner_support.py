@@ -15,6 +15,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+import offboard_cli
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.toml"
 LOOPBACK = "127.0.0.1"
@@ -254,3 +256,16 @@ class HookProxy:
                 else:
                     for out in self.from_runner(data):
                         self.inject_to_vehicle(out)
+
+
+def run_cli(capsys, *args) -> tuple[int, str]:
+    """offboard_cli.main(args) in-process: (exit code, the last line of stderr); no traceback."""
+    try:
+        code = offboard_cli.main(list(args))
+    except SystemExit as exc:  # argparse
+        code = int(exc.code or 0)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert lines, "no message"
+    return code, lines[-1]

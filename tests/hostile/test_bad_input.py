@@ -20,28 +20,14 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from runner_support import PAPER, ROOT, dump_toml
+from runner_support import PAPER, ROOT, dump_toml, run_cli
 
-import offboard_cli
 from offboard import config
 from offboard.config import RANGES, SCHEMA, ConfigError
 from offboard.control.outer_loop import Method
 
 pytestmark = pytest.mark.timeout(60)
 UNREACHABLE = "udpin:127.0.0.1:9"  # never reached: every case here is refused before connecting
-
-
-def run_cli(capsys, *args) -> tuple[int, str]:
-    """offboard_cli.main(args) in-process: (exit code, the last line of stderr); no traceback."""
-    try:
-        code = offboard_cli.main(list(args))
-    except SystemExit as exc:  # argparse
-        code = int(exc.code or 0)
-    err = capsys.readouterr().err
-    assert "Traceback" not in err, err
-    lines = err.strip().splitlines()
-    assert lines, "no message"
-    return code, lines[-1]
 
 
 def base_config(path: Path, **sections) -> Path:

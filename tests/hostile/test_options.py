@@ -9,24 +9,12 @@ import errno
 import json
 
 import pytest
+from runner_support import run_cli
 
 import offboard_cli
 
 pytestmark = pytest.mark.timeout(60)
 SHORT = ("--engine", "reference", "--set", "scenario.duration_s=0.5")
-
-
-def run_cli(capsys, *args) -> tuple[int, str]:
-    """offboard_cli.main(args) in-process: (exit code, the last line of stderr); no traceback."""
-    try:
-        code = offboard_cli.main(list(args))
-    except SystemExit as exc:  # argparse
-        code = int(exc.code or 0)
-    err = capsys.readouterr().err
-    assert "Traceback" not in err, err
-    lines = err.strip().splitlines()
-    assert lines, "no message"
-    return code, lines[-1]
 
 
 # ---- offboard compare: a row that does not hide how the flight ended; --link in its ranges -----

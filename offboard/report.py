@@ -33,7 +33,8 @@ COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#1
 CSS = (
     "body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;margin:.5em 0}"
     "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}th{background:#f3f3f3}"
-    "td.l,th.l{text-align:left}.bad{color:#b00;font-weight:bold}"
+    "td.l,th.l{text-align:left}.bad{color:#b00;font-weight:bold}.plot{margin:.6em 0}"
+    "a{color:#1f5fa8}h2{margin-top:1.4em;border-bottom:1px solid #ddd}h3{margin-top:1.2em}"
 )
 
 
@@ -99,14 +100,26 @@ def _num(v: Any, digits: int = 3) -> str:
 
 
 def _page(title: str, items: list) -> str:
-    """The page: `items` are HTML strings and bokeh models, in order, in one column."""
-    from bokeh.embed import file_html
-    from bokeh.layouts import column
-    from bokeh.models import Div  # type: ignore[attr-defined]
+    """The page: `items` are HTML strings (already escaped) and bokeh models, in order, in one
+    column. The HTML is the page's own (its headings and anchors are in the DOM, so a worst flight
+    or a vehicle is linkable as #its-id); the models are embedded in one bokeh document (their
+    linked ranges stay linked), BokehJS inline."""
+    from bokeh.embed import components
     from bokeh.resources import INLINE
 
-    models = [Div(text=f"<style>{CSS}</style>" + x) if isinstance(x, str) else x for x in items]
-    return file_html(column(*models, sizing_mode="stretch_width"), resources=INLINE, title=title)
+    models = [x for x in items if not isinstance(x, str)]
+    script, divs = components(models) if models else ("", ())
+    body, k = [], 0
+    for x in items:
+        if isinstance(x, str):
+            body.append(x)
+        else:
+            body.append(f"<div class=plot>{divs[k]}</div>")
+            k += 1
+    return (
+        f"<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8><title>{_esc(title)}</title>"
+        f"<style>{CSS}</style>{INLINE.render()}</head><body>\n" + "\n".join(body) + f"\n{script}</body></html>\n"
+    )
 
 
 # ---------------------------------------------------------------- a flight
@@ -167,19 +180,43 @@ def _figure(title: str, y_label: str, x_range=None):
         y_axis_label=y_label,
         tools="pan,box_zoom,wheel_zoom,reset,save,hover",
         active_scroll="wheel_zoom",
+        min_border_left=70,  # the same for every plot: their time axes line up
         **kw,
     )
     return fig
 
 
 def _lines(fig, t: np.ndarray, series: list[tuple[str, np.ndarray, str]]) -> None:
+    """Each (label, y, dash) as a line against t; the legend above the plot, in a row (it covers
+    no trace), an entry clicked hides its line."""
+    items = []
     for i, (label, y, dash) in enumerate(series):
         ok = np.isfinite(y) & np.isfinite(t)
         if ok.any():
-            fig.line(t[ok], y[ok], legend_label=label, color=COLOURS[i % len(COLOURS)], line_dash=dash, line_width=1.5)
-    if fig.legend:
-        fig.legend.click_policy = "hide"
-        fig.legend.location = "top_left"
+            r = fig.line(t[ok], y[ok], color=COLOURS[i % len(COLOURS)], line_dash=dash, line_width=1.5)
+            items.append((label, r))
+    legend_above(fig, items)
+
+
+def legend_above(fig, items: list[tuple[str, Any]]) -> None:
+    """A click-to-hide legend of (label, renderer) placed above the plot area, in a row: outside
+    the data (a legend inside the plot covered the first seconds of the traces)."""
+    from bokeh.models import Legend, LegendItem  # type: ignore[attr-defined]
+
+    if not items:
+        return
+    legend = Legend(
+        items=[LegendItem(label=label, renderers=[r]) for label, r in items],
+        orientation="horizontal",
+        click_policy="hide",
+        location="top_left",
+        label_text_font_size="8pt",
+        padding=2,
+        spacing=12,
+        margin=2,
+        border_line_alpha=0.0,
+    )
+    fig.add_layout(legend, "above")
 
 
 def flight_plots(cols: dict[str, np.ndarray], summary: dict | None, cfg: Any = None) -> list:
@@ -433,12 +470,14 @@ def distributions(table: dict[str, list]) -> list:
         edges = np.histogram_bin_edges(finite, bins=min(30, max(5, finite.size // 4)))
         fig = figure(title=f"{title} [{unit}]", height=240, width=440, x_axis_label=unit, y_axis_label="flights",
                      tools="pan,box_zoom,wheel_zoom,reset,save,hover")  # fmt: skip
+        items = []
         for i, label in enumerate(labels):
             mine = values[[g == label for g in groups]]
             counts, _ = np.histogram(mine[np.isfinite(mine)], bins=edges)
-            fig.quad(top=counts, bottom=0, left=edges[:-1], right=edges[1:], fill_alpha=0.45,
-                     color=COLOURS[i % len(COLOURS)], legend_label=label)  # fmt: skip
-        fig.legend.label_text_font_size = "8pt"
+            r = fig.quad(top=counts, bottom=0, left=edges[:-1], right=edges[1:], fill_alpha=0.45,
+                         color=COLOURS[i % len(COLOURS)])  # fmt: skip
+            items.append((label, r))
+        legend_above(fig, items)
         figs.append(fig)
     return figs
 
@@ -480,7 +519,7 @@ def campaign_tables(doc: dict) -> str:
         for p in g.get("failures_by_parameter") or []:
             any_bins = True
             e = p["edges"]
-            bins = [[f"{e[i]:.6g} .. {e[i + 1]:.6g}", n, f, f"{100 * r:.1f} %"]
+            bins = [[f"{e[i]:.6g} .. {e[i + 1]:.6g}", n, f, "-" if r is None else f"{100 * r:.1f} %"]
                     for i, (n, f, r) in enumerate(zip(p["flights"], p["failed"], p["rate"]))]  # fmt: skip
             out.append(
                 f"<p>{_esc(g['method'])} set {g['gain_set']}: {_esc(p['parameter'])} "

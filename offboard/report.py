@@ -6,9 +6,9 @@ events and the failsafe as a timeline (on the runner's wall clock since its star
 summary.json's `events`), and linked interactive plots on the scenario's time t (s) of each axis
 (scenario ENU m) against its reference, the bounds (from the run's config, when it still loads) and
 the simulator's ground truth when recorded, the errors, the attitude, the thrust and the telemetry
-ages. A campaign's directory (`offboard campaign --out`: summary.json with `groups`, the flights
-table): Table 2 over the envelope, the distributions of the per-flight metrics, the failures per bin
-of the drawn values and the worst flights.
+ages. A campaign's directory (`offboard campaign --out`): offboard/report_campaign.py. A fleet's
+directory (`offboard fleet` / `sim --vehicles N --log-dir`: fleet.json, vehicle-<i>/):
+offboard/report_fleet.py.
 
 BokehJS is embedded inline (`bokeh.resources.INLINE`): the page needs no network.
 """
@@ -34,26 +34,30 @@ CSS = (
     "body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;margin:.5em 0}"
     "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}th{background:#f3f3f3}"
     "td.l,th.l{text-align:left}.bad{color:#b00;font-weight:bold}.plot{margin:.6em 0}"
+    ".cards{display:flex;flex-wrap:wrap;gap:0 2em}.card p{margin:.6em 0 0}"
     "a{color:#1f5fa8}h2{margin-top:1.4em;border-bottom:1px solid #ddd}h3{margin-top:1.2em}"
 )
 
 
 def kind_of(run_dir: Path) -> str:
-    """'flight' or 'campaign'; a UserError (one line, exit 2) for anything else."""
+    """'flight', 'campaign' or 'fleet'; a UserError (one line, exit 2) for anything else."""
     if not run_dir.is_dir():
         raise UserError(
-            f"{shown(run_dir)}: not a directory (a run directory: --log-dir of fly / sim, --out of campaign)"
+            f"{shown(run_dir)}: not a directory (a run directory: --log-dir of fly / sim / fleet, --out of campaign)"
         )
     summary = _summary(run_dir)
     if summary is not None and isinstance(summary.get("groups"), list):
         return "campaign"
+    fleet = _summary(run_dir, "fleet.json")
+    if fleet is not None and isinstance(fleet.get("vehicles"), list):
+        return "fleet"
     if (run_dir / "flight.csv").is_file():
         return "flight"
-    raise UserError(f"{shown(run_dir)}: not a run directory (no flight.csv, no campaign summary.json)")
+    raise UserError(f"{shown(run_dir)}: not a run directory (no flight.csv, no campaign summary.json, no fleet.json)")
 
 
-def _summary(run_dir: Path) -> dict | None:
-    path = run_dir / "summary.json"
+def _summary(run_dir: Path, name: str = "summary.json") -> dict | None:
+    path = run_dir / name
     if not path.is_file():
         return None
     try:
@@ -64,14 +68,24 @@ def _summary(run_dir: Path) -> dict | None:
 
 
 def write_report(run_dir: str | Path, out: str | Path | None = None, cfg: Any = None, tlogs: bool = True) -> Path:
-    """Build the report of a run directory and write it atomically; returns its path. `cfg`: the
-    flight's Config when the caller has it (fly, sim: the bounds as flown, overrides included);
-    else the bounds come from loading summary.json's config and preset. `tlogs` False (the page
+    """Build the report of a run directory and write it atomically; returns its path. `cfg`: what
+    flew, when the caller has it (the bounds as flown, overrides included): a flight's Config (fly,
+    sim), a fleet's list of the vehicles' Configs, a campaign's {worst record's name: Config}; else
+    the bounds come from loading the summaries' config and preset. `tlogs` False (the page
     written at the end of a flight): the tlogs are not read (their parsing is most of the cost); the
     truth figures are then summary.json's, from flight.csv's truth columns."""
     run_dir = Path(run_dir)
     kind = kind_of(run_dir)
-    page = campaign_page(run_dir) if kind == "campaign" else flight_page(run_dir, cfg, tlogs)
+    if kind == "campaign":
+        from offboard.report_campaign import campaign_page
+
+        page = campaign_page(run_dir, cfg)
+    elif kind == "fleet":
+        from offboard.report_fleet import fleet_page
+
+        page = fleet_page(run_dir, cfg, tlogs)
+    else:
+        page = flight_page(run_dir, cfg, tlogs)
     return write_atomic(Path(out) if out else run_dir / REPORT, page)
 
 
@@ -219,14 +233,16 @@ def legend_above(fig, items: list[tuple[str, Any]]) -> None:
     fig.add_layout(legend, "above")
 
 
-def flight_plots(cols: dict[str, np.ndarray], summary: dict | None, cfg: Any = None) -> list:
+def flight_plots(cols: dict[str, np.ndarray], summary: dict | None, cfg: Any = None, x_range=None) -> list:
     """The linked time plots of one flight: each axis with its reference, bounds and truth, the
-    errors, the attitude, the thrust and the telemetry ages (each when its columns hold values)."""
+    errors, the attitude, the thrust and the telemetry ages (each when its columns hold values).
+    `x_range`: a time range to share (a fleet's vehicles: zoom one, all follow)."""
     t = cols["t"]
     walls = _walls(summary, t, cfg)
     figs: list = []
     for i, axis in enumerate("xyz"):
-        fig = _figure(f"{axis} against its reference", f"{axis} [m] (scenario ENU)", figs[0].x_range if figs else None)
+        shared_x = figs[0].x_range if figs else x_range
+        fig = _figure(f"{axis} against its reference", f"{axis} [m] (scenario ENU)", shared_x)
         series = [(axis, cols[axis], "solid"), (f"{axis}_d (reference)", cols.get(f"{axis}_d", t * np.nan), "dashed")]
         if _has(cols, f"{axis}_true"):
             series.append((f"{axis}_true (ground truth)", cols[f"{axis}_true"], "dotted"))
@@ -327,8 +343,8 @@ def table2_html(summary: dict | None, analysed: dict | str) -> str:
     return "".join(out)
 
 
-def _header(run_dir: Path, summary: dict | None) -> str:
-    out = [f"<h1>Flight report: {_esc(run_dir.resolve().name)}</h1>"]
+def _header(run_dir: Path, summary: dict | None, heading: str | None = None) -> str:
+    out = [heading or f"<h1>Flight report: {_esc(run_dir.resolve().name)}</h1>"]
     if summary is None:
         return out[0] + "<p>no summary.json (a recorded flight without the runner's summary)</p>"
     keys = ("command", "config", "preset", "autopilot", "pacing", "baseline", "rate_hz", "duration_s", "exit_code")
@@ -338,7 +354,8 @@ def _header(run_dir: Path, summary: dict | None) -> str:
     out.append(f"<p{cls}>outcome: {_esc(outcome)}: {_esc(summary.get('reason') or '')}</p>")
     fs = summary.get("failsafe")
     if fs:
-        out.append("<h2>Failsafe</h2>" + _table(list(fs), [list(fs.values())], left=len(fs)))
+        h = 2 if heading is None else 3
+        out.append(f"<h{h}>Failsafe</h{h}>" + _table(list(fs), [list(fs.values())], left=len(fs)))
     return "".join(out)
 
 
@@ -387,17 +404,35 @@ TRUTH_KEYS = ("rms_vs_truth_m", "rms_vs_truth_axes_m", "estimate_error_rms_m", "
 
 
 def flight_page(run_dir: Path, cfg: Any = None, tlogs: bool = True) -> str:
-    summary = _summary(run_dir)
+    return _page(f"offboard report: {run_dir.name}", flight_items(run_dir, _summary(run_dir), cfg, tlogs))
+
+
+def flight_items(
+    run_dir: Path,
+    summary: dict | None,
+    cfg: Any = None,
+    tlogs: bool = True,
+    heading: str | None = None,
+    x_range=None,
+    with_timeline: bool = True,
+) -> list:
+    """One flight's part of a page (HTML strings and bokeh models): its header (`heading`, else
+    the page's title), Table 2, its events (a timeline, or with_timeline False only the text) and
+    its plots (their time axis shared with `x_range` when given)."""
     cols = read_columns(run_dir / "flight.csv")
     truth_tlog = None
     if tlogs and not _has(cols, "x_true") and cols["t"].size:
         truth_tlog = truth_from_tlog(run_dir, cols)
     analysed = figures_of(run_dir, summary, tlogs)
-    items: list = [_header(run_dir, summary) + table2_html(summary, analysed)]
-    line = timeline(summary) if summary else None
+    table2 = table2_html(summary, analysed)
+    if heading is not None:  # a part of a page (a fleet's vehicle): its headings one level down
+        table2 = table2.replace("<h2>", "<h3>").replace("</h2>", "</h3>")
+    items: list = [_header(run_dir, summary, heading) + table2]
+    line = timeline(summary) if summary and with_timeline else None
     if line is not None:
         items.append(line)
-        events = [[_num(e.get("t_s")), e.get("kind"), e.get("text")] for e in summary.get("events") or []]  # type: ignore[union-attr]
+    if summary and summary.get("events"):
+        events = [[_num(e.get("t_s")), e.get("kind"), e.get("text")] for e in summary.get("events") or []]
         items.append(
             "<details><summary>events as text</summary>" + _table(["t [s]", "kind", "text"], events, 0) + "</details>"
         )
@@ -409,152 +444,10 @@ def flight_page(run_dir: Path, cfg: Any = None, tlogs: bool = True) -> str:
         items.append(
             f"<h2>The flight</h2><p>{cols['t'].size} cycles; the plots share the time axis (zoom one, all follow)"
             f"{also}</p>"
+            if heading is None
+            else f"<p>{cols['t'].size} cycles{also}</p>"
         )
-        items += flight_plots({k: v[::stride] for k, v in cols.items()}, summary, cfg)
+        items += flight_plots({k: v[::stride] for k, v in cols.items()}, summary, cfg, x_range)
     else:
         items.append("<p>flight.csv holds no rows</p>")
-    return _page(f"offboard report: {run_dir.name}", items)
-
-
-# ---------------------------------------------------------------- a campaign
-
-DISTRIBUTIONS = (
-    ("rms_m", "RMS position error t >= 10 s", 1e3, "mm"),
-    ("settling_time_s", "settling time", 1.0, "s"),
-    ("sse_norm_m", "|steady-state error|", 1e3, "mm"),
-    ("max_tilt_deg", "max tilt", 1.0, "deg"),
-    ("bound_violation_m", "bound violation depth", 1e3, "mm"),
-)
-
-
-def read_flights_table(run_dir: Path) -> dict[str, list] | None:
-    """The campaign's per-flight table (flights.parquet with pyarrow, or flights.csv); None if absent."""
-    parquet, text = run_dir / "flights.parquet", run_dir / "flights.csv"
-    try:
-        if parquet.is_file():
-            import pyarrow.parquet as pq
-
-            return pq.read_table(parquet).to_pydict()
-        if text.is_file():
-            with open(text, newline="") as fh:
-                rows = list(csv.DictReader(fh))
-            return {k: [r[k] for r in rows] for k in (rows[0] if rows else {})}
-    except Exception:  # an unreadable table: the page goes without the distributions
-        return None
-    return None
-
-
-def _floats(values: list) -> np.ndarray:
-    out = []
-    for v in values:
-        try:
-            out.append(float(v))
-        except (TypeError, ValueError):
-            out.append(math.nan)
-    return np.array(out, dtype=float)
-
-
-def distributions(table: dict[str, list]) -> list:
-    from bokeh.plotting import figure
-
-    groups = [f"{m} set {g}" for m, g in zip(table.get("method", []), table.get("gain_set", []))]
-    labels = list(dict.fromkeys(groups))
-    figs = []
-    for key, title, scale, unit in DISTRIBUTIONS:
-        if key not in table:
-            continue
-        values = _floats(table[key]) * scale
-        finite = values[np.isfinite(values)]
-        if finite.size == 0:
-            continue
-        edges = np.histogram_bin_edges(finite, bins=min(30, max(5, finite.size // 4)))
-        fig = figure(title=f"{title} [{unit}]", height=240, width=440, x_axis_label=unit, y_axis_label="flights",
-                     tools="pan,box_zoom,wheel_zoom,reset,save,hover")  # fmt: skip
-        items = []
-        for i, label in enumerate(labels):
-            mine = values[[g == label for g in groups]]
-            counts, _ = np.histogram(mine[np.isfinite(mine)], bins=edges)
-            r = fig.quad(top=counts, bottom=0, left=edges[:-1], right=edges[1:], fill_alpha=0.45,
-                         color=COLOURS[i % len(COLOURS)])  # fmt: skip
-            items.append((label, r))
-        legend_above(fig, items)
-        figs.append(fig)
-    return figs
-
-
-def _ci_text(d: dict, k: float, digits: int = 2) -> str:
-    if not d or d.get("mean") is None:
-        return "-"
-    lo, hi = d["ci95"]
-    return f"{k * d['mean']:.{digits}f} [{k * lo:.{digits}f}, {k * hi:.{digits}f}]"
-
-
-def campaign_tables(doc: dict) -> str:
-    out = ["<h2>Table 2 over the envelope</h2><p>mean [95 % CI] over the flights that did not diverge</p>"]
-    rows = []
-    for g in doc["groups"]:
-        t, c = g.get("table2") or {}, g.get("counts") or {}
-        bv = t.get("bound_violation") or {}
-        viol = f"{bv.get('events')}/{bv.get('n')}" + (
-            f" [{100 * bv['ci95'][0]:.1f}, {100 * bv['ci95'][1]:.1f}] %" if bv.get("ci95") else ""
-        )
-        sse = ", ".join(_ci_text(t.get(f"abs_sse_{a}_m") or {}, 1e3) for a in "xyz")
-        settling, rms = _ci_text(t.get("settling_time_s") or {}, 1.0), _ci_text(t.get("rms_m") or {}, 1e3)
-        label = f"{g['method']} set {g['gain_set']}"
-        rows.append([label, g.get("flights"), viol, c.get("divergences"), c.get("failsafes"), sse, settling, rms])
-    head = [
-        "method",
-        "flights",
-        "bound violations [95 % CI]",
-        "divergences",
-        "failsafes",
-        "|sse| x, y, z mm",
-        "settling s",
-        "RMS mm",
-    ]
-    out.append(_table(head, rows))
-    out.append("<h2>Failures per bin of the drawn values</h2>")
-    any_bins = False
-    for g in doc["groups"]:
-        for p in g.get("failures_by_parameter") or []:
-            any_bins = True
-            e = p["edges"]
-            bins = [[f"{e[i]:.6g} .. {e[i + 1]:.6g}", n, f, "-" if r is None else f"{100 * r:.1f} %"]
-                    for i, (n, f, r) in enumerate(zip(p["flights"], p["failed"], p["rate"]))]  # fmt: skip
-            out.append(
-                f"<p>{_esc(g['method'])} set {g['gain_set']}: {_esc(p['parameter'])} "
-                f"(spread {p.get('spread', 0):.3g})</p>"
-            )
-            out.append(_table(["bin", "flights", "failed", "rate"], bins))
-    if not any_bins:
-        out.append("<p>no drawn values (no --vary)</p>")
-    out.append("<h2>The worst flights</h2>")
-    worst = [[f"{g['method']} set {g['gain_set']}", w.get("flight"), w.get("category"), w.get("reason") or "",
-              _mm(w.get("rms_m")), w.get("record") or "-", w.get("command") or ""]
-             for g in doc["groups"] for w in g.get("worst") or []]  # fmt: skip
-    out.append(
-        _table(["method", "flight", "category", "reason", "RMS mm", "record", "re-fly it"], worst, 7)
-        if worst
-        else "<p>none kept</p>"
-    )
-    return "".join(out)
-
-
-def campaign_page(run_dir: Path) -> str:
-    from bokeh.layouts import row
-
-    doc = _summary(run_dir) or {}
-    keys = ("config", "preset", "seed", "flights_per_set", "methods", "vary", "engine", "ran_on")
-    head = f"<h1>Campaign report: {_esc(run_dir.resolve().name)}</h1>" + _table(
-        list(keys),
-        [[", ".join(map(str, v)) if isinstance(v, list) else v for v in (doc.get(k, "-") for k in keys)]],
-        len(keys),
-    )
-    items: list = [head + campaign_tables(doc), "<h2>Distributions of the per-flight metrics</h2>"]
-    table = read_flights_table(run_dir)
-    figs = distributions(table) if table else []
-    if figs:
-        items += [row(*figs[i : i + 3]) for i in range(0, len(figs), 3)]
-    else:
-        items.append("<p>no flights table (flights.parquet / flights.csv) in the directory</p>")
-    return _page(f"offboard report: {run_dir.name}", items)
+    return items

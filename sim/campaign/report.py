@@ -194,6 +194,7 @@ def write_worst(
                 "bound_violation_m": g.metrics["bound_violation_m"][j].item(),
                 "record": str(written) if written else None,
                 "command": cmd,
+                "overrides": f.overrides,  # what its config got on top of the preset (the report's bounds)
             }
         )
     return rows

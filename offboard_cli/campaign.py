@@ -5,6 +5,7 @@ worst flights with the `offboard compare` commands that re-fly them."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -14,6 +15,7 @@ from offboard.options import add_ranged
 from offboard.output_paths import Outputs, check_output_dir
 from offboard.progress import Progress
 from offboard_cli import compare
+from offboard_cli.report import add_no_report, page_at_end
 from sim.campaign.limits import MAX_GAIN_SETS, MAX_TOTAL_FLIGHTS, MAX_WORST, OBJECTIVE_TEXT, default_workers
 from sim.engines import ENGINES
 
@@ -82,6 +84,7 @@ def register(sub) -> None:
     p.add_argument("--out", metavar="DIR", default="runs/campaign", help="where the table, summary, plots go")
     p.add_argument("--table", choices=("auto", "parquet", "csv"), default="auto", help="auto: Parquet if pyarrow")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    add_no_report(p, "--out")
     p.epilog = (
         "exit codes: 0 done, 1 the Dask cluster failed, 2 usage/config/output path, 7 flown but an output "
         "could not be written (a full disk: each named on stderr; the report is still printed)"
@@ -165,5 +168,19 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     outputs = Outputs()
     text = write_outputs(result, Path(args.out), compare_options(), out, t0, outputs)
     print(text)
+    if outputs.failed and args.report_page:  # a summary.json there now may be an older campaign's
+        print(
+            f"offboard campaign: {Path(args.out) / 'report.html'} not written: the records are incomplete",
+            file=sys.stderr,
+        )
+    else:
+        page_at_end(Path(args.out), "campaign", worst_configs(result), args.report_page)
     outputs.check("the report is above")
     return 0
+
+
+def worst_configs(result) -> dict:
+    """{worst record's name: Config} of the flights whose records were kept (the page's bounds as flown)."""
+    from sim.campaign.report import worst_stem
+
+    return {worst_stem(g, j): g.flights[j].cfg for g in result.groups for j in g.worst}

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 from offboard.config_path import DEFAULT_CONFIG
 from offboard.output_paths import Outputs, check_output_dir, check_output_file
 from offboard_cli.fly import check_before_flying, positive, records_outputs, user_endpoint
+from offboard_cli.report import add_no_report, page_at_end
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -72,6 +73,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="also write the fleet's summary here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--vehicle-plots", action="store_true", help="also each vehicle's own figures (vehicle-<i>/plots/)")
+    add_no_report(p)
 
 
 def sitl_endpoints(base: str, n: int) -> list[Endpoint]:
@@ -165,10 +167,18 @@ def run_fleet(args: argparse.Namespace) -> int:
         configs, settings, endpoints, args.log_dir, args.json, "fleet", args.quiet, vehicle_plots=args.vehicle_plots
     )
     report_fleet(flown)
+    fleet_page(flown, configs, "fleet", args.report_page)
     if flown.exit_code != 0:
         raise UserError(flown.reason, flown.exit_code)
     flown.outputs.check("flown as planned", "records incomplete")
     return 0
+
+
+def fleet_page(flown: Flown, configs: list[Config], command: str, enabled: bool = True) -> None:
+    """report.html in the fleet's log directory (offboard report), after the printed report;
+    flight.csv, summary.json and the fleet's files only (no tlog read); never changes the exit code."""
+    if (flown.log_dir / "fleet.json").is_file():
+        page_at_end(flown.log_dir, command, configs, enabled)
 
 
 def settings_of(configs, pacing, rate_hz=None, duration_s=None, autopilot="auto") -> list[RunnerSettings]:

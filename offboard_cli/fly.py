@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from offboard.config_path import DEFAULT_CONFIG
+from offboard_cli.report import add_no_report
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -115,12 +116,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-dir", metavar="DIR", help="where the records go (default: runs/<time>-<preset>/)")
     p.add_argument("--json", metavar="FILE", help="also write the JSON summary here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.add_argument(
-        "--no-report",
-        dest="report_page",
-        action="store_false",
-        help="do not write report.html into the log directory (offboard report makes it later)",
-    )
+    add_no_report(p)
     p.add_argument(
         "--baseline",
         choices=["position"],
@@ -361,17 +357,9 @@ def report_page(summary: dict | None, log_dir: Path | None, cfg: Config, command
     stderr, and the flight's exit code stays."""
     if not enabled or summary is None or log_dir is None or not (log_dir / "flight.csv").is_file():
         return
-    from offboard.output_paths import os_reason, shown
+    from offboard_cli.report import page_at_end
 
-    try:
-        from offboard.report import write_report
-
-        path = write_report(log_dir, cfg=cfg, tlogs=False)  # cheap: flight.csv and summary.json only
-    except Exception as exc:  # whatever it is, the flight's records are written and stay
-        reason = os_reason(exc) if isinstance(exc, OSError) else str(exc) or type(exc).__name__
-        print(f"offboard {command}: {shown(log_dir / 'report.html')} not written: {reason}", file=sys.stderr)
-        return
-    print(f"report: {path}")
+    page_at_end(log_dir, command, cfg)  # cheap: flight.csv and summary.json only
 
 
 def report(

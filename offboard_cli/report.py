@@ -4,7 +4,9 @@ directory (`offboard.report`; bokeh is imported only when it runs)."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+from typing import Any
 
 from offboard.output_paths import Outputs, check_output_file
 
@@ -37,3 +39,33 @@ def run_report(args: argparse.Namespace) -> int:
     outputs.check()
     print(f"report: {written}")
     return 0
+
+
+def add_no_report(p: argparse.ArgumentParser, where: str = "the log directory") -> None:
+    """`--no-report`: the page written at the end of a command is skipped (args.report_page False)."""
+    p.add_argument(
+        "--no-report",
+        dest="report_page",
+        action="store_false",
+        help=f"do not write report.html into {where} (offboard report makes it later)",
+    )
+
+
+def page_at_end(run_dir: Path | None, command: str, cfg: Any = None, enabled: bool = True, tlogs: bool = False) -> None:
+    """report.html in a run directory at the end of fly, sim, campaign or fleet (offboard.report;
+    `cfg` what flew, as write_report takes it), its path on stdout. It never changes the command's
+    outcome: a page that cannot be made (a full disk, bokeh missing, a summary not written) is one
+    line on stderr, and the exit code stays. `tlogs` False: the tlogs are not read (cheap)."""
+    if not enabled or run_dir is None:
+        return
+    from offboard.output_paths import os_reason, shown
+
+    try:
+        from offboard.report import REPORT, write_report
+
+        path = write_report(run_dir, cfg=cfg, tlogs=tlogs)
+    except Exception as exc:  # whatever it is, the command's own records are written and stay
+        reason = os_reason(exc) if isinstance(exc, OSError) else str(exc) or type(exc).__name__
+        print(f"offboard {command}: {shown(run_dir / REPORT)} not written: {reason}", file=sys.stderr)
+        return
+    print(f"report: {path}")

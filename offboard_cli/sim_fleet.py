@@ -113,7 +113,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     from offboard.link.endpoint import parse_endpoint
     from offboard.output_paths import check_output_dir, check_output_file
     from offboard.runner import Pacing
-    from offboard_cli.fleet import fleet_configs_of, fly_fleet, report_fleet, settings_of
+    from offboard_cli.fleet import fleet_configs_of, fleet_page, fly_fleet, report_fleet, settings_of
     from offboard_cli.fly import check_before_flying
 
     if args.baseline:
@@ -158,6 +158,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
             if v.ready_line and code not in (0, None, -15):
                 print(f"offboard sim: vehicle {v.instance} exited with code {code} (see {v.log_path})", file=sys.stderr)
     report_fleet(flown)
+    fleet_page(flown, configs, "sim", args.report_page)
     if flown.exit_code != 0:
         raise UserError(flown.reason, flown.exit_code)
     flown.outputs.check("flown as planned", "records incomplete")

@@ -1,5 +1,7 @@
-"""`offboard report`: the page is built from recorded run directories and opened in a real headless
-Chromium (Debian's package): it loads with no console error and every bokeh figure renders a canvas.
+"""`offboard report`: the page is built from recorded run directories, and written by a small
+campaign and a two-vehicle loopback fleet at their end, and opened in a real headless Chromium
+(Debian's package): it loads with no console error, every bokeh figure renders a canvas and the
+expected sections are in the DOM.
 
 Bokeh draws inside shadow roots, which --dump-dom does not serialize, so the test adds a probe to
 its copy of the page: once the bokeh document is idle (every view rendered) it counts the drawn
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import re
 import subprocess
 import sys
@@ -66,6 +69,8 @@ MARK_ERRORS = """<script>
 })();
 </script>"""
 
+PAPER = ROOT / "configs" / "paper.toml"
+FLEET = ROOT / "configs" / "fleet.toml"
 RUNS = {
     "px4-sih": DATA / "px4-sih" / "runner-figure-eight",  # a real SITL flight: no summary, truth in its tlog
     "loopback": DATA / "loopback-sim" / "best-lockstep",  # every column, summary.json, events
@@ -112,6 +117,143 @@ def built(tmp_path_factory) -> dict[str, Path]:
     return pages
 
 
+def short_fleet(path: Path) -> Path:
+    """configs/fleet.toml flown for 4 s, its references meeting at 3.5 s (as tests/test_fleet_cli.py)."""
+    from runner_support import write_config
+
+    from offboard import config
+
+    offsets = [(t - 2.5) % (4 * math.pi) for t in config.load(FLEET).tables["fleet"]["time_offsets_s"]]
+    return write_config(path, FLEET, scenario={"duration_s": 4.0}, fleet={"time_offsets_s": offsets})
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory) -> dict[str, Path]:
+    """A small campaign (3 flights x 2 methods of 12 s, the mass and the telemetry latency drawn,
+    the 2 worst of each kept) and a two-vehicle loopback fleet (4 s, lockstep, free ports), run at
+    once by the commands themselves: each writes its report.html at its end."""
+    out = tmp_path_factory.mktemp("flown")
+    camp, fleet = out / "campaign", out / "fleet"
+    argv = {
+        "campaign-run": ["campaign", str(PAPER), "-n", "3", "--method", "adaptive,pd", "--worst", "2", "--workers",
+                         "1", "--engine", "reference", "--set", "scenario.duration_s=12", "--vary",
+                         "plant.mass_kg=uniform:1.5:2.6", "--vary", "link.telemetry_latency_s=uniform:0.002:0.03",
+                         "--no-plots", "--out", str(camp)],
+        "fleet": ["sim", "--vehicles", "2", "--free-ports", "--config", str(short_fleet(out / "fleet.toml")),
+                  "--log-dir", str(fleet), "--quiet"],
+    }  # fmt: skip
+    procs = {
+        name: subprocess.Popen(
+            [sys.executable, "-m", "offboard_cli", *a], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True,
+        )
+        for name, a in argv.items()
+    }  # fmt: skip
+    try:
+        done = {name: p.communicate(timeout=180) for name, p in procs.items()}
+    finally:
+        for p in procs.values():  # each by its own PID (sim --vehicles stops its vehicles itself)
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    dirs = {"campaign-run": camp, "fleet": fleet}
+    for name, (stdout, stderr) in done.items():
+        assert procs[name].returncode == 0, f"{name}: {stderr[-2000:]}"
+        assert stdout.strip().splitlines()[-1] == f"report: {dirs[name] / 'report.html'}", stdout[-1000:]
+    return dirs
+
+
+def test_legends_sit_above_the_plots_not_on_the_traces(built):
+    """Every legend of a flight's plots and of a campaign's histograms is in the panel above the
+    plot, in a row: none inside the plot area (one there covered the first second of the traces)."""
+    from bokeh.models import Legend  # type: ignore[attr-defined]
+
+    from offboard.report import flight_plots, read_columns
+    from offboard.report_campaign import distributions, read_flights_table
+
+    cols = read_columns(RUNS["loopback"] / "flight.csv")
+    figs = flight_plots(cols, None) + distributions(read_flights_table(RUNS["campaign"]) or {})
+    assert len(figs) >= 12
+    for fig in figs:
+        assert not [m for m in fig.center if isinstance(m, Legend)], fig.title.text
+        above = [m for m in fig.above if isinstance(m, Legend)]
+        assert len(above) == 1 and above[0].orientation == "horizontal" and above[0].click_policy == "hide"
+
+
+def test_the_campaign_page_at_its_end_holds_every_section(flown):
+    page = (flown["campaign-run"] / "report.html").read_text(encoding="utf-8")
+    doc = json.loads((flown["campaign-run"] / "summary.json").read_text())
+    for section in ("table2", "tails", "distributions", "bins", "latency", "worst"):
+        assert f"<h2 id={section}>" in page and f"href='#{section}'" in page, section
+    worst = [(g, w) for g in doc["groups"] for w in g["worst"]]
+    assert len(worst) == 4  # 2 kept of each method
+    for g, w in worst:
+        anchor = f"worst-set{g['gain_set']}-{g['method']}-flight{w['flight']}"
+        assert f"<h3 id={anchor}>" in page and f"href='#{anchor}'" in page  # linked from the table
+        assert "overrides" in w and w["overrides"]["plant"]["mass_kg"] > 1.5  # what its bounds are loaded from
+    assert page.count("bounds: its config as flown") == 4  # each against its bounds
+    assert "RMS against plant.mass_kg" in page and "RMS against link.telemetry_latency_s" in page
+    assert "margin to the bounds" in page and "to wall x_lower m" in page  # the summary's tails and the table's
+    assert figures_in(page) >= 4 * 4 + 2 + 4  # 4 plots a worst flight, 2 scatters, the histograms
+
+
+def test_the_fleet_page_at_its_end_holds_every_vehicle(flown):
+    from offboard.report_fleet import vehicle_config
+
+    run = flown["fleet"]
+    page = (run / "report.html").read_text(encoding="utf-8")
+    for section in ("separation", "vehicles", "events", "vehicle-0", "vehicle-1"):
+        assert f"<h2 id={section}>" in page and f"href='#{section}'" in page, section
+    assert "d_min = 0.5 m" in page and "distance to its nearest peer" in page  # separation against the minimum
+    assert "events and failsafes per vehicle" in page and "tracks (solid)" in page
+    assert page.count("x against its reference") == 2 and page.count("lower bound") >= 6  # each vehicle's flight
+    summary = json.loads((run / "vehicle-0" / "summary.json").read_text())
+    assert summary["events"][-1]["text"] in page
+    # `offboard report` later loads each vehicle's config moved by its formation offset (vehicle 0: 1 m north)
+    with contextlib.chdir(ROOT):
+        cfg = vehicle_config(summary, 0, None)
+    assert cfg is not None and cfg.bounds.upper_m[1] == pytest.approx(2.2 + 1.0)
+
+
+def test_no_report_skips_the_page_of_a_campaign_and_of_a_fleet(tmp_path, capsys):
+    from offboard_cli import build_parser, main
+    from offboard_cli.fleet import Flown, fleet_page
+
+    out = tmp_path / "camp"
+    argv = ["campaign", str(PAPER), "-n", "1", "--method", "pd", "--set", "scenario.duration_s=1", "--worst", "0",
+            "--no-plots", "--workers", "1", "--engine", "reference", "--out", str(out)]  # fmt: skip
+    assert main([*argv, "--no-report"]) == 0
+    assert (out / "summary.json").is_file() and not (out / "report.html").exists()
+    assert "report:" not in capsys.readouterr().out
+    parser = build_parser()
+    two = ["--connect", "udpin:127.0.0.1:14540", "--connect", "udpin:127.0.0.1:14541"]
+    assert parser.parse_args(["fleet", *two, "--no-report"]).report_page is False
+    assert parser.parse_args(["fleet", *two]).report_page is True
+    assert parser.parse_args(["sim", "--vehicles", "2", "--no-report"]).report_page is False
+    # the fleet's page at its end: skipped, written, and one line when it cannot be written
+    run = tmp_path / "fleet"  # a fleet whose vehicles did not fly: the page is quick to make
+    (run / "vehicle-0").mkdir(parents=True)
+    (run / "vehicle-1").mkdir()
+    fleet_json = {"command": "fleet", "vehicles": [{"vehicle": 0}, {"vehicle": 1}], "exit_code": 6}
+    (run / "fleet.json").write_text(json.dumps(fleet_json))
+    flown = Flown(results=[], summary=fleet_json, log_dir=run)
+    fleet_page(flown, [], "fleet", enabled=False)
+    assert not (run / "report.html").exists() and capsys.readouterr().out == ""
+    fleet_page(flown, [], "fleet")
+    assert capsys.readouterr().out.strip() == f"report: {run / 'report.html'}"
+    page = (run / "report.html").read_text(encoding="utf-8")
+    assert "<h2 id=vehicle-1>" in page and "no flight.csv (the vehicle did not fly)" in page
+    (run / "report.html").unlink()
+    (run / "report.html").mkdir()  # cannot be written there (as a full disk)
+    fleet_page(flown, [], "fleet")
+    res = capsys.readouterr()
+    assert (
+        res.out == ""
+        and res.err.count("\n") == 1
+        and res.err.startswith(f"offboard fleet: {run / 'report.html'} not written")
+    )
+
+
 def test_the_flight_page_holds_table_2_the_events_and_a_plot_per_signal(built):
     page = built["loopback"].read_text(encoding="utf-8")
     summary = json.loads((RUNS["loopback"] / "summary.json").read_text())
@@ -141,17 +283,30 @@ def test_the_campaign_page_holds_table_2_the_bins_and_the_worst_flights(built):
     assert figures_in(page) >= 4  # the distributions
 
 
+# the sections each page must show in the DOM chromium built (its headings' ids)
+SECTIONS = {
+    "campaign-run": ("table2", "tails", "distributions", "bins", "latency", "worst", "worst-set0-pd-flight"),
+    "fleet": ("separation", "vehicles", "events", "vehicle-0", "vehicle-1"),
+}
+
+
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="no /usr/bin/chromium (apt-get install chromium)")
-def test_each_report_renders_in_chromium_with_no_console_error(built):
-    with ThreadPoolExecutor(len(built)) as pool:
-        opened = dict(zip(built, pool.map(open_in_chromium, built.values())))
+def test_each_report_renders_in_chromium_with_no_console_error(built, flown):
+    # the recorded campaign's page is left out (its HTML is checked above): the campaign flown here
+    # draws the same figures and more
+    pages = {k: v for k, v in built.items() if k != "campaign"}
+    pages.update({k: run / "report.html" for k, run in flown.items()})
+    with ThreadPoolExecutor(3) as pool:
+        opened = dict(zip(pages, pool.map(open_in_chromium, pages.values())))
     for name, (dom, log) in opened.items():
+        for section in SECTIONS.get(name, ()):
+            assert re.search(f'<h[23] id="{section}', dom), f"{name}: no section {section}"
         errors = [line for line in log.splitlines() if "Uncaught" in line or "CONSOLE-ERROR" in line]
         assert not errors, f"{name}: " + "\n".join(errors)
         assert "document idle" in log, f"{name}: bokeh never finished rendering\n{log[-2000:]}"
         probe = re.search(r'<div id="probe" data-canvases="(\d+)"', dom)
         assert probe, f"{name}: the probe never ran (bokeh did not load)"
-        figures = figures_in(built[name].read_text(encoding="utf-8"))
+        figures = figures_in(pages[name].read_text(encoding="utf-8"))
         assert figures >= 3 and int(probe.group(1)) >= figures, (name, figures, probe.group(1))
 
 

@@ -127,7 +127,7 @@ def tracks_figure(tracks: list[tuple[int, dict[str, np.ndarray], Any]]):
         r = fig.line(cols["x"][ok], cols["y"][ok], color=c, line_width=1.8)
         if "x_d" in cols and "y_d" in cols:
             okd = np.isfinite(cols["x_d"]) & np.isfinite(cols["y_d"])
-            fig.line(cols["x_d"][okd], cols["y_d"][okd], color=c, line_dash="dashed", line_width=1, alpha=0.7)
+            fig.line(cols["x_d"][okd], cols["y_d"][okd], color=c, line_dash="dashed", line_width=1.5)
         if ok.any():
             fig.scatter([cols["x"][ok][0]], [cols["y"][ok][0]], color=c, size=7)
         if cfg is not None:
@@ -191,13 +191,13 @@ def _events_of(i: int, summary: dict | None) -> list[dict]:
     return out
 
 
-def _header(run_dir: Path, doc: dict) -> str:
+def _header(run_dir: Path, doc: dict, nav: str) -> str:
     keys = ("command", "exit_code", "reason", "halted", "scenario_start_spread_s", "lockstep_waits_timed_out")
-    values = [doc.get(k) for k in keys]
+    values = [doc.get(k, "-") if doc.get(k) is not None else "-" for k in keys]
     values[keys.index("scenario_start_spread_s")] = _num(doc.get("scenario_start_spread_s"), 4)
     out = [f"<h1>Fleet report: {_esc(run_dir.resolve().name)}</h1>", _table(list(keys), [values], len(keys))]
     cls = "" if doc.get("exit_code") == 0 else " class=bad"
-    out.append(f"<p{cls}>{len(doc.get('vehicles') or [])} vehicles: {_esc(doc.get('reason') or '')}</p>")
+    out.append(f"<p{cls}>{len(doc.get('vehicles') or [])} vehicles: {_esc(doc.get('reason') or '')}</p><p>{nav}</p>")
     sep = doc.get("separation") or {}
     rows = [
         ["least distance to a peer, as the laws saw it [m]", _num(sep.get("min_separation_m"))],
@@ -258,7 +258,7 @@ def fleet_page(run_dir: Path, cfgs: list | None = None, tlogs: bool = True) -> s
         ["<a href='#separation'>separation</a>", "<a href='#vehicles'>vehicles</a>", "<a href='#events'>events</a>"]
         + [f"<a href='#vehicle-{i}'>vehicle {i}</a>" for i, *_x in parts]
     )
-    items: list = [_header(run_dir, doc) + f"<p>{nav}</p>"]
+    items: list = [_header(run_dir, doc, nav)]
     sep = read_separation(run_dir / "separation.csv")
     d_min = (doc.get("separation") or {}).get("d_min_m")
     tracks = [(i, c, cfg) for i, _d, _s, cfg, c in parts if c is not None and c["t"].size]

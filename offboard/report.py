@@ -119,10 +119,13 @@ def _page(title: str, items: list) -> str:
     or a vehicle is linkable as #its-id); the models are embedded in one bokeh document (their
     linked ranges stay linked), BokehJS inline."""
     from bokeh.embed import components
+    from bokeh.embed.bundle import bundle_for_objs_and_resources
     from bokeh.resources import INLINE
 
     models = [x for x in items if not isinstance(x, str)]
     script, divs = components(models) if models else ("", ())
+    # the parts of BokehJS these models use (~1.3 MB), inline, as bokeh's file_html takes them
+    bokehjs = bundle_for_objs_and_resources(models, INLINE).scripts() if models else ""
     body, k = [], 0
     for x in items:
         if isinstance(x, str):
@@ -132,7 +135,7 @@ def _page(title: str, items: list) -> str:
             k += 1
     return (
         f"<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8><title>{_esc(title)}</title>"
-        f"<style>{CSS}</style>{INLINE.render()}</head><body>\n" + "\n".join(body) + f"\n{script}</body></html>\n"
+        f"<style>{CSS}</style>{bokehjs}</head><body>\n" + "\n".join(body) + f"\n{script}</body></html>\n"
     )
 
 

@@ -19,7 +19,9 @@ def register(sub) -> None:
         "(--log-dir of fly / sim) Table 2, the events and failsafes as a timeline and interactive plots of "
         "each axis against its reference and the bounds, the errors, the attitude, the thrust, the telemetry "
         "age and the ground truth when recorded; for a campaign (--out of campaign) Table 2 over the envelope, "
-        "the distributions, the failures per bin and the worst flights.",
+        "the tails and distributions, the failures per bin and the worst flights plotted; for a fleet (--log-dir "
+        "of fleet / sim --vehicles) the separation over time against its minimum, the events per vehicle and "
+        "each vehicle's flight.",
     )
     p.add_argument("run_dir", metavar="RUN_DIR")
     p.add_argument("--out", metavar="FILE", help="write the page there instead of RUN_DIR/report.html")
@@ -32,7 +34,9 @@ def run_report(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run_dir)
     kind_of(run_dir)  # one line, exit 2, before building anything
-    inputs = [run_dir / name for name in ("flight.csv", "summary.json", "second-link.tlog", "flight.tlog")]
+    inputs = [
+        run_dir / name for name in ("flight.csv", "summary.json", "second-link.tlog", "flight.tlog", "fleet.json")
+    ]
     out = check_output_file(args.out or run_dir / REPORT, "--out", inputs)
     outputs = Outputs()
     written = outputs.attempt("--out", out, write_report, run_dir, out)  # type: ignore[arg-type]

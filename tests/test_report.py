@@ -130,8 +130,8 @@ def short_fleet(path: Path) -> Path:
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory) -> dict[str, Path]:
     """A small campaign (3 flights x 2 methods of 12 s, the mass and the telemetry latency drawn,
-    the 2 worst of each kept) and a two-vehicle loopback fleet (4 s, lockstep, free ports), run at
-    once by the commands themselves: each writes its report.html at its end."""
+    the 2 worst of each kept) and a two-vehicle loopback fleet (4 s, lockstep, free ports), run by
+    the commands themselves: each writes its report.html at its end."""
     out = tmp_path_factory.mktemp("flown")
     camp, fleet = out / "campaign", out / "fleet"
     argv = {
@@ -142,28 +142,27 @@ def flown(tmp_path_factory) -> dict[str, Path]:
         "fleet": ["sim", "--vehicles", "2", "--free-ports", "--config", str(short_fleet(out / "fleet.toml")),
                   "--log-dir", str(fleet), "--quiet"],
     }  # fmt: skip
-    procs = {
-        name: subprocess.Popen(
-            [sys.executable, "-m", "offboard_cli", *a], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True,
-        )
-        for name, a in argv.items()
-    }  # fmt: skip
-    try:
-        done = {name: p.communicate(timeout=180) for name, p in procs.items()}
-    finally:
-        for p in procs.values():  # each by its own PID (sim --vehicles stops its vehicles itself)
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+    done = {}
+    for name in ("fleet", "campaign-run"):  # one after the other: a lockstep fleet beside a campaign on
+        # 2 loaded cores saw a prestream sample 0.209 s old (the limit is 0.2 s) and held
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "offboard_cli", *argv[name]], cwd=ROOT, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            done[name] = (*proc.communicate(timeout=180), proc.returncode)
+        finally:
+            if proc.poll() is None:  # by its own PID (sim --vehicles stops its vehicles itself)
+                proc.kill()
+                proc.wait()
     dirs = {"campaign-run": camp, "fleet": fleet}
-    for name, (stdout, stderr) in done.items():
-        assert procs[name].returncode == 0, f"{name}: {stderr[-2000:]}"
+    for name, (stdout, stderr, code) in done.items():
+        assert code == 0, f"{name}: {stderr[-2000:]}"
         assert stdout.strip().splitlines()[-1] == f"report: {dirs[name] / 'report.html'}", stdout[-1000:]
     return dirs
 
 
-def test_legends_sit_above_the_plots_not_on_the_traces(built):
+def test_legends_sit_above_the_plots_not_on_the_traces():
     """Every legend of a flight's plots and of a campaign's histograms is in the panel above the
     plot, in a row: none inside the plot area (one there covered the first second of the traces)."""
     from bokeh.models import Legend  # type: ignore[attr-defined]

@@ -136,39 +136,47 @@ def drawn_columns(doc: dict, table: dict[str, list]) -> list[str]:
 
 
 def drawn_scatter(doc: dict, table: dict[str, list]) -> list:
-    """Each drawn value against the flight's RMS error, one colour per (method, gain set); the
-    failed flights (a bound crossed, diverged or a failsafe) marked. A diverged flight has no RMS
-    and is not drawn (the title says how many)."""
-    from bokeh.models import ColumnDataSource, HoverTool
+    """Each drawn value against the flight's margin to the bounds (its least distance to a wall,
+    mm; negative: crossed; defined for a diverged flight too, unlike its RMS), one colour per
+    (method, gain set), the failed flights (a bound crossed, diverged or a failsafe) marked, the
+    wall at 0: where the envelope ends along each drawn value."""
+    from bokeh.models import ColumnDataSource, HoverTool, Span  # type: ignore[attr-defined]
     from bokeh.plotting import figure
 
     groups = _group_labels(table)
     labels = list(dict.fromkeys(groups))
     cols = _columns(table)
-    failed = np.zeros(len(groups), bool)
+    n = len(groups)
+    failed = np.zeros(n, bool)
     for key in ("bound_violation", "diverged", "failsafe"):
         if key in table:
             failed |= _truthy(table[key])
-    rms = cols.get("rms_m", np.full(len(groups), np.nan)) * 1e3
+    margin = cols.get("least_wall_distance_m", np.full(n, np.nan)) * 1e3
+    rms = cols.get("rms_m", np.full(n, np.nan)) * 1e3
+    flight = cols.get("flight", np.arange(n, dtype=float))
     figs = []
     for name in drawn_columns(doc, table):
         x = cols[name]
-        hidden = int(np.count_nonzero(~np.isfinite(rms)))
-        fig = figure(title=f"RMS against {name}" + (f" ({hidden} without an RMS: diverged)" if hidden else ""),
-                     height=260, width=440, x_axis_label=name, y_axis_label="RMS [mm]",
+        fig = figure(title=f"margin to the bounds against {name}", height=260, width=440, x_axis_label=name,
+                     y_axis_label="least distance to a wall [mm]",
                      tools="pan,box_zoom,wheel_zoom,reset,save")  # fmt: skip
+        fig.add_layout(Span(location=0.0, dimension="width", line_color="#b00", line_dash="dashed", line_width=1))
         items = []
+
+        def source(sel: np.ndarray, x: np.ndarray = x) -> ColumnDataSource:
+            return ColumnDataSource({"x": x[sel], "margin": margin[sel], "rms": rms[sel], "flight": flight[sel]})
+
+        shown = np.isfinite(margin) & np.isfinite(x)
         for i, label in enumerate(labels):
-            sel = np.array([g == label for g in groups]) & np.isfinite(rms) & np.isfinite(x)
-            src = ColumnDataSource({"x": x[sel], "rms": rms[sel], "flight": cols.get("flight", x)[sel]})
-            r = fig.scatter("x", "rms", source=src, size=6, alpha=0.7, color=COLOURS[i % len(COLOURS)])
+            sel = np.array([g == label for g in groups]) & shown
+            r = fig.scatter("x", "margin", source=source(sel), size=6, alpha=0.7, color=COLOURS[i % len(COLOURS)])
             items.append((label, r))
-        bad = failed & np.isfinite(rms) & np.isfinite(x)
-        if bad.any():
-            src = ColumnDataSource({"x": x[bad], "rms": rms[bad], "flight": cols.get("flight", x)[bad]})
-            r = fig.scatter("x", "rms", source=src, size=11, marker="x", line_width=2, color="#b00")
+        if (failed & shown).any():
+            r = fig.scatter("x", "margin", source=source(failed & shown), size=11, marker="x", line_width=2,
+                            color="#b00")  # fmt: skip
             items.append(("failed", r))
-        fig.add_tools(HoverTool(tooltips=[("flight", "@flight{0}"), (name, "@x{0.0000}"), ("RMS", "@rms{0.000} mm")]))
+        fig.add_tools(HoverTool(tooltips=[("flight", "@flight{0}"), (name, "@x{0.0000}"),
+                                          ("margin", "@margin{0.0} mm"), ("RMS", "@rms{0.000} mm")]))  # fmt: skip
         legend_above(fig, items)
         figs.append(fig)
     return figs

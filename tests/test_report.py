@@ -191,7 +191,8 @@ def test_the_campaign_page_at_its_end_holds_every_section(flown):
         assert f"<h3 id={anchor}>" in page and f"href='#{anchor}'" in page  # linked from the table
         assert "overrides" in w and w["overrides"]["plant"]["mass_kg"] > 1.5  # what its bounds are loaded from
     assert page.count("bounds: its config as flown") == 4  # each against its bounds
-    assert "RMS against plant.mass_kg" in page and "RMS against link.telemetry_latency_s" in page
+    assert "margin to the bounds against plant.mass_kg" in page
+    assert "margin to the bounds against link.telemetry_latency_s" in page
     assert "margin to the bounds" in page and "to wall x_lower m" in page  # the summary's tails and the table's
     assert figures_in(page) >= 4 * 4 + 2 + 4  # 4 plots a worst flight, 2 scatters, the histograms
 

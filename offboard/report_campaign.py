@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from offboard.report import (
+from offboard.report_html import (
     COLOURS,
     _esc,
     _figure,

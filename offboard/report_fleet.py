@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from offboard.report import (
+from offboard.report_flight import flight_items
+from offboard.report_html import (
     COLOURS,
     _esc,
     _mm,
@@ -25,7 +26,6 @@ from offboard.report import (
     _page,
     _summary,
     _table,
-    flight_items,
     legend_above,
     read_columns,
 )

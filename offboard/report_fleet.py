@@ -169,8 +169,10 @@ def events_timeline(events: list[dict]):
                 "text": [e["text"] for e in mine],
             }
         )
-        marker = "x" if kind == "FAILSAFE" else "diamond"
-        r = fig.scatter("t", "vehicle", source=src, size=11, color=COLOURS[k % len(COLOURS)], marker=marker)
+        if kind == "FAILSAFE":  # the instants of a failsafe: red crosses, over the rest
+            r = fig.scatter("t", "vehicle", source=src, size=14, color="#b00", marker="x", line_width=3)
+        else:
+            r = fig.scatter("t", "vehicle", source=src, size=11, color=COLOURS[k % len(COLOURS)], marker="diamond")
         items.append((kind, r))
     fig.add_tools(HoverTool(tooltips=[("t", "@t{0.000} s"), ("", "@vehicle @kind"), ("", "@text")]))
     legend_above(fig, items)

@@ -208,6 +208,7 @@ def _campaign_cli(tmp_path, *extra):
             "2",
             "--out",
             str(tmp_path / "c"),
+            "--no-report",  # the page: tests/test_report.py
             *extra,
         ]
     )

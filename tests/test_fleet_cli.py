@@ -52,8 +52,9 @@ def _gone(pid: int) -> bool:
 
 def test_sim_three_vehicles_cross_in_lockstep(tmp_path):
     log_dir = tmp_path / "run"
+    cfg = short_fleet(tmp_path)  # (its report.html: tests/test_report.py)
     proc = offboard(
-        "sim", "--vehicles", "3", "--free-ports", "--config", str(short_fleet(tmp_path)), "--log-dir", str(log_dir)
+        "sim", "--vehicles", "3", "--free-ports", "--no-report", "--config", str(cfg), "--log-dir", str(log_dir)
     )
     assert proc.returncode == 0, (proc.stdout, proc.stderr[-2000:])
     summary = json.loads((log_dir / "fleet.json").read_text())

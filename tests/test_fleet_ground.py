@@ -196,7 +196,8 @@ def ground_fleet(tmp_path: Path, **sections) -> Path:
 @pytest.mark.timeout(120)
 def test_two_vehicles_on_the_ground_take_off_fly_and_land(tmp_path):
     log_dir = tmp_path / "run"
-    cmd = ["sim", "--vehicles", "2", "--free-ports", "--spawn", "ground", "--config", str(ground_fleet(tmp_path))]
+    cmd = ["sim", "--vehicles", "2", "--free-ports", "--spawn", "ground", "--no-report"]
+    cmd += ["--config", str(ground_fleet(tmp_path))]
     proc = subprocess.run(
         [sys.executable, "-m", "offboard_cli", *cmd, "--log-dir", str(log_dir)],
         capture_output=True,

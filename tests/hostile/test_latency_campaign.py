@@ -114,7 +114,7 @@ def _campaign(tmp_path, capsys, name: str, *extra: str) -> tuple[dict, str]:
 
     argv = ["campaign", str(PAPER), "--preset", "best", "-n", "24", "--seed", "2026", *ENVELOPE_EDGE]
     argv += ["--set", "scenario.duration_s=12", "--engine", "kernel", "--workers", "1", "--worst", "1"]
-    argv += ["--no-plots", "--out", str(tmp_path / name), *extra]
+    argv += ["--no-plots", "--no-report", "--out", str(tmp_path / name), *extra]
     assert main(argv) == 0
     import json
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from offboard.errors import UserError
 from offboard.report_flight import flight_items
 from offboard.report_html import (
     COLOURS,
@@ -246,11 +247,16 @@ def fleet_page(run_dir: Path, cfgs: list | None = None, tlogs: bool = True) -> s
     doc = _summary(run_dir, "fleet.json") or {}
     vehicles = [v for v in doc.get("vehicles") or [] if isinstance(v, dict)]
     parts: list[tuple[int, Path, dict | None, Any, dict | None]] = []  # (i, its dir, summary, Config, columns)
+    unreadable: dict[int, str] = {}  # a vehicle whose records do not read: said in its section, the others shown
     for v in vehicles:
         i = int(v.get("vehicle", len(parts)))
         vdir = vehicle_dir(run_dir, v)
-        summary = _summary(vdir) if (vdir / "summary.json").is_file() else None
-        cols = read_columns(vdir / "flight.csv") if (vdir / "flight.csv").is_file() else None
+        summary, cols = None, None
+        try:
+            summary = _summary(vdir) if (vdir / "summary.json").is_file() else None
+            cols = read_columns(vdir / "flight.csv") if (vdir / "flight.csv").is_file() else None
+        except UserError as exc:
+            unreadable[i] = str(exc)
         parts.append((i, vdir, summary, vehicle_config(summary, i, cfgs), cols))
     times = [c["t"][np.isfinite(c["t"])] for *_x, c in parts if c is not None and c["t"].size]
     t0 = min((float(t.min()) for t in times if t.size), default=0.0)
@@ -277,6 +283,9 @@ def fleet_page(run_dir: Path, cfgs: list | None = None, tlogs: bool = True) -> s
     items.append(line if line is not None else "<p>no events recorded</p>")
     for i, vdir, summary, cfg, cols in parts:
         heading = f"<h2 id=vehicle-{i}>Vehicle {i}</h2>"
+        if i in unreadable:
+            items.append(heading + f"<p class=bad>{_esc(unreadable[i])}</p>")
+            continue
         if cols is None:
             items.append(heading + f"<p>{_esc(vdir)}: no flight.csv (the vehicle did not fly)</p>")
             continue

@@ -79,6 +79,11 @@ def flight_plots(cols: dict[str, np.ndarray], summary: dict | None, cfg: Any = N
     return figs
 
 
+def _colour(kinds: list[str], kind: str) -> str:
+    """An event kind's colour; a failsafe's instants red (drawn as crosses)."""
+    return "#b00" if kind == "FAILSAFE" else COLOURS[kinds.index(kind) % len(COLOURS)]
+
+
 def timeline(summary: dict):
     """The events (and the failsafe's instants) on the runner's wall clock since its start."""
     from bokeh.models import ColumnDataSource, FactorRange, HoverTool
@@ -97,7 +102,8 @@ def timeline(summary: dict):
             "t": [float(e["t_s"]) for e in events],
             "kind": [str(e["kind"]) for e in events],
             "text": [str(e["text"]) for e in events],
-            "colour": [COLOURS[kinds.index(str(e["kind"])) % len(COLOURS)] for e in events],
+            "colour": [_colour(kinds, str(e["kind"])) for e in events],
+            "marker": ["x" if e["kind"] == "FAILSAFE" else "diamond" for e in events],
         }
     )
     fig = figure(
@@ -108,7 +114,7 @@ def timeline(summary: dict):
         x_axis_label="t [s] (runner)",
         tools="pan,box_zoom,wheel_zoom,reset,save",
     )
-    fig.scatter("t", "kind", source=src, size=10, color="colour", marker="diamond")
+    fig.scatter("t", "kind", source=src, size=11, color="colour", marker="marker", line_width=2)
     fig.add_tools(HoverTool(tooltips=[("t", "@t{0.000} s"), ("kind", "@kind"), ("", "@text")]))
     return fig
 

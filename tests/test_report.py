@@ -318,6 +318,21 @@ def test_a_directory_that_is_not_a_run_is_refused_in_one_line(tmp_path):
     (tmp_path / "flight.csv").write_text("a,b\n1,2\n")
     res = offboard("report", str(tmp_path))
     assert res.returncode == 2 and "not a flight record" in res.stderr and res.stderr.count("\n") == 1
+    (tmp_path / "fleet.json").write_text("{")  # a fleet's summary cut short
+    res = offboard("report", str(tmp_path))
+    assert res.returncode == 2 and "fleet.json: not a readable summary" in res.stderr and res.stderr.count("\n") == 1
+
+
+def test_a_fleet_vehicle_whose_records_do_not_read_is_said_on_the_page(tmp_path):
+    from offboard.report import write_report
+
+    for i in (0, 1):
+        (tmp_path / f"vehicle-{i}").mkdir()
+    (tmp_path / "vehicle-1" / "summary.json").write_text("[1,")
+    (tmp_path / "fleet.json").write_text(json.dumps({"vehicles": [{"vehicle": 0}, {"vehicle": 1}], "exit_code": 6}))
+    page = write_report(tmp_path).read_text(encoding="utf-8")
+    assert "<h2 id=vehicle-0>" in page and "the vehicle did not fly" in page  # vehicle 0: no records
+    assert "<h2 id=vehicle-1>" in page and "vehicle-1/summary.json: not a readable summary" in page
 
 
 def test_the_page_at_the_end_of_a_flight_never_fails_it(tmp_path, capsys):

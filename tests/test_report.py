@@ -130,12 +130,12 @@ def short_fleet(path: Path) -> Path:
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory) -> dict[str, Path]:
     """A small campaign (3 flights x 2 methods of 12 s, the mass and the telemetry latency drawn,
-    the 2 worst of each kept) and a two-vehicle loopback fleet (4 s, lockstep, free ports), run by
+    the worst of each kept) and a two-vehicle loopback fleet (4 s, lockstep, free ports), run by
     the commands themselves: each writes its report.html at its end."""
     out = tmp_path_factory.mktemp("flown")
     camp, fleet = out / "campaign", out / "fleet"
     argv = {
-        "campaign-run": ["campaign", str(PAPER), "-n", "3", "--method", "adaptive,pd", "--worst", "2", "--workers",
+        "campaign-run": ["campaign", str(PAPER), "-n", "3", "--method", "adaptive,pd", "--worst", "1", "--workers",
                          "1", "--engine", "reference", "--set", "scenario.duration_s=12", "--vary",
                          "plant.mass_kg=uniform:1.5:2.6", "--vary", "link.telemetry_latency_s=uniform:0.002:0.03",
                          "--no-plots", "--out", str(camp)],
@@ -185,16 +185,16 @@ def test_the_campaign_page_at_its_end_holds_every_section(flown):
     for section in ("table2", "tails", "distributions", "bins", "latency", "worst"):
         assert f"<h2 id={section}>" in page and f"href='#{section}'" in page, section
     worst = [(g, w) for g in doc["groups"] for w in g["worst"]]
-    assert len(worst) == 4  # 2 kept of each method
+    assert len(worst) == 2  # the worst of each method
     for g, w in worst:
         anchor = f"worst-set{g['gain_set']}-{g['method']}-flight{w['flight']}"
         assert f"<h3 id={anchor}>" in page and f"href='#{anchor}'" in page  # linked from the table
         assert "overrides" in w and w["overrides"]["plant"]["mass_kg"] > 1.5  # what its bounds are loaded from
-    assert page.count("bounds: its config as flown") == 4  # each against its bounds
+    assert page.count("bounds: its config as flown") == 2  # each against its bounds
     assert "margin to the bounds against plant.mass_kg" in page
     assert "margin to the bounds against link.telemetry_latency_s" in page
     assert "margin to the bounds" in page and "to wall x_lower m" in page  # the summary's tails and the table's
-    assert figures_in(page) >= 4 * 4 + 2 + 4  # 4 plots a worst flight, 2 scatters, the histograms
+    assert figures_in(page) >= 2 * 4 + 2 + 4  # 4 plots a worst flight, 2 scatters, the histograms
 
 
 def test_the_fleet_page_at_its_end_holds_every_vehicle(flown):

@@ -214,24 +214,21 @@ def table2_html(doc: dict) -> str:
 
 def tails_html(doc: dict) -> str:
     """Every metric's tails (the summary's `tails`: median, the means of the worst 5 % and 1 %,
-    the worst), the groups side by side."""
+    the worst), a table per (method, gain set), side by side while the page is wide enough."""
     groups = [g for g in doc["groups"] if g.get("tails")]
     if not groups:
         return ""
     out = [
         "<h2 id=tails>Tails of the per-flight metrics</h2><p>p50: the median; tail 95 % / 99 %: the mean of the "
         "worst 5 % / 1 % of the flights; worst: the worst flight (for the distances to a wall: the smallest)</p>"
+        "<div class=cards>"
     ]
-    head = ["metric", *(f"{_label(g)}: {k}" for g in groups for k in ("p50", "tail 95 %", "worst"))]
-    rows = []
-    for key, first in groups[0]["tails"].items():
-        row: list[Any] = [first.get("label", key)]
-        for g in groups:
-            t = g["tails"].get(key) or {}
-            row += [_num(t.get("p50")), _num(t.get("tail95")), _num(t.get("worst"))]
-        rows.append(row)
-    out.append(_table(head, rows))
-    return "".join(out)
+    for g in groups:
+        rows = [[t.get("label", key), t.get("n", "-"), _num(t.get("p50")), _num(t.get("tail95")),
+                 _num(t.get("tail99")), _num(t.get("worst"))] for key, t in g["tails"].items()]  # fmt: skip
+        head = ["metric", "n", "p50", "tail 95 %", "tail 99 %", "worst"]
+        out.append(f"<div class=card><p>{_esc(_label(g))}</p>" + _table(head, rows) + "</div>")
+    return "".join(out) + "</div>"
 
 
 def bins_html(doc: dict) -> str:

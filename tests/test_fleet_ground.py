@@ -196,7 +196,7 @@ def ground_fleet(tmp_path: Path, **sections) -> Path:
 @pytest.mark.timeout(120)
 def test_two_vehicles_on_the_ground_take_off_fly_and_land(tmp_path):
     log_dir = tmp_path / "run"
-    cmd = ["sim", "--vehicles", "2", "--free-ports", "--spawn", "ground", "--no-report"]
+    cmd = ["sim", "--vehicles", "2", "--free-ports", "--spawn", "ground", "--lockstep", "--no-report"]
     cmd += ["--config", str(ground_fleet(tmp_path))]
     proc = subprocess.run(
         [sys.executable, "-m", "offboard_cli", *cmd, "--log-dir", str(log_dir)],
@@ -209,7 +209,8 @@ def test_two_vehicles_on_the_ground_take_off_fly_and_land(tmp_path):
     assert [v["outcome"] for v in summary["vehicles"]] == ["completed"] * 2
     assert [v["failsafe"] for v in summary["vehicles"]] == [None, None]
     assert [v["bound_violations"] for v in summary["vehicles"]] == [0, 0]
-    assert all(v["scenario_rows"] >= 390 for v in summary["vehicles"])
+    # lockstep: every one of the 4 s x 100 Hz cycles and the last row, on any machine
+    assert [v["scenario_rows"] for v in summary["vehicles"]] == [401, 401]
     assert summary["ground_check"] == {
         "refusal": None,
         "notes": ["vehicles 0 -> 1: measured (east, north) (-0.87, -1.50) m, formation (-0.87, -1.50) m"],

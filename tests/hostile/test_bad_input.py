@@ -94,18 +94,18 @@ def test_a_preset_that_is_not_a_table(capsys, tmp_path, text, words):
 
 def test_a_huge_duration_is_refused_at_once(capsys, tmp_path):
     path = base_config(tmp_path / "d.toml", scenario={"duration_s": 1e9})
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # the work this process did: a loaded machine's other work is not counted
     code, line = run_cli(capsys, "compare", "--config", str(path))
     assert code == 2 and "scenario.duration_s: must be <= 3600" in line, line
-    assert time.perf_counter() - t0 < 2.0
+    assert time.process_time() - t0 < 2.0
 
 
 def test_the_longest_duration_validates_in_bounded_time(tmp_path):
     """The range bounds validation's sampling of the reference (3600 s / 0.01 s samples)."""
     path = base_config(tmp_path / "d.toml", scenario={"duration_s": RANGES["scenario.duration_s"][1]})
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU of this process (1.4 s alone here): the bound is on work, not on the machine's load
     config.load(path)
-    assert time.perf_counter() - t0 < 5.0
+    assert time.process_time() - t0 < 5.0
 
 
 def test_fly_duration_beyond_the_range_is_refused(capsys):

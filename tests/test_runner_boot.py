@@ -23,6 +23,8 @@ pytestmark = pytest.mark.timeout(120)
 CONFIGS = {"px4": ROOT / "configs" / "px4-sih.toml", "ardupilot": ROOT / "configs" / "ardupilot-sitl.toml"}
 PLAIN = {"px4": "figure-eight", "ardupilot": "circle"}  # the plain law on the exact simulated vehicle
 REASON = {"px4": "pre-arm checks failing (SYS_STATUS)", "ardupilot": '"PreArm: EKF3 still initialising"'}
+# what a booting vehicle's reasons name while it converges (its pre-arm state; its estimator's report)
+BOOT_REASONS = {"px4": ("SYS_STATUS", "ESTIMATOR_STATUS"), "ardupilot": ("PreArm:", "EKF_STATUS_REPORT")}
 
 
 def fly(cfg, connect, duration_s=4.0, **kw):
@@ -53,7 +55,10 @@ def test_the_runner_waits_for_a_booting_vehicle_and_anchors_at_arming(personalit
     z_first = float(first.split("(")[1].split(")")[0].split(",")[2])
     assert z_first > 1.0  # connected while the estimate was far off (~4 m at boot, 1 s later 1.6 m)
     waiting = [e for e in result.events if e.text.startswith("waiting for the vehicle to be ready")]
-    assert waiting and REASON[personality] in waiting[-1].text
+    # the autopilot's own reason in every waiting line; which stage the last one falls in is the
+    # wall clock's (the boot is 3 s of real time), so it is not asserted
+    assert waiting and any(REASON[personality] in e.text for e in waiting)
+    assert all(any(r in e.text for r in BOOT_REASONS[personality]) for e in waiting), [e.text for e in waiting]
     ready = next(e for e in result.events if e.text.startswith("vehicle reports it can arm"))
     arm = next(e for e in result.events if e.text == "sent ARM")
     assert arm.t_s >= ready.t_s and not any("rejected" in x or "refused" in x for x in t)

@@ -111,6 +111,18 @@ def _run_fuzz(vt, send):
     return beats
 
 
+def _settle(conn, quiet_s: float = 0.5, limit_s: float = 15.0) -> None:
+    """Read until the vehicle has answered the fuzz's own commands (no COMMAND_ACK for quiet_s): on
+    a loaded machine it is still working through its socket's backlog after the fuzz stops, and a
+    late DENIED for a fuzzed REQUEST_MESSAGE would pass for the answer to ours."""
+    deadline = time.monotonic() + limit_s
+    quiet_until = time.monotonic() + quiet_s
+    while time.monotonic() < min(quiet_until, deadline):
+        m = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.05)
+        if m is not None:
+            quiet_until = time.monotonic() + quiet_s
+
+
 def test_fuzz_px4_over_udp_keeps_heartbeat_and_answers_afterwards():
     with VehicleThread("px4", speed_up=2.0) as vt:
         c = vt.client
@@ -119,6 +131,7 @@ def test_fuzz_px4_over_udp_keeps_heartbeat_and_answers_afterwards():
         addr = ("127.0.0.1", vt.port)
         beats = _run_fuzz(vt, lambda b: sock.sendto(b, addr))
         assert beats >= 2  # 1 Hz of simulated time at x2 over 2.5 s, read between bursts
+        _settle(c)
         drain(c)
         hb = wait_heartbeat(c, 3.0)
         assert hb is not None and hb.autopilot == mav.MAV_AUTOPILOT_PX4
@@ -137,6 +150,7 @@ def test_fuzz_ardupilot_over_tcp_keeps_heartbeat_and_answers_afterwards():
         _run_fuzz(vt, lambda b: sock.sendall(b))
         # a TCP stream may be left mid-frame by the junk: a frame boundary is found again
         sock.sendall(bytes(300))
+        _settle(c)
         drain(c)
         assert wait_heartbeat(c, 3.0) is not None
         ack = None

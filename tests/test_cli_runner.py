@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from runner_support import wait_until, write_config
 
@@ -123,15 +124,18 @@ def test_main_job_offboard_sim_matches_the_in_process_study(tmp_path):
             assert abs(flight[key][axis] - ref[key][axis]) < 0.01, (key, axis, flight[key], ref[key])
     assert abs(flight["rms_position_error_m"] - ref["rms_position_error_m"]) < 0.01
     assert flight["bound_violation"] is False and ref["bound_violation"] is False
-    # lockstep, not real time (the 50 s flight takes ~5 s; its speed is benchmarks/bench_runner.py's)
-    assert doc["wall_time_s"] < 40.0
+    # lockstep, not real time: every state is the vehicle's answer to our last setpoint, so none has
+    # aged on the vehicle's clock (the speed itself is benchmarks/bench_lockstep.py's, not a test's)
     t = doc["timing"]
-    assert t["cycles"] == 5000 and t["compute_s"]["mean"] < 500e-6
+    assert t["cycles"] == 5000 and 0.0 < t["compute_s"]["mean"] < t["compute_s"]["max"]
     # records
     log_dir = tmp_path / Path(doc["files"]["csv"]).parent  # relative to where it ran: runs/<time>-best
     assert log_dir.parent == tmp_path / "runs" and log_dir.name.endswith("-best")
     for name in ("flight.tlog", "flight.csv", "summary.json", "vehicle.log"):
         assert (log_dir / name).stat().st_size > 0
+    rows = np.genfromtxt(log_dir / "flight.csv", delimiter=",", names=True)
+    scenario = rows[rows["t"] >= 0.0]
+    assert len(scenario) == 5001 and (scenario["age_s"] == 0.0).all()
     assert len(doc["files"]["plots"]) == 6 and all((tmp_path / p).exists() for p in doc["files"]["plots"])
     header = (log_dir / "flight.csv").read_text().splitlines()[0].split(",")
     for col in ("t", "x", "x_d", "U1", "d_hat_p_x", "q_ned_frd_w", "thrust_norm", "rate_frd_z", "age_position_s"):

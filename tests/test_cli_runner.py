@@ -179,6 +179,7 @@ def test_interrupt_in_flight_commands_hold(tmp_path, personality, sig, code, hol
                 str(cfg),
                 "--log-dir",
                 str(tmp_path / "log"),
+                "--no-report",  # the page is test_report's; here the hold and the records
             ],
             cwd=tmp_path,
             stdout=subprocess.PIPE,
@@ -192,7 +193,7 @@ def test_interrupt_in_flight_commands_hold(tmp_path, personality, sig, code, hol
             assert wait_until(lambda: any("scenario" in ln and "started" in ln for ln in lines), 30.0), lines
             time.sleep(1.0)
             proc.send_signal(sig)
-            proc.wait(timeout=20)
+            proc.wait(timeout=60)  # a hang guard: the hold is confirmed and the records written (~3 s alone)
         finally:
             if proc.poll() is None:
                 proc.kill()

@@ -4,7 +4,6 @@ sim.closed_loop does."""
 
 from __future__ import annotations
 
-import hashlib
 import math
 import sys
 import threading
@@ -91,31 +90,19 @@ _compiled = False
 _SOURCES = Path(__file__).resolve().parent
 # the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
 _COMPILED = (
-    "jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "latency", "flight", "driver"
+    "jit", "layout", "pymath", "linalg", "plant", "inner", "trajectory", "flight", "driver"
 )  # fmt: skip
 
 
 def _drop_stale_cache(fly_many) -> None:
     """numba keys a cached function on its own file only, so a caller's cache outlives a change
-    in a callee's file: drop the whole kernel's cache when any of its sources changed."""
-    path = getattr(getattr(fly_many, "_cache", None), "_cache_path", None)
-    if path is None:  # another numba's internals: its own staleness rules then
-        return
-    cache_dir = Path(path)
-    digest = hashlib.sha256()
-    for stem in _COMPILED:
-        digest.update(stem.encode() + b"\0" + (_SOURCES / f"{stem}.py").read_bytes())
-    stamp = cache_dir / "sim-kernel-sources.sha256"
-    try:
-        if stamp.exists() and stamp.read_text() == digest.hexdigest():
-            return
-        for f in cache_dir.glob("*.nb[ic]"):
-            if f.name.split(".")[0] in _COMPILED:
-                f.unlink(missing_ok=True)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest.hexdigest())
-    except OSError:  # a read-only cache: numba then compiles in memory anyway
-        pass
+    in a callee's file (here or in the compiled law, offboard/kernel): drop the whole kernel's
+    cache when any of its sources changed."""
+    from offboard.kernel import cache
+
+    cache.drop_stale_law()
+    sources = [_SOURCES / f"{stem}.py" for stem in _COMPILED] + list(cache.SOURCES)
+    cache.drop_stale(fly_many, sources, _COMPILED, "sim-kernel-sources.sha256")
 
 
 def warm_up(stream: TextIO | None = sys.stderr) -> float | None:

@@ -8,9 +8,10 @@ import math
 
 import numpy as np
 
+from offboard.kernel.latency import ANCHOR_CAPACITY, ANCHOR_SIZE, ST_SIZE, aware_reset, aware_step
+from offboard.kernel.outer import WORK_SIZE, WORK_TILT, outer_step
 from sim.kernel.inner import CMD_SIZE, attitude_law, identified_step
 from sim.kernel.jit import entry_kernel, inline_kernel, kernel
-from sim.kernel.latency import ST_SIZE, aware_step
 from sim.kernel.layout import (
     DT,
     END_LOST,
@@ -27,6 +28,7 @@ from sim.kernel.layout import (
     INNER_MODEL,
     INNER_PER_OUTER,
     LAT_AWARE,
+    LAT_SETPOINT_DELAY,
     N_STEPS,
     PLANT_DT,
     R0,
@@ -38,7 +40,6 @@ from sim.kernel.layout import (
     X0,
 )
 from sim.kernel.linalg import euler_zyx
-from sim.kernel.outer import outer_step
 from sim.kernel.plant import rk4_step
 from sim.kernel.pymath import py_min
 from sim.kernel.trajectory import sample
@@ -205,7 +206,7 @@ def _initial(p, init_ms, init_line):
     ms, line = init_ms.copy(), init_line.copy()
     ad = np.zeros(7)
     ad[6] = 1.0
-    return x, np.zeros(6), np.zeros(6), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(22)
+    return x, np.zeros(6), np.zeros(6), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(WORK_SIZE)
 
 
 @entry_kernel
@@ -222,7 +223,9 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
     link[1] = -1.0  # no telemetry sample yet
     aware = p[LAT_AWARE] != 0.0
     cmds = np.zeros((n_steps + 2 if aware else 1, 4))  # the latency-aware law's commands sent
-    lat_state, pred = np.zeros(ST_SIZE), np.zeros(9)
+    lat_state, pred, st_p = np.zeros(ST_SIZE), np.zeros(9), np.zeros(6)
+    anchors = np.zeros((ANCHOR_CAPACITY if aware else 1, ANCHOR_SIZE))
+    aware_reset(lat_state)
     held[0] = p[HOVER_THRUST]
     for i in range(9):
         held[1 + i] = p[R0 + i]
@@ -238,7 +241,10 @@ def fly_one(p, init_ms, init_line, draws, out, detail) -> tuple[int, int, float]
         tilt = False
         if code == END_NONE and aware:
             sampled_s = link[4] if impaired else t
-            code, tilt = aware_step(p, t, sampled_s, seen, ad, cmd, work, dt, detail, (cmds, lat_state, pred))
+            ref_acts = sample(p, t + p[LAT_SETPOINT_DELAY])
+            lat = (cmds, lat_state, anchors, pred, st_p)
+            code = aware_step(p, t, sampled_s, seen, ref_acts, dt, (ad, cmd, work, detail), lat)
+            tilt = work[WORK_TILT] != 0.0
         elif code == END_NONE:
             code, tilt = outer_step(p, seen[0:3], seen[3:6], ref, ad, cmd, work, dt, detail)
         if code != END_NONE:

@@ -15,10 +15,12 @@ import numpy as np
 from offboard import trajectory as traj
 from offboard.config import Config
 from offboard.control.attitude import AttitudeErrorForm
-from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.barrier import PositionBounds
 from offboard.control.outer_loop import Method
 from offboard.control.types import RobustForm
 from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, matrix_from_euler_zyx
+from offboard.kernel.pack import METHODS as _METHODS
+from offboard.kernel.pack import pack_bounds, pack_law, pack_model
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 from sim.closed_loop import _lost_box, identified_inner_loop
 from sim.dynamics import plant_constants
@@ -26,7 +28,6 @@ from sim.inner_loop_model import AxisModel
 from sim.kernel import layout as L
 from sim.link_impairment import LinkImpairment, arrival_times_s, draw
 
-_METHODS = {Method.ADAPTIVE: L.METHOD_ADAPTIVE, Method.NON_ADAPTIVE: L.METHOD_NON_ADAPTIVE, Method.PD: L.METHOD_PD}
 _REFERENCES = (traj.PaperTrajectory, traj.Hover, traj.Circle, traj.FigureEight)
 # the Config fields the kernel reads (or knows to be irrelevant to sim.closed_loop.run); a field
 # added later (a corridor, a fence, ...) that is not at its default sends the flight to the reference
@@ -75,14 +76,13 @@ def pack(cfg: Config, method: Method, impairment: LinkImpairment | None) -> np.n
     p = np.zeros(L.SIZE)
     r = cfg.rates
     dt, inner_dt = 1.0 / r.outer_hz, 1.0 / r.inner_hz
-    p[L.METHOD] = _METHODS[method]
+    pack_law(p, cfg.outer_params(method))
     p[L.DT], p[L.N_STEPS], p[L.INNER_DT], p[L.PLANT_DT] = dt, n_rows(cfg) - 1, inner_dt, 1.0 / r.plant_hz
     p[L.SUBSTEPS] = int(round(r.plant_hz / r.inner_hz))
     p[L.INNER_PER_OUTER] = max(1, int(round(dt / inner_dt)))
     p[L.X0 : L.X0 + 3] = cfg.initial_position_enu_m
     p[L.R0 : L.R0 + 9] = matrix_from_euler_zyx(0.0, 0.0, cfg.initial_yaw_enu_rad)
     _pack_bounds(p, cfg)
-    _pack_outer(p, cfg)
     _pack_attitude(p, cfg)
     p[L.PLANT : L.PLANT + 27] = plant_constants(cfg.plant)
     _pack_reference(p, cfg.reference)
@@ -91,7 +91,6 @@ def pack(cfg: Config, method: Method, impairment: LinkImpairment | None) -> np.n
         p[L.STALE_S], p[L.TIMEOUT_S] = impairment.stale_telemetry_s, impairment.setpoint_timeout_s
         p[L.TEL_LATENCY_S] = impairment.telemetry_latency_s
     p[L.HOVER_THRUST] = cfg.model.mass_kg * cfg.model.gravity_m_s2
-    p[L.TWO] = 2.0
     _pack_latency(p, cfg)
     return p
 
@@ -103,39 +102,17 @@ def _pack_latency(p: np.ndarray, cfg: Config) -> None:
     p[L.WORST_AGE_S] = math.inf if lat is None else lat.worst_age_s
     if lat is None or not lat.aware:
         return
-    model = lat.model_params()
     p[L.LAT_AWARE] = 1.0
     p[L.LAT_SETPOINT_DELAY] = lat.setpoint_delay_s
-    for i in range(3):
-        ch = model.channel(i)
-        p[L.LAT_DELAY + i], p[L.LAT_TAU + i] = ch.delay_s, ch.time_constant_s
-    p[L.LAT_LONGEST_DELAY] = model.longest_delay_s
-    p[L.LAT_MAX_SUBSTEP] = model.max_substep_s
+    pack_model(p, lat.model_params(), (0.0, 0.0, cfg.model.gravity_m_s2))
     p[L.LAT_OBSERVER_T] = lat.observer_time_constant_s
-    p[L.LAT_HOVER : L.LAT_HOVER + 3] = (0.0, 0.0, cfg.model.gravity_m_s2)
 
 
 def _pack_bounds(p: np.ndarray, cfg: Config) -> None:
-    axes = cfg.bounds.axes()
-    p[L.BARRIER_PAPER] = cfg.bounds.form is BarrierForm.PAPER
+    pack_bounds(p, cfg.bounds)
     far_lo, far_hi = _lost_box(cfg.bounds)
-    for i, a in enumerate(axes):
-        p[L.LO + i], p[L.UP + i], p[L.CENTER + i], p[L.HALF_W + i] = a.lower, a.upper, a.center, a.half_width
+    for i in range(3):
         p[L.FAR_LO + i], p[L.FAR_HI + i] = far_lo[i], far_hi[i]
-
-
-def _pack_outer(p: np.ndarray, cfg: Config) -> None:
-    m, bs, lim = cfg.model, cfg.backstepping, cfg.limits
-    p[L.MODEL_MASS], p[L.MODEL_G] = m.mass_kg, m.gravity_m_s2
-    p[L.MODEL_DRAG : L.MODEL_DRAG + 3] = m.drag_kg_s
-    p[L.K1 : L.K1 + 3], p[L.K2 : L.K2 + 3] = bs.k1, bs.k2
-    p[L.LAMBDA], p[L.SIGMA], p[L.ROBUST_NORM] = bs.adapt_lambda, bs.adapt_sigma, bs.robust_form is RobustForm.NORM
-    p[L.DGAIN : L.DGAIN + 3] = bs.disturbance_gain
-    p[L.DMAX], p[L.TGAIN] = bs.disturbance_max_m_s2, bs.thrust_gain
-    p[L.TS_MIN], p[L.TS_MAX], p[L.CROSS_W] = bs.thrust_scale_min, bs.thrust_scale_max, bs.cross_weight
-    p[L.KP : L.KP + 3], p[L.KD : L.KD + 3] = cfg.pd.kp, cfg.pd.kd
-    p[L.TAN_TILT] = math.tan(lim.max_tilt_rad)
-    p[L.THRUST_MIN], p[L.THRUST_MAX], p[L.THRUST_MAX_SQ] = lim.thrust_min_n, lim.thrust_max_n, lim.thrust_max_n**2
 
 
 def _pack_attitude(p: np.ndarray, cfg: Config) -> None:

@@ -1,15 +1,18 @@
 """The outer loop (offboard.control.outer_loop.outer_step with position.py, barrier.py and
-thrust_attitude.py), operation for operation. ref is trajectory.sample's 12-tuple; ad is the
-adaptive state array (eta_hat 3, d_hat 3, s_hat), advanced in place; the command goes to cmd
-(inner.CMD_SIZE). Failures come back as layout.END_* codes with their details, as
-sim.closed_loop words them."""
+thrust_attitude.py), operation for operation, fixed or moving bounds (a corridor's walls at this
+instant: their rates and accelerations in p). ref is a reference sample as a flat 12-sequence
+(position 3, velocity 3, acceleration 3, yaw, yaw rate, yaw acceleration); ad is the adaptive
+state array (eta_hat 3, d_hat 3, s_hat), advanced in place; the command goes to cmd (CMD_SIZE:
+thrust, R_d 9, body rate 3, its derivative 3). work (WORK_SIZE) holds what the diagnostics read
+(WORK_* below). Failures come back as layout.END_* codes with their details, as
+sim.closed_loop and the runner word them."""
 
 from __future__ import annotations
 
 import math
 
-from sim.kernel.jit import kernel
-from sim.kernel.layout import (
+from offboard.kernel.jit import kernel
+from offboard.kernel.layout import (
     BARRIER_PAPER,
     CENTER,
     CROSS_W,
@@ -27,6 +30,8 @@ from sim.kernel.layout import (
     KP,
     LAMBDA,
     LO,
+    LO_ACC,
+    LO_RATE,
     METHOD,
     METHOD_ADAPTIVE,
     METHOD_NON_ADAPTIVE,
@@ -45,8 +50,17 @@ from sim.kernel.layout import (
     TS_MIN,
     TWO,
     UP,
+    UP_ACC,
+    UP_RATE,
 )
-from sim.kernel.pymath import hypot, py_max, py_min
+from offboard.kernel.pymath import hypot, py_max, py_min
+
+CMD_SIZE = 16
+# work: accel (3), eta rate (3), disturbance rate (3), eps2 (3), thrust-scale rate, eps1 (3), the
+# per-axis base (3), the limited thrust vector (3, N ENU), tilt limited, thrust limited
+WORK_ACCEL, WORK_ETA_RATE, WORK_D_RATE, WORK_EPS2, WORK_S_RATE, WORK_EPS1 = 0, 3, 6, 9, 12, 13
+WORK_LIMITED, WORK_TILT, WORK_THRUST_LIMITED = 19, 22, 23
+WORK_SIZE = 24
 
 
 @kernel
@@ -70,6 +84,55 @@ def _outside(p, i: int, x: float) -> bool:
 
 
 @kernel
+def _moving(p, i: int) -> bool:
+    """AxisBarrier.moving: any rate or acceleration of the walls non-zero."""
+    return p[LO_RATE + i] != 0.0 or p[UP_RATE + i] != 0.0 or p[LO_ACC + i] != 0.0 or p[UP_ACC + i] != 0.0
+
+
+@kernel
+def _partial_t(p, i: int, x: float) -> float:
+    """AxisBarrier.partial_t."""
+    dl, du = x - p[LO + i], p[UP + i] - x
+    return -0.5 * (p[LO_RATE + i] / (dl * dl) + p[UP_RATE + i] / (du * du))
+
+
+@kernel
+def _h_rate(p, i: int, x: float, v: float) -> float:
+    """AxisBarrier.h_rate."""
+    dl, du = x - p[LO + i], p[UP + i] - x
+    return (v - p[UP_RATE + i]) / (du * du * du) - (v - p[LO_RATE + i]) / (dl * dl * dl)
+
+
+@kernel
+def _partial_t_rate(p, i: int, x: float, v: float) -> float:
+    """AxisBarrier.partial_t_rate."""
+    dl, du = x - p[LO + i], p[UP + i] - x
+    lr, ur = p[LO_RATE + i], p[UP_RATE + i]
+    return (
+        (v - lr) * lr / (dl * dl * dl)
+        - 0.5 * p[LO_ACC + i] / (dl * dl)
+        + (ur - v) * ur / (du * du * du)
+        - 0.5 * p[UP_ACC + i] / (du * du)
+    )
+
+
+@kernel
+def _moving_axis_terms(p, i: int, x: float, v: float, xd: float, vd: float, ad: float, k1: float):
+    """offboard.control.position.moving_axis_terms: (eps1, eps2, H, dot(alpha))."""
+    xi, h, _ = _barrier(p, i, x)
+    xi_d, hd, _ = _barrier(p, i, xd)
+    pt, ptd = _partial_t(p, i, x), _partial_t(p, i, xd)
+    dxi_d = hd * vd + ptd
+    ddxi_d = _h_rate(p, i, xd, vd) * vd + hd * ad + _partial_t_rate(p, i, xd, vd)
+    e1 = xi - xi_d
+    num = dxi_d - pt - k1 * e1
+    e2 = v - num / h
+    de1 = h * v + pt - dxi_d
+    dalpha = (ddxi_d - _partial_t_rate(p, i, x, v) - k1 * de1) / h - _h_rate(p, i, x, v) * num / (h * h)
+    return e1, e2, h, dalpha
+
+
+@kernel
 def _backstepping_base(p, pos, vel, ref, eps1, eps2, base) -> tuple[int, int, float]:
     """The per-axis part of backstepping_law into eps1, eps2, base; (END_OUT_OF_BOUNDS, axis,
     value) for a state or reference at or beyond a bound, checked in the reference's order."""
@@ -80,17 +143,20 @@ def _backstepping_base(p, pos, vel, ref, eps1, eps2, base) -> tuple[int, int, fl
             return END_OUT_OF_BOUNDS, i, x
         if _outside(p, i, xd):
             return END_OUT_OF_BOUNDS, i, xd
-        xi, h, dh = _barrier(p, i, x)
-        xi_d, hd, dhd = _barrier(p, i, xd)
-        dxi_d = hd * vd
-        ddxi_d = dhd * vd * vd + hd * a_d
-        e1 = xi - xi_d
         k1 = p[K1 + i]
-        num = dxi_d - k1 * e1
-        alpha = num / h
-        e2 = v - alpha
-        de1 = h * v - dxi_d
-        dalpha = (ddxi_d - k1 * de1) / h - dh * v * num / (h * h)
+        if _moving(p, i):
+            e1, e2, h, dalpha = _moving_axis_terms(p, i, x, v, xd, vd, a_d, k1)
+        else:
+            xi, h, dh = _barrier(p, i, x)
+            xi_d, hd, dhd = _barrier(p, i, xd)
+            dxi_d = hd * vd
+            ddxi_d = dhd * vd * vd + hd * a_d
+            e1 = xi - xi_d
+            num = dxi_d - k1 * e1
+            alpha = num / h
+            e2 = v - alpha
+            de1 = h * v - dxi_d
+            dalpha = (ddxi_d - k1 * de1) / h - dh * v * num / (h * h)
         g = p[MODEL_G] if i == 2 else 0.0
         base[i] = dalpha + g + p[MODEL_DRAG + i] * v / p[MODEL_MASS] - h * e1 / p[CROSS_W] - p[K2 + i] * e2
         eps1[i], eps2[i] = e1, e2
@@ -98,7 +164,7 @@ def _backstepping_base(p, pos, vel, ref, eps1, eps2, base) -> tuple[int, int, fl
 
 
 @kernel
-def _square(p, v: float) -> tuple[float, bool]:
+def square(p, v: float) -> tuple[float, bool]:
     """CPython's v ** 2 (libm pow) and whether it raised OverflowError (finite v, inf result)."""
     r = math.pow(v, p[TWO])
     return r, math.isinf(r) and not math.isinf(v)
@@ -114,9 +180,9 @@ def backstepping_law(p, pos, vel, ref, ad, work) -> tuple[int, int, float]:
         return code, axis, value
     sigma = p[SIGMA]
     if p[ROBUST_NORM]:
-        q0, o0 = _square(p, eps2[0])
-        q1, o1 = _square(p, eps2[1])
-        q2, o2 = _square(p, eps2[2])
+        q0, o0 = square(p, eps2[0])
+        q1, o1 = square(p, eps2[1])
+        q2, o2 = square(p, eps2[2])
         if o0 or o1 or o2:
             return END_OVERFLOW, 0, 0.0
         dn = math.sqrt(q0 + q1 + q2) + sigma
@@ -173,6 +239,20 @@ def _cross(a, b):
 
 
 @kernel
+def rotation_from_thrust_and_yaw(b3, yaw: float):
+    """offboard.control.thrust_attitude.rotation_from_thrust_and_yaw: (normalised, R_d as a
+    row-major 9-tuple); normalised False where the reference raises ValueError."""
+    b2c = (-math.sin(yaw), math.cos(yaw), 0.0)
+    c = _cross(b2c, b3)
+    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    if not n > 0.0:
+        return False, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    b1 = (c[0] / n, c[1] / n, c[2] / n)
+    b2 = _cross(b3, b1)
+    return True, (b1[0], b2[0], b3[0], b1[1], b2[1], b3[1], b1[2], b2[2], b3[2])
+
+
+@kernel
 def attitude_thrust_from_force(p, force, yaw: float, yaw_rate: float, yaw_acc: float, cmd, limited):
     """offboard.control.thrust_attitude.attitude_thrust_from_force into cmd, the limited thrust
     vector into limited (3); returns (normalised, tilt limited, thrust limited): normalised False
@@ -180,15 +260,9 @@ def attitude_thrust_from_force(p, force, yaw: float, yaw_rate: float, yaw_acc: f
     fx, fy, fz, tilt, thr = limit_thrust_vector(p, force[0], force[1], force[2])
     limited[0], limited[1], limited[2] = fx, fy, fz
     thrust_n = math.sqrt(fx * fx + fy * fy + fz * fz)
-    b3 = (fx / thrust_n, fy / thrust_n, fz / thrust_n)
-    b2c = (-math.sin(yaw), math.cos(yaw), 0.0)
-    c = _cross(b2c, b3)
-    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
-    if not n > 0.0:
+    ok, R = rotation_from_thrust_and_yaw((fx / thrust_n, fy / thrust_n, fz / thrust_n), yaw)
+    if not ok:
         return False, tilt, thr
-    b1 = (c[0] / n, c[1] / n, c[2] / n)
-    b2 = _cross(b3, b1)
-    R = (b1[0], b2[0], b3[0], b1[1], b2[1], b3[1], b1[2], b2[2], b3[2])
     cmd[0] = thrust_n
     for i in range(9):
         cmd[1 + i] = R[i]
@@ -221,30 +295,64 @@ def integrate_adaptive(p, ad, work, dt: float, freeze: bool) -> None:
 
 
 @kernel
+def position_law(p, pos, vel, ref, ad, work) -> tuple[int, int, float]:
+    """offboard.control.outer_loop.position_law into work (backstepping_law's slots; PD's errors
+    and rates are zero); (END_OUT_OF_BOUNDS, axis, value) for a state or reference outside."""
+    if p[METHOD] == METHOD_PD:
+        pd_law(p, pos, vel, ref, work)
+        for i in range(3, 19):
+            work[i] = 0.0
+        return END_NONE, 0, 0.0
+    return backstepping_law(p, pos, vel, ref, ad, work)
+
+
+@kernel
+def command_from_accel(p, a0: float, a1: float, a2: float, ref, scale: float, cmd, work, detail) -> int:
+    """offboard.control.outer_loop.command_from_accel into cmd (the limited thrust vector and the
+    limit flags into work): END_NONE, END_NORMALIZE (the reference's ValueError) or
+    END_NON_FINITE_COMMAND (detail: the force)."""
+    m = p[MODEL_MASS] / scale
+    force = (m * a0, m * a1, m * a2)
+    ok, tilt, thr = attitude_thrust_from_force(
+        p, force, ref[9], ref[10], ref[11], cmd, work[WORK_LIMITED : WORK_LIMITED + 3]
+    )
+    work[WORK_TILT], work[WORK_THRUST_LIMITED] = tilt, thr
+    if not ok:
+        return END_NORMALIZE
+    if not (_all_finite(force) and math.isfinite(cmd[0]) and _all_finite(cmd[1:10])):
+        detail[0], detail[1], detail[2] = force
+        return END_NON_FINITE_COMMAND
+    return END_NONE
+
+
+@kernel
+def advance_adaptive(p, ad, work, dt: float) -> None:
+    """offboard.control.outer_loop.advance_adaptive in place (after command_from_accel)."""
+    method = p[METHOD]
+    if method == METHOD_ADAPTIVE:
+        integrate_adaptive(p, ad, work, dt, work[WORK_TILT] != 0.0 or work[WORK_THRUST_LIMITED] != 0.0)
+    elif method == METHOD_NON_ADAPTIVE:
+        for i in range(7):
+            ad[i] = 1.0 if i == 6 else 0.0
+
+
+@kernel
+def thrust_scale(p, ad) -> float:
+    """The learnt thrust effectiveness the command divides by (Method 1 only)."""
+    return ad[6] if p[METHOD] == METHOD_ADAPTIVE else 1.0
+
+
+@kernel
 def outer_step(p, pos, vel, ref, ad, cmd, work, dt: float, detail) -> tuple[int, bool]:
     """One outer step: (END_* code, tilt limited); cmd and ad updated when the code is END_NONE
     (and the limited thrust vector in work[19:22], N ENU, as the latency-aware law records it);
     detail holds the axis and value (out of bounds) or the force (non-finite command)."""
-    method = p[METHOD]
-    if method == METHOD_PD:
-        pd_law(p, pos, vel, ref, work)
-    else:
-        code, axis, value = backstepping_law(p, pos, vel, ref, ad, work)
-        if code != END_NONE:
-            detail[0], detail[1] = axis, value
-            return code, False
-    scale = ad[6] if method == METHOD_ADAPTIVE else 1.0
-    m = p[MODEL_MASS] / scale
-    force = (m * work[0], m * work[1], m * work[2])
-    ok, tilt, thr = attitude_thrust_from_force(p, force, ref[9], ref[10], ref[11], cmd, work[19:22])
-    if not ok:
-        return END_NORMALIZE, False
-    if not (_all_finite(force) and math.isfinite(cmd[0]) and _all_finite(cmd[1:10])):
-        detail[0], detail[1], detail[2] = force
-        return END_NON_FINITE_COMMAND, False
-    if method == METHOD_ADAPTIVE:
-        integrate_adaptive(p, ad, work, dt, tilt or thr)
-    elif method == METHOD_NON_ADAPTIVE:
-        for i in range(7):
-            ad[i] = 1.0 if i == 6 else 0.0
-    return END_NONE, tilt
+    code, axis, value = position_law(p, pos, vel, ref, ad, work)
+    if code != END_NONE:
+        detail[0], detail[1] = axis, value
+        return code, False
+    code = command_from_accel(p, work[0], work[1], work[2], ref, thrust_scale(p, ad), cmd, work, detail)
+    if code != END_NONE:
+        return code, False
+    advance_adaptive(p, ad, work, dt)
+    return END_NONE, work[WORK_TILT] != 0.0

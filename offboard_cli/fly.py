@@ -127,6 +127,25 @@ def add_common(p: argparse.ArgumentParser) -> None:
         help="fly the same reference with the autopilot's own position controller "
         "(SET_POSITION_TARGET_LOCAL_NED; PX4 OFFBOARD, ArduPilot GUIDED) instead of ours",
     )
+    add_law_option(p)
+
+
+def add_law_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--law",
+        choices=["compiled", "python"],
+        default="compiled",
+        help="compiled (default): the outer law compiled with numba, bit for bit the readable one, compiled or "
+        "loaded from its cache before arming (the readable one, with a line, where numba is missing); "
+        "python: the readable law of offboard/control itself",
+    )
+
+
+def law_of(args: argparse.Namespace):
+    """The --law choice as the runner's Law."""
+    from offboard.runner import Law
+
+    return Law(getattr(args, "law", "python"))
 
 
 def add_path_option(p: argparse.ArgumentParser) -> None:
@@ -215,6 +234,7 @@ def run_fly(args: argparse.Namespace) -> int:
         pacing=pacing,
         autopilot=args.autopilot,
         baseline=baseline_of(args),
+        law=law_of(args),
     )
     # a real vehicle: the barrier's margin is enforced whatever the config's [scenario] barrier_margin says
     config_mod.check_reference(cfg, settings.duration_s, settings.rate_hz, barrier_law=not args.baseline, enforce=True)

@@ -24,6 +24,7 @@ from offboard_cli.fly import (
     check_before_flying,
     fly,
     gcs_endpoint,
+    law_of,
     path_overrides,
     records_incomplete,
     report,
@@ -111,7 +112,7 @@ def run_sim(args: argparse.Namespace) -> int:
     if cfg.margin_warning:  # [scenario] barrier_margin = "report": flown to show what happens
         print(f"offboard sim: warning: the barrier's margin does not hold: {cfg.margin_warning}", file=sys.stderr)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
-    settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args))
+    settings = RunnerSettings.from_config(cfg, pacing=pacing, baseline=baseline_of(args), law=law_of(args))
     if args.log_dir is None:
         args.log_dir = str(default_log_dir(cfg.preset))
     check_before_flying(Path(args.log_dir), args.json)  # before the vehicle starts

@@ -49,7 +49,7 @@ from offboard.runner.outcome import EXIT_CODES, Event, Fault, FaultReport, Fligh
 from offboard.runner.phases import Phase
 from offboard.runner.plan import EngageStep, FlightPlan, VehicleAtStart, make_plan
 from offboard.runner.runner import Runner
-from offboard.runner.settings import Baseline, Pacing, RunnerSettings
+from offboard.runner.settings import Baseline, Law, Pacing, RunnerSettings
 from offboard.runner.stream import Timing
 
 __all__ = [
@@ -66,6 +66,7 @@ __all__ = [
     "FaultReport",
     "FlightPlan",
     "FlightResult",
+    "Law",
     "Monitor",
     "Outcome",
     "Pacing",

@@ -22,7 +22,7 @@ from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
 from offboard.control.corridor import with_corridor
 from offboard.control.latency import LatencyAwareOuterLoop
 from offboard.control.linalg import Vec3
-from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
+from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.link.position_target import InvalidPositionTargetError, PositionTargetSetpoint
@@ -42,7 +42,7 @@ from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Fault
 from offboard.runner.phases import Phase
 from offboard.runner.plan import FlightPlan, from_where_it_is
-from offboard.runner.settings import RunnerSettings
+from offboard.runner.settings import Law, RunnerSettings
 from offboard.thrust_model import ThrustModel
 
 SETTLE_SPEED_M_S = 0.1
@@ -112,16 +112,34 @@ class AttitudeProducer:
     aware = true, the latency-aware loop (offboard.control.latency: the law on the state predicted
     from the sample's time to now plus the setpoint's delay). The aware loop flies the settle and
     the scenario; during a take-off transfer (the ground may hold the vehicle, and the model knows
-    no ground) the plain law flies and the aware loop starts afresh after it."""
+    no ground) the plain law flies and the aware loop starts afresh after it.
 
-    def __init__(self, cfg: Config, thrust_model: ThrustModel, thrust_range: ThrustRange, step_fn: StepFn):
+    law COMPILED: each of these laws compiled (offboard.kernel.law, the same values bit for bit);
+    a step_fn other than outer_step (a test's, the fleet's separation) stays as it is."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        thrust_model: ThrustModel,
+        thrust_range: ThrustRange,
+        step_fn: StepFn,
+        law: Law = Law.PYTHON,
+    ):
         self.cfg = cfg
         self.thrust_model = thrust_model
         self.thrust_range = thrust_range
         self.step_fn = step_fn
         comp, lat = cfg.compensation, cfg.latency
-        self.compensated = None if comp is None else CompensatedOuterLoop(comp, 0.0, self._hover_accel())
-        self.aware = None if lat is None or not lat.aware else LatencyAwareOuterLoop(lat, self._hover_accel())
+        compensated: Any = CompensatedOuterLoop
+        aware: Any = LatencyAwareOuterLoop
+        if law is Law.COMPILED:
+            from offboard.kernel import law as compiled
+
+            compensated, aware = compiled.CompiledCompensatedLoop, compiled.CompiledLatencyAwareLoop
+            if step_fn is outer_step:
+                self.step_fn = compiled.CompiledOuterStep()
+        self.compensated = None if comp is None else compensated(comp, 0.0, self._hover_accel())
+        self.aware = None if lat is None or not lat.aware else aware(lat, self._hover_accel())
 
     def _hover_accel(self) -> Vec3:
         return (0.0, 0.0, self.cfg.model.gravity_m_s2)
@@ -214,7 +232,7 @@ class FlightControl:
         producer: SetpointProducer | None = None,
     ):
         self.cfg = cfg
-        self.producer = producer or AttitudeProducer(cfg, thrust_model, thrust_range, step_fn)
+        self.producer = producer or AttitudeProducer(cfg, thrust_model, thrust_range, step_fn, settings.law)
         self.truth = truth
         self.s = settings
         self.plan = plan

@@ -27,12 +27,30 @@ from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import EngageStep, FlightPlan, make_plan
 from offboard.runner.readiness import Anchoring, at_start_now, wait_ready
 from offboard.runner.recording import Recording, RecordSink
-from offboard.runner.settings import Baseline, Pacing, RunnerSettings
+from offboard.runner.settings import Baseline, Law, Pacing, RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
 from offboard.runner.takeoff import AutopilotTakeoff
 
 AGE_TOLERANCE_S = 0.002  # a TIMESYNC age this far below the receive-side one is a contradiction
+
+
+class _JournalLine:
+    """A text stream whose lines go to the journal's setup log (offboard.kernel.law.warm_up's)."""
+
+    def __init__(self, journal: Journal):
+        self.journal, self.text = journal, ""
+
+    def write(self, text: str) -> None:
+        self.text += text
+        if self.text.endswith("..."):
+            self.journal.log("setup", self.text)
+        if self.text.endswith("\n"):
+            self.journal.log("setup", self.text.strip())
+            self.text = ""
+
+    def flush(self) -> None:
+        pass
 
 
 @dataclass(frozen=True)
@@ -134,6 +152,7 @@ class Runner:
 
     def _fly(self) -> tuple[Outcome, str]:
         """The flight in its order; raises Abort when it cannot go on."""
+        self._ready_law()  # first: the compiled law's compile (or cache load) is no cycle's, nor the link's
         if self.s.pacing is Pacing.REALTIME:
             self.link.sync_clock()  # each state's true age: offboard.link.timesync
         vehicle = Setup(self.cfg, self.s, self.link, self.journal, self.changed_params, lambda: self.signals.name).run()
@@ -196,6 +215,27 @@ class Runner:
             Anchoring(cfg, s, ap, vehicle.at_start, self.link),
             AutopilotTakeoff(self.link, ap.name, plan.takeoff_alt_m, j),
         )
+
+    def _ready_law(self) -> None:
+        """--law compiled: compile the outer law, or load it from numba's on-disk cache (a line
+        while it compiles, one with the time it took); where numba is not importable, one line
+        and the readable Python law. The law flown goes to summary.json's info."""
+        j = self.journal
+        if self.s.law is Law.COMPILED and self.s.baseline is not Baseline.POSITION:
+            from offboard.kernel import law
+
+            ok, why = law.available()
+            if not ok:
+                j.log("setup", f"{why}: flying the readable Python law (--law python)")
+                self.s = replace(self.s, law=Law.PYTHON)
+            else:
+                t0 = time.perf_counter()
+                compiled_s = law.warm_up(_JournalLine(j))
+                took = time.perf_counter() - t0
+                j.info["law_ready_s"] = took
+                if compiled_s is None and took > 0.2:
+                    j.log("setup", f"compiled outer law loaded from numba's cache in {took:.1f} s")
+        j.info["law"] = self.s.law.value
 
     def _producer(self, vehicle: VehicleSetup) -> tuple[VehicleSetup, SetpointProducer | None]:
         """Who produces the setpoints: our outer law (None: the default), or with --baseline position

@@ -31,6 +31,14 @@ class Baseline(str, Enum):
     POSITION = "position"
 
 
+class Law(str, Enum):
+    """How the outer law is evaluated: the readable reference (offboard.control, in Python) or
+    its compiled mirror (offboard.kernel, numba; the same values bit for bit)."""
+
+    PYTHON = "python"
+    COMPILED = "compiled"
+
+
 class HoverThrustSource(str, Enum):
     CONFIG = "config"
     VEHICLE = "vehicle"  # MPC_THR_HOVER / MOT_THST_HOVER when reported
@@ -82,6 +90,9 @@ class RunnerSettings:
     # ground level: its take-off point is there (offboard.runner.plan). Not a config key: (0, 0)
     # for one vehicle; a fleet's vehicle i stands at its formation offset (offboard.fleet)
     takeoff_place_enu_m: tuple[float, float]
+    # the outer law's evaluation (a command-line choice, --law; not a config key): COMPILED falls
+    # back to PYTHON, with one line, where numba is not importable (Runner._prepare)
+    law: Law = Law.PYTHON
 
     @staticmethod
     def from_config(
@@ -92,6 +103,7 @@ class RunnerSettings:
         autopilot: str = "auto",
         baseline: Baseline = Baseline.NONE,
         takeoff_place_enu_m: tuple[float, float] = (0.0, 0.0),
+        law: Law = Law.PYTHON,
     ) -> RunnerSettings:
         """The validated [runner] table of `cfg`; rate_hz / duration_s override the config's;
         takeoff_place_enu_m: where a landed vehicle stands in the scenario frame (x, y m)."""
@@ -122,5 +134,6 @@ class RunnerSettings:
             autopilot=autopilot,
             baseline=baseline,
             takeoff_place_enu_m=place,
+            law=law,
             **r,
         )

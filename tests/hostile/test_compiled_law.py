@@ -1,0 +1,329 @@
+"""The compiled outer law (offboard.kernel, `--law compiled`) against the readable one
+(offboard.control): every cycle's command, adaptive state, diagnostics and prediction compared
+exactly (==; repr for NaN), and the same exception with the same words, for the plain law
+(Methods 1 to 3, both barrier forms, both robust forms, moving corridors, the disturbance and
+hover-thrust estimates), the compensated loop (predictor, observer, velocity filter, lag
+inversion, rate feed-forward) and the latency-aware loop (late, repeated and reordered samples, a
+clock that steps back): on the states of real flights (tests/data tlogs) and on randomized
+inputs (hypothesis). And a loopback flight whose every cycle is flown by both (TwinProducer)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from offboard import config
+from offboard.control.barrier import BarrierForm, PositionBounds
+from offboard.control.compensation import ChannelLag, CompensatedOuterLoop
+from offboard.control.corridor import MovingBox, WidthSchedule
+from offboard.control.latency import LatencyAwareOuterLoop, LatencyParams
+from offboard.control.outer_loop import Method, OuterParams, outer_step
+from offboard.control.position import PositionAdaptiveState
+from offboard.control.types import RobustForm, TranslationalState
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = ROOT / "tests" / "data"
+PX4 = ROOT / "configs" / "px4-sih.toml"
+ARDUPILOT = ROOT / "configs" / "ardupilot-sitl.toml"
+PAPER = ROOT / "configs" / "paper.toml"
+
+
+@pytest.fixture(scope="session")
+def law():
+    """offboard.kernel.law, compiled (or loaded from numba's cache) once for the session."""
+    from offboard.kernel import law as k
+
+    ok, why = k.available()
+    if not ok:
+        pytest.skip(why)
+    k.warm_up(None)
+    return k
+
+
+def same(a, b, where: str) -> None:
+    """a == b, or (NaN, which is never ==) the same repr: every float to the last bit."""
+    if not (a == b or repr(a) == repr(b)):
+        pytest.fail(f"{where}: python {a!r}\ncompiled {b!r}")
+
+
+def run(fn):
+    """fn()'s result, or its exception as (type, words)."""
+    try:
+        return fn()
+    except (ValueError, ArithmeticError) as exc:
+        return (type(exc).__name__, str(exc))
+
+
+def hover(cfg) -> tuple[float, float, float]:
+    return (0.0, 0.0, cfg.model.gravity_m_s2)
+
+
+# ---- the states of real flights -----------------------------------------------------------------
+
+
+def tlog_states(path: Path, initial_enu_m) -> list[tuple[float, TranslationalState]]:
+    """LOCAL_POSITION_NED of a recorded link as (time s, ENU state), moved so that the first
+    sample is at the scenario's initial position."""
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(path))
+    out = []
+    first = None
+    while (msg := m.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        pos = (msg.y, msg.x, -msg.z)
+        first = first or pos
+        p = tuple(pos[i] - first[i] + initial_enu_m[i] for i in range(3))
+        out.append((msg.time_boot_ms * 1e-3, TranslationalState(p, (msg.vy, msg.vx, -msg.vz))))  # type: ignore[arg-type]
+    m.close()
+    return out
+
+
+RECORDED = {
+    "px4-sih figure-eight": (DATA / "px4-sih" / "runner-figure-eight" / "second-link.tlog", PX4),
+    "ardupilot-sitl compensated": (DATA / "ardupilot-sitl" / "runner-compensated" / "second-link.tlog", ARDUPILOT),
+}
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    out = {}
+    for name, (tlog, cfg_path) in RECORDED.items():
+        cfg = config.load(cfg_path, "figure-eight-compensated")
+        states = tlog_states(tlog, cfg.initial_position_enu_m)
+        assert len(states) > 1000, name
+        out[name] = (cfg, states[:1200])
+    return out
+
+
+def fly_plain(law, cfg, params: OuterParams, samples, where: str) -> int:
+    """Both laws over the samples; the number of cycles that produced a command."""
+    compiled = law.CompiledOuterStep()
+    a_py = a_c = PositionAdaptiveState()
+    t0 = samples[0][0]
+    flown = 0
+    for k, (t, s) in enumerate(samples):
+        ref = cfg.reference.sample(t - t0)
+        dt = 0.01 if k == 0 else min(max(t - samples[k - 1][0], 0.0), 0.2)
+        r_py = run(lambda: outer_step(s, ref, params, a_py, dt))
+        r_c = run(lambda: compiled(s, ref, params, a_c, dt))
+        same(r_py, r_c, f"{where} cycle {k}")
+        if isinstance(r_py[0], str):
+            continue
+        a_py, a_c = r_py[1], r_c[1]
+        flown += 1
+    return flown
+
+
+def fly_compensated(law, cfg, comp, params: OuterParams, samples, where: str, active_from: int = 20) -> int:
+    py = CompensatedOuterLoop(comp, 0.0, hover(cfg))
+    co = law.CompiledCompensatedLoop(comp, 0.0, hover(cfg))
+    a_py = a_c = PositionAdaptiveState()
+    t0 = samples[0][0]
+    flown = 0
+    for k, (t, s) in enumerate(samples):
+        tf = t - t0
+        dt = 0.01 if k == 0 else min(max(t - samples[k - 1][0], 0.0), 0.2)
+        active = k >= active_from
+        r_py = run(lambda: py.step(tf, s, cfg.reference.sample, params, a_py, dt, active))
+        r_c = run(lambda: co.step(tf, s, cfg.reference.sample, params, a_c, dt, active))
+        same(r_py, r_c, f"{where} cycle {k}")
+        same(py.last_prediction, co.last_prediction, f"{where} cycle {k} prediction")
+        if isinstance(r_py[0], str):
+            continue
+        a_py, a_c = r_py[1], r_c[1]
+        flown += 1
+    return flown
+
+
+def fly_aware(law, cfg, lat: LatencyParams, params: OuterParams, cycles, where: str) -> int:
+    """cycles: (now s, sampled s, state) each."""
+    py = LatencyAwareOuterLoop(lat, hover(cfg))
+    co = law.CompiledLatencyAwareLoop(lat, hover(cfg))
+    a_py = a_c = PositionAdaptiveState()
+    flown = 0
+    last_now = None
+    for k, (now, sampled, s) in enumerate(cycles):
+        dt = 0.01 if last_now is None else min(max(now - last_now, 0.0), 0.2)
+        last_now = now
+        r_py = run(lambda: py.step(now, sampled, s, cfg.reference.sample, params, a_py, dt))
+        r_c = run(lambda: co.step(now, sampled, s, cfg.reference.sample, params, a_c, dt))
+        same(r_py, r_c, f"{where} cycle {k}")
+        same(py.last_prediction, co.last_prediction, f"{where} cycle {k} prediction")
+        same(py.last_horizon_s, co.last_horizon_s, f"{where} cycle {k} horizon")
+        same(
+            (py.older_samples, py.observed_bias_m_s2, py.thrust_scale_hat),
+            (co.older_samples, co.observed_bias_m_s2, co.thrust_scale_hat),
+            f"{where} cycle {k} observer",
+        )
+        if isinstance(r_py[0], str):
+            continue
+        a_py, a_c = r_py[1], r_c[1]
+        flown += 1
+    return flown
+
+
+@pytest.mark.parametrize("name", sorted(RECORDED))
+def test_recorded_flights_states_give_the_same_commands(law, recorded, name):
+    cfg, samples = recorded[name]
+    for method in Method:
+        params = cfg.outer_params(method)
+        assert fly_plain(law, cfg, params, samples, f"{name} plain {method.value}") > 500
+        assert fly_compensated(law, cfg, cfg.compensation, params, samples, f"{name} compensated {method.value}") > 500
+    # the recorded states through the latency-aware law: each state 20 ms old, every 7th repeated
+    # and every 11th one older than the newest (a reordering link)
+    lat = LatencyParams(True, 0.1, 0.01, ChannelLag(0.03, 0.12), ChannelLag(0.01, 0.05))
+    t0 = samples[0][0]
+    cycles = []
+    for k, (t, s) in enumerate(samples):
+        j = k - 1 if k % 7 == 0 and k else (k - 3 if k % 11 == 0 and k > 3 else k)
+        cycles.append((t - t0 + 0.02, samples[j][0] - t0, samples[j][1]))
+    assert fly_aware(law, cfg, lat, cfg.outer_params(Method.ADAPTIVE), cycles, f"{name} aware") > 500
+
+
+# ---- randomized inputs ---------------------------------------------------------------------------
+
+unit = st.floats(0.0, 1.0)
+
+
+@st.composite
+def outer_params(draw, cfg) -> OuterParams:
+    """The config's law with every option drawn: method, barrier form, robust form, gains, the
+    estimates, the cross weight, the limits, and (centered) a moving corridor's walls now."""
+    params = cfg.outer_params(draw(st.sampled_from(list(Method))))
+    bs = replace(
+        params.backstepping,
+        robust_form=draw(st.sampled_from(list(RobustForm))),
+        adapt_lambda=draw(st.sampled_from([0.0, 0.001, 0.5])),
+        disturbance_gain=draw(st.sampled_from([(0.0, 0.0, 0.0), (2.0, 2.0, 0.0), (2.0, 3.0, 4.0)])),
+        thrust_gain=0.0,
+        cross_weight=draw(st.sampled_from([1.0, 3.0])),
+    )
+    if bs.disturbance_gain[2] == 0.0:
+        bs = replace(bs, thrust_gain=draw(st.sampled_from([0.0, 0.05])))
+    lim = replace(params.limits, max_tilt_rad=draw(st.sampled_from([0.3, 0.5, 1.0])))
+    kind = draw(st.sampled_from(["fixed", "paper", "corridor"]))
+    b = params.bounds
+    if kind == "paper":
+        bounds = PositionBounds((-2.5, -2.0, -0.5), (2.5, 2.0, 4.0), BarrierForm.PAPER)
+    elif kind == "corridor":
+        box = MovingBox(
+            (0.0, 0.0, cfg.initial_position_enu_m[2]),
+            WidthSchedule((2.5, 2.0, 1.0), draw(st.sampled_from([1.0, 0.6])), 1.0, 3.0),
+            (draw(st.floats(-0.2, 0.2)), 0.0, 0.0),
+            (draw(st.floats(0.0, 0.3)), draw(st.floats(0.0, 0.3)), 0.1),
+            draw(st.floats(0.0, 2.0)),
+        )
+        bounds = box.bounds_at(draw(st.floats(0.0, 5.0)))
+    else:
+        bounds = b
+    return replace(params, backstepping=bs, limits=lim, bounds=bounds)
+
+
+@st.composite
+def walk(draw, cfg, n: int):
+    """n states around the reference (some far off: out of bounds, limits), times with jitter."""
+    seed = draw(st.integers(0, 2**31))
+    import random
+
+    rng = random.Random(seed)
+    far = draw(st.sampled_from([0.05, 0.5, 3.0]))
+    out = []
+    t = 0.0
+    for _ in range(n):
+        t += rng.choice([0.01, 0.01, 0.0, 0.013, 0.02, 0.004])
+        r = cfg.reference.sample(t)
+        p = tuple(r.pos_enu_m[i] + rng.gauss(0.0, far * 0.3) for i in range(3))
+        v = tuple(r.vel_enu_m_s[i] + rng.gauss(0.0, far) for i in range(3))
+        out.append((t, TranslationalState(p, v)))  # type: ignore[arg-type]
+    return out
+
+
+QUICK = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+CFG_PX4 = config.load(PX4, "figure-eight-compensated")
+CFG_AP = config.load(ARDUPILOT, "figure-eight-compensated")
+CFG_PAPER = config.load(PAPER, "best")
+
+
+@QUICK
+@given(data=st.data())
+def test_randomized_plain_law(law, data):
+    cfg = data.draw(st.sampled_from([CFG_PX4, CFG_PAPER]))
+    params = data.draw(outer_params(cfg))
+    fly_plain(law, cfg, params, data.draw(walk(cfg, 40)), "plain")
+
+
+@QUICK
+@given(data=st.data())
+def test_randomized_compensated_loop(law, data):
+    cfg = data.draw(st.sampled_from([CFG_PX4, CFG_AP]))
+    params = data.draw(outer_params(cfg))
+    c = cfg.compensation
+    lead = data.draw(st.sampled_from(["invert_lag", "rate_feedforward", "none"]))
+    comp = replace(
+        c,
+        horizontal=ChannelLag(data.draw(st.sampled_from([0.0, 0.03, 0.1015])), data.draw(st.sampled_from([0.0, 0.15]))),
+        vertical=ChannelLag(data.draw(st.sampled_from([0.0, 0.02])), data.draw(st.sampled_from([0.0, 0.05]))),
+        predict_delay=data.draw(st.booleans()),
+        invert_lag=lead == "invert_lag",
+        rate_feedforward=lead == "rate_feedforward",
+        lag_gain=data.draw(st.sampled_from([1.0, 0.5])),
+        velocity_crossover_s=data.draw(st.sampled_from([0.0, 0.05])),
+        observer_time_constant_s=data.draw(st.sampled_from([0.5, 0.05])),
+    )
+    fly_compensated(law, cfg, comp, params, data.draw(walk(cfg, 40)), "compensated", data.draw(st.integers(0, 10)))
+
+
+@QUICK
+@given(data=st.data())
+def test_randomized_latency_aware_loop(law, data):
+    cfg = data.draw(st.sampled_from([CFG_PX4, CFG_PAPER]))
+    params = data.draw(outer_params(cfg))
+    lat = LatencyParams(
+        True,
+        0.1,
+        data.draw(st.sampled_from([0.0, 0.01, 0.03])),
+        ChannelLag(data.draw(st.sampled_from([0.0, 0.03])), data.draw(st.sampled_from([0.0, 0.12]))),
+        ChannelLag(data.draw(st.sampled_from([0.0, 0.01])), data.draw(st.sampled_from([0.0, 0.05]))),
+        data.draw(st.sampled_from([0.2, 0.02])),
+    )
+    states = data.draw(walk(cfg, 40))
+    cycles = []
+    for k, (t, s) in enumerate(states):
+        # the sample's age, a repeated or an older sample, and now stepping back a little
+        back = data.draw(st.sampled_from([0, 0, 0, 1, 3]))
+        j = max(0, k - back)
+        now = t + data.draw(st.sampled_from([0.0, 0.015, 0.04, -0.003]))
+        cycles.append((now, states[j][0], states[j][1]))
+    fly_aware(law, cfg, lat, params, cycles, "aware")
+
+
+def test_compiled_law_refuses_what_the_reference_refuses(law):
+    """A measured state outside the bounds, a reference outside them, a NaN state: the same
+    exception and words (OutOfBoundsError, ValueError, NonFiniteCommandError)."""
+    cfg = CFG_PX4
+    params = cfg.outer_params(Method.ADAPTIVE)
+    ref = cfg.reference.sample(0.0)
+    a = PositionAdaptiveState()
+    compiled = law.CompiledOuterStep()
+    cases = [
+        TranslationalState((9.0, 0.0, 2.0), (0.0, 0.0, 0.0)),
+        TranslationalState((math.nan, 0.0, 2.0), (0.0, 0.0, 0.0)),
+        TranslationalState((0.0, 0.0, 2.0), (math.nan, 0.0, 0.0)),
+        TranslationalState((0.0, 0.0, 2.0), (math.inf, 0.0, 0.0)),
+    ]
+    seen = set()
+    for s in cases:
+        for m in Method:
+            p = cfg.outer_params(m)
+            r_py = run(lambda: outer_step(s, ref, p, a, 0.01))
+            same(r_py, run(lambda: compiled(s, ref, p, a, 0.01)), f"{s} {m}")
+            seen.add(r_py[0] if isinstance(r_py[0], str) else "command")
+    assert {"OutOfBoundsError", "command"} <= seen, seen
+    far = replace(ref, pos_enu_m=(0.0, 0.0, 9.0))
+    r_py = run(lambda: outer_step(cases[0], far, params, a, 0.01))
+    assert r_py[0] == "OutOfBoundsError"

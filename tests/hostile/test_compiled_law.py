@@ -51,10 +51,10 @@ def same(a, b, where: str) -> None:
         pytest.fail(f"{where}: python {a!r}\ncompiled {b!r}")
 
 
-def run(fn):
-    """fn()'s result, or its exception as (type, words)."""
+def run(fn, *args):
+    """fn(*args), or its exception as (type, words)."""
     try:
-        return fn()
+        return fn(*args)
     except (ValueError, ArithmeticError) as exc:
         return (type(exc).__name__, str(exc))
 
@@ -109,8 +109,8 @@ def fly_plain(law, cfg, params: OuterParams, samples, where: str) -> int:
     for k, (t, s) in enumerate(samples):
         ref = cfg.reference.sample(t - t0)
         dt = 0.01 if k == 0 else min(max(t - samples[k - 1][0], 0.0), 0.2)
-        r_py = run(lambda: outer_step(s, ref, params, a_py, dt))
-        r_c = run(lambda: compiled(s, ref, params, a_c, dt))
+        r_py = run(outer_step, s, ref, params, a_py, dt)
+        r_c = run(compiled, s, ref, params, a_c, dt)
         same(r_py, r_c, f"{where} cycle {k}")
         if isinstance(r_py[0], str):
             continue
@@ -129,8 +129,8 @@ def fly_compensated(law, cfg, comp, params: OuterParams, samples, where: str, ac
         tf = t - t0
         dt = 0.01 if k == 0 else min(max(t - samples[k - 1][0], 0.0), 0.2)
         active = k >= active_from
-        r_py = run(lambda: py.step(tf, s, cfg.reference.sample, params, a_py, dt, active))
-        r_c = run(lambda: co.step(tf, s, cfg.reference.sample, params, a_c, dt, active))
+        r_py = run(py.step, tf, s, cfg.reference.sample, params, a_py, dt, active)
+        r_c = run(co.step, tf, s, cfg.reference.sample, params, a_c, dt, active)
         same(r_py, r_c, f"{where} cycle {k}")
         same(py.last_prediction, co.last_prediction, f"{where} cycle {k} prediction")
         if isinstance(r_py[0], str):
@@ -150,8 +150,8 @@ def fly_aware(law, cfg, lat: LatencyParams, params: OuterParams, cycles, where: 
     for k, (now, sampled, s) in enumerate(cycles):
         dt = 0.01 if last_now is None else min(max(now - last_now, 0.0), 0.2)
         last_now = now
-        r_py = run(lambda: py.step(now, sampled, s, cfg.reference.sample, params, a_py, dt))
-        r_c = run(lambda: co.step(now, sampled, s, cfg.reference.sample, params, a_c, dt))
+        r_py = run(py.step, now, sampled, s, cfg.reference.sample, params, a_py, dt)
+        r_c = run(co.step, now, sampled, s, cfg.reference.sample, params, a_c, dt)
         same(r_py, r_c, f"{where} cycle {k}")
         same(py.last_prediction, co.last_prediction, f"{where} cycle {k} prediction")
         same(py.last_horizon_s, co.last_horizon_s, f"{where} cycle {k} horizon")
@@ -179,7 +179,7 @@ def test_recorded_flights_states_give_the_same_commands(law, recorded, name):
     lat = LatencyParams(True, 0.1, 0.01, ChannelLag(0.03, 0.12), ChannelLag(0.01, 0.05))
     t0 = samples[0][0]
     cycles = []
-    for k, (t, s) in enumerate(samples):
+    for k, (t, _) in enumerate(samples):
         j = k - 1 if k % 7 == 0 and k else (k - 3 if k % 11 == 0 and k > 3 else k)
         cycles.append((t - t0 + 0.02, samples[j][0] - t0, samples[j][1]))
     assert fly_aware(law, cfg, lat, cfg.outer_params(Method.ADAPTIVE), cycles, f"{name} aware") > 500
@@ -293,7 +293,7 @@ def test_randomized_latency_aware_loop(law, data):
     )
     states = data.draw(walk(cfg, 40))
     cycles = []
-    for k, (t, s) in enumerate(states):
+    for k, (t, _) in enumerate(states):
         # the sample's age, a repeated or an older sample, and now stepping back a little
         back = data.draw(st.sampled_from([0, 0, 0, 1, 3]))
         j = max(0, k - back)
@@ -320,10 +320,84 @@ def test_compiled_law_refuses_what_the_reference_refuses(law):
     for s in cases:
         for m in Method:
             p = cfg.outer_params(m)
-            r_py = run(lambda: outer_step(s, ref, p, a, 0.01))
-            same(r_py, run(lambda: compiled(s, ref, p, a, 0.01)), f"{s} {m}")
+            r_py = run(outer_step, s, ref, p, a, 0.01)
+            same(r_py, run(compiled, s, ref, p, a, 0.01), f"{s} {m}")
             seen.add(r_py[0] if isinstance(r_py[0], str) else "command")
     assert {"OutOfBoundsError", "command"} <= seen, seen
     far = replace(ref, pos_enu_m=(0.0, 0.0, 9.0))
-    r_py = run(lambda: outer_step(cases[0], far, params, a, 0.01))
+    r_py = run(outer_step, cases[0], far, params, a, 0.01)
     assert r_py[0] == "OutOfBoundsError"
+
+
+# ---- a loopback flight flown by both ------------------------------------------------------------
+
+
+class TwinProducer:
+    """Both paths' AttitudeProducer on every cycle's same inputs: the compiled one's setpoint is
+    sent, and each cycle's setpoint, adaptive state and record fields must be the Python one's."""
+
+    def __init__(self, cfg, vehicle):
+        from offboard.runner import Law
+        from offboard.runner.flight import AttitudeProducer
+
+        args = (cfg, vehicle.thrust_model, vehicle.thrust_range, outer_step)
+        self.python = AttitudeProducer(*args, Law.PYTHON)
+        self.compiled = AttitudeProducer(*args, Law.COMPILED)
+        self.cycles = 0
+
+    def safe_setpoint(self, state, plan):
+        return self.python.safe_setpoint(state, plan)
+
+    def start(self, t_s):
+        self.python.start(t_s)
+        self.compiled.start(t_s)
+
+    def produce(self, *args):
+        a = run(self.python.produce, *args)
+        b = run(self.compiled.produce, *args)
+        same(a, b, f"cycle {self.cycles}")
+        self.cycles += 1
+        if isinstance(a, tuple):
+            return self.python.produce(*args)  # raises it
+        return b
+
+    def estimates(self, adaptive):
+        a, b = self.python.estimates(adaptive), self.compiled.estimates(adaptive)
+        same(a, b, "estimates")
+        return b
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("law_section", ["compensated", "aware"])
+def test_a_loopback_flight_flies_the_same_commands_on_both_paths(law, tmp_path, law_section):
+    """PX4 personality, lockstep, the compensated preset (or the latency-aware law on the plain
+    figure-eight): the compiled producer flies, the Python one is asked the same every cycle."""
+    from runner_support import write_config
+
+    from offboard.link.endpoint import parse_endpoint
+    from offboard.link.link import Link
+    from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
+    from sim.vehicle_process import SimVehicle
+
+    sections = {}
+    preset = "figure-eight-compensated"
+    if law_section == "aware":
+        preset = "figure-eight"
+        sections["latency"] = {"aware": True, "worst_age_s": 0.05, "setpoint_delay_s": 0.01}
+    cfg_path = write_config(tmp_path / "twin.toml", PX4, **sections)
+    cfg = config.load(cfg_path, preset)
+    twins: list[TwinProducer] = []
+
+    def factory(vehicle, _step_fn, _scenario_s, _log):
+        twins.append(TwinProducer(cfg, vehicle))
+        return twins[-1]
+
+    with SimVehicle("px4", cfg_path, preset, spawn="hover", lockstep=True) as v:
+        link = Link(parse_endpoint(v.connect))
+        try:
+            settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, duration_s=4.0)
+            result = Runner(cfg, settings, link, producer_factory=factory, handle_signals=False).run()
+        finally:
+            link.close()
+    assert result.outcome is Outcome.COMPLETED, result.reason
+    assert twins and twins[0].cycles >= 400  # the 4 s scenario (its blend-in included), at 100 Hz

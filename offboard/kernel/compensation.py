@@ -56,6 +56,7 @@ from offboard.kernel.outer import (
     thrust_scale,
 )
 from offboard.kernel.pymath import py_min
+from offboard.kernel.trajectory import mixed
 
 # st (after latency.py's slots): the velocity filter's bias (3), whether it has a previous sample,
 # its time and position (3); the observer's b (3); the previous state observed: whether there is
@@ -196,6 +197,25 @@ def _body_rate(p, accel, rate, ref, scale: float) -> tuple[int, float, float, fl
     M = mat_T_mul(r0, r1)
     w = (0.5 * (M[7] - M[5]), 0.5 * (M[2] - M[6]), 0.5 * (M[3] - M[1]))
     return END_NONE, w[0] / (2 * h), w[1] / (2 * h), w[2] / (2 * h)
+
+
+@kernel
+def sample_refs(p, t_s: float, active: bool, refs) -> None:
+    """The three mixed reference samples of the module docstring from trajectory.reference_at
+    (the wrapper's, offboard.kernel.law.CompiledCompensatedLoop.step, when it samples in Python)."""
+    if active and p[COMP_PREDICT] != 0.0:
+        times = (t_s + p[LAT_DELAY], t_s + p[LAT_DELAY + 1], t_s + p[LAT_DELAY + 2])
+    else:
+        times = (t_s + 0.0, t_s + 0.0, t_s + 0.0)
+    r = mixed(p, times[0], times[1], times[2])
+    for i in range(12):
+        refs[0, i], refs[1, i], refs[2, i] = r[i], r[i], r[i]
+    if active and (p[COMP_INVERT_LAG] != 0.0 or p[COMP_RATE_FF] != 0.0):
+        for row in (1, 2):
+            k = (-1.0 if row == 1 else 1.0) * p[COMP_H]
+            r = mixed(p, times[0] + k, times[1] + k, times[2] + k)
+            for i in range(12):
+                refs[row, i] = r[i]
 
 
 @kernel

@@ -21,7 +21,7 @@ from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics,
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.kernel import layout as L
-from offboard.kernel.pack import pack_bounds, pack_compensation, pack_law, pack_model
+from offboard.kernel.pack import pack_bounds, pack_compensation, pack_law, pack_model, pack_reference
 
 # what steps.py's memory vector holds where (steps.py itself imports numba)
 _M_AD, _M_CMD, _M_WORK, _M_DETAIL, _M_PRED, _M_STP, _M_WORK2 = 0, 7, 23, 47, 51, 60, 66
@@ -33,6 +33,10 @@ _WORK_LIMITED, _WORK_TILT, _WORK_THRUST_LIMITED, _WORK_EPS2, _WORK_EPS1 = 19, 22
 _WORK2_ACCEL = 37
 _CMDS_ROWS = 1024  # the model's window (compacted when full): ~ (longest delay + 1 s) of commands
 _ANCHOR_ROWS, _ANCHOR_SIZE = 4096, 10
+
+
+_NO_REF = (0.0,) * 12  # (the kernel samples the reference itself)
+_NO_REFS = (0.0,) * 36
 
 
 def available() -> tuple[bool, str]:
@@ -89,6 +93,7 @@ class _Law:
         self._params: OuterParams | None = None
         self._bounds: Any = None
         self._law: tuple = ()
+        self._reference: tuple | None = None
 
     def use(self, params: OuterParams) -> None:
         if params is self._params:
@@ -101,6 +106,26 @@ class _Law:
             pack_law(self.p, params)
             self._law = law
         self._params = params
+
+    def sample_in_kernel(self, reference_at: ReferenceAt) -> bool:
+        """Whether the kernel samples reference_at itself (trajectory.reference_at): a phase
+        reference (offboard.runner.flight.PhaseReference: reference, t0_s, yaw_offset_rad) or a
+        reference's own bound `sample`, of a kind it compiles; else the wrapper samples it."""
+        source = getattr(reference_at, "reference", None)
+        if source is not None:
+            key = (source, float(reference_at.t0_s), float(reference_at.yaw_offset_rad))  # type: ignore[attr-defined]
+        elif getattr(reference_at, "__name__", "") == "sample" and hasattr(reference_at, "__self__"):
+            key = (reference_at.__self__, 0.0, 0.0)
+        else:
+            key = None
+        if key is None:
+            self.p[L.REF_ON], self._reference = 0.0, None
+            return False
+        r = self._reference
+        if r is None or r[0] is not key[0] or r[1:] != key[1:]:
+            pack_reference(self.p, *key)
+            self._reference = key
+        return self.p[L.REF_ON] != 0.0
 
     def fail(self, code: int, params: OuterParams) -> None:
         """The reference's exception for a failed step."""
@@ -194,8 +219,24 @@ class CompiledCompensatedLoop:
         dt_s: float,
         active: bool = True,
     ) -> tuple[AttitudeThrustCommand, PositionAdaptiveState, OuterDiagnostics]:
-        law, c = self._law, self.p
+        law = self._law
         law.use(params)
+        refs = _NO_REFS if law.sample_in_kernel(reference_at) else self._refs(t_s, reference_at, active)
+        law.m[_M_PRED] = math.nan  # (set again once the step has predicted)
+        code = self._steps.compensated_step(
+            law.p, law.m, self._cmds, float(t_s), _seen(state), refs, _ad(adaptive), float(dt_s), bool(active)
+        )
+        if code != L.END_NONE:
+            if not math.isnan(law.m[_M_PRED]):  # it failed after the prediction, as the reference would
+                self.last_prediction = _Law.prediction(law.m[:_M_OUT].tolist())
+            law.fail(code, params)
+        cmd, adaptive, diag, v = law.result(_M_WORK2 + _WORK2_ACCEL)
+        self.last_prediction = _Law.prediction(v)
+        return cmd, adaptive, diag
+
+    def _refs(self, t_s: float, reference_at: ReferenceAt, active: bool) -> tuple[float, ...]:
+        """The kernel's three reference samples (compensation.sample_refs), sampled here."""
+        c = self.p
         if active and c.predict_delay:
             dh, dv = c.horizontal.delay_s, c.vertical.delay_s
             times = (t_s + dh, t_s + dh, t_s + dv)
@@ -209,17 +250,7 @@ class CompiledCompensatedLoop:
             refs += _flat_mixed(reference_at, times[0] + k, times[1] + k, times[2] + k)
         else:
             refs += refs + refs
-        law.m[_M_PRED] = math.nan  # (set again once the step has predicted)
-        code = self._steps.compensated_step(
-            law.p, law.m, self._cmds, float(t_s), _seen(state), refs, _ad(adaptive), float(dt_s), bool(active)
-        )
-        if code != L.END_NONE:
-            if not math.isnan(law.m[_M_PRED]):  # it failed after the prediction, as the reference would
-                self.last_prediction = _Law.prediction(law.m[:_M_OUT].tolist())
-            law.fail(code, params)
-        cmd, adaptive, diag, v = law.result(_M_WORK2 + _WORK2_ACCEL)
-        self.last_prediction = _Law.prediction(v)
-        return cmd, adaptive, diag
+        return refs
 
 
 class CompiledLatencyAwareLoop:
@@ -268,7 +299,7 @@ class CompiledLatencyAwareLoop:
         law = self._law
         law.use(params)
         law.m[_M_PRED] = math.nan  # (set again once the step has predicted)
-        ref = flat(reference_at(now_s + self.p.setpoint_delay_s))
+        ref = _NO_REF if law.sample_in_kernel(reference_at) else flat(reference_at(now_s + self.p.setpoint_delay_s))
         code = self._steps.aware_step_entry(
             law.p, law.m, self._cmds, self._anchors, float(now_s), float(sampled_s), _seen(state), ref,
             _ad(adaptive), float(dt_s),

@@ -70,13 +70,26 @@ COMP_RATE_FF = _slot()
 COMP_LAG_GAIN = _slot()
 COMP_CROSSOVER = _slot()  # velocity_crossover_s (0: no velocity filter)
 COMP_H = _slot()  # derivative_step_s
-# 2.0, read at run time: math.pow(x, TWO) is libm's pow as CPython's x ** 2 is (a constant 2.0 would
+# -- the runner's phase reference, sampled in the compiled law (trajectory.reference_at) ---------
+REF_ON = _slot()  # 1: the kernel samples the reference; 0: the caller gives the samples
+REF_T0 = _slot()  # the phase's start: the reference is sampled at t - REF_T0
+REF_YAW_OFFSET = _slot()
+REF_BLEND = _slot()  # 1: a Blend of REF_A into REF_B; 0: REF_A alone
+REF_BLEND_T0 = _slot()
+REF_BLEND_DURATION = _slot()
+TRAJ_SIZE = 10  # a base reference's numbers (trajectory.base)
+REF_PART_SIZE = 6 + TRAJ_SIZE  # kind, shifted, offset 3, the shift's t0, the numbers
+REF_A = _slot(REF_PART_SIZE)
+REF_B = _slot(REF_PART_SIZE)
+# 2.0 and 3.0, read at run time: math.pow(x, TWO) is libm's pow as CPython's x ** 2 is (a constant 2.0 would
 # be folded to x * x, which differs in the last bit on ~0.1 % of inputs)
 TWO = _slot()
+THREE = _slot()
 
 LAW_SIZE = _slot.size
 
 METHOD_ADAPTIVE, METHOD_NON_ADAPTIVE, METHOD_PD = 0, 1, 2
+TRAJ_PAPER, TRAJ_HOVER, TRAJ_CIRCLE, TRAJ_FIGURE_EIGHT = 0, 1, 2, 3
 
 # How a law step ended (END_NONE: a command); the simulated flight adds its own codes
 END_NONE = 0

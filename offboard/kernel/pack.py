@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from offboard import trajectory as traj
 from offboard.control.barrier import BarrierForm, PositionBounds
 from offboard.control.compensation import CompensationParams
 from offboard.control.outer_loop import Method, OuterParams
@@ -42,7 +43,7 @@ def pack_law(p: np.ndarray, params: OuterParams) -> None:
     p[L.KP : L.KP + 3], p[L.KD : L.KD + 3] = params.pd.kp, params.pd.kd
     p[L.TAN_TILT] = math.tan(lim.max_tilt_rad)
     p[L.THRUST_MIN], p[L.THRUST_MAX], p[L.THRUST_MAX_SQ] = lim.thrust_min_n, lim.thrust_max_n, lim.thrust_max_n**2
-    p[L.TWO] = 2.0
+    p[L.TWO], p[L.THREE] = 2.0, 3.0
 
 
 def pack_model(p: np.ndarray, model: CompensationParams, hover_accel_enu_m_s2: tuple[float, float, float]) -> None:
@@ -61,3 +62,49 @@ def pack_compensation(p: np.ndarray, c: CompensationParams, hover_accel_enu_m_s2
     p[L.LAT_OBSERVER_T] = c.observer_time_constant_s
     p[L.COMP_PREDICT], p[L.COMP_INVERT_LAG], p[L.COMP_RATE_FF] = c.predict_delay, c.invert_lag, c.rate_feedforward
     p[L.COMP_LAG_GAIN], p[L.COMP_CROSSOVER], p[L.COMP_H] = c.lag_gain, c.velocity_crossover_s, c.derivative_step_s
+
+
+def pack_base(p: np.ndarray, kind_slot: int, j: int, ref) -> bool:
+    """A paper, hover, circle or figure-eight reference as trajectory.base reads it (False for
+    any other kind: nothing packed)."""
+    values: tuple[float, ...]
+    if type(ref) is traj.PaperTrajectory:
+        kind = L.TRAJ_PAPER
+        values = (ref.amplitude_x_m, ref.amplitude_y_m, ref.omega_rad_s, ref.amplitude_z_m, ref.rate_z_1_s,
+                  ref.yaw_amplitude_rad, ref.yaw_omega_rad_s)  # fmt: skip
+    elif type(ref) is traj.Hover:
+        kind, values = L.TRAJ_HOVER, (*ref.pos_enu_m, ref.yaw_enu_rad)
+    elif type(ref) is traj.Circle:
+        kind = L.TRAJ_CIRCLE
+        values = (*ref.center_enu_m, ref.radius_m, ref.omega_rad_s, ref.yaw_enu_rad, float(ref.yaw_follows))
+    elif type(ref) is traj.FigureEight:
+        kind = L.TRAJ_FIGURE_EIGHT
+        values = (*ref.center_enu_m, ref.half_length_m, ref.half_width_m, ref.omega_rad_s, ref.yaw_enu_rad)
+    else:
+        return False
+    p[kind_slot] = kind
+    p[j : j + len(values)] = values
+    return True
+
+
+def _pack_part(p: np.ndarray, k: int, ref) -> bool:
+    """trajectory.reference_at's one side: a base reference, or Shifted of one."""
+    if type(ref) is traj.Shifted:
+        p[k + 1], p[k + 2 : k + 5], p[k + 5] = 1.0, ref.offset_enu_m, ref.t0_s
+        return pack_base(p, k, k + 6, ref.inner)
+    p[k + 1] = 0.0
+    return pack_base(p, k, k + 6, ref)
+
+
+def pack_reference(p: np.ndarray, reference, t0_s: float, yaw_offset_rad: float) -> bool:
+    """The runner's phase reference (reference.sample(t - t0_s), its yaw + yaw_offset_rad) for
+    trajectory.reference_at; False (REF_ON 0: the caller samples it) for one it cannot sample."""
+    ok = False
+    if type(reference) is traj.Blend:
+        p[L.REF_BLEND], p[L.REF_BLEND_T0], p[L.REF_BLEND_DURATION] = 1.0, reference.t0_s, reference.duration_s
+        ok = _pack_part(p, L.REF_A, reference.first) and _pack_part(p, L.REF_B, reference.second)
+    else:
+        p[L.REF_BLEND] = 0.0
+        ok = _pack_part(p, L.REF_A, reference)
+    p[L.REF_ON], p[L.REF_T0], p[L.REF_YAW_OFFSET] = ok, t0_s, yaw_offset_rad
+    return ok

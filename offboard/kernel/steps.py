@@ -7,10 +7,12 @@ the outputs are read from m by offboard.kernel.law."""
 
 from __future__ import annotations
 
-from offboard.kernel.compensation import WORK2_SIZE, comp_reset, comp_step
+from offboard.kernel.compensation import WORK2_SIZE, comp_reset, comp_step, sample_refs
 from offboard.kernel.jit import entry_kernel, kernel
 from offboard.kernel.latency import ST_SIZE, aware_reset, aware_step
+from offboard.kernel.layout import LAT_SETPOINT_DELAY, REF_ON
 from offboard.kernel.outer import CMD_SIZE, WORK_SIZE, outer_step
+from offboard.kernel.trajectory import reference_at
 
 M_AD = 0  # the adaptive state: eta_hat 3, d_hat 3, s_hat
 M_CMD = M_AD + 7
@@ -58,11 +60,15 @@ def compensated_reset(p, m, cmds, t_s: float) -> None:
 
 @entry_kernel
 def compensated_step(p, m, cmds, t_s: float, seen, refs, ad, dt: float, active: bool) -> int:
-    """CompensatedOuterLoop.step; refs: compensation.py's three reference samples, flat (36)."""
+    """CompensatedOuterLoop.step; refs: compensation.py's three reference samples, flat (36),
+    unless p[REF_ON] (the kernel samples them)."""
     _load(m, seen, ad)
-    for i in range(36):
-        m[M_REFS + i] = refs[i]
     r = m[M_REFS : M_REFS + 36].reshape((3, 12))
+    if p[REF_ON] != 0.0:
+        sample_refs(p, t_s, active, r)
+    else:
+        for i in range(36):
+            m[M_REFS + i] = refs[i]
     st, work2 = m[M_ST : M_ST + ST_SIZE], m[M_WORK2 : M_WORK2 + WORK2_SIZE]
     lat = (cmds, st, m[M_PRED : M_PRED + 9], m[M_STP : M_STP + 6], work2)
     return comp_step(p, t_s, m[M_SEEN : M_SEEN + 6], r, dt, active, _law(m), lat)
@@ -75,8 +81,11 @@ def aware_reset_entry(m) -> None:
 
 @entry_kernel
 def aware_step_entry(p, m, cmds, anchors, now_s: float, sampled_s: float, seen, ref, ad, dt: float) -> int:
-    """LatencyAwareOuterLoop.step; ref: the reference at now_s + setpoint_delay_s."""
+    """LatencyAwareOuterLoop.step; ref: the reference at now_s + setpoint_delay_s, unless
+    p[REF_ON] (the kernel samples it)."""
     _load(m, seen, ad)
+    if p[REF_ON] != 0.0:
+        ref = reference_at(p, now_s + p[LAT_SETPOINT_DELAY])
     for i in range(12):
         m[M_REFS + i] = ref[i]
     lat = (cmds, m[M_ST : M_ST + ST_SIZE], anchors, m[M_PRED : M_PRED + 9], m[M_STP : M_STP + 6])

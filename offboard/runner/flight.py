@@ -59,6 +59,21 @@ Setpoint = AttitudeSetpoint | PositionTargetSetpoint
 
 
 @dataclass(frozen=True)
+class PhaseReference:
+    """The phase's reference as a function of flight time: reference.sample(t - t0_s), its yaw
+    moved by yaw_offset_rad (what in-flight estimator resets moved it by). Its parts are what the
+    compiled law reads to sample it itself (offboard.kernel.law)."""
+
+    reference: Any
+    t0_s: float
+    yaw_offset_rad: float
+
+    def __call__(self, t_s: float) -> ReferenceSample:
+        r = self.reference.sample(t_s - self.t0_s)
+        return r if self.yaw_offset_rad == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + self.yaw_offset_rad)
+
+
+@dataclass(frozen=True)
 class Lookahead:
     """What a producer that evaluates the law ahead of the measurement needs (the compensated
     loop, offboard.control.compensation): the flight time of the state, the phase's reference as
@@ -208,14 +223,20 @@ class AttitudeProducer:
 @dataclass(frozen=True)
 class FlightStep:
     """One flying cycle: the phase it flew in, log lines for a phase change, the setpoint to send
-    (None when there is none to send), its record, whether the scenario is over, a fault."""
+    (None when there is none to send), its record (made by `record`, once the cycle's compute
+    time is known: after the send, off the path from the state to the setpoint), whether the
+    scenario is over, a fault."""
 
     phase: Phase
     notes: tuple[str, ...]
     setpoint: Setpoint | None
-    record: CycleRecord | None
+    make_record: Callable[[float], CycleRecord] | None
     finished: bool = False
     fault: FaultFound | None = None
+
+    def record(self, compute_s: float = math.nan) -> CycleRecord | None:
+        """The cycle's record with its compute time (None when the cycle has none)."""
+        return None if self.make_record is None else self.make_record(compute_s)
 
 
 class FlightControl:
@@ -324,8 +345,9 @@ class FlightControl:
             return FlightStep(phase, notes, None, None, fault=fault)
         self.adaptive = produced.adaptive
         fields = produced.fields if age_s is None else {**produced.fields, "age_s": age_s}
-        record = self._record(state, tf, st, ref, phase, now, fields)
-        return FlightStep(phase, notes, produced.setpoint, record, finished)
+        return FlightStep(
+            phase, notes, produced.setpoint, self._record(state, tf, st, ref, phase, now, fields), finished
+        )
 
     def status(self, record: CycleRecord) -> dict[str, Any]:
         """The display's status line."""
@@ -378,12 +400,7 @@ class FlightControl:
         else:
             t0, reference, params = 0.0, transfer.reference, transfer.params
 
-        yaw_offset = self.plan.yaw_offset_rad
-
-        def reference_at(t_s: float) -> ReferenceSample:
-            r = reference.sample(t_s - t0)
-            return r if yaw_offset == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + yaw_offset)
-
+        reference_at = PhaseReference(reference, t0, self.plan.yaw_offset_rad)
         return reference_at(tf), params, reference_at
 
     def _dt_now(self, t_now_s: float) -> float:
@@ -410,9 +427,23 @@ class FlightControl:
         phase: Phase,
         now: float,
         fields: dict[str, Any],
+    ) -> Callable[[float], CycleRecord]:
+        """What makes the cycle's record with the producer's fields and its compute time
+        (without a command, after a bound violation, or the baseline's: the command columns stay
+        NaN)."""
+        return lambda compute_s: self._make_record(state, tf, st, ref, phase, now, fields, compute_s)
+
+    def _make_record(
+        self,
+        state: VehicleState,
+        tf: float,
+        st: TranslationalState,
+        ref: ReferenceSample,
+        phase: Phase,
+        now: float,
+        fields: dict[str, Any],
+        compute_s: float,
     ) -> CycleRecord:
-        """The cycle's record with the producer's fields (without a command, after a bound
-        violation, or the baseline's: the command columns stay NaN)."""
         roll, pitch, yaw = frames.euler_zyx_from_matrix(state.R_enu_from_flu)
         age_pos, age_att = state.ages_s(now)
         return CycleRecord(
@@ -429,6 +460,7 @@ class FlightControl:
             age_position_s=age_pos,
             age_attitude_s=age_att,
             truth_enu_m=self._truth_of(state),
+            compute_s=compute_s,
             **fields,
         )
 

@@ -368,12 +368,13 @@ class Runner:
             self._enter(step.phase)
         for note in step.notes:
             self.journal.log("fly", note)
-        if step.record is None or step.setpoint is None or step.fault is not None:
-            if step.record is not None:
-                self.recording.keep(f.control.scenario_t0_s, step.record)  # the state that ended the flight
+        if step.make_record is None or step.setpoint is None or step.fault is not None:
+            ended = step.record()
+            if ended is not None:
+                self.recording.keep(f.control.scenario_t0_s, ended)  # the state that ended the flight
             return step.fault, False
         if step.finished:
-            self.recording.keep(f.control.scenario_t0_s, replace(step.record, compute_s=0.0))
+            self.recording.keep(f.control.scenario_t0_s, step.record(0.0))  # type: ignore[arg-type]
             return None, True
         sent = f.stream.send(step.setpoint, tick.now_s, flying=True)
         compute_s = sent.encoded_s - started[0]
@@ -381,7 +382,8 @@ class Runner:
         self.timing.compute_cpu_s.append(sent.encoded_cpu_s - started[1])
         self.timing.send_s.append(sent.sent_s - sent.encoded_s)
         self.timing.telemetry_age_s.append(max(state.ages_s(tick.now_s)))
-        record = replace(step.record, compute_s=compute_s)
+        record = step.record(compute_s)
+        assert record is not None
         self.recording.keep(f.control.scenario_t0_s, record)
         if self.journal.display is not None:
             self.journal.status(f.control.status(record))

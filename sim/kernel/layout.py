@@ -7,7 +7,7 @@ with the runner); the simulated flight's follow."""
 from __future__ import annotations
 
 from offboard.kernel.layout import *  # noqa: F403 (the law's slots, options and end codes)
-from offboard.kernel.layout import LAW_SIZE, Slots
+from offboard.kernel.layout import LAW_SIZE, TRAJ_SIZE, Slots
 
 _slots = Slots(LAW_SIZE)
 
@@ -48,7 +48,7 @@ A_FREEZE_SQ = _slot("a_freeze_sq")
 # -- the plant: sim.dynamics.plant_constants, in its order --------------------------------------
 PLANT = _slot("plant", 27)
 # -- the reference: TRAJ_* parameters, see trajectory.py ---------------------------------------
-TRAJ = _slot("traj", 10)
+TRAJ = _slot("traj", TRAJ_SIZE)
 # -- the identified inner loop: per axis (roll, pitch, yaw) AXIS_SIZE numbers, then the thrust --
 AXIS_SIZE = 8  # second order flag, delay in periods, tau, exp(-dt/tau), wn, zeta, gain, y0
 AXES = _slot("axes", 3 * AXIS_SIZE)
@@ -71,7 +71,6 @@ WORST_AGE_S = _slot("worst_age_s")  # [latency] worst_age_s (inf without [latenc
 
 SIZE = _slots.size
 
-TRAJ_PAPER, TRAJ_HOVER, TRAJ_CIRCLE, TRAJ_FIGURE_EIGHT = 0, 1, 2, 3
 
 # How a flight ended (the kernel's end code; batch.py words it as sim.closed_loop does)
 END_NON_FINITE = 1

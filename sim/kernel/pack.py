@@ -20,7 +20,7 @@ from offboard.control.outer_loop import Method
 from offboard.control.types import RobustForm
 from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, matrix_from_euler_zyx
 from offboard.kernel.pack import METHODS as _METHODS
-from offboard.kernel.pack import pack_bounds, pack_law, pack_model
+from offboard.kernel.pack import pack_base, pack_bounds, pack_law, pack_model
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 from sim.closed_loop import _lost_box, identified_inner_loop
 from sim.dynamics import plant_constants
@@ -127,22 +127,8 @@ def _pack_attitude(p: np.ndarray, cfg: Config) -> None:
 
 
 def _pack_reference(p: np.ndarray, ref) -> None:
-    t = L.TRAJ
-    values: tuple[float, ...]
-    if isinstance(ref, traj.PaperTrajectory):
-        p[L.TRAJ_KIND] = L.TRAJ_PAPER
-        values = (ref.amplitude_x_m, ref.amplitude_y_m, ref.omega_rad_s, ref.amplitude_z_m, ref.rate_z_1_s,
-                  ref.yaw_amplitude_rad, ref.yaw_omega_rad_s)  # fmt: skip
-    elif isinstance(ref, traj.Hover):
-        p[L.TRAJ_KIND] = L.TRAJ_HOVER
-        values = (*ref.pos_enu_m, ref.yaw_enu_rad)
-    elif isinstance(ref, traj.Circle):
-        p[L.TRAJ_KIND] = L.TRAJ_CIRCLE
-        values = (*ref.center_enu_m, ref.radius_m, ref.omega_rad_s, ref.yaw_enu_rad, float(ref.yaw_follows))
-    else:
-        p[L.TRAJ_KIND] = L.TRAJ_FIGURE_EIGHT
-        values = (*ref.center_enu_m, ref.half_length_m, ref.half_width_m, ref.omega_rad_s, ref.yaw_enu_rad)
-    p[t : t + len(values)] = values
+    if not pack_base(p, L.TRAJ_KIND, L.TRAJ, ref):
+        raise ValueError(f"the {type(ref).__name__} reference is not compiled")
 
 
 def delay_periods(cfg: Config) -> int:

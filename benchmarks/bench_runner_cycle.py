@@ -108,12 +108,8 @@ def main(argv=None) -> int:
                 for law in (Law.PYTHON, Law.COMPILED):
                     r = {"case": name, "law": law.value, **fly(cfg_path, preset, law, args.duration, work)}
                     out["flights"].append(r)
-                    print(
-                        f"{name:14s} {law.value:9s} {r['cycles']:7d} {1e6 * r['cpu_mean_s']:7.0f} us "
-                        f"{1e6 * r['cpu_p99_s']:7.0f} us {1e6 * r['wall_mean_s']:7.0f} us {1e6 * r['wall_p99_s']:7.0f} us "
-                        f"{r['overruns']:9d}",
-                        flush=True,
-                    )
+                    us = [f"{1e6 * r[k]:7.0f} us" for k in ("cpu_mean_s", "cpu_p99_s", "wall_mean_s", "wall_p99_s")]
+                    print(f"{name:14s} {law.value:9s} {r['cycles']:7d} {' '.join(us)} {r['overruns']:9d}", flush=True)
     out["load_average_end"] = os.getloadavg()
     print(f"load average at the end {out['load_average_end'][0]:.2f}")
     if args.json:

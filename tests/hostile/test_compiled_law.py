@@ -119,7 +119,10 @@ def fly_plain(law, cfg, params: OuterParams, samples, where: str) -> int:
     return flown
 
 
-def fly_compensated(law, cfg, comp, params: OuterParams, samples, where: str, active_from: int = 20) -> int:
+def fly_compensated(
+    law, cfg, comp, params: OuterParams, samples, where: str, active_from: int = 20, reference_at=None
+) -> int:
+    reference_at = reference_at or cfg.reference.sample
     py = CompensatedOuterLoop(comp, 0.0, hover(cfg))
     co = law.CompiledCompensatedLoop(comp, 0.0, hover(cfg))
     a_py = a_c = PositionAdaptiveState()
@@ -129,8 +132,8 @@ def fly_compensated(law, cfg, comp, params: OuterParams, samples, where: str, ac
         tf = t - t0
         dt = 0.01 if k == 0 else min(max(t - samples[k - 1][0], 0.0), 0.2)
         active = k >= active_from
-        r_py = run(py.step, tf, s, cfg.reference.sample, params, a_py, dt, active)
-        r_c = run(co.step, tf, s, cfg.reference.sample, params, a_c, dt, active)
+        r_py = run(py.step, tf, s, reference_at, params, a_py, dt, active)
+        r_c = run(co.step, tf, s, reference_at, params, a_c, dt, active)
         same(r_py, r_c, f"{where} cycle {k}")
         same(py.last_prediction, co.last_prediction, f"{where} cycle {k} prediction")
         if isinstance(r_py[0], str):
@@ -140,8 +143,9 @@ def fly_compensated(law, cfg, comp, params: OuterParams, samples, where: str, ac
     return flown
 
 
-def fly_aware(law, cfg, lat: LatencyParams, params: OuterParams, cycles, where: str) -> int:
+def fly_aware(law, cfg, lat: LatencyParams, params: OuterParams, cycles, where: str, reference_at=None) -> int:
     """cycles: (now s, sampled s, state) each."""
+    reference_at = reference_at or cfg.reference.sample
     py = LatencyAwareOuterLoop(lat, hover(cfg))
     co = law.CompiledLatencyAwareLoop(lat, hover(cfg))
     a_py = a_c = PositionAdaptiveState()
@@ -150,8 +154,8 @@ def fly_aware(law, cfg, lat: LatencyParams, params: OuterParams, cycles, where: 
     for k, (now, sampled, s) in enumerate(cycles):
         dt = 0.01 if last_now is None else min(max(now - last_now, 0.0), 0.2)
         last_now = now
-        r_py = run(py.step, now, sampled, s, cfg.reference.sample, params, a_py, dt)
-        r_c = run(co.step, now, sampled, s, cfg.reference.sample, params, a_c, dt)
+        r_py = run(py.step, now, sampled, s, reference_at, params, a_py, dt)
+        r_c = run(co.step, now, sampled, s, reference_at, params, a_c, dt)
         same(r_py, r_c, f"{where} cycle {k}")
         same(py.last_prediction, co.last_prediction, f"{where} cycle {k} prediction")
         same(py.last_horizon_s, co.last_horizon_s, f"{where} cycle {k} horizon")
@@ -243,7 +247,31 @@ def walk(draw, cfg, n: int):
     return out
 
 
-QUICK = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@st.composite
+def phase_reference(draw, cfg):
+    """The reference as the runner hands it to the law, in each form the compiled law meets: the
+    config's own `sample` and offboard.runner.flight.PhaseReference of it, of a Blend from a hover
+    into it, of a Shifted one (each sampled in the kernel), with a phase start and a yaw offset;
+    and a plain function (sampled by the wrapper, in Python)."""
+    from offboard.runner.flight import PhaseReference
+    from offboard.trajectory import Blend, Hover, Shifted
+
+    ref = cfg.reference
+    form = draw(st.sampled_from(["sample", "phase", "blend", "shifted", "function"]))
+    if form == "sample":
+        return ref.sample
+    if form == "function":
+        return lambda t: ref.sample(t)
+    if form == "blend":
+        ref = Blend(
+            Hover(cfg.initial_position_enu_m, cfg.initial_yaw_enu_rad), ref, 0.0, draw(st.sampled_from([0.2, 4.0]))
+        )
+    elif form == "shifted":
+        ref = Shifted(ref, (0.1, -0.2, 0.05), draw(st.sampled_from([0.0, 0.3])))
+    return PhaseReference(ref, draw(st.sampled_from([0.0, 0.25])), draw(st.sampled_from([0.0, 0.1])))
+
+
+QUICK = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 CFG_PX4 = config.load(PX4, "figure-eight-compensated")
 CFG_AP = config.load(ARDUPILOT, "figure-eight-compensated")
 CFG_PAPER = config.load(PAPER, "best")
@@ -275,7 +303,8 @@ def test_randomized_compensated_loop(law, data):
         velocity_crossover_s=data.draw(st.sampled_from([0.0, 0.05])),
         observer_time_constant_s=data.draw(st.sampled_from([0.5, 0.05])),
     )
-    fly_compensated(law, cfg, comp, params, data.draw(walk(cfg, 40)), "compensated", data.draw(st.integers(0, 10)))
+    states, active_from = data.draw(walk(cfg, 40)), data.draw(st.integers(0, 10))
+    fly_compensated(law, cfg, comp, params, states, "compensated", active_from, data.draw(phase_reference(cfg)))
 
 
 @QUICK
@@ -299,7 +328,7 @@ def test_randomized_latency_aware_loop(law, data):
         j = max(0, k - back)
         now = t + data.draw(st.sampled_from([0.0, 0.015, 0.04, -0.003]))
         cycles.append((now, states[j][0], states[j][1]))
-    fly_aware(law, cfg, lat, params, cycles, "aware")
+    fly_aware(law, cfg, lat, params, cycles, "aware", data.draw(phase_reference(cfg)))
 
 
 def test_compiled_law_refuses_what_the_reference_refuses(law):

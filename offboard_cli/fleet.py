@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from offboard.config_path import DEFAULT_CONFIG
 from offboard.output_paths import Outputs, check_output_dir, check_output_file
-from offboard_cli.fly import check_before_flying, positive, records_outputs, user_endpoint
+from offboard_cli.fly import add_law_option, check_before_flying, law_of, positive, records_outputs, user_endpoint
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -63,6 +63,7 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="setpoint rate, 50..250 Hz")
     p.add_argument("--duration", type=float, metavar="S", help="scenario length, s (default: the config's)")
     p.add_argument("--lockstep", action="store_true", help="simulated vehicles run with --lockstep")
+    add_law_option(p)
     add_record_arguments(p)
     p.set_defaults(func=run_fleet)
 
@@ -160,7 +161,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     positive(args.duration, "--duration")
     configs = fleet_configs_of(args, len(endpoints))
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
-    settings = settings_of(configs, pacing, args.rate, args.duration, args.autopilot)
+    settings = settings_of(configs, pacing, args.rate, args.duration, args.autopilot, law_of(args))
     flown = fly_fleet(
         configs, settings, endpoints, args.log_dir, args.json, "fleet", args.quiet, vehicle_plots=args.vehicle_plots
     )
@@ -171,11 +172,13 @@ def run_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
-def settings_of(configs, pacing, rate_hz=None, duration_s=None, autopilot="auto") -> list[RunnerSettings]:
+def settings_of(configs, pacing, rate_hz=None, duration_s=None, autopilot="auto", law=None) -> list[RunnerSettings]:
     """Each vehicle's runner settings (each one's reference checked against its own bounds; on the
-    ground vehicle i stands at its formation offset's place, offboard.fleet.takeoff_place)."""
+    ground vehicle i stands at its formation offset's place, offboard.fleet.takeoff_place); law:
+    the runner's Law (the separation law itself is not compiled: --law compiled compiles a
+    vehicle's [compensation] or [latency] aware loop)."""
     from offboard.fleet import takeoff_place
-    from offboard.runner import RunnerSettings
+    from offboard.runner import Law, RunnerSettings
 
     return [
         RunnerSettings.from_config(
@@ -185,6 +188,7 @@ def settings_of(configs, pacing, rate_hz=None, duration_s=None, autopilot="auto"
             pacing=pacing,
             autopilot=autopilot,
             takeoff_place_enu_m=takeoff_place(c, i),
+            law=law or Law.PYTHON,
         )
         for i, c in enumerate(configs)
     ]
@@ -274,6 +278,7 @@ def _fly_one(i, cfg, settings, endpoint, log_dir, board: FleetBoard, sep, result
                     lambda: link.poll(0.02),
                     settings.takeoff_place_enu_m,
                     lambda: link.telemetry.truth.home,
+                    settings.law,
                 ),
                 records=FlightCsv(vdir / CSV),
                 peer_fault=lambda: board.halted,

@@ -114,7 +114,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
     from offboard.output_paths import check_output_dir, check_output_file
     from offboard.runner import Pacing
     from offboard_cli.fleet import fleet_configs_of, fly_fleet, report_fleet, settings_of
-    from offboard_cli.fly import check_before_flying
+    from offboard_cli.fly import check_before_flying, law_of
 
     if args.baseline:
         raise UserError("--vehicles flies our controller with the separation barrier: no --baseline")
@@ -122,7 +122,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
         args.config = str(DEFAULT_CONFIG.parent / "fleet.toml")
     cfg_path, args.config = args.config, [args.config]
     configs = fleet_configs_of(args, args.vehicles)
-    settings = settings_of(configs, Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME)
+    settings = settings_of(configs, Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME, law=law_of(args))
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir("fleet")
     check_output_file(args.json, "--json")
     check_output_dir(log_dir, "--log-dir")

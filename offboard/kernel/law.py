@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from typing import Any, Protocol
 
@@ -323,6 +324,11 @@ def warm_up(stream: Stream | None = sys.stderr) -> float | None:
     """Compile the runner's law (or load it from numba's on-disk cache) once per process, before
     a flight needs it. Writes "compiling the outer law (once; cached on disk) ... 7.1 s" to stream
     when it compiles, nothing when the cache serves it; returns the compile time in s, or None."""
+    with _WARM_LOCK:  # a fleet's runners ready their laws in their own threads
+        return _warm_up(stream)
+
+
+def _warm_up(stream: Stream | None) -> float | None:
     global _warm
     if _warm:
         return None
@@ -357,6 +363,7 @@ def warm_up(stream: Stream | None = sys.stderr) -> float | None:
 
 
 _warm = False
+_WARM_LOCK = threading.Lock()
 
 
 def _exercise() -> None:

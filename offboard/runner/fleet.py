@@ -29,6 +29,7 @@ from offboard.fleet_ground import GroundPlace, takeoff_geodetic
 from offboard.link.truth import HomePair
 from offboard.runner.flight import AttitudeProducer, SetpointProducer, StepFn
 from offboard.runner.outcome import Abort, Event, Outcome
+from offboard.runner.settings import Law
 from offboard.runner.setup import VehicleSetup
 
 HOME_WAIT_S = 3.0  # a landed vehicle's HOME_POSITION, waited for before it is given up as not reported
@@ -69,6 +70,7 @@ def fleet_producer(
     idle: Callable[[], object],
     place_enu_m: tuple[float, float] = (0.0, 0.0),
     home: Callable[[], HomePair | None] = lambda: None,
+    law: Law = Law.PYTHON,
 ):
     """The runner's producer_factory for vehicle i: our attitude producer over SeparatedStep,
     made once every vehicle is set up (FleetBoard.gather, `idle()` while waiting: they start
@@ -90,7 +92,7 @@ def fleet_producer(
         if refusal is not None:
             raise Abort(Outcome.REFUSED, refusal)
         step = SeparatedStep(board, i, sep, scenario_s, period_s)
-        return AttitudeProducer(cfg, vehicle.thrust_model, vehicle.thrust_range, step)
+        return AttitudeProducer(cfg, vehicle.thrust_model, vehicle.thrust_range, step, law)
 
     return make
 

@@ -35,6 +35,29 @@ from offboard.runner.takeoff import AutopilotTakeoff
 AGE_TOLERANCE_S = 0.002  # a TIMESYNC age this far below the receive-side one is a contradiction
 
 
+def ready_law(s: RunnerSettings, j: Journal) -> RunnerSettings:
+    """--law compiled: compile the outer law, or load it from numba's on-disk cache (a line
+    while it compiles, one with the time it took); where numba is not importable, one line and
+    the readable Python law (the settings returned say which). The law flown goes to
+    summary.json's info."""
+    if s.law is Law.COMPILED and s.baseline is not Baseline.POSITION:
+        from offboard.kernel import law
+
+        ok, why = law.available()
+        if not ok:
+            j.log("setup", f"{why}: flying the readable Python law (--law python)")
+            s = replace(s, law=Law.PYTHON)
+        else:
+            t0 = time.perf_counter()
+            compiled_s = law.warm_up(_JournalLine(j))
+            took = time.perf_counter() - t0
+            j.info["law_ready_s"] = took
+            if compiled_s is None and took > 0.2:
+                j.log("setup", f"compiled outer law loaded from numba's cache in {took:.1f} s")
+    j.info["law"] = s.law.value
+    return s
+
+
 class _JournalLine:
     """A text stream whose lines go to the journal's setup log (offboard.kernel.law.warm_up's)."""
 
@@ -152,7 +175,7 @@ class Runner:
 
     def _fly(self) -> tuple[Outcome, str]:
         """The flight in its order; raises Abort when it cannot go on."""
-        self._ready_law()  # first: the compiled law's compile (or cache load) is no cycle's, nor the link's
+        self.s = ready_law(self.s, self.journal)  # first: the compile (or cache load) is no cycle's, nor the link's
         if self.s.pacing is Pacing.REALTIME:
             self.link.sync_clock()  # each state's true age: offboard.link.timesync
         vehicle = Setup(self.cfg, self.s, self.link, self.journal, self.changed_params, lambda: self.signals.name).run()
@@ -215,27 +238,6 @@ class Runner:
             Anchoring(cfg, s, ap, vehicle.at_start, self.link),
             AutopilotTakeoff(self.link, ap.name, plan.takeoff_alt_m, j),
         )
-
-    def _ready_law(self) -> None:
-        """--law compiled: compile the outer law, or load it from numba's on-disk cache (a line
-        while it compiles, one with the time it took); where numba is not importable, one line
-        and the readable Python law. The law flown goes to summary.json's info."""
-        j = self.journal
-        if self.s.law is Law.COMPILED and self.s.baseline is not Baseline.POSITION:
-            from offboard.kernel import law
-
-            ok, why = law.available()
-            if not ok:
-                j.log("setup", f"{why}: flying the readable Python law (--law python)")
-                self.s = replace(self.s, law=Law.PYTHON)
-            else:
-                t0 = time.perf_counter()
-                compiled_s = law.warm_up(_JournalLine(j))
-                took = time.perf_counter() - t0
-                j.info["law_ready_s"] = took
-                if compiled_s is None and took > 0.2:
-                    j.log("setup", f"compiled outer law loaded from numba's cache in {took:.1f} s")
-        j.info["law"] = self.s.law.value
 
     def _producer(self, vehicle: VehicleSetup) -> tuple[VehicleSetup, SetpointProducer | None]:
         """Who produces the setpoints: our outer law (None: the default), or with --baseline position
@@ -369,12 +371,11 @@ class Runner:
         for note in step.notes:
             self.journal.log("fly", note)
         if step.make_record is None or step.setpoint is None or step.fault is not None:
-            ended = step.record()
-            if ended is not None:
+            if (ended := step.record()) is not None:
                 self.recording.keep(f.control.scenario_t0_s, ended)  # the state that ended the flight
             return step.fault, False
         if step.finished:
-            self.recording.keep(f.control.scenario_t0_s, step.record(0.0))  # type: ignore[arg-type]
+            self.recording.keep(f.control.scenario_t0_s, step.make_record(0.0))
             return None, True
         sent = f.stream.send(step.setpoint, tick.now_s, flying=True)
         compute_s = sent.encoded_s - started[0]
@@ -382,9 +383,7 @@ class Runner:
         self.timing.compute_cpu_s.append(sent.encoded_cpu_s - started[1])
         self.timing.send_s.append(sent.sent_s - sent.encoded_s)
         self.timing.telemetry_age_s.append(max(state.ages_s(tick.now_s)))
-        record = step.record(compute_s)
-        assert record is not None
-        self.recording.keep(f.control.scenario_t0_s, record)
+        self.recording.keep(f.control.scenario_t0_s, record := step.make_record(compute_s))  # after the send
         if self.journal.display is not None:
             self.journal.status(f.control.status(record))
         return None, False

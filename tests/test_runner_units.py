@@ -48,6 +48,7 @@ def test_settings_hold_every_runner_key_of_the_schema_and_declare_no_defaults():
         "autopilot",
         "baseline",
         "takeoff_place_enu_m",
+        "law",
     }
     assert all(f.default is MISSING and f.default_factory is MISSING for f in fields(RunnerSettings))
     s = RunnerSettings.from_config(CFG)

@@ -223,7 +223,7 @@ class AttitudeProducer:
 @dataclass(frozen=True)
 class FlightStep:
     """One flying cycle: the phase it flew in, log lines for a phase change, the setpoint to send
-    (None when there is none to send), its record (made by `record`, once the cycle's compute
+    (None when there is none to send), its record (made by make_record once the cycle's compute
     time is known: after the send, off the path from the state to the setpoint), whether the
     scenario is over, a fault."""
 
@@ -234,9 +234,10 @@ class FlightStep:
     finished: bool = False
     fault: FaultFound | None = None
 
-    def record(self, compute_s: float = math.nan) -> CycleRecord | None:
-        """The cycle's record with its compute time (None when the cycle has none)."""
-        return None if self.make_record is None else self.make_record(compute_s)
+    @property
+    def record(self) -> CycleRecord | None:
+        """The cycle's record, no compute time in it (None when the cycle has none)."""
+        return None if self.make_record is None else self.make_record(math.nan)
 
 
 class FlightControl:

@@ -371,7 +371,7 @@ class Runner:
         for note in step.notes:
             self.journal.log("fly", note)
         if step.make_record is None or step.setpoint is None or step.fault is not None:
-            if (ended := step.record()) is not None:
+            if (ended := step.record) is not None:
                 self.recording.keep(f.control.scenario_t0_s, ended)  # the state that ended the flight
             return step.fault, False
         if step.finished:

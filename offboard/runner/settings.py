@@ -92,7 +92,7 @@ class RunnerSettings:
     takeoff_place_enu_m: tuple[float, float]
     # the outer law's evaluation (a command-line choice, --law; not a config key): COMPILED falls
     # back to PYTHON, with one line, where numba is not importable (Runner._prepare)
-    law: Law = Law.PYTHON
+    law: Law
 
     @staticmethod
     def from_config(

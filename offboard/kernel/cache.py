@@ -10,7 +10,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 # the compiled law's modules (and the layout whose ints numba freezes in)
-_STEMS = ("jit", "layout", "pymath", "linalg", "outer", "latency", "compensation", "trajectory", "steps")
+_STEMS = ("jit", "layout", "pymath", "linalg", "outer", "latency", "compensation", "trajectory", "setpoint", "steps")
 SOURCES = tuple(HERE / f"{stem}.py" for stem in _STEMS)
 
 

@@ -23,6 +23,13 @@ from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.kernel import layout as L
 from offboard.kernel.pack import pack_bounds, pack_compensation, pack_law, pack_model, pack_reference
+from offboard.link.setpoint import (
+    SENT_QUAT_NORM_TOLERANCE,
+    AttitudeSetpoint,
+    ThrustRange,
+    setpoint_from_command,
+)
+from offboard.thrust_model import ThrustModel
 
 # what steps.py's memory vector holds where (steps.py itself imports numba)
 _M_AD, _M_CMD, _M_WORK, _M_DETAIL, _M_PRED, _M_STP, _M_WORK2 = 0, 7, 23, 47, 51, 60, 66
@@ -318,6 +325,27 @@ class Stream(Protocol):
     def write(self, text: str, /) -> Any: ...
 
     def flush(self) -> Any: ...
+
+
+class CompiledSetpoint:
+    """offboard.link.setpoint.setpoint_from_command (with rates) for one thrust model and range,
+    compiled: the same setpoint; where a check fails, the reference's own call (its words)."""
+
+    def __init__(self, model: ThrustModel, limits: ThrustRange, max_tilt_rad: float | None):
+        from offboard.kernel import setpoint
+
+        self._of = setpoint.setpoint_of
+        self.model, self.limits, self.max_tilt_rad = model, limits, max_tilt_rad
+        cos_limit = -math.inf if max_tilt_rad is None else math.cos(max_tilt_rad) - 1e-9
+        self._args = (model.newtons_per_unit, limits.lo, limits.hi, cos_limit, SENT_QUAT_NORM_TOLERANCE)
+
+    def __call__(self, cmd: AttitudeThrustCommand) -> AttitudeSetpoint:
+        ok, w, x, y, z, r0, r1, r2, thrust = self._of(
+            cmd.thrust_n, cmd.R_enu_from_flu_d, cmd.rate_flu_rad_s_d, *self._args
+        )
+        if not ok:
+            return setpoint_from_command(cmd, self.model, self.limits, max_tilt_rad=self.max_tilt_rad)
+        return AttitudeSetpoint((w, x, y, z), (r0, r1, r2), thrust)
 
 
 def warm_up(stream: Stream | None = sys.stderr) -> float | None:

@@ -147,12 +147,15 @@ class AttitudeProducer:
         comp, lat = cfg.compensation, cfg.latency
         compensated: Any = CompensatedOuterLoop
         aware: Any = LatencyAwareOuterLoop
+        tilt = cfg.limits.max_tilt_rad
+        self.setpoint = lambda cmd: setpoint_from_command(cmd, thrust_model, thrust_range, max_tilt_rad=tilt)
         if law is Law.COMPILED:
             from offboard.kernel import law as compiled
 
             compensated, aware = compiled.CompiledCompensatedLoop, compiled.CompiledLatencyAwareLoop
             if step_fn is outer_step:
                 self.step_fn = compiled.CompiledOuterStep()
+            self.setpoint = compiled.CompiledSetpoint(thrust_model, thrust_range, tilt)
         self.compensated = None if comp is None else compensated(comp, 0.0, self._hover_accel())
         self.aware = None if lat is None or not lat.aware else aware(lat, self._hover_accel())
 
@@ -192,7 +195,7 @@ class AttitudeProducer:
             cmd, adaptive, diag = self.compensated.step(
                 ahead.t_s, st, ahead.reference_at, params, adaptive, dt_s, ahead.active
             )
-        sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad)
+        sp = self.setpoint(cmd)
         return Produced(sp, adaptive, {**self._command(cmd, diag, sp), **self.estimates(adaptive)})
 
     def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]:

@@ -408,7 +408,8 @@ def test_a_loopback_flight_flies_the_same_commands_on_both_paths(law, tmp_path, 
     from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
     from sim.vehicle_process import SimVehicle
 
-    sections = {}
+    # each cycle flies both producers (the Python one at ~1 ms): room for a loaded machine
+    sections: dict = {"runner": {"heartbeat_timeout_s": 5.0, "telemetry_max_age_s": 1.0}}
     preset = "figure-eight-compensated"
     if law_section == "aware":
         preset = "figure-eight"
@@ -430,3 +431,30 @@ def test_a_loopback_flight_flies_the_same_commands_on_both_paths(law, tmp_path, 
             link.close()
     assert result.outcome is Outcome.COMPLETED, result.reason
     assert twins and twins[0].cycles >= 400  # the 4 s scenario (its blend-in included), at 100 Hz
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    angles=st.tuples(st.floats(-3.2, 3.2), st.floats(-1.6, 1.6), st.floats(-7.0, 7.0)),
+    thrust=st.one_of(st.floats(-5.0, 80.0), st.sampled_from([math.nan, math.inf, 0.0])),
+    rate=st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), st.floats(-5.0, 5.0)),
+    hover=st.floats(0.05, 0.95),
+    tilt=st.sampled_from([None, 0.3, 0.5236, 1.2]),
+    nan_in_r=st.booleans(),
+)
+def test_the_compiled_setpoint_is_the_links(law, angles, thrust, rate, hover, tilt, nan_in_r):
+    """offboard.link.setpoint.setpoint_from_command and the compiled one (CompiledSetpoint): the
+    same quaternion, rate and thrust to the last bit, or the same InvalidSetpointError."""
+    from offboard import frames
+    from offboard.control.types import AttitudeThrustCommand
+    from offboard.link.setpoint import setpoint_from_command, thrust_range
+    from offboard.thrust_model import ThrustModel
+
+    R = frames.matrix_from_euler_zyx(*angles)
+    if nan_in_r:
+        R = (math.nan, *R[1:])
+    cmd = AttitudeThrustCommand(thrust, R, rate)
+    model = ThrustModel(1.3, 9.80665, hover)
+    rng = thrust_range(model, 0.5, 18.0)
+    a = run(setpoint_from_command, cmd, model, rng, True, tilt)
+    same(a, run(law.CompiledSetpoint(model, rng, tilt), cmd), f"{cmd}")

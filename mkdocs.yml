@@ -43,6 +43,7 @@ nav:
       - Moving corridors: howto/corridors.md
       - A ground station (--gcs): howto/gcs.md
       - The compiled kernel: howto/kernel.md
+      - The compiled outer law in the runner (--law): howto/compiled-law.md
       - The simulated vehicle (offboard vehicle): howto/vehicle.md
   - Paper:
       - The paper: paper.md

@@ -43,3 +43,6 @@ def drop_stale_law() -> None:
     from offboard.kernel.outer import outer_step
 
     drop_stale(outer_step, SOURCES, _STEMS, "offboard-kernel-sources.sha256")
+
+
+#

@@ -327,6 +327,22 @@ class Stream(Protocol):
     def flush(self) -> Any: ...
 
 
+class CompiledReference:
+    """The phase reference at a flight time (offboard.runner.flight.PhaseReference's call),
+    sampled in the kernel where it can be (_Law.sample_in_kernel), else by the reference itself."""
+
+    def __init__(self) -> None:
+        self._steps = _steps()
+        self._law = _Law()
+        self._law.p[L.TWO], self._law.p[L.THREE] = 2.0, 3.0
+
+    def __call__(self, reference_at: ReferenceAt, t_s: float) -> ReferenceSample:
+        if not self._law.sample_in_kernel(reference_at):
+            return reference_at(t_s)
+        r = self._steps.reference_entry(self._law.p, float(t_s))
+        return ReferenceSample((r[0], r[1], r[2]), (r[3], r[4], r[5]), (r[6], r[7], r[8]), r[9], r[10], r[11])
+
+
 class CompiledSetpoint:
     """offboard.link.setpoint.setpoint_from_command (with rates) for one thrust model and range,
     compiled: the same setpoint; where a check fails, the reference's own call (its words)."""
@@ -401,6 +417,7 @@ def _exercise() -> None:
     from offboard.control.outer_loop import Method
     from offboard.control.position import BacksteppingParams, NominalModel, PDParams
     from offboard.control.thrust_attitude import ThrustLimits
+    from offboard.trajectory import Hover
 
     params = OuterParams(
         Method.ADAPTIVE, PositionBounds((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), NominalModel(), BacksteppingParams(),
@@ -414,6 +431,8 @@ def _exercise() -> None:
     CompiledCompensatedLoop(CompensationParams(lag, lag), 0.0, (0.0, 0.0, 9.8)).step(
         0.0, st, lambda t: ref, params, a, 0.01, True
     )
-    CompiledLatencyAwareLoop(LatencyParams(True, 0.05, 0.0, lag, lag)).step(
+    cmd, _, _ = CompiledLatencyAwareLoop(LatencyParams(True, 0.05, 0.0, lag, lag)).step(
         0.0, 0.0, st, lambda t: ref, params, a, 0.01
     )
+    CompiledSetpoint(ThrustModel(1.0, 9.8, 0.5), ThrustRange(), 0.5)(cmd)
+    CompiledReference()(Hover().sample, 0.0)

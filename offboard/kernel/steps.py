@@ -90,3 +90,9 @@ def aware_step_entry(p, m, cmds, anchors, now_s: float, sampled_s: float, seen, 
         m[M_REFS + i] = ref[i]
     lat = (cmds, m[M_ST : M_ST + ST_SIZE], anchors, m[M_PRED : M_PRED + 9], m[M_STP : M_STP + 6])
     return aware_step(p, now_s, sampled_s, m[M_SEEN : M_SEEN + 6], m[M_REFS : M_REFS + 12], dt, _law(m), lat)
+
+
+@entry_kernel
+def reference_entry(p, t_s: float):
+    """trajectory.reference_at: the phase reference at flight time t_s (a flat 12-tuple)."""
+    return reference_at(p, t_s)

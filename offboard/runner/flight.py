@@ -273,6 +273,11 @@ class FlightControl:
         self.adaptive = PositionAdaptiveState()
         self._settle_t0_s = 0.0
         self._settled_since_s: float | None = None
+        self._sample: Callable[[PhaseReference, float], ReferenceSample] = lambda reference_at, t: reference_at(t)
+        if settings.law is Law.COMPILED:
+            from offboard.kernel.law import CompiledReference
+
+            self._sample = CompiledReference()  # the same samples, from the kernel where it can
 
     @property
     def scenario_time_s(self) -> float | None:
@@ -405,7 +410,7 @@ class FlightControl:
             t0, reference, params = 0.0, transfer.reference, transfer.params
 
         reference_at = PhaseReference(reference, t0, self.plan.yaw_offset_rad)
-        return reference_at(tf), params, reference_at
+        return self._sample(reference_at, tf), params, reference_at
 
     def _dt_now(self, t_now_s: float) -> float:
         """Flight time since the last cycle (the latency-aware law's adaptive laws integrate the

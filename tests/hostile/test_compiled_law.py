@@ -382,8 +382,15 @@ class TwinProducer:
         self.compiled.start(t_s)
 
     def produce(self, *args):
+        import time
+
+        t0 = time.perf_counter()
         a = run(self.python.produce, *args)
+        t1 = time.perf_counter()
         b = run(self.compiled.produce, *args)
+        t2 = time.perf_counter()
+        # the slowest cycle (python s, compiled s, which): a compile in flight would show here
+        self.slowest = max(getattr(self, "slowest", (0.0, 0.0, 0)), (t1 - t0, t2 - t1, self.cycles), key=lambda x: x[1])
         same(a, b, f"cycle {self.cycles}")
         self.cycles += 1
         if isinstance(a, tuple):
@@ -429,8 +436,9 @@ def test_a_loopback_flight_flies_the_same_commands_on_both_paths(law, tmp_path, 
             result = Runner(cfg, settings, link, producer_factory=factory, handle_signals=False).run()
         finally:
             link.close()
-    assert result.outcome is Outcome.COMPLETED, result.reason
-    assert twins and twins[0].cycles >= 400  # the 4 s scenario (its blend-in included), at 100 Hz
+    assert result.outcome is Outcome.COMPLETED, (result.reason, getattr(twins[0], "slowest", None) if twins else None)
+    events = "\n".join(f"{e.t_s:.3f} {e.kind} {e.text}" for e in result.events)
+    assert twins and twins[0].cycles >= 400, events  # the 4 s scenario (its blend-in included), at 100 Hz
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -458,3 +466,30 @@ def test_the_compiled_setpoint_is_the_links(law, angles, thrust, rate, hover, ti
     rng = thrust_range(model, 0.5, 18.0)
     a = run(setpoint_from_command, cmd, model, rng, True, tilt)
     same(a, run(law.CompiledSetpoint(model, rng, tilt), cmd), f"{cmd}")
+
+
+@QUICK
+@given(data=st.data())
+def test_the_compiled_reference_is_the_phase_references(law, data):
+    """FlightControl's reference at the state's time (law.CompiledReference, what --law compiled
+    samples it with) against the reference's own call, in each form and at times across a
+    blend-in (before, through, after) and a phase's start."""
+    cfg = data.draw(st.sampled_from([CFG_PX4, CFG_PAPER, CFG_AP]))
+    reference_at = data.draw(phase_reference(cfg))
+    sampler = law.CompiledReference()
+    for t in data.draw(st.lists(st.floats(-1.0, 60.0), min_size=5, max_size=20)):
+        same(reference_at(t), sampler(reference_at, t), f"{reference_at} at {t!r}")
+
+
+def test_the_warm_up_leaves_nothing_to_compile_in_flight(law):
+    """Every entry point of the compiled law has its one compiled form once warm_up has run (a
+    compile in flight took 1 to 2 s: the vehicle's offboard-loss failsafe)."""
+    from offboard.kernel import setpoint, steps
+
+    entries = [getattr(steps, n) for n in dir(steps) if hasattr(getattr(steps, n), "signatures")]
+    entries.append(setpoint.setpoint_of)
+    public = [e for e in entries if e.py_func.__module__ in (steps.__name__, setpoint.__name__)]
+    public = [e for e in public if not e.__name__.startswith("_") and e.__name__ != "quat_wxyz_from_matrix"]
+    assert len(public) >= 7
+    for e in public:
+        assert len(e.signatures) == 1, (e.__name__, e.signatures)

@@ -46,3 +46,35 @@ def drop_stale_law() -> None:
 
 
 #
+
+
+def timed_compile(run, stream, what: str) -> float | None:
+    """run() with numba's compile events watched: "compiling <what> (once; cached on disk) ..." to
+    stream (anything with write and flush, or None) when the first compile starts, and the time
+    it took (s, returned) once run() is done; None (nothing written) when the cache served it all."""
+    import time
+
+    from numba.core import event
+
+    started: list[float] = []
+
+    class _Notice(event.Listener):
+        def on_start(self, ev) -> None:
+            if not started:
+                started.append(time.perf_counter())
+                if stream is not None:
+                    stream.write(f"compiling {what} (once; cached on disk) ...")
+                    stream.flush()
+
+        def on_end(self, ev) -> None:
+            pass
+
+    with event.install_listener("numba:compile", _Notice()):
+        run()
+    if not started:
+        return None
+    took = time.perf_counter() - started[0]
+    if stream is not None:
+        stream.write(f" {took:.1f} s\n")
+        stream.flush()
+    return took

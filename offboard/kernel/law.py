@@ -9,8 +9,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
-import time
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -23,13 +22,10 @@ from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.kernel import layout as L
 from offboard.kernel.pack import pack_bounds, pack_compensation, pack_law, pack_model, pack_reference
-from offboard.link.setpoint import (
-    SENT_QUAT_NORM_TOLERANCE,
-    AttitudeSetpoint,
-    ThrustRange,
-    setpoint_from_command,
-)
-from offboard.thrust_model import ThrustModel
+
+if TYPE_CHECKING:  # (offboard.link.setpoint imports pymavlink: only where the setpoint is made)
+    from offboard.link.setpoint import AttitudeSetpoint, ThrustRange
+    from offboard.thrust_model import ThrustModel
 
 # what steps.py's memory vector holds where (steps.py itself imports numba)
 _M_AD, _M_CMD, _M_WORK, _M_DETAIL, _M_PRED, _M_STP, _M_WORK2 = 0, 7, 23, 47, 51, 60, 66
@@ -349,8 +345,9 @@ class CompiledSetpoint:
 
     def __init__(self, model: ThrustModel, limits: ThrustRange, max_tilt_rad: float | None):
         from offboard.kernel import setpoint
+        from offboard.link.setpoint import SENT_QUAT_NORM_TOLERANCE, AttitudeSetpoint, setpoint_from_command
 
-        self._of = setpoint.setpoint_of
+        self._of, self._setpoint, self._reference = setpoint.setpoint_of, AttitudeSetpoint, setpoint_from_command
         self.model, self.limits, self.max_tilt_rad = model, limits, max_tilt_rad
         cos_limit = -math.inf if max_tilt_rad is None else math.cos(max_tilt_rad) - 1e-9
         self._args = (model.newtons_per_unit, limits.lo, limits.hi, cos_limit, SENT_QUAT_NORM_TOLERANCE)
@@ -360,8 +357,8 @@ class CompiledSetpoint:
             cmd.thrust_n, cmd.R_enu_from_flu_d, cmd.rate_flu_rad_s_d, *self._args
         )
         if not ok:
-            return setpoint_from_command(cmd, self.model, self.limits, max_tilt_rad=self.max_tilt_rad)
-        return AttitudeSetpoint((w, x, y, z), (r0, r1, r2), thrust)
+            return self._reference(cmd, self.model, self.limits, max_tilt_rad=self.max_tilt_rad)
+        return self._setpoint((w, x, y, z), (r0, r1, r2), thrust)
 
 
 def warm_up(stream: Stream | None = sys.stderr) -> float | None:
@@ -376,33 +373,11 @@ def _warm_up(stream: Stream | None) -> float | None:
     global _warm
     if _warm:
         return None
-    from numba.core import event
-
-    from offboard.kernel.cache import drop_stale_law
+    from offboard.kernel.cache import drop_stale_law, timed_compile
 
     drop_stale_law()
-    started: list[float] = []
-
-    class _Notice(event.Listener):
-        def on_start(self, ev) -> None:
-            if not started:
-                started.append(time.perf_counter())
-                if stream is not None:
-                    stream.write("compiling the outer law (once; cached on disk) ...")
-                    stream.flush()
-
-        def on_end(self, ev) -> None:
-            pass
-
-    with event.install_listener("numba:compile", _Notice()):
-        _exercise()
+    took = timed_compile(_exercise, stream, "the outer law")
     _warm = True
-    if not started:
-        return None
-    took = time.perf_counter() - started[0]
-    if stream is not None:
-        stream.write(f" {took:.1f} s\n")
-        stream.flush()
     return took
 
 
@@ -434,5 +409,8 @@ def _exercise() -> None:
     cmd, _, _ = CompiledLatencyAwareLoop(LatencyParams(True, 0.05, 0.0, lag, lag)).step(
         0.0, 0.0, st, lambda t: ref, params, a, 0.01
     )
+    from offboard.link.setpoint import ThrustRange
+    from offboard.thrust_model import ThrustModel
+
     CompiledSetpoint(ThrustModel(1.0, 9.8, 0.5), ThrustRange(), 0.5)(cmd)
     CompiledReference()(Hover().sample, 0.0)

@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import sys
 import threading
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method
+from offboard.kernel.law import available
 from offboard.record import COLUMNS
 from sim.kernel import layout as L
 from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_loop, unsupported_reason
@@ -40,15 +40,6 @@ class KernelFlights:
 
 class KernelUnavailableError(RuntimeError):
     """numba is not importable, so the kernel cannot run."""
-
-
-def available() -> tuple[bool, str]:
-    """(numba importable, why not)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError as exc:
-        return False, f"numba is not importable ({exc})"
-    return True, ""
 
 
 def _driver():
@@ -114,31 +105,14 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
     if _compiled:
         return None
     _drop_stale_cache(fly_many)
-    from numba.core import event
+    from offboard.kernel.cache import timed_compile
 
-    started: list[float] = []
-
-    class _Notice(event.Listener):
-        def on_start(self, ev) -> None:
-            if not started:
-                started.append(time.perf_counter())
-                if stream is not None:
-                    stream.write("compiling the kernel (once; cached on disk) ...")
-                    stream.flush()
-
-        def on_end(self, ev) -> None:
-            pass
-
-    with event.install_listener("numba:compile", _Notice()):
+    def exercise() -> None:
         for n in (1, 2):  # one flight alone, and the parallel batch
             _fly(*_arrays(n, 1, 1, 0))  # N_STEPS 0, everything zero: each ends at once
+
+    took = timed_compile(exercise, stream, "the kernel")
     _compiled = True
-    if not started:
-        return None
-    took = time.perf_counter() - started[0]
-    if stream is not None:
-        stream.write(f" {took:.1f} s\n")
-        stream.flush()
     return took
 
 

@@ -493,3 +493,35 @@ def test_the_warm_up_leaves_nothing_to_compile_in_flight(law):
     assert len(public) >= 7
     for e in public:
         assert len(e.signatures) == 1, (e.__name__, e.signatures)
+
+
+def test_without_numba_the_runner_says_so_in_one_line_and_flies_the_python_law(monkeypatch):
+    """--law compiled where numba is not importable: one setup line, the readable law, and
+    summary.json's info says which law flew (no numba needed for this test)."""
+    import time
+
+    from offboard.kernel import law as k
+    from offboard.runner import Law, RunnerSettings
+    from offboard.runner.journal import Journal
+    from offboard.runner.runner import ready_law
+
+    monkeypatch.setattr(k, "available", lambda: (False, "numba is not importable (No module named 'numba')"))
+    journal = Journal(time.monotonic)
+    s = ready_law(RunnerSettings.from_config(CFG_PX4, law=Law.COMPILED), journal)
+    assert s.law is Law.PYTHON and journal.info["law"] == "python"
+    lines = [e.text for e in journal.events]
+    assert lines == ["numba is not importable (No module named 'numba'): flying the readable Python law (--law python)"]
+
+
+def test_with_numba_the_law_is_ready_before_the_flight_and_recorded(law):
+    import time
+
+    from offboard.runner import Law, RunnerSettings
+    from offboard.runner.journal import Journal
+    from offboard.runner.runner import ready_law
+
+    journal = Journal(time.monotonic)
+    s = ready_law(RunnerSettings.from_config(CFG_PX4, law=Law.COMPILED), journal)
+    assert s.law is Law.COMPILED and journal.info["law"] == "compiled" and journal.info["law_ready_s"] >= 0.0
+    s = ready_law(RunnerSettings.from_config(CFG_PX4, law=Law.PYTHON), journal)
+    assert s.law is Law.PYTHON and journal.info["law"] == "python"

@@ -22,7 +22,7 @@ from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
 from offboard.control.corridor import with_corridor
 from offboard.control.latency import LatencyAwareOuterLoop
 from offboard.control.linalg import Vec3
-from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams
+from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
 from offboard.link.position_target import InvalidPositionTargetError, PositionTargetSetpoint
@@ -42,7 +42,7 @@ from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Fault
 from offboard.runner.phases import Phase
 from offboard.runner.plan import FlightPlan, from_where_it_is
-from offboard.runner.settings import RunnerSettings
+from offboard.runner.settings import Law, RunnerSettings
 from offboard.thrust_model import ThrustModel
 
 SETTLE_SPEED_M_S = 0.1
@@ -56,6 +56,21 @@ StepFn = Callable[
 
 # what one cycle sends: ours an attitude and thrust, the baseline a position target
 Setpoint = AttitudeSetpoint | PositionTargetSetpoint
+
+
+@dataclass(frozen=True)
+class PhaseReference:
+    """The phase's reference as a function of flight time: reference.sample(t - t0_s), its yaw
+    moved by yaw_offset_rad (what in-flight estimator resets moved it by). Its parts are what the
+    compiled law reads to sample it itself (offboard.kernel.law)."""
+
+    reference: Any
+    t0_s: float
+    yaw_offset_rad: float
+
+    def __call__(self, t_s: float) -> ReferenceSample:
+        r = self.reference.sample(t_s - self.t0_s)
+        return r if self.yaw_offset_rad == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + self.yaw_offset_rad)
 
 
 @dataclass(frozen=True)
@@ -112,16 +127,37 @@ class AttitudeProducer:
     aware = true, the latency-aware loop (offboard.control.latency: the law on the state predicted
     from the sample's time to now plus the setpoint's delay). The aware loop flies the settle and
     the scenario; during a take-off transfer (the ground may hold the vehicle, and the model knows
-    no ground) the plain law flies and the aware loop starts afresh after it."""
+    no ground) the plain law flies and the aware loop starts afresh after it.
 
-    def __init__(self, cfg: Config, thrust_model: ThrustModel, thrust_range: ThrustRange, step_fn: StepFn):
+    law COMPILED: each of these laws compiled (offboard.kernel.law, the same values bit for bit);
+    a step_fn other than outer_step (a test's, the fleet's separation) stays as it is."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        thrust_model: ThrustModel,
+        thrust_range: ThrustRange,
+        step_fn: StepFn,
+        law: Law = Law.PYTHON,
+    ):
         self.cfg = cfg
         self.thrust_model = thrust_model
         self.thrust_range = thrust_range
         self.step_fn = step_fn
         comp, lat = cfg.compensation, cfg.latency
-        self.compensated = None if comp is None else CompensatedOuterLoop(comp, 0.0, self._hover_accel())
-        self.aware = None if lat is None or not lat.aware else LatencyAwareOuterLoop(lat, self._hover_accel())
+        compensated: Any = CompensatedOuterLoop
+        aware: Any = LatencyAwareOuterLoop
+        tilt = cfg.limits.max_tilt_rad
+        self.setpoint = lambda cmd: setpoint_from_command(cmd, thrust_model, thrust_range, max_tilt_rad=tilt)
+        if law is Law.COMPILED:
+            from offboard.kernel import law as compiled
+
+            compensated, aware = compiled.CompiledCompensatedLoop, compiled.CompiledLatencyAwareLoop
+            if step_fn is outer_step:
+                self.step_fn = compiled.CompiledOuterStep()
+            self.setpoint = compiled.CompiledSetpoint(thrust_model, thrust_range, tilt)
+        self.compensated = None if comp is None else compensated(comp, 0.0, self._hover_accel())
+        self.aware = None if lat is None or not lat.aware else aware(lat, self._hover_accel())
 
     def _hover_accel(self) -> Vec3:
         return (0.0, 0.0, self.cfg.model.gravity_m_s2)
@@ -159,7 +195,7 @@ class AttitudeProducer:
             cmd, adaptive, diag = self.compensated.step(
                 ahead.t_s, st, ahead.reference_at, params, adaptive, dt_s, ahead.active
             )
-        sp = setpoint_from_command(cmd, self.thrust_model, self.thrust_range, max_tilt_rad=self.cfg.limits.max_tilt_rad)
+        sp = self.setpoint(cmd)
         return Produced(sp, adaptive, {**self._command(cmd, diag, sp), **self.estimates(adaptive)})
 
     def estimates(self, adaptive: PositionAdaptiveState) -> dict[str, Any]:
@@ -190,14 +226,21 @@ class AttitudeProducer:
 @dataclass(frozen=True)
 class FlightStep:
     """One flying cycle: the phase it flew in, log lines for a phase change, the setpoint to send
-    (None when there is none to send), its record, whether the scenario is over, a fault."""
+    (None when there is none to send), its record (made by make_record once the cycle's compute
+    time is known: after the send, off the path from the state to the setpoint), whether the
+    scenario is over, a fault."""
 
     phase: Phase
     notes: tuple[str, ...]
     setpoint: Setpoint | None
-    record: CycleRecord | None
+    make_record: Callable[[float], CycleRecord] | None
     finished: bool = False
     fault: FaultFound | None = None
+
+    @property
+    def record(self) -> CycleRecord | None:
+        """The cycle's record, no compute time in it (None when the cycle has none)."""
+        return None if self.make_record is None else self.make_record(math.nan)
 
 
 class FlightControl:
@@ -214,7 +257,7 @@ class FlightControl:
         producer: SetpointProducer | None = None,
     ):
         self.cfg = cfg
-        self.producer = producer or AttitudeProducer(cfg, thrust_model, thrust_range, step_fn)
+        self.producer = producer or AttitudeProducer(cfg, thrust_model, thrust_range, step_fn, settings.law)
         self.truth = truth
         self.s = settings
         self.plan = plan
@@ -230,6 +273,11 @@ class FlightControl:
         self.adaptive = PositionAdaptiveState()
         self._settle_t0_s = 0.0
         self._settled_since_s: float | None = None
+        self._sample: Callable[[PhaseReference, float], ReferenceSample] = lambda reference_at, t: reference_at(t)
+        if settings.law is Law.COMPILED:
+            from offboard.kernel.law import CompiledReference
+
+            self._sample = CompiledReference()  # the same samples, from the kernel where it can
 
     @property
     def scenario_time_s(self) -> float | None:
@@ -306,8 +354,9 @@ class FlightControl:
             return FlightStep(phase, notes, None, None, fault=fault)
         self.adaptive = produced.adaptive
         fields = produced.fields if age_s is None else {**produced.fields, "age_s": age_s}
-        record = self._record(state, tf, st, ref, phase, now, fields)
-        return FlightStep(phase, notes, produced.setpoint, record, finished)
+        return FlightStep(
+            phase, notes, produced.setpoint, self._record(state, tf, st, ref, phase, now, fields), finished
+        )
 
     def status(self, record: CycleRecord) -> dict[str, Any]:
         """The display's status line."""
@@ -360,13 +409,8 @@ class FlightControl:
         else:
             t0, reference, params = 0.0, transfer.reference, transfer.params
 
-        yaw_offset = self.plan.yaw_offset_rad
-
-        def reference_at(t_s: float) -> ReferenceSample:
-            r = reference.sample(t_s - t0)
-            return r if yaw_offset == 0.0 else replace(r, yaw_enu_rad=r.yaw_enu_rad + yaw_offset)
-
-        return reference_at(tf), params, reference_at
+        reference_at = PhaseReference(reference, t0, self.plan.yaw_offset_rad)
+        return self._sample(reference_at, tf), params, reference_at
 
     def _dt_now(self, t_now_s: float) -> float:
         """Flight time since the last cycle (the latency-aware law's adaptive laws integrate the
@@ -392,9 +436,23 @@ class FlightControl:
         phase: Phase,
         now: float,
         fields: dict[str, Any],
+    ) -> Callable[[float], CycleRecord]:
+        """What makes the cycle's record with the producer's fields and its compute time
+        (without a command, after a bound violation, or the baseline's: the command columns stay
+        NaN)."""
+        return lambda compute_s: self._make_record(state, tf, st, ref, phase, now, fields, compute_s)
+
+    def _make_record(
+        self,
+        state: VehicleState,
+        tf: float,
+        st: TranslationalState,
+        ref: ReferenceSample,
+        phase: Phase,
+        now: float,
+        fields: dict[str, Any],
+        compute_s: float,
     ) -> CycleRecord:
-        """The cycle's record with the producer's fields (without a command, after a bound
-        violation, or the baseline's: the command columns stay NaN)."""
         roll, pitch, yaw = frames.euler_zyx_from_matrix(state.R_enu_from_flu)
         age_pos, age_att = state.ages_s(now)
         return CycleRecord(
@@ -411,6 +469,7 @@ class FlightControl:
             age_position_s=age_pos,
             age_attitude_s=age_att,
             truth_enu_m=self._truth_of(state),
+            compute_s=compute_s,
             **fields,
         )
 

@@ -27,12 +27,53 @@ from offboard.runner.phases import FLYING, Phase
 from offboard.runner.plan import EngageStep, FlightPlan, make_plan
 from offboard.runner.readiness import Anchoring, at_start_now, wait_ready
 from offboard.runner.recording import Recording, RecordSink
-from offboard.runner.settings import Baseline, Pacing, RunnerSettings
+from offboard.runner.settings import Baseline, Law, Pacing, RunnerSettings
 from offboard.runner.setup import Setup, VehicleSetup
 from offboard.runner.stream import SetpointStream, Timing
 from offboard.runner.takeoff import AutopilotTakeoff
 
 AGE_TOLERANCE_S = 0.002  # a TIMESYNC age this far below the receive-side one is a contradiction
+
+
+def ready_law(s: RunnerSettings, j: Journal) -> RunnerSettings:
+    """--law compiled: compile the outer law, or load it from numba's on-disk cache (a line
+    while it compiles, one with the time it took); where numba is not importable, one line and
+    the readable Python law (the settings returned say which). The law flown goes to
+    summary.json's info."""
+    if s.law is Law.COMPILED and s.baseline is not Baseline.POSITION:
+        from offboard.kernel import law
+
+        ok, why = law.available()
+        if not ok:
+            j.log("setup", f"{why}: flying the readable Python law (--law python)")
+            s = replace(s, law=Law.PYTHON)
+        else:
+            t0 = time.perf_counter()
+            compiled_s = law.warm_up(_JournalLine(j))
+            took = time.perf_counter() - t0
+            j.info["law_ready_s"] = took
+            if compiled_s is None and took > 0.2:
+                j.log("setup", f"compiled outer law loaded from numba's cache in {took:.1f} s")
+    j.info["law"] = s.law.value
+    return s
+
+
+class _JournalLine:
+    """A text stream whose lines go to the journal's setup log (offboard.kernel.law.warm_up's)."""
+
+    def __init__(self, journal: Journal):
+        self.journal, self.text = journal, ""
+
+    def write(self, text: str) -> None:
+        self.text += text
+        if self.text.endswith("..."):
+            self.journal.log("setup", self.text)
+        if self.text.endswith("\n"):
+            self.journal.log("setup", self.text.strip())
+            self.text = ""
+
+    def flush(self) -> None:
+        pass
 
 
 @dataclass(frozen=True)
@@ -134,6 +175,7 @@ class Runner:
 
     def _fly(self) -> tuple[Outcome, str]:
         """The flight in its order; raises Abort when it cannot go on."""
+        self.s = ready_law(self.s, self.journal)  # first: the compile (or cache load) is no cycle's, nor the link's
         if self.s.pacing is Pacing.REALTIME:
             self.link.sync_clock()  # each state's true age: offboard.link.timesync
         vehicle = Setup(self.cfg, self.s, self.link, self.journal, self.changed_params, lambda: self.signals.name).run()
@@ -328,12 +370,12 @@ class Runner:
             self._enter(step.phase)
         for note in step.notes:
             self.journal.log("fly", note)
-        if step.record is None or step.setpoint is None or step.fault is not None:
-            if step.record is not None:
-                self.recording.keep(f.control.scenario_t0_s, step.record)  # the state that ended the flight
+        if step.make_record is None or step.setpoint is None or step.fault is not None:
+            if (ended := step.record) is not None:
+                self.recording.keep(f.control.scenario_t0_s, ended)  # the state that ended the flight
             return step.fault, False
         if step.finished:
-            self.recording.keep(f.control.scenario_t0_s, replace(step.record, compute_s=0.0))
+            self.recording.keep(f.control.scenario_t0_s, step.make_record(0.0))
             return None, True
         sent = f.stream.send(step.setpoint, tick.now_s, flying=True)
         compute_s = sent.encoded_s - started[0]
@@ -341,8 +383,7 @@ class Runner:
         self.timing.compute_cpu_s.append(sent.encoded_cpu_s - started[1])
         self.timing.send_s.append(sent.sent_s - sent.encoded_s)
         self.timing.telemetry_age_s.append(max(state.ages_s(tick.now_s)))
-        record = replace(step.record, compute_s=compute_s)
-        self.recording.keep(f.control.scenario_t0_s, record)
+        self.recording.keep(f.control.scenario_t0_s, record := step.make_record(compute_s))  # after the send
         if self.journal.display is not None:
             self.journal.status(f.control.status(record))
         return None, False

@@ -4,11 +4,9 @@ sim.closed_loop does."""
 
 from __future__ import annotations
 
-import hashlib
 import math
 import sys
 import threading
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +17,7 @@ import numpy as np
 from offboard.config import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method
+from offboard.kernel.law import available
 from offboard.record import COLUMNS
 from sim.kernel import layout as L
 from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_loop, unsupported_reason
@@ -41,15 +40,6 @@ class KernelFlights:
 
 class KernelUnavailableError(RuntimeError):
     """numba is not importable, so the kernel cannot run."""
-
-
-def available() -> tuple[bool, str]:
-    """(numba importable, why not)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError as exc:
-        return False, f"numba is not importable ({exc})"
-    return True, ""
 
 
 def _driver():
@@ -91,31 +81,19 @@ _compiled = False
 _SOURCES = Path(__file__).resolve().parent
 # the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
 _COMPILED = (
-    "jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "latency", "flight", "driver"
+    "jit", "layout", "pymath", "linalg", "plant", "inner", "trajectory", "flight", "driver"
 )  # fmt: skip
 
 
 def _drop_stale_cache(fly_many) -> None:
     """numba keys a cached function on its own file only, so a caller's cache outlives a change
-    in a callee's file: drop the whole kernel's cache when any of its sources changed."""
-    path = getattr(getattr(fly_many, "_cache", None), "_cache_path", None)
-    if path is None:  # another numba's internals: its own staleness rules then
-        return
-    cache_dir = Path(path)
-    digest = hashlib.sha256()
-    for stem in _COMPILED:
-        digest.update(stem.encode() + b"\0" + (_SOURCES / f"{stem}.py").read_bytes())
-    stamp = cache_dir / "sim-kernel-sources.sha256"
-    try:
-        if stamp.exists() and stamp.read_text() == digest.hexdigest():
-            return
-        for f in cache_dir.glob("*.nb[ic]"):
-            if f.name.split(".")[0] in _COMPILED:
-                f.unlink(missing_ok=True)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest.hexdigest())
-    except OSError:  # a read-only cache: numba then compiles in memory anyway
-        pass
+    in a callee's file (here or in the compiled law, offboard/kernel): drop the whole kernel's
+    cache when any of its sources changed."""
+    from offboard.kernel import cache
+
+    cache.drop_stale_law()
+    sources = [_SOURCES / f"{stem}.py" for stem in _COMPILED] + list(cache.SOURCES)
+    cache.drop_stale(fly_many, sources, _COMPILED, "sim-kernel-sources.sha256")
 
 
 def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
@@ -127,31 +105,14 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
     if _compiled:
         return None
     _drop_stale_cache(fly_many)
-    from numba.core import event
+    from offboard.kernel.cache import timed_compile
 
-    started: list[float] = []
-
-    class _Notice(event.Listener):
-        def on_start(self, ev) -> None:
-            if not started:
-                started.append(time.perf_counter())
-                if stream is not None:
-                    stream.write("compiling the kernel (once; cached on disk) ...")
-                    stream.flush()
-
-        def on_end(self, ev) -> None:
-            pass
-
-    with event.install_listener("numba:compile", _Notice()):
+    def exercise() -> None:
         for n in (1, 2):  # one flight alone, and the parallel batch
             _fly(*_arrays(n, 1, 1, 0))  # N_STEPS 0, everything zero: each ends at once
+
+    took = timed_compile(exercise, stream, "the kernel")
     _compiled = True
-    if not started:
-        return None
-    took = time.perf_counter() - started[0]
-    if stream is not None:
-        stream.write(f" {took:.1f} s\n")
-        stream.flush()
     return took
 
 

@@ -139,6 +139,7 @@ def run_sim_fleet(args: argparse.Namespace) -> int:
             spawn=spawn,
             lockstep=args.lockstep,
             log_path=log_dir / f"vehicle-{i}" / "vehicle.log",
+            airframe=getattr(args, "airframe", None),
             extra_args=home_args(c, takeoff_place(c, i)) if spawn == "ground" else None,
         )
         for i, c in enumerate(configs)

@@ -30,6 +30,7 @@ from offboard_cli.fly import (
     report_page,
 )
 from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
+from sim.cli import add_airframe_argument
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -74,6 +75,7 @@ def register(sub) -> None:
     )
     add_fleet_arguments(p)  # --vehicles N (offboard_cli/sim_fleet.py)
     add_gcs_arguments(p)
+    add_airframe_argument(p)
     p.set_defaults(func=run_sim)
 
 
@@ -123,6 +125,7 @@ def run_sim(args: argparse.Namespace) -> int:
         lockstep=args.lockstep,
         log_path=f"{args.log_dir}/vehicle.log",
         gcs_port=gcs_port,
+        airframe=args.airframe,
     )
     try:
         try:

@@ -8,6 +8,11 @@ and steps the inner law every inner period and the RK4 plant every plant period.
 The plant state is `x`, the integrator's flat tuple (sim.dynamics), stepped in place; the code
 around the airframe reads it by name: `state` (a PlantState), `pos_enu_m`, `vel_enu_m_s`,
 `R_enu_from_flu`, `rate_flu_rad_s`, `cos_tilt`.
+
+`CompiledAirframe` is the same airframe stepped by the compiled kernel (sim.kernel.airframe: the
+inner laws and the plant a batch flight flies), the same numbers bit for bit
+(tests/hostile/test_vehicle_kernel.py); `make_airframe` picks one ("python" or "compiled", numba
+missing: python, and why).
 """
 
 from __future__ import annotations
@@ -78,6 +83,7 @@ class Airframe:
         self._t0 = t0_s
         self._plant_constants = plant_constants(plant)
         # the identified autopilot inner loop instead of the paper's law (None: the paper's law)
+        self.inner_model_params = inner_model
         self.inner_model = (
             None if inner_model is None else InnerLoopModel(inner_model, self._inner_dt, initial.R_enu_from_flu)
         )
@@ -185,3 +191,158 @@ class Airframe:
         self.x, self.t_s = x, t_s
         self._inner_count, self._plant_count = inner_count, count
         self.last_torque_flu_n_m, self.last_thrust_n = ZERO3, thrust_n
+
+
+AIRFRAMES = ("compiled", "python")  # what `make_airframe` builds: the kernel's, the readable reference
+
+
+class CompiledAirframe(Airframe):
+    """The Airframe stepped by the compiled kernel (sim.kernel.airframe.airframe_periods). Its
+    state lives in the kernel's arrays; `x` is their tuple, refreshed after each call, and what is
+    assigned to `x` (ground contact, `state`) is written back. `inner_model` is None here (the
+    identified loop's state is in the kernel's arrays); `inner_model_params` says which law flies."""
+
+    def __init__(
+        self,
+        plant: PlantParams,
+        attitude: AttitudeParams,
+        rates: AirframeRates,
+        initial: PlantState = PlantState(),  # noqa: B008 (frozen: one shared default is safe)
+        t0_s: float = 0.0,
+        inner_model: InnerLoopModelParams | None = None,
+    ):
+        import numpy as np
+
+        from sim.kernel import layout as L
+        from sim.kernel.airframe import airframe_periods, warm_up
+        from sim.kernel.flight import AF_SIZE, AF_T0
+        from sim.kernel.inner import CMD_SIZE
+        from sim.kernel.pack import identified_delay_periods, pack_attitude, pack_identified
+
+        warm_up()
+        inner_dt = 1.0 / rates.inner_hz
+        p = np.zeros(L.SIZE)
+        p[L.INNER_DT], p[L.PLANT_DT] = inner_dt, 1.0 / rates.plant_hz
+        p[L.SUBSTEPS] = int(round(rates.plant_hz / rates.inner_hz))
+        pack_attitude(p, attitude)
+        p[L.PLANT : L.PLANT + 27] = plant_constants(plant)
+        delay = 0
+        if inner_model is not None:
+            pack_identified(p, inner_model, inner_dt, initial.R_enu_from_flu)
+            delay = identified_delay_periods(inner_model, inner_dt)
+        self._p = p
+        self._xa, self._cmd, self._att, self._af = np.zeros(18), np.zeros(CMD_SIZE), np.zeros(6), np.zeros(AF_SIZE)
+        self._ms, self._line = np.zeros((5, 3)), np.zeros((4, max(delay, 1), 2))
+        self._kernel = airframe_periods
+        self._xt: tuple = ()
+        self._af[AF_T0] = t0_s
+        super().__init__(plant, attitude, rates, PlantState(), t0_s, None)
+        self.inner_model_params = inner_model
+        self.state = initial  # and the identified loop's channels at rest at its attitude
+
+    # -- the kernel's arrays as the Airframe's attributes -------------------------------------
+    @property
+    def x(self) -> tuple:
+        return self._xt
+
+    @x.setter
+    def x(self, value) -> None:
+        self._xa[:] = value
+        self._xt = tuple(self._xa.tolist())
+
+    @property
+    def state(self) -> PlantState:
+        return unpack(self._xt)
+
+    @state.setter
+    def state(self, s: PlantState) -> None:
+        self.x = pack(s)
+        il = self.inner_model_params
+        if il is not None:
+            from sim.kernel.pack import identified_at_rest
+
+            identified_at_rest(il, self._inner_dt, s.R_enu_from_flu, self._ms, self._line)
+
+    @property
+    def t_s(self) -> float:
+        return float(self._af[0])
+
+    @t_s.setter
+    def t_s(self, value: float) -> None:
+        self._af[0] = value
+
+    @property
+    def _inner_count(self) -> int:
+        return int(self._af[1])
+
+    @_inner_count.setter
+    def _inner_count(self, value: int) -> None:
+        self._af[1] = value
+
+    @property
+    def _plant_count(self) -> int:
+        return int(self._af[2])
+
+    @_plant_count.setter
+    def _plant_count(self, value: int) -> None:
+        self._af[2] = value
+
+    @property
+    def last_torque_flu_n_m(self) -> Vec3:
+        a = self._af
+        return (float(a[3]), float(a[4]), float(a[5]))
+
+    @last_torque_flu_n_m.setter
+    def last_torque_flu_n_m(self, value: Vec3) -> None:
+        self._af[3:6] = value
+
+    @property
+    def last_thrust_n(self) -> float:
+        return float(self._af[7])
+
+    @last_thrust_n.setter
+    def last_thrust_n(self, value: float) -> None:
+        self._af[7] = value
+
+    @property
+    def attitude_adaptive(self) -> AttitudeAdaptiveState:
+        a = self._att.tolist()
+        return AttitudeAdaptiveState((a[0], a[1], a[2]), (a[3], a[4], a[5]))
+
+    @attitude_adaptive.setter
+    def attitude_adaptive(self, value: AttitudeAdaptiveState) -> None:
+        self._att[:] = (*value.eta_hat_n_m, *value.torque_hat_n_m)
+
+    # -- stepping -------------------------------------------------------------------------------
+    def _run(self, cmd: AttitudeThrustCommand, n: int) -> None:
+        """n inner periods holding cmd, in one compiled call."""
+        c = self._cmd
+        c[:] = (cmd.thrust_n, *cmd.R_enu_from_flu_d, *cmd.rate_flu_rad_s_d, *cmd.rate_dot_flu_rad_s2_d)
+        self._kernel(self._p, self._xa, c, self._att, self._af, self._ms, self._line, n)
+        self._xt = tuple(self._xa.tolist())
+
+
+def compiled_unavailable() -> str:
+    """Why the compiled airframe cannot run here ("" when it can): numba not importable."""
+    try:
+        import numba  # noqa: F401
+    except ImportError as exc:
+        return f"numba is not importable ({exc})"
+    return ""
+
+
+def make_airframe(
+    kind: str,
+    plant: PlantParams,
+    attitude: AttitudeParams,
+    rates: AirframeRates,
+    initial: PlantState = PlantState(),  # noqa: B008 (frozen: one shared default is safe)
+    t0_s: float = 0.0,
+    inner_model: InnerLoopModelParams | None = None,
+) -> Airframe:
+    """The airframe of `kind` (AIRFRAMES): "compiled" (the kernel) or "python" (the reference)."""
+    if kind == "compiled":
+        return CompiledAirframe(plant, attitude, rates, initial, t0_s, inner_model)
+    if kind == "python":
+        return Airframe(plant, attitude, rates, initial, t0_s, inner_model)
+    raise ValueError(f"unknown airframe {kind!r} (compiled or python)")

@@ -58,6 +58,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="real time times K (default 1)",
     )
+    add_ranged(
+        p,
+        "--lockstep-idle",
+        lo=0.01,
+        hi=60.0,
+        unit="s",
+        default=0.075,
+        metavar="S",
+        help="with --lockstep: how long the client may be quiet before the vehicle runs in real time "
+        "(default 0.075; longer: a slow client's pauses do not let simulated time run on its own)",
+    )
     p.add_argument(
         "--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 32 bytes as 64 hex digits"
     )
@@ -94,6 +105,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seconds between status lines (0: none)",
     )
     add_gcs_arguments(p)
+    add_airframe_argument(p)
+
+
+def add_airframe_argument(p: argparse.ArgumentParser) -> None:
+    """--airframe: what steps the plant and the inner law (sim.airframe.AIRFRAMES)."""
+    p.add_argument(
+        "--airframe",
+        choices=["compiled", "python"],
+        default="compiled",
+        help="what steps the plant and the inner law: compiled (default; the numba kernel, loaded "
+        "from its on-disk cache before the vehicle answers) or python (the readable reference); "
+        "the same numbers bit for bit. Without numba: python, said in one line",
+    )
 
 
 def add_boot_arguments(p: argparse.ArgumentParser) -> None:
@@ -257,6 +281,8 @@ def options_from_args(args):
         takeoff_reset=not args.no_takeoff_reset,
         clock_offset_s=float(args.clock_offset),
         clock_drift_ppm=float(args.clock_drift),
+        airframe=args.airframe,
+        lockstep_idle_s=float(args.lockstep_idle),
     )
 
 
@@ -331,8 +357,9 @@ def run(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if vehicle.rates_note:
-            print(f"vehicle: {vehicle.rates_note}", file=sys.stderr, flush=True)
+        for note in (vehicle.rates_note, vehicle.airframe_note):
+            if note:
+                print(f"vehicle: {note}", file=sys.stderr, flush=True)
         print(vehicle.ready_line(), flush=True)
         vehicle.serve()
     finally:

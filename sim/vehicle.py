@@ -39,7 +39,7 @@ from offboard.control.linalg import ZERO3, Vec3
 from offboard.control.types import AttitudeThrustCommand
 from offboard.frames import matrix_from_euler_zyx
 from sim import streams
-from sim.airframe import Airframe, AirframeRates
+from sim.airframe import AirframeRates, compiled_unavailable, make_airframe
 from sim.battery import Battery
 from sim.boot import Boot, BootParams, boot_report, estimated
 from sim.clock import Clock, VehicleClock, WallClock
@@ -91,6 +91,9 @@ class VehicleOptions:
     # an arbitrary offset from ours, and its crystal drifts)
     clock_offset_s: float = 0.0
     clock_drift_ppm: float = 0.0
+    # what steps the plant and the inner law (sim.airframe.AIRFRAMES): the compiled kernel, or the
+    # readable Python reference (the same numbers); compiled falls back to python without numba
+    airframe: str = "compiled"
 
 
 @dataclass(frozen=True)
@@ -262,6 +265,16 @@ def inner_rates(cfg: Config) -> tuple[AirframeRates, str]:
     return AirframeRates(inner_hz, plant_hz), note
 
 
+def airframe_kind(wanted: str) -> tuple[str, str]:
+    """The airframe that flies (sim.airframe.AIRFRAMES) and a note when it is not the one wanted
+    (the compiled one without numba: the Python reference, the same numbers slower)."""
+    if wanted == "compiled":
+        why = compiled_unavailable()
+        if why:
+            return "python", f"the compiled airframe is not available ({why}): the Python airframe flies"
+    return wanted, ""
+
+
 class Vehicle:
     """One simulated autopilot. `start()` opens the server socket; `serve()` runs until `stop()`;
     usable as a context manager."""
@@ -280,7 +293,8 @@ class Vehicle:
         self.period_us = int(round(1e6 / cfg.rates.outer_hz))
         self.period_s = self.period_us * 1e-6
         sp = Spawn.of(cfg, self.vp, options.spawn)
-        airframe = Airframe(cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg))
+        kind, self.airframe_note = airframe_kind(options.airframe)
+        airframe = make_airframe(kind, cfg.plant, cfg.attitude, rates, sp.start, 0.0, identified_inner_loop(cfg))
         self.estimate_error = estimate_error_of(cfg, self.period_s)
         self.estimate_velocity_bias_enu_m_s: Vec3 = tuple(cfg.tables["vehicle"]["estimate_velocity_bias_m_s"])
         self.ground = Ground(GroundParams(sp.ground_z_enu_m), cfg.plant.mass_kg, cfg.plant.gravity_m_s2)

@@ -123,8 +123,10 @@ class SimVehicle:
         extra_args: list[str] | None = None,
         udp_target_port: int | None = None,
         gcs_port: int | None = None,
+        airframe: str | None = None,
     ):
         self.personality = personality
+        self.airframe = airframe  # --airframe (sim.airframe.AIRFRAMES); None: the vehicle's default
         self.config = config
         self.preset = preset
         self.spawn = spawn
@@ -160,6 +162,8 @@ class SimVehicle:
             a += ["--speed-up", f"{self.speed_up:g}"]
         if self.signing_key_hex:
             a += ["--signing-key", self.signing_key_hex]
+        if self.airframe:
+            a += ["--airframe", self.airframe]
         if self.personality == "px4":
             self.vehicle_port = free_port()
             self.runner_port = self.udp_target_port or free_port()

@@ -126,12 +126,12 @@ def test_the_plain_presets_keep_the_papers_law_and_the_true_estimate():
     """(The SITL configs' default preset is the compensated one, which flies the predicted vehicle.)"""
     for path, preset in ((PX4, "figure-eight"), (ARDUPILOT, "circle"), (ROOT / "configs" / "paper.toml", None)):
         v = _vehicle(path, preset)
-        assert v.airframe.inner_model is None and v.estimate_error is None
+        assert v.airframe.inner_model_params is None and v.estimate_error is None
     v = _vehicle(PX4, PREDICTED)
-    assert v.airframe.inner_model is not None and v.estimate_error is not None
-    assert _vehicle(PX4, PREDICTED, {"inner_loop": "paper"}).airframe.inner_model is None
+    assert v.airframe.inner_model_params is not None and v.estimate_error is not None
+    assert _vehicle(PX4, PREDICTED, {"inner_loop": "paper"}).airframe.inner_model_params is None
     assert (
-        _vehicle(PX4, "figure-eight", {"inner_loop": "identified"}).airframe.inner_model is not None
+        _vehicle(PX4, "figure-eight", {"inner_loop": "identified"}).airframe.inner_model_params is not None
     )  # the table's defaults
 
 

@@ -91,7 +91,8 @@ _compiled = False
 _SOURCES = Path(__file__).resolve().parent
 # the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
 _COMPILED = (
-    "jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "latency", "flight", "driver"
+    "jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "latency", "flight", "driver",
+    "airframe",
 )  # fmt: skip
 
 

@@ -46,8 +46,10 @@ from sim.kernel.trajectory import sample
 ARRIVAL_TOLERANCE_S = 1e-9  # sim.link_impairment.ARRIVAL_TOLERANCE_S
 RENORMALIZE_EVERY = 10  # sim.airframe.RENORMALIZE_EVERY
 N_COLUMNS = 31  # offboard.record.COLUMNS
-# the airframe's own numbers, af: time, inner periods, plant steps, the last torque (3)
-AF_T, AF_INNER, AF_PLANT, AF_TAU = 0, 1, 2, 3
+# the airframe's own numbers, af: time, inner periods, plant steps, the last torque (3), the time
+# it started at (s: Airframe's t0_s, 0 in a flight), the last collective thrust (N)
+AF_T, AF_INNER, AF_PLANT, AF_TAU, AF_T0, AF_THRUST = 0, 1, 2, 3, 6, 7
+AF_SIZE = 8
 
 
 @inline_kernel
@@ -62,7 +64,7 @@ def _plant_steps(p, x, u, af) -> None:
         t += plant_dt
     af[AF_PLANT] = count
     af[AF_INNER] += 1.0
-    af[AF_T] = 0.0 + af[AF_INNER] * p[INNER_DT]
+    af[AF_T] = af[AF_T0] + af[AF_INNER] * p[INNER_DT]
 
 
 @kernel
@@ -73,12 +75,14 @@ def inner_periods(p, x, cmd, att, af, ms, line, n: int) -> None:
         for _ in range(n):
             u = (identified_step(p, ms, line, cmd, p[INNER_DT], x), 0.0, 0.0, 0.0)
             _plant_steps(p, x, u, af)
+            af[AF_THRUST] = u[0]
         af[AF_TAU], af[AF_TAU + 1], af[AF_TAU + 2] = 0.0, 0.0, 0.0
         return
     for _ in range(n):
         tau = attitude_law(p, x, cmd, att, p[INNER_DT])
         _plant_steps(p, x, (cmd[0], tau[0], tau[1], tau[2]), af)
         af[AF_TAU], af[AF_TAU + 1], af[AF_TAU + 2] = tau
+    af[AF_THRUST] = cmd[0]
 
 
 @kernel
@@ -205,7 +209,7 @@ def _initial(p, init_ms, init_line):
     ms, line = init_ms.copy(), init_line.copy()
     ad = np.zeros(7)
     ad[6] = 1.0
-    return x, np.zeros(6), np.zeros(6), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(22)
+    return x, np.zeros(6), np.zeros(AF_SIZE), ms, line, ad, np.zeros(CMD_SIZE), np.zeros(22)
 
 
 @entry_kernel

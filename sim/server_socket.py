@@ -26,6 +26,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.link import wire
 from offboard.link.endpoint import parse_host_port
 from offboard.link.signing import frame_timestamp, verify_signature_first
 from sim import signing_state
@@ -243,7 +244,7 @@ class ServerSocket:
 
     def _decode(self, data: bytes, out: list) -> None:
         try:
-            msgs = self.codec.parse_buffer(data)
+            msgs = wire.parse_datagram(self.codec, data)  # codec.parse_buffer's messages, faster
         except Exception as exc:  # robust_parsing should prevent this; count and go on
             self.counters["decode_exception"] += 1
             self.counters[f"decode_exception:{type(exc).__name__}"] += 1
@@ -301,7 +302,7 @@ class ServerSocket:
     def send(self, msg) -> None:
         if not self.connected:
             return
-        self.codec.send(msg)
+        wire.send(self.codec, msg)  # codec.send(msg): the same bytes, faster
 
     def begin_batch(self) -> None:
         """Collect frames until flush(): the telemetry of one step goes out in as few datagrams as

@@ -32,6 +32,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.link import wire
 from offboard.link.autopilot import HeartbeatInfo, heartbeat_info, is_autopilot_heartbeat
 from offboard.link.endpoint import Endpoint, Transport
 from offboard.link.mav import mavutil
@@ -218,7 +219,7 @@ class Connection:
     def pack(self, msg) -> bytes:
         """The wire bytes of msg (sequence number, CRC, signature), as pymavlink's send does."""
         m = self.mav
-        buf = msg.pack(m)
+        buf = wire.pack(msg, m)
         m.seq = (m.seq + 1) % 256
         m.total_packets_sent += 1
         m.total_bytes_sent += len(buf)
@@ -314,11 +315,9 @@ class Connection:
                 conn.clients_last_alive[addr] = time.time()
             if conn.first_byte:
                 conn.auto_mavlink_version(data)
-            m = conn.mav.parse_char(data)
-            while m is not None:
+            for m in wire.parse_datagram(conn.mav, data):  # what parse_char returns, faster
                 conn.post_message(m)
                 self._udp_queue.append((m, addr))
-                m = conn.mav.parse_char(b"")
         return self._udp_queue.popleft()
 
     def _foreign_datagram(self, addr: tuple[str, int]) -> None:

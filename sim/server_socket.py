@@ -304,6 +304,12 @@ class ServerSocket:
             return
         wire.send(self.codec, msg)  # codec.send(msg): the same bytes, faster
 
+    def send_args(self, cls, args: tuple) -> None:
+        """send(cls(*args)) without making the message (offboard.link.wire.send_args)."""
+        if not self.connected:
+            return
+        wire.send_args(self.codec, cls, args)
+
     def begin_batch(self) -> None:
         """Collect frames until flush(): the telemetry of one step goes out in as few datagrams as
         fit in MAX_BATCH_BYTES (several MAVLink frames per UDP datagram, as PX4 packs its UDP

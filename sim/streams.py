@@ -146,7 +146,8 @@ def us_of_hz(hz: float) -> int:
 
 
 # ---- builders ---------------------------------------------------------------------------------
-# Each takes the vehicle (for its clocks and status) and the step's Snapshot.
+# Each takes the vehicle (for its clocks and status) and the step's Snapshot and returns the
+# message's class and its constructor's arguments (or a message, or None): `build` makes it.
 
 
 def sensors_present(gps_fix: bool) -> int:
@@ -187,6 +188,16 @@ SENSORS_PRESENT = (
 
 def build(msg_id: int, v: StreamSource, s: Snapshot):
     """The message `msg_id` for vehicle v now, or None when this vehicle cannot produce it."""
+    built = build_args(msg_id, v, s)
+    if isinstance(built, tuple):
+        cls, args = built
+        return cls(*args)
+    return built
+
+
+def build_args(msg_id: int, v: StreamSource, s: Snapshot):
+    """What `build` makes the message of: (its pymavlink class, its constructor's arguments), or
+    a message, or None (offboard.link.wire.send_args sends the first without making the message)."""
     fn = _BUILDERS.get(msg_id)
     return fn(v, s) if fn is not None else None
 
@@ -203,19 +214,27 @@ def _heartbeat(v: StreamSource, s: Snapshot):
 
 def _attitude(v: StreamSource, s: Snapshot):
     r = s.rate_frd_rad_s
-    return mav.MAVLink_attitude_message(v.time_boot_ms, s.roll_rad, s.pitch_rad, s.yaw_rad, r[0], r[1], r[2])
+    return mav.MAVLink_attitude_message, (v.time_boot_ms, s.roll_rad, s.pitch_rad, s.yaw_rad, r[0], r[1], r[2])
 
 
 def _attitude_quaternion(v: StreamSource, s: Snapshot):
     q, r = s.q_wxyz, s.rate_frd_rad_s
-    return mav.MAVLink_attitude_quaternion_message(
-        v.time_boot_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], (0.0, 0.0, 0.0, 0.0)
+    return mav.MAVLink_attitude_quaternion_message, (
+        v.time_boot_ms,
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        r[0],
+        r[1],
+        r[2],
+        (0.0, 0.0, 0.0, 0.0),
     )
 
 
 def _local_position_ned(v: StreamSource, s: Snapshot):
     p, vel = s.pos_ned_m, s.vel_ned_m_s
-    return mav.MAVLink_local_position_ned_message(v.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
+    return mav.MAVLink_local_position_ned_message, (v.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
 
 _NAN21 = (NAN,) + (0.0,) * 20
@@ -224,7 +243,7 @@ _NAN21 = (NAN,) + (0.0,) * 20
 def _odometry(v: StreamSource, s: Snapshot):
     """PX4's ODOMETRY: pose in LOCAL_NED, velocity and rates in body FRD (child_frame_id)."""
     p, q, vb, r = s.pos_ned_m, s.q_wxyz, s.vel_frd_m_s, s.rate_frd_rad_s
-    return mav.MAVLink_odometry_message(
+    return mav.MAVLink_odometry_message, (
         v.time_usec,
         mav.MAV_FRAME_LOCAL_NED,
         mav.MAV_FRAME_BODY_FRD,
@@ -252,7 +271,7 @@ def _global_position_int(v: StreamSource, s: Snapshot):
     vel = s.vel_ned_m_s
     hdg = int(round(math.degrees(s.yaw_rad) * 100.0)) % 36000
     rel_alt_m = s.alt_m - v.home.alt_m
-    return mav.MAVLink_global_position_int_message(
+    return mav.MAVLink_global_position_int_message, (
         v.time_boot_ms,
         int(round(s.lat_deg * 1e7)),
         int(round(s.lon_deg * 1e7)),
@@ -267,13 +286,28 @@ def _global_position_int(v: StreamSource, s: Snapshot):
 
 def _gps_raw_int(v: StreamSource, s: Snapshot):
     if not v.gps_fix:
-        return mav.MAVLink_gps_raw_int_message(
-            v.time_usec, mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0, 0, 0, 0, 0, 0, 0
+        return mav.MAVLink_gps_raw_int_message, (
+            v.time_usec,
+            mav.GPS_FIX_TYPE_NO_FIX,
+            0,
+            0,
+            0,
+            65535,
+            65535,
+            0,
+            65535,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
         )
     vel = s.vel_ned_m_s
     ground_speed = math.hypot(vel[0], vel[1])
     cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100.0)) % 36000 if ground_speed > 0.2 else 65535
-    return mav.MAVLink_gps_raw_int_message(
+    return mav.MAVLink_gps_raw_int_message, (
         v.time_usec,
         mav.GPS_FIX_TYPE_3D_FIX,
         int(round(s.lat_deg * 1e7)),
@@ -295,7 +329,7 @@ def _gps_raw_int(v: StreamSource, s: Snapshot):
 
 def _sys_status(v: StreamSource, s: Snapshot):
     b = v.battery
-    return mav.MAVLink_sys_status_message(
+    return mav.MAVLink_sys_status_message, (
         sensors_present(v.gps_fix),
         sensors_present(v.gps_fix),
         sensors_health(v.gps_fix, v.estimator.prearm_failure is None),
@@ -317,23 +351,32 @@ def _sys_status(v: StreamSource, s: Snapshot):
 
 def _estimator_status(v: StreamSource, s: Snapshot):
     """PX4's ESTIMATOR_STATUS: the flags (a boot's, else all good); ratios and accuracies nominal."""
-    return mav.MAVLink_estimator_status_message(
-        v.time_usec, v.estimator.px4_flags, 0.1, 0.1, 0.1, 0.1, 0.0, NAN, 0.5, 0.5
+    return mav.MAVLink_estimator_status_message, (
+        v.time_usec,
+        v.estimator.px4_flags,
+        0.1,
+        0.1,
+        0.1,
+        0.1,
+        0.0,
+        NAN,
+        0.5,
+        0.5,
     )
 
 
 def _ekf_status_report(v: StreamSource, s: Snapshot):
     """ArduPilot's EKF_STATUS_REPORT: the flags (a boot's, else all good), variances nominal."""
-    return mav.MAVLink_ekf_status_report_message(v.estimator.ekf_flags, 0.1, 0.1, 0.1, 0.1, 0.1)
+    return mav.MAVLink_ekf_status_report_message, (v.estimator.ekf_flags, 0.1, 0.1, 0.1, 0.1, 0.1)
 
 
 def _extended_sys_state(v: StreamSource, s: Snapshot):
-    return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
+    return mav.MAVLink_extended_sys_state_message, (mav.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
 
 
 def _home_position(v: StreamSource, s: Snapshot):
     h = v.home
-    return mav.MAVLink_home_position_message(
+    return mav.MAVLink_home_position_message, (
         int(round(h.lat_deg * 1e7)),
         int(round(h.lon_deg * 1e7)),
         int(round(h.alt_m * 1000.0)),
@@ -350,7 +393,7 @@ def _home_position(v: StreamSource, s: Snapshot):
 
 def _attitude_target(v: StreamSource, s: Snapshot):
     t = v.attitude_target
-    return mav.MAVLink_attitude_target_message(
+    return mav.MAVLink_attitude_target_message, (
         v.time_boot_ms,
         t.type_mask,
         t.q_wxyz,
@@ -364,7 +407,7 @@ def _attitude_target(v: StreamSource, s: Snapshot):
 def _battery_status(v: StreamSource, s: Snapshot):
     b = v.battery
     cells = [min(65534, int(b.voltage_v * 1000.0))] + [65535] * 9
-    return mav.MAVLink_battery_status_message(
+    return mav.MAVLink_battery_status_message, (
         0,
         mav.MAV_BATTERY_FUNCTION_ALL,
         mav.MAV_BATTERY_TYPE_LIPO,
@@ -384,13 +427,13 @@ def _battery_status(v: StreamSource, s: Snapshot):
 
 def _timesync(v: StreamSource, s: Snapshot):
     """The autopilot's own time-sync request (tc1 = 0, ts1 = its time in ns)."""
-    return mav.MAVLink_timesync_message(0, v.time_usec * 1000)
+    return mav.MAVLink_timesync_message, (0, v.time_usec * 1000)
 
 
 def _vfr_hud(v: StreamSource, s: Snapshot):
     vel = s.vel_ned_m_s
     hdg = int(round(math.degrees(s.yaw_rad))) % 360
-    return mav.MAVLink_vfr_hud_message(
+    return mav.MAVLink_vfr_hud_message, (
         0.0,
         math.hypot(vel[0], vel[1]),
         hdg,
@@ -405,7 +448,7 @@ def _hil_state_quaternion(v: StreamSource, s: Snapshot):
     (the recordings: the truth is aligned by its arrival); accelerations are not modelled (0)."""
     vel = s.vel_ned_m_s
     rate = s.rate_frd_rad_s
-    return mav.MAVLink_hil_state_quaternion_message(
+    return mav.MAVLink_hil_state_quaternion_message, (
         0,
         s.q_wxyz,
         rate[0],
@@ -430,7 +473,7 @@ def _sim_state(v: StreamSource, s: Snapshot):
     m AMSL), from the plant's true state; accelerations are not modelled (0, and -g in z as at rest)."""
     q, rate, vel = s.q_wxyz, s.rate_frd_rad_s, s.vel_ned_m_s
     lat_e7, lon_e7 = int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7))
-    return mav.MAVLink_sim_state_message(
+    return mav.MAVLink_sim_state_message, (
         q[0],
         q[1],
         q[2],

@@ -585,11 +585,15 @@ def send_streams(v: Vehicle, sock: ServerSocket, link_streams: streams.Streams, 
     sock.begin_batch()
     try:
         for mid in due:
-            msg = streams.build(mid, v, telemetry_snapshot(v, mid, snaps))
-            if msg is not None:
-                sock.send(msg)
-                if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is v.offboard_socket:
-                    v.loop.heartbeat_sent()
+            built = streams.build_args(mid, v, telemetry_snapshot(v, mid, snaps))
+            if built is None:
+                continue
+            if isinstance(built, tuple):
+                sock.send_args(*built)  # the message's bytes without making the message
+            else:
+                sock.send(built)
+            if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is v.offboard_socket:
+                v.loop.heartbeat_sent()
     finally:
         sock.flush()
 

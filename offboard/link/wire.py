@@ -12,7 +12,8 @@ type of the dialect.
 
 `pack(msg, codec)` returns `msg.pack(codec)` (the same bytes; the same `_header`, `_payload`,
 `_msgbuf`, `_crc` left on the message) for an unsigned MAVLink 2 codec, and is `msg.pack` itself
-otherwise; `send(codec, msg)` is `codec.send(msg)` built on it.
+otherwise; `send(codec, msg)` is `codec.send(msg)` built on it; `send_args(codec, cls, args)` is
+`send(codec, cls(*args))` without making the message (the vehicle's telemetry streams).
 """
 
 from __future__ import annotations
@@ -156,22 +157,63 @@ class _Capture:
         return b""
 
     def frame(self, msg, mav) -> bytes:
-        codec, payload = self.codec, self.payload
-        stripped = payload.rstrip(b"\x00")
-        if not stripped:
-            stripped = payload[:1]
-        msg._payload = stripped
+        codec = self.codec
         msg_id = msg._header.msgId
-        header = mav.MAVLink_header(msg_id, 0, 0, len(stripped), codec.seq, codec.srcSystem, codec.srcComponent)
-        msg._header = header
-        head = _V2_HEADER.pack(_MARKER_V2, len(stripped), 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
-                               msg_id & 0xFFFF, msg_id >> 16)  # fmt: skip
-        body = head + stripped
-        crc = mav.mcrf4xx(body[1:] + bytes((self.crc_extra,)), 0xFFFF)
+        frame, stripped, crc = _frame_bytes(mav, codec, msg_id, self.crc_extra, self.payload)
+        msg._payload = stripped
+        msg._header = mav.MAVLink_header(msg_id, 0, 0, len(stripped), codec.seq, codec.srcSystem, codec.srcComponent)
         msg._crc = crc
-        frame = body + _CRC.pack(crc)
         msg._msgbuf = bytearray(frame)
         return frame
+
+
+def _frame_bytes(mav, codec, msg_id: int, crc_extra: int, payload: bytes) -> tuple[bytes, bytes, int]:
+    """(the unsigned MAVLink 2 frame, its payload with the trailing zeros MAVLink 2 drops dropped
+    (one byte kept), its CRC) with the codec's next sequence number and ids."""
+    stripped = payload.rstrip(b"\x00") or payload[:1]
+    body = _V2_HEADER.pack(_MARKER_V2, len(stripped), 0, 0, codec.seq, codec.srcSystem, codec.srcComponent,
+                           msg_id & 0xFFFF, msg_id >> 16) + stripped  # fmt: skip
+    crc = mav.mcrf4xx(body[1:] + _EXTRA[crc_extra], 0xFFFF)
+    return body + _CRC.pack(crc), stripped, crc
+
+
+_EXTRA = tuple(bytes((b,)) for b in range(256))
+# per message class: (index in the constructor's arguments, array length or 0) of each field in
+# the wire's order; None for a class with char fields (its constructor converts them)
+_ARG_PLANS: dict[type, tuple[tuple[int, int], ...] | None] = {}
+
+
+def _arg_plan(cls) -> tuple[tuple[int, int], ...] | None:
+    if cls not in _ARG_PLANS:
+        plan = None
+        if "char" not in cls.fieldtypes:
+            lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+            index = {name: i for i, name in enumerate(cls.fieldnames)}
+            plan = tuple((index[name], lengths[name]) for name in cls.ordered_fieldnames)
+        _ARG_PLANS[cls] = plan
+    return _ARG_PLANS[cls]
+
+
+def send_args(codec, cls, args: tuple) -> None:
+    """send(codec, cls(*args)) without making the message: the same bytes, sequence numbers and
+    counters (a signing codec, a send callback, or a class with char fields: through the message)."""
+    plan = _arg_plan(cls)
+    mav = _dialect(codec)
+    if (plan is None or codec.signing.sign_outgoing or codec.send_callback is not None or mav.mcrf4xx is None
+            or mav.WIRE_PROTOCOL_VERSION != "2.0"):  # fmt: skip
+        send(codec, cls(*args))
+        return
+    values: list = []
+    for i, n in plan:
+        if n:
+            values += args[i][:n]  # (the class's pack reads the array's first n items)
+        else:
+            values.append(args[i])
+    buf = _frame_bytes(mav, codec, cls.id, cls.crc_extra, cls.unpacker.pack(*values))[0]
+    codec.file.write(buf)
+    codec.seq = (codec.seq + 1) % 256
+    codec.total_packets_sent += 1
+    codec.total_bytes_sent += len(buf)
 
 
 def send(codec, msg) -> None:

@@ -170,12 +170,8 @@ def test_a_signing_codec_and_send_are_pymavlink_s():
         _sign(c, key)
     m1, m2 = (mav.MAVLink_attitude_message(5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0) for _ in range(2))
     assert wire.pack(m2, cb) == m1.pack(ca)  # signed: pymavlink's own pack
-    sent_a, sent_b = [], []
-
-    class _File:
-        def __init__(self, out):
-            self.write = out.append
-
+    sent_a: list[bytes] = []
+    sent_b: list[bytes] = []
     ca, cb = _codec(), _codec()
     ca.file, cb.file = _File(sent_a), _File(sent_b)
     for i in range(300):  # past the sequence number's wrap
@@ -183,3 +179,32 @@ def test_a_signing_codec_and_send_are_pymavlink_s():
         wire.send(cb, mav.MAVLink_timesync_message(i, 3 * i))
     assert sent_b == sent_a
     assert _codec_state(cb) == _codec_state(ca)
+
+
+class _File:
+    def __init__(self, out: list):
+        self.write = out.append
+
+
+@pytest.mark.parametrize("zeros", [False, True])
+def test_send_args_sends_what_codec_send_sends(zeros):
+    """Every message type, from its constructor's arguments (those with char fields through the
+    message), then a signing codec (through pymavlink's own signing)."""
+    rng = random.Random(7 + zeros)
+    sent_a: list[bytes] = []
+    sent_b: list[bytes] = []
+    ca, cb = _codec(3, 200), _codec(3, 200)
+    ca.file, cb.file = _File(sent_a), _File(sent_b)
+    for cls in TYPES * 2:
+        args = _args(cls, rng, zeros)
+        ca.send(cls(*args))
+        wire.send_args(cb, cls, tuple(args))
+    assert sent_b == sent_a
+    assert _codec_state(cb) == _codec_state(ca)
+    key = bytes(range(32))
+    for c in (ca, cb):
+        _sign(c, key)
+    for _ in range(3):
+        ca.send(mav.MAVLink_attitude_message(5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+        wire.send_args(cb, mav.MAVLink_attitude_message, (5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+    assert sent_b == sent_a and ca.signing.timestamp == cb.signing.timestamp

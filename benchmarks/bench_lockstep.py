@@ -9,10 +9,11 @@ that they share the machine's load:
   new code in the same run.
 
 Per variant: the flight's wall time (from "flight started" to "flight complete", the runner's
-journal), median and range over the runs, the CPU seconds of the whole command (runner, vehicle,
-start-up, the in-process study, plots) and the runner's compute per cycle; and Table 2 of the last
-run beside the in-process study's. The load average is printed: on a shared 2-core machine the
-wall time follows the load more than the code.
+journal), median and range over the runs; the CPU the runner and the vehicle processes used during
+the flight, per control cycle (from /proc, sampled as the journal says the flight started and
+ended: on a shared machine this moves with the code more than the wall time does); and Table 2 of
+the last run beside the in-process study's. The load average is printed: on a shared 2-core
+machine the wall time follows the load more than the code.
 
     python benchmarks/bench_lockstep.py [--runs 3] [--ref main] [--personality px4]
 """
@@ -22,7 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
+import re
 import shutil
 import statistics
 import subprocess
@@ -47,29 +48,44 @@ def _flight_wall_s(summary: dict) -> float:
     return t1 - t0
 
 
-def _children_cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a live process, s (/proc/PID/stat)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) * _TICK_S
 
 
 def fly_once(tree: Path, extra: list[str], personality: str, work: Path) -> dict:
-    """One `offboard sim` of `tree`'s code: flight wall s, CPU s, compute per cycle, Table 2."""
+    """One `offboard sim` of `tree`'s code: the flight's wall s and the CPU s the runner and the
+    vehicle used during it (sampled from /proc as the journal says the flight started and ended),
+    the runner's compute per cycle, Table 2."""
     log = Path(tempfile.mkdtemp(prefix="run-", dir=work))
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, "-m", "offboard_cli", "sim", "--personality", personality, "--log-dir", str(log),
-           "--quiet", "--no-report", *extra]  # fmt: skip
-    cpu0 = _children_cpu_s()
-    out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=600)
-    cpu = _children_cpu_s() - cpu0
-    if out.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} exited {out.returncode}: {out.stderr[-1500:]}")
+           "--no-report", *extra]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    vehicle_pid, cpu, tail = None, {}, []
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        tail = (tail + [line])[-20:]
+        found = re.search(r"^offboard sim: vehicle ready: .*\(pid (\d+)\)", line)
+        if found:
+            vehicle_pid = int(found.group(1))
+        for key, words in (("start", "flight started"), ("end", "flight complete")):
+            if words in line and vehicle_pid is not None and key not in cpu:
+                cpu[key] = (_cpu_s(proc.pid), _cpu_s(vehicle_pid))
+    if proc.wait(timeout=600) != 0 or len(cpu) != 2:
+        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {''.join(tail)[-1500:]}")
     summary = json.loads((log / "summary.json").read_text())
     shutil.rmtree(log, ignore_errors=True)
-    t = summary["timing"]
     return {
         "flight_wall_s": _flight_wall_s(summary),
-        "cpu_s": cpu,
-        "compute_cpu_us": 1e6 * t["compute_cpu_s"]["mean"],
+        "runner_cpu_s": cpu["end"][0] - cpu["start"][0],
+        "vehicle_cpu_s": cpu["end"][1] - cpu["start"][1],
+        "compute_cpu_us": 1e6 * summary["timing"]["compute_cpu_s"]["mean"],
         "cycles": summary["scenario_cycles"],
         "metrics": summary["metrics"],
         "in_process": summary.get("in_process"),
@@ -124,13 +140,18 @@ def main(argv=None) -> int:
         for name, _, _ in variants:
             rs = results[name]
             walls = sorted(r["flight_wall_s"] for r in rs)
-            cpus = sorted(r["cpu_s"] for r in rs)
-            comp = statistics.median(r["compute_cpu_us"] for r in rs)
+            wall = statistics.median(walls)
             cycles = rs[-1]["cycles"]
-            print(f"  {name}: flight wall median {statistics.median(walls):.2f} s ({walls[0]:.2f} to {walls[-1]:.2f}; "
-                  f"{50.0 / statistics.median(walls):.1f}x real time, {1e3 * statistics.median(walls) / cycles:.3f} ms "
-                  f"per cycle), whole command CPU median {statistics.median(cpus):.1f} s, runner compute "
-                  f"{comp:.0f} us CPU per cycle")  # fmt: skip
+
+            def per_cycle_us(key: str, rs=rs, cycles=cycles) -> float:
+                return 1e6 * statistics.median(r[key] for r in rs) / cycles
+
+            runner_us, vehicle_us = per_cycle_us("runner_cpu_s"), per_cycle_us("vehicle_cpu_s")
+            law_us = statistics.median(r["compute_cpu_us"] for r in rs)
+            print(f"  {name}: flight wall median {wall:.2f} s ({walls[0]:.2f} to {walls[-1]:.2f}; "
+                  f"{50.0 / wall:.1f}x real time, {1e3 * wall / cycles:.3f} ms per cycle); CPU during the flight "
+                  f"per cycle: runner {runner_us:.0f} us, vehicle {vehicle_us:.0f} us (the runner's law and "
+                  f"encode: {law_us:.0f} us)")  # fmt: skip
             print(f"      Table 2 (last run): {_table2(rs[-1]['metrics'])}")
         ip = results[variants[-1][0]][-1]["in_process"]
         if ip:

@@ -125,9 +125,8 @@ def boot_report(boot: Boot | None, t_s: float, takeoff_reset: TakeoffReset | Non
     """The estimate's resets (a boot's and the one after take-off) and the pre-arm verdict (always
     ready without a boot)."""
     report = boot.report(t_s) if boot is not None else EstimatorReport()
-    if takeoff_reset is None:
-        return report
-    return replace(report, reset_counter=report.reset_counter + takeoff_reset.count(t_s))
+    n = 0 if takeoff_reset is None else takeoff_reset.count(t_s)
+    return report if n == 0 else replace(report, reset_counter=report.reset_counter + n)
 
 
 def estimated(

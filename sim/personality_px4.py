@@ -467,9 +467,9 @@ class Px4Personality:
         else:
             thrust_norm = m.thrust
         thrust_norm = min(1.0, max(0.0, thrust_norm))
-        sp = ExternalSetpoint(R_d, rate_d, thrust_norm * v.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec)
-        if R_d is not None:
-            sp = replace(sp, rate_feedforward_flu_rad_s=attitude_rate_feedforward_flu(rate_d))
+        ff = attitude_rate_feedforward_flu(rate_d) if R_d is not None else None
+        sp = ExternalSetpoint(R_d, rate_d, thrust_norm * v.max_thrust_n, 0.0, thrust_norm, mask, v.time_usec,
+                              rate_feedforward_flu_rad_s=ff)  # fmt: skip
         return self._setpoint_received(v, sp)
 
     def on_position_target(self, v: VehicleView, m) -> Decision:

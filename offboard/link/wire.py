@@ -196,11 +196,19 @@ def _arg_plan(cls) -> tuple[tuple[int, int], ...] | None:
 
 def send_args(codec, cls, args: tuple) -> None:
     """send(codec, cls(*args)) without making the message: the same bytes, sequence numbers and
-    counters (a signing codec, a send callback, or a class with char fields: through the message)."""
+    counters (a signing codec, a send callback, a class with char fields, or arguments left to
+    their defaults (MAVLink 2 extensions): through the message)."""
     plan = _arg_plan(cls)
     mav = _dialect(codec)
-    if (plan is None or codec.signing.sign_outgoing or codec.send_callback is not None or mav.mcrf4xx is None
-            or mav.WIRE_PROTOCOL_VERSION != "2.0"):  # fmt: skip
+    through_message = (
+        plan is None
+        or len(args) != len(cls.fieldnames)  # an argument left to its default: the constructor's
+        or codec.signing.sign_outgoing
+        or codec.send_callback is not None
+        or mav.mcrf4xx is None
+        or mav.WIRE_PROTOCOL_VERSION != "2.0"
+    )
+    if through_message:
         send(codec, cls(*args))
         return
     values: list = []

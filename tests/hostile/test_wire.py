@@ -199,6 +199,9 @@ def test_send_args_sends_what_codec_send_sends(zeros):
         args = _args(cls, rng, zeros)
         ca.send(cls(*args))
         wire.send_args(cb, cls, tuple(args))
+        required = cls.__init__.__code__.co_argcount - 1 - len(cls.__init__.__defaults__ or ())
+        ca.send(cls(*args[:required]))  # the extensions left to their defaults
+        wire.send_args(cb, cls, tuple(args[:required]))
     assert sent_b == sent_a
     assert _codec_state(cb) == _codec_state(ca)
     key = bytes(range(32))

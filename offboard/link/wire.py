@@ -208,7 +208,7 @@ def send_args(codec, cls, args: tuple) -> None:
         or mav.mcrf4xx is None
         or mav.WIRE_PROTOCOL_VERSION != "2.0"
     )
-    if through_message:
+    if through_message or plan is None:  # (plan: for the type checker)
         send(codec, cls(*args))
         return
     values: list = []

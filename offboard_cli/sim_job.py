@@ -132,6 +132,8 @@ def run_sim(args: argparse.Namespace) -> int:
             vehicle.start()
         except VehicleStartError as exc:  # a config the vehicle refuses is the user's (2), else no vehicle (3)
             raise UserError(str(exc), 2 if exc.exit_code == 2 else 3) from None
+        if vehicle.airframe_note:  # numba missing: the same flight, slower
+            print(f"offboard sim: {vehicle.airframe_note}", file=sys.stderr)
         if not args.quiet:
             print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
             if vehicle.gcs_connect:

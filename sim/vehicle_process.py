@@ -25,6 +25,11 @@ from pathlib import Path
 from sim.parent_death import child_env
 
 LOOPBACK = "127.0.0.1"
+# what the vehicle says when it compiles its airframe kernel (sim.kernel.airframe.warm_up), and when
+# it cannot (sim.vehicle.airframe_kind); a cold compile may take this much longer than a start
+COMPILING = "compiling the vehicle's airframe kernel"
+AIRFRAME_NOTE = "vehicle: the compiled airframe is not available"
+COMPILE_GRACE_S = 120.0
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -139,6 +144,7 @@ class SimVehicle:
         self.udp_target_port = udp_target_port  # send to this port instead (a test's proxy)
         self.gcs_port = gcs_port  # the second link (sim.gcs_link): None none, 0 a free port
         self.gcs_connect = ""  # how a ground station connects to it (pymavlink), when served
+        self.airframe_note = ""  # why the Python airframe flies instead of the compiled one ("": it does not)
         self.proc: subprocess.Popen | None = None
         self.ready_line = ""
         self.connect = ""
@@ -221,6 +227,7 @@ class SimVehicle:
         """Wait for the launched process's `vehicle ready:` line."""
         assert self.proc is not None and self._tee is not None, "launch() first"
         deadline = time.monotonic() + self.ready_timeout_s
+        compiling = False
         while True:
             exited = self.proc.poll() is not None
             if exited:
@@ -228,6 +235,11 @@ class SimVehicle:
             for line in self._tee.lines():
                 if line.startswith("vehicle: no gcs link:"):
                     self.gcs_connect = ""  # its port was busy: the vehicle serves without it
+                if line.startswith(AIRFRAME_NOTE):
+                    self.airframe_note = line.removeprefix("vehicle: ").strip()
+                if line.startswith(COMPILING) and not compiling:
+                    # a cold compile of the airframe kernel (once per machine): alive, give it time
+                    compiling, deadline = True, deadline + COMPILE_GRACE_S
                 if line.startswith("vehicle ready:"):
                     self.ready_line = line
                     return self

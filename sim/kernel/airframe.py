@@ -31,9 +31,9 @@ _compiled = False
 
 
 def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
-    """Compile airframe_periods (or load it from the cache) once per process. Writes one line to
-    `stream` when it compiles and nothing when the cache serves it; returns the compile time in s,
-    or None."""
+    """Compile airframe_periods (or load it from the cache) once per process. Writes a line to
+    `stream` as it starts compiling and one when it is done, nothing when the cache serves it;
+    returns the compile time in s, or None."""
     global _compiled
     if _compiled:
         return None
@@ -49,7 +49,8 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
             if not started:
                 started.append(time.perf_counter())
                 if stream is not None:
-                    stream.write("compiling the vehicle's airframe kernel (once; cached on disk) ...")
+                    # a whole line now: whoever waits for the vehicle sees that it is compiling
+                    stream.write("compiling the vehicle's airframe kernel (once; cached on disk) ...\n")
                     stream.flush()
 
         def on_end(self, ev) -> None:
@@ -66,6 +67,6 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
         return None
     took = time.perf_counter() - started[0]
     if stream is not None:
-        stream.write(f" {took:.1f} s\n")
+        stream.write(f"compiled the vehicle's airframe kernel in {took:.1f} s\n")
         stream.flush()
     return took

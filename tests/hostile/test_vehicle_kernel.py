@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -170,6 +171,27 @@ def test_without_numba_the_python_airframe_flies_with_one_note(monkeypatch):
     assert note.startswith("the compiled airframe is not available (numba is not importable")
     assert "\n" not in note
     assert airframe_kind("python") == ("python", "")
+
+
+def test_a_vehicle_without_numba_flies_the_python_airframe_and_says_so_in_one_line(tmp_path, monkeypatch):
+    """The vehicle process with a numba that cannot be imported: one line on stderr, then the
+    ready line and the vehicle serving (sim.vehicle_process.SimVehicle keeps the note)."""
+    from sim.vehicle_process import SimVehicle
+
+    fake = tmp_path / "no-numba" / "numba"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('numba hidden by the test')\n")
+    monkeypatch.setenv("PYTHONPATH", f"{fake.parent}{os.pathsep}{ROOT}")
+    with SimVehicle("px4", None, None, spawn="hover", lockstep=True) as v:
+        out = v.output()
+        note = v.airframe_note
+    assert note == (
+        "the compiled airframe is not available (numba is not importable (numba hidden by the test)): "
+        "the Python airframe flies"
+    )
+    lines = [ln for ln in out.splitlines() if "airframe" in ln]
+    assert lines == [f"vehicle: {note}"], out
+    assert "Traceback" not in out and v.ready_line.startswith("vehicle ready:")
 
 
 def test_airframe_option_in_help_and_a_wrong_one_refused():

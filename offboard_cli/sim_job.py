@@ -132,12 +132,7 @@ def run_sim(args: argparse.Namespace) -> int:
             vehicle.start()
         except VehicleStartError as exc:  # a config the vehicle refuses is the user's (2), else no vehicle (3)
             raise UserError(str(exc), 2 if exc.exit_code == 2 else 3) from None
-        if vehicle.airframe_note:  # numba missing: the same flight, slower
-            print(f"offboard sim: {vehicle.airframe_note}", file=sys.stderr)
-        if not args.quiet:
-            print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
-            if vehicle.gcs_connect:
-                print(f"offboard sim: the vehicle's ground-station link: {vehicle.gcs_connect}", file=sys.stderr)
+        say_ready(vehicle, args.quiet)
         endpoint = parse_endpoint(vehicle.connect)
         extra = {
             "vehicle": {
@@ -181,6 +176,17 @@ def run_sim(args: argparse.Namespace) -> int:
         raise UserError(result.reason, result.exit_code)
     records_incomplete(result, summary)
     return 0
+
+
+def say_ready(vehicle, quiet: bool) -> None:
+    """The vehicle's ready line and its ground-station link (unless quiet), and its note when it
+    flies the Python airframe for want of numba (always: the same flight, slower)."""
+    if vehicle.airframe_note:
+        print(f"offboard sim: {vehicle.airframe_note}", file=sys.stderr)
+    if not quiet:
+        print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
+        if vehicle.gcs_connect:
+            print(f"offboard sim: the vehicle's ground-station link: {vehicle.gcs_connect}", file=sys.stderr)
 
 
 def in_process(cfg: Config, result: FlightResult) -> dict:

@@ -217,7 +217,7 @@ class CompiledAirframe(Airframe):
         from sim.kernel.airframe import airframe_periods, warm_up
         from sim.kernel.flight import AF_SIZE, AF_T0
         from sim.kernel.inner import CMD_SIZE
-        from sim.kernel.pack import identified_delay_periods, pack_attitude, pack_identified
+        from sim.kernel.inner_pack import identified_delay_periods, pack_attitude, pack_identified
 
         warm_up()
         inner_dt = 1.0 / rates.inner_hz
@@ -259,7 +259,7 @@ class CompiledAirframe(Airframe):
         self.x = pack(s)
         il = self.inner_model_params
         if il is not None:
-            from sim.kernel.pack import identified_at_rest
+            from sim.kernel.inner_pack import identified_at_rest
 
             identified_at_rest(il, self._inner_dt, s.R_enu_from_flu, self._ms, self._line)
 

@@ -300,15 +300,9 @@ class ServerSocket:
 
     # -- sending --------------------------------------------------------------------------------
     def send(self, msg) -> None:
-        if not self.connected:
-            return
-        wire.send(self.codec, msg)  # codec.send(msg): the same bytes, faster
-
-    def send_args(self, cls, args: tuple) -> None:
-        """send(cls(*args)) without making the message (offboard.link.wire.send_args)."""
-        if not self.connected:
-            return
-        wire.send_args(self.codec, cls, args)
+        """A message, or (its class, its constructor's arguments): sent without making it."""
+        if self.connected:  # codec.send(msg) through offboard.link.wire: the same bytes, faster
+            wire.send_args(self.codec, *msg) if isinstance(msg, tuple) else wire.send(self.codec, msg)
 
     def begin_batch(self) -> None:
         """Collect frames until flush(): the telemetry of one step goes out in as few datagrams as

@@ -588,10 +588,7 @@ def send_streams(v: Vehicle, sock: ServerSocket, link_streams: streams.Streams, 
             built = streams.build_args(mid, v, telemetry_snapshot(v, mid, snaps))
             if built is None:
                 continue
-            if isinstance(built, tuple):
-                sock.send_args(*built)  # the message's bytes without making the message
-            else:
-                sock.send(built)
+            sock.send(built)  # (class, arguments): the message's bytes without making the message
             if mid == mav.MAVLINK_MSG_ID_HEARTBEAT and sock is v.offboard_socket:
                 v.loop.heartbeat_sent()
     finally:

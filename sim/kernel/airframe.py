@@ -14,6 +14,7 @@ from typing import TextIO
 
 import numpy as np
 
+from sim.kernel.cache import drop_stale_cache
 from sim.kernel.flight import AF_SIZE, inner_periods
 from sim.kernel.inner import CMD_SIZE
 from sim.kernel.jit import entry_kernel
@@ -39,9 +40,7 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
         return None
     from numba.core import event
 
-    from sim.kernel.batch import _drop_stale_cache
-
-    _drop_stale_cache(airframe_periods)
+    drop_stale_cache(airframe_periods)
     started: list[float] = []
 
     class _Notice(event.Listener):

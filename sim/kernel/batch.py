@@ -4,14 +4,12 @@ sim.closed_loop does."""
 
 from __future__ import annotations
 
-import hashlib
 import math
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TextIO
 
 import numpy as np
@@ -21,6 +19,7 @@ from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method
 from offboard.record import COLUMNS
 from sim.kernel import layout as L
+from sim.kernel.cache import drop_stale_cache as _drop_stale_cache
 from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_loop, unsupported_reason
 from sim.link_impairment import LinkImpairment
 
@@ -88,35 +87,6 @@ def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
 
 
 _compiled = False
-_SOURCES = Path(__file__).resolve().parent
-# the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
-_COMPILED = (
-    "jit", "layout", "pymath", "linalg", "plant", "inner", "outer", "trajectory", "latency", "flight", "driver",
-    "airframe",
-)  # fmt: skip
-
-
-def _drop_stale_cache(fly_many) -> None:
-    """numba keys a cached function on its own file only, so a caller's cache outlives a change
-    in a callee's file: drop the whole kernel's cache when any of its sources changed."""
-    path = getattr(getattr(fly_many, "_cache", None), "_cache_path", None)
-    if path is None:  # another numba's internals: its own staleness rules then
-        return
-    cache_dir = Path(path)
-    digest = hashlib.sha256()
-    for stem in _COMPILED:
-        digest.update(stem.encode() + b"\0" + (_SOURCES / f"{stem}.py").read_bytes())
-    stamp = cache_dir / "sim-kernel-sources.sha256"
-    try:
-        if stamp.exists() and stamp.read_text() == digest.hexdigest():
-            return
-        for f in cache_dir.glob("*.nb[ic]"):
-            if f.name.split(".")[0] in _COMPILED:
-                f.unlink(missing_ok=True)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest.hexdigest())
-    except OSError:  # a read-only cache: numba then compiles in memory anyway
-        pass
 
 
 def warm_up(stream: TextIO | None = sys.stderr) -> float | None:

@@ -48,7 +48,7 @@ command = st.tuples(
     st.floats(-math.pi, math.pi),  # R_d as roll, pitch, yaw
     zero_or,  # rate feed-forward
     zero_or,  # its derivative
-    st.integers(1, 25),  # inner periods held
+    st.one_of(st.just(1), st.integers(2, 250)),  # inner periods held (1: Airframe.inner_step)
 )
 initial = st.tuples(
     st.tuples(small, small, small), st.tuples(small, small, small), angle, angle, st.floats(-3.0, 3.0), vec3
@@ -86,13 +86,13 @@ def _fly_both(a: Airframe, b: Airframe, commands) -> None:
             return
 
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @SETTINGS
 @given(
     start=initial,
-    commands=st.lists(command, min_size=1, max_size=25),
+    commands=st.lists(command, min_size=1, max_size=40),
     substeps=st.sampled_from([1, 2]),
     t0_s=st.sampled_from([0.0, 3.25]),
     error_form=st.sampled_from(list(AttitudeErrorForm)),
@@ -118,7 +118,7 @@ axis = st.builds(
 @SETTINGS
 @given(
     start=initial,
-    commands=st.lists(command, min_size=1, max_size=25),
+    commands=st.lists(command, min_size=1, max_size=40),
     roll=axis,
     pitch=axis,
     yaw=axis,

@@ -31,6 +31,7 @@ from offboard_cli.fly import (
     report_page,
 )
 from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
+from sim.cli import add_airframe_argument
 
 if TYPE_CHECKING:
     from offboard.config import Config
@@ -75,6 +76,7 @@ def register(sub) -> None:
     )
     add_fleet_arguments(p)  # --vehicles N (offboard_cli/sim_fleet.py)
     add_gcs_arguments(p)
+    add_airframe_argument(p)
     p.set_defaults(func=run_sim)
 
 
@@ -124,16 +126,14 @@ def run_sim(args: argparse.Namespace) -> int:
         lockstep=args.lockstep,
         log_path=f"{args.log_dir}/vehicle.log",
         gcs_port=gcs_port,
+        airframe=args.airframe,
     )
     try:
         try:
             vehicle.start()
         except VehicleStartError as exc:  # a config the vehicle refuses is the user's (2), else no vehicle (3)
             raise UserError(str(exc), 2 if exc.exit_code == 2 else 3) from None
-        if not args.quiet:
-            print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
-            if vehicle.gcs_connect:
-                print(f"offboard sim: the vehicle's ground-station link: {vehicle.gcs_connect}", file=sys.stderr)
+        say_ready(vehicle, args.quiet)
         endpoint = parse_endpoint(vehicle.connect)
         extra = {
             "vehicle": {
@@ -177,6 +177,17 @@ def run_sim(args: argparse.Namespace) -> int:
         raise UserError(result.reason, result.exit_code)
     records_incomplete(result, summary)
     return 0
+
+
+def say_ready(vehicle, quiet: bool) -> None:
+    """The vehicle's ready line and its ground-station link (unless quiet), and its note when it
+    flies the Python airframe for want of numba (always: the same flight, slower)."""
+    if vehicle.airframe_note:
+        print(f"offboard sim: {vehicle.airframe_note}", file=sys.stderr)
+    if not quiet:
+        print(f"offboard sim: {vehicle.ready_line} (pid {vehicle.pid})", file=sys.stderr)
+        if vehicle.gcs_connect:
+            print(f"offboard sim: the vehicle's ground-station link: {vehicle.gcs_connect}", file=sys.stderr)
 
 
 def in_process(cfg: Config, result: FlightResult) -> dict:

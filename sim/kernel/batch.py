@@ -9,7 +9,6 @@ import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TextIO
 
 import numpy as np
@@ -20,6 +19,7 @@ from offboard.control.outer_loop import Method
 from offboard.kernel.law import available
 from offboard.record import COLUMNS
 from sim.kernel import layout as L
+from sim.kernel.cache import drop_stale_cache as _drop_stale_cache
 from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_loop, unsupported_reason
 from sim.link_impairment import LinkImpairment
 
@@ -78,22 +78,6 @@ def _arrays(n: int, rows: int, ticks: int, delay: int) -> tuple:
 
 
 _compiled = False
-_SOURCES = Path(__file__).resolve().parent
-# the modules numba compiles (and the layout whose ints it freezes in): what the cache depends on
-_COMPILED = (
-    "jit", "layout", "pymath", "linalg", "plant", "inner", "trajectory", "flight", "driver"
-)  # fmt: skip
-
-
-def _drop_stale_cache(fly_many) -> None:
-    """numba keys a cached function on its own file only, so a caller's cache outlives a change
-    in a callee's file (here or in the compiled law, offboard/kernel): drop the whole kernel's
-    cache when any of its sources changed."""
-    from offboard.kernel import cache
-
-    cache.drop_stale_law()
-    sources = [_SOURCES / f"{stem}.py" for stem in _COMPILED] + list(cache.SOURCES)
-    cache.drop_stale(fly_many, sources, _COMPILED, "sim-kernel-sources.sha256")
 
 
 def warm_up(stream: TextIO | None = sys.stderr) -> float | None:

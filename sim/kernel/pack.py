@@ -14,18 +14,16 @@ import numpy as np
 
 from offboard import trajectory as traj
 from offboard.config import Config
-from offboard.control.attitude import AttitudeErrorForm
 from offboard.control.barrier import PositionBounds
 from offboard.control.outer_loop import Method
-from offboard.control.types import RobustForm
-from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, matrix_from_euler_zyx
+from offboard.frames import matrix_from_euler_zyx
 from offboard.kernel.pack import METHODS as _METHODS
 from offboard.kernel.pack import pack_base, pack_bounds, pack_law, pack_model
 from offboard.plant_params import PlantParams, SinusoidalDisturbance
 from sim.closed_loop import _lost_box, identified_inner_loop
 from sim.dynamics import plant_constants
-from sim.inner_loop_model import AxisModel
 from sim.kernel import layout as L
+from sim.kernel.inner_pack import identified_at_rest, pack_attitude, pack_identified
 from sim.link_impairment import LinkImpairment, arrival_times_s, draw
 
 _REFERENCES = (traj.PaperTrajectory, traj.Hover, traj.Circle, traj.FigureEight)
@@ -116,14 +114,7 @@ def _pack_bounds(p: np.ndarray, cfg: Config) -> None:
 
 
 def _pack_attitude(p: np.ndarray, cfg: Config) -> None:
-    a = cfg.attitude
-    p[L.J_NOM : L.J_NOM + 3], p[L.K3 : L.K3 + 3], p[L.K4 : L.K4 + 3] = a.inertia_kg_m2, a.k3, a.k4
-    p[L.A_LAMBDA], p[L.A_SIGMA] = a.adapt_lambda, a.adapt_sigma
-    p[L.ATT_SQRT] = a.error_form is AttitudeErrorForm.SQRT
-    p[L.ATT_ROBUST_NORM] = a.robust_form is RobustForm.NORM
-    p[L.A_DGAIN : L.A_DGAIN + 3] = a.disturbance_gain
-    p[L.A_DCROSS], p[L.A_DMAX] = a.disturbance_cross, a.disturbance_max_n_m
-    p[L.A_FREEZE_SQ] = a.disturbance_freeze_error**2
+    pack_attitude(p, cfg.attitude)
 
 
 def _pack_reference(p: np.ndarray, ref) -> None:
@@ -147,24 +138,9 @@ def pack_inner_loop(p: np.ndarray, cfg: Config, ms: np.ndarray, line: np.ndarray
     if il is None:
         return
     dt = 1.0 / cfg.rates.inner_hz
-    p[L.INNER_MODEL] = 1.0
     R0 = matrix_from_euler_zyx(0.0, 0.0, cfg.initial_yaw_enu_rad)
-    y0s = euler_zyx_from_matrix(R_ned_from_frd_of(R0))
-    thrust = AxisModel("first", il.thrust_delay_s, il.thrust_time_constant_s)
-    for j, (m, y0) in enumerate(zip((il.roll, il.pitch, il.yaw, thrust), (*y0s, 0.0))):
-        n = int(round(m.delay_s / dt))
-        if j < 3:
-            b = L.AXES + j * L.AXIS_SIZE
-            p[b : b + L.AXIS_SIZE] = (m.order == "second", n, m.time_constant_s, math.exp(-dt / m.time_constant_s),
-                                      m.natural_frequency_rad_s, m.damping, m.gain, y0)  # fmt: skip
-        else:
-            p[L.THR_DELAY_N], p[L.THR_TAU], p[L.THR_A] = n, m.time_constant_s, math.exp(-dt / m.time_constant_s)
-        ms[j, 0] = y0
-        line[j, :n, 0] = y0
-    ms[4, 0] = y0s[2]
-    p[L.IL_MAX_THRUST], p[L.IL_MASS] = il.max_thrust_n, il.mass_kg
-    p[L.IL_ACCEL_PER_NORM], p[L.IL_HOVER] = il.thrust_accel_per_norm_m_s2, il.hover_thrust_norm
-    p[L.IL_G] = il.gravity_m_s2
+    pack_identified(p, il, dt, R0)
+    identified_at_rest(il, dt, R0, ms, line)
 
 
 def link_draws(imp: LinkImpairment, dt_s: float, n_ticks: int) -> tuple[np.ndarray, ...]:

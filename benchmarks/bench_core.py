@@ -18,12 +18,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.attitude import AttitudeAdaptiveState, attitude_law
 from offboard.control.outer_loop import Method, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, RotationalState, TranslationalState
-from offboard.frames import matrix_from_euler_zyx
+from offboard.conversions.frames import matrix_from_euler_zyx
 from sim.airframe import Airframe, AirframeRates
 from sim.closed_loop import initial_plant_state, run
 from sim.dynamics import pack, rk4_step

@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from offboard import config  # noqa: E402
+from offboard.config import loading as config  # noqa: E402
 from offboard.control.outer_loop import Method  # noqa: E402
 from sim.batch import fly_batch  # noqa: E402
 

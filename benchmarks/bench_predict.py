@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard import config
-from offboard.analysis import read_flight_csv
-from offboard.metrics import RMS_FROM_S
+from offboard.config import loading as config
+from offboard.records.analysis import read_flight_csv
+from offboard.records.metrics import RMS_FROM_S
 from sim.estimate_spectrum import WindowStats, recorded_error_enu_m, resample, window_stats
 from sim.estimate_velocity import replay_recorded_estimate
 

@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # runner_support.dump_toml
 
 from runner_support import MSG_HEARTBEAT, MSG_ODOMETRY, FaultProxy, wait_until, write_config  # noqa: E402
 
-from offboard import config  # noqa: E402
+from offboard.config import loading as config  # noqa: E402
 from offboard.control.outer_loop import outer_step  # noqa: E402
 from offboard.control.types import AttitudeThrustCommand  # noqa: E402
 from offboard.link.endpoint import parse_endpoint  # noqa: E402
@@ -89,10 +89,10 @@ def hot_compute(n: int = 5000) -> float:
     conversion, the outer law, setpoint conversion and checks, encoding and packing."""
     from offboard.control.outer_loop import Method, outer_step
     from offboard.control.position import PositionAdaptiveState
+    from offboard.conversions.thrust_model import ThrustModel
     from offboard.link.mav import mavlink
     from offboard.link.setpoint import encode, setpoint_from_command, thrust_range
     from offboard.link.telemetry import odometry_to_enu
-    from offboard.thrust_model import ThrustModel
 
     cfg = config.load(ROOT / "configs" / "paper.toml", "best")
     params = cfg.outer_params(Method.ADAPTIVE)

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from runner_support import write_config  # noqa: E402
 
-from offboard import config  # noqa: E402
+from offboard.config import loading as config  # noqa: E402
 from offboard.link.endpoint import parse_endpoint  # noqa: E402
 from offboard.link.link import Link  # noqa: E402
 from offboard.runner import Law, Outcome, Pacing, Runner, RunnerSettings  # noqa: E402

@@ -100,7 +100,7 @@ def report(autopilot: str, rec: dict, seeds: int, tmp: Path) -> bool:
 
 def cold_boot(autopilot: str, rec: dict) -> bool:
     """The runner and a booting vehicle started together, the compensated figure-eight, landed."""
-    from offboard import config
+    from offboard.config import loading as config
     from offboard.link.endpoint import parse_endpoint
     from offboard.link.link import Link
     from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
@@ -144,7 +144,7 @@ def robustness(autopilot: str, rec: dict) -> None:
 
     import numpy as np
 
-    from offboard import config
+    from offboard.config import loading as config
     from offboard.control.outer_loop import Method
     from sim.closed_loop import run
 
@@ -168,7 +168,7 @@ def robustness(autopilot: str, rec: dict) -> None:
 def replay() -> None:
     """Each recorded PX4 SIH flight's own estimate error (its second link) replayed in-process
     through the identified loop: the closest forecast of a real PX4 SIH (sim.estimate_velocity)."""
-    from offboard import config
+    from offboard.config import loading as config
     from sim.estimate_velocity import replay_recorded_estimate
 
     path = ROOT / "configs" / "px4-sih.toml"

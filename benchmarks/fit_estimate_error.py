@@ -130,8 +130,8 @@ def replay_plot(path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from offboard import config
-    from offboard.analysis import read_flight_csv
+    from offboard.config import loading as config
+    from offboard.records.analysis import read_flight_csv
     from sim.estimate_velocity import replay_tracking_error
 
     run_dir = ROOT / "tests" / "data" / "px4-sih" / "runner-figure-eight"

@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from offboard import config  # noqa: E402
+from offboard.config import loading as config  # noqa: E402
 from offboard.control.barrier_margin import AxisLoop, least_margin_with_disturbance_m  # noqa: E402
 from offboard.control.outer_loop import Method  # noqa: E402
 from sim.closed_loop import run  # noqa: E402

@@ -26,9 +26,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from offboard import config  # noqa: E402
+from offboard.config import loading as config  # noqa: E402
 from offboard.control.outer_loop import Method  # noqa: E402
-from offboard.metrics import walls_of  # noqa: E402
+from offboard.records.metrics import walls_of  # noqa: E402
 from sim.closed_loop import run  # noqa: E402
 
 CORRIDORS = ROOT / "configs" / "corridor.toml"

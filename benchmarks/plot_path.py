@@ -23,11 +23,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from offboard import config  # noqa: E402
-from offboard import path as path_mod  # noqa: E402
+from offboard.config import loading as config  # noqa: E402
 from offboard.control.outer_loop import Method  # noqa: E402
-from offboard.metrics import table2  # noqa: E402
-from offboard.path_file import read_waypoints  # noqa: E402
+from offboard.records.metrics import table2  # noqa: E402
+from offboard.reference import path as path_mod  # noqa: E402
+from offboard.reference.path_file import read_waypoints  # noqa: E402
 from sim.closed_loop import run  # noqa: E402
 
 DISTURBANCES = (

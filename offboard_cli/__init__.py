@@ -4,10 +4,10 @@
 Each subcommand lives in its own module exposing `register(subparsers)`, which adds its parser and
 sets `func` to a callable taking the parsed arguments and returning the exit code. Expected
 failures (bad config, unreachable endpoint, refused arming) end with one line on stderr and a
-non-zero code, never a traceback (`offboard.errors.run_guarded`).
+non-zero code, never a traceback (`offboard.command.errors.run_guarded`).
 
 Every command builds every parser, so a subcommand module imports only light modules at its top
-(argparse, offboard.options, the names in offboard.config_path, sim.engines, sim.campaign.limits)
+(argparse, offboard.command.options, the names in offboard.config.default_path, sim.engines, sim.campaign.limits)
 and its machinery (numpy, the law, pymavlink, numba) inside the function that runs it: `offboard
 --help` is then ~0.2 s, not ~0.9 s (tests/test_architecture.py checks that no SUB --help loads numpy,
 matplotlib, numba, pyarrow, dask, pymavlink or mavsdk; benchmarks/bench_startup.py times them).
@@ -20,7 +20,7 @@ import sys
 
 import sim.cli
 from offboard import __version__
-from offboard.errors import run_guarded
+from offboard.command.errors import run_guarded
 from offboard_cli import analyze, campaign, compare, fleet, fly, identify, report, sim_job
 
 # in the order --help lists them: the loopback main job, flying an autopilot, the in-process

@@ -1,5 +1,5 @@
 """`offboard analyze`: a flight's tracking metrics recomputed from its recorded files alone (the
-estimate, the reference and, when recorded, the simulator's ground truth: `offboard.analysis`)."""
+estimate, the reference and, when recorded, the simulator's ground truth: `offboard.records.analysis`)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from offboard.errors import UserError
-from offboard.output_paths import Outputs, check_output_file, shown, write_atomic
+from offboard.command.errors import UserError
+from offboard.command.output_paths import Outputs, check_output_file, shown, write_atomic
 
 
 def register(sub) -> None:
@@ -88,7 +88,7 @@ def format_side_by_side(targets: list[str], results: list[dict]) -> str:
 
 
 def run_analyze(args: argparse.Namespace) -> int:
-    from offboard.analysis import AnalysisError, analyze_inputs, nan_to_none  # numpy, pymavlink: on demand
+    from offboard.records.analysis import AnalysisError, analyze_inputs, nan_to_none  # numpy, pymavlink: on demand
 
     if len(args.target) > 1 and args.second_link:
         raise UserError("--second-link goes with one target only")

@@ -10,10 +10,10 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from offboard.errors import UserError
-from offboard.options import add_ranged
-from offboard.output_paths import Outputs, check_output_dir
-from offboard.progress import Progress
+from offboard.command.errors import UserError
+from offboard.command.options import add_ranged
+from offboard.command.output_paths import Outputs, check_output_dir
+from offboard.command.progress import Progress
 from offboard_cli import compare
 from offboard_cli.report import add_no_report, page_at_end
 from sim.campaign.limits import MAX_GAIN_SETS, MAX_TOTAL_FLIGHTS, MAX_WORST, OBJECTIVE_TEXT, default_workers
@@ -107,7 +107,7 @@ def _is_scheduler_address(text: str) -> bool:
 
 
 def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
-    from offboard import config as config_mod
+    from offboard.config import loading as config_mod
     from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
     from sim.campaign.plan import CampaignSpec
     from sim.campaign.run import RunOptions
@@ -140,7 +140,7 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
 
 def check_seed_and_out(args: argparse.Namespace) -> None:
     """--seed within what numpy's SeedSequence and the table take, --out a directory where files
-    can be written (offboard.output_paths): refused (exit 2) before anything flies."""
+    can be written (offboard.command.output_paths): refused (exit 2) before anything flies."""
     if not 0 <= args.seed <= MAX_SEED:  # SeedSequence takes no negative; the table stores an int64
         raise UserError(f"--seed {args.seed}: must be 0 to 2**63 - 1")
     check_output_dir(args.out, "--out")

@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from offboard.config_path import DEFAULT_CONFIG
-from offboard.output_paths import Outputs, atomic_path, check_output_dir, check_output_file, shown, write_atomic
-from offboard.progress import Progress
+from offboard.command.output_paths import Outputs, atomic_path, check_output_dir, check_output_file, shown, write_atomic
+from offboard.command.progress import Progress
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard_cli.fly import add_path_option, path_overrides
 
 if TYPE_CHECKING:  # the law and the configuration machinery load when a study runs, not for --help
@@ -75,8 +75,8 @@ def register(sub) -> None:
 
 
 def _methods(text: str) -> list[Method]:
+    from offboard.command.errors import UserError
     from offboard.control.outer_loop import Method
-    from offboard.errors import UserError
 
     out = []
     for name in text.split(","):
@@ -90,7 +90,7 @@ def _methods(text: str) -> list[Method]:
 def parse_link(text: str | None):
     """--link KEY=VALUE,... as a LinkImpairment (None without one); a bad key, a value that is not
     a number or one outside its range (sim.link_impairment.FIELD_RANGES) is a UserError (exit 2)."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.campaign.keys import CampaignInputError
     from sim.campaign.keys import parse_link as parse_fields
     from sim.link_impairment import checked
@@ -119,9 +119,9 @@ def outcome_of(res) -> tuple[str, str]:
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from offboard import config as config_mod
-    from offboard.errors import UserError
-    from offboard.metrics import table2
+    from offboard.command.errors import UserError
+    from offboard.config import loading as config_mod
+    from offboard.records.metrics import table2
 
     overrides = config_mod.parse_overrides(args.set)
     for section, table in path_overrides(args).items():  # --path wins over --set
@@ -169,7 +169,7 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.record and any(r["record"] for r in runs.values()):
         print(f"records: {shown(args.record)}/")
     if args.plots:
-        from offboard.plots import write_plots
+        from offboard.records.plots import write_plots
 
         paths = outputs.attempt(
             "--plots",
@@ -194,7 +194,7 @@ def run_compare(args: argparse.Namespace) -> int:
 
 def check_outputs(args: argparse.Namespace) -> None:
     """--json, --record and --plots refused (exit 2) before anything flies when they cannot be
-    written (offboard.output_paths); --json may not overwrite the config or the path file."""
+    written (offboard.command.output_paths); --json may not overwrite the config or the path file."""
     check_output_file(args.json, "--json", inputs=(args.config, getattr(args, "path", None)))
     check_output_dir(args.record, "--record")
     check_output_dir(args.plots, "--plots")
@@ -208,7 +208,7 @@ def _write_csv(record, path: Path) -> Path:
 
 def _fly(cfg, method: Method, impairment, engine: str, said: set[str]):
     """One method's flight by the chosen engine (auto: the kernel where unsupported_reason allows)."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.closed_loop import run
 
     use_kernel = engine != "reference" and _kernel_can_fly(cfg, method, engine, said)
@@ -232,7 +232,7 @@ def _kernel_can_fly(cfg, method: Method, engine: str, said: set[str]) -> bool:
     """Whether the kernel flies this (auto: say in one line why not; kernel: an error, exit 2)."""
     import sys
 
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.kernel import available, unsupported_reason
 
     ok, why = available()
@@ -251,7 +251,7 @@ def _kernel_run(cfg, method: Method, impairment):
     """sim.closed_loop.RunResult of the kernel's flight (the same record, row for row)."""
     import time
 
-    from offboard.record import COLUMNS, Record
+    from offboard.records.record import COLUMNS, Record
     from sim.batch import fly_batch
     from sim.closed_loop import RunResult
 

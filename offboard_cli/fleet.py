@@ -25,14 +25,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from offboard.config_path import DEFAULT_CONFIG
-from offboard.output_paths import Outputs, check_output_dir, check_output_file
+from offboard.command.output_paths import Outputs, check_output_dir, check_output_file
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard_cli.fly import add_law_option, check_before_flying, law_of, positive, records_outputs, user_endpoint
 from offboard_cli.report import add_no_report, page_at_end
 
 if TYPE_CHECKING:
-    from offboard.config import Config
-    from offboard.fleet import FleetBoard
+    from offboard.config.loading import Config
+    from offboard.fleet.formation import FleetBoard
     from offboard.link.endpoint import Endpoint
     from offboard.runner import FlightResult, RunnerSettings
 
@@ -81,7 +81,7 @@ def sitl_endpoints(base: str, n: int) -> list[Endpoint]:
     """Instance i's endpoint by the SITL conventions from instance 0's (UserError if it has none)."""
     from dataclasses import replace
 
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from offboard.link.endpoint import Transport
 
     ep = user_endpoint(base, "--base-connect", check_device=False)  # a serial one is refused below
@@ -95,8 +95,8 @@ def sitl_endpoints(base: str, n: int) -> list[Endpoint]:
 
 
 def endpoints_of(args: argparse.Namespace) -> list[Endpoint]:
-    from offboard.errors import UserError
-    from offboard.fleet import MAX_VEHICLES
+    from offboard.command.errors import UserError
+    from offboard.fleet.formation import MAX_VEHICLES
 
     if args.connect and (args.base_connect or args.vehicles):
         raise UserError("give --connect per vehicle, or --vehicles N with --base-connect, not both")
@@ -137,7 +137,7 @@ def refuse_shared_endpoints(endpoints: list[Endpoint]) -> None:
     on one socket, or a second bind that fails), which showed only as "no heartbeat" after the
     connect timeout. The vehicles' system ids are not known before their heartbeats (each link is
     its own, so equal ids do not collide)."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
 
     for j, b in enumerate(endpoints):
         for i, a in enumerate(endpoints[:j]):
@@ -148,15 +148,15 @@ def refuse_shared_endpoints(endpoints: list[Endpoint]) -> None:
 
 
 def fleet_configs_of(args: argparse.Namespace, n: int) -> list[Config]:
-    from offboard import config as config_mod
-    from offboard.fleet import fleet_configs
+    from offboard.config import loading as config_mod
+    from offboard.fleet.formation import fleet_configs
 
     paths = args.config or [str(DEFAULT_CONFIG.parent / "fleet.toml")]
     return fleet_configs([config_mod.load(p, args.preset) for p in paths], n)
 
 
 def run_fleet(args: argparse.Namespace) -> int:
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from offboard.runner import Pacing
 
     endpoints = endpoints_of(args)
@@ -184,10 +184,10 @@ def fleet_page(flown: Flown, configs: list[Config], command: str, enabled: bool 
 
 def settings_of(configs, pacing, rate_hz=None, duration_s=None, autopilot="auto", law=None) -> list[RunnerSettings]:
     """Each vehicle's runner settings (each one's reference checked against its own bounds; on the
-    ground vehicle i stands at its formation offset's place, offboard.fleet.takeoff_place); law:
+    ground vehicle i stands at its formation offset's place, offboard.fleet.formation.takeoff_place); law:
     the runner's Law (the separation law itself is not compiled: --law compiled compiles a
     vehicle's [compensation] or [latency] aware loop)."""
-    from offboard.fleet import takeoff_place
+    from offboard.fleet.formation import takeoff_place
     from offboard.runner import Law, RunnerSettings
 
     return [
@@ -231,8 +231,8 @@ def fly_fleet(
 ) -> Flown:
     """Fly every vehicle in its own thread and write the records (per vehicle and combined; each
     vehicle's own figures too with vehicle_plots, about 4 s a vehicle)."""
-    from offboard.fleet import FleetBoard, separation_params
-    from offboard.flight_log import default_log_dir
+    from offboard.fleet.formation import FleetBoard, separation_params
+    from offboard.records.flight_log import default_log_dir
     from offboard.runner import Pacing
 
     log_dir = Path(log_dir_arg) if log_dir_arg else default_log_dir("fleet")
@@ -264,8 +264,8 @@ def fly_fleet(
 
 def _fly_one(i, cfg, settings, endpoint, log_dir, board: FleetBoard, sep, results, errors, quiet) -> None:
     """Vehicle i's flight in its thread; any failure halts the fleet; the vehicle stops on the board."""
-    from offboard.flight_log import CSV, TLOG, FlightCsv
     from offboard.link.link import Link
+    from offboard.records.flight_log import CSV, TLOG, FlightCsv
     from offboard.runner import Outcome, Runner
     from offboard.runner.fleet import FleetDisplay, fleet_producer
 
@@ -332,7 +332,7 @@ def _run_threads(threads: list[threading.Thread], board: FleetBoard) -> str | No
 
 def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Path, command, extra, vehicle_plots):
     """Each vehicle's records (as `offboard fly` writes them) and the fleet's combined ones."""
-    from offboard.fleet_record import (
+    from offboard.records.fleet_record import (
         FLEET_CSV,
         FLEET_PNG,
         SEPARATION_CSV,
@@ -342,7 +342,7 @@ def _records(configs, settings, results, board: FleetBoard, d_min_m, log_dir: Pa
         write_fleet_csv,
         write_separation_csv,
     )
-    from offboard.flight_log import metrics_of, write_records
+    from offboard.records.flight_log import metrics_of, write_records
 
     vehicles, scenario_records = [], []
     outputs = Outputs()  # a full disk: each file not written named, the others still written
@@ -447,7 +447,7 @@ def _outcome(flown: Flown, signal_name: str | None) -> None:
 
 def _write_json(flown: Flown, path: Path, json_path: str | None) -> None:
     """fleet.json and --json; one that cannot be written is kept in flown.outputs (exit 7)."""
-    from offboard.flight_log import write_json
+    from offboard.records.flight_log import write_json
 
     flown.outputs.attempt("--log-dir", path, lambda: write_json(flown.summary, path))
     if json_path:

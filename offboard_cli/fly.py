@@ -17,11 +17,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from offboard.config_path import DEFAULT_CONFIG
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard_cli.report import add_no_report
 
 if TYPE_CHECKING:
-    from offboard.config import Config
+    from offboard.config.loading import Config
     from offboard.link.endpoint import Endpoint
     from offboard.runner import FlightResult, RunnerSettings
     from offboard.runner.runner import ProducerFactory
@@ -91,7 +91,7 @@ def user_endpoint(text: str, option: str, check_device: bool = True) -> Endpoint
     in range) and, for a serial port, checked to be a device: every endpoint option of every
     command goes through here, so that a bad one is one line (UserError, exit 2) before anything
     connects, not a wait for a heartbeat that cannot come."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from offboard.link.endpoint import EndpointError, parse_endpoint, serial_device_problem
 
     try:
@@ -163,7 +163,7 @@ def path_overrides(args: argparse.Namespace) -> dict:
 
 def path_record(cfg: Config) -> dict:
     """For the summary: the path file a flight flew (--path replaces the config's), {} otherwise."""
-    from offboard.path import PathReference
+    from offboard.reference.path import PathReference
 
     ref = cfg.reference
     if not isinstance(ref, PathReference):
@@ -188,7 +188,7 @@ def baseline_of(args: argparse.Namespace):
 
 
 def positive(value, name):
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
 
     if value is not None and not value > 0:
         raise UserError(f"{name} must be positive, got {value:g}")
@@ -197,7 +197,7 @@ def positive(value, name):
 
 def link_arguments(args: argparse.Namespace):
     """(the Endpoint of --connect, the --signing-key bytes or None); a bad one is a UserError."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from offboard.link.mav import parse_signing_key
 
     endpoint = user_endpoint(args.connect, "--connect")
@@ -211,8 +211,8 @@ def link_arguments(args: argparse.Namespace):
 
 
 def run_fly(args: argparse.Namespace) -> int:
-    from offboard import config as config_mod
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
+    from offboard.config import loading as config_mod
     from offboard.runner import Pacing, RunnerSettings
 
     endpoint, key = link_arguments(args)
@@ -263,9 +263,17 @@ def fly(  # noqa: PLR0913 (the one flight of fly, sim and identify: each passes 
     adds keys to the summary (offboard sim adds the in-process comparison); producer_factory: the
     runner's (offboard identify --connect flies its excitation with it); gcs: forward the flight
     to this ground station (`--gcs`)."""
-    from offboard.flight_log import CSV, TLOG, FlightCsv, FlightDisplay, default_log_dir, write_json, write_records
+    from offboard.command.output_paths import os_reason, shown
     from offboard.link.link import Link
-    from offboard.output_paths import os_reason, shown
+    from offboard.records.flight_log import (
+        CSV,
+        TLOG,
+        FlightCsv,
+        FlightDisplay,
+        default_log_dir,
+        write_json,
+        write_records,
+    )
     from offboard.runner import Outcome, Runner
 
     created = log_dir_arg is None
@@ -318,9 +326,9 @@ def records_incomplete(result: FlightResult, summary: dict | None, command: str 
 
 
 def records_outputs(summary: dict | None):
-    """An offboard.output_paths.Outputs holding the flight's lost records (see records_incomplete)."""
-    from offboard.flight_log import records_lost
-    from offboard.output_paths import Outputs
+    """An offboard.command.output_paths.Outputs holding the flight's lost records (see records_incomplete)."""
+    from offboard.command.output_paths import Outputs
+    from offboard.records.flight_log import records_lost
 
     outputs = Outputs()
     for file, reason in records_lost(summary):
@@ -359,10 +367,10 @@ def check_before_flying(log_dir: Path, json_path: str | None, endpoint: Endpoint
     """Refuse (UserError, exit 2) before connecting, let alone arming, what would fail after the
     flight or lose its records: a serial endpoint that is no device, a --json that is a directory
     or cannot be written, a log directory that is a file, cannot be made or is not writable (a
-    read-only file system; offboard.output_paths). Creates the log directory (as the flight would)."""
-    from offboard.errors import UserError
+    read-only file system; offboard.command.output_paths). Creates the log directory (as the flight would)."""
+    from offboard.command.errors import UserError
+    from offboard.command.output_paths import check_output_dir, check_output_file
     from offboard.link.endpoint import serial_device_problem
-    from offboard.output_paths import check_output_dir, check_output_file
 
     problem = serial_device_problem(endpoint) if endpoint is not None else ""
     if problem:
@@ -390,7 +398,7 @@ def report(
     reference: dict | None = None,
 ) -> None:
     """The flight's metrics and where its records are, on stdout."""
-    from offboard.flight_log import format_metrics, format_timing, format_truth
+    from offboard.records.flight_log import format_metrics, format_timing, format_truth
 
     if summary is None:
         return

@@ -1,6 +1,6 @@
 """`offboard identify --from-tlog TLOG | --connect URL`: fit the autopilot's inner loop (attitude
-per axis, thrust channel; offboard.identify) to a recorded flight, or to an excitation flight flown
-now (offboard.excitation, offboard.runner.excitation: the runner's whole sequence with the scenario
+per axis, thrust channel; offboard.identification.fit) to a recorded flight, or to an excitation flight flown
+now (offboard.reference.excitation, offboard.runner.excitation: the runner's whole sequence with the scenario
 replaced by excitations near hover), print the models, write them as an `[inner_loop]` config
 table and plot each fit against the data (the same code for both)."""
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from offboard.errors import UserError
+from offboard.command.errors import UserError
 
 
 def register(sub) -> None:
@@ -53,8 +53,8 @@ def register(sub) -> None:
 
 
 def run_identify(args: argparse.Namespace) -> int:
-    from offboard.autopilot_log import is_autopilot_log  # numpy, pymavlink, pyulog: on demand
-    from offboard.identify_log import LogError, read_autopilot_series, read_tlog
+    from offboard.identification.series import LogError, read_autopilot_series, read_tlog
+    from offboard.records.autopilot_log import is_autopilot_log  # numpy, pymavlink, pyulog: on demand
     from offboard_cli.identify_common import check_outputs, fit_series, format_fit, write_outputs
 
     if args.connect is not None:

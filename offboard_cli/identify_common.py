@@ -10,16 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard import identify as idf
-from offboard.identify_log import FlightSeries
-from offboard.output_paths import Outputs, check_output_dir, check_output_file, shown, write_atomic
+from offboard.command.output_paths import Outputs, check_output_dir, check_output_file, shown, write_atomic
+from offboard.identification import fit as idf
+from offboard.identification.series import FlightSeries
 
 GRAVITY_M_S2 = 9.80665
 
 
 def check_outputs(args: argparse.Namespace) -> None:
     """--out and --plot refused (exit 2) before fitting, let alone flying (--connect), when they
-    cannot be written (offboard.output_paths); --out may not overwrite the tlog or the config."""
+    cannot be written (offboard.command.output_paths); --out may not overwrite the tlog or the config."""
     check_output_file(args.out, "--out", inputs=(args.from_tlog, args.config))
     check_output_dir(args.plot, "--plot")
 
@@ -144,8 +144,12 @@ def _toml_str(text: str) -> str:
 
 
 def inner_loop_toml(fit: idf.InnerLoopFit, source: str) -> str:
-    """The [inner_loop] table (offboard/config.py SCHEMA) of a fit, with its goodness as comments."""
-    lines = ["# written by `offboard identify` (offboard/identify.py)", "[inner_loop]", f"source = {_toml_str(source)}"]
+    """The [inner_loop] table (offboard/config/loading.py SCHEMA) of a fit, with its goodness as comments."""
+    lines = [
+        "# written by `offboard identify` (offboard/identification/fit.py)",
+        "[inner_loop]",
+        f"source = {_toml_str(source)}",
+    ]
     for name, ch in fit.axes.items():
         lines += _axis_keys(name, ch)
     gain, fitted = thrust_gain(fit)
@@ -169,7 +173,7 @@ def write_plots(
     windows: dict[str, tuple[float, float]] | None = None,
 ) -> list[Path]:
     """One PNG per channel over the window it was fitted on (series.window_s, or its own)."""
-    from offboard.identify_plots import write_channel_plot
+    from offboard.identification.plots import write_channel_plot
 
     windows = windows or {}
     cmd = idf.euler_series(series.q_cmd_wxyz)
@@ -196,7 +200,7 @@ def write_plots(
 
 def _trace(name, unit, t_in, u, t_out, y, ch: idf.ChannelFit, t0: float, scale: float):
     """A plot trace: the command drawn as the model's steady state (gain * u + offset), scaled."""
-    from offboard.identify_plots import ChannelTrace
+    from offboard.identification.plots import ChannelTrace
 
     m = ch.model
     y_model = idf.predict(m, t_in, u, t_out)

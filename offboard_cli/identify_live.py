@@ -3,7 +3,7 @@
 The runner's whole sequence (offboard.runner: readiness, arming, take-off / transfer to the
 config's initial position, settle, hand-over with runner.end_action, every failsafe) with the
 scenario replaced by the excitation phase: the scenario becomes a hover at the initial position for
-the excitation's length (offboard.excitation), and the producer (offboard.runner.excitation) adds
+the excitation's length (offboard.reference.excitation), and the producer (offboard.runner.excitation) adds
 the excitation to our law's setpoint. After the flight the recorded flight.tlog is fitted, each
 channel on the part of the phase that excited it (on the vehicle's clock in lockstep, on the tlog's
 otherwise), and the models, the [inner_loop] table and the PNGs are written as for --from-tlog.
@@ -16,11 +16,11 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
-from offboard import config as config_mod
-from offboard import identify as idf
-from offboard.errors import UserError
-from offboard.excitation import Channel, ExcitationRun, ExcitationSettings
-from offboard.identify_log import Clock, LogError, read_tlog
+from offboard.command.errors import UserError
+from offboard.config import loading as config_mod
+from offboard.identification import fit as idf
+from offboard.identification.series import Clock, LogError, read_tlog
+from offboard.reference.excitation import Channel, ExcitationRun, ExcitationSettings
 from offboard_cli.fly import fly, link_arguments, records_outputs, report
 from offboard_cli.identify_common import check_outputs, fit_series, format_fit, write_outputs
 
@@ -124,7 +124,7 @@ def run_live(args: argparse.Namespace) -> int:
 
 
 def _default_log_dir() -> Path:
-    from offboard.flight_log import default_log_dir
+    from offboard.records.flight_log import default_log_dir
 
     return default_log_dir("identify")
 

@@ -1,5 +1,5 @@
 """`offboard report RUN_DIR`: one self-contained report.html of a flight's or a campaign's
-directory (`offboard.report`; bokeh is imported only when it runs)."""
+directory (`offboard.records.report`; bokeh is imported only when it runs)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from offboard.output_paths import Outputs, check_output_file
+from offboard.command.output_paths import Outputs, check_output_file
 
 
 def register(sub) -> None:
@@ -30,7 +30,7 @@ def register(sub) -> None:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from offboard.report import REPORT, kind_of, write_report
+    from offboard.records.report import REPORT, kind_of, write_report
 
     run_dir = Path(args.run_dir)
     kind_of(run_dir)  # one line, exit 2, before building anything
@@ -56,16 +56,16 @@ def add_no_report(p: argparse.ArgumentParser, where: str = "the log directory") 
 
 
 def page_at_end(run_dir: Path | None, command: str, cfg: Any = None, enabled: bool = True, tlogs: bool = False) -> None:
-    """report.html in a run directory at the end of fly, sim, campaign or fleet (offboard.report;
+    """report.html in a run directory at the end of fly, sim, campaign or fleet (offboard.records.report;
     `cfg` what flew, as write_report takes it), its path on stdout. It never changes the command's
     outcome: a page that cannot be made (a full disk, bokeh missing, a summary not written) is one
     line on stderr, and the exit code stays. `tlogs` False: the tlogs are not read (cheap)."""
     if not enabled or run_dir is None:
         return
-    from offboard.output_paths import os_reason, shown
+    from offboard.command.output_paths import os_reason, shown
 
     try:
-        from offboard.report import REPORT, write_report
+        from offboard.records.report import REPORT, write_report
 
         path = write_report(run_dir, cfg=cfg, tlogs=tlogs)
     except Exception as exc:  # whatever it is, the command's own records are written and stay

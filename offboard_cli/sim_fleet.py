@@ -19,11 +19,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from offboard.config_path import DEFAULT_CONFIG
+from offboard.config.default_path import DEFAULT_CONFIG
 from sim.vehicle_process import LOOPBACK, SimVehicle
 
 if TYPE_CHECKING:
-    from offboard.config import Config
+    from offboard.config.loading import Config
 
 PX4_RUNNER_PORT, PX4_VEHICLE_PORT, ARDUPILOT_PORT = 14540, 14580, 5760
 
@@ -72,10 +72,10 @@ class FleetVehicle(SimVehicle):
 
 def home_args(cfg: Config, place_enu_m: tuple[float, float]) -> list[str]:
     """`offboard vehicle --home LAT LON` of a vehicle standing on the ground at its place in the
-    fleet frame (x east, y north, m; its formation offset's, offboard.fleet.takeoff_place), from
+    fleet frame (x east, y north, m; its formation offset's, offboard.fleet.formation.takeoff_place), from
     the config's [vehicle] home (the fleet frame's origin), so that its HOME_POSITION says where
     it stands."""
-    from offboard.frames import geodetic_from_ned
+    from offboard.conversions.frames import geodetic_from_ned
 
     v = cfg.tables["vehicle"]
     x, y = place_enu_m
@@ -92,7 +92,7 @@ def _start_all(vehicles: list[FleetVehicle], quiet: bool) -> None:
     worker thread would die with that thread (sim.parent_death); then wait for each one's `vehicle
     ready:` (they come up together). The first failure as a UserError (2: a config it refused,
     else 3). The caller stops them all by PID."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.vehicle_process import VehicleStartError
 
     for v in vehicles:
@@ -107,11 +107,11 @@ def _start_all(vehicles: list[FleetVehicle], quiet: bool) -> None:
 
 
 def run_sim_fleet(args: argparse.Namespace) -> int:
-    from offboard.errors import UserError
-    from offboard.fleet import takeoff_place
-    from offboard.flight_log import default_log_dir
+    from offboard.command.errors import UserError
+    from offboard.command.output_paths import check_output_dir, check_output_file
+    from offboard.fleet.formation import takeoff_place
     from offboard.link.endpoint import parse_endpoint
-    from offboard.output_paths import check_output_dir, check_output_file
+    from offboard.records.flight_log import default_log_dir
     from offboard.runner import Pacing
     from offboard_cli.fleet import fleet_configs_of, fleet_page, fly_fleet, report_fleet, settings_of
     from offboard_cli.fly import check_before_flying, law_of

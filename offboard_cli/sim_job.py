@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from offboard.options import add_ranged
+from offboard.command.options import add_ranged
 from offboard_cli.fly import (
     add_common,
     add_gcs_argument,
@@ -34,7 +34,7 @@ from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
 from sim.cli import add_airframe_argument
 
 if TYPE_CHECKING:
-    from offboard.config import Config
+    from offboard.config.loading import Config
     from offboard.runner import FlightResult
 
 
@@ -96,14 +96,14 @@ def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def vehicle_gcs_port(args: argparse.Namespace) -> int | None:
-    return args.vehicle_gcs_port  # in 0..65535 (its range, offboard.options)
+    return args.vehicle_gcs_port  # in 0..65535 (its range, offboard.command.options)
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from offboard import config as config_mod
-    from offboard.errors import UserError
-    from offboard.flight_log import default_log_dir
+    from offboard.command.errors import UserError
+    from offboard.config import loading as config_mod
     from offboard.link.endpoint import parse_endpoint
+    from offboard.records.flight_log import default_log_dir
     from offboard.runner import Outcome, Pacing, RunnerSettings
     from sim.vehicle_process import SimVehicle, VehicleStartError
 
@@ -193,8 +193,8 @@ def say_ready(vehicle, quiet: bool) -> None:
 def in_process(cfg: Config, result: FlightResult) -> dict:
     """The in-process study of the same preset (Method 1) and the per-axis differences."""
     from offboard.control.outer_loop import Method
-    from offboard.flight_log import metrics_of
-    from offboard.metrics import table2
+    from offboard.records.flight_log import metrics_of
+    from offboard.records.metrics import table2
     from sim.closed_loop import run
 
     res = run(cfg, Method.ADAPTIVE)

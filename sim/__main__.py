@@ -8,7 +8,7 @@ def main(argv=None) -> int:
     from sim.parent_death import die_with_parent
 
     die_with_parent()  # started by `offboard sim` (sim.vehicle_process): we end when it does
-    from offboard.errors import run_guarded
+    from offboard.command.errors import run_guarded
     from sim import cli
 
     parser = argparse.ArgumentParser(prog="python -m sim", description="Serve the simulated vehicle over MAVLink 2.")

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.outer_loop import Method
-from offboard.record import COLUMNS
+from offboard.records.record import COLUMNS
 from sim.closed_loop import run
 from sim.engines import ENGINES
 from sim.link_impairment import LinkImpairment
@@ -25,7 +25,7 @@ from sim.link_impairment import LinkImpairment
 @dataclass
 class BatchRecord:
     """The records of n flights on one time grid (the outer period): values[i, k, j] is column j
-    (offboard.record.COLUMNS) of flight i at row k; rows after a flight ended are NaN.
+    (offboard.records.record.COLUMNS) of flight i at row k; rows after a flight ended are NaN.
     rows_flown[i] counts the rows flight i has (its last one is the state that ended it when it
     diverged, as in sim.closed_loop)."""
 

@@ -14,9 +14,9 @@ import argparse
 import signal
 import sys
 
-from offboard.options import add_ranged
+from offboard.command.options import add_ranged
 
-# the ranges of the numeric options (offboard.options): what a simulated vehicle can be asked for
+# the ranges of the numeric options (offboard.command.options): what a simulated vehicle can be asked for
 MIN_SPEED_UP, MAX_SPEED_UP = 0.01, 100.0  # x real time: 1/100 (a 50 s flight in 83 min) to 100 (lockstep is faster)
 MAX_BOOT_S = 600.0  # a cold boot: an EKF converges in seconds to a minute
 MIN_RESET_S, MAX_RESET_S = 0.001, 3600.0  # an estimator reset after arming / after the boot, s
@@ -195,7 +195,7 @@ def add_gcs_arguments(p: argparse.ArgumentParser) -> None:
 
 def gcs_socket_of(args):
     """The second link's SocketSpec of the arguments, or None (--no-gcs)."""
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.gcs_link import default_spec
     from sim.server_socket import parse_hostport
 
@@ -214,11 +214,11 @@ def gcs_socket_of(args):
 
 
 def _boot(args):
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.boot import BootParams
 
     for name, after in (("in-flight", args.boot_reset_in_flight), ("on-ground", args.boot_reset_on_ground)):
-        if after is not None and not args.boot > 0:  # its range is checked with the others (offboard.options)
+        if after is not None and not args.boot > 0:  # its range is checked with the others (offboard.command.options)
             raise UserError(f"--boot-reset-{name} needs --boot")
     if args.boot == 0:
         return None
@@ -235,7 +235,7 @@ def _boot(args):
 
 
 def options_from_args(args):
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
     from sim.server_socket import SocketSpec, Transport, parse_hostport
     from sim.vehicle import VehicleOptions
 
@@ -311,15 +311,15 @@ def _clock_arguments(p) -> None:
 
 def _signing_state(text: str | None, key: bytes | None):
     """The --signing-state path, checked now so that a bad file is one line, not a traceback."""
-    from offboard.errors import UserError
-    from offboard.output_paths import check_output_file, shown
+    from offboard.command.errors import UserError
+    from offboard.command.output_paths import check_output_file, shown
     from sim.signing_state import load_timestamp
 
     if text is None:
         return None
     if key is None:
         raise UserError("--signing-state needs --signing-key")
-    path = check_output_file(text, "--signing-state")  # it is rewritten while serving (offboard.output_paths)
+    path = check_output_file(text, "--signing-state")  # it is rewritten while serving (offboard.command.output_paths)
     assert path is not None
     try:
         load_timestamp(path)
@@ -329,8 +329,8 @@ def _signing_state(text: str | None, key: bytes | None):
 
 
 def run(args) -> int:
-    from offboard import config
-    from offboard.errors import UserError
+    from offboard.command.errors import UserError
+    from offboard.config import loading as config
     from sim.vehicle import Vehicle, cannot_fly
 
     options = options_from_args(args)

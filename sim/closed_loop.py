@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.barrier import OutOfBoundsError, PositionBounds
 from offboard.control.compensation import CompensatedOuterLoop
 from offboard.control.corridor import with_corridor
@@ -19,8 +19,8 @@ from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, NonFiniteCommandError, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, TranslationalState
-from offboard.frames import euler_zyx_from_matrix, matrix_from_euler_zyx
-from offboard.record import COLUMNS, Record
+from offboard.conversions.frames import euler_zyx_from_matrix, matrix_from_euler_zyx
+from offboard.records.record import COLUMNS, Record
 from sim.airframe import Airframe, AirframeRates
 from sim.dynamics import PlantState
 from sim.inner_loop_model import InnerLoopModelParams
@@ -265,7 +265,7 @@ def _lost_box(bounds: PositionBounds) -> tuple[Vec3, Vec3]:
 
 
 def _row(t, s: PlantState, ref, cmd, airframe: Airframe, adaptive: PositionAdaptiveState, tilt_limited: bool) -> tuple:
-    """One record row (offboard.record.COLUMNS) of a step that made a command."""
+    """One record row (offboard.records.record.COLUMNS) of a step that made a command."""
     roll, pitch, yaw = euler_zyx_from_matrix(s.R_enu_from_flu)
     tau = airframe.last_torque_flu_n_m
     aa = airframe.attitude_adaptive

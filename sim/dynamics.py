@@ -8,7 +8,7 @@
 World ENU (z up), body FLU, g = [0, 0, 9.8] entering as -g. The paper's force disturbance is given
 in N (0.16 + 0.08 sin t per axis), so it enters divided by the true mass; its torque disturbance in
 N m (0.001 + 0.0005 sin t per axis). The parameters' type, `PlantParams`, is the config's
-(`offboard.plant_params`).
+(`offboard.config.plant_params`).
 
 The state inside the integrator is a flat 18-tuple for speed: (px, py, pz, vx, vy, vz, R00..R22
 row-major, wx, wy, wz); `pack`/`unpack` convert to and from `PlantState` (the named form the code
@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from offboard.config.plant_params import PlantParams
 from offboard.control.linalg import IDENTITY3, ZERO3, Mat3, Vec3, orthonormalize
-from offboard.plant_params import PlantParams
 
 State = tuple  # flat 18-tuple, see module docstring
 

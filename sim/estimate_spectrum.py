@@ -4,7 +4,7 @@ fit of sim/estimate_error.py's model to a recorded flight's estimate minus truth
 The method (run by `python benchmarks/fit_estimate_error.py`, checked by tests/test_estimate_spectrum.py):
 
 - the error e = p_est - p_true over t >= 10 s of each recording, on the record's rows
-  (offboard.analysis.align_truth), resampled to a uniform SAMPLE_S grid;
+  (offboard.records.analysis.align_truth), resampled to a uniform SAMPLE_S grid;
 - the RMS per axis with the mean kept (the error of a stationary zero-mean process has the
   process's RMS as its expectation; the window's mean is part of the sample, not an offset);
 - the autocorrelation with the mean kept, unbiased ((1 / (N - k)) sum e_i e_i+k over the lag-0
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.analysis import align_truth, read_flight_csv, read_tlog
-from offboard.metrics import RMS_FROM_S
+from offboard.records.analysis import align_truth, read_flight_csv, read_tlog
+from offboard.records.metrics import RMS_FROM_S
 from sim.estimate_error import EstimateError, EstimateErrorParams
 
 SAMPLE_S = 0.02  # the uniform grid the error is resampled to (recorded rows: 8 to 16 ms, jittered)

@@ -13,7 +13,7 @@ The method, on the second link alone (LOCAL_POSITION_NED's position and velocity
 position through HOME_POSITION and its velocity, HIL_STATE_QUATERNION's vx, vy, vz):
 
 - every series on LOCAL_POSITION_NED's vehicle clock (time_boot_ms); the truth by arrival time,
-  through offboard.analysis's clock (the two links' alignment: the truth's own velocity agrees
+  through offboard.records.analysis's clock (the two links' alignment: the truth's own velocity agrees
   with its position's derivative, and shifting it by -0.3 to +0.3 s only raises the velocity
   error's RMS);
 - over the metrics' window (t >= 10 s of the record's scenario): e_p = p_est - p_true, e_v =
@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from offboard.analysis import read_flight_csv, read_tlog
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.outer_loop import Method
 from offboard.control.types import TranslationalState
-from offboard.metrics import RMS_FROM_S
+from offboard.records.analysis import read_flight_csv, read_tlog
+from offboard.records.metrics import RMS_FROM_S
 from sim import closed_loop
 from sim.dynamics import PlantState
 from sim.estimate_spectrum import pooled_autocorrelation

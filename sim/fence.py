@@ -32,8 +32,8 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
 from offboard.control.linalg import Vec3
+from offboard.conversions import frames
 from sim.home import Home
 
 MAX_ITEMS = 64  # this vehicle's storage (ArduPilot's depends on the board's storage, PX4's on dataman)

@@ -9,20 +9,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method, NonFiniteCommandError
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.separation import Peer, SeparationParams, separated_outer_step
 from offboard.control.types import AttitudeThrustCommand, TranslationalState
-from offboard.record import COLUMNS, Record
+from offboard.records.record import COLUMNS, Record
 from sim.airframe import Airframe, AirframeRates
 from sim.closed_loop import _row, identified_inner_loop, initial_plant_state
 
 
 @dataclass
 class FleetRun:
-    """Per vehicle its record (offboard.record.COLUMNS); per step the smallest true distance
+    """Per vehicle its record (offboard.records.record.COLUMNS); per step the smallest true distance
     between any two vehicles and whether any separation term was active; the bound violations
     (vehicle, time) and how the run ended."""
 

@@ -12,7 +12,13 @@ from __future__ import annotations
 from offboard.control.attitude import AttitudeAdaptiveState
 from offboard.control.linalg import ZERO3, Mat3, Vec3, mat_mul, orthonormalize, rodrigues
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample
-from offboard.frames import R_ned_from_frd_of, frd_from_flu, matrix_from_euler_zyx, quat_wxyz_from_matrix, yaw_of_matrix
+from offboard.conversions.frames import (
+    R_ned_from_frd_of,
+    frd_from_flu,
+    matrix_from_euler_zyx,
+    quat_wxyz_from_matrix,
+    yaw_of_matrix,
+)
 from sim.airframe import Airframe
 from sim.dynamics import PlantState
 from sim.ground import Ground

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from offboard.frames import matrix_from_euler_zyx, yaw_of_matrix
+from offboard.conversions.frames import matrix_from_euler_zyx, yaw_of_matrix
 from sim.dynamics import R22, R_ENU_FROM_FLU, RATE_FLU_RAD_S, VZ_ENU_M_S, Z_ENU_M, State
 
 CONTACT_TOLERANCE_M = 1e-3

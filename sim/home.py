@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from offboard.frames import geodetic_from_ned
+from offboard.conversions.frames import geodetic_from_ned
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,7 +1,7 @@
 """An identified autopilot inner loop, as an alternative to the paper's attitude law (pure, no I/O).
 
 A real autopilot's attitude and rate loops, seen from SET_ATTITUDE_TARGET, are what `offboard
-identify` fits (offboard/identify.py): per axis of the ZYX Euler angles in NED/FRD (what ATTITUDE
+identify` fits (offboard/identification/fit.py): per axis of the ZYX Euler angles in NED/FRD (what ATTITUDE
 reports and what the fit compares), y = gain * G(s) e^(-delay s) u with G first order
 1/(tau s + 1) or second order wn^2 / (s^2 + 2 zeta wn s + wn^2); and for the thrust channel a
 delay and a first-order lag. `InnerLoopModel.step` advances that model one inner period and says
@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 from offboard.control.linalg import Mat3, Vec3
 from offboard.control.types import AttitudeThrustCommand
-from offboard.frames import (
+from offboard.conversions.frames import (
     R_enu_from_flu_of,
     R_ned_from_frd_of,
     euler_zyx_from_matrix,

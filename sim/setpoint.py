@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.control.linalg import Mat3, Vec3, is_finite
-from offboard.frames import R_enu_from_flu_of, flu_from_frd, matrix_from_quat_wxyz, yaw_enu_from_ned
+from offboard.conversions.frames import R_enu_from_flu_of, flu_from_frd, matrix_from_quat_wxyz, yaw_enu_from_ned
 
 # SET_ATTITUDE_TARGET type_mask bits (common.xml ATTITUDE_TARGET_TYPEMASK); THRUST_BODY_SET (32) is
 # newer than the pymavlink dialect installed, so it is named here.

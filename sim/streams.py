@@ -1,6 +1,6 @@
 """The vehicle's outgoing MAVLink streams: which messages are due (rates in simulated time) and
 how each is built from the vehicle's state, in MAVLink's frames (LOCAL_NED, body FRD) through
-`offboard.frames`. (The opposite direction, a client's telemetry in, is offboard/link/telemetry.py.)
+`offboard.conversions.frames`. (The opposite direction, a client's telemetry in, is offboard/link/telemetry.py.)
 
 `Streams` keeps one interval per message id, in microseconds of simulated time (-1: off), and
 says which messages are due after a step. Intervals follow MAV_CMD_SET_MESSAGE_INTERVAL's meaning:
@@ -23,7 +23,13 @@ from typing import Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.control.linalg import Vec3, mat_T_vec
-from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix, frd_from_flu, ned_from_enu, quat_wxyz_from_matrix
+from offboard.conversions.frames import (
+    R_ned_from_frd_of,
+    euler_zyx_from_matrix,
+    frd_from_flu,
+    ned_from_enu,
+    quat_wxyz_from_matrix,
+)
 from sim.battery import Battery
 from sim.boot import EstimatorReport
 from sim.dynamics import PlantState

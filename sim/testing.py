@@ -25,7 +25,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
 from sim.parent_death import child_env
 from sim.server_socket import SocketSpec, Transport
 from sim.vehicle import Vehicle, VehicleOptions
@@ -302,7 +302,7 @@ def set_attitude_target_thrust_body(
 
 
 def q_of_euler_ned(roll_rad: float, pitch_rad: float, yaw_rad: float):
-    from offboard.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix
+    from offboard.conversions.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix
 
     return quat_wxyz_from_matrix(matrix_from_euler_zyx(roll_rad, pitch_rad, yaw_rad))
 

@@ -34,10 +34,10 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.linalg import ZERO3, Vec3
 from offboard.control.types import AttitudeThrustCommand
-from offboard.frames import matrix_from_euler_zyx
+from offboard.conversions.frames import matrix_from_euler_zyx
 from sim import streams
 from sim.airframe import AirframeRates, compiled_unavailable, make_airframe
 from sim.battery import Battery

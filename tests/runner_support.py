@@ -193,7 +193,7 @@ def wait_until(predicate, timeout_s: float, step_s: float = 0.01) -> bool:
 
 
 def assert_scenario_flown(scn, duration_s: float, rate_hz: float) -> None:
-    """The scenario record (offboard.flight_log.metrics_of's) covers the whole duration at the
+    """The scenario record (offboard.records.flight_log.metrics_of's) covers the whole duration at the
     rate: from t = 0 to duration_s, one row per period, never more. In lockstep a loaded host can
     merge a few periods into one (the vehicle steps on a setpoint the runner resends while it
     waits): up to 1 % of the rows may be missing (seen: 1193 of 1201); the duration may not."""

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import analysis
+from offboard.records import analysis
 from offboard_cli import main
 
 DATA = Path(__file__).parent / "data"

@@ -3,7 +3,7 @@
 - `offboard` (the product) never imports `sim` (the simulator) or `offboard_cli` (the command line
   that wires the two together); `sim` never imports `offboard_cli`;
 - no import cycle anywhere, counting imports inside functions too;
-- the pure core (`offboard/control`, `offboard/frames.py`, `sim/dynamics.py`) imports only the
+- the pure core (`offboard/control`, `offboard/conversions/frames.py`, `sim/dynamics.py`) imports only the
   standard library, numpy and other pure modules;
 - no module under `offboard/link` defines a MAVLink number that pymavlink already provides;
 - no function is longer than 80 lines and no class longer than 300.
@@ -23,11 +23,11 @@ MAX_FUNCTION_LINES = 80
 MAX_CLASS_LINES = 300
 PURE = (
     "offboard.control",
-    "offboard.frames",
-    "offboard.plant_params",
-    "offboard.identify",
-    "offboard.excitation",
-    "offboard.path",
+    "offboard.conversions.frames",
+    "offboard.config.plant_params",
+    "offboard.identification.fit",
+    "offboard.reference.excitation",
+    "offboard.reference.path",
     "sim.dynamics",
 )
 

@@ -5,6 +5,7 @@ import math
 
 import pytest
 
+from offboard.config.plant_params import PlantParams, SinusoidalDisturbance
 from offboard.control.attitude import (
     AttitudeAdaptiveState,
     AttitudeErrorForm,
@@ -14,8 +15,7 @@ from offboard.control.attitude import (
 )
 from offboard.control.linalg import IDENTITY3, cross, mat_T_mul, mat_vec, rodrigues, trace, vee
 from offboard.control.types import AttitudeThrustCommand, RobustForm, RotationalState
-from offboard.frames import matrix_from_euler_zyx
-from offboard.plant_params import PlantParams, SinusoidalDisturbance
+from offboard.conversions.frames import matrix_from_euler_zyx
 from sim.dynamics import rk4_step
 
 J = (0.006, 0.01, 0.01)

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.barrier_margin import (
     AxisLoop,
     least_margin_m,
@@ -276,9 +276,9 @@ def test_references_at_the_margin_of_each_bound_hold_with_the_disturbances_tripl
 def _fly_over_mavlink(tmp_path, personality: str, sections: dict):
     from runner_support import write_config
 
-    from offboard.flight_log import metrics_of
     from offboard.link.endpoint import parse_endpoint
     from offboard.link.link import Link
+    from offboard.records.flight_log import metrics_of
     from offboard.runner import Outcome, Pacing, Runner
     from sim.vehicle_process import SimVehicle
 

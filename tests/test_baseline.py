@@ -17,10 +17,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import ROOT, assert_scenario_flown, write_config
 from test_runner_phases import AIRBORNE, CFG, S, state
 
-from offboard import config
-from offboard.analysis import analyze_inputs
+from offboard.config import loading as config
 from offboard.control.types import ReferenceSample
-from offboard.flight_log import metrics_of
+from offboard.conversions.thrust_model import ThrustModel
 from offboard.link import position_target as pt
 from offboard.link.autopilot import ARDUPILOT, PX4
 from offboard.link.endpoint import parse_endpoint
@@ -28,6 +27,8 @@ from offboard.link.link import Link
 from offboard.link.mav import mavlink
 from offboard.link.modes import CopterMode
 from offboard.link.setpoint import thrust_range
+from offboard.records.analysis import analyze_inputs
+from offboard.records.flight_log import metrics_of
 from offboard.runner import (
     Baseline,
     EngageStep,
@@ -44,7 +45,6 @@ from offboard.runner.baseline import PositionBaseline
 from offboard.runner.flight import FlightControl
 from offboard.runner.journal import Journal
 from offboard.runner.plan import VehicleAtStart
-from offboard.thrust_model import ThrustModel
 from offboard_cli import main
 from sim.setpoint import position_target_of as sim_decode
 from sim.vehicle_process import SimVehicle

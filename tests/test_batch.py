@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import Method
 from sim.batch import fly_batch_reference
 from sim.closed_loop import run

@@ -1,5 +1,5 @@
 """`offboard campaign` (sim/campaign): distributions and keys, reproducibility whatever the
-chunking, the vectorised metrics against offboard.metrics.table2, the worst flight's command
+chunking, the vectorised metrics against offboard.records.metrics.table2, the worst flight's command
 re-flying it exactly, the named errors. Flights are a few seconds long."""
 
 import json
@@ -9,11 +9,11 @@ import sys
 import numpy as np
 import pytest
 
-from offboard import config
-from offboard.config import ConfigError
+from offboard.config import loading as config
+from offboard.config.loading import ConfigError
 from offboard.control.outer_loop import Method
-from offboard.metrics import table2
-from offboard.record import COLUMNS, Record
+from offboard.records.metrics import table2
+from offboard.records.record import COLUMNS, Record
 from offboard_cli import main
 from offboard_cli.campaign import compare_options
 from sim.batch import fly_batch

@@ -6,9 +6,9 @@ Table 2 figures for Method 1, and a tenth / a fifth of them), not loosened to pa
 
 import pytest
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import Method
-from offboard.metrics import table2
+from offboard.records.metrics import table2
 from sim.closed_loop import run
 
 PAPER_M1_SSE_M = (0.011, 0.037, 0.023)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.barrier_margin import AxisLoop, least_margin_with_disturbance_m
 from offboard.control.compensation import (
     AutopilotModel,

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from offboard import config
-from offboard.config import ConfigError
+from offboard.config import loading as config
+from offboard.config.loading import ConfigError
 
 
 def write(tmp_path, text):

@@ -187,7 +187,7 @@ def test_sampled_walls_are_the_walls_at_each_time():
     """walls_sampled (the config's checks, vectorized) agrees with walls_at (what the law flies)."""
     import numpy as np
 
-    from offboard.trajectory import PaperTrajectory
+    from offboard.reference.trajectory import PaperTrajectory
 
     width = WidthSchedule((2.0, 1.0, 0.5), 0.3, 2.0, 8.0)
     ts = np.arange(0, 1501) * 0.01
@@ -203,7 +203,7 @@ def test_sampled_walls_are_the_walls_at_each_time():
 
 
 def test_the_tube_keeps_the_reference_centred():
-    from offboard.trajectory import PaperTrajectory
+    from offboard.reference.trajectory import PaperTrajectory
 
     ref = PaperTrajectory(2.0, 1.5, 0.5, 1.0, 0.1, 0.1, 0.1)
     tube = Tube(ref, WidthSchedule((1.0, 1.0, 0.5), 0.2, 1.0, 4.0))
@@ -215,7 +215,7 @@ def test_the_tube_keeps_the_reference_centred():
 
 
 def test_with_corridor_is_the_identity_without_one():
-    from offboard.config import load
+    from offboard.config.loading import load
     from offboard.control.outer_loop import Method
 
     params = load().outer_params(Method.ADAPTIVE)
@@ -232,13 +232,13 @@ CORRIDORS = Path(__file__).resolve().parent.parent / "configs" / "corridor.toml"
 
 
 def load_with(preset: str = "squeeze", **tables):
-    from offboard.config import load
+    from offboard.config.loading import load
 
     return load(CORRIDORS, preset, tables)
 
 
 def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
-    from offboard.config import RANGES, SCHEMA, load
+    from offboard.config.loading import RANGES, SCHEMA, load
 
     assert load().corridor is None
     numeric = [k for k, key in SCHEMA["corridor"].items() if key.kind in ("float", "vec3")]
@@ -258,7 +258,7 @@ def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
     ],
 )
 def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
-    from offboard.config import ConfigError
+    from offboard.config.loading import ConfigError
 
     with pytest.raises(ConfigError) as exc:
         load_with(**tables)
@@ -268,7 +268,7 @@ def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
 def test_a_slower_outer_rate_needs_more_margin_from_the_moving_walls():
     """check_reference (the runner's --rate / --duration) checks the corridor too: at 25 Hz the
     barrier needs 127 mm from the z wall, which the squeeze brings to 105 mm of the hover point."""
-    from offboard.config import ConfigError, check_reference
+    from offboard.config.loading import ConfigError, check_reference
 
     cfg = load_with()
     check_reference(cfg, 40.0, 50.0)  # 104 mm needed at 50 Hz
@@ -277,7 +277,7 @@ def test_a_slower_outer_rate_needs_more_margin_from_the_moving_walls():
 
 
 def test_the_tube_checks_its_half_width_against_the_barriers_margin():
-    from offboard.config import ConfigError
+    from offboard.config.loading import ConfigError
 
     tube = {"kind": "tube", "half_width_m": [2.0, 2.0, 0.5], "narrow_start_s": 5.0, "narrow_duration_s": 15.0}
     load_with("tube", corridor={**tube, "narrow_factor": 0.3})  # 150 mm in z: stable
@@ -293,7 +293,7 @@ def distances_to_walls(record, corridor):
     (negative beyond a wall)."""
     import numpy as np
 
-    from offboard.metrics import walls_of
+    from offboard.records.metrics import walls_of
 
     t = record.column("t")
     pos = np.stack([record.column(c) for c in ("x", "y", "z")], axis=1)
@@ -308,7 +308,7 @@ def test_a_corridor_narrowing_onto_a_disturbed_vehicle_is_never_crossed(method):
     is beyond a wall at its time, and the vehicle used the corridor (it was pushed closer to the
     upper z wall than its reference is)."""
     from offboard.control.outer_loop import Method
-    from offboard.metrics import table2
+    from offboard.records.metrics import table2
     from sim.closed_loop import run
 
     cfg = load_with()
@@ -337,6 +337,7 @@ def test_the_runner_flies_and_failsafes_on_the_corridor_at_the_scenario_time():
 
     from offboard.control.linalg import IDENTITY3
     from offboard.control.outer_loop import outer_step
+    from offboard.conversions.thrust_model import ThrustModel
     from offboard.link.autopilot import PX4
     from offboard.link.modes import PX4_HOLD
     from offboard.link.setpoint import thrust_range
@@ -344,7 +345,6 @@ def test_the_runner_flies_and_failsafes_on_the_corridor_at_the_scenario_time():
     from offboard.runner import Fault, Phase, RunnerSettings, VehicleAtStart, make_plan
     from offboard.runner.flight import FlightControl
     from offboard.runner.journal import Journal
-    from offboard.thrust_model import ThrustModel
 
     def state(t_s, pos=(0.0, 0.0, 1.0)):
         return VehicleState(PositionSample(t_s, t_s, pos, (0.0,) * 3), AttitudeSample(t_s, t_s, IDENTITY3, (0.0,) * 3))
@@ -381,9 +381,9 @@ def test_offboard_sim_flies_a_moving_box_in_loopback(tmp_path):
     import subprocess
     import sys
 
-    from offboard.config import load
-    from offboard.flight_log import scenario_record
-    from offboard.record import Record
+    from offboard.config.loading import load
+    from offboard.records.flight_log import scenario_record
+    from offboard.records.record import Record
 
     cmd = [sys.executable, "-m", "offboard_cli", "sim", "--config", str(CORRIDORS), "--preset", "sway"]
     proc = subprocess.run(
@@ -411,7 +411,7 @@ def test_the_papers_trajectory_in_a_narrowing_tube_is_never_crossed(method):
     width around the paper's trajectory, the disturbances tripled; every method stays inside at
     every row (PD has no barrier: its errors are simply smaller than the tube)."""
     from offboard.control.outer_loop import Method
-    from offboard.metrics import table2
+    from offboard.records.metrics import table2
     from sim.closed_loop import run
 
     cfg = load_with("tube")

@@ -6,9 +6,9 @@ import random
 
 import pytest
 
+from offboard.config.plant_params import PlantParams, SinusoidalDisturbance
 from offboard.control.linalg import IDENTITY3, mat_T_mul
-from offboard.frames import matrix_from_euler_zyx
-from offboard.plant_params import PlantParams, SinusoidalDisturbance
+from offboard.conversions.frames import matrix_from_euler_zyx
 from sim.dynamics import (
     PlantState,
     f,

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import config as config_mod
+from offboard.config import loading as config_mod
 from sim.estimate_error import (
     EstimateError,
     EstimateErrorParams,

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from offboard import config as config_mod
-from offboard.analysis import read_flight_csv
+from offboard.config import loading as config_mod
+from offboard.records.analysis import read_flight_csv
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
 from sim.estimate_velocity import (

@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 from runner_support import ROOT
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.autopilot import PX4
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.health import Health, OdometrySample, Reset, reset_delta

@@ -22,7 +22,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import ROOT
 
-from offboard import config, frames
+from offboard.config import loading as config
+from offboard.conversions import frames
 from offboard.link.autopilot import ARDUPILOT, PX4
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.fence import (

@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from offboard import config as config_mod
-from offboard.config import ConfigError
-from offboard.fleet import FleetBoard, fleet_configs, separation_params, vehicle_config
+from offboard.config import loading as config_mod
+from offboard.config.loading import ConfigError
+from offboard.fleet.formation import FleetBoard, fleet_configs, separation_params, vehicle_config
 from sim.fleet_loop import run_fleet
 
 FLEET = config_mod.DEFAULT_CONFIG.parent / "fleet.toml"
@@ -136,8 +136,8 @@ def test_lockstep_wait_releases_when_the_other_catches_up():
 
 
 def test_aligned_min_distance_compares_vehicles_not_samples_of_one():
-    from offboard.fleet_record import aligned_min_distance
-    from offboard.record import Record
+    from offboard.records.fleet_record import aligned_min_distance
+    from offboard.records.record import Record
 
     a, b = Record(("t", "x", "y", "z")), Record(("t", "x", "y", "z"))
     a.append((0.000, 0.0, 0.0, 0.0))

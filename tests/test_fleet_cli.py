@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from runner_support import write_config
 
-from offboard import config as config_mod
+from offboard.config import loading as config_mod
 from offboard.link.endpoint import parse_endpoint
 
 pytestmark = pytest.mark.timeout(120)
@@ -157,7 +157,7 @@ def test_a_peer_fault_makes_a_flying_vehicle_hold_even_with_failsafe_land(tmp_pa
 
 
 def test_a_failsafe_event_halts_the_board():
-    from offboard.fleet import FleetBoard
+    from offboard.fleet.formation import FleetBoard
     from offboard.runner import Event
     from offboard.runner.fleet import FleetDisplay
 

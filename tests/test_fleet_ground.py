@@ -1,7 +1,7 @@
 """A fleet started on the ground: each landed vehicle takes off from its formation place (the
 origin rule of offboard.runner.plan.landed_origin, kept by the re-anchoring at arming and by the
 resets in flight), the vehicles' HOME_POSITIONs checked against the formation before anything
-is armed (offboard.fleet_ground); in loopback two simulated PX4 vehicles spawned on the ground
+is armed (offboard.fleet.ground); in loopback two simulated PX4 vehicles spawned on the ground
 at their places take off, fly and land, and two standing where the formation does not say are
 refused before arming."""
 
@@ -21,10 +21,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import write_config
 
-from offboard import config as config_mod
-from offboard import frames
-from offboard.fleet import FleetBoard, fleet_configs, separation_params, takeoff_place
-from offboard.fleet_ground import (
+from offboard.config import loading as config_mod
+from offboard.conversions import frames
+from offboard.fleet.formation import FleetBoard, fleet_configs, separation_params, takeoff_place
+from offboard.fleet.ground import (
     GroundPlace,
     check_ground_places,
     measured_offset_enu_m,

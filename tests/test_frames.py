@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from offboard import frames
 from offboard.control.linalg import mat_T_mul, mat_vec
+from offboard.conversions import frames
 
 angle = st.floats(min_value=-3.1, max_value=3.1)
 vec = st.tuples(*[st.floats(-100, 100)] * 3)

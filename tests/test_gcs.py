@@ -327,7 +327,7 @@ def test_px4_gcs_link_streams_the_normal_mode_set_and_answers_on_itself():
 # not what is tested, and matplotlib's import and drawing are most of a short flight's time
 OFFBOARD_WITHOUT_PLOTS = (
     "import sys, types; "
-    "sys.modules['offboard.plots'] = types.SimpleNamespace(write_plots=lambda *a, **k: []); "
+    "sys.modules['offboard.records.plots'] = types.SimpleNamespace(write_plots=lambda *a, **k: []); "
     "from offboard_cli import main; sys.exit(main(sys.argv[1:]))"
 )
 

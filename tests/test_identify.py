@@ -1,4 +1,4 @@
-"""Inner-loop identification (offboard/identify.py, offboard identify --from-tlog): known models
+"""Inner-loop identification (offboard/identification/fit.py, offboard identify --from-tlog): known models
 recovered from synthetic data with noise, and stable, explanatory fits on the recorded PX4 SIH and
 ArduPilot SITL figure-eights (tests/data/*/runner-figure-eight/flight-identify.tlog, trimmed by
 tests/data/trim_identify_tlog.py)."""
@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import config as config_mod
-from offboard import identify as idf
-from offboard.identify_log import LogError, read_tlog
+from offboard.config import loading as config_mod
+from offboard.identification import fit as idf
+from offboard.identification.series import LogError, read_tlog
 from offboard_cli import main
 from offboard_cli.identify_common import fit_series, inner_loop_toml
 
@@ -89,7 +89,7 @@ def test_too_little_data_is_a_value_error():
 
 
 def test_euler_series_matches_frames_and_unwraps_yaw():
-    from offboard import frames
+    from offboard.conversions import frames
 
     yaws = np.linspace(3.0, 3.4, 5)  # crosses +pi
     q = np.array([frames.quat_wxyz_from_matrix(frames.matrix_from_euler_zyx(0.1, -0.05, y)) for y in yaws])
@@ -264,7 +264,7 @@ def _synthetic_flight_tlog(path: Path, roll_model, pitch_model, local_position: 
     (climbing to 2 m, then holding)."""
     import struct
 
-    from offboard import frames
+    from offboard.conversions import frames
     from offboard.link.mav import mavlink
 
     link = mavlink()

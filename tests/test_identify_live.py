@@ -22,9 +22,10 @@ from pathlib import Path
 import pytest
 from runner_support import ROOT, write_config
 
-from offboard import config as config_mod
-from offboard import frames
-from offboard.excitation import (
+from offboard.config import loading as config_mod
+from offboard.conversions import frames
+from offboard.link.setpoint import AttitudeSetpoint, ThrustRange
+from offboard.reference.excitation import (
     Channel,
     ExcitationRun,
     ExcitationSettings,
@@ -33,7 +34,6 @@ from offboard.excitation import (
     offset_of,
     schedule,
 )
-from offboard.link.setpoint import AttitudeSetpoint, ThrustRange
 from offboard.runner.excitation import excited_setpoint
 from sim.vehicle_process import SimVehicle, free_port
 
@@ -139,7 +139,7 @@ def test_an_inverted_chirp_band_or_an_amplitude_out_of_range_is_refused(tmp_path
 def test_the_excited_setpoint_adds_euler_angles_turns_yaw_about_the_thrust_axis_and_respects_limits():
     R = frames.matrix_from_euler_zyx(0.02, -0.03, 1.0)
     sp = AttitudeSetpoint(frames.quat_wxyz_from_matrix(R), (0.0, 0.0, 0.0), 0.5)
-    from offboard.excitation import Offset
+    from offboard.reference.excitation import Offset
 
     out = excited_setpoint(sp, Offset(roll_rad=0.05), 0.5, ThrustRange(0.1, 0.9), math.radians(30))
     assert out is not None

@@ -15,8 +15,8 @@ import random
 import numpy as np
 import pytest
 
-from offboard import config
-from offboard.config import ConfigError
+from offboard.config import loading as config
+from offboard.config.loading import ConfigError
 from offboard.control.outer_loop import Method
 from offboard.control.types import RobustForm
 from offboard_cli import main
@@ -232,7 +232,9 @@ def test_unsupported_flights_fall_back_with_their_reason(kernel):
     plain = config.load("configs/px4-sih.toml", "figure-eight", {"scenario": {"duration_s": 0.5}})
     assert "compensation" in kernel.unsupported_reason(compensated, Method.ADAPTIVE)
     assert kernel.unsupported_reason(plain, Method.ADAPTIVE) is None
-    shifted = dc.replace(plain, reference=__import__("offboard.trajectory").trajectory.Shifted(plain.reference))
+    shifted = dc.replace(
+        plain, reference=__import__("offboard.reference.trajectory").reference.trajectory.Shifted(plain.reference)
+    )
     assert "Shifted" in kernel.unsupported_reason(shifted, Method.ADAPTIVE)
     notices: list[str] = []
     mixed = fly_batch([plain, compensated, plain], Method.ADAPTIVE, engine="auto", notice=notices.append)

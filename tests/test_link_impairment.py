@@ -4,9 +4,9 @@ reference loop: what each impairment does, and that it is reproducible from its 
 import numpy as np
 import pytest
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import Method
-from offboard.metrics import table2
+from offboard.records.metrics import table2
 from sim.closed_loop import run
 from sim.link_impairment import ImpairedLink, LinkImpairment, arrival_times_s
 

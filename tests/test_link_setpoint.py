@@ -7,9 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from offboard import frames
 from offboard.control.thrust_attitude import ThrustLimits, attitude_thrust_from_force
 from offboard.control.types import AttitudeThrustCommand
+from offboard.conversions import frames
+from offboard.conversions.thrust_model import ThrustModel
 from offboard.link import setpoint as spm
 from offboard.link.mav import mavlink
 from offboard.link.mavlink_extras import ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET
@@ -23,7 +24,6 @@ from offboard.link.setpoint import (
     thrust_range,
     validate,
 )
-from offboard.thrust_model import ThrustModel
 
 M = mavlink()
 S = math.sqrt(0.5)

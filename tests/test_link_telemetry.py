@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from offboard import frames
+from offboard.conversions import frames
 from offboard.link.autopilot import ARDUPILOT, PX4, HeartbeatInfo, IdentifyError, identify
 from offboard.link.mav import mavlink, mavutil
 from offboard.link.modes import (

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from offboard.control.barrier import PositionBounds
-from offboard.metrics import table2
-from offboard.record import COLUMNS, Record
+from offboard.records.metrics import table2
+from offboard.records.record import COLUMNS, Record
 
 BOUNDS = PositionBounds((-2.2,) * 3, (2.2,) * 3)
 

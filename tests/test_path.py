@@ -1,4 +1,4 @@
-"""Issue 11, item 1: paths from files (offboard/path.py, offboard/path_file.py, [path]).
+"""Issue 11, item 1: paths from files (offboard/reference/path.py, offboard/reference/path_file.py, [path]).
 
 The least-snap spline through the waypoints (at their times, continuous to the sixth derivative,
 the same as a dense solve of the continuity conditions), the time allocation that meets its
@@ -18,11 +18,11 @@ from hypothesis import strategies as st
 from runner_support import PAPER, ROOT, dump_toml
 
 import offboard_cli
-from offboard import config
-from offboard import path as P
+from offboard.config import loading as config
 from offboard.control.outer_loop import Method
-from offboard.metrics import table2
-from offboard.path_file import read_waypoints
+from offboard.records.metrics import table2
+from offboard.reference import path as P
+from offboard.reference.path_file import read_waypoints
 from sim.closed_loop import run
 
 PATHS = ROOT / "configs" / "paths"
@@ -430,7 +430,9 @@ def test_offboard_sim_flies_a_path_file_in_loopback(tmp_path, monkeypatch, capsy
     assert P.build(read_waypoints(f), LIMITS).end_s < 6.5
     cfg = write_config(tmp_path / "c.toml", scenario={"duration_s": 7.0})
     monkeypatch.chdir(tmp_path)  # --path is relative to where the command runs
-    monkeypatch.setattr("offboard.plots.write_plots", lambda *a, **k: [])  # half this test's time; not its point
+    monkeypatch.setattr(
+        "offboard.records.plots.write_plots", lambda *a, **k: []
+    )  # half this test's time; not its point
     args = ["sim", "--config", str(cfg), "--path", "hop.csv", "--log-dir", "run", "--json", "out.json", "--quiet"]
     assert offboard_cli.main(args) == 0, capsys.readouterr().err[-3000:]
     doc = json.loads((tmp_path / "out.json").read_text())

@@ -21,7 +21,7 @@ from offboard.control.position import (
 )
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import ReferenceSample, RobustForm, TranslationalState
-from offboard.trajectory import PaperTrajectory
+from offboard.reference.trajectory import PaperTrajectory
 
 BOUNDS = PositionBounds((-2.2, -2.2, -2.2), (2.2, 2.2, 2.2))
 MODEL = NominalModel(2.0, (0.0005, 0.0005, 0.0005), 9.8)

@@ -15,9 +15,14 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config as config_mod
+from offboard.config import loading as config_mod
 from offboard.control.types import AttitudeThrustCommand
-from offboard.frames import R_enu_from_flu_of, R_ned_from_frd_of, euler_zyx_from_matrix, matrix_from_euler_zyx
+from offboard.conversions.frames import (
+    R_enu_from_flu_of,
+    R_ned_from_frd_of,
+    euler_zyx_from_matrix,
+    matrix_from_euler_zyx,
+)
 from offboard.link.modes import Px4MainMode
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams

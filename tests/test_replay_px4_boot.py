@@ -18,7 +18,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.autopilot import PX4
 from offboard.link.health import Health
 from offboard.link.telemetry import Telemetry

@@ -107,7 +107,7 @@ def open_in_chromium(page: Path) -> tuple[str, str]:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> dict[str, Path]:
-    from offboard.report import write_report
+    from offboard.records.report import write_report
 
     out = tmp_path_factory.mktemp("reports")
     with contextlib.chdir(ROOT):  # the summaries name their config relative to the repository
@@ -121,7 +121,7 @@ def short_fleet(path: Path) -> Path:
     """configs/fleet.toml flown for 4 s, its references meeting at 3.5 s (as tests/test_fleet_cli.py)."""
     from runner_support import write_config
 
-    from offboard import config
+    from offboard.config import loading as config
 
     offsets = [(t - 2.5) % (4 * math.pi) for t in config.load(FLEET).tables["fleet"]["time_offsets_s"]]
     return write_config(path, FLEET, scenario={"duration_s": 4.0}, fleet={"time_offsets_s": offsets})
@@ -167,8 +167,8 @@ def test_legends_sit_above_the_plots_not_on_the_traces():
     plot, in a row: none inside the plot area (one there covered the first second of the traces)."""
     from bokeh.models import Legend  # type: ignore[attr-defined]
 
-    from offboard.report import flight_plots, read_columns
-    from offboard.report_campaign import distributions, read_flights_table
+    from offboard.records.report import flight_plots, read_columns
+    from offboard.records.report_campaign import distributions, read_flights_table
 
     cols = read_columns(RUNS["loopback"] / "flight.csv")
     figs = flight_plots(cols, None) + distributions(read_flights_table(RUNS["campaign"]) or {})
@@ -198,7 +198,7 @@ def test_the_campaign_page_at_its_end_holds_every_section(flown):
 
 
 def test_the_fleet_page_at_its_end_holds_every_vehicle(flown):
-    from offboard.report_fleet import vehicle_config
+    from offboard.records.report_fleet import vehicle_config
 
     run = flown["fleet"]
     page = (run / "report.html").read_text(encoding="utf-8")
@@ -324,7 +324,7 @@ def test_a_directory_that_is_not_a_run_is_refused_in_one_line(tmp_path):
 
 
 def test_a_fleet_vehicle_whose_records_do_not_read_is_said_on_the_page(tmp_path):
-    from offboard.report import write_report
+    from offboard.records.report import write_report
 
     for i in (0, 1):
         (tmp_path / f"vehicle-{i}").mkdir()
@@ -340,7 +340,7 @@ def test_the_page_at_the_end_of_a_flight_never_fails_it(tmp_path, capsys):
     read); one that cannot be made is one line on stderr and returns normally (the exit code stays)."""
     import shutil
 
-    from offboard import config
+    from offboard.config import loading as config
     from offboard_cli.fly import report_page
 
     run = tmp_path / "run"

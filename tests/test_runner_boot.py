@@ -12,7 +12,7 @@ import math
 import pytest
 from runner_support import ROOT, write_config
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import NonFiniteCommandError
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link

@@ -14,7 +14,7 @@ import time
 import pytest
 from runner_support import MSG_HEARTBEAT, MSG_ODOMETRY, FaultProxy, all_finite, wait_until, write_config
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import outer_step
 from offboard.control.types import AttitudeThrustCommand
 from offboard.link.endpoint import parse_endpoint

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from runner_support import ROOT, FaultProxy, assert_scenario_flown, wait_until
 
-from offboard import config
-from offboard.flight_log import metrics_of
+from offboard.config import loading as config
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
 from offboard.link.mav import mavlink
 from offboard.link.modes import PX4_LAND, PX4_OFFBOARD, px4_split_custom_mode
-from offboard.metrics import truth_metrics
+from offboard.records.flight_log import metrics_of
+from offboard.records.metrics import truth_metrics
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from sim.vehicle_process import SimVehicle, free_port
 

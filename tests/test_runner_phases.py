@@ -8,9 +8,10 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.linalg import IDENTITY3
 from offboard.control.outer_loop import outer_step
+from offboard.conversions.thrust_model import ThrustModel
 from offboard.link.autopilot import ARDUPILOT, PX4, HeartbeatInfo
 from offboard.link.commands import Command, CommandResult
 from offboard.link.modes import PX4_HOLD, PX4_OFFBOARD, PX4_POSCTL, CopterMode
@@ -35,7 +36,6 @@ from offboard.runner.monitor import FaultFound
 from offboard.runner.outcome import Abort, Outcome
 from offboard.runner.params import ChangedParams
 from offboard.runner.settings import AirborneAnchor
-from offboard.thrust_model import ThrustModel
 
 CFG = config.load()  # paper.toml: initial position (0, 0, 0), bounds +-2.2 m, origin_altitude_m 2.5
 S = RunnerSettings.from_config(CFG, duration_s=1.0)

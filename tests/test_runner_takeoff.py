@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.autopilot import ARDUPILOT
 from offboard.link.modes import CopterMode
 from offboard.runner import Baseline, EngageStep, Fault, RunnerSettings, VehicleAtStart, make_plan

@@ -7,10 +7,10 @@ from dataclasses import MISSING, fields
 import pytest
 from runner_support import write_config
 
-from offboard import config
-from offboard.config import SCHEMA, ConfigError
-from offboard.flight_log import flight_record, format_metrics, scenario_record
-from offboard.record import COLUMNS
+from offboard.config import loading as config
+from offboard.config.loading import SCHEMA, ConfigError
+from offboard.records.flight_log import flight_record, format_metrics, scenario_record
+from offboard.records.record import COLUMNS
 from offboard.runner import (
     EXIT_CODES,
     FLIGHT_COLUMNS,

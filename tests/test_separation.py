@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from offboard import config as config_mod
+from offboard.config import loading as config_mod
 from offboard.control.linalg import dot, norm, sub
 from offboard.control.outer_loop import Method, outer_step
 from offboard.control.position import PositionAdaptiveState

@@ -15,7 +15,7 @@ from offboard.control.thrust_attitude import (
     paper_roll_pitch,
     rotation_from_thrust_and_yaw,
 )
-from offboard.frames import euler_zyx_from_matrix, yaw_of_matrix
+from offboard.conversions.frames import euler_zyx_from_matrix, yaw_of_matrix
 
 LIMITS = ThrustLimits(math.radians(45.0), 0.5, 60.0)
 angles = st.floats(min_value=-math.pi, max_value=math.pi)

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from offboard.trajectory import Blend, Circle, FigureEight, Hover, PaperTrajectory, Shifted, extent
+from offboard.reference.trajectory import Blend, Circle, FigureEight, Hover, PaperTrajectory, Shifted, extent
 
 REFS = [
     PaperTrajectory(),

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config, frames
-from offboard.flight_log import metrics_of
+from offboard.config import loading as config
+from offboard.conversions import frames
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
 from offboard.link.truth import GroundTruth, local_ned_of, truth_geodetic
-from offboard.metrics import truth_metrics
+from offboard.records.flight_log import metrics_of
+from offboard.records.metrics import truth_metrics
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from sim.personality_ardupilot import ArduPilotPersonality
 from sim.testing import VehicleThread, command_ack, wait_heartbeat, wait_msg

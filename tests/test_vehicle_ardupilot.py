@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.modes import CopterMode
 from sim.server_socket import SocketSpec, Transport
 from sim.testing import (

@@ -17,9 +17,9 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
+from offboard.config.plant_params import SinusoidalDisturbance
 from offboard.link.modes import CopterMode, Px4MainMode
-from offboard.plant_params import SinusoidalDisturbance
 from sim.testing import VehicleThread, command_ack, set_attitude_target, wait_heartbeat, wait_msg
 
 pytestmark = pytest.mark.timeout(60)

@@ -9,9 +9,9 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample
-from offboard.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix, yaw_ned_from_enu
+from offboard.conversions.frames import matrix_from_euler_zyx, quat_wxyz_from_matrix, yaw_ned_from_enu
 from sim.airframe import Airframe, AirframeRates
 from sim.clock import RealTimePacer
 from sim.dynamics import PlantState, unpack
@@ -154,7 +154,7 @@ def test_real_time_pacer_maps_sim_to_wall_and_reanchors_when_far_behind():
 def test_setpoint_frames_q_ned_frd_to_R_enu_flu_and_rates_frd_to_flu():
     yaw_enu = 0.4
     R_enu = matrix_from_euler_zyx(0.1, -0.2, yaw_enu)
-    from offboard.frames import R_ned_from_frd_of
+    from offboard.conversions.frames import R_ned_from_frd_of
 
     q_ned = quat_wxyz_from_matrix(R_ned_from_frd_of(R_enu))
     R, rates = external_attitude(q_ned, (0.1, 0.2, 0.3), 0)

@@ -24,8 +24,8 @@ from offboard.kernel import layout as L
 from offboard.kernel.pack import pack_bounds, pack_compensation, pack_law, pack_model, pack_reference
 
 if TYPE_CHECKING:  # (offboard.link.setpoint imports pymavlink: only where the setpoint is made)
+    from offboard.conversions.thrust_model import ThrustModel
     from offboard.link.setpoint import AttitudeSetpoint, ThrustRange
-    from offboard.thrust_model import ThrustModel
 
 # what steps.py's memory vector holds where (steps.py itself imports numba)
 _M_AD, _M_CMD, _M_WORK, _M_DETAIL, _M_PRED, _M_STP, _M_WORK2 = 0, 7, 23, 47, 51, 60, 66
@@ -392,7 +392,7 @@ def _exercise() -> None:
     from offboard.control.outer_loop import Method
     from offboard.control.position import BacksteppingParams, NominalModel, PDParams
     from offboard.control.thrust_attitude import ThrustLimits
-    from offboard.trajectory import Hover
+    from offboard.reference.trajectory import Hover
 
     params = OuterParams(
         Method.ADAPTIVE, PositionBounds((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), NominalModel(), BacksteppingParams(),
@@ -409,8 +409,8 @@ def _exercise() -> None:
     cmd, _, _ = CompiledLatencyAwareLoop(LatencyParams(True, 0.05, 0.0, lag, lag)).step(
         0.0, 0.0, st, lambda t: ref, params, a, 0.01
     )
+    from offboard.conversions.thrust_model import ThrustModel
     from offboard.link.setpoint import ThrustRange
-    from offboard.thrust_model import ThrustModel
 
     CompiledSetpoint(ThrustModel(1.0, 9.8, 0.5), ThrustRange(), 0.5)(cmd)
     CompiledReference()(Hover().sample, 0.0)

@@ -1,4 +1,4 @@
-"""offboard.control.linalg and offboard.frames on 9-tuples, operation for operation."""
+"""offboard.control.linalg and offboard.conversions.frames on 9-tuples, operation for operation."""
 
 from __future__ import annotations
 
@@ -46,20 +46,20 @@ _T_FLU_FROM_FRD = (1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0)
 
 @kernel
 def swap_frames(R):
-    """offboard.frames.R_ned_from_frd_of, which is also R_enu_from_flu_of (the same products)."""
+    """offboard.conversions.frames.R_ned_from_frd_of, which is also R_enu_from_flu_of (the same products)."""
     return mat_mul(mat_mul(_T_NED_FROM_ENU, R), _T_FLU_FROM_FRD)
 
 
 @kernel
 def euler_zyx(R):
-    """offboard.frames.euler_zyx_from_matrix: (roll, pitch, yaw)."""
+    """offboard.conversions.frames.euler_zyx_from_matrix: (roll, pitch, yaw)."""
     pitch = math.asin(py_max(-1.0, py_min(1.0, -R[6])))
     return math.atan2(R[7], R[8]), pitch, math.atan2(R[3], R[0])
 
 
 @kernel
 def matrix_from_euler_zyx(roll: float, pitch: float, yaw: float):
-    """offboard.frames.matrix_from_euler_zyx."""
+    """offboard.conversions.frames.matrix_from_euler_zyx."""
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)

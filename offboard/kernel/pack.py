@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 
-from offboard import trajectory as traj
 from offboard.control.barrier import BarrierForm, PositionBounds
 from offboard.control.compensation import CompensationParams
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.types import RobustForm
 from offboard.kernel import layout as L
+from offboard.reference import trajectory as traj
 
 METHODS = {Method.ADAPTIVE: L.METHOD_ADAPTIVE, Method.NON_ADAPTIVE: L.METHOD_NON_ADAPTIVE, Method.PD: L.METHOD_PD}
 

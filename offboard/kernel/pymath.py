@@ -83,5 +83,5 @@ def py_max(a: float, b: float) -> float:
 
 @kernel
 def wrap_pi(angle: float) -> float:
-    """offboard.frames.wrap_pi."""
+    """offboard.conversions.frames.wrap_pi."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi  # numba's float % is CPython's float_rem

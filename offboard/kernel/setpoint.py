@@ -1,5 +1,5 @@
-"""offboard.link.setpoint.setpoint_from_command's arithmetic (with offboard.frames' quaternion and
-offboard.thrust_model's normalisation), operation for operation: the quaternion, the FRD body rate
+"""offboard.link.setpoint.setpoint_from_command's arithmetic (with offboard.conversions.frames' quaternion and
+offboard.conversions.thrust_model's normalisation), operation for operation: the quaternion, the FRD body rate
 and the normalised thrust, and whether every check the reference makes passes (where one does not,
 offboard.kernel.law asks the reference itself, which raises its own words)."""
 
@@ -14,7 +14,7 @@ from offboard.kernel.pymath import py_max, py_min
 
 @kernel
 def quat_wxyz_from_matrix(R):
-    """offboard.frames.quat_wxyz_from_matrix (Shepperd's method, w >= 0)."""
+    """offboard.conversions.frames.quat_wxyz_from_matrix (Shepperd's method, w >= 0)."""
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = R
     tr = m00 + m11 + m22
     if tr > 0.0:

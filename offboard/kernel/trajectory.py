@@ -1,4 +1,4 @@
-"""offboard.trajectory's references, operation for operation, as one flat 12-tuple (pos 3, vel 3,
+"""offboard.reference.trajectory's references, operation for operation, as one flat 12-tuple (pos 3, vel 3,
 acc 3, yaw, yaw rate, yaw acceleration). base(p, kind_slot, k, t): a reference whose kind is
 p[kind_slot] and whose numbers start at p[k] (TRAJ_SIZE of them): paper: ax, ay, w, az, kz,
 a_psi, w_psi; hover: center 3, yaw; circle: center 3, r, w, yaw, follows; figure-eight: center 3,

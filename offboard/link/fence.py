@@ -24,8 +24,8 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
 from offboard.control.linalg import Vec3
+from offboard.conversions import frames
 from offboard.link.autopilot import Autopilot, AutopilotKind
 from offboard.link.mission import MissionItem
 

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
 from offboard.control.linalg import Vec3, is_finite
+from offboard.conversions import frames
 from offboard.link.telemetry import odometry_to_enu
 
 MESSAGE_TYPES = ("SYS_STATUS", "ESTIMATOR_STATUS", "EKF_STATUS_REPORT", "STATUSTEXT", "ODOMETRY", "LOCAL_POSITION_NED")

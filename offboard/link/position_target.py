@@ -2,7 +2,7 @@
 (the baseline of `offboard fly --baseline position`: the autopilot's position controller flies it).
 
 The reference (scenario frame, world ENU) is moved into the vehicle's local frame by the plan's
-origin and converted with `offboard.frames`: position, velocity and acceleration ENU -> NED, yaw
+origin and converted with `offboard.conversions.frames`: position, velocity and acceleration ENU -> NED, yaw
 (from east counter-clockwise) -> heading (from north clockwise). Frame MAV_FRAME_LOCAL_NED;
 type_mask (POSITION_TARGET_TYPEMASK) ignores only the yaw rate, so position, velocity and
 acceleration feed-forward and the yaw are all used (the recorded `native-*` flights were flown
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
 from offboard.control.linalg import Vec3, is_finite
 from offboard.control.types import ReferenceSample
+from offboard.conversions import frames
 
 # position, velocity, acceleration and yaw used; yaw rate ignored; FORCE_SET clear (afx..afz are
 # accelerations, not forces)

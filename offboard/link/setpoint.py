@@ -1,7 +1,7 @@
 """SET_ATTITUDE_TARGET encoding: the controller's command (ENU/FLU, Newtons) as the autopilot's
 attitude setpoint (NED/FRD quaternion [w, x, y, z], FRD body rates, normalized thrust).
 
-Every frame conversion goes through `offboard.frames`. A setpoint is validated before it is
+Every frame conversion goes through `offboard.conversions.frames`. A setpoint is validated before it is
 encoded: finite fields, a unit quaternion (ArduPilot holds on one whose norm is off by > 1e-3),
 thrust in [0, 1], tilt within the configured limit. Anything else raises `InvalidSetpointError` and
 is never sent.
@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
 from offboard.control.linalg import Mat3, Vec3, is_finite
 from offboard.control.types import AttitudeThrustCommand
-from offboard.thrust_model import ThrustModel
+from offboard.conversions import frames
+from offboard.conversions.thrust_model import ThrustModel
 
 RATES_IGNORE = (
     mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE

@@ -24,9 +24,9 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
 from offboard.control.linalg import Mat3, Vec3, is_finite, mat_vec
 from offboard.control.types import TranslationalState
+from offboard.conversions import frames
 from offboard.link.truth import TRUTH_TYPES, GroundTruth
 
 QUAT_VALID_TOLERANCE = 1e-2  # float32 quaternions on the wire; anything further off is garbage

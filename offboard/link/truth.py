@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from offboard import frames
 from offboard.control.linalg import Vec3, is_finite
+from offboard.conversions import frames
 
 TRUTH_TYPES = ("HIL_STATE_QUATERNION", "SIM_STATE")
 DEG_E7 = 1e-7  # lat / lon integers: 1e-7 deg

@@ -1,7 +1,7 @@
 """The typed record of one control cycle, and the flight.csv columns derived from its fields.
 
 Each field names its unit and frame; its `columns` metadata gives its CSV column names (the
-in-process study's names of `offboard.record.COLUMNS`, then the runner's own). The first CSV
+in-process study's names of `offboard.records.record.COLUMNS`, then the runner's own). The first CSV
 column, `t`, is not a field: it is the time since the scenario started, known only once it has
 (negative during a take-off transfer), so `csv_row` takes the scenario start.
 """

@@ -4,7 +4,7 @@ The runner's one sequence (readiness, arming, take-off / transfer, settle, hand-
 failsafe) with the scenario replaced by the excitation phase: the scenario's reference is a hover
 at the initial position (offboard_cli.identify builds that config), our outer law holds it
 (flight.AttitudeProducer), and during the scenario this producer adds the excitation's offset
-(offboard.excitation) to the law's setpoint: roll and pitch to its ZYX Euler angles (NED/FRD), yaw
+(offboard.reference.excitation) to the law's setpoint: roll and pitch to its ZYX Euler angles (NED/FRD), yaw
 as a turn about the body's own thrust axis (the thrust direction, and so the position law's force,
 is unchanged), the thrust as a fraction of the hover thrust. The law's body-rate feed-forward is
 sent as it is. A setpoint the offset would push past the tilt limit or the thrust range goes out
@@ -18,14 +18,14 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from offboard import frames
 from offboard.control.linalg import mat_mul
 from offboard.control.outer_loop import OuterParams
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import ReferenceSample, TranslationalState
-from offboard.excitation import ExcitationRun, Offset
+from offboard.conversions import frames
 from offboard.link.setpoint import AttitudeSetpoint, InvalidSetpointError, ThrustRange, validate
 from offboard.link.telemetry import VehicleState
+from offboard.reference.excitation import ExcitationRun, Offset
 from offboard.runner.flight import AttitudeProducer, Produced, Setpoint
 from offboard.runner.plan import FlightPlan
 

@@ -8,7 +8,7 @@ is `separated_outer_step` with the others as peers. The runner itself is the sin
 its phases and failsafes are unchanged, and it asks the board every cycle whether another vehicle
 has failed (Runner.peer_fault), which is then this vehicle's fault (Fault.FLEET: hold). A vehicle
 on the ground takes off from its formation place (RunnerSettings.takeoff_place_enu_m) once the
-board has found the landed vehicles standing where the formation says (offboard.fleet_ground).
+board has found the landed vehicles standing where the formation says (offboard.fleet.ground).
 """
 
 from __future__ import annotations
@@ -19,13 +19,13 @@ import time
 from collections.abc import Callable
 from typing import TextIO
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.outer_loop import OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.separation import SeparationParams, separated_outer_step
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
-from offboard.fleet import FleetBoard
-from offboard.fleet_ground import GroundPlace, takeoff_geodetic
+from offboard.fleet.formation import FleetBoard
+from offboard.fleet.ground import GroundPlace, takeoff_geodetic
 from offboard.link.truth import HomePair
 from offboard.runner.flight import AttitudeProducer, SetpointProducer, StepFn
 from offboard.runner.outcome import Abort, Event, Outcome

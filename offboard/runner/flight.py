@@ -15,8 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
-from offboard import frames
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
 from offboard.control.corridor import with_corridor
@@ -25,6 +24,8 @@ from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import NonFiniteCommandError, OuterDiagnostics, OuterParams, outer_step
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.types import AttitudeThrustCommand, ReferenceSample, TranslationalState
+from offboard.conversions import frames
+from offboard.conversions.thrust_model import ThrustModel
 from offboard.link.position_target import InvalidPositionTargetError, PositionTargetSetpoint
 from offboard.link.setpoint import (
     AttitudeSetpoint,
@@ -43,7 +44,6 @@ from offboard.runner.outcome import Fault
 from offboard.runner.phases import Phase
 from offboard.runner.plan import FlightPlan, from_where_it_is
 from offboard.runner.settings import Law, RunnerSettings
-from offboard.thrust_model import ThrustModel
 
 SETTLE_SPEED_M_S = 0.1
 SETTLE_HOLD_S = 0.5

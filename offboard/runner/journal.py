@@ -11,7 +11,7 @@ from offboard.runner.outcome import Event
 
 
 class Display(Protocol):
-    """Progress for a person (offboard.flight_log.FlightDisplay)."""
+    """Progress for a person (offboard.records.flight_log.FlightDisplay)."""
 
     def event(self, ev: Event) -> None: ...
 

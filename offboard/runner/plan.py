@@ -19,15 +19,15 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard import frames
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.barrier import PositionBounds
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.types import ReferenceSample
+from offboard.conversions import frames
 from offboard.link.autopilot import Autopilot
+from offboard.reference.trajectory import Blend, Hover
 from offboard.runner.settings import AirborneAnchor, RunnerSettings
-from offboard.trajectory import Blend, Hover
 
 TRANSFER_MARGIN_M = 0.5  # the transfer's bounds reach this far beyond its start
 MIN_TRANSFER_S = 2.0

@@ -1,6 +1,6 @@
 """The flight's records as it flies, and what happens when they cannot be written.
 
-Every cycle's record goes to the sink (offboard.flight_log.FlightCsv: flight.csv, flushed at least
+Every cycle's record goes to the sink (offboard.records.flight_log.FlightCsv: flight.csv, flushed at least
 once a second of flight or of wall time, the tlog flushed with it) so that a crash of our process
 loses at most the last second. A write that fails with an OSError (ENOSPC: a full disk; EFBIG; EIO)
 stops that file's logging, not the flight: one event line (`logging stopped: ...`), and the loss in
@@ -21,7 +21,7 @@ TLOG_NAME, CSV_NAME = "flight.tlog", "flight.csv"
 
 
 class RecordSink(Protocol):
-    """Where the cycle records go as they are made (offboard.flight_log.FlightCsv)."""
+    """Where the cycle records go as they are made (offboard.records.flight_log.FlightCsv)."""
 
     def write(self, record: CycleRecord, scenario_t0_s: float | None) -> bool:
         """Write one record (`t` from the scenario's start; NaN before it); True when it flushed."""

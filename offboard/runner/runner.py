@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.outer_loop import outer_step
 from offboard.link.connection import LinkError
 from offboard.link.link import Link
@@ -106,7 +106,7 @@ class Runner:
     """One flight. `run()` returns a FlightResult; it never raises for an expected failure.
 
     step_fn: the outer law (default `outer_step`), injectable so that tests can make it fail.
-    display: optional progress (offboard.flight_log.FlightDisplay: events and a status line).
+    display: optional progress (offboard.records.flight_log.FlightDisplay: events and a status line).
     producer_factory: another setpoint producer for the flight (the excitation of `offboard
     identify --connect`, offboard.runner.excitation); the phases and failsafes stay the same.
     records: where each cycle's record is written at once (offboard.runner.recording; FlightCsv).

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config import Config
+from offboard.config.loading import Config
+from offboard.conversions.thrust_model import ThrustModel
 from offboard.link.autopilot import GUID_OPTIONS_THRUST_AS_THRUST, Autopilot, AutopilotKind, IdentifyError, identify
 from offboard.link.commands import Command
 from offboard.link.connection import LinkError
@@ -28,7 +29,6 @@ from offboard.runner.outcome import Abort, Outcome
 from offboard.runner.params import ChangedParams
 from offboard.runner.plan import VehicleAtStart
 from offboard.runner.settings import HoverThrustSource, RunnerSettings
-from offboard.thrust_model import ThrustModel
 
 HEARTBEAT_RATE_HZ = 10.0
 FAST_HEARTBEAT_TIMEOUT_S = 0.5  # the heartbeat timeout when the vehicle sends HEARTBEAT_RATE_HZ

@@ -1,7 +1,7 @@
 """Which value a `--vary` (or `--sweep`) sets: a config key `SECTION.KEY`, a vector's element
 `SECTION.KEY[i]`, or a link impairment's field `link.FIELD` (sim.link_impairment.LinkImpairment).
 
-Config values are checked later by offboard.config.load (range, bounds, the barrier's margin);
+Config values are checked later by offboard.config.loading.load (range, bounds, the barrier's margin);
 here only that the key exists and is a number (or a vector of numbers).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, fields
 
-from offboard.config import SCHEMA
+from offboard.config.loading import SCHEMA
 from sim.campaign.distributions import Distribution, DistributionError, Scale, parse_distribution
 from sim.link_impairment import LinkImpairment, checked
 
@@ -99,7 +99,7 @@ def check_unique(varies: list[Vary]) -> None:
 
 
 def set_value(overrides: dict, base_tables: dict, link: dict, vary: Vary, drawn: float) -> float:
-    """Put one drawn number where its key says (the overrides of offboard.config.load, or the link
+    """Put one drawn number where its key says (the overrides of offboard.config.loading.load, or the link
     fields); a Scale multiplies the config's value. Returns the drawn number (a Scale's factor)."""
     k = vary.key
     if k.is_link:

@@ -1,4 +1,4 @@
-"""Table 2's metrics (offboard.metrics.table2) over a whole BatchRecord at once, plus what a
+"""Table 2's metrics (offboard.records.metrics.table2) over a whole BatchRecord at once, plus what a
 campaign also wants: the least distance to each wall, the largest tilt, the steady-state norm.
 
 The same definitions as table2, flight by flight (tests/test_campaign.py holds them to it): the
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.metrics import RMS_FROM_S, SETTLING_THRESHOLD_M, STEADY_WINDOW_S
+from offboard.records.metrics import RMS_FROM_S, SETTLING_THRESHOLD_M, STEADY_WINDOW_S
 from sim.batch import BatchRecord
 
 AXES = "xyz"
@@ -37,7 +37,7 @@ COLUMNS = (
 
 def _signed_max(e: np.ndarray, window: np.ndarray) -> np.ndarray:
     """(n, rows) -> (n,): the signed value of largest magnitude over each flight's window (NaN if
-    none), as offboard.metrics._signed_max."""
+    none), as offboard.records.metrics._signed_max."""
     ok = window & np.isfinite(e)
     mag = np.where(ok, np.abs(e), -1.0)
     j = np.argmax(mag, axis=1)
@@ -122,7 +122,7 @@ def flight_metrics(batch: BatchRecord, lower_m: np.ndarray, upper_m: np.ndarray)
 
 def walls_of(cfgs, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each flight's walls: (n, 3) fixed bounds, or (n, rows, 3) at each row's time t (n, rows)
-    when a config has a moving corridor (its `corridor.walls_at(t_s)`, as offboard.metrics
+    when a config has a moving corridor (its `corridor.walls_at(t_s)`, as offboard.records.metrics
     does for table2)."""
     lower = np.array([c.bounds.lower_m for c in cfgs], dtype=float).reshape(-1, 3)
     upper = np.array([c.bounds.upper_m for c in cfgs], dtype=float).reshape(-1, 3)

@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from offboard.output_paths import Outputs
+from offboard.command.output_paths import Outputs
 from sim.campaign import sweep
 from sim.campaign.report import sweep_labels, worst_stem, write_table, write_worst
 from sim.campaign.run import CampaignResult
@@ -32,7 +32,7 @@ def write_outputs(
     outputs: Outputs | None = None,
 ) -> str:
     """Write the campaign's files under out_dir; returns the report to print. A file that cannot be
-    written (a full disk) is kept in `outputs` (offboard.output_paths: the command says so and
+    written (a full disk) is kept in `outputs` (offboard.command.output_paths: the command says so and
     exits 7) and the others are still written; the report names only those written."""
     outputs = outputs or Outputs()
     t0 = time.perf_counter()

@@ -1,5 +1,5 @@
 """The flights of a campaign: each one's seed, drawn values, config and link, all built (and so
-validated by offboard.config.load) before anything flies.
+validated by offboard.config.loading.load) before anything flies.
 
 Flight i draws from numpy's SeedSequence(seed, spawn_key=(0, i)): its values depend on the
 campaign's seed, its index and the --vary list only, so it is the same flight whatever the
@@ -14,8 +14,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from offboard import config as config_mod
-from offboard.config import Config, ConfigError
+from offboard.config import loading as config_mod
+from offboard.config.loading import Config, ConfigError
 from offboard.control.outer_loop import Method
 from sim.campaign.keys import CampaignInputError, Vary, check_link, check_unique, set_value
 from sim.campaign.limits import MAX_TOTAL_FLIGHTS
@@ -36,7 +36,7 @@ class CampaignSpec:
     n: int
     seed: int
     varies: tuple[Vary, ...] = ()
-    base_set: dict = field(default_factory=dict)  # offboard.config.parse_overrides of --set
+    base_set: dict = field(default_factory=dict)  # offboard.config.loading.parse_overrides of --set
     base_link: dict = field(default_factory=dict)  # keys.parse_link of --link
     methods: tuple[Method, ...] = (Method.ADAPTIVE,)
     engine: str = "reference"
@@ -50,7 +50,7 @@ class Flight:
     gain_set: int
     link_seed: int  # the LinkImpairment's seed, drawn for this flight
     drawn: tuple[float, ...]  # one per --vary (a Scale's factor)
-    overrides: dict  # what offboard.config.load got on top of the preset (--set, sweep, drawn)
+    overrides: dict  # what offboard.config.loading.load got on top of the preset (--set, sweep, drawn)
     link: LinkImpairment
     cfg: Config
 

@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from offboard.output_paths import save_figure
-from offboard.record import COLUMNS as RECORD_COLUMNS
+from offboard.command.output_paths import save_figure
+from offboard.records.record import COLUMNS as RECORD_COLUMNS
 from sim.campaign.run import CampaignResult, Group
 
 HISTOGRAMS = (

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.output_paths import Outputs, atomic_path
-from offboard.record import COLUMNS as RECORD_COLUMNS
-from offboard.record import Record
+from offboard.command.output_paths import Outputs, atomic_path
+from offboard.records.record import COLUMNS as RECORD_COLUMNS
+from offboard.records.record import Record
 from sim.campaign.distributions import Scale
 from sim.campaign.metrics import AXES, COLUMNS, WALLS
 from sim.campaign.replay import compare_command

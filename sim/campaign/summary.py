@@ -7,8 +7,8 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from offboard.command.output_paths import write_atomic
 from offboard.control.outer_loop import Method
-from offboard.output_paths import write_atomic
 from sim.campaign.edges import age_text, by_age, by_parameter, edges_text
 from sim.campaign.report import _jsonable, group_summary, sweep_labels, vary_columns
 from sim.campaign.run import CampaignResult

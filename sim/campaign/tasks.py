@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.outer_loop import Method
 from sim.batch import BATCH_FLIGHTS, BatchRecord, fly_batches
 from sim.campaign.metrics import flight_metrics, walls_of
@@ -36,7 +36,7 @@ class ChunkResult:
     indices: np.ndarray
     metrics: dict[str, np.ndarray]
     reasons: list[str]
-    worst: dict[int, np.ndarray]  # flight index -> its record (rows flown, offboard.record.COLUMNS)
+    worst: dict[int, np.ndarray]  # flight index -> its record (rows flown, offboard.records.record.COLUMNS)
     wall_s: float
     engine: str
 

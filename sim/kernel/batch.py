@@ -13,11 +13,11 @@ from typing import TextIO
 
 import numpy as np
 
-from offboard.config import Config
+from offboard.config.loading import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method
 from offboard.kernel.law import available
-from offboard.record import COLUMNS
+from offboard.records.record import COLUMNS
 from sim.kernel import layout as L
 from sim.kernel.cache import drop_stale_cache as _drop_stale_cache
 from sim.kernel.pack import delay_periods, link_draws, n_rows, pack, pack_inner_loop, unsupported_reason
@@ -28,7 +28,7 @@ CHUNK = 256  # flights per call of the compiled driver
 
 @dataclass
 class KernelFlights:
-    """sim.batch.BatchRecord's fields (its columns are offboard.record.COLUMNS)."""
+    """sim.batch.BatchRecord's fields (its columns are offboard.records.record.COLUMNS)."""
 
     values: np.ndarray
     rows_flown: np.ndarray

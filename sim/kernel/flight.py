@@ -46,7 +46,7 @@ from sim.kernel.trajectory import sample
 
 ARRIVAL_TOLERANCE_S = 1e-9  # sim.link_impairment.ARRIVAL_TOLERANCE_S
 RENORMALIZE_EVERY = 10  # sim.airframe.RENORMALIZE_EVERY
-N_COLUMNS = 31  # offboard.record.COLUMNS
+N_COLUMNS = 31  # offboard.records.record.COLUMNS
 # the airframe's own numbers, af: time, inner periods, plant steps, the last torque (3), the time
 # it started at (s: Airframe's t0_s, 0 in a flight), the last collective thrust (N)
 AF_T, AF_INNER, AF_PLANT, AF_TAU, AF_T0, AF_THRUST = 0, 1, 2, 3, 6, 7

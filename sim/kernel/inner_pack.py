@@ -11,7 +11,7 @@ import numpy as np
 
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.types import RobustForm
-from offboard.frames import R_ned_from_frd_of, euler_zyx_from_matrix
+from offboard.conversions.frames import R_ned_from_frd_of, euler_zyx_from_matrix
 from sim.inner_loop_model import AxisModel, InnerLoopModelParams
 from sim.kernel import layout as L
 

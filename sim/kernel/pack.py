@@ -12,14 +12,14 @@ import math
 
 import numpy as np
 
-from offboard import trajectory as traj
-from offboard.config import Config
+from offboard.config.loading import Config
+from offboard.config.plant_params import PlantParams, SinusoidalDisturbance
 from offboard.control.barrier import PositionBounds
 from offboard.control.outer_loop import Method
-from offboard.frames import matrix_from_euler_zyx
+from offboard.conversions.frames import matrix_from_euler_zyx
 from offboard.kernel.pack import METHODS as _METHODS
 from offboard.kernel.pack import pack_base, pack_bounds, pack_law, pack_model
-from offboard.plant_params import PlantParams, SinusoidalDisturbance
+from offboard.reference import trajectory as traj
 from sim.closed_loop import _lost_box, identified_inner_loop
 from sim.dynamics import plant_constants
 from sim.kernel import layout as L

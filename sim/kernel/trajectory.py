@@ -9,5 +9,5 @@ from sim.kernel.layout import TRAJ, TRAJ_KIND
 
 @kernel
 def sample(p, t: float):
-    """offboard.trajectory's reference of the config at t (a flat 12-tuple)."""
+    """offboard.reference.trajectory's reference of the config at t (a flat 12-tuple)."""
     return base(p, TRAJ_KIND, TRAJ, t)

@@ -1,4 +1,4 @@
-"""Trim an autopilot's own log to what `offboard.autopilot_log` reads, over a window of the
+"""Trim an autopilot's own log to what `offboard.records.autopilot_log` reads, over a window of the
 vehicle's clock.
 
     python tests/data/trim_autopilot_log.py SOURCE.ulg|SOURCE.bin DEST FROM_S TO_S [TOPIC,...]
@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.autopilot_log import DATAFLASH_TYPES, ULOG_TOPICS
+from offboard.records.autopilot_log import DATAFLASH_TYPES, ULOG_TOPICS
 
 HEAD = b"\xa3\x95"
 FMT_TYPE = 128
 ALWAYS = {"FMT", "FMTU", "UNIT", "MULT", "ORGN"}
-# the fields offboard.autopilot_log reads of the bulky topics (the others are kept whole)
+# the fields offboard.records.autopilot_log reads of the bulky topics (the others are kept whole)
 FIELDS = {
     "vehicle_attitude": ("q",),
     "vehicle_attitude_setpoint": ("q_d", "thrust_body"),

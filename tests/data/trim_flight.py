@@ -2,7 +2,7 @@
 
     python tests/data/trim_flight.py SOURCE_DIR tests/data/<autopilot>/<flight>
 
-From SOURCE_DIR's flight.csv: the columns the analysis needs (`offboard.analysis.NEEDED`, plus
+From SOURCE_DIR's flight.csv: the columns the analysis needs (`offboard.records.analysis.NEEDED`, plus
 `phase`), the rows of the scenario from t >= FROM_S (all rows when there are none: a flight that
 never started). From its second-link.tlog: HOME_POSITION, LOCAL_POSITION_NED and the truth
 (HIL_STATE_QUATERNION / SIM_STATE) from MARGIN_S before the first kept row's vehicle time to
@@ -20,7 +20,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from offboard.analysis import NEEDED, SCENARIO_PHASE, TRUTH_TYPES
+from offboard.records.analysis import NEEDED, SCENARIO_PHASE, TRUTH_TYPES
 
 FROM_S = 8.0  # a little before the metrics' 10 s
 MARGIN_S = 3.0  # of vehicle time either side (the clock offset's running median needs ~1 s)

@@ -1,4 +1,4 @@
-"""The autopilots' own logs as inputs (offboard/autopilot_log.py): the same figures from a flight's
+"""The autopilots' own logs as inputs (offboard/records/autopilot_log.py): the same figures from a flight's
 PX4 ULog / ArduPilot DataFlash as from its tlog, and a damaged log refused in one line.
 
 Fixtures, flown once each on the pinned SITLs (PX4 SIH instance 8, ArduCopter instance 9) and
@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 import offboard_cli
-from offboard.analysis import analyze_inputs
-from offboard.identify_log import read_autopilot_series, read_tlog
+from offboard.identification.series import read_autopilot_series, read_tlog
+from offboard.records.analysis import analyze_inputs
 from offboard_cli.identify_common import fit_series
 
 DATA = Path(__file__).resolve().parents[1] / "data"

@@ -17,9 +17,9 @@ from hypothesis import strategies as st
 from runner_support import ROOT
 
 import offboard_cli
-from offboard import path as path_mod
-from offboard.analysis import analyze_inputs
-from offboard.path import PathError, PathLimits, Waypoints
+from offboard.records.analysis import analyze_inputs
+from offboard.reference import path as path_mod
+from offboard.reference.path import PathError, PathLimits, Waypoints
 
 pytestmark = pytest.mark.timeout(120)
 

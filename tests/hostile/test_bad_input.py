@@ -22,8 +22,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from runner_support import PAPER, ROOT, dump_toml, run_cli
 
-from offboard import config
-from offboard.config import RANGES, SCHEMA, ConfigError
+from offboard.config import loading as config
+from offboard.config.loading import RANGES, SCHEMA, ConfigError
 from offboard.control.outer_loop import Method
 
 pytestmark = pytest.mark.timeout(60)

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.barrier import BarrierForm, PositionBounds
 from offboard.control.compensation import ChannelLag, CompensatedOuterLoop
 from offboard.control.corridor import MovingBox, WidthSchedule
@@ -253,8 +253,8 @@ def phase_reference(draw, cfg):
     config's own `sample` and offboard.runner.flight.PhaseReference of it, of a Blend from a hover
     into it, of a Shifted one (each sampled in the kernel), with a phase start and a yaw offset;
     and a plain function (sampled by the wrapper, in Python)."""
+    from offboard.reference.trajectory import Blend, Hover, Shifted
     from offboard.runner.flight import PhaseReference
-    from offboard.trajectory import Blend, Hover, Shifted
 
     ref = cfg.reference
     form = draw(st.sampled_from(["sample", "phase", "blend", "shifted", "function"]))
@@ -453,10 +453,10 @@ def test_a_loopback_flight_flies_the_same_commands_on_both_paths(law, tmp_path, 
 def test_the_compiled_setpoint_is_the_links(law, angles, thrust, rate, hover, tilt, nan_in_r):
     """offboard.link.setpoint.setpoint_from_command and the compiled one (CompiledSetpoint): the
     same quaternion, rate and thrust to the last bit, or the same InvalidSetpointError."""
-    from offboard import frames
     from offboard.control.types import AttitudeThrustCommand
+    from offboard.conversions import frames
+    from offboard.conversions.thrust_model import ThrustModel
     from offboard.link.setpoint import setpoint_from_command, thrust_range
-    from offboard.thrust_model import ThrustModel
 
     R = frames.matrix_from_euler_zyx(*angles)
     if nan_in_r:

@@ -18,12 +18,12 @@ import time
 import pytest
 from runner_support import PAPER, ROOT, FaultProxy, write_config
 
-from offboard import config
-from offboard.flight_log import write_records
+from offboard.config import loading as config
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
 from offboard.link.mav import mavutil
 from offboard.link.modes import PX4_OFFBOARD, PX4_POSCTL, CopterMode, Px4MainMode
+from offboard.records.flight_log import write_records
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from offboard.runner.loss_failsafe import LOSS_TIMEOUT_MAX_S, judge_ardupilot, judge_px4
 from offboard.runner.outcome import EXIT_CODES

@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import LOOPBACK, MSG_ODOMETRY, MSG_SET_ATTITUDE_TARGET, PAPER, HookProxy, frames_of, wait_until
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.connection import Connection
 from offboard.link.endpoint import parse_endpoint
 from sim.testing import free_port
@@ -91,8 +91,8 @@ def test_a_companions_odometry_through_the_vehicles_router_does_not_fly_us():
     ODOMETRY 50 m north was the state: failsafe, x out of bounds. Measured: 1004 frames injected,
     all dropped; the largest tracking error after 3 s 0.35 mm, as in a flight without them (0.31 to
     0.35 mm); Table 2's largest |x| 2.000 m both ways."""
-    from offboard.flight_log import metrics_of
     from offboard.link.link import Link
+    from offboard.records.flight_log import metrics_of
     from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
     from sim.vehicle_process import SimVehicle
 

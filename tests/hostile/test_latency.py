@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.barrier import AxisBarrier, PositionBounds
 from offboard.control.barrier_margin import AxisLoop, disturbance_gains, least_margin_m, plant_matrices
 from offboard.control.compensation import ChannelLag
@@ -22,7 +22,7 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams, PositionAdaptiveState
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import ReferenceSample, TranslationalState
-from offboard.metrics import table2
+from offboard.records.metrics import table2
 from sim.closed_loop import run
 from sim.link_impairment import LinkImpairment
 

@@ -10,7 +10,7 @@ import random
 import numpy as np
 import pytest
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import Method
 from sim.batch import fly_batch
 from sim.link_impairment import LinkImpairment

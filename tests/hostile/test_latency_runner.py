@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from runner_support import LOOPBACK, MSG_ODOMETRY, PAPER, frames_of
 
-from offboard import config
-from offboard.flight_log import metrics_of
+from offboard.config import loading as config
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
 from offboard.link.timesync import ClockSync
+from offboard.records.flight_log import metrics_of
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from sim.vehicle_process import SimVehicle, free_port
 

@@ -195,7 +195,7 @@ def test_a_long_chain_of_presets_is_refused_at_once(tmp_path):
     import time
     from pathlib import Path
 
-    from offboard import config
+    from offboard.config import loading as config
 
     presets = _chained(25_000)
     t0 = time.perf_counter()
@@ -257,7 +257,7 @@ def test_a_degenerate_excitation_is_refused_before_connecting(capsys, tmp_path, 
 
 
 def test_the_excitation_check_guards_the_pure_settings_too():
-    from offboard.excitation import ExcitationSettings
+    from offboard.reference.excitation import ExcitationSettings
 
     table = dict.fromkeys(
         ("rest_s", "attitude_step_s", "yaw_step_s", "chirp_s", "thrust_step_s", "stop_radius_m"), 10.0
@@ -329,10 +329,10 @@ def test_other_numbers_out_of_range(capsys, tmp_path, monkeypatch, argv, words):
 
 def test_every_numeric_option_has_a_range_or_a_check():
     """The sweep of every subcommand's options: a number is ranged where it is declared
-    (offboard.options), or named here with the place that bounds it."""
+    (offboard.command.options), or named here with the place that bounds it."""
     import argparse
 
-    from offboard.options import RANGES_DEST
+    from offboard.command.options import RANGES_DEST
 
     bounded_elsewhere = {
         ("fly", "--rate"): "RunnerSettings.from_config: 50..250 Hz",
@@ -340,11 +340,11 @@ def test_every_numeric_option_has_a_range_or_a_check():
         ("fleet", "--rate"): "RunnerSettings.from_config",
         ("fleet", "--duration"): "RunnerSettings.from_config",
         ("fleet", "--vehicles"): "endpoints_of / offboard.fleet: 2..16",
-        ("sim", "--vehicles"): "offboard.fleet.fleet_configs: 2..16",
+        ("sim", "--vehicles"): "offboard.fleet.formation.fleet_configs: 2..16",
         ("campaign", "--flights"): "sim.campaign.plan: 1..MAX_FLIGHTS",
         ("campaign", "--seed"): "sim.campaign (issue 17, outputs)",
         ("campaign", "--worst"): "spec_from_args: 0..MAX_WORST",
-        ("vehicle", "--home"): "offboard.config.RANGES: vehicle.home_lat_deg / home_lon_deg",
+        ("vehicle", "--home"): "offboard.config.loading.RANGES: vehicle.home_lat_deg / home_lon_deg",
     }
     parser = offboard_cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

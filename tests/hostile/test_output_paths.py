@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 from runner_support import PAPER, ROOT
 
 import offboard_cli
-from offboard.output_paths import WRITE_FAILED, shown
+from offboard.command.output_paths import WRITE_FAILED, shown
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -50,11 +50,11 @@ def _started(*args, **kwargs):
 def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     """Where each subcommand's work begins (connecting, starting the simulated vehicle, flying
     in-process, analysing, fitting, serving): raise Started there."""
-    import offboard.analysis
-    import offboard.fleet
-    import offboard.identify_log
+    import offboard.fleet.formation
+    import offboard.identification.series
     import offboard.link.link
-    import offboard.report
+    import offboard.records.analysis
+    import offboard.records.report
     import offboard_cli.analyze
     import offboard_cli.campaign
     import offboard_cli.compare
@@ -63,13 +63,13 @@ def _patch_sentinels(mp: pytest.MonkeyPatch) -> None:
     import sim.vehicle_process
 
     mp.setattr(offboard.link.link, "Link", _started)  # fly, identify --connect
-    mp.setattr(offboard.fleet, "FleetBoard", _started)  # fleet, sim --vehicles (after the checks)
+    mp.setattr(offboard.fleet.formation, "FleetBoard", _started)  # fleet, sim --vehicles (after the checks)
     mp.setattr(sim.vehicle_process.SimVehicle, "start", _started)  # sim, sim --vehicles
     mp.setattr(offboard_cli.compare, "_fly", _started)
     mp.setattr(sim.campaign.run, "run_campaign", _started)  # the commands import their machinery when they run
-    mp.setattr(offboard.analysis, "analyze_inputs", _started)
-    mp.setattr(offboard.report, "write_report", _started)
-    mp.setattr(offboard.identify_log, "read_tlog", _started)  # identify imports it when it runs
+    mp.setattr(offboard.records.analysis, "analyze_inputs", _started)
+    mp.setattr(offboard.records.report, "write_report", _started)
+    mp.setattr(offboard.identification.series, "read_tlog", _started)  # identify imports it when it runs
     mp.setattr(sim.vehicle, "Vehicle", _started)  # offboard vehicle
 
 

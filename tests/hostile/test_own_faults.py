@@ -27,14 +27,14 @@ from pathlib import Path
 import pytest
 from runner_support import FaultProxy, wait_until, write_config
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.outer_loop import outer_step
-from offboard.flight_log import CSV, TLOG, FlightCsv, write_records
 from offboard.link.connection import Connection
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
 from offboard.link.mav import mavutil
 from offboard.link.modes import PX4_HOLD
+from offboard.records.flight_log import CSV, TLOG, FlightCsv, write_records
 from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
 from offboard.runner.cycle import CycleRecord
 from offboard.runner.handover import Handover

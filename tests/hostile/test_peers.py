@@ -23,7 +23,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import LOOPBACK, MSG_ODOMETRY, frames_of, wait_until
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.connection import Connection
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.telemetry import CLOCK_RESTART_S, Telemetry
@@ -395,8 +395,8 @@ class SwapProxy:
 def fly_through(mode: str, duration_s: float = 12.0):
     from runner_support import PAPER
 
-    from offboard.flight_log import metrics_of
     from offboard.link.link import Link
+    from offboard.records.flight_log import metrics_of
     from offboard.runner import Outcome, Pacing, Runner, RunnerSettings
     from sim.vehicle_process import SimVehicle
 

@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import LOOPBACK, MSG_SET_ATTITUDE_TARGET, PAPER, HookProxy, frames_of, wait_until
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.link.connection import SOURCE_COMPONENT, SOURCE_SYSTEM, Connection
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.signing import frame_timestamp, signature_valid

@@ -21,10 +21,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from offboard import config
+from offboard.config import loading as config
 from offboard.control.attitude import AttitudeAdaptiveState, AttitudeErrorForm
 from offboard.control.types import AttitudeThrustCommand, RobustForm
-from offboard.frames import matrix_from_euler_zyx
+from offboard.conversions.frames import matrix_from_euler_zyx
 from sim.airframe import AIRFRAMES, Airframe, AirframeRates, make_airframe
 from sim.dynamics import PlantState
 from sim.inner_loop_model import AxisModel, InnerLoopModelParams

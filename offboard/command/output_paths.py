@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TypeVar
 
-from offboard.errors import UserError
+from offboard.command.errors import UserError
 
 WRITE_FAILED = 7  # the exit code of a command whose work was done but an output could not be written
 

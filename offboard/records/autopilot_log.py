@@ -7,7 +7,7 @@ Every time is the vehicle's clock in seconds since its boot: ULog's `timestamp` 
 `TimeUS` (microseconds) are the clock MAVLink's `time_boot_ms` is taken from on both autopilots, so
 a flight.csv's `t_vehicle` and these times line up without any offset.
 
-Frames and units, as logged and as returned (conversions through `offboard.frames`):
+Frames and units, as logged and as returned (conversions through `offboard.conversions.frames`):
 
 - attitude, returned as q_wxyz (body FRD -> local NED): PX4 vehicle_attitude.q[0..3] (w, x, y, z,
   FRD -> NED already); ArduPilot ATT.Roll/Pitch/Yaw (degrees, ZYX Euler angles about NED).
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard import frames
+from offboard.conversions import frames
 
 ULOG_SUFFIXES = (".ulg",)
 DATAFLASH_SUFFIXES = (".bin",)

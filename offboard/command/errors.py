@@ -8,7 +8,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from offboard.options import range_problem
+from offboard.command.options import range_problem
 
 
 class ConfigError(ValueError):
@@ -27,7 +27,7 @@ class UserError(Exception):
 
 def run_guarded(prog: str, func: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
     """func(args) with expected failures turned into one line on stderr and an exit code; first
-    every ranged option in its range (offboard.options)."""
+    every ranged option in its range (offboard.command.options)."""
     problem = range_problem(args)
     if problem:
         print(f"{prog}: {problem}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Path files: waypoints from CSV or TOML, into `offboard.path.Waypoints` (the smoothing is there).
+"""Path files: waypoints from CSV or TOML, into `offboard.reference.path.Waypoints` (the smoothing is there).
 
 CSV: a header naming the columns, in any order: `t,x,y,z,yaw` (timed: s, ENU m, deg) or
 `x,y,z,yaw` (untimed: timed by the [path] limits); `yaw` may be left out (0 deg, east). Lines
@@ -7,7 +7,7 @@ starting with `#` and blank lines are skipped; a waypoint's label is its line nu
 TOML: `columns = ["t", "x", "y", "z", "yaw"]` (the same names) and `waypoints = [[0.0, 0.0, 0.0,
 0.0, 0.0], ...]`, one array per waypoint ("waypoints[3]", counted from 1 like rows).
 
-Every failure is a named `offboard.path.PathError` naming the file and the row.
+Every failure is a named `offboard.reference.path.PathError` naming the file and the row.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.path import MAX_WAYPOINTS, NonFiniteValue, PathFileError, TooFewWaypoints, Waypoints
+from offboard.reference.path import MAX_WAYPOINTS, NonFiniteValue, PathFileError, TooFewWaypoints, Waypoints
 
 MAX_PATH_FILE_BYTES = 4 << 20  # ~60 bytes a waypoint: far more than MAX_WAYPOINTS
 REQUIRED = ("x", "y", "z")

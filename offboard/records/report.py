@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from offboard.errors import UserError
-from offboard.output_paths import shown, write_atomic
-from offboard.report_flight import flight_items, flight_page, flight_plots, table2_html, timeline
-from offboard.report_html import _summary, read_columns
+from offboard.command.errors import UserError
+from offboard.command.output_paths import shown, write_atomic
+from offboard.records.report_flight import flight_items, flight_page, flight_plots, table2_html, timeline
+from offboard.records.report_html import _summary, read_columns
 
 __all__ = ["REPORT", "flight_items", "flight_page", "flight_plots", "kind_of", "read_columns", "table2_html",
            "timeline", "write_report"]  # fmt: skip
@@ -49,11 +49,11 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, cfg: Any = 
     run_dir = Path(run_dir)
     kind = kind_of(run_dir)
     if kind == "campaign":
-        from offboard.report_campaign import campaign_page
+        from offboard.records.report_campaign import campaign_page
 
         page = campaign_page(run_dir, cfg)
     elif kind == "fleet":
-        from offboard.report_fleet import fleet_page
+        from offboard.records.report_fleet import fleet_page
 
         page = fleet_page(run_dir, cfg, tlogs)
     else:

@@ -2,7 +2,7 @@
 
     flight.tlog    the MAVLink traffic both ways, pymavlink's tlog format (mavlogdump.py reads it)
     flight.csv     one row per control cycle, the columns of offboard.runner.cycle.CycleRecord: the
-                   in-process study's (offboard.record; scenario frame ENU, t = 0 at the scenario
+                   in-process study's (offboard.records.record; scenario frame ENU, t = 0 at the scenario
                    start, negative during a take-off transfer), then the phase, the clocks, the
                    setpoint sent (q_ned_frd [w, x, y, z], normalized thrust, FRD body rates),
                    telemetry ages and compute time
@@ -10,7 +10,7 @@
                    as one run), loop timing, failsafe report, events, and `truth` (RMS vs the
                    estimate, vs the simulator's ground truth, the estimate's own error) when the
                    vehicle sent its truth (x_true, y_true, z_true in flight.csv)
-    plots/*.png    the figures of `offboard.plots` for the scenario part
+    plots/*.png    the figures of `offboard.records.plots` for the scenario part
 
 U2..U4 and the inner-loop estimates (eta_a, tau_hat) are NaN: an autopilot does not report them.
 """
@@ -28,9 +28,9 @@ from datetime import datetime
 from pathlib import Path
 from typing import IO, Any
 
-from offboard.config import Config
-from offboard.output_paths import os_reason, shown, write_atomic
-from offboard.record import Record
+from offboard.command.output_paths import os_reason, shown, write_atomic
+from offboard.config.loading import Config
+from offboard.records.record import Record
 from offboard.runner.cycle import FLIGHT_COLUMNS, CycleRecord
 from offboard.runner.outcome import DIVERGED, FaultReport, FlightResult, Outcome
 from offboard.runner.phases import PHASE_CODE, Phase
@@ -129,7 +129,7 @@ def _diverged(result: FlightResult) -> bool:
 
 def metrics_of(result: FlightResult, cfg: Config) -> tuple[dict | None, Record, Record]:
     """Table 2 of the scenario part (None when none was flown), the whole record, the scenario's."""
-    from offboard.metrics import table2
+    from offboard.records.metrics import table2
 
     rec = flight_record(result.rows, result.scenario_t0_flight_s)
     scn = scenario_record(rec)
@@ -230,7 +230,7 @@ def _plots(result, cfg: Config, settings: RunnerSettings, scn: Record, out_dir: 
     if len(scn) <= 1:
         return []
     try:
-        from offboard.plots import write_plots
+        from offboard.records.plots import write_plots
 
         who = "" if settings.baseline.value == "none" else f" {settings.baseline.value} baseline"
         title = f"[{cfg.preset}] {result.autopilot or ''}{who} {settings.pacing.value}".strip()
@@ -279,7 +279,7 @@ def _os_reason(exc: OSError) -> str:
 def truth_summary(scn: Record) -> dict | None:
     """The scenario's RMS vs the estimate, vs the ground truth and the estimate's own error, when
     the vehicle sent a truth (a simulator); None otherwise."""
-    from offboard.metrics import truth_metrics
+    from offboard.records.metrics import truth_metrics
 
     return truth_metrics(scn)
 

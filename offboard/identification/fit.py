@@ -68,7 +68,7 @@ from enum import Enum
 
 import numpy as np
 
-from offboard import frames
+from offboard.conversions import frames
 
 GRID_STEP_S = 0.005
 MAX_DELAY_S = 0.30

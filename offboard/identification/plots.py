@@ -13,8 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from offboard.identify import ChannelFit
-from offboard.output_paths import save_figure
+from offboard.command.output_paths import save_figure
+from offboard.identification.fit import ChannelFit
 
 ZOOM_S = 4.0
 

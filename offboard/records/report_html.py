@@ -1,7 +1,7 @@
 """The pieces every `offboard report` page is made of: the HTML (escaped tables, numbers in mm),
-the page itself (offboard.report_html._page: the page's own HTML around the bokeh models, BokehJS
+the page itself (offboard.records.report_html._page: the page's own HTML around the bokeh models, BokehJS
 inline), the time figures with their legend above the plot, and the records read (flight.csv,
-a summary). offboard/report.py writes the pages; report_flight.py, report_campaign.py and
+a summary). offboard/records/report.py writes the pages; report_flight.py, report_campaign.py and
 report_fleet.py make them."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from offboard.errors import UserError
-from offboard.output_paths import shown
+from offboard.command.errors import UserError
+from offboard.command.output_paths import shown
 
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#7f7f7f")
 CSS = (

@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from offboard import frames
-from offboard.autopilot_log import AutopilotLog, AutopilotLogError, is_autopilot_log, read_autopilot_log
+from offboard.conversions import frames
 from offboard.link.truth import TRUTH_TYPES, HomePair, home_pair, local_ned_of, truth_geodetic
-from offboard.metrics import RMS_FROM_S
+from offboard.records.autopilot_log import AutopilotLog, AutopilotLogError, is_autopilot_log, read_autopilot_log
+from offboard.records.metrics import RMS_FROM_S
 
 SCENARIO_PHASE = 2  # flight.csv's `phase` code of the scenario (offboard.runner.phases)
 CLOCK_WINDOW = 101  # LOCAL_POSITION_NED frames in the clock offset's running median (~2 s at 50 Hz)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from offboard.report_html import (
+from offboard.records.report_html import (
     COLOURS,
     _esc,
     _figure,
@@ -302,7 +302,7 @@ def _flight_config(doc: dict, w: dict, cfgs: dict | None, key: str):
     """(the worst flight's Config, how its bounds were had) or (None, why not)."""
     if cfgs and key in cfgs:
         return cfgs[key], "its config as flown"
-    from offboard import config
+    from offboard.config import loading as config
 
     try:
         if "overrides" in w:
@@ -319,7 +319,7 @@ def worst_plots(run_dir: Path, doc: dict, g: dict, w: dict, cfgs: dict | None) -
     re-flies it, and x, y, z against its reference and its bounds, and the error norm."""
     from bokeh.layouts import gridplot
 
-    from offboard.metrics import walls_of
+    from offboard.records.metrics import walls_of
 
     anchor = worst_id(g, w)
     why = f": {w['reason']}" if w.get("reason") else ""

@@ -13,10 +13,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from offboard.command.output_paths import save_figure
 from offboard.control.barrier import PositionBounds
 from offboard.control.corridor import Corridor
-from offboard.metrics import walls_of
-from offboard.output_paths import save_figure
+from offboard.records.metrics import walls_of
 
 _STYLES = ("-", "--", ":", "-.")
 

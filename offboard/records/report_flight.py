@@ -1,5 +1,5 @@
 """`offboard report` of a flight's directory (flight.csv, with summary.json and a tlog when the
-runner wrote them): Table 2 (summary.json's metrics, and `offboard.analysis`'s RMS figures
+runner wrote them): Table 2 (summary.json's metrics, and `offboard.records.analysis`'s RMS figures
 recomputed from the files), the events and the failsafe as a timeline (on the runner's wall clock
 since its start: the clock of summary.json's `events`), and linked interactive plots on the
 scenario's time t (s) of each axis (scenario ENU m) against its reference, the bounds (from the
@@ -14,7 +14,19 @@ from typing import Any
 
 import numpy as np
 
-from offboard.report_html import COLOURS, _esc, _figure, _has, _lines, _mm, _num, _page, _summary, _table, read_columns
+from offboard.records.report_html import (
+    COLOURS,
+    _esc,
+    _figure,
+    _has,
+    _lines,
+    _mm,
+    _num,
+    _page,
+    _summary,
+    _table,
+    read_columns,
+)
 
 MAX_PLOTTED_ROWS = 20_000  # 200 s at 100 Hz; a longer flight's plots are decimated (the page stays ~10 MB)
 
@@ -24,8 +36,8 @@ def _walls(summary: dict | None, t: np.ndarray, cfg: Any = None) -> tuple[np.nda
     if cfg is None and (not summary or not summary.get("config")):
         return None
     try:
-        from offboard import config
-        from offboard.metrics import walls_of
+        from offboard.config import loading as config
+        from offboard.records.metrics import walls_of
 
         if cfg is None:
             cfg = config.load(summary["config"], summary.get("preset"))  # type: ignore[index,union-attr]
@@ -171,8 +183,8 @@ def truth_from_tlog(run_dir: Path, cols: dict[str, np.ndarray]) -> str | None:
     """A record without the truth columns (a native flight, a trimmed one): the simulator's truth
     from its tlog (second-link.tlog, else flight.tlog), put on the record's scenario rows the way
     `offboard analyze` does, as x_true, y_true, z_true; returns the tlog's name, or None."""
-    from offboard.analysis import AnalysisError, align_truth, read_flight_csv, read_link
-    from offboard.metrics import RMS_FROM_S
+    from offboard.records.analysis import AnalysisError, align_truth, read_flight_csv, read_link
+    from offboard.records.metrics import RMS_FROM_S
 
     for path in (run_dir / "second-link.tlog", run_dir / "flight.tlog"):
         if not path.is_file():
@@ -195,7 +207,7 @@ def figures_of(run_dir: Path, summary: dict | None, tlogs: bool) -> dict | str:
     """`offboard analyze`'s figures (the truth from the tlogs); without `tlogs`, or with no tlog
     holding the truth, summary.json's truth figures (from flight.csv's truth columns). An
     AnalysisError's text when the files hold none (no scenario rows)."""
-    from offboard.analysis import AnalysisError, analyze, analyze_inputs, read_flight_csv
+    from offboard.records.analysis import AnalysisError, analyze, analyze_inputs, read_flight_csv
 
     try:
         out = analyze_inputs(run_dir) if tlogs else analyze(read_flight_csv(run_dir / "flight.csv"), None)

@@ -1,4 +1,4 @@
-"""The time series `offboard.identify` fits, read from a flight's tlog (the runner's `flight.tlog`,
+"""The time series `offboard.identification.fit` fits, read from a flight's tlog (the runner's `flight.tlog`,
 both directions of the offboard link).
 
 Commands: the SET_ATTITUDE_TARGET frames we sent (attitude not masked). Response, from the vehicle
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard import frames
+from offboard.conversions import frames
 from offboard.link.mav import mavlink, mavutil
 from offboard.link.telemetry import odometry_to_enu
 
@@ -155,13 +155,13 @@ def read_tlog(path: str | Path, clock: Clock = Clock.TLOG) -> FlightSeries:
 
 def read_autopilot_series(path: str | Path) -> FlightSeries:
     """The command and response series of the autopilot's own log (a PX4 ULog, an ArduPilot
-    DataFlash .bin; `offboard.autopilot_log`), on the vehicle's clock: the command is the attitude
+    DataFlash .bin; `offboard.records.autopilot_log`), on the vehicle's clock: the command is the attitude
     setpoint the autopilot logged (PX4 vehicle_attitude_setpoint, ArduPilot GUIA, else ATT's
     Des*), kept while it was an offboard computer's (PX4: nav_state OFFBOARD; ArduPilot: GUIA's
     stretches), the response its attitude (vehicle_attitude / ATT) and its estimator's height and
     vertical velocity (vehicle_local_position / XKF1). The delay fitted is the autopilot's own, from
     the setpoint's arrival on board: a tlog's adds the link's latency."""
-    from offboard.autopilot_log import AutopilotLogError, read_autopilot_log
+    from offboard.records.autopilot_log import AutopilotLogError, read_autopilot_log
 
     path = Path(path)
     try:

@@ -15,9 +15,9 @@ import csv
 import math
 from pathlib import Path
 
+from offboard.command.output_paths import atomic_path, save_figure
 from offboard.control.barrier import PositionBounds
-from offboard.output_paths import atomic_path, save_figure
-from offboard.record import Record
+from offboard.records.record import Record
 
 FLEET_CSV, SEPARATION_CSV, FLEET_PNG = "fleet.csv", "separation.csv", "fleet.png"
 

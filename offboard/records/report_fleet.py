@@ -4,7 +4,7 @@ summary.json): the fleet's outcome and separation figures, a table of the vehicl
 one's section (#vehicle-<i>), the x-y tracks against the references and bounds (fleet frame, x east,
 y north, m), each vehicle's distance to its nearest peer over the scenario time against d_min (as
 its law saw it: separation.csv), the events of every vehicle on one timeline, and each vehicle's
-flight as a single flight's report shows it (offboard.report.flight_items: Table 2, the plots),
+flight as a single flight's report shows it (offboard.records.report.flight_items: Table 2, the plots),
 every plot's time axis shared.
 """
 
@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from offboard.errors import UserError
-from offboard.report_flight import flight_items
-from offboard.report_html import (
+from offboard.command.errors import UserError
+from offboard.records.report_flight import flight_items
+from offboard.records.report_html import (
     COLOURS,
     _esc,
     _mm,
@@ -41,15 +41,15 @@ def vehicle_dir(run_dir: Path, v: dict) -> Path:
 
 def vehicle_config(summary: dict | None, i: int, cfgs: list | None):
     """Vehicle i's Config as flown: `cfgs[i]` (the fleet that just flew), else its summary's
-    config and preset moved by its formation offset (offboard.fleet.vehicle_config); None when
+    config and preset moved by its formation offset (offboard.fleet.formation.vehicle_config); None when
     it does not load from here."""
     if cfgs is not None and i < len(cfgs):
         return cfgs[i]
     if not summary or not summary.get("config"):
         return None
     try:
-        from offboard import config
-        from offboard.fleet import vehicle_config as moved
+        from offboard.config import loading as config
+        from offboard.fleet.formation import vehicle_config as moved
 
         return moved(config.load(summary["config"], summary.get("preset")), i)
     except Exception:  # a moved or edited config: the plots go without the bounds

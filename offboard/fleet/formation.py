@@ -10,7 +10,7 @@ what the simulated fleet does by default. A vehicle on the ground is taken to st
 formation place: its take-off point is the fleet frame's (offset x, offset y) at ground level
 (`takeoff_place`, RunnerSettings.takeoff_place_enu_m), and it takes off and transfers to its
 initial position; before anything is armed the vehicles' HOME_POSITIONs are checked against the
-formation (offboard.fleet_ground, `FleetBoard.ground_refusal`).
+formation (offboard.fleet.ground, `FleetBoard.ground_refusal`).
 
 The board. Each vehicle's runner publishes its state (fleet frame) every cycle and reads the
 others' latest as separation peers (offboard.control.separation), extrapolated over their age.
@@ -34,12 +34,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from offboard.config import Config, ConfigError
+from offboard.config.loading import Config, ConfigError
 from offboard.control.barrier import PositionBounds
 from offboard.control.linalg import Vec3
 from offboard.control.separation import Peer, SeparationParams
-from offboard.fleet_ground import GroundPlace, check_ground_places
-from offboard.trajectory import Shifted
+from offboard.fleet.ground import GroundPlace, check_ground_places
+from offboard.reference.trajectory import Shifted
 
 MAX_VEHICLES = 16
 # the longest a lockstep runner waits for the others in one cycle: its vehicle flies the last
@@ -222,7 +222,7 @@ class FleetBoard:
 
     def ground_refusal(self, sep: SeparationParams) -> str | None:
         """After `gather`: why the landed vehicles must not take off (they do not stand where the
-        formation says, or too close: offboard.fleet_ground), or None. Judged once, on every
+        formation says, or too close: offboard.fleet.ground), or None. Judged once, on every
         place given, so that every vehicle refuses with the same line."""
         with self._cond:
             if not self._ground_checked:

@@ -31,9 +31,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from offboard import frames
 from offboard.control.linalg import Vec3
 from offboard.control.separation import SeparationParams
+from offboard.conversions import frames
 from offboard.link.truth import HomePair
 
 PLACE_TOLERANCE_FRACTION = 0.5  # of fleet.min_separation_m: how far the measured offsets may be off

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from offboard import path as path_mod
-from offboard import trajectory as traj
-from offboard.config_path import DEFAULT_CONFIG
+from offboard.command.errors import ConfigError
+from offboard.config.default_path import DEFAULT_CONFIG
+from offboard.config.plant_params import PlantParams, SinusoidalDisturbance
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import AxisBarrier, BarrierForm, PositionBounds
 from offboard.control.barrier_margin import (
@@ -38,10 +38,10 @@ from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
-from offboard.errors import ConfigError
-from offboard.excitation import table_problem as excitation_table_problem
-from offboard.path_file import read_waypoints
-from offboard.plant_params import PlantParams, SinusoidalDisturbance
+from offboard.reference import path as path_mod
+from offboard.reference import trajectory as traj
+from offboard.reference.excitation import table_problem as excitation_table_problem
+from offboard.reference.path_file import read_waypoints
 
 # ---- key declarations ----------------------------------------------------------------------
 
@@ -80,7 +80,7 @@ def _b(doc="", required=True, default=None):
 
 
 def _fleet_keys() -> dict[str, Key]:
-    """[fleet]: several vehicles (`offboard fleet`, `offboard sim --vehicles N`; offboard/fleet.py):
+    """[fleet]: several vehicles (`offboard fleet`, `offboard sim --vehicles N`; offboard/fleet/formation.py):
     vehicle i flies the config's reference, bounds and initial position moved by offsets_m[i] and
     started time_offsets_s[i] later, and keeps min_separation_m from the others by the barrier of
     offboard/control/separation.py (whose docstring derives these keys)."""
@@ -100,7 +100,7 @@ def _fleet_keys() -> dict[str, Key]:
 
 def _inner_loop_keys() -> dict[str, Key]:
     """[inner_loop]: the autopilot's identified inner loop (`offboard identify` writes it; see
-    offboard/identify.py): per axis y = gain * G(s) e^(-delay s) u, G first order 1/(tau s + 1) or
+    offboard/identification/fit.py): per axis y = gain * G(s) e^(-delay s) u, G first order 1/(tau s + 1) or
     second order wn^2/(s^2 + 2 zeta wn s + wn^2); thrust: a_up = accel_per_norm * (T cos tilt -
     hover_thrust_norm) after delay and lag. All optional; the defaults are a generic fast loop."""
     keys: dict[str, Key] = {
@@ -151,7 +151,7 @@ def _estimate_spectrum_keys() -> dict[str, Key]:
 
 
 def _identify_keys() -> dict[str, Key]:
-    """[identify]: the excitation flight of `offboard identify --connect` (offboard/excitation.py):
+    """[identify]: the excitation flight of `offboard identify --connect` (offboard/reference/excitation.py):
     near hover, one channel at a time with rests between; the defaults keep a 1 kg SIH-like
     vehicle within ~0.3 m of the hover point (the stop radius is the guard)."""
     return {
@@ -311,7 +311,7 @@ def _fence_keys() -> dict[str, Key]:
 
 def _path_keys() -> dict[str, Key]:
     """[path]: scenario.trajectory = "path", waypoints from a file smoothed into a least-snap
-    reference (offboard/path.py, offboard/path_file.py); the limits hold on the smooth path, they
+    reference (offboard/reference/path.py, offboard/reference/path_file.py); the limits hold on the smooth path, they
     time an untimed file and are checked on a timed one."""
     return {
         "file": Key(

@@ -1,6 +1,0 @@
-"""Where the default configuration file is, named without loading the configuration machinery
-(offboard.config imports numpy and the control law): a command line shows it at start-up."""
-
-from pathlib import Path
-
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.toml"

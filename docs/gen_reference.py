@@ -1,6 +1,6 @@
 """Write the configuration and command-line references of the docs site from the code itself.
 
-docs/reference/config.md from offboard/config/loading.py's SCHEMA (each key's kind, default, check and
+docs/reference/config.md from offboard/config/schema.py's SCHEMA (each key's kind, default, check and
 doc; RANGES are already folded into the docs), docs/reference/cli.md from
 offboard_cli.build_parser(). `python docs/gen_reference.py` rewrites both;
 `python docs/gen_reference.py --check` exits 1 if a committed page differs (also
@@ -42,11 +42,11 @@ def _check(key) -> str:
 
 
 def config_page() -> str:
-    from offboard.config.loading import SCHEMA
+    from offboard.config.schema import SCHEMA
 
     lines = [HEADER, "# Configuration reference\n\n"]
     lines.append(
-        "Every table and key a config (`configs/*.toml`) may hold, from `offboard/config/loading.py`'s SCHEMA "
+        "Every table and key a config (`configs/*.toml`) may hold, from `offboard/config/schema.py`'s SCHEMA "
         "and RANGES. A preset (`[presets.NAME]`) overrides any of them; `--set KEY=VALUE` too.\n\n"
     )
     for section, keys in SCHEMA.items():

@@ -213,12 +213,13 @@ def link_arguments(args: argparse.Namespace):
 def run_fly(args: argparse.Namespace) -> int:
     from offboard.command.errors import UserError
     from offboard.config import loading as config_mod
+    from offboard.config.schema import SCHEMA
     from offboard.runner import Pacing, RunnerSettings
 
     endpoint, key = link_arguments(args)
     gcs = gcs_endpoint(args)
     positive(args.duration, "--duration")
-    longest_s = config_mod.SCHEMA["scenario"]["duration_s"].maximum
+    longest_s = SCHEMA["scenario"]["duration_s"].maximum
     if args.duration is not None and not args.duration <= longest_s:  # as the config's key (NaN too)
         raise UserError(f"--duration must be at most {longest_s:g} s, got {args.duration:g}")
     cfg = config_mod.load(args.config, args.preset, path_overrides(args), barrier_law=not args.baseline)

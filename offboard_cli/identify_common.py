@@ -144,7 +144,7 @@ def _toml_str(text: str) -> str:
 
 
 def inner_loop_toml(fit: idf.InnerLoopFit, source: str) -> str:
-    """The [inner_loop] table (offboard/config/loading.py SCHEMA) of a fit, with its goodness as comments."""
+    """The [inner_loop] table (offboard/config/schema.py SCHEMA) of a fit, with its goodness as comments."""
     lines = [
         "# written by `offboard identify` (offboard/identification/fit.py)",
         "[inner_loop]",

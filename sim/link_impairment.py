@@ -42,7 +42,7 @@ IDEAL_LINK = LinkImpairment()
 
 # Each field's range (inclusive): probabilities for the losses; for the times, a link that delays
 # by more than MAX_LINK_S s (or a failsafe rule that waits that long) is not a link any more (the
-# runner's own telemetry_max_age_s and heartbeat timeouts are at most 10 s: offboard.config.loading.RANGES).
+# runner's own telemetry_max_age_s and heartbeat timeouts are at most 10 s: offboard.config.schema.RANGES).
 MAX_LINK_S = 10.0
 MAX_SEED = 2**63 - 1
 FIELD_RANGES: dict[str, tuple[float, float]] = {

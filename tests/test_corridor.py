@@ -238,7 +238,8 @@ def load_with(preset: str = "squeeze", **tables):
 
 
 def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
-    from offboard.config.loading import RANGES, SCHEMA, load
+    from offboard.config.loading import load
+    from offboard.config.schema import RANGES, SCHEMA
 
     assert load().corridor is None
     numeric = [k for k, key in SCHEMA["corridor"].items() if key.kind in ("float", "vec3")]

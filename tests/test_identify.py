@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from offboard.config import loading as config_mod
+from offboard.config.schema import SCHEMA
 from offboard.identification import fit as idf
 from offboard.identification.series import LogError, read_tlog
 from offboard_cli import main
@@ -184,7 +185,7 @@ def test_written_table_is_a_valid_config_section(ardupilot_fit):
     cfg = config_mod.load(ROOT / "configs" / "ardupilot-sitl.toml", overrides={"inner_loop": table})
     loaded = cfg.tables["inner_loop"]
     assert loaded["hover_thrust_norm"] == pytest.approx(ardupilot_fit.hover_thrust_norm, abs=1e-4)
-    assert loaded["yaw_order"] == config_mod.SCHEMA["inner_loop"]["yaw_order"].default
+    assert loaded["yaw_order"] == SCHEMA["inner_loop"]["yaw_order"].default
 
 
 def test_inner_loop_section_is_optional_and_range_checked():

@@ -4,7 +4,7 @@
 (argparse parses the number) and records its range on the parser; a value outside it (not finite
 included) is refused with one line, exit 2, before the command runs: offboard.command.errors.run_guarded
 asks `range_problem(args)` first, for `offboard ...` and `python -m sim ...` alike.
-As the config's keys have offboard.config.loading.RANGES, every numeric option has a range: a value no
+As the config's keys have offboard.config.schema.RANGES, every numeric option has a range: a value no
 vehicle, link or machine can have (a 1e-9 speed-up, a boot of 1e12 s, 100 000 workers) is bad
 input, not a run that hangs or exhausts the machine. `off`: one value outside the range that
 means "none" (--status-interval 0).

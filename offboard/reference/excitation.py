@@ -42,7 +42,7 @@ class Shape(str, Enum):
 
 @dataclass(frozen=True)
 class ExcitationSettings:
-    """The [identify] table (offboard/config/loading.py SCHEMA), angles in rad."""
+    """The [identify] table (offboard/config/schema.py SCHEMA), angles in rad."""
 
     rest_s: float
     attitude_step_rad: float

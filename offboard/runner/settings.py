@@ -1,7 +1,7 @@
 """What a flight is flown with: the config's [runner] table plus the command line's choices.
 
 The [runner] keys, their defaults and ranges are declared once, in the config schema
-(offboard/config/loading.py), which validates them at load; here they only become typed fields. The rate
+(offboard/config/schema.py), validated at load; here they only become typed fields. The rate
 and the duration come from the command line (or the config's rates / scenario) and are checked here.
 """
 
@@ -62,7 +62,7 @@ class FailsafeAction(str, Enum):
 
 @dataclass(frozen=True)
 class RunnerSettings:
-    """Units in the names; see the [runner] table of offboard/config/loading.py for each key's meaning."""
+    """Units in the names; see the [runner] table of offboard/config/schema.py for each key's meaning."""
 
     rate_hz: float
     duration_s: float

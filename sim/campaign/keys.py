@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, fields
 
-from offboard.config.loading import SCHEMA
+from offboard.config.schema import SCHEMA
 from sim.campaign.distributions import Distribution, DistributionError, Scale, parse_distribution
 from sim.link_impairment import LinkImpairment, checked
 

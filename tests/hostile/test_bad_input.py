@@ -23,7 +23,8 @@ from hypothesis import strategies as st
 from runner_support import PAPER, ROOT, dump_toml, run_cli
 
 from offboard.config import loading as config
-from offboard.config.loading import RANGES, SCHEMA, ConfigError
+from offboard.config.loading import ConfigError
+from offboard.config.schema import RANGES, SCHEMA
 from offboard.control.outer_loop import Method
 
 pytestmark = pytest.mark.timeout(60)

@@ -1,5 +1,5 @@
 """The docs site's generated references cannot drift from the code: docs/reference/config.md and
-cli.md must be exactly what docs/gen_reference.py writes from offboard/config/loading.py's SCHEMA and
+cli.md must be exactly what docs/gen_reference.py writes from offboard/config/schema.py's SCHEMA and
 offboard_cli.build_parser() (regenerate with `python docs/gen_reference.py`)."""
 
 import importlib.util
@@ -27,7 +27,7 @@ def test_committed_reference_is_what_the_code_generates(name):
 
 
 def test_config_reference_holds_every_schema_key():
-    from offboard.config.loading import SCHEMA
+    from offboard.config.schema import SCHEMA
 
     text = _gen().config_page()
     for section, keys in SCHEMA.items():

@@ -344,7 +344,7 @@ def test_every_numeric_option_has_a_range_or_a_check():
         ("campaign", "--flights"): "sim.campaign.plan: 1..MAX_FLIGHTS",
         ("campaign", "--seed"): "sim.campaign (issue 17, outputs)",
         ("campaign", "--worst"): "spec_from_args: 0..MAX_WORST",
-        ("vehicle", "--home"): "offboard.config.loading.RANGES: vehicle.home_lat_deg / home_lon_deg",
+        ("vehicle", "--home"): "offboard.config.schema.RANGES: vehicle.home_lat_deg / home_lon_deg",
     }
     parser = offboard_cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

@@ -107,7 +107,7 @@ def _is_scheduler_address(text: str) -> bool:
 
 
 def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
-    from offboard.config import loading as config_mod
+    from offboard.config.presets import parse_overrides
     from sim.campaign.keys import CampaignInputError, parse_link, parse_vary
     from sim.campaign.plan import CampaignSpec
     from sim.campaign.run import RunOptions
@@ -128,7 +128,7 @@ def spec_from_args(args: argparse.Namespace) -> tuple[CampaignSpec, RunOptions]:
         args.flights,
         args.seed,
         varies,
-        config_mod.parse_overrides(args.set),
+        parse_overrides(args.set),
         link,
         tuple(compare._methods(args.method)),
         args.engine,

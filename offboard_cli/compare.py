@@ -121,9 +121,10 @@ def outcome_of(res) -> tuple[str, str]:
 def run_compare(args: argparse.Namespace) -> int:
     from offboard.command.errors import UserError
     from offboard.config import loading as config_mod
+    from offboard.config.presets import parse_overrides
     from offboard.records.metrics import table2
 
-    overrides = config_mod.parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     for section, table in path_overrides(args).items():  # --path wins over --set
         overrides[section] = {**overrides.get(section, {}), **table}
     cfg = config_mod.load(args.config, args.preset, overrides=overrides)

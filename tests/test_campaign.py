@@ -11,6 +11,7 @@ import pytest
 
 from offboard.config import loading as config
 from offboard.config.loading import ConfigError
+from offboard.config.presets import parse_overrides
 from offboard.control.outer_loop import Method
 from offboard.records.metrics import table2
 from offboard.records.record import COLUMNS, Record
@@ -242,7 +243,7 @@ def test_an_impaired_worst_flight_re_flies_exactly_from_its_printed_values(small
     assert not f.link.is_ideal
     argv = shlex.split(compare_command(f, "configs/paper.toml", "best", Method.ADAPTIVE, "reference", frozenset(), "d"))
     sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
-    cfg = config.load("configs/paper.toml", "best", config.parse_overrides(sets))
+    cfg = config.load("configs/paper.toml", "best", parse_overrides(sets))
     link = LinkImpairment(**parse_link(format_link(f.link)))
     np.testing.assert_array_equal(run(cfg, Method.ADAPTIVE, impairment=link).record.array(), g.worst[j])
     if "--link" in compare_options():  # after the kernel's merge: the command as printed

@@ -8,6 +8,7 @@ import pytest
 
 from offboard.config import loading as config
 from offboard.config.loading import ConfigError
+from offboard.config.presets import parse_overrides
 
 
 def write(tmp_path, text):
@@ -123,13 +124,13 @@ def test_preset_values_are_validated_too(tmp_path, paper_toml):
 
 def test_overrides_apply_and_are_validated(paper_toml):
     cfg = config.load(
-        paper_toml, "retuned", overrides=config.parse_overrides(["position.adapt_lambda=0.5", "scenario.duration_s=5"])
+        paper_toml, "retuned", overrides=parse_overrides(["position.adapt_lambda=0.5", "scenario.duration_s=5"])
     )
     assert cfg.backstepping.adapt_lambda == 0.5 and cfg.duration_s == 5.0
     with pytest.raises(ConfigError, match="position.adapt_lambda: must be >= 0"):
-        config.load(paper_toml, "retuned", overrides=config.parse_overrides(["position.adapt_lambda=-1"]))
+        config.load(paper_toml, "retuned", overrides=parse_overrides(["position.adapt_lambda=-1"]))
     with pytest.raises(ConfigError, match="expected SECTION.KEY=VALUE"):
-        config.parse_overrides(["adapt_lambda"])
+        parse_overrides(["adapt_lambda"])
 
 
 def test_default_preset_is_best(paper_toml):

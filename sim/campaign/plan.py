@@ -36,7 +36,7 @@ class CampaignSpec:
     n: int
     seed: int
     varies: tuple[Vary, ...] = ()
-    base_set: dict = field(default_factory=dict)  # offboard.config.loading.parse_overrides of --set
+    base_set: dict = field(default_factory=dict)  # offboard.config.presets.parse_overrides of --set
     base_link: dict = field(default_factory=dict)  # keys.parse_link of --link
     methods: tuple[Method, ...] = (Method.ADAPTIVE,)
     engine: str = "reference"

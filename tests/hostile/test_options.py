@@ -196,13 +196,14 @@ def test_a_long_chain_of_presets_is_refused_at_once(tmp_path):
     from pathlib import Path
 
     from offboard.config import loading as config
+    from offboard.config.presets import MAX_PRESET_CHAIN, preset_chain
 
     presets = _chained(25_000)
     t0 = time.perf_counter()
     with pytest.raises(config.ConfigError, match=r"\[presets.p24999\] extends a chain of more than 64 presets"):
-        config._preset_chain(Path("c.toml"), presets, "p24999")
+        preset_chain(Path("c.toml"), presets, "p24999")
     assert time.perf_counter() - t0 < 0.5  # (was 6 to 19 s: quadratic in the chain)
-    assert len(config._preset_chain(Path("c.toml"), presets, "p63")) == config.MAX_PRESET_CHAIN  # 64 is fine
+    assert len(preset_chain(Path("c.toml"), presets, "p63")) == MAX_PRESET_CHAIN  # 64 is fine
 
 
 def test_a_chained_preset_file_loads_or_is_refused_in_one_line(capsys, tmp_path):

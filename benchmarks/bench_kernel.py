@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from offboard.config import loading as config  # noqa: E402
+from offboard.config.types import Config  # noqa: E402
 from offboard.control.outer_loop import Method  # noqa: E402
 from sim.batch import fly_batch  # noqa: E402
 
@@ -48,7 +49,7 @@ def compile_times() -> tuple[float, float]:
     return cold, load
 
 
-def randomized(base: config.Config, n: int, seed: int = 1) -> list[config.Config]:
+def randomized(base: Config, n: int, seed: int = 1) -> list[Config]:
     """n vehicles of the paper scenario's envelope (see the module docstring)."""
     rng = random.Random(seed)
     out = []
@@ -69,7 +70,7 @@ def randomized(base: config.Config, n: int, seed: int = 1) -> list[config.Config
     return out
 
 
-def plant_steps(cfg: config.Config, rows: int) -> int:
+def plant_steps(cfg: Config, rows: int) -> int:
     r = cfg.rates
     return (rows - 1) * max(1, round(r.inner_hz / r.outer_hz)) * round(r.plant_hz / r.inner_hz)
 

@@ -31,7 +31,7 @@ from offboard_cli.fly import add_law_option, check_before_flying, law_of, positi
 from offboard_cli.report import add_no_report, page_at_end
 
 if TYPE_CHECKING:
-    from offboard.config.loading import Config
+    from offboard.config.types import Config
     from offboard.fleet.formation import FleetBoard
     from offboard.link.endpoint import Endpoint
     from offboard.runner import FlightResult, RunnerSettings

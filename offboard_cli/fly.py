@@ -21,7 +21,7 @@ from offboard.config.default_path import DEFAULT_CONFIG
 from offboard_cli.report import add_no_report
 
 if TYPE_CHECKING:
-    from offboard.config.loading import Config
+    from offboard.config.types import Config
     from offboard.link.endpoint import Endpoint
     from offboard.runner import FlightResult, RunnerSettings
     from offboard.runner.runner import ProducerFactory

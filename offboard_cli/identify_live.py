@@ -18,6 +18,7 @@ from pathlib import Path
 
 from offboard.command.errors import UserError
 from offboard.config import loading as config_mod
+from offboard.config.types import Config
 from offboard.identification import fit as idf
 from offboard.identification.series import Clock, LogError, read_tlog
 from offboard.reference.excitation import Channel, ExcitationRun, ExcitationSettings
@@ -25,7 +26,7 @@ from offboard_cli.fly import fly, link_arguments, records_outputs, report
 from offboard_cli.identify_common import check_outputs, fit_series, format_fit, write_outputs
 
 
-def excitation_config(path: str, preset: str | None) -> tuple[config_mod.Config, ExcitationSettings]:
+def excitation_config(path: str, preset: str | None) -> tuple[Config, ExcitationSettings]:
     """The config with its scenario replaced by a hover at its initial position for the
     excitation's length, and the excitation's settings ([identify])."""
     cfg = config_mod.load(path, preset)
@@ -51,7 +52,7 @@ def excitation_config(path: str, preset: str | None) -> tuple[config_mod.Config,
     return config_mod.load(path, preset, overrides=hover), ex
 
 
-def _factory(cfg: config_mod.Config, run: ExcitationRun):
+def _factory(cfg: Config, run: ExcitationRun):
     def make(vehicle, step_fn, scenario_time, log):
         from offboard.runner.excitation import ExcitationProducer
         from offboard.runner.flight import AttitudeProducer

@@ -23,7 +23,7 @@ from offboard.config.default_path import DEFAULT_CONFIG
 from sim.vehicle_process import LOOPBACK, SimVehicle
 
 if TYPE_CHECKING:
-    from offboard.config.loading import Config
+    from offboard.config.types import Config
 
 PX4_RUNNER_PORT, PX4_VEHICLE_PORT, ARDUPILOT_PORT = 14540, 14580, 5760
 

@@ -34,7 +34,7 @@ from offboard_cli.sim_fleet import add_fleet_arguments, run_sim_fleet
 from sim.cli import add_airframe_argument
 
 if TYPE_CHECKING:
-    from offboard.config.loading import Config
+    from offboard.config.types import Config
     from offboard.runner import FlightResult
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.outer_loop import Method
 from offboard.records.record import COLUMNS
 from sim.closed_loop import run

@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.barrier import OutOfBoundsError, PositionBounds
 from offboard.control.compensation import CompensatedOuterLoop
 from offboard.control.corridor import with_corridor

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.outer_loop import Method
 from offboard.control.types import TranslationalState
 from offboard.records.analysis import read_flight_csv, read_tlog

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method, NonFiniteCommandError
 from offboard.control.position import PositionAdaptiveState

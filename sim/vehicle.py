@@ -34,7 +34,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.linalg import ZERO3, Vec3
 from offboard.control.types import AttitudeThrustCommand
 from offboard.conversions.frames import matrix_from_euler_zyx

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from offboard.config import loading as config
+from offboard.config.types import Config
 from offboard.control.barrier_margin import (
     AxisLoop,
     least_margin_m,
@@ -153,7 +154,7 @@ def test_the_default_cross_weight_is_the_papers_law_bit_for_bit():
     assert np.array_equal(a, b, equal_nan=True)
 
 
-def _tripled(cfg: config.Config) -> dict:
+def _tripled(cfg: Config) -> dict:
     keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
     return {k: [3 * x for x in cfg.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
 
@@ -162,7 +163,7 @@ def _tripled_paper() -> dict:
     return _tripled(config.load(PAPER))
 
 
-def _bound_m_s2(cfg: config.Config) -> list[float]:
+def _bound_m_s2(cfg: Config) -> list[float]:
     """The disturbance bound of cfg's plant disturbance: its force peak over the true mass, per
     axis. (The model's mass error is not in it: Method 1 estimates it; Method 2 does not, and the
     barrier's stiffness near the bound absorbs it, as measured below.)"""
@@ -172,7 +173,7 @@ def _bound_m_s2(cfg: config.Config) -> list[float]:
     ]
 
 
-def _margin(cfg: config.Config, axis: int, upper: bool) -> float:
+def _margin(cfg: Config, axis: int, upper: bool) -> float:
     """The margin the config's check uses (with the identified inner loop's lag and delay when
     the config has an [inner_loop] table, and its disturbance bound)."""
     bs = cfg.backstepping
@@ -182,7 +183,7 @@ def _margin(cfg: config.Config, axis: int, upper: bool) -> float:
     return least_margin_with_disturbance_m(cfg.bounds.axes()[axis], loop, upper, d_bar)
 
 
-def _pushed_paper(axis: int, bounds: dict | None = None) -> config.Config:
+def _pushed_paper(axis: int, bounds: dict | None = None) -> Config:
     """The paper's trajectory with axis x or y's amplitude taken to 1.05 margins of its upper bound."""
     over: dict = {"bounds": bounds} if bounds else {}
     over["limits"] = {"disturbance_bound_m_s2": _bound_m_s2(config.load(PAPER, None, {"plant": _tripled_paper()}))}
@@ -196,7 +197,7 @@ def _pushed_paper(axis: int, bounds: dict | None = None) -> config.Config:
     return config.load(PAPER, None, over)
 
 
-def _pushed_hover(axis: int, upper: bool) -> config.Config:
+def _pushed_hover(axis: int, upper: bool) -> Config:
     """The PX4 SIH vehicle as predicted (its identified inner loop in-process, which the margin
     models: 100 ms + 150 ms) holding a hover 1.05 margins from a bound, no estimate error."""
     calm = {"estimate_error_horizontal_m": 0.0, "estimate_error_vertical_m": 0.0, "estimate_velocity_error": "true"}
@@ -214,7 +215,7 @@ def _pushed_hover(axis: int, upper: bool) -> config.Config:
     return config.load(PX4_SIH, "figure-eight-predicted", {**over, "plant": _tripled(cfg)})
 
 
-def _pushed_eight(axis: int, lower: bool) -> config.Config:
+def _pushed_eight(axis: int, lower: bool) -> Config:
     """The `best` preset flying a figure-eight (x = a sin wt, y = b sin 2wt / 2 about the origin
     at z = 1 m) with axis x's (a) or y's (b / 2) reach taken to 1.05 margins of a bound."""
     plant = _tripled_paper()
@@ -227,7 +228,7 @@ def _pushed_eight(axis: int, lower: bool) -> config.Config:
     return config.load(PAPER, None, {**base, "trajectory": {"center_m": [0.0, 0.0, 1.0], "omega_rad_s": 0.5, **shape}})
 
 
-def _pushed_paper_hover(axis: int) -> config.Config:
+def _pushed_paper_hover(axis: int) -> Config:
     """A hover of the `best` preset 1.05 margins from axis x's or y's upper bound, flown by the
     paper's inner law (its lag, 27 ms, is in the margin: without it a hover 120 mm from the bound
     passed the check and came within 4 mm of the bound with the disturbances tripled)."""

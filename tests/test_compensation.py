@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from offboard.config import loading as config
+from offboard.config.types import Config
 from offboard.control.barrier_margin import AxisLoop, least_margin_with_disturbance_m
 from offboard.control.compensation import (
     AutopilotModel,
@@ -111,7 +112,7 @@ def test_rate_feedforward_is_the_rate_of_the_commanded_attitude():
     assert miss < 0.1 * rms, (miss, rms)
 
 
-def rms_mm(cfg: config.Config) -> float:
+def rms_mm(cfg: Config) -> float:
     r = run(cfg, Method.ADAPTIVE)
     assert not r.diverged, r.divergence_reason
     rec = r.record
@@ -190,7 +191,7 @@ def test_config_refuses_compensation_without_a_model_and_double_lead():
         config.load(PX4, PREDICTED, {"compensation": {"enabled": True, "rate_feedforward": True}})
 
 
-def fly_in_process(cfg: config.Config, seconds: float) -> tuple[PositionAdaptiveState, float]:
+def fly_in_process(cfg: Config, seconds: float) -> tuple[PositionAdaptiveState, float]:
     """(the adaptive state at the end, RMS z error over the last half, m) of the plain loop."""
     p = cfg.outer_params(Method.ADAPTIVE)
     airframe = Airframe(cfg.plant, cfg.attitude, AirframeRates(1000.0, 1000.0), initial_plant_state(cfg), 0.0,

@@ -13,6 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from offboard.config import loading as config_mod
+from offboard.config.types import Config
 from offboard.records.analysis import read_flight_csv
 from sim.dynamics import PlantState
 from sim.estimate_error import EstimateError, EstimateErrorParams
@@ -156,7 +157,7 @@ def _recorded_rms_vs_estimate(run_dir: Path) -> tuple[float, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def exact_estimate_cfg() -> config_mod.Config:
+def exact_estimate_cfg() -> Config:
     """The predicted preset with its own error model off: the replay brings the error."""
     return config_mod.load(PX4, "figure-eight-predicted", {"vehicle": NO_ERROR})
 

@@ -19,6 +19,7 @@ from runner_support import PAPER, ROOT, dump_toml
 
 import offboard_cli
 from offboard.config import loading as config
+from offboard.config.types import Config
 from offboard.control.outer_loop import Method
 from offboard.records.metrics import table2
 from offboard.reference import path as P
@@ -382,7 +383,7 @@ _TIMED_ROWS = [
 # ---- flown -------------------------------------------------------------------------------------
 
 
-def _tripled(cfg: config.Config) -> dict:
+def _tripled(cfg: Config) -> dict:
     keys = ("force_disturbance_bias_n", "force_disturbance_amplitude_n", "torque_disturbance_bias_n_m")
     return {k: [3 * x for x in cfg.tables["plant"][k]] for k in (*keys, "torque_disturbance_amplitude_n_m")}
 

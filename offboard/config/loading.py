@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.config.plant_params import PlantParams, SinusoidalDisturbance
 from offboard.config.presets import preset_tables
 from offboard.config.schema import CorridorKind
+from offboard.config.types import Config, Rates
 from offboard.config.validation import check_estimate_velocity, check_limits_and_rates, validate_tables
 from offboard.control.attitude import AttitudeErrorForm, AttitudeParams
 from offboard.control.barrier import AxisBarrier, BarrierForm, PositionBounds
@@ -36,7 +36,6 @@ from offboard.control.compensation import ChannelLag, CompensationParams
 from offboard.control.corridor import Corridor, MovingBox, Tube, WidthSchedule
 from offboard.control.latency import LatencyParams
 from offboard.control.linalg import Vec3
-from offboard.control.outer_loop import Method, OuterParams
 from offboard.control.position import BacksteppingParams, NominalModel, PDParams
 from offboard.control.thrust_attitude import ThrustLimits
 from offboard.control.types import RobustForm
@@ -44,46 +43,6 @@ from offboard.reference import path as path_mod
 from offboard.reference import trajectory as traj
 from offboard.reference.excitation import table_problem as excitation_table_problem
 from offboard.reference.path_file import read_waypoints
-
-
-@dataclass(frozen=True)
-class Rates:
-    outer_hz: float
-    inner_hz: float
-    plant_hz: float
-
-
-@dataclass(frozen=True)
-class Config:
-    """A loaded preset. `tables` keeps the validated raw values (for records and the runner)."""
-
-    path: str
-    preset: str
-    duration_s: float
-    reference: traj.Reference
-    initial_position_enu_m: tuple[float, float, float]
-    initial_yaw_enu_rad: float
-    bounds: PositionBounds
-    model: NominalModel
-    plant: PlantParams
-    limits: ThrustLimits
-    rates: Rates
-    backstepping: BacksteppingParams
-    pd: PDParams
-    attitude: AttitudeParams
-    tables: dict = field(repr=False, default_factory=dict)
-    given_sections: frozenset[str] = frozenset()  # the tables the file, preset or overrides gave
-    compensation: CompensationParams | None = None  # the autopilot's loop in the outer loop (None: off)
-    margin_warning: str = ""  # why the barrier's margin does not hold ([scenario] barrier_margin = "report")
-    corridor: Corridor | None = None  # moving bounds inside `bounds` ([corridor]; None: fixed bounds)
-    latency: LatencyParams | None = None  # the link's age in the law and the margin ([latency]; None: not)
-
-    def outer_params(self, method: Method) -> OuterParams:
-        return OuterParams(method, self.bounds, self.model, self.backstepping, self.pd, self.limits)
-
-    def with_plant(self, **changes) -> Config:
-        """A copy with true-plant fields replaced (for robustness studies)."""
-        return replace(self, plant=replace(self.plant, **changes))
 
 
 def _reference(t: dict) -> traj.Reference:

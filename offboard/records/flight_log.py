@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from offboard.command.output_paths import os_reason, shown, write_atomic
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.records.record import Record
 from offboard.runner.cycle import FLIGHT_COLUMNS, CycleRecord
 from offboard.runner.outcome import DIVERGED, FaultReport, FlightResult, Outcome

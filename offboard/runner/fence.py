@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.link.autopilot import Autopilot
 from offboard.link.fence import (
     FENCE_PARAMS,

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from typing import TextIO
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.outer_loop import OuterDiagnostics, OuterParams
 from offboard.control.position import PositionAdaptiveState
 from offboard.control.separation import SeparationParams, separated_outer_step

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.compensation import CompensatedOuterLoop, ReferenceAt
 from offboard.control.corridor import with_corridor

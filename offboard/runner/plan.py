@@ -19,7 +19,7 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.barrier import PositionBounds
 from offboard.control.linalg import Vec3
 from offboard.control.outer_loop import Method, OuterParams

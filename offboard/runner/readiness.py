@@ -28,7 +28,8 @@ from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config.loading import Config, reset_room_m
+from offboard.config.loading import reset_room_m
+from offboard.config.types import Config
 from offboard.link.autopilot import Autopilot, AutopilotKind
 from offboard.link.health import Reset
 from offboard.link.link import Link

@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.outer_loop import outer_step
 from offboard.link.connection import LinkError
 from offboard.link.link import Link

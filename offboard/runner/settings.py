@@ -11,7 +11,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from offboard.config.loading import Config, ConfigError, check_above_ground, check_reference
+from offboard.config.loading import ConfigError, check_above_ground, check_reference
+from offboard.config.types import Config
 
 MIN_RATE_HZ, MAX_RATE_HZ = 50.0, 250.0
 # a battery's worth; the reference is checked every 10 ms over the whole flight

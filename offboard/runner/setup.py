@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.conversions.thrust_model import ThrustModel
 from offboard.link.autopilot import GUID_OPTIONS_THRUST_AS_THRUST, Autopilot, AutopilotKind, IdentifyError, identify
 from offboard.link.commands import Command

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.outer_loop import Method
 from sim.batch import BATCH_FLIGHTS
 from sim.campaign import executor

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from sim.campaign.distributions import grid_values
 from sim.campaign.keys import CampaignInputError, Vary, set_value
 from sim.campaign.limits import MAX_GAIN_SETS, OBJECTIVE_TEXT

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.outer_loop import Method
 from sim.batch import BATCH_FLIGHTS, BatchRecord, fly_batches
 from sim.campaign.metrics import flight_metrics, walls_of

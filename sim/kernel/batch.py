@@ -13,7 +13,7 @@ from typing import TextIO
 
 import numpy as np
 
-from offboard.config.loading import Config
+from offboard.config.types import Config
 from offboard.control.barrier import OutOfBoundsError
 from offboard.control.outer_loop import Method
 from offboard.kernel.law import available

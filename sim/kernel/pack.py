@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from offboard.config.loading import Config
 from offboard.config.plant_params import PlantParams, SinusoidalDisturbance
+from offboard.config.types import Config
 from offboard.control.barrier import PositionBounds
 from offboard.control.outer_loop import Method
 from offboard.conversions.frames import matrix_from_euler_zyx

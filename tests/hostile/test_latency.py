@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from offboard.config import loading as config
+from offboard.config.types import Config
 from offboard.control.barrier import AxisBarrier, PositionBounds
 from offboard.control.barrier_margin import AxisLoop, disturbance_gains, least_margin_m, plant_matrices
 from offboard.control.compensation import ChannelLag
@@ -30,11 +31,11 @@ PAPER = config.DEFAULT_CONFIG
 AWARE = {"latency": {"aware": True, "worst_age_s": 0.1}}
 
 
-def _best(overrides: dict | None = None, duration_s: float = 14.0) -> config.Config:
+def _best(overrides: dict | None = None, duration_s: float = 14.0) -> Config:
     return dataclasses.replace(config.load(PAPER, "best", overrides), duration_s=duration_s)
 
 
-def _rms(cfg: config.Config, imp: LinkImpairment | None) -> tuple[float | None, bool]:
+def _rms(cfg: Config, imp: LinkImpairment | None) -> tuple[float | None, bool]:
     r = run(cfg, Method.ADAPTIVE, impairment=imp)
     m = table2(r.record, cfg.bounds, r.diverged)
     return m["rms_position_error_m"], r.diverged

@@ -213,6 +213,7 @@ def link_arguments(args: argparse.Namespace):
 def run_fly(args: argparse.Namespace) -> int:
     from offboard.command.errors import UserError
     from offboard.config import loading as config_mod
+    from offboard.config.feasibility import check_reference
     from offboard.config.schema import SCHEMA
     from offboard.runner import Pacing, RunnerSettings
 
@@ -234,7 +235,7 @@ def run_fly(args: argparse.Namespace) -> int:
         law=law_of(args),
     )
     # a real vehicle: the barrier's margin is enforced whatever the config's [scenario] barrier_margin says
-    config_mod.check_reference(cfg, settings.duration_s, settings.rate_hz, barrier_law=not args.baseline, enforce=True)
+    check_reference(cfg, settings.duration_s, settings.rate_hz, barrier_law=not args.baseline, enforce=True)
     result, summary, log_dir = fly(
         cfg, settings, endpoint, key, args.log_dir, args.json, "fly", quiet=args.quiet, gcs=gcs
     )

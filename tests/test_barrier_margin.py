@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from offboard.config import loading as config
+from offboard.config.feasibility import check_reference, inner_response, paper_inner_lag_s
 from offboard.config.types import Config
 from offboard.control.barrier_margin import (
     AxisLoop,
@@ -92,7 +93,7 @@ def test_the_papers_inner_law_is_in_the_margin():
     so the hover 120 mm from the bound that came within 4 mm of it is refused; the printed gains'
     20 s attitude lag is stable nowhere, which `paper-1khz` reports rather than refuses."""
     best = config.load(PAPER)
-    assert config.paper_inner_lag_s(best.tables["attitude"]) == pytest.approx(0.0267, abs=1e-4)
+    assert paper_inner_lag_s(best.tables["attitude"]) == pytest.approx(0.0267, abs=1e-4)
     c = [2.08, 0.0, 1.0]
     hover = {"scenario": {"trajectory": "hover", "initial_position_m": c}, "trajectory": {"center_m": c}}
     with pytest.raises(
@@ -102,7 +103,7 @@ def test_the_papers_inner_law_is_in_the_margin():
     printed = config.load(PAPER, "paper-1khz")
     assert "stable nowhere between the bounds" in printed.margin_warning
     with pytest.raises(config.ConfigError, match="stable nowhere"):
-        config.check_reference(printed, printed.duration_s, enforce=True)  # what `offboard fly` does
+        check_reference(printed, printed.duration_s, enforce=True)  # what `offboard fly` does
 
 
 def test_a_reference_that_needs_more_than_the_limits_is_refused():
@@ -177,7 +178,7 @@ def _margin(cfg: Config, axis: int, upper: bool) -> float:
     """The margin the config's check uses (with the identified inner loop's lag and delay when
     the config has an [inner_loop] table, and its disturbance bound)."""
     bs = cfg.backstepping
-    lag, delay = config._inner_response(cfg.tables, cfg.given_sections)[1 if axis == 2 else 0]
+    lag, delay = inner_response(cfg.tables, cfg.given_sections)[1 if axis == 2 else 0]
     loop = AxisLoop(bs.k1[axis], bs.k2[axis], 1.0 / cfg.rates.outer_hz, bs.cross_weight, lag, delay)
     d_bar = cfg.tables["limits"]["disturbance_bound_m_s2"][axis]
     return least_margin_with_disturbance_m(cfg.bounds.axes()[axis], loop, upper, d_bar)

@@ -269,7 +269,8 @@ def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
 def test_a_slower_outer_rate_needs_more_margin_from_the_moving_walls():
     """check_reference (the runner's --rate / --duration) checks the corridor too: at 25 Hz the
     barrier needs 127 mm from the z wall, which the squeeze brings to 105 mm of the hover point."""
-    from offboard.config.loading import ConfigError, check_reference
+    from offboard.config.feasibility import check_reference
+    from offboard.config.loading import ConfigError
 
     cfg = load_with()
     check_reference(cfg, 40.0, 50.0)  # 104 mm needed at 50 Hz

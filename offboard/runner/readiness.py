@@ -11,7 +11,7 @@
    after every take-off (in-flight yaw alignment, a height source change; on PX4 SIH 3 s after
    lift-off, 0.1 to 5 mm and 1 to 6 degrees): the plan moves with the estimate by the reset's
    delta (FlightPlan.shifted), as PX4's flight tasks move their setpoints, so the vehicle's error
-   does not jump. Only a jump larger than the barrier's slack on some axis (config.reset_room_m:
+   does not jump. Only a jump larger than the barrier's slack on some axis (offboard.config.feasibility.reset_room_m:
    how much nearer a bound the reference could come and the guarantee still hold), or one whose
    size cannot be told, is a fault (Fault.ESTIMATOR_RESET) that gets the configured failsafe
    action: the estimate was that far off, so the vehicle may have been outside the guarantee.
@@ -28,7 +28,7 @@ from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from offboard.config.loading import reset_room_m
+from offboard.config.feasibility import reset_room_m
 from offboard.config.types import Config
 from offboard.link.autopilot import Autopilot, AutopilotKind
 from offboard.link.health import Reset

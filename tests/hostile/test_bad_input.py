@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from runner_support import PAPER, ROOT, dump_toml, run_cli
 
 from offboard.config import loading as config
+from offboard.config.feasibility import check_above_ground
 from offboard.config.loading import ConfigError
 from offboard.config.schema import RANGES, SCHEMA
 from offboard.control.outer_loop import Method
@@ -155,7 +156,7 @@ def test_no_range_refuses_a_shipped_preset():
             presets = tomllib.load(fh).get("presets", {})
         for name in (None, *presets):
             cfg = config.load(path, name)
-            config.check_above_ground(cfg, cfg.duration_s)
+            check_above_ground(cfg, cfg.duration_s)
 
 
 # ---- the vehicle ---------------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 A landed start with runner.origin_altitude_m = 0.5 and a hover at z = -1 was accepted, armed and
 flown into the ground. A flight's plan must stay above the ground, the scenario frame's
 z = -runner.origin_altitude_m (the take-off point's altitude for a landed start; the config's
-statement of the same frame for a vehicle already flying: offboard.config.loading.check_above_ground):
+statement of the same frame for a vehicle already flying: offboard.config.feasibility.check_above_ground):
 its reference over the flight's duration, its initial position (where the take-off / transfer
 ends) and its lower z bound. Refused as a config error (one line, exit 2) before anything
 connects: the check is in RunnerSettings.from_config, which every flying command runs first.

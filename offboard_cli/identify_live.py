@@ -18,6 +18,7 @@ from pathlib import Path
 
 from offboard.command.errors import UserError
 from offboard.config import loading as config_mod
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.config.types import Config
 from offboard.identification import fit as idf
 from offboard.identification.series import Clock, LogError, read_tlog
@@ -105,7 +106,7 @@ def run_live(args: argparse.Namespace) -> int:
     from offboard.runner import Pacing, RunnerSettings
 
     endpoint, key = link_arguments(args)
-    cfg, ex = excitation_config(args.config or str(config_mod.DEFAULT_CONFIG), args.preset)
+    cfg, ex = excitation_config(args.config or str(DEFAULT_CONFIG), args.preset)
     pacing = Pacing.LOCKSTEP if args.lockstep else Pacing.REALTIME
     settings = RunnerSettings.from_config(cfg, pacing=pacing, autopilot=args.autopilot)
     run = ExcitationRun(ex)

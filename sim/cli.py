@@ -331,11 +331,12 @@ def _signing_state(text: str | None, key: bytes | None):
 def run(args) -> int:
     from offboard.command.errors import UserError
     from offboard.config import loading as config
+    from offboard.config.default_path import DEFAULT_CONFIG
     from sim.vehicle import Vehicle, cannot_fly
 
     options = options_from_args(args)
     # the vehicle does not fly our barrier law: its margin is the runner's to check
-    path = args.config if args.config else config.DEFAULT_CONFIG
+    path = args.config if args.config else DEFAULT_CONFIG
     home = getattr(args, "home", None)
     overrides = {"vehicle": {"home_lat_deg": home[0], "home_lon_deg": home[1]}} if home else None
     cfg = config.load(path, args.preset, overrides, barrier_law=False)

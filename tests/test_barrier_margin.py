@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
 from offboard.config.feasibility import check_reference, inner_response, paper_inner_lag_s
 from offboard.config.types import Config
@@ -49,9 +50,7 @@ def test_the_margin_is_where_the_radius_reaches_one():
 def test_the_config_refuses_a_reference_closer_than_the_margin():
     """Issue 9's case: amplitude_z_m = 1.565 puts z_d 51 mm below the 2.2 m bound; the loop
     diverged there (48.5 s) and now the config says why, with the computed margin."""
-    with pytest.raises(
-        config.ConfigError, match=r"z comes within 51 mm of its upper bound 2.2 m.*stable only from 85 mm"
-    ):
+    with pytest.raises(ConfigError, match=r"z comes within 51 mm of its upper bound 2.2 m.*stable only from 85 mm"):
         config.load(PAPER, None, {"trajectory": {"amplitude_z_m": 1.565}})
 
 
@@ -81,9 +80,7 @@ def test_the_disturbance_bound_widens_the_margin_and_the_message_says_so():
     margins = [least_margin_with_disturbance_m(axis, loop, True, d) for d in (0.0, 0.36, 3.0, 10.0)]
     assert margins[0] == d_s and margins == sorted(margins) and margins[3] > d_s + 0.01
     over = {"trajectory": {"amplitude_z_m": (2.2 - 0.089) / PEAK}, "limits": {"disturbance_bound_m_s2": [0, 0, 3]}}
-    with pytest.raises(
-        config.ConfigError, match=r"stable only from 85 mm, and keeps the bound .* = 3 m/s\^2 from 93 mm"
-    ):
+    with pytest.raises(ConfigError, match=r"stable only from 85 mm, and keeps the bound .* = 3 m/s\^2 from 93 mm"):
         config.load(PAPER, None, over)
 
 
@@ -97,21 +94,21 @@ def test_the_papers_inner_law_is_in_the_margin():
     c = [2.08, 0.0, 1.0]
     hover = {"scenario": {"trajectory": "hover", "initial_position_m": c}, "trajectory": {"center_m": c}}
     with pytest.raises(
-        config.ConfigError, match=r"x comes within 120 mm .* lag 27 ms .* stable only from 159 mm.* from 169 mm"
+        ConfigError, match=r"x comes within 120 mm .* lag 27 ms .* stable only from 159 mm.* from 169 mm"
     ):
         config.load(PAPER, None, hover)
     printed = config.load(PAPER, "paper-1khz")
     assert "stable nowhere between the bounds" in printed.margin_warning
-    with pytest.raises(config.ConfigError, match="stable nowhere"):
+    with pytest.raises(ConfigError, match="stable nowhere"):
         check_reference(printed, printed.duration_s, enforce=True)  # what `offboard fly` does
 
 
 def test_a_reference_that_needs_more_than_the_limits_is_refused():
     """The loop's answer to the disturbance bound must fit in the tilt and thrust limits on top of
     the reference's own acceleration, or the command is limited and the margin does not hold."""
-    with pytest.raises(config.ConfigError, match="of upward acceleration"):
+    with pytest.raises(ConfigError, match="of upward acceleration"):
         config.load(PAPER, None, {"limits": {"thrust_max_n": 21.0, "disturbance_bound_m_s2": [0.0, 0.0, 1.0]}})
-    with pytest.raises(config.ConfigError, match="of horizontal acceleration"):
+    with pytest.raises(ConfigError, match="of horizontal acceleration"):
         config.load(PAPER, None, {"limits": {"max_tilt_deg": 3.0}})
     config.load(PAPER, None, {"limits": {"max_tilt_deg": 15.0}})  # 0.5 m/s^2 and the answer to 0.36 fit in 15 deg
 
@@ -121,11 +118,11 @@ def test_a_longer_duration_checks_the_reference_it_adds():
     the margin by 120 s and leaves the bounds by 1000 s: a --duration that long is refused."""
     cfg = config.load(PAPER, None, {"trajectory": {"amplitude_z_m": 1.45}})
     assert RunnerSettings.from_config(cfg, duration_s=50.0).duration_s == 50.0
-    with pytest.raises(config.ConfigError, match="stable only from"):
+    with pytest.raises(ConfigError, match="stable only from"):
         RunnerSettings.from_config(cfg, duration_s=120.0)
-    with pytest.raises(config.ConfigError, match="not inside"):
+    with pytest.raises(ConfigError, match="not inside"):
         RunnerSettings.from_config(cfg, duration_s=1000.0)
-    with pytest.raises(config.ConfigError, match="not one flight"):
+    with pytest.raises(ConfigError, match="not one flight"):
         RunnerSettings.from_config(cfg, duration_s=1e9)  # refused at once, not after sampling it
 
 

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import ROOT, assert_scenario_flown, write_config
 from test_runner_phases import AIRBORNE, CFG, S, state
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
 from offboard.control.types import ReferenceSample
 from offboard.conversions.thrust_model import ThrustModel
@@ -381,7 +382,7 @@ def test_leaving_the_bounds_under_the_baseline_holds_in_brake_on_ardupilot(tmp_p
         "bounds": {"lower_m": [-2.8, -1.5, 1.2], "upper_m": [2.01, 1.5, 5.0]},
     }
     cfg_path = write_config(tmp_path / "tight.toml", base=ARDU, presets={"figure-eight": preset})
-    with pytest.raises(config.ConfigError, match="stable only from"):
+    with pytest.raises(ConfigError, match="stable only from"):
         config.load(cfg_path, "figure-eight")  # too near the bound for our barrier law
     cfg = config.load(cfg_path, "figure-eight", barrier_law=False)  # the baseline does not fly it
     settings = RunnerSettings.from_config(cfg, pacing=Pacing.LOCKSTEP, baseline=Baseline.POSITION)

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
-from offboard.config.loading import ConfigError
 from offboard.config.presets import parse_overrides
 from offboard.control.outer_loop import Method
 from offboard.records.metrics import table2

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
 from offboard.config.types import Config
 from offboard.control.barrier_margin import AxisLoop, least_margin_with_disturbance_m
@@ -142,7 +143,7 @@ def test_compensation_keeps_higher_gains_stable():
     config refuses them for the plain law (the barrier margin's sampled model, with the identified
     loop in it, is unstable everywhere); the test flies that loop anyway to show why."""
     gains = {"k1": [4.0, 4.0, 5.0], "k2": [6.0, 6.0, 8.0]}
-    with pytest.raises(config.ConfigError, match="sampled loop on x is stable nowhere"):
+    with pytest.raises(ConfigError, match="sampled loop on x is stable nowhere"):
         config.load(PX4, PREDICTED, calm(position=gains))
     compensated_cfg = config.load(PX4, PREDICTED, calm(position=gains, compensation={"enabled": True}))
     plain = rms_mm(replace(compensated_cfg, compensation=None))
@@ -172,7 +173,7 @@ def test_the_barrier_holds_against_a_bound_with_the_lag_in_the_loop():
     push = {"trajectory": {"center_m": [2.5 - 1.5 - margin_m, 0.0, 2.0]}, "plant": disturbance}
     push["limits"] = {"disturbance_bound_m_s2": bound, "max_tilt_deg": 45.0}  # room for the law's answer to it
     comp_cfg = config.load(PX4, "figure-eight-compensated", calm(**push))
-    with pytest.raises(config.ConfigError, match="stable only from 434 mm"):
+    with pytest.raises(ConfigError, match="stable only from 434 mm"):
         config.load(PX4, PREDICTED, calm(**push))
     gentle = config.load(PX4, PREDICTED).backstepping
     plain = run(replace(comp_cfg, compensation=None, backstepping=gentle), Method.ADAPTIVE)
@@ -185,9 +186,9 @@ def test_the_barrier_holds_against_a_bound_with_the_lag_in_the_loop():
 
 
 def test_config_refuses_compensation_without_a_model_and_double_lead():
-    with pytest.raises(config.ConfigError, match="inner_loop"):
+    with pytest.raises(ConfigError, match="inner_loop"):
         config.load(PX4, "figure-eight", {"compensation": {"enabled": True}})
-    with pytest.raises(config.ConfigError, match="choose one"):
+    with pytest.raises(ConfigError, match="choose one"):
         config.load(PX4, PREDICTED, {"compensation": {"enabled": True, "rate_feedforward": True}})
 
 
@@ -226,7 +227,7 @@ def test_the_hover_thrust_is_learnt_online():
     assert sag > 0.02
     assert err < 0.1 * sag
     assert adaptive.thrust_scale_hat == pytest.approx(true_scale, rel=0.01)
-    with pytest.raises(config.ConfigError, match="drift against each other"):
+    with pytest.raises(ConfigError, match="drift against each other"):
         config.load("configs/ardupilot-sitl.toml", PREDICTED, {"position": {"thrust_gain": 0.02}})
 
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
-from offboard.config.loading import ConfigError
 from offboard.config.presets import parse_overrides
 
 
@@ -146,7 +146,7 @@ def test_a_preset_extends_another(tmp_path):
     circle = config.load(path, "circle")
     b = config.load(path, "b")
     assert b.duration_s == 7.0 and b.bounds == circle.bounds and b.reference == circle.reference
-    with pytest.raises(config.ConfigError, match="circle: c -> d -> c"):
+    with pytest.raises(ConfigError, match="circle: c -> d -> c"):
         config.load(path, "c")
-    with pytest.raises(config.ConfigError, match="extends 'nope', which is not a preset"):
+    with pytest.raises(ConfigError, match="extends 'nope', which is not a preset"):
         config.load(path, "e")

@@ -259,7 +259,7 @@ def test_fixed_is_the_default_and_every_corridor_key_has_a_range():
     ],
 )
 def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
-    from offboard.config.loading import ConfigError
+    from offboard.command.errors import ConfigError
 
     with pytest.raises(ConfigError) as exc:
         load_with(**tables)
@@ -269,8 +269,8 @@ def test_corridors_that_cannot_be_flown_are_refused_by_name(tables, words):
 def test_a_slower_outer_rate_needs_more_margin_from_the_moving_walls():
     """check_reference (the runner's --rate / --duration) checks the corridor too: at 25 Hz the
     barrier needs 127 mm from the z wall, which the squeeze brings to 105 mm of the hover point."""
+    from offboard.command.errors import ConfigError
     from offboard.config.feasibility import check_reference
-    from offboard.config.loading import ConfigError
 
     cfg = load_with()
     check_reference(cfg, 40.0, 50.0)  # 104 mm needed at 50 Hz
@@ -279,7 +279,7 @@ def test_a_slower_outer_rate_needs_more_margin_from_the_moving_walls():
 
 
 def test_the_tube_checks_its_half_width_against_the_barriers_margin():
-    from offboard.config.loading import ConfigError
+    from offboard.command.errors import ConfigError
 
     tube = {"kind": "tube", "half_width_m": [2.0, 2.0, 0.5], "narrow_start_s": 5.0, "narrow_duration_s": 15.0}
     load_with("tube", corridor={**tube, "narrow_factor": 0.3})  # 150 mm in z: stable

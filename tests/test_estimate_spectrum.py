@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
 from sim.estimate_error import (
     EstimateError,
@@ -144,7 +145,7 @@ def test_the_filter_keys_are_checked():
         ("estimate_error_corner_hz", 0.0, "must be > 0"),
         ("estimate_error_damping", -0.5, "must be > 0"),
     ):
-        with pytest.raises(config_mod.ConfigError, match=f"vehicle.{key}: {why}"):
+        with pytest.raises(ConfigError, match=f"vehicle.{key}: {why}"):
             config_mod.load(PX4, overrides={"vehicle": {key: bad}})
 
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
 from offboard.config.types import Config
 from offboard.records.analysis import read_flight_csv
@@ -103,10 +104,10 @@ def test_reported_state_carries_the_velocity_error_and_the_truth_message_stays_t
 
 def test_coupled_needs_the_second_order_and_k_is_nonnegative():
     over = {"estimate_error_horizontal_m": 0.2, "estimate_velocity_error": "coupled"}
-    with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_velocity_error: coupled needs"):
+    with pytest.raises(ConfigError, match="vehicle.estimate_velocity_error: coupled needs"):
         config_mod.load(PX4, "figure-eight", overrides={"vehicle": over})
     bad = {"estimate_position_correction_per_s": [1.0, 1.0, -0.1]}
-    with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_position_correction_per_s"):
+    with pytest.raises(ConfigError, match="vehicle.estimate_position_correction_per_s"):
         config_mod.load(PX4, "figure-eight", overrides={"vehicle": bad})
     assert config_mod.load(PX4, "figure-eight").tables["vehicle"]["estimate_velocity_error"] == "true"
 

@@ -22,6 +22,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import ROOT
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
 from offboard.conversions import frames
 from offboard.link.autopilot import ARDUPILOT, PX4
@@ -160,7 +161,7 @@ def test_the_fence_real_ardupilot_read_back_verifies():
 
 @pytest.mark.parametrize(("key", "value"), [("margin_m", -0.1), ("margin_m", 51.0), ("action", "rtl")])
 def test_the_fence_config_refuses_values_out_of_range(key, value):
-    with pytest.raises(config.ConfigError, match=f"fence.{key}"):
+    with pytest.raises(ConfigError, match=f"fence.{key}"):
         config.load(ROOT / "configs" / "paper.toml", "best", overrides={"fence": {key: value}})
 
 

@@ -7,12 +7,13 @@ import time
 
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
-from offboard.config.loading import ConfigError
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.fleet.formation import FleetBoard, fleet_configs, separation_params, vehicle_config
 from sim.fleet_loop import run_fleet
 
-FLEET = config_mod.DEFAULT_CONFIG.parent / "fleet.toml"
+FLEET = DEFAULT_CONFIG.parent / "fleet.toml"
 TRIPLED = {
     "plant": {
         "force_disturbance_bias_n": [0.48, 0.48, 0.48],

@@ -19,10 +19,11 @@ import pytest
 from runner_support import write_config
 
 from offboard.config import loading as config_mod
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.link.endpoint import parse_endpoint
 
 pytestmark = pytest.mark.timeout(120)
-FLEET = config_mod.DEFAULT_CONFIG.parent / "fleet.toml"
+FLEET = DEFAULT_CONFIG.parent / "fleet.toml"
 PERIOD_S = 4 * math.pi  # the circles' period (omega 0.5 rad/s)
 
 

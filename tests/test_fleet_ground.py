@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from runner_support import write_config
 
 from offboard.config import loading as config_mod
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.conversions import frames
 from offboard.fleet.formation import FleetBoard, fleet_configs, separation_params, takeoff_place
 from offboard.fleet.ground import (
@@ -39,7 +40,7 @@ from offboard.runner.journal import Journal
 from offboard.runner.phases import Phase
 from offboard.runner.readiness import Anchoring
 
-FLEET = config_mod.DEFAULT_CONFIG.parent / "fleet.toml"
+FLEET = DEFAULT_CONFIG.parent / "fleet.toml"
 CFG = config_mod.load(FLEET)
 SEP = separation_params(CFG, 0.2)  # fleet.toml: min_separation_m 0.5, margin_m 0.05
 HOME = (47.397742, 8.545594, 488.0)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
 from offboard.config.schema import SCHEMA
 from offboard.identification import fit as idf
@@ -191,9 +192,9 @@ def test_written_table_is_a_valid_config_section(ardupilot_fit):
 def test_inner_loop_section_is_optional_and_range_checked():
     cfg = config_mod.load(ROOT / "configs" / "px4-sih.toml", "figure-eight")  # a preset without the table
     assert cfg.tables["inner_loop"]["hover_thrust_norm"] == 0.5
-    with pytest.raises(config_mod.ConfigError, match="inner_loop.roll_delay_s"):
+    with pytest.raises(ConfigError, match="inner_loop.roll_delay_s"):
         config_mod.load(ROOT / "configs" / "px4-sih.toml", overrides={"inner_loop": {"roll_delay_s": -0.1}})
-    with pytest.raises(config_mod.ConfigError, match="inner_loop.hover_thrust_norm"):
+    with pytest.raises(ConfigError, match="inner_loop.hover_thrust_norm"):
         config_mod.load(ROOT / "configs" / "px4-sih.toml", overrides={"inner_loop": {"hover_thrust_norm": 1.2}})
 
 

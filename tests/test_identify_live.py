@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 from runner_support import ROOT, write_config
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
 from offboard.conversions import frames
 from offboard.link.setpoint import AttitudeSetpoint, ThrustRange
@@ -132,7 +133,7 @@ def test_an_inverted_chirp_band_or_an_amplitude_out_of_range_is_refused(tmp_path
     with pytest.raises(ValueError, match="chirp_end_hz"):
         _settings(chirp_start_hz=2.0, chirp_end_hz=1.0)
     cfg = write_config(tmp_path / "c.toml", base=PX4_SIH, identify={"attitude_step_deg": 20.0})
-    with pytest.raises(config_mod.ConfigError, match="identify.attitude_step_deg: must be <= 10"):
+    with pytest.raises(ConfigError, match="identify.attitude_step_deg: must be <= 10"):
         config_mod.load(cfg)
 
 

@@ -15,8 +15,8 @@ import random
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
-from offboard.config.loading import ConfigError
 from offboard.control.outer_loop import Method
 from offboard.control.types import RobustForm
 from offboard_cli import main

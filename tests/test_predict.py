@@ -15,6 +15,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
 from offboard.control.types import AttitudeThrustCommand
 from offboard.conversions.frames import (
@@ -142,7 +143,7 @@ def test_the_plain_presets_keep_the_papers_law_and_the_true_estimate():
 
 def test_prediction_keys_are_range_checked():
     for key, bad in (("estimate_seed", 1.5), ("estimate_seed", -1), ("estimate_lag_s", -0.1), ("inner_loop", "fast")):
-        with pytest.raises(config_mod.ConfigError, match=f"vehicle.{key}"):
+        with pytest.raises(ConfigError, match=f"vehicle.{key}"):
             config_mod.load(PX4, overrides={"vehicle": {key: bad}})
 
 
@@ -291,7 +292,7 @@ def test_velocity_bias_is_in_the_reported_velocity_only():
 def test_velocity_bias_key_is_a_vector_and_off_by_default():
     assert _vehicle(ARDUPILOT, "circle").estimate_velocity_bias_enu_m_s == (0.0, 0.0, 0.0)
     assert _vehicle(ARDUPILOT, PREDICTED).estimate_velocity_bias_enu_m_s == (0.011, -0.016, 0.0)
-    with pytest.raises(config_mod.ConfigError, match="vehicle.estimate_velocity_bias_m_s"):
+    with pytest.raises(ConfigError, match="vehicle.estimate_velocity_bias_m_s"):
         config_mod.load(ARDUPILOT, overrides={"vehicle": {"estimate_velocity_bias_m_s": [0.0, 0.0]}})
 
 

@@ -7,8 +7,8 @@ from dataclasses import MISSING, fields
 import pytest
 from runner_support import write_config
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
-from offboard.config.loading import ConfigError
 from offboard.config.schema import SCHEMA
 from offboard.records.flight_log import flight_record, format_metrics, scenario_record
 from offboard.records.record import COLUMNS

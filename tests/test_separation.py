@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from offboard.config import loading as config_mod
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.control.linalg import dot, norm, sub
 from offboard.control.outer_loop import Method, outer_step
 from offboard.control.position import PositionAdaptiveState
@@ -137,7 +138,7 @@ def test_extrapolation_of_an_old_estimate():
 
 
 def test_outside_the_zone_the_law_is_the_single_vehicles():
-    cfg = config_mod.load(config_mod.DEFAULT_CONFIG)
+    cfg = config_mod.load(DEFAULT_CONFIG)
     params = cfg.outer_params(Method.ADAPTIVE)
     st_ = TranslationalState((0.1, -0.2, 0.05), (0.3, 0.1, -0.1))
     ref = ReferenceSample((0.0, 0.0, 0.0), (0.5, 0.0, 0.0))
@@ -153,7 +154,7 @@ def test_outside_the_zone_the_law_is_the_single_vehicles():
 
 
 def test_inside_the_zone_the_command_turns_away_from_the_peer():
-    cfg = config_mod.load(config_mod.DEFAULT_CONFIG)
+    cfg = config_mod.load(DEFAULT_CONFIG)
     params = cfg.outer_params(Method.ADAPTIVE)
     g = cfg.model.gravity_m_s2
     here = TranslationalState((0.0, 0.0, 0.0), (0.5, 0.0, 0.0))

@@ -12,6 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from offboard.config import loading as config
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.conversions import frames
 from offboard.link.endpoint import parse_endpoint
 from offboard.link.link import Link
@@ -103,7 +104,7 @@ def _fly(cfg, connect: str, duration_s: float):
 def test_a_flight_records_the_truth_and_its_figures_are_consistent():
     """The ArduPilot personality's SIM_STATE beside its estimate: the simulated estimate is the
     true state, so the estimate's own error is the truth message's resolution (a few mm)."""
-    cfg = config.load(config.DEFAULT_CONFIG, "best")
+    cfg = config.load(DEFAULT_CONFIG, "best")
     with VehicleThread("ardupilot", spawn="hover", lockstep=True, connect=False) as vt:
         result = _fly(cfg, f"tcp:127.0.0.1:{vt.port}", 12.0)
     assert result.outcome is Outcome.COMPLETED, result.reason
@@ -120,7 +121,7 @@ def test_a_flight_records_the_truth_and_its_figures_are_consistent():
 
 def test_a_vehicle_without_truth_is_flown_as_before_with_nan_columns(monkeypatch):
     monkeypatch.setattr(ArduPilotPersonality, "truth_messages", frozenset())  # a real vehicle: refused
-    cfg = config.load(config.DEFAULT_CONFIG, "best")
+    cfg = config.load(DEFAULT_CONFIG, "best")
     with VehicleThread("ardupilot", spawn="hover", lockstep=True, connect=False) as vt:
         result = _fly(cfg, f"tcp:127.0.0.1:{vt.port}", 11.0)
     assert result.outcome is Outcome.COMPLETED, result.reason

@@ -13,7 +13,7 @@ from offboard.command.options import range_problem
 
 class ConfigError(ValueError):
     """A configuration that cannot be flown; the message names the key and the reason (raised by
-    offboard.config, which re-exports it; defined here so that a command line can catch it without
+    the modules of offboard.config; defined here so that a command line can catch it without
     loading the configuration machinery)."""
 
 

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from offboard.config.loading import ConfigError
+from offboard.command.errors import ConfigError
 from offboard.config.types import Config
 from offboard.control.barrier import PositionBounds
 from offboard.control.linalg import Vec3

@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from offboard.command.errors import ConfigError
 from offboard.config.feasibility import check_above_ground, check_reference
-from offboard.config.loading import ConfigError
 from offboard.config.types import Config
 
 MIN_RATE_HZ, MAX_RATE_HZ = 50.0, 250.0

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config_mod
-from offboard.config.loading import ConfigError
 from offboard.config.types import Config
 from offboard.control.outer_loop import Method
 from sim.campaign.keys import CampaignInputError, Vary, check_link, check_unique, set_value

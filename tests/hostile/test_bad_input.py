@@ -22,9 +22,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from runner_support import PAPER, ROOT, dump_toml, run_cli
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
 from offboard.config.feasibility import check_above_ground
-from offboard.config.loading import ConfigError
 from offboard.config.schema import RANGES, SCHEMA
 from offboard.control.outer_loop import Method
 
@@ -262,7 +262,7 @@ def test_the_largest_gains_diverge_as_a_report(tmp_path):
     top = {k: RANGES[f"position.{k}"][1] for k in ("k1", "k2")}
     att = {k: RANGES[f"attitude.{k}"][1] for k in ("k3", "k4")}
     path = base_config(tmp_path / "g.toml", position=top, attitude=att, scenario={"duration_s": 2.0})
-    with pytest.raises(config.ConfigError, match="sampled loop on x is stable nowhere"):
+    with pytest.raises(ConfigError, match="sampled loop on x is stable nowhere"):
         config.load(path)
     cfg = config.load(path, barrier_law=False)
     from sim.closed_loop import run

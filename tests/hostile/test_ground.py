@@ -19,8 +19,8 @@ import pytest
 from runner_support import LOOPBACK, PAPER, write_config
 
 import offboard_cli
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
-from offboard.config.loading import ConfigError
 from offboard.runner import RunnerSettings
 
 pytestmark = pytest.mark.timeout(60)

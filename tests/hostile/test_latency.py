@@ -13,7 +13,9 @@ import math
 import numpy as np
 import pytest
 
+from offboard.command.errors import ConfigError
 from offboard.config import loading as config
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.config.types import Config
 from offboard.control.barrier import AxisBarrier, PositionBounds
 from offboard.control.barrier_margin import AxisLoop, disturbance_gains, least_margin_m, plant_matrices
@@ -27,7 +29,7 @@ from offboard.records.metrics import table2
 from sim.closed_loop import run
 from sim.link_impairment import LinkImpairment
 
-PAPER = config.DEFAULT_CONFIG
+PAPER = DEFAULT_CONFIG
 AWARE = {"latency": {"aware": True, "worst_age_s": 0.1}}
 
 
@@ -200,13 +202,13 @@ def test_a_sample_older_than_the_worst_age_is_the_failsafe_not_a_crossing():
 
 
 def test_the_config_refuses_the_plain_law_at_the_worst_age_and_takes_the_aware_one():
-    with pytest.raises(config.ConfigError, match=r"the link's 50 ms .* as a delay: latency.aware = true"):
+    with pytest.raises(ConfigError, match=r"the link's 50 ms .* as a delay: latency.aware = true"):
         config.load(PAPER, "best", {"latency": {"worst_age_s": 0.05}})
     config.load(PAPER, "best", {"latency": {"worst_age_s": 0.01}})  # one period: the plain law holds
     for age in (0.05, 0.1):
         assert config.load(PAPER, "best", {"latency": {"aware": True, "worst_age_s": age}}).latency.aware
     px4 = PAPER.parent / "px4-sih.toml"
-    with pytest.raises(config.ConfigError, match=r"latency.aware: not with \[compensation\]"):
+    with pytest.raises(ConfigError, match=r"latency.aware: not with \[compensation\]"):
         config.load(px4, "figure-eight-compensated", {"latency": {"aware": True}})
 
 

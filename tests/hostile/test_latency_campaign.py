@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 
 from offboard.config import loading as config
+from offboard.config.default_path import DEFAULT_CONFIG
 from offboard.control.outer_loop import Method
 from sim.batch import fly_batch
 from sim.link_impairment import LinkImpairment
 
 pytest.importorskip("numba")
 
-PAPER = config.DEFAULT_CONFIG
+PAPER = DEFAULT_CONFIG
 PX4 = PAPER.parent / "px4-sih.toml"
 
 

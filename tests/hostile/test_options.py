@@ -195,12 +195,12 @@ def test_a_long_chain_of_presets_is_refused_at_once(tmp_path):
     import time
     from pathlib import Path
 
-    from offboard.config import loading as config
+    from offboard.command.errors import ConfigError
     from offboard.config.presets import MAX_PRESET_CHAIN, preset_chain
 
     presets = _chained(25_000)
     t0 = time.perf_counter()
-    with pytest.raises(config.ConfigError, match=r"\[presets.p24999\] extends a chain of more than 64 presets"):
+    with pytest.raises(ConfigError, match=r"\[presets.p24999\] extends a chain of more than 64 presets"):
         preset_chain(Path("c.toml"), presets, "p24999")
     assert time.perf_counter() - t0 < 0.5  # (was 6 to 19 s: quadratic in the chain)
     assert len(preset_chain(Path("c.toml"), presets, "p63")) == MAX_PRESET_CHAIN  # 64 is fine

@@ -23,12 +23,24 @@ MAX_FUNCTION_LINES = 80
 MAX_CLASS_LINES = 300
 PURE = (
     "offboard.control",
-    "offboard.conversions.frames",
+    "offboard.conversions",
     "offboard.config.plant_params",
     "offboard.identification.fit",
-    "offboard.reference.excitation",
-    "offboard.reference.path",
+    "offboard.reference",
     "sim.dynamics",
+)
+# The packages of `offboard`, bottom layer first: a package imports only packages of lower layers
+# (one layer's packages not each other). A new package goes into the layer its imports put it in.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("control",),  # the paper's laws (pure)
+    ("conversions", "command"),  # frames and thrust; what every command shares at its edges
+    ("reference",),  # what the vehicle is asked to fly (pure)
+    ("config",),  # typed, validated configs: schema, validation, presets, feasibility, loading
+    ("link",),  # MAVLink
+    ("fleet",),  # several vehicles: the formation, the board, the ground check
+    ("runner",),  # one flight
+    ("records",),  # what flights leave behind, and what is read back from it
+    ("identification",),  # the inner loop's fits, from records and tlogs
 )
 
 
@@ -110,6 +122,51 @@ def test_no_import_cycles():
         if node not in state:
             visit(node, [])
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def _package_of(module: str) -> str | None:
+    """The package of `offboard` a module belongs to ("control" for offboard.control.barrier);
+    None for `offboard` itself and for anything outside it."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "offboard" and len(parts) > 1 else None
+
+
+def test_offboard_has_no_loose_modules_and_every_package_has_a_layer():
+    layered = {p for layer in LAYERS for p in layer}
+    loose = sorted(m for m, path in MODULES.items() if _in(m, "offboard") and path.parent == ROOT / "offboard")
+    assert loose == ["offboard"], f"modules beside offboard's packages: {loose[1:]} (put each in a package)"
+    packages = {_package_of(m) for m in MODULES if _package_of(m)}
+    assert packages <= layered, f"packages with no layer in LAYERS: {sorted(packages - layered)}"
+    for pkg in sorted(packages):
+        doc = ast.get_docstring(TREES[f"offboard.{pkg}"])
+        assert doc, f"offboard/{pkg}/__init__.py says nothing of what it holds"
+
+
+def test_the_packages_of_offboard_import_only_the_layers_below():
+    rank = {p: i for i, layer in enumerate(LAYERS) for p in layer}
+    bad = []
+    for m, deps in GRAPH.items():
+        pkg = _package_of(m)
+        if pkg is None:
+            continue
+        for dep in deps:
+            other = _package_of(dep)
+            if other is None or other == pkg:
+                continue
+            if not rank[other] < rank[pkg]:
+                bad.append(f"{m} -> {dep} (layer {rank[pkg]} imports layer {rank[other]})")
+    assert not bad, "imports against the layering:\n" + "\n".join(sorted(bad))
+
+
+# packages whose __init__ is a docstring only (runner/, link/, control/ keep their own exports)
+DOCSTRING_ONLY_INITS = ("command", "config", "conversions", "fleet", "identification", "records", "reference")
+
+
+def test_the_package_inits_import_nothing():
+    """No re-exports: an importer names the module that defines what it uses, and importing
+    offboard.config.default_path (a command line's --help) loads no configuration machinery."""
+    bad = {f"offboard.{p}": sorted(ALL_IMPORTS[f"offboard.{p}"] - {"__future__"}) for p in DOCSTRING_ONLY_INITS}
+    assert not any(bad.values()), bad
 
 
 def test_the_pure_core_imports_only_the_standard_library_numpy_and_pure_modules():

@@ -33,7 +33,7 @@ PURE = (
 # (one layer's packages not each other). A new package goes into the layer its imports put it in.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("control",),  # the paper's laws (pure)
-    ("conversions", "command"),  # frames and thrust; what every command shares at its edges
+    ("conversions", "command", "kernel"),  # frames and thrust; a command's edges; the compiled law
     ("reference",),  # what the vehicle is asked to fly (pure)
     ("config",),  # typed, validated configs: schema, validation, presets, feasibility, loading
     ("link",),  # MAVLink
@@ -137,9 +137,10 @@ def test_offboard_has_no_loose_modules_and_every_package_has_a_layer():
     assert loose == ["offboard"], f"modules beside offboard's packages: {loose[1:]} (put each in a package)"
     packages = {_package_of(m) for m in MODULES if _package_of(m)}
     assert packages <= layered, f"packages with no layer in LAYERS: {sorted(packages - layered)}"
-    for pkg in sorted(packages):
-        doc = ast.get_docstring(TREES[f"offboard.{pkg}"])
-        assert doc, f"offboard/{pkg}/__init__.py says nothing of what it holds"
+    silent = [
+        p for p in sorted(packages) if f"offboard.{p}" not in TREES or not ast.get_docstring(TREES[f"offboard.{p}"])
+    ]
+    assert not silent, f"packages whose __init__.py is missing or says nothing of what they hold: {silent}"
 
 
 def test_the_packages_of_offboard_import_only_the_layers_below():
@@ -151,8 +152,8 @@ def test_the_packages_of_offboard_import_only_the_layers_below():
             continue
         for dep in deps:
             other = _package_of(dep)
-            if other is None or other == pkg:
-                continue
+            if other is None or other == pkg or pkg not in rank or other not in rank:
+                continue  # (a package with no layer fails the test above)
             if not rank[other] < rank[pkg]:
                 bad.append(f"{m} -> {dep} (layer {rank[pkg]} imports layer {rank[other]})")
     assert not bad, "imports against the layering:\n" + "\n".join(sorted(bad))

@@ -33,10 +33,11 @@ PURE = (
 # (one layer's packages not each other). A new package goes into the layer its imports put it in.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("control",),  # the paper's laws (pure)
-    ("conversions", "command", "kernel"),  # frames and thrust; a command's edges; the compiled law
+    ("conversions", "command"),  # frames and thrust; a command's edges
     ("reference",),  # what the vehicle is asked to fly (pure)
     ("config",),  # typed, validated configs: schema, validation, presets, feasibility, loading
     ("link",),  # MAVLink
+    ("kernel",),  # the outer law compiled (numba), with the references and the setpoint it mirrors
     ("fleet",),  # several vehicles: the formation, the board, the ground check
     ("runner",),  # one flight
     ("records",),  # what flights leave behind, and what is read back from it

@@ -48,10 +48,12 @@ def drop_stale_law() -> None:
 #
 
 
-def timed_compile(run, stream, what: str) -> float | None:
+def timed_compile(run, stream, what: str, whole_lines: bool = False) -> float | None:
     """run() with numba's compile events watched: "compiling <what> (once; cached on disk) ..." to
     stream (anything with write and flush, or None) when the first compile starts, and the time
-    it took (s, returned) once run() is done; None (nothing written) when the cache served it all."""
+    it took (s, returned) once run() is done; None (nothing written) when the cache served it all.
+    whole_lines: the notice is a line of its own, and "compiled <what> in 7.1 s" another (for a
+    parent that reads its child's output line by line, sim.vehicle_process)."""
     import time
 
     from numba.core import event
@@ -63,7 +65,7 @@ def timed_compile(run, stream, what: str) -> float | None:
             if not started:
                 started.append(time.perf_counter())
                 if stream is not None:
-                    stream.write(f"compiling {what} (once; cached on disk) ...")
+                    stream.write(f"compiling {what} (once; cached on disk) ..." + ("\n" if whole_lines else ""))
                     stream.flush()
 
         def on_end(self, ev) -> None:
@@ -75,6 +77,6 @@ def timed_compile(run, stream, what: str) -> float | None:
         return None
     took = time.perf_counter() - started[0]
     if stream is not None:
-        stream.write(f" {took:.1f} s\n")
+        stream.write(f"compiled {what} in {took:.1f} s\n" if whole_lines else f" {took:.1f} s\n")
         stream.flush()
     return took

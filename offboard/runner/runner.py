@@ -40,7 +40,11 @@ def ready_law(s: RunnerSettings, j: Journal) -> RunnerSettings:
     while it compiles, one with the time it took); where numba is not importable, one line and
     the readable Python law (the settings returned say which). The law flown goes to
     summary.json's info."""
-    if s.law is Law.COMPILED and s.baseline is not Baseline.POSITION:
+    if s.baseline is Baseline.POSITION:
+        # no outer law flies: the reference the position targets carry is sampled in Python (a
+        # compiled sampler would load numba's cache in the first cycle, 0.2-0.7 s: stale in lockstep)
+        s = replace(s, law=Law.PYTHON)
+    if s.law is Law.COMPILED:
         from offboard.kernel import law
 
         ok, why = law.available()

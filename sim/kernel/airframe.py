@@ -9,11 +9,11 @@ answers its first message."""
 from __future__ import annotations
 
 import sys
-import time
 from typing import TextIO
 
 import numpy as np
 
+from offboard.kernel.cache import timed_compile
 from sim.kernel.cache import drop_stale_cache
 from sim.kernel.flight import AF_SIZE, inner_periods
 from sim.kernel.inner import CMD_SIZE
@@ -38,34 +38,15 @@ def warm_up(stream: TextIO | None = sys.stderr) -> float | None:
     global _compiled
     if _compiled:
         return None
-    from numba.core import event
-
     drop_stale_cache(airframe_periods)
-    started: list[float] = []
-
-    class _Notice(event.Listener):
-        def on_start(self, ev) -> None:
-            if not started:
-                started.append(time.perf_counter())
-                if stream is not None:
-                    # a whole line now: whoever waits for the vehicle sees that it is compiling
-                    stream.write("compiling the vehicle's airframe kernel (once; cached on disk) ...\n")
-                    stream.flush()
-
-        def on_end(self, ev) -> None:
-            pass
-
     p = np.zeros(SIZE)
     p[INNER_DT], p[PLANT_DT], p[SUBSTEPS] = 1e-3, 1e-3, 1.0
-    with event.install_listener("numba:compile", _Notice()):
-        # zero periods: compiles (or loads) both inner laws' loop without stepping anything
+
+    def exercise() -> None:  # zero periods: compiles (or loads) both inner laws' loop, steps nothing
         airframe_periods(p, np.zeros(18), np.zeros(CMD_SIZE), np.zeros(6), np.zeros(AF_SIZE),
                          np.zeros((5, 3)), np.zeros((4, 1, 2)), 0)  # fmt: skip
+
+    # whole lines: whoever waits for the vehicle sees that it is compiling (sim.vehicle_process)
+    took = timed_compile(exercise, stream, "the vehicle's airframe kernel", whole_lines=True)
     _compiled = True
-    if not started:
-        return None
-    took = time.perf_counter() - started[0]
-    if stream is not None:
-        stream.write(f"compiled the vehicle's airframe kernel in {took:.1f} s\n")
-        stream.flush()
     return took

@@ -516,7 +516,7 @@ def test_without_numba_the_runner_says_so_in_one_line_and_flies_the_python_law(m
 def test_with_numba_the_law_is_ready_before_the_flight_and_recorded(law):
     import time
 
-    from offboard.runner import Law, RunnerSettings
+    from offboard.runner import Baseline, Law, RunnerSettings
     from offboard.runner.journal import Journal
     from offboard.runner.runner import ready_law
 
@@ -524,4 +524,7 @@ def test_with_numba_the_law_is_ready_before_the_flight_and_recorded(law):
     s = ready_law(RunnerSettings.from_config(CFG_PX4, law=Law.COMPILED), journal)
     assert s.law is Law.COMPILED and journal.info["law"] == "compiled" and journal.info["law_ready_s"] >= 0.0
     s = ready_law(RunnerSettings.from_config(CFG_PX4, law=Law.PYTHON), journal)
+    assert s.law is Law.PYTHON and journal.info["law"] == "python"
+    # the baseline flies no law of ours: nothing compiled is loaded mid-flight for its reference
+    s = ready_law(RunnerSettings.from_config(CFG_PX4, law=Law.COMPILED, baseline=Baseline.POSITION), journal)
     assert s.law is Law.PYTHON and journal.info["law"] == "python"

@@ -63,12 +63,10 @@ def _pair(rates: AirframeRates, start, t0_s: float, inner_model=None, attitude=C
 
 
 def _same(a: Airframe, b: Airframe, where: str) -> None:
-    assert b.x == a.x, where
-    assert b.state == a.state, where
-    assert b.t_s == a.t_s, where
-    assert b.attitude_adaptive == a.attitude_adaptive, where
-    assert b.last_torque_flu_n_m == a.last_torque_flu_n_m, where
-    assert b.last_thrust_n == a.last_thrust_n, where
+    """Every value the same float (compared by repr: exact for finite floats, and a NaN where the
+    other has one; == says nan != nan, and a command hypothesis found diverges both to NaN)."""
+    for name in ("x", "state", "t_s", "attitude_adaptive", "last_torque_flu_n_m", "last_thrust_n"):
+        assert repr(getattr(b, name)) == repr(getattr(a, name)), (name, where)
     assert b.is_finite() == a.is_finite(), where
 
 

@@ -196,6 +196,20 @@ class Airframe:
 AIRFRAMES = ("compiled", "python")  # what `make_airframe` builds: the kernel's, the readable reference
 
 
+class _AfSlot:
+    """One number of CompiledAirframe's af array as an attribute (the index is sim.kernel.flight's
+    AF_* slot; written out here so that this module imports no numba)."""
+
+    def __init__(self, index: int, kind: type = float):
+        self.index, self.kind = index, kind
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else self.kind(obj._af[self.index])
+
+    def __set__(self, obj, value) -> None:
+        obj._af[self.index] = value
+
+
 class CompiledAirframe(Airframe):
     """The Airframe stepped by the compiled kernel (sim.kernel.airframe.airframe_periods). Its
     state lives in the kernel's arrays; `x` is their tuple, refreshed after each call, and what is
@@ -215,10 +229,12 @@ class CompiledAirframe(Airframe):
 
         from sim.kernel import layout as L
         from sim.kernel.airframe import airframe_periods, warm_up
-        from sim.kernel.flight import AF_SIZE, AF_T0
+        from sim.kernel.flight import AF_INNER, AF_PLANT, AF_SIZE, AF_T, AF_T0, AF_TAU, AF_THRUST
         from sim.kernel.inner import CMD_SIZE
         from sim.kernel.inner_pack import identified_delay_periods, pack_attitude, pack_identified
 
+        slots = (type(self).t_s, type(self)._inner_count, type(self)._plant_count, type(self).last_thrust_n)
+        assert [a.index for a in slots] == [AF_T, AF_INNER, AF_PLANT, AF_THRUST] and AF_TAU == 3, "the af slots"
         warm_up()
         inner_dt = 1.0 / rates.inner_hz
         p = np.zeros(L.SIZE)
@@ -263,46 +279,20 @@ class CompiledAirframe(Airframe):
 
             identified_at_rest(il, self._inner_dt, s.R_enu_from_flu, self._ms, self._line)
 
-    @property
-    def t_s(self) -> float:
-        return float(self._af[0])
-
-    @t_s.setter
-    def t_s(self, value: float) -> None:
-        self._af[0] = value
-
-    @property
-    def _inner_count(self) -> int:
-        return int(self._af[1])
-
-    @_inner_count.setter
-    def _inner_count(self, value: int) -> None:
-        self._af[1] = value
-
-    @property
-    def _plant_count(self) -> int:
-        return int(self._af[2])
-
-    @_plant_count.setter
-    def _plant_count(self, value: int) -> None:
-        self._af[2] = value
+    # the airframe's clock, counters and last inputs, in the kernel's af array (sim.kernel.flight.AF_*)
+    t_s = _AfSlot(0)  # AF_T
+    _inner_count = _AfSlot(1, int)  # AF_INNER
+    _plant_count = _AfSlot(2, int)  # AF_PLANT
+    last_thrust_n = _AfSlot(7)  # AF_THRUST
 
     @property
     def last_torque_flu_n_m(self) -> Vec3:
         a = self._af
-        return (float(a[3]), float(a[4]), float(a[5]))
+        return (float(a[3]), float(a[4]), float(a[5]))  # AF_TAU ..
 
     @last_torque_flu_n_m.setter
     def last_torque_flu_n_m(self, value: Vec3) -> None:
         self._af[3:6] = value
-
-    @property
-    def last_thrust_n(self) -> float:
-        return float(self._af[7])
-
-    @last_thrust_n.setter
-    def last_thrust_n(self, value: float) -> None:
-        self._af[7] = value
 
     @property
     def attitude_adaptive(self) -> AttitudeAdaptiveState:
@@ -323,12 +313,11 @@ class CompiledAirframe(Airframe):
 
 
 def compiled_unavailable() -> str:
-    """Why the compiled airframe cannot run here ("" when it can): numba not importable."""
-    try:
-        import numba  # noqa: F401
-    except ImportError as exc:
-        return f"numba is not importable ({exc})"
-    return ""
+    """Why the compiled airframe cannot run here ("" when it can): numba not importable (the
+    runner's law's check, offboard.kernel.law.available)."""
+    from offboard.kernel.law import available
+
+    return available()[1]
 
 
 def make_airframe(

@@ -416,16 +416,18 @@ class FlightControl:
         """Flight time since the last cycle (the latency-aware law's adaptive laws integrate the
         time between its commands; the nominal period for the first)."""
         prev, self._last_now_s = self._last_now_s, t_now_s
-        if prev is None:
-            return self.nominal_dt_s
-        return min(max(t_now_s - prev, 0.0), self.s.telemetry_max_age_s)
+        return self._since(prev, t_now_s)
 
     def _dt(self, t_s: float) -> float:
         """Vehicle time since the state last used (the nominal period for the first)."""
         prev, self.last_t_s = self.last_t_s, t_s
-        if prev is None:
+        return self._since(prev, t_s)
+
+    def _since(self, prev_s: float | None, t_s: float) -> float:
+        """t_s - prev_s (s) within [0, telemetry_max_age_s]; the nominal period without a prev_s."""
+        if prev_s is None:
             return self.nominal_dt_s
-        return min(max(t_s - prev, 0.0), self.s.telemetry_max_age_s)
+        return min(max(t_s - prev_s, 0.0), self.s.telemetry_max_age_s)
 
     def _record(
         self,
